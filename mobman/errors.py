@@ -1,0 +1,58 @@
+"""Exceptions raised on purpose by mobman; all derive from :class:`MobmanError`."""
+
+from __future__ import annotations
+
+
+class MobmanError(Exception):
+    """Base class of every error mobman raises on purpose."""
+
+
+class URDFError(MobmanError):
+    """A robot description is malformed, unsafe or non-physical.
+
+    Attributes:
+        source: the file path (or ``"<string>"``) the description came from.
+        problem: what is wrong, in words.
+    """
+
+    def __init__(self, source: str, problem: str) -> None:
+        self.source = source
+        self.problem = problem
+        super().__init__(f"{source}: {problem}")
+
+
+class RobotSpecError(MobmanError):
+    """A robot specification (bundled name or dict) is invalid."""
+
+
+class FrameNotFoundError(RobotSpecError):
+    """A frame or joint name is not in the model; lists the names that exist."""
+
+    def __init__(self, kind: str, name: str, available: list[str]) -> None:
+        self.name = name
+        self.available = available
+        shown = ", ".join(available[:40]) + (" ..." if len(available) > 40 else "")
+        super().__init__(f"no {kind} named {name!r}; available: {shown}")
+
+
+class FormationError(MobmanError):
+    """A formation (prism) is degenerate or its parameters are invalid."""
+
+
+class ScenarioError(MobmanError):
+    """A scenario file or value is invalid; ``field`` names the dotted key."""
+
+    def __init__(self, field: str, problem: str, source: str | None = None) -> None:
+        self.field = field
+        self.problem = problem
+        self.source = source
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}[{field}] {problem}")
+
+
+class SolverError(MobmanError):
+    """A numerical solver (QP backend) failed or is unknown."""
+
+
+class SimulationError(MobmanError):
+    """The closed loop left its valid domain (non-finite state, breakdown)."""

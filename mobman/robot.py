@@ -1,0 +1,698 @@
+"""A mobile manipulator in Pinocchio: kinematic model (eq. 1), dynamic model (eq. 3), regressor.
+
+The robot is a Pinocchio model whose first joints are the platform's (prismatic x, prismatic y,
+revolute yaw, plus a revolute steering joint for car-like platforms), followed by the arm's
+joints, so the configuration ``q`` is an ordinary Pinocchio configuration with
+``q_dot = T(q) v`` (Remark 1), ``v`` being the mobility vector of dimension ``nv`` =
+delta_n. All joints are 1-DoF (URDF ``continuous`` joints become unbounded revolute joints), so
+Pinocchio's Coriolis matrix is Christoffel-consistent and has the symmetry
+``C(q, a) b = C(q, b) a`` that the regressor of Property 4 uses (NOTES §4).
+
+Everything numeric comes from Pinocchio: frame Jacobians, ``crba``, ``computeCoriolisMatrix``,
+``computeGeneralizedGravity`` and ``computeJointTorqueRegressor``.
+
+A model object keeps preallocated buffers and a Pinocchio ``Data``: its methods are not
+thread-safe; give every thread (every simulated robot) its own model.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import FrameNotFoundError, RobotSpecError
+from .platforms import Platform
+
+#: Names of the joints mobman adds for the platform.
+PLATFORM_JOINTS = ("mobman_base_x", "mobman_base_y", "mobman_base_yaw", "mobman_steer")
+#: Position bound used for unbounded (continuous or platform) joints [rad or m].
+UNBOUNDED = 1.0e9
+
+
+class KinematicState(NamedTuple):
+    """One forward-kinematics pass, shared by every layer of a control step.
+
+    Attributes:
+        h: end-effector position in the world frame [m], (3,).
+        J: Jacobian of ``h`` with respect to the mobility vector ``v`` (eq. 1), (3, nv).
+        w: manipulability ``sqrt(det(J J^T))`` (eq. 15).
+    """
+
+    h: np.ndarray
+    J: np.ndarray
+    w: float
+
+
+class Dynamics(NamedTuple):
+    """The velocity-input dynamic model of eq. 3: ``M v_dot + C v + G + d = v_ref``."""
+
+    M: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+
+
+class RigidBodyDynamics(NamedTuple):
+    """Rigid-body terms reduced to mobility coordinates (NOTES §4): Mbar, Cbar, Gbar."""
+
+    M: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+
+
+@dataclass(frozen=True)
+class ServoParameters:
+    """Diagonal velocity-servo parameters of eq. 3, one entry per mobility input.
+
+    The servo of input i applies ``tau_i = H_i (v_ref_i - v_i) - b_i v_i`` through an actuator of
+    reflected inertia ``D_i``; with the rigid body's ``Mbar v_dot + Cbar v + Gbar = tau`` this is
+    eq. 3 with ``P = H + b``.
+
+    Attributes:
+        H: servo gains [N s/m or N m s/rad], known to the controller (Remark 8).
+        D: actuator (armature) inertias [kg or kg m^2].
+        P: ``H + b``, servo gain plus viscous friction.
+    """
+
+    H: np.ndarray
+    D: np.ndarray
+    P: np.ndarray
+
+
+@dataclass
+class RobotSpec:
+    """What is needed to build a :class:`MobileManipulator` (see :func:`mobman.load_robot`).
+
+    Attributes:
+        urdf: path to a URDF file or the XML text itself.
+        platform: ``"unicycle"``, ``"omni"`` or ``"carlike"``.
+        end_effector: name of the frame whose position is controlled.
+        mount: pose of the URDF's root on the platform, ``{"xyz": [..], "rpy": [..]}`` [m, rad]
+            or a 4x4 homogeneous matrix; identity when the URDF already contains the platform.
+        locked_joints: joints that take no part in the task, a list of names (locked at 0 or at
+            their lower limit when 0 is outside it) or a mapping name -> position.
+        platform_body: ``None`` when the URDF contains the platform's body (e.g. TIAGo, the
+            paper's robot); otherwise a dict ``{"mass": kg, "size": [lx, ly, lz] m}`` of a box
+            platform added below the mount.
+        package_dirs: directories where ``package://`` mesh URIs are looked up.
+        name: a label for the robot.
+        wheelbase: car-like wheelbase [m]; max_steer: steering limit [rad].
+        platform_velocity_limits: limits of the platform's mobility inputs [m/s, rad/s].
+        servo_bandwidth: ``{"platform": rad/s, "arm": rad/s}``: the servo gains are
+            ``H_i = bandwidth_i (Mbar_ii + D_i)`` at the home configuration.
+        armature_ratio: ``D_i = armature_ratio * Mbar_ii`` at home.
+        friction_ratio: ``P_i = H_i (1 + friction_ratio)``.
+        footprint_radius: radius of the disc bounding the platform [m] (for obstacles).
+        home: arm joint positions used for the servo defaults and as the default initial arm
+            configuration (name -> rad/m); missing joints are at 0 (clipped into limits).
+        check_meshes: fail when a referenced mesh file is missing.
+    """
+
+    urdf: str | os.PathLike
+    platform: str = "unicycle"
+    end_effector: str = ""
+    mount: Any = None
+    locked_joints: Sequence[str] | Mapping[str, float] = ()
+    platform_body: Mapping[str, Any] | None = None
+    package_dirs: Sequence[str | os.PathLike] = ()
+    name: str = "robot"
+    wheelbase: float = 0.5
+    max_steer: float = 0.6
+    platform_velocity_limits: Sequence[float] | None = None
+    servo_bandwidth: Mapping[str, float] = field(
+        default_factory=lambda: {"platform": 5.0, "arm": 100.0}
+    )
+    armature_ratio: float = 0.1
+    friction_ratio: float = 0.05
+    footprint_radius: float | None = None
+    home: Mapping[str, float] = field(default_factory=dict)
+    check_meshes: bool = True
+
+
+SPEC_KEYS = frozenset(RobotSpec.__dataclass_fields__)
+
+
+def _mount_placement(mount: Any) -> pin.SE3:
+    if mount is None:
+        return pin.SE3.Identity()
+    if isinstance(mount, pin.SE3):
+        return mount.copy()
+    if isinstance(mount, Mapping):
+        unknown = set(mount) - {"xyz", "rpy"}
+        if unknown:
+            raise RobotSpecError(f"mount: unknown keys {sorted(unknown)}; valid: xyz, rpy")
+        xyz = _finite_vector(mount.get("xyz", (0.0, 0.0, 0.0)), 3, "mount.xyz")
+        rpy = _finite_vector(mount.get("rpy", (0.0, 0.0, 0.0)), 3, "mount.rpy")
+        return pin.SE3(pin.rpy.rpyToMatrix(rpy), xyz)
+    arr = np.asarray(mount, dtype=float)
+    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
+        raise RobotSpecError("mount must be {xyz, rpy} or a finite 4x4 homogeneous matrix")
+    R = arr[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise RobotSpecError("mount: the 3x3 block is not a rotation matrix")
+    return pin.SE3(R, arr[:3, 3])
+
+
+def _finite_vector(value: Any, n: int, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise RobotSpecError(f"{name}: expected {n} numbers, got {value!r}") from exc
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise RobotSpecError(f"{name}: expected {n} finite numbers, got {value!r}")
+    return arr
+
+
+def _box_inertia(mass: float, size: np.ndarray) -> pin.Inertia:
+    lx, ly, lz = size
+    I = np.diag(
+        [mass * (ly**2 + lz**2) / 12, mass * (lx**2 + lz**2) / 12, mass * (lx**2 + ly**2) / 12]
+    )
+    return pin.Inertia(mass, np.array([0.0, 0.0, lz / 2]), I)
+
+
+def _normalise_xml(xml: str) -> str:
+    """Prepare a validated URDF for Pinocchio.
+
+    - ``continuous`` joints become revolute joints with huge limits (1-DoF in q, NOTES §4);
+    - a fixed joint named like a link is renamed ``<name>_joint`` (Pinocchio's appendModel
+      cannot tell two frames of one name apart).
+    """
+    import xml.etree.ElementTree as ET
+
+    import defusedxml.ElementTree as DET
+
+    root = DET.fromstring(xml)
+    changed = False
+    link_names = {link.get("name") for link in root.iter("link")}
+    for joint in root.iter("joint"):
+        if joint.get("type") == "continuous":
+            joint.set("type", "revolute")
+            limit = joint.find("limit")
+            if limit is None:
+                limit = ET.SubElement(joint, "limit")
+            limit.set("lower", str(-UNBOUNDED))
+            limit.set("upper", str(UNBOUNDED))
+            changed = True
+        if joint.get("type") == "fixed" and joint.get("name") in link_names:
+            joint.set("name", joint.get("name") + "_joint")
+            changed = True
+    return ET.tostring(root, encoding="unicode") if changed else xml
+
+
+class MobileManipulator:
+    """A wheeled mobile manipulator: Pinocchio model, eq. 1 kinematics and eq. 3 dynamics.
+
+    Build it with :func:`mobman.load_robot`. Public attributes: ``name``, ``spec``,
+    ``platform`` (:class:`~mobman.platforms.Platform`), ``model`` / ``data`` (Pinocchio),
+    ``nq``, ``nv``, ``ee_frame`` (name), ``arm_joint_names``, ``lower`` / ``upper`` (position
+    limits, nq), ``velocity_limit`` (nv), ``servo`` (:class:`ServoParameters`),
+    ``footprint_radius`` [m].
+    """
+
+    def __init__(self, spec: RobotSpec, _model: pin.Model | None = None) -> None:
+        from .urdf_check import check_model_inertias, read_urdf
+
+        self.spec = spec
+        self.name = spec.name
+        self.platform = Platform(spec.platform, spec.wheelbase, spec.max_steer)
+        self._info = None
+        if _model is None:
+            info = read_urdf(spec.urdf, spec.package_dirs, check_meshes=spec.check_meshes)
+            self._info = info
+            self._xml = _normalise_xml(info.xml)
+            try:
+                arm = pin.buildModelFromXML(self._xml)
+            except (RuntimeError, ValueError) as exc:  # pragma: no cover - read_urdf guards
+                raise RobotSpecError(f"{info.source}: Pinocchio could not build it: {exc}") from exc
+            check_model_inertias(info, arm)
+            self._source = info.source
+            arm, self._lock_ids, self._q_lock = self._reduce(arm)
+            self.model = self._assemble(arm)
+        else:
+            self.model = _model
+            self._source = "<copy>"
+        self._setup()
+
+    # ------------------------------------------------------------------ construction
+    def _reduce(self, arm: pin.Model) -> tuple[pin.Model, list[int], np.ndarray]:
+        locked = self.spec.locked_joints
+        items = locked.items() if isinstance(locked, Mapping) else [(n, None) for n in locked]
+        q_ref = pin.neutral(arm)
+        ids = []
+        for name, value in items:
+            if not arm.existJointName(name):
+                raise FrameNotFoundError("joint to lock", name, list(arm.names)[1:])
+            jid = arm.getJointId(name)
+            j = arm.joints[jid]
+            if j.nq != 1:
+                raise RobotSpecError(f"locked joint {name!r}: only 1-DoF joints are supported")
+            lo, hi = arm.lowerPositionLimit[j.idx_q], arm.upperPositionLimit[j.idx_q]
+            if value is None:
+                val = 0.0 if lo <= 0.0 <= hi else lo
+            else:
+                val = float(value)
+                if not (math.isfinite(val) and lo <= val <= hi):
+                    raise RobotSpecError(
+                        f"locked joint {name!r}: value {value!r} outside [{lo}, {hi}]"
+                    )
+            q_ref[j.idx_q] = val
+            ids.append(jid)
+        if not ids:
+            return arm, [], q_ref
+        return pin.buildReducedModel(arm, ids, q_ref), ids, q_ref
+
+    def _platform_model(self) -> tuple[pin.Model, int]:
+        base = pin.Model()
+        base.name = "mobman_platform"
+        jx = base.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), PLATFORM_JOINTS[0])
+        jy = base.addJoint(jx, pin.JointModelPY(), pin.SE3.Identity(), PLATFORM_JOINTS[1])
+        jyaw = base.addJoint(jy, pin.JointModelRZ(), pin.SE3.Identity(), PLATFORM_JOINTS[2])
+        for j in (jx, jy, jyaw):
+            base.addJointFrame(j)
+        body = self.spec.platform_body
+        if body is not None:
+            unknown = set(body) - {"mass", "size"}
+            if unknown:
+                raise RobotSpecError(f"platform_body: unknown keys {sorted(unknown)}")
+            mass = float(body.get("mass", 25.0))
+            size = _finite_vector(body.get("size", (0.6, 0.5, 0.3)), 3, "platform_body.size")
+            if not (math.isfinite(mass) and mass > 0 and np.all(size > 0)):
+                raise RobotSpecError("platform_body: mass and size must be positive")
+            base.appendBodyToJoint(jyaw, _box_inertia(mass, size), pin.SE3.Identity())
+        fid = base.addFrame(
+            pin.Frame("mobman_platform", jyaw, base.getFrameId(PLATFORM_JOINTS[2]),
+                      pin.SE3.Identity(), pin.FrameType.OP_FRAME)
+        )
+        if self.platform.kind == "carlike":
+            L = self.platform.wheelbase
+            js = base.addJoint(
+                jyaw, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([L, 0.0, 0.0])),
+                PLATFORM_JOINTS[3],
+            )
+            base.addJointFrame(js)
+            # the steered front-wheel assembly: 2 kg disc of radius 0.1 m about its vertical axis
+            base.appendBodyToJoint(
+                js, pin.Inertia(2.0, np.zeros(3), np.diag([0.006, 0.006, 0.01])),
+                pin.SE3.Identity(),
+            )
+            base.lowerPositionLimit[3] = -self.platform.max_steer
+            base.upperPositionLimit[3] = self.platform.max_steer
+        for i in range(3):
+            base.lowerPositionLimit[i] = -UNBOUNDED
+            base.upperPositionLimit[i] = UNBOUNDED
+        return base, fid
+
+    def _assemble(self, arm: pin.Model) -> pin.Model:
+        base, fid = self._platform_model()
+        mount = _mount_placement(self.spec.mount)
+        # appendModel also moves what the arm's universe carries (links fixed to the URDF
+        # root, e.g. the paper robot's platform body) onto the platform's yaw body.
+        full = pin.appendModel(base, arm, fid, mount)
+        full.name = arm.name
+        return full
+
+    def _setup(self) -> None:
+        model = self.model
+        if model.nq != model.nv:
+            raise RobotSpecError(
+                f"{self._source}: only 1-DoF joints are supported (got nq={model.nq}, "
+                f"nv={model.nv}); floating or planar joints in the URDF are not allowed"
+            )
+        for j in model.joints[1:]:
+            if j.nq != 1:
+                raise RobotSpecError(f"{self._source}: joint {j} is not a 1-DoF joint")
+        self.data = model.createData()
+        self.nq_p = self.platform.nq
+        self.nv_p = self.platform.nv
+        self.nq = model.nq
+        self.nv = self.nv_p + (model.nq - self.nq_p)
+        self.n_arm = model.nq - self.nq_p
+        ee = self.spec.end_effector
+        if not ee or not model.existFrame(ee):
+            raise FrameNotFoundError("end-effector frame", ee, [f.name for f in model.frames])
+        self.ee_frame = ee
+        self.ee_frame_id = model.getFrameId(ee)
+        frame = model.frames[self.ee_frame_id]
+        self._ee_joint = frame.parentJoint
+        self._ee_local = frame.placement.translation.copy()
+        if self._ee_joint < model.getJointId(PLATFORM_JOINTS[2]):
+            raise RobotSpecError(f"end-effector frame {ee!r} is not carried by the robot")
+        self.arm_joint_names = [model.names[j] for j in range(1, model.njoints)][self.nq_p :]
+        self.lower = model.lowerPositionLimit.copy()
+        self.upper = model.upperPositionLimit.copy()
+        self.position_limited = self.upper - self.lower < 1e8
+        self.velocity_limit = np.empty(self.nv)
+        self.velocity_limit[self.nv_p :] = model.velocityLimit[self.nq_p :]
+        vlim = self.spec.platform_velocity_limits
+        if vlim is None:
+            vlim = {"unicycle": (1.0, 2.0), "omni": (1.0, 1.0, 2.0), "carlike": (1.0, 1.0)}[
+                self.platform.kind
+            ]
+        self.velocity_limit[: self.nv_p] = _finite_vector(
+            vlim, self.nv_p, "platform_velocity_limits"
+        )
+        if np.any(self.velocity_limit <= 0):
+            raise RobotSpecError(f"velocity limits must be positive: {self.velocity_limit}")
+        # Pinocchio model with zero gravity, for the Coriolis part of the regressor.
+        self._model_nog = self.model.copy()
+        self._model_nog.gravity = pin.Motion.Zero()
+        self._data_nog = self._model_nog.createData()
+        # parameters: 10 inertial parameters of every body but the massless x/y sliders
+        self._param_joints = list(range(3, model.njoints))
+        self._param_cols = np.concatenate(
+            [np.arange(10 * (j - 1), 10 * j) for j in self._param_joints]
+        )
+        self.n_inertial = 10 * len(self._param_joints)
+        self.n_params = self.n_inertial + 2 * self.nv
+        # buffers
+        self._T = np.zeros((self.nq, self.nv))
+        self._T[self.nq_p :, self.nv_p :] = np.eye(self.n_arm)
+        self._Td = np.zeros((self.nq, self.nv))
+        self._Tp = self._T[: self.nq_p, : self.nv_p]
+        self._Tdp = self._Td[: self.nq_p, : self.nv_p]
+        self.home = self._home_configuration()
+        self.servo = self._default_servo()
+        r = self.spec.footprint_radius
+        self.footprint_radius = float(r) if r is not None else self._estimate_footprint()
+
+    def _home_configuration(self) -> np.ndarray:
+        q = np.zeros(self.nq)
+        names = list(self.model.names)
+        for name, val in dict(self.spec.home).items():
+            if name not in names:
+                raise FrameNotFoundError("joint (home)", name, self.arm_joint_names)
+            q[self.model.joints[self.model.getJointId(name)].idx_q] = float(val)
+        return np.clip(q, self.lower, self.upper)
+
+    def _default_servo(self) -> ServoParameters:
+        bw = dict(self.spec.servo_bandwidth)
+        unknown = set(bw) - {"platform", "arm"}
+        if unknown:
+            raise RobotSpecError(f"servo_bandwidth: unknown keys {sorted(unknown)}")
+        bw_p = float(bw.get("platform", 5.0))
+        bw_a = float(bw.get("arm", 100.0))
+        ar, fr = float(self.spec.armature_ratio), float(self.spec.friction_ratio)
+        if not all(math.isfinite(x) and x > 0 for x in (bw_p, bw_a)):
+            raise RobotSpecError("servo_bandwidth values must be positive [rad/s]")
+        if not (math.isfinite(ar) and ar > 0 and math.isfinite(fr) and fr >= 0):
+            raise RobotSpecError("armature_ratio must be > 0 and friction_ratio >= 0")
+        Mbar = self.rigid_body_dynamics(self.home, np.zeros(self.nv)).M
+        diag = np.maximum(np.diag(Mbar).copy(), 1e-4)
+        D = ar * diag
+        bwv = np.full(self.nv, bw_a)
+        bwv[: self.nv_p] = bw_p
+        H = bwv * (diag + D)
+        return ServoParameters(H=H, D=D, P=H * (1.0 + fr))
+
+    def _estimate_footprint(self) -> float:
+        body = self.spec.platform_body
+        if body is not None:
+            size = np.asarray(body.get("size", (0.6, 0.5, 0.3)), dtype=float)
+            return float(0.5 * math.hypot(size[0], size[1]))
+        return 0.35
+
+    def set_servo(self, servo: ServoParameters) -> None:
+        """Replace the servo parameters H, D, P (each (nv,), positive)."""
+        for k in ("H", "D", "P"):
+            a = np.asarray(getattr(servo, k), dtype=float)
+            if a.shape != (self.nv,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise RobotSpecError(f"servo.{k} must be {self.nv} positive finite numbers")
+        self.servo = servo
+
+    # ------------------------------------------------------------------ configuration
+    def neutral(self) -> np.ndarray:
+        """Configuration at the origin with the arm at its home configuration."""
+        return self.home.copy()
+
+    def check_configuration(self, q: np.ndarray, name: str = "q") -> np.ndarray:
+        """Return ``q`` as a float array of size nq, raising on a wrong size or NaN."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.nq,) or not np.all(np.isfinite(q)):
+            raise RobotSpecError(f"{self.name}: {name} must be {self.nq} finite numbers")
+        return q
+
+    def platform_pose(self, q: np.ndarray) -> np.ndarray:
+        """(x [m], y [m], theta [rad]) of the platform."""
+        return q[:3]
+
+    def integrate(self, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+        """Configuration after ``dt`` [s] at constant mobility velocity ``v`` (q_dot = T v)."""
+        out = np.empty(self.nq)
+        out[: self.nq_p] = self.platform.integrate(q[: self.nq_p], v[: self.nv_p], dt)
+        out[self.nq_p :] = q[self.nq_p :] + dt * v[self.nv_p :]
+        return out
+
+    def transform(self, q: np.ndarray) -> np.ndarray:
+        """T(q), (nq, nv): ``q_dot = T(q) v`` (Remark 1). Returns an internal buffer."""
+        self.platform.transform_into(q, self._Tp)
+        return self._T
+
+    def transform_dot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """dT/dt along ``q_dot = T(q) v``, (nq, nv). Returns an internal buffer."""
+        self.platform.transform_dot_into(q, v, self._Tdp)
+        return self._Td
+
+    # ------------------------------------------------------------------ kinematics (eq. 1)
+    def kinematics(self, q: np.ndarray) -> KinematicState:
+        """End-effector position, mobility Jacobian (eq. 1) and manipulability (eq. 15)."""
+        Jq = pin.computeFrameJacobian(
+            self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        oMi = self.data.oMi[self._ee_joint]
+        h = oMi.rotation @ self._ee_local + oMi.translation
+        J = np.empty((3, self.nv))
+        self.platform.transform_into(q, self._Tp)
+        J[:, : self.nv_p] = Jq[:3, : self.nq_p] @ self._Tp
+        J[:, self.nv_p :] = Jq[:3, self.nq_p :]
+        A = J @ J.T
+        w = math.sqrt(max(_det3(A), 0.0))
+        return KinematicState(h, J, w)
+
+    def ee_position(self, q: np.ndarray) -> np.ndarray:
+        """End-effector position h(q) in the world frame [m]."""
+        pin.forwardKinematics(self.model, self.data, q)
+        oMi = self.data.oMi[self._ee_joint]
+        return oMi.rotation @ self._ee_local + oMi.translation
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """3 x nv Jacobian of h with respect to the mobility vector: ``J_q(q) T(q)`` (eq. 1)."""
+        return self.kinematics(q).J
+
+    def manipulability(self, q: np.ndarray) -> float:
+        """Manipulability ``w = sqrt(det(J J^T))`` (eq. 15)."""
+        return self.kinematics(q).w
+
+    def manipulability_gradient(self, q: np.ndarray) -> np.ndarray:
+        """Gradient of w (eq. 15) with respect to the configuration q, (nq,).
+
+        ``dw/dq_k = w tr((J J^T)^-1 J dJ_k^T)`` with ``dJ_k = (dJ_q/dq_k) T + J_q dT/dq_k``;
+        ``dJ_q/dq_k`` is Pinocchio's Jacobian time variation along the unit velocity e_k.
+        """
+        ks = self.kinematics(q)
+        J = ks.J
+        A = J @ J.T
+        if ks.w < 1e-12:
+            return np.zeros(self.nq)
+        B = np.linalg.solve(A, J)  # A^-1 J
+        Jq = pin.computeFrameJacobian(
+            self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+        )[:3].copy()
+        grad = np.zeros(self.nq)
+        e = np.zeros(self.nq)
+        T = self.transform(q).copy()
+        for k in range(self.nq):
+            e[k] = 1.0
+            pin.computeJointJacobiansTimeVariation(self.model, self.data, q, e)
+            dJq = pin.getFrameJacobianTimeVariation(
+                self.model, self.data, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+            )[:3]
+            dJ = dJq @ T
+            dT = self._transform_partial(q, k)
+            if dT is not None:
+                dJ = dJ + Jq @ dT
+            grad[k] = ks.w * float(np.sum(B * dJ))
+            e[k] = 0.0
+        return grad
+
+    def _transform_partial(self, q: np.ndarray, k: int) -> np.ndarray | None:
+        """dT/dq_k, or None where it is zero."""
+        if k not in (2, 3) or k >= self.nq_p:
+            return None
+        out = np.zeros((self.nq, self.nv))
+        c, s = math.cos(q[2]), math.sin(q[2])
+        kind = self.platform.kind
+        if k == 2:
+            if kind == "omni":
+                out[0, 0], out[0, 1], out[1, 0], out[1, 1] = -s, -c, c, -s
+            else:
+                out[0, 0], out[1, 0] = -s, c
+        else:
+            out[2, 0] = 1.0 / (self.platform.wheelbase * math.cos(q[3]) ** 2)
+        return out
+
+    # ------------------------------------------------------------------ dynamics (eq. 3)
+    def rigid_body_dynamics(self, q: np.ndarray, v: np.ndarray) -> RigidBodyDynamics:
+        """Mbar, Cbar(q, v), Gbar in mobility coordinates (NOTES §4).
+
+        ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``.
+        """
+        T = self.transform(q).copy()
+        Td = self.transform_dot(q, v).copy()
+        Mq = pin.crba(self.model, self.data, q)
+        Mq = np.triu(Mq) + np.triu(Mq, 1).T
+        Cq = pin.computeCoriolisMatrix(self.model, self.data, q, T @ v)
+        g = pin.computeGeneralizedGravity(self.model, self.data, q)
+        return RigidBodyDynamics(T.T @ Mq @ T, T.T @ (Mq @ Td + Cq @ T), T.T @ g)
+
+    def dynamics(self, q: np.ndarray, v: np.ndarray) -> Dynamics:
+        """M, C(q, v), G of eq. 3: ``M = H^-1 (Mbar + D)``, ``C = H^-1 (Cbar + P)``, ``G = H^-1 Gbar``."""
+        rb = self.rigid_body_dynamics(q, v)
+        s = self.servo
+        Hinv = (1.0 / s.H)[:, None]
+        return Dynamics(
+            Hinv * (rb.M + np.diag(s.D)), Hinv * (rb.C + np.diag(s.P)), rb.G / s.H
+        )
+
+    def regressor(
+        self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, sigma: np.ndarray
+    ) -> np.ndarray:
+        """Phi(q, v, v_c, sigma), (nv, n_params): ``Phi chi = M sigma + C(q, v) v_c + G`` (eq. 20).
+
+        From two calls of Pinocchio's joint torque regressor (Property 4, NOTES §4): with
+        ``a = T sigma + T_dot v_c``, ``b = T v``, ``c = T v_c`` and the polarisation identity
+        ``C_q(b) c = [C_q(b+c)(b+c) - C_q(b-c)(b-c)] / 4``,
+        ``M_q a + C_q(b) c + g = Y(q, (b+c)/2, a) - Y_0g(q, (b-c)/2, 0)`` where ``Y_0g`` is the
+        regressor without gravity. Columns: inertial parameters of every body (10 each), then
+        D, then P, all divided row-wise by H.
+        """
+        T = self.transform(q)
+        Td = self.transform_dot(q, v)
+        a = T @ sigma + Td @ v_c
+        b = T @ v
+        c = T @ v_c
+        Y1 = pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (b + c), a)
+        Y2 = pin.computeJointTorqueRegressor(
+            self._model_nog, self._data_nog, q, 0.5 * (b - c), np.zeros(self.nq)
+        )
+        Yq = (Y1 - Y2)[:, self._param_cols]
+        Phi = np.empty((self.nv, self.n_params))
+        ni = self.n_inertial
+        Phi[:, :ni] = T.T @ Yq
+        Phi[:, ni:] = 0.0
+        idx = np.arange(self.nv)
+        Phi[idx, ni + idx] = sigma
+        Phi[idx, ni + self.nv + idx] = v_c
+        Phi /= self.servo.H[:, None]
+        return Phi
+
+    def parameters(self) -> np.ndarray:
+        """The parameter vector chi of eq. 20: inertial parameters of the bodies, D, P."""
+        inertial = [self.model.inertias[j].toDynamicParameters() for j in self._param_joints]
+        return np.concatenate(inertial + [self.servo.D, self.servo.P])
+
+    def parameter_names(self) -> list[str]:
+        """A name for every entry of :meth:`parameters`."""
+        names = []
+        comps = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
+        for j in self._param_joints:
+            names += [f"{self.model.names[j]}.{c}" for c in comps]
+        names += [f"D{i}" for i in range(self.nv)] + [f"P{i}" for i in range(self.nv)]
+        return names
+
+    def perturbed_parameters(
+        self, relative_error: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        """chi with every entry off by ``relative_error`` (random sign): the paper's 30%."""
+        if not (math.isfinite(relative_error) and 0.0 <= relative_error < 1.0):
+            raise RobotSpecError(f"relative_error must be in [0, 1), got {relative_error!r}")
+        chi = self.parameters()
+        signs = rng.choice((-1.0, 1.0), size=chi.shape)
+        return chi * (1.0 + relative_error * signs)
+
+    def with_payload(self, mass: float) -> MobileManipulator:
+        """A copy whose end-effector carries a point mass [kg] (changes the true model only)."""
+        if not (math.isfinite(mass) and mass >= 0):
+            raise RobotSpecError(f"payload mass must be >= 0 kg, got {mass!r}")
+        model = self.model.copy()
+        if mass > 0:
+            model.inertias[self._ee_joint] = model.inertias[self._ee_joint] + pin.Inertia(
+                mass, self._ee_local.copy(), np.zeros((3, 3))
+            )
+        other = copy.copy(self)
+        other.model = model
+        other._setup_copy(self)
+        return other
+
+    def _setup_copy(self, parent: MobileManipulator) -> None:
+        servo = parent.servo
+        self._setup()
+        self.servo = servo
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def visual_model(self) -> pin.GeometryModel:
+        """Visual geometry of the whole robot (built on first use), meshes with absolute paths."""
+        if getattr(self, "_visual", None) is None:
+            self._visual = self._build_visual()
+        return self._visual
+
+    def _build_visual(self) -> pin.GeometryModel:
+        from .geometry import build_visual_model
+
+        return build_visual_model(self)
+
+    def summary(self) -> dict[str, Any]:
+        """A dict describing the robot: nq, nv, platform kind, end-effector, masses."""
+        return {
+            "name": self.name,
+            "nq": self.nq,
+            "nv": self.nv,
+            "platform": self.platform.kind,
+            "end_effector": self.ee_frame,
+            "arm_joints": self.arm_joint_names,
+            "mass_kg": float(sum(i.mass for i in self.model.inertias)),
+            "n_params": self.n_params,
+            "source": str(self._source),
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"MobileManipulator({self.name!r}, platform={self.platform.kind}, nq={self.nq}, "
+            f"nv={self.nv}, ee={self.ee_frame!r})"
+        )
+
+
+def _det3(A: np.ndarray) -> float:
+    return float(
+        A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+        - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+        + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
+    )
+
+
+def spec_from_dict(d: Mapping[str, Any], base_dir: Path | None = None) -> RobotSpec:
+    """Build a :class:`RobotSpec` from a dict, rejecting unknown keys by name."""
+    if not isinstance(d, Mapping):
+        raise RobotSpecError(f"a robot spec must be a name or a dict, got {type(d).__name__}")
+    unknown = set(d) - SPEC_KEYS
+    if unknown:
+        raise RobotSpecError(
+            f"robot spec: unknown keys {sorted(unknown)}; valid: {', '.join(sorted(SPEC_KEYS))}"
+        )
+    if "urdf" not in d:
+        raise RobotSpecError("robot spec: missing key 'urdf' (a path or the XML text)")
+    kw = dict(d)
+    urdf = kw["urdf"]
+    if isinstance(urdf, (str, os.PathLike)) and base_dir is not None:
+        s = str(urdf)
+        if not s.lstrip().startswith("<") and not os.path.isabs(s):
+            kw["urdf"] = str(base_dir / s)
+    return RobotSpec(**kw)
