@@ -44,6 +44,7 @@ class KinematicState(NamedTuple):
         h: end-effector position in the world frame [m], (3,).
         J: Jacobian of ``h`` with respect to the mobility vector ``v`` (eq. 1), (3, nv).
         w: manipulability ``sqrt(det(J J^T))`` (eq. 15).
+
     """
 
     h: np.ndarray
@@ -79,6 +80,7 @@ class ServoParameters:
         H: servo gains [N s/m or N m s/rad], known to the controller (Remark 8).
         D: actuator (armature) inertias [kg or kg m^2].
         P: ``H + b``, servo gain plus viscous friction.
+
     """
 
     H: np.ndarray
@@ -113,6 +115,7 @@ class RobotSpec:
         home: arm joint positions used for the servo defaults and as the default initial arm
             configuration (name -> rad/m); missing joints are at 0 (clipped into limits).
         check_meshes: fail when a referenced mesh file is missing.
+
     """
 
     urdf: str | os.PathLike
@@ -187,7 +190,7 @@ def _normalise_xml(xml: str) -> str:
     """
     import xml.etree.ElementTree as ET
 
-    import defusedxml.ElementTree as DET
+    import defusedxml.ElementTree as DET  # noqa: N814
 
     root = DET.fromstring(xml)
     changed = False
@@ -553,7 +556,10 @@ class MobileManipulator:
         return RigidBodyDynamics(T.T @ Mq @ T, T.T @ (Mq @ Td + Cq @ T), T.T @ g)
 
     def dynamics(self, q: np.ndarray, v: np.ndarray) -> Dynamics:
-        """M, C(q, v), G of eq. 3: ``M = H^-1 (Mbar + D)``, ``C = H^-1 (Cbar + P)``, ``G = H^-1 Gbar``."""
+        """M, C(q, v), G of eq. 3.
+
+        ``M = H^-1 (Mbar + D)``, ``C = H^-1 (Cbar + P)``, ``G = H^-1 Gbar``.
+        """
         rb = self.rigid_body_dynamics(q, v)
         s = self.servo
         Hinv = (1.0 / s.H)[:, None]
@@ -610,7 +616,7 @@ class MobileManipulator:
     def perturbed_parameters(
         self, relative_error: float, rng: np.random.Generator
     ) -> np.ndarray:
-        """chi with every entry off by ``relative_error`` (random sign): the paper's 30%."""
+        """Chi with every entry off by ``relative_error`` (random sign): the paper's 30%."""
         if not (math.isfinite(relative_error) and 0.0 <= relative_error < 1.0):
             raise RobotSpecError(f"relative_error must be in [0, 1), got {relative_error!r}")
         chi = self.parameters()

@@ -1,0 +1,5 @@
+"""``python -m mobman``: the command-line interface."""
+
+from .cli import main
+
+raise SystemExit(main())

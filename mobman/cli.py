@@ -1,0 +1,133 @@
+"""The ``mobman`` command line: robots, run, plot, bench, sweep."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from .errors import MobmanError
+
+
+def _cmd_robots(args: argparse.Namespace) -> int:
+    from .catalog import BUNDLED, load_robot
+
+    rows = []
+    for name in BUNDLED:
+        r = load_robot(name)
+        rows.append((name, r.nq, r.nv, r.platform.kind, r.ee_frame))
+    if args.json:
+        print(json.dumps([dict(zip(("name", "nq", "nv", "platform", "end_effector"), row,
+                                   strict=True)) for row in rows], indent=2))
+        return 0
+    print(f"{'robot':<16}{'nq':>4}{'nv':>4}  {'platform':<10}end-effector")
+    for name, nq, nv, kind, ee in rows:
+        print(f"{name:<16}{nq:>4}{nv:>4}  {kind:<10}{ee}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .runner import run_scenario
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario, args.set or ())
+    live_options = {"speed": args.speed, "open_browser": args.open, "host": args.host,
+                    "allow_remote": args.allow_remote}
+    summary = run_scenario(
+        sc, args.out, live=args.viz, replay=not args.no_replay, plots=not args.no_plots,
+        progress=not args.quiet, live_options=live_options,
+    )
+    fe = summary["formation_error"]["max_after_transient"]
+    print(f"{summary['scenario']}: {summary['n_robots']} robots, "
+          f"{summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.1f} s "
+          f"(real-time factor {summary['real_time_factor'] or 0:.1f})")
+    print("max |error| after the transient: " +
+          ", ".join(f"{k}={v:.4f}" for k, v in fe.items()))
+    print(f"results in {args.out}")
+    return 0 if summary["completed"] else 3
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plots import plot_run
+
+    for p in plot_run(args.dir, args.out):
+        print(p)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import bench_command
+
+    return bench_command(args)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import sweep_command
+
+    return sweep_command(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mobman``."""
+    p = argparse.ArgumentParser(prog="mobman", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("robots", help="list the bundled robots")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_robots)
+
+    s = sub.add_parser("run", help="run a scenario file")
+    s.add_argument("scenario")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. dynamics.mode=fixed (repeatable)")
+    viz = s.add_mutually_exclusive_group()
+    viz.add_argument("--viz", action="store_true", help="stream to a live meshcat viewer")
+    viz.add_argument("--no-viz", action="store_true", help="no live viewer (the default)")
+    s.add_argument("--no-replay", action="store_true", help="do not write replay.html")
+    s.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    s.add_argument("--speed", type=float, default=1.0, help="live pacing: x real time")
+    s.add_argument("--open", action="store_true", help="open the live viewer in a browser")
+    s.add_argument("--host", default="127.0.0.1", help="live viewer address (loopback)")
+    s.add_argument("--allow-remote", action="store_true",
+                   help="let the live viewer listen beyond loopback (warns)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("plot", help="regenerate the plots of a run directory")
+    s.add_argument("dir")
+    s.add_argument("--out", default=None)
+    s.set_defaults(func=_cmd_plot)
+
+    s = sub.add_parser("bench", help="benchmark the control step and the loop")
+    try:
+        from .bench import add_bench_arguments
+
+        add_bench_arguments(s)
+    except ImportError:  # pragma: no cover
+        pass
+    s.set_defaults(func=_cmd_bench)
+
+    s = sub.add_parser("sweep", help="run a campaign of scenarios")
+    try:
+        from .sweep import add_sweep_arguments
+
+        add_sweep_arguments(s)
+    except ImportError:  # pragma: no cover
+        pass
+    s.set_defaults(func=_cmd_sweep)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mobman`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except MobmanError as exc:
+        print(f"mobman: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mobman: interrupted", file=sys.stderr)
+        return 130

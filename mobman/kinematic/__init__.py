@@ -1,0 +1,58 @@
+"""Kinematic control layer (paper §6.2): eq. 13 and a QP variant, chosen by name.
+
+>>> from mobman.kinematic import make_kinematic_controller
+>>> ctrl = make_kinematic_controller("pinv", robot, gains)   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from ..errors import ScenarioError
+from .base import KinematicController, KinematicGains, KinematicTask, PlatformConstraint
+from .pinv import PseudoInverseController
+
+KINEMATIC_METHODS: dict[str, Callable[..., KinematicController]] = {
+    "pinv": PseudoInverseController,
+}
+
+
+def _register_qp() -> None:
+    try:
+        from .qp import QPController
+    except ImportError:  # pragma: no cover - qp module is part of the package
+        return
+    KINEMATIC_METHODS["qp"] = QPController
+
+
+_register_qp()
+
+
+def make_kinematic_controller(
+    method: str, robot: Any, gains: KinematicGains, **options: Any
+) -> KinematicController:
+    """Build a kinematic controller by registry name (``"pinv"``, ``"qp"``).
+
+    Raises:
+        ScenarioError: unknown method, listing the valid ones.
+
+    """
+    try:
+        factory = KINEMATIC_METHODS[method]
+    except KeyError:
+        raise ScenarioError(
+            "kinematic.method", f"unknown method {method!r}; valid: {', '.join(KINEMATIC_METHODS)}"
+        ) from None
+    return factory(robot, gains, **options)
+
+
+__all__ = [
+    "KINEMATIC_METHODS",
+    "KinematicController",
+    "KinematicGains",
+    "KinematicTask",
+    "PlatformConstraint",
+    "PseudoInverseController",
+    "make_kinematic_controller",
+]

@@ -1,0 +1,146 @@
+"""The kinematic-control interface (paper §6.2): one controller per robot, swappable.
+
+A kinematic controller maps the end-effector task (desired position and velocity from the
+formation layer, eq. 7) and the secondary-objective vector Lambda (eq. 18) to the mobility
+velocity command ``v_c`` of one robot. Implementations: :mod:`mobman.kinematic.pinv` (eq. 13)
+and :mod:`mobman.kinematic.qp`.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..robot import KinematicState, MobileManipulator
+
+
+class KinematicTask(NamedTuple):
+    """What the kinematic layer must achieve during one control step.
+
+    Attributes:
+        h_d: desired end-effector position [m], (3,).
+        h_d_dot: desired end-effector velocity [m/s], (3,) (the formation layer's x_d_dot).
+        Lambda: secondary-objective velocity vector of eq. 18, (nv,), already in mobility units.
+
+    """
+
+    h_d: np.ndarray
+    h_d_dot: np.ndarray
+    Lambda: np.ndarray
+
+
+class PlatformConstraint(NamedTuple):
+    """A platform-obstacle distance seen by the QP as a velocity damper.
+
+    ``d_dot = grad @ v`` is the rate of change of the distance d [m] under mobility velocity v.
+    """
+
+    distance: float
+    grad: np.ndarray
+
+
+@dataclass
+class KinematicGains:
+    """Gains of eq. 13 (all diagonal, positive).
+
+    Attributes:
+        K: end-effector error gain [1/s], (3,).
+        L_K: saturation of the error term [m/s], (3,).
+        D: secondary-objective gain, (nv,).
+        L_D: saturation of the secondary term, (nv,) [mobility units].
+        W: weights of the mobility inputs in ``J# = W^-1 J^T (J W^-1 J^T)^-1``, (nv,).
+        damping: maximal damping lambda_max^2 added to ``J W^-1 J^T`` near singularities.
+        w_threshold: manipulability below which damping starts (eq. 15 measure).
+
+    """
+
+    K: np.ndarray
+    L_K: np.ndarray
+    D: np.ndarray
+    L_D: np.ndarray
+    W: np.ndarray
+    damping: float = 1e-3
+    w_threshold: float = 1e-2
+    extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def create(
+        cls, nv: int, K: float | np.ndarray = 1.0, L_K: float | np.ndarray = 0.3,
+        D: float | np.ndarray = 1.0, L_D: float | np.ndarray = 0.5,
+        W: float | np.ndarray = 1.0, damping: float = 1e-3, w_threshold: float = 1e-2,
+        field_prefix: str = "kinematic",
+    ) -> KinematicGains:
+        """Build gains from scalars or arrays, validating each (errors name the field)."""
+
+        def vec(value, n, name):
+            try:
+                a = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+            except (ValueError, TypeError):
+                raise ScenarioError(
+                    f"{field_prefix}.{name}", f"expected a number or {n} numbers, got {value!r}"
+                ) from None
+            if not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise ScenarioError(f"{field_prefix}.{name}", f"must be positive, got {value!r}")
+            return a
+
+        for name, val in (("damping", damping), ("w_threshold", w_threshold)):
+            if not (math.isfinite(val) and val >= 0):
+                raise ScenarioError(f"{field_prefix}.{name}", f"must be >= 0, got {val!r}")
+        return cls(
+            vec(K, 3, "K"), vec(L_K, 3, "L_K"), vec(D, nv, "D"), vec(L_D, nv, "L_D"),
+            vec(W, nv, "W"), float(damping), float(w_threshold),
+        )
+
+
+class KinematicController(ABC):
+    """Base class of the per-robot kinematic controllers (eq. 13 and its QP variant).
+
+    Attributes:
+        robot: the robot model (limits, dimensions).
+        gains: :class:`KinematicGains`.
+        name: registry name of the method.
+
+    """
+
+    name = "base"
+
+    def __init__(self, robot: MobileManipulator, gains: KinematicGains) -> None:
+        self.robot = robot
+        self.gains = gains
+        self.fallbacks = 0  #: number of steps that took a documented fallback
+
+    def primary_velocity(self, ks: KinematicState, task: KinematicTask) -> np.ndarray:
+        """The saturated end-effector velocity reference ``h_d_dot + L_K tanh(L_K^-1 K h~)``."""
+        g = self.gains
+        return task.h_d_dot + g.L_K * np.tanh(g.K * (task.h_d - ks.h) / g.L_K)
+
+    def secondary_velocity(self, task: KinematicTask) -> np.ndarray:
+        """The saturated secondary vector ``L_D tanh(L_D^-1 D Lambda)`` (eq. 13, second term)."""
+        g = self.gains
+        return g.L_D * np.tanh(g.D * task.Lambda / g.L_D)
+
+    @abstractmethod
+    def compute(
+        self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
+        dt: float, constraints: tuple[PlatformConstraint, ...] = (),
+    ) -> np.ndarray:
+        """Return the mobility velocity command v_c, (nv,).
+
+        Args:
+            ks: the robot's kinematic state at the measured configuration q.
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,) (previous command for rate limits).
+            task: end-effector task and secondary vector.
+            dt: control period [s].
+            constraints: platform-obstacle distances (used by the QP; the paper's law ignores
+                them, its avoidance acts through Lambda).
+
+        """
+
+    def reset(self) -> None:  # noqa: B027 - optional hook, most controllers are stateless
+        """Forget any internal state (warm starts, previous command)."""

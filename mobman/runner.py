@@ -1,0 +1,356 @@
+"""Run a scenario end to end: build every layer, simulate, write the results.
+
+Outputs in ``out_dir``: ``timeseries.npz``, ``summary.json``, ``scene.json``, the paper's plots
+(PNG) and ``replay.html`` (meshcat animation, self-contained).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .catalog import load_robot
+from .dynamic_compensation import CompensationGains, DynamicCompensation
+from .environment import Environment, obstacle_from_dict
+from .errors import MobmanError, ScenarioError
+from .formation import Formation, FormationController
+from .kinematic import KinematicGains, make_kinematic_controller
+from .kinematic.secondary import SecondaryObjectives
+from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
+from .scenario import Scenario
+from .simulation import Disturbance, Payload, Results, RobotSetup, Simulation
+
+
+def _robot_model(spec: Any, base_dir: Path, field: str):
+    try:
+        return load_robot(spec, base_dir=base_dir)
+    except MobmanError as exc:
+        raise ScenarioError(field, str(exc)) from exc
+
+
+def build_plan(sc: Scenario) -> FormationPlan:
+    """The planning layer from ``[trajectory]`` and ``[shape]``."""
+    d = sc.data
+    params = dict(d["trajectory"])
+    kind = params.pop("kind")
+    centroid = make_trajectory(kind, **params)
+    n = sc.n_robots
+    names = shape_names(n)
+    shape = dict(d.get("shape", {}))
+    times = shape.pop("times", None)
+    unknown = set(shape) - set(names)
+    if unknown:
+        raise ScenarioError(
+            "shape", f"unknown entries {sorted(unknown)} for {n} robots; valid: {names}"
+        )
+    missing = [k for k in names if k not in shape]
+    if missing:
+        raise ScenarioError("shape", f"missing entries {missing} for {n} robots")
+    if any(isinstance(v, list) for v in shape.values()):
+        if not times:
+            raise ScenarioError("shape.times", "needed when a shape entry is a list")
+        keys = [
+            [shape[k][j] if isinstance(shape[k], list) else shape[k] for k in names]
+            for j in range(len(times))
+        ]
+        sched = InterpolatedShape(np.asarray(times, float), np.asarray(keys, float))
+    else:
+        sched = ConstantShape.from_names(n, **{k: float(shape[k]) for k in names})
+    return FormationPlan(centroid, sched)
+
+
+def build_simulation(sc: Scenario) -> Simulation:
+    """Every layer of Fig. 1 from a validated scenario."""
+    d = sc.data
+    n = sc.n_robots
+    rng = np.random.default_rng(d["seed"])
+    control_dt = 1.0 / d["rates"]["control_hz"]
+    plant_dt = 1.0 / d["rates"]["plant_hz"]
+    kin_defaults = d["kinematic"]
+    dyn = d["dynamics"]
+    env_d = d["environment"]
+    obstacles = [
+        obstacle_from_dict(o, f"environment.obstacles.{k}")
+        for k, o in enumerate(env_d["obstacles"])
+    ]
+    environment = Environment(obstacles, arm_clearance_height=env_d["arm_clearance_height"])
+    use_avoidance = bool(obstacles) and d["avoidance"]["enabled"]
+    setups = []
+    for i, rob in enumerate(d["robots"]):
+        f = f"robots.{i}"
+        model = _robot_model(rob["model"], sc.base_dir, f + ".model")
+        if "label" in rob:
+            model.name = rob["label"]
+        else:
+            model.name = f"R{i + 1}-{model.name}"
+        q0 = model.neutral()
+        init = rob["initial"]
+        q0[0], q0[1], q0[2] = init.get("x", 0.0), init.get("y", 0.0), init.get("yaw", 0.0)
+        if "arm_initial" in rob:
+            arm = np.asarray(rob["arm_initial"], float)
+            if arm.shape != (model.n_arm,):
+                raise ScenarioError(
+                    f + ".arm_initial", f"{model.name} has {model.n_arm} arm joints: "
+                    f"{model.arm_joint_names}"
+                )
+            q0[model.nq_p :] = arm
+        lim = model.position_limited
+        if np.any((q0 < model.lower - 1e-9)[lim] | (q0 > model.upper + 1e-9)[lim]):
+            raise ScenarioError(f + ".arm_initial", "outside the joint limits")
+        theta_d = np.asarray(rob.get("arm_desired", q0[model.nq_p :]), float)
+        if theta_d.shape != (model.n_arm,):
+            raise ScenarioError(f + ".arm_desired", f"needs {model.n_arm} values")
+        kd = dict(kin_defaults)
+        kd.update(rob.get("kinematic", {}))
+        gains = KinematicGains.create(
+            model.nv, K=kd["K"], L_K=kd["L_K"], D=kd["D"], L_D=kd["L_D"], W=kd["W"],
+            damping=kd["damping"], w_threshold=kd["w_threshold"],
+        )
+        options: dict[str, Any] = {}
+        if kd["method"] == "qp":
+            options = {"solver": kd["solver"], **dict(kd.get("qp", {}))}
+        try:
+            kin = make_kinematic_controller(kd["method"], model, gains, **options)
+        except TypeError as exc:
+            raise ScenarioError(f"{f}.kinematic", str(exc)) from exc
+        sec = SecondaryObjectives(model, theta_d, k_v=kd["k_v"], objective=kd["secondary"],
+                                  k_w=kd["k_w"])
+        chi0 = model.perturbed_parameters(dyn["parameter_error"], rng)
+        cg = CompensationGains(
+            K_v=dyn["K_v"], L_v=dyn["L_v"], adaptation_rate=dyn["adaptation_rate"],
+            leakage=dyn["leakage"], floor=dyn["floor"], leak_to=dyn["leak_to"],
+            vc_dot_filter=dyn["vc_dot_filter"],
+        )
+        comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
+        laser = avoid = None
+        if use_avoidance:
+            from .avoidance import ObstacleAvoidance
+            from .sensing import LaserRangefinder
+
+            ld = d["laser"]
+            laser = LaserRangefinder(ld["fov"], ld["n_beams"], ld["max_range"], ld["noise_std"],
+                                     seed=int(rng.integers(2**31)))
+            a = d["avoidance"]
+            avoid = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"], tuple(a["impedance"]),
+                                      control_dt)
+        true_model = model  # the plant reads the true parameters; the controller only chi_hat
+        setups.append(RobotSetup(model, true_model, q0, kin, sec, comp, laser, avoid))
+    fd = d["formation"]
+    formation = Formation(n, fd["handedness"])
+    fc = FormationController(formation, fd["k1"], fd["k2"], jacobian_at=fd["jacobian_at"])
+    plan = build_plan(sc)
+    return Simulation(
+        setups, plan, fc, d["duration"], plant_dt, control_dt,
+        environment=environment if (obstacles or n) else None,
+        payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
+        disturbance=Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
+                                d["seed"]),
+    )
+
+
+# ---------------------------------------------------------------------------- results
+def _angle_names(names: list[str]) -> set[str]:
+    return {n for n in names if n == "psi" or n.startswith("beta")}
+
+
+def settling_time(res: Results, pos_tol: float, ang_tol: float) -> float | None:
+    """First time after which every formation error stays within tolerance (None: never)."""
+    angles = _angle_names(res.variable_names)
+    tol = np.array([ang_tol if n in angles else pos_tol for n in res.variable_names])
+    ok = np.all(np.abs(res.r_tilde) <= tol, axis=1)
+    if len(ok) == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return 0.0 if len(bad) == 0 else float(res.t[min(bad[-1] + 1, len(res.t) - 1)])
+
+
+def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
+    """The ``summary.json`` dict of a run."""
+    d = sc.data
+    names = res.variable_names
+    t = res.t
+    transient = float(d["analysis"]["transient_s"])
+    after = t >= transient - 1e-12
+    rt = res.r_tilde
+    n_done = len(t)
+
+    def per_var(values: np.ndarray) -> dict[str, float]:
+        return {k: float(v) for k, v in zip(names, values, strict=True)}
+
+    fe: dict[str, Any] = {
+        "rms": per_var(np.sqrt(np.mean(rt**2, axis=0))) if n_done else {},
+        "max_after_transient": per_var(np.max(np.abs(rt[after]), axis=0)) if after.any() else {},
+        "final": per_var(rt[-1]) if n_done else {},
+    }
+    formation = sim.formation.formation
+    prisms = []
+    for j, sl in enumerate(formation.prism_slices):
+        sub = [names[i] for i in range(sl.start, sl.stop)]
+        prisms.append({
+            "prism": j,
+            "robots": [0, 1, 2] if j == 0 else [j, j + 1, j + 2],
+            "rms": {k: fe["rms"][k] for k in sub} if n_done else {},
+            "max_after_transient": {k: fe["max_after_transient"][k] for k in sub}
+            if after.any() else {},
+        })
+    vel = {}
+    joint_violations = {}
+    for i, rs in enumerate(sim.robots):
+        m = rs.model
+        e = res.v_c[i] - res.v[i]
+        vel[m.name] = float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) if n_done else float("nan")
+        q = res.q[i]
+        lim = m.position_limited
+        over = np.maximum(q - m.upper, 0.0) + np.maximum(m.lower - q, 0.0)
+        joint_violations[m.name] = float(np.max(over[:, lim])) if n_done and lim.any() else 0.0
+    sim_time = float(t[-1]) if n_done else 0.0
+    clear = res.min_clearance[np.isfinite(res.min_clearance)]
+    pos_tol = d["analysis"]["position_tolerance"]
+    ang_tol = d["analysis"]["angle_tolerance"]
+    angles = _angle_names(names)
+    mat = fe["max_after_transient"]
+    within = bool(mat) and all(
+        v <= (ang_tol if k in angles else pos_tol) for k, v in mat.items()
+    )
+    return {
+        "scenario": d.get("name", Path(sc.source).stem),
+        "source": sc.source,
+        "completed": res.completed,
+        "stop_reason": res.stop_reason,
+        "n_robots": sim.n,
+        "robots": [rs.model.name for rs in sim.robots],
+        "kinematic_methods": [rs.kinematic.name for rs in sim.robots],
+        "dynamics_mode": d["dynamics"]["mode"],
+        "parameter_error": d["dynamics"]["parameter_error"],
+        "seed": d["seed"],
+        "formation_error": fe,
+        "prisms": prisms,
+        "velocity_error_rms": vel,
+        "transient_s": transient,
+        "settling_time_s": settling_time(res, pos_tol, ang_tol),
+        "within_tolerance_after_transient": within,
+        "joint_limit_violation_max": joint_violations,
+        "min_clearance_m": float(clear.min()) if clear.size else None,
+        "kinematic_fallbacks": res.info.get("kinematic_fallbacks", {}),
+        "sim_time_s": sim_time,
+        "wall_time_s": res.wall_time_s,
+        "real_time_factor": sim_time / res.wall_time_s if res.wall_time_s > 0 else None,
+        "rates_hz": dict(d["rates"]),
+    }
+
+
+def save_timeseries(path: Path, res: Results, sc: Scenario) -> None:
+    """Write ``timeseries.npz`` (format documented in the README)."""
+    arrays: dict[str, Any] = {
+        "t": res.t, "r": res.r, "r_desired": res.r_desired, "r_tilde": res.r_tilde,
+        "h": res.h, "h_desired": res.h_desired,
+        "variable_names": np.array(res.variable_names), "robot_names": np.array(res.robot_names),
+        "min_clearance": res.min_clearance,
+        "transient_s": np.array(sc.data["analysis"]["transient_s"]),
+    }
+    for i in range(len(res.q)):
+        arrays[f"robot{i}_q"] = res.q[i]
+        arrays[f"robot{i}_v"] = res.v[i]
+        arrays[f"robot{i}_v_c"] = res.v_c[i]
+        arrays[f"robot{i}_v_ref"] = res.v_ref[i]
+        arrays[f"robot{i}_chi_hat"] = res.chi_hat[i]
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+class _Progress:
+    def __init__(self, total: float, enabled: bool) -> None:
+        self.total = total
+        self.enabled = enabled and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def __call__(self, t: float) -> None:
+        if not self.enabled:
+            return
+        frac = min(t / self.total, 1.0) if self.total > 0 else 1.0
+        bar = "#" * int(30 * frac)
+        el = time.perf_counter() - self.t0
+        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  t={t:7.2f} s  wall={el:6.1f} s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def run_scenario(
+    scenario: Scenario, out_dir: str | os.PathLike, *, live: bool = False,
+    replay: bool = True, plots: bool = True, progress: bool = False,
+    live_options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run one experiment and write its outputs; returns the summary dict."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sim = build_simulation(scenario)
+    scene = {
+        "obstacles": [o.to_dict() for o in sim.environment.obstacles]
+        if sim.environment is not None else [],
+        "robots": [rs.model.summary() for rs in sim.robots],
+    }
+    _write_json(out / "scene.json", scene)
+    viewer = None
+    on_frame = None
+    if live:
+        from .viz.live import LiveViewer
+
+        viewer = LiveViewer([rs.model for rs in sim.robots], scene["obstacles"],
+                            **(live_options or {}))
+        print(f"meshcat viewer: {viewer.url}", flush=True)
+
+        def on_frame(t, qs, h, hd):  # noqa: ANN001
+            viewer.update(t, qs, h, hd)
+
+    bar = _Progress(scenario.data["duration"], progress)
+    try:
+        res = sim.run(progress=bar, on_frame=on_frame)
+    finally:
+        bar.close()
+        if viewer is not None:
+            viewer.close()
+    save_timeseries(out / "timeseries.npz", res, scenario)
+    summary = summarize(scenario, sim, res)
+    _write_json(out / "summary.json", summary)
+    if not res.completed:
+        print(f"run stopped early: {res.stop_reason}; results so far are in {out}",
+              file=sys.stderr)
+    if plots and len(res.t) > 1:
+        from .plots import plot_run
+
+        summary["plots"] = [str(p.name) for p in plot_run(out)]
+    if replay and len(res.t) > 1:
+        from .viz.replay import write_replay
+
+        write_replay(out / "replay.html", [rs.model for rs in sim.robots], res.t, res.q,
+                     res.h, res.h_desired, scene["obstacles"])
+        summary["replay"] = "replay.html"
+    _write_json(out / "summary.json", summary)
+    return summary

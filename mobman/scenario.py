@@ -1,0 +1,376 @@
+"""Scenario files (TOML): an experiment described end to end, validated field by field.
+
+Schema (every key optional unless marked; units in brackets). Unknown keys are errors.
+
+```toml
+name = "paper_experiment1"
+duration = 60.0            # [s] (required)
+seed = 1                   # seeds the parameter error and the noise
+
+[rates]
+plant_hz = 1000.0          # plant integration rate [Hz]
+control_hz = 100.0         # controller rate [Hz], zero-order hold (plant_hz multiple)
+
+[[robots]]                 # n >= 3 tables, in formation order R1..Rn (required)
+model = "paper"            # bundled name, or a table {urdf=, platform=, end_effector=, ...}
+label = "R1"
+initial = {x = 3.0, y = 6.0, yaw = 0.0}   # platform pose [m, m, rad]
+arm_initial = [0.0, -0.6, 1.2]            # arm joints [rad/m], default: the robot's home
+arm_desired = [0.0, -0.6065, 1.2346]      # theta_d of eq. 18, default: arm_initial
+kinematic = {method = "qp", solver = "daqp"}   # per-robot override of [kinematic]
+
+[formation]
+handedness = 1             # +1 / -1, or one per prism
+k1 = 0.5                   # eq. 7 gains, scalar or 3n values
+k2 = 1.0
+jacobian_at = "actual"     # or "desired"
+
+[trajectory]
+kind = "paper"             # paper | line | circle | lemniscate | spline, + its parameters
+
+[shape]                    # desired shape: p, q, beta, z1, z2, z3, (q2, beta2, z4), ...
+p = 1.75                   # [m]; a list with `times` makes it time-varying
+times = []                 # [s] key times for list-valued entries
+
+[kinematic]
+method = "pinv"            # pinv (eq. 13) | qp
+solver = "osqp"            # QP backend
+K = 1.0, L_K = 0.5, D = 1.0, L_D = 0.5, W = 1.0, damping = 1e-3, w_threshold = 1e-2
+k_v = 1.0                  # eq. 18 joint pull [1/s]
+secondary = "joints"       # or "gradient" (of the manipulability, eq. 15), with k_w
+qp = {}                    # options of the QP controller
+
+[dynamics]
+mode = "adaptive"          # off | fixed | adaptive
+parameter_error = 0.3      # relative error of the initial estimates (paper: 30%)
+K_v = 10.0, L_v = 5.0, adaptation_rate = 2.0, leakage = 0.01, leak_to = "zero"
+
+[payload]
+mass = 0.0                 # [kg], total, shared by the end-effectors
+attach_time = 0.0          # [s]
+
+[disturbance]
+amplitude = 0.0            # bounded d(t) of eq. 3 [velocity units]
+frequency = 0.5            # [Hz]
+
+[environment]
+arm_clearance_height = 0.25   # [m] obstacles lower than this are avoided by the platforms
+obstacles = [{kind = "cylinder", center = [5, 5], radius = 0.2, height = 0.2}]
+
+[avoidance]                # eq. 16-17 (active when there are obstacles)
+enabled = true
+k_u = 0.5, k_omega = 1.0, d_o = 1.0, impedance = [1.0, 4.0, 4.0]
+
+[laser]
+fov = 3.14159, n_beams = 91, max_range = 4.0, noise_std = 0.0
+
+[analysis]
+transient_s = 15.0         # default: a quarter of the run
+position_tolerance = 0.02  # [m]
+angle_tolerance = 0.02     # [rad]
+```
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import ScenarioError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+NUM = (int, float)
+_ANY = object()
+
+#: section -> {key: expected type(s)}; _ANY accepts anything (checked later by the layer).
+SCHEMA: dict[str, dict[str, Any]] = {
+    "": {
+        "name": str, "description": str, "duration": NUM, "seed": int, "rates": dict,
+        "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
+        "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
+        "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
+    },
+    "rates": {"plant_hz": NUM, "control_hz": NUM},
+    "robots": {
+        "model": (str, dict), "label": str, "initial": dict, "arm_initial": list,
+        "arm_desired": list, "kinematic": dict,
+    },
+    "robots.initial": {"x": NUM, "y": NUM, "yaw": NUM},
+    "formation": {"handedness": (int, list), "k1": (NUM, list), "k2": (NUM, list),
+                  "jacobian_at": str},
+    "trajectory": {"kind": str},
+    "shape": None,  # names depend on n; checked against the formation
+    "kinematic": {
+        "method": str, "solver": str, "K": (NUM, list), "L_K": (NUM, list), "D": (NUM, list),
+        "L_D": (NUM, list), "W": (NUM, list), "damping": NUM, "w_threshold": NUM,
+        "k_v": (NUM, list), "secondary": str, "k_w": NUM, "qp": dict,
+    },
+    "dynamics": {
+        "mode": str, "parameter_error": NUM, "K_v": (NUM, list), "L_v": (NUM, list),
+        "adaptation_rate": NUM, "leakage": NUM, "leak_to": str, "vc_dot_filter": NUM,
+        "floor": NUM,
+    },
+    "payload": {"mass": NUM, "attach_time": NUM},
+    "disturbance": {"amplitude": NUM, "frequency": NUM},
+    "environment": {"arm_clearance_height": NUM, "obstacles": list},
+    "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list},
+    "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM},
+    "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
+}
+
+DEFAULTS: dict[str, Any] = {
+    "seed": 0,
+    "rates": {"plant_hz": 1000.0, "control_hz": 100.0},
+    "formation": {"handedness": 1, "k1": 0.5, "k2": 1.0, "jacobian_at": "actual"},
+    "trajectory": {"kind": "paper"},
+    "kinematic": {
+        "method": "pinv", "solver": "osqp", "K": 1.0, "L_K": 0.5, "D": 1.0, "L_D": 0.5,
+        "W": 1.0, "damping": 1e-3, "w_threshold": 1e-2, "k_v": 1.0, "secondary": "joints",
+        "k_w": 1.0, "qp": {},
+    },
+    "dynamics": {
+        "mode": "adaptive", "parameter_error": 0.3, "K_v": 10.0, "L_v": 5.0,
+        "adaptation_rate": 2.0, "leakage": 0.01, "leak_to": "zero", "vc_dot_filter": 0.02,
+        "floor": 1e-3,
+    },
+    "payload": {"mass": 0.0, "attach_time": 0.0},
+    "disturbance": {"amplitude": 0.0, "frequency": 0.5},
+    "environment": {"arm_clearance_height": math.inf, "obstacles": []},
+    "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
+                  "impedance": [1.0, 4.0, 4.0]},
+    "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0},
+    "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
+}
+
+
+@dataclass
+class Scenario:
+    """A validated scenario: ``data`` holds every value (defaults filled in)."""
+
+    data: dict[str, Any]
+    source: str = "<dict>"
+    base_dir: Path = Path(".")
+
+    @classmethod
+    def from_dict(
+        cls, data: Mapping[str, Any], source: str = "<dict>", base_dir: Path | None = None
+    ) -> Scenario:
+        """Validate ``data`` and fill in the defaults."""
+        d = validate(data, source)
+        return cls(d, source, base_dir or Path("."))
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots."""
+        return len(self.data["robots"])
+
+    def get(self, dotted: str) -> Any:
+        """The value at a dotted key (``"dynamics.mode"``, ``"robots.0.label"``)."""
+        node: Any = self.data
+        for part in dotted.split("."):
+            node = node[int(part)] if isinstance(node, list) else node[part]
+        return node
+
+
+def _type_name(t: Any) -> str:
+    if t is NUM:
+        return "a number"
+    if isinstance(t, tuple):
+        return " or ".join(_type_name(x) for x in t if x is not NUM) + (
+            " or a number" if NUM in t or any(x is NUM for x in t) else ""
+        )
+    return {str: "a string", int: "an integer", dict: "a table", list: "a list",
+            bool: "true/false"}.get(t, str(t))
+
+
+def _check_type(field: str, value: Any, expected: Any, source: str) -> None:
+    if expected is _ANY:
+        return
+    types: tuple = ()
+    for t in expected if isinstance(expected, tuple) and expected is not NUM else (expected,):
+        types += t if isinstance(t, tuple) else (t,)
+    if isinstance(value, bool) and bool not in types:
+        raise ScenarioError(field, f"expected {_type_name(expected)}, got {value!r}", source)
+    if not isinstance(value, types):
+        raise ScenarioError(field, f"expected {_type_name(expected)}, got {value!r}", source)
+    if (isinstance(value, float) and not math.isfinite(value)
+            and field != "environment.arm_clearance_height"):
+        raise ScenarioError(field, f"must be finite, got {value!r}", source)
+
+
+def _check_section(name: str, table: Mapping[str, Any], source: str, prefix: str) -> None:
+    schema = SCHEMA[name]
+    for key, value in table.items():
+        field = f"{prefix}{key}" if prefix else key
+        if key not in schema:
+            raise ScenarioError(
+                field, f"unknown key; valid keys here: {', '.join(sorted(schema))}", source
+            )
+        _check_type(field, value, schema[key], source)
+
+
+def _positive(d: Mapping[str, Any], key: str, field: str, source: str, allow_zero=False) -> None:
+    v = d[key]
+    if not (isinstance(v, NUM) and not isinstance(v, bool) and math.isfinite(v)
+            and (v >= 0 if allow_zero else v > 0)):
+        raise ScenarioError(field, f"must be {'>= 0' if allow_zero else '> 0'}, got {v!r}", source)
+
+
+def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
+    """Check every field of a scenario dict and return it with defaults filled in."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError("<root>", "a scenario must be a table", source)
+    _check_section("", data, source, "")
+    d = copy.deepcopy(dict(data))
+    for key, default in DEFAULTS.items():
+        if isinstance(default, dict):
+            merged = copy.deepcopy(default)
+            merged.update(d.get(key, {}))
+            d[key] = merged
+        else:
+            d.setdefault(key, default)
+    for section in ("rates", "formation", "trajectory", "kinematic", "dynamics", "payload",
+                    "disturbance", "environment", "avoidance", "laser", "analysis"):
+        if section == "trajectory":
+            _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
+            continue
+        _check_section(section, {k: v for k, v in data.get(section, {}).items()}, source,
+                       section + ".")
+    if "duration" not in d:
+        raise ScenarioError("duration", "missing: the simulated time [s]", source)
+    _positive(d, "duration", "duration", source)
+    if d["duration"] > 1e6:
+        raise ScenarioError("duration", f"unreasonably long: {d['duration']} s", source)
+    for k in ("plant_hz", "control_hz"):
+        _positive(d["rates"], k, f"rates.{k}", source)
+    ratio = d["rates"]["plant_hz"] / d["rates"]["control_hz"]
+    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+        raise ScenarioError(
+            "rates.plant_hz", "must be an integer multiple of rates.control_hz", source
+        )
+    robots = d.get("robots")
+    if not robots:
+        raise ScenarioError("robots", "missing: at least 3 [[robots]] tables", source)
+    if len(robots) < 3:
+        raise ScenarioError("robots", f"a formation needs n >= 3 robots, got {len(robots)}",
+                            source)
+    for i, rob in enumerate(robots):
+        f = f"robots.{i}"
+        if not isinstance(rob, Mapping):
+            raise ScenarioError(f, "each robot must be a table", source)
+        _check_section("robots", rob, source, f + ".")
+        if "model" not in rob:
+            raise ScenarioError(f + ".model", "missing: a bundled robot name or a table", source)
+        if "initial" not in rob:
+            raise ScenarioError(f + ".initial", "missing: {x, y, yaw} of the platform", source)
+        _check_section("robots.initial", rob["initial"], source, f + ".initial.")
+        for key in ("arm_initial", "arm_desired"):
+            for j, val in enumerate(rob.get(key, [])):
+                if isinstance(val, bool) or not isinstance(val, NUM) or not math.isfinite(val):
+                    raise ScenarioError(f"{f}.{key}.{j}", f"must be a finite number, got {val!r}",
+                                        source)
+        if "kinematic" in rob:
+            _check_section("kinematic", rob["kinematic"], source, f + ".kinematic.")
+    dyn = d["dynamics"]
+    if dyn["mode"] not in ("off", "fixed", "adaptive"):
+        raise ScenarioError("dynamics.mode",
+                            f"unknown mode {dyn['mode']!r}; valid: off, fixed, adaptive", source)
+    pe = dyn["parameter_error"]
+    if not (0 <= pe < 1):
+        raise ScenarioError("dynamics.parameter_error", f"must be in [0, 1), got {pe!r}", source)
+    _positive(d["payload"], "mass", "payload.mass", source, allow_zero=True)
+    _positive(d["payload"], "attach_time", "payload.attach_time", source, allow_zero=True)
+    _positive(d["disturbance"], "amplitude", "disturbance.amplitude", source, allow_zero=True)
+    _positive(d["disturbance"], "frequency", "disturbance.frequency", source)
+    an = d["analysis"]
+    an.setdefault("transient_s", d["duration"] / 4)
+    _positive(an, "transient_s", "analysis.transient_s", source, allow_zero=True)
+    if an["transient_s"] >= d["duration"]:
+        raise ScenarioError("analysis.transient_s", "must be shorter than the run", source)
+    for k in ("position_tolerance", "angle_tolerance"):
+        _positive(an, k, f"analysis.{k}", source)
+    if d["formation"]["jacobian_at"] not in ("actual", "desired"):
+        raise ScenarioError("formation.jacobian_at", "must be 'actual' or 'desired'", source)
+    imp = d["avoidance"]["impedance"]
+    if len(imp) != 3 or not all(isinstance(x, NUM) and x > 0 for x in imp):
+        raise ScenarioError("avoidance.impedance", "must be [I, B, K], all > 0", source)
+    return d
+
+
+def parse_value(text: str) -> Any:
+    """Parse an override value as a TOML literal (``3``, ``0.5``, ``"x"``, ``[1, 2]``,
+    ``true``), falling back to the raw string.
+    """
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError:
+            return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``"dotted.key=value"`` overrides (list indices as numbers: ``robots.0.label``)."""
+    d = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(str(item), "an override must look like dotted.key=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not all(parts):
+            raise ScenarioError(key, "empty part in the dotted key")
+        node: Any = d
+        for j, part in enumerate(parts[:-1]):
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ScenarioError(key, f"no list element {part!r}")
+                node = node[int(part)]
+            else:
+                if part not in node:
+                    node[part] = {}
+                node = node[part]
+                if not isinstance(node, (dict, list)):
+                    raise ScenarioError(".".join(parts[: j + 1]), "is not a table")
+        last = parts[-1]
+        value = parse_value(text.strip())
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ScenarioError(key, f"no list element {last!r}")
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return d
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file, with errors that name the file."""
+    p = Path(path)
+    try:
+        text = p.read_bytes()
+    except OSError as exc:
+        raise ScenarioError("<file>", f"cannot read: {exc.strerror}", str(p)) from None
+    if len(text) > 5_000_000:
+        raise ScenarioError("<file>", "file larger than 5 MB", str(p))
+    try:
+        return tomllib.loads(text.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError("<file>", f"not valid TOML: {exc}", str(p)) from None
+
+
+def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, override (``--set``) and validate a scenario file."""
+    raw = read_toml(path)
+    raw = apply_overrides(raw, overrides)
+    return Scenario.from_dict(raw, str(path), Path(path).resolve().parent)

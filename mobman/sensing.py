@@ -1,0 +1,301 @@
+"""Laser rangefinder on a mobile platform (paper sections 6.2.1 and 7).
+
+The laser gives the distance ``d`` to the nearest obstacle and the incidence angle
+``alpha`` of that ray, the inputs of the avoidance law (eq. 16-17). Rays are cast
+analytically and vectorised over beams: against circles (cylinders and the other
+platforms' disc footprints) by solving the quadratic, against oriented rectangles
+(boxes) with the slab method. The laser sees only what the platform must avoid: the
+environment's low obstacles (:meth:`mobman.environment.Environment.avoided_obstacles`)
+and the other platforms. Shapes farther than ``max_range`` are culled first, so that
+the cost grows with the number of *nearby* obstacles only.
+
+Angles: beam angles are measured from the platform heading, counter-clockwise positive
+(an obstacle on the left has ``alpha > 0``), in [rad].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from mobman.environment import Environment
+from mobman.errors import ScenarioError, SimulationError
+
+__all__ = ["LaserRangefinder", "NearestObstacle", "Scan"]
+
+
+class NearestObstacle(NamedTuple):
+    """Nearest laser return (inputs of eq. 16-17).
+
+    Attributes:
+        distance: range of the shortest beam [m] (``max_range`` if nothing is hit).
+        angle: its angle from the platform heading [rad], counter-clockwise positive
+            (0 if nothing is hit).
+
+    """
+
+    distance: float
+    angle: float
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One laser scan.
+
+    Attributes:
+        angles: (n_beams,) beam angles from the platform heading [rad], CCW positive
+            (shared, read-only).
+        ranges: (n_beams,) measured ranges [m], ``max_range`` where nothing is hit.
+        max_range: the laser's maximum range [m].
+
+    """
+
+    angles: np.ndarray
+    ranges: np.ndarray
+    max_range: float
+
+    @property
+    def hits(self) -> np.ndarray:
+        """(n_beams,) True where a beam returned before ``max_range``."""
+        return self.ranges < self.max_range
+
+    def nearest(self) -> NearestObstacle:
+        """Shortest range and its beam angle: ``(d, alpha)`` of eq. 16-17."""
+        k = int(np.argmin(self.ranges))
+        distance = float(self.ranges[k])
+        if distance >= self.max_range:
+            return NearestObstacle(self.max_range, 0.0)
+        return NearestObstacle(distance, float(self.angles[k]))
+
+
+def _check(value: float, name: str, *, positive: bool = True, allow_zero: bool = False) -> float:
+    if isinstance(value, bool):
+        raise ScenarioError(name, f"must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(name, f"must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ScenarioError(name, f"must be finite, got {number!r}")
+    if positive and (number < 0.0 or (number == 0.0 and not allow_zero)):
+        raise ScenarioError(name, f"must be {'non-negative' if allow_zero else 'positive'}")
+    return number
+
+
+class LaserRangefinder:
+    """Planar laser rangefinder mounted on a platform.
+
+    Args:
+        fov: field of view [rad], in (0, 2 pi]; beams span [-fov/2, fov/2] around the
+            heading (a full turn is sampled without repeating the rear beam).
+        n_beams: number of beams (>= 1).
+        max_range: maximum range [m]; beams that hit nothing report it.
+        noise_std: standard deviation of the additive Gaussian range noise [m], applied
+            to beams that hit something; results are clipped to [0, max_range].
+        mount_xy: position of the laser in the platform frame (forward, left) [m].
+        seed: seed of the noise generator (``numpy.random.default_rng``).
+
+    """
+
+    def __init__(
+        self,
+        fov: float = math.pi,
+        n_beams: int = 181,
+        max_range: float = 4.0,
+        noise_std: float = 0.0,
+        mount_xy: Sequence[float] = (0.0, 0.0),
+        seed: int | None = None,
+    ) -> None:
+        fov = _check(fov, "fov")
+        if fov > 2.0 * math.pi + 1e-12:
+            raise ScenarioError("fov", f"must be at most 2 pi, got {fov!r}")
+        if isinstance(n_beams, bool) or int(n_beams) != n_beams or n_beams < 1:
+            raise ScenarioError("n_beams", f"must be an integer >= 1, got {n_beams!r}")
+        n_beams = int(n_beams)
+        self.fov = fov
+        self.n_beams = n_beams
+        self.max_range = _check(max_range, "max_range")
+        self.noise_std = _check(noise_std, "noise_std", allow_zero=True)
+        mount = list(mount_xy)
+        if len(mount) != 2:
+            raise ScenarioError("mount_xy", "must have 2 entries (forward, left) [m]")
+        self.mount_xy = (
+            _check(mount[0], "mount_xy[0]", positive=False),
+            _check(mount[1], "mount_xy[1]", positive=False),
+        )
+        if n_beams == 1:
+            angles = np.zeros(1)
+        elif fov >= 2.0 * math.pi - 1e-12:
+            angles = -math.pi + 2.0 * math.pi * np.arange(n_beams) / n_beams
+        else:
+            angles = np.linspace(-fov / 2.0, fov / 2.0, n_beams)
+        angles.setflags(write=False)
+        self.angles = angles
+        self._unit = np.ascontiguousarray(np.stack((np.cos(angles), np.sin(angles)), axis=1))
+        self._rng = np.random.default_rng(seed)
+
+    def scan(
+        self,
+        pose: Sequence[float],
+        environment: Environment | None,
+        other_platforms_xy: np.ndarray | None = None,
+        other_radii: np.ndarray | float | None = None,
+    ) -> Scan:
+        """Cast every beam from the platform at ``pose``.
+
+        Args:
+            pose: platform pose (x [m], y [m], theta [rad]) in the world frame.
+            environment: the obstacles (only the low ones are seen), or None.
+            other_platforms_xy: (m, 2) positions of the *other* platforms [m].
+            other_radii: (m,) their footprint radii [m] (or one radius for all).
+
+        Returns:
+            The scan; ``ranges`` is a fresh array.
+
+        Raises:
+            SimulationError: the pose is not finite.
+
+        """
+        x, y, theta = (float(v) for v in pose)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
+            raise SimulationError(f"non-finite platform pose {tuple(pose)!r}")
+        c, s = math.cos(theta), math.sin(theta)
+        mx, my = self.mount_xy
+        ox = x + c * mx - s * my
+        oy = y + s * mx + c * my
+        beams = self._unit  # (beams, 2) directions in the platform frame
+        best = np.full(self.n_beams, self.max_range)
+
+        centers, radii = self._circles(environment, other_platforms_xy, other_radii)
+        if radii.size:
+            fx = ox - centers[:, 0]
+            fy = oy - centers[:, 1]
+            dist2 = fx * fx + fy * fy
+            near = np.sqrt(dist2) - radii < self.max_range
+            if near.any():
+                if not near.all():
+                    fx, fy, dist2, radii = fx[near], fy[near], dist2[near], radii[near]
+                # b = beam . (origin - centre), with the offset taken to the platform frame;
+                # hits at t = -b -+ sqrt(b^2 - |origin - centre|^2 + r^2).
+                b = beams @ np.array([c * fx + s * fy, c * fy - s * fx])  # (beams, m)
+                root = b * b
+                root -= dist2 - radii * radii
+                miss = root < 0.0
+                np.maximum(root, 0.0, out=root)
+                np.sqrt(root, out=root)
+                miss |= root < b  # the far intersection is behind the origin
+                b += root
+                np.negative(b, out=b)
+                np.maximum(b, 0.0, out=b)  # origin inside the circle: range 0
+                np.copyto(b, np.inf, where=miss)
+                np.minimum(best, b.min(axis=1), out=best)
+
+        if environment is not None and environment.avoided_shapes.box_cos.size:
+            shapes = environment.avoided_shapes
+            fx = ox - shapes.box_centers[:, 0]
+            fy = oy - shapes.box_centers[:, 1]
+            near = np.hypot(fx, fy) - shapes.box_bounding_radii < self.max_range
+            if near.any():
+                bc, bs = shapes.box_cos[near], shapes.box_sin[near]
+                fx, fy = fx[near], fy[near]
+                lx = bc * fx + bs * fy  # origin in the box frame
+                ly = bc * fy - bs * fx
+                cphi = c * bc + s * bs  # platform-to-box rotation, phi = theta - yaw
+                sphi = s * bc - c * bs
+                k = bc.size
+                # columns [:k]: beam x in each box frame, [k:]: beam y
+                u = beams @ np.array([[cphi, sphi], [-sphi, cphi]]).reshape(2, 2 * k)
+                t = self._slab(
+                    lx,
+                    ly,
+                    u[:, :k],
+                    u[:, k:],
+                    shapes.box_half_sizes[near, 0],
+                    shapes.box_half_sizes[near, 1],
+                )
+                np.minimum(best, t.min(axis=1), out=best)
+
+        if self.noise_std > 0.0:
+            hit = best < self.max_range
+            best[hit] += self._rng.normal(0.0, self.noise_std, int(hit.sum()))
+            np.clip(best, 0.0, self.max_range, out=best)
+        return Scan(self.angles, best, self.max_range)
+
+    @staticmethod
+    def _circles(
+        environment: Environment | None,
+        other_xy: np.ndarray | None,
+        other_radii: np.ndarray | float | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if environment is not None:
+            shapes = environment.avoided_shapes
+            centers, radii = shapes.circle_centers, shapes.circle_radii
+        else:
+            centers, radii = np.zeros((0, 2)), np.zeros(0)
+        if other_xy is None:
+            return centers, radii
+        other_xy = np.asarray(other_xy, dtype=float).reshape(-1, 2)
+        if other_xy.shape[0] == 0:
+            return centers, radii
+        if other_radii is None:
+            raise ScenarioError("other_radii", "needed when other_platforms_xy is given")
+        other_r = np.broadcast_to(np.asarray(other_radii, dtype=float), (other_xy.shape[0],))
+        if radii.size == 0:
+            return other_xy, other_r
+        return np.concatenate((centers, other_xy)), np.concatenate((radii, other_r))
+
+    @staticmethod
+    def _slab(
+        lx: np.ndarray,
+        ly: np.ndarray,
+        ux: np.ndarray,
+        uy: np.ndarray,
+        hx: np.ndarray,
+        hy: np.ndarray,
+    ) -> np.ndarray:
+        """Entry distance of rays o + t u into boxes |x| <= hx, |y| <= hy (inf: miss)."""
+        # 1/0 = inf makes a beam parallel to a slab all-or-nothing; 0 * inf = nan (origin
+        # exactly on a face plane) is ignored by fmin/fmax.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_x = 1.0 / ux
+            inv_y = 1.0 / uy
+            ax = (-hx - lx) * inv_x
+            bx = (hx - lx) * inv_x
+            ay = (-hy - ly) * inv_y
+            by = (hy - ly) * inv_y
+        t_in = np.fmax(np.fmin(ax, bx), np.fmin(ay, by))
+        t_out = np.fmin(np.fmax(ax, bx), np.fmax(ay, by))
+        t = np.maximum(t_in, 0.0)
+        t[t_out < t] = np.inf
+        return t
+
+    def scan_team(
+        self,
+        poses: np.ndarray,
+        environment: Environment | None,
+        radii: np.ndarray | float,
+    ) -> list[Scan]:
+        """Scan from every platform of a team; each sees the others as discs.
+
+        Args:
+            poses: (n, 3) platform poses (x, y, theta) [m, m, rad].
+            environment: the obstacles, or None.
+            radii: (n,) footprint radii [m] (or one radius for all).
+
+        Returns:
+            One scan per platform, in order (all drawn from this laser's noise stream).
+
+        """
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        n = poses.shape[0]
+        radii_arr = np.broadcast_to(np.asarray(radii, dtype=float), (n,))
+        xy = poses[:, :2]
+        scans = []
+        for i in range(n):
+            others = np.arange(n) != i
+            scans.append(self.scan(poses[i], environment, xy[others], radii_arr[others]))
+        return scans
