@@ -13,6 +13,7 @@ class URDFError(MobmanError):
     Attributes:
         source: the file path (or ``"<string>"``) the description came from.
         problem: what is wrong, in words.
+
     """
 
     def __init__(self, source: str, problem: str) -> None:
@@ -56,3 +57,7 @@ class SolverError(MobmanError):
 
 class SimulationError(MobmanError):
     """The closed loop left its valid domain (non-finite state, breakdown)."""
+
+
+class VizError(MobmanError):
+    """The viewer could not be started or fed (bad address, missing meshes, ...)."""

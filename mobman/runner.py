@@ -25,7 +25,7 @@ from .kinematic import KinematicGains, make_kinematic_controller
 from .kinematic.secondary import SecondaryObjectives
 from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
 from .scenario import Scenario
-from .simulation import Disturbance, Payload, Results, RobotSetup, Simulation
+from .simulation import Disturbance, Faults, Payload, Results, RobotSetup, Simulation
 
 
 def _robot_model(spec: Any, base_dir: Path, field: str):
@@ -152,6 +152,7 @@ def build_simulation(sc: Scenario) -> Simulation:
         payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
         disturbance=Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
                                 d["seed"]),
+        faults=Faults(**d["faults"], seed=d["seed"]),
     )
 
 
@@ -239,6 +240,13 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         "joint_limit_violation_max": joint_violations,
         "min_clearance_m": float(clear.min()) if clear.size else None,
         "kinematic_fallbacks": res.info.get("kinematic_fallbacks", {}),
+        "faults": {
+            "configured": {k: v for k, v in d["faults"].items()},
+            **res.info.get("faults", {}),
+            "breakdown": res.info.get("breakdown"),
+            "unresponsive_robots": res.info.get("unresponsive", []),
+            "non_finite": bool(n_done and not np.all(np.isfinite(res.r_tilde))),
+        },
         "sim_time_s": sim_time,
         "wall_time_s": res.wall_time_s,
         "real_time_factor": sim_time / res.wall_time_s if res.wall_time_s > 0 else None,
@@ -330,8 +338,16 @@ def run_scenario(
             viewer.update(t, qs, h, hd)
 
     bar = _Progress(scenario.data["duration"], progress)
+
+    def checkpoint(partial: Results) -> None:
+        save_timeseries(out / "timeseries.npz", partial, scenario)
+        part = summarize(scenario, sim, partial)
+        part["completed"] = False
+        part["stop_reason"] = f"in progress (checkpoint at t = {partial.t[-1]:.2f} s)"
+        _write_json(out / "summary.json", part)
+
     try:
-        res = sim.run(progress=bar, on_frame=on_frame)
+        res = sim.run(progress=bar, on_frame=on_frame, on_checkpoint=checkpoint)
     finally:
         bar.close()
         if viewer is not None:

@@ -64,6 +64,16 @@ k_u = 0.5, k_omega = 1.0, d_o = 1.0, impedance = [1.0, 4.0, 4.0]
 [laser]
 fov = 3.14159, n_beams = 91, max_range = 4.0, noise_std = 0.0
 
+[faults]                   # reliability testing, all off by default
+noise_q = 0.0              # measurement noise std on q [m, rad]
+noise_v = 0.0              # ... on v
+delay_steps = 0            # servo references arrive this many control periods late
+drop_probability = 0.0     # controller updates lost at random
+saturation = false         # clip references to the velocity limits
+unresponsive_robot = 2     # a robot (0-based) that stops responding at unresponsive_at [s]
+breakdown_position_m = 1.0 # formation error beyond which the run reports a breakdown
+on_breakdown = "stop"      # or "continue"
+
 [analysis]
 transient_s = 15.0         # default: a quarter of the run
 position_tolerance = 0.02  # [m]
@@ -99,6 +109,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
+        "faults": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "robots": {
@@ -126,6 +137,11 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list},
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
+    "faults": {
+        "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
+        "saturation": bool, "unresponsive_robot": int, "unresponsive_at": NUM,
+        "breakdown_position_m": NUM, "breakdown_angle_rad": NUM, "on_breakdown": str,
+    },
 }
 
 DEFAULTS: dict[str, Any] = {
@@ -150,6 +166,11 @@ DEFAULTS: dict[str, Any] = {
                   "impedance": [1.0, 4.0, 4.0]},
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
+    "faults": {
+        "noise_q": 0.0, "noise_v": 0.0, "delay_steps": 0, "drop_probability": 0.0,
+        "saturation": False, "unresponsive_at": 0.0, "breakdown_position_m": 1.0,
+        "breakdown_angle_rad": 1.0, "on_breakdown": "stop",
+    },
 }
 
 
@@ -240,7 +261,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         else:
             d.setdefault(key, default)
     for section in ("rates", "formation", "trajectory", "kinematic", "dynamics", "payload",
-                    "disturbance", "environment", "avoidance", "laser", "analysis"):
+                    "disturbance", "environment", "avoidance", "laser", "analysis", "faults"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -299,6 +320,21 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError("analysis.transient_s", "must be shorter than the run", source)
     for k in ("position_tolerance", "angle_tolerance"):
         _positive(an, k, f"analysis.{k}", source)
+    fl = d["faults"]
+    for k in ("noise_q", "noise_v", "unresponsive_at"):
+        _positive(fl, k, f"faults.{k}", source, allow_zero=True)
+    for k in ("breakdown_position_m", "breakdown_angle_rad"):
+        _positive(fl, k, f"faults.{k}", source)
+    if fl["delay_steps"] < 0 or fl["delay_steps"] > 1000:
+        raise ScenarioError("faults.delay_steps", "must be in [0, 1000]", source)
+    if not 0 <= fl["drop_probability"] < 1:
+        raise ScenarioError("faults.drop_probability", "must be in [0, 1)", source)
+    if fl["on_breakdown"] not in ("stop", "continue"):
+        raise ScenarioError("faults.on_breakdown", "must be 'stop' or 'continue'", source)
+    ur = fl.get("unresponsive_robot")
+    if ur is not None and not 0 <= ur < len(robots):
+        raise ScenarioError("faults.unresponsive_robot",
+                            f"must be a robot index in [0, {len(robots)}), got {ur}", source)
     if d["formation"]["jacobian_at"] not in ("actual", "desired"):
         raise ScenarioError("formation.jacobian_at", "must be 'actual' or 'desired'", source)
     imp = d["avoidance"]["impedance"]

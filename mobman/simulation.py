@@ -78,6 +78,40 @@ class Disturbance:
 
 
 @dataclass
+class Faults:
+    """Faults injected in the loop (issue: reliability), each off by default.
+
+    Attributes:
+        noise_q: std of the measurement noise on q [m or rad].
+        noise_v: std of the measurement noise on v [velocity units].
+        delay_steps: the servo reference reaches the robots this many control periods late.
+        drop_probability: probability that a controller update is lost (the robots keep the
+            previous reference).
+        saturation: clip every servo reference to the robot's velocity limits (actuators).
+        unresponsive_robot: index (0-based) of a robot that stops responding (its servos
+            ignore every reference from ``unresponsive_at`` [s] on), or None.
+        unresponsive_at: when it stops responding [s].
+        breakdown_position_m: a formation position error (any length variable) above which
+            the formation has broken down [m].
+        breakdown_angle_rad: the same for angle variables [rad].
+        on_breakdown: ``"stop"`` (end the run, report) or ``"continue"``.
+        seed: seeds the noise and the dropped updates.
+    """
+
+    noise_q: float = 0.0
+    noise_v: float = 0.0
+    delay_steps: int = 0
+    drop_probability: float = 0.0
+    saturation: bool = False
+    unresponsive_robot: int | None = None
+    unresponsive_at: float = 0.0
+    breakdown_position_m: float = 1.0
+    breakdown_angle_rad: float = 1.0
+    on_breakdown: str = "stop"
+    seed: int = 0
+
+
+@dataclass
 class Results:
     """Time series recorded at the control rate, plus run metadata."""
 
@@ -112,6 +146,10 @@ class Results:
         )
 
 
+class _BreakdownError(Exception):
+    """Internal: the formation broke down (reported, not raised to the caller)."""
+
+
 class Simulation:
     """The closed loop of Fig. 1 for n >= 3 robots.
 
@@ -122,7 +160,7 @@ class Simulation:
         duration: simulated time [s].
         plant_dt: plant step [s]; control_dt: control period [s] (a multiple of plant_dt).
         environment: obstacles (None: free space).
-        payload: :class:`Payload`; disturbance: :class:`Disturbance`.
+        payload: :class:`Payload`; disturbance: :class:`Disturbance`; faults: :class:`Faults`.
 
     """
 
@@ -130,7 +168,7 @@ class Simulation:
         self, robots: Sequence[RobotSetup], plan: FormationPlan, formation: FormationController,
         duration: float, plant_dt: float = 1e-3, control_dt: float = 1e-2,
         environment: Environment | None = None, payload: Payload | None = None,
-        disturbance: Disturbance | None = None,
+        disturbance: Disturbance | None = None, faults: Faults | None = None,
     ) -> None:
         if len(robots) < 3:
             raise SimulationError(f"a formation needs n >= 3 robots, got {len(robots)}")
@@ -150,6 +188,15 @@ class Simulation:
         self.environment = environment
         self.payload = payload or Payload()
         self.disturbance = disturbance or Disturbance()
+        self.faults = faults or Faults()
+        f = self.faults
+        if f.unresponsive_robot is not None and not 0 <= f.unresponsive_robot < self.n:
+            raise SimulationError(
+                f"faults.unresponsive_robot must be in [0, {self.n}), got {f.unresponsive_robot}"
+            )
+        if f.on_breakdown not in ("stop", "continue"):
+            raise SimulationError("faults.on_breakdown must be 'stop' or 'continue'")
+        self._fault_rng = np.random.default_rng(f.seed + 7919)
         self.plants = [RobotPlant(rs.true_model, rs.q0) for rs in self.robots]
         self._payload_attached = False
         rng = np.random.default_rng(self.disturbance.seed)
@@ -195,20 +242,9 @@ class Simulation:
         )
         return lam, cons
 
-    def run(
-        self, progress: Callable[[float], None] | None = None,
-        on_frame: Callable[[float, list[np.ndarray], np.ndarray, np.ndarray], None] | None = None,
-        should_stop: Callable[[], bool] | None = None,
-    ) -> Results:
-        """Run the closed loop; returns the recorded :class:`Results`.
-
-        A ``KeyboardInterrupt`` or an exception inside a layer stops the run: the results up to
-        the last complete step are returned with ``completed = False`` and the reason.
-        """
-        n_steps = int(round(self.duration / self.control_dt))
-        N = n_steps + 1
+    def _allocate(self, N: int) -> Results:
         nvar = self.formation.formation.n_vars
-        res = Results(
+        return Results(
             t=np.full(N, np.nan), r=np.full((N, nvar), np.nan),
             r_desired=np.full((N, nvar), np.nan), r_tilde=np.full((N, nvar), np.nan),
             h=np.full((N, self.n, 3), np.nan), h_desired=np.full((N, self.n, 3), np.nan),
@@ -221,23 +257,69 @@ class Simulation:
             variable_names=list(self.formation.formation.variable_names),
             robot_names=[rs.model.name for rs in self.robots],
         )
+
+    def _measure(self, plant: RobotPlant) -> tuple[np.ndarray, np.ndarray]:
+        f = self.faults
+        q, v = plant.q, plant.v
+        if f.noise_q > 0:
+            q = q + self._fault_rng.normal(0.0, f.noise_q, q.shape)
+        if f.noise_v > 0:
+            v = v + self._fault_rng.normal(0.0, f.noise_v, v.shape)
+        return q, v
+
+    def _breakdown(self, r_tilde: np.ndarray) -> str | None:
+        f = self.faults
+        angles = self._angle_mask
+        bad_len = np.abs(r_tilde[~angles]) > f.breakdown_position_m
+        bad_ang = np.abs(r_tilde[angles]) > f.breakdown_angle_rad
+        if not (bad_len.any() or bad_ang.any()):
+            return None
+        names = np.array(self.formation.formation.variable_names)
+        worst = list(names[~angles][bad_len]) + list(names[angles][bad_ang])
+        return "formation breakdown: errors beyond the limits on " + ", ".join(worst)
+
+    def run(
+        self, progress: Callable[[float], None] | None = None,
+        on_frame: Callable[[float, list[np.ndarray], np.ndarray, np.ndarray], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        on_checkpoint: Callable[[Results], None] | None = None,
+        checkpoint_every_s: float = 5.0,
+    ) -> Results:
+        """Run the closed loop; returns the recorded :class:`Results`.
+
+        A ``KeyboardInterrupt``, an exception inside a layer or a formation breakdown stops the
+        run: the results up to the last complete step are returned with ``completed = False``
+        and the reason. ``on_checkpoint`` receives the results so far every
+        ``checkpoint_every_s`` of wall time (so that a killed run leaves them on disk).
+        """
+        n_steps = int(round(self.duration / self.control_dt))
+        N = n_steps + 1
+        res = self._allocate(N)
+        f = self.faults
+        self._angle_mask = np.asarray(self.formation.formation.angle_mask, dtype=bool)
         x = self._x
         v_refs = [np.zeros(rs.model.nv) for rs in self.robots]
+        applied = [np.zeros(rs.model.nv) for rs in self.robots]
+        pipeline: list[list[np.ndarray]] = []
+        counters = {"dropped_updates": 0, "saturated_commands": 0, "delayed_steps": f.delay_steps}
+        breakdown: dict | None = None
         wall0 = time.perf_counter()
+        next_checkpoint = wall0 + checkpoint_every_s
         k = 0
         try:
             for k in range(N):
                 t = k * self.control_dt
                 self._attach_payload_if_due(t)
-                qs = [p.q for p in self.plants]
-                vs = [p.v for p in self.plants]
+                meas = [self._measure(p) for p in self.plants]
+                qs = [m[0] for m in meas]
+                vs = [m[1] for m in meas]
                 kss = [rs.model.kinematics(q) for rs, q in zip(self.robots, qs, strict=True)]
                 for i, ks in enumerate(kss):
                     x[3 * i : 3 * i + 3] = ks.h
                 plan = self.plan.sample(t)
                 cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
-                platforms_xy = np.array([q[:2] for q in qs])
-                if self.environment is not None and len(self.environment.obstacles) + self.n:
+                platforms_xy = np.array([p.q[:2] for p in self.plants])
+                if self.environment is not None:
                     res.min_clearance[k] = float(
                         np.min(self.environment.clearances(platforms_xy, self._radii))
                     )
@@ -250,8 +332,8 @@ class Simulation:
                     )
                     v_c = rs.kinematic.compute(kss[i], q, v, task, self.control_dt, cons)
                     v_refs[i] = rs.compensation.compute(q, v, v_c)
-                    res.q[i][k] = q
-                    res.v[i][k] = v
+                    res.q[i][k] = self.plants[i].q
+                    res.v[i][k] = self.plants[i].v
                     res.v_c[i][k] = v_c
                     res.v_ref[i][k] = v_refs[i]
                     res.chi_hat[i][k] = rs.compensation.chi_hat
@@ -264,19 +346,52 @@ class Simulation:
                 if not np.all(np.isfinite(x)) or not all(np.all(np.isfinite(u)) for u in v_refs):
                     raise SimulationError(f"non-finite state or command at t = {t:.3f} s")
                 if on_frame is not None:
-                    on_frame(t, qs, x.reshape(self.n, 3), cmd.x_d.reshape(self.n, 3))
+                    on_frame(t, [p.q for p in self.plants], x.reshape(self.n, 3),
+                             cmd.x_d.reshape(self.n, 3))
+                reason = self._breakdown(cmd.r_tilde) if f.breakdown_position_m else None
+                if reason is not None and breakdown is None:
+                    breakdown = {"t": t, "reason": reason}
+                    if f.on_breakdown == "stop":
+                        k += 1
+                        raise _BreakdownError(reason)
                 if k == N - 1:
                     break
+                # servo references: delay, loss, saturation (faults), zero-order hold
+                new = [u.copy() for u in v_refs]
+                if f.delay_steps > 0:
+                    pipeline.append(new)
+                    new = pipeline.pop(0) if len(pipeline) > f.delay_steps else None
+                if new is not None:
+                    if f.drop_probability > 0 and self._fault_rng.random() < f.drop_probability:
+                        counters["dropped_updates"] += 1
+                    else:
+                        applied = new
+                if f.saturation:
+                    for i, rs in enumerate(self.robots):
+                        lim = rs.model.velocity_limit
+                        if np.any(np.abs(applied[i]) > lim):
+                            counters["saturated_commands"] += 1
+                            applied[i] = np.clip(applied[i], -lim, lim)
+                if f.unresponsive_robot is not None and t + 1e-12 >= f.unresponsive_at:
+                    applied[f.unresponsive_robot] = np.zeros(self.robots[f.unresponsive_robot]
+                                                             .model.nv)
                 for _ in range(self.substeps):
                     ts = t
                     for i, plant in enumerate(self.plants):
-                        plant.step(v_refs[i], self.plant_dt, self._disturbance(i, ts))
+                        plant.step(applied[i], self.plant_dt, self._disturbance(i, ts))
                     t += self.plant_dt
                 if progress is not None and k % 50 == 0:
                     progress(t)
+                if on_checkpoint is not None and time.perf_counter() >= next_checkpoint:
+                    on_checkpoint(res.truncated(k + 1))
+                    next_checkpoint = time.perf_counter() + checkpoint_every_s
                 if should_stop is not None and should_stop():
                     raise KeyboardInterrupt
             res.n_steps = N
+        except _BreakdownError as exc:
+            res = res.truncated(k)
+            res.completed = False
+            res.stop_reason = f"{exc} at t = {breakdown['t']:.3f} s" if breakdown else str(exc)
         except KeyboardInterrupt:
             res = res.truncated(k)
             res.completed = False
@@ -290,9 +405,30 @@ class Simulation:
             res.info["exception"] = exc
         res.wall_time_s = time.perf_counter() - wall0
         res.info["kinematic_fallbacks"] = {
-            rs.model.name + f"#{i}": rs.kinematic.fallbacks for i, rs in enumerate(self.robots)
+            rs.model.name: rs.kinematic.fallbacks for rs in self.robots
         }
+        res.info["faults"] = counters
+        res.info["breakdown"] = breakdown
+        res.info["unresponsive"] = self._unresponsive(res)
         return res
+
+    def _unresponsive(self, res: Results) -> list[str]:
+        """Robots whose velocity stayed far from the command for over a second."""
+        out = []
+        window = max(1, int(round(1.0 / self.control_dt)))
+        for i, rs in enumerate(self.robots):
+            if len(res.t) < window:
+                continue
+            err = np.linalg.norm(res.v_c[i] - res.v[i], axis=1)
+            cmd = np.linalg.norm(res.v_c[i], axis=1)
+            bad = (err > 0.5 * cmd) & (cmd > 0.05)
+            run = 0
+            for b in bad:
+                run = run + 1 if b else 0
+                if run >= window:
+                    out.append(rs.model.name)
+                    break
+        return out
 
     def _disturbance(self, i: int, t: float) -> np.ndarray | None:
         d = self.disturbance

@@ -1,0 +1,64 @@
+"""Measure the paper's claim: dynamic compensation off / fixed (30% wrong) / adaptive.
+
+Runs experiment 1 and its harder variant (faster, payload attached mid-run) in each mode and
+prints a Markdown table of RMS formation errors and velocity errors.
+
+    python examples/compare_dynamics.py [--out runs/compare] [--duration S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mobman.runner import run_scenario
+from mobman.scenario import load_scenario
+
+HERE = Path(__file__).resolve().parent
+SCENARIOS = ("paper_experiment1.toml", "paper_experiment1_hard.toml")
+MODES = ("off", "fixed", "adaptive")
+POSITION = ("x", "y", "p", "q", "z1", "z2", "z3")
+ANGLE = ("psi", "beta")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default="runs/compare")
+    ap.add_argument("--duration", type=float, default=None)
+    args = ap.parse_args()
+    rows = []
+    for name in SCENARIOS:
+        for mode in MODES:
+            sets = [f"dynamics.mode={mode}"]
+            if args.duration:
+                sets.append(f"duration={args.duration}")
+            sc = load_scenario(HERE / name, sets)
+            out = Path(args.out) / f"{Path(name).stem}-{mode}"
+            s = run_scenario(sc, out, replay=False, plots=False)
+            rms = s["formation_error"]["rms"]
+            mat = s["formation_error"]["max_after_transient"]
+            rows.append({
+                "scenario": Path(name).stem, "mode": mode,
+                "rms_pos_mm": 1e3 * float(np.sqrt(np.mean([rms[k] ** 2 for k in POSITION]))),
+                "rms_ang_mrad": 1e3 * float(np.sqrt(np.mean([rms[k] ** 2 for k in ANGLE]))),
+                "max_pos_after_mm": 1e3 * max(mat[k] for k in POSITION),
+                "max_ang_after_mrad": 1e3 * max(mat[k] for k in ANGLE),
+                "vel_rms": float(np.mean(list(s["velocity_error_rms"].values()))),
+            })
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "compare.json").write_text(json.dumps(rows, indent=2))
+    print("| scenario | dynamics | RMS position error [mm] | RMS angle error [mrad] | "
+          "max position error after transient [mm] | max angle error after transient [mrad] | "
+          "RMS velocity error (mean over robots) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scenario']} | {r['mode']} | {r['rms_pos_mm']:.1f} | {r['rms_ang_mrad']:.1f} "
+              f"| {r['max_pos_after_mm']:.1f} | {r['max_ang_after_mrad']:.1f} | "
+              f"{r['vel_rms']:.4f} |")
+
+
+if __name__ == "__main__":
+    main()

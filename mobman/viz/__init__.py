@@ -1,0 +1,39 @@
+"""Visualisation on meshcat: a live viewer and self-contained HTML replays (paper Fig. 6).
+
+- :class:`LiveViewer` serves meshcat's viewer on loopback and draws the team as it moves.
+- :func:`write_replay` writes one HTML file that plays a whole run offline.
+- :class:`FormationScene` is what both draw: robots, desired (pink) / actual (yellow) /
+  coincident (orange) prism triangles and edges, the carried plate, obstacles, trails,
+  laser rays.
+
+meshcat (and tornado) are imported only when a viewer or a replay is made, never by
+``import mobman`` or ``import mobman.viz``.
+"""
+
+from .live import LiveViewer
+from .replay import ReplayInfo, write_replay, write_replay_info
+from .scene import (
+    COLOR_ACTUAL,
+    COLOR_DESIRED,
+    COLOR_MATCH,
+    FormationScene,
+    VizError,
+    coincident,
+    prism_triples,
+    triangle_halves,
+)
+
+__all__ = [
+    "COLOR_ACTUAL",
+    "COLOR_DESIRED",
+    "COLOR_MATCH",
+    "FormationScene",
+    "LiveViewer",
+    "ReplayInfo",
+    "VizError",
+    "coincident",
+    "prism_triples",
+    "triangle_halves",
+    "write_replay",
+    "write_replay_info",
+]
