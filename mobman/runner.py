@@ -26,6 +26,7 @@ from .kinematic.secondary import SecondaryObjectives
 from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
 from .scenario import Scenario
 from .simulation import Disturbance, Faults, Payload, Results, RobotSetup, Simulation
+from .validation import check_scenario_feasibility
 
 
 def _robot_model(spec: Any, base_dir: Path, field: str):
@@ -146,6 +147,7 @@ def build_simulation(sc: Scenario) -> Simulation:
     formation = Formation(n, fd["handedness"])
     fc = FormationController(formation, fd["k1"], fd["k2"], jacobian_at=fd["jacobian_at"])
     plan = build_plan(sc)
+    check_scenario_feasibility(sc, [s.model for s in setups], plan, formation)
     return Simulation(
         setups, plan, fc, d["duration"], plant_dt, control_dt,
         environment=environment if (obstacles or n) else None,
@@ -246,7 +248,12 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
             "breakdown": res.info.get("breakdown"),
             "unresponsive_robots": res.info.get("unresponsive", []),
             "non_finite": bool(n_done and not np.all(np.isfinite(res.r_tilde))),
+            "payload": {"mass_kg": d["payload"]["mass"],
+                        "attach_time_s": d["payload"]["attach_time"],
+                        "attached": bool(sim._payload_attached)},
+            "disturbance": dict(d["disturbance"]),
         },
+        "controller_time_per_step_us": res.info.get("layer_time_us", {}),
         "sim_time_s": sim_time,
         "wall_time_s": res.wall_time_s,
         "real_time_factor": sim_time / res.wall_time_s if res.wall_time_s > 0 else None,
@@ -254,7 +261,7 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
     }
 
 
-def save_timeseries(path: Path, res: Results, sc: Scenario) -> None:
+def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = True) -> None:
     """Write ``timeseries.npz`` (format documented in the README)."""
     arrays: dict[str, Any] = {
         "t": res.t, "r": res.r, "r_desired": res.r_desired, "r_tilde": res.r_tilde,
@@ -270,7 +277,7 @@ def save_timeseries(path: Path, res: Results, sc: Scenario) -> None:
         arrays[f"robot{i}_v_ref"] = res.v_ref[i]
         arrays[f"robot{i}_chi_hat"] = res.chi_hat[i]
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
+    (np.savez_compressed if compress else np.savez)(tmp, **arrays)
     os.replace(tmp, path)
 
 
@@ -340,7 +347,7 @@ def run_scenario(
     bar = _Progress(scenario.data["duration"], progress)
 
     def checkpoint(partial: Results) -> None:
-        save_timeseries(out / "timeseries.npz", partial, scenario)
+        save_timeseries(out / "timeseries.npz", partial, scenario, compress=False)
         part = summarize(scenario, sim, partial)
         part["completed"] = False
         part["stop_reason"] = f"in progress (checkpoint at t = {partial.t[-1]:.2f} s)"

@@ -303,6 +303,7 @@ class Simulation:
         pipeline: list[list[np.ndarray]] = []
         counters = {"dropped_updates": 0, "saturated_commands": 0, "delayed_steps": f.delay_steps}
         breakdown: dict | None = None
+        layer_time = [0.0, 0.0]  # kinematic, dynamic compensation [s]
         wall0 = time.perf_counter()
         next_checkpoint = wall0 + checkpoint_every_s
         k = 0
@@ -330,8 +331,12 @@ class Simulation:
                     task = KinematicTask(
                         cmd.x_d[3 * i : 3 * i + 3], cmd.x_d_dot[3 * i : 3 * i + 3], Lambda
                     )
+                    tk = time.perf_counter()
                     v_c = rs.kinematic.compute(kss[i], q, v, task, self.control_dt, cons)
+                    td = time.perf_counter()
                     v_refs[i] = rs.compensation.compute(q, v, v_c)
+                    layer_time[0] += td - tk
+                    layer_time[1] += time.perf_counter() - td
                     res.q[i][k] = self.plants[i].q
                     res.v[i][k] = self.plants[i].v
                     res.v_c[i][k] = v_c
@@ -383,9 +388,13 @@ class Simulation:
                 if progress is not None and k % 50 == 0:
                     progress(t)
                 if on_checkpoint is not None and time.perf_counter() >= next_checkpoint:
+                    tc = time.perf_counter()
                     on_checkpoint(res.truncated(k + 1))
-                    next_checkpoint = time.perf_counter() + checkpoint_every_s
+                    cost = time.perf_counter() - tc
+                    # never spend more than ~1/6 of the wall time writing checkpoints
+                    next_checkpoint = time.perf_counter() + max(checkpoint_every_s, 5.0 * cost)
                 if should_stop is not None and should_stop():
+                    k += 1  # sample k is complete
                     raise KeyboardInterrupt
             res.n_steps = N
         except _BreakdownError as exc:
@@ -395,7 +404,8 @@ class Simulation:
         except KeyboardInterrupt:
             res = res.truncated(k)
             res.completed = False
-            res.stop_reason = f"interrupted at t = {k * self.control_dt:.3f} s"
+            last = float(res.t[-1]) if len(res.t) else 0.0
+            res.stop_reason = f"interrupted at t = {last:.3f} s (last complete sample)"
         except Exception as exc:  # noqa: BLE001 - reported, results kept
             res = res.truncated(k)
             res.completed = False
@@ -407,21 +417,28 @@ class Simulation:
         res.info["kinematic_fallbacks"] = {
             rs.model.name: rs.kinematic.fallbacks for rs in self.robots
         }
+        steps = max(len(res.t), 1) * self.n
+        res.info["layer_time_us"] = {
+            "kinematic": 1e6 * layer_time[0] / steps,
+            "dynamic_compensation": 1e6 * layer_time[1] / steps,
+        }
         res.info["faults"] = counters
         res.info["breakdown"] = breakdown
         res.info["unresponsive"] = self._unresponsive(res)
         return res
 
     def _unresponsive(self, res: Results) -> list[str]:
-        """Robots whose velocity stayed far from the command for over a second."""
+        """Robots that stopped moving while commanded to move, for over a second."""
         out = []
         window = max(1, int(round(1.0 / self.control_dt)))
         for i, rs in enumerate(self.robots):
             if len(res.t) < window:
                 continue
-            err = np.linalg.norm(res.v_c[i] - res.v[i], axis=1)
-            cmd = np.linalg.norm(res.v_c[i], axis=1)
-            bad = (err > 0.5 * cmd) & (cmd > 0.05)
+            # the platform's inputs: no gravity there, so a lag is not mistaken for a failure
+            n_p = rs.model.nv_p
+            moving = np.linalg.norm(res.v[i][:, :n_p], axis=1)
+            cmd = np.linalg.norm(res.v_c[i][:, :n_p], axis=1)
+            bad = (moving < 0.2 * cmd) & (cmd > 0.05)
             run = 0
             for b in bad:
                 run = run + 1 if b else 0
