@@ -158,6 +158,7 @@ def load_robot(
             robot with ``{"robot": "paper", ...overrides}``.
         base_dir: directory relative URDF paths are resolved against.
         overrides: RobotSpec fields replacing those of ``spec``.
+
     """
     if isinstance(spec, str):
         rs = bundled_spec(spec)

@@ -105,6 +105,7 @@ class DynamicCompensation:
         self._H = robot.servo.H
         self._vc_prev: np.ndarray | None = None
         self._vc_dot = np.zeros(nv)
+        self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
@@ -120,18 +121,24 @@ class DynamicCompensation:
         if self.mode == "off":
             self._vc_prev = v_c.copy()
             return v_c.copy()
-        if self._vc_prev is not None:
-            raw = (v_c - self._vc_prev) / self.dt
+        prev = self._vc_prev
+        if prev is not None:
+            raw = (v_c - prev) / self.dt
             self._vc_dot += self._alpha * (raw - self._vc_dot)
-        self._vc_prev = v_c.copy()
+            prev[:] = v_c
+        else:
+            self._vc_prev = np.array(v_c, dtype=float)
         v_tilde = v_c - v
         sigma = self._vc_dot + self.L_v * np.tanh(self.K_v * v_tilde / self.L_v)
-        Phi = self.robot.regressor(q, v, v_c, sigma)
+        Phi = self.robot.regressor(q, v, v_c, sigma, out=self._Phi)
         v_ref = Phi @ self.chi_hat
         if self.mode == "adaptive":
             leak = self.chi_hat if self.gains.leak_to == "zero" else self.chi_hat - self.chi_hat0
-            chi_dot = self.gamma_inv * (Phi.T @ (self._H * v_tilde)) - self._leak * leak
-            self.chi_hat += self.dt * chi_dot
+            # Phi^T (H v~) as a row-vector product (no transposed view)
+            chi_dot = self.gamma_inv * ((self._H * v_tilde) @ Phi)
+            chi_dot -= self._leak * leak
+            chi_dot *= self.dt
+            self.chi_hat += chi_dot
         return v_ref
 
 

@@ -38,6 +38,7 @@ class Platform:
         kind: ``"unicycle"``, ``"omni"`` or ``"carlike"``.
         wheelbase: distance rear axle to front axle [m] (car-like only).
         max_steer: steering angle limit [rad] (car-like only).
+
     """
 
     kind: str

@@ -115,6 +115,8 @@ class RobotSpec:
         home: arm joint positions used for the servo defaults and as the default initial arm
             configuration (name -> rad/m); missing joints are at 0 (clipped into limits).
         check_meshes: fail when a referenced mesh file is missing.
+        position_limits: tighter (software) joint limits, name -> (lower, upper) [rad or m],
+            inside the URDF's.
 
     """
 
@@ -137,6 +139,7 @@ class RobotSpec:
     footprint_radius: float | None = None
     home: Mapping[str, float] = field(default_factory=dict)
     check_meshes: bool = True
+    position_limits: Mapping[str, Sequence[float]] = field(default_factory=dict)
 
 
 SPEC_KEYS = frozenset(RobotSpec.__dataclass_fields__)
@@ -351,6 +354,17 @@ class MobileManipulator:
         self.arm_joint_names = [model.names[j] for j in range(1, model.njoints)][self.nq_p :]
         self.lower = model.lowerPositionLimit.copy()
         self.upper = model.upperPositionLimit.copy()
+        for jname, bounds in dict(self.spec.position_limits).items():
+            if not model.existJointName(jname):
+                raise FrameNotFoundError("joint (position_limits)", jname, self.arm_joint_names)
+            lo_hi = _finite_vector(bounds, 2, f"position_limits.{jname}")
+            iq = model.joints[model.getJointId(jname)].idx_q
+            if not (self.lower[iq] <= lo_hi[0] < lo_hi[1] <= self.upper[iq]):
+                raise RobotSpecError(
+                    f"position_limits.{jname}: {list(lo_hi)} must be an interval inside the "
+                    f"URDF's [{self.lower[iq]}, {self.upper[iq]}]"
+                )
+            self.lower[iq], self.upper[iq] = lo_hi
         self.position_limited = self.upper - self.lower < 1e8
         self.velocity_limit = np.empty(self.nv)
         self.velocity_limit[self.nv_p :] = model.velocityLimit[self.nq_p :]
@@ -381,6 +395,15 @@ class MobileManipulator:
         self._Td = np.zeros((self.nq, self.nv))
         self._Tp = self._T[: self.nq_p, : self.nv_p]
         self._Tdp = self._Td[: self.nq_p, : self.nv_p]
+        # hot-path helpers (kinematics, regressor, plant)
+        self._crba_full = _crba_returns_full_matrix(model, self.data)
+        cols = self._param_cols
+        self._param_slice = (
+            slice(int(cols[0]), int(cols[-1]) + 1)
+            if np.array_equal(cols, np.arange(cols[0], cols[-1] + 1)) else cols
+        )
+        self._zeros_q = np.zeros(self.nq)
+        self._U = np.empty((self.nv, 3))  # mobility vectors mapped by T in one product
         self.home = self._home_configuration()
         self.servo = self._default_servo()
         r = self.spec.footprint_radius
@@ -448,10 +471,10 @@ class MobileManipulator:
 
     def integrate(self, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """Configuration after ``dt`` [s] at constant mobility velocity ``v`` (q_dot = T v)."""
-        out = np.empty(self.nq)
-        out[: self.nq_p] = self.platform.integrate(q[: self.nq_p], v[: self.nv_p], dt)
-        out[self.nq_p :] = q[self.nq_p :] + dt * v[self.nv_p :]
-        return out
+        nq_p, nv_p = self.nq_p, self.nv_p
+        ql, vl = q.tolist(), v.tolist()  # Python floats: same IEEE operations, less overhead
+        qp = self.platform.integrate(ql[:nq_p], vl[:nv_p], dt).tolist()
+        return np.array(qp + [a + dt * b for a, b in zip(ql[nq_p:], vl[nv_p:], strict=True)])
 
     def transform(self, q: np.ndarray) -> np.ndarray:
         """T(q), (nq, nv): ``q_dot = T(q) v`` (Remark 1). Returns an internal buffer."""
@@ -469,15 +492,16 @@ class MobileManipulator:
         Jq = pin.computeFrameJacobian(
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         )
-        oMi = self.data.oMi[self._ee_joint]
-        h = oMi.rotation @ self._ee_local + oMi.translation
-        J = np.empty((3, self.nv))
+        # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product);
+        # ``translation`` is a view into Data, hence the copy
+        h = self.data.oMf[self.ee_frame_id].translation.copy()
         self.platform.transform_into(q, self._Tp)
-        J[:, : self.nv_p] = Jq[:3, : self.nq_p] @ self._Tp
-        J[:, self.nv_p :] = Jq[:3, self.nq_p :]
-        A = J @ J.T
-        w = math.sqrt(max(_det3(A), 0.0))
-        return KinematicState(h, J, w)
+        # T is the identity on the arm block, so J_q T leaves the arm columns exact (eq. 1)
+        J = Jq[:3] @ self._T
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = (J @ J.T).tolist()
+        det = (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
+               + a02 * (a10 * a21 - a11 * a20))
+        return KinematicState(h, J, math.sqrt(det) if det > 0.0 else 0.0)
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position h(q) in the world frame [m]."""
@@ -547,13 +571,20 @@ class MobileManipulator:
 
         ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``.
         """
-        T = self.transform(q).copy()
-        Td = self.transform_dot(q, v).copy()
-        Mq = pin.crba(self.model, self.data, q)
-        Mq = np.triu(Mq) + np.triu(Mq, 1).T
+        T = self.transform(q)
+        Td = self.transform_dot(q, v)
+        Mq = self.joint_mass_matrix(q)
         Cq = pin.computeCoriolisMatrix(self.model, self.data, q, T @ v)
         g = pin.computeGeneralizedGravity(self.model, self.data, q)
-        return RigidBodyDynamics(T.T @ Mq @ T, T.T @ (Mq @ Td + Cq @ T), T.T @ g)
+        MT = Mq @ T
+        return RigidBodyDynamics(T.T @ MT, T.T @ (Mq @ Td + Cq @ T), g @ T)
+
+    def joint_mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """The full, symmetric joint-space mass matrix M_q(q) (Pinocchio's ``crba``), (nq, nq)."""
+        Mq = pin.crba(self.model, self.data, q)
+        if not self._crba_full:  # older Pinocchio: only the upper triangle is filled
+            Mq = np.triu(Mq) + np.triu(Mq, 1).T
+        return Mq
 
     def dynamics(self, q: np.ndarray, v: np.ndarray) -> Dynamics:
         """M, C(q, v), G of eq. 3.
@@ -568,7 +599,8 @@ class MobileManipulator:
         )
 
     def regressor(
-        self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, sigma: np.ndarray
+        self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, sigma: np.ndarray,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Phi(q, v, v_c, sigma), (nv, n_params): ``Phi chi = M sigma + C(q, v) v_c + G`` (eq. 20).
 
@@ -578,24 +610,46 @@ class MobileManipulator:
         ``M_q a + C_q(b) c + g = Y(q, (b+c)/2, a) - Y_0g(q, (b-c)/2, 0)`` where ``Y_0g`` is the
         regressor without gravity. Columns: inertial parameters of every body (10 each), then
         D, then P, all divided row-wise by H.
+
+        Args:
+            q: configuration, (nq,).
+            v: mobility velocity, (nv,).
+            v_c: kinematic command, (nv,).
+            sigma: ``v_c_dot + L_v tanh(L_v^-1 K_v v~)``, (nv,).
+            out: optional C-contiguous (nv, n_params) array, overwritten with Phi and
+                returned (no allocation).
+
         """
+        nv, ni = self.nv, self.n_inertial
         T = self.transform(q)
         Td = self.transform_dot(q, v)
-        a = T @ sigma + Td @ v_c
-        b = T @ v
-        c = T @ v_c
+        U = self._U
+        U[:, 0] = v
+        U[:, 1] = v_c
+        U[:, 2] = sigma
+        TU = T @ U  # columns b, c and T sigma
+        b, c = TU[:, 0], TU[:, 1]
+        a = TU[:, 2] + Td @ v_c
         Y1 = pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (b + c), a)
         Y2 = pin.computeJointTorqueRegressor(
-            self._model_nog, self._data_nog, q, 0.5 * (b - c), np.zeros(self.nq)
+            self._model_nog, self._data_nog, q, 0.5 * (b - c), self._zeros_q
         )
-        Yq = (Y1 - Y2)[:, self._param_cols]
-        Phi = np.empty((self.nv, self.n_params))
-        ni = self.n_inertial
-        Phi[:, :ni] = T.T @ Yq
-        Phi[:, ni:] = 0.0
-        idx = np.arange(self.nv)
-        Phi[idx, ni + idx] = sigma
-        Phi[idx, ni + self.nv + idx] = v_c
+        Y1 -= Y2  # both are fresh arrays returned by Pinocchio
+        Yq = Y1[:, self._param_slice]
+        if out is None:
+            Phi = np.zeros((nv, self.n_params))
+        else:
+            if out.shape != (nv, self.n_params) or not out.flags.c_contiguous:
+                raise RobotSpecError(
+                    f"regressor: out must be a C-contiguous ({nv}, {self.n_params}) array"
+                )
+            Phi = out
+            Phi[:, ni:] = 0.0
+        np.matmul(T.T, Yq, out=Phi[:, :ni])
+        flat = Phi.reshape(-1)  # a view (C-contiguous)
+        step = self.n_params + 1
+        flat[ni : ni + step * nv : step] = sigma  # Phi[i, ni + i]
+        flat[ni + nv : ni + nv + step * nv : step] = v_c  # Phi[i, ni + nv + i]
         Phi /= self.servo.H[:, None]
         return Phi
 
@@ -674,6 +728,17 @@ class MobileManipulator:
             f"MobileManipulator({self.name!r}, platform={self.platform.kind}, nq={self.nq}, "
             f"nv={self.nv}, ee={self.ee_frame!r})"
         )
+
+
+def _crba_returns_full_matrix(model: pin.Model, data: pin.Data) -> bool:
+    """Whether ``pin.crba`` fills both triangles (Pinocchio's Python binding does in 3.x/4.x)."""
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = rng.uniform(-1.0, 1.0, model.nq)
+        Mq = pin.crba(model, data, q)
+        if not np.array_equal(Mq, Mq.T):
+            return False
+    return True
 
 
 def _det3(A: np.ndarray) -> float:

@@ -150,7 +150,7 @@ def build_simulation(sc: Scenario) -> Simulation:
     check_scenario_feasibility(sc, [s.model for s in setups], plan, formation)
     return Simulation(
         setups, plan, fc, d["duration"], plant_dt, control_dt,
-        environment=environment if (obstacles or n) else None,
+        environment=environment,
         payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
         disturbance=Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
                                 d["seed"]),

@@ -25,7 +25,7 @@ from .formation import FormationController
 from .kinematic.base import KinematicController, KinematicTask, PlatformConstraint
 from .kinematic.secondary import SecondaryObjectives
 from .planning import FormationPlan
-from .plant import RobotPlant
+from .plant import PlantBatch, RobotPlant
 from .robot import MobileManipulator
 from .sensing import LaserRangefinder
 
@@ -198,6 +198,7 @@ class Simulation:
             raise SimulationError("faults.on_breakdown must be 'stop' or 'continue'")
         self._fault_rng = np.random.default_rng(f.seed + 7919)
         self.plants = [RobotPlant(rs.true_model, rs.q0) for rs in self.robots]
+        self._plant_batch = PlantBatch(self.plants)  # steps every plant together
         self._payload_attached = False
         rng = np.random.default_rng(self.disturbance.seed)
         self._phases = [rng.uniform(0, 2 * np.pi, rs.model.nv) for rs in self.robots]
@@ -380,10 +381,11 @@ class Simulation:
                 if f.unresponsive_robot is not None and t + 1e-12 >= f.unresponsive_at:
                     applied[f.unresponsive_robot] = np.zeros(self.robots[f.unresponsive_robot]
                                                              .model.nv)
+                self._plant_batch.step(
+                    applied, self.plant_dt, self.substeps, t,
+                    self._disturbance if self.disturbance.amplitude != 0.0 else None,
+                )
                 for _ in range(self.substeps):
-                    ts = t
-                    for i, plant in enumerate(self.plants):
-                        plant.step(applied[i], self.plant_dt, self._disturbance(i, ts))
                     t += self.plant_dt
                 if progress is not None and k % 50 == 0:
                     progress(t)

@@ -58,9 +58,34 @@ class PseudoInverseController(KinematicController):
         self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
         dt: float, constraints: tuple[PlatformConstraint, ...] = (),
     ) -> np.ndarray:
-        """Eq. 13."""
-        Jp = self.pseudo_inverse(ks)
+        """Eq. 13.
+
+        ``J# (p - J s) = W^-1 J^T y`` with ``(J W^-1 J^T + lambda^2 I) y = p - J s``, the 3x3
+        symmetric system solved in closed form (no inverse, no ``np.linalg`` call).
+        """
+        g = self.gains
+        J = ks.J
+        JW = J * self._Winv  # J W^-1
+        (a, b, c), (_, d, e), (_, _, f) = (JW @ J.T).tolist()
+        if ks.w < g.w_threshold:
+            lam2 = g.damping * (1.0 - (ks.w / g.w_threshold) ** 2)
+            a += lam2
+            d += lam2
+            f += lam2
         primary = self.primary_velocity(ks, task)
         sec = self.secondary_velocity(task)
-        # (I - J# J) sec  =  sec - J# (J sec)
-        return Jp @ (primary - ks.J @ sec) + sec
+        r0, r1, r2 = (primary - J @ sec).tolist()
+        # adjugate of the symmetric matrix [[a, b, c], [b, d, e], [c, e, f]]
+        c00 = d * f - e * e
+        c01 = c * e - b * f
+        c02 = b * e - c * d
+        det = a * c00 + b * c01 + c * c02
+        y = np.array((
+            (c00 * r0 + c01 * r1 + c02 * r2) / det,
+            (c01 * r0 + (a * f - c * c) * r1 + (b * c - a * e) * r2) / det,
+            (c02 * r0 + (b * c - a * e) * r1 + (a * d - b * b) * r2) / det,
+        ))
+        # (I - J# J) sec + J# primary  =  sec + J# (primary - J sec)
+        v_c = y @ JW
+        v_c += sec
+        return v_c

@@ -1,0 +1,97 @@
+"""``mobman bench``: the quick run produces every key, with positive finite timings."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import pytest
+
+from mobman.bench import (
+    add_bench_arguments,
+    bench_command,
+    format_report,
+    formation_scenario,
+    summarize,
+)
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_bench_arguments(p)
+    return p.parse_args(list(argv))
+
+
+def _numbers(obj):
+    if isinstance(obj, dict):
+        for v in obj.values():
+            yield from _numbers(v)
+    elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
+        yield float(obj)
+
+
+@pytest.fixture(scope="module")
+def quick_json():
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = bench_command(_args("--quick", "--json", "--repeats", "2", "--number", "30"))
+    return code, buf.getvalue()
+
+
+def test_quick_json_has_every_key(quick_json) -> None:
+    code, out = quick_json
+    assert code == 0
+    res = json.loads(out)  # --json prints JSON only
+    for key in ("step_us", "plant_tick_us", "rtf_experiment1", "scaling", "floor_us",
+                "machine", "layers_us", "floor_ratio", "plant_batch_tick_us"):
+        assert key in res, key
+    assert "pinv" in res["step_us"]
+    from mobman.kinematic.qp import available_qp_solvers
+
+    if "osqp" in available_qp_solvers():
+        assert "qp-osqp" in res["step_us"]
+    assert set(res["scaling"]) == {"3", "10"}
+    m = res["machine"]
+    for key in ("cpu", "cores", "python", "numpy", "pinocchio"):
+        assert m[key], key
+
+
+def test_quick_numbers_are_positive_and_finite(quick_json) -> None:
+    res = json.loads(quick_json[1])
+    for section in ("step_us", "plant_tick_us", "rtf_experiment1", "scaling", "floor_us",
+                    "layers_us", "floor_ratio", "scaling_per_robot_us", "plant_batch_tick_us"):
+        values = list(_numbers(res[section]))
+        assert values, section
+        assert all(math.isfinite(v) and v > 0 for v in values), section
+    for st in res["step_us"].values():
+        assert st["min"] <= st["q1"] <= st["median"] <= st["q3"] <= st["max"]
+    text = format_report(res)
+    assert "real-time factor" in text and "pinv" in text
+
+
+def test_summarize_statistics() -> None:
+    st = summarize([4.0, 1.0, 3.0, 2.0, 5.0])
+    assert st == {"median": 3.0, "q1": 2.0, "q3": 4.0, "min": 1.0, "max": 5.0, "n": 5}
+    assert summarize([2.5])["q1"] == 2.5
+    with pytest.raises(ValueError):
+        summarize([])
+
+
+@pytest.mark.parametrize("n", [3, 4, 7])
+def test_formation_scenario_starts_on_the_desired_strip(n) -> None:
+    from mobman.runner import build_simulation
+
+    sim = build_simulation(formation_scenario(n, 0.05))
+    x = [rs.model.kinematics(p.q).h for rs, p in zip(sim.robots, sim.plants, strict=True)]
+    plan = sim.plan.sample(0.0)
+    cmd = sim.formation.compute(plan.r_d, plan.r_d_dot, x)
+    assert max(abs(e) for e in cmd.r_tilde) < 1e-9
+
+
+def test_bad_arguments_are_rejected() -> None:
+    assert bench_command(_args("--repeats", "0")) == 2
+    assert bench_command(_args("--scaling", "2")) == 2
