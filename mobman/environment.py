@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.checks import finite, positive
 from mobman.errors import ScenarioError
 
 __all__ = [
@@ -42,22 +43,11 @@ __all__ = [
 
 
 def _finite_float(value: Any, field_name: str) -> float:
-    if isinstance(value, bool):
-        raise ScenarioError(field_name, f"must be a number, got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ScenarioError(field_name, f"must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ScenarioError(field_name, f"must be finite, got {number!r}")
-    return number
+    return finite(field_name, value)
 
 
 def _positive_float(value: Any, field_name: str) -> float:
-    number = _finite_float(value, field_name)
-    if number <= 0.0:
-        raise ScenarioError(field_name, f"must be positive, got {number!r}")
-    return number
+    return positive(field_name, value)
 
 
 def _finite_vector(value: Any, length: int, field_name: str) -> tuple[float, ...]:

@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mobman.checks import finite, finite_array, positive
 from mobman.errors import ScenarioError
 from mobman.formation import structure_variable_names
 
@@ -70,36 +71,9 @@ class PlanSample(NamedTuple):
 
 
 # ---------------------------------------------------------------------------- validation
-def _finite(field: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ScenarioError(field, f"must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ScenarioError(field, f"must be finite, got {value!r}")
-    return v
-
-
-def _positive(field: str, value: Any) -> float:
-    v = _finite(field, value)
-    if v <= 0.0:
-        raise ScenarioError(field, f"must be positive, got {value!r}")
-    return v
-
-
-def _array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(field, f"must be an array of numbers, got {value!r}") from None
-    if a.ndim != len(shape) or any(
-        s is not None and s != d for s, d in zip(shape, a.shape, strict=True)
-    ):
-        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-        raise ScenarioError(field, f"must have shape {want}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ScenarioError(field, "must be finite")
-    return a
+_finite = finite
+_positive = positive
+_array = finite_array
 
 
 def _sign(field: str, value: Any) -> float:

@@ -1,0 +1,49 @@
+"""Validation of user-supplied numbers: errors name the field (ScenarioError)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .errors import ScenarioError
+
+
+def finite(field: str, value: Any) -> float:
+    """``value`` as a finite float (bools are refused)."""
+    if isinstance(value, bool):
+        raise ScenarioError(field, f"must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(field, f"must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ScenarioError(field, f"must be finite, got {value!r}")
+    return number
+
+
+def positive(field: str, value: Any, allow_zero: bool = False) -> float:
+    """``value`` as a finite float > 0 (>= 0 with ``allow_zero``)."""
+    number = finite(field, value)
+    if number < 0.0 or (number == 0.0 and not allow_zero):
+        raise ScenarioError(
+            field, f"must be {'non-negative' if allow_zero else 'positive'}, got {value!r}"
+        )
+    return number
+
+
+def finite_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a finite float array of the given shape (None: any length)."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(field, f"must be an array of numbers, got {value!r}") from None
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=True)
+    ):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ScenarioError(field, f"must have shape {want}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ScenarioError(field, "must be finite")
+    return a
