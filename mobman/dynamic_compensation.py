@@ -17,6 +17,10 @@ successive commands (first step: zero), optionally low-pass filtered.
 The adaptation gain is set per parameter relative to its nominal size,
 ``gamma^-1_jj = rate * max(|chi_hat0_j|, floor_j)^2``, so masses and small inertias adapt at
 comparable relative speeds; ``Gamma = leakage * gamma`` (the leakage is a rate [1/s]).
+Eq. 25 is integrated with an explicit Euler step at the control rate; where one such step
+would change ``v_ref`` by more than half the velocity error (fast adaptation on a light joint
+with a small servo gain H), the step is scaled down (``guarded_steps`` counts them): the
+continuous law is unchanged, its sampled version stays stable.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ from .errors import ScenarioError
 from .robot import MobileManipulator
 
 MODES = ("off", "fixed", "adaptive")
+#: Largest gain of one sampled adaptation step on v_ref (see DynamicCompensation.compute).
+STEP_GAIN = 0.5
 
 
 @dataclass
@@ -105,6 +111,7 @@ class DynamicCompensation:
         self._H = robot.servo.H
         self._vc_prev: np.ndarray | None = None
         self._vc_dot = np.zeros(nv)
+        self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
@@ -136,6 +143,13 @@ class DynamicCompensation:
             leak = self.chi_hat if self.gains.leak_to == "zero" else self.chi_hat - self.chi_hat0
             # Phi^T (H v~) as a row-vector product (no transposed view)
             chi_dot = self.gamma_inv * ((self._H * v_tilde) @ Phi)
+            # Discrete-time guard: one Euler step of eq. 25 changes v_ref by
+            # dt Phi gamma^-1 Phi^T H v~; keep the gain of that map (bounded by its trace)
+            # below STEP_GAIN, or the sampled adaptation loop itself goes unstable.
+            gain = self.dt * float(self._H @ ((Phi * Phi) @ self.gamma_inv))
+            if gain > STEP_GAIN:
+                chi_dot *= STEP_GAIN / gain
+                self.guarded_steps += 1
             chi_dot -= self._leak * leak
             chi_dot *= self.dt
             self.chi_hat += chi_dot

@@ -93,3 +93,23 @@ def test_bad_inputs_raise():
         DynamicCompensation(R, "fixed", np.full(R.n_params, np.nan), CompensationGains(), 0.01)
     with pytest.raises(mobman.ScenarioError, match="K_v"):
         DynamicCompensation(R, "fixed", R.parameters(), CompensationGains(K_v=-1), 0.01)
+
+
+def test_sampled_adaptation_stays_stable_on_light_joints():
+    """TIAGo's wrist joints have small servo gains H: an unguarded Euler step of eq. 25 blows
+    up within a few control periods; the discrete-time guard keeps it bounded."""
+    tiago = mobman.load_robot("tiago")
+    comp = DynamicCompensation(tiago, "adaptive", tiago.parameters(), CompensationGains(), 0.01)
+    p = RobotPlant(tiago, tiago.neutral())
+    w = np.linspace(0.3, 1.2, tiago.nv)
+    amp = 0.2 * np.minimum(tiago.velocity_limit, 1.0)
+    errs = []
+    for k in range(300):
+        v_c = amp * np.sin(w * k * 0.01)
+        v_ref = comp.compute(p.q, p.v, v_c)
+        for _ in range(10):
+            p.step(v_ref, 1e-3)
+        errs.append(np.linalg.norm(v_c - p.v))
+    assert np.all(np.isfinite(errs)) and max(errs[100:]) < 0.1
+    assert comp.guarded_steps > 0
+    assert np.linalg.norm(comp.chi_hat) < 2 * np.linalg.norm(tiago.parameters())

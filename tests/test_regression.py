@@ -1,7 +1,8 @@
 """Regression: a shortened paper experiment 1 reproduces the recorded time series.
 
-``tests/data/regression_exp1.npz`` was recorded with the code *before* the performance work of
-issue 7 (10 s of ``examples/paper_experiment1.toml``, every 5th control sample). Any
+``tests/data/regression_exp1.npz`` was recorded before the performance work of issue 7 (and
+re-recorded once, for the discrete-time guard of the adaptation law, an intended change): 10 s
+of ``examples/paper_experiment1.toml``, every 5th control sample. Any
 optimisation of the control loop must leave the trajectory unchanged up to round-off.
 """
 
