@@ -40,6 +40,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
+from mobman.checks import positive
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
 from mobman.platforms import PLATFORM_KINDS
 
@@ -54,15 +55,7 @@ _HALF_PI = 0.5 * math.pi
 
 
 def _positive(value: float, name: str) -> float:
-    if isinstance(value, bool):
-        raise ScenarioError(name, f"must be a number, got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be a number, got {value!r}") from None
-    if not math.isfinite(number) or number <= 0.0:
-        raise ScenarioError(name, f"must be positive and finite, got {value!r}")
-    return number
+    return positive(name, value)
 
 
 def _positive_array(value: float | np.ndarray, name: str, shape: tuple[int, ...]) -> np.ndarray:

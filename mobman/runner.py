@@ -137,6 +137,7 @@ def build_simulation(sc: Scenario) -> Simulation:
 
             ld = d["laser"]
             laser = LaserRangefinder(ld["fov"], ld["n_beams"], ld["max_range"], ld["noise_std"],
+                                     mount_xy=ld["mount_xy"],
                                      seed=int(rng.integers(2**31)))
             a = d["avoidance"]
             avoid = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"], tuple(a["impedance"]),

@@ -63,6 +63,7 @@ k_u = 0.5, k_omega = 1.0, d_o = 1.0, impedance = [1.0, 4.0, 4.0]
 
 [laser]
 fov = 3.14159, n_beams = 91, max_range = 4.0, noise_std = 0.0
+mount_xy = [0.0, 0.0]      # laser position on the platform (forward, left) [m]
 
 [faults]                   # reliability testing, all off by default
 noise_q = 0.0              # measurement noise std on q [m, rad]
@@ -135,7 +136,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "disturbance": {"amplitude": NUM, "frequency": NUM},
     "environment": {"arm_clearance_height": NUM, "obstacles": list},
     "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list},
-    "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM},
+    "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
+              "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
     "faults": {
         "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
@@ -164,7 +166,8 @@ DEFAULTS: dict[str, Any] = {
     "environment": {"arm_clearance_height": math.inf, "obstacles": []},
     "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
                   "impedance": [1.0, 4.0, 4.0]},
-    "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0},
+    "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
+              "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
     "faults": {
         "noise_q": 0.0, "noise_v": 0.0, "delay_steps": 0, "drop_probability": 0.0,

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mobman import checks
 from mobman.environment import Environment
 from mobman.errors import ScenarioError, SimulationError
 
@@ -73,17 +74,9 @@ class Scan:
 
 
 def _check(value: float, name: str, *, positive: bool = True, allow_zero: bool = False) -> float:
-    if isinstance(value, bool):
-        raise ScenarioError(name, f"must be a number, got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ScenarioError(name, f"must be finite, got {number!r}")
-    if positive and (number < 0.0 or (number == 0.0 and not allow_zero)):
-        raise ScenarioError(name, f"must be {'non-negative' if allow_zero else 'positive'}")
-    return number
+    if not positive:
+        return checks.finite(name, value)
+    return checks.positive(name, value, allow_zero=allow_zero)
 
 
 class LaserRangefinder:
