@@ -80,6 +80,8 @@ class RobotPlant:
         MD += self._diag_dtP  # Mbar + D + dt P: symmetric positive definite
         self.v = _solve_spd(MD, rhs)
         self.q = r.integrate(q, self.v, dt)
+        if r.platform.steering_blocked(self.q, self.v):
+            self.v[1] = 0.0  # the steering rests on its mechanical stop
 
 
 def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -211,6 +213,8 @@ class _Group:
         if self.kind == "carlike":  # RK4 sub-steps: the platform's own integrator, per robot
             for j, r in enumerate(robots):
                 Q[j, :nq_p] = r.platform.integrate(Q[j, :nq_p].tolist(), V[j, :nv_p].tolist(), dt)
+                if r.platform.steering_blocked(Q[j], V[j]):
+                    V[j, 1] = 0.0  # the steering rests on its mechanical stop
             Q[:, nq_p:] += dt * V[:, nv_p:]
             return np.cos(Q[:, 2]), np.sin(Q[:, 2])
         # exact arc, series in w dt for |w dt| <= 1e-6 (Platform.integrate, vectorised)

@@ -134,8 +134,9 @@ class Platform:
         """Integrate ``q_p_dot = T_p(q_p) v_p`` over ``dt`` [s] for constant ``v_p``.
 
         Exact for the unicycle and the omnidirectional platform (motion on a circular arc), RK4
-        with 4 sub-steps for the car-like platform. The unicycle never moves sideways: the
-        displacement is along the chord of its arc.
+        with 4 sub-steps for the car-like platform, whose steering angle stops at
+        ``+-max_steer``. The unicycle never moves sideways: the displacement is along the chord
+        of its arc.
         """
         x, y, th = float(q_p[0]), float(q_p[1]), float(q_p[2])
         if self.kind == "carlike":
@@ -160,15 +161,39 @@ class Platform:
         return out
 
     def _integrate_carlike(self, q_p: np.ndarray, v_p: np.ndarray, dt: float) -> np.ndarray:
+        """RK4 for the bicycle; the steering angle stops at +-max_steer (a mechanical stop)."""
         u, phi_dot = float(v_p[0]), float(v_p[1])
+        lim = self.max_steer
+        q = q_p.copy()
+        q[3] = min(max(q[3], -lim), lim)
+        # time until the steering reaches its stop (inf: not within this step)
+        if phi_dot > 0:
+            t_hit = (lim - q[3]) / phi_dot
+        elif phi_dot < 0:
+            t_hit = (-lim - q[3]) / phi_dot
+        else:
+            t_hit = math.inf
+        if t_hit >= dt:
+            return self._rk4_carlike(q, u, phi_dot, dt)
+        if t_hit > 0:
+            q = self._rk4_carlike(q, u, phi_dot, t_hit)
+        q[3] = math.copysign(lim, phi_dot)
+        return self._rk4_carlike(q, u, 0.0, dt - max(t_hit, 0.0))
+
+    def steering_blocked(self, q_p: np.ndarray, v_p: np.ndarray) -> bool:
+        """True when a car-like platform's steering is at its stop and driven further."""
+        if self.kind != "carlike":
+            return False
+        return abs(q_p[3]) >= self.max_steer - 1e-12 and q_p[3] * v_p[1] > 0
+
+    def _rk4_carlike(self, q: np.ndarray, u: float, phi_dot: float, dt: float) -> np.ndarray:
         L = self.wheelbase
 
-        def f(q: np.ndarray) -> np.ndarray:
+        def f(x: np.ndarray) -> np.ndarray:
             return np.array(
-                [u * math.cos(q[2]), u * math.sin(q[2]), u * math.tan(q[3]) / L, phi_dot]
+                [u * math.cos(x[2]), u * math.sin(x[2]), u * math.tan(x[3]) / L, phi_dot]
             )
 
-        q = q_p.copy()
         n_sub = 4
         h = dt / n_sub
         for _ in range(n_sub):

@@ -88,8 +88,9 @@ class Faults:
         drop_probability: probability that a controller update is lost (the robots keep the
             previous reference).
         saturation: clip every servo reference to the robot's velocity limits (actuators).
-        unresponsive_robot: index (0-based) of a robot that stops responding (its servos
-            ignore every reference from ``unresponsive_at`` [s] on), or None.
+        unresponsive_robot: index (0-based) of a robot that stops responding: from
+            ``unresponsive_at`` [s] on its servos receive a zero reference whatever the
+            controller sends (they brake and hold still, the arm sags under gravity), or None.
         unresponsive_at: when it stops responding [s].
         breakdown_position_m: a formation position error (any length variable) above which
             the formation has broken down [m].
@@ -328,7 +329,7 @@ class Simulation:
                 for i, rs in enumerate(self.robots):
                     q, v = qs[i], vs[i]
                     lam_p, cons = self._platform_terms(i, q, v, platforms_xy)
-                    Lambda = rs.secondary.compute(q, lam_p)
+                    Lambda = rs.secondary.compute(q, lam_p, cmd.x_d_dot[3 * i : 3 * i + 2])
                     task = KinematicTask(
                         cmd.x_d[3 * i : 3 * i + 3], cmd.x_d_dot[3 * i : 3 * i + 3], Lambda
                     )
@@ -354,7 +355,7 @@ class Simulation:
                 if on_frame is not None:
                     on_frame(t, [p.q for p in self.plants], x.reshape(self.n, 3),
                              cmd.x_d.reshape(self.n, 3))
-                reason = self._breakdown(cmd.r_tilde) if f.breakdown_position_m else None
+                reason = self._breakdown(cmd.r_tilde)
                 if reason is not None and breakdown is None:
                     breakdown = {"t": t, "reason": reason}
                     if f.on_breakdown == "stop":

@@ -131,12 +131,20 @@ def test_singular_configuration_is_guarded():
     ctrl = make_kinematic_controller("pinv", r, KinematicGains.create(r.nv, damping=1e-2,
                                                                        w_threshold=0.05))
     q = r.neutral()
-    q[3:] = [0.0, 0.0, 0.0]  # arm stretched: singular for the arm alone
+    q[3:] = [0.0, np.pi / 2, 0.0]  # arm stretched straight down: J loses rank
     ks = r.kinematics(q)
+    assert ks.w < 1e-12 < ctrl.gains.w_threshold  # the damped branch is the one that runs
     v = ctrl.compute(ks, q, np.zeros(r.nv),
-                     KinematicTask(ks.h + [1.0, 0, 0], np.zeros(3), np.zeros(r.nv)), 0.01)
+                     KinematicTask(ks.h + [0.1, 0.1, 0.1], np.zeros(3), np.zeros(r.nv)), 0.01)
     assert np.all(np.isfinite(v))
     assert np.abs(v).max() < 10
+    q[4] += 1e-4  # next to the singularity: still bounded
+    ks = r.kinematics(q)
+    v = ctrl.compute(ks, q, np.zeros(r.nv),
+                     KinematicTask(ks.h + [0.1, 0.1, 0.1], np.zeros(3), np.zeros(r.nv)), 0.01)
+    assert np.abs(v).max() < 10
+    with pytest.raises(mobman.ScenarioError, match="damping"):
+        KinematicGains.create(r.nv, damping=0.0)
 
 
 def test_unknown_method_lists_valid_ones():
@@ -144,3 +152,42 @@ def test_unknown_method_lists_valid_ones():
         make_kinematic_controller("magic", PAPER, KinematicGains.create(PAPER.nv))
     with pytest.raises(mobman.ScenarioError, match="kinematic.K"):
         KinematicGains.create(5, K=-1.0)
+
+
+def test_carlike_platform_steers_toward_the_desired_motion():
+    """The steering rate is invisible to J (its column is zero): the secondary objective must
+    steer, or a car-like robot can never follow a reference that turns."""
+    r = mobman.load_robot("kinova-carlike")
+    assert np.all(r.kinematics(r.neutral()).J[:, 1] == 0)
+    ctrl = make_kinematic_controller("pinv", r, KinematicGains.create(r.nv, K=1.0, L_K=0.3))
+    sec = SecondaryObjectives(r, r.home[r.nq_p:], k_v=1.0)
+    q = r.neutral()
+    h0 = r.ee_position(q)
+    dt = 0.01
+    for k in range(4000):  # 40 s: the reference heads along +y (90 deg off the platform)
+        t = k * dt
+        hd_dot = np.array([0.0, 0.1, 0.0])
+        h_d = h0 + t * hd_dot
+        ks = r.kinematics(q)
+        v = ctrl.compute(ks, q, np.zeros(r.nv),
+                         KinematicTask(h_d, hd_dot, sec.compute(q, None, hd_dot)), dt)
+        q = r.integrate(q, v, dt)
+        assert abs(q[3]) <= r.platform.max_steer + 1e-12
+    assert np.linalg.norm(r.ee_position(q) - h_d) < 0.01
+    assert abs(np.cos(q[2])) < 0.3  # the platform now drives along the motion (either way)
+    assert q[1] > 2.5  # and carries the arm, which alone could never reach 4 m
+
+
+def test_carlike_steering_stops_at_its_limit():
+    r = mobman.load_robot("kinova-carlike")
+    q = r.neutral()
+    v = np.zeros(r.nv)
+    v[0], v[1] = 0.3, 1.0  # steer hard for 3 s
+    for _ in range(300):
+        q = r.integrate(q, v, 0.01)
+        assert abs(q[3]) <= r.platform.max_steer + 1e-12
+    assert q[3] == pytest.approx(r.platform.max_steer)
+    # the turning radius is the one of the stop: heading rate u tan(max_steer) / L
+    q2 = r.integrate(q, v, 0.1)
+    assert q2[2] - q[2] == pytest.approx(0.3 * np.tan(r.platform.max_steer) / 0.5 * 0.1,
+                                         rel=1e-9)

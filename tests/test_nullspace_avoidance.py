@@ -45,13 +45,14 @@ def test_avoidance_changes_platform_motion_but_not_end_effector_velocity(name, w
     W = np.ones(robot.nv)
     if weights == "heavy_platform":
         W[:nv_p] = 5.0
-    gains = KinematicGains.create(robot.nv, K=1.0, L_K=0.5, D=1.0, L_D=0.8, W=W, damping=0.0)
+    gains = KinematicGains.create(robot.nv, K=1.0, L_K=0.5, D=1.0, L_D=0.8, W=W)
     ctrl = PseudoInverseController(robot, gains)
     sec = SecondaryObjectives(robot, robot.neutral()[robot.nq_p :], k_v=1.0)
     rng = np.random.default_rng(3)
     for _ in range(20):
         q = _random_configuration(robot, rng)
         ks = robot.kinematics(q)
+        assert ks.w > gains.w_threshold  # undamped: J# is an exact right inverse here
         h_d = ks.h + rng.normal(0.0, 0.05, 3)
         h_d_dot = rng.normal(0.0, 0.2, 3)
         vel = AvoidanceVelocities(rng.uniform(0.0, 0.4), rng.uniform(-0.8, 0.8))

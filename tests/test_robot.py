@@ -164,7 +164,7 @@ def test_payload_changes_exactly_the_end_effector_body(name):
     Phi = r.regressor(q, v, v_c, sigma)
     d = rp.dynamics(q, v)
     np.testing.assert_allclose(Phi @ chip, d.M @ sigma + d.C @ v_c + d.G, rtol=1e-9, atol=1e-9)
-    # gravity on the platform's z-free mobility is unchanged, total mass grew by m
+    # the total mass grew by exactly m
     assert rp.summary()["mass_kg"] == pytest.approx(r.summary()["mass_kg"] + m)
 
 

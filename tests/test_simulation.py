@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from mobman.runner import build_simulation, run_scenario
 
@@ -59,7 +60,22 @@ def test_payload_changes_the_true_model_only(exp1_scenario):
 
 
 def test_control_runs_at_its_rate_with_zero_order_hold(exp1_scenario):
+    """The plants receive v_ref held constant over the substeps of one control period."""
     sim = build_simulation(exp1_scenario(duration=0.5))
+    seen = []
+    step = sim._plant_batch.step
+
+    def spy(v_refs, dt, substeps, t0, disturbance):
+        seen.append((t0, substeps, [u.copy() for u in v_refs]))
+        return step(v_refs, dt, substeps, t0, disturbance)
+
+    sim._plant_batch.step = spy
     res = sim.run()
     np.testing.assert_allclose(np.diff(res.t), 0.01)
     assert sim.substeps == 10
+    # one plant call per control period, 10 ticks each, with that period's v_ref
+    assert len(seen) == len(res.t) - 1
+    for k, (t0, substeps, refs) in enumerate(seen):
+        assert substeps == 10 and t0 == pytest.approx(res.t[k])
+        for i in range(3):
+            np.testing.assert_array_equal(refs[i], res.v_ref[i][k])

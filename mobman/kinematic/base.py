@@ -89,8 +89,9 @@ class KinematicGains:
             return a
 
         for name, val in (("damping", damping), ("w_threshold", w_threshold)):
-            if not (math.isfinite(val) and val >= 0):
-                raise ScenarioError(f"{field_prefix}.{name}", f"must be >= 0, got {val!r}")
+            # both > 0: without them the inverse of eq. 12 is unguarded at singularities
+            if not (math.isfinite(val) and val > 0):
+                raise ScenarioError(f"{field_prefix}.{name}", f"must be > 0, got {val!r}")
         return cls(
             vec(K, 3, "K"), vec(L_K, 3, "L_K"), vec(D, nv, "D"), vec(L_D, nv, "L_D"),
             vec(W, nv, "W"), float(damping), float(w_threshold),
