@@ -13,8 +13,8 @@ the seeds of:
 
 Usage::
 
-    python examples/monte_carlo.py --out out/monte_carlo            # 45 runs, ~10 min, 2 cores
-    python examples/monte_carlo.py --out out/monte_carlo --table-only  # table of a campaign
+    python examples/monte_carlo.py --out runs/monte_carlo            # 45 runs, ~70 s on 2 cores
+    python examples/monte_carlo.py --out runs/monte_carlo --table-only  # table of a campaign
     python examples/monte_carlo.py --out /tmp/mc --quick            # 4 s runs, smoke test
 
 An interrupted campaign is resumed by running the same command again.
@@ -108,7 +108,7 @@ def quick_sweep() -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/monte_carlo"),
+    parser.add_argument("--out", type=Path, default=Path("runs/monte_carlo"),
                         help="campaign folder (reused to resume)")
     parser.add_argument("--workers", type=int, default=None, help="local worker processes")
     parser.add_argument("--dask", default=None, help="'local' or a Dask scheduler address")

@@ -15,8 +15,20 @@ from typing import Any
 from .errors import RobotSpecError
 from .robot import MobileManipulator, RobotSpec, spec_from_dict
 
+
+def _urdf_dir() -> Path:
+    """The project's own URDF folder: ``urdf/`` of the source tree, or the installed copy
+    (``mobman/data/urdf``, a link to it in the source tree, files in a wheel).
+    """
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "urdf", here / "data" / "urdf"):
+        if (candidate / "paper_mm.urdf").is_file():
+            return candidate
+    return here / "data" / "urdf"
+
+
 #: The project's own URDF folder.
-URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
+URDF_DIR = _urdf_dir()
 
 
 def _erd_dir() -> Path:

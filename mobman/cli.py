@@ -42,8 +42,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"{summary['scenario']}: {summary['n_robots']} robots, "
           f"{summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.1f} s "
           f"(real-time factor {summary['real_time_factor'] or 0:.1f})")
-    print("max |error| after the transient: " +
-          ", ".join(f"{k}={v:.4f}" for k, v in fe.items()))
+    if fe:
+        print("max |error| after the transient: " +
+              ", ".join(f"{k}={v:.4f}" for k, v in fe.items()))
+    else:
+        print(f"no sample after the transient ({summary['transient_s']} s): "
+              f"{summary['stop_reason'] or 'the run is shorter'}")
     print(f"results in {args.out}")
     return 0 if summary["completed"] else 3
 

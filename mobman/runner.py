@@ -6,6 +6,7 @@ Outputs in ``out_dir``: ``timeseries.npz``, ``summary.json``, ``scene.json``, th
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import os
@@ -19,7 +20,7 @@ import numpy as np
 from .catalog import load_robot
 from .dynamic_compensation import CompensationGains, DynamicCompensation
 from .environment import Environment, obstacle_from_dict
-from .errors import MobmanError, ScenarioError
+from .errors import MobmanError, ScenarioError, SolverError
 from .formation import Formation, FormationController
 from .kinematic import KinematicGains, make_kinematic_controller
 from .kinematic.secondary import SecondaryObjectives
@@ -103,8 +104,14 @@ def build_simulation(sc: Scenario) -> Simulation:
                 )
             q0[model.nq_p :] = arm
         lim = model.position_limited
-        if np.any((q0 < model.lower - 1e-9)[lim] | (q0 > model.upper + 1e-9)[lim]):
-            raise ScenarioError(f + ".arm_initial", "outside the joint limits")
+        bad = lim & ((q0 < model.lower - 1e-9) | (q0 > model.upper + 1e-9))
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            name = model.model.names[k + 1]
+            raise ScenarioError(
+                f + ".arm_initial", f"joint {name} = {q0[k]:.4f} is outside its limits "
+                f"[{model.lower[k]:.4f}, {model.upper[k]:.4f}]"
+            )
         theta_d = np.asarray(rob.get("arm_desired", q0[model.nq_p :]), float)
         if theta_d.shape != (model.n_arm,):
             raise ScenarioError(f + ".arm_desired", f"needs {model.n_arm} values")
@@ -115,12 +122,24 @@ def build_simulation(sc: Scenario) -> Simulation:
             damping=kd["damping"], w_threshold=kd["w_threshold"],
         )
         options: dict[str, Any] = {}
+        where = f"{f}.kinematic" if rob.get("kinematic") else "kinematic"
         if kd["method"] == "qp":
             options = {"solver": kd["solver"], **dict(kd.get("qp", {}))}
+            from .kinematic.qp import QPController
+
+            valid = set(inspect.signature(QPController).parameters) - {"robot", "gains"}
+            unknown = set(options) - valid
+            if unknown:
+                raise ScenarioError(
+                    f"{where}.qp", f"unknown options {sorted(unknown)}; valid: "
+                    f"{', '.join(sorted(valid - {'solver'}))}"
+                )
         try:
             kin = make_kinematic_controller(kd["method"], model, gains, **options)
-        except TypeError as exc:
-            raise ScenarioError(f"{f}.kinematic", str(exc)) from exc
+        except ScenarioError as exc:
+            raise ScenarioError(f"{where}.{exc.field.split('.')[-1]}", exc.problem) from exc
+        except SolverError as exc:
+            raise ScenarioError(f"{where}.solver", str(exc)) from exc
         sec = SecondaryObjectives(model, theta_d, k_v=kd["k_v"], objective=kd["secondary"],
                                   k_w=kd["k_w"])
         chi0 = model.perturbed_parameters(dyn["parameter_error"], rng)
@@ -145,8 +164,14 @@ def build_simulation(sc: Scenario) -> Simulation:
         true_model = model  # the plant reads the true parameters; the controller only chi_hat
         setups.append(RobotSetup(model, true_model, q0, kin, sec, comp, laser, avoid))
     fd = d["formation"]
-    formation = Formation(n, fd["handedness"])
-    fc = FormationController(formation, fd["k1"], fd["k2"], jacobian_at=fd["jacobian_at"])
+    try:
+        formation = Formation(n, fd["handedness"])
+    except (MobmanError, TypeError, ValueError) as exc:
+        raise ScenarioError("formation.handedness", str(exc)) from exc
+    try:
+        fc = FormationController(formation, fd["k1"], fd["k2"], jacobian_at=fd["jacobian_at"])
+    except (MobmanError, TypeError, ValueError) as exc:
+        raise ScenarioError("formation", str(exc)) from exc
     plan = build_plan(sc)
     check_scenario_feasibility(sc, [s.model for s in setups], plan, formation)
     return Simulation(
@@ -325,7 +350,12 @@ def run_scenario(
 ) -> dict[str, Any]:
     """Run one experiment and write its outputs; returns the summary dict."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise MobmanError(f"--out {out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MobmanError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
     sim = build_simulation(scenario)
     scene = {
         "obstacles": [o.to_dict() for o in sim.environment.obstacles]

@@ -4,49 +4,72 @@ Schema (every key optional unless marked; units in brackets). Unknown keys are e
 
 ```toml
 name = "paper_experiment1"
+description = "..."
 duration = 60.0            # [s] (required)
-seed = 1                   # seeds the parameter error and the noise
+seed = 1                   # >= 0; seeds the parameter error, the noise and the faults
 
 [rates]
 plant_hz = 1000.0          # plant integration rate [Hz]
-control_hz = 100.0         # controller rate [Hz], zero-order hold (plant_hz multiple)
+control_hz = 100.0         # controller rate [Hz], zero-order hold (plant_hz a multiple of it)
 
 [[robots]]                 # n >= 3 tables, in formation order R1..Rn (required)
-model = "paper"            # bundled name, or a table {urdf=, platform=, end_effector=, ...}
+model = "paper"            # a bundled name, or a table: {robot = "paper", <RobotSpec field> = ...}
+                           # or {urdf = "...", platform = "...", end_effector = "...", ...}
+                           # (fields of mobman.robot.RobotSpec, e.g. mount, locked_joints,
+                           # platform_body, position_limits = {joint = [lower, upper]})
 label = "R1"
-initial = {x = 3.0, y = 6.0, yaw = 0.0}   # platform pose [m, m, rad]
-arm_initial = [0.0, -0.6, 1.2]            # arm joints [rad/m], default: the robot's home
-arm_desired = [0.0, -0.6065, 1.2346]      # theta_d of eq. 18, default: arm_initial
-kinematic = {method = "qp", solver = "daqp"}   # per-robot override of [kinematic]
+initial = { x = 3.0, y = 6.0, yaw = 0.0 }   # platform pose [m, m, rad] (required)
+arm_initial = [0.0, -0.6, 1.2]             # arm joints [rad or m], default: the robot's home
+arm_desired = [0.0, -0.6065, 1.2346]       # theta_d of eq. 18, default: arm_initial
+kinematic = { method = "qp", solver = "daqp" }   # per-robot override of [kinematic] keys
 
 [formation]
-handedness = 1             # +1 / -1, or one per prism
-k1 = 0.5                   # eq. 7 gains, scalar or 3n values
+handedness = 1             # +1 / -1, or a list with one per prism
+k1 = 0.5                   # eq. 7 gains, a number or 3n numbers
 k2 = 1.0
 jacobian_at = "actual"     # or "desired"
 
 [trajectory]
-kind = "paper"             # paper | line | circle | lemniscate | spline, + its parameters
+kind = "paper"             # paper | line | circle | lemniscate | spline, plus the parameters
+                           # of that kind (mobman.planning: e.g. line: start, velocity, psi)
 
-[shape]                    # desired shape: p, q, beta, z1, z2, z3, (q2, beta2, z4), ...
-p = 1.75                   # [m]; a list with `times` makes it time-varying
-times = []                 # [s] key times for list-valued entries
+[shape]                    # desired shape: p, q, beta, z1, z2, z3, then q2, beta2, z4, ...
+p = 1.75                   # [m] (angles in rad); lists with `times` make it time-varying
+q = 1.2
+beta = 1.4
+z1 = 0.4
+z2 = 0.3
+z3 = 0.3
+# times = [0.0, 30.0]      # [s] key times for list-valued entries
 
 [kinematic]
 method = "pinv"            # pinv (eq. 13) | qp
-solver = "osqp"            # QP backend
-K = 1.0, L_K = 0.5, D = 1.0, L_D = 0.5, W = 1.0, damping = 1e-3, w_threshold = 1e-2
+solver = "osqp"            # QP backend: osqp | proxqp | daqp | qpsolvers:<name>
+K = 1.0                    # eq. 13 gains: a number or one per entry
+L_K = 0.5
+D = 1.0
+L_D = 0.5
+W = 1.0                    # weights of the mobility inputs in J#
+damping = 1e-3             # > 0: lambda^2 near singular configurations
+w_threshold = 1e-2         # > 0: manipulability below which the damping starts
 k_v = 1.0                  # eq. 18 joint pull [1/s]
-secondary = "joints"       # or "gradient" (of the manipulability, eq. 15), with k_w
-qp = {}                    # options of the QP controller
+secondary = "joints"       # or "gradient" (of the manipulability, eq. 15)
+k_w = 1.0                  # gain of the gradient
+qp = {}                    # QP options (mobman.kinematic.qp.QPController keywords)
 
 [dynamics]
 mode = "adaptive"          # off | fixed | adaptive
 parameter_error = 0.3      # relative error of the initial estimates (paper: 30%)
-K_v = 10.0, L_v = 5.0, adaptation_rate = 2.0, leakage = 0.01, leak_to = "zero"
+K_v = 10.0
+L_v = 5.0
+adaptation_rate = 2.0
+leakage = 0.01             # sigma-modification [1/s]
+leak_to = "zero"           # eq. 25 as printed, or "initial"
+vc_dot_filter = 0.02       # time constant of the v_c_dot filter [s]
+floor = 1e-3               # smallest parameter scale of the adaptation gain (relative)
 
 [payload]
-mass = 0.0                 # [kg], total, shared by the end-effectors
+mass = 0.0                 # [kg], total, shared by the end-effectors (true model only)
 attach_time = 0.0          # [s]
 
 [disturbance]
@@ -54,25 +77,35 @@ amplitude = 0.0            # bounded d(t) of eq. 3 [velocity units]
 frequency = 0.5            # [Hz]
 
 [environment]
-arm_clearance_height = 0.25   # [m] obstacles lower than this are avoided by the platforms
-obstacles = [{kind = "cylinder", center = [5, 5], radius = 0.2, height = 0.2}]
+# arm_clearance_height = 0.25   # [m] obstacles lower than this are avoided (default: all)
+obstacles = []             # {kind = "cylinder", center = [x, y], radius = r, height = h} or
+                           # {kind = "box", center = [x, y], size = [sx, sy, sz], yaw = 0.0}
 
-[avoidance]                # eq. 16-17 (active when there are obstacles)
+[avoidance]                # eq. 16-17, active when there are obstacles
 enabled = true
-k_u = 0.5, k_omega = 1.0, d_o = 1.0, impedance = [1.0, 4.0, 4.0]
+k_u = 0.5
+k_omega = 1.0
+d_o = 1.0                  # [m] distance at which avoidance starts
+impedance = [1.0, 4.0, 4.0]   # I, B, K of Z = I s^2 + B s + K
 
 [laser]
-fov = 3.14159, n_beams = 91, max_range = 4.0, noise_std = 0.0
+fov = 3.14159              # [rad]
+n_beams = 91
+max_range = 4.0            # [m]
+noise_std = 0.0            # [m]
 mount_xy = [0.0, 0.0]      # laser position on the platform (forward, left) [m]
 
-[faults]                   # reliability testing, all off by default
+[faults]                   # reliability testing: no fault by default
 noise_q = 0.0              # measurement noise std on q [m, rad]
 noise_v = 0.0              # ... on v
 delay_steps = 0            # servo references arrive this many control periods late
 drop_probability = 0.0     # controller updates lost at random
 saturation = false         # clip references to the velocity limits
-unresponsive_robot = 2     # a robot (0-based) that stops responding at unresponsive_at [s]
-breakdown_position_m = 1.0 # formation error beyond which the run reports a breakdown
+# unresponsive_robot = 2   # a robot (0-based) that stops responding ...
+unresponsive_at = 0.0      # ... from this time on [s]
+# Breakdown detection is on by default, from breakdown_after_s on (default: the transient):
+breakdown_position_m = 1.0 # formation error beyond which the run reports a breakdown [m]
+breakdown_angle_rad = 1.0  # ... [rad]
 on_breakdown = "stop"      # or "continue"
 
 [analysis]
@@ -142,7 +175,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "faults": {
         "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
         "saturation": bool, "unresponsive_robot": int, "unresponsive_at": NUM,
-        "breakdown_position_m": NUM, "breakdown_angle_rad": NUM, "on_breakdown": str,
+        "breakdown_position_m": NUM, "breakdown_angle_rad": NUM, "breakdown_after_s": NUM,
+        "on_breakdown": str,
     },
 }
 
@@ -324,6 +358,8 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     for k in ("position_tolerance", "angle_tolerance"):
         _positive(an, k, f"analysis.{k}", source)
     fl = d["faults"]
+    fl.setdefault("breakdown_after_s", an["transient_s"])
+    _positive(fl, "breakdown_after_s", "faults.breakdown_after_s", source, allow_zero=True)
     for k in ("noise_q", "noise_v", "unresponsive_at"):
         _positive(fl, k, f"faults.{k}", source, allow_zero=True)
     for k in ("breakdown_position_m", "breakdown_angle_rad"):
@@ -340,6 +376,24 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
                             f"must be a robot index in [0, {len(robots)}), got {ur}", source)
     if d["formation"]["jacobian_at"] not in ("actual", "desired"):
         raise ScenarioError("formation.jacobian_at", "must be 'actual' or 'desired'", source)
+    if d["seed"] < 0 or d["seed"] >= 2**63:
+        raise ScenarioError("seed", f"must be an integer in [0, 2^63), got {d['seed']}", source)
+    av, la = d["avoidance"], d["laser"]
+    for k in ("k_u", "k_omega", "d_o"):
+        _positive(av, k, f"avoidance.{k}", source)
+    for k in ("fov", "max_range"):
+        _positive(la, k, f"laser.{k}", source)
+    if la["fov"] > 2 * math.pi + 1e-9:
+        raise ScenarioError("laser.fov", f"must be at most 2 pi rad, got {la['fov']}", source)
+    if la["n_beams"] < 1 or la["n_beams"] > 100_000:
+        raise ScenarioError("laser.n_beams", f"must be in [1, 100000], got {la['n_beams']}",
+                            source)
+    _positive(la, "noise_std", "laser.noise_std", source, allow_zero=True)
+    mxy = la["mount_xy"]
+    if len(mxy) != 2 or not all(isinstance(x, NUM) and not isinstance(x, bool)
+                                and math.isfinite(x) for x in mxy):
+        raise ScenarioError("laser.mount_xy", f"must be [forward, left] in m, got {mxy!r}",
+                            source)
     imp = d["avoidance"]["impedance"]
     if len(imp) != 3 or not all(isinstance(x, NUM) and x > 0 for x in imp):
         raise ScenarioError("avoidance.impedance", "must be [I, B, K], all > 0", source)

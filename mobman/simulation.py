@@ -95,6 +95,8 @@ class Faults:
         breakdown_position_m: a formation position error (any length variable) above which
             the formation has broken down [m].
         breakdown_angle_rad: the same for angle variables [rad].
+        breakdown_after_s: the breakdown check starts at this time [s] (the initial formation
+            may be far from the desired one; the runner uses the analysis transient).
         on_breakdown: ``"stop"`` (end the run, report) or ``"continue"``.
         seed: seeds the noise and the dropped updates.
     """
@@ -108,6 +110,7 @@ class Faults:
     unresponsive_at: float = 0.0
     breakdown_position_m: float = 1.0
     breakdown_angle_rad: float = 1.0
+    breakdown_after_s: float = 0.0
     on_breakdown: str = "stop"
     seed: int = 0
 
@@ -278,7 +281,12 @@ class Simulation:
             return None
         names = np.array(self.formation.formation.variable_names)
         worst = list(names[~angles][bad_len]) + list(names[angles][bad_ang])
-        return "formation breakdown: errors beyond the limits on " + ", ".join(worst)
+        return (
+            "formation breakdown: errors beyond the limits on " + ", ".join(worst)
+            + f" (faults.breakdown_position_m = {f.breakdown_position_m} m, "
+            f"faults.breakdown_angle_rad = {f.breakdown_angle_rad} rad; "
+            "faults.on_breakdown = 'continue' keeps running)"
+        )
 
     def run(
         self, progress: Callable[[float], None] | None = None,
@@ -355,7 +363,7 @@ class Simulation:
                 if on_frame is not None:
                     on_frame(t, [p.q for p in self.plants], x.reshape(self.n, 3),
                              cmd.x_d.reshape(self.n, 3))
-                reason = self._breakdown(cmd.r_tilde)
+                reason = self._breakdown(cmd.r_tilde) if t >= f.breakdown_after_s else None
                 if reason is not None and breakdown is None:
                     breakdown = {"t": t, "reason": reason}
                     if f.on_breakdown == "stop":

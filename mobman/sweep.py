@@ -285,6 +285,22 @@ def _run_id(index: int, width: int, values: Mapping[str, Any]) -> str:
     return run_id
 
 
+def _check_schema_key(key: str, field: str, source: str) -> None:
+    """Refuse, before any run starts, a swept key that no scenario accepts (a typo)."""
+    from mobman.scenario import SCHEMA
+
+    parts = key.split(".")
+    top = SCHEMA[""]
+    if parts[0] not in top:
+        raise ScenarioError(field, f"unknown scenario key {key!r}; valid top-level keys: "
+                            f"{', '.join(sorted(top))}", source)
+    section = SCHEMA.get(parts[0])
+    if len(parts) >= 2 and isinstance(section, dict) and parts[0] != "robots":
+        if parts[1] not in section:
+            raise ScenarioError(field, f"unknown scenario key {key!r}; valid keys of "
+                                f"[{parts[0]}]: {', '.join(sorted(section))}", source)
+
+
 def _load_base(base: Path, fixed: Mapping[str, Any], source: str) -> Any:
     """Validate the base scenario with the ``[set]`` overrides; the loaded Scenario."""
     from mobman.scenario import load_scenario
@@ -402,6 +418,11 @@ def load_sweep(sweep: str | Path | Mapping[str, Any], *, check_base: bool = True
             owners[k] = d.field
 
     scenario = _load_base(base, fixed, source) if check_base else None
+    if check_base:
+        for d in dims:
+            for k in d.keys:
+                _check_schema_key(k, f"{d.field}.{k}" if d.field.startswith("zip") else d.field,
+                                  source)
     if repeats > 1:
         if "seed" in owners and not owners["seed"].startswith("set"):
             raise ScenarioError("repeats", f"cannot be combined with a swept seed "

@@ -291,8 +291,8 @@ class LiveViewer:
         if not _is_loopback(host):
             if not allow_remote:
                 raise VizError(
-                    f"host {host!r} is not a loopback address; pass allow_remote=True to serve "
-                    "the viewer to other machines")
+                    f"host {host!r} is not a loopback address; pass allow_remote=True "
+                    "(CLI: --allow-remote) to serve the viewer to other machines")
         elif allow_remote and host == "127.0.0.1":
             host = "0.0.0.0"
         if allow_remote:

@@ -1,0 +1,31 @@
+"""The schema in mobman/scenario.py's docstring is valid TOML that validate() accepts."""
+
+from __future__ import annotations
+
+import sys
+
+import mobman.scenario as scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+def test_docstring_schema_is_a_valid_scenario():
+    doc = scenario.__doc__
+    start = doc.index("```toml\n") + len("```toml\n")
+    block = doc[start:doc.index("```\n", start)]
+    data = tomllib.loads(block)
+    data["robots"] = data["robots"] * 3
+    checked = scenario.validate(data)
+    documented = {k for k in data if isinstance(data[k], dict)}
+    # every section of the schema is documented, with every key validate() accepts
+    for section, keys in scenario.SCHEMA.items():
+        if section in ("", "shape", "trajectory", "robots", "robots.initial"):
+            continue
+        assert section in documented, section
+        missing = set(keys) - set(data[section]) - {"unresponsive_robot", "arm_clearance_height",
+                                                    "breakdown_after_s"}
+        assert not missing, (section, missing)
+    assert checked["faults"].get("unresponsive_robot") is None
