@@ -104,22 +104,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None)
     s.set_defaults(func=_cmd_plot)
 
-    s = sub.add_parser("bench", help="benchmark the control step and the loop")
-    try:
-        from .bench import add_bench_arguments
+    from .bench import add_bench_arguments
+    from .sweep import add_sweep_arguments
 
-        add_bench_arguments(s)
-    except ImportError:  # pragma: no cover
-        pass
+    s = sub.add_parser("bench", help="benchmark the control step and the loop")
+    add_bench_arguments(s)
     s.set_defaults(func=_cmd_bench)
 
     s = sub.add_parser("sweep", help="run a campaign of scenarios")
-    try:
-        from .sweep import add_sweep_arguments
-
-        add_sweep_arguments(s)
-    except ImportError:  # pragma: no cover
-        pass
+    add_sweep_arguments(s)
     s.set_defaults(func=_cmd_sweep)
     return p
 
