@@ -404,7 +404,8 @@ def run_scenario(
         from .viz.replay import write_replay
 
         write_replay(out / "replay.html", [rs.model for rs in sim.robots], res.t, res.q,
-                     res.h, res.h_desired, scene["obstacles"])
+                     res.h, res.h_desired, scene["obstacles"],
+                     lasers=res.info.get("laser_rays"))
         summary["replay"] = "replay.html"
     _write_json(out / "summary.json", summary)
     return summary

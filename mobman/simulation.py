@@ -150,6 +150,11 @@ class Results:
         )
 
 
+#: beams of each scan kept for the replay, and the height they are drawn at [m]
+RAYS_RECORDED = 15
+LASER_HEIGHT_M = 0.2
+
+
 class _BreakdownError(Exception):
     """Internal: the formation broke down (reported, not raised to the caller)."""
 
@@ -207,6 +212,7 @@ class Simulation:
         rng = np.random.default_rng(self.disturbance.seed)
         self._phases = [rng.uniform(0, 2 * np.pi, rs.model.nv) for rs in self.robots]
         self._radii = np.array([rs.model.footprint_radius for rs in self.robots])
+        self._last_scans: list = [None] * self.n
         self._x = np.empty(3 * self.n)
 
     # ------------------------------------------------------------------ one control step
@@ -228,6 +234,7 @@ class Simulation:
         others = np.delete(platforms_xy, i, axis=0)
         radii = np.delete(self._radii, i)
         scan = rs.laser.scan(q[:3], self.environment, others, radii)
+        self._last_scans[i] = scan
         d, alpha = scan.nearest()
         cons: tuple[PlatformConstraint, ...] = ()
         model = rs.model
@@ -314,6 +321,9 @@ class Simulation:
         counters = {"dropped_updates": 0, "saturated_commands": 0, "delayed_steps": f.delay_steps}
         breakdown: dict | None = None
         layer_time = [0.0, 0.0]  # kinematic, dynamic compensation [s]
+        has_laser = self.environment is not None and any(rs.laser for rs in self.robots)
+        rays = [np.full((N, RAYS_RECORDED, 2, 3), np.nan) for _ in self.robots] \
+            if has_laser else None
         wall0 = time.perf_counter()
         next_checkpoint = wall0 + checkpoint_every_s
         k = 0
@@ -352,6 +362,8 @@ class Simulation:
                     res.v_c[i][k] = v_c
                     res.v_ref[i][k] = v_refs[i]
                     res.chi_hat[i][k] = rs.compensation.chi_hat
+                if rays is not None:
+                    self._record_rays(rays, k, [p.q for p in self.plants])
                 res.t[k] = t
                 res.r[k] = cmd.r
                 res.r_desired[k] = plan.r_d
@@ -433,10 +445,33 @@ class Simulation:
             "kinematic": 1e6 * layer_time[0] / steps,
             "dynamic_compensation": 1e6 * layer_time[1] / steps,
         }
+        if rays is not None:
+            res.info["laser_rays"] = [a[: len(res.t)] for a in rays]
         res.info["faults"] = counters
         res.info["breakdown"] = breakdown
         res.info["unresponsive"] = self._unresponsive(res)
         return res
+
+    def _record_rays(self, rays: list[np.ndarray], k: int, qs: list[np.ndarray]) -> None:
+        """World segments of a few beams of each robot's last scan (for the replay); beams that
+        hit nothing are recorded with zero length.
+        """
+        for i, scan in enumerate(self._last_scans):
+            laser = self.robots[i].laser
+            if scan is None or laser is None:
+                continue
+            x, y, th = qs[i][0], qs[i][1], qs[i][2]
+            c, s = math.cos(th), math.sin(th)
+            mx, my = laser.mount_xy
+            ox, oy = x + c * mx - s * my, y + s * mx + c * my
+            sel = np.linspace(0, len(scan.angles) - 1, RAYS_RECORDED).astype(int)
+            ang = th + scan.angles[sel]
+            rng = np.where(scan.ranges[sel] < laser.max_range, scan.ranges[sel], 0.0)  # hits only
+            seg = rays[i][k]
+            seg[:, 0, 0], seg[:, 0, 1], seg[:, 0, 2] = ox, oy, LASER_HEIGHT_M
+            seg[:, 1, 0] = ox + rng * np.cos(ang)
+            seg[:, 1, 1] = oy + rng * np.sin(ang)
+            seg[:, 1, 2] = LASER_HEIGHT_M
 
     def _unresponsive(self, res: Results) -> list[str]:
         """Robots that stopped moving while commanded to move, for over a second."""

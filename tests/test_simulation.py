@@ -79,3 +79,20 @@ def test_control_runs_at_its_rate_with_zero_order_hold(exp1_scenario):
         assert substeps == 10 and t0 == pytest.approx(res.t[k])
         for i in range(3):
             np.testing.assert_array_equal(refs[i], res.v_ref[i][k])
+
+
+def test_laser_rays_are_recorded_for_the_replay(tmp_path):
+    """With obstacles, each robot's beams that hit something are kept as world segments."""
+    from conftest import EXAMPLES
+
+    from mobman.scenario import load_scenario
+
+    sc = load_scenario(EXAMPLES / "paper_experiment2.toml", ["duration=2.0"])
+    res = build_simulation(sc).run()
+    rays = res.info["laser_rays"]
+    assert len(rays) == 4 and rays[0].shape == (len(res.t), 15, 2, 3)
+    lengths = np.linalg.norm(rays[0][:, :, 1, :2] - rays[0][:, :, 0, :2], axis=-1)
+    assert np.all(lengths <= sc.data["laser"]["max_range"] + 1e-9)
+    assert lengths.max() > 0  # the team-mates are seen
+    # the segments start at the robot's platform (laser at its centre)
+    np.testing.assert_allclose(rays[0][:, 0, 0, :2], res.q[0][:, :2], atol=1e-12)
