@@ -40,7 +40,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
-from mobman.checks import positive
+from mobman.checks import positive, positive_array
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
 from mobman.platforms import PLATFORM_KINDS
 
@@ -59,13 +59,7 @@ def _positive(value: float, name: str) -> float:
 
 
 def _positive_array(value: float | np.ndarray, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        array = np.broadcast_to(np.asarray(value, dtype=float), shape)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be a positive number or array of shape {shape}") from None
-    if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
-        raise ScenarioError(name, f"must be positive and finite, got {value!r}")
-    return array
+    return positive_array(name, value, shape)
 
 
 class ImpedanceFilter:

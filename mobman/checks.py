@@ -33,6 +33,19 @@ def positive(field: str, value: Any, allow_zero: bool = False) -> float:
     return number
 
 
+def positive_array(field: str, value: Any, shape: int | tuple[int, ...]) -> np.ndarray:
+    """``value`` (a number or an array) broadcast to ``shape``, finite and > 0; a copy."""
+    try:
+        a = np.broadcast_to(np.asarray(value, dtype=float), shape).copy()
+    except (TypeError, ValueError):
+        raise ScenarioError(
+            field, f"expected a number or an array of shape {shape}, got {value!r}"
+        ) from None
+    if not np.all(np.isfinite(a)) or np.any(a <= 0.0):
+        raise ScenarioError(field, f"must be positive and finite, got {value!r}")
+    return a
+
+
 def finite_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a finite float array of the given shape (None: any length)."""
     try:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import positive_array
 from .errors import ScenarioError
 from .robot import MobileManipulator
 
@@ -95,8 +96,8 @@ class DynamicCompensation:
         self.mode = mode
         self.dt = float(dt)
         self.gains = gains
-        self.K_v = _positive_vec(gains.K_v, nv, "dynamics.K_v")
-        self.L_v = _positive_vec(gains.L_v, nv, "dynamics.L_v")
+        self.K_v = positive_array("dynamics.K_v", gains.K_v, nv)
+        self.L_v = positive_array("dynamics.L_v", gains.L_v, nv)
         for name in ("adaptation_rate", "leakage", "floor", "vc_dot_filter"):
             val = getattr(gains, name)
             if not (math.isfinite(val) and val >= 0):
@@ -154,13 +155,3 @@ class DynamicCompensation:
             chi_dot *= self.dt
             self.chi_hat += chi_dot
         return v_ref
-
-
-def _positive_vec(value: float | np.ndarray, n: int, name: str) -> np.ndarray:
-    try:
-        a = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"expected a number or {n} numbers, got {value!r}") from None
-    if not np.all(np.isfinite(a)) or np.any(a <= 0):
-        raise ScenarioError(name, f"must be positive, got {value!r}")
-    return a

@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..checks import positive_array
 from ..errors import ScenarioError
 from ..robot import KinematicState, MobileManipulator
 
@@ -78,15 +79,7 @@ class KinematicGains:
         """Build gains from scalars or arrays, validating each (errors name the field)."""
 
         def vec(value, n, name):
-            try:
-                a = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
-            except (ValueError, TypeError):
-                raise ScenarioError(
-                    f"{field_prefix}.{name}", f"expected a number or {n} numbers, got {value!r}"
-                ) from None
-            if not np.all(np.isfinite(a)) or np.any(a <= 0):
-                raise ScenarioError(f"{field_prefix}.{name}", f"must be positive, got {value!r}")
-            return a
+            return positive_array(f"{field_prefix}.{name}", value, n)
 
         for name, val in (("damping", damping), ("w_threshold", w_threshold)):
             # both > 0: without them the inverse of eq. 12 is unguarded at singularities
