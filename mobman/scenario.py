@@ -134,9 +134,10 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 NUM = (int, float)
-_ANY = object()
+#: keys whose value may be infinite (TOML ``inf``)
+INFINITE_OK = frozenset({"environment.arm_clearance_height"})
 
-#: section -> {key: expected type(s)}; _ANY accepts anything (checked later by the layer).
+#: section -> {key: expected type(s)} (a type, NUM, or a tuple of those).
 SCHEMA: dict[str, dict[str, Any]] = {
     "": {
         "name": str, "description": str, "duration": NUM, "seed": int, "rates": dict,
@@ -240,29 +241,29 @@ class Scenario:
         return node
 
 
-def _type_name(t: Any) -> str:
-    if t is NUM:
-        return "a number"
-    if isinstance(t, tuple):
-        return " or ".join(_type_name(x) for x in t if x is not NUM) + (
-            " or a number" if NUM in t or any(x is NUM for x in t) else ""
-        )
-    return {str: "a string", int: "an integer", dict: "a table", list: "a list",
-            bool: "true/false"}.get(t, str(t))
+_TYPE_NAMES = {str: "a string", int: "an integer", float: "a number", dict: "a table",
+               list: "a list", bool: "true/false"}
+
+
+def _flatten(expected: Any) -> tuple[type, ...]:
+    """``str``, ``NUM``, ``(NUM, list)`` ... as one flat tuple of types."""
+    if isinstance(expected, tuple):
+        return tuple(t for e in expected for t in _flatten(e))
+    return (expected,)
+
+
+def _type_name(types: tuple[type, ...]) -> str:
+    names = ["a number" if t is float else _TYPE_NAMES.get(t, t.__name__) for t in types
+             if not (t is int and float in types)]
+    return " or ".join(dict.fromkeys(names))
 
 
 def _check_type(field: str, value: Any, expected: Any, source: str) -> None:
-    if expected is _ANY:
-        return
-    types: tuple = ()
-    for t in expected if isinstance(expected, tuple) and expected is not NUM else (expected,):
-        types += t if isinstance(t, tuple) else (t,)
-    if isinstance(value, bool) and bool not in types:
-        raise ScenarioError(field, f"expected {_type_name(expected)}, got {value!r}", source)
-    if not isinstance(value, types):
-        raise ScenarioError(field, f"expected {_type_name(expected)}, got {value!r}", source)
-    if (isinstance(value, float) and not math.isfinite(value)
-            and field != "environment.arm_clearance_height"):
+    types = _flatten(expected)
+    # bool is an int subclass: accept it only where a bool is expected
+    if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
+        raise ScenarioError(field, f"expected {_type_name(types)}, got {value!r}", source)
+    if isinstance(value, float) and not math.isfinite(value) and field not in INFINITE_OK:
         raise ScenarioError(field, f"must be finite, got {value!r}", source)
 
 
