@@ -47,9 +47,7 @@ def build_visual_model(robot: MobileManipulator) -> pin.GeometryModel:
     """Visual GeometryModel matching ``robot.model`` joint for joint."""
     from .robot import _mount_placement
 
-    xml = getattr(robot, "_xml", None)
-    if xml is None:
-        return pin.GeometryModel()
+    xml = robot._xml
     arm = pin.buildModelFromXML(xml)
     try:
         arm_geom = pin.buildGeomFromUrdfString(arm, xml, pin.GeometryType.VISUAL)

@@ -223,28 +223,22 @@ class MobileManipulator:
     ``footprint_radius`` [m].
     """
 
-    def __init__(self, spec: RobotSpec, _model: pin.Model | None = None) -> None:
+    def __init__(self, spec: RobotSpec) -> None:
         from .urdf_check import check_model_inertias, read_urdf
 
         self.spec = spec
         self.name = spec.name
         self.platform = Platform(spec.platform, spec.wheelbase, spec.max_steer)
-        self._info = None
-        if _model is None:
-            info = read_urdf(spec.urdf, spec.package_dirs, check_meshes=spec.check_meshes)
-            self._info = info
-            self._xml = _normalise_xml(info.xml)
-            try:
-                arm = pin.buildModelFromXML(self._xml)
-            except (RuntimeError, ValueError) as exc:  # pragma: no cover - read_urdf guards
-                raise RobotSpecError(f"{info.source}: Pinocchio could not build it: {exc}") from exc
-            check_model_inertias(info, arm)
-            self._source = info.source
-            arm, self._lock_ids, self._q_lock = self._reduce(arm)
-            self.model = self._assemble(arm)
-        else:
-            self.model = _model
-            self._source = "<copy>"
+        info = read_urdf(spec.urdf, spec.package_dirs, check_meshes=spec.check_meshes)
+        self._xml = _normalise_xml(info.xml)
+        try:
+            arm = pin.buildModelFromXML(self._xml)
+        except (RuntimeError, ValueError) as exc:  # pragma: no cover - read_urdf guards
+            raise RobotSpecError(f"{info.source}: Pinocchio could not build it: {exc}") from exc
+        check_model_inertias(info, arm)
+        self._source = info.source
+        arm, self._lock_ids, self._q_lock = self._reduce(arm)
+        self.model = self._assemble(arm)
         self._setup()
 
     # ------------------------------------------------------------------ construction
@@ -688,13 +682,9 @@ class MobileManipulator:
             )
         other = copy.copy(self)
         other.model = model
-        other._setup_copy(self)
+        other._setup()
+        other.servo = self.servo  # the servos do not change with what the gripper holds
         return other
-
-    def _setup_copy(self, parent: MobileManipulator) -> None:
-        servo = parent.servo
-        self._setup()
-        self.servo = servo
 
     # ------------------------------------------------------------------ geometry
     @property
