@@ -32,7 +32,8 @@ import numpy as np
 
 from .checks import positive_array
 from .errors import ScenarioError
-from .robot import MobileManipulator
+from .jit import jit
+from .robot import MobileManipulator, regressor_inputs, regressor_reduce
 
 MODES = ("off", "fixed", "adaptive")
 #: Largest gain of one sampled adaptation step on v_ref (see DynamicCompensation.compute).
@@ -110,8 +111,11 @@ class DynamicCompensation:
         self.gamma_inv = gains.adaptation_rate * scale**2  # diagonal of gamma^-1
         self._leak = gains.leakage  # gamma^-1 Gamma = leakage * I
         self._H = robot.servo.H
-        self._vc_prev: np.ndarray | None = None
+        self._vc_prev = np.zeros(nv)
+        self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self._vc_dot = np.zeros(nv)
+        self._v_tilde = np.zeros(nv)
+        self._sigma = np.zeros(nv)
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
         self._alpha = (
@@ -121,37 +125,98 @@ class DynamicCompensation:
     def reset(self) -> None:
         """Restore the initial estimates and forget the previous command."""
         self.chi_hat[:] = self.chi_hat0
-        self._vc_prev = None
+        self._have_prev = False
         self._vc_dot[:] = 0.0
 
     def compute(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray) -> np.ndarray:
         """Return v_ref for this control step and update chi_hat (adaptive mode)."""
         if self.mode == "off":
-            self._vc_prev = v_c.copy()
+            self._vc_prev[:] = v_c
+            self._have_prev = True
             return v_c.copy()
-        prev = self._vc_prev
-        if prev is not None:
-            raw = (v_c - prev) / self.dt
-            self._vc_dot += self._alpha * (raw - self._vc_dot)
-            prev[:] = v_c
-        else:
-            self._vc_prev = np.array(v_c, dtype=float)
-        v_tilde = v_c - v
-        sigma = self._vc_dot + self.L_v * np.tanh(self.K_v * v_tilde / self.L_v)
-        Phi = self.robot.regressor(q, v, v_c, sigma, out=self._Phi)
-        v_ref = Phi @ self.chi_hat
-        if self.mode == "adaptive":
-            leak = self.chi_hat if self.gains.leak_to == "zero" else self.chi_hat - self.chi_hat0
-            # Phi^T (H v~) as a row-vector product (no transposed view)
-            chi_dot = self.gamma_inv * ((self._H * v_tilde) @ Phi)
-            # Discrete-time guard: one Euler step of eq. 25 changes v_ref by
-            # dt Phi gamma^-1 Phi^T H v~; keep the gain of that map (bounded by its trace)
-            # below STEP_GAIN, or the sampled adaptation loop itself goes unstable.
-            gain = self.dt * float(self._H @ ((Phi * Phi) @ self.gamma_inv))
-            if gain > STEP_GAIN:
-                chi_dot *= STEP_GAIN / gain
-                self.guarded_steps += 1
-            chi_dot -= self._leak * leak
-            chi_dot *= self.dt
-            self.chi_hat += chi_dot
+        r = self.robot
+        pf = r.platform
+        _before_regressor(
+            v, v_c, self._vc_prev, self._have_prev, self._vc_dot, self._alpha, self.dt,
+            self.K_v, self.L_v, self._v_tilde, self._sigma, pf.code, q, pf.wheelbase, r._T,
+            r._Td, r._U,
+        )
+        self._have_prev = True
+        Y1, Y2 = r._torque_regressors(q)
+        v_ref = np.empty(r.nv)
+        if _after_regressor(
+            r._T, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._sigma, self._H, self._Phi,
+            self.chi_hat, self.chi_hat0, self.gamma_inv, self._v_tilde, self._leak,
+            self.gains.leak_to == "zero", self.mode == "adaptive", self.dt, STEP_GAIN, v_ref,
+        ):
+            self.guarded_steps += 1
         return v_ref
+
+
+# ---------------------------------------------------------------------------- kernels
+@jit
+def _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde,
+                 sigma) -> None:  # noqa: ANN001 - kernel
+    """``v_c_dot`` (filtered backward difference), ``v~ = v_c - v`` and
+    ``sigma = v_c_dot + L_v tanh(L_v^-1 K_v v~)`` (eq. 20); remembers v_c.
+    """
+    for i in range(v.shape[0]):
+        if have_prev:
+            raw = (v_c[i] - vc_prev[i]) / dt
+            vc_dot[i] += alpha * (raw - vc_dot[i])
+        vc_prev[i] = v_c[i]
+        v_tilde[i] = v_c[i] - v[i]
+        sigma[i] = vc_dot[i] + L_v[i] * math.tanh(K_v[i] * v_tilde[i] / L_v[i])
+
+
+@jit
+def _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, adaptive, dt,
+            step_gain, v_ref) -> bool:  # noqa: ANN001 - kernel
+    """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, then one Euler step of eq. 25 on chi_hat.
+
+    The discrete-time guard: one step changes v_ref by ``dt Phi gamma^-1 Phi^T H v~``; the
+    gain of that map (bounded by ``dt sum_i H_i sum_j Phi_ij^2 gamma^-1_j``) is kept below
+    ``step_gain``. Returns True when the step was scaled down.
+    """
+    nv, n_par = Phi.shape
+    for i in range(nv):
+        acc = 0.0
+        for j in range(n_par):
+            acc += Phi[i, j] * chi_hat[j]
+        v_ref[i] = acc
+    if not adaptive:
+        return False
+    gain = 0.0
+    for i in range(nv):
+        acc = 0.0
+        for j in range(n_par):
+            acc += Phi[i, j] * Phi[i, j] * gamma_inv[j]
+        gain += H[i] * acc
+    gain *= dt
+    scale = step_gain / gain if gain > step_gain else 1.0
+    for j in range(n_par):
+        acc = 0.0
+        for i in range(nv):
+            acc += H[i] * v_tilde[i] * Phi[i, j]
+        chi_dot = gamma_inv[j] * acc * scale
+        chi_dot -= leak * (chi_hat[j] if leak_to_zero else chi_hat[j] - chi_hat0[j])
+        chi_hat[j] += chi_dot * dt
+    return gain > step_gain
+
+
+@jit
+def _before_regressor(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde, sigma,
+                      code, q, L, T, Td, U) -> None:  # noqa: ANN001 - kernel
+    """:func:`_error_terms`, then the inputs of the regressor's Pinocchio calls."""
+    _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde, sigma)
+    regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U)
+
+
+@jit
+def _after_regressor(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, Phi, chi_hat, chi_hat0,
+                     gamma_inv, v_tilde, leak, leak_to_zero, adaptive, dt, step_gain,
+                     v_ref) -> bool:  # noqa: ANN001 - kernel
+    """Phi from the Pinocchio regressors, then :func:`_update`."""
+    regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, Phi)
+    return _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, adaptive,
+                   dt, step_gain, v_ref)

@@ -29,6 +29,7 @@ import numpy as np
 
 from mobman.checks import finite, positive
 from mobman.errors import ScenarioError
+from mobman.jit import jit
 
 __all__ = [
     "BoxObstacle",
@@ -227,21 +228,46 @@ class _Shapes:
 
     def signed_distances(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of each point (n, 2) to the union of shapes -> (n,) [m]."""
-        result = np.full(points.shape[0], np.inf)
-        if self.circle_radii.size:
-            diff = points[:, None, :] - self.circle_centers[None, :, :]
-            dist = np.sqrt(np.einsum("nmi,nmi->nm", diff, diff)) - self.circle_radii
-            np.minimum(result, dist.min(axis=1), out=result)
-        if self.box_cos.size:
-            dx = points[:, None, 0] - self.box_centers[None, :, 0]
-            dy = points[:, None, 1] - self.box_centers[None, :, 1]
-            # Point in the box frame (rotate by -yaw), folded into the first quadrant.
-            qx = np.abs(self.box_cos * dx + self.box_sin * dy) - self.box_half_sizes[:, 0]
-            qy = np.abs(-self.box_sin * dx + self.box_cos * dy) - self.box_half_sizes[:, 1]
-            outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
-            inside = np.minimum(np.maximum(qx, qy), 0.0)
-            np.minimum(result, (outside + inside).min(axis=1), out=result)
-        return result
+        out = np.empty(points.shape[0])
+        _signed_distances(points, *self.distance_arrays(), out)
+        return out
+
+    def distance_arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`_signed_distances` takes, in its order."""
+        return (self.circle_centers, self.circle_radii, self.box_centers, self.box_half_sizes,
+                self.box_cos, self.box_sin)
+
+
+@jit
+def _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out) -> None:  # noqa: ANN001
+    """Signed distance of every point to the nearest circle or box (``inf``: no shape)."""
+    for i in range(points.shape[0]):
+        px, py = points[i, 0], points[i, 1]
+        best = np.inf
+        for k in range(cr.shape[0]):
+            best = min(best, math.hypot(px - cc[k, 0], py - cc[k, 1]) - cr[k])
+        for k in range(bcos.shape[0]):
+            dx, dy = px - bc[k, 0], py - bc[k, 1]
+            # the point in the box frame (rotated by -yaw), folded into the first quadrant
+            qx = abs(bcos[k] * dx + bsin[k] * dy) - bh[k, 0]
+            qy = abs(-bsin[k] * dx + bcos[k] * dy) - bh[k, 1]
+            outside = math.hypot(max(qx, 0.0), max(qy, 0.0))
+            best = min(best, outside + min(max(qx, qy), 0.0))
+        out[i] = best
+
+
+@jit
+def _clearances(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> None:  # noqa: ANN001
+    """Signed clearance of every platform disc to the shapes and to the other discs."""
+    _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out)
+    n = points.shape[0]
+    for i in range(n):
+        best = out[i] - radii[i]
+        for j in range(n):
+            if j != i:
+                d = math.hypot(points[i, 0] - points[j, 0], points[i, 1] - points[j, 1])
+                best = min(best, d - radii[i] - radii[j])
+        out[i] = best
 
 
 @dataclass(frozen=True)
@@ -260,6 +286,7 @@ class Environment:
     arm_clearance_height: float = math.inf
     _low: _Shapes = field(init=False, repr=False, compare=False)
     _all: _Shapes = field(init=False, repr=False, compare=False)
+    _all_arrays: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         obstacles = tuple(self.obstacles)
@@ -278,6 +305,7 @@ class Environment:
         object.__setattr__(self, "arm_clearance_height", float(height))
         object.__setattr__(self, "_low", _Shapes.pack(self.avoided_obstacles()))
         object.__setattr__(self, "_all", _Shapes.pack(obstacles))
+        object.__setattr__(self, "_all_arrays", self._all.distance_arrays())
 
     @property
     def avoided_shapes(self) -> _Shapes:
@@ -323,18 +351,23 @@ class Environment:
             nothing else.
 
         """
-        points = np.asarray(platform_xy, dtype=float).reshape(-1, 2)
+        points = np.ascontiguousarray(platform_xy, dtype=float).reshape(-1, 2)
         n = points.shape[0]
-        radii_arr = np.broadcast_to(np.asarray(radii, dtype=float), (n,))
+        radii_arr = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=float), (n,)))
         shapes = self._low if only_avoided else self._all
-        result = shapes.signed_distances(points) - radii_arr
-        if n > 1:
-            diff = points[:, None, :] - points[None, :, :]
-            pair = np.sqrt(np.einsum("nmi,nmi->nm", diff, diff))
-            pair -= radii_arr[:, None] + radii_arr[None, :]
-            np.fill_diagonal(pair, np.inf)
-            np.minimum(result, pair.min(axis=1), out=result)
+        result = np.empty(n)
+        _clearances(points, radii_arr, *shapes.distance_arrays(), result)
         return result
+
+    def nearest_clearance(self, platform_xy: np.ndarray, radii: np.ndarray) -> float:
+        """Smallest of :meth:`clearances` (all obstacles) [m], ``inf`` if nothing to hit.
+
+        The control loop's path: ``platform_xy`` a C-contiguous (n, 2) float array, ``radii``
+        a float array (n,), not checked.
+        """
+        out = np.empty(platform_xy.shape[0])
+        _clearances(platform_xy, radii, *self._all_arrays, out)
+        return float(out.min()) if out.size else math.inf
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, inverse of :meth:`from_dict`."""

@@ -65,6 +65,8 @@ import numpy as np
 
 from mobman.errors import FormationError
 
+from .jit import jit
+
 _TWO_THIRDS = 2.0 / 3.0
 _JACOBIAN_POINTS = ("actual", "desired")
 
@@ -181,6 +183,9 @@ class Formation:
         self._angle_idx = np.flatnonzero(self.angle_mask)
         self._beta_idx = [5] + [3 * i + 1 for i in range(3, n)]
         self._length_idx = [3, 4] + [3 * i for i in range(3, n)]
+        self._length_arr = np.array(self._length_idx, dtype=np.int64)
+        self._beta_arr = np.array(self._beta_idx, dtype=np.int64)
+        self._hand_arr = np.array(signs, dtype=np.int64)
 
     def __repr__(self) -> str:
         return f"Formation(n_robots={self.n_robots}, handedness={self.handedness})"
@@ -245,35 +250,13 @@ class Formation:
     # ------------------------------------------------------------------ forward
     def _forward(self, P: np.ndarray) -> tuple[np.ndarray, list[int]]:
         """Structure variables and actual handedness of positions P (n, 3), validated."""
-        n = self.n_robots
         r = np.empty(self.n_vars)
-        (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = P[:3].tolist()
-        xF = (x1 + x2 + x3) / 3.0
-        yF = (y1 + y2 + y3) / 3.0
-        d2x, d2y = x2 - x1, y2 - y1
-        d3x, d3y = x3 - x1, y3 - y1
-        cross = d2x * d3y - d2y * d3x
-        r[0] = xF
-        r[1] = yF
-        r[2] = math.atan2(x1 - xF, y1 - yF)
-        r[3] = math.hypot(d2x, d2y)
-        r[4] = math.hypot(d3x, d3y)
-        r[5] = math.atan2(abs(cross), d2x * d3x + d2y * d3y)
-        r[6] = z1
-        r[7] = z2
-        r[8] = z3
-        signs = [1 if cross >= 0.0 else -1]
-        if n > 3:
-            A = P[1 : n - 2, :2]
-            b = P[2 : n - 1, :2] - A
-            d = P[3:, :2] - A
-            cr = b[:, 0] * d[:, 1] - b[:, 1] * d[:, 0]
-            r[9::3] = np.hypot(d[:, 0], d[:, 1])
-            r[10::3] = np.arctan2(np.abs(cr), b[:, 0] * d[:, 0] + b[:, 1] * d[:, 1])
-            r[11::3] = P[3:, 2]
-            signs += [1 if c >= 0.0 else -1 for c in cr.tolist()]
-        self._check_shape(r.tolist())
-        return r, signs
+        signs = np.empty(self.n_robots - 2, dtype=np.int64)
+        _forward_kernel(P, r, signs)
+        if _shape_violation(r, self._length_arr, self._beta_arr, self.min_length,
+                            self.angle_margin) >= 0:
+            self._check_shape(r.tolist())  # raises, naming the variable
+        return r, signs.tolist()
 
     def forward(self, x: np.ndarray | Sequence[float]) -> np.ndarray:
         """Forward kinematic transformation r = f(x) (paper §4).
@@ -306,33 +289,10 @@ class Formation:
         return tuple(int(v) for v in np.sign(cr))
 
     # ------------------------------------------------------------------ inverse
-    def _inverse(self, r: np.ndarray, signs: Sequence[int]) -> list[list[float]]:
-        """Positions f^-1(r) as a list of [x, y, z], for a validated r."""
-        xF, yF, psi, p, q, beta, z1, z2, z3 = r[:9].tolist()
-        s = signs[0]
-        cb, sb = math.cos(beta), math.sin(beta)
-        m = math.sqrt(p * p + q * q + 2.0 * p * q * cb)
-        alpha = math.atan2(q * sb, p + q * cb)
-        c = _TWO_THIRDS * 0.5 * m
-        x1 = xF + c * math.sin(psi)
-        y1 = yF + c * math.cos(psi)
-        th2 = psi + s * alpha
-        th3 = psi + s * (alpha - beta)
-        pts = [
-            [x1, y1, z1],
-            [x1 - p * math.sin(th2), y1 - p * math.cos(th2), z2],
-            [x1 - q * math.sin(th3), y1 - q * math.cos(th3), z3],
-        ]
-        rest = r[9:].tolist()
-        for i in range(3, self.n_robots):
-            qj, bj, zk = rest[3 * i - 9 : 3 * i - 6]
-            ax, ay, _ = pts[i - 2]
-            bx, by, _ = pts[i - 1]
-            ux, uy = bx - ax, by - ay
-            f = qj / math.hypot(ux, uy)
-            th = signs[i - 2] * bj
-            ct, st = math.cos(th), math.sin(th)
-            pts.append([ax + f * (ct * ux - st * uy), ay + f * (st * ux + ct * uy), zk])
+    def _inverse(self, r: np.ndarray, signs: Sequence[int]) -> np.ndarray:
+        """Positions f^-1(r), (n, 3), for a validated r."""
+        pts = np.empty((self.n_robots, 3))
+        _inverse_kernel(r, np.asarray(signs, dtype=np.int64), pts)
         return pts
 
     def inverse(self, r: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -350,7 +310,7 @@ class Formation:
         """
         r = self._vector(r, "r")
         self.validate(r)
-        return np.array(self._inverse(r, self.handedness)).reshape(-1)
+        return self._inverse(r, self.handedness).reshape(-1)
 
     # ------------------------------------------------------------------ Jacobians
     def jacobian(self, x: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -414,60 +374,13 @@ class Formation:
         self,
         r: np.ndarray,
         r_dot: np.ndarray,
-        pts: Sequence[Sequence[float]],
+        pts: np.ndarray,
         signs: Sequence[int],
     ) -> np.ndarray:
         """x_dot = J_F^-1(r) r_dot by forward substitution; pts = f^-1(r) for these signs."""
-        _, _, psi, p, q, beta = r[:6].tolist()
-        vx, vy, wpsi, dp, dq, dbeta, dz1, dz2, dz3 = r_dot[:9].tolist()
-        s = signs[0]
-        cb, sb = math.cos(beta), math.sin(beta)
-        m2 = p * p + q * q + 2.0 * p * q * cb
-        hF = 0.5 * math.sqrt(m2)
-        alpha = math.atan2(q * sb, p + q * cb)
-        dhF = ((p + q * cb) * dp + (q + p * cb) * dq - p * q * sb * dbeta) / (4.0 * hF)
-        dalpha = (-q * sb * dp + p * sb * dq + q * (p * cb + q) * dbeta) / m2
-        sp, cp = math.sin(psi), math.cos(psi)
-        v1x = vx + _TWO_THIRDS * (dhF * sp + hF * cp * wpsi)
-        v1y = vy + _TWO_THIRDS * (dhF * cp - hF * sp * wpsi)
-        th2 = psi + s * alpha
-        w2 = wpsi + s * dalpha
-        s2, c2 = math.sin(th2), math.cos(th2)
-        th3 = psi + s * (alpha - beta)
-        w3 = wpsi + s * (dalpha - dbeta)
-        s3, c3 = math.sin(th3), math.cos(th3)
-        out = [
-            v1x,
-            v1y,
-            dz1,
-            v1x - dp * s2 - p * w2 * c2,
-            v1y - dp * c2 + p * w2 * s2,
-            dz2,
-            v1x - dq * s3 - q * w3 * c3,
-            v1y - dq * c3 + q * w3 * s3,
-            dz3,
-        ]
-        if self.n_robots > 3:
-            rr = r[9:].tolist()
-            rd = r_dot[9:].tolist()
-            for i in range(3, self.n_robots):
-                k = 3 * i - 9
-                qj, dqj, dbj, dzk = rr[k], rd[k], rd[k + 1], rd[k + 2]
-                ax, ay = pts[i - 2][0], pts[i - 2][1]
-                ux, uy = pts[i - 1][0] - ax, pts[i - 1][1] - ay
-                L2 = ux * ux + uy * uy
-                wx, wy = (pts[i][0] - ax) / qj, (pts[i][1] - ay) / qj
-                a0, a1 = 3 * (i - 2), 3 * (i - 1)
-                dax, day = out[a0], out[a0 + 1]
-                dbx, dby = out[a1] - dax, out[a1 + 1] - day
-                # rate of the base line (B - A) [rad/s] plus the prism's own angle rate
-                omega = (ux * dby - uy * dbx) / L2 + signs[i - 2] * dbj
-                out += [
-                    dax + dqj * wx - qj * omega * wy,
-                    day + dqj * wy + qj * omega * wx,
-                    dzk,
-                ]
-        return np.array(out)
+        out = np.empty(self.n_vars)
+        _inverse_velocity_kernel(r, r_dot, pts, np.asarray(signs, dtype=np.int64), out)
+        return out
 
     def inverse_velocity(
         self, r: np.ndarray | Sequence[float], r_dot: np.ndarray | Sequence[float]
@@ -622,23 +535,204 @@ class FormationController:
         F = self.formation
         r_d = F._vector(r_d, "r_d")
         r_d_dot = F._vector(r_d_dot, "r_d_dot")
-        if not np.isfinite(r_d_dot).all():
+        P = np.asarray(x, dtype=float).reshape(-1)
+        if P.shape != (F.n_vars,):
+            F._positions(x)  # raises, naming the shape
+        nv = F.n_vars
+        r, e, r_dot_ref, x_d, x_d_dot = (np.empty(nv) for _ in range(5))
+        signs = np.empty(F.n_robots - 2, dtype=np.int64)
+        code = _control_kernel(
+            P.reshape(F.n_robots, 3), r_d, r_d_dot, self.k1, self.k2, F.angle_mask,
+            F._hand_arr, self.jacobian_at == "actual", self.check_handedness, F._length_arr,
+            F._beta_arr, F.min_length, F.angle_margin, r, signs, e, r_dot_ref,
+            x_d.reshape(F.n_robots, 3), x_d_dot,
+        )
+        if code != _OK:
+            self._raise(code, r_d, P, signs)
+        return FormationCommand(r, e, r_dot_ref, x_d, x_d_dot)
+
+    def _raise(self, code: int, r_d: np.ndarray, P: np.ndarray, signs: np.ndarray) -> None:
+        """Raise the error that :func:`_control_kernel` reported, with its message."""
+        F = self.formation
+        if code == _BAD_RATE:
             raise FormationError("r_d_dot contains non-finite values")
-        P = F._positions(x)
-        r, signs = F._forward(P)
-        if self.check_handedness and tuple(signs) != F.handedness:
-            j = next(k for k, (a, b) in enumerate(zip(signs, F.handedness, strict=True)) if a != b)
+        if code == _MIRRORED:
+            j = next(k for k, (a, b) in enumerate(zip(signs, F.handedness, strict=True))
+                     if a != b)
             raise FormationError(
-                f"prism {j + 1} of the actual formation has handedness {signs[j]:+d}, the "
+                f"prism {j + 1} of the actual formation has handedness {int(signs[j]):+d}, the "
                 f"formation expects {F.handedness[j]:+d} (robots in the mirror arrangement)"
             )
-        F.validate(r_d)
-        e = r_d - r
-        e[F._angle_idx] = wrap_angle(e[F._angle_idx])
-        r_dot_ref = r_d_dot + self.k1 * np.tanh(self.k2 * e)
-        pts_d = F._inverse(r_d, F.handedness)
-        if self.jacobian_at == "actual":
-            x_d_dot = F._inverse_velocity(r, r_dot_ref, P.tolist(), signs)
-        else:
-            x_d_dot = F._inverse_velocity(r_d, r_dot_ref, pts_d, F.handedness)
-        return FormationCommand(r, e, r_dot_ref, np.array(pts_d).reshape(-1), x_d_dot)
+        F._forward(F._positions(P))  # non-finite or degenerate actual formation
+        F.validate(r_d)  # degenerate desired formation
+        raise FormationError(f"formation controller: unexpected kernel status {code}")
+
+
+# ---------------------------------------------------------------------------- kernels
+#: statuses of :func:`_control_kernel`
+_OK, _BAD_RATE, _BAD_ACTUAL, _MIRRORED, _BAD_DESIRED = 0, 1, 2, 3, 4
+
+
+@jit
+def _wrap(a: float) -> float:
+    """:func:`wrap_angle` of one angle."""
+    return np.remainder(a - np.pi, -2.0 * np.pi) + np.pi
+
+
+@jit
+def _shape_violation(r, length_idx, beta_idx, lmin, margin) -> int:  # noqa: ANN001 - kernel
+    """Index of the first distance not above lmin or angle outside (margin, pi - margin), or
+    -1 (:meth:`Formation._check_shape`); also -1 only when every entry is finite.
+    """
+    for i in range(r.shape[0]):
+        if not math.isfinite(r[i]):
+            return i
+    for i in length_idx:
+        if not r[i] > lmin:
+            return i
+    for i in beta_idx:
+        if not margin < r[i] < math.pi - margin:
+            return i
+    return -1
+
+
+@jit
+def _forward_kernel(P, r, signs) -> None:  # noqa: ANN001 - kernel
+    """Structure variables r = f(x) (paper §4, chained prisms NOTES §2), prism handedness."""
+    n = P.shape[0]
+    x1, y1, z1 = P[0, 0], P[0, 1], P[0, 2]
+    x2, y2, z2 = P[1, 0], P[1, 1], P[1, 2]
+    x3, y3, z3 = P[2, 0], P[2, 1], P[2, 2]
+    xF = (x1 + x2 + x3) / 3.0
+    yF = (y1 + y2 + y3) / 3.0
+    d2x, d2y = x2 - x1, y2 - y1
+    d3x, d3y = x3 - x1, y3 - y1
+    cross = d2x * d3y - d2y * d3x
+    r[0] = xF
+    r[1] = yF
+    r[2] = math.atan2(x1 - xF, y1 - yF)
+    r[3] = math.hypot(d2x, d2y)
+    r[4] = math.hypot(d3x, d3y)
+    r[5] = math.atan2(abs(cross), d2x * d3x + d2y * d3y)
+    r[6] = z1
+    r[7] = z2
+    r[8] = z3
+    signs[0] = 1 if cross >= 0.0 else -1
+    for k in range(3, n):  # prism k - 2: apex R_{k-2}, base R_{k-1}, new robot R_k
+        ax, ay = P[k - 2, 0], P[k - 2, 1]
+        bx, by = P[k - 1, 0] - ax, P[k - 1, 1] - ay
+        dx, dy = P[k, 0] - ax, P[k, 1] - ay
+        cr = bx * dy - by * dx
+        r[3 * k] = math.hypot(dx, dy)
+        r[3 * k + 1] = math.atan2(abs(cr), bx * dx + by * dy)
+        r[3 * k + 2] = P[k, 2]
+        signs[k - 2] = 1 if cr >= 0.0 else -1
+
+
+@jit
+def _inverse_kernel(r, signs, pts) -> None:  # noqa: ANN001 - kernel
+    """Positions f^-1(r) (NOTES §1, §2) into pts, (n, 3), for the given handedness."""
+    n = pts.shape[0]
+    xF, yF, psi, p, q, beta = r[0], r[1], r[2], r[3], r[4], r[5]
+    s = signs[0]
+    cb, sb = math.cos(beta), math.sin(beta)
+    m = math.sqrt(p * p + q * q + 2.0 * p * q * cb)
+    alpha = math.atan2(q * sb, p + q * cb)
+    c = _TWO_THIRDS * 0.5 * m
+    x1 = xF + c * math.sin(psi)
+    y1 = yF + c * math.cos(psi)
+    th2 = psi + s * alpha
+    th3 = psi + s * (alpha - beta)
+    pts[0, 0], pts[0, 1], pts[0, 2] = x1, y1, r[6]
+    pts[1, 0], pts[1, 1], pts[1, 2] = x1 - p * math.sin(th2), y1 - p * math.cos(th2), r[7]
+    pts[2, 0], pts[2, 1], pts[2, 2] = x1 - q * math.sin(th3), y1 - q * math.cos(th3), r[8]
+    for i in range(3, n):
+        qj, bj, zk = r[3 * i], r[3 * i + 1], r[3 * i + 2]
+        ax, ay = pts[i - 2, 0], pts[i - 2, 1]
+        ux, uy = pts[i - 1, 0] - ax, pts[i - 1, 1] - ay
+        f = qj / math.hypot(ux, uy)
+        th = signs[i - 2] * bj
+        ct, st = math.cos(th), math.sin(th)
+        pts[i, 0] = ax + f * (ct * ux - st * uy)
+        pts[i, 1] = ay + f * (st * ux + ct * uy)
+        pts[i, 2] = zk
+
+
+@jit
+def _inverse_velocity_kernel(r, r_dot, pts, signs, out) -> None:  # noqa: ANN001 - kernel
+    """x_dot = J_F^-1(r) r_dot (eq. 5) by forward substitution, O(n); pts = f^-1(r)."""
+    n = pts.shape[0]
+    psi, p, q, beta = r[2], r[3], r[4], r[5]
+    vx, vy, wpsi, dp, dq, dbeta = r_dot[0], r_dot[1], r_dot[2], r_dot[3], r_dot[4], r_dot[5]
+    s = signs[0]
+    cb, sb = math.cos(beta), math.sin(beta)
+    m2 = p * p + q * q + 2.0 * p * q * cb
+    hF = 0.5 * math.sqrt(m2)
+    alpha = math.atan2(q * sb, p + q * cb)
+    dhF = ((p + q * cb) * dp + (q + p * cb) * dq - p * q * sb * dbeta) / (4.0 * hF)
+    dalpha = (-q * sb * dp + p * sb * dq + q * (p * cb + q) * dbeta) / m2
+    sp, cp = math.sin(psi), math.cos(psi)
+    v1x = vx + _TWO_THIRDS * (dhF * sp + hF * cp * wpsi)
+    v1y = vy + _TWO_THIRDS * (dhF * cp - hF * sp * wpsi)
+    th2 = psi + s * alpha
+    w2 = wpsi + s * dalpha
+    s2, c2 = math.sin(th2), math.cos(th2)
+    th3 = psi + s * (alpha - beta)
+    w3 = wpsi + s * (dalpha - dbeta)
+    s3, c3 = math.sin(th3), math.cos(th3)
+    out[0], out[1], out[2] = v1x, v1y, r_dot[6]
+    out[3], out[4], out[5] = v1x - dp * s2 - p * w2 * c2, v1y - dp * c2 + p * w2 * s2, r_dot[7]
+    out[6], out[7], out[8] = v1x - dq * s3 - q * w3 * c3, v1y - dq * c3 + q * w3 * s3, r_dot[8]
+    for i in range(3, n):
+        k = 3 * i
+        qj, dqj, dbj = r[k], r_dot[k], r_dot[k + 1]
+        ax, ay = pts[i - 2, 0], pts[i - 2, 1]
+        ux, uy = pts[i - 1, 0] - ax, pts[i - 1, 1] - ay
+        L2 = ux * ux + uy * uy
+        wx, wy = (pts[i, 0] - ax) / qj, (pts[i, 1] - ay) / qj
+        a0, a1 = 3 * (i - 2), 3 * (i - 1)
+        dax, day = out[a0], out[a0 + 1]
+        dbx, dby = out[a1] - dax, out[a1 + 1] - day
+        # rate of the base line (B - A) [rad/s] plus the prism's own angle rate
+        omega = (ux * dby - uy * dbx) / L2 + signs[i - 2] * dbj
+        out[k] = dax + dqj * wx - qj * omega * wy
+        out[k + 1] = day + dqj * wy + qj * omega * wx
+        out[k + 2] = r_dot[k + 2]
+
+
+@jit
+def _control_kernel(P, r_d, r_d_dot, k1, k2, angle_mask, hand, jac_actual, check_hand,
+                    length_idx, beta_idx, lmin, margin, r, signs, e, r_dot_ref, pts_d,
+                    x_d_dot) -> int:  # noqa: ANN001 - kernel
+    """Eq. 7 into the outputs: ``r = f(x)``, ``r~ = r_d - r`` (angles wrapped),
+    ``r_dot_ref = r_d_dot + K1 tanh(K2 r~)``, ``x_d = f^-1(r_d)``, ``x_d_dot = J_F^-1 r_dot_ref``.
+    Returns a status (``_OK`` or the first failed check, in the order of the Python API).
+    """
+    for i in range(r_d_dot.shape[0]):
+        if not math.isfinite(r_d_dot[i]):
+            return _BAD_RATE
+    for i in range(P.shape[0]):
+        for c in range(3):
+            if not math.isfinite(P[i, c]):
+                return _BAD_ACTUAL
+    _forward_kernel(P, r, signs)
+    if _shape_violation(r, length_idx, beta_idx, lmin, margin) >= 0:
+        return _BAD_ACTUAL
+    if check_hand:
+        for j in range(hand.shape[0]):
+            if signs[j] != hand[j]:
+                return _MIRRORED
+    if _shape_violation(r_d, length_idx, beta_idx, lmin, margin) >= 0:
+        return _BAD_DESIRED
+    for i in range(r.shape[0]):
+        ei = r_d[i] - r[i]
+        e[i] = _wrap(ei) if angle_mask[i] else ei
+        r_dot_ref[i] = r_d_dot[i] + k1[i] * math.tanh(k2[i] * e[i])
+    _inverse_kernel(r_d, hand, pts_d)
+    if jac_actual:
+        pts_a = np.empty_like(pts_d)
+        _inverse_kernel(r, signs, pts_a)
+        _inverse_velocity_kernel(r, r_dot_ref, pts_a, signs, x_d_dot)
+    else:
+        _inverse_velocity_kernel(r_d, r_dot_ref, pts_d, hand, x_d_dot)
+    return _OK

@@ -6,10 +6,11 @@ is semi-implicit, stable at the servo bandwidths used: with ``Mbar_D = Mbar + D`
 ``(Mbar_D + dt P) v+ = Mbar_D v + dt (H (v_ref - d) - n)``, then ``q+ = integrate(q, v+, dt)``
 (exact for unicycle/omni platforms, RK4 for car-like ones).
 
-The step is written for small matrices (nv ~ 5-10), where the cost is the number of NumPy
-calls rather than flops: ``Mbar = T^T (M_q T)`` in two products, the diagonals added as cached
-diagonal matrices, and the symmetric positive definite system solved by LAPACK's ``dposv``
-(Cholesky) called directly, without ``np.linalg``'s per-call checks.
+:class:`RobotPlant` is the readable one-robot reference, in NumPy. :class:`PlantBatch`, which
+the simulation uses, steps every robot with the same arithmetic in a compiled kernel
+(:mod:`mobman.jit`): per tick, Pinocchio's ``crba`` and ``rnea`` for every robot, then one
+kernel call that forms ``Mbar + D + dt P`` and the right-hand side, solves by Cholesky,
+integrates, and prepares the next tick's ``T v`` and ``T_dot v``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,13 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import SimulationError
+from .jit import jit
+from .platforms import (
+    CARLIKE,
+    integrate_configuration,
+    transform_dot_platform,
+    transform_platform,
+)
 from .robot import MobileManipulator
 
 try:  # scipy ships with qpsolvers/osqp; the fallback is np.linalg.solve
@@ -100,13 +108,12 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 class PlantBatch:
     """Several :class:`RobotPlant` stepped together, with the same result as one by one.
 
-    Robots of the same platform kind and dimensions are stacked: the platform transforms,
-    the products ``T^T M_q T``, the right-hand sides, the linear solves and the exact arc
-    integration of unicycle/omni platforms are one NumPy call per tick for the whole group,
-    so the per-robot cost is little more than Pinocchio's ``rnea`` and ``crba``. The plants
-    keep owning their state: :meth:`step` reads ``plant.q``, ``plant.v`` and ``plant.robot``
-    (a model swapped by :meth:`RobotPlant.set_model` is picked up) and writes fresh ``q``,
-    ``v`` arrays back at the end.
+    Robots of the same platform kind and dimensions form a group with stacked state arrays;
+    per tick the group costs Pinocchio's ``crba`` and ``rnea`` per robot (which write into
+    their ``Data``, read in place by the kernel) and one compiled kernel call. The plants keep
+    owning their state: :meth:`step` reads ``plant.q``, ``plant.v`` and ``plant.robot`` (a model
+    swapped by :meth:`RobotPlant.set_model` is picked up) and writes fresh ``q``, ``v`` arrays
+    back at the end.
 
     Args:
         plants: the plants, in any order.
@@ -118,7 +125,7 @@ class PlantBatch:
         groups: dict[tuple, list[int]] = {}
         for i, p in enumerate(self.plants):
             r = p.robot
-            groups.setdefault((r.platform.kind, r.nq, r.nv, r.nq_p, r.nv_p), []).append(i)
+            groups.setdefault((r.platform.code, r.nq, r.nv, r.nq_p, r.nv_p), []).append(i)
         self._groups = [_Group(self.plants, idx, *key) for key, idx in groups.items()]
 
     def step(
@@ -143,153 +150,179 @@ class PlantBatch:
 class _Group:
     """Plants of one platform kind and size, stepped as stacked arrays."""
 
-    def __init__(self, plants, idx, kind, nq, nv, nq_p, nv_p) -> None:
+    def __init__(self, plants, idx, code, nq, nv, nq_p, nv_p) -> None:
         self.plants = plants
         self.idx = idx
-        self.kind, self.nq, self.nv, self.nq_p, self.nv_p = kind, nq, nv, nq_p, nv_p
+        self.code, self.nq, self.nv, self.nq_p, self.nv_p = code, nq, nv, nq_p, nv_p
         k = len(idx)
-        # T and T_dot stacked, so that [T v; T_dot v] is one product
-        self.TTd = np.zeros((k, 2 * nq, nv))
-        self.T = self.TTd[:, :nq]
-        self.Td = self.TTd[:, nq:]
-        self.T[:, nq_p:, nv_p:] = np.eye(nq - nq_p)
-        if kind == "unicycle":
-            self.T[:, 2, 1] = 1.0
-        elif kind == "omni":
-            self.T[:, 2, 2] = 1.0
-        else:
-            self.T[:, 3, 1] = 1.0
-        self.QDA = np.empty((k, 2 * nq, 1))
+        # few arrays, so that a kernel call passes few arguments
+        self.TTd = np.zeros((k, 2, nq, nv))  # T, T_dot
+        self.TTd[:, 0, nq_p:, nv_p:] = np.eye(nq - nq_p)
+        self.Q = np.zeros((k, nq))
+        self.UDV = np.zeros((k, 3, nv))  # servo reference, disturbance, velocity
+        self.QDA = np.zeros((k, 2, nq))  # Pinocchio's joint velocity T v and acceleration T_dot v
+        self.work = np.zeros((nv, nv + 1 + nq))  # kernel scratch: [Mbar + D + dt P | rhs | .]
         self._key: tuple | None = None
 
-    def _params(self, robots, dt: float) -> None:
-        servos = tuple(r.servo for r in robots)
-        key = (tuple(id(s) for s in servos), dt)
+    def _params(self, robots) -> None:
+        key = tuple(id(r) for r in robots)
         if key == self._key:
             return
         self._key = key
-        self._servos = servos  # keep them alive so that the ids stay unique
-        self.H = np.array([s.H for s in servos])
-        eye = np.eye(self.nv)
-        self.diag_D = np.array([s.D for s in servos])[:, :, None] * eye
-        self.diag_dtP = np.array([dt * s.P for s in servos])[:, :, None] * eye
-        self.L = np.array([r.platform.wheelbase for r in robots])
-
-    def _transforms(self, Q: np.ndarray, V: np.ndarray, c: np.ndarray, s: np.ndarray) -> None:
-        """Platform blocks of T and T_dot (Platform.transform_into / transform_dot_into)."""
-        T, Td = self.T, self.Td
-        if self.kind == "unicycle":
-            w = V[:, 1]
-            T[:, 0, 0] = c
-            T[:, 1, 0] = s
-            Td[:, 0, 0] = -s * w
-            Td[:, 1, 0] = c * w
-        elif self.kind == "omni":
-            w = V[:, 2]
-            T[:, 0, 0] = c
-            T[:, 0, 1] = -s
-            T[:, 1, 0] = s
-            T[:, 1, 1] = c
-            Td[:, 0, 0] = -s * w
-            Td[:, 0, 1] = -c * w
-            Td[:, 1, 0] = c * w
-            Td[:, 1, 1] = -s * w
-        else:
-            phi = Q[:, 3]
-            tphi = np.tan(phi)
-            cphi = np.cos(phi)
-            L = self.L
-            w = V[:, 0] * tphi / L
-            T[:, 0, 0] = c
-            T[:, 1, 0] = s
-            T[:, 2, 0] = tphi / L
-            Td[:, 0, 0] = -s * w
-            Td[:, 1, 0] = c * w
-            Td[:, 2, 0] = V[:, 1] / (L * cphi * cphi)
-
-    def _integrate(self, Q, V, dt, robots, c, s) -> tuple[np.ndarray, np.ndarray]:
-        """Platform.integrate for every robot; returns cos, sin of the new headings."""
-        nq_p, nv_p = self.nq_p, self.nv_p
-        if self.kind == "carlike":  # RK4 sub-steps: the platform's own integrator, per robot
-            for j, r in enumerate(robots):
-                Q[j, :nq_p] = r.platform.integrate(Q[j, :nq_p].tolist(), V[j, :nv_p].tolist(), dt)
-                if r.platform.steering_blocked(Q[j], V[j]):
-                    V[j, 1] = 0.0  # the steering rests on its mechanical stop
-            Q[:, nq_p:] += dt * V[:, nv_p:]
-            return np.cos(Q[:, 2]), np.sin(Q[:, 2])
-        # exact arc, series in w dt for |w dt| <= 1e-6 (Platform.integrate, vectorised)
-        th = Q[:, 2]
-        vx = V[:, 0]
-        w = V[:, nv_p - 1]
-        dth = w * dt
-        th1 = th + dth
-        c1, s1 = np.cos(th1), np.sin(th1)
-        big = np.abs(dth) > 1e-6
-        if big.all():
-            a = (s1 - s) / w
-            b = (c - c1) / w
-        else:
-            ws = np.where(big, w, 1.0)
-            k2 = 1 - dth * dth / 6
-            h = dth / 2
-            a = np.where(big, (s1 - s) / ws, dt * (c * k2 - s * h))
-            b = np.where(big, (c - c1) / ws, dt * (s * k2 + c * h))
-        if self.kind == "unicycle":
-            Q[:, 0] += vx * a
-            Q[:, 1] += vx * b
-        else:
-            vy = V[:, 1]
-            Q[:, 0] = Q[:, 0] + vx * a - vy * b
-            Q[:, 1] = Q[:, 1] + vx * b + vy * a
-        Q[:, 2] = th1
-        Q[:, nq_p:] += dt * V[:, nv_p:]
-        return c1, s1
+        self._robots = robots  # keep them alive so that the ids stay unique
+        self.servo = np.array([(r.servo.H, r.servo.D, r.servo.P) for r in robots])
+        self.plat = np.array([(r.platform.wheelbase, r.platform.max_steer) for r in robots])
+        # a Data of the group's own per robot (plants may share a model): Pinocchio writes
+        # crba's M and rnea's tau there, the kernel reads them through views made once
+        datas = [r.model.createData() for r in robots]
+        self.Ms = tuple(d.M for d in datas)
+        self.taus = tuple(d.tau for d in datas)
+        self.rows = [(r.model, d, qj, qda[0], qda[1])
+                     for r, d, qj, qda in zip(robots, datas, self.Q, self.QDA, strict=True)]
 
     def step(self, v_refs, dt: float, substeps: int, t0: float, disturbance) -> None:
         plants = [self.plants[i] for i in self.idx]
-        robots = [p.robot for p in plants]
-        self._params(robots, dt)
-        full = all(r._crba_full for r in robots)
-        nq = self.nq
-        Q = np.array([p.q for p in plants])
-        V = np.array([p.v for p in plants])
-        U = np.array([v_refs[i] for i in self.idx])
-        T, TTd, QDA = self.T, self.TTd, self.QDA
-        TT = T.transpose(0, 2, 1)
-        HU = self.H * U
+        self._params([p.robot for p in plants])
+        Q, UDV = self.Q, self.UDV
+        for j, p in enumerate(plants):
+            Q[j] = p.q
+            UDV[j, 0] = v_refs[self.idx[j]]
+            UDV[j, 2] = p.v
+        _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
         rnea, crba = pin.rnea, pin.crba
-        # row views, made once: Q is updated in place, QDA is written by matmul
-        rows = [(r.model, r.data, qj, qdj, aj) for r, qj, qdj, aj in
-                zip(robots, Q, QDA[:, :nq, 0], QDA[:, nq:, 0], strict=True)]
-        small = len(rows) <= 2
-        c, s = np.cos(Q[:, 2]), np.sin(Q[:, 2])
+        rows = self.rows
         t = t0
         for _ in range(substeps):
-            self._transforms(Q, V, c, s)
-            np.matmul(TTd, V[:, :, None], out=QDA)  # [T v; T_dot v]
-            TAU = np.array([rnea(m, d, qj, qdj, aj) for m, d, qj, qdj, aj in rows])[:, None]
-            MQ = np.array([crba(m, d, qj) for m, d, qj, _, _ in rows])
-            if not full:
-                MQ = np.triu(MQ) + np.triu(MQ, 1).transpose(0, 2, 1)
-            MD = TT @ (MQ @ T)
-            MD += self.diag_D  # Mbar + D
-            if disturbance is None:
-                rhs = HU - (TAU @ T)[:, 0]
-            else:
-                ds = [disturbance(i, t) for i in self.idx]
-                rhs = np.array([
-                    HU[j] if dj is None else self.H[j] * (U[j] - dj) for j, dj in enumerate(ds)
-                ])
-                rhs -= (TAU @ T)[:, 0]
-            rhs *= dt
-            rhs += (MD @ V[:, :, None])[:, :, 0]
-            MD += self.diag_dtP
-            if small:
-                V = np.array([_solve_spd(MD[j], rhs[j]) for j in range(len(rows))])
-            else:
-                V = np.linalg.solve(MD, rhs[:, :, None])[:, :, 0]
-            c, s = self._integrate(Q, V, dt, robots, c, s)
+            for m, d, qj, qdj, aj in rows:
+                crba(m, d, qj)
+                rnea(m, d, qj, qdj, aj)
+            if disturbance is not None:
+                for j, i in enumerate(self.idx):
+                    dj = disturbance(i, t)
+                    UDV[j, 1] = 0.0 if dj is None else dj
+            info = _tick(self.code, self.Ms, self.taus, self.TTd, self.QDA, self.servo, UDV, dt,
+                         self.plat, self.nq_p, self.nv_p, Q, self.work)
+            if info >= 0:
+                raise SimulationError(
+                    f"plant step of {plants[info].robot.name}: the matrix Mbar + D + dt P is "
+                    "not positive definite"
+                )
             t += dt
         for j, p in enumerate(plants):
             p.q = Q[j].copy()
-            p.v = V[j].copy()
+            p.v = UDV[j, 2].copy()
+
+
+# ---------------------------------------------------------------------------- kernels
+# T = [[T_p, 0], [0, I]] (the arm block is the identity): products with T below read the arm
+# entries directly, which is exact (the skipped terms are products with exact zeros).
+@jit
+def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:  # noqa: ANN001 - kernel
+    """T(q) and T_dot of every robot, and Pinocchio's inputs ``T v`` and ``T_dot v``."""
+    nq = Q.shape[1]
+    for j in range(Q.shape[0]):
+        T, Td, v = TTd[j, 0], TTd[j, 1], UDV[j, 2]
+        transform_platform(code, Q[j], plat[j, 0], T)
+        transform_dot_platform(code, Q[j], v, plat[j, 0], Td)
+        for i in range(nq_p):
+            a = 0.0
+            b = 0.0
+            for k in range(nv_p):
+                a += T[i, k] * v[k]
+                b += Td[i, k] * v[k]
+            QDA[j, 0, i] = a
+            QDA[j, 1, i] = b
+        for i in range(nq_p, nq):
+            QDA[j, 0, i] = v[i - nq_p + nv_p]
+            QDA[j, 1, i] = 0.0
+
+
+@jit
+def _tick(code, Ms, taus, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
+          work) -> int:  # noqa: ANN001 - kernel
+    """One plant tick of every robot (module docstring), from crba's M_q and rnea's tau.
+
+    Returns -1, or the index of a robot whose ``Mbar + D + dt P`` is not positive definite.
+    """
+    nq, nv = TTd.shape[2], TTd.shape[3]
+    S = work[:, :nv]  # Mbar + D (then + dt P, then its Cholesky factor)
+    MT = work[:, nv + 1 :]  # (M_q T)^T, row a = column a of M_q T
+    for j in range(Q.shape[0]):
+        M, tau, T = Ms[j], taus[j], TTd[j, 0]
+        H, D, P = servo[j, 0], servo[j, 1], servo[j, 2]
+        U, Dist, V = UDV[j, 0], UDV[j, 1], UDV[j, 2]
+        for i in range(nq):  # MT[a, i] = sum_k M[i, k] T[k, a]; M read from its upper triangle
+            for a in range(nv_p):
+                acc = 0.0
+                for k in range(nq_p):
+                    acc += (M[i, k] if i <= k else M[k, i]) * T[k, a]
+                MT[a, i] = acc
+            for a in range(nv_p, nv):
+                k = a - nv_p + nq_p
+                MT[a, i] = M[i, k] if i <= k else M[k, i]
+        for b in range(nv):  # S = T^T MT^T + D, symmetric
+            for a in range(b + 1):
+                if a < nv_p:
+                    acc = 0.0
+                    for i in range(nq_p):
+                        acc += T[i, a] * MT[b, i]
+                else:
+                    acc = MT[b, a - nv_p + nq_p]
+                S[a, b] = acc
+                S[b, a] = acc
+            S[b, b] += D[b]
+        for a in range(nv):  # rhs = dt (H (u - d) - T^T tau) + (Mbar + D) v
+            if a < nv_p:
+                n_a = 0.0
+                for i in range(nq_p):
+                    n_a += tau[i] * T[i, a]
+            else:
+                n_a = tau[a - nv_p + nq_p]
+            r = (H[a] * (U[a] - Dist[a]) - n_a) * dt
+            for b in range(nv):
+                r += S[a, b] * V[b]
+            work[a, nv] = r
+        for a in range(nv):
+            S[a, a] += dt * P[a]
+        if not _cholesky_solve(S, work[:, nv]):
+            return j
+        for a in range(nv):
+            V[a] = work[a, nv]
+        L, max_steer = plat[j, 0], plat[j, 1]
+        integrate_configuration(code, Q[j], V, dt, L, max_steer, nq_p, nv_p, Q[j])
+        if code == CARLIKE and abs(Q[j, 3]) >= max_steer - 1e-12 and Q[j, 3] * V[1] > 0:
+            V[1] = 0.0  # the steering rests on its mechanical stop
+    _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p)
+    return -1
+
+
+@jit
+def _cholesky_solve(S, b) -> bool:  # noqa: ANN001 - kernel
+    """Solve ``S x = b`` in place (x in b) for a symmetric positive definite S (overwritten by
+    its Cholesky factor); False if S is not positive definite.
+    """
+    n = S.shape[0]
+    for k in range(n):
+        d = S[k, k]
+        for m in range(k):
+            d -= S[k, m] * S[k, m]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        S[k, k] = d
+        for i in range(k + 1, n):
+            acc = S[i, k]
+            for m in range(k):
+                acc -= S[i, m] * S[k, m]
+            S[i, k] = acc / d
+    for i in range(n):  # L y = b
+        acc = b[i]
+        for m in range(i):
+            acc -= S[i, m] * b[m]
+        b[i] = acc / S[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        acc = b[i]
+        for m in range(i + 1, n):
+            acc -= S[m, i] * b[m]
+        b[i] = acc / S[i, i]
+    return True

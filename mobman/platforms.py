@@ -26,8 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RobotSpecError
+from .jit import jit
 
 PLATFORM_KINDS = ("unicycle", "omni", "carlike")
+#: Integer code of each kind, as the compiled kernels take it.
+KIND_CODE = {kind: i for i, kind in enumerate(PLATFORM_KINDS)}
+UNICYCLE, OMNI, CARLIKE = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -76,58 +80,31 @@ class Platform:
             "carlike": ("u [m/s]", "steer_rate [rad/s]"),
         }[self.kind]
 
+    @property
+    def code(self) -> int:
+        """The kind as the kernels' integer code (:data:`KIND_CODE`)."""
+        return KIND_CODE[self.kind]
+
     def transform_into(self, q_p: np.ndarray, out: np.ndarray) -> None:
         """Write the platform block of T(q) (eq. 1, Remark 1) into ``out`` (nq x nv)."""
-        c = math.cos(q_p[2])
-        s = math.sin(q_p[2])
-        if self.kind == "unicycle":
-            out[0, 0] = c
-            out[1, 0] = s
-            out[2, 1] = 1.0
-        elif self.kind == "omni":
-            out[0, 0] = c
-            out[0, 1] = -s
-            out[1, 0] = s
-            out[1, 1] = c
-            out[2, 2] = 1.0
-        else:
-            out[0, 0] = c
-            out[1, 0] = s
-            out[2, 0] = math.tan(q_p[3]) / self.wheelbase
-            out[3, 1] = 1.0
+        transform_platform(KIND_CODE[self.kind], q_p, self.wheelbase, out)
 
     def transform(self, q_p: np.ndarray) -> np.ndarray:
         """Return the platform block of T(q): ``q_p_dot = T_p(q_p) v_p``."""
         out = np.zeros((self.nq, self.nv))
-        self.transform_into(q_p, out)
+        self.transform_into(np.asarray(q_p, dtype=float), out)
         return out
 
     def transform_dot_into(self, q_p: np.ndarray, v_p: np.ndarray, out: np.ndarray) -> None:
         """Write dT_p/dt along ``q_p_dot = T_p v_p`` into ``out`` (zeros where constant)."""
-        c = math.cos(q_p[2])
-        s = math.sin(q_p[2])
-        if self.kind == "unicycle":
-            w = v_p[1]
-            out[0, 0] = -s * w
-            out[1, 0] = c * w
-        elif self.kind == "omni":
-            w = v_p[2]
-            out[0, 0] = -s * w
-            out[0, 1] = -c * w
-            out[1, 0] = c * w
-            out[1, 1] = -s * w
-        else:
-            L = self.wheelbase
-            cphi = math.cos(q_p[3])
-            w = v_p[0] * math.tan(q_p[3]) / L
-            out[0, 0] = -s * w
-            out[1, 0] = c * w
-            out[2, 0] = v_p[1] / (L * cphi * cphi)
+        transform_dot_platform(KIND_CODE[self.kind], q_p, v_p, self.wheelbase, out)
 
     def transform_dot(self, q_p: np.ndarray, v_p: np.ndarray) -> np.ndarray:
         """Return dT_p/dt along the motion ``q_p_dot = T_p(q_p) v_p``."""
         out = np.zeros((self.nq, self.nv))
-        self.transform_dot_into(q_p, v_p, out)
+        self.transform_dot_into(
+            np.asarray(q_p, dtype=float), np.asarray(v_p, dtype=float), out
+        )
         return out
 
     def integrate(self, q_p: np.ndarray, v_p: np.ndarray, dt: float) -> np.ndarray:
@@ -138,47 +115,13 @@ class Platform:
         ``+-max_steer``. The unicycle never moves sideways: the displacement is along the chord
         of its arc.
         """
-        x, y, th = float(q_p[0]), float(q_p[1]), float(q_p[2])
-        if self.kind == "carlike":
-            return self._integrate_carlike(np.asarray(q_p, dtype=float), v_p, dt)
-        if self.kind == "unicycle":
-            vx_b, vy_b, w = float(v_p[0]), 0.0, float(v_p[1])
-        else:
-            vx_b, vy_b, w = float(v_p[0]), float(v_p[1]), float(v_p[2])
-        dth = w * dt
-        # integral of R(th + w t) [vx_b, vy_b] over [0, dt]
-        if abs(dth) > 1e-6:
-            a = (math.sin(th + dth) - math.sin(th)) / w
-            b = (math.cos(th) - math.cos(th + dth)) / w
-        else:
-            # series in dth, accurate to O(dth^3)
-            a = dt * (math.cos(th) * (1 - dth * dth / 6) - math.sin(th) * dth / 2)
-            b = dt * (math.sin(th) * (1 - dth * dth / 6) + math.cos(th) * dth / 2)
-        out = np.empty(3)
-        out[0] = x + vx_b * a - vy_b * b
-        out[1] = y + vx_b * b + vy_b * a
-        out[2] = th + dth
+        q = np.asarray(q_p, dtype=float)
+        out = np.empty(self.nq)
+        integrate_platform(
+            KIND_CODE[self.kind], q, np.asarray(v_p, dtype=float), float(dt), self.wheelbase,
+            self.max_steer, out,
+        )
         return out
-
-    def _integrate_carlike(self, q_p: np.ndarray, v_p: np.ndarray, dt: float) -> np.ndarray:
-        """RK4 for the bicycle; the steering angle stops at +-max_steer (a mechanical stop)."""
-        u, phi_dot = float(v_p[0]), float(v_p[1])
-        lim = self.max_steer
-        q = q_p.copy()
-        q[3] = min(max(q[3], -lim), lim)
-        # time until the steering reaches its stop (inf: not within this step)
-        if phi_dot > 0:
-            t_hit = (lim - q[3]) / phi_dot
-        elif phi_dot < 0:
-            t_hit = (-lim - q[3]) / phi_dot
-        else:
-            t_hit = math.inf
-        if t_hit >= dt:
-            return self._rk4_carlike(q, u, phi_dot, dt)
-        if t_hit > 0:
-            q = self._rk4_carlike(q, u, phi_dot, t_hit)
-        q[3] = math.copysign(lim, phi_dot)
-        return self._rk4_carlike(q, u, 0.0, dt - max(t_hit, 0.0))
 
     def steering_blocked(self, q_p: np.ndarray, v_p: np.ndarray) -> bool:
         """True when a car-like platform's steering is at its stop and driven further."""
@@ -186,20 +129,138 @@ class Platform:
             return False
         return abs(q_p[3]) >= self.max_steer - 1e-12 and q_p[3] * v_p[1] > 0
 
-    def _rk4_carlike(self, q: np.ndarray, u: float, phi_dot: float, dt: float) -> np.ndarray:
-        L = self.wheelbase
 
-        def f(x: np.ndarray) -> np.ndarray:
-            return np.array(
-                [u * math.cos(x[2]), u * math.sin(x[2]), u * math.tan(x[3]) / L, phi_dot]
-            )
+# ---------------------------------------------------------------------------- kernels
+@jit
+def transform_platform(code: int, q: np.ndarray, L: float, out: np.ndarray) -> None:
+    """Platform block of T(q) into ``out`` (only its non-zero entries are written)."""
+    c = math.cos(q[2])
+    s = math.sin(q[2])
+    if code == UNICYCLE:
+        out[0, 0] = c
+        out[1, 0] = s
+        out[2, 1] = 1.0
+    elif code == OMNI:
+        out[0, 0] = c
+        out[0, 1] = -s
+        out[1, 0] = s
+        out[1, 1] = c
+        out[2, 2] = 1.0
+    else:
+        out[0, 0] = c
+        out[1, 0] = s
+        out[2, 0] = math.tan(q[3]) / L
+        out[3, 1] = 1.0
 
-        n_sub = 4
-        h = dt / n_sub
-        for _ in range(n_sub):
-            k1 = f(q)
-            k2 = f(q + 0.5 * h * k1)
-            k3 = f(q + 0.5 * h * k2)
-            k4 = f(q + h * k3)
-            q = q + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return q
+
+@jit
+def transform_dot_platform(
+    code: int, q: np.ndarray, v: np.ndarray, L: float, out: np.ndarray
+) -> None:
+    """Platform block of dT/dt along ``q_dot = T v`` into ``out`` (non-zero entries only)."""
+    c = math.cos(q[2])
+    s = math.sin(q[2])
+    if code == UNICYCLE:
+        w = v[1]
+        out[0, 0] = -s * w
+        out[1, 0] = c * w
+    elif code == OMNI:
+        w = v[2]
+        out[0, 0] = -s * w
+        out[0, 1] = -c * w
+        out[1, 0] = c * w
+        out[1, 1] = -s * w
+    else:
+        cphi = math.cos(q[3])
+        w = v[0] * math.tan(q[3]) / L
+        out[0, 0] = -s * w
+        out[1, 0] = c * w
+        out[2, 0] = v[1] / (L * cphi * cphi)
+
+
+@jit
+def integrate_platform(
+    code: int, q: np.ndarray, v: np.ndarray, dt: float, L: float, max_steer: float,
+    out: np.ndarray,
+) -> None:
+    """Platform part of ``q`` after ``dt`` [s] at constant ``v`` into ``out[:nq_p]``.
+
+    Unicycle/omni: the exact arc, ``int_0^dt R(theta + w t) [v_x, v_y] dt`` (series in
+    ``w dt`` below 1e-6); car-like: RK4, steering stopped at ``+-max_steer``.
+    ``out`` may be ``q`` itself.
+    """
+    if code == CARLIKE:
+        _integrate_carlike(q, v[0], v[1], dt, L, max_steer, out)
+        return
+    th = q[2]
+    if code == UNICYCLE:
+        vx, vy, w = v[0], 0.0, v[1]
+    else:
+        vx, vy, w = v[0], v[1], v[2]
+    dth = w * dt
+    if abs(dth) > 1e-6:
+        a = (math.sin(th + dth) - math.sin(th)) / w
+        b = (math.cos(th) - math.cos(th + dth)) / w
+    else:  # series in dth, accurate to O(dth^3)
+        a = dt * (math.cos(th) * (1 - dth * dth / 6) - math.sin(th) * dth / 2)
+        b = dt * (math.sin(th) * (1 - dth * dth / 6) + math.cos(th) * dth / 2)
+    out[0] = q[0] + vx * a - vy * b
+    out[1] = q[1] + vx * b + vy * a
+    out[2] = th + dth
+
+
+@jit
+def integrate_configuration(
+    code: int, q: np.ndarray, v: np.ndarray, dt: float, L: float, max_steer: float,
+    nq_p: int, nv_p: int, out: np.ndarray,
+) -> None:
+    """Whole configuration after ``dt`` [s] at constant ``v`` (``q_dot = T(q) v``) into ``out``:
+    the platform by :func:`integrate_platform`, the arm joints by ``q + dt v`` (exact, T = I
+    there). ``out`` may be ``q`` itself.
+    """
+    for i in range(q.shape[0] - nq_p):
+        out[nq_p + i] = q[nq_p + i] + dt * v[nv_p + i]
+    integrate_platform(code, q, v, dt, L, max_steer, out)
+
+
+@jit
+def _integrate_carlike(
+    q: np.ndarray, u: float, phi_dot: float, dt: float, L: float, lim: float, out: np.ndarray
+) -> None:
+    """RK4 for the bicycle; the steering angle stops at +-lim (a mechanical stop)."""
+    x, y, th = q[0], q[1], q[2]
+    phi = min(max(q[3], -lim), lim)
+    # time until the steering reaches its stop (inf: not within this step)
+    if phi_dot > 0:
+        t_hit = (lim - phi) / phi_dot
+    elif phi_dot < 0:
+        t_hit = (-lim - phi) / phi_dot
+    else:
+        t_hit = math.inf
+    if t_hit >= dt:
+        x, y, th, phi = _rk4_carlike(x, y, th, phi, u, phi_dot, dt, L)
+    else:
+        if t_hit > 0:
+            x, y, th, phi = _rk4_carlike(x, y, th, phi, u, phi_dot, t_hit, L)
+        phi = math.copysign(lim, phi_dot)
+        x, y, th, phi = _rk4_carlike(x, y, th, phi, u, 0.0, dt - max(t_hit, 0.0), L)
+    out[0], out[1], out[2], out[3] = x, y, th, phi
+
+
+@jit
+def _rk4_carlike(x, y, th, phi, u, phi_dot, dt, L):  # noqa: ANN001, ANN202 - kernel
+    """Four RK4 sub-steps of ``(u cos th, u sin th, u tan(phi) / L, phi_dot)``."""
+    h = dt / 4
+    for _ in range(4):
+        k1x, k1y, k1t = u * math.cos(th), u * math.sin(th), u * math.tan(phi) / L
+        t2, p2 = th + 0.5 * h * k1t, phi + 0.5 * h * phi_dot
+        k2x, k2y, k2t = u * math.cos(t2), u * math.sin(t2), u * math.tan(p2) / L
+        t3 = th + 0.5 * h * k2t
+        k3x, k3y, k3t = u * math.cos(t3), u * math.sin(t3), u * math.tan(p2) / L
+        t4, p4 = th + h * k3t, phi + h * phi_dot
+        k4x, k4y, k4t = u * math.cos(t4), u * math.sin(t4), u * math.tan(p4) / L
+        x = x + (h / 6.0) * (k1x + 2 * k2x + 2 * k3x + k4x)
+        y = y + (h / 6.0) * (k1y + 2 * k2y + 2 * k3y + k4y)
+        th = th + (h / 6.0) * (k1t + 2 * k2t + 2 * k3t + k4t)
+        phi = phi + (h / 6.0) * (phi_dot + 2 * phi_dot + 2 * phi_dot + phi_dot)
+    return x, y, th, phi

@@ -29,7 +29,13 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import FrameNotFoundError, RobotSpecError
-from .platforms import Platform
+from .jit import jit
+from .platforms import (
+    Platform,
+    integrate_configuration,
+    transform_dot_platform,
+    transform_platform,
+)
 
 #: Names of the joints mobman adds for the platform.
 PLATFORM_JOINTS = ("mobman_base_x", "mobman_base_y", "mobman_base_yaw", "mobman_steer")
@@ -391,13 +397,8 @@ class MobileManipulator:
         self._Tdp = self._Td[: self.nq_p, : self.nv_p]
         # hot-path helpers (kinematics, regressor, plant)
         self._crba_full = _crba_returns_full_matrix(model, self.data)
-        cols = self._param_cols
-        self._param_slice = (
-            slice(int(cols[0]), int(cols[-1]) + 1)
-            if np.array_equal(cols, np.arange(cols[0], cols[-1] + 1)) else cols
-        )
         self._zeros_q = np.zeros(self.nq)
-        self._U = np.empty((self.nv, 3))  # mobility vectors mapped by T in one product
+        self._U = np.empty((3, self.nq))  # the two regressor calls' inputs
         self.home = self._home_configuration()
         self.servo = self._default_servo()
         r = self.spec.footprint_radius
@@ -465,10 +466,13 @@ class MobileManipulator:
 
     def integrate(self, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """Configuration after ``dt`` [s] at constant mobility velocity ``v`` (q_dot = T v)."""
-        nq_p, nv_p = self.nq_p, self.nv_p
-        ql, vl = q.tolist(), v.tolist()  # Python floats: same IEEE operations, less overhead
-        qp = self.platform.integrate(ql[:nq_p], vl[:nv_p], dt).tolist()
-        return np.array(qp + [a + dt * b for a, b in zip(ql[nq_p:], vl[nv_p:], strict=True)])
+        out = np.empty(self.nq)
+        pf = self.platform
+        integrate_configuration(
+            pf.code, np.asarray(q, dtype=float), np.asarray(v, dtype=float), float(dt),
+            pf.wheelbase, pf.max_steer, self.nq_p, self.nv_p, out,
+        )
+        return out
 
     def transform(self, q: np.ndarray) -> np.ndarray:
         """T(q), (nq, nv): ``q_dot = T(q) v`` (Remark 1). Returns an internal buffer."""
@@ -489,13 +493,10 @@ class MobileManipulator:
         # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product);
         # ``translation`` is a view into Data, hence the copy
         h = self.data.oMf[self.ee_frame_id].translation.copy()
-        self.platform.transform_into(q, self._Tp)
-        # T is the identity on the arm block, so J_q T leaves the arm columns exact (eq. 1)
-        J = Jq[:3] @ self._T
-        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = (J @ J.T).tolist()
-        det = (a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20)
-               + a02 * (a10 * a21 - a11 * a20))
-        return KinematicState(h, J, math.sqrt(det) if det > 0.0 else 0.0)
+        J = np.empty((3, self.nv))
+        pf = self.platform
+        w = _mobility_jacobian(pf.code, q, pf.wheelbase, Jq, self._T, J)
+        return KinematicState(h, J, w)
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position h(q) in the world frame [m]."""
@@ -614,38 +615,38 @@ class MobileManipulator:
                 returned (no allocation).
 
         """
-        nv, ni = self.nv, self.n_inertial
-        T = self.transform(q)
-        Td = self.transform_dot(q, v)
-        U = self._U
-        U[:, 0] = v
-        U[:, 1] = v_c
-        U[:, 2] = sigma
-        TU = T @ U  # columns b, c and T sigma
-        b, c = TU[:, 0], TU[:, 1]
-        a = TU[:, 2] + Td @ v_c
-        Y1 = pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (b + c), a)
-        Y2 = pin.computeJointTorqueRegressor(
-            self._model_nog, self._data_nog, q, 0.5 * (b - c), self._zeros_q
-        )
-        Y1 -= Y2  # both are fresh arrays returned by Pinocchio
-        Yq = Y1[:, self._param_slice]
         if out is None:
-            Phi = np.zeros((nv, self.n_params))
-        else:
-            if out.shape != (nv, self.n_params) or not out.flags.c_contiguous:
-                raise RobotSpecError(
-                    f"regressor: out must be a C-contiguous ({nv}, {self.n_params}) array"
-                )
-            Phi = out
-            Phi[:, ni:] = 0.0
-        np.matmul(T.T, Yq, out=Phi[:, :ni])
-        flat = Phi.reshape(-1)  # a view (C-contiguous)
-        step = self.n_params + 1
-        flat[ni : ni + step * nv : step] = sigma  # Phi[i, ni + i]
-        flat[ni + nv : ni + nv + step * nv : step] = v_c  # Phi[i, ni + nv + i]
-        Phi /= self.servo.H[:, None]
-        return Phi
+            out = np.empty((self.nv, self.n_params))
+        elif out.shape != (self.nv, self.n_params) or not out.flags.c_contiguous:
+            raise RobotSpecError(
+                f"regressor: out must be a C-contiguous ({self.nv}, {self.n_params}) array"
+            )
+        return self._regressor_into(q, v, v_c, sigma, out)
+
+    def _regressor_into(
+        self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, sigma: np.ndarray, out: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`regressor` into ``out`` without argument checks (the control loop's path)."""
+        pf = self.platform
+        T, Td, U = self._T, self._Td, self._U
+        regressor_inputs(pf.code, q, v, v_c, sigma, pf.wheelbase, T, Td, U)
+        Y1, Y2 = self._torque_regressors(q)
+        regressor_reduce(
+            T, Y1, Y2, self._param_cols, self.nq_p, self.nv_p, v_c, sigma, self.servo.H, out
+        )
+        return out
+
+    def _torque_regressors(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pinocchio's ``Y(q, U[0], U[1])`` and ``Y_0g(q, U[2], 0)`` for the inputs that
+        :func:`regressor_inputs` left in the buffer U.
+        """
+        U = self._U
+        return (
+            pin.computeJointTorqueRegressor(self.model, self.data, q, U[0], U[1]),
+            pin.computeJointTorqueRegressor(
+                self._model_nog, self._data_nog, q, U[2], self._zeros_q
+            ),
+        )
 
     def parameters(self) -> np.ndarray:
         """The parameter vector chi of eq. 20: inertial parameters of the bodies, D, P."""
@@ -718,6 +719,84 @@ class MobileManipulator:
             f"MobileManipulator({self.name!r}, platform={self.platform.kind}, nq={self.nq}, "
             f"nv={self.nv}, ee={self.ee_frame!r})"
         )
+
+
+# ---------------------------------------------------------------------------- kernels
+@jit
+def _mobility_jacobian(code, q, L, Jq, T, J) -> float:  # noqa: ANN001 - kernel
+    """``J = J_q[:3] T(q)`` (eq. 1) into J; returns ``w = sqrt(det(J J^T))`` (eq. 15).
+
+    T is the robot's (nq, nv) buffer, identity on the arm block; its platform block is set here.
+    """
+    transform_platform(code, q, L, T)
+    nq, nv = T.shape
+    for r in range(3):
+        for a in range(nv):
+            acc = 0.0
+            for i in range(nq):
+                acc += Jq[r, i] * T[i, a]
+            J[r, a] = acc
+    A = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for a in range(nv):
+                acc += J[r, a] * J[c, a]
+            A[r, c] = acc
+    det = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+           - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+           + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+    return math.sqrt(det) if det > 0.0 else 0.0
+
+
+@jit
+def regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U) -> None:  # noqa: ANN001 - kernel
+    """The inputs of :meth:`MobileManipulator.regressor`'s two Pinocchio calls into U:
+    ``(b + c) / 2``, ``a``, ``(b - c) / 2`` with ``b = T v``, ``c = T v_c``,
+    ``a = T sigma + T_dot v_c``; T and T_dot (the robot's buffers) are set on the way.
+    """
+    transform_platform(code, q, L, T)
+    transform_dot_platform(code, q, v, L, Td)
+    nq, nv = T.shape
+    for i in range(nq):
+        b = 0.0
+        c = 0.0
+        a = 0.0
+        for k in range(nv):
+            b += T[i, k] * v[k]
+            c += T[i, k] * v_c[k]
+            a += T[i, k] * sigma[k] + Td[i, k] * v_c[k]
+        U[0, i] = 0.5 * (b + c)
+        U[1, i] = a
+        U[2, i] = 0.5 * (b - c)
+
+
+@jit
+def regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H,
+                      Phi) -> None:  # noqa: ANN001 - kernel
+    """``Phi = H^-1 [T^T (Y1 - Y2)[:, cols], diag(sigma), diag(v_c)]`` (eq. 20).
+
+    T is block diagonal, ``[[T_p, 0], [0, I]]``: the arm rows of ``T^T Y`` are rows of Y.
+    """
+    nq, nv = T.shape
+    ni = cols.shape[0]
+    for p in range(ni):
+        col = cols[p]
+        for a in range(nv_p):
+            acc = 0.0
+            for i in range(nq_p):
+                acc += T[i, a] * (Y1[i, col] - Y2[i, col])
+            Phi[a, p] = acc
+        for i in range(nq_p, nq):
+            Phi[i - nq_p + nv_p, p] = Y1[i, col] - Y2[i, col]
+    for a in range(nv):
+        h = H[a]
+        for p in range(ni):
+            Phi[a, p] /= h
+        for p in range(ni, Phi.shape[1]):
+            Phi[a, p] = 0.0
+        Phi[a, ni + a] = sigma[a] / h
+        Phi[a, ni + nv + a] = v_c[a] / h
 
 
 def _crba_returns_full_matrix(model: pin.Model, data: pin.Data) -> bool:

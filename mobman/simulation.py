@@ -22,6 +22,7 @@ from .dynamic_compensation import DynamicCompensation
 from .environment import Environment
 from .errors import SimulationError
 from .formation import FormationController
+from .jit import jit
 from .kinematic.base import KinematicController, KinematicTask, PlatformConstraint
 from .kinematic.secondary import SecondaryObjectives
 from .planning import FormationPlan
@@ -321,61 +322,81 @@ class Simulation:
         counters = {"dropped_updates": 0, "saturated_commands": 0, "delayed_steps": f.delay_steps}
         breakdown: dict | None = None
         layer_time = [0.0, 0.0]  # kinematic, dynamic compensation [s]
-        has_laser = self.environment is not None and any(rs.laser for rs in self.robots)
+        has_env = self.environment is not None
+        has_laser = has_env and any(rs.laser for rs in self.robots)
+        sensing = [has_env and rs.laser is not None for rs in self.robots]
+        noisy = f.noise_q > 0 or f.noise_v > 0
+        limits = np.where(self._angle_mask, f.breakdown_angle_rad, f.breakdown_position_m)
         rays = [np.full((N, RAYS_RECORDED, 2, 3), np.nan) for _ in self.robots] \
             if has_laser else None
-        wall0 = time.perf_counter()
+        robots, plants, n = self.robots, self.plants, self.n
+        rec_q, rec_v, rec_vc, rec_vref, rec_chi = res.q, res.v, res.v_c, res.v_ref, res.chi_hat
+        rec_h = res.h.reshape(N, 3 * n)  # views: one row per sample
+        rec_hd = res.h_desired.reshape(N, 3 * n)
+        payload_pending = self.payload.mass > 0 and not self._payload_attached
+        clock = time.perf_counter
+        wall0 = clock()
         next_checkpoint = wall0 + checkpoint_every_s
         k = 0
         try:
             for k in range(N):
                 t = k * self.control_dt
-                self._attach_payload_if_due(t)
-                meas = [self._measure(p) for p in self.plants]
-                qs = [m[0] for m in meas]
-                vs = [m[1] for m in meas]
-                kss = [rs.model.kinematics(q) for rs, q in zip(self.robots, qs, strict=True)]
+                if payload_pending:
+                    self._attach_payload_if_due(t)
+                    payload_pending = not self._payload_attached
+                if noisy:
+                    meas = [self._measure(p) for p in self.plants]
+                    qs = [m[0] for m in meas]
+                    vs = [m[1] for m in meas]
+                else:
+                    qs = [p.q for p in plants]
+                    vs = [p.v for p in plants]
+                kss = [rs.model.kinematics(q) for rs, q in zip(robots, qs, strict=True)]
                 for i, ks in enumerate(kss):
                     x[3 * i : 3 * i + 3] = ks.h
                 plan = self.plan.sample(t)
                 cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
-                platforms_xy = np.array([p.q[:2] for p in self.plants])
-                if self.environment is not None:
-                    res.min_clearance[k] = float(
-                        np.min(self.environment.clearances(platforms_xy, self._radii))
+                platforms_xy = np.array([p.q[:2] for p in plants]) if has_env else None
+                if has_env:
+                    res.min_clearance[k] = self.environment.nearest_clearance(
+                        platforms_xy, self._radii
                     )
-                for i, rs in enumerate(self.robots):
+                x_d = cmd.x_d.reshape(n, 3)
+                x_d_dot = cmd.x_d_dot.reshape(n, 3)
+                finite = _finite(x)
+                for i, rs in enumerate(robots):
                     q, v = qs[i], vs[i]
-                    lam_p, cons = self._platform_terms(i, q, v, platforms_xy)
-                    Lambda = rs.secondary.compute(q, lam_p, cmd.x_d_dot[3 * i : 3 * i + 2])
-                    task = KinematicTask(
-                        cmd.x_d[3 * i : 3 * i + 3], cmd.x_d_dot[3 * i : 3 * i + 3], Lambda
-                    )
-                    tk = time.perf_counter()
+                    lam_p, cons = (self._platform_terms(i, q, v, platforms_xy)
+                                   if sensing[i] else (None, ()))
+                    Lambda = rs.secondary.compute(q, lam_p, x_d_dot[i, :2])
+                    task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
+                    tk = clock()
                     v_c = rs.kinematic.compute(kss[i], q, v, task, self.control_dt, cons)
-                    td = time.perf_counter()
-                    v_refs[i] = rs.compensation.compute(q, v, v_c)
+                    td = clock()
+                    v_ref = v_refs[i] = rs.compensation.compute(q, v, v_c)
                     layer_time[0] += td - tk
-                    layer_time[1] += time.perf_counter() - td
-                    res.q[i][k] = self.plants[i].q
-                    res.v[i][k] = self.plants[i].v
-                    res.v_c[i][k] = v_c
-                    res.v_ref[i][k] = v_refs[i]
-                    res.chi_hat[i][k] = rs.compensation.chi_hat
+                    layer_time[1] += clock() - td
+                    finite = finite and _finite(v_ref)
+                    rec_q[i][k] = q if not noisy else plants[i].q
+                    rec_v[i][k] = v if not noisy else plants[i].v
+                    rec_vc[i][k] = v_c
+                    rec_vref[i][k] = v_ref
+                    rec_chi[i][k] = rs.compensation.chi_hat
                 if rays is not None:
-                    self._record_rays(rays, k, [p.q for p in self.plants])
+                    self._record_rays(rays, k, [p.q for p in plants])
                 res.t[k] = t
                 res.r[k] = cmd.r
                 res.r_desired[k] = plan.r_d
                 res.r_tilde[k] = cmd.r_tilde
-                res.h[k] = x.reshape(self.n, 3)
-                res.h_desired[k] = cmd.x_d.reshape(self.n, 3)
-                if not np.all(np.isfinite(x)) or not all(np.all(np.isfinite(u)) for u in v_refs):
+                rec_h[k] = x
+                rec_hd[k] = cmd.x_d
+                if not finite:
                     raise SimulationError(f"non-finite state or command at t = {t:.3f} s")
                 if on_frame is not None:
                     on_frame(t, [p.q for p in self.plants], x.reshape(self.n, 3),
                              cmd.x_d.reshape(self.n, 3))
-                reason = self._breakdown(cmd.r_tilde) if t >= f.breakdown_after_s else None
+                reason = (self._breakdown(cmd.r_tilde)
+                          if t >= f.breakdown_after_s and _exceeds(cmd.r_tilde, limits) else None)
                 if reason is not None and breakdown is None:
                     breakdown = {"t": t, "reason": reason}
                     if f.on_breakdown == "stop":
@@ -384,7 +405,7 @@ class Simulation:
                 if k == N - 1:
                     break
                 # servo references: delay, loss, saturation (faults), zero-order hold
-                new = [u.copy() for u in v_refs]
+                new = list(v_refs)  # fresh arrays every step; the plants copy them
                 if f.delay_steps > 0:
                     pipeline.append(new)
                     new = pipeline.pop(0) if len(pipeline) > f.delay_steps else None
@@ -406,10 +427,8 @@ class Simulation:
                     applied, self.plant_dt, self.substeps, t,
                     self._disturbance if self.disturbance.amplitude != 0.0 else None,
                 )
-                for _ in range(self.substeps):
-                    t += self.plant_dt
                 if progress is not None and k % 50 == 0:
-                    progress(t)
+                    progress((k + 1) * self.control_dt)
                 if on_checkpoint is not None and time.perf_counter() >= next_checkpoint:
                     tc = time.perf_counter()
                     on_checkpoint(res.truncated(k + 1))
@@ -498,3 +517,21 @@ class Simulation:
         if d.amplitude == 0.0:
             return None
         return d.amplitude * np.sin(2 * np.pi * d.frequency * t + self._phases[i])
+
+
+@jit
+def _exceeds(r_tilde: np.ndarray, limits: np.ndarray) -> bool:
+    """True if any ``|r_tilde_i| > limits_i`` (the breakdown check, cheap when all is well)."""
+    for i in range(r_tilde.shape[0]):
+        if abs(r_tilde[i]) > limits[i]:
+            return True
+    return False
+
+
+@jit
+def _finite(a: np.ndarray) -> bool:
+    """True if every entry of the 1-D array a is finite."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True

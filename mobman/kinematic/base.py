@@ -17,6 +17,7 @@ import numpy as np
 
 from ..checks import positive_array
 from ..errors import ScenarioError
+from ..jit import jit
 from ..robot import KinematicState, MobileManipulator
 
 
@@ -111,12 +112,16 @@ class KinematicController(ABC):
     def primary_velocity(self, ks: KinematicState, task: KinematicTask) -> np.ndarray:
         """The saturated end-effector velocity reference ``h_d_dot + L_K tanh(L_K^-1 K h~)``."""
         g = self.gains
-        return task.h_d_dot + g.L_K * np.tanh(g.K * (task.h_d - ks.h) / g.L_K)
+        out = np.empty(3)
+        primary_velocity(ks.h, task.h_d, task.h_d_dot, g.K, g.L_K, out)
+        return out
 
     def secondary_velocity(self, task: KinematicTask) -> np.ndarray:
         """The saturated secondary vector ``L_D tanh(L_D^-1 D Lambda)`` (eq. 13, second term)."""
         g = self.gains
-        return g.L_D * np.tanh(g.D * task.Lambda / g.L_D)
+        out = np.empty(len(task.Lambda))
+        secondary_velocity(task.Lambda, g.D, g.L_D, out)
+        return out
 
     @abstractmethod
     def compute(
@@ -138,3 +143,17 @@ class KinematicController(ABC):
 
     def reset(self) -> None:  # noqa: B027 - optional hook, most controllers are stateless
         """Forget any internal state (warm starts, previous command)."""
+
+
+@jit
+def primary_velocity(h, h_d, h_d_dot, K, L_K, out) -> None:  # noqa: ANN001 - kernel
+    """``out = h_d_dot + L_K tanh(L_K^-1 K (h_d - h))`` (eq. 13, first term's reference)."""
+    for i in range(3):
+        out[i] = h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
+
+
+@jit
+def secondary_velocity(Lam, D, L_D, out) -> None:  # noqa: ANN001 - kernel
+    """``out = L_D tanh(L_D^-1 D Lambda)`` (eq. 13, second term)."""
+    for a in range(Lam.shape[0]):
+        out[a] = L_D[a] * math.tanh(D[a] * Lam[a] / L_D[a])

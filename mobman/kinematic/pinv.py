@@ -10,8 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..jit import jit
 from ..robot import KinematicState
-from .base import KinematicController, KinematicTask, PlatformConstraint
+from .base import (
+    KinematicController,
+    KinematicTask,
+    PlatformConstraint,
+    primary_velocity,
+    secondary_velocity,
+)
 
 
 def inv3_sym(A: np.ndarray) -> np.ndarray:
@@ -64,28 +71,48 @@ class PseudoInverseController(KinematicController):
         symmetric system solved in closed form (no inverse, no ``np.linalg`` call).
         """
         g = self.gains
-        J = ks.J
-        JW = J * self._Winv  # J W^-1
-        (a, b, c), (_, d, e), (_, _, f) = (JW @ J.T).tolist()
-        if ks.w < g.w_threshold:
-            lam2 = g.damping * (1.0 - (ks.w / g.w_threshold) ** 2)
-            a += lam2
-            d += lam2
-            f += lam2
-        primary = self.primary_velocity(ks, task)
-        sec = self.secondary_velocity(task)
-        r0, r1, r2 = (primary - J @ sec).tolist()
-        # adjugate of the symmetric matrix [[a, b, c], [b, d, e], [c, e, f]]
-        c00 = d * f - e * e
-        c01 = c * e - b * f
-        c02 = b * e - c * d
-        det = a * c00 + b * c01 + c * c02
-        y = np.array((
-            (c00 * r0 + c01 * r1 + c02 * r2) / det,
-            (c01 * r0 + (a * f - c * c) * r1 + (b * c - a * e) * r2) / det,
-            (c02 * r0 + (b * c - a * e) * r1 + (a * d - b * b) * r2) / det,
-        ))
-        # (I - J# J) sec + J# primary  =  sec + J# (primary - J sec)
-        v_c = y @ JW
-        v_c += sec
+        v_c = np.empty(ks.J.shape[1])
+        _eq13(
+            ks.J, ks.h, ks.w, task.h_d, task.h_d_dot, task.Lambda, g.K, g.L_K, g.D, g.L_D,
+            self._Winv, g.w_threshold, g.damping, v_c,
+        )
         return v_c
+
+
+@jit
+def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping,
+          v_c) -> None:  # noqa: ANN001 - kernel
+    """Eq. 13 into v_c: ``v_c = s + W^-1 J^T y``, ``(J W^-1 J^T + lambda^2 I) y = p - J s``,
+    ``p = h_d_dot + L_K tanh(L_K^-1 K h~)``, ``s = L_D tanh(L_D^-1 D Lambda)``.
+    """
+    nv = J.shape[1]
+    secondary_velocity(Lam, D, L_D, v_c)  # the secondary term s, in v_c
+    r = np.empty(3)
+    primary_velocity(h, h_d, h_d_dot, K, L_K, r)
+    A = np.empty((3, 3))
+    for i in range(3):
+        for k in range(i, 3):
+            acc = 0.0
+            for a in range(nv):
+                acc += J[i, a] * Winv[a] * J[k, a]
+            A[i, k] = acc
+        js = 0.0
+        for a in range(nv):
+            js += J[i, a] * v_c[a]
+        r[i] -= js
+    if w < w_threshold:
+        lam2 = damping * (1.0 - (w / w_threshold) ** 2)
+        for i in range(3):
+            A[i, i] += lam2
+    a, b, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 1], A[1, 2], A[2, 2]
+    # adjugate of the symmetric matrix [[a, b, c], [b, d, e], [c, e, f]]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    y0 = (c00 * r[0] + c01 * r[1] + c02 * r[2]) / det
+    y1 = (c01 * r[0] + (a * f - c * c) * r[1] + (b * c - a * e) * r[2]) / det
+    y2 = (c02 * r[0] + (b * c - a * e) * r[1] + (a * d - b * b) * r[2]) / det
+    for k in range(nv):  # (I - J# J) s + J# p = s + J# (p - J s)
+        v_c[k] += Winv[k] * (J[0, k] * y0 + J[1, k] * y1 + J[2, k] * y2)

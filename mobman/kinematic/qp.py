@@ -52,8 +52,16 @@ import qpsolvers
 import scipy.sparse as spa
 
 from ..errors import ScenarioError, SolverError
+from ..jit import jit
 from ..robot import KinematicState, MobileManipulator
-from .base import KinematicController, KinematicGains, KinematicTask, PlatformConstraint
+from .base import (
+    KinematicController,
+    KinematicGains,
+    KinematicTask,
+    PlatformConstraint,
+    primary_velocity,
+    secondary_velocity,
+)
 from .pinv import PseudoInverseController
 
 #: Largest constraint violation accepted at a returned solution.
@@ -92,19 +100,11 @@ class QPData:
 
     def violation(self, v: np.ndarray) -> float:
         """Largest violation of the box and damper constraints at v (equalities have slack)."""
-        viol = max((self.lb - v).max(), (v - self.ub).max(), 0.0)
-        m = self.m_active
-        if m:
-            viol = max(viol, (self.G[:m] @ v - self.h[:m]).max())
-        return float(viol)
+        return _violation_and_gap(v, self.lb, self.ub, self.G, self.h, self.m_active)[0]
 
     def slack(self, v: np.ndarray) -> float:
         """Smallest distance of v to a box bound or a live damper (> 0: none is active)."""
-        gap = min((v - self.lb).min(), (self.ub - v).min())
-        m = self.m_active
-        if m:
-            gap = min(gap, (self.h[:m] - self.G[:m] @ v).min())
-        return float(gap)
+        return _violation_and_gap(v, self.lb, self.ub, self.G, self.h, self.m_active)[1]
 
 
 # ---------------------------------------------------------------------------- backends
@@ -184,18 +184,10 @@ class OSQPBackend(QPBackend):
     def solve(self) -> tuple[np.ndarray | None, str]:
         """Copy the data into the solver, solve warm-started; return (x or None, status)."""
         d = self.data
-        nv, ne = d.nv, d.n_eq
-        if ne:
-            self._Ax_v[:, :ne] = d.Aeq[:, :nv].T
-        self._Ax_v[:, ne + 1 :] = d.G.T
         Px = d.P[self._P_rows, self._P_cols] if (d.P_changed or self._first) else None
         self._first = False
         l, u = self._l, self._u
-        l[:ne] = d.beq
-        u[:ne] = d.beq
-        l[ne : ne + nv] = d.lb
-        u[ne : ne + nv] = d.ub
-        np.minimum(d.h, self.INF, out=u[ne + nv :])
+        _pack_osqp(d.lb, d.ub, d.beq, d.h, d.Aeq, d.G, self.INF, self._Ax_v, l, u)
         ext = self._ext
         if ext is None:  # pragma: no cover - osqp without the extension attribute
             kw = {"Ax": self._Ax} if Px is None else {"Ax": self._Ax, "Px": Px}
@@ -247,11 +239,7 @@ class ProxQPBackend(QPBackend):
     def solve(self) -> tuple[np.ndarray | None, str]:
         """Copy the data into the solver, solve warm-started; return (x or None, status)."""
         d = self.data
-        nv = d.nv
-        self._lbox[:nv] = d.lb
-        self._ubox[:nv] = d.ub
-        self._C[:, :nv] = d.G
-        np.minimum(d.h, BIG, out=self._u)
+        _pack_proxqp(d.lb, d.ub, d.G, d.h, BIG, self._lbox, self._ubox, self._C, self._u)
         self._qp.update(
             d.P, d.q, d.Aeq, d.beq, self._C, self._l, self._u, self._lbox, self._ubox,
         )
@@ -302,15 +290,8 @@ class DAQPBackend(QPBackend):
     def solve(self) -> tuple[np.ndarray | None, str]:
         """Copy the data into the solver, solve warm-started; return (x or None, status)."""
         d = self.data
-        nv, ne = d.nv, d.n_eq
         bu, bl = self._bu, self._bl
-        bu[:nv] = d.ub
-        bl[:nv] = d.lb
-        bu[nv : nv + ne] = d.beq
-        bl[nv : nv + ne] = d.beq
-        np.minimum(d.h, self.INF, out=bu[nv + ne :])
-        self._A[:ne] = d.Aeq
-        self._A[ne:, :nv] = d.G
+        _pack_daqp(d.lb, d.ub, d.beq, d.h, d.Aeq, d.G, self.INF, bu, bl, self._A)
         self._model.update(H=d.P, f=d.q, A=self._A, bupper=bu, blower=bl)
         x, _, flag, _ = self._model.solve()
         if flag < 1:
@@ -519,7 +500,10 @@ class QPController(KinematicController):
         self._nvmax_lim = -self._vmax_lim
         self._lim_qs = _as_slice(self._lim_q)
         self._lim_vs = _as_slice(self._lim_v)
-        self._accel_buf = np.empty(nv)
+        self._accel = (np.zeros(nv) if self.acceleration_limit is None
+                       else self.acceleration_limit)
+        self._r = np.empty(3)
+        self._s2 = np.empty(nv)
 
         self._pinv = PseudoInverseController(robot, gains)
         self._data = QPData(nv, 3 if task == "equality" else 0, self.max_dampers)
@@ -579,54 +563,24 @@ class QPController(KinematicController):
             raise SolverError(f"control period dt must be > 0 s, got {dt!r}")
         d = self._data
         g = self.gains
-        nv = self.nv
-        J = ks.J
-        r = self.primary_velocity(ks, task)
-        s2 = self.secondary_velocity(task)
-        self._r, self._s2 = r, s2
-        # cost
-        Wc2 = self._Wc2
-        if self.task == "equality":
+        equality = self.task == "equality"
+        if equality:
             lam2 = 0.0
             if ks.w < g.w_threshold:
                 lam2 = g.damping * (1.0 - (ks.w / g.w_threshold) ** 2)
             rho = self._rho_cap if lam2 <= 0 else min(self._rho_cap, self._c / lam2)
             if rho != self._rho:
                 self._set_rho(rho)
-            np.multiply(Wc2, s2, out=d.q[:nv])
-            d.q[:nv] *= -1.0
-            d.Aeq[:, :nv] = J
-            d.beq[:] = r
         else:
-            tw2 = 2.0 * self.task_weight
-            np.matmul(J.T, J, out=d.P)
-            d.P *= tw2
-            d.P.flat[:: nv + 1] += Wc2
             d.P_changed = True
-            d.q[:] = -(tw2 * (r @ J) + Wc2 * s2)
-        # box: velocity limits, position limits over the step, acceleration limits
-        lb, ub = d.lb, d.ub
-        np.negative(self._vmax, out=lb)
-        ub[:] = self._vmax
-        if self._lim_v.size:
-            qk = q[self._lim_qs]
-            plb, pub = self._pos_lb, self._pos_ub
-            np.subtract(self._lim_lo, qk, out=plb)
-            np.subtract(self._lim_hi, qk, out=pub)
-            inv_dt = 1.0 / dt
-            plb *= inv_dt
-            pub *= inv_dt
-            # clamp into the velocity limits: the box stays non-empty when q is outside
-            vm, nvm = self._vmax_lim, self._nvmax_lim
-            np.minimum(np.maximum(plb, nvm, out=plb), vm, out=plb)
-            np.minimum(np.maximum(pub, nvm, out=pub), vm, out=pub)
-            lb[self._lim_vs] = plb
-            ub[self._lim_vs] = pub
-        if self.acceleration_limit is not None:
-            step = self._accel_buf
-            np.multiply(self.acceleration_limit, dt, out=step)
-            np.maximum(lb, v - step, out=lb)
-            np.minimum(ub, v + step, out=ub)
+        feasible = _fill_task_and_box(
+            ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda, g.K, g.L_K, g.D, g.L_D,
+            self._Wc2, equality, 2.0 * self.task_weight, self._vmax, self._lim_q, self._lim_v,
+            self._lim_lo, self._lim_hi, q, v, dt, self._accel,
+            self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.lb, d.ub,
+            self._pos_lb, self._pos_ub, self._r, self._s2,
+        )
+        nv = self.nv
         # dampers
         m_old = d.m_active
         m = 0
@@ -648,7 +602,7 @@ class QPController(KinematicController):
             d.G[m:m_old] = 0.0
             d.h[m:m_old] = np.inf
         d.m_active = m
-        return bool((lb <= ub).all())
+        return feasible
 
     def _problem(self) -> qpsolvers.Problem:
         """The current :class:`QPData` as a (freshly allocated) qpsolvers problem."""
@@ -708,16 +662,16 @@ class QPController(KinematicController):
         if x is None:
             return self._fallback(ks, q, v, task, dt, f"fallback: {status}")
         out = x[:nv].copy()
-        if not np.isfinite(out).all():
+        viol, gap = _violation_and_gap(out, d.lb, d.ub, d.G, d.h, d.m_active)
+        if not math.isfinite(viol):
             return self._fallback(ks, q, v, task, dt, "fallback: non-finite solution")
-        viol = d.violation(out)
         if viol > VIOLATION_TOLERANCE:
             np.clip(out, d.lb, d.ub, out=out)
-            viol = d.violation(out)
+            viol, gap = _violation_and_gap(out, d.lb, d.ub, d.G, d.h, d.m_active)
             if viol > VIOLATION_TOLERANCE:
                 return self._fallback(ks, q, v, task, dt, f"fallback: violation {viol:.1e}")
             status = "solved (clipped)"
-        if self._rho_cap < self.slack_weight and d.slack(out) > 1e-9:
+        if self._rho_cap < self.slack_weight and gap > 1e-9:
             self._rho_cap = self.slack_weight  # no constraint active: back to the exact task
         self.last_status = status
         self.last_violation = viol
@@ -766,3 +720,133 @@ class QPController(KinematicController):
         np.clip(out, lb, ub, out=out)
         self.last_violation = self._data.violation(out)
         return out
+
+
+# ---------------------------------------------------------------------------- kernels
+@jit
+def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, Wc2, equality, tw2, vmax,
+                       lim_q, lim_v, lim_lo, lim_hi, q, v, dt, accel, has_accel, P, qv, Aeq,
+                       beq, lb, ub, pos_lb, pos_ub, r, s2) -> bool:  # noqa: ANN001 - kernel
+    """The task and box of :meth:`QPController._fill` into the QP data.
+
+    Equality variant: ``q_v = -2 c W s2``, ``Aeq[:, :nv] = J``, ``beq = r``; cost variant:
+    ``P = tw2 J^T J + 2 c W``, ``q = -(tw2 J^T r + 2 c W s2)``. Box: velocity limits, position
+    limits over the step clamped into the velocity limits, acceleration limits. Returns
+    whether ``lb <= ub`` everywhere.
+    """
+    nv = J.shape[1]
+    primary_velocity(h, h_d, h_d_dot, K, L_K, r)
+    secondary_velocity(Lam, D, L_D, s2)
+    if equality:
+        for a in range(nv):
+            qv[a] = -(Wc2[a] * s2[a])
+            for i in range(3):
+                Aeq[i, a] = J[i, a]
+        for i in range(3):
+            beq[i] = r[i]
+    else:
+        for a in range(nv):
+            for b in range(nv):
+                acc = 0.0
+                for i in range(3):
+                    acc += J[i, a] * J[i, b]
+                P[a, b] = acc * tw2
+            P[a, a] += Wc2[a]
+            rj = 0.0
+            for i in range(3):
+                rj += r[i] * J[i, a]
+            qv[a] = -(tw2 * rj + Wc2[a] * s2[a])
+    for a in range(nv):
+        lb[a] = -vmax[a]
+        ub[a] = vmax[a]
+    inv_dt = 1.0 / dt
+    for k in range(lim_q.shape[0]):
+        iq, iv = lim_q[k], lim_v[k]
+        vm = vmax[iv]
+        lo = (lim_lo[k] - q[iq]) * inv_dt
+        hi = (lim_hi[k] - q[iq]) * inv_dt
+        # clamped into the velocity limits: the box stays non-empty when q is outside
+        pos_lb[k] = min(max(lo, -vm), vm)
+        pos_ub[k] = min(max(hi, -vm), vm)
+        lb[iv] = pos_lb[k]
+        ub[iv] = pos_ub[k]
+    if has_accel:
+        for a in range(nv):
+            step = accel[a] * dt
+            lb[a] = max(lb[a], v[a] - step)
+            ub[a] = min(ub[a], v[a] + step)
+    for a in range(nv):
+        if not lb[a] <= ub[a]:
+            return False
+    return True
+
+
+@jit
+def _violation_and_gap(v, lb, ub, G, h, m) -> tuple[float, float]:  # noqa: ANN001 - kernel
+    """Largest violation of the box and the first m damper rows at v (>= 0; inf if v is not
+    finite), and the smallest distance to any of them (> 0: none is active).
+    """
+    viol = 0.0
+    gap = np.inf
+    for a in range(v.shape[0]):
+        if not math.isfinite(v[a]):
+            return np.inf, -np.inf
+        viol = max(viol, lb[a] - v[a], v[a] - ub[a])
+        gap = min(gap, v[a] - lb[a], ub[a] - v[a])
+    for k in range(m):
+        acc = 0.0
+        for a in range(v.shape[0]):
+            acc += G[k, a] * v[a]
+        viol = max(viol, acc - h[k])
+        gap = min(gap, h[k] - acc)
+    return viol, gap
+
+
+@jit
+def _pack_osqp(lb, ub, beq, h, Aeq, G, inf, Ax_v, l, u) -> None:  # noqa: ANN001 - kernel
+    """OSQP's rows [equalities, box, dampers]: A's values per v-column and l <= A x <= u."""
+    ne, nv, md = beq.shape[0], lb.shape[0], h.shape[0]
+    for j in range(nv):
+        for i in range(ne):
+            Ax_v[j, i] = Aeq[i, j]
+        for k in range(md):
+            Ax_v[j, ne + 1 + k] = G[k, j]
+    for i in range(ne):
+        l[i] = beq[i]
+        u[i] = beq[i]
+    for j in range(nv):
+        l[ne + j] = lb[j]
+        u[ne + j] = ub[j]
+    for k in range(md):
+        u[ne + nv + k] = min(h[k], inf)
+
+
+@jit
+def _pack_proxqp(lb, ub, G, h, big, lbox, ubox, C, u) -> None:  # noqa: ANN001 - kernel
+    """ProxQP's box on v and damper rows ``C x <= u``."""
+    nv = lb.shape[0]
+    for j in range(nv):
+        lbox[j] = lb[j]
+        ubox[j] = ub[j]
+    for k in range(h.shape[0]):
+        for j in range(nv):
+            C[k, j] = G[k, j]
+        u[k] = min(h[k], big)
+
+
+@jit
+def _pack_daqp(lb, ub, beq, h, Aeq, G, inf, bu, bl, A) -> None:  # noqa: ANN001 - kernel
+    """DAQP's simple bounds on v, then the equality and damper rows of A."""
+    nv, ne, md = lb.shape[0], beq.shape[0], h.shape[0]
+    for j in range(nv):
+        bu[j] = ub[j]
+        bl[j] = lb[j]
+    for i in range(ne):
+        bu[nv + i] = beq[i]
+        bl[nv + i] = beq[i]
+        for j in range(A.shape[1]):
+            A[i, j] = Aeq[i, j]
+    for k in range(md):
+        bu[nv + ne + k] = min(h[k], inf)
+        for j in range(nv):
+            A[ne + k, j] = G[k, j]

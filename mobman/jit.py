@@ -1,0 +1,23 @@
+"""Compiled kernels: how mobman uses Numba, in one place.
+
+The inner loop (a control step for every robot, a plant tick at 1 kHz) is small-matrix algebra
+around Pinocchio's calls; written with NumPy its cost is the number of calls (a few us each),
+not the flops. The layers therefore keep their NumPy-free arithmetic in ``@jit`` kernels: plain
+loops compiled once by Numba (to machine code, cached on disk next to the module or in the user
+cache), called with preallocated arrays. IEEE semantics are kept (no fast-math): the kernels
+compute the same quantities as the reference NumPy formulation up to round-off.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TypeVar
+
+import numba
+
+F = TypeVar("F", bound=Callable)
+
+
+def jit(fn: F) -> F:
+    """Compile ``fn`` with Numba in nopython mode (cached; NumPy's error model: 1/0 = inf)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
