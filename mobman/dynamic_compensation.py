@@ -156,7 +156,7 @@ class DynamicCompensation:
 # ---------------------------------------------------------------------------- kernels
 @jit
 def _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde,
-                 sigma) -> None:  # noqa: ANN001 - kernel
+                 sigma) -> None:
     """``v_c_dot`` (filtered backward difference), ``v~ = v_c - v`` and
     ``sigma = v_c_dot + L_v tanh(L_v^-1 K_v v~)`` (eq. 20); remembers v_c.
     """
@@ -171,7 +171,7 @@ def _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tild
 
 @jit
 def _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, adaptive, dt,
-            step_gain, v_ref) -> bool:  # noqa: ANN001 - kernel
+            step_gain, v_ref) -> bool:
     """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, then one Euler step of eq. 25 on chi_hat.
 
     The discrete-time guard: one step changes v_ref by ``dt Phi gamma^-1 Phi^T H v~``; the
@@ -206,7 +206,7 @@ def _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, a
 
 @jit
 def _before_regressor(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde, sigma,
-                      code, q, L, T, Td, U) -> None:  # noqa: ANN001 - kernel
+                      code, q, L, T, Td, U) -> None:
     """:func:`_error_terms`, then the inputs of the regressor's Pinocchio calls."""
     _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde, sigma)
     regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U)
@@ -215,7 +215,7 @@ def _before_regressor(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v
 @jit
 def _after_regressor(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, Phi, chi_hat, chi_hat0,
                      gamma_inv, v_tilde, leak, leak_to_zero, adaptive, dt, step_gain,
-                     v_ref) -> bool:  # noqa: ANN001 - kernel
+                     v_ref) -> bool:
     """Phi from the Pinocchio regressors, then :func:`_update`."""
     regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, Phi)
     return _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, adaptive,

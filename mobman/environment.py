@@ -239,7 +239,7 @@ class _Shapes:
 
 
 @jit
-def _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out) -> None:  # noqa: ANN001
+def _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out) -> None:
     """Signed distance of every point to the nearest circle or box (``inf``: no shape)."""
     for i in range(points.shape[0]):
         px, py = points[i, 0], points[i, 1]
@@ -257,7 +257,7 @@ def _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out) -> None:  # noqa:
 
 
 @jit
-def _clearances(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> None:  # noqa: ANN001
+def _clearances(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> None:
     """Signed clearance of every platform disc to the shapes and to the other discs."""
     _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out)
     n = points.shape[0]

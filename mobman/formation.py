@@ -580,7 +580,7 @@ def _wrap(a: float) -> float:
 
 
 @jit
-def _shape_violation(r, length_idx, beta_idx, lmin, margin) -> int:  # noqa: ANN001 - kernel
+def _shape_violation(r, length_idx, beta_idx, lmin, margin) -> int:
     """Index of the first distance not above lmin or angle outside (margin, pi - margin), or
     -1 (:meth:`Formation._check_shape`); also -1 only when every entry is finite.
     """
@@ -597,7 +597,7 @@ def _shape_violation(r, length_idx, beta_idx, lmin, margin) -> int:  # noqa: ANN
 
 
 @jit
-def _forward_kernel(P, r, signs) -> None:  # noqa: ANN001 - kernel
+def _forward_kernel(P, r, signs) -> None:
     """Structure variables r = f(x) (paper §4, chained prisms NOTES §2), prism handedness."""
     n = P.shape[0]
     x1, y1, z1 = P[0, 0], P[0, 1], P[0, 2]
@@ -630,7 +630,7 @@ def _forward_kernel(P, r, signs) -> None:  # noqa: ANN001 - kernel
 
 
 @jit
-def _inverse_kernel(r, signs, pts) -> None:  # noqa: ANN001 - kernel
+def _inverse_kernel(r, signs, pts) -> None:
     """Positions f^-1(r) (NOTES §1, §2) into pts, (n, 3), for the given handedness."""
     n = pts.shape[0]
     xF, yF, psi, p, q, beta = r[0], r[1], r[2], r[3], r[4], r[5]
@@ -659,7 +659,7 @@ def _inverse_kernel(r, signs, pts) -> None:  # noqa: ANN001 - kernel
 
 
 @jit
-def _inverse_velocity_kernel(r, r_dot, pts, signs, out) -> None:  # noqa: ANN001 - kernel
+def _inverse_velocity_kernel(r, r_dot, pts, signs, out) -> None:
     """x_dot = J_F^-1(r) r_dot (eq. 5) by forward substitution, O(n); pts = f^-1(r)."""
     n = pts.shape[0]
     psi, p, q, beta = r[2], r[3], r[4], r[5]
@@ -703,7 +703,7 @@ def _inverse_velocity_kernel(r, r_dot, pts, signs, out) -> None:  # noqa: ANN001
 @jit
 def _control_kernel(P, r_d, r_d_dot, k1, k2, angle_mask, hand, jac_actual, check_hand,
                     length_idx, beta_idx, lmin, margin, r, signs, e, r_dot_ref, pts_d,
-                    x_d_dot) -> int:  # noqa: ANN001 - kernel
+                    x_d_dot) -> int:
     """Eq. 7 into the outputs: ``r = f(x)``, ``r~ = r_d - r`` (angles wrapped),
     ``r_dot_ref = r_d_dot + K1 tanh(K2 r~)``, ``x_d = f^-1(r_d)``, ``x_d_dot = J_F^-1 r_dot_ref``.
     Returns a status (``_OK`` or the first failed check, in the order of the Python API).

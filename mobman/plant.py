@@ -217,7 +217,7 @@ class _Group:
 # T = [[T_p, 0], [0, I]] (the arm block is the identity): products with T below read the arm
 # entries directly, which is exact (the skipped terms are products with exact zeros).
 @jit
-def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:  # noqa: ANN001 - kernel
+def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:
     """T(q) and T_dot of every robot, and Pinocchio's inputs ``T v`` and ``T_dot v``."""
     nq = Q.shape[1]
     for j in range(Q.shape[0]):
@@ -239,7 +239,7 @@ def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:  # noqa: ANN0
 
 @jit
 def _tick(code, Ms, taus, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
-          work) -> int:  # noqa: ANN001 - kernel
+          work) -> int:
     """One plant tick of every robot (module docstring), from crba's M_q and rnea's tau.
 
     Returns -1, or the index of a robot whose ``Mbar + D + dt P`` is not positive definite.
@@ -297,7 +297,7 @@ def _tick(code, Ms, taus, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
 
 
 @jit
-def _cholesky_solve(S, b) -> bool:  # noqa: ANN001 - kernel
+def _cholesky_solve(S, b) -> bool:
     """Solve ``S x = b`` in place (x in b) for a symmetric positive definite S (overwritten by
     its Cholesky factor); False if S is not positive definite.
     """

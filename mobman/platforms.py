@@ -248,7 +248,7 @@ def _integrate_carlike(
 
 
 @jit
-def _rk4_carlike(x, y, th, phi, u, phi_dot, dt, L):  # noqa: ANN001, ANN202 - kernel
+def _rk4_carlike(x, y, th, phi, u, phi_dot, dt, L):
     """Four RK4 sub-steps of ``(u cos th, u sin th, u tan(phi) / L, phi_dot)``."""
     h = dt / 4
     for _ in range(4):

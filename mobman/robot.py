@@ -723,7 +723,7 @@ class MobileManipulator:
 
 # ---------------------------------------------------------------------------- kernels
 @jit
-def _mobility_jacobian(code, q, L, Jq, T, J) -> float:  # noqa: ANN001 - kernel
+def _mobility_jacobian(code, q, L, Jq, T, J) -> float:
     """``J = J_q[:3] T(q)`` (eq. 1) into J; returns ``w = sqrt(det(J J^T))`` (eq. 15).
 
     T is the robot's (nq, nv) buffer, identity on the arm block; its platform block is set here.
@@ -750,7 +750,7 @@ def _mobility_jacobian(code, q, L, Jq, T, J) -> float:  # noqa: ANN001 - kernel
 
 
 @jit
-def regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U) -> None:  # noqa: ANN001 - kernel
+def regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U) -> None:
     """The inputs of :meth:`MobileManipulator.regressor`'s two Pinocchio calls into U:
     ``(b + c) / 2``, ``a``, ``(b - c) / 2`` with ``b = T v``, ``c = T v_c``,
     ``a = T sigma + T_dot v_c``; T and T_dot (the robot's buffers) are set on the way.
@@ -773,7 +773,7 @@ def regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U) -> None:  # noqa: ANN0
 
 @jit
 def regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H,
-                      Phi) -> None:  # noqa: ANN001 - kernel
+                      Phi) -> None:
     """``Phi = H^-1 [T^T (Y1 - Y2)[:, cols], diag(sigma), diag(v_c)]`` (eq. 20).
 
     T is block diagonal, ``[[T_p, 0], [0, I]]``: the arm rows of ``T^T Y`` are rows of Y.

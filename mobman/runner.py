@@ -372,7 +372,7 @@ def run_scenario(
                             **(live_options or {}))
         print(f"meshcat viewer: {viewer.url}", flush=True)
 
-        def on_frame(t, qs, h, hd):  # noqa: ANN001
+        def on_frame(t, qs, h, hd):
             viewer.update(t, qs, h, hd)
 
     bar = _Progress(scenario.data["duration"], progress)

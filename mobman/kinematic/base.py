@@ -146,14 +146,14 @@ class KinematicController(ABC):
 
 
 @jit
-def primary_velocity(h, h_d, h_d_dot, K, L_K, out) -> None:  # noqa: ANN001 - kernel
+def primary_velocity(h, h_d, h_d_dot, K, L_K, out) -> None:
     """``out = h_d_dot + L_K tanh(L_K^-1 K (h_d - h))`` (eq. 13, first term's reference)."""
     for i in range(3):
         out[i] = h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
 
 
 @jit
-def secondary_velocity(Lam, D, L_D, out) -> None:  # noqa: ANN001 - kernel
+def secondary_velocity(Lam, D, L_D, out) -> None:
     """``out = L_D tanh(L_D^-1 D Lambda)`` (eq. 13, second term)."""
     for a in range(Lam.shape[0]):
         out[a] = L_D[a] * math.tanh(D[a] * Lam[a] / L_D[a])

@@ -81,7 +81,7 @@ class PseudoInverseController(KinematicController):
 
 @jit
 def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping,
-          v_c) -> None:  # noqa: ANN001 - kernel
+          v_c) -> None:
     """Eq. 13 into v_c: ``v_c = s + W^-1 J^T y``, ``(J W^-1 J^T + lambda^2 I) y = p - J s``,
     ``p = h_d_dot + L_K tanh(L_K^-1 K h~)``, ``s = L_D tanh(L_D^-1 D Lambda)``.
     """

@@ -726,7 +726,7 @@ class QPController(KinematicController):
 @jit
 def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, Wc2, equality, tw2, vmax,
                        lim_q, lim_v, lim_lo, lim_hi, q, v, dt, accel, has_accel, P, qv, Aeq,
-                       beq, lb, ub, pos_lb, pos_ub, r, s2) -> bool:  # noqa: ANN001 - kernel
+                       beq, lb, ub, pos_lb, pos_ub, r, s2) -> bool:
     """The task and box of :meth:`QPController._fill` into the QP data.
 
     Equality variant: ``q_v = -2 c W s2``, ``Aeq[:, :nv] = J``, ``beq = r``; cost variant:
@@ -782,7 +782,7 @@ def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, Wc2, equality, t
 
 
 @jit
-def _violation_and_gap(v, lb, ub, G, h, m) -> tuple[float, float]:  # noqa: ANN001 - kernel
+def _violation_and_gap(v, lb, ub, G, h, m) -> tuple[float, float]:
     """Largest violation of the box and the first m damper rows at v (>= 0; inf if v is not
     finite), and the smallest distance to any of them (> 0: none is active).
     """
@@ -803,7 +803,7 @@ def _violation_and_gap(v, lb, ub, G, h, m) -> tuple[float, float]:  # noqa: ANN0
 
 
 @jit
-def _pack_osqp(lb, ub, beq, h, Aeq, G, inf, Ax_v, l, u) -> None:  # noqa: ANN001 - kernel
+def _pack_osqp(lb, ub, beq, h, Aeq, G, inf, Ax_v, l, u) -> None:
     """OSQP's rows [equalities, box, dampers]: A's values per v-column and l <= A x <= u."""
     ne, nv, md = beq.shape[0], lb.shape[0], h.shape[0]
     for j in range(nv):
@@ -822,7 +822,7 @@ def _pack_osqp(lb, ub, beq, h, Aeq, G, inf, Ax_v, l, u) -> None:  # noqa: ANN001
 
 
 @jit
-def _pack_proxqp(lb, ub, G, h, big, lbox, ubox, C, u) -> None:  # noqa: ANN001 - kernel
+def _pack_proxqp(lb, ub, G, h, big, lbox, ubox, C, u) -> None:
     """ProxQP's box on v and damper rows ``C x <= u``."""
     nv = lb.shape[0]
     for j in range(nv):
@@ -835,7 +835,7 @@ def _pack_proxqp(lb, ub, G, h, big, lbox, ubox, C, u) -> None:  # noqa: ANN001 -
 
 
 @jit
-def _pack_daqp(lb, ub, beq, h, Aeq, G, inf, bu, bl, A) -> None:  # noqa: ANN001 - kernel
+def _pack_daqp(lb, ub, beq, h, Aeq, G, inf, bu, bl, A) -> None:
     """DAQP's simple bounds on v, then the equality and damper rows of A."""
     nv, ne, md = lb.shape[0], beq.shape[0], h.shape[0]
     for j in range(nv):
