@@ -8,7 +8,9 @@ inter-quartile range and min/max):
   kinematic control (eq. 13 pinv, QP per installed solver), adaptive compensation (eq. 20, 25);
 - ``step_us``: the full per-robot control step keyed by kinematic backend (``"pinv"``,
   ``"qp-osqp"``, ...), formation share included;
-- ``plant_tick_us``: one robot's plant integration step (1 kHz) [us];
+- ``plant_tick_us``: one robot's share of a plant tick (1 kHz) as the loop runs it (experiment
+  1's plants stepped together by :class:`mobman.plant.PlantBatch`) [us];
+  ``plant_tick_reference_us``: the one-robot NumPy reference :meth:`RobotPlant.step`;
 - ``floor_us``: the bare Pinocchio calls these rely on (``computeFrameJacobian``, ``crba``,
   ``rnea``, two ``computeJointTorqueRegressor``), and ``floor_ratio``, mobman over the floor;
 - ``rtf_experiment1``: real-time factor (simulated / wall time of the loop) of the paper's
@@ -188,7 +190,7 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
 
     from .kinematic import make_kinematic_controller
     from .kinematic.base import KinematicTask
-    from .plant import RobotPlant
+    from .plant import PlantBatch, RobotPlant
     from .runner import build_simulation
 
     sim = build_simulation(experiment1(1.0))
@@ -256,7 +258,13 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
     v_ref = comp.compute(q, v, v_c)
     comp.reset()
     plant_dt = sim.plant_dt
-    plant_tick = time_us(lambda: plant.step(v_ref, plant_dt), number, repeats)
+    plant_reference = time_us(lambda: plant.step(v_ref, plant_dt), number, repeats)
+    # what the loop runs: experiment 1's plants stepped together, 10 ticks per control period
+    batch = PlantBatch([RobotPlant(p.robot, p.q, v) for p in sim.plants])
+    v_refs = [v_ref] * n
+    ticks = sim.substeps
+    st = time_us(lambda: batch.step(v_refs, plant_dt, ticks), max(1, number // ticks), repeats)
+    plant_tick = {k: (val / (n * ticks) if k != "n" else val) for k, val in st.items()}
 
     m, d = model.model, model.data
     qd = np.full(model.nq, 0.1)
@@ -275,7 +283,8 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
     ratio = {name: st["median"] / floor["control_step"] for name, st in step.items()}
     ratio["plant_tick"] = plant_tick["median"] / floor["plant_tick"]
     return {
-        "layers_us": layers, "step_us": step, "plant_tick_us": plant_tick, "floor_us": floor,
+        "layers_us": layers, "step_us": step, "plant_tick_us": plant_tick,
+        "plant_tick_reference_us": plant_reference, "floor_us": floor,
         "floor_ratio": ratio, "qp_errors": qp_errors,
         "robot": {"name": model.spec.name, "nq": model.nq, "nv": model.nv,
                   "n_params": model.n_params},
@@ -382,7 +391,10 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(f"  layer {name:34s}{_fmt(st)}")
     for name, st in res["step_us"].items():
         lines.append(f"  full step, {name:29s}{_fmt(st)}")
-    lines.append(f"  plant tick {'':29s}{_fmt(res['plant_tick_us'])}")
+    lines.append(f"  plant tick (experiment 1, batched) {'':5s}{_fmt(res['plant_tick_us'])}")
+    if "plant_tick_reference_us" in res:
+        lines.append(f"  plant tick, RobotPlant (reference) {'':4s}"
+                     f"{_fmt(res['plant_tick_reference_us'])}")
     for n, st in res.get("plant_batch_tick_us", {}).items():
         lines.append(f"  plant tick, PlantBatch of n = {n:10s}{_fmt(st)}")
     fl = res["floor_us"]

@@ -105,12 +105,18 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.solve(A, b)  # pragma: no cover
 
 
+#: Robots per Pinocchio team model (beyond ~8, crba's cost per robot on one model grows).
+TEAM_SIZE = 8
+
+
 class PlantBatch:
     """Several :class:`RobotPlant` stepped together, with the same result as one by one.
 
-    Robots of the same platform kind and dimensions form a group with stacked state arrays;
-    per tick the group costs Pinocchio's ``crba`` and ``rnea`` per robot (which write into
-    their ``Data``, read in place by the kernel) and one compiled kernel call. The plants keep
+    Robots of the same platform kind and dimensions form groups (of at most
+    :data:`TEAM_SIZE`) with stacked state arrays and one Pinocchio model holding all of them
+    (:func:`team_model`: their trees side by side under the world), so that a tick of a group
+    costs one ``crba``, one ``rnea`` (whose outputs the kernel reads in place) and one compiled
+    kernel call. The plants keep
     owning their state: :meth:`step` reads ``plant.q``, ``plant.v`` and ``plant.robot`` (a model
     swapped by :meth:`RobotPlant.set_model` is picked up) and writes fresh ``q``, ``v`` arrays
     back at the end.
@@ -126,7 +132,10 @@ class PlantBatch:
         for i, p in enumerate(self.plants):
             r = p.robot
             groups.setdefault((r.platform.code, r.nq, r.nv, r.nq_p, r.nv_p), []).append(i)
-        self._groups = [_Group(self.plants, idx, *key) for key, idx in groups.items()]
+        self._groups = [
+            _Group(self.plants, idx[c : c + TEAM_SIZE], *key)
+            for key, idx in groups.items() for c in range(0, len(idx), TEAM_SIZE)
+        ]
 
     def step(
         self, v_refs: list[np.ndarray], dt: float, substeps: int = 1, t0: float = 0.0,
@@ -148,7 +157,7 @@ class PlantBatch:
 
 
 class _Group:
-    """Plants of one platform kind and size, stepped as stacked arrays."""
+    """Plants of one platform kind and size, stepped as stacked arrays on one team model."""
 
     def __init__(self, plants, idx, code, nq, nv, nq_p, nv_p) -> None:
         self.plants = plants
@@ -158,9 +167,13 @@ class _Group:
         # few arrays, so that a kernel call passes few arguments
         self.TTd = np.zeros((k, 2, nq, nv))  # T, T_dot
         self.TTd[:, 0, nq_p:, nv_p:] = np.eye(nq - nq_p)
-        self.Q = np.zeros((k, nq))
         self.UDV = np.zeros((k, 3, nv))  # servo reference, disturbance, velocity
-        self.QDA = np.zeros((k, 2, nq))  # Pinocchio's joint velocity T v and acceleration T_dot v
+        self.Q = np.zeros((k, nq))
+        self.QDA = np.zeros((2, k, nq))  # Pinocchio's joint velocity T v and acceleration T_dot v
+        # the team model's configuration, joint velocity and acceleration (views)
+        self.q_all = self.Q.reshape(k * nq)
+        self.qd_all = self.QDA[0].reshape(k * nq)
+        self.a_all = self.QDA[1].reshape(k * nq)
         self.work = np.zeros((nv, nv + 1 + nq))  # kernel scratch: [Mbar + D + dt P | rhs | .]
         self._key: tuple | None = None
 
@@ -172,13 +185,11 @@ class _Group:
         self._robots = robots  # keep them alive so that the ids stay unique
         self.servo = np.array([(r.servo.H, r.servo.D, r.servo.P) for r in robots])
         self.plat = np.array([(r.platform.wheelbase, r.platform.max_steer) for r in robots])
-        # a Data of the group's own per robot (plants may share a model): Pinocchio writes
-        # crba's M and rnea's tau there, the kernel reads them through views made once
-        datas = [r.model.createData() for r in robots]
-        self.Ms = tuple(d.M for d in datas)
-        self.taus = tuple(d.tau for d in datas)
-        self.rows = [(r.model, d, qj, qda[0], qda[1])
-                     for r, d, qj, qda in zip(robots, datas, self.Q, self.QDA, strict=True)]
+        # Pinocchio writes crba's M and rnea's tau into the team's Data: views made once
+        self.team = team_model([r.model for r in robots])
+        self.team_data = self.team.createData()
+        self.M = self.team_data.M
+        self.tau = self.team_data.tau
 
     def step(self, v_refs, dt: float, substeps: int, t0: float, disturbance) -> None:
         plants = [self.plants[i] for i in self.idx]
@@ -189,18 +200,17 @@ class _Group:
             UDV[j, 0] = v_refs[self.idx[j]]
             UDV[j, 2] = p.v
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
+        team, data, q, qd, a = self.team, self.team_data, self.q_all, self.qd_all, self.a_all
         rnea, crba = pin.rnea, pin.crba
-        rows = self.rows
         t = t0
         for _ in range(substeps):
-            for m, d, qj, qdj, aj in rows:
-                crba(m, d, qj)
-                rnea(m, d, qj, qdj, aj)
+            crba(team, data, q)
+            rnea(team, data, q, qd, a)
             if disturbance is not None:
                 for j, i in enumerate(self.idx):
                     dj = disturbance(i, t)
                     UDV[j, 1] = 0.0 if dj is None else dj
-            info = _tick(self.code, self.Ms, self.taus, self.TTd, self.QDA, self.servo, UDV, dt,
+            info = _tick(self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, dt,
                          self.plat, self.nq_p, self.nv_p, Q, self.work)
             if info >= 0:
                 raise SimulationError(
@@ -211,6 +221,38 @@ class _Group:
         for j, p in enumerate(plants):
             p.q = Q[j].copy()
             p.v = UDV[j, 2].copy()
+
+
+def team_model(models: list[pin.Model]) -> pin.Model:
+    """One Pinocchio model holding every robot's tree side by side under the world.
+
+    Robot j's joints become ``r<j>/<name>``, its configuration is the j-th block of the team's
+    (all robots have the same nq), so the team's mass matrix is block diagonal with robot j's
+    ``M_q`` as block j and its ``rnea`` stacks theirs. A single robot's model is used as is.
+
+    Raises:
+        SimulationError: the robots do not share one gravity vector.
+    """
+    if len(models) == 1:
+        return models[0]
+    g = models[0].gravity.linear
+    team = None
+    for j, m in enumerate(models):
+        if not np.array_equal(m.gravity.linear, g):
+            raise SimulationError("team_model: the robots' models have different gravity")
+        m = m.copy()
+        for i in range(1, m.njoints):
+            m.names[i] = f"r{j}/{m.names[i]}"
+        for f in m.frames:
+            f.name = f"r{j}/{f.name}"
+        team = m if team is None else pin.appendModel(team, m, 0, pin.SE3.Identity())
+    nq = models[0].nq
+    for j, m in enumerate(models):  # robot j's joints are the j-th block, in its order
+        for i in range(1, m.njoints):
+            jt = team.joints[team.getJointId(f"r{j}/{m.names[i]}")]
+            if jt.idx_q != j * nq + m.joints[i].idx_q or jt.idx_v != j * nq + m.joints[i].idx_v:
+                raise SimulationError("team_model: unexpected joint order in the team model")
+    return team
 
 
 # ---------------------------------------------------------------------------- kernels
@@ -230,17 +272,18 @@ def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:
             for k in range(nv_p):
                 a += T[i, k] * v[k]
                 b += Td[i, k] * v[k]
-            QDA[j, 0, i] = a
-            QDA[j, 1, i] = b
+            QDA[0, j, i] = a
+            QDA[1, j, i] = b
         for i in range(nq_p, nq):
-            QDA[j, 0, i] = v[i - nq_p + nv_p]
-            QDA[j, 1, i] = 0.0
+            QDA[0, j, i] = v[i - nq_p + nv_p]
+            QDA[1, j, i] = 0.0
 
 
 @jit
-def _tick(code, Ms, taus, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
+def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
           work) -> int:
-    """One plant tick of every robot (module docstring), from crba's M_q and rnea's tau.
+    """One plant tick of every robot (module docstring), from the team's crba and rnea
+    (robot j's M_q and tau are block j).
 
     Returns -1, or the index of a robot whose ``Mbar + D + dt P`` is not positive definite.
     """
@@ -248,7 +291,10 @@ def _tick(code, Ms, taus, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
     S = work[:, :nv]  # Mbar + D (then + dt P, then its Cholesky factor)
     MT = work[:, nv + 1 :]  # (M_q T)^T, row a = column a of M_q T
     for j in range(Q.shape[0]):
-        M, tau, T = Ms[j], taus[j], TTd[j, 0]
+        o = j * nq
+        M = M_all[o : o + nq, o : o + nq]
+        tau = tau_all[o : o + nq]
+        T = TTd[j, 0]
         H, D, P = servo[j, 0], servo[j, 1], servo[j, 2]
         U, Dist, V = UDV[j, 0], UDV[j, 1], UDV[j, 2]
         for i in range(nq):  # MT[a, i] = sum_k M[i, k] T[k, a]; M read from its upper triangle
