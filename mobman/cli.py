@@ -42,6 +42,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"{summary['scenario']}: {summary['n_robots']} robots, "
           f"{summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.1f} s "
           f"(real-time factor {summary['real_time_factor'] or 0:.1f})")
+    if summary.get("jit_compile_s", 0.0) > 0.5:
+        print(f"  of which {summary['jit_compile_s']:.1f} s compiling mobman's kernels "
+              "(once: later runs load them from the cache)")
     if fe:
         print("max |error| after the transient: " +
               ", ".join(f"{k}={v:.4f}" for k, v in fe.items()))

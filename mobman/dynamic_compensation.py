@@ -105,22 +105,36 @@ class DynamicCompensation:
                 raise ScenarioError(f"dynamics.{name}", f"must be >= 0, got {val!r}")
         if gains.leak_to not in ("zero", "initial"):
             raise ScenarioError("dynamics.leak_to", "must be 'zero' or 'initial'")
-        self.chi_hat0 = chi_hat0.copy()
-        self.chi_hat = chi_hat0.copy()
+        # packed rows (views below), so that a kernel call passes few arrays
+        self._chi = np.zeros((3, robot.n_params))  # chi_hat, chi_hat0, diag(gamma^-1)
+        self._chi[1] = chi_hat0
+        self._chi[0] = chi_hat0
+        self.chi_hat0 = self._chi[1]
         scale = np.maximum(np.abs(chi_hat0), gains.floor * max(np.abs(chi_hat0).max(), 1e-12))
-        self.gamma_inv = gains.adaptation_rate * scale**2  # diagonal of gamma^-1
+        self._chi[2] = gains.adaptation_rate * scale**2  # diagonal of gamma^-1
+        self.gamma_inv = self._chi[2]
         self._leak = gains.leakage  # gamma^-1 Gamma = leakage * I
-        self._H = robot.servo.H
-        self._vc_prev = np.zeros(nv)
+        self._gains_v = np.array([self.K_v, self.L_v, robot.servo.H])  # K_v, L_v, H
+        self._H = self._gains_v[2]
+        self._vstate = np.zeros((4, nv))  # previous v_c, filtered v_c_dot, v~, sigma
+        self._vc_prev, self._vc_dot, self._v_tilde, self._sigma = self._vstate
         self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
-        self._vc_dot = np.zeros(nv)
-        self._v_tilde = np.zeros(nv)
-        self._sigma = np.zeros(nv)
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
+        self._leak_to_zero = gains.leak_to == "zero"
+        self._adaptive = mode == "adaptive"
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
+
+    @property
+    def chi_hat(self) -> np.ndarray:
+        """The current parameter estimates chi_hat, (n_params,) (a view, updated in place)."""
+        return self._chi[0]
+
+    @chi_hat.setter
+    def chi_hat(self, value: np.ndarray) -> None:
+        self._chi[0] = value
 
     def reset(self) -> None:
         """Restore the initial estimates and forget the previous command."""
@@ -137,17 +151,16 @@ class DynamicCompensation:
         r = self.robot
         pf = r.platform
         _before_regressor(
-            v, v_c, self._vc_prev, self._have_prev, self._vc_dot, self._alpha, self.dt,
-            self.K_v, self.L_v, self._v_tilde, self._sigma, pf.code, q, pf.wheelbase, r._T,
-            r._Td, r._U,
+            v, v_c, self._vstate, self._have_prev, self._alpha, self.dt, self._gains_v,
+            pf.code, q, pf.wheelbase, r._TTd, r._U,
         )
         self._have_prev = True
         Y1, Y2 = r._torque_regressors(q)
         v_ref = np.empty(r.nv)
         if _after_regressor(
-            r._T, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._sigma, self._H, self._Phi,
-            self.chi_hat, self.chi_hat0, self.gamma_inv, self._v_tilde, self._leak,
-            self.gains.leak_to == "zero", self.mode == "adaptive", self.dt, STEP_GAIN, v_ref,
+            r._TTd, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._vstate, self._gains_v,
+            self._Phi, self._chi, self._leak, self._leak_to_zero, self._adaptive, self.dt,
+            STEP_GAIN, v_ref,
         ):
             self.guarded_steps += 1
         return v_ref
@@ -205,18 +218,19 @@ def _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, a
 
 
 @jit
-def _before_regressor(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde, sigma,
-                      code, q, L, T, Td, U) -> None:
+def _before_regressor(v, v_c, vstate, have_prev, alpha, dt, gains_v, code, q, L, TTd,
+                      U) -> None:
     """:func:`_error_terms`, then the inputs of the regressor's Pinocchio calls."""
-    _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde, sigma)
-    regressor_inputs(code, q, v, v_c, sigma, L, T, Td, U)
+    _error_terms(v, v_c, vstate[0], have_prev, vstate[1], alpha, dt, gains_v[0], gains_v[1],
+                 vstate[2], vstate[3])
+    regressor_inputs(code, q, v, v_c, vstate[3], L, TTd[0], TTd[1], U)
 
 
 @jit
-def _after_regressor(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, Phi, chi_hat, chi_hat0,
-                     gamma_inv, v_tilde, leak, leak_to_zero, adaptive, dt, step_gain,
-                     v_ref) -> bool:
+def _after_regressor(TTd, Y1, Y2, cols, nq_p, nv_p, v_c, vstate, gains_v, Phi, chi, leak,
+                     leak_to_zero, adaptive, dt, step_gain, v_ref) -> bool:
     """Phi from the Pinocchio regressors, then :func:`_update`."""
-    regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, Phi)
-    return _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, adaptive,
+    H = gains_v[2]
+    regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
+    return _update(Phi, chi[0], chi[1], chi[2], H, vstate[2], leak, leak_to_zero, adaptive,
                    dt, step_gain, v_ref)

@@ -14,10 +14,22 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import numba
+from numba.core import event
 
 F = TypeVar("F", bound=Callable)
+
+#: Time spent compiling (or loading from the cache) Numba kernels in this process.
+_COMPILE_TIMER = event.TimingListener()
+event.register("numba:compile", _COMPILE_TIMER)
 
 
 def jit(fn: F) -> F:
     """Compile ``fn`` with Numba in nopython mode (cached; NumPy's error model: 1/0 = inf)."""
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+def compile_seconds() -> float:
+    """Wall time [s] this process has spent so far compiling kernels (a first run after an
+    install or an edit compiles them, later runs load them from the cache).
+    """
+    return _COMPILE_TIMER.duration if _COMPILE_TIMER.done else 0.0

@@ -390,14 +390,17 @@ class MobileManipulator:
         self.n_inertial = 10 * len(self._param_joints)
         self.n_params = self.n_inertial + 2 * self.nv
         # buffers
-        self._T = np.zeros((self.nq, self.nv))
+        self._TTd = np.zeros((2, self.nq, self.nv))  # T and T_dot, packed for the kernels
+        self._T, self._Td = self._TTd
         self._T[self.nq_p :, self.nv_p :] = np.eye(self.n_arm)
-        self._Td = np.zeros((self.nq, self.nv))
         self._Tp = self._T[: self.nq_p, : self.nv_p]
         self._Tdp = self._Td[: self.nq_p, : self.nv_p]
         # hot-path helpers (kinematics, regressor, plant)
         self._crba_full = _crba_returns_full_matrix(model, self.data)
         self._zeros_q = np.zeros(self.nq)
+        self._oMf = self.data.oMf  # Data's frame placements (a reference, not a copy)
+        self._platform_code = self.platform.code
+        self._wheelbase = self.platform.wheelbase
         self._U = np.empty((3, self.nq))  # the two regressor calls' inputs
         self.home = self._home_configuration()
         self.servo = self._default_servo()
@@ -492,10 +495,9 @@ class MobileManipulator:
         )
         # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product);
         # ``translation`` is a view into Data, hence the copy
-        h = self.data.oMf[self.ee_frame_id].translation.copy()
+        h = self._oMf[self.ee_frame_id].translation.copy()
         J = np.empty((3, self.nv))
-        pf = self.platform
-        w = _mobility_jacobian(pf.code, q, pf.wheelbase, Jq, self._T, J)
+        w = _mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T, J)
         return KinematicState(h, J, w)
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:

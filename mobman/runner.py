@@ -282,6 +282,7 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         "controller_time_per_step_us": res.info.get("layer_time_us", {}),
         "sim_time_s": sim_time,
         "wall_time_s": res.wall_time_s,
+        "jit_compile_s": res.info.get("jit_compile_s", 0.0),
         "real_time_factor": sim_time / res.wall_time_s if res.wall_time_s > 0 else None,
         "rates_hz": dict(d["rates"]),
     }

@@ -22,7 +22,7 @@ from .dynamic_compensation import DynamicCompensation
 from .environment import Environment
 from .errors import SimulationError
 from .formation import FormationController
-from .jit import jit
+from .jit import compile_seconds, jit
 from .kinematic.base import KinematicController, KinematicTask, PlatformConstraint
 from .kinematic.secondary import SecondaryObjectives
 from .planning import FormationPlan
@@ -335,6 +335,7 @@ class Simulation:
         rec_hd = res.h_desired.reshape(N, 3 * n)
         payload_pending = self.payload.mass > 0 and not self._payload_attached
         clock = time.perf_counter
+        compile0 = compile_seconds()
         wall0 = clock()
         next_checkpoint = wall0 + checkpoint_every_s
         k = 0
@@ -456,6 +457,7 @@ class Simulation:
             )
             res.info["exception"] = exc
         res.wall_time_s = time.perf_counter() - wall0
+        res.info["jit_compile_s"] = compile_seconds() - compile0
         res.info["kinematic_fallbacks"] = {
             rs.model.name: rs.kinematic.fallbacks for rs in self.robots
         }
