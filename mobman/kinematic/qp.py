@@ -292,7 +292,8 @@ class DAQPBackend(QPBackend):
         d = self.data
         bu, bl = self._bu, self._bl
         _pack_daqp(d.lb, d.ub, d.beq, d.h, d.Aeq, d.G, self.INF, bu, bl, self._A)
-        self._model.update(H=d.P, f=d.q, A=self._A, bupper=bu, blower=bl)
+        H = d.P if d.P_changed else None  # refactorised only when the cost changed
+        self._model.update(H=H, f=d.q, A=self._A, bupper=bu, blower=bl)
         x, _, flag, _ = self._model.solve()
         if flag < 1:
             return None, f"daqp: exit flag {flag}"
