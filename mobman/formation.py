@@ -103,7 +103,9 @@ def strip_handedness(n_robots: int, leader: int = 1) -> tuple[int, ...]:
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles [rad] to (-pi, pi]; angles already in that range are returned unchanged."""
-    return np.remainder(angle - np.pi, -2.0 * np.pi) + np.pi
+    w = np.remainder(angle - np.pi, -2.0 * np.pi) + np.pi
+    # the sum rounds to -pi for an angle within an ulp above an odd multiple of pi
+    return np.where(w <= -np.pi, np.pi, w) if np.ndim(w) else (np.pi if w <= -np.pi else w)
 
 
 class FormationCommand(NamedTuple):
@@ -576,7 +578,8 @@ _OK, _BAD_RATE, _BAD_ACTUAL, _MIRRORED, _BAD_DESIRED = 0, 1, 2, 3, 4
 @jit
 def _wrap(a: float) -> float:
     """:func:`wrap_angle` of one angle."""
-    return np.remainder(a - np.pi, -2.0 * np.pi) + np.pi
+    w = np.remainder(a - np.pi, -2.0 * np.pi) + np.pi
+    return np.pi if w <= -np.pi else w
 
 
 @jit

@@ -15,6 +15,8 @@ integrates, and prepares the next tick's ``T v`` and ``T_dot v``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -50,6 +52,8 @@ class RobotPlant:
         self.robot = robot
         self.q = robot.check_configuration(q0, "initial configuration").copy()
         self.v = np.zeros(robot.nv) if v0 is None else np.asarray(v0, dtype=float).copy()
+        if self.v.shape != (robot.nv,) or not np.all(np.isfinite(self.v)):
+            raise SimulationError(f"{robot.name}: v0 must be {robot.nv} finite numbers")
         self._zero_q = np.zeros(robot.nq)
         self._key: tuple | None = None  # (servo, dt) the cached diagonals belong to
 
@@ -70,6 +74,10 @@ class RobotPlant:
         """Advance the plant by ``dt`` [s] under the servo reference ``v_ref`` (held)."""
         r = self.robot
         q, v = self.q, self.v
+        if not (np.all(np.isfinite(v_ref)) and (d is None or np.all(np.isfinite(d)))):
+            raise SimulationError(
+                f"plant step of {r.name}: non-finite servo reference or disturbance"
+            )
         s = r.servo
         key = self._key
         if key is None or key[0] is not s or key[1] != dt:
@@ -86,10 +94,13 @@ class RobotPlant:
         rhs *= dt
         rhs += MD @ v
         MD += self._diag_dtP  # Mbar + D + dt P: symmetric positive definite
-        self.v = _solve_spd(MD, rhs)
-        self.q = r.integrate(q, self.v, dt)
-        if r.platform.steering_blocked(self.q, self.v):
-            self.v[1] = 0.0  # the steering rests on its mechanical stop
+        v_new = _solve_spd(MD, rhs)
+        q_new = r.integrate(q, v_new, dt)
+        if not (np.all(np.isfinite(v_new)) and np.all(np.isfinite(q_new))):
+            raise SimulationError(f"plant step of {r.name}: the state became non-finite")
+        if r.platform.steering_blocked(q_new, v_new):
+            v_new[1] = 0.0  # the steering rests on its mechanical stop
+        self.q, self.v = q_new, v_new
 
 
 def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -199,6 +210,11 @@ class _Group:
             Q[j] = p.q
             UDV[j, 0] = v_refs[self.idx[j]]
             UDV[j, 2] = p.v
+        bad = _first_non_finite(Q, UDV)
+        if bad >= 0:
+            raise SimulationError(
+                f"plant step of {plants[bad].robot.name}: non-finite state or servo reference"
+            )
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
         team, data, q, qd, a = self.team, self.team_data, self.q_all, self.qd_all, self.a_all
         rnea, crba = pin.rnea, pin.crba
@@ -212,11 +228,11 @@ class _Group:
                     UDV[j, 1] = 0.0 if dj is None else dj
             info = _tick(self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, dt,
                          self.plat, self.nq_p, self.nv_p, Q, self.work)
-            if info >= 0:
-                raise SimulationError(
-                    f"plant step of {plants[info].robot.name}: the matrix Mbar + D + dt P is "
-                    "not positive definite"
-                )
+            if info != -1:
+                j = info if info >= 0 else -2 - info
+                why = ("the matrix Mbar + D + dt P is not positive definite" if info >= 0 else
+                       "the state became non-finite (a non-finite disturbance?)")
+                raise SimulationError(f"plant step of {plants[j].robot.name}: {why}")
             t += dt
         for j, p in enumerate(plants):
             p.q = Q[j].copy()
@@ -231,10 +247,12 @@ def team_model(models: list[pin.Model]) -> pin.Model:
     ``M_q`` as block j and its ``rnea`` stacks theirs. A single robot's model is used as is.
 
     Raises:
-        SimulationError: the robots do not share one gravity vector.
+        SimulationError: the robots do not share one gravity vector or one nq.
     """
     if len(models) == 1:
         return models[0]
+    if len({m.nq for m in models}) != 1:
+        raise SimulationError("team_model: the robots' models have different nq")
     g = models[0].gravity.linear
     team = None
     for j, m in enumerate(models):
@@ -285,7 +303,8 @@ def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
     """One plant tick of every robot (module docstring), from the team's crba and rnea
     (robot j's M_q and tau are block j).
 
-    Returns -1, or the index of a robot whose ``Mbar + D + dt P`` is not positive definite.
+    Returns -1; the index j of a robot whose ``Mbar + D + dt P`` is not positive definite;
+    or ``-2 - j`` when robot j's new velocity is not finite.
     """
     nq, nv = TTd.shape[2], TTd.shape[3]
     S = work[:, :nv]  # Mbar + D (then + dt P, then its Cholesky factor)
@@ -334,11 +353,28 @@ def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
             return j
         for a in range(nv):
             V[a] = work[a, nv]
+            if not math.isfinite(V[a]):
+                return -2 - j
         L, max_steer = plat[j, 0], plat[j, 1]
         integrate_configuration(code, Q[j], V, dt, L, max_steer, nq_p, nv_p, Q[j])
         if code == CARLIKE and abs(Q[j, 3]) >= max_steer - 1e-12 and Q[j, 3] * V[1] > 0:
             V[1] = 0.0  # the steering rests on its mechanical stop
     _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p)
+    return -1
+
+
+@jit
+def _first_non_finite(Q, UDV) -> int:
+    """Index of the first robot whose configuration, servo reference or velocity is not
+    finite, or -1.
+    """
+    for j in range(Q.shape[0]):
+        for i in range(Q.shape[1]):
+            if not math.isfinite(Q[j, i]):
+                return j
+        for i in range(UDV.shape[2]):
+            if not (math.isfinite(UDV[j, 0, i]) and math.isfinite(UDV[j, 2, i])):
+                return j
     return -1
 
 

@@ -91,8 +91,8 @@ class QPData:
         self.Aeq = np.zeros((n_eq, self.n))
         self.Aeq[:, nv:] = np.eye(n_eq)
         self.beq = np.zeros(n_eq)
-        self.lb = np.zeros(nv)
-        self.ub = np.zeros(nv)
+        self.box = np.zeros((2, nv))  # lb, ub (views below)
+        self.lb, self.ub = self.box
         self.G = np.zeros((max_dampers, nv))
         self.h = np.full(max_dampers, np.inf)
         self.m_active = 0
@@ -360,13 +360,6 @@ def available_qp_solvers() -> list[str]:
 
 
 # ---------------------------------------------------------------------------- controller
-def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
-    """A slice equal to the index array when it is a contiguous range (faster indexing)."""
-    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
-        return slice(int(idx[0]), int(idx[0]) + idx.size)
-    return idx
-
-
 class QPController(KinematicController):
     """Eq. 13 as a QP with velocity, position, acceleration limits and velocity dampers.
 
@@ -490,25 +483,24 @@ class QPController(KinematicController):
         if robot.platform.kind == "carlike":
             pairs.append((3, 1))
         pairs = [(iq, iv) for iq, iv in pairs if robot.position_limited[iq]]
-        self._lim_q = np.array([p[0] for p in pairs], dtype=int)
-        self._lim_v = np.array([p[1] for p in pairs], dtype=int)
+        # packed (views below), so that the kernel call passes few arrays
+        self._lim = np.array([[p[0] for p in pairs], [p[1] for p in pairs]],
+                             dtype=np.int64).reshape(2, len(pairs))  # q index, v index
+        self._lim_q, self._lim_v = self._lim
         lo, hi = robot.lower[self._lim_q], robot.upper[self._lim_q]
         m_eff = np.minimum(margin, 0.5 * (hi - lo))
-        self._lim_lo = lo + m_eff
-        self._lim_hi = hi - m_eff
-        self._vmax = robot.velocity_limit.astype(float).copy()
-        self._vmax_lim = self._vmax[self._lim_v]
-        self._nvmax_lim = -self._vmax_lim
-        self._lim_qs = _as_slice(self._lim_q)
-        self._lim_vs = _as_slice(self._lim_v)
-        self._accel = (np.zeros(nv) if self.acceleration_limit is None
-                       else self.acceleration_limit)
+        self._lim_b = np.array([lo + m_eff, hi - m_eff]).reshape(2, len(pairs))
+        self._pos = np.empty((2, len(pairs)))  # this step's position bounds on v
+        self._pos_lb, self._pos_ub = self._pos
+        # 2 c W (the secondary block of P), velocity limits, acceleration limits
+        accel = np.zeros(nv) if self.acceleration_limit is None else self.acceleration_limit
+        self._vec = np.array([2.0 * self._c * gains.W, robot.velocity_limit, accel])
+        self._Wc2, self._vmax, _ = self._vec
         self._r = np.empty(3)
         self._s2 = np.empty(nv)
 
         self._pinv = PseudoInverseController(robot, gains)
         self._data = QPData(nv, 3 if task == "equality" else 0, self.max_dampers)
-        self._Wc2 = 2.0 * self._c * gains.W  # diagonal of the secondary block of P
         self._rho = -1.0
         self._rho_cap = self.slack_weight
         self._rho_soft = SOFT_SLACK_RATIO * self._c
@@ -518,8 +510,6 @@ class QPController(KinematicController):
         self._backend = self._make_backend()
         self.last_status = "not run"
         self.last_violation = 0.0
-        self._pos_lb = np.empty(len(pairs))
-        self._pos_ub = np.empty(len(pairs))
 
     # ------------------------------------------------------------------ set-up
     def _init_P(self) -> None:
@@ -575,11 +565,10 @@ class QPController(KinematicController):
         else:
             d.P_changed = True
         feasible = _fill_task_and_box(
-            ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda, g.K, g.L_K, g.D, g.L_D,
-            self._Wc2, equality, 2.0 * self.task_weight, self._vmax, self._lim_q, self._lim_v,
-            self._lim_lo, self._lim_hi, q, v, dt, self._accel,
-            self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.lb, d.ub,
-            self._pos_lb, self._pos_ub, self._r, self._s2,
+            ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda, g.K, g.L_K, g.D, g.L_D, self._vec,
+            equality, 2.0 * self.task_weight, self._lim, self._lim_b, q, v, dt,
+            self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.box, self._pos,
+            self._r, self._s2,
         )
         nv = self.nv
         # dampers
@@ -725,16 +714,22 @@ class QPController(KinematicController):
 
 # ---------------------------------------------------------------------------- kernels
 @jit
-def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, Wc2, equality, tw2, vmax,
-                       lim_q, lim_v, lim_lo, lim_hi, q, v, dt, accel, has_accel, P, qv, Aeq,
-                       beq, lb, ub, pos_lb, pos_ub, r, s2) -> bool:
+def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, tw2, lim, lim_b,
+                       q, v, dt, has_accel, P, qv, Aeq, beq, box, pos, r, s2) -> bool:
     """The task and box of :meth:`QPController._fill` into the QP data.
 
-    Equality variant: ``q_v = -2 c W s2``, ``Aeq[:, :nv] = J``, ``beq = r``; cost variant:
+    ``vec`` = [2 c W, velocity limits, acceleration limits]; ``lim`` = the (q, v) indices of
+    the position-limited coordinates, ``lim_b`` their bounds; ``box`` = [lb, ub] and
+    ``pos`` = this step's position bounds on v (outputs). Equality variant:
+    ``q_v = -2 c W s2``, ``Aeq[:, :nv] = J``, ``beq = r``; cost variant:
     ``P = tw2 J^T J + 2 c W``, ``q = -(tw2 J^T r + 2 c W s2)``. Box: velocity limits, position
     limits over the step clamped into the velocity limits, acceleration limits. Returns
     whether ``lb <= ub`` everywhere.
     """
+    Wc2, vmax, accel = vec[0], vec[1], vec[2]
+    lb, ub = box[0], box[1]
+    lim_q, lim_v, lim_lo, lim_hi = lim[0], lim[1], lim_b[0], lim_b[1]
+    pos_lb, pos_ub = pos[0], pos[1]
     nv = J.shape[1]
     primary_velocity(h, h_d, h_d_dot, K, L_K, r)
     secondary_velocity(Lam, D, L_D, s2)
