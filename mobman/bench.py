@@ -80,7 +80,8 @@ def time_us(fn: Callable[[], Any], number: int, repeats: int, warmup: int = 1) -
 
 # ---------------------------------------------------------------------------- machine
 def machine_info() -> dict[str, Any]:
-    """CPU model, core count, Python / NumPy / Pinocchio versions."""
+    """CPU model, core count, Python / NumPy / Numba / Pinocchio versions."""
+    import numba
     import pinocchio as pin
 
     cpu = platform.processor() or platform.machine()
@@ -98,6 +99,7 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "pinocchio": pin.__version__,
+        "numba": numba.__version__,
         "platform": platform.platform(),
     }
     try:
@@ -382,7 +384,7 @@ def format_report(res: dict[str, Any]) -> str:
     m = res["machine"]
     lines = [
         f"machine: {m['cpu']}, {m['cores']} cores; python {m['python']}, numpy {m['numpy']}, "
-        f"pinocchio {m['pinocchio']}",
+        f"numba {m.get('numba', '?')}, pinocchio {m['pinocchio']}",
         f"robot: {res['robot']['name']} (nq={res['robot']['nq']}, nv={res['robot']['nv']})",
         "",
         f"{'per robot and control step [us]':40s} {'median':>9s}  {'[q1, q3]':>20s}  (min-max)",
