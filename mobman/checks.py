@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ScenarioError
+from .errors import MobmanError, ScenarioError
 
 
 def finite(field: str, value: Any) -> float:
@@ -59,4 +59,23 @@ def finite_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.nd
         raise ScenarioError(field, f"must have shape {want}, got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ScenarioError(field, "must be finite")
+    return a
+
+
+def kernel_vector(value: Any, n: int, name: str, error: type[MobmanError] = MobmanError
+                  ) -> np.ndarray:
+    """``value`` as the 1-D float64 array of length n a compiled kernel may index blindly.
+
+    The kernels do not check bounds: every public entry point passes its vectors through
+    here (a no-op for a correct array) so that a wrong length is an ``error`` naming
+    ``name``, not a read or write past the end of a buffer.
+    """
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
+        return value
+    try:
+        a = np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be {n} numbers, got {value!r}") from None
+    if a.shape != (n,):
+        raise error(f"{name} must have shape ({n},), got {a.shape}")
     return a

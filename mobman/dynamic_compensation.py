@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import positive_array
+from .checks import kernel_vector, positive_array
 from .errors import ScenarioError
 from .jit import jit
 from .robot import MobileManipulator, regressor_inputs, regressor_reduce
@@ -97,8 +97,8 @@ class DynamicCompensation:
         self.mode = mode
         self.dt = float(dt)
         self.gains = gains
-        self.K_v = positive_array("dynamics.K_v", gains.K_v, nv)
-        self.L_v = positive_array("dynamics.L_v", gains.L_v, nv)
+        K_v = positive_array("dynamics.K_v", gains.K_v, nv)
+        L_v = positive_array("dynamics.L_v", gains.L_v, nv)
         for name in ("adaptation_rate", "leakage", "floor", "vc_dot_filter"):
             val = getattr(gains, name)
             if not (math.isfinite(val) and val >= 0):
@@ -114,18 +114,34 @@ class DynamicCompensation:
         self._chi[2] = gains.adaptation_rate * scale**2  # diagonal of gamma^-1
         self.gamma_inv = self._chi[2]
         self._leak = gains.leakage  # gamma^-1 Gamma = leakage * I
-        self._gains_v = np.array([self.K_v, self.L_v, robot.servo.H])  # K_v, L_v, H
+        self._gains_v = np.array([K_v, L_v, robot.servo.H])  # K_v, L_v, H (views: properties)
         self._H = self._gains_v[2]
         self._vstate = np.zeros((4, nv))  # previous v_c, filtered v_c_dot, v~, sigma
         self._vc_prev, self._vc_dot, self._v_tilde, self._sigma = self._vstate
         self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
-        self._leak_to_zero = gains.leak_to == "zero"
-        self._adaptive = mode == "adaptive"
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
+
+    @property
+    def K_v(self) -> np.ndarray:
+        """Velocity-error gain of eq. 20 [1/s], (nv,) (a view; assigning validates)."""
+        return self._gains_v[0]
+
+    @K_v.setter
+    def K_v(self, value: float | np.ndarray) -> None:
+        self._gains_v[0] = positive_array("dynamics.K_v", value, self.robot.nv)
+
+    @property
+    def L_v(self) -> np.ndarray:
+        """Saturation of the velocity-error term of eq. 20, (nv,) (a view; assigning validates)."""
+        return self._gains_v[1]
+
+    @L_v.setter
+    def L_v(self, value: float | np.ndarray) -> None:
+        self._gains_v[1] = positive_array("dynamics.L_v", value, self.robot.nv)
 
     @property
     def chi_hat(self) -> np.ndarray:
@@ -144,11 +160,14 @@ class DynamicCompensation:
 
     def compute(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray) -> np.ndarray:
         """Return v_ref for this control step and update chi_hat (adaptive mode)."""
+        r = self.robot
+        v_c = kernel_vector(v_c, r.nv, "compensation: v_c")
         if self.mode == "off":
             self._vc_prev[:] = v_c
             self._have_prev = True
             return v_c.copy()
-        r = self.robot
+        q = kernel_vector(q, r.nq, "compensation: q")
+        v = kernel_vector(v, r.nv, "compensation: v")
         pf = r.platform
         _before_regressor(
             v, v_c, self._vstate, self._have_prev, self._alpha, self.dt, self._gains_v,
@@ -159,7 +178,8 @@ class DynamicCompensation:
         v_ref = np.empty(r.nv)
         if _after_regressor(
             r._TTd, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._vstate, self._gains_v,
-            self._Phi, self._chi, self._leak, self._leak_to_zero, self._adaptive, self.dt,
+            self._Phi, self._chi, self._leak, self.gains.leak_to == "zero",
+            self.mode == "adaptive", self.dt,
             STEP_GAIN, v_ref,
         ):
             self.guarded_steps += 1

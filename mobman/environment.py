@@ -243,6 +243,9 @@ def _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out) -> None:
     """Signed distance of every point to the nearest circle or box (``inf``: no shape)."""
     for i in range(points.shape[0]):
         px, py = points[i, 0], points[i, 1]
+        if math.isnan(px) or math.isnan(py):
+            out[i] = np.nan
+            continue
         best = np.inf
         for k in range(cr.shape[0]):
             best = min(best, math.hypot(px - cc[k, 0], py - cc[k, 1]) - cr[k])
@@ -259,8 +262,12 @@ def _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out) -> None:
 @jit
 def _clearances(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> None:
     """Signed clearance of every platform disc to the shapes and to the other discs."""
-    _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out)
     n = points.shape[0]
+    for i in range(n):  # a NaN position makes every clearance NaN (it could be anywhere)
+        if math.isnan(points[i, 0]) or math.isnan(points[i, 1]):
+            out[:] = np.nan
+            return
+    _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out)
     for i in range(n):
         best = out[i] - radii[i]
         for j in range(n):

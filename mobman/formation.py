@@ -537,14 +537,15 @@ class FormationController:
         F = self.formation
         r_d = F._vector(r_d, "r_d")
         r_d_dot = F._vector(r_d_dot, "r_d_dot")
-        P = np.asarray(x, dtype=float).reshape(-1)
-        if P.shape != (F.n_vars,):
+        P = np.asarray(x, dtype=float)
+        if P.shape not in ((F.n_vars,), (F.n_robots, 3)):
             F._positions(x)  # raises, naming the shape
+        P = np.ascontiguousarray(P).reshape(F.n_robots, 3)
         nv = F.n_vars
         r, e, r_dot_ref, x_d, x_d_dot = (np.empty(nv) for _ in range(5))
         signs = np.empty(F.n_robots - 2, dtype=np.int64)
         code = _control_kernel(
-            P.reshape(F.n_robots, 3), r_d, r_d_dot, self.k1, self.k2, F.angle_mask,
+            P, r_d, r_d_dot, self.k1, self.k2, F.angle_mask,
             F._hand_arr, self.jacobian_at == "actual", self.check_handedness, F._length_arr,
             F._beta_arr, F.min_length, F.angle_margin, r, signs, e, r_dot_ref,
             x_d.reshape(F.n_robots, 3), x_d_dot,
@@ -732,10 +733,8 @@ def _control_kernel(P, r_d, r_d_dot, k1, k2, angle_mask, hand, jac_actual, check
         e[i] = _wrap(ei) if angle_mask[i] else ei
         r_dot_ref[i] = r_d_dot[i] + k1[i] * math.tanh(k2[i] * e[i])
     _inverse_kernel(r_d, hand, pts_d)
-    if jac_actual:
-        pts_a = np.empty_like(pts_d)
-        _inverse_kernel(r, signs, pts_a)
-        _inverse_velocity_kernel(r, r_dot_ref, pts_a, signs, x_d_dot)
+    if jac_actual:  # J_F^-1 at the measured positions (their own handedness)
+        _inverse_velocity_kernel(r, r_dot_ref, P, signs, x_d_dot)
     else:
         _inverse_velocity_kernel(r_d, r_dot_ref, pts_d, hand, x_d_dot)
     return _OK

@@ -18,7 +18,7 @@ from numba.core import event
 
 F = TypeVar("F", bound=Callable)
 
-#: Time spent compiling (or loading from the cache) Numba kernels in this process.
+#: Time spent compiling Numba kernels in this process (cache loads are not counted).
 _COMPILE_TIMER = event.TimingListener()
 event.register("numba:compile", _COMPILE_TIMER)
 

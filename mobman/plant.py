@@ -189,13 +189,17 @@ class _Group:
         self._key: tuple | None = None
 
     def _params(self, robots) -> None:
-        key = tuple(id(r) for r in robots)
+        servos = tuple(r.servo for r in robots)  # set_servo swaps the servo object
+        key = tuple(id(r) for r in robots) + tuple(id(sv) for sv in servos)
         if key == self._key:
             return
+        same_models = self._key is not None and self._key[: len(robots)] == key[: len(robots)]
         self._key = key
-        self._robots = robots  # keep them alive so that the ids stay unique
-        self.servo = np.array([(r.servo.H, r.servo.D, r.servo.P) for r in robots])
+        self._robots, self._servos = robots, servos  # alive: their ids stay unique
+        self.servo = np.array([(sv.H, sv.D, sv.P) for sv in servos])
         self.plat = np.array([(r.platform.wheelbase, r.platform.max_steer) for r in robots])
+        if same_models:
+            return
         # Pinocchio writes crba's M and rnea's tau into the team's Data: views made once
         self.team = team_model([r.model for r in robots])
         self.team_data = self.team.createData()
@@ -218,6 +222,8 @@ class _Group:
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
         team, data, q, qd, a = self.team, self.team_data, self.q_all, self.qd_all, self.a_all
         rnea, crba = pin.rnea, pin.crba
+        if disturbance is None:
+            UDV[:, 1] = 0.0
         t = t0
         for _ in range(substeps):
             crba(team, data, q)

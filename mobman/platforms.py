@@ -87,24 +87,26 @@ class Platform:
 
     def transform_into(self, q_p: np.ndarray, out: np.ndarray) -> None:
         """Write the platform block of T(q) (eq. 1, Remark 1) into ``out`` (nq x nv)."""
+        q_p = self._q(q_p)
+        self._out(out)
         transform_platform(KIND_CODE[self.kind], q_p, self.wheelbase, out)
 
     def transform(self, q_p: np.ndarray) -> np.ndarray:
         """Return the platform block of T(q): ``q_p_dot = T_p(q_p) v_p``."""
         out = np.zeros((self.nq, self.nv))
-        self.transform_into(np.asarray(q_p, dtype=float), out)
+        self.transform_into(q_p, out)
         return out
 
     def transform_dot_into(self, q_p: np.ndarray, v_p: np.ndarray, out: np.ndarray) -> None:
         """Write dT_p/dt along ``q_p_dot = T_p v_p`` into ``out`` (zeros where constant)."""
+        q_p, v_p = self._q(q_p), self._v(v_p)
+        self._out(out)
         transform_dot_platform(KIND_CODE[self.kind], q_p, v_p, self.wheelbase, out)
 
     def transform_dot(self, q_p: np.ndarray, v_p: np.ndarray) -> np.ndarray:
         """Return dT_p/dt along the motion ``q_p_dot = T_p(q_p) v_p``."""
         out = np.zeros((self.nq, self.nv))
-        self.transform_dot_into(
-            np.asarray(q_p, dtype=float), np.asarray(v_p, dtype=float), out
-        )
+        self.transform_dot_into(q_p, v_p, out)
         return out
 
     def integrate(self, q_p: np.ndarray, v_p: np.ndarray, dt: float) -> np.ndarray:
@@ -115,13 +117,34 @@ class Platform:
         ``+-max_steer``. The unicycle never moves sideways: the displacement is along the chord
         of its arc.
         """
-        q = np.asarray(q_p, dtype=float)
         out = np.empty(self.nq)
         integrate_platform(
-            KIND_CODE[self.kind], q, np.asarray(v_p, dtype=float), float(dt), self.wheelbase,
+            KIND_CODE[self.kind], self._q(q_p), self._v(v_p), float(dt), self.wheelbase,
             self.max_steer, out,
         )
         return out
+
+    def _q(self, q_p: np.ndarray) -> np.ndarray:
+        """q_p as a float array of at least nq entries (the kernels read the first nq)."""
+        q = np.ascontiguousarray(q_p, dtype=np.float64)
+        if q.ndim != 1 or q.shape[0] < self.nq:
+            raise RobotSpecError(f"{self.kind} platform: q_p needs {self.nq} entries, got "
+                                 f"shape {q.shape}")
+        return q
+
+    def _v(self, v_p: np.ndarray) -> np.ndarray:
+        """v_p as a float array of at least nv entries."""
+        v = np.ascontiguousarray(v_p, dtype=np.float64)
+        if v.ndim != 1 or v.shape[0] < self.nv:
+            raise RobotSpecError(f"{self.kind} platform: v_p needs {self.nv} entries, got "
+                                 f"shape {v.shape}")
+        return v
+
+    def _out(self, out: np.ndarray) -> None:
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.ndim == 2
+                and out.shape[0] >= self.nq and out.shape[1] >= self.nv):
+            raise RobotSpecError(f"{self.kind} platform: out must be a float array of at least "
+                                 f"({self.nq}, {self.nv})")
 
     def steering_blocked(self, q_p: np.ndarray, v_p: np.ndarray) -> bool:
         """True when a car-like platform's steering is at its stop and driven further."""

@@ -572,8 +572,13 @@ def plot_stroboscopic(
         ax.plot(ee[:, 0], ee[:, 1], ee[:, 2], color=color, lw=0.7, ls="--")
 
     for obstacle in obstacles:
-        ax.add_collection3d(Poly3DCollection(_obstacle_faces(obstacle), facecolor=OBSTACLE_COLOR,
-                                             edgecolor="0.3", linewidth=0.3, alpha=0.5))
+        # one collection per vertex count: matplotlib pads a ragged list of faces with
+        # uninitialised memory, which its autoscaling then reads (3.11: random inf limits)
+        faces = _obstacle_faces(obstacle)
+        for n_verts in sorted({len(f) for f in faces}):
+            same = np.array([f for f in faces if len(f) == n_verts])
+            ax.add_collection3d(Poly3DCollection(same, facecolor=OBSTACLE_COLOR,
+                                                 edgecolor="0.3", linewidth=0.3, alpha=0.5))
 
     indices = _snapshot_indices(t, n_snapshots)
     coincide = np.zeros((len(indices), len(prisms)), dtype=bool)

@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from .checks import kernel_vector
 from .errors import FrameNotFoundError, RobotSpecError
 from .jit import jit
 from .platforms import (
@@ -469,27 +470,32 @@ class MobileManipulator:
 
     def integrate(self, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """Configuration after ``dt`` [s] at constant mobility velocity ``v`` (q_dot = T v)."""
+        q = kernel_vector(q, self.nq, "integrate: q", RobotSpecError)
+        v = kernel_vector(v, self.nv, "integrate: v", RobotSpecError)
         out = np.empty(self.nq)
         pf = self.platform
         integrate_configuration(
-            pf.code, np.asarray(q, dtype=float), np.asarray(v, dtype=float), float(dt),
-            pf.wheelbase, pf.max_steer, self.nq_p, self.nv_p, out,
+            pf.code, q, v, float(dt), pf.wheelbase, pf.max_steer, self.nq_p, self.nv_p, out
         )
         return out
 
     def transform(self, q: np.ndarray) -> np.ndarray:
         """T(q), (nq, nv): ``q_dot = T(q) v`` (Remark 1). Returns an internal buffer."""
-        self.platform.transform_into(q, self._Tp)
+        q = kernel_vector(q, self.nq, "transform: q", RobotSpecError)
+        transform_platform(self._platform_code, q, self._wheelbase, self._T)
         return self._T
 
     def transform_dot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """dT/dt along ``q_dot = T(q) v``, (nq, nv). Returns an internal buffer."""
-        self.platform.transform_dot_into(q, v, self._Tdp)
+        q = kernel_vector(q, self.nq, "transform_dot: q", RobotSpecError)
+        v = kernel_vector(v, self.nv, "transform_dot: v", RobotSpecError)
+        transform_dot_platform(self._platform_code, q, v, self._wheelbase, self._Td)
         return self._Td
 
     # ------------------------------------------------------------------ kinematics (eq. 1)
     def kinematics(self, q: np.ndarray) -> KinematicState:
         """End-effector position, mobility Jacobian (eq. 1) and manipulability (eq. 15)."""
+        q = kernel_vector(q, self.nq, "kinematics: q", RobotSpecError)
         Jq = pin.computeFrameJacobian(
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         )
@@ -617,9 +623,14 @@ class MobileManipulator:
                 returned (no allocation).
 
         """
+        q = kernel_vector(q, self.nq, "regressor: q", RobotSpecError)
+        v = kernel_vector(v, self.nv, "regressor: v", RobotSpecError)
+        v_c = kernel_vector(v_c, self.nv, "regressor: v_c", RobotSpecError)
+        sigma = kernel_vector(sigma, self.nv, "regressor: sigma", RobotSpecError)
         if out is None:
             out = np.empty((self.nv, self.n_params))
-        elif out.shape != (self.nv, self.n_params) or not out.flags.c_contiguous:
+        elif (out.shape != (self.nv, self.n_params) or not out.flags.c_contiguous
+              or out.dtype != np.float64):
             raise RobotSpecError(
                 f"regressor: out must be a C-contiguous ({self.nv}, {self.n_params}) array"
             )

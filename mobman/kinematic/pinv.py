@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..checks import kernel_vector
+from ..errors import SolverError
 from ..jit import jit
 from ..robot import KinematicState
 from .base import (
@@ -71,10 +73,19 @@ class PseudoInverseController(KinematicController):
         symmetric system solved in closed form (no inverse, no ``np.linalg`` call).
         """
         g = self.gains
-        v_c = np.empty(ks.J.shape[1])
+        nv = len(self._Winv)
+        J = ks.J
+        if not (isinstance(J, np.ndarray) and J.dtype == np.float64 and J.shape == (3, nv)):
+            raise SolverError(f"eq. 13: J must be a (3, {nv}) float array for gains of {nv} "
+                              f"inputs, got {np.shape(J)}")
+        h = kernel_vector(ks.h, 3, "eq. 13: h", SolverError)
+        h_d = kernel_vector(task.h_d, 3, "eq. 13: h_d", SolverError)
+        h_d_dot = kernel_vector(task.h_d_dot, 3, "eq. 13: h_d_dot", SolverError)
+        Lam = kernel_vector(task.Lambda, nv, "eq. 13: Lambda", SolverError)
+        v_c = np.empty(nv)
         _eq13(
-            ks.J, ks.h, ks.w, task.h_d, task.h_d_dot, task.Lambda, g.K, g.L_K, g.D, g.L_D,
-            self._Winv, g.w_threshold, g.damping, v_c,
+            J, h, ks.w, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
+            g.damping, v_c,
         )
         return v_c
 

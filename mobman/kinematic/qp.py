@@ -51,6 +51,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as spa
 
+from ..checks import kernel_vector
 from ..errors import ScenarioError, SolverError
 from ..jit import jit
 from ..robot import KinematicState, MobileManipulator
@@ -554,6 +555,19 @@ class QPController(KinematicController):
             raise SolverError(f"control period dt must be > 0 s, got {dt!r}")
         d = self._data
         g = self.gains
+        nv = self.nv
+        q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
+        v = kernel_vector(v, nv, "QP: v", SolverError)
+        if not (isinstance(ks.J, np.ndarray) and ks.J.dtype == np.float64
+                and ks.J.shape == (3, nv)):
+            raise SolverError(f"QP: J must be a (3, {nv}) float array, got {np.shape(ks.J)}")
+        h = kernel_vector(ks.h, 3, "QP: h", SolverError)
+        h_d = kernel_vector(task.h_d, 3, "QP: h_d", SolverError)
+        h_d_dot = kernel_vector(task.h_d_dot, 3, "QP: h_d_dot", SolverError)
+        Lam = kernel_vector(task.Lambda, nv, "QP: Lambda", SolverError)
+        accel = self.acceleration_limit
+        if accel is not None:  # read at every step, like the other settings
+            self._vec[2] = accel
         equality = self.task == "equality"
         if equality:
             lam2 = 0.0
@@ -565,12 +579,11 @@ class QPController(KinematicController):
         else:
             d.P_changed = True
         feasible = _fill_task_and_box(
-            ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda, g.K, g.L_K, g.D, g.L_D, self._vec,
+            ks.J, h, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._vec,
             equality, 2.0 * self.task_weight, self._lim, self._lim_b, q, v, dt,
             self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.box, self._pos,
             self._r, self._s2,
         )
-        nv = self.nv
         # dampers
         m_old = d.m_active
         m = 0
@@ -758,6 +771,8 @@ def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, t
     inv_dt = 1.0 / dt
     for k in range(lim_q.shape[0]):
         iq, iv = lim_q[k], lim_v[k]
+        if not math.isfinite(q[iq]):
+            return False  # no bound can be set: the caller falls back
         vm = vmax[iv]
         lo = (lim_lo[k] - q[iq]) * inv_dt
         hi = (lim_hi[k] - q[iq]) * inv_dt
@@ -768,6 +783,8 @@ def _fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, t
         ub[iv] = pos_ub[k]
     if has_accel:
         for a in range(nv):
+            if not math.isfinite(v[a]):
+                return False
             step = accel[a] * dt
             lb[a] = max(lb[a], v[a] - step)
             ub[a] = min(ub[a], v[a] + step)

@@ -1,0 +1,159 @@
+"""Public entry points in front of the compiled kernels (which do not check bounds): wrong
+lengths are mobman errors, settings changed after construction are used, NaN propagates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import mobman
+from mobman.dynamic_compensation import CompensationGains, DynamicCompensation
+from mobman.environment import CylinderObstacle, Environment
+from mobman.errors import FormationError, MobmanError, RobotSpecError, SolverError
+from mobman.formation import Formation, FormationController
+from mobman.kinematic import KinematicGains, KinematicTask, make_kinematic_controller
+from mobman.plant import PlantBatch, RobotPlant
+from mobman.robot import ServoParameters
+
+R = mobman.load_robot("paper")
+
+
+def _state(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    q = R.neutral()
+    q[:3] = rng.uniform(-1, 1, 3)
+    return q, rng.uniform(-0.2, 0.2, R.nv)
+
+
+@pytest.mark.parametrize("call", [
+    lambda q, v: R.integrate(np.r_[q, np.ones(50)], v, 0.1),
+    lambda q, v: R.integrate(q, np.ones(3), 0.1),
+    lambda q, v: R.regressor(q, np.ones(3), v, v),
+    lambda q, v: R.regressor(q, v, v, v[:2]),
+    lambda q, v: R.transform_dot(q, np.ones(1)),
+    lambda q, v: R.transform(q[:2]),
+    lambda q, v: R.kinematics(q[:4]),
+    lambda q, v: R.platform.integrate(q[:2], v, 0.1),
+    lambda q, v: R.platform.transform_into(q, np.zeros((1, 1))),
+])
+def test_wrong_lengths_are_robot_spec_errors(call) -> None:
+    q, v = _state()
+    with pytest.raises(RobotSpecError):
+        call(q, v)
+
+
+def test_controllers_refuse_wrong_lengths() -> None:
+    q, v = _state()
+    ks = R.kinematics(q)
+    task = KinematicTask(ks.h, np.zeros(3), np.zeros(R.nv))
+    for method in ("pinv", "qp"):
+        ctrl = make_kinematic_controller(method, R, KinematicGains.create(R.nv))
+        with pytest.raises(SolverError):
+            ctrl.compute(ks, q, v, task._replace(Lambda=np.zeros(R.nv + 2)), 0.01)
+        with pytest.raises(SolverError):
+            ctrl.compute(ks._replace(J=np.zeros((3, R.nv - 1))), q, v, task, 0.01)
+    comp = DynamicCompensation(R, "adaptive", R.parameters(), CompensationGains(), 0.01)
+    with pytest.raises(MobmanError):
+        comp.compute(q, v, np.zeros(R.nv + 1))
+    with pytest.raises(MobmanError):
+        comp.compute(q[:3], v, np.zeros(R.nv))
+
+
+def _plant_pair(seed: int) -> tuple[RobotPlant, RobotPlant]:
+    q, v = _state(seed)
+    return RobotPlant(R, q, v), RobotPlant(R, q, v)
+
+
+def test_plant_batch_picks_up_a_new_servo() -> None:
+    """set_servo between steps: the batch uses the new H, D, P like RobotPlant does."""
+    robot = mobman.load_robot("paper")
+    q, v = _state(1)
+    single, batched = RobotPlant(robot, q, v), RobotPlant(robot, q, v)
+    batch = PlantBatch([batched])
+    u = np.full(robot.nv, 0.1)
+    for k in range(3):
+        if k == 1:
+            s = robot.servo
+            robot.set_servo(ServoParameters(2 * s.H, 3 * s.D, 0.5 * s.P))
+        for _ in range(5):
+            single.step(u, 1e-3)
+        batch.step([u], 1e-3, 5)
+        np.testing.assert_allclose(batched.v, single.v, rtol=0, atol=1e-12)
+
+
+def test_plant_batch_forgets_the_disturbance_when_none() -> None:
+    single, batched = _plant_pair(2)
+    batch = PlantBatch([batched])
+    u = np.zeros(R.nv)
+    d = np.full(R.nv, 5.0)
+    single.step(u, 1e-3, d)
+    batch.step([u], 1e-3, 1, 0.0, lambda i, t: d)
+    for _ in range(3):
+        single.step(u, 1e-3)
+        batch.step([u], 1e-3, 1)
+        np.testing.assert_allclose(batched.v, single.v, rtol=0, atol=1e-12)
+
+
+def test_qp_acceleration_limit_set_after_construction_is_used() -> None:
+    q, v = _state(3)
+    ks = R.kinematics(q)
+    task = KinematicTask(ks.h + [0.3, -0.2, 0.1], np.zeros(3), np.zeros(R.nv))
+    gains = KinematicGains.create(R.nv)
+    for before in (1.0, None):
+        late = make_kinematic_controller("qp", R, gains, solver="daqp",
+                                         acceleration_limit=before)
+        late.acceleration_limit = np.full(R.nv, 100.0)
+        ref = make_kinematic_controller("qp", R, gains, solver="daqp",
+                                        acceleration_limit=100.0)
+        np.testing.assert_allclose(late.compute(ks, q, v, task, 0.01),
+                                   ref.compute(ks, q, v, task, 0.01), atol=1e-9)
+
+
+def test_qp_non_finite_velocity_takes_the_fallback() -> None:
+    q, _ = _state(4)
+    ks = R.kinematics(q)
+    task = KinematicTask(ks.h, np.zeros(3), np.zeros(R.nv))
+    ctrl = make_kinematic_controller("qp", R, KinematicGains.create(R.nv), solver="daqp",
+                                     acceleration_limit=1.0)
+    v = np.zeros(R.nv)
+    v[0] = np.nan
+    out = ctrl.compute(ks, q, v, task, 0.01)
+    assert ctrl.fallbacks == 1 and "contradictory" in ctrl.last_status
+    assert np.all(np.isfinite(out))
+
+
+def test_compensation_settings_changed_after_construction_are_used() -> None:
+    q, v = _state(5)
+    v_c = v + 0.05
+    gains = CompensationGains(vc_dot_filter=0.0)
+    late = DynamicCompensation(R, "fixed", R.parameters(), gains, 0.01)
+    late.mode = "adaptive"
+    late.K_v = 30.0
+    ref = DynamicCompensation(R, "adaptive", R.parameters(),
+                              dataclasses.replace(gains, K_v=30.0), 0.01)
+    for _ in range(3):
+        np.testing.assert_allclose(late.compute(q, v, v_c), ref.compute(q, v, v_c), atol=1e-12)
+    np.testing.assert_allclose(late.chi_hat, ref.chi_hat, atol=1e-12)
+    assert not np.array_equal(late.chi_hat, late.chi_hat0)  # it adapted
+    with pytest.raises(MobmanError):
+        late.L_v = -1.0
+
+
+def test_clearances_propagate_nan_positions() -> None:
+    env = Environment((CylinderObstacle(center=(3.0, 0.0), radius=0.5, height=0.2),))
+    xy = np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 1.0]])
+    assert np.all(np.isnan(env.clearances(xy, 0.2)))
+    assert np.isnan(env.nearest_clearance(xy, np.full(3, 0.2)))
+
+
+def test_formation_controller_refuses_a_transposed_x() -> None:
+    F = Formation(4)
+    ctrl = FormationController(F, 0.5, 1.0)
+    r_d = np.array([0, 0, 0, 1.0, 1.0, 1.2, 0.4, 0.4, 0.4, 1.0, 1.2, 0.4])
+    x = F.inverse(r_d)
+    ctrl.compute(r_d, np.zeros(12), x.reshape(4, 3))  # (n, 3) is fine
+    with pytest.raises(FormationError, match="shape"):
+        ctrl.compute(r_d, np.zeros(12), x.reshape(4, 3).T)
