@@ -62,15 +62,20 @@ def finite_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.nd
     return a
 
 
+#: float64, the dtype every kernel argument has (``a.dtype is F64`` is the cheap test)
+F64 = np.dtype(np.float64)
+
+
 def kernel_vector(value: Any, n: int, name: str, error: type[MobmanError] = MobmanError
                   ) -> np.ndarray:
     """``value`` as the 1-D float64 array of length n a compiled kernel may index blindly.
 
     The kernels do not check bounds: every public entry point passes its vectors through
-    here (a no-op for a correct array) so that a wrong length is an ``error`` naming
-    ``name``, not a read or write past the end of a buffer.
+    here (a no-op for a correct array; hot paths test
+    ``type(a) is np.ndarray and a.dtype is F64 and a.shape == (n,)`` inline first) so that a
+    wrong length is an ``error`` naming ``name``, not a read or write past a buffer's end.
     """
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
+    if type(value) is np.ndarray and value.dtype is F64 and value.shape == (n,):
         return value
     try:
         a = np.ascontiguousarray(value, dtype=np.float64)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import kernel_vector, positive_array
+from .checks import F64, kernel_vector, positive_array
 from .errors import ScenarioError
 from .jit import jit
 from .robot import MobileManipulator, regressor_inputs, regressor_reduce
@@ -161,17 +161,20 @@ class DynamicCompensation:
     def compute(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray) -> np.ndarray:
         """Return v_ref for this control step and update chi_hat (adaptive mode)."""
         r = self.robot
-        v_c = kernel_vector(v_c, r.nv, "compensation: v_c")
+        nd, nv = np.ndarray, r.nv
+        if not (type(q) is nd and q.dtype is F64 and q.shape == (r.nq,)
+                and type(v) is nd and v.dtype is F64 and v.shape == (nv,)
+                and type(v_c) is nd and v_c.dtype is F64 and v_c.shape == (nv,)):
+            q = kernel_vector(q, r.nq, "compensation: q")
+            v = kernel_vector(v, nv, "compensation: v")
+            v_c = kernel_vector(v_c, nv, "compensation: v_c")
         if self.mode == "off":
             self._vc_prev[:] = v_c
             self._have_prev = True
             return v_c.copy()
-        q = kernel_vector(q, r.nq, "compensation: q")
-        v = kernel_vector(v, r.nv, "compensation: v")
-        pf = r.platform
         _before_regressor(
             v, v_c, self._vstate, self._have_prev, self._alpha, self.dt, self._gains_v,
-            pf.code, q, pf.wheelbase, r._TTd, r._U,
+            r._platform_code, q, r._wheelbase, r._TTd, r._U,
         )
         self._have_prev = True
         Y1, Y2 = r._torque_regressors(q)

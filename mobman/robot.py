@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from .checks import kernel_vector
+from .checks import F64, kernel_vector
 from .errors import FrameNotFoundError, RobotSpecError
 from .jit import jit
 from .platforms import (
@@ -495,7 +495,8 @@ class MobileManipulator:
     # ------------------------------------------------------------------ kinematics (eq. 1)
     def kinematics(self, q: np.ndarray) -> KinematicState:
         """End-effector position, mobility Jacobian (eq. 1) and manipulability (eq. 15)."""
-        q = kernel_vector(q, self.nq, "kinematics: q", RobotSpecError)
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)):
+            q = kernel_vector(q, self.nq, "kinematics: q", RobotSpecError)
         Jq = pin.computeFrameJacobian(
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         )

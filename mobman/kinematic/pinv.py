@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..checks import kernel_vector
+from ..checks import F64, kernel_vector
 from ..errors import SolverError
 from ..jit import jit
 from ..robot import KinematicState
@@ -74,14 +74,21 @@ class PseudoInverseController(KinematicController):
         """
         g = self.gains
         nv = len(self._Winv)
-        J = ks.J
-        if not (isinstance(J, np.ndarray) and J.dtype == np.float64 and J.shape == (3, nv)):
-            raise SolverError(f"eq. 13: J must be a (3, {nv}) float array for gains of {nv} "
-                              f"inputs, got {np.shape(J)}")
-        h = kernel_vector(ks.h, 3, "eq. 13: h", SolverError)
-        h_d = kernel_vector(task.h_d, 3, "eq. 13: h_d", SolverError)
-        h_d_dot = kernel_vector(task.h_d_dot, 3, "eq. 13: h_d_dot", SolverError)
-        Lam = kernel_vector(task.Lambda, nv, "eq. 13: Lambda", SolverError)
+        J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
+        nd = np.ndarray
+        if not (type(J) is nd and J.dtype is F64 and J.shape == (3, nv)
+                and type(h) is nd and h.dtype is F64 and h.shape == (3,)
+                and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == (3,)
+                and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == (3,)
+                and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == (nv,)):
+            if not (isinstance(J, nd) and J.shape == (3, nv)):
+                raise SolverError(f"eq. 13: J must be a (3, {nv}) array for gains of {nv} "
+                                  f"inputs, got {np.shape(J)}")
+            J = np.ascontiguousarray(J, dtype=np.float64)
+            h = kernel_vector(h, 3, "eq. 13: h", SolverError)
+            h_d = kernel_vector(h_d, 3, "eq. 13: h_d", SolverError)
+            h_d_dot = kernel_vector(h_d_dot, 3, "eq. 13: h_d_dot", SolverError)
+            Lam = kernel_vector(Lam, nv, "eq. 13: Lambda", SolverError)
         v_c = np.empty(nv)
         _eq13(
             J, h, ks.w, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,

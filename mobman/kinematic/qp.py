@@ -51,7 +51,7 @@ import numpy as np
 import qpsolvers
 import scipy.sparse as spa
 
-from ..checks import kernel_vector
+from ..checks import F64, kernel_vector
 from ..errors import ScenarioError, SolverError
 from ..jit import jit
 from ..robot import KinematicState, MobileManipulator
@@ -556,15 +556,24 @@ class QPController(KinematicController):
         d = self._data
         g = self.gains
         nv = self.nv
-        q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
-        v = kernel_vector(v, nv, "QP: v", SolverError)
-        if not (isinstance(ks.J, np.ndarray) and ks.J.dtype == np.float64
-                and ks.J.shape == (3, nv)):
-            raise SolverError(f"QP: J must be a (3, {nv}) float array, got {np.shape(ks.J)}")
-        h = kernel_vector(ks.h, 3, "QP: h", SolverError)
-        h_d = kernel_vector(task.h_d, 3, "QP: h_d", SolverError)
-        h_d_dot = kernel_vector(task.h_d_dot, 3, "QP: h_d_dot", SolverError)
-        Lam = kernel_vector(task.Lambda, nv, "QP: Lambda", SolverError)
+        J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
+        nd, nq = np.ndarray, self.robot.nq
+        if not (type(J) is nd and J.dtype is F64 and J.shape == (3, nv)
+                and type(h) is nd and h.dtype is F64 and h.shape == (3,)
+                and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == (3,)
+                and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == (3,)
+                and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == (nv,)
+                and type(q) is nd and q.dtype is F64 and q.shape == (nq,)
+                and type(v) is nd and v.dtype is F64 and v.shape == (nv,)):
+            if not (isinstance(J, nd) and J.shape == (3, nv)):
+                raise SolverError(f"QP: J must be a (3, {nv}) array, got {np.shape(J)}")
+            J = np.ascontiguousarray(J, dtype=np.float64)
+            h = kernel_vector(h, 3, "QP: h", SolverError)
+            h_d = kernel_vector(h_d, 3, "QP: h_d", SolverError)
+            h_d_dot = kernel_vector(h_d_dot, 3, "QP: h_d_dot", SolverError)
+            Lam = kernel_vector(Lam, nv, "QP: Lambda", SolverError)
+            q = kernel_vector(q, nq, "QP: q", SolverError)
+            v = kernel_vector(v, nv, "QP: v", SolverError)
         accel = self.acceleration_limit
         if accel is not None:  # read at every step, like the other settings
             self._vec[2] = accel
@@ -579,7 +588,7 @@ class QPController(KinematicController):
         else:
             d.P_changed = True
         feasible = _fill_task_and_box(
-            ks.J, h, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._vec,
+            J, h, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._vec,
             equality, 2.0 * self.task_weight, self._lim, self._lim_b, q, v, dt,
             self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.box, self._pos,
             self._r, self._s2,
