@@ -33,3 +33,15 @@ def compile_seconds() -> float:
     install or an edit compiles them, later runs load them from the cache).
     """
     return _COMPILE_TIMER.duration if _COMPILE_TIMER.done else 0.0
+
+
+@jit
+def _noop(x: float) -> float:
+    return x
+
+
+def initialize() -> None:
+    """Start Numba's code generator now (~0.3 s, once per process) rather than inside the
+    first timed control step; :class:`mobman.simulation.Simulation` calls it when built.
+    """
+    _noop(0.0)

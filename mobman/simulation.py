@@ -22,7 +22,7 @@ from .dynamic_compensation import DynamicCompensation
 from .environment import Environment
 from .errors import SimulationError
 from .formation import FormationController
-from .jit import compile_seconds, jit
+from .jit import compile_seconds, initialize, jit
 from .kinematic.base import KinematicController, KinematicTask, PlatformConstraint
 from .kinematic.secondary import SecondaryObjectives
 from .planning import FormationPlan
@@ -215,6 +215,7 @@ class Simulation:
         self._radii = np.array([rs.model.footprint_radius for rs in self.robots])
         self._last_scans: list = [None] * self.n
         self._x = np.empty(3 * self.n)
+        initialize()  # the compiled kernels' runtime, once per process
 
     # ------------------------------------------------------------------ one control step
     def _attach_payload_if_due(self, t: float) -> None:
