@@ -366,7 +366,7 @@ def run_benchmark(
     say("scaling ...")
     sim_s = 0.1 if quick else 1.0
     result["scaling"], result["scaling_per_robot_us"] = scaling(
-        ns, sim_s, 1 if quick else max(1, min(repeats, 3))
+        ns, sim_s, 1 if quick else repeats
     )
     result["settings"]["scaling_sim_s"] = sim_s
     result["bench_wall_s"] = time.perf_counter() - t0

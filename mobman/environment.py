@@ -269,12 +269,13 @@ def _clearances(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> None:
             return
     _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out)
     for i in range(n):
-        best = out[i] - radii[i]
-        for j in range(n):
-            if j != i:
-                d = math.hypot(points[i, 0] - points[j, 0], points[i, 1] - points[j, 1])
-                best = min(best, d - radii[i] - radii[j])
-        out[i] = best
+        out[i] -= radii[i]
+    for i in range(n):  # every pair once
+        for j in range(i + 1, n):
+            d = math.hypot(points[i, 0] - points[j, 0], points[i, 1] - points[j, 1])
+            gap = d - radii[i] - radii[j]
+            out[i] = min(out[i], gap)
+            out[j] = min(out[j], gap)
 
 
 @dataclass(frozen=True)
