@@ -2,9 +2,9 @@
 
 The laser gives the distance ``d`` to the nearest obstacle and the incidence angle
 ``alpha`` of that ray, the inputs of the avoidance law (eq. 16-17). Rays are cast
-analytically and vectorised over beams: against circles (cylinders and the other
-platforms' disc footprints) by solving the quadratic, against oriented rectangles
-(boxes) with the slab method. The laser sees only what the platform must avoid: the
+analytically, in a compiled kernel (:mod:`mobman.jit`): against circles (cylinders and
+the other platforms' disc footprints) by solving the quadratic, against oriented
+rectangles (boxes) with the slab method. The laser sees only what the platform must avoid: the
 environment's low obstacles (:meth:`mobman.environment.Environment.avoided_obstacles`)
 and the other platforms. Shapes farther than ``max_range`` are culled first, so that
 the cost grows with the number of *nearby* obstacles only.
@@ -25,6 +25,7 @@ import numpy as np
 from mobman import checks
 from mobman.environment import Environment
 from mobman.errors import ScenarioError, SimulationError
+from mobman.jit import jit
 
 __all__ = ["LaserRangefinder", "NearestObstacle", "Scan"]
 
@@ -137,6 +138,7 @@ class LaserRangefinder:
         environment: Environment | None,
         other_platforms_xy: np.ndarray | None = None,
         other_radii: np.ndarray | float | None = None,
+        exclude: int | None = None,
     ) -> Scan:
         """Cast every beam from the platform at ``pose``.
 
@@ -145,6 +147,8 @@ class LaserRangefinder:
             environment: the obstacles (only the low ones are seen), or None.
             other_platforms_xy: (m, 2) positions of the *other* platforms [m].
             other_radii: (m,) their footprint radii [m] (or one radius for all).
+            exclude: index of a row of ``other_platforms_xy`` not to see (the scanning
+                platform itself, when all the team's platforms are passed).
 
         Returns:
             The scan; ``ranges`` is a fresh array.
@@ -160,111 +164,32 @@ class LaserRangefinder:
         mx, my = self.mount_xy
         ox = x + c * mx - s * my
         oy = y + s * mx + c * my
-        beams = self._unit  # (beams, 2) directions in the platform frame
-        best = np.full(self.n_beams, self.max_range)
-
-        centers, radii = self._circles(environment, other_platforms_xy, other_radii)
-        if radii.size:
-            fx = ox - centers[:, 0]
-            fy = oy - centers[:, 1]
-            dist2 = fx * fx + fy * fy
-            near = np.sqrt(dist2) - radii < self.max_range
-            if near.any():
-                if not near.all():
-                    fx, fy, dist2, radii = fx[near], fy[near], dist2[near], radii[near]
-                # b = beam . (origin - centre), with the offset taken to the platform frame;
-                # hits at t = -b -+ sqrt(b^2 - |origin - centre|^2 + r^2).
-                b = beams @ np.array([c * fx + s * fy, c * fy - s * fx])  # (beams, m)
-                root = b * b
-                root -= dist2 - radii * radii
-                miss = root < 0.0
-                np.maximum(root, 0.0, out=root)
-                np.sqrt(root, out=root)
-                miss |= root < b  # the far intersection is behind the origin
-                b += root
-                np.negative(b, out=b)
-                np.maximum(b, 0.0, out=b)  # origin inside the circle: range 0
-                np.copyto(b, np.inf, where=miss)
-                np.minimum(best, b.min(axis=1), out=best)
-
-        if environment is not None and environment.avoided_shapes.box_cos.size:
+        if environment is not None:
             shapes = environment.avoided_shapes
-            fx = ox - shapes.box_centers[:, 0]
-            fy = oy - shapes.box_centers[:, 1]
-            near = np.hypot(fx, fy) - shapes.box_bounding_radii < self.max_range
-            if near.any():
-                bc, bs = shapes.box_cos[near], shapes.box_sin[near]
-                fx, fy = fx[near], fy[near]
-                lx = bc * fx + bs * fy  # origin in the box frame
-                ly = bc * fy - bs * fx
-                cphi = c * bc + s * bs  # platform-to-box rotation, phi = theta - yaw
-                sphi = s * bc - c * bs
-                k = bc.size
-                # columns [:k]: beam x in each box frame, [k:]: beam y
-                u = beams @ np.array([[cphi, sphi], [-sphi, cphi]]).reshape(2, 2 * k)
-                t = self._slab(
-                    lx,
-                    ly,
-                    u[:, :k],
-                    u[:, k:],
-                    shapes.box_half_sizes[near, 0],
-                    shapes.box_half_sizes[near, 1],
-                )
-                np.minimum(best, t.min(axis=1), out=best)
-
+            arrays = (shapes.circle_centers, shapes.circle_radii, shapes.box_centers,
+                      shapes.box_half_sizes, shapes.box_cos, shapes.box_sin,
+                      shapes.box_bounding_radii)
+        else:
+            arrays = _NO_SHAPES
+        if other_platforms_xy is None:
+            others, other_r = _NO_SHAPES[0], _NO_SHAPES[1]
+        else:
+            others = np.ascontiguousarray(other_platforms_xy, dtype=np.float64).reshape(-1, 2)
+            if others.shape[0] and other_radii is None:
+                raise ScenarioError("other_radii", "needed when other_platforms_xy is given")
+            if not np.all(np.isfinite(others)):
+                raise SimulationError("non-finite position of another platform")
+            other_r = np.ascontiguousarray(np.broadcast_to(
+                np.asarray(0.0 if other_radii is None else other_radii, dtype=np.float64),
+                (others.shape[0],)))
+        best = np.empty(self.n_beams)
+        _cast(ox, oy, c, s, self._unit, others, other_r, -1 if exclude is None else exclude,
+              *arrays, self.max_range, best)
         if self.noise_std > 0.0:
             hit = best < self.max_range
             best[hit] += self._rng.normal(0.0, self.noise_std, int(hit.sum()))
             np.clip(best, 0.0, self.max_range, out=best)
         return Scan(self.angles, best, self.max_range)
-
-    @staticmethod
-    def _circles(
-        environment: Environment | None,
-        other_xy: np.ndarray | None,
-        other_radii: np.ndarray | float | None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        if environment is not None:
-            shapes = environment.avoided_shapes
-            centers, radii = shapes.circle_centers, shapes.circle_radii
-        else:
-            centers, radii = np.zeros((0, 2)), np.zeros(0)
-        if other_xy is None:
-            return centers, radii
-        other_xy = np.asarray(other_xy, dtype=float).reshape(-1, 2)
-        if other_xy.shape[0] == 0:
-            return centers, radii
-        if other_radii is None:
-            raise ScenarioError("other_radii", "needed when other_platforms_xy is given")
-        other_r = np.broadcast_to(np.asarray(other_radii, dtype=float), (other_xy.shape[0],))
-        if radii.size == 0:
-            return other_xy, other_r
-        return np.concatenate((centers, other_xy)), np.concatenate((radii, other_r))
-
-    @staticmethod
-    def _slab(
-        lx: np.ndarray,
-        ly: np.ndarray,
-        ux: np.ndarray,
-        uy: np.ndarray,
-        hx: np.ndarray,
-        hy: np.ndarray,
-    ) -> np.ndarray:
-        """Entry distance of rays o + t u into boxes |x| <= hx, |y| <= hy (inf: miss)."""
-        # 1/0 = inf makes a beam parallel to a slab all-or-nothing; 0 * inf = nan (origin
-        # exactly on a face plane) is ignored by fmin/fmax.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_x = 1.0 / ux
-            inv_y = 1.0 / uy
-            ax = (-hx - lx) * inv_x
-            bx = (hx - lx) * inv_x
-            ay = (-hy - ly) * inv_y
-            by = (hy - ly) * inv_y
-        t_in = np.fmax(np.fmin(ax, bx), np.fmin(ay, by))
-        t_out = np.fmin(np.fmax(ax, bx), np.fmax(ay, by))
-        t = np.maximum(t_in, 0.0)
-        t[t_out < t] = np.inf
-        return t
 
     def scan_team(
         self,
@@ -292,3 +217,101 @@ class LaserRangefinder:
             others = np.arange(n) != i
             scans.append(self.scan(poses[i], environment, xy[others], radii_arr[others]))
         return scans
+
+
+#: an empty scene, in the kernel's argument order
+_NO_SHAPES = (np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0),
+              np.zeros(0), np.zeros(0))
+
+
+@jit
+def _cast(ox, oy, c, s, beams, others, other_r, exclude, cc, cr, bc, bh, bcos, bsin, brad,
+          max_range, best) -> None:
+    """Range of every beam (unit directions in the platform frame, heading (c, s), origin
+    (ox, oy)) to the nearest circle (obstacles, then the other platforms but ``exclude``) or
+    box; ``max_range`` where nothing is nearer. Shapes beyond ``max_range`` are skipped.
+    """
+    nb = beams.shape[0]
+    for k in range(nb):
+        best[k] = max_range
+    m_obs = cr.shape[0]
+    for j in range(m_obs + others.shape[0]):
+        if j < m_obs:
+            fx, fy, r = ox - cc[j, 0], oy - cc[j, 1], cr[j]
+        else:
+            if j - m_obs == exclude:
+                continue
+            fx, fy, r = ox - others[j - m_obs, 0], oy - others[j - m_obs, 1], other_r[j - m_obs]
+        dist2 = fx * fx + fy * fy
+        if not math.sqrt(dist2) - r < max_range:
+            continue
+        # b = beam . (origin - centre) in the platform frame; hits at
+        # t = -b -+ sqrt(b^2 - |origin - centre|^2 + r^2)
+        px, py = c * fx + s * fy, c * fy - s * fx
+        q = dist2 - r * r
+        for k in range(nb):
+            b = beams[k, 0] * px + beams[k, 1] * py
+            root = b * b - q
+            if root < 0.0:
+                continue
+            root = math.sqrt(root)
+            if root < b:  # the far intersection is behind the origin
+                continue
+            t = max(-(b + root), 0.0)  # origin inside the circle: range 0
+            if t < best[k]:
+                best[k] = t
+    for j in range(bcos.shape[0]):
+        fx, fy = ox - bc[j, 0], oy - bc[j, 1]
+        if not math.hypot(fx, fy) - brad[j] < max_range:
+            continue
+        cb, sb = bcos[j], bsin[j]
+        lx = cb * fx + sb * fy  # origin in the box frame
+        ly = cb * fy - sb * fx
+        cphi = c * cb + s * sb  # platform-to-box rotation, phi = theta - yaw
+        sphi = s * cb - c * sb
+        hx, hy = bh[j, 0], bh[j, 1]
+        for k in range(nb):
+            ux = beams[k, 0] * cphi - beams[k, 1] * sphi  # beam in the box frame
+            uy = beams[k, 0] * sphi + beams[k, 1] * cphi
+            t = _slab(lx, ly, ux, uy, hx, hy)
+            if t < best[k]:
+                best[k] = t
+
+
+@jit
+def _slab(lx, ly, ux, uy, hx, hy) -> float:
+    """Entry distance of the ray o + t u into the box |x| <= hx, |y| <= hy (inf: miss).
+
+    1/0 = inf makes a beam parallel to a slab all-or-nothing; 0 * inf = nan (origin exactly
+    on a face plane) is ignored, as by NumPy's fmin/fmax.
+    """
+    inv_x = 1.0 / ux
+    inv_y = 1.0 / uy
+    ax = (-hx - lx) * inv_x
+    bx = (hx - lx) * inv_x
+    ay = (-hy - ly) * inv_y
+    by = (hy - ly) * inv_y
+    t_in = _fmax(_fmin(ax, bx), _fmin(ay, by))
+    t_out = _fmin(_fmax(ax, bx), _fmax(ay, by))
+    t = max(t_in, 0.0)
+    return np.inf if t_out < t else t
+
+
+@jit
+def _fmin(a: float, b: float) -> float:
+    """NumPy's fmin: the smaller, ignoring a NaN."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a < b else b
+
+
+@jit
+def _fmax(a: float, b: float) -> float:
+    """NumPy's fmax: the larger, ignoring a NaN."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a > b else b

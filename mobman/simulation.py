@@ -214,6 +214,7 @@ class Simulation:
         self._phases = [rng.uniform(0, 2 * np.pi, rs.model.nv) for rs in self.robots]
         self._radii = np.array([rs.model.footprint_radius for rs in self.robots])
         self._last_scans: list = [None] * self.n
+        self._ray_beams: dict[int, np.ndarray] = {}  # beams drawn in the replay, per beam count
         self._x = np.empty(3 * self.n)
         initialize()  # the compiled kernels' runtime, once per process
 
@@ -233,9 +234,7 @@ class Simulation:
         rs = self.robots[i]
         if rs.laser is None or self.environment is None:
             return None, ()
-        others = np.delete(platforms_xy, i, axis=0)
-        radii = np.delete(self._radii, i)
-        scan = rs.laser.scan(q[:3], self.environment, others, radii)
+        scan = rs.laser.scan(q[:3], self.environment, platforms_xy, self._radii, exclude=i)
         self._last_scans[i] = scan
         d, alpha = scan.nearest()
         cons: tuple[PlatformConstraint, ...] = ()
@@ -482,18 +481,13 @@ class Simulation:
             laser = self.robots[i].laser
             if scan is None or laser is None:
                 continue
-            x, y, th = qs[i][0], qs[i][1], qs[i][2]
-            c, s = math.cos(th), math.sin(th)
+            sel = self._ray_beams.get(len(scan.angles))
+            if sel is None:
+                sel = np.linspace(0, len(scan.angles) - 1, RAYS_RECORDED).astype(int)
+                self._ray_beams[len(scan.angles)] = sel
             mx, my = laser.mount_xy
-            ox, oy = x + c * mx - s * my, y + s * mx + c * my
-            sel = np.linspace(0, len(scan.angles) - 1, RAYS_RECORDED).astype(int)
-            ang = th + scan.angles[sel]
-            rng = np.where(scan.ranges[sel] < laser.max_range, scan.ranges[sel], 0.0)  # hits only
-            seg = rays[i][k]
-            seg[:, 0, 0], seg[:, 0, 1], seg[:, 0, 2] = ox, oy, LASER_HEIGHT_M
-            seg[:, 1, 0] = ox + rng * np.cos(ang)
-            seg[:, 1, 1] = oy + rng * np.sin(ang)
-            seg[:, 1, 2] = LASER_HEIGHT_M
+            _beam_segments(qs[i], mx, my, scan.angles, scan.ranges, sel, laser.max_range,
+                           LASER_HEIGHT_M, rays[i][k])
 
     def _unresponsive(self, res: Results) -> list[str]:
         """Robots that stopped moving while commanded to move, for over a second."""
@@ -538,3 +532,21 @@ def _finite(a: np.ndarray) -> bool:
         if not math.isfinite(a[i]):
             return False
     return True
+
+
+@jit
+def _beam_segments(q, mx, my, angles, ranges, sel, max_range, height, seg) -> None:
+    """World segments (RAYS_RECORDED, 2, 3) of the beams ``sel`` of a scan from pose q[:3] with
+    the laser at (mx, my) in the platform frame; beams that hit nothing have zero length.
+    """
+    x, y, th = q[0], q[1], q[2]
+    c, s = math.cos(th), math.sin(th)
+    ox, oy = x + c * mx - s * my, y + s * mx + c * my
+    for m in range(sel.shape[0]):
+        b = sel[m]
+        a = th + angles[b]
+        rng = ranges[b] if ranges[b] < max_range else 0.0  # hits only
+        seg[m, 0, 0], seg[m, 0, 1], seg[m, 0, 2] = ox, oy, height
+        seg[m, 1, 0] = ox + rng * math.cos(a)
+        seg[m, 1, 1] = oy + rng * math.sin(a)
+        seg[m, 1, 2] = height
