@@ -77,6 +77,8 @@ def kernel_vector(value: Any, n: int, name: str, error: type[MobmanError] = Mobm
     """
     if type(value) is np.ndarray and value.dtype is F64 and value.shape == (n,):
         return value
+    if np.iscomplexobj(value):
+        raise error(f"{name} must be {n} real numbers, got complex values")
     try:
         a = np.ascontiguousarray(value, dtype=np.float64)
     except (TypeError, ValueError):

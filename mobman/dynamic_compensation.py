@@ -94,7 +94,7 @@ class DynamicCompensation:
             )
         nv = robot.nv
         self.robot = robot
-        self.mode = mode
+        self._mode = mode
         self.dt = float(dt)
         self.gains = gains
         K_v = positive_array("dynamics.K_v", gains.K_v, nv)
@@ -126,6 +126,19 @@ class DynamicCompensation:
         )
 
     @property
+    def mode(self) -> str:
+        """``"off"``, ``"fixed"`` or ``"adaptive"``; assigning validates (next step on)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ScenarioError(
+                "dynamics.mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
+            )
+        self._mode = mode
+
+    @property
     def K_v(self) -> np.ndarray:
         """Velocity-error gain of eq. 20 [1/s], (nv,) (a view; assigning validates)."""
         return self._gains_v[0]
@@ -151,6 +164,15 @@ class DynamicCompensation:
     @chi_hat.setter
     def chi_hat(self, value: np.ndarray) -> None:
         self._chi[0] = value
+
+    def _leak_to_zero(self) -> bool:
+        """gains.leak_to (read at every step, like every gain) as the kernel's flag."""
+        leak_to = self.gains.leak_to
+        if leak_to == "zero":
+            return True
+        if leak_to == "initial":
+            return False
+        raise ScenarioError("dynamics.leak_to", f"must be 'zero' or 'initial', got {leak_to!r}")
 
     def reset(self) -> None:
         """Restore the initial estimates and forget the previous command."""
@@ -181,8 +203,8 @@ class DynamicCompensation:
         v_ref = np.empty(r.nv)
         if _after_regressor(
             r._TTd, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._vstate, self._gains_v,
-            self._Phi, self._chi, self._leak, self.gains.leak_to == "zero",
-            self.mode == "adaptive", self.dt,
+            self._Phi, self._chi, self._leak, self._leak_to_zero(), self._mode == "adaptive",
+            self.dt,
             STEP_GAIN, v_ref,
         ):
             self.guarded_steps += 1

@@ -361,7 +361,13 @@ class Environment:
         """
         points = np.ascontiguousarray(platform_xy, dtype=float).reshape(-1, 2)
         n = points.shape[0]
-        radii_arr = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=float), (n,)))
+        try:
+            radii_arr = np.ascontiguousarray(
+                np.broadcast_to(np.asarray(radii, dtype=float), (n,)))
+        except ValueError:
+            raise ScenarioError(
+                "radii", f"needs one radius or {n}, got shape {np.shape(radii)}"
+            ) from None
         shapes = self._low if only_avoided else self._all
         result = np.empty(n)
         _clearances(points, radii_arr, *shapes.distance_arrays(), result)
@@ -370,10 +376,17 @@ class Environment:
     def nearest_clearance(self, platform_xy: np.ndarray, radii: np.ndarray) -> float:
         """Smallest of :meth:`clearances` (all obstacles) [m], ``inf`` if nothing to hit.
 
-        The control loop's path: ``platform_xy`` a C-contiguous (n, 2) float array, ``radii``
-        a float array (n,), not checked.
+        The control loop's path (other inputs go through :meth:`clearances`): ``platform_xy``
+        a C-contiguous (n, 2) float array, ``radii`` a float array (n,).
         """
-        out = np.empty(platform_xy.shape[0])
+        n = len(platform_xy)
+        if not (type(platform_xy) is np.ndarray and platform_xy.dtype == np.float64
+                and platform_xy.shape == (n, 2) and platform_xy.flags.c_contiguous
+                and type(radii) is np.ndarray and radii.dtype == np.float64
+                and radii.shape == (n,)):
+            values = self.clearances(platform_xy, radii)  # converts and checks
+            return float(values.min()) if values.size else math.inf
+        out = np.empty(n)
         _clearances(platform_xy, radii, *self._all_arrays, out)
         return float(out.min()) if out.size else math.inf
 

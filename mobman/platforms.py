@@ -142,9 +142,10 @@ class Platform:
 
     def _out(self, out: np.ndarray) -> None:
         if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.ndim == 2
-                and out.shape[0] >= self.nq and out.shape[1] >= self.nv):
-            raise RobotSpecError(f"{self.kind} platform: out must be a float array of at least "
-                                 f"({self.nq}, {self.nv})")
+                and out.shape[0] >= self.nq and out.shape[1] >= self.nv
+                and out.flags.writeable):
+            raise RobotSpecError(f"{self.kind} platform: out must be a writeable float array of "
+                                 f"at least ({self.nq}, {self.nv})")
 
     def steering_blocked(self, q_p: np.ndarray, v_p: np.ndarray) -> bool:
         """True when a car-like platform's steering is at its stop and driven further."""

@@ -630,10 +630,12 @@ class MobileManipulator:
         sigma = kernel_vector(sigma, self.nv, "regressor: sigma", RobotSpecError)
         if out is None:
             out = np.empty((self.nv, self.n_params))
-        elif (out.shape != (self.nv, self.n_params) or not out.flags.c_contiguous
+        elif (not isinstance(out, np.ndarray) or out.shape != (self.nv, self.n_params)
+              or not out.flags.c_contiguous or not out.flags.writeable
               or out.dtype != np.float64):
             raise RobotSpecError(
-                f"regressor: out must be a C-contiguous ({self.nv}, {self.n_params}) array"
+                f"regressor: out must be a writeable, C-contiguous float ({self.nv}, "
+                f"{self.n_params}) array"
             )
         return self._regressor_into(q, v, v_c, sigma, out)
 

@@ -16,6 +16,7 @@ Angles: beam angles are measured from the platform heading, counter-clockwise po
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -154,7 +155,8 @@ class LaserRangefinder:
             The scan; ``ranges`` is a fresh array.
 
         Raises:
-            SimulationError: the pose is not finite.
+            SimulationError: the pose or another platform's position is not finite.
+            ScenarioError: ``exclude`` is not an index of ``other_platforms_xy``.
 
         """
         x, y, theta = (float(v) for v in pose)
@@ -172,19 +174,31 @@ class LaserRangefinder:
         else:
             arrays = _NO_SHAPES
         if other_platforms_xy is None:
-            others, other_r = _NO_SHAPES[0], _NO_SHAPES[1]
+            others, other_r, skip = _NO_SHAPES[0], _NO_SHAPES[1], -1
+            if exclude is not None:
+                raise ScenarioError("exclude", "needs other_platforms_xy")
         else:
             others = np.ascontiguousarray(other_platforms_xy, dtype=np.float64).reshape(-1, 2)
             if others.shape[0] and other_radii is None:
                 raise ScenarioError("other_radii", "needed when other_platforms_xy is given")
-            if not np.all(np.isfinite(others)):
+            skip = -1
+            if exclude is not None:
+                skip = operator.index(exclude)
+                if not 0 <= skip < others.shape[0]:
+                    raise ScenarioError(
+                        "exclude", f"must index one of the {others.shape[0]} platforms, got "
+                        f"{exclude!r}"
+                    )
+            finite = np.isfinite(others).all(axis=1)
+            if skip >= 0:
+                finite[skip] = True
+            if not finite.all():
                 raise SimulationError("non-finite position of another platform")
             other_r = np.ascontiguousarray(np.broadcast_to(
                 np.asarray(0.0 if other_radii is None else other_radii, dtype=np.float64),
                 (others.shape[0],)))
         best = np.empty(self.n_beams)
-        _cast(ox, oy, c, s, self._unit, others, other_r, -1 if exclude is None else exclude,
-              *arrays, self.max_range, best)
+        _cast(ox, oy, c, s, self._unit, others, other_r, skip, *arrays, self.max_range, best)
         if self.noise_std > 0.0:
             hit = best < self.max_range
             best[hit] += self._rng.normal(0.0, self.noise_std, int(hit.sum()))
@@ -257,7 +271,8 @@ def _cast(ox, oy, c, s, beams, others, other_r, exclude, cc, cr, bc, bh, bcos, b
             root = math.sqrt(root)
             if root < b:  # the far intersection is behind the origin
                 continue
-            t = max(-(b + root), 0.0)  # origin inside the circle: range 0
+            t = -(b + root)
+            t = t if t > 0.0 else 0.0  # origin inside the circle: range 0
             if t < best[k]:
                 best[k] = t
     for j in range(bcos.shape[0]):

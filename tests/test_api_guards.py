@@ -157,3 +157,83 @@ def test_formation_controller_refuses_a_transposed_x() -> None:
     ctrl.compute(r_d, np.zeros(12), x.reshape(4, 3))  # (n, 3) is fine
     with pytest.raises(FormationError, match="shape"):
         ctrl.compute(r_d, np.zeros(12), x.reshape(4, 3).T)
+
+
+def test_kinematic_gains_are_validated_and_frozen() -> None:
+    from mobman.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="L_D"):
+        KinematicGains(K=np.ones(3), L_K=np.ones(3), D=np.ones(5), L_D=np.ones(2), W=np.ones(5))
+    with pytest.raises(ScenarioError, match="K"):
+        KinematicGains(K=np.ones(2), L_K=np.ones(3), D=np.ones(5), L_D=np.ones(5), W=np.ones(5))
+    g = KinematicGains.create(R.nv)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        g.D = np.ones(2)
+    qp = make_kinematic_controller("qp", R, g)
+    with pytest.raises(ScenarioError, match="inputs"):
+        qp.gains = KinematicGains.create(R.nv + 1)
+
+
+def test_new_gains_take_effect() -> None:
+    q, v = _state(6)
+    ks = R.kinematics(q)
+    task = KinematicTask(ks.h + [0.2, 0.1, 0.0], np.zeros(3), np.ones(R.nv))
+    new = KinematicGains.create(R.nv, K=2.0, W=np.linspace(0.5, 2.0, R.nv))
+    for method in ("pinv", "qp"):
+        late = make_kinematic_controller(method, R, KinematicGains.create(R.nv))
+        late.gains = new
+        ref = make_kinematic_controller(method, R, new)
+        np.testing.assert_allclose(late.compute(ks, q, v, task, 0.01),
+                                   ref.compute(ks, q, v, task, 0.01), atol=1e-8)
+
+
+def test_settings_are_validated_when_assigned() -> None:
+    from mobman.errors import ScenarioError
+
+    comp = DynamicCompensation(R, "fixed", R.parameters(), CompensationGains(), 0.01)
+    with pytest.raises(ScenarioError, match="mode"):
+        comp.mode = "Adaptive"
+    comp.gains.leak_to = "zer0"
+    q, v = _state(7)
+    comp.mode = "adaptive"
+    with pytest.raises(ScenarioError, match="leak_to"):
+        comp.compute(q, v, v)
+    qp = make_kinematic_controller("qp", R, KinematicGains.create(R.nv))
+    for bad in (-1.0, np.nan, [1.0, 2.0]):
+        with pytest.raises(ScenarioError, match="acceleration_limit"):
+            qp.acceleration_limit = bad
+
+
+def test_laser_exclude_must_index_a_platform() -> None:
+    from mobman.errors import ScenarioError, SimulationError
+    from mobman.sensing import LaserRangefinder
+
+    laser = LaserRangefinder(n_beams=8, max_range=5.0)
+    xy = np.array([[0.0, 0.0], [1.5, 0.0], [0.0, 1.5]])
+    seen = laser.scan((0.0, 0.0, 0.0), None, xy, 0.3, exclude=0).ranges
+    assert np.all(seen > 0) and np.any(seen < 5.0)  # not itself, but the two others
+    for bad in (-1, 3, 1.5):
+        with pytest.raises((ScenarioError, TypeError)):
+            laser.scan((0.0, 0.0, 0.0), None, xy, 0.3, exclude=bad)
+    xy[0] = np.nan  # the excluded row may be anything; another one may not
+    laser.scan((0.0, 0.0, 0.0), None, xy, 0.3, exclude=0)
+    with pytest.raises(SimulationError):
+        laser.scan((0.0, 0.0, 0.0), None, xy, 0.3, exclude=1)
+
+
+def test_short_radii_and_read_only_outputs_are_refused() -> None:
+    from mobman.errors import ScenarioError
+
+    env = Environment(())
+    big = np.full(10, 1e6)
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    with pytest.raises(ScenarioError, match="radii"):
+        env.nearest_clearance(xy, big[:2])
+    assert env.nearest_clearance(xy, np.full(3, 0.2)) == pytest.approx(0.6)
+    q, v = _state(8)
+    out = np.zeros((R.nv, R.n_params))
+    out.setflags(write=False)
+    with pytest.raises(RobotSpecError, match="writeable"):
+        R.regressor(q, v, v, v, out=out)
+    with pytest.raises(MobmanError, match="real"):
+        R.integrate(q, v + 1j, 0.1)

@@ -46,9 +46,10 @@ class PlatformConstraint(NamedTuple):
     grad: np.ndarray
 
 
-@dataclass
+@dataclass(frozen=True)
 class KinematicGains:
-    """Gains of eq. 13 (all diagonal, positive).
+    """Gains of eq. 13 (all diagonal, positive); validated when built, then frozen (the
+    kernels index them by the robot's dimensions).
 
     Attributes:
         K: end-effector error gain [1/s], (3,).
@@ -69,6 +70,24 @@ class KinematicGains:
     damping: float = 1e-3
     w_threshold: float = 1e-2
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        nv = np.size(self.D)
+        for name, n in (("K", 3), ("L_K", 3), ("D", nv), ("L_D", nv), ("W", nv)):
+            object.__setattr__(self, name, positive_array(f"kinematic.{name}",
+                                                          getattr(self, name), n))
+        for name in ("damping", "w_threshold"):
+            val = getattr(self, name)
+            # both > 0: without them the inverse of eq. 12 is unguarded at singularities
+            if isinstance(val, bool) or not (isinstance(val, (int, float, np.floating))
+                                             and math.isfinite(val) and val > 0):
+                raise ScenarioError(f"kinematic.{name}", f"must be > 0, got {val!r}")
+            object.__setattr__(self, name, float(val))
+
+    @property
+    def nv(self) -> int:
+        """Number of mobility inputs the gains are for."""
+        return self.D.shape[0]
 
     @classmethod
     def create(
@@ -108,6 +127,21 @@ class KinematicController(ABC):
         self.robot = robot
         self.gains = gains
         self.fallbacks = 0  #: number of steps that took a documented fallback
+
+    @property
+    def gains(self) -> KinematicGains:
+        """The gains of eq. 13; assigning new ones takes effect at the next step."""
+        return self._gains
+
+    @gains.setter
+    def gains(self, gains: KinematicGains) -> None:
+        if not isinstance(gains, KinematicGains):
+            raise ScenarioError("kinematic", f"gains must be KinematicGains, got {gains!r}")
+        self._gains = gains
+        self._gains_changed()
+
+    def _gains_changed(self) -> None:  # noqa: B027 - optional hook
+        """Refresh what is derived from the gains (called when they are assigned)."""
 
     def primary_velocity(self, ks: KinematicState, task: KinematicTask) -> np.ndarray:
         """The saturated end-effector velocity reference ``h_d_dot + L_K tanh(L_K^-1 K h~)``."""

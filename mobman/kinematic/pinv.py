@@ -47,9 +47,8 @@ class PseudoInverseController(KinematicController):
 
     name = "pinv"
 
-    def __init__(self, robot, gains) -> None:
-        super().__init__(robot, gains)
-        self._Winv = 1.0 / gains.W
+    def _gains_changed(self) -> None:
+        self._Winv = 1.0 / self.gains.W
 
     def pseudo_inverse(self, ks: KinematicState) -> np.ndarray:
         """``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1``, (nv, 3)."""
@@ -81,10 +80,10 @@ class PseudoInverseController(KinematicController):
                 and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == (3,)
                 and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == (3,)
                 and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == (nv,)):
-            if not (isinstance(J, nd) and J.shape == (3, nv)):
-                raise SolverError(f"eq. 13: J must be a (3, {nv}) array for gains of {nv} "
-                                  f"inputs, got {np.shape(J)}")
             J = np.ascontiguousarray(J, dtype=np.float64)
+            if J.shape != (3, nv):
+                raise SolverError(f"eq. 13: J must be (3, {nv}) for gains of {nv} inputs, "
+                                  f"got {J.shape}")
             h = kernel_vector(h, 3, "eq. 13: h", SolverError)
             h_d = kernel_vector(h_d, 3, "eq. 13: h_d", SolverError)
             h_d_dot = kernel_vector(h_d_dot, 3, "eq. 13: h_d_dot", SolverError)

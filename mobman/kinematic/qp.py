@@ -459,21 +459,8 @@ class QPController(KinematicController):
             )
         self.d_safe, self.d_influence = d_s, d_i
         self._damper_scale = self.damper_gain / (d_i - d_s)
-        if acceleration_limit is None:
-            self.acceleration_limit = None
-        else:
-            try:
-                a = np.broadcast_to(np.asarray(acceleration_limit, dtype=float), (nv,)).copy()
-            except (TypeError, ValueError):
-                raise ScenarioError(
-                    "kinematic.qp.acceleration_limit",
-                    f"expected a number or {nv} numbers, got {acceleration_limit!r}",
-                ) from None
-            if not np.all(a > 0):  # also rejects NaN
-                raise ScenarioError(
-                    "kinematic.qp.acceleration_limit", f"must be > 0, got {acceleration_limit!r}"
-                )
-            self.acceleration_limit = a
+        self._vec = np.zeros((3, nv))  # 2 c W, velocity limits, acceleration limits
+        self.acceleration_limit = acceleration_limit
         margin = nonneg(position_limit_margin, "position_limit_margin")
         if int(max_dampers) != max_dampers or max_dampers < 0:
             raise ScenarioError("kinematic.qp.max_dampers", f"must be >= 0, got {max_dampers!r}")
@@ -493,10 +480,10 @@ class QPController(KinematicController):
         self._lim_b = np.array([lo + m_eff, hi - m_eff]).reshape(2, len(pairs))
         self._pos = np.empty((2, len(pairs)))  # this step's position bounds on v
         self._pos_lb, self._pos_ub = self._pos
-        # 2 c W (the secondary block of P), velocity limits, acceleration limits
-        accel = np.zeros(nv) if self.acceleration_limit is None else self.acceleration_limit
-        self._vec = np.array([2.0 * self._c * gains.W, robot.velocity_limit, accel])
+        # views of the packed rows: 2 c W (the secondary block of P), velocity limits
+        self._vec[1] = robot.velocity_limit
         self._Wc2, self._vmax, _ = self._vec
+        self._Wc2[:] = 2.0 * self._c * gains.W
         self._r = np.empty(3)
         self._s2 = np.empty(nv)
 
@@ -513,6 +500,42 @@ class QPController(KinematicController):
         self.last_violation = 0.0
 
     # ------------------------------------------------------------------ set-up
+    @property
+    def acceleration_limit(self) -> np.ndarray | None:
+        """``a_max`` [units/s^2], (nv,), or None; assigning validates (used from the next step)."""
+        return self._accel_limit
+
+    @acceleration_limit.setter
+    def acceleration_limit(self, value: float | Sequence[float] | np.ndarray | None) -> None:
+        nv = self.robot.nv
+        if value is None:
+            self._accel_limit = None
+            return
+        try:
+            a = np.broadcast_to(np.asarray(value, dtype=float), (nv,)).copy()
+        except (TypeError, ValueError):
+            raise ScenarioError(
+                "kinematic.qp.acceleration_limit",
+                f"expected a number or {nv} numbers, got {value!r}",
+            ) from None
+        if not np.all(a > 0) or not np.all(np.isfinite(a)):  # also rejects NaN
+            raise ScenarioError(
+                "kinematic.qp.acceleration_limit", f"must be finite and > 0, got {value!r}"
+            )
+        self._vec[2] = a
+        self._accel_limit = self._vec[2]  # a view: edits in place are used too
+
+    def _gains_changed(self) -> None:
+        g = self.gains
+        if g.nv != self.robot.nv:
+            raise ScenarioError("kinematic", f"gains for {g.nv} inputs, {self.robot.name} has "
+                                f"{self.robot.nv}")
+        if hasattr(self, "_data"):  # gains replaced after construction
+            self._Wc2[:] = 2.0 * self._c * g.W
+            self._pinv.gains = g
+            self._init_P()
+            self._rho = -1.0
+
     def _init_P(self) -> None:
         d = self._data
         nv = self.nv
@@ -565,18 +588,15 @@ class QPController(KinematicController):
                 and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == (nv,)
                 and type(q) is nd and q.dtype is F64 and q.shape == (nq,)
                 and type(v) is nd and v.dtype is F64 and v.shape == (nv,)):
-            if not (isinstance(J, nd) and J.shape == (3, nv)):
-                raise SolverError(f"QP: J must be a (3, {nv}) array, got {np.shape(J)}")
             J = np.ascontiguousarray(J, dtype=np.float64)
+            if J.shape != (3, nv):
+                raise SolverError(f"QP: J must be (3, {nv}), got {J.shape}")
             h = kernel_vector(h, 3, "QP: h", SolverError)
             h_d = kernel_vector(h_d, 3, "QP: h_d", SolverError)
             h_d_dot = kernel_vector(h_d_dot, 3, "QP: h_d_dot", SolverError)
             Lam = kernel_vector(Lam, nv, "QP: Lambda", SolverError)
             q = kernel_vector(q, nq, "QP: q", SolverError)
             v = kernel_vector(v, nv, "QP: v", SolverError)
-        accel = self.acceleration_limit
-        if accel is not None:  # read at every step, like the other settings
-            self._vec[2] = accel
         equality = self.task == "equality"
         if equality:
             lam2 = 0.0
