@@ -126,19 +126,18 @@ class Platform:
 
     def _q(self, q_p: np.ndarray) -> np.ndarray:
         """q_p as a float array of at least nq entries (the kernels read the first nq)."""
-        q = np.ascontiguousarray(q_p, dtype=np.float64)
-        if q.ndim != 1 or q.shape[0] < self.nq:
-            raise RobotSpecError(f"{self.kind} platform: q_p needs {self.nq} entries, got "
-                                 f"shape {q.shape}")
-        return q
+        return self._at_least(q_p, self.nq, "q_p")
 
     def _v(self, v_p: np.ndarray) -> np.ndarray:
         """v_p as a float array of at least nv entries."""
-        v = np.ascontiguousarray(v_p, dtype=np.float64)
-        if v.ndim != 1 or v.shape[0] < self.nv:
-            raise RobotSpecError(f"{self.kind} platform: v_p needs {self.nv} entries, got "
-                                 f"shape {v.shape}")
-        return v
+        return self._at_least(v_p, self.nv, "v_p")
+
+    def _at_least(self, x: np.ndarray, n: int, name: str) -> np.ndarray:
+        a = np.ascontiguousarray(x, dtype=np.float64)
+        if a.ndim != 1 or a.shape[0] < n:
+            raise RobotSpecError(f"{self.kind} platform: {name} needs {n} entries, got shape "
+                                 f"{a.shape}")
+        return a
 
     def _out(self, out: np.ndarray) -> None:
         if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.ndim == 2

@@ -394,8 +394,6 @@ class MobileManipulator:
         self._TTd = np.zeros((2, self.nq, self.nv))  # T and T_dot, packed for the kernels
         self._T, self._Td = self._TTd
         self._T[self.nq_p :, self.nv_p :] = np.eye(self.n_arm)
-        self._Tp = self._T[: self.nq_p, : self.nv_p]
-        self._Tdp = self._Td[: self.nq_p, : self.nv_p]
         # hot-path helpers (kinematics, regressor, plant)
         self._crba_full = _crba_returns_full_matrix(model, self.data)
         self._zeros_q = np.zeros(self.nq)

@@ -25,21 +25,28 @@ from .base import (
 
 def inv3_sym(A: np.ndarray) -> np.ndarray:
     """Closed-form inverse of a symmetric positive definite 3x3 matrix."""
+    adj = np.empty((3, 3))
+    det = adjugate3_sym(np.ascontiguousarray(A, dtype=np.float64), adj)
+    return adj / det
+
+
+@jit
+def adjugate3_sym(A: np.ndarray, adj: np.ndarray) -> float:
+    """Adjugate of the symmetric 3x3 matrix A (its upper triangle read) into adj; returns
+    det(A), so that ``A^-1 = adj / det``.
+    """
     a, b, c = A[0, 0], A[0, 1], A[0, 2]
     d, e, f = A[1, 1], A[1, 2], A[2, 2]
     c00 = d * f - e * e
     c01 = c * e - b * f
     c02 = b * e - c * d
-    det = a * c00 + b * c01 + c * c02
-    inv = np.empty((3, 3))
-    inv[0, 0] = c00
-    inv[0, 1] = inv[1, 0] = c01
-    inv[0, 2] = inv[2, 0] = c02
-    inv[1, 1] = a * f - c * c
-    inv[1, 2] = inv[2, 1] = b * c - a * e
-    inv[2, 2] = a * d - b * b
-    inv /= det
-    return inv
+    adj[0, 0] = c00
+    adj[0, 1] = adj[1, 0] = c01
+    adj[0, 2] = adj[2, 0] = c02
+    adj[1, 1] = a * f - c * c
+    adj[1, 2] = adj[2, 1] = b * c - a * e
+    adj[2, 2] = a * d - b * b
+    return a * c00 + b * c01 + c * c02
 
 
 class PseudoInverseController(KinematicController):
@@ -121,15 +128,10 @@ def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping
         lam2 = damping * (1.0 - (w / w_threshold) ** 2)
         for i in range(3):
             A[i, i] += lam2
-    a, b, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 1], A[1, 2], A[2, 2]
-    # adjugate of the symmetric matrix [[a, b, c], [b, d, e], [c, e, f]]
-    c00 = d * f - e * e
-    c01 = c * e - b * f
-    c02 = b * e - c * d
-    det = a * c00 + b * c01 + c * c02
-    y0 = (c00 * r[0] + c01 * r[1] + c02 * r[2]) / det
-    y1 = (c01 * r[0] + (a * f - c * c) * r[1] + (b * c - a * e) * r[2]) / det
-    y2 = (c02 * r[0] + (b * c - a * e) * r[1] + (a * d - b * b) * r[2]) / det
+    adj = np.empty((3, 3))
+    det = adjugate3_sym(A, adj)
+    y0 = (adj[0, 0] * r[0] + adj[0, 1] * r[1] + adj[0, 2] * r[2]) / det
+    y1 = (adj[1, 0] * r[0] + adj[1, 1] * r[1] + adj[1, 2] * r[2]) / det
+    y2 = (adj[2, 0] * r[0] + adj[2, 1] * r[1] + adj[2, 2] * r[2]) / det
     for k in range(nv):  # (I - J# J) s + J# p = s + J# (p - J s)
         v_c[k] += Winv[k] * (J[0, k] * y0 + J[1, k] * y1 + J[2, k] * y2)
