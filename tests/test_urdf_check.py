@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from mobman.errors import URDFError
 from mobman.urdf_check import (
+    _INERTIA_KEYS,
     MAX_URDF_BYTES,
     MAX_XML_DEPTH,
     UrdfInfo,
@@ -683,17 +684,7 @@ def test_physical_inertias_round_trip(mass, second, rpy, com, offset, offset_rpy
     a, b, c = second  # principal second moments (int x^2 dm etc.) >= 0
     R = pin.rpy.rpyToMatrix(*rpy)
     inertia = R @ np.diag([b + c, a + c, a + b]) @ R.T
-    vals = {
-        k: repr(float(inertia[i, j]))
-        for k, i, j in (
-            ("ixx", 0, 0),
-            ("iyy", 1, 1),
-            ("izz", 2, 2),
-            ("ixy", 0, 1),
-            ("ixz", 0, 2),
-            ("iyz", 1, 2),
-        )
-    }
+    vals = {k: repr(float(inertia[i, j])) for k, i, j in _INERTIA_KEYS}  # URDF attribute names
     xyz = " ".join(map(repr, com))
     xml = robot(
         link("base"),
