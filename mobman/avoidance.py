@@ -27,21 +27,27 @@ Conventions (read them before wiring the signs into eq. 18):
   180 degrees) do not push; within +-pi/2 this is exactly eq. 16-17.
 
 The filter is discretised with the exact zero-order-hold (ZOH) solution of the
-second-order system (matrix exponential computed once at construction), which is
-unconditionally stable for any positive I, B, K and any step dt.
+second-order system (matrix exponential computed once at construction for the nominal period,
+on demand for another one), which is unconditionally stable for any positive I, B, K and any
+step dt.
+
+:class:`PlatformAvoidance` is the avoidance layer of one robot as the team controller runs it: a
+laser scan in, the platform entries of Lambda (eq. 18) and the QP's distance constraint out. It
+needs no map: a real robot has a laser, not a list of obstacles.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
 
 from mobman.checks import positive, positive_array
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
+from mobman.kinematic.base import PlatformConstraint
 from mobman.platforms import PLATFORM_KINDS
 
 __all__ = [
@@ -105,8 +111,27 @@ class ImpedanceFilter:
             coefficients[(slice(None),) + index] = cache[key]
         # y' = a11 y + a12 v + b1 F ; v' = a21 y + a22 v + b2 F  (v = dy/dt)
         self._a11, self._a12, self._a21, self._a22, self._b1, self._b2 = coefficients
+        self._nominal = coefficients
+        self._other: tuple[float, np.ndarray] | None = None  # the last other dt and its ZOH
         self._y = np.zeros(shape)
         self._v = np.zeros(shape)
+
+    def coefficients(self, dt: float) -> np.ndarray:
+        """The ZOH coefficients (a11, a12, a21, a22, b1, b2) for a step of ``dt`` [s], (6,) +
+        shape: those of the nominal ``dt`` are computed once, another dt's on demand (the last
+        one is kept).
+        """
+        if dt == self.dt:
+            return self._nominal
+        if self._other is not None and self._other[0] == dt:
+            return self._other[1]
+        dt = _positive(dt, "dt")
+        coefficients = np.empty((6,) + self.shape)
+        for index in np.ndindex(*self.shape):
+            key = (self.inertia[index], self.damping[index], self.stiffness[index])
+            coefficients[(slice(None),) + index] = self._zoh(*key, dt)
+        self._other = (dt, coefficients)
+        return coefficients
 
     @staticmethod
     def _zoh(inertia: float, damping: float, stiffness: float, dt: float) -> np.ndarray:
@@ -140,19 +165,25 @@ class ImpedanceFilter:
         self._y = np.zeros(self.shape)
         self._v = np.zeros(self.shape)
 
-    def step(self, force: float | np.ndarray) -> np.ndarray:
+    def step(self, force: float | np.ndarray, dt: float | None = None) -> np.ndarray:
         """Advance one period with ``force`` held constant; return the new output y.
 
         Args:
             force: F, broadcastable to the channel shape.
+            dt: the period [s] (None: the nominal ``dt``); the solution is exact for any dt.
 
         Returns:
             y at the end of the period (a fresh array of the channel shape).
 
         """
         y, v = self._y, self._v
-        y_new = self._a11 * y + self._a12 * v + self._b1 * force
-        self._v = self._a21 * y + self._a22 * v + self._b2 * force
+        if dt is None or dt == self.dt:
+            a11, a12, a21, a22, b1, b2 = self._a11, self._a12, self._a21, self._a22, self._b1, \
+                self._b2
+        else:
+            a11, a12, a21, a22, b1, b2 = self.coefficients(dt)
+        y_new = a11 * y + a12 * v + b1 * force
+        self._v = a21 * y + a22 * v + b2 * force
         self._y = y_new
         return np.array(y_new)  # a copy: callers cannot alter the filter state
 
@@ -260,12 +291,15 @@ class ObstacleAvoidance:
         turn = np.where(self._alpha_to_paper * alpha >= 0.0, 1.0, -1.0)
         return self.k_u * push, self.k_omega * turn * push
 
-    def update(self, d: float | np.ndarray, alpha: float | np.ndarray) -> AvoidanceVelocities:
+    def update(
+        self, d: float | np.ndarray, alpha: float | np.ndarray, dt: float | None = None
+    ) -> AvoidanceVelocities:
         """One control period of eq. 16-17: filtered (u_obs, omega_obs).
 
         Args:
             d: nearest distance [m] from the laser (``inf`` or >= d_o: no force).
             alpha: its incidence angle [rad] in ``alpha_convention``.
+            dt: the time since the previous update [s] (None: the nominal control period).
 
         Returns:
             The velocity corrections (see :class:`AvoidanceVelocities` for signs).
@@ -275,7 +309,7 @@ class ObstacleAvoidance:
         force = self._force
         force[0] = f_u
         force[1] = f_omega
-        y = self.filter.step(force)
+        y = self.filter.step(force, dt)
         if self.n_robots is None:
             return AvoidanceVelocities(float(y[0]), float(y[1]))
         return AvoidanceVelocities(y[0], y[1])
@@ -349,3 +383,91 @@ def platform_avoidance_vector(
     raise RobotSpecError(
         f"unknown platform kind {kind!r}; valid kinds: {', '.join(PLATFORM_KINDS)}"
     )
+
+
+class PlatformAvoidance:
+    """One robot's platform obstacle avoidance from its own laser (paper §6.2.1, eq. 16-18).
+
+    Every control step, the nearest return ``(d, alpha)`` of the robot's scan gives
+
+    - the QP's distance constraint (:class:`mobman.kinematic.base.PlatformConstraint`): the
+      clearance ``d - footprint_radius`` [m] and its rate per unit of the mobility inputs,
+      ``-cos(alpha)`` per m/s of forward speed (and ``-sin(alpha)`` per m/s of lateral speed on
+      an omnidirectional platform), for a return within the laser's range;
+    - through ``repulsion`` (eq. 16-17, the impedance filter), the platform entries of the
+      null-space vector Lambda (eq. 18, :func:`platform_avoidance_vector`).
+
+    A step without a new scan holds the last one (a laser usually runs slower than the
+    controller); before the first scan nothing is avoided.
+
+    Args:
+        robot: the controller's robot model (platform kind, footprint radius, wheelbase).
+        repulsion: the eq. 16-17 filter of this robot, or None (the QP constraint only).
+
+    """
+
+    def __init__(self, robot: Any, repulsion: ObstacleAvoidance | None = None) -> None:
+        if repulsion is not None and not isinstance(repulsion, ObstacleAvoidance):
+            raise ScenarioError("avoidance", f"repulsion must be an ObstacleAvoidance or None, "
+                                f"got {type(repulsion).__name__}")
+        if repulsion is not None and repulsion.n_robots is not None:
+            raise ScenarioError("avoidance", "repulsion must be a one-robot ObstacleAvoidance "
+                                "(n_robots=None)")
+        self.robot = robot
+        self.repulsion = repulsion
+        pf = robot.platform
+        self._kind = pf.kind
+        self._omni = pf.kind == "omni"
+        self._carlike = pf.kind == "carlike"
+        self._radius = float(robot.footprint_radius)
+        self._nv = robot.nv
+        self._last: tuple[float, float, float] | None = None  # d, alpha, max_range
+
+    def reset(self) -> None:
+        """Forget the last scan and zero the impedance filter."""
+        self._last = None
+        if self.repulsion is not None:
+            self.repulsion.reset()
+
+    @property
+    def nearest(self) -> tuple[float, float] | None:
+        """The last nearest return ``(d [m], alpha [rad])`` used, or None before any scan."""
+        return None if self._last is None else (self._last[0], self._last[1])
+
+    def update(
+        self, scan: Any, q: np.ndarray, v: np.ndarray, dt: float | None = None
+    ) -> tuple[np.ndarray | None, tuple]:
+        """The platform entries of Lambda (None without a filter or a scan) and the QP's
+        distance constraints (a tuple of zero or one ``PlatformConstraint``).
+
+        Args:
+            scan: this step's :class:`mobman.sensing.Scan` (already checked), or None to hold
+                the last one.
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,).
+            dt: time since the previous control step [s] (None: the filter's nominal period).
+
+        """
+        if scan is not None:
+            d, alpha = scan.nearest()
+            self._last = (d, alpha, scan.max_range)
+        elif self._last is None:
+            return None, ()
+        d, alpha, max_range = self._last
+        cons: tuple = ()
+        if math.isfinite(d) and d < max_range:
+            grad = np.zeros(self._nv)
+            grad[0] = -math.cos(alpha)
+            if self._omni:
+                grad[1] = -math.sin(alpha)
+            cons = (PlatformConstraint(d - self._radius, grad),)
+        if self.repulsion is None:
+            return None, cons
+        vel = self.repulsion.update(d if math.isfinite(d) else np.inf, alpha, dt)
+        pf = self.robot.platform
+        lam = platform_avoidance_vector(
+            self._kind, vel, wheelbase=pf.wheelbase, speed=v[0],
+            steering_angle=q[3] if self._carlike else 0.0,
+            max_steer=pf.max_steer if self._carlike else None,
+        )
+        return lam, cons

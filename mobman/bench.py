@@ -8,6 +8,10 @@ inter-quartile range and min/max):
   kinematic control (eq. 13 pinv, QP per installed solver), adaptive compensation (eq. 20, 25);
 - ``step_us``: the full per-robot control step keyed by kinematic backend (``"pinv"``,
   ``"qp-osqp"``, ...), formation share included;
+- ``team_step_us``: one robot's share of a whole :meth:`mobman.TeamController.step` of
+  experiment 1 (planning, formation, avoidance, eq. 18, eq. 13, eq. 20/25, input checks) [us];
+- ``peers``: with pink installed, ``peers["pink"]``: pink's ``solve_ik`` and mobman's QP step
+  on the same robot and end-effector task, and their ``ratio`` (:mod:`mobman.bench_peers`);
 - ``plant_tick_us``: one robot's share of a plant tick (1 kHz) as the loop runs it (experiment
   1's plants stepped together by :class:`mobman.plant.PlantBatch`) [us];
   ``plant_tick_reference_us``: the one-robot NumPy reference :meth:`RobotPlant.step`;
@@ -199,10 +203,11 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
     n = sim.n
     rs = sim.robots[0]
     model = rs.model
-    q = sim.plants[0].q.copy()
+    plants = sim.plant.plants
+    q = plants[0].q.copy()
     v = np.linspace(0.05, 0.15, model.nv)
     dt = sim.control_dt
-    x = np.concatenate([r.model.kinematics(p.q).h for r, p in zip(sim.robots, sim.plants,
+    x = np.concatenate([r.model.kinematics(p.q).h for r, p in zip(sim.robots, plants,
                                                                      strict=True)])
     plan, fc = sim.plan, sim.formation
 
@@ -256,15 +261,15 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
         comp.reset()
         ctrl.reset()
 
-    plant = RobotPlant(sim.plants[0].robot, q, v)
+    plant = RobotPlant(plants[0].robot, q, v)
     v_ref = comp.compute(q, v, v_c)
     comp.reset()
-    plant_dt = sim.plant_dt
+    plant_dt = sim.plant.plant_dt
     plant_reference = time_us(lambda: plant.step(v_ref, plant_dt), number, repeats)
     # what the loop runs: experiment 1's plants stepped together, 10 ticks per control period
-    batch = PlantBatch([RobotPlant(p.robot, p.q, v) for p in sim.plants])
+    batch = PlantBatch([RobotPlant(p.robot, p.q, v) for p in plants])
     v_refs = [v_ref] * n
-    ticks = sim.substeps
+    ticks = int(round(dt / plant_dt))
     st = time_us(lambda: batch.step(v_refs, plant_dt, ticks), max(1, number // ticks), repeats)
     plant_tick = {k: (val / (n * ticks) if k != "n" else val) for k, val in st.items()}
 
@@ -293,6 +298,43 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
     }
 
 
+def team_step_timings(number: int, repeats: int) -> dict[str, Any]:
+    """A whole :meth:`mobman.TeamController.step` of experiment 1, per robot [us].
+
+    The measured states are those of a 1 s closed-loop run of experiment 1, replayed in a
+    cycle with the time advancing by one control period per call (the controller's filters,
+    adaptation and warm starts run as in the loop).
+    """
+    from .runner import build_team
+
+    sc = experiment1(1.0)
+    res = _closed_loop(sc)
+    team = build_team(sc)
+    qs = [[res.q[i][k].copy() for i in range(team.n)] for k in range(len(res.t))]
+    vs = [[res.v[i][k].copy() for i in range(team.n)] for k in range(len(res.t))]
+    state = {"k": 0, "t": 0.0}
+    dt = team.control_dt
+
+    def step() -> Any:
+        k = state["k"]
+        cmd = team.step(state["t"], qs[k], vs[k])
+        state["k"] = (k + 1) % len(qs)
+        state["t"] += dt
+        return cmd
+
+    st = time_us(step, number, repeats)
+    return {k: (val / team.n if k != "n" else val) for k, val in st.items()}
+
+
+def _closed_loop(sc: Any) -> Any:
+    from .runner import build_simulation
+
+    res = build_simulation(sc).run()
+    if not res.completed:
+        raise RuntimeError(f"benchmark run of {sc.source} stopped: {res.stop_reason}")
+    return res
+
+
 def plant_batch_timings(ns: Sequence[int], ticks: int, repeats: int) -> dict[str, Any]:
     """Per-robot cost of one plant tick when n plants are stepped by :class:`PlantBatch` [us]."""
     from .plant import PlantBatch
@@ -301,10 +343,10 @@ def plant_batch_timings(ns: Sequence[int], ticks: int, repeats: int) -> dict[str
     out = {}
     for n in ns:
         sim = build_simulation(formation_scenario(n, 0.05))
-        batch = PlantBatch(sim.plants)
+        batch = PlantBatch(sim.plant.plants)
         rng = np.random.default_rng(0)
-        v_refs = [rng.uniform(-0.2, 0.2, p.robot.nv) for p in sim.plants]
-        dt = sim.plant_dt
+        v_refs = [rng.uniform(-0.2, 0.2, p.robot.nv) for p in sim.plant.plants]
+        dt = sim.plant.plant_dt
         st = time_us(lambda b=batch, u=v_refs, h=dt: b.step(u, h, ticks), 1, repeats, 1)
         out[str(n)] = {k: (val / (n * ticks) if k != "n" else val) for k, val in st.items()}
     return out
@@ -356,6 +398,16 @@ def run_benchmark(
                                            "scaling_n": list(ns), "clock": clock}}
     say("layers ...")
     result.update(layer_timings(number, repeats))
+    say("team controller ...")
+    result["team_step_us"] = team_step_timings(number, repeats)
+    say("peers ...")
+    from .bench_peers import pink_peer
+
+    peers = {}
+    pink = pink_peer(max(1, number // 5), repeats)
+    if pink is not None:
+        peers["pink"] = pink
+    result["peers"] = peers
     say("batched plants ...")
     result["plant_batch_tick_us"] = plant_batch_timings(ns, 10 if quick else 100, repeats)
     say("experiment 1 ...")
@@ -393,6 +445,8 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(f"  layer {name:34s}{_fmt(st)}")
     for name, st in res["step_us"].items():
         lines.append(f"  full step, {name:29s}{_fmt(st)}")
+    if "team_step_us" in res:
+        lines.append(f"  TeamController.step (experiment 1) {'':5s}{_fmt(res['team_step_us'])}")
     lines.append(f"  plant tick (experiment 1, batched) {'':5s}{_fmt(res['plant_tick_us'])}")
     if "plant_tick_reference_us" in res:
         lines.append(f"  plant tick, RobotPlant (reference) {'':4s}"
@@ -417,6 +471,13 @@ def format_report(res: dict[str, Any]) -> str:
     for n, st in res["scaling"].items():
         pr = res["scaling_per_robot_us"][n]["median"]
         lines.append(f"  n = {n:>4s}  {_fmt(st)}   {pr:.1f} us per robot per ms")
+    pink = res.get("peers", {}).get("pink")
+    if pink is not None:
+        lines.append(
+            f"peer: pink {pink['pink_version']} solve_ik on {pink['robot']} "
+            f"{pink['pink_solve_ik_us']['median']:.1f} us vs mobman's QP step "
+            f"{pink['mobman_qp_step_us']['median']:.1f} us: ratio {pink['ratio']:.1f}"
+        )
     for solver, err in res.get("qp_errors", {}).items():
         lines.append(f"QP backend {solver} skipped: {err}")
     lines.append(f"(benchmark took {res['bench_wall_s']:.1f} s)")
@@ -469,6 +530,10 @@ def _numbers(obj: Any, prefix: str = "") -> list[tuple[str, float]]:
         for k, v in obj.items():
             if prefix == "" and k in ("machine", "settings", "robot", "qp_errors"):
                 continue
+            if prefix.startswith("peers.") and prefix.count(".") == 2 and not (
+                k.endswith("_us") or k.startswith("ratio")
+            ):
+                continue  # a peer's settings and notes, not timings
             out += _numbers(v, f"{prefix}{k}.")
     elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
         out.append((prefix.rstrip("."), float(obj)))

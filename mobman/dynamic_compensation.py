@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checks import F64, kernel_vector, positive_array
-from .errors import ScenarioError
+from .errors import ControlError, ScenarioError
 from .jit import jit
 from .robot import MobileManipulator, regressor_inputs, regressor_reduce
 
@@ -180,9 +180,27 @@ class DynamicCompensation:
         self._have_prev = False
         self._vc_dot[:] = 0.0
 
-    def compute(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray) -> np.ndarray:
-        """Return v_ref for this control step and update chi_hat (adaptive mode)."""
+    def compute(
+        self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float | None = None
+    ) -> np.ndarray:
+        """Return v_ref for this control step and update chi_hat (adaptive mode).
+
+        Args:
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,).
+            v_c: the kinematic command (eq. 13), (nv,).
+            dt: time since the previous step [s]: the backward difference of v_c, its filter
+                and the Euler step of eq. 25 use it (None: the nominal period ``self.dt``).
+
+        """
         r = self.robot
+        if dt is None or dt == self.dt:
+            dt, alpha = self.dt, self._alpha
+        else:
+            if not (dt > 0.0 and math.isfinite(dt)):
+                raise ControlError(f"compensation of {r.name}: dt must be > 0, got {dt!r}")
+            tau = self.gains.vc_dot_filter
+            alpha = dt / (tau + dt) if tau > 0 else 1.0
         nd, nv = np.ndarray, r.nv
         if not (type(q) is nd and q.dtype is F64 and q.shape == (r.nq,)
                 and type(v) is nd and v.dtype is F64 and v.shape == (nv,)
@@ -195,7 +213,7 @@ class DynamicCompensation:
             self._have_prev = True
             return v_c.copy()
         _before_regressor(
-            v, v_c, self._vstate, self._have_prev, self._alpha, self.dt, self._gains_v,
+            v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
             r._platform_code, q, r._wheelbase, r._TTd, r._U,
         )
         self._have_prev = True
@@ -204,7 +222,7 @@ class DynamicCompensation:
         if _after_regressor(
             r._TTd, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._vstate, self._gains_v,
             self._Phi, self._chi, self._leak, self._leak_to_zero(), self._mode == "adaptive",
-            self.dt,
+            dt,
             STEP_GAIN, v_ref,
         ):
             self.guarded_steps += 1

@@ -61,3 +61,9 @@ class SimulationError(MobmanError):
 
 class VizError(MobmanError):
     """The viewer could not be started or fed (bad address, missing meshes, ...)."""
+
+
+class ControlError(MobmanError):
+    """An input of the controller (time, measured state, laser scan) is invalid; the message
+    names the argument and the robot.
+    """

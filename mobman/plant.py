@@ -1,4 +1,10 @@
-"""The robots layer (simulated): one robot's *true* dynamics, eq. 3, integrated at the plant rate.
+"""The robots layer: the :class:`Plant` interface, and one robot's *true* dynamics, eq. 3,
+integrated at the plant rate.
+
+:class:`Plant` is what :class:`mobman.simulation.Simulation` needs from the robots, simulated or
+real: measure, step under held servo references, scan, attach a payload, the ground truth for
+metrics. :class:`mobman.pinocchio_plant.PinocchioPlant` (``[plant] engine = "pinocchio"``) is
+mobman's own implementation, built from the classes below.
 
 ``M(q) v_dot + C(q, v) v + G(q) + d = v_ref`` with the true parameters (and payload). Integration
 is semi-implicit, stable at the servo bandwidths used: with ``Mbar_D = Mbar + D`` and
@@ -16,6 +22,8 @@ integrates, and prepares the next tick's ``T v`` and ``T_dot v``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin
@@ -29,6 +37,57 @@ from .platforms import (
     transform_platform,
 )
 from .robot import MobileManipulator
+
+if TYPE_CHECKING:
+    from .sensing import Scan
+
+
+
+class GroundTruth(NamedTuple):
+    """The true state of every robot, for metrics (never shown to the controller).
+
+    Attributes:
+        q: per robot, the configuration (nq,); v: per robot, the mobility velocity (nv,).
+        min_clearance_m: the smallest platform-obstacle or platform-platform clearance [m]
+            (NaN when the plant does not know its obstacles).
+
+    """
+
+    q: list[np.ndarray]
+    v: list[np.ndarray]
+    min_clearance_m: float
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """The robots as a simulation loop (or a user's script) drives them.
+
+    Coordinates are mobman's (:mod:`mobman.team_controller`): per robot q (nq,) and the
+    mobility vector v (nv,), in formation order.
+    """
+
+    def measure(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """What the robots' own sensors report now: per robot (q, v)."""
+        ...
+
+    def step(self, v_refs: Sequence[np.ndarray], t: float, duration: float) -> None:
+        """Advance from time ``t`` by ``duration`` [s] with every robot's servo reference held
+        at ``v_refs[i]`` (zero-order hold).
+        """
+        ...
+
+    def scan(self, i: int) -> Scan | None:
+        """Robot i's laser reading of the plant's own world now, or None (no laser)."""
+        ...
+
+    def attach_payload(self, mass: float) -> None:
+        """The end-effectors take hold of an object of ``mass`` [kg] (shared equally)."""
+        ...
+
+    def ground_truth(self) -> GroundTruth:
+        """The true state, for metrics."""
+        ...
+
 
 try:  # scipy ships with qpsolvers/osqp; the fallback is np.linalg.solve
     from scipy.linalg.lapack import dposv as _dposv

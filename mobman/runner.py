@@ -13,10 +13,11 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from .avoidance import ObstacleAvoidance, PlatformAvoidance
 from .catalog import load_robot
 from .dynamic_compensation import CompensationGains, DynamicCompensation
 from .environment import Environment, obstacle_from_dict
@@ -24,9 +25,13 @@ from .errors import MobmanError, ScenarioError, SolverError
 from .formation import Formation, FormationController
 from .kinematic import KinematicGains, make_kinematic_controller
 from .kinematic.secondary import SecondaryObjectives
+from .pinocchio_plant import Disturbance, PinocchioPlant
 from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
+from .plant import Plant
 from .scenario import Scenario
-from .simulation import Disturbance, Faults, Payload, Results, RobotSetup, Simulation
+from .sensing import LaserRangefinder
+from .simulation import Faults, Payload, Results, Simulation
+from .team_controller import RobotController, TeamController
 from .validation import check_scenario_feasibility
 
 
@@ -68,13 +73,21 @@ def build_plan(sc: Scenario) -> FormationPlan:
     return FormationPlan(centroid, sched)
 
 
-def build_simulation(sc: Scenario) -> Simulation:
-    """Every layer of Fig. 1 from a validated scenario."""
+class _Parts(NamedTuple):
+    """What a scenario builds: the controller, and what the plant needs."""
+
+    team: TeamController
+    true_models: list
+    lasers: list
+    environment: Environment
+
+
+def _build(sc: Scenario) -> _Parts:
+    """Every layer of Fig. 1 from a validated scenario (one pass, one random stream)."""
     d = sc.data
     n = sc.n_robots
     rng = np.random.default_rng(d["seed"])
     control_dt = 1.0 / d["rates"]["control_hz"]
-    plant_dt = 1.0 / d["rates"]["plant_hz"]
     kin_defaults = d["kinematic"]
     dyn = d["dynamics"]
     env_d = d["environment"]
@@ -84,7 +97,8 @@ def build_simulation(sc: Scenario) -> Simulation:
     ]
     environment = Environment(obstacles, arm_clearance_height=env_d["arm_clearance_height"])
     use_avoidance = bool(obstacles) and d["avoidance"]["enabled"]
-    setups = []
+    robots: list[RobotController] = []
+    true_models, lasers = [], []
     for i, rob in enumerate(d["robots"]):
         f = f"robots.{i}"
         model = _robot_model(rob["model"], sc.base_dir, f + ".model")
@@ -149,20 +163,20 @@ def build_simulation(sc: Scenario) -> Simulation:
             vc_dot_filter=dyn["vc_dot_filter"],
         )
         comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
-        laser = avoid = None
+        laser = avoidance = None
         if use_avoidance:
-            from .avoidance import ObstacleAvoidance
-            from .sensing import LaserRangefinder
-
             ld = d["laser"]
             laser = LaserRangefinder(ld["fov"], ld["n_beams"], ld["max_range"], ld["noise_std"],
                                      mount_xy=ld["mount_xy"],
                                      seed=int(rng.integers(2**31)))
             a = d["avoidance"]
-            avoid = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"], tuple(a["impedance"]),
-                                      control_dt)
-        true_model = model  # the plant reads the true parameters; the controller only chi_hat
-        setups.append(RobotSetup(model, true_model, q0, kin, sec, comp, laser, avoid))
+            repulsion = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"],
+                                          tuple(a["impedance"]), control_dt)
+            avoidance = PlatformAvoidance(model, repulsion)
+        # the plant reads the true parameters (the model's own); the controller only chi_hat
+        true_models.append(model)
+        lasers.append(laser)
+        robots.append(RobotController(model, kin, sec, comp, avoidance, q0))
     fd = d["formation"]
     try:
         formation = Formation(n, fd["handedness"])
@@ -173,14 +187,39 @@ def build_simulation(sc: Scenario) -> Simulation:
     except (MobmanError, TypeError, ValueError) as exc:
         raise ScenarioError("formation", str(exc)) from exc
     plan = build_plan(sc)
-    check_scenario_feasibility(sc, [s.model for s in setups], plan, formation)
-    return Simulation(
-        setups, plan, fc, d["duration"], plant_dt, control_dt,
-        environment=environment,
-        payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
+    check_scenario_feasibility(sc, [rc.model for rc in robots], plan, formation)
+    team = TeamController(plan, fc, robots, control_dt)
+    return _Parts(team, true_models, lasers, environment)
+
+
+def build_team(sc: Scenario) -> TeamController:
+    """The controller of a validated scenario (planning, formation, every robot's layers)."""
+    return _build(sc).team
+
+
+def build_plant(sc: Scenario, parts: _Parts) -> Plant:
+    """The simulated robots of ``[plant]`` for the controller ``parts`` were built with."""
+    d = sc.data
+    engine = d["plant"]["engine"]
+    if engine != "pinocchio":  # pragma: no cover - validated in the scenario
+        raise ScenarioError("plant.engine", f"unknown engine {engine!r}")
+    return PinocchioPlant(
+        parts.true_models, parts.team.initial_configurations(), 1.0 / d["rates"]["plant_hz"],
+        environment=parts.environment, lasers=parts.lasers,
         disturbance=Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
                                 d["seed"]),
+    )
+
+
+def build_simulation(sc: Scenario) -> Simulation:
+    """The closed loop of a validated scenario: its controller, its plant, faults, payload."""
+    d = sc.data
+    parts = _build(sc)
+    return Simulation(
+        parts.team, build_plant(sc, parts), d["duration"],
         faults=Faults(**d["faults"], seed=d["seed"]),
+        payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
+        environment=parts.environment,
     )
 
 
@@ -276,7 +315,7 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
             "non_finite": bool(n_done and not np.all(np.isfinite(res.r_tilde))),
             "payload": {"mass_kg": d["payload"]["mass"],
                         "attach_time_s": d["payload"]["attach_time"],
-                        "attached": bool(sim._payload_attached)},
+                        "attached": bool(sim.payload_attached)},
             "disturbance": dict(d["disturbance"]),
         },
         "controller_time_per_step_us": res.info.get("layer_time_us", {}),

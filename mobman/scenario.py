@@ -12,6 +12,9 @@ seed = 1                   # >= 0; seeds the parameter error, the noise and the 
 plant_hz = 1000.0          # plant integration rate [Hz]
 control_hz = 100.0         # controller rate [Hz], zero-order hold (plant_hz a multiple of it)
 
+[plant]
+engine = "pinocchio"       # the simulated robots: mobman's batched Pinocchio model of eq. 3
+
 [[robots]]                 # n >= 3 tables, in formation order R1..Rn (required)
 model = "paper"            # a bundled name, or a table: {robot = "paper", <RobotSpec field> = ...}
                            # or {urdf = "...", platform = "...", end_effector = "...", ...}
@@ -134,6 +137,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 NUM = (int, float)
+#: the simulated robots' engines (``[plant] engine``)
+PLANT_ENGINES = ("pinocchio",)
 #: keys whose value may be infinite (TOML ``inf``)
 INFINITE_OK = frozenset({"environment.arm_clearance_height"})
 
@@ -144,9 +149,10 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
-        "faults": dict,
+        "faults": dict, "plant": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
+    "plant": {"engine": str},
     "robots": {
         "model": (str, dict), "label": str, "initial": dict, "arm_initial": list,
         "arm_desired": list, "kinematic": dict,
@@ -184,6 +190,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
 DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "rates": {"plant_hz": 1000.0, "control_hz": 100.0},
+    "plant": {"engine": "pinocchio"},
     "formation": {"handedness": 1, "k1": 0.5, "k2": 1.0, "jacobian_at": "actual"},
     "trajectory": {"kind": "paper"},
     "kinematic": {
@@ -298,7 +305,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             d[key] = merged
         else:
             d.setdefault(key, default)
-    for section in ("rates", "formation", "trajectory", "kinematic", "dynamics", "payload",
+    for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
                     "disturbance", "environment", "avoidance", "laser", "analysis", "faults"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
@@ -317,6 +324,10 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError(
             "rates.plant_hz", "must be an integer multiple of rates.control_hz", source
         )
+    engine = d["plant"]["engine"]
+    if engine not in PLANT_ENGINES:
+        raise ScenarioError("plant.engine", f"unknown engine {engine!r}; valid: "
+                            f"{', '.join(PLANT_ENGINES)}", source)
     robots = d.get("robots")
     if not robots:
         raise ScenarioError("robots", "missing: at least 3 [[robots]] tables", source)
@@ -414,6 +425,32 @@ def parse_value(text: str) -> Any:
             return text
 
 
+def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
+    """``d[key] = value`` for a dotted key (list indices as numbers), creating tables."""
+    parts = key.split(".")
+    if not all(parts):
+        raise ScenarioError(key, "empty part in the dotted key")
+    node: Any = d
+    for j, part in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ScenarioError(key, f"no list element {part!r}")
+            node = node[int(part)]
+        else:
+            if part not in node:
+                node[part] = {}
+            node = node[part]
+            if not isinstance(node, (dict, list)):
+                raise ScenarioError(".".join(parts[: j + 1]), "is not a table")
+    last = parts[-1]
+    if isinstance(node, list):
+        if not last.isdigit() or int(last) >= len(node):
+            raise ScenarioError(key, f"no list element {last!r}")
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Apply ``"dotted.key=value"`` overrides (list indices as numbers: ``robots.0.label``)."""
     d = copy.deepcopy(data)
@@ -421,30 +458,20 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
         if "=" not in item:
             raise ScenarioError(str(item), "an override must look like dotted.key=value")
         key, text = item.split("=", 1)
-        key = key.strip()
-        parts = key.split(".")
-        if not all(parts):
-            raise ScenarioError(key, "empty part in the dotted key")
-        node: Any = d
-        for j, part in enumerate(parts[:-1]):
-            if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise ScenarioError(key, f"no list element {part!r}")
-                node = node[int(part)]
-            else:
-                if part not in node:
-                    node[part] = {}
-                node = node[part]
-                if not isinstance(node, (dict, list)):
-                    raise ScenarioError(".".join(parts[: j + 1]), "is not a table")
-        last = parts[-1]
-        value = parse_value(text.strip())
-        if isinstance(node, list):
-            if not last.isdigit() or int(last) >= len(node):
-                raise ScenarioError(key, f"no list element {last!r}")
-            node[int(last)] = value
-        else:
-            node[last] = value
+        _set_dotted(d, key.strip(), parse_value(text.strip()))
+    return d
+
+
+def apply_override_values(data: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    """Apply ``{dotted.key: value}`` overrides (values as Python objects, not TOML text)."""
+    if not isinstance(values, Mapping):
+        raise ScenarioError("<overrides>", f"must be a dict of dotted keys, got "
+                            f"{type(values).__name__}")
+    d = copy.deepcopy(dict(data))
+    for key, value in values.items():
+        if not isinstance(key, str):
+            raise ScenarioError(repr(key), "override keys must be dotted strings")
+        _set_dotted(d, key.strip(), copy.deepcopy(value))
     return d
 
 
@@ -463,8 +490,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ScenarioError("<file>", f"not valid TOML: {exc}", str(p)) from None
 
 
-def load_scenario(path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
-    """Read, override (``--set``) and validate a scenario file."""
+def load_scenario(
+    path: str | Path, overrides: Sequence[str] = (), values: Mapping[str, Any] | None = None
+) -> Scenario:
+    """Read, override and validate a scenario file.
+
+    Args:
+        path: the TOML file.
+        overrides: ``"dotted.key=value"`` items (``--set``), applied first.
+        values: ``{dotted.key: value}`` overrides as Python values, applied next.
+
+    """
     raw = read_toml(path)
     raw = apply_overrides(raw, overrides)
+    if values:
+        raw = apply_override_values(raw, values)
     return Scenario.from_dict(raw, str(path), Path(path).resolve().parent)

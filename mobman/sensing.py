@@ -19,16 +19,16 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from mobman import checks
 from mobman.environment import Environment
-from mobman.errors import ScenarioError, SimulationError
+from mobman.errors import ControlError, ScenarioError, SimulationError
 from mobman.jit import jit
 
-__all__ = ["LaserRangefinder", "NearestObstacle", "Scan"]
+__all__ = ["LaserRangefinder", "NearestObstacle", "Scan", "as_scan"]
 
 
 class NearestObstacle(NamedTuple):
@@ -53,13 +53,16 @@ class Scan:
         angles: (n_beams,) beam angles from the platform heading [rad], CCW positive
             (shared, read-only).
         ranges: (n_beams,) measured ranges [m], ``max_range`` where nothing is hit.
-        max_range: the laser's maximum range [m].
+        max_range: the laser's maximum range [m] (``inf``: a return is any finite range).
+        mount_xy: the laser's position in the platform frame (forward, left) [m], where the
+            beams start.
 
     """
 
     angles: np.ndarray
     ranges: np.ndarray
     max_range: float
+    mount_xy: tuple[float, float] = (0.0, 0.0)
 
     @property
     def hits(self) -> np.ndarray:
@@ -73,6 +76,54 @@ class Scan:
         if distance >= self.max_range:
             return NearestObstacle(self.max_range, 0.0)
         return NearestObstacle(distance, float(self.angles[k]))
+
+
+def as_scan(reading: Any, what: str = "scan") -> Scan:
+    """A checked :class:`Scan` from a ``Scan`` or a ``(ranges, angles[, max_range])`` tuple.
+
+    Ranges [m] are >= 0, ``inf`` (or ``>= max_range``) where a beam returned nothing; angles
+    [rad] are measured from the platform heading, counter-clockwise positive. ``max_range``
+    defaults to ``inf``.
+
+    Raises:
+        ControlError: not 1-D, lengths differ, no beam, a NaN or negative range, a non-finite
+            angle, or ``max_range`` not > 0 (the message starts with ``what``).
+
+    """
+    if isinstance(reading, Scan):
+        angles, ranges, max_range, mount = (reading.angles, reading.ranges, reading.max_range,
+                                            reading.mount_xy)
+    elif isinstance(reading, (tuple, list)) and len(reading) in (2, 3):
+        ranges, angles = reading[0], reading[1]
+        max_range = reading[2] if len(reading) == 3 else math.inf
+        mount = (0.0, 0.0)
+    else:
+        raise ControlError(
+            f"{what}: expected a mobman.sensing.Scan or (ranges, angles[, max_range]), got "
+            f"{type(reading).__name__}"
+        )
+    try:
+        ranges = np.asarray(ranges, dtype=np.float64)
+        angles = np.asarray(angles, dtype=np.float64)
+        max_range = float(max_range)
+    except (TypeError, ValueError) as exc:
+        raise ControlError(f"{what}: ranges, angles and max_range must be real numbers "
+                           f"({exc})") from None
+    if ranges.ndim != 1 or angles.shape != ranges.shape or ranges.size == 0:
+        raise ControlError(f"{what}: ranges and angles must be 1-D of one length >= 1, got "
+                           f"shapes {ranges.shape} and {angles.shape}")
+    if not (max_range > 0.0):
+        raise ControlError(f"{what}: max_range must be > 0, got {max_range!r}")
+    bad = np.isnan(ranges) | (ranges < 0.0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ControlError(f"{what}: range {k} is {ranges[k]!r}; ranges are >= 0 "
+                           "(inf where a beam returned nothing)")
+    if not np.isfinite(angles).all():
+        raise ControlError(f"{what}: beam angles must be finite")
+    if isinstance(reading, Scan) and reading.ranges is ranges and reading.angles is angles:
+        return reading
+    return Scan(angles, ranges, max_range, mount)
 
 
 def _check(value: float, name: str, *, positive: bool = True, allow_zero: bool = False) -> float:
@@ -203,7 +254,7 @@ class LaserRangefinder:
             hit = best < self.max_range
             best[hit] += self._rng.normal(0.0, self.noise_std, int(hit.sum()))
             np.clip(best, 0.0, self.max_range, out=best)
-        return Scan(self.angles, best, self.max_range)
+        return Scan(self.angles, best, self.max_range, self.mount_xy)
 
     def scan_team(
         self,

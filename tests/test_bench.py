@@ -86,7 +86,7 @@ def test_formation_scenario_starts_on_the_desired_strip(n) -> None:
     from mobman.runner import build_simulation
 
     sim = build_simulation(formation_scenario(n, 0.05))
-    x = [rs.model.kinematics(p.q).h for rs, p in zip(sim.robots, sim.plants, strict=True)]
+    x = [rs.model.kinematics(p.q).h for rs, p in zip(sim.robots, sim.plant.plants, strict=True)]
     plan = sim.plan.sample(0.0)
     cmd = sim.formation.compute(plan.r_d, plan.r_d_dot, x)
     assert max(abs(e) for e in cmd.r_tilde) < 1e-9

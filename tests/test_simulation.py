@@ -50,9 +50,9 @@ def test_interrupted_run_returns_what_it_has(exp1_scenario):
 
 def test_payload_changes_the_true_model_only(exp1_scenario):
     sim = build_simulation(exp1_scenario(duration=1.0, payload={"mass": 3.0, "attach_time": 0.5}))
-    masses0 = [p.robot.summary()["mass_kg"] for p in sim.plants]
+    masses0 = [p.robot.summary()["mass_kg"] for p in sim.plant.plants]
     sim.run()
-    masses1 = [p.robot.summary()["mass_kg"] for p in sim.plants]
+    masses1 = [p.robot.summary()["mass_kg"] for p in sim.plant.plants]
     np.testing.assert_allclose(np.subtract(masses1, masses0), 1.0)
     # the controllers' models are untouched
     for rs in sim.robots:
@@ -62,21 +62,26 @@ def test_payload_changes_the_true_model_only(exp1_scenario):
 def test_control_runs_at_its_rate_with_zero_order_hold(exp1_scenario):
     """The plants receive v_ref held constant over the substeps of one control period."""
     sim = build_simulation(exp1_scenario(duration=0.5))
-    seen = []
-    step = sim._plant_batch.step
+    seen, ticks = [], []
+    step, batch_step = sim.plant.step, sim.plant.batch.step
 
-    def spy(v_refs, dt, substeps, t0, disturbance):
-        seen.append((t0, substeps, [u.copy() for u in v_refs]))
-        return step(v_refs, dt, substeps, t0, disturbance)
+    def spy(v_refs, t, duration):
+        seen.append((t, duration, [u.copy() for u in v_refs]))
+        return step(v_refs, t, duration)
 
-    sim._plant_batch.step = spy
+    def batch_spy(v_refs, dt, substeps, t0, disturbance):
+        ticks.append((dt, substeps, t0))
+        return batch_step(v_refs, dt, substeps, t0, disturbance)
+
+    sim.plant.step = spy
+    sim.plant.batch.step = batch_spy
     res = sim.run()
     np.testing.assert_allclose(np.diff(res.t), 0.01)
-    assert sim.substeps == 10
     # one plant call per control period, 10 ticks each, with that period's v_ref
-    assert len(seen) == len(res.t) - 1
-    for k, (t0, substeps, refs) in enumerate(seen):
-        assert substeps == 10 and t0 == pytest.approx(res.t[k])
+    assert len(seen) == len(res.t) - 1 == len(ticks)
+    for k, (t0, duration, refs) in enumerate(seen):
+        assert duration == pytest.approx(0.01) and t0 == pytest.approx(res.t[k])
+        assert ticks[k][1] == 10 and ticks[k][0] == pytest.approx(1e-3)
         for i in range(3):
             np.testing.assert_array_equal(refs[i], res.v_ref[i][k])
 
