@@ -83,28 +83,28 @@ class DynamicCompensation:
     ) -> None:
         if mode not in MODES:
             raise ScenarioError(
-                "dynamics.mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
+                "mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
             )
         if not (math.isfinite(dt) and dt > 0):
-            raise ScenarioError("rates.control_hz", f"control period must be > 0, got {dt!r}")
+            raise ScenarioError("dt", f"the control period must be > 0 [s], got {dt!r}")
         chi_hat0 = np.asarray(chi_hat0, dtype=float)
         if chi_hat0.shape != (robot.n_params,) or not np.all(np.isfinite(chi_hat0)):
             raise ScenarioError(
-                "dynamics", f"chi_hat0 must be {robot.n_params} finite numbers"
+                "chi_hat0", f"must be {robot.n_params} finite numbers (the robot's parameters)"
             )
         nv = robot.nv
         self.robot = robot
         self._mode = mode
         self.dt = float(dt)
         self.gains = gains
-        K_v = positive_array("dynamics.K_v", gains.K_v, nv)
-        L_v = positive_array("dynamics.L_v", gains.L_v, nv)
+        K_v = positive_array("gains.K_v", gains.K_v, nv)
+        L_v = positive_array("gains.L_v", gains.L_v, nv)
         for name in ("adaptation_rate", "leakage", "floor", "vc_dot_filter"):
             val = getattr(gains, name)
             if not (math.isfinite(val) and val >= 0):
-                raise ScenarioError(f"dynamics.{name}", f"must be >= 0, got {val!r}")
+                raise ScenarioError(f"gains.{name}", f"must be >= 0, got {val!r}")
         if gains.leak_to not in ("zero", "initial"):
-            raise ScenarioError("dynamics.leak_to", "must be 'zero' or 'initial'")
+            raise ScenarioError("gains.leak_to", "must be 'zero' or 'initial'")
         # packed rows (views below), so that a kernel call passes few arrays
         self._chi = np.zeros((3, robot.n_params))  # chi_hat, chi_hat0, diag(gamma^-1)
         self._chi[1] = chi_hat0
@@ -134,7 +134,7 @@ class DynamicCompensation:
     def mode(self, mode: str) -> None:
         if mode not in MODES:
             raise ScenarioError(
-                "dynamics.mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
+                "mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
             )
         self._mode = mode
 
@@ -145,7 +145,7 @@ class DynamicCompensation:
 
     @K_v.setter
     def K_v(self, value: float | np.ndarray) -> None:
-        self._gains_v[0] = positive_array("dynamics.K_v", value, self.robot.nv)
+        self._gains_v[0] = positive_array("gains.K_v", value, self.robot.nv)
 
     @property
     def L_v(self) -> np.ndarray:
@@ -154,7 +154,7 @@ class DynamicCompensation:
 
     @L_v.setter
     def L_v(self, value: float | np.ndarray) -> None:
-        self._gains_v[1] = positive_array("dynamics.L_v", value, self.robot.nv)
+        self._gains_v[1] = positive_array("gains.L_v", value, self.robot.nv)
 
     @property
     def chi_hat(self) -> np.ndarray:
@@ -172,7 +172,7 @@ class DynamicCompensation:
             return True
         if leak_to == "initial":
             return False
-        raise ScenarioError("dynamics.leak_to", f"must be 'zero' or 'initial', got {leak_to!r}")
+        raise ScenarioError("gains.leak_to", f"must be 'zero' or 'initial', got {leak_to!r}")
 
     def reset(self) -> None:
         """Restore the initial estimates and forget the previous command."""

@@ -6,12 +6,14 @@ Outputs in ``out_dir``: ``timeseries.npz``, ``summary.json``, ``scene.json``, th
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import json
 import math
 import os
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -73,6 +75,19 @@ def build_plan(sc: Scenario) -> FormationPlan:
     return FormationPlan(centroid, sched)
 
 
+@contextlib.contextmanager
+def _fields(names: dict[str, str], section: str) -> Iterator[None]:
+    """Re-raise a layer's ScenarioError (which names the layer's argument) with the scenario
+    field: ``names[argument]``, else ``section.<argument without its "gains." prefix>``.
+    """
+    try:
+        yield
+    except ScenarioError as exc:
+        arg = exc.field
+        field = names.get(arg) or f"{section}.{arg.removeprefix('gains.')}"
+        raise ScenarioError(field, exc.problem, exc.source) from exc
+
+
 class _Parts(NamedTuple):
     """What a scenario builds: the controller, and what the plant needs."""
 
@@ -131,12 +146,12 @@ def _build(sc: Scenario) -> _Parts:
             raise ScenarioError(f + ".arm_desired", f"needs {model.n_arm} values")
         kd = dict(kin_defaults)
         kd.update(rob.get("kinematic", {}))
+        where = f"{f}.kinematic" if rob.get("kinematic") else "kinematic"
         gains = KinematicGains.create(
             model.nv, K=kd["K"], L_K=kd["L_K"], D=kd["D"], L_D=kd["L_D"], W=kd["W"],
-            damping=kd["damping"], w_threshold=kd["w_threshold"],
+            damping=kd["damping"], w_threshold=kd["w_threshold"], field_prefix=where,
         )
         options: dict[str, Any] = {}
-        where = f"{f}.kinematic" if rob.get("kinematic") else "kinematic"
         if kd["method"] == "qp":
             options = {"solver": kd["solver"], **dict(kd.get("qp", {}))}
             from .kinematic.qp import QPController
@@ -150,19 +165,23 @@ def _build(sc: Scenario) -> _Parts:
                 )
         try:
             kin = make_kinematic_controller(kd["method"], model, gains, **options)
-        except ScenarioError as exc:
-            raise ScenarioError(f"{where}.{exc.field.split('.')[-1]}", exc.problem) from exc
+        except ScenarioError as exc:  # the layer names its argument; the scenario, its field
+            sub = "method" if exc.field == "method" else f"qp.{exc.field}"
+            raise ScenarioError(f"{where}.{sub}", exc.problem) from exc
         except SolverError as exc:
             raise ScenarioError(f"{where}.solver", str(exc)) from exc
-        sec = SecondaryObjectives(model, theta_d, k_v=kd["k_v"], objective=kd["secondary"],
-                                  k_w=kd["k_w"])
+        with _fields({"theta_d": f"{f}.arm_desired", "objective": f"{where}.secondary"},
+                     where):
+            sec = SecondaryObjectives(model, theta_d, k_v=kd["k_v"], objective=kd["secondary"],
+                                      k_w=kd["k_w"])
         chi0 = model.perturbed_parameters(dyn["parameter_error"], rng)
         cg = CompensationGains(
             K_v=dyn["K_v"], L_v=dyn["L_v"], adaptation_rate=dyn["adaptation_rate"],
             leakage=dyn["leakage"], floor=dyn["floor"], leak_to=dyn["leak_to"],
             vc_dot_filter=dyn["vc_dot_filter"],
         )
-        comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
+        with _fields({"dt": "rates.control_hz", "chi_hat0": "dynamics"}, "dynamics"):
+            comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
         laser = avoidance = None
         if use_avoidance:
             ld = d["laser"]

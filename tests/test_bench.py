@@ -47,7 +47,8 @@ def test_quick_json_has_every_key(quick_json) -> None:
     assert code == 0
     res = json.loads(out)  # --json prints JSON only
     for key in ("step_us", "plant_tick_us", "rtf_experiment1", "scaling", "floor_us",
-                "machine", "layers_us", "floor_ratio", "plant_batch_tick_us"):
+                "machine", "layers_us", "floor_ratio", "plant_batch_tick_us", "team_step_us",
+                "peers"):
         assert key in res, key
     assert "pinv" in res["step_us"]
     from mobman.kinematic.qp import available_qp_solvers
@@ -63,7 +64,8 @@ def test_quick_json_has_every_key(quick_json) -> None:
 def test_quick_numbers_are_positive_and_finite(quick_json) -> None:
     res = json.loads(quick_json[1])
     for section in ("step_us", "plant_tick_us", "rtf_experiment1", "scaling", "floor_us",
-                    "layers_us", "floor_ratio", "scaling_per_robot_us", "plant_batch_tick_us"):
+                    "layers_us", "floor_ratio", "scaling_per_robot_us", "plant_batch_tick_us",
+                    "team_step_us"):
         values = list(_numbers(res[section]))
         assert values, section
         assert all(math.isfinite(v) and v > 0 for v in values), section
@@ -71,6 +73,18 @@ def test_quick_numbers_are_positive_and_finite(quick_json) -> None:
         assert st["min"] <= st["q1"] <= st["median"] <= st["q3"] <= st["max"]
     text = format_report(res)
     assert "real-time factor" in text and "pinv" in text
+    assert "TeamController.step" in text
+
+
+def test_quick_peers_report_pink_next_to_mobman(quick_json) -> None:
+    pytest.importorskip("pink")
+    res = json.loads(quick_json[1])
+    pink = res["peers"]["pink"]
+    for key in ("pink_solve_ik_us", "mobman_qp_step_us"):
+        assert math.isfinite(pink[key]["median"]) and pink[key]["median"] > 0
+    assert pink["ratio"] == pytest.approx(
+        pink["pink_solve_ik_us"]["median"] / pink["mobman_qp_step_us"]["median"])
+    assert "peer: pink" in format_report(res)
 
 
 def test_summarize_statistics() -> None:

@@ -87,7 +87,7 @@ def test_estimates_stay_bounded_under_sigma_modification_over_a_long_run():
 
 
 def test_bad_inputs_raise():
-    with pytest.raises(mobman.ScenarioError, match="dynamics.mode"):
+    with pytest.raises(mobman.ScenarioError, match=r"\[mode\] unknown mode"):
         DynamicCompensation(R, "turbo", R.parameters(), CompensationGains(), 0.01)
     with pytest.raises(mobman.ScenarioError, match="chi_hat0"):
         DynamicCompensation(R, "fixed", np.full(R.n_params, np.nan), CompensationGains(), 0.01)

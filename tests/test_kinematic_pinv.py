@@ -150,7 +150,7 @@ def test_singular_configuration_is_guarded():
 def test_unknown_method_lists_valid_ones():
     with pytest.raises(mobman.ScenarioError, match="pinv"):
         make_kinematic_controller("magic", PAPER, KinematicGains.create(PAPER.nv))
-    with pytest.raises(mobman.ScenarioError, match="kinematic.K"):
+    with pytest.raises(mobman.ScenarioError, match=r"\[gains.K\]"):
         KinematicGains.create(5, K=-1.0)
 
 

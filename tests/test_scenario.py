@@ -248,6 +248,37 @@ def test_unknown_dynamics_mode():
     expect("dynamics.mode", validate, base(dynamics={"mode": "magic"}), contains="adaptive")
 
 
+def test_unknown_plant_engine():
+    expect("plant.engine", validate, base(plant={"engine": "gazebo"}), contains="pinocchio")
+
+
+def test_plant_engine_wrong_type_and_unknown_key():
+    expect("plant.engine", validate, base(plant={"engine": 3}))
+    expect("plant.solver", validate, base(plant={"solver": "x"}), contains="engine")
+
+
+def test_plant_engine_override_reaches_the_simulation(tmp_path):
+    sc = load_scenario(EXAMPLES / "paper_experiment1.toml",
+                       ["plant.engine=pinocchio", "duration=0.1"])
+    from mobman.pinocchio_plant import PinocchioPlant
+
+    assert isinstance(runner.build_simulation(sc).plant, PinocchioPlant)
+    with pytest.raises(ScenarioError, match=r"\[plant.engine\] unknown engine 'mujoco'"):
+        load_scenario(EXAMPLES / "paper_experiment1.toml", ["plant.engine=mujoco"])
+
+
+def test_override_values_are_python_values():
+    sc = load_scenario(EXAMPLES / "paper_experiment1.toml", ["duration=5"],
+                       values={"dynamics.mode": "fixed", "robots.1.label": "B",
+                               "shape.p": 1.5})
+    assert sc.data["duration"] == 5 and sc.data["dynamics"]["mode"] == "fixed"
+    assert sc.data["robots"][1]["label"] == "B" and sc.data["shape"]["p"] == 1.5
+    expect("robots.9.label", load_scenario, EXAMPLES / "paper_experiment1.toml", (),
+           {"robots.9.label": "x"})
+    expect("dynamics.mode", load_scenario, EXAMPLES / "paper_experiment1.toml", (),
+           {"dynamics.mode": "magic"})
+
+
 def test_unknown_kinematic_method():
     expect("kinematic.method", build_checked, base(kinematic={"method": "magic"}),
            contains="pinv")

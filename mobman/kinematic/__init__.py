@@ -42,7 +42,7 @@ def make_kinematic_controller(
         factory = KINEMATIC_METHODS[method]
     except KeyError:
         raise ScenarioError(
-            "kinematic.method", f"unknown method {method!r}; valid: {', '.join(KINEMATIC_METHODS)}"
+            "method", f"unknown method {method!r}; valid: {', '.join(KINEMATIC_METHODS)}"
         ) from None
     return factory(robot, gains, **options)
 

@@ -74,14 +74,14 @@ class KinematicGains:
     def __post_init__(self) -> None:
         nv = np.size(self.D)
         for name, n in (("K", 3), ("L_K", 3), ("D", nv), ("L_D", nv), ("W", nv)):
-            object.__setattr__(self, name, positive_array(f"kinematic.{name}",
+            object.__setattr__(self, name, positive_array(f"gains.{name}",
                                                           getattr(self, name), n))
         for name in ("damping", "w_threshold"):
             val = getattr(self, name)
             # both > 0: without them the inverse of eq. 12 is unguarded at singularities
             if isinstance(val, bool) or not (isinstance(val, (int, float, np.floating))
                                              and math.isfinite(val) and val > 0):
-                raise ScenarioError(f"kinematic.{name}", f"must be > 0, got {val!r}")
+                raise ScenarioError(f"gains.{name}", f"must be > 0, got {val!r}")
             object.__setattr__(self, name, float(val))
 
     @property
@@ -94,7 +94,7 @@ class KinematicGains:
         cls, nv: int, K: float | np.ndarray = 1.0, L_K: float | np.ndarray = 0.3,
         D: float | np.ndarray = 1.0, L_D: float | np.ndarray = 0.5,
         W: float | np.ndarray = 1.0, damping: float = 1e-3, w_threshold: float = 1e-2,
-        field_prefix: str = "kinematic",
+        field_prefix: str = "gains",
     ) -> KinematicGains:
         """Build gains from scalars or arrays, validating each (errors name the field)."""
 
@@ -136,7 +136,7 @@ class KinematicController(ABC):
     @gains.setter
     def gains(self, gains: KinematicGains) -> None:
         if not isinstance(gains, KinematicGains):
-            raise ScenarioError("kinematic", f"gains must be KinematicGains, got {gains!r}")
+            raise ScenarioError("gains", f"must be KinematicGains, got {gains!r}")
         self._gains = gains
         self._gains_changed()
 

@@ -419,7 +419,7 @@ class QPController(KinematicController):
         nv = robot.nv
         self.nv = nv
         if task not in ("equality", "cost"):
-            raise ScenarioError("kinematic.qp.task", f"must be 'equality' or 'cost', got {task!r}")
+            raise ScenarioError("task", f"must be 'equality' or 'cost', got {task!r}")
         self.task = task
 
         def nonneg(val: float, name: str, positive: bool = False) -> float:
@@ -427,11 +427,11 @@ class QPController(KinematicController):
                 x = float(val)
             except (TypeError, ValueError):
                 raise ScenarioError(
-                    f"kinematic.qp.{name}", f"expected a number, got {val!r}"
+                    f"{name}", f"expected a number, got {val!r}"
                 ) from None
             if not math.isfinite(x) or x < 0 or (positive and x == 0):
                 raise ScenarioError(
-                    f"kinematic.qp.{name}", f"must be {'> 0' if positive else '>= 0'}, got {val!r}"
+                    f"{name}", f"must be {'> 0' if positive else '>= 0'}, got {val!r}"
                 )
             return x
 
@@ -442,19 +442,19 @@ class QPController(KinematicController):
         self._c = self.secondary_weight + self.regularization
         if self._c <= 0:
             raise ScenarioError(
-                "kinematic.qp.regularization", "must be > 0 when secondary_weight is 0"
+                "regularization", "must be > 0 when secondary_weight is 0"
             )
         self.damper_gain = nonneg(damper_gain, "damper_gain")
         try:
             d_s, d_i = (float(x) for x in damper_distances)
         except (TypeError, ValueError):
             raise ScenarioError(
-                "kinematic.qp.damper_distances", f"expected (d_safe, d_influence), got "
+                "damper_distances", f"expected (d_safe, d_influence), got "
                 f"{damper_distances!r}"
             ) from None
         if not (math.isfinite(d_s) and math.isfinite(d_i) and 0 <= d_s < d_i):
             raise ScenarioError(
-                "kinematic.qp.damper_distances", f"need 0 <= d_safe < d_influence, got "
+                "damper_distances", f"need 0 <= d_safe < d_influence, got "
                 f"{damper_distances!r}"
             )
         self.d_safe, self.d_influence = d_s, d_i
@@ -463,7 +463,7 @@ class QPController(KinematicController):
         self.acceleration_limit = acceleration_limit
         margin = nonneg(position_limit_margin, "position_limit_margin")
         if int(max_dampers) != max_dampers or max_dampers < 0:
-            raise ScenarioError("kinematic.qp.max_dampers", f"must be >= 0, got {max_dampers!r}")
+            raise ScenarioError("max_dampers", f"must be >= 0, got {max_dampers!r}")
         self.max_dampers = int(max_dampers)
 
         # position-limited coordinates driven 1:1 by one input (arm joints, car-like steering)
@@ -515,12 +515,12 @@ class QPController(KinematicController):
             a = np.broadcast_to(np.asarray(value, dtype=float), (nv,)).copy()
         except (TypeError, ValueError):
             raise ScenarioError(
-                "kinematic.qp.acceleration_limit",
+                "acceleration_limit",
                 f"expected a number or {nv} numbers, got {value!r}",
             ) from None
         if not np.all(a > 0) or not np.all(np.isfinite(a)):  # also rejects NaN
             raise ScenarioError(
-                "kinematic.qp.acceleration_limit", f"must be finite and > 0, got {value!r}"
+                "acceleration_limit", f"must be finite and > 0, got {value!r}"
             )
         self._vec[2] = a
         self._accel_limit = self._vec[2]  # a view: edits in place are used too

@@ -46,16 +46,16 @@ class SecondaryObjectives:
     ) -> None:
         if objective not in OBJECTIVES:
             raise ScenarioError(
-                "kinematic.secondary", f"unknown objective {objective!r}; valid: {OBJECTIVES}"
+                "objective", f"unknown objective {objective!r}; valid: {OBJECTIVES}"
             )
         theta_d = np.asarray(theta_d, dtype=float)
         if theta_d.shape != (robot.n_arm,) or not np.all(np.isfinite(theta_d)):
             raise ScenarioError(
-                "robots.arm_desired", f"needs {robot.n_arm} finite joint values for {robot.name}"
+                "theta_d", f"needs {robot.n_arm} finite joint values for {robot.name}"
             )
         k = np.broadcast_to(np.asarray(k_v, dtype=float), (robot.n_arm,)).copy()
         if np.any(~np.isfinite(k)) or np.any(k < 0):
-            raise ScenarioError("kinematic.k_v", f"must be >= 0, got {k_v!r}")
+            raise ScenarioError("k_v", f"must be >= 0, got {k_v!r}")
         self.robot = robot
         self.theta_d = theta_d
         self.k_v = k
@@ -63,7 +63,7 @@ class SecondaryObjectives:
         for name, val in (("k_w", k_w), ("k_steer", k_steer), ("k_heading", k_heading)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val >= 0):
                 raise ScenarioError(
-                    f"kinematic.{name}", f"must be a finite number >= 0, got {val!r}"
+                    name, f"must be a finite number >= 0, got {val!r}"
                 )
         self.k_w = float(k_w)
         self.k_steer = float(k_steer)
