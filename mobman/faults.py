@@ -83,6 +83,8 @@ class FaultChannel:
         self._sizes = [m.nv for m in models]
         self._rng = np.random.default_rng(f.seed + 7919)
         self.noisy = f.noise_q > 0 or f.noise_v > 0
+        self._passthrough = not (f.delay_steps > 0 or f.drop_probability > 0 or f.saturation
+                                 or f.unresponsive_robot is not None)
         self.reset()
 
     def reset(self) -> None:
@@ -113,6 +115,9 @@ class FaultChannel:
         """The servo references that reach the robots at time ``t`` [s] (held until the next
         call): delayed, possibly lost, clipped, zero for an unresponsive robot.
         """
+        if self._passthrough:
+            self._applied = list(v_refs)
+            return self._applied
         f = self.faults
         new: list[np.ndarray] | None = list(v_refs)
         if f.delay_steps > 0:

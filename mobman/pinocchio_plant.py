@@ -110,7 +110,7 @@ class PinocchioPlant:
                                   f"{len(self.plants)} robots")
         dist = self._disturbance if self.disturbance.amplitude != 0.0 else None
         self._xy = None
-        self.batch.step(list(v_refs), self.plant_dt, substeps, t, dist)
+        self.batch.step(v_refs, self.plant_dt, substeps, t, dist)
 
     def scan(self, i: int) -> Scan | None:
         """Robot i's laser scan from its true pose (the others' platforms seen as discs)."""

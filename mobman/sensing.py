@@ -117,7 +117,7 @@ def as_scan(reading: Any, what: str = "scan") -> Scan:
     bad = np.isnan(ranges) | (ranges < 0.0)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise ControlError(f"{what}: range {k} is {ranges[k]!r}; ranges are >= 0 "
+        raise ControlError(f"{what}: range {k} is {float(ranges[k])!r}; ranges are >= 0 "
                            "(inf where a beam returned nothing)")
     if not np.isfinite(angles).all():
         raise ControlError(f"{what}: beam angles must be finite")

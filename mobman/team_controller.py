@@ -21,6 +21,7 @@ within round-off (1e-9 relative) of ``control_dt`` uses ``control_dt`` itself.
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -236,10 +237,10 @@ class TeamController:
 
     # ------------------------------------------------------------------ the step
     def _time_step(self, t: float) -> float:
-        try:
+        if type(t) is not float:
+            if isinstance(t, bool) or not isinstance(t, numbers.Real):
+                raise ControlError(f"t must be a time in s (a real number), got {t!r}")
             t = float(t)
-        except (TypeError, ValueError):
-            raise ControlError(f"t must be a time in s, got {t!r}") from None
         if not math.isfinite(t):
             raise ControlError(f"t must be finite, got {t!r}")
         prev = self._t_prev
@@ -265,17 +266,23 @@ class TeamController:
         if len(values) != self.n:
             raise ControlError(f"{name} must have one array per robot: {self.n} robots, got "
                                f"{len(values)}")
-        out = list(values)
+        out = values if kind is list else list(values)
         dims, nd = self._dims, np.ndarray
         for i, a in enumerate(out):
             n = dims[i][which]
             if not (type(a) is nd and a.dtype is F64 and a.shape == (n,)):
+                if out is values:
+                    out = list(values)  # never write into the caller's list
                 a = out[i] = self._convert(a, n, name, i)
-            if not _finite(a):
-                k = int(np.flatnonzero(~np.isfinite(a))[0])
-                raise ControlError(f"{name}[{i}] ({self.robots[i].model.name}): entry {k} is "
-                                   f"{a[k]!r}; the state must be finite")
         return out
+
+    def _not_finite(self, qs: list[np.ndarray], vs: list[np.ndarray], i: int) -> None:
+        for name, a in (("q", qs[i]), ("v", vs[i])):
+            bad = np.flatnonzero(~np.isfinite(a))
+            if bad.size:
+                k = int(bad[0])
+                raise ControlError(f"{name}[{i}] ({self.robots[i].model.name}): entry {k} is "
+                                   f"{float(a[k])!r}; the state must be finite")
 
     def _convert(self, a: Any, n: int, name: str, i: int) -> np.ndarray:
         model = self.robots[i].model
@@ -327,11 +334,17 @@ class TeamController:
                 and the argument).
             SimulationError: a layer produced a non-finite command.
 
+        Once the inputs are checked the step's time is taken: if a layer then raises, the
+        robots before it have advanced, and the next call needs a later ``t``.
+
         """
         dt = self._time_step(t)
         t = float(t)
         qs = self._state(q, "q", 0)
         vs = self._state(v, "v", 1)
+        for i in range(self.n):
+            if not _finite2(qs[i], vs[i]):
+                self._not_finite(qs, vs, i)
         readings = self._scans(scans)
         robots, x = self.robots, self._x
         kss = []
@@ -343,6 +356,9 @@ class TeamController:
         cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
         x_d = cmd.x_d.reshape(self.n, 3)
         x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
+        # from here on the layers' states advance: a failure below consumes this t
+        self._t_prev = t
+        self.steps += 1
         clock = time.perf_counter
         t_kin = t_comp = 0.0
         v_refs, v_cs, diags = [], [], []
@@ -377,8 +393,6 @@ class TeamController:
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
-        self._t_prev = t
-        self.steps += 1
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
                            plan.r_d, plan.r_d_dot, cmd.r_tilde, diags)
 
@@ -395,10 +409,13 @@ def _layout(model: MobileManipulator, name: str) -> str:
 
 
 @jit
-def _finite(a: np.ndarray) -> bool:
-    """True if every entry of the 1-D array a is finite."""
+def _finite2(a: np.ndarray, b: np.ndarray) -> bool:
+    """True if every entry of the 1-D arrays a and b is finite."""
     for i in range(a.shape[0]):
         if not math.isfinite(a[i]):
+            return False
+    for i in range(b.shape[0]):
+        if not math.isfinite(b[i]):
             return False
     return True
 
