@@ -3,7 +3,9 @@
 Runs experiment 1 and its harder variant (faster, payload attached mid-run) in each mode and
 prints a Markdown table of RMS formation errors and velocity errors.
 
-    python examples/compare_dynamics.py [--out runs/compare] [--duration S]
+    python examples/compare_dynamics.py [--out runs/compare] [--duration S] [--set KEY=VALUE ...]
+
+(``--set plant.engine=mujoco`` measures the same table on the MuJoCo plant.)
 """
 
 from __future__ import annotations
@@ -28,11 +30,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="runs/compare")
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="scenario override applied to every run (as mobman run --set)")
     args = ap.parse_args()
     rows = []
     for name in SCENARIOS:
         for mode in MODES:
-            sets = [f"dynamics.mode={mode}"]
+            sets = [*args.set, f"dynamics.mode={mode}"]
             if args.duration:
                 sets.append(f"duration={args.duration}")
             sc = load_scenario(HERE / name, sets)

@@ -12,6 +12,8 @@ inter-quartile range and min/max):
   experiment 1 (planning, formation, avoidance, eq. 18, eq. 13, eq. 20/25, input checks) [us];
 - ``peers``: with pink installed, ``peers["pink"]``: pink's ``solve_ik`` and mobman's QP step
   on the same robot and end-effector task, and their ``ratio`` (:mod:`mobman.bench_peers`);
+- ``mujoco``: experiment 1 on the MuJoCo plant: ``plant_tick_us`` (one robot's share of a
+  1 ms ``mj_step``, as the loop runs it) and ``rtf_experiment1``;
 - ``plant_tick_us``: one robot's share of a plant tick (1 kHz) as the loop runs it (experiment
   1's plants stepped together by :class:`mobman.plant.PlantBatch`) [us];
   ``plant_tick_reference_us``: the one-robot NumPy reference :meth:`RobotPlant.step`;
@@ -326,6 +328,38 @@ def team_step_timings(number: int, repeats: int) -> dict[str, Any]:
     return {k: (val / team.n if k != "n" else val) for k, val in st.items()}
 
 
+def mujoco_timings(number: int, repeats: int, duration: float | None) -> dict[str, Any] | None:
+    """Experiment 1 on the MuJoCo plant: one robot's share of a 1 ms step [us] and the
+    real-time factor of the closed loop (None when MuJoCo is not installed).
+    """
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:  # pragma: no cover - a dependency
+        return None
+    from .runner import build_simulation
+
+    sc = experiment1(duration)
+    sc.data["plant"]["engine"] = "mujoco"
+    sim = build_simulation(sc)
+    plant = sim.plant
+    refs = [np.zeros(m.nv) for m in plant.models]
+    n = len(refs)
+    ticks = int(round(sim.control_dt / plant.plant_dt))
+    st = time_us(lambda: plant.step(refs, 0.0, sim.control_dt), max(1, number // ticks),
+                 repeats)
+    tick = {k: (val / (n * ticks) if k != "n" else val) for k, val in st.items()}
+    samples = []
+    for _ in range(repeats):
+        res = build_simulation(sc).run()
+        if not res.completed:
+            raise RuntimeError(f"benchmark run on MuJoCo stopped: {res.stop_reason}")
+        samples.append(float(res.t[-1]) / res.wall_time_s)
+    import mujoco as mj
+
+    return {"plant_tick_us": tick, "rtf_experiment1": summarize(samples),
+            "version": mj.__version__}
+
+
 def _closed_loop(sc: Any) -> Any:
     from .runner import build_simulation
 
@@ -408,6 +442,10 @@ def run_benchmark(
     if pink is not None:
         peers["pink"] = pink
     result["peers"] = peers
+    say("MuJoCo plant ...")
+    mj = mujoco_timings(number, 1 if quick else repeats, 1.0 if quick else None)
+    if mj is not None:
+        result["mujoco"] = mj
     say("batched plants ...")
     result["plant_batch_tick_us"] = plant_batch_timings(ns, 10 if quick else 100, repeats)
     say("experiment 1 ...")
@@ -471,6 +509,12 @@ def format_report(res: dict[str, Any]) -> str:
     for n, st in res["scaling"].items():
         pr = res["scaling_per_robot_us"][n]["median"]
         lines.append(f"  n = {n:>4s}  {_fmt(st)}   {pr:.1f} us per robot per ms")
+    mj = res.get("mujoco")
+    if mj is not None:
+        lines.append(
+            f"MuJoCo {mj['version']} plant, experiment 1: {mj['plant_tick_us']['median']:.1f} us "
+            f"per robot per 1 ms step; real-time factor {_fmt(mj['rtf_experiment1'])}"
+        )
     pink = res.get("peers", {}).get("pink")
     if pink is not None:
         lines.append(
@@ -529,6 +573,8 @@ def _numbers(obj: Any, prefix: str = "") -> list[tuple[str, float]]:
     if isinstance(obj, dict):
         for k, v in obj.items():
             if prefix == "" and k in ("machine", "settings", "robot", "qp_errors"):
+                continue
+            if prefix == "mujoco." and k == "version":
                 continue
             if prefix.startswith("peers.") and prefix.count(".") == 2 and not (
                 k.endswith("_us") or k.startswith("ratio")

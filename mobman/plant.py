@@ -50,12 +50,15 @@ class GroundTruth(NamedTuple):
         q: per robot, the configuration (nq,); v: per robot, the mobility velocity (nv,).
         min_clearance_m: the smallest platform-obstacle or platform-platform clearance [m]
             (NaN when the plant does not know its obstacles).
+        internal_force_n: the norm of the carried object's internal forces [N] (NaN: no rigid
+            object held).
 
     """
 
     q: list[np.ndarray]
     v: list[np.ndarray]
     min_clearance_m: float
+    internal_force_n: float = math.nan
 
 
 @runtime_checkable

@@ -39,6 +39,7 @@ class Results:
     v_ref: list[np.ndarray]
     chi_hat: list[np.ndarray]
     min_clearance: np.ndarray
+    internal_force: np.ndarray
     variable_names: list[str]
     robot_names: list[str]
     wall_time_s: float = 0.0
@@ -53,7 +54,8 @@ class Results:
             self.t[:n], self.r[:n], self.r_desired[:n], self.r_tilde[:n], self.h[:n],
             self.h_desired[:n], [a[:n] for a in self.q], [a[:n] for a in self.v],
             [a[:n] for a in self.v_c], [a[:n] for a in self.v_ref],
-            [a[:n] for a in self.chi_hat], self.min_clearance[:n], self.variable_names,
+            [a[:n] for a in self.chi_hat], self.min_clearance[:n], self.internal_force[:n],
+            self.variable_names,
             self.robot_names, self.wall_time_s, self.completed, self.stop_reason, n, self.info,
         )
 
@@ -94,6 +96,7 @@ class Recorder:
             v_ref=[np.full((N, m.nv), np.nan) for m in models],
             chi_hat=[np.full((N, m.n_params), np.nan) for m in models],
             min_clearance=np.full(N, np.nan),
+            internal_force=np.full(N, np.nan),
             variable_names=list(F.variable_names),
             robot_names=[m.name for m in models],
         )
@@ -120,6 +123,7 @@ class Recorder:
         self._h[k] = cmd.x
         self._hd[k] = cmd.x_d
         res.min_clearance[k] = truth.min_clearance_m
+        res.internal_force[k] = truth.internal_force_n
         for i, rc in enumerate(self.team.robots):
             res.q[i][k] = truth.q[i]
             res.v[i][k] = truth.v[i]

@@ -23,7 +23,7 @@ from .avoidance import ObstacleAvoidance, PlatformAvoidance
 from .catalog import load_robot
 from .dynamic_compensation import CompensationGains, DynamicCompensation
 from .environment import Environment, obstacle_from_dict
-from .errors import MobmanError, ScenarioError, SolverError
+from .errors import MobmanError, ScenarioError, SimulationError, SolverError
 from .formation import Formation, FormationController
 from .kinematic import KinematicGains, make_kinematic_controller
 from .kinematic.secondary import SecondaryObjectives
@@ -220,14 +220,25 @@ def build_plant(sc: Scenario, parts: _Parts) -> Plant:
     """The simulated robots of ``[plant]`` for the controller ``parts`` were built with."""
     d = sc.data
     engine = d["plant"]["engine"]
+    args = (parts.true_models, parts.team.initial_configurations(), 1.0 / d["rates"]["plant_hz"])
+    disturbance = Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
+                              d["seed"])
+    if engine == "mujoco":
+        from .mujoco_plant import MujocoPlant
+        from .mujoco_scene import RigidObject
+
+        pay = d["payload"]
+        rigid = (RigidObject(float(pay["mass"]), tuple(float(x) for x in pay["size"]))
+                 if pay["model"] == "rigid" else None)
+        try:
+            return MujocoPlant(*args, environment=parts.environment, lasers=parts.lasers,
+                               disturbance=disturbance, rigid_object=rigid)
+        except SimulationError as exc:
+            raise ScenarioError("plant.engine", str(exc)) from exc
     if engine != "pinocchio":  # pragma: no cover - validated in the scenario
         raise ScenarioError("plant.engine", f"unknown engine {engine!r}")
-    return PinocchioPlant(
-        parts.true_models, parts.team.initial_configurations(), 1.0 / d["rates"]["plant_hz"],
-        environment=parts.environment, lasers=parts.lasers,
-        disturbance=Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
-                                d["seed"]),
-    )
+    return PinocchioPlant(*args, environment=parts.environment, lasers=parts.lasers,
+                          disturbance=disturbance)
 
 
 def build_simulation(sc: Scenario) -> Simulation:
@@ -337,6 +348,10 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
                         "attached": bool(sim.payload_attached)},
             "disturbance": dict(d["disturbance"]),
         },
+        "plant": d["plant"]["engine"],
+        "plant_warnings": list(getattr(getattr(sim.plant, "scene", None), "warnings", [])),
+        "contacts": res.info.get("contacts", []),
+        "internal_force_n": _internal_force_summary(res, after),
         "controller_time_per_step_us": res.info.get("layer_time_us", {}),
         "sim_time_s": sim_time,
         "wall_time_s": res.wall_time_s,
@@ -344,6 +359,15 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         "real_time_factor": sim_time / res.wall_time_s if res.wall_time_s > 0 else None,
         "rates_hz": dict(d["rates"]),
     }
+
+
+def _internal_force_summary(res: Results, after: np.ndarray) -> dict[str, float] | None:
+    """``{max, rms}`` of the rigid object's internal force after the transient [N], or None."""
+    f = res.internal_force[after] if len(res.t) else np.zeros(0)
+    f = f[np.isfinite(f)]
+    if f.size == 0:
+        return None
+    return {"max": float(f.max()), "rms": float(np.sqrt(np.mean(f**2)))}
 
 
 def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = True) -> None:
@@ -355,6 +379,8 @@ def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = Tru
         "min_clearance": res.min_clearance,
         "transient_s": np.array(sc.data["analysis"]["transient_s"]),
     }
+    if np.isfinite(res.internal_force).any():
+        arrays["internal_force"] = res.internal_force
     for i in range(len(res.q)):
         arrays[f"robot{i}_q"] = res.q[i]
         arrays[f"robot{i}_v"] = res.v[i]
@@ -422,6 +448,8 @@ def run_scenario(
         "robots": [rs.model.summary() for rs in sim.robots],
     }
     _write_json(out / "scene.json", scene)
+    if hasattr(sim.plant, "write_scene"):  # what MuJoCo simulated, for its own viewer
+        sim.plant.write_scene(out)
     viewer = None
     on_frame = None
     if live:

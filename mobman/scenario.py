@@ -13,7 +13,8 @@ plant_hz = 1000.0          # plant integration rate [Hz]
 control_hz = 100.0         # controller rate [Hz], zero-order hold (plant_hz a multiple of it)
 
 [plant]
-engine = "pinocchio"       # the simulated robots: mobman's batched Pinocchio model of eq. 3
+engine = "pinocchio"       # the simulated robots: mobman's batched Pinocchio model of eq. 3,
+                           # or "mujoco": wheels on the ground, contacts, a rigid object
 
 [[robots]]                 # n >= 3 tables, in formation order R1..Rn (required)
 model = "paper"            # a bundled name, or a table: {robot = "paper", <RobotSpec field> = ...}
@@ -74,6 +75,9 @@ floor = 1e-3               # smallest parameter scale of the adaptation gain (re
 [payload]
 mass = 0.0                 # [kg], total, shared by the end-effectors (true model only)
 attach_time = 0.0          # [s]
+model = "point"            # point masses at the end-effectors, or "rigid": one rigid box held
+                           # at every end-effector (plant.engine = "mujoco")
+size = [1.0, 1.0, 0.05]    # the rigid box's extents [m] (uniform density)
 
 [disturbance]
 amplitude = 0.0            # bounded d(t) of eq. 3 [velocity units]
@@ -138,7 +142,9 @@ else:  # pragma: no cover
 
 NUM = (int, float)
 #: the simulated robots' engines (``[plant] engine``)
-PLANT_ENGINES = ("pinocchio",)
+PLANT_ENGINES = ("pinocchio", "mujoco")
+#: the carried object's models (``[payload] model``)
+PAYLOAD_MODELS = ("point", "rigid")
 #: keys whose value may be infinite (TOML ``inf``)
 INFINITE_OK = frozenset({"environment.arm_clearance_height"})
 
@@ -172,7 +178,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "adaptation_rate": NUM, "leakage": NUM, "leak_to": str, "vc_dot_filter": NUM,
         "floor": NUM,
     },
-    "payload": {"mass": NUM, "attach_time": NUM},
+    "payload": {"mass": NUM, "attach_time": NUM, "model": str, "size": list},
     "disturbance": {"amplitude": NUM, "frequency": NUM},
     "environment": {"arm_clearance_height": NUM, "obstacles": list},
     "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list},
@@ -203,7 +209,7 @@ DEFAULTS: dict[str, Any] = {
         "adaptation_rate": 2.0, "leakage": 0.01, "leak_to": "zero", "vc_dot_filter": 0.02,
         "floor": 1e-3,
     },
-    "payload": {"mass": 0.0, "attach_time": 0.0},
+    "payload": {"mass": 0.0, "attach_time": 0.0, "model": "point", "size": [1.0, 1.0, 0.05]},
     "disturbance": {"amplitude": 0.0, "frequency": 0.5},
     "environment": {"arm_clearance_height": math.inf, "obstacles": []},
     "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
@@ -360,6 +366,19 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError("dynamics.parameter_error", f"must be in [0, 1), got {pe!r}", source)
     _positive(d["payload"], "mass", "payload.mass", source, allow_zero=True)
     _positive(d["payload"], "attach_time", "payload.attach_time", source, allow_zero=True)
+    pm = d["payload"]["model"]
+    if pm not in PAYLOAD_MODELS:
+        raise ScenarioError("payload.model", f"unknown model {pm!r}; valid: "
+                            f"{', '.join(PAYLOAD_MODELS)}", source)
+    if pm == "rigid" and engine != "mujoco":
+        raise ScenarioError("payload.model", "a rigid object needs plant.engine = 'mujoco' "
+                            "(the Pinocchio plant carries point masses)", source)
+    size = d["payload"]["size"]
+    if len(size) != 3 or not all(isinstance(x, NUM) and not isinstance(x, bool)
+                                 and math.isfinite(x) and x > 0 for x in size):
+        raise ScenarioError("payload.size", f"must be 3 extents > 0 [m], got {size!r}", source)
+    if pm == "rigid" and d["payload"]["mass"] <= 0:
+        raise ScenarioError("payload.mass", "a rigid object needs a mass > 0 kg", source)
     _positive(d["disturbance"], "amplitude", "disturbance.amplitude", source, allow_zero=True)
     _positive(d["disturbance"], "frequency", "disturbance.frequency", source)
     an = d["analysis"]

@@ -172,4 +172,7 @@ class Simulation:
             k: 1e6 * (team.layer_time_s[k] - t_layers0[k]) / steps for k in team.layer_time_s
         }
         res.info["faults"] = dict(self.channel.counters)
+        contacts = getattr(self.plant, "contacts", None)
+        if callable(contacts):  # a physics plant's contact log
+            res.info["contacts"] = contacts()
         res.info["unresponsive"] = _unresponsive_robots(res, team.models, self.control_dt)

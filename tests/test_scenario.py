@@ -263,8 +263,20 @@ def test_plant_engine_override_reaches_the_simulation(tmp_path):
     from mobman.pinocchio_plant import PinocchioPlant
 
     assert isinstance(runner.build_simulation(sc).plant, PinocchioPlant)
-    with pytest.raises(ScenarioError, match=r"\[plant.engine\] unknown engine 'mujoco'"):
-        load_scenario(EXAMPLES / "paper_experiment1.toml", ["plant.engine=mujoco"])
+    with pytest.raises(ScenarioError, match=r"\[plant.engine\] unknown engine 'bullet'"):
+        load_scenario(EXAMPLES / "paper_experiment1.toml", ["plant.engine=bullet"])
+
+
+def test_rigid_payload_needs_the_mujoco_plant_a_mass_and_a_size():
+    expect("payload.model", validate, base(payload={"model": "rigid", "mass": 3.0}),
+           contains="mujoco")
+    expect("payload.model", validate, base(payload={"model": "solid"}), contains="rigid")
+    expect("payload.mass", validate,
+           base(plant={"engine": "mujoco"}, payload={"model": "rigid"}), contains="> 0")
+    for size in ([1.0, 1.0], [1.0, -1.0, 0.1], [1.0, True, 0.1]):
+        expect("payload.size", validate, base(plant={"engine": "mujoco"},
+                                              payload={"model": "rigid", "mass": 1.0,
+                                                       "size": size}))
 
 
 def test_override_values_are_python_values():
