@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -84,6 +85,7 @@ class MujocoPlant:
         self.internal_force = math.nan  #: |internal force| of the rigid object now [N]
         self.t = 0.0
         mujoco.mj_forward(self.model, self.data)
+        self._qpos0 = self.data.qpos.copy()  # the initial state, a keyframe of scene.xml
         self._read()
 
     # ------------------------------------------------------------------ indexing
@@ -267,7 +269,19 @@ class MujocoPlant:
             centre = ee.mean(axis=0)
             d.qpos[ob["qa"] : ob["qa"] + 3] = centre
             d.qpos[ob["qa"] + 3 : ob["qa"] + 7] = (1.0, 0.0, 0.0, 0.0)
-            d.qvel[ob["va"] : ob["va"] + 6] = 0.0
+            # taken with the hands' motion: the rigid motion that fits their velocities best
+            vel = np.zeros((len(ee), 6))
+            for k, r in enumerate(self._robots):
+                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, r["ee_site"], vel[k], 0)
+            lin = vel[:, 3:]
+            A = np.zeros((3 * len(ee), 6))
+            for k, pk in enumerate(ee - centre):
+                A[3 * k : 3 * k + 3, :3] = np.eye(3)
+                A[3 * k : 3 * k + 3, 3:] = -np.array([[0, -pk[2], pk[1]], [pk[2], 0, -pk[0]],
+                                                      [-pk[1], pk[0], 0]])
+            sol = np.linalg.lstsq(A, lin.reshape(-1), rcond=None)[0]
+            d.qvel[ob["va"] : ob["va"] + 3] = sol[:3]  # world linear velocity of the centre
+            d.qvel[ob["va"] + 3 : ob["va"] + 6] = sol[3:]  # angular (body = world axes here)
             for k, r in enumerate(self._robots):
                 e = ob["grasp"][k]
                 m.eq_data[e, 0:3] = ee[k] - centre  # on the object (its frame is world-aligned)
@@ -377,7 +391,7 @@ class MujocoPlant:
         for k, e in enumerate(ob["grasp"]):
             rows = eq_rows[d.efc_id[eq_rows] == e]
             if len(rows) == 3:
-                f[k] = -d.efc_force[rows]  # the constraint force acts on body1 (the object)
+                f[k] = d.efc_force[rows]  # on body1 (the object), from body2 (the hand)
         return f
 
     def _internal_force(self) -> float:
@@ -397,13 +411,21 @@ class MujocoPlant:
         return float(np.linalg.norm(f_int))
 
     def write_scene(self, folder: str | os.PathLike) -> Path:
-        """Write the simulated model as ``scene.xml`` (and its meshes) into ``folder``."""
+        """Write the simulated model as ``scene.xml`` (and its meshes) into ``folder``, with the
+        initial state as the keyframe ``initial``; open it with
+        ``python -m mujoco.viewer --mjcf folder/scene.xml``.
+        """
         out = Path(folder)
         out.mkdir(parents=True, exist_ok=True)
         if self.scene.assets:
             (out / "meshes").mkdir(exist_ok=True)
         for name, data in self.scene.assets.items():
             (out / name).write_bytes(data)
+        root = ET.fromstring(self.scene.xml)
+        keys = ET.SubElement(root, "keyframe")
+        ET.SubElement(keys, "key", name="initial", time="0",
+                      qpos=" ".join(repr(float(x)) for x in self._qpos0))
+        ET.indent(root)
         path = out / "scene.xml"
-        path.write_text(self.scene.xml, encoding="utf-8")
+        path.write_text(ET.tostring(root, encoding="unicode"), encoding="utf-8")
         return path

@@ -7,8 +7,9 @@ and bias forces restricted to planar platform motion equal ``crba`` / ``rnea`` o
 
 - **unicycle**: a free-floating chassis on two driven wheels (sphere colliders, friction 1) and
   two frictionless casters; the servos of eq. 3 act on two fixed tendons over the wheel hinges,
-  ``u = r (w_l + w_r) / 2`` and ``omega = r (w_r - w_l) / b``, each carrying D as armature,
-  ``b = P - H`` as damping and a velocity actuator of gain H;
+  ``u = r (w_l + w_r) / 2`` and ``omega = r (w_r - w_l) / b``, each carrying ``b = P - H`` as
+  damping and a velocity actuator of gain H; D is each wheel's rotor inertia (``D_u r^2 / 2``:
+  exact for u, ``D_u b^2 / 4`` for omega, as a per-wheel drive has);
 - **carlike**: a tricycle: both rear wheels on the u tendon (an open differential), a steered
   front wheel on a hinge at the wheelbase L with its own velocity servo and the steering limits;
 - **omni**: the chassis on planar joints (x, y, yaw: frictionless casters on a flat floor) with
@@ -189,7 +190,7 @@ class _Builder:
     def __init__(self) -> None:
         self.root = ET.Element("mujoco", model="mobman")
         ET.SubElement(self.root, "compiler", angle="radian", autolimits="true",
-                      inertiafromgeom="false", boundmass="1e-6", boundinertia="1e-10")
+                      inertiafromgeom="false")
         self.option = ET.SubElement(self.root, "option", integrator="implicitfast",
                                     cone="pyramidal")
         self.asset = ET.SubElement(self.root, "asset")
@@ -241,8 +242,12 @@ class _Builder:
         servo = robot.servo
         damping = servo.P - servo.H
         x, y, yaw = (float(v) for v in q0[:3])
-        chassis = ET.SubElement(self.world, "body", name=p + "chassis", pos=_fmt([x, y, 0.0]),
-                                quat=_fmt(_quat(pin.rpy.rpyToMatrix(0.0, 0.0, yaw))))
+        if kind == "omni":  # the planar joints carry the pose
+            chassis = ET.SubElement(self.world, "body", name=p + "chassis")
+        else:  # the free joint starts at the body's pose
+            chassis = ET.SubElement(self.world, "body", name=p + "chassis",
+                                    pos=_fmt([x, y, 0.0]),
+                                    quat=_fmt(_quat(pin.rpy.rpyToMatrix(0.0, 0.0, yaw))))
         index = RobotIndex(p, p + "chassis", [], None, [], [], "", p + "ee", p + "payload")
         wheels: list[tuple[str, np.ndarray]] = []
         if kind == "omni":
@@ -273,9 +278,15 @@ class _Builder:
         parts = [_wheel_inertia(w, c) for _, c in wheels]
         _inertial(chassis, _minus(base, parts, f"{robot.name} platform") if parts else base)
         ET.SubElement(chassis, "site", name=p + "base", pos="0 0 0", size="0.02")
+        # the u servo's actuator inertia D_u as each driven wheel's rotor inertia (MuJoCo keeps
+        # a tendon's armature inside the tree's sparsity only, which drops the coupling of two
+        # sibling wheels): rolling straight, 2 a / r^2 = D_u exactly; turning, the reflected
+        # inertia is D_u b^2 / 4 (a per-wheel drive's), not eq. 3's D_omega
+        rotor = float(servo.D[0]) * w.radius**2 / 2
         for wname, c in wheels:
             body = ET.SubElement(chassis, "body", name=p + wname, pos=_fmt(c))
-            ET.SubElement(body, "joint", name=p + wname, type="hinge", axis="0 1 0")
+            ET.SubElement(body, "joint", name=p + wname, type="hinge", axis="0 1 0",
+                          armature=repr(rotor))
             _inertial(body, _wheel_inertia(w, np.zeros(3)))
             self._wheel_geom(body, p + wname, w.radius)
             index.wheel_geoms.append(p + wname)
@@ -291,17 +302,14 @@ class _Builder:
         # the servos of the platform's mobility inputs
         if kind == "unicycle":
             r, b = w.radius, w.track
-            self._tendon(p + "u", [(p + "wl", r / 2), (p + "wr", r / 2)], servo.D[0],
-                         damping[0])
-            self._tendon(p + "omega", [(p + "wl", -r / b), (p + "wr", r / b)], servo.D[1],
-                         damping[1])
+            self._tendon(p + "u", [(p + "wl", r / 2), (p + "wr", r / 2)], damping[0])
+            self._tendon(p + "omega", [(p + "wl", -r / b), (p + "wr", r / b)], damping[1])
             self._servo(p + "u_servo", "tendon", p + "u", servo.H[0], w.traction)
             self._servo(p + "omega_servo", "tendon", p + "omega", servo.H[1], w.yaw_torque)
             index.actuators += [p + "u_servo", p + "omega_servo"]
         elif kind == "carlike":
             r = w.radius
-            self._tendon(p + "u", [(p + "wl", r / 2), (p + "wr", r / 2)], servo.D[0],
-                         damping[0])
+            self._tendon(p + "u", [(p + "wl", r / 2), (p + "wr", r / 2)], damping[0])
             self._servo(p + "u_servo", "tendon", p + "u", servo.H[0], w.traction)
             index.actuators.append(p + "u_servo")
         else:
@@ -354,16 +362,8 @@ class _Builder:
             index.actuators.append(jname + "_servo")  # the steering comes before the arm
             inertia = m.inertias[j]
             if index.steer == jname:
-                # the front wheel below the steering carries the whole steered assembly's
-                # inertia (Pinocchio's steering body, re-expressed at the wheel's centre), the
-                # steering body itself next to nothing: locked, the two weigh what it weighs
-                c = np.array([0.0, 0.0, w.radius])
-                fw = ET.SubElement(body, "body", name=p + "wf", pos=_fmt(c))
-                ET.SubElement(fw, "joint", name=p + "wf", type="hinge", axis="0 1 0")
-                _inertial(fw, pin.Inertia(inertia.mass, inertia.lever - c, inertia.inertia))
-                self._wheel_geom(fw, p + "wf", w.radius)
+                fw_inertia, inertia = self._front_wheel(body, p, w, inertia, robot.name)
                 index.wheel_geoms.append(p + "wf")
-                inertia = pin.Inertia(1e-6, np.zeros(3), np.eye(3) * 1e-10)
             _inertial(body, inertia)
         for g in geoms.geoms:
             parent = bodies.get(g.joint)
@@ -386,8 +386,35 @@ class _Builder:
                       size="0.02", rgba="1 0.8 0 1")
         pay = ET.SubElement(ee_parent, "body", name=p + "payload",
                             pos=_fmt(ee.placement.translation))
-        ET.SubElement(pay, "inertial", pos="0 0 0", mass="1e-6", diaginertia="1e-10 1e-10 1e-10")
+        ET.SubElement(pay, "inertial", pos="0 0 0", mass="0", diaginertia="0 0 0")
         return index
+
+    def _front_wheel(self, steer: ET.Element, p: str, w: WheelSpec, assembly: pin.Inertia,
+                     robot: str) -> tuple[pin.Inertia, pin.Inertia]:
+        """The car-like's front wheel below its steering: an axisymmetric wheel with its centre
+        of mass on its axle, taken out of Pinocchio's steered assembly (the rest stays on the
+        steering body, at the assembly's centre of mass: planar motion cannot tell a vertical
+        shift, so the planar mass matrix is Pinocchio's). The wheel's mass is halved until the
+        rest is a physical body.
+        """
+        c = np.array([0.0, 0.0, w.radius])
+        mass = w.mass
+        for _ in range(8):
+            wheel = _wheel_inertia(WheelSpec(w.radius, w.track, mass, w.caster_x, w.traction,
+                                             w.yaw_torque, w.steer_torque), np.zeros(3))
+            rest_I = assembly.inertia - wheel.inertia
+            rest_m = assembly.mass - mass
+            eig = np.sort(np.linalg.eigvalsh(rest_I))
+            if rest_m > 0 and eig[0] > 0 and eig[0] + eig[1] >= eig[2]:
+                break
+            mass /= 2
+        else:
+            raise SimulationError(f"{robot}: no front wheel fits in the steered assembly")
+        fw = ET.SubElement(steer, "body", name=p + "wf", pos=_fmt(c))
+        ET.SubElement(fw, "joint", name=p + "wf", type="hinge", axis="0 1 0")
+        _inertial(fw, wheel)
+        self._wheel_geom(fw, p + "wf", w.radius)
+        return wheel, pin.Inertia(rest_m, assembly.lever, rest_I)
 
     def _wheel_geom(self, body: ET.Element, name: str, radius: float) -> None:
         # a sphere collider: one contact point, no scrubbing (see the module docstring)
@@ -396,10 +423,8 @@ class _Builder:
                       conaffinity=str(FLOOR_BIT), group=str(GROUP_WHEEL),
                       rgba="0.1 0.1 0.1 1")
 
-    def _tendon(self, name: str, joints: list[tuple[str, float]], armature: float,
-                damping: float) -> None:
-        t = ET.SubElement(self.tendon, "fixed", name=name, armature=repr(float(armature)),
-                          damping=repr(float(damping)))
+    def _tendon(self, name: str, joints: list[tuple[str, float]], damping: float) -> None:
+        t = ET.SubElement(self.tendon, "fixed", name=name, damping=repr(float(damping)))
         for joint, coef in joints:
             ET.SubElement(t, "joint", joint=joint, coef=repr(float(coef)))
 
