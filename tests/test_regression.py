@@ -1,7 +1,9 @@
 """Regression: a shortened paper experiment 1 reproduces the recorded time series.
 
 ``tests/data/regression_exp1.npz`` was recorded before the performance work of issue 7 (and
-re-recorded once, for the discrete-time guard of the adaptation law, an intended change): 10 s
+re-recorded twice for intended changes: the discrete-time guard of the adaptation law, then
+the URDF mend of the paper robot, whose arm no longer intersects its platform: the platform box
+is a low slab, the arm's column taller, the shoulder still at 0.35 m): 10 s
 of ``examples/paper_experiment1.toml``, every 5th control sample. Any
 optimisation of the control loop must leave the trajectory unchanged up to round-off.
 """

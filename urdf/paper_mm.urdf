@@ -4,24 +4,30 @@
      (base yaw, shoulder, elbow). The base is fixed in this file: mobman adds the platform joints
      (x, y, yaw) when it loads the robot. Link lengths are chosen so that at the paper's desired
      joint angles (0, -+0.6065, +-1.2346) rad the end-effector is at 0.35 m, inside the paper's
-     0.3-0.4 m heights. Masses and inertias are those of solid boxes/cylinders of the given size. -->
+     0.3-0.4 m heights. Masses and inertias are those of solid boxes/cylinders of the given size.
+     The platform is a low slab (0.03-0.09 m above the floor) and the arm stands on a 0.22 m
+     column over a 0.04 m bearing housing, its shoulder at 0.35 m: the elbow-down arms of
+     experiment 1 (desired joints (0, +0.6065, -1.2346) rad) keep their upper arm and forearm
+     clear of the platform (tests/test_paper_urdf_geometry.py). Until this mend the platform box
+     reached 0.25 m and the elbow-down upper arm sank 9 cm into it. -->
 <robot name="paper_mm">
-  <!-- Platform body: box 0.44 x 0.38 x 0.18 m, 17 kg, centre at z = 0.16 m. -->
+  <!-- Platform body: slab 0.44 x 0.38 x 0.06 m, 17 kg, centre at z = 0.06 m (0.18 m tall,
+       centre at 0.16 m, until the mend). -->
   <link name="base_link">
     <inertial>
-      <origin xyz="0 0 0.16" rpy="0 0 0"/>
+      <origin xyz="0 0 0.06" rpy="0 0 0"/>
       <mass value="17.0"/>
       <!-- box: I = m/12 (b^2 + c^2) -->
-      <inertia ixx="0.25046" ixy="0" ixz="0" iyy="0.32017" iyz="0" izz="0.47883"/>
+      <inertia ixx="0.20967" ixy="0" ixz="0" iyy="0.27937" iyz="0" izz="0.47883"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.16" rpy="0 0 0"/>
-      <geometry><box size="0.44 0.38 0.18"/></geometry>
+      <origin xyz="0 0 0.06" rpy="0 0 0"/>
+      <geometry><box size="0.44 0.38 0.06"/></geometry>
       <material name="platform_red"><color rgba="0.75 0.12 0.10 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0 0 0.16" rpy="0 0 0"/>
-      <geometry><box size="0.44 0.38 0.18"/></geometry>
+      <origin xyz="0 0 0.06" rpy="0 0 0"/>
+      <geometry><box size="0.44 0.38 0.06"/></geometry>
     </collision>
   </link>
 
@@ -69,7 +75,9 @@
     <limit effort="20" velocity="12"/>
   </joint>
 
-  <!-- Laser rangefinder (SICK-like), fixed on the platform's front. -->
+  <!-- Laser rangefinder (SICK-like), in the platform's front face, scanning at 0.10 m (below the
+       experiments' obstacles). It sat on the platform top (x = 0.17 m, z = 0.25 m) before the
+       mend. -->
   <link name="laser">
     <inertial>
       <origin xyz="0 0 0.04" rpy="0 0 0"/>
@@ -85,30 +93,51 @@
   <joint name="laser_joint" type="fixed">
     <parent link="base_link"/>
     <child link="laser"/>
-    <origin xyz="0.17 0 0.25" rpy="0 0 0"/>
+    <origin xyz="0.21 0 0.06" rpy="0 0 0"/>
   </joint>
 
-  <!-- Arm base: revolute about the vertical axis (theta_1). -->
-  <link name="arm_base">
-    <inertial>
-      <origin xyz="0 0 0.05" rpy="0 0 0"/>
-      <mass value="1.2"/>
-      <inertia ixx="0.00175" ixy="0" ixz="0" iyy="0.00175" iyz="0" izz="0.0015"/>
-    </inertial>
+  <!-- Arm mount: the bearing housing of the arm's turntable, fixed on the platform top; its mass
+       is part of the platform's. The arm's column turns on it, 0.04 m above the platform box. -->
+  <link name="arm_mount">
     <visual>
-      <origin xyz="0 0 0.05" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.05" length="0.1"/></geometry>
+      <origin xyz="0 0 0.02" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.04"/></geometry>
       <material name="arm_grey"><color rgba="0.6 0.6 0.65 1"/></material>
     </visual>
     <collision>
-      <origin xyz="0 0 0.05" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.05" length="0.1"/></geometry>
+      <origin xyz="0 0 0.02" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.04"/></geometry>
+    </collision>
+  </link>
+  <joint name="arm_mount_joint" type="fixed">
+    <parent link="base_link"/>
+    <child link="arm_mount"/>
+    <origin xyz="-0.05 0 0.09" rpy="0 0 0"/>
+  </joint>
+
+  <!-- Arm base: a column 0.22 m tall (0.10 m before the mend), revolute about the vertical axis
+       (theta_1). Same mass and radius, hence the same izz = m r^2 / 2 about its axis;
+       ixx = iyy = m (3 r^2 + h^2) / 12. -->
+  <link name="arm_base">
+    <inertial>
+      <origin xyz="0 0 0.11" rpy="0 0 0"/>
+      <mass value="1.2"/>
+      <inertia ixx="0.00559" ixy="0" ixz="0" iyy="0.00559" iyz="0" izz="0.0015"/>
+    </inertial>
+    <visual>
+      <origin xyz="0 0 0.11" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.05" length="0.22"/></geometry>
+      <material name="arm_grey"><color rgba="0.6 0.6 0.65 1"/></material>
+    </visual>
+    <collision>
+      <origin xyz="0 0 0.11" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.05" length="0.22"/></geometry>
     </collision>
   </link>
   <joint name="arm_joint_1" type="revolute">
-    <parent link="base_link"/>
+    <parent link="arm_mount"/>
     <child link="arm_base"/>
-    <origin xyz="-0.05 0 0.25" rpy="0 0 0"/>
+    <origin xyz="0 0 0.04" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.8" upper="2.8" effort="30" velocity="1.5"/>
   </joint>
@@ -134,7 +163,7 @@
   <joint name="arm_joint_2" type="revolute">
     <parent link="arm_base"/>
     <child link="upper_arm"/>
-    <origin xyz="0 0 0.1" rpy="0 0 0"/>
+    <origin xyz="0 0 0.22" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
     <limit lower="-1.6" upper="1.6" effort="30" velocity="1.5"/>
   </joint>
