@@ -51,6 +51,7 @@ def _paper() -> RobotSpec:
         platform_velocity_limits=(1.0, 2.0),
         footprint_radius=0.30,
         home={"arm_joint_1": 0.0, "arm_joint_2": -0.6065, "arm_joint_3": 1.2346},
+        wheels={"radius": 0.0975, "track": 0.43, "mass": 0.5},  # the URDF's drive wheels
     )
 
 
@@ -67,6 +68,7 @@ def _tiago() -> RobotSpec:
         package_dirs=[str(d)],
         name="tiago",
         platform_velocity_limits=(1.0, 1.5),
+        wheels={"radius": 0.0985, "track": 0.4044, "mass": 1.0},  # the URDF's drive wheels
         footprint_radius=0.30,
         home={"torso_lift_joint": 0.15, "arm_1_joint": 0.2, "arm_2_joint": -0.3,
               "arm_3_joint": -1.5, "arm_4_joint": 1.8, "arm_5_joint": -1.5,

@@ -78,7 +78,14 @@ class WheelSpec:
 
 def wheel_spec(robot: MobileManipulator) -> WheelSpec:
     """The wheels of a robot: ``RobotSpec.wheels`` entries, else documented defaults."""
-    given = dict(getattr(robot.spec, "wheels", None) or {})
+    given = dict(robot.spec.wheels or {})
+    unknown = set(given) - set(WheelSpec.__dataclass_fields__)
+    if unknown:
+        raise SimulationError(f"{robot.name}: unknown wheels keys {sorted(unknown)}; valid: "
+                              f"{', '.join(WheelSpec.__dataclass_fields__)}")
+    for k, val in given.items():
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+            raise SimulationError(f"{robot.name}: wheels.{k} must be a number, got {val!r}")
     body = robot.spec.platform_body
     width = float(body["size"][1]) if body is not None and "size" in body else 0.45
     radius = float(given.get("radius", WHEEL_RADIUS))
@@ -86,15 +93,15 @@ def wheel_spec(robot: MobileManipulator) -> WheelSpec:
     mass = float(given.get("mass", WHEEL_MASS))
     total = float(sum(i.mass for i in robot.model.inertias))
     traction = float(given.get("traction", TRACTION_ACCELERATION * total))
-    values = {"radius": radius, "track": track, "mass": mass, "traction": traction}
-    for k, val in values.items():
-        if not (math.isfinite(val) and val > 0):
-            raise SimulationError(f"{robot.name}: wheels.{k} must be > 0, got {val!r}")
-    return WheelSpec(
+    spec = WheelSpec(
         radius, track, mass, float(given.get("caster_x", 0.6 * robot.footprint_radius)),
         traction, float(given.get("yaw_torque", traction * track / 2)),
         float(given.get("steer_torque", 30.0)),
     )
+    for k, val in vars(spec).items():
+        if not val > 0:
+            raise SimulationError(f"{robot.name}: wheels.{k} must be > 0, got {val!r}")
+    return spec
 
 
 @dataclass(frozen=True)

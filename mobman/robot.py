@@ -124,6 +124,11 @@ class RobotSpec:
         check_meshes: fail when a referenced mesh file is missing.
         position_limits: tighter (software) joint limits, name -> (lower, upper) [rad or m],
             inside the URDF's.
+        wheels: the wheels a physics plant (MuJoCo) puts under the platform, a dict of
+            ``radius`` [m], ``track`` [m] (between the driven wheels), ``mass`` [kg per wheel],
+            ``caster_x`` [m], ``traction`` [N] (the u servo's force limit), ``yaw_torque``
+            [N m], ``steer_torque`` [N m]; missing entries: :mod:`mobman.mujoco_scene`'s
+            defaults. mobman's own plant and the controller do not use them.
 
     """
 
@@ -147,6 +152,7 @@ class RobotSpec:
     home: Mapping[str, float] = field(default_factory=dict)
     check_meshes: bool = True
     position_limits: Mapping[str, Sequence[float]] = field(default_factory=dict)
+    wheels: Mapping[str, float] | None = None
 
 
 SPEC_KEYS = frozenset(RobotSpec.__dataclass_fields__)
@@ -181,6 +187,25 @@ def _finite_vector(value: Any, n: int, name: str) -> np.ndarray:
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise RobotSpecError(f"{name}: expected {n} finite numbers, got {value!r}")
     return arr
+
+
+#: the keys of RobotSpec.wheels
+WHEEL_KEYS = ("radius", "track", "mass", "caster_x", "traction", "yaw_torque", "steer_torque")
+
+
+def _check_wheels(wheels: Any) -> None:
+    if wheels is None:
+        return
+    if not isinstance(wheels, Mapping):
+        raise RobotSpecError(f"wheels: expected a table of {', '.join(WHEEL_KEYS)}, got "
+                             f"{wheels!r}")
+    for k, val in wheels.items():
+        if k not in WHEEL_KEYS:
+            raise RobotSpecError(f"wheels: unknown key {k!r}; valid: {', '.join(WHEEL_KEYS)}")
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+            math.isfinite(val) and val > 0
+        ):
+            raise RobotSpecError(f"wheels.{k}: must be a number > 0, got {val!r}")
 
 
 def _box_inertia(mass: float, size: np.ndarray) -> pin.Inertia:
@@ -235,6 +260,7 @@ class MobileManipulator:
 
         self.spec = spec
         self.name = spec.name
+        _check_wheels(spec.wheels)
         self.platform = Platform(spec.platform, spec.wheelbase, spec.max_steer)
         info = read_urdf(spec.urdf, spec.package_dirs, check_meshes=spec.check_meshes)
         self._xml = _normalise_xml(info.xml)

@@ -125,7 +125,14 @@ def test_unknown_key_in_robot_kinematic():
 
 def test_unknown_key_in_robot_model_table():
     d = base()
-    d["robots"][0]["model"] = {"robot": "paper", "wheels": 4}
+    d["robots"][0]["model"] = {"robot": "paper", "wheelz": 4}
+    expect("robots.0.model", build_checked, d, contains="wheelz")
+
+
+@pytest.mark.parametrize("wheels", [4, {"radius": -0.1}, {"radius": "big"}, {"spokes": 12}])
+def test_bad_wheels_in_robot_model_table(wheels):
+    d = base()
+    d["robots"][0]["model"] = {"robot": "paper", "wheels": wheels}
     expect("robots.0.model", build_checked, d, contains="wheels")
 
 
