@@ -51,8 +51,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         print(f"no sample after the transient ({summary['transient_s']} s): "
               f"{summary['stop_reason'] or 'the run is shorter'}")
+    collided = _report_safety(summary.get("safety") or {})
     print(f"results in {args.out}")
-    return 0 if summary["completed"] else 3
+    if not summary["completed"]:
+        return 3
+    if collided and not args.allow_collisions:
+        return 4
+    return 0
+
+
+def _report_safety(safety: dict) -> bool:
+    """Print the run's collisions and limit violations plainly; True if it collided."""
+    collisions = safety.get("collisions") or []
+    if collisions:
+        print(f"COLLISION: {len(collisions)} contact interval(s), e.g. " + "; ".join(
+            f"{' / '.join(map(str, c['between']))} from t = {c['t_start']:.2f} to "
+            f"{c['t_end']:.2f} s ({1000 * c['max_penetration_m']:.0f} mm deep)"
+            for c in collisions[:3]) + " (summary.json safety.collisions)")
+    for key, what in (("v_ref_limit_ratio_max", "commanded"), ("velocity_limit_ratio_max",
+                                                               "measured")):
+        over = {k: v for k, v in (safety.get(key) or {}).items() if v is not None and v > 1.0}
+        if over:
+            print(f"velocity limits exceeded ({what}): " + ", ".join(
+                f"{k} {v:.2f}x" for k, v in over.items()))
+    below = safety.get("ee_below_floor_s") or 0.0
+    if below > 0:
+        print(f"end-effectors below the floor for {below:.2f} s")
+    return bool(collisions)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -100,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--allow-remote", action="store_true",
                    help="let the live viewer listen beyond loopback (warns)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--allow-collisions", action="store_true",
+                   help="exit with 0 even when the run had a collision (default: exit code 4)")
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("plot", help="regenerate the plots of a run directory")

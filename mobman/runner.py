@@ -30,6 +30,7 @@ from .kinematic.secondary import SecondaryObjectives
 from .pinocchio_plant import Disturbance, PinocchioPlant
 from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
 from .plant import Plant
+from .safety import safety_summary
 from .scenario import Scenario
 from .sensing import LaserRangefinder
 from .simulation import Faults, Payload, Results, Simulation
@@ -348,6 +349,8 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
                         "attached": bool(sim.payload_attached)},
             "disturbance": dict(d["disturbance"]),
         },
+        "safety": safety_summary(res, sim.team.models, sim.environment,
+                                 contacts=res.info.get("contacts")),
         "plant": d["plant"]["engine"],
         "plant_warnings": list(getattr(getattr(sim.plant, "scene", None), "warnings", [])),
         "contacts": res.info.get("contacts", []),

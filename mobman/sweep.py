@@ -513,7 +513,10 @@ def headline_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     ``rms_<var>`` and ``max_after_transient_<var>`` for every formation variable
     (``x, y, psi, p, q, beta, z1, ...``), ``velocity_error_rms_mean`` (mean over the
     robots), ``velocity_error_rms_<robot>``, ``n_robots``, ``sim_time_s``, ``wall_time_s``,
-    ``real_time_factor``, ``completed`` and ``stop_reason``. Missing entries are skipped.
+    ``real_time_factor``, ``completed`` and ``stop_reason``, and the safety columns
+    ``collisions`` (their number), ``min_clearance_robots_m``, ``min_clearance_obstacles_m``,
+    ``velocity_limit_ratio_max``, ``v_ref_limit_ratio_max`` (over the robots) and
+    ``ee_below_floor_s``. Missing entries are skipped.
     """
     out: dict[str, Any] = {}
     ferr = summary.get("formation_error") or {}
@@ -529,6 +532,16 @@ def headline_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
                 "completed", "stop_reason"):
         if key in summary:
             out[key] = summary[key]
+    safety = summary.get("safety")
+    if isinstance(safety, Mapping):  # a run with a collision is completed, and flagged here
+        out["collisions"] = len(safety.get("collisions") or [])
+        clear = safety.get("min_clearance_m") or {}
+        out["min_clearance_robots_m"] = clear.get("robots")
+        out["min_clearance_obstacles_m"] = clear.get("obstacles")
+        for key in ("velocity_limit_ratio_max", "v_ref_limit_ratio_max"):
+            ratios = [v for v in (safety.get(key) or {}).values() if _is_number(v)]
+            out[key] = max(ratios) if ratios else None
+        out["ee_below_floor_s"] = safety.get("ee_below_floor_s")
     return out
 
 

@@ -11,7 +11,8 @@ names the field, what would otherwise fail or silently misbehave minutes into a 
 - a trajectory faster than the robots can move: the desired centroid speed and every desired
   end-effector speed ``x_d_dot = J_F^-1 r_d_dot`` (eq. 5) against the platform's forward-speed
   limit;
-- initial platforms that overlap (discs of ``footprint_radius``);
+- initial platforms that overlap (discs of ``footprint_radius``), or that start inside an
+  obstacle;
 - initial end-effectors forming a flat prism or the mirror image of the desired handedness
   (the formation controller of eq. 7 would stop at the first step).
 """
@@ -24,6 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .environment import Environment
 from .errors import FormationError, ScenarioError
 from .formation import Formation
 from .planning import FormationPlan
@@ -298,6 +300,25 @@ def check_scenario_feasibility(
                     f"the platforms of {_robot_label(robots[i], i)} and "
                     f"{_robot_label(robots[j], j)} overlap at the start: centres "
                     f"{dist:.3f} m apart, footprint radii sum to {need:.3f} m", source,
+                )
+    obstacles = d.get("environment", {}).get("obstacles", [])
+    if obstacles:
+        from .environment import obstacle_from_dict
+        from .safety import footprint_gaps
+
+        env = Environment(tuple(obstacle_from_dict(o, f"environment.obstacles.{k}")
+                                for k, o in enumerate(obstacles)))
+        radii = np.array([r.footprint_radius for r in robots])
+        pairs, gaps = footprint_gaps([q[None, :2] for q in q0s], radii, env)
+        for (i, what), gap in zip(pairs, gaps[0], strict=True):
+            if isinstance(what, str) and gap < 0:
+                k = int(what.split()[-1])
+                raise ScenarioError(
+                    f"robots.{i}.initial",
+                    f"the platform of {_robot_label(robots[i], i)} starts inside "
+                    f"environment.obstacles.{k} ({obstacles[k].get('kind', '?')} at "
+                    f"{obstacles[k].get('center')}): its footprint overlaps it by "
+                    f"{-gap:.3f} m", source,
                 )
     x0 = np.concatenate([r.ee_position(q) for r, q in zip(robots, q0s, strict=True)])
     try:
