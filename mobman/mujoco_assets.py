@@ -34,7 +34,6 @@ from __future__ import annotations
 import io
 import os
 import re
-import stat
 import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
@@ -44,7 +43,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import URDFError
-from .urdf_check import ALLOWED_MESH_EXTENSIONS, MAX_DAE_BYTES
+from .urdf_check import ALLOWED_MESH_EXTENSIONS, MAX_DAE_BYTES, _read_bounded
 
 if TYPE_CHECKING:
     from .robot import MobileManipulator
@@ -318,28 +317,13 @@ def _convert(ref: _MeshRef, max_faces: int, source: str) -> _Converted:
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
-    data = _read(path, st, shown, source)
+    data = _read_bounded(path, MAX_MESH_BYTES, source, shown)
     conv = _hull_stl(_vertices(data, path, shown, source), ref.scale, max_faces, shown)
     with _CACHE_LOCK:
         if len(_CACHE) >= _CACHE_MAX:
             _CACHE.clear()
         _CACHE[key] = conv
     return conv
-
-
-def _read(path: str, st: os.stat_result, shown: str, source: str) -> bytes:
-    if not stat.S_ISREG(st.st_mode):
-        raise URDFError(source, f"{shown}: not a regular file")
-    if st.st_size > MAX_MESH_BYTES:
-        raise URDFError(source, f"{shown}: file too large: {st.st_size} bytes > {MAX_MESH_BYTES}")
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_MESH_BYTES + 1)
-    except OSError as exc:
-        raise URDFError(source, f"{shown}: cannot read: {exc.strerror or exc}") from exc
-    if len(data) > MAX_MESH_BYTES:
-        raise URDFError(source, f"{shown}: file too large: > {MAX_MESH_BYTES} bytes")
-    return data
 
 
 def _vertices(data: bytes, path: str, shown: str, source: str) -> tuple[np.ndarray, int]:

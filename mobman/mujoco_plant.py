@@ -32,7 +32,7 @@ from .mujoco_scene import (
     build_scene,
 )
 from .pinocchio_plant import Disturbance
-from .plant import GroundTruth
+from .plant import GroundTruth, step_ticks
 from .robot import MobileManipulator
 from .sensing import LaserRangefinder, Scan
 
@@ -185,14 +185,7 @@ class MujocoPlant:
 
     def step(self, v_refs: Sequence[np.ndarray], t: float, duration: float) -> None:
         """``duration / plant_dt`` MuJoCo steps from ``t`` with the servo references held."""
-        ratio = duration / self.plant_dt
-        nstep = int(round(ratio))
-        if nstep < 1 or abs(ratio - nstep) > 1e-9 * max(1.0, ratio):
-            raise SimulationError(f"plant step of {duration!r} s is not a multiple of the "
-                                  f"plant step {self.plant_dt} s")
-        if len(v_refs) != len(self._robots):
-            raise SimulationError(f"plant step: {len(v_refs)} servo references for "
-                                  f"{len(self._robots)} robots")
+        nstep = step_ticks(duration, self.plant_dt, v_refs, len(self._robots))
         m, d = self.model, self.data
         ctrl = d.ctrl
         for i, r in enumerate(self._robots):

@@ -17,7 +17,7 @@ import numpy as np
 
 from .environment import Environment
 from .errors import SimulationError
-from .plant import GroundTruth, PlantBatch, RobotPlant
+from .plant import GroundTruth, PlantBatch, RobotPlant, step_ticks
 from .robot import MobileManipulator
 from .sensing import LaserRangefinder, Scan
 
@@ -100,14 +100,7 @@ class PinocchioPlant:
                 non-finite reference, or the state left the valid domain.
 
         """
-        ratio = duration / self.plant_dt
-        substeps = int(round(ratio))
-        if substeps < 1 or abs(ratio - substeps) > 1e-9 * max(1.0, ratio):
-            raise SimulationError(f"plant step of {duration!r} s is not a multiple of the "
-                                  f"plant step {self.plant_dt} s")
-        if len(v_refs) != len(self.plants):
-            raise SimulationError(f"plant step: {len(v_refs)} servo references for "
-                                  f"{len(self.plants)} robots")
+        substeps = step_ticks(duration, self.plant_dt, v_refs, len(self.plants))
         dist = self._disturbance if self.disturbance.amplitude != 0.0 else None
         self._xy = None
         self.batch.step(v_refs, self.plant_dt, substeps, t, dist)

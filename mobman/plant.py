@@ -92,6 +92,26 @@ class Plant(Protocol):
         ...
 
 
+def step_ticks(duration: float, plant_dt: float, v_refs: Sequence, n_robots: int) -> int:
+    """The number of ticks of ``plant_dt`` in a plant step of ``duration`` [s], checked, and the
+    servo references checked for one per robot.
+
+    Raises:
+        SimulationError: ``duration`` is not a positive multiple of ``plant_dt``, or the number
+            of references is not the number of robots.
+
+    """
+    ratio = duration / plant_dt
+    ticks = int(round(ratio))
+    if ticks < 1 or abs(ratio - ticks) > 1e-9 * max(1.0, ratio):
+        raise SimulationError(f"plant step of {duration!r} s is not a multiple of the plant "
+                              f"step {plant_dt} s")
+    if len(v_refs) != n_robots:
+        raise SimulationError(f"plant step: {len(v_refs)} servo references for {n_robots} "
+                              "robots")
+    return ticks
+
+
 try:  # scipy ships with qpsolvers/osqp; the fallback is np.linalg.solve
     from scipy.linalg.lapack import dposv as _dposv
 except ImportError:  # pragma: no cover

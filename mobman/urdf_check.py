@@ -233,23 +233,32 @@ def read_urdf(
     return _UrdfReader(name, base_dir, package_dirs, check_meshes).read(data)
 
 
-def _read_bounded(path: str, limit: int) -> bytes:
-    """Read a regular file of at most ``limit`` bytes (never a FIFO, device or dir)."""
+def _read_bounded(path: str, limit: int, source: str | None = None, shown: str = "") -> bytes:
+    """Read a regular file of at most ``limit`` bytes (never a FIFO, device or dir).
+
+    Errors are ``URDFError(source or path, "<shown>: problem")``: a mesh read for a URDF names
+    the URDF as the source and the mesh in ``shown``.
+    """
+    where = f"{shown}: " if shown else ""
+
+    def fail(problem: str) -> URDFError:
+        return URDFError(source or path, where + problem)
+
     try:
         st = os.stat(path)
     except OSError as exc:
-        raise URDFError(path, f"cannot open: {exc.strerror or exc}") from exc
+        raise fail(f"cannot open: {exc.strerror or exc}") from exc
     if not stat.S_ISREG(st.st_mode):
-        raise URDFError(path, "not a regular file")
+        raise fail("not a regular file")
     if st.st_size > limit:
-        raise URDFError(path, f"file too large: {st.st_size} bytes > {limit}")
+        raise fail(f"file too large: {st.st_size} bytes > {limit}")
     try:
         with open(path, "rb") as f:
             data = f.read(limit + 1)
     except OSError as exc:
-        raise URDFError(path, f"cannot read: {exc.strerror or exc}") from exc
+        raise fail(f"cannot read: {exc.strerror or exc}") from exc
     if len(data) > limit:
-        raise URDFError(path, f"file too large: > {limit} bytes")
+        raise fail(f"file too large: > {limit} bytes")
     return data
 
 
