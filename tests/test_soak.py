@@ -77,7 +77,7 @@ def test_soak(capsys):
                  f"after transient {float(err[t >= 450].max()):.4f}")
     ok_chi = []
     for i, rs in enumerate(sim.robots):
-        chi_true = np.linalg.norm(rs.true_model.parameters())
+        chi_true = np.linalg.norm(sim.plant.models[i].parameters())  # the true model
         norm = np.linalg.norm(res.chi_hat[i], axis=1)
         assert np.all(np.isfinite(norm))
         n_max, n2, n3 = float(norm.max()), float(norm[second].max()), float(norm[last].max())
