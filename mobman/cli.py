@@ -36,7 +36,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     "allow_remote": args.allow_remote}
     summary = run_scenario(
         sc, args.out, live=args.viz, replay=not args.no_replay, plots=not args.no_plots,
-        progress=not args.quiet, live_options=live_options,
+        progress=not args.quiet, live_options=live_options, force=args.force,
+        overrides=args.set or (), command=getattr(args, "command_line", None),
     )
     fe = summary["formation_error"]["max_after_transient"]
     print(f"{summary['scenario']}: {summary['n_robots']} robots, "
@@ -125,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--allow-remote", action="store_true",
                    help="let the live viewer listen beyond loopback (warns)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--force", action="store_true",
+                   help="write into a non-empty --out folder that is not a mobman run")
     s.add_argument("--allow-collisions", action="store_true",
                    help="exit with 0 even when the run had a collision (default: exit code 4)")
     s.set_defaults(func=_cmd_run)
@@ -149,7 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``mobman`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.command_line = ["mobman", *argv]
     try:
         return int(args.func(args) or 0)
     except MobmanError as exc:

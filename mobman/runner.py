@@ -13,7 +13,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -30,6 +30,7 @@ from .kinematic.secondary import SecondaryObjectives
 from .pinocchio_plant import Disturbance, PinocchioPlant
 from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
 from .plant import Plant
+from .run_folder import RunFolder, scenario_toml
 from .safety import safety_summary
 from .scenario import Scenario
 from .sensing import LaserRangefinder
@@ -431,27 +432,75 @@ class _Progress:
             sys.stderr.write("\n")
 
 
+def versions(plant: str = "pinocchio") -> dict[str, str]:
+    """The versions a run's numbers depend on: mobman, Python, NumPy, Pinocchio, Numba, the QP
+    solvers, MuJoCo when it is the plant.
+    """
+    import platform
+    from importlib import metadata
+
+    import numba
+    import pinocchio as pin
+
+    from . import __version__
+
+    out = {"mobman": __version__, "python": platform.python_version(),
+           "numpy": np.__version__, "pinocchio": pin.__version__, "numba": numba.__version__}
+    for dist in ("qpsolvers", "osqp", "proxsuite", "daqp", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            pass
+    if plant == "mujoco":
+        import mujoco
+
+        out["mujoco"] = mujoco.__version__
+    return out
+
+
 def run_scenario(
     scenario: Scenario, out_dir: str | os.PathLike, *, live: bool = False,
     replay: bool = True, plots: bool = True, progress: bool = False,
-    live_options: dict[str, Any] | None = None,
+    live_options: dict[str, Any] | None = None, force: bool = False,
+    overrides: Sequence[str] = (), command: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Run one experiment and write its outputs; returns the summary dict."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise MobmanError(f"--out {out}: exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise MobmanError(f"--out {out}: cannot create the directory ({exc.strerror})") from None
+    """Run one experiment and write its outputs; returns the summary dict.
+
+    Args:
+        scenario: a validated :class:`mobman.scenario.Scenario` (``load_scenario(path)``).
+        out_dir: the run folder (see :mod:`mobman.run_folder`: an earlier run there is replaced
+            whole; another non-empty folder is refused unless ``force``). Nothing is created
+            when the scenario is refused.
+        live: stream the run to a meshcat viewer.
+        live_options: the viewer's speed, open_browser, host, allow_remote.
+        replay: write ``replay.html``.
+        plots: write the figures.
+        progress: show progress (a bar on a terminal, a line every ~10 % otherwise).
+        force: write into a non-empty folder that is not a mobman run.
+        overrides: the ``--set`` items the scenario was loaded with (recorded in the summary).
+        command: the command line (recorded in the summary).
+
+    Returns:
+        The ``summary.json`` dict.
+
+    """
+    folder = RunFolder(out_dir, force)  # checked before anything is built or written
     sim = build_simulation(scenario)
+    out = folder.open()
+    (out / "scenario.toml").write_text(scenario_toml(scenario.data, scenario.base_dir),
+                                       encoding="utf-8")
+    folder.note("scenario.toml")
+    meta = {"overrides": list(overrides), "command": list(command) if command else None,
+            "versions": versions(scenario.data["plant"]["engine"])}
     scene = {
         "obstacles": [o.to_dict() for o in sim.environment.obstacles]
         if sim.environment is not None else [],
         "robots": [rs.model.summary() for rs in sim.robots],
     }
+    folder.note("scene.json", "scene.tmp")
     _write_json(out / "scene.json", scene)
     if hasattr(sim.plant, "write_scene"):  # what MuJoCo simulated, for its own viewer
+        folder.note("scene.xml", "meshes")
         sim.plant.write_scene(out)
     viewer = None
     on_frame = None
@@ -466,13 +515,14 @@ def run_scenario(
             viewer.update(t, qs, h, hd)
 
     bar = _Progress(scenario.data["duration"], progress)
+    folder.note("timeseries.npz", "timeseries.tmp.npz", "summary.json", "summary.tmp")
 
     def checkpoint(partial: Results) -> None:
         save_timeseries(out / "timeseries.npz", partial, scenario, compress=False)
         part = summarize(scenario, sim, partial)
         part["completed"] = False
         part["stop_reason"] = f"in progress (checkpoint at t = {partial.t[-1]:.2f} s)"
-        _write_json(out / "summary.json", part)
+        _write_json(out / "summary.json", {**part, **meta})
 
     try:
         res = sim.run(progress=bar, on_frame=on_frame, on_checkpoint=checkpoint)
@@ -481,7 +531,7 @@ def run_scenario(
         if viewer is not None:
             viewer.close()
     save_timeseries(out / "timeseries.npz", res, scenario)
-    summary = summarize(scenario, sim, res)
+    summary = {**summarize(scenario, sim, res), **meta}
     _write_json(out / "summary.json", summary)
     if not res.completed:
         print(f"run stopped early: {res.stop_reason}; results so far are in {out}",
@@ -489,13 +539,16 @@ def run_scenario(
     if plots and len(res.t) > 1:
         from .plots import plot_run
 
+        folder.note("*.png")  # before writing: a crash while plotting leaves only mobman's
         summary["plots"] = [str(p.name) for p in plot_run(out)]
     if replay and len(res.t) > 1:
         from .viz.replay import write_replay
 
+        folder.note("replay.html")
         write_replay(out / "replay.html", [rs.model for rs in sim.robots], res.t, res.q,
                      res.h, res.h_desired, scene["obstacles"],
                      lasers=res.info.get("laser_rays"))
         summary["replay"] = "replay.html"
     _write_json(out / "summary.json", summary)
+    folder.close()
     return summary
