@@ -1,9 +1,9 @@
-"""Impedance-based obstacle avoidance of the platform (paper eq. 16-18, NOTES section 3).
+"""Impedance-based obstacle avoidance of the platform (paper eq. 16-18, README reading note §3).
 
 A fictitious repulsion force, built from the laser's nearest distance ``d`` and its
 incidence angle ``alpha``, drives a virtual mass-spring-damper ``Z = I s^2 + B s + K``;
 its output is the platform velocity correction that enters the null-space vector
-Lambda of the kinematic controller (eq. 13, 18)::
+Lambda of the kinematic controller (eq. 13, 18):
 
     u_obs     = Z^-1( k_u     (d_o - d)            [pi/2 - |alpha|] )      (16)
     omega_obs = Z^-1( k_omega (d_o - d) sign(alpha) [pi/2 - |alpha|] )      (17)
@@ -45,6 +45,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
+from mobman._annotations import resolved_fields
 from mobman.checks import positive, positive_array
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
 from mobman.kinematic.base import PlatformConstraint
@@ -54,6 +55,7 @@ __all__ = [
     "AvoidanceVelocities",
     "ImpedanceFilter",
     "ObstacleAvoidance",
+    "PlatformAvoidance",
     "platform_avoidance_vector",
 ]
 
@@ -188,6 +190,7 @@ class ImpedanceFilter:
         return np.array(y_new)  # a copy: callers cannot alter the filter state
 
 
+@resolved_fields
 class AvoidanceVelocities(NamedTuple):
     """Output of eq. 16-17 (floats for one robot, (n,) arrays for n robots).
 

@@ -16,7 +16,7 @@ inter-quartile range and min/max):
   1 ms ``mj_step``, as the loop runs it) and ``rtf_experiment1``;
 - ``plant_tick_us``: one robot's share of a plant tick (1 kHz) as the loop runs it (experiment
   1's plants stepped together by :class:`mobman.plant.PlantBatch`) [us];
-  ``plant_tick_reference_us``: the one-robot NumPy reference :meth:`RobotPlant.step`;
+  ``plant_tick_reference_us``: the one-robot NumPy reference :meth:`mobman.plant.RobotPlant.step`;
 - ``floor_us``: the bare Pinocchio calls these rely on (``computeFrameJacobian``, ``crba``,
   ``rnea``, two ``computeJointTorqueRegressor``), and ``floor_ratio``, mobman over the floor;
 - ``rtf_experiment1``: real-time factor (simulated / wall time of the loop) of the paper's
@@ -370,7 +370,7 @@ def _closed_loop(sc: Any) -> Any:
 
 
 def plant_batch_timings(ns: Sequence[int], ticks: int, repeats: int) -> dict[str, Any]:
-    """Per-robot cost of one plant tick when n plants are stepped by :class:`PlantBatch` [us]."""
+    """Per-robot cost [us] of a plant tick, n plants stepped by :class:`mobman.plant.PlantBatch`."""
     from .plant import PlantBatch
     from .runner import build_simulation
 

@@ -6,7 +6,7 @@ with a first-order gain ``K = 1/s`` and ``dt = 0.01 s``. Not identical problems,
 
 - pink solves a holonomic differential IK over all of the model's joints, the planar base joints
   ``mobman_base_x``, ``mobman_base_y``, ``mobman_base_yaw`` included (nv = 9), with a
-  :class:`pink.tasks.FrameTask` of position cost 1 and orientation cost 0, configuration limits
+  ``pink.tasks.FrameTask`` of position cost 1 and orientation cost 0, configuration limits
   and velocity limits;
 - mobman's QP (:class:`mobman.kinematic.qp.QPController`) solves eq. 13's task with limits over
   the unicycle's mobility inputs (forward speed, yaw rate, arm joints; nv = 8), the
@@ -24,6 +24,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._annotations import resolved_fields
+
 #: The robot both libraries control.
 ROBOT = "ur5-unicycle"
 #: Control period [s].
@@ -36,17 +38,18 @@ TARGET_OFFSET = (0.03, -0.03, 0.03)
 PINK_TIGHT: dict[str, float] = {"damping": 1e-4, "eps_abs": 1e-9, "eps_rel": 1e-9}
 
 
+@resolved_fields
 class PeerProblem(NamedTuple):
-    """The shared problem of :func:`pink_peer`, set up once (see :func:`_problem`).
+    """The shared problem of :func:`pink_peer`, set up once.
 
     Attributes:
-        robot: the :class:`~mobman.robot.MobileManipulator`.
+        robot: the :class:`mobman.robot.MobileManipulator`.
         q: configuration, (nq,) (a Pinocchio configuration, used as is by both).
         v: measured mobility velocity of mobman's step, (nv,) (zero).
         dt: control period [s].
         h: end-effector position at q [m], (3,).
         h_d: target end-effector position [m], (3,).
-        task: mobman's :class:`~mobman.kinematic.base.KinematicTask` (Lambda = 0).
+        task: mobman's :class:`mobman.kinematic.base.KinematicTask` (Lambda = 0).
         controller: mobman's QP kinematic controller (OSQP backend).
         configuration: pink's ``Configuration`` at q.
         tasks: pink's task list (one ``FrameTask`` on the end-effector frame).
@@ -122,7 +125,7 @@ def pink_velocity(p: PeerProblem, **settings: float) -> np.ndarray:
     """The joint velocity pink returns for the problem, (model.nv,) (OSQP).
 
     Args:
-        p: the problem of :func:`_problem`.
+        p: the shared problem (:class:`PeerProblem`).
         settings: ``damping`` and OSQP settings passed to ``pink.solve_ik``.
 
     """

@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from .errors import RobotSpecError
+from .errors import RobotSpecError, did_you_mean
 from .robot import MobileManipulator, RobotSpec, spec_from_dict
 
 
@@ -149,12 +149,13 @@ BUNDLED: dict[str, Callable[[], RobotSpec]] = {
 
 
 def bundled_spec(name: str) -> RobotSpec:
-    """The :class:`RobotSpec` of a bundled robot."""
+    """The :class:`mobman.robot.RobotSpec` of a bundled robot."""
     try:
         return BUNDLED[name]()
     except KeyError:
         raise RobotSpecError(
-            f"unknown robot {name!r}; bundled robots: {', '.join(BUNDLED)}"
+            f"unknown robot {name!r}{did_you_mean(name, BUNDLED)}; bundled robots: "
+            f"{', '.join(BUNDLED)}"
         ) from None
 
 
@@ -162,13 +163,13 @@ def load_robot(
     spec: str | Mapping[str, Any] | RobotSpec, base_dir: str | os.PathLike | None = None,
     **overrides: Any,
 ) -> MobileManipulator:
-    """Build a :class:`~mobman.robot.MobileManipulator`.
+    """Build a :class:`mobman.robot.MobileManipulator`.
 
     Args:
         spec: a bundled name (see :data:`BUNDLED`), a dict with the keys ``urdf`` (path or XML
             text), ``platform`` (``"unicycle"``, ``"omni"``, ``"carlike"``), ``mount``
             (optional), ``end_effector``, ``locked_joints`` (optional), ... (see
-            :class:`~mobman.robot.RobotSpec`), or a RobotSpec. A dict may also name a bundled
+            :class:`mobman.robot.RobotSpec`), or a RobotSpec. A dict may also name a bundled
             robot with ``{"robot": "paper", ...overrides}``.
         base_dir: directory relative URDF paths are resolved against.
         overrides: RobotSpec fields replacing those of ``spec``.

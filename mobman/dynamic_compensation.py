@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checks import F64, kernel_vector, positive_array
-from .errors import ControlError, ScenarioError
+from .errors import ControlError, ScenarioError, did_you_mean
 from .jit import jit
 from .robot import MobileManipulator, regressor_inputs, regressor_reduce
 
@@ -83,7 +83,8 @@ class DynamicCompensation:
     ) -> None:
         if mode not in MODES:
             raise ScenarioError(
-                "mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
+                "mode",
+                f"unknown mode {mode!r}{did_you_mean(mode, MODES)}; valid: {', '.join(MODES)}",
             )
         if not (math.isfinite(dt) and dt > 0):
             raise ScenarioError("dt", f"the control period must be > 0 [s], got {dt!r}")
@@ -134,7 +135,8 @@ class DynamicCompensation:
     def mode(self, mode: str) -> None:
         if mode not in MODES:
             raise ScenarioError(
-                "mode", f"unknown mode {mode!r}; valid: {', '.join(MODES)}"
+                "mode",
+                f"unknown mode {mode!r}{did_you_mean(mode, MODES)}; valid: {', '.join(MODES)}",
             )
         self._mode = mode
 

@@ -1,4 +1,4 @@
-"""Obstacles on the ground and platform clearances (paper section 6.2.1, NOTES section 3).
+"""Obstacles on the ground and platform clearances (paper section 6.2.1, README reading note §3).
 
 The paper assumes obstacles "have a maximum height that does not interfere with the
 robotic arms": only the platforms avoid them, the arms keep tracking the formation.
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from mobman.checks import finite, positive
-from mobman.errors import ScenarioError
+from mobman.errors import ScenarioError, did_you_mean
 from mobman.jit import jit
 
 __all__ = [
@@ -163,7 +163,8 @@ def obstacle_from_dict(data: Mapping[str, Any], field_name: str = "obstacle") ->
     if kind not in _OBSTACLE_FIELDS:
         raise ScenarioError(
             f"{field_name}.kind",
-            f"unknown obstacle kind {kind!r}; valid kinds: {', '.join(OBSTACLE_KINDS)}",
+            f"unknown obstacle kind {kind!r}{did_you_mean(kind, OBSTACLE_KINDS)}; valid kinds: "
+            f"{', '.join(OBSTACLE_KINDS)}",
         )
     cls, required, optional = _OBSTACLE_FIELDS[kind]
     missing = [key for key in required if key not in data]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 
 class MobmanError(Exception):
     """Base class of every error mobman raises on purpose."""
@@ -67,3 +69,13 @@ class ControlError(MobmanError):
     """An input of the controller (time, measured state, laser scan) is invalid; the message
     names the argument and the robot.
     """
+
+
+def did_you_mean(name: object, options: Iterable[str]) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``options`` to ``name``, else ``""``."""
+    import difflib
+
+    if not isinstance(name, str):
+        return ""
+    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""

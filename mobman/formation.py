@@ -1,6 +1,6 @@
 """Virtual structure (prism) of a team of n >= 3 robots and its controller (paper §4-§6.1).
 
-Conventions (paper §4, §5; ``shared/paper/NOTES.md`` §1, §2)
+Conventions (paper §4, §5; README reading notes §1, §2)
 --------------------------------------------------------------
 Robots are labelled R1..Rn; ``h_k = (x_k, y_k, z_k)`` is the end-effector position of R_k in
 the world frame [m], and ``x = [h1, h2, ..., hn]`` (3n entries). The structure variables are
@@ -17,8 +17,9 @@ Leader prism (R1, R2, R3), first 9 entries:
 - ``beta``: angle at h1 between (h2 - h1) and (h3 - h1), in (0, pi) [rad] (law of cosines).
 - ``z1, z2, z3``: heights of h1, h2, h3 [m].
 
-Chained prisms (paper §5, NOTES §2): robot R_k, k >= 4, forms prism ``j = k - 2`` with apex
-R_{k-2} and base robot R_{k-1} (the shared edge of the previous prism) and adds
+Chained prisms (paper §5, README reading note §2): robot R_k, k >= 4, forms prism
+``j = k - 2`` with apex R_{k-2} and base robot R_{k-1} (the shared edge of the previous prism)
+and adds
 
 - ``q{j} = |h_k - h_{k-2}|`` (planar) [m],
 - ``beta{j}``: angle at the apex R_{k-2} between (h_{k-1} - h_{k-2}) and (h_k - h_{k-2}),
@@ -36,8 +37,8 @@ Forward kinematics cannot tell the two apart, so the handedness is fixed per pri
 :class:`Formation` is built and used by the inverse map. A flat strip of non-overlapping
 triangles alternates: ``(+1, -1, +1, ...)`` (see :func:`strip_handedness`).
 
-Inverse map (NOTES §1), with ``e(a) = (sin a, cos a)`` a unit vector at angle ``a`` from +Y
-toward +X::
+Inverse map (README reading note §1), with ``e(a) = (sin a, cos a)`` a unit vector at angle
+``a`` from +Y toward +X:
 
     hF    = sqrt(p^2 + q^2 + 2 p q cos(beta)) / 2      (median from h1)
     alpha = atan2(q sin(beta), p + q cos(beta))          (angle median / side h1-h2)
@@ -65,6 +66,7 @@ import numpy as np
 
 from mobman.errors import FormationError
 
+from ._annotations import resolved_fields
 from .jit import jit
 
 _TWO_THIRDS = 2.0 / 3.0
@@ -108,6 +110,7 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     return np.where(w <= -np.pi, np.pi, w) if np.ndim(w) else (np.pi if w <= -np.pi else w)
 
 
+@resolved_fields
 class FormationCommand(NamedTuple):
     """Output of :meth:`FormationController.compute` (eq. 7).
 
@@ -602,7 +605,10 @@ def _shape_violation(r, length_idx, beta_idx, lmin, margin) -> int:
 
 @jit
 def _forward_kernel(P, r, signs) -> None:
-    """Structure variables r = f(x) (paper §4, chained prisms NOTES §2), prism handedness."""
+    """Structure variables r = f(x) (paper §4; chained prisms: README reading note §2).
+
+    Also the prisms' handedness into ``signs``.
+    """
     n = P.shape[0]
     x1, y1, z1 = P[0, 0], P[0, 1], P[0, 2]
     x2, y2, z2 = P[1, 0], P[1, 1], P[1, 2]
@@ -635,7 +641,7 @@ def _forward_kernel(P, r, signs) -> None:
 
 @jit
 def _inverse_kernel(r, signs, pts) -> None:
-    """Positions f^-1(r) (NOTES §1, §2) into pts, (n, 3), for the given handedness."""
+    """Positions f^-1(r) (README reading notes §1, §2) into pts, (n, 3), for a handedness."""
     n = pts.shape[0]
     xF, yF, psi, p, q, beta = r[0], r[1], r[2], r[3], r[4], r[5]
     s = signs[0]

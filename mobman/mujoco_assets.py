@@ -18,7 +18,7 @@ once.
 
 Only mesh paths that :func:`mobman.urdf_check.read_urdf` resolved (the absolute paths of
 ``robot._xml``) are read, and Pinocchio never opens a collision mesh here (it sees a placeholder
-box in its place). Unreadable or corrupt meshes raise :class:`~mobman.errors.URDFError`.
+box in its place). Unreadable or corrupt meshes raise :class:`mobman.errors.URDFError`.
 
 Naming: geoms on the platform's yaw joint (``mobman_base_yaw``: the platform box, links fixed to
 the URDF root, locked wheels) are called ``platform_<name>``, the others ``arm_<name>``, where

@@ -28,8 +28,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mobman._annotations import resolved_fields
 from mobman.checks import finite, finite_array, positive
-from mobman.errors import ScenarioError
+from mobman.errors import ScenarioError, did_you_mean
 from mobman.formation import structure_variable_names
 
 #: Desired shape of the paper's first experiment (§7) [m, m, rad, m, m, m].
@@ -43,6 +44,7 @@ PAPER_SHAPE: dict[str, float] = {
 }
 
 
+@resolved_fields
 class CentroidSample(NamedTuple):
     """Centroid pose and its rate.
 
@@ -56,6 +58,7 @@ class CentroidSample(NamedTuple):
     velocity: np.ndarray
 
 
+@resolved_fields
 class ShapeSample(NamedTuple):
     """Shape entries of r (everything after x, y, psi) and their rates, shape (3n - 3,)."""
 
@@ -63,6 +66,7 @@ class ShapeSample(NamedTuple):
     rates: np.ndarray
 
 
+@resolved_fields
 class PlanSample(NamedTuple):
     """Desired structure variables r_d and rates r_d_dot, shape (3n,)."""
 
@@ -435,10 +439,18 @@ def make_trajectory(kind: str, **params: Any) -> CentroidTrajectory:
     """
     if kind not in TRAJECTORY_KINDS:
         raise ScenarioError(
-            "trajectory.kind", f"unknown kind {kind!r}; valid: {', '.join(TRAJECTORY_KINDS)}"
+            "trajectory.kind", f"unknown kind {kind!r}{did_you_mean(kind, TRAJECTORY_KINDS)}; "
+            f"valid: {', '.join(TRAJECTORY_KINDS)}"
         )
     cls = TRAJECTORY_KINDS[kind]
     sig = inspect.signature(cls)
+    unknown = [k for k in params if k not in sig.parameters]
+    if unknown:
+        raise ScenarioError(
+            "trajectory", f"unknown parameter {unknown[0]!r} of a {kind} trajectory"
+            f"{did_you_mean(unknown[0], sig.parameters)}; accepted: "
+            f"{', '.join(sig.parameters)}"
+        )
     try:
         sig.bind(**params)
     except TypeError as exc:

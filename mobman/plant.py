@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 import pinocchio as pin
 
+from ._annotations import resolved_fields
 from .errors import SimulationError
 from .jit import jit
 from .platforms import (
@@ -43,6 +44,7 @@ if TYPE_CHECKING:
 
 
 
+@resolved_fields
 class GroundTruth(NamedTuple):
     """The true state of every robot, for metrics (never shown to the controller).
 

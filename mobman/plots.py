@@ -1,17 +1,26 @@
 """Figures of a run: the paper's stroboscopic view and error-versus-time curves (section 7).
 
-``plot_run`` reads a run directory (``timeseries.npz`` and, if present, ``scene.json``) and
-writes the paper's figures as PNG files:
+``plot_run`` reads a run directory (``timeseries.npz`` and, if present, ``scene.json`` and
+``summary.json``) and writes the paper's figures as PNG files:
 
-- ``stroboscopic.png``: Fig. 6 / Fig. 10, an X-Y-Z view of the desired (pink) and actual
-  (yellow) upper side of every prism at a few instants, orange where both coincide, with
-  the platforms' paths and the obstacles;
+- ``stroboscopic.png``: Fig. 6 / Fig. 10 as a top view at equal X-Y scale: the platforms'
+  (solid) and end-effectors' (dashed) paths, the obstacles, and at a few instants the upper
+  side of every prism, desired pink, actual yellow, orange where both coincide; below it the
+  end-effectors' heights z(t), the third dimension the top view cannot show;
 - ``pose_errors.png`` (Fig. 7 / 11), ``shape_errors.png`` (Fig. 8 / 12), ``heights.png``
   (Fig. 9): the formation errors ``r_tilde = r_desired - r`` (eq. 13);
 - ``prism{j}_errors.png`` for every further prism ``j >= 1`` when ``n > 3`` (Figs. 13-14);
 - ``velocity_errors.png``: ``v_tilde = v_c - v`` of every robot (section 6.3);
-- ``parameters.png``: the adaptive estimates ``chi_hat`` (update law, eq. 25);
-- ``clearance.png`` when the run recorded ``min_clearance``.
+- ``parameters.png``: the adaptive estimates ``chi_hat`` (update law, eq. 25) as one relative
+  change per robot and the estimated total mass of every robot against its model's (plus the
+  payload's share once attached);
+- ``clearance.png`` when the run recorded ``min_clearance``: the smallest platform clearance,
+  split into robot-robot and robot-obstacle curves when the footprint radii are known.
+
+Every error figure has two columns when the run has a transient (``transient_s``): the whole
+run with the transient shaded, and the part after it on its own y scale (millimetres and
+milliradians where the errors are that small), so that the errors the summary reports after
+the transient can be read.
 
 The lower-level functions take arrays and a Matplotlib ``Axes``, so other code can draw
 the same figures without files. Figures are built with ``matplotlib.figure.Figure`` and
@@ -23,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,9 +43,21 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
+from matplotlib.patches import Circle, Patch, Polygon
 
-from mobman.errors import MobmanError
+from mobman._annotations import resolved_fields
+from mobman.environment import (
+    BoxObstacle,
+    CylinderObstacle,
+    Environment,
+    Obstacle,
+    obstacle_from_dict,
+)
+from mobman.errors import MobmanError, ScenarioError
+from mobman.formation import wrap_angle
+from mobman.platforms import PLATFORM_KINDS, Platform
+from mobman.safety import footprint_gaps
+from mobman.viz.scene import DEFAULT_TOL_M, coincident, prism_triples
 
 __all__ = [
     "ACTUAL_COLOR",
@@ -43,19 +65,24 @@ __all__ = [
     "COINCIDE_TOLERANCE_M",
     "DESIRED_COLOR",
     "FIGURE_SIZES_IN",
+    "Clearances",
     "Obstacle",
     "RobotSeries",
     "RunData",
     "RunDataError",
     "Snapshots",
+    "clearances",
     "default_prisms",
     "load_obstacles",
     "load_run",
+    "mass_estimate",
     "plot_error_curves",
+    "plot_heights",
     "plot_parameter_estimates",
     "plot_run",
     "plot_stroboscopic",
     "prism_variable_names",
+    "stroboscopic_size",
     "triangle_pose",
     "triangles_coincide",
 ]
@@ -66,33 +93,45 @@ ACTUAL_COLOR = "#ffd700"
 """Actual upper side (end-effectors): yellow."""
 COINCIDE_COLOR = "#ff8c00"
 """Desired and actual coincide within :data:`COINCIDE_TOLERANCE_M`: orange."""
-COINCIDE_TOLERANCE_M = 0.02
-"""Largest per-vertex distance [m] at which desired and actual triangles count as equal."""
+COINCIDE_TOLERANCE_M = DEFAULT_TOL_M
+"""Largest per-vertex distance [m] at which desired and actual triangles count as equal
+(the replay's, :data:`mobman.viz.scene.DEFAULT_TOL_M`)."""
 
 ROBOT_COLORS = ("tab:blue", "tab:green", "tab:purple", "tab:cyan", "tab:brown", "tab:gray",
                 "navy", "darkgreen", "indigo", "teal")
 """Path colours; pink, yellow and orange hues are left to the triangles."""
 OBSTACLE_COLOR = "0.45"
 TRANSIENT_COLOR = "0.85"
+PAYLOAD_COLOR = "tab:red"
 
 FIGURE_SIZES_IN: dict[str, tuple[float, float]] = {
-    "stroboscopic": (9.0, 7.0),
-    "pose_errors": (8.0, 5.5),
-    "shape_errors": (8.0, 5.5),
-    "heights": (8.0, 3.5),
-    "prism": (11.0, 5.5),
-    "velocity_errors": (8.0, 2.4),  # per robot row
-    "parameters": (8.0, 2.4),  # per robot row
-    "clearance": (8.0, 3.0),
+    "stroboscopic": (9.0, 9.0),  # width and the tallest height (see stroboscopic_size)
+    "pose_errors": (10.0, 5.5),
+    "shape_errors": (10.0, 5.5),
+    "heights": (10.0, 3.6),
+    "prism": (10.0, 9.0),
+    "velocity_errors": (10.0, 2.3),  # per robot row
+    "parameters": (9.0, 6.5),
+    "clearance": (10.0, 3.4),
 }
-"""Figure sizes [in] (width, height); rows of per-robot figures are stacked."""
+"""Figure sizes [in] (width, height); rows of ``velocity_errors`` are stacked (one per robot);
+the stroboscopic view's height follows the aspect ratio of the paths, up to the one given."""
 
 _MAX_PATH_POINTS = 2000
 _ANGLE_NAMES = ("psi", "beta")
+_STROBE_AXES_WIDTH_IN = 8.2  # width of the top view's data area (figure minus labels)
+_STROBE_TOP_IN = (1.4, 5.0)  # smallest and largest height of the top view's data area
+_STROBE_HEIGHTS_IN = 1.55  # height of the heights panel's data area
+_STROBE_OVERHEAD_IN = 1.75  # titles, tick and axis labels of both panels
+_STROBE_ASPECT = (_STROBE_TOP_IN[0] / _STROBE_AXES_WIDTH_IN,
+                  _STROBE_TOP_IN[1] / _STROBE_AXES_WIDTH_IN)
+_MATCH_TOL_M = 1e-6  # inferred footprint radii must reproduce min_clearance to this
+_FILL_ALPHA = 0.65  # prisms' upper sides: the paths and earlier instants show through
 
 
 class RunDataError(MobmanError):
-    """A run file (``timeseries.npz`` or ``scene.json``) is missing, unreadable or malformed.
+    """A run file (``timeseries.npz``, ``scene.json`` or ``summary.json``) is missing,
+    unreadable or malformed.
 
     Attributes:
         path: the offending file.
@@ -109,28 +148,6 @@ class RunDataError(MobmanError):
 
 
 @dataclass(frozen=True)
-class Obstacle:
-    """An obstacle standing on the ground (z = 0).
-
-    Attributes:
-        kind: ``"cylinder"`` or ``"box"``.
-        center_xy: centre of the footprint [m], shape (2,).
-        height_m: height [m].
-        radius_m: cylinder radius [m] (0 for a box).
-        size_xy_m: box side lengths along its own axes [m], shape (2,) (zeros for a cylinder).
-        yaw_rad: box rotation about the world Z axis [rad].
-
-    """
-
-    kind: str
-    center_xy: np.ndarray
-    height_m: float
-    radius_m: float = 0.0
-    size_xy_m: np.ndarray | None = None
-    yaw_rad: float = 0.0
-
-
-@dataclass(frozen=True)
 class RobotSeries:
     """Recorded signals of one robot; every array has N rows (one per sample).
 
@@ -141,6 +158,11 @@ class RobotSeries:
         v_c: kinematic command (eq. 13), (N, nv).
         v_ref: reference velocities sent to the servos (eq. 20), (N, nv).
         chi_hat: parameter estimates (eq. 25), (N, l).
+        mass_kg: total mass of the robot's model [kg] (``scene.json``), or None.
+        footprint_radius_m: radius of the platform's footprint disc [m] (``scene.json``),
+            or None.
+        velocity_names: a name for every mobility velocity (platform inputs, then arm
+            joints; from ``scene.json``), or None.
 
     """
 
@@ -150,6 +172,9 @@ class RobotSeries:
     v_c: np.ndarray
     v_ref: np.ndarray
     chi_hat: np.ndarray
+    mass_kg: float | None = None
+    footprint_radius_m: float | None = None
+    velocity_names: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -165,9 +190,14 @@ class RunData:
         h: end-effector positions [m], (N, n, 3).
         h_desired: desired end-effector positions [m], (N, n, 3).
         robots: per-robot signals, n entries.
-        min_clearance: smallest platform-obstacle distance [m], (N,), or None.
-        transient_s: duration of the initial transient [s], or None.
+        min_clearance: smallest platform clearance [m] (to the other platforms and to the
+            obstacles), (N,), or None.
+        transient_s: end of the initial transient [s] (the summary's errors "after the
+            transient" are those at ``t >= transient_s``), or None.
         obstacles: obstacles of the scene (empty without ``scene.json``).
+        has_scene: whether ``scene.json`` was read (so ``obstacles`` is the whole list).
+        payload_mass_kg: mass of the carried object [kg] (``summary.json``; 0 if none).
+        payload_attach_s: time the object was attached [s], or None if it never was.
 
     """
 
@@ -182,6 +212,9 @@ class RunData:
     min_clearance: np.ndarray | None = None
     transient_s: float | None = None
     obstacles: tuple[Obstacle, ...] = ()
+    has_scene: bool = False
+    payload_mass_kg: float = 0.0
+    payload_attach_s: float | None = None
 
     @property
     def n_robots(self) -> int:
@@ -203,7 +236,14 @@ class RunData:
         """Platform positions [m], (N, n, 2)."""
         return np.stack([robot.q[:, 0:2] for robot in self.robots], axis=1)
 
+    @property
+    def footprint_radii(self) -> np.ndarray | None:
+        """Footprint radii [m] of every robot from ``scene.json``, (n,), or None."""
+        radii = [robot.footprint_radius_m for robot in self.robots]
+        return None if any(r is None for r in radii) else np.array(radii, dtype=float)
 
+
+@resolved_fields
 class Snapshots(NamedTuple):
     """What :func:`plot_stroboscopic` drew.
 
@@ -215,6 +255,27 @@ class Snapshots(NamedTuple):
 
     indices: np.ndarray
     coincide: np.ndarray
+
+
+@resolved_fields
+class Clearances(NamedTuple):
+    """The smallest platform clearances of a run over time, as :func:`clearances` found them.
+
+    Attributes:
+        robots: smallest platform-platform gap [m], (N,), or None if not known separately.
+        obstacles: smallest platform-obstacle gap [m], (N,), or None (no obstacles, or not
+            known separately).
+        combined: the recorded ``min_clearance`` [m], (N,): the smaller of the two.
+        radii_source: where the footprint radii came from: ``"scene.json"``,
+            ``"min_clearance"`` (the one radius that reproduces the recorded series), or
+            ``None`` when the split is unknown.
+
+    """
+
+    robots: np.ndarray | None
+    obstacles: np.ndarray | None
+    combined: np.ndarray
+    radii_source: str | None
 
 
 # --------------------------------------------------------------------------- loading
@@ -251,8 +312,48 @@ def _string_array(data: Any, key: str, path: Path, length: int | None) -> tuple[
     return tuple(str(s.decode() if isinstance(s, bytes) else s) for s in array)
 
 
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunDataError(path, path.name, f"not a readable JSON file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise RunDataError(path, path.name, "expected a JSON object at the top level")
+    return data
+
+
+def _number(value: Any) -> float | None:
+    """``value`` as a finite float, or None (bools and non-numbers too)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _scene_robots(scene: dict[str, Any], n: int) -> list[dict[str, Any]]:
+    """The ``robots`` entries of scene.json (what they say about each robot; {} if unknown)."""
+    entries = scene.get("robots")
+    if not isinstance(entries, list) or len(entries) != n:
+        return [{} for _ in range(n)]
+    return [entry if isinstance(entry, dict) else {} for entry in entries]
+
+
+def _velocity_names(entry: dict[str, Any], nv: int) -> tuple[str, ...] | None:
+    """Platform inputs (:attr:`mobman.platforms.Platform.velocity_names`) and arm joints."""
+    kind, joints = entry.get("platform"), entry.get("arm_joints")
+    if kind not in PLATFORM_KINDS or not isinstance(joints, list):
+        return None
+    names = [name.split(" ")[0] for name in Platform(kind).velocity_names]
+    names += [str(joint) for joint in joints]
+    return tuple(names) if len(names) == nv else None
+
+
 def load_run(run_dir: str | Path) -> RunData:
-    """Read ``timeseries.npz`` (and ``scene.json`` if present) of a run directory.
+    """Read ``timeseries.npz`` (and ``scene.json``, ``summary.json`` if present) of a run.
+
+    ``scene.json`` gives the obstacles and, per robot, its model's mass, its platform kind and
+    arm joints (velocity names) and, if recorded, ``footprint_radius``; ``summary.json`` gives
+    the payload (``faults.payload``). Both are optional.
 
     Args:
         run_dir: directory holding ``timeseries.npz``.
@@ -273,6 +374,8 @@ def load_run(run_dir: str | Path) -> RunData:
         npz = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise RunDataError(path, "timeseries.npz", f"not a readable .npz file ({exc})") from exc
+    scene_path = run_dir / "scene.json"
+    scene = _read_json(scene_path) if scene_path.is_file() else {}
     with npz as data:
         t = _float_array(data, "t", path, (None,))
         n_samples = t.shape[0]
@@ -289,7 +392,8 @@ def load_run(run_dir: str | Path) -> RunData:
         h = _float_array(data, "h", path, (n_samples, n, 3))
         h_desired = _float_array(data, "h_desired", path, (n_samples, n, 3))
         robots = []
-        for i, name in enumerate(robot_names):
+        for i, (name, entry) in enumerate(zip(robot_names, _scene_robots(scene, n),
+                                              strict=True)):
             q = _float_array(data, f"robot{i}_q", path, (n_samples, None))
             if q.shape[1] < 3:
                 raise RunDataError(path, f"robot{i}_q", "needs at least the 3 platform "
@@ -299,7 +403,12 @@ def load_run(run_dir: str | Path) -> RunData:
             v_c = _float_array(data, f"robot{i}_v_c", path, (n_samples, nv))
             v_ref = _float_array(data, f"robot{i}_v_ref", path, (n_samples, nv))
             chi_hat = _float_array(data, f"robot{i}_chi_hat", path, (n_samples, None))
-            robots.append(RobotSeries(name, q, v, v_c, v_ref, chi_hat))
+            mass, radius = _number(entry.get("mass_kg")), _number(entry.get("footprint_radius"))
+            robots.append(RobotSeries(
+                name, q, v, v_c, v_ref, chi_hat,
+                mass_kg=mass if mass is not None and mass > 0 else None,
+                footprint_radius_m=radius if radius is not None and radius >= 0 else None,
+                velocity_names=_velocity_names(entry, nv)))
         min_clearance = None
         if "min_clearance" in data.files:
             min_clearance = _float_array(data, "min_clearance", path, (n_samples,))
@@ -310,30 +419,28 @@ def load_run(run_dir: str | Path) -> RunData:
             if not math.isfinite(transient_s) or transient_s < 0.0:
                 raise RunDataError(path, "transient_s", f"must be finite and >= 0, "
                                                         f"got {transient_s}")
-    scene = run_dir / "scene.json"
-    obstacles = load_obstacles(scene) if scene.is_file() else ()
+    obstacles = _obstacles(scene, scene_path) if scene else ()
+    summary_path = run_dir / "summary.json"
+    summary = _read_json(summary_path) if summary_path.is_file() else {}
+    if transient_s is None:
+        value = _number(summary.get("transient_s"))
+        transient_s = value if value is not None and value >= 0.0 else None
+    payload_mass, payload_attach = _payload(summary)
     return RunData(t, variable_names, r, r_desired, r_tilde, h, h_desired, tuple(robots),
-                   min_clearance, transient_s, obstacles)
+                   min_clearance, transient_s, obstacles, has_scene=bool(scene),
+                   payload_mass_kg=payload_mass, payload_attach_s=payload_attach)
 
 
-def _positive(value: Any, path: Path, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise RunDataError(path, key, f"expected a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise RunDataError(path, key, f"must be finite and > 0, got {value}")
-    return value
-
-
-def _vector(value: Any, length: int, path: Path, key: str) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != length or not all(
-        isinstance(x, int | float) and not isinstance(x, bool) for x in value
-    ):
-        raise RunDataError(path, key, f"expected a list of {length} numbers, got {value!r}")
-    array = np.array(value, dtype=float)
-    if not np.all(np.isfinite(array)):
-        raise RunDataError(path, key, f"must be finite, got {value!r}")
-    return array
+def _payload(summary: dict[str, Any]) -> tuple[float, float | None]:
+    """(mass [kg], attach time [s] or None) of ``summary.json``'s ``faults.payload``."""
+    faults = summary.get("faults")
+    payload = faults.get("payload") if isinstance(faults, dict) else None
+    if not isinstance(payload, dict):
+        return 0.0, None
+    mass, attach = _number(payload.get("mass_kg")), _number(payload.get("attach_time_s"))
+    if mass is None or mass <= 0.0 or attach is None or payload.get("attached") is False:
+        return 0.0, None
+    return mass, attach
 
 
 def load_obstacles(path: str | Path) -> tuple[Obstacle, ...]:
@@ -341,55 +448,27 @@ def load_obstacles(path: str | Path) -> tuple[Obstacle, ...]:
 
     The file holds ``{"obstacles": [{"kind": "cylinder", "center": [x, y], "radius": r,
     "height": h}, {"kind": "box", "center": [x, y], "size": [sx, sy, sz], "yaw": rad}]}``
-    (lengths in [m]; ``yaw`` optional, default 0; a missing ``obstacles`` key means none).
+    (lengths in [m]; ``yaw`` optional, default 0; a missing ``obstacles`` key means none),
+    each entry read by :func:`mobman.environment.obstacle_from_dict`.
 
     Raises:
         RunDataError: the file is unreadable or an entry is malformed (names the field).
 
     """
     path = Path(path)
-    try:
-        scene = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RunDataError(path, "scene.json", f"not a readable JSON file ({exc})") from exc
-    if not isinstance(scene, dict):
-        raise RunDataError(path, "scene.json", "expected a JSON object at the top level")
+    return _obstacles(_read_json(path), path)
+
+
+def _obstacles(scene: dict[str, Any], path: Path) -> tuple[Obstacle, ...]:
     entries = scene.get("obstacles", [])
     if not isinstance(entries, list):
         raise RunDataError(path, "obstacles", "expected a list")
     obstacles = []
     for k, entry in enumerate(entries):
-        key = f"obstacles[{k}]"
-        if not isinstance(entry, dict):
-            raise RunDataError(path, key, "expected an object")
-        kind = entry.get("kind")
-        if "center" not in entry:
-            raise RunDataError(path, f"{key}.center", "missing key")
-        center = _vector(entry["center"], 2, path, f"{key}.center")
-        if kind == "cylinder":
-            for field in ("radius", "height"):
-                if field not in entry:
-                    raise RunDataError(path, f"{key}.{field}", "missing key")
-            obstacles.append(Obstacle(
-                "cylinder", center,
-                height_m=_positive(entry["height"], path, f"{key}.height"),
-                radius_m=_positive(entry["radius"], path, f"{key}.radius"),
-                size_xy_m=np.zeros(2)))
-        elif kind == "box":
-            if "size" not in entry:
-                raise RunDataError(path, f"{key}.size", "missing key")
-            size = _vector(entry["size"], 3, path, f"{key}.size")
-            if np.any(size <= 0.0):
-                raise RunDataError(path, f"{key}.size", f"must be > 0, got {entry['size']!r}")
-            yaw = entry.get("yaw", 0.0)
-            if isinstance(yaw, bool) or not isinstance(yaw, int | float) or not math.isfinite(
-                    yaw):
-                raise RunDataError(path, f"{key}.yaw", f"expected a finite number, got {yaw!r}")
-            obstacles.append(Obstacle("box", center, height_m=float(size[2]),
-                                      size_xy_m=size[:2].copy(), yaw_rad=float(yaw)))
-        else:
-            raise RunDataError(path, f"{key}.kind",
-                               f"expected 'cylinder' or 'box', got {kind!r}")
+        try:
+            obstacles.append(obstacle_from_dict(entry, f"obstacles[{k}]"))
+        except ScenarioError as error:
+            raise RunDataError(path, error.field, error.problem) from None
     return tuple(obstacles)
 
 
@@ -399,11 +478,12 @@ def load_obstacles(path: str | Path) -> tuple[Obstacle, ...]:
 def default_prisms(n_robots: int) -> list[tuple[int, int, int]]:
     """Robot index triples (0-based) of the prisms of an n-robot formation (section 5).
 
-    Prism 0 is robots (0, 1, 2); prism j >= 1 is robots (j, j + 1, j + 2).
+    Prism 0 is robots (0, 1, 2); prism j >= 1 is robots (j, j + 1, j + 2)
+    (:func:`mobman.viz.scene.prism_triples`).
     """
     if n_robots < 3:
         raise MobmanError(f"a formation needs at least 3 robots, got {n_robots}")
-    return [(j, j + 1, j + 2) for j in range(n_robots - 2)]
+    return prism_triples(n_robots)
 
 
 def prism_variable_names(j: int) -> list[str]:
@@ -436,13 +516,11 @@ def triangle_pose(h_triangle: np.ndarray) -> np.ndarray:
     return np.column_stack([centroid, np.arctan2(d[:, 0], d[:, 1])])
 
 
-def _wrap(angle_rad: np.ndarray) -> np.ndarray:
-    return (angle_rad + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def triangles_coincide(h_triangle: np.ndarray, h_triangle_desired: np.ndarray,
                        tolerance_m: float = COINCIDE_TOLERANCE_M) -> np.ndarray:
     """Whether every vertex of the actual triangle is within ``tolerance_m`` of the desired.
+
+    The per-vertex test is the replay's (:func:`mobman.viz.scene.coincident`).
 
     Args:
         h_triangle: actual vertices [m], (..., 3, 3).
@@ -453,53 +531,193 @@ def triangles_coincide(h_triangle: np.ndarray, h_triangle_desired: np.ndarray,
         Boolean array of shape ``h_triangle.shape[:-2]``; non-finite vertices never coincide.
 
     """
-    distance = np.linalg.norm(np.asarray(h_triangle) - np.asarray(h_triangle_desired), axis=-1)
     with np.errstate(invalid="ignore"):
-        return np.all(distance <= tolerance_m, axis=-1)
+        return np.all(coincident(h_triangle, h_triangle_desired, tolerance_m), axis=-1)
+
+
+def mass_estimate(chi_hat: np.ndarray, nv: int) -> np.ndarray | None:
+    """Total mass [kg] in parameter estimates laid out as
+    :meth:`mobman.robot.MobileManipulator.parameters`.
+
+    chi is 10 inertial parameters per body (the first of each is its mass) followed by the
+    servo parameters D and P (nv each), so the mass is the sum of every 10th entry of the
+    first ``l - 2 nv``.
+
+    Args:
+        chi_hat: estimates, (N, l).
+        nv: number of mobility velocities of the robot.
+
+    Returns:
+        (N,) the estimated total mass, or None if ``l`` does not fit that layout.
+
+    """
+    chi_hat = np.asarray(chi_hat, dtype=float)
+    inertial = chi_hat.shape[-1] - 2 * nv
+    if inertial < 10 or inertial % 10:
+        return None
+    return chi_hat[..., 0:inertial:10].sum(axis=-1)
+
+
+def clearances(run: RunData) -> Clearances | None:
+    """The smallest platform-platform and platform-obstacle gaps of a run over time.
+
+    The gaps are :func:`mobman.safety.footprint_gaps` of the recorded platform positions. The
+    footprint radii come from ``scene.json`` when it records them; otherwise, when every robot
+    has the same radius, that radius is the one that reproduces the recorded
+    ``min_clearance`` (within 1 um at every sample); otherwise only the recorded combined
+    series is known (``robots`` and ``obstacles`` None), except that without obstacles in
+    ``scene.json`` it is the platform-platform one.
+
+    Returns:
+        The clearances, or None if the run did not record ``min_clearance``.
+
+    """
+    if run.min_clearance is None:
+        return None
+    combined = run.min_clearance
+    radii, source = _footprint_radii(run)
+    if radii is None:
+        if run.has_scene and not run.obstacles:
+            return Clearances(combined, None, combined, None)
+        return Clearances(None, None, combined, None)
+    pairs, gaps = footprint_gaps([robot.q for robot in run.robots], radii,
+                                 Environment(tuple(run.obstacles)))
+    robot_cols = [k for k, (_, j) in enumerate(pairs) if isinstance(j, int)]
+    obstacle_cols = [k for k, (_, j) in enumerate(pairs) if not isinstance(j, int)]
+    robots = gaps[:, robot_cols].min(axis=1)
+    obstacles = gaps[:, obstacle_cols].min(axis=1) if obstacle_cols else None
+    return Clearances(robots, obstacles, combined, source)
+
+
+def _footprint_radii(run: RunData) -> tuple[np.ndarray | None, str | None]:
+    """Footprint radii [m] of the robots and where they came from (see :func:`clearances`)."""
+    if run.footprint_radii is not None:
+        return run.footprint_radii, "scene.json"
+    if run.min_clearance is None:
+        return None, None
+    radii = _common_radius(run, Environment(tuple(run.obstacles)))
+    return (radii, "min_clearance") if radii is not None else (None, None)
+
+
+def _common_radius(run: RunData, environment: Environment) -> np.ndarray | None:
+    """The footprint radius shared by every robot that reproduces ``min_clearance``, or None.
+
+    With radius 0 the gaps are the centre distances; a common radius r lowers a robot pair's
+    by 2 r and a robot-obstacle one by r, so at each sample
+    ``r = min((robots_0 - c) / 2, obstacles_0 - c)`` solves ``min(gaps(r)) = c``.
+    """
+    n = run.n_robots
+    pairs, gaps0 = footprint_gaps([robot.q for robot in run.robots], np.zeros(n), environment)
+    robot_cols = [k for k, (_, j) in enumerate(pairs) if isinstance(j, int)]
+    obstacle_cols = [k for k, (_, j) in enumerate(pairs) if not isinstance(j, int)]
+    with np.errstate(invalid="ignore"):
+        candidates = 0.5 * (gaps0[:, robot_cols].min(axis=1) - run.min_clearance)
+        if obstacle_cols:
+            candidates = np.minimum(candidates,
+                                    gaps0[:, obstacle_cols].min(axis=1) - run.min_clearance)
+    candidates = candidates[np.isfinite(candidates)]
+    if candidates.size == 0:
+        return None
+    radius = float(np.median(candidates))
+    if radius < 0.0 or float(np.abs(candidates - radius).max()) > _MATCH_TOL_M:
+        return None
+    return np.full(n, radius)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+_PREFIXES = ((1.0, ""), (1e3, "m"), (1e6, "\u00b5"))
+
+
+def _scale_for(values: np.ndarray) -> tuple[float, str]:
+    """(factor, SI prefix) that shows ``values`` with 1-3 significant integer digits."""
+    finite = np.abs(values[np.isfinite(values)])
+    largest = float(finite.max()) if finite.size else 0.0
+    if largest >= 0.1 or largest == 0.0:
+        return _PREFIXES[0]
+    if largest >= 1e-4:
+        return _PREFIXES[1]
+    return _PREFIXES[2]
+
+
+def _unit_label(quantity: str, units: str | Sequence[str], prefix: str) -> str:
+    units = (units,) if isinstance(units, str) else tuple(units)
+    return f"{quantity} [{' or '.join(prefix + u for u in units)}]"
+
+
+def _after(t: np.ndarray, transient_s: float | None) -> int | None:
+    """Index of the first sample at or after the transient, if a zoom panel makes sense."""
+    if transient_s is None or transient_s <= 0.0 or len(t) < 3:
+        return None
+    k = int(np.searchsorted(t, transient_s - 1e-12, side="left"))
+    return k if k < len(t) - 1 and k > 0 else None
+
+
+def _padded_limits(values: np.ndarray) -> tuple[float, float] | None:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return None
+    low, high = float(finite.min()), float(finite.max())
+    pad = 0.08 * (high - low) if high > low else max(0.1 * abs(high), 1e-9)
+    return low - pad, high + pad
+
+
+def _mark_transient(ax: Axes, t: np.ndarray, transient_s: float | None) -> None:
+    if transient_s is not None and transient_s > 0.0 and len(t) and transient_s > t[0]:
+        ax.axvspan(t[0], transient_s, color=TRANSIENT_COLOR, alpha=0.6, lw=0,
+                   label=f"transient (t < {transient_s:g} s)")
+        ax.axvline(transient_s, color="0.45", lw=0.8, ls=":")
+
+
+def _mark_payload(ax: Axes, attach_s: float | None, t: np.ndarray,
+                  label: str | None = None) -> None:
+    if attach_s is not None and len(t) and t[0] < attach_s <= t[-1]:
+        ax.axvline(attach_s, color=PAYLOAD_COLOR, lw=1.0, ls="-.", label=label)
+
+
+def _legend_outside(ax: Axes, handles: Sequence[Any] | None = None, fontsize: float = 8,
+                    max_rows: int = 12) -> None:
+    if handles is None:
+        handles, _ = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+              fontsize=fontsize, ncol=math.ceil(len(handles) / max_rows), framealpha=0.9)
+
+
+def _time_axis(ax: Axes, t0: float, t1: float) -> None:
+    if t1 > t0:
+        ax.set_xlim(t0, t1)
+    ax.grid(True, lw=0.4, alpha=0.6)
+
+
+def _robot_color(i: int) -> str:
+    return ROBOT_COLORS[i % len(ROBOT_COLORS)]
 
 
 # --------------------------------------------------------------------------- drawing
 
 
-def _cylinder_faces(obstacle: Obstacle, n_sides: int = 24) -> list[np.ndarray]:
-    angles = np.linspace(0.0, 2.0 * np.pi, n_sides + 1)
-    ring = obstacle.center_xy + obstacle.radius_m * np.column_stack([np.cos(angles),
-                                                                     np.sin(angles)])
-    height = obstacle.height_m
-    faces = [np.array([[*ring[k], 0.0], [*ring[k + 1], 0.0], [*ring[k + 1], height],
-                       [*ring[k], height]]) for k in range(n_sides)]
-    faces.append(np.column_stack([ring, np.full(len(ring), height)]))
-    return faces
+def _obstacle_patch(obstacle: Obstacle, **style: Any) -> Any:
+    if isinstance(obstacle, CylinderObstacle):
+        return Circle(obstacle.center, obstacle.radius, **style)
+    if isinstance(obstacle, BoxObstacle):
+        sx, sy = 0.5 * obstacle.size[0], 0.5 * obstacle.size[1]
+        c, s = math.cos(obstacle.yaw), math.sin(obstacle.yaw)
+        local = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]])
+        corners = np.asarray(obstacle.center) + local @ np.array([[c, s], [-s, c]])
+        return Polygon(corners, closed=True, **style)
+    raise MobmanError(f"unknown obstacle {obstacle!r}; expected a cylinder or a box")
 
 
-def _box_faces(obstacle: Obstacle) -> list[np.ndarray]:
-    sx, sy = 0.5 * np.asarray(obstacle.size_xy_m)
-    c, s = math.cos(obstacle.yaw_rad), math.sin(obstacle.yaw_rad)
-    local = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]])
-    xy = obstacle.center_xy + local @ np.array([[c, s], [-s, c]])
-    bottom = np.column_stack([xy, np.zeros(4)])
-    top = np.column_stack([xy, np.full(4, obstacle.height_m)])
-    faces = [bottom, top]
-    for k in range(4):
-        m = (k + 1) % 4
-        faces.append(np.array([bottom[k], bottom[m], top[m], top[k]]))
-    return faces
-
-
-def _obstacle_faces(obstacle: Obstacle) -> list[np.ndarray]:
-    if obstacle.kind == "cylinder":
-        return _cylinder_faces(obstacle)
-    if obstacle.kind == "box":
-        return _box_faces(obstacle)
-    raise MobmanError(f"unknown obstacle kind {obstacle.kind!r}; expected 'cylinder' or 'box'")
-
-
-def _obstacle_xy_extent(obstacle: Obstacle) -> np.ndarray:
-    if obstacle.kind == "cylinder":
-        radius = obstacle.radius_m
+def _obstacle_extent(obstacle: Obstacle) -> np.ndarray:
+    if isinstance(obstacle, CylinderObstacle):
+        radius = obstacle.radius
     else:
-        radius = 0.5 * float(np.hypot(*obstacle.size_xy_m))
-    return np.array([obstacle.center_xy - radius, obstacle.center_xy + radius])
+        radius = 0.5 * float(np.hypot(obstacle.size[0], obstacle.size[1]))
+    center = np.asarray(obstacle.center)
+    return np.array([center - radius, center + radius])
 
 
 def _snapshot_indices(t: np.ndarray, n_snapshots: int) -> np.ndarray:
@@ -507,6 +725,31 @@ def _snapshot_indices(t: np.ndarray, n_snapshots: int) -> np.ndarray:
         raise MobmanError(f"n_snapshots must be >= 1, got {n_snapshots}")
     n_samples = len(t)
     return np.unique(np.round(np.linspace(0, n_samples - 1, n_snapshots)).astype(int))
+
+
+def _xy_bounds(h: np.ndarray, h_desired: np.ndarray, platform_xy: np.ndarray,
+               obstacles: Sequence[Obstacle], pad_m: float = 0.0,
+               aspect: tuple[float, float] = _STROBE_ASPECT) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper X-Y corners of the top view: everything drawn, a margin, and the
+    shorter side widened so that its height / width ratio is within ``aspect``.
+    """
+    points = [h[..., 0:2].reshape(-1, 2), h_desired[..., 0:2].reshape(-1, 2),
+              platform_xy.reshape(-1, 2) - pad_m, platform_xy.reshape(-1, 2) + pad_m]
+    points += [_obstacle_extent(o) for o in obstacles]
+    points = np.concatenate(points)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(points) == 0:
+        points = np.zeros((1, 2))
+    low, high = points.min(axis=0), points.max(axis=0)
+    center, span = 0.5 * (low + high), np.maximum(high - low, 0.5)
+    span = span + 0.08 * span.max()
+    span[1] = max(span[1], aspect[0] * span[0])
+    span[0] = max(span[0], span[1] / aspect[1])
+    return center - 0.5 * span, center + 0.5 * span
+
+
+def _time_text(value: float, duration: float) -> str:
+    return f"{value:.0f} s" if duration >= 20.0 else f"{value:.1f} s"
 
 
 def plot_stroboscopic(
@@ -520,33 +763,36 @@ def plot_stroboscopic(
     obstacles: Sequence[Obstacle] = (),
     tolerance_m: float = COINCIDE_TOLERANCE_M,
     robot_names: Sequence[str] | None = None,
+    footprint_radii: Sequence[float] | None = None,
+    legend: bool = True,
 ) -> Snapshots:
-    """Draw the stroboscopic X-Y-Z view of Fig. 6 / Fig. 10 on a 3-D axes.
+    """Draw the stroboscopic view of Fig. 6 / Fig. 10 as a top view at equal X-Y scale.
 
-    At ``n_snapshots`` evenly spaced instants the upper side of every prism is drawn:
-    desired pink, actual yellow, a single orange triangle where every vertex of the actual
-    one is within ``tolerance_m`` of the desired one. The platforms' paths run on the
-    ground, the end-effectors' paths above them, and a thin mast joins each platform to its
-    end-effector at each snapshot.
+    The platforms' paths are solid, the end-effectors' dashed (one colour per robot). At
+    ``n_snapshots`` evenly spaced instants the upper side of every prism is drawn: desired
+    pink, actual yellow, a single orange triangle where every vertex of the actual one is
+    within ``tolerance_m`` of the desired one; a thin line joins each platform to its
+    end-effector, the platform's footprint disc is drawn if its radius is given, and the
+    instant is written next to the leader prism. Obstacles are grey.
 
     Args:
-        ax: a 3-D axes (``fig.add_subplot(projection="3d")``).
+        ax: a 2-D axes.
         t: sample times [s], (N,).
         h: end-effector positions [m], (N, n, 3).
         h_desired: desired end-effector positions [m], (N, n, 3).
         platform_xy: platform positions [m], (N, n, 2).
         n_snapshots: number of instants drawn (evenly spaced, first and last included).
         prisms: robot index triples; default :func:`default_prisms`.
-        obstacles: obstacles drawn as grey solids.
+        obstacles: obstacles (:mod:`mobman.environment`), drawn as grey footprints.
         tolerance_m: per-vertex tolerance [m] for the orange "coincide" colour.
-        robot_names: legend names of the robots' paths.
+        robot_names: legend names of the robots.
+        footprint_radii: platform footprint radii [m], (n,), or None (not drawn).
+        legend: put a legend to the right of the axes.
 
     Returns:
         The snapshot indices and, per snapshot and prism, whether it was drawn orange.
 
     """
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
     t = np.asarray(t, dtype=float)
     h = np.asarray(h, dtype=float)
     h_desired = np.asarray(h_desired, dtype=float)
@@ -562,89 +808,146 @@ def plot_stroboscopic(
         if len(prism) != 3 or not all(0 <= i < n for i in prism):
             raise MobmanError(f"a prism is 3 robot indices in [0, {n}), got {prism}")
     names = list(robot_names) if robot_names is not None else [f"R{i + 1}" for i in range(n)]
-
-    stride = max(1, n_samples // _MAX_PATH_POINTS)
-    for i in range(n):
-        color = ROBOT_COLORS[i % len(ROBOT_COLORS)]
-        xy = platform_xy[::stride, i]
-        ax.plot(xy[:, 0], xy[:, 1], np.zeros(len(xy)), color=color, lw=1.2)
-        ee = h[::stride, i]
-        ax.plot(ee[:, 0], ee[:, 1], ee[:, 2], color=color, lw=0.7, ls="--")
+    radii = None if footprint_radii is None else np.asarray(footprint_radii, dtype=float)
 
     for obstacle in obstacles:
-        # one collection per vertex count: matplotlib pads a ragged list of faces with
-        # uninitialised memory, which its autoscaling then reads (3.11: random inf limits)
-        faces = _obstacle_faces(obstacle)
-        for n_verts in sorted({len(f) for f in faces}):
-            same = np.array([f for f in faces if len(f) == n_verts])
-            ax.add_collection3d(Poly3DCollection(same, facecolor=OBSTACLE_COLOR,
-                                                 edgecolor="0.3", linewidth=0.3, alpha=0.5))
+        ax.add_patch(_obstacle_patch(obstacle, facecolor=OBSTACLE_COLOR, edgecolor="0.1",
+                                     lw=0.8, alpha=0.8, zorder=7))
+    stride = max(1, n_samples // _MAX_PATH_POINTS)
+    for i in range(n):
+        color = _robot_color(i)
+        xy, ee = platform_xy[::stride, i], h[::stride, i]
+        ax.plot(xy[:, 0], xy[:, 1], color=color, lw=1.1, zorder=2)
+        ax.plot(ee[:, 0], ee[:, 1], color=color, lw=0.8, ls=(0, (4, 2)), alpha=0.8, zorder=2)
 
     indices = _snapshot_indices(t, n_snapshots)
     coincide = np.zeros((len(indices), len(prisms)), dtype=bool)
+    duration = float(t[-1] - t[0]) if len(t) else 0.0
+    labels: list[tuple[np.ndarray, list[str]]] = []
+    low, high = _xy_bounds(h, h_desired, platform_xy, obstacles,
+                           0.0 if radii is None else float(np.max(radii)))
+    near = 0.04 * float(np.hypot(*(high - low)))
     for s, k in enumerate(indices):
         for i in range(n):
-            if np.all(np.isfinite(h[k, i])) and np.all(np.isfinite(platform_xy[k, i])):
-                color = ROBOT_COLORS[i % len(ROBOT_COLORS)]
+            if np.all(np.isfinite(h[k, i, :2])) and np.all(np.isfinite(platform_xy[k, i])):
+                color = _robot_color(i)
                 ax.plot([platform_xy[k, i, 0], h[k, i, 0]], [platform_xy[k, i, 1], h[k, i, 1]],
-                        [0.0, h[k, i, 2]], color=color, lw=0.8)
-                ax.scatter([platform_xy[k, i, 0]], [platform_xy[k, i, 1]], [0.0], color=color,
-                           s=8, depthshade=False)
+                        color=color, lw=0.7, zorder=4)
+                ax.plot(platform_xy[k, i, 0], platform_xy[k, i, 1], "o", color=color, ms=2.5,
+                        zorder=4)
+                if radii is not None:
+                    ax.add_patch(Circle(platform_xy[k, i], radii[i], fill=False, ec=color,
+                                        lw=0.5, alpha=0.6, zorder=3))
         for p, prism in enumerate(prisms):
             actual, desired = h[k, list(prism)], h_desired[k, list(prism)]
             coincide[s, p] = bool(triangles_coincide(actual, desired, tolerance_m))
+            # (vertices, colour, fill alpha, z order): the actual side covers the desired one
+            # nearly opaquely (a translucent yellow over pink would read as orange), and the
+            # desired outline is drawn on top of both
             if coincide[s, p]:
-                layers = [(actual, COINCIDE_COLOR, 0.9)]
+                layers = [(actual, COINCIDE_COLOR, _FILL_ALPHA, 5.0)]
             else:
-                layers = [(desired, DESIRED_COLOR, 0.75), (actual, ACTUAL_COLOR, 0.75)]
-            for vertices, color, alpha in layers:
-                if np.all(np.isfinite(vertices)):
-                    ax.add_collection3d(Poly3DCollection(
-                        [vertices], facecolor=color, edgecolor=color, linewidth=1.2,
-                        alpha=alpha))
-        top = h_desired[k, prisms[0][0]]
-        if np.all(np.isfinite(top)):
-            ax.text(top[0], top[1], top[2] + 0.05, f"{t[k]:.0f} s", fontsize=6, color="0.25")
+                layers = [(desired, DESIRED_COLOR, _FILL_ALPHA, 5.0),
+                          (actual, ACTUAL_COLOR, 0.9, 5.1)]
+            for vertices, color, alpha, z in layers:
+                if np.all(np.isfinite(vertices[:, :2])):
+                    ax.add_patch(Polygon(vertices[:, :2], closed=True, facecolor=color,
+                                         edgecolor="none", alpha=alpha, zorder=z))
+                    ax.add_patch(Polygon(vertices[:, :2], closed=True, fill=False,
+                                         edgecolor=color, lw=1.2, zorder=z + 0.2))
+        top = h_desired[k, list(prisms[0])]
+        if np.all(np.isfinite(top[:, :2])):
+            anchor = np.array([top[:, 0].mean(), top[:, 1].max()])
+            text = _time_text(float(t[k]), duration)
+            for other in labels:  # instants drawn at the same place share one label
+                if np.linalg.norm(other[0] - anchor) < near:
+                    other[1].append(text)
+                    break
+            else:
+                labels.append((anchor, [text]))
+    for anchor, texts in labels:
+        ax.annotate(" / ".join(texts), anchor, xytext=(0, 4), textcoords="offset points",
+                    ha="center", va="bottom", fontsize=7, color="0.15", zorder=6,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                          "alpha": 0.75})
 
-    _set_3d_limits(ax, h, h_desired, platform_xy, obstacles)
+    ax.set_xlim(low[0], high[0])
+    ax.set_ylim(low[1], high[1])
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
-    ax.set_zlabel("Z [m]")
-    handles = [Patch(facecolor=DESIRED_COLOR, label="desired structure"),
-               Patch(facecolor=ACTUAL_COLOR, label="actual structure"),
-               Patch(facecolor=COINCIDE_COLOR,
-                     label=f"desired = actual (within {100 * tolerance_m:.0f} cm)")]
-    handles += [Line2D([], [], color=ROBOT_COLORS[i % len(ROBOT_COLORS)], label=f"{names[i]} "
-                       "platform") for i in range(n)]
-    handles.append(Line2D([], [], color="0.3", ls="--", lw=0.7, label="end-effector paths"))
-    if len(obstacles):
-        handles.append(Patch(facecolor=OBSTACLE_COLOR, alpha=0.5, label="obstacles"))
-    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
+    ax.grid(True, lw=0.4, alpha=0.5)
+    if legend:
+        _legend_outside(ax, _stroboscopic_handles(names, tolerance_m, bool(len(obstacles)),
+                                                  radii is not None))
     return Snapshots(indices, coincide)
 
 
-def _set_3d_limits(ax: Any, h: np.ndarray, h_desired: np.ndarray, platform_xy: np.ndarray,
-                   obstacles: Sequence[Obstacle]) -> None:
-    xy = [h[..., 0:2].reshape(-1, 2), h_desired[..., 0:2].reshape(-1, 2),
-          platform_xy.reshape(-1, 2)]
-    xy += [_obstacle_xy_extent(o) for o in obstacles]
-    points = np.concatenate(xy)
-    points = points[np.all(np.isfinite(points), axis=1)]
-    if len(points) == 0:
-        points = np.zeros((1, 2))
-    low, high = points.min(axis=0), points.max(axis=0)
-    z = np.concatenate([h[..., 2].ravel(), h_desired[..., 2].ravel(),
-                        [o.height_m for o in obstacles]])
-    z = z[np.isfinite(z)]
-    z_top = max(float(z.max()) if len(z) else 0.0, 0.1) * 1.15
-    span = np.maximum(high - low, 0.5)
-    margin = 0.05 * span.max()
-    center = 0.5 * (low + high)
-    ax.set_xlim(center[0] - 0.5 * span[0] - margin, center[0] + 0.5 * span[0] + margin)
-    ax.set_ylim(center[1] - 0.5 * span[1] - margin, center[1] + 0.5 * span[1] + margin)
-    ax.set_zlim(0.0, z_top)
-    dx, dy = span + 2 * margin
-    ax.set_box_aspect((dx, dy, max(z_top, 0.3 * max(dx, dy))))
+def _stroboscopic_handles(names: Sequence[str], tolerance_m: float, obstacles: bool,
+                          footprints: bool, heights: bool = False) -> list[Any]:
+    handles: list[Any] = [
+        Patch(facecolor=DESIRED_COLOR, edgecolor=DESIRED_COLOR, alpha=_FILL_ALPHA,
+              label="desired upper side"),
+        Patch(facecolor=ACTUAL_COLOR, edgecolor=ACTUAL_COLOR, alpha=_FILL_ALPHA,
+              label="actual upper side"),
+        Patch(facecolor=COINCIDE_COLOR, edgecolor=COINCIDE_COLOR, alpha=_FILL_ALPHA,
+              label=f"desired = actual (within {100 * tolerance_m:.0f} cm)"),
+    ]
+    if obstacles:
+        handles.append(Patch(facecolor=OBSTACLE_COLOR, edgecolor="0.1", alpha=0.8,
+                             label="obstacles (footprints)"))
+    handles += [Line2D([], [], color="0.3", lw=1.1,
+                       label="platform path" + (" (top), z (bottom)" if heights else "")),
+                Line2D([], [], color="0.3", lw=0.8, ls=(0, (4, 2)),
+                       label="end-effector path" + (" (top), desired z (bottom)" if heights
+                                                    else ""))]
+    if footprints:
+        handles.append(Line2D([], [], color="0.3", lw=0.5, marker="o", ms=6, mfc="none",
+                              ls="none", label="platform footprint"))
+    handles += [Line2D([], [], color=_robot_color(i), lw=2.5, label=name)
+                for i, name in enumerate(names)]
+    return handles
+
+
+def plot_heights(
+    ax: Axes,
+    t: np.ndarray,
+    h: np.ndarray,
+    h_desired: np.ndarray,
+    snapshot_indices: Sequence[int] = (),
+    robot_names: Sequence[str] | None = None,
+    transient_s: float | None = None,
+    legend: bool = True,
+) -> None:
+    """Draw every end-effector's height z(t) (solid) and its desired height (dashed).
+
+    Args:
+        ax: a 2-D axes.
+        t: sample times [s], (N,).
+        h: end-effector positions [m], (N, n, 3).
+        h_desired: desired end-effector positions [m], (N, n, 3).
+        snapshot_indices: samples marked by thin vertical lines (the stroboscopic instants).
+        robot_names: legend names of the robots.
+        transient_s: if given, the transient is shaded.
+        legend: put a legend to the right of the axes.
+
+    """
+    t = np.asarray(t, dtype=float)
+    n = h.shape[1]
+    names = list(robot_names) if robot_names is not None else [f"R{i + 1}" for i in range(n)]
+    _mark_transient(ax, t, transient_s)
+    for k in snapshot_indices:
+        ax.axvline(t[k], color="0.6", lw=0.6, ls=(0, (1, 2)))
+    stride = max(1, len(t) // (4 * _MAX_PATH_POINTS))
+    for i in range(n):
+        color = _robot_color(i)
+        ax.plot(t[::stride], h_desired[::stride, i, 2], color=color, lw=0.8, ls=(0, (4, 2)))
+        ax.plot(t[::stride], h[::stride, i, 2], color=color, lw=1.2, label=names[i])
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("end-effector height z [m]")
+    _time_axis(ax, float(t[0]), float(t[-1]))
+    if legend:
+        _legend_outside(ax)
 
 
 def plot_error_curves(
@@ -655,38 +958,102 @@ def plot_error_curves(
     ylabel: str,
     transient_s: float | None = None,
     title: str | None = None,
-) -> None:
+    *,
+    units: str | Sequence[str] | None = None,
+    t_from: float | None = None,
+    legend: bool = True,
+) -> float:
     """Draw error-versus-time curves (Figs. 7-9, 11-14) with a zero line.
 
     Args:
         ax: a 2-D axes.
         t: sample times [s], (N,).
-        values: (N, k) curves, one per label.
+        values: (N, k) curves, one per label, in SI units.
         labels: legend labels (Matplotlib mathtext allowed).
-        ylabel: y-axis label, with units.
-        transient_s: if given, the interval [t0, t0 + transient_s] is shaded.
+        ylabel: y-axis label; with ``units`` the quantity only (the unit is appended, with
+            the prefix chosen), without it the whole label.
+        transient_s: end of the transient [s]: shaded if the drawn window includes it.
         title: axes title.
+        units: SI unit(s) of the curves (``"m"``, ``("m/s", "rad/s")``): the curves are then
+            drawn in m-, u- or plain units, whichever gives 1-3 integer digits.
+        t_from: draw only ``t >= t_from`` (a zoom after the transient), on a y range of its
+            own that bounds those samples.
+        legend: put a legend to the right of the axes.
+
+    Returns:
+        The factor the curves were multiplied by (1, 1e3 or 1e6).
 
     """
     t = np.asarray(t, dtype=float)
     values = np.asarray(values, dtype=float).reshape(len(t), -1)
     if values.shape[1] != len(labels):
         raise MobmanError(f"{values.shape[1]} curves but {len(labels)} labels")
-    if transient_s is not None and transient_s > 0.0 and len(t):
-        ax.axvspan(t[0], t[0] + transient_s, color=TRANSIENT_COLOR, alpha=0.6, lw=0,
-                   label="transient")
+    if t_from is not None:
+        keep = t >= t_from - 1e-12
+        t, values = t[keep], values[keep]
+    factor, prefix = _scale_for(values) if units is not None else (1.0, "")
+    if t_from is None:
+        _mark_transient(ax, t, transient_s)
     ax.axhline(0.0, color="0.5", lw=0.6)
     for k, label in enumerate(labels):
-        ax.plot(t, values[:, k], lw=1.2, label=label)
+        ax.plot(t, factor * values[:, k], lw=1.1, label=label)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel(ylabel)
-    if len(t) > 1 and t[-1] > t[0]:
-        ax.set_xlim(t[0], t[-1])
-    ax.grid(True, lw=0.4, alpha=0.6)
+    ax.set_ylabel(ylabel if units is None else _unit_label(ylabel, units, prefix))
+    if len(t):
+        _time_axis(ax, float(t[0]) if t_from is None else float(t_from), float(t[-1]))
+    if t_from is not None:
+        limits = _padded_limits(factor * values)
+        if limits is not None:
+            ax.set_ylim(*limits)
     if title:
-        ax.set_title(title, fontsize=10)
-    if len(labels) <= 12:
-        ax.legend(loc="upper right", fontsize=9, ncol=min(len(labels) + 1, 4))
+        ax.set_title(title, fontsize=9)
+    if legend:
+        _legend_outside(ax)
+    return factor
+
+
+def _error_grid(figure: Figure, run: RunData,
+                rows: Sequence[tuple[np.ndarray, Sequence[str], str, Any]],
+                row_titles: Sequence[str | None] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of (values, labels, quantity, units): whole run | after the transient.
+
+    Returns the (rows, columns) axes and the factor each one's curves were drawn with.
+    """
+    k0 = _after(run.t, run.transient_s)
+    n_cols = 1 if k0 is None else 2
+    axes = figure.subplots(len(rows), n_cols, squeeze=False, sharex="col")
+    factors = np.ones(axes.shape)
+    for r, (values, labels, quantity, units) in enumerate(rows):
+        full = axes[r, 0]
+        full.set_label("full")
+        factors[r, 0] = plot_error_curves(full, run.t, values, labels, quantity,
+                                          run.transient_s, units=units, legend=False)
+        _mark_payload(full, run.payload_attach_s, run.t)
+        if n_cols == 2:
+            zoom = axes[r, 1]
+            zoom.set_label("zoom")
+            factors[r, 1] = plot_error_curves(zoom, run.t, values, labels, quantity,
+                                              units=units, t_from=run.transient_s,
+                                              legend=False)
+            _mark_payload(zoom, run.payload_attach_s, run.t)
+        handles, labels_ = full.get_legend_handles_labels()
+        if r > 0:  # the transient and the payload are named once, in the first row
+            handles = [hd for hd, lb in zip(handles, labels_, strict=True)
+                       if not lb.startswith("transient")]
+        elif run.payload_attach_s is not None and run.t[0] < run.payload_attach_s <= run.t[-1]:
+            handles.append(Line2D([], [], color=PAYLOAD_COLOR, lw=1.0, ls="-.",
+                                  label=f"payload attached ({run.payload_attach_s:g} s)"))
+        _legend_outside(axes[r, -1], handles)
+        if row_titles is not None and row_titles[r]:
+            full.set_title(row_titles[r], fontsize=9, loc="left", fontweight="bold")
+    if n_cols == 2:
+        axes[0, 0].set_title("whole run", fontsize=9, loc="right")
+        axes[0, 1].set_title(f"after the transient (t \u2265 {run.transient_s:g} s), own scale",
+                             fontsize=9)
+    for ax in axes[:-1].ravel():
+        ax.set_xlabel("")
+    return axes, factors
 
 
 def plot_parameter_estimates(
@@ -695,11 +1062,15 @@ def plot_parameter_estimates(
     chi_hat: np.ndarray,
     title: str | None = None,
     transient_s: float | None = None,
-) -> None:
-    """Draw the adaptive parameter estimates chi_hat(t) of one robot (eq. 25).
+    *,
+    label: str | None = None,
+    color: str | None = None,
+) -> np.ndarray | None:
+    r"""Draw the relative change of one robot's estimates, ``||chi_hat(t) - chi_hat(0)|| /
+    ||chi_hat(0)||`` [%] (update law, eq. 25).
 
-    The estimates mix masses, first moments, inertias and servo parameters of very
-    different magnitudes, so the y axis is symmetric-logarithmic.
+    The true parameters are not recorded, so this is how far adaptation moved the estimates
+    from the first recorded ones (the initial, perturbed model), in one curve.
 
     Args:
         ax: a 2-D axes.
@@ -707,37 +1078,32 @@ def plot_parameter_estimates(
         chi_hat: estimates, (N, l) in their SI units.
         title: axes title.
         transient_s: if given, the initial transient is shaded.
+        label: legend label of the curve.
+        color: colour of the curve.
+
+    Returns:
+        The drawn relative change [%], (N,), or None if there are no adapted parameters.
 
     """
     t = np.asarray(t, dtype=float)
     chi_hat = np.asarray(chi_hat, dtype=float).reshape(len(t), -1)
-    n_params = chi_hat.shape[1]
-    if transient_s is not None and transient_s > 0.0 and len(t):
-        ax.axvspan(t[0], t[0] + transient_s, color=TRANSIENT_COLOR, alpha=0.6, lw=0)
-    if n_params == 0:
+    if transient_s is not None:
+        _mark_transient(ax, t, transient_s)
+    change = None
+    if chi_hat.shape[1] == 0 or not len(t):
         ax.text(0.5, 0.5, "no adapted parameters", transform=ax.transAxes, ha="center")
     else:
-        lw = 1.2 if n_params <= 10 else 0.6
-        for k in range(n_params):
-            label = rf"$\hat\chi_{{{k}}}$" if n_params <= 10 else None
-            ax.plot(t, chi_hat[:, k], lw=lw, label=label)
-        finite = np.abs(chi_hat[np.isfinite(chi_hat)])
-        largest = float(finite.max()) if finite.size else 0.0
-        if largest > 0.0:
-            ax.set_yscale("symlog", linthresh=max(1e-3 * largest, 1e-12))
-        if n_params <= 10:
-            ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8,
-                      ncol=1 + n_params // 6)
-        else:
-            ax.text(0.99, 0.02, f"{n_params} parameters", transform=ax.transAxes, ha="right",
-                    va="bottom", fontsize=8)
+        reference = float(np.linalg.norm(chi_hat[0]))
+        if reference > 0.0 and math.isfinite(reference):
+            change = 100.0 * np.linalg.norm(chi_hat - chi_hat[0], axis=1) / reference
+            ax.plot(t, change, lw=1.3, label=label, color=color)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("estimate [SI]")
-    if len(t) > 1 and t[-1] > t[0]:
-        ax.set_xlim(t[0], t[-1])
-    ax.grid(True, lw=0.4, alpha=0.6)
+    ax.set_ylabel("relative change [%]")
+    if len(t):
+        _time_axis(ax, float(t[0]), float(t[-1]))
     if title:
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=9)
+    return change
 
 
 def _tex(name: str, prefix: str = r"\tilde") -> str:
@@ -759,128 +1125,294 @@ def _tex(name: str, prefix: str = r"\tilde") -> str:
 # --------------------------------------------------------------------------- figures
 
 
-def _new_figure(key: str, rows: int = 1) -> Figure:
-    width, height = FIGURE_SIZES_IN[key]
-    figure = Figure(figsize=(width, height * rows if key in ("velocity_errors", "parameters")
-                             else height), layout="constrained")
+def _new_figure(key: str, rows: int = 1, height: float | None = None) -> Figure:
+    width, base = FIGURE_SIZES_IN[key]
+    if height is None:
+        height = base * rows if key == "velocity_errors" else base
+    figure = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(figure)
     return figure
 
 
-def _error_figure(run: RunData, groups: Sequence[tuple[Sequence[str], str]], title: str,
-                  key: str) -> Figure:
-    figure = _new_figure(key)
-    axes = figure.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
-    for ax, (names, ylabel) in zip(axes, groups, strict=True):
-        plot_error_curves(ax, run.t, run.r_tilde[:, run.columns(names)],
-                          [_tex(name) for name in names], ylabel, run.transient_s)
-    for ax in axes[:-1]:
-        ax.set_xlabel("")
-    figure.suptitle(title)
-    return figure
+def _structure_rows(run: RunData, groups: Sequence[tuple[Sequence[str], str, str]]
+                    ) -> list[tuple[np.ndarray, list[str], str, str]]:
+    return [(run.r_tilde[:, run.columns(names)], [_tex(name) for name in names], quantity,
+             unit) for names, quantity, unit in groups]
+
+
+def stroboscopic_size(run: RunData) -> tuple[float, float]:
+    """Size [in] of the stroboscopic figure: the top view's height follows the paths' aspect
+    ratio (equal X-Y scale), between 1.4 and 5 in, plus the heights panel and the legend.
+    """
+    width, height, _ = _stroboscopic_layout(run, _footprint_radii(run)[0])
+    return width, height
+
+
+def _stroboscopic_layout(run: RunData, radii: np.ndarray | None) -> tuple[float, float, float]:
+    """(figure width, figure height, top view height) [in]."""
+    width, tallest = FIGURE_SIZES_IN["stroboscopic"]
+    low, high = _xy_bounds(run.h, run.h_desired, run.platform_xy, run.obstacles,
+                           0.0 if radii is None else float(radii.max()))
+    span = high - low
+    top = float(np.clip(_STROBE_AXES_WIDTH_IN * span[1] / span[0], *_STROBE_TOP_IN))
+    rest = _STROBE_HEIGHTS_IN + _STROBE_OVERHEAD_IN + 0.17 * math.ceil((run.n_robots + 8) / 5)
+    height = min(tallest, top + rest)
+    return width, height, height - rest
+
+
+def _snapshot_count(run: RunData, n_snapshots: int) -> int:
+    """At most ``n_snapshots`` instants, fewer when the formation would overlap itself: about
+    one per formation length travelled by the desired centroid (at least 2).
+    """
+    if n_snapshots <= 2:
+        return n_snapshots
+    centroid = run.h_desired[:, :, 0:2].mean(axis=1)
+    steps = np.linalg.norm(np.diff(centroid, axis=0), axis=1)
+    travelled = float(steps[np.isfinite(steps)].sum())
+    spans = [np.ptp(run.h_desired[k, :, 0:2], axis=0) for k in (0, len(run.t) // 2, -1)]
+    spans = [float(np.hypot(*span)) for span in spans if np.all(np.isfinite(span))]
+    size = max(spans) if spans else 0.0
+    if size <= 0.0:
+        return n_snapshots
+    return int(np.clip(math.floor(travelled / (0.9 * size)) + 1, 2, n_snapshots))
 
 
 def stroboscopic_figure(run: RunData, n_snapshots: int = 8) -> Figure:
-    """Fig. 6 / Fig. 10 of a run."""
-    figure = _new_figure("stroboscopic")
-    ax = figure.add_subplot(projection="3d")
-    plot_stroboscopic(ax, run.t, run.h, run.h_desired, run.platform_xy, n_snapshots,
-                      obstacles=run.obstacles, robot_names=[r.name for r in run.robots])
-    ax.view_init(elev=28.0, azim=-62.0)
-    figure.suptitle(f"Cooperative coordinated control of {run.n_robots} mobile manipulators")
+    """Fig. 6 / Fig. 10 of a run: top view at equal scale, and the heights below it."""
+    radii, _ = _footprint_radii(run)
+    _, height, top_in = _stroboscopic_layout(run, radii)
+    figure = _new_figure("stroboscopic", height=height)
+    top, bottom = figure.subplots(2, 1, height_ratios=[top_in, _STROBE_HEIGHTS_IN])
+    top.set_label("top view")
+    bottom.set_label("heights")
+    names = [robot.name for robot in run.robots]
+    snaps = plot_stroboscopic(top, run.t, run.h, run.h_desired, run.platform_xy,
+                              _snapshot_count(run, n_snapshots),
+                              obstacles=run.obstacles, robot_names=names,
+                              footprint_radii=radii, legend=False)
+    top.set_title(f"top view at equal X-Y scale, prisms' upper sides at {len(snaps.indices)} "
+                  "instants", fontsize=9)
+    plot_heights(bottom, run.t, run.h, run.h_desired, snaps.indices, names, run.transient_s,
+                 legend=False)
+    bottom.set_title("end-effector heights (dotted: the instants above)", fontsize=9)
+    handles = _stroboscopic_handles(names, COINCIDE_TOLERANCE_M, bool(len(run.obstacles)),
+                                    radii is not None, heights=True)
+    if run.transient_s:
+        handles.append(Patch(facecolor=TRANSIENT_COLOR, alpha=0.6,
+                             label=f"transient (t < {run.transient_s:g} s)"))
+    figure.legend(handles=handles, loc="outside lower center", ncol=5, fontsize=7.5,
+                  frameon=False)
+    figure.suptitle(f"Cooperative coordinated control of {run.n_robots} mobile manipulators: "
+                    "paths, prisms and heights")
     return figure
 
 
 def pose_errors_figure(run: RunData) -> Figure:
     """Fig. 7 / Fig. 11: position and orientation errors of the (leader) structure."""
-    return _error_figure(run, [(["x", "y"], "position error [m]"),
-                               (["psi"], "orientation error [rad]")],
-                         "Position and orientation errors of the virtual structure",
-                         "pose_errors")
+    figure = _new_figure("pose_errors")
+    _error_grid(figure, run, _structure_rows(run, [(["x", "y"], "position error", "m"),
+                                                   (["psi"], "orientation error", "rad")]))
+    figure.suptitle("Position and orientation errors of the virtual structure "
+                    r"($\tilde r = r_d - r$, leader prism)")
+    return figure
 
 
 def shape_errors_figure(run: RunData) -> Figure:
     """Fig. 8 / Fig. 12: shape errors (distances and angle) of the leader prism."""
-    return _error_figure(run, [(["p", "q"], "distance error [m]"),
-                               (["beta"], "angle error [rad]")],
-                         "Structure shape errors", "shape_errors")
+    figure = _new_figure("shape_errors")
+    _error_grid(figure, run, _structure_rows(run, [(["p", "q"], "distance error", "m"),
+                                                   (["beta"], "angle error", "rad")]))
+    figure.suptitle(r"Shape errors of the leader prism (side lengths $p$, $q$ and angle $\beta$)")
+    return figure
 
 
 def heights_figure(run: RunData) -> Figure:
     """Fig. 9: height errors of every end-effector."""
     names = [name for name in run.variable_names if re.fullmatch(r"z\d+", name)]
-    return _error_figure(run, [(names, "height error [m]")],
-                         "Structure shape errors (heights)", "heights")
+    figure = _new_figure("heights")
+    _error_grid(figure, run, _structure_rows(run, [(names, "height error", "m")]))
+    figure.suptitle("Height errors of the end-effectors (structure variables z)")
+    return figure
 
 
 def prism_errors_figure(run: RunData, j: int) -> Figure:
     """Figs. 13-14 for prism j >= 1: its triangle's pose errors and its shape errors.
 
-    The left column shows the pose of the triangle of robots (j, j+1, j+2), computed from
+    The first two rows show the pose of the triangle of robots (j, j+1, j+2), computed from
     ``h`` and ``h_desired`` with :func:`triangle_pose` (it is not a variable of ``r``); the
-    right column shows the errors of the three variables the prism adds to ``r``.
+    last two the errors of the three variables the prism adds to ``r``.
     """
     if not 1 <= j <= run.n_robots - 3:
         raise MobmanError(f"prism index must be in [1, {run.n_robots - 3}], got {j}")
     robots = list(default_prisms(run.n_robots)[j])
     pose_error = triangle_pose(run.h_desired[:, robots]) - triangle_pose(run.h[:, robots])
-    pose_error[:, 2] = _wrap(pose_error[:, 2])
+    pose_error[:, 2] = wrap_angle(pose_error[:, 2])
     q_name, beta_name, z_name = prism_variable_names(j)
     figure = _new_figure("prism")
-    axes = figure.subplots(2, 2, sharex=True)
-    plot_error_curves(axes[0, 0], run.t, pose_error[:, 0:2],
-                      [r"$\tilde{x}$ (centroid)", r"$\tilde{y}$ (centroid)"],
-                      "position error [m]", run.transient_s, "triangle pose (from h)")
-    plot_error_curves(axes[1, 0], run.t, pose_error[:, 2:3], [r"$\tilde\psi$"],
-                      "orientation error [rad]", run.transient_s)
-    plot_error_curves(axes[0, 1], run.t, run.r_tilde[:, run.columns([q_name, z_name])],
-                      [_tex(q_name), _tex(z_name)], "distance / height error [m]",
-                      run.transient_s, "prism variables (from r)")
-    plot_error_curves(axes[1, 1], run.t, run.r_tilde[:, run.columns([beta_name])],
-                      [_tex(beta_name)], "angle error [rad]", run.transient_s)
-    for ax in axes[0]:
-        ax.set_xlabel("")
+    rows = [
+        (pose_error[:, 0:2], [r"$\tilde{x}$ (centroid)", r"$\tilde{y}$ (centroid)"],
+         "position error", "m"),
+        (pose_error[:, 2:3], [r"$\tilde\psi$"], "orientation error", "rad"),
+        (run.r_tilde[:, run.columns([q_name, z_name])], [_tex(q_name), _tex(z_name)],
+         "distance / height error", "m"),
+        (run.r_tilde[:, run.columns([beta_name])], [_tex(beta_name)], "angle error", "rad"),
+    ]
+    _error_grid(figure, run, rows, ["triangle pose (from h)", None,
+                                    "prism variables (from r)", None])
     names = ", ".join(run.robots[i].name for i in robots)
     figure.suptitle(f"Errors of triangle {j + 1} (robots {names})")
     return figure
 
 
+def _velocity_labels(robot: RobotSeries) -> list[str]:
+    nv = robot.v.shape[1]
+    if robot.velocity_names is None:
+        return [rf"$\tilde v_{{{k}}}$" for k in range(nv)]
+    symbols = {"omega": r"$\omega$"}
+    return [rf"$\tilde v$ {symbols.get(name, name)}" for name in robot.velocity_names]
+
+
 def velocity_errors_figure(run: RunData) -> Figure:
     """Velocity errors ``v_tilde = v_c - v`` of every robot (section 6.3)."""
     figure = _new_figure("velocity_errors", rows=run.n_robots)
-    axes = figure.subplots(run.n_robots, 1, sharex=True, squeeze=False)[:, 0]
-    for ax, robot in zip(axes, run.robots, strict=True):
-        labels = [rf"$\tilde v_{{{k}}}$" for k in range(robot.v.shape[1])]
-        plot_error_curves(ax, run.t, robot.v_c - robot.v, labels, "[m/s] / [rad/s]",
-                          run.transient_s, robot.name)
-    for ax in axes[:-1]:
-        ax.set_xlabel("")
-    figure.suptitle(r"Velocity errors $\tilde v = v_c - v$")
+    rows = [(robot.v_c - robot.v, _velocity_labels(robot), "error", ("m/s", "rad/s"))
+            for robot in run.robots]
+    _error_grid(figure, run, rows, [robot.name for robot in run.robots])
+    figure.suptitle(r"Velocity errors $\tilde v = v_c - v$ of every robot (platform inputs, "
+                    "then arm joints)")
     return figure
 
 
+def _true_mass(robot: RobotSeries, run: RunData) -> np.ndarray | None:
+    if robot.mass_kg is None:
+        return None
+    mass = np.full(len(run.t), robot.mass_kg)
+    if run.payload_attach_s is not None:
+        mass[run.t >= run.payload_attach_s - 1e-12] += run.payload_mass_kg / run.n_robots
+    return mass
+
+
 def parameters_figure(run: RunData) -> Figure:
-    """Parameter estimates chi_hat(t) of every robot (eq. 25)."""
-    figure = _new_figure("parameters", rows=run.n_robots)
-    axes = figure.subplots(run.n_robots, 1, sharex=True, squeeze=False)[:, 0]
-    for ax, robot in zip(axes, run.robots, strict=True):
-        plot_parameter_estimates(ax, run.t, robot.chi_hat, robot.name, run.transient_s)
-    for ax in axes[:-1]:
-        ax.set_xlabel("")
-    figure.suptitle(r"Parameter estimates $\hat\chi$")
+    """Parameter estimates of every robot (eq. 25): relative change and total mass."""
+    figure = _new_figure("parameters")
+    change_ax, mass_ax = figure.subplots(2, 1, sharex=True)
+    change_ax.set_label("relative change")
+    mass_ax.set_label("mass")
+    _mark_transient(mass_ax, run.t, run.transient_s)
+    any_mass = any_true = False
+    for i, robot in enumerate(run.robots):
+        color = _robot_color(i)
+        plot_parameter_estimates(change_ax, run.t, robot.chi_hat, transient_s=(
+            run.transient_s if i == 0 else None), label=robot.name, color=color)
+        mass = mass_estimate(robot.chi_hat, robot.v.shape[1])
+        if mass is not None:
+            any_mass = True
+            mass_ax.plot(run.t, mass, color=color, lw=1.3, label=robot.name)
+        true = _true_mass(robot, run)
+        if true is not None and mass is not None:
+            any_true = True
+            mass_ax.plot(run.t, true, color=color, lw=0.9, ls=(0, (4, 2)))
+    payload = None
+    if run.payload_attach_s is not None:
+        share = run.payload_mass_kg / run.n_robots
+        when = (f"attached at {run.payload_attach_s:g} s" if run.payload_attach_s > run.t[0]
+                else "carried from the start")
+        payload = f"payload {run.payload_mass_kg:g} kg ({share:g} kg per robot), {when}"
+        for ax in (change_ax, mass_ax):
+            _mark_payload(ax, run.payload_attach_s, run.t)
+    change_ax.set_xlabel("")
+    change_ax.set_ylabel(r"$\|\hat\chi(t)-\hat\chi(0)\| / \|\hat\chi(0)\|$ [%]")
+    change_ax.set_title("(a) how far adaptation moved each robot's estimates from the first "
+                        "recorded ones (true parameters not recorded)", fontsize=9, loc="left")
+    change_ax.set_ylim(bottom=0.0)
+    handles, _ = change_ax.get_legend_handles_labels()
+    if payload is not None and run.t[0] < run.payload_attach_s <= run.t[-1]:
+        handles.append(Line2D([], [], color=PAYLOAD_COLOR, lw=1.0, ls="-.",
+                              label="payload attached"))
+    _legend_outside(change_ax, handles)
+    mass_ax.set_ylabel("total mass [kg]")
+    mass_ax.set_xlabel("time [s]")
+    _time_axis(mass_ax, float(run.t[0]), float(run.t[-1]))
+    if any_mass:
+        mass_ax.set_title("(b) estimated total mass (sum of the bodies' mass entries of "
+                          r"$\hat\chi$, solid) and the model's" + (" + payload share" if
+                                                                    payload else "")
+                          + (" (dashed)" if any_true else " (not recorded)"), fontsize=9,
+                          loc="left")
+        style = [Line2D([], [], color="0.3", lw=1.3, label=r"estimate $\hat m$")]
+        if any_true:
+            style.append(Line2D([], [], color="0.3", lw=0.9, ls=(0, (4, 2)),
+                                label="model" + (" + payload share" if payload else "")))
+        if run.transient_s:
+            style.append(Patch(facecolor=TRANSIENT_COLOR, alpha=0.6,
+                               label=f"transient (t < {run.transient_s:g} s)"))
+        if payload is not None:
+            attached = run.t[0] < run.payload_attach_s <= run.t[-1]
+            style.append(Line2D([], [], color=PAYLOAD_COLOR, lw=1.0,
+                                ls="-." if attached else "none",
+                                label=textwrap.fill(payload, 28)))
+        _legend_outside(mass_ax, style)
+    else:
+        mass_ax.text(0.5, 0.5, "the estimates do not have the layout of "
+                     "MobileManipulator.parameters(): no mass to show", ha="center",
+                     va="center", transform=mass_ax.transAxes, fontsize=9)
+    figure.suptitle(r"Adaptive parameter estimates $\hat\chi$ (update law, eq. 25)")
     return figure
 
 
 def clearance_figure(run: RunData) -> Figure:
-    """Smallest platform-obstacle distance over time."""
-    if run.min_clearance is None:
+    """Smallest platform clearance over time (robots and obstacles), split when known."""
+    split = clearances(run)
+    if split is None:
         raise MobmanError("the run has no min_clearance")
+    if split.robots is not None and split.obstacles is not None:
+        values = np.column_stack([split.robots, split.obstacles])
+        labels = ["platform - platform", "platform - obstacle"]
+        title = "Smallest platform clearance (robots and obstacles), each separately"
+    elif split.robots is not None:
+        values, labels = split.robots[:, None], ["platform - platform"]
+        title = "Smallest platform-platform clearance (no obstacles)"
+    else:
+        values, labels = split.combined[:, None], ["smallest of both"]
+        title = "Smallest platform clearance (robots and obstacles)"
+    for k in range(values.shape[1]):
+        column = values[:, k]
+        if np.isfinite(column).any():
+            m = int(np.nanargmin(column))
+            labels[k] += f"\n(min {column[m]:.3f} m at {run.t[m]:.1f} s)"
     figure = _new_figure("clearance")
-    ax = figure.subplots()
-    plot_error_curves(ax, run.t, run.min_clearance[:, None], ["min clearance"],
-                      "distance [m]", run.transient_s)
-    figure.suptitle("Smallest platform-obstacle clearance")
+    axes, factors = _error_grid(figure, run, [(values, labels, "footprint gap", "m")])
+    for c, ax in enumerate(axes[0]):
+        ax.axhline(0.0, color="tab:red", lw=0.8)
+        shown = run.t >= (run.transient_s if ax.get_label() == "zoom" else -math.inf) - 1e-12
+        for k, color in enumerate(_curve_colors(values.shape[1])):
+            column = np.where(shown, values[:, k], np.nan)
+            if np.isfinite(column).any():
+                m = int(np.nanargmin(column))
+                ax.plot(run.t[m], factors[0, c] * column[m], "v", color=color, ms=6)
+    if split.radii_source == "scene.json":
+        note = "footprint discs of scene.json"
+    elif split.radii_source is not None:
+        note = "footprint radius: the one that reproduces the recorded min_clearance"
+    elif split.robots is None:
+        note = "footprint radii not recorded: robots and obstacles not separable"
+    else:
+        note = "footprint radii not recorded; the scene has no obstacles"
+    legend = axes[0, -1].get_legend()
+    if legend is not None:
+        legend.set_title(textwrap.fill(note + "; red line: contact (0 m)", 34),
+                         prop={"size": 7})
+        legend._legend_box.align = "left"
+    figure.suptitle(title)
     return figure
+
+
+def _curve_colors(n: int) -> list[str]:
+    """The colours Matplotlib's default cycle gives the first n curves of an axes."""
+    from matplotlib import rcParams
+
+    cycle = rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    return [cycle[k % len(cycle)] for k in range(n)]
 
 
 def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, dpi: float = 100.0,
@@ -888,7 +1420,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, dpi: flo
     """Write the figures of a run directory as PNG files.
 
     Args:
-        run_dir: directory holding ``timeseries.npz`` (and optionally ``scene.json``).
+        run_dir: directory holding ``timeseries.npz`` (and optionally ``scene.json`` and
+            ``summary.json``).
         out_dir: where the PNGs go (created if needed); default ``run_dir``.
         dpi: resolution [dots per inch]; a figure of size (w, h) [in] is
             ``round(w * dpi) x round(h * dpi)`` pixels (see :data:`FIGURE_SIZES_IN`).

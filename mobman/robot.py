@@ -6,7 +6,7 @@ joints, so the configuration ``q`` is an ordinary Pinocchio configuration with
 ``q_dot = T(q) v`` (Remark 1), ``v`` being the mobility vector of dimension ``nv`` =
 delta_n. All joints are 1-DoF (URDF ``continuous`` joints become unbounded revolute joints), so
 Pinocchio's Coriolis matrix is Christoffel-consistent and has the symmetry
-``C(q, a) b = C(q, b) a`` that the regressor of Property 4 uses (NOTES §4).
+``C(q, a) b = C(q, b) a`` that the regressor of Property 4 uses (README reading note §4).
 
 Everything numeric comes from Pinocchio: frame Jacobians, ``crba``, ``computeCoriolisMatrix``,
 ``computeGeneralizedGravity`` and ``computeJointTorqueRegressor``.
@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from ._annotations import resolved_fields
 from .checks import F64, kernel_vector
 from .errors import FrameNotFoundError, RobotSpecError
 from .jit import jit
@@ -44,6 +45,7 @@ PLATFORM_JOINTS = ("mobman_base_x", "mobman_base_y", "mobman_base_yaw", "mobman_
 UNBOUNDED = 1.0e9
 
 
+@resolved_fields
 class KinematicState(NamedTuple):
     """One forward-kinematics pass, shared by every layer of a control step.
 
@@ -59,6 +61,7 @@ class KinematicState(NamedTuple):
     w: float
 
 
+@resolved_fields
 class Dynamics(NamedTuple):
     """The velocity-input dynamic model of eq. 3: ``M v_dot + C v + G + d = v_ref``."""
 
@@ -67,8 +70,9 @@ class Dynamics(NamedTuple):
     G: np.ndarray
 
 
+@resolved_fields
 class RigidBodyDynamics(NamedTuple):
-    """Rigid-body terms reduced to mobility coordinates (NOTES §4): Mbar, Cbar, Gbar."""
+    """Rigid-body terms in mobility coordinates (README reading note §4): Mbar, Cbar, Gbar."""
 
     M: np.ndarray
     C: np.ndarray
@@ -219,7 +223,8 @@ def _box_inertia(mass: float, size: np.ndarray) -> pin.Inertia:
 def _normalise_xml(xml: str) -> str:
     """Prepare a validated URDF for Pinocchio.
 
-    - ``continuous`` joints become revolute joints with huge limits (1-DoF in q, NOTES §4);
+    - ``continuous`` joints become revolute joints with huge limits (1-DoF in q, README reading
+      note §4);
     - a fixed joint named like a link is renamed ``<name>_joint`` (Pinocchio's appendModel
       cannot tell two frames of one name apart).
     """
@@ -249,7 +254,7 @@ class MobileManipulator:
     """A wheeled mobile manipulator: Pinocchio model, eq. 1 kinematics and eq. 3 dynamics.
 
     Build it with :func:`mobman.load_robot`. Public attributes: ``name``, ``spec``,
-    ``platform`` (:class:`~mobman.platforms.Platform`), ``model`` / ``data`` (Pinocchio),
+    ``platform`` (:class:`mobman.platforms.Platform`), ``model`` / ``data`` (Pinocchio),
     ``nq``, ``nv``, ``ee_frame`` (name), ``arm_joint_names``, ``lower`` / ``upper`` (position
     limits, nq), ``velocity_limit`` (nv), ``servo`` (:class:`ServoParameters`),
     ``footprint_radius`` [m].
@@ -595,7 +600,7 @@ class MobileManipulator:
 
     # ------------------------------------------------------------------ dynamics (eq. 3)
     def rigid_body_dynamics(self, q: np.ndarray, v: np.ndarray) -> RigidBodyDynamics:
-        """Mbar, Cbar(q, v), Gbar in mobility coordinates (NOTES §4).
+        """Mbar, Cbar(q, v), Gbar in mobility coordinates (README reading note §4).
 
         ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``.
         """
@@ -632,9 +637,9 @@ class MobileManipulator:
     ) -> np.ndarray:
         """Phi(q, v, v_c, sigma), (nv, n_params): ``Phi chi = M sigma + C(q, v) v_c + G`` (eq. 20).
 
-        From two calls of Pinocchio's joint torque regressor (Property 4, NOTES §4): with
-        ``a = T sigma + T_dot v_c``, ``b = T v``, ``c = T v_c`` and the polarisation identity
-        ``C_q(b) c = [C_q(b+c)(b+c) - C_q(b-c)(b-c)] / 4``,
+        From two calls of Pinocchio's joint torque regressor (Property 4, README reading note
+        §4): with ``a = T sigma + T_dot v_c``, ``b = T v``, ``c = T v_c`` and the polarisation
+        identity ``C_q(b) c = [C_q(b+c)(b+c) - C_q(b-c)(b-c)] / 4``,
         ``M_q a + C_q(b) c + g = Y(q, (b+c)/2, a) - Y_0g(q, (b-c)/2, 0)`` where ``Y_0g`` is the
         regressor without gravity. Columns: inertial parameters of every body (10 each), then
         D, then P, all divided row-wise by H.
@@ -750,6 +755,7 @@ class MobileManipulator:
             "end_effector": self.ee_frame,
             "arm_joints": self.arm_joint_names,
             "mass_kg": float(sum(i.mass for i in self.model.inertias)),
+            "footprint_radius": self.footprint_radius,
             "n_params": self.n_params,
             "source": str(self._source),
         }

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import sys
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -30,9 +29,10 @@ from .kinematic.secondary import SecondaryObjectives
 from .pinocchio_plant import Disturbance, PinocchioPlant
 from .planning import ConstantShape, FormationPlan, InterpolatedShape, make_trajectory, shape_names
 from .plant import Plant
+from .progress import Progress
 from .run_folder import RunFolder, scenario_toml
 from .safety import safety_summary
-from .scenario import Scenario
+from .scenario import Scenario, attribute
 from .sensing import LaserRangefinder
 from .simulation import Faults, Payload, Results, Simulation
 from .team_controller import RobotController, TeamController
@@ -100,6 +100,16 @@ class _Parts(NamedTuple):
 
 
 def _build(sc: Scenario) -> _Parts:
+    """Every layer of Fig. 1 from a validated scenario; errors name the file (and the
+    ``--set`` item that caused them).
+    """
+    try:
+        return _build_layers(sc)
+    except ScenarioError as exc:
+        raise attribute(exc, sc.source, sc.overrides) from None
+
+
+def _build_layers(sc: Scenario) -> _Parts:
     """Every layer of Fig. 1 from a validated scenario (one pass, one random stream)."""
     d = sc.data
     n = sc.n_robots
@@ -413,23 +423,18 @@ def _json_default(o: Any) -> Any:
 
 
 class _Progress:
+    """The run's progress (:class:`mobman.progress.Progress`), fed the simulated time [s]."""
+
     def __init__(self, total: float, enabled: bool) -> None:
         self.total = total
-        self.enabled = enabled and sys.stderr.isatty()
-        self.t0 = time.perf_counter()
+        self.bar = Progress(enabled, "mobman run")
 
     def __call__(self, t: float) -> None:
-        if not self.enabled:
-            return
-        frac = min(t / self.total, 1.0) if self.total > 0 else 1.0
-        bar = "#" * int(30 * frac)
-        el = time.perf_counter() - self.t0
-        sys.stderr.write(f"\r[{bar:<30}] {100 * frac:5.1f}%  t={t:7.2f} s  wall={el:6.1f} s")
-        sys.stderr.flush()
+        frac = t / self.total if self.total > 0 else 1.0
+        self.bar.show(frac, f"t={t:7.2f} s  wall={self.bar.elapsed():6.1f} s")
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
+        self.bar.close()
 
 
 def versions(plant: str = "pinocchio") -> dict[str, str]:

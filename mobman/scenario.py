@@ -133,7 +133,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import ScenarioError
+from .errors import ScenarioError, did_you_mean
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -232,6 +232,7 @@ class Scenario:
     data: dict[str, Any]
     source: str = "<dict>"
     base_dir: Path = Path(".")
+    overrides: tuple[str, ...] = ()  #: the ``--set`` items it was loaded with
 
     @classmethod
     def from_dict(
@@ -286,7 +287,8 @@ def _check_section(name: str, table: Mapping[str, Any], source: str, prefix: str
         field = f"{prefix}{key}" if prefix else key
         if key not in schema:
             raise ScenarioError(
-                field, f"unknown key; valid keys here: {', '.join(sorted(schema))}", source
+                field, f"unknown key{did_you_mean(key, schema)}; valid keys here: "
+                f"{', '.join(sorted(schema))}", source
             )
         _check_type(field, value, schema[key], source)
 
@@ -332,7 +334,8 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         )
     engine = d["plant"]["engine"]
     if engine not in PLANT_ENGINES:
-        raise ScenarioError("plant.engine", f"unknown engine {engine!r}; valid: "
+        raise ScenarioError("plant.engine", f"unknown engine {engine!r}"
+                            f"{did_you_mean(engine, PLANT_ENGINES)}; valid: "
                             f"{', '.join(PLANT_ENGINES)}", source)
     robots = d.get("robots")
     if not robots:
@@ -359,8 +362,11 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             _check_section("kinematic", rob["kinematic"], source, f + ".kinematic.")
     dyn = d["dynamics"]
     if dyn["mode"] not in ("off", "fixed", "adaptive"):
-        raise ScenarioError("dynamics.mode",
-                            f"unknown mode {dyn['mode']!r}; valid: off, fixed, adaptive", source)
+        raise ScenarioError(
+            "dynamics.mode", f"unknown mode {dyn['mode']!r}"
+            f"{did_you_mean(dyn['mode'], ('off', 'fixed', 'adaptive'))}; valid: off, fixed, "
+            "adaptive", source)
+    _check_solvers(d, source)
     pe = dyn["parameter_error"]
     if not (0 <= pe < 1):
         raise ScenarioError("dynamics.parameter_error", f"must be in [0, 1), got {pe!r}", source)
@@ -368,7 +374,8 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     _positive(d["payload"], "attach_time", "payload.attach_time", source, allow_zero=True)
     pm = d["payload"]["model"]
     if pm not in PAYLOAD_MODELS:
-        raise ScenarioError("payload.model", f"unknown model {pm!r}; valid: "
+        raise ScenarioError("payload.model", f"unknown model {pm!r}"
+                            f"{did_you_mean(pm, PAYLOAD_MODELS)}; valid: "
                             f"{', '.join(PAYLOAD_MODELS)}", source)
     if pm == "rigid" and engine != "mujoco":
         raise ScenarioError("payload.model", "a rigid object needs plant.engine = 'mujoco' "
@@ -429,6 +436,24 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     if len(imp) != 3 or not all(isinstance(x, NUM) and x > 0 for x in imp):
         raise ScenarioError("avoidance.impedance", "must be [I, B, K], all > 0", source)
     return d
+
+
+def _check_solvers(d: Mapping[str, Any], source: str) -> None:
+    """Every ``kinematic.solver`` (and per-robot one) names an installed QP backend, used or not:
+    a typo must not wait for the day the QP is switched on.
+    """
+    from .kinematic.qp import available_qp_solvers
+
+    installed = available_qp_solvers()
+    places = [("kinematic.solver", d["kinematic"].get("solver"))]
+    places += [(f"robots.{i}.kinematic.solver", r.get("kinematic", {}).get("solver"))
+               for i, r in enumerate(d.get("robots", [])) if isinstance(r, Mapping)
+               and isinstance(r.get("kinematic"), Mapping)]
+    for field, name in places:
+        if name is not None and name not in installed:
+            raise ScenarioError(
+                field, f"unknown or uninstalled QP solver {name!r}"
+                f"{did_you_mean(name, installed)}; installed: {', '.join(installed)}", source)
 
 
 def parse_value(text: str) -> Any:
@@ -524,4 +549,23 @@ def load_scenario(
     raw = apply_overrides(raw, overrides)
     if values:
         raw = apply_override_values(raw, values)
-    return Scenario.from_dict(raw, str(path), Path(path).resolve().parent)
+    try:
+        sc = Scenario.from_dict(raw, str(path), Path(path).resolve().parent)
+    except ScenarioError as exc:
+        raise attribute(exc, str(path), overrides, values) from None
+    sc.overrides = tuple(overrides) + tuple(f"{k}={v!r}" for k, v in (values or {}).items())
+    return sc
+
+
+def attribute(exc: ScenarioError, path: str, overrides: Sequence[str] = (),
+              values: Mapping[str, Any] | None = None) -> ScenarioError:
+    """``exc`` citing the ``--set`` item (or override value) that set its field, else the
+    file: an error caused by ``--set`` names the ``--set``, not the TOML file.
+    """
+    field = exc.field
+    keys = [(item.split("=", 1)[0].strip(), f"--set {item}") for item in overrides
+            if "=" in item] + [(k, f"override {k}={v!r}") for k, v in (values or {}).items()]
+    for key, where in reversed(keys):  # the last override of a key wins
+        if field == key or field.startswith(key + ".") or key.startswith(field + "."):
+            return ScenarioError(field, exc.problem, f"{path} ({where})")
+    return ScenarioError(field, exc.problem, exc.source or path)

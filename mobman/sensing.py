@@ -24,6 +24,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mobman import checks
+from mobman._annotations import resolved_fields
 from mobman.environment import Environment
 from mobman.errors import ControlError, ScenarioError, SimulationError
 from mobman.jit import jit
@@ -31,6 +32,7 @@ from mobman.jit import jit
 __all__ = ["LaserRangefinder", "NearestObstacle", "Scan", "as_scan"]
 
 
+@resolved_fields
 class NearestObstacle(NamedTuple):
     """Nearest laser return (inputs of eq. 16-17).
 

@@ -1,7 +1,7 @@
 """The closed loop of Fig. 1: a plant, the fault channel, the team controller, a recorder.
 
 :class:`Simulation` is the loop and nothing else. Every control period (zero-order hold on
-``v_ref`` in between)::
+``v_ref`` in between):
 
     plant.ground_truth / plant.measure -> FaultChannel.measure (noise)
       -> TeamController.step (planning -> eq. 7 -> per robot eq. 18, eq. 13 / QP, eq. 20/25)

@@ -1,7 +1,7 @@
 """Parameter sweeps and Monte-Carlo campaigns over scenarios (``mobman sweep``).
 
 A sweep file names a base scenario and the scenario keys to vary; every combination of
-the values is one run of :func:`mobman.runner.run_scenario`::
+the values is one run of :func:`mobman.runner.run_scenario`:
 
     base = "paper_experiment1.toml"   # relative to this file (or to the CWD)
     repeats = 1                       # optional: N seeds per combination (see below)
@@ -60,6 +60,7 @@ from pathlib import Path
 from typing import Any
 
 from mobman.errors import MobmanError, ScenarioError
+from mobman.progress import Progress
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -774,31 +775,24 @@ def _aggregate_plots(plan: SweepPlan, records: Sequence[RunRecord], plots_dir: P
 
 
 class _Progress:
-    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+    """The campaign's progress (:class:`mobman.progress.Progress`), fed the finished runs."""
 
     def __init__(self, total: int, enabled: bool) -> None:
         self.total = total
-        self.enabled = enabled and sys.stderr.isatty()
-        self.start = time.monotonic()
+        self.bar = Progress(enabled, "mobman sweep")
         self.done = self.failed = 0
 
     def update(self, record: RunRecord) -> None:
         self.done += 1
         self.failed += not record.ok
-        if not self.enabled:
-            return
         frac = self.done / max(self.total, 1)
-        elapsed = time.monotonic() - self.start
+        elapsed = self.bar.elapsed()
         eta = elapsed / frac - elapsed if frac > 0 else 0.0
-        bar = "#" * round(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] {self.done}/{self.total} runs, {self.failed} failed, "
-                         f"{elapsed:.0f} s elapsed, eta {eta:.0f} s ")
-        sys.stderr.flush()
+        self.bar.show(frac, f"{self.done}/{self.total} runs, {self.failed} failed, "
+                            f"{elapsed:.0f} s elapsed, eta {eta:.0f} s ")
 
     def close(self) -> None:
-        if self.enabled and self.total:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self.bar.close()
 
 
 # ----------------------------------------------------------------------------------------

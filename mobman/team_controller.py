@@ -30,6 +30,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._annotations import resolved_fields
 from .avoidance import PlatformAvoidance
 from .checks import F64
 from .dynamic_compensation import DynamicCompensation
@@ -71,6 +72,7 @@ class RobotController:
     q0: np.ndarray | None = None
 
 
+@resolved_fields
 class RobotDiagnostics(NamedTuple):
     """What one robot's layers did in one step.
 
@@ -94,6 +96,7 @@ class RobotDiagnostics(NamedTuple):
     nearest_obstacle: tuple[float, float] | None
 
 
+@resolved_fields
 class TeamCommand(NamedTuple):
     """The output of one :meth:`TeamController.step`.
 

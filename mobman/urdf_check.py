@@ -1,6 +1,6 @@
 """Validation of untrusted URDF robot descriptions, before Pinocchio sees them.
 
-A URDF is untrusted input. :func:`read_urdf` parses it with :mod:`defusedxml` (any
+A URDF is untrusted input. :func:`read_urdf` parses it with ``defusedxml`` (any
 ``<!DOCTYPE>`` is refused, so no entity is ever expanded and no external entity is ever
 read), checks the kinematic tree, every number, every inertial and every mesh path, and
 returns a :class:`UrdfInfo` whose ``xml`` is a re-serialised, sanitised text that is safe

@@ -1,10 +1,10 @@
 """Feasibility checks of a scenario, run before the simulation starts (issue: reliability).
 
-:func:`check_scenario_feasibility` rejects, with a :class:`~mobman.errors.ScenarioError` that
+:func:`check_scenario_feasibility` rejects, with a :class:`mobman.errors.ScenarioError` that
 names the field, what would otherwise fail or silently misbehave minutes into a run:
 
 - a desired formation (paper §4) that is degenerate at some time of the run (``beta`` at 0 or
-  pi, zero or negative side lengths, anything :meth:`Formation.validate` rejects);
+  pi, zero or negative side lengths, anything :meth:`mobman.formation.Formation.validate` rejects);
 - desired end-effector heights ``z_k`` outside what robot R_k can reach over its arm joint
   limits (the platform moves on the floor, so the height only depends on the arm) or below
   the floor;
@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from ._annotations import resolved_fields
 from .environment import Environment
 from .errors import FormationError, ScenarioError
 from .formation import Formation
@@ -48,6 +49,7 @@ N_ARM_SAMPLES = 2000
 _REACH_CACHE: dict[tuple, HeightRange] = {}
 
 
+@resolved_fields
 class HeightRange(NamedTuple):
     """Reachable end-effector height range of a robot over its arm joint limits [m]."""
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, did_you_mean
 from .base import KinematicController, KinematicGains, KinematicTask, PlatformConstraint
 from .pinv import PseudoInverseController
 
@@ -42,7 +42,8 @@ def make_kinematic_controller(
         factory = KINEMATIC_METHODS[method]
     except KeyError:
         raise ScenarioError(
-            "method", f"unknown method {method!r}; valid: {', '.join(KINEMATIC_METHODS)}"
+            "method", f"unknown method {method!r}{did_you_mean(method, KINEMATIC_METHODS)}; "
+            f"valid: {', '.join(KINEMATIC_METHODS)}"
         ) from None
     return factory(robot, gains, **options)
 

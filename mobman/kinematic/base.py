@@ -15,12 +15,14 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .._annotations import resolved_fields
 from ..checks import positive_array
 from ..errors import ScenarioError
 from ..jit import jit
 from ..robot import KinematicState, MobileManipulator
 
 
+@resolved_fields
 class KinematicTask(NamedTuple):
     """What the kinematic layer must achieve during one control step.
 
@@ -36,6 +38,7 @@ class KinematicTask(NamedTuple):
     Lambda: np.ndarray
 
 
+@resolved_fields
 class PlatformConstraint(NamedTuple):
     """A platform-obstacle distance seen by the QP as a velocity damper.
 

@@ -14,7 +14,8 @@ vectors of eq. 13 and ``c = secondary_weight + regularization``, subject to
   steering angle), clamped into the velocity limits so the box stays feasible when q is
   already outside;
 - acceleration limits ``|v - v_prev| <= a_max dt``;
-- velocity dampers for the platform-obstacle distances (:class:`PlatformConstraint`):
+- velocity dampers for the platform-obstacle distances
+  (:class:`mobman.kinematic.base.PlatformConstraint`):
   ``-grad @ v <= xi (d - d_s) / (d_i - d_s)`` whenever ``d < d_i``.
 
 Equivalence with eq. 13: the minimiser of the equality variant is
@@ -27,7 +28,7 @@ with a fixed ``rho = task_weight`` (approximate: lambda^2 = c / task_weight).
 Backends (by name, see :func:`available_qp_solvers`): ``"osqp"``, ``"proxqp"``, ``"daqp"`` keep
 a persistent solver object with a fixed sparsity pattern, updated and warm-started every step;
 any other installed qpsolvers backend (or ``"qpsolvers:<name>"``) goes through
-:func:`qpsolvers.solve_problem` on the problem of :meth:`QPController.build_qp`.
+``qpsolvers.solve_problem`` on the problem of :meth:`QPController.build_qp`.
 
 Soft retry: when a solve at the full slack weight fails (an infeasible task makes huge
 multipliers, which proxqp cannot converge on), it is retried with ``rho = 1e4 c``, kept while
@@ -52,7 +53,7 @@ import qpsolvers
 import scipy.sparse as spa
 
 from ..checks import F64, kernel_vector
-from ..errors import ScenarioError, SolverError
+from ..errors import ScenarioError, SolverError, did_you_mean
 from ..jit import jit
 from ..robot import KinematicState, MobileManipulator
 from .base import (
@@ -302,7 +303,7 @@ class DAQPBackend(QPBackend):
 
 
 class QpsolversBackend(QPBackend):
-    """Any qpsolvers backend, called through :func:`qpsolvers.solve_problem` every step.
+    """Any qpsolvers backend, called through ``qpsolvers.solve_problem`` every step.
 
     The problem is rebuilt every step (sparse matrices for sparse-only solvers); tight
     tolerances are passed to the solvers whose defaults are loose (osqp, proxqp, scs).
@@ -552,7 +553,8 @@ class QPController(KinematicController):
         if generic in installed:
             return QpsolversBackend(self._data, self.solver_options, generic, self._problem)
         raise SolverError(
-            f"unknown or uninstalled QP solver {name!r}; installed: "
+            f"unknown or uninstalled QP solver {name!r}"
+            f"{did_you_mean(name, available_qp_solvers())}; installed: "
             f"{', '.join(available_qp_solvers())}"
         )
 

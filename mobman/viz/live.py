@@ -248,7 +248,7 @@ class LiveViewer:
 
     Args:
         robots: the robots (``.name``, ``.model``, ``.visual_model``, ``.ee_position``).
-        obstacles: obstacle dicts or objects (see :class:`~mobman.viz.scene.FormationScene`).
+        obstacles: obstacle dicts or objects (see :class:`mobman.viz.scene.FormationScene`).
         host: address to serve on; must be a loopback address unless ``allow_remote``.
         open_browser: open the viewer page in the default browser.
         speed: playback speed, simulated seconds per wall-clock second; ``update`` sleeps so

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .._annotations import resolved_fields
 from .scene import (
     CAMERA_TARGET,
     ROOT,
@@ -36,6 +37,7 @@ from .scene import (
 _EXT_FLOAT32 = 0x17
 
 
+@resolved_fields
 class ReplayInfo(NamedTuple):
     """What :func:`write_replay_info` wrote.
 
@@ -400,7 +402,7 @@ def write_replay(
         qs: one (T, nq_i) configuration array per robot, or a (T, n, nq) array.
         h: (T, n, 3) actual end-effector positions [m]; None: from ``ee_position(q)``.
         h_desired: (T, n, 3) desired end-effector positions [m]; None: no desired prism.
-        obstacles: obstacle dicts or objects (see :class:`~mobman.viz.scene.FormationScene`).
+        obstacles: obstacle dicts or objects (see :class:`mobman.viz.scene.FormationScene`).
         fps: key frames per second of simulated time after sub-sampling [1/s].
         max_frames: upper bound on the number of key frames.
         lasers: optional, per robot a (T, n_rays, 2, 3) array of ray start/end points [m]

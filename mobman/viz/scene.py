@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mobman._annotations import resolved_fields
 from mobman.errors import ScenarioError, VizError
 
 ROOT = "/mobman"
@@ -100,6 +101,7 @@ def camera_js() -> str:
                         "offset": segments(CAMERA_OFFSET)}
 
 
+@resolved_fields
 class TRS(NamedTuple):
     """Per-frame rigid motion and axis scaling of scene nodes.
 
@@ -153,7 +155,7 @@ def prism_triples(n_robots: int) -> list[tuple[int, int, int]]:
     """Robot indices (0-based) of every prism of a chain formation.
 
     Prism 0 is the leader prism (R1, R2, R3); every further robot R_k closes a prism with
-    the two robots just before it (paper section 5, ``NOTES.md`` section 2), i.e. prism j
+    the two robots just before it (paper section 5, README reading note §2), i.e. prism j
     joins robots (j, j+1, j+2). Fewer than three robots make no prism.
     """
     if n_robots < 0:
