@@ -45,6 +45,9 @@ __all__ = [
     "ALLOWED_MESH_EXTENSIONS",
     "MAX_DAE_BYTES",
     "MAX_URDF_BYTES",
+    "MAX_JOINTS",
+    "MAX_LINKS",
+    "MAX_TREE_DEPTH",
     "MAX_XML_DEPTH",
     "InertialInfo",
     "JointInfo",
@@ -62,6 +65,13 @@ MAX_DAE_BYTES = 64 * 1024 * 1024
 """Largest accepted COLLADA mesh file [bytes]."""
 
 MAX_XML_DEPTH = 64
+#: the largest robot accepted: links, joints, and the depth of the kinematic tree (the longest
+#: chain from the root). Pinocchio's URDF parser recurses along the tree and overflowed the
+#: stack on a 4000-joint chain (a 2000-joint chain still loaded); the largest real robots have a
+#: few hundred links. Checked before any C++ parser sees the file.
+MAX_LINKS = 1000
+MAX_JOINTS = 1000
+MAX_TREE_DEPTH = 500
 """Deepest accepted element nesting of a URDF (real ones are < 10 deep)."""
 
 ALLOWED_MESH_EXTENSIONS = (".stl", ".dae", ".obj")
@@ -388,8 +398,15 @@ class _UrdfReader:
         robot_name = root.get("name")
         if robot_name is None or not robot_name.strip():
             raise self.fail("<robot> has no name attribute")
+        link_elems, joint_elems = root.findall("link"), root.findall("joint")
+        if len(link_elems) > MAX_LINKS:
+            raise self.fail(f"{len(link_elems)} links: more than the {MAX_LINKS} mobman accepts "
+                            "(mobman.urdf_check.MAX_LINKS)")
+        if len(joint_elems) > MAX_JOINTS:
+            raise self.fail(f"{len(joint_elems)} joints: more than the {MAX_JOINTS} mobman "
+                            "accepts (mobman.urdf_check.MAX_JOINTS)")
         links: dict[str, InertialInfo | None] = {}
-        for elem in root.findall("link"):
+        for elem in link_elems:
             name = self.name_of(elem, "<link>")
             if name in links:
                 raise self.fail(f"duplicate link name {name!r}")
@@ -397,7 +414,7 @@ class _UrdfReader:
         if not links:
             raise self.fail("no <link>")
         joints: dict[str, JointInfo] = {}
-        for elem in root.findall("joint"):
+        for elem in joint_elems:
             name = self.name_of(elem, "<joint>")
             if name in joints:
                 raise self.fail(f"duplicate joint name {name!r}")
@@ -786,11 +803,15 @@ class _UrdfReader:
                 raise self.fail("kinematic loop: every link has a parent joint (no root link)")
             raise self.fail(f"{len(roots)} root links {roots}; a URDF needs exactly one")
         seen = {roots[0]}
-        stack = [roots[0]]
+        stack = [(roots[0], 0)]
         while stack:
-            for c in children.get(stack.pop(), ()):
+            link, depth = stack.pop()
+            if depth > MAX_TREE_DEPTH:
+                raise self.fail(f"kinematic chain deeper than {MAX_TREE_DEPTH} joints (at link "
+                                f"{link!r}; mobman.urdf_check.MAX_TREE_DEPTH)")
+            for c in children.get(link, ()):
                 seen.add(c)
-                stack.append(c)
+                stack.append((c, depth + 1))
         unreachable = [name for name in links if name not in seen]
         if unreachable:
             raise self.fail(
