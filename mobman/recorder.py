@@ -5,6 +5,7 @@ formation-breakdown check, and the laser beams drawn in the replay.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -16,7 +17,8 @@ from .jit import jit
 from .plant import GroundTruth
 from .team_controller import TeamCommand, TeamController
 
-__all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "Recorder", "Results"]
+__all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "Recorder", "Results",
+           "memory_budget_bytes", "recording_bytes"]
 
 #: beams of each scan kept for the replay, and the height they are drawn at [m]
 RAYS_RECORDED = 15
@@ -58,6 +60,24 @@ class Results:
             self.variable_names,
             self.robot_names, self.wall_time_s, self.completed, self.stop_reason, n, self.info,
         )
+
+
+def recording_bytes(team: TeamController, n_samples: int, rays: bool) -> int:
+    """The memory [bytes] a :class:`Recorder` preallocates for ``n_samples``."""
+    n, nvar = team.n, team.formation.formation.n_vars
+    per = 1 + 3 * nvar + 6 * n + 2  # t, r, r_d, r_tilde, h, h_d, clearance, internal force
+    per += sum(m.nq + 3 * m.nv + m.n_params for m in team.models)
+    if rays:
+        per += n * RAYS_RECORDED * 6
+    return 8 * per * n_samples
+
+
+def memory_budget_bytes() -> int:
+    """What a run may preallocate for its recording: a quarter of the machine's memory."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return 4 << 30
 
 
 class BreakdownError(Exception):

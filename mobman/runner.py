@@ -257,12 +257,19 @@ def build_simulation(sc: Scenario) -> Simulation:
     """The closed loop of a validated scenario: its controller, its plant, faults, payload."""
     d = sc.data
     parts = _build(sc)
-    return Simulation(
-        parts.team, build_plant(sc, parts), d["duration"],
-        faults=Faults(**d["faults"], seed=d["seed"]),
-        payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
-        environment=parts.environment,
-    )
+    plant = build_plant(sc, parts)
+    try:
+        return Simulation(
+            parts.team, plant, d["duration"],
+            faults=Faults(**d["faults"], seed=d["seed"]),
+            payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
+            environment=parts.environment,
+        )
+    except SimulationError as exc:
+        if "recording" in str(exc):
+            raise attribute(ScenarioError("duration", str(exc)), sc.source,
+                            sc.overrides) from None
+        raise
 
 
 # ---------------------------------------------------------------------------- results

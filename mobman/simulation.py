@@ -25,7 +25,15 @@ from .faults import FaultChannel, Faults
 from .jit import compile_seconds, initialize
 from .pinocchio_plant import Disturbance
 from .plant import Plant
-from .recorder import LASER_HEIGHT_M, RAYS_RECORDED, BreakdownError, Recorder, Results
+from .recorder import (
+    LASER_HEIGHT_M,
+    RAYS_RECORDED,
+    BreakdownError,
+    Recorder,
+    Results,
+    memory_budget_bytes,
+    recording_bytes,
+)
 from .recorder import unresponsive_robots as _unresponsive_robots
 from .team_controller import RobotController, TeamController
 
@@ -78,6 +86,14 @@ class Simulation:
             plant, "environment", None)
         #: robots whose controllers use a laser: the plant is asked for their scans
         self.sensing = [i for i, rc in enumerate(team.robots) if rc.avoidance is not None]
+        samples = int(round(self.duration / self.control_dt)) + 1
+        need, budget = recording_bytes(team, samples, bool(self.sensing)), memory_budget_bytes()
+        if need > budget:
+            raise SimulationError(
+                f"recording {samples} control samples would take {need / 2**30:.1f} GiB, more "
+                f"than the {budget / 2**30:.1f} GiB a run may take (a quarter of this machine's "
+                "memory): shorten the run (duration) or lower the control rate "
+                "(rates.control_hz)")
         initialize()  # the compiled kernels' runtime, once per process
 
     @property

@@ -1,0 +1,42 @@
+"""Size-like inputs are bounded by what the machine can hold, checked before allocation."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import EXAMPLES
+
+from mobman import cli
+from mobman.recorder import memory_budget_bytes, recording_bytes
+from mobman.runner import build_team
+from mobman.scenario import load_scenario
+
+EXP1 = str(EXAMPLES / "paper_experiment1.toml")
+
+
+def test_a_run_too_long_to_record_is_refused_before_anything_is_allocated(tmp_path, capsys):
+    code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--set", "duration=1e6"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "[duration] recording 100000001 control samples would take" in err
+    assert "rates.control_hz" in err and "(--set duration=1e6)" in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_recording_estimate_matches_what_is_allocated() -> None:
+    from mobman.recorder import Recorder
+    from mobman.simulation import Faults
+
+    team = build_team(load_scenario(EXP1))
+    rec = Recorder(team, 1000, Faults(), rays=False)
+    res = rec.res
+    arrays = [res.t, res.r, res.r_desired, res.r_tilde, res.h, res.h_desired,
+              res.min_clearance, res.internal_force,
+              *res.q, *res.v, *res.v_c, *res.v_ref, *res.chi_hat]
+    assert recording_bytes(team, 1000, False) == sum(a.nbytes for a in arrays)
+    assert 0 < memory_budget_bytes()
+
+
+@pytest.mark.parametrize("hz", [1000.0])
+def test_a_faster_control_rate_counts(hz) -> None:
+    team = build_team(load_scenario(EXP1, [f"rates.control_hz={hz}"]))
+    assert recording_bytes(team, 10, False) == 10 * recording_bytes(team, 1, False)
