@@ -29,7 +29,6 @@ rendered by the Agg canvas: no pyplot, no display, no global backend state.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import textwrap
@@ -54,8 +53,10 @@ from mobman.environment import (
     obstacle_from_dict,
 )
 from mobman.errors import MobmanError, ScenarioError
+from mobman.files import UnsafeFileError, check_npz, loads_json, read_regular
 from mobman.formation import wrap_angle
 from mobman.platforms import PLATFORM_KINDS, Platform
+from mobman.recorder import memory_budget_bytes
 from mobman.safety import footprint_gaps
 from mobman.viz.scene import DEFAULT_TOL_M, coincident, prism_triples
 
@@ -312,10 +313,16 @@ def _string_array(data: Any, key: str, path: Path, length: int | None) -> tuple[
     return tuple(str(s.decode() if isinstance(s, bytes) else s) for s in array)
 
 
+#: the largest JSON file of a run folder read [bytes]
+MAX_JSON_BYTES = 64 << 20
+
+
 def _read_json(path: Path) -> dict[str, Any]:
     try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = loads_json(read_regular(path, MAX_JSON_BYTES))
+    except UnsafeFileError as exc:
+        raise RunDataError(path, path.name, str(exc)) from None
+    except (UnicodeDecodeError, ValueError) as exc:
         raise RunDataError(path, path.name, f"not a readable JSON file ({exc})") from exc
     if not isinstance(data, dict):
         raise RunDataError(path, path.name, "expected a JSON object at the top level")
@@ -371,7 +378,10 @@ def load_run(run_dir: str | Path) -> RunData:
     if not path.is_file():
         raise RunDataError(path, "timeseries.npz", "file not found")
     try:
+        check_npz(path, memory_budget_bytes())  # no decompression bomb
         npz = np.load(path, allow_pickle=False)
+    except UnsafeFileError as exc:
+        raise RunDataError(path, "timeseries.npz", str(exc)) from None
     except (OSError, ValueError) as exc:
         raise RunDataError(path, "timeseries.npz", f"not a readable .npz file ({exc})") from exc
     scene_path = run_dir / "scene.json"

@@ -134,6 +134,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ScenarioError, did_you_mean
+from .files import UnsafeFileError, read_regular
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -141,6 +142,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 NUM = (int, float)
+#: the largest scenario file read [bytes]
+MAX_TOML_BYTES = 5_000_000
 #: the simulated robots' engines (``[plant] engine``)
 PLANT_ENGINES = ("pinocchio", "mujoco")
 #: the carried object's models (``[payload] model``)
@@ -523,15 +526,22 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file, with errors that name the file."""
     p = Path(path)
     try:
-        text = p.read_bytes()
-    except OSError as exc:
-        raise ScenarioError("<file>", f"cannot read: {exc.strerror}", str(p)) from None
-    if len(text) > 5_000_000:
-        raise ScenarioError("<file>", "file larger than 5 MB", str(p))
+        text = read_regular(p, MAX_TOML_BYTES)
+    except UnsafeFileError as exc:
+        problem = str(exc)
+        if problem.startswith("file too large"):
+            problem = f"file larger than 5 MB ({problem})"
+        elif problem.startswith("cannot open"):
+            problem = "cannot read" + problem[len("cannot open"):]
+        elif problem == "not a regular file":  # a directory, a FIFO, a device
+            problem = "cannot read: not a regular file"
+        raise ScenarioError("<file>", problem, str(p)) from None
     try:
         return tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError("<file>", f"not valid TOML: {exc}", str(p)) from None
+    except RecursionError:
+        raise ScenarioError("<file>", "TOML nested too deeply", str(p)) from None
 
 
 def load_scenario(

@@ -60,7 +60,9 @@ from pathlib import Path
 from typing import Any
 
 from mobman.errors import MobmanError, ScenarioError
+from mobman.files import UnsafeFileError, loads_json, read_regular
 from mobman.progress import Progress
+from mobman.scenario import MAX_TOML_BYTES
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -352,13 +354,16 @@ def load_sweep(sweep: str | Path | Mapping[str, Any], *, check_base: bool = True
     else:
         path = Path(sweep)
         source, source_dir = str(path), path.resolve().parent
+        if not path.exists():
+            raise ScenarioError("sweep", f"file not found: {path}", source)
         try:
-            with path.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError as exc:
-            raise ScenarioError("sweep", f"file not found: {path}", source) from exc
-        except tomllib.TOMLDecodeError as exc:
+            data = tomllib.loads(read_regular(path, MAX_TOML_BYTES).decode("utf-8"))
+        except UnsafeFileError as exc:
+            raise ScenarioError("sweep", str(exc), source) from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ScenarioError("sweep", f"invalid TOML: {exc}", source) from exc
+        except RecursionError:
+            raise ScenarioError("sweep", "TOML nested too deeply", source) from None
 
     unknown = sorted(set(data) - set(_TOP_KEYS))
     if unknown:
@@ -597,8 +602,8 @@ def _finished(task: _Task, retry_failed: bool) -> RunRecord | None:
     """The record of a run finished by an earlier invocation, if its DONE marker matches."""
     run_dir = Path(task.run_dir)
     try:
-        done = json.loads((run_dir / DONE_MARKER).read_text(encoding="utf-8"))
-    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+        done = loads_json(read_regular(run_dir / DONE_MARKER, 1 << 20))
+    except (UnsafeFileError, ValueError, UnicodeDecodeError):  # missing, unsafe or malformed
         return None
     if not isinstance(done, dict) or done.get("overrides") != list(task.overrides) \
             or Path(str(done.get("base"))).name != Path(task.base).name:

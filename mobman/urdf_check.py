@@ -24,7 +24,6 @@ import io
 import math
 import os
 import re
-import stat
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ from defusedxml.ElementTree import fromstring as _defused_fromstring
 from defusedxml.ElementTree import iterparse as _defused_iterparse
 
 from mobman.errors import URDFError
+from mobman.files import UnsafeFileError, read_regular
 
 if TYPE_CHECKING:  # pragma: no cover
     import pinocchio
@@ -249,27 +249,10 @@ def _read_bounded(path: str, limit: int, source: str | None = None, shown: str =
     Errors are ``URDFError(source or path, "<shown>: problem")``: a mesh read for a URDF names
     the URDF as the source and the mesh in ``shown``.
     """
-    where = f"{shown}: " if shown else ""
-
-    def fail(problem: str) -> URDFError:
-        return URDFError(source or path, where + problem)
-
     try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise fail(f"cannot open: {exc.strerror or exc}") from exc
-    if not stat.S_ISREG(st.st_mode):
-        raise fail("not a regular file")
-    if st.st_size > limit:
-        raise fail(f"file too large: {st.st_size} bytes > {limit}")
-    try:
-        with open(path, "rb") as f:
-            data = f.read(limit + 1)
-    except OSError as exc:
-        raise fail(f"cannot read: {exc.strerror or exc}") from exc
-    if len(data) > limit:
-        raise fail(f"file too large: > {limit} bytes")
-    return data
+        return read_regular(path, limit)
+    except UnsafeFileError as exc:
+        raise URDFError(source or path, (f"{shown}: " if shown else "") + str(exc)) from None
 
 
 def _parse_xml(source: str, data: str | bytes) -> ET.Element:
