@@ -4,7 +4,8 @@ Scenario and sweep files, URDFs and meshes, and the files of a run folder that `
 reads may come from anyone. :func:`read_regular` refuses FIFOs, devices and directories before
 opening them (a FIFO would block, ``/dev/zero`` never ends) and reads at most ``limit`` bytes;
 :func:`check_npz` bounds what an ``.npz`` would decompress to before NumPy reads it;
-:func:`loads_json` turns a nesting that exhausts the parser into an error.
+:func:`loads_json` turns a nesting that exhausts the parser into an error. Writing into a folder
+someone else may have prepared: :func:`write_new` never writes through a link planted there.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["UnsafeFileError", "check_npz", "loads_json", "read_regular"]
+__all__ = ["UnsafeFileError", "check_npz", "ensure_dir", "loads_json", "read_regular",
+           "write_new"]
 
 
 class UnsafeFileError(Exception):
@@ -85,3 +87,37 @@ def check_npz(path: str | Path, limit: int) -> None:
                                       f"{need} bytes > {limit}")
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
         raise UnsafeFileError(f"not a readable .npz archive ({exc})") from exc
+
+
+def write_new(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically without following a link: into a fresh temporary
+    file beside it (created with ``O_EXCL | O_NOFOLLOW``, so a link planted under its name is
+    never written through), then renamed over ``path`` (a link at ``path`` is replaced, not
+    followed).
+    """
+    path = Path(path)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+    for k in range(100):
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{k}.tmp")
+        try:
+            fd = os.open(tmp, flags, 0o644)
+        except FileExistsError:
+            continue
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return
+    raise UnsafeFileError(f"{path}: no fresh temporary name beside it")
+
+
+def ensure_dir(path: str | os.PathLike) -> Path:
+    """``path`` as a real directory (created if missing), never a link to elsewhere."""
+    path = Path(path)
+    if path.is_symlink():
+        raise UnsafeFileError(f"{path} is a symbolic link: mobman writes only real folders")
+    path.mkdir(parents=True, exist_ok=True)
+    return path

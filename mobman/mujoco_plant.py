@@ -24,6 +24,7 @@ import numpy as np
 
 from .environment import Environment
 from .errors import SimulationError
+from .files import ensure_dir, write_new
 from .mujoco_scene import (
     GROUP_BODY,
     LASER_HEIGHT_M,
@@ -408,17 +409,16 @@ class MujocoPlant:
         initial state as the keyframe ``initial``; open it with
         ``python -m mujoco.viewer --mjcf folder/scene.xml``.
         """
-        out = Path(folder)
-        out.mkdir(parents=True, exist_ok=True)
+        out = ensure_dir(folder)
         if self.scene.assets:
-            (out / "meshes").mkdir(exist_ok=True)
+            ensure_dir(out / "meshes")
         for name, data in self.scene.assets.items():
-            (out / name).write_bytes(data)
+            write_new(out / name, data)
         root = ET.fromstring(self.scene.xml)
         keys = ET.SubElement(root, "keyframe")
         ET.SubElement(keys, "key", name="initial", time="0",
                       qpos=" ".join(repr(float(x)) for x in self._qpos0))
         ET.indent(root)
         path = out / "scene.xml"
-        path.write_text(ET.tostring(root, encoding="unicode"), encoding="utf-8")
+        write_new(path, ET.tostring(root, encoding="unicode").encode("utf-8"))
         return path

@@ -29,6 +29,7 @@ rendered by the Agg canvas: no pyplot, no display, no global backend state.
 
 from __future__ import annotations
 
+import io
 import math
 import re
 import textwrap
@@ -53,7 +54,7 @@ from mobman.environment import (
     obstacle_from_dict,
 )
 from mobman.errors import MobmanError, ScenarioError
-from mobman.files import UnsafeFileError, check_npz, loads_json, read_regular
+from mobman.files import UnsafeFileError, check_npz, loads_json, read_regular, write_new
 from mobman.formation import wrap_angle
 from mobman.platforms import PLATFORM_KINDS, Platform
 from mobman.recorder import memory_budget_bytes
@@ -1467,6 +1468,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, dpi: flo
     paths = []
     for name, build in figures:
         path = out / f"{name}.png"
-        build().savefig(path, dpi=dpi)
+        buf = io.BytesIO()
+        build().savefig(buf, dpi=dpi, format="png")
+        write_new(path, buf.getvalue())  # never through a link planted in the folder
         paths.append(path)
     return paths

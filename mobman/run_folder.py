@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MobmanError
+from .files import write_new
 
 __all__ = ["MANIFEST", "RunFolder", "scenario_toml"]
 
@@ -61,8 +62,14 @@ class RunFolder:
                     f"entries, e.g. {entries[0]!r}); choose another folder or pass --force to "
                     "write among its files"
                 )
-            foreign = [e for e in entries if e != MANIFEST
+            foreign = [e for e in entries if e != MANIFEST and not _is_temporary(e)
                        and not any(fnmatch.fnmatchcase(e, pat) for pat in listed)]
+            links = [e for e in entries if (p / e).is_symlink()]
+            if links:
+                raise MobmanError(
+                    f"--out {p}: holds symbolic links ({', '.join(links[:5])}); mobman writes "
+                    "only files it creates: remove them"
+                )
             if foreign:
                 raise MobmanError(
                     f"--out {p}: holds a previous mobman run and files mobman did not write "
@@ -91,16 +98,19 @@ class RunFolder:
         rewrite the manifest (before writing them: a crash leaves nothing unlisted).
         """
         self._written.update(names)
-        tmp = self.path / f"{MANIFEST}.tmp"
-        tmp.write_text(json.dumps({"mobman_run": 1, "files": sorted(self._written)}, indent=1),
-                       encoding="utf-8")
-        os.replace(tmp, self.path / MANIFEST)
+        write_new(self.path / MANIFEST, json.dumps(
+            {"mobman_run": 1, "files": sorted(self._written)}, indent=1).encode("utf-8"))
 
     def close(self) -> None:
         """The new run is complete: delete the previous one."""
         if self._previous is not None and self._previous.exists():
             shutil.rmtree(self._previous)
         self._previous = None
+
+
+def _is_temporary(name: str) -> bool:
+    """A temporary file of :func:`mobman.files.write_new` (left by a killed run)."""
+    return name.startswith(".") and name.endswith(".tmp")
 
 
 def _manifest_files(folder: Path) -> set[str] | None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import inspect
+import io
 import json
 import math
 import os
@@ -23,6 +24,7 @@ from .catalog import load_robot
 from .dynamic_compensation import CompensationGains, DynamicCompensation
 from .environment import Environment, obstacle_from_dict
 from .errors import MobmanError, ScenarioError, SimulationError, SolverError
+from .files import write_new
 from .formation import Formation, FormationController
 from .kinematic import KinematicGains, make_kinematic_controller
 from .kinematic.secondary import SecondaryObjectives
@@ -408,15 +410,13 @@ def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = Tru
         arrays[f"robot{i}_v_c"] = res.v_c[i]
         arrays[f"robot{i}_v_ref"] = res.v_ref[i]
         arrays[f"robot{i}_chi_hat"] = res.chi_hat[i]
-    tmp = path.with_suffix(".tmp.npz")
-    (np.savez_compressed if compress else np.savez)(tmp, **arrays)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    (np.savez_compressed if compress else np.savez)(buf, **arrays)
+    write_new(path, buf.getvalue())
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default))
-    os.replace(tmp, path)
+    write_new(path, json.dumps(data, indent=2, default=_json_default).encode("utf-8"))
 
 
 def _json_default(o: Any) -> Any:
@@ -499,8 +499,8 @@ def run_scenario(
     folder = RunFolder(out_dir, force)  # checked before anything is built or written
     sim = build_simulation(scenario)
     out = folder.open()
-    (out / "scenario.toml").write_text(scenario_toml(scenario.data, scenario.base_dir),
-                                       encoding="utf-8")
+    write_new(out / "scenario.toml",
+              scenario_toml(scenario.data, scenario.base_dir).encode("utf-8"))
     folder.note("scenario.toml")
     meta = {"overrides": list(overrides), "command": list(command) if command else None,
             "versions": versions(scenario.data["plant"]["engine"])}
@@ -509,7 +509,7 @@ def run_scenario(
         if sim.environment is not None else [],
         "robots": [rs.model.summary() for rs in sim.robots],
     }
-    folder.note("scene.json", "scene.tmp")
+    folder.note("scene.json")
     _write_json(out / "scene.json", scene)
     if hasattr(sim.plant, "write_scene"):  # what MuJoCo simulated, for its own viewer
         folder.note("scene.xml", "meshes")
@@ -527,7 +527,7 @@ def run_scenario(
             viewer.update(t, qs, h, hd)
 
     bar = _Progress(scenario.data["duration"], progress)
-    folder.note("timeseries.npz", "timeseries.tmp.npz", "summary.json", "summary.tmp")
+    folder.note("timeseries.npz", "summary.json")
 
     def checkpoint(partial: Results) -> None:
         save_timeseries(out / "timeseries.npz", partial, scenario, compress=False)

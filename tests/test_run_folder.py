@@ -97,3 +97,42 @@ def test_the_resolved_scenario_reproduces_the_run(tmp_path):
     assert sa["command"][:3] == ["mobman", "run", EXP1]
     for key in ("mobman", "python", "numpy", "pinocchio", "numba", "osqp"):
         assert sa["versions"][key], key
+
+
+NAMES = ("summary.json", "timeseries.npz", "scenario.toml", "scene.json", "stroboscopic.png",
+         "replay.html", MANIFEST)
+
+
+def test_links_planted_in_the_folder_are_never_written_through(tmp_path):
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in NAMES:
+        (outside / name).write_text("precious")
+        (out / name).symlink_to(outside / name)
+    assert _run(EXP1, out, "--set", "duration=1", "--force") == 0
+    for name in NAMES:
+        assert (outside / name).read_text() == "precious", name
+        assert not (out / name).is_symlink(), name  # replaced by mobman's own file
+    assert json.loads((out / "summary.json").read_text())["completed"] is True
+
+
+def test_links_planted_in_a_previous_run_are_refused(tmp_path):
+    out = tmp_path / "run"
+    assert _run(EXP1, out, "--set", "duration=1", "--no-plots", "--no-replay") == 0
+    (tmp_path / "target").write_text("precious")
+    (out / "summary.json").unlink()
+    (out / "summary.json").symlink_to(tmp_path / "target")
+    with pytest.raises(MobmanError, match="symbolic links"):
+        RunFolder(out)
+    assert (tmp_path / "target").read_text() == "precious"
+
+
+def test_a_meshes_link_is_refused(tmp_path):
+    from mobman.files import UnsafeFileError, ensure_dir
+
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "meshes").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(UnsafeFileError, match="symbolic link"):
+        ensure_dir(tmp_path / "meshes")

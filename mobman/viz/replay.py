@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .._annotations import resolved_fields
+from ..files import write_new
 from .scene import (
     CAMERA_TARGET,
     ROOT,
@@ -369,7 +370,7 @@ def write_replay_info(
     html = render_html(window, title, float(times[-1]), len(idx))
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(html, encoding="utf-8")
+    write_new(out, html.encode("utf-8"))  # never through a link planted in the folder
     return ReplayInfo(out, out.stat().st_size, len(idx), float(times[-1]),
                       len(window.templates))
 
