@@ -12,7 +12,9 @@ import io
 import json
 import math
 import os
+import signal
 import sys
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -429,6 +431,40 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
+class _InterruptOnce:
+    """SIGINT while the loop runs stops it (``KeyboardInterrupt``); once :meth:`hold` is called
+    (the loop has returned) further SIGINTs are only counted, so that a second Ctrl-C cannot
+    skip the save of the results. Only in the main thread (signals are delivered there).
+    """
+
+    def __init__(self) -> None:
+        self.holding = False
+        self.held = 0
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        if self.holding:
+            self.held += 1
+            return
+        self.holding = True  # a second Ctrl-C while the loop unwinds is held too
+        raise KeyboardInterrupt
+
+    def hold(self) -> None:
+        self.holding = True
+
+
+@contextlib.contextmanager
+def _interrupt_once() -> Iterator[_InterruptOnce]:
+    state = _InterruptOnce()
+    if threading.current_thread() is not threading.main_thread():
+        yield state
+        return
+    previous = signal.signal(signal.SIGINT, state)
+    try:
+        yield state
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class _Progress:
     """The run's progress (:class:`mobman.progress.Progress`), fed the simulated time [s]."""
 
@@ -536,18 +572,24 @@ def run_scenario(
         part["stop_reason"] = f"in progress (checkpoint at t = {partial.t[-1]:.2f} s)"
         _write_json(out / "summary.json", {**part, **meta})
 
-    try:
-        res = sim.run(progress=bar, on_frame=on_frame, on_checkpoint=checkpoint)
-    finally:
-        bar.close()
-        if viewer is not None:
-            viewer.close()
-    save_timeseries(out / "timeseries.npz", res, scenario)
-    summary = {**summarize(scenario, sim, res), **meta}
-    _write_json(out / "summary.json", summary)
+    with _interrupt_once() as interrupts:
+        try:
+            res = sim.run(progress=bar, on_frame=on_frame, on_checkpoint=checkpoint)
+        finally:
+            interrupts.hold()  # from here on a Ctrl-C is noted, the results are saved first
+            bar.close()
+            if viewer is not None:
+                viewer.close()
+        save_timeseries(out / "timeseries.npz", res, scenario)
+        summary = {**summarize(scenario, sim, res), **meta}
+        _write_json(out / "summary.json", summary)
     if not res.completed:
         print(f"run stopped early: {res.stop_reason}; results so far are in {out}",
               file=sys.stderr)
+    if interrupts.held:
+        print(f"interrupted: the results are saved in {out}, the figures and the replay "
+              "skipped", file=sys.stderr)
+        plots = replay = False
     if plots and len(res.t) > 1:
         from .plots import plot_run
 

@@ -188,3 +188,22 @@ def test_checkpoints_written_during_run(tmp_path):
     res = sim.run(on_checkpoint=lambda part: seen.append(len(part.t)), checkpoint_every_s=0.0)
     assert res.completed
     assert len(seen) >= 50 and seen == sorted(seen) and seen[-1] <= len(res.t)
+
+
+@pytest.mark.parametrize("gap_s", [0.001, 0.0])
+def test_a_second_interrupt_right_after_the_first_loses_nothing(tmp_path, gap_s):
+    """Two SIGINTs 1 ms apart (or at once): the second lands while the loop unwinds or the
+    results are saved, and is held until they are on disk.
+    """
+    out = tmp_path / "run"
+    proc = _start(out)
+    _wait_for_checkpoint(proc, out)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(gap_s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 3, err
+    summary, ts = _read(out)
+    assert summary["completed"] is False
+    assert summary["stop_reason"].startswith("interrupted at t = "), summary["stop_reason"]
+    assert ts["t"][-1] == pytest.approx(summary["sim_time_s"])
