@@ -47,6 +47,8 @@ import numpy as np
 SCALING_N = (3, 10, 30, 100)
 #: Persistent QP backends tried in order (those installed are timed).
 QP_SOLVERS = ("osqp", "proxqp", "daqp")
+#: The file ``mobman bench --out DIR`` writes in an existing folder DIR.
+OUT_NAME = "bench.json"
 
 
 # ---------------------------------------------------------------------------- statistics
@@ -422,6 +424,8 @@ def run_benchmark(
     """Every measurement of the module docstring, as a JSON-serialisable dict."""
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
+    if number is not None and number < 1:
+        raise ValueError("number must be >= 1 (or None for the default)")
     say = log or (lambda s: None)
     number = number or (100 if quick else 1000)
     ns = tuple(scaling_n or (SCALING_N[:2] if quick else SCALING_N))
@@ -536,35 +540,91 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=5, metavar="N",
                         help="timed repetitions of every measurement (median reported)")
     parser.add_argument("--number", type=int, default=None, metavar="K",
-                        help="calls per timing sample (default 1000, quick 100)")
+                        help="calls per timing sample, >= 1 (default 1000, quick 100)")
     parser.add_argument("--scaling", type=int, nargs="+", default=None, metavar="N",
                         help=f"robot counts of the scaling run (default {list(SCALING_N)})")
-    parser.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    parser.add_argument("--out", type=Path, default=None, metavar="PATH",
+                        help=f"also write the JSON to this file, or to PATH/{OUT_NAME} when "
+                             "PATH is an existing folder; checked before the benchmark runs "
+                             "(a missing folder or an unwritable path: exit code 2)")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                         help="timer of the per-call timings (cpu: process time, steadier on a "
                              "loaded machine); whole runs are always wall time")
 
 
+def _out_file(out: str | os.PathLike) -> Path:
+    """The file ``--out`` names (``out/bench.json`` for an existing folder), probed for writing.
+
+    Nothing is left behind: an existing file is opened for appending (not modified), a new one
+    is created and removed again.
+
+    Raises:
+        ValueError: the file cannot be written (its folder is missing, it is a folder, no
+            permission, ...); the message names the path.
+
+    """
+    path = Path(out)
+    if path.is_dir():
+        path = path / OUT_NAME
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder")
+    parent = path.parent
+    if not parent.exists():
+        raise ValueError(f"cannot write {path}: the folder {parent} does not exist")
+    if not parent.is_dir():
+        raise ValueError(f"cannot write {path}: {parent} is not a folder")
+    try:
+        if path.exists():
+            with open(path, "ab"):
+                pass
+        else:
+            with open(path, "xb"):
+                pass
+            path.unlink()
+    except OSError as exc:
+        raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return path
+
+
 def bench_command(args: argparse.Namespace) -> int:
-    """Run ``mobman bench``; prints a table (or JSON with ``--json``). Returns the exit code."""
+    """Run ``mobman bench``; prints a table (or JSON with ``--json``). Returns the exit code.
+
+    Every argument (``--repeats``, ``--number``, ``--scaling``, ``--out``) is checked before
+    the benchmark runs: a bad one is exit code 2 with a message on stderr.
+    """
     if args.repeats < 1:
         print("mobman bench: --repeats must be >= 1", file=sys.stderr)
+        return 2
+    number = getattr(args, "number", None)
+    if number is not None and number < 1:
+        print(f"mobman bench: --number must be >= 1, got {number}", file=sys.stderr)
         return 2
     if args.scaling is not None and any(n < 3 for n in args.scaling):
         print("mobman bench: --scaling needs robot counts >= 3", file=sys.stderr)
         return 2
+    out = getattr(args, "out", None)
+    if out is not None:
+        try:
+            out = _out_file(out)
+        except ValueError as exc:
+            print(f"mobman bench: --out {str(args.out)!r}: {exc}", file=sys.stderr)
+            return 2
     global _clock
     _clock = CLOCKS[getattr(args, "clock", "wall")]
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
-    res = run_benchmark(args.quick, args.repeats, getattr(args, "number", None),
-                        args.scaling, log)
+    res = run_benchmark(args.quick, args.repeats, number, args.scaling, log)
     text = json.dumps(res, indent=2, allow_nan=False)
-    out = getattr(args, "out", None)
+    written = True
     if out is not None:
-        Path(out).write_text(text + "\n", encoding="utf-8")
+        try:
+            out.write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:  # the path was writable when checked: report, keep the results
+            print(f"mobman bench: could not write {out}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            written = False
     print(text if args.json else format_report(res))
     bad = [k for k, v in _numbers(res) if not (math.isfinite(v) and v > 0)]
-    return 1 if bad else 0
+    return 1 if bad or not written else 0
 
 
 def _numbers(obj: Any, prefix: str = "") -> list[tuple[str, float]]:

@@ -346,13 +346,20 @@ def _scene_robots(scene: dict[str, Any], n: int) -> list[dict[str, Any]]:
     return [entry if isinstance(entry, dict) else {} for entry in entries]
 
 
+def plain_text(text: str) -> str:
+    """A user's text (a robot label, a URDF joint name) as matplotlib shows it literally: a
+    ``$`` would start mathtext (and a malformed formula would stop the figure).
+    """
+    return text.replace("$", r"\$")
+
+
 def _velocity_names(entry: dict[str, Any], nv: int) -> tuple[str, ...] | None:
     """Platform inputs (:attr:`mobman.platforms.Platform.velocity_names`) and arm joints."""
     kind, joints = entry.get("platform"), entry.get("arm_joints")
     if kind not in PLATFORM_KINDS or not isinstance(joints, list):
         return None
     names = [name.split(" ")[0] for name in Platform(kind).velocity_names]
-    names += [str(joint) for joint in joints]
+    names += [plain_text(str(joint)) for joint in joints]
     return tuple(names) if len(names) == nv else None
 
 
@@ -416,7 +423,7 @@ def load_run(run_dir: str | Path) -> RunData:
             chi_hat = _float_array(data, f"robot{i}_chi_hat", path, (n_samples, None))
             mass, radius = _number(entry.get("mass_kg")), _number(entry.get("footprint_radius"))
             robots.append(RobotSeries(
-                name, q, v, v_c, v_ref, chi_hat,
+                plain_text(name), q, v, v_c, v_ref, chi_hat,
                 mass_kg=mass if mass is not None and mass > 0 else None,
                 footprint_radius_m=radius if radius is not None and radius >= 0 else None,
                 velocity_names=_velocity_names(entry, nv)))

@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._annotations import resolved_fields
-from .checks import F64, kernel_vector
+from .checks import F64
 from .errors import FrameNotFoundError, RobotSpecError
 from .jit import jit
 from .platforms import (
@@ -191,6 +191,15 @@ def _finite_vector(value: Any, n: int, name: str) -> np.ndarray:
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise RobotSpecError(f"{name}: expected {n} finite numbers, got {value!r}")
     return arr
+
+
+@jit
+def _all_finite(a) -> bool:
+    """Whether every entry of the 1-D array ``a`` is finite (~0.2 us a call, no temporary)."""
+    for x in a:
+        if not math.isfinite(x):
+            return False
+    return True
 
 
 #: the keys of RobotSpec.wheels
@@ -487,45 +496,115 @@ class MobileManipulator:
         return self.home.copy()
 
     def check_configuration(self, q: np.ndarray, name: str = "q") -> np.ndarray:
-        """Return ``q`` as a float array of size nq, raising on a wrong size or NaN."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.nq,) or not np.all(np.isfinite(q)):
-            raise RobotSpecError(f"{self.name}: {name} must be {self.nq} finite numbers")
-        return q
+        """Return ``q`` as a float array of size nq, raising on a wrong size or NaN.
+
+        Raises:
+            RobotSpecError: ``q`` is not nq finite real numbers (the message names the robot,
+                ``name`` and nq).
+
+        """
+        return self._vector(q, self.nq, None, name)
+
+    def _vector(self, value: Any, n: int, method: str | None, arg: str) -> np.ndarray:
+        """``value`` as the finite 1-D float64 array of length n a public method needs.
+
+        Any array-like of n real numbers is accepted (a correct float64 array is returned as
+        it is, anything else is converted); a wrong length, a non-finite entry, complex
+        values, booleans or text raise a :class:`RobotSpecError` naming the robot,
+        ``method``, the argument ``arg`` and n. The public methods call this only when the
+        inline test ``type(a) is np.ndarray and a.dtype is F64 and a.shape == (n,) and
+        _all_finite(a)`` fails (that test costs ~0.2 us per vector on the control loop's path).
+        """
+        where = f"{self.name}: {method}: {arg}" if method else f"{self.name}: {arg}"
+        a = value
+        if not (type(value) is np.ndarray and value.dtype is F64):
+            try:
+                kind = np.asarray(value).dtype.kind
+            except (TypeError, ValueError):  # ragged nesting, ...
+                kind = "O"
+            if kind == "c":
+                raise RobotSpecError(f"{where} must be {n} real numbers, got complex values")
+            if kind in "bUSVMm":
+                raise RobotSpecError(f"{where} must be {n} numbers, got {value!r}")
+            try:
+                a = np.ascontiguousarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise RobotSpecError(f"{where} must be {n} numbers, got {value!r}") from None
+        if a.shape != (n,):
+            raise RobotSpecError(f"{where} must be {n} numbers: expected shape ({n},), got "
+                                 f"{a.shape}")
+        if not _all_finite(a):
+            i = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise RobotSpecError(f"{where} must be {n} finite numbers, {arg}[{i}] is {a[i]}")
+        return a
+
+    def _scalar(self, value: Any, method: str, arg: str) -> float:
+        """``value`` as a finite float (no bool, complex or text), else a RobotSpecError."""
+        if isinstance(value, (bool, np.bool_, str, bytes)) or np.iscomplexobj(value):
+            raise RobotSpecError(f"{self.name}: {method}: {arg} must be a real number, got "
+                                 f"{value!r}")
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            raise RobotSpecError(f"{self.name}: {method}: {arg} must be a real number, got "
+                                 f"{value!r}") from None
+        if not math.isfinite(x):
+            raise RobotSpecError(f"{self.name}: {method}: {arg} must be finite, got {value!r}")
+        return x
 
     def platform_pose(self, q: np.ndarray) -> np.ndarray:
         """(x [m], y [m], theta [rad]) of the platform."""
+        nq = self.nq
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (nq,)
+                and _all_finite(q)):
+            q = self._vector(q, nq, "platform_pose", "q")
         return q[:3]
 
     def integrate(self, q: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
         """Configuration after ``dt`` [s] at constant mobility velocity ``v`` (q_dot = T v)."""
-        q = kernel_vector(q, self.nq, "integrate: q", RobotSpecError)
-        v = kernel_vector(v, self.nv, "integrate: v", RobotSpecError)
-        out = np.empty(self.nq)
+        nq, nv = self.nq, self.nv
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (nq,)
+                and _all_finite(q)):
+            q = self._vector(q, nq, "integrate", "q")
+        if not (type(v) is np.ndarray and v.dtype is F64 and v.shape == (nv,)
+                and _all_finite(v)):
+            v = self._vector(v, nv, "integrate", "v")
+        if not (type(dt) is float and math.isfinite(dt)):
+            dt = self._scalar(dt, "integrate", "dt")
+        out = np.empty(nq)
         pf = self.platform
         integrate_configuration(
-            pf.code, q, v, float(dt), pf.wheelbase, pf.max_steer, self.nq_p, self.nv_p, out
+            pf.code, q, v, dt, pf.wheelbase, pf.max_steer, self.nq_p, self.nv_p, out
         )
         return out
 
     def transform(self, q: np.ndarray) -> np.ndarray:
         """T(q), (nq, nv): ``q_dot = T(q) v`` (Remark 1). Returns an internal buffer."""
-        q = kernel_vector(q, self.nq, "transform: q", RobotSpecError)
+        nq = self.nq
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (nq,)
+                and _all_finite(q)):
+            q = self._vector(q, nq, "transform", "q")
         transform_platform(self._platform_code, q, self._wheelbase, self._T)
         return self._T
 
     def transform_dot(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """dT/dt along ``q_dot = T(q) v``, (nq, nv). Returns an internal buffer."""
-        q = kernel_vector(q, self.nq, "transform_dot: q", RobotSpecError)
-        v = kernel_vector(v, self.nv, "transform_dot: v", RobotSpecError)
+        nq, nv = self.nq, self.nv
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (nq,)
+                and _all_finite(q)):
+            q = self._vector(q, nq, "transform_dot", "q")
+        if not (type(v) is np.ndarray and v.dtype is F64 and v.shape == (nv,)
+                and _all_finite(v)):
+            v = self._vector(v, nv, "transform_dot", "v")
         transform_dot_platform(self._platform_code, q, v, self._wheelbase, self._Td)
         return self._Td
 
     # ------------------------------------------------------------------ kinematics (eq. 1)
     def kinematics(self, q: np.ndarray) -> KinematicState:
         """End-effector position, mobility Jacobian (eq. 1) and manipulability (eq. 15)."""
-        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)):
-            q = kernel_vector(q, self.nq, "kinematics: q", RobotSpecError)
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)
+                and _all_finite(q)):
+            q = self._vector(q, self.nq, "kinematics", "q")
         Jq = pin.computeFrameJacobian(
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         )
@@ -538,16 +617,25 @@ class MobileManipulator:
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position h(q) in the world frame [m]."""
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)
+                and _all_finite(q)):
+            q = self._vector(q, self.nq, "ee_position", "q")
         pin.forwardKinematics(self.model, self.data, q)
         oMi = self.data.oMi[self._ee_joint]
         return oMi.rotation @ self._ee_local + oMi.translation
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """3 x nv Jacobian of h with respect to the mobility vector: ``J_q(q) T(q)`` (eq. 1)."""
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)
+                and _all_finite(q)):
+            q = self._vector(q, self.nq, "jacobian", "q")
         return self.kinematics(q).J
 
     def manipulability(self, q: np.ndarray) -> float:
         """Manipulability ``w = sqrt(det(J J^T))`` (eq. 15)."""
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)
+                and _all_finite(q)):
+            q = self._vector(q, self.nq, "manipulability", "q")
         return self.kinematics(q).w
 
     def manipulability_gradient(self, q: np.ndarray) -> np.ndarray:
@@ -556,6 +644,9 @@ class MobileManipulator:
         ``dw/dq_k = w tr((J J^T)^-1 J dJ_k^T)`` with ``dJ_k = (dJ_q/dq_k) T + J_q dT/dq_k``;
         ``dJ_q/dq_k`` is Pinocchio's Jacobian time variation along the unit velocity e_k.
         """
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)
+                and _all_finite(q)):
+            q = self._vector(q, self.nq, "manipulability_gradient", "q")
         ks = self.kinematics(q)
         J = ks.J
         A = J @ J.T
@@ -604,6 +695,8 @@ class MobileManipulator:
 
         ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``.
         """
+        q = self._vector(q, self.nq, "rigid_body_dynamics", "q")
+        v = self._vector(v, self.nv, "rigid_body_dynamics", "v")
         T = self.transform(q)
         Td = self.transform_dot(q, v)
         Mq = self.joint_mass_matrix(q)
@@ -614,6 +707,9 @@ class MobileManipulator:
 
     def joint_mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """The full, symmetric joint-space mass matrix M_q(q) (Pinocchio's ``crba``), (nq, nq)."""
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (self.nq,)
+                and _all_finite(q)):
+            q = self._vector(q, self.nq, "joint_mass_matrix", "q")
         Mq = pin.crba(self.model, self.data, q)
         if not self._crba_full:  # older Pinocchio: only the upper triangle is filled
             Mq = np.triu(Mq) + np.triu(Mq, 1).T
@@ -624,6 +720,8 @@ class MobileManipulator:
 
         ``M = H^-1 (Mbar + D)``, ``C = H^-1 (Cbar + P)``, ``G = H^-1 Gbar``.
         """
+        q = self._vector(q, self.nq, "dynamics", "q")
+        v = self._vector(v, self.nv, "dynamics", "v")
         rb = self.rigid_body_dynamics(q, v)
         s = self.servo
         Hinv = (1.0 / s.H)[:, None]
@@ -653,18 +751,18 @@ class MobileManipulator:
                 returned (no allocation).
 
         """
-        q = kernel_vector(q, self.nq, "regressor: q", RobotSpecError)
-        v = kernel_vector(v, self.nv, "regressor: v", RobotSpecError)
-        v_c = kernel_vector(v_c, self.nv, "regressor: v_c", RobotSpecError)
-        sigma = kernel_vector(sigma, self.nv, "regressor: sigma", RobotSpecError)
+        q = self._vector(q, self.nq, "regressor", "q")
+        v = self._vector(v, self.nv, "regressor", "v")
+        v_c = self._vector(v_c, self.nv, "regressor", "v_c")
+        sigma = self._vector(sigma, self.nv, "regressor", "sigma")
         if out is None:
             out = np.empty((self.nv, self.n_params))
         elif (not isinstance(out, np.ndarray) or out.shape != (self.nv, self.n_params)
               or not out.flags.c_contiguous or not out.flags.writeable
               or out.dtype != np.float64):
             raise RobotSpecError(
-                f"regressor: out must be a writeable, C-contiguous float ({self.nv}, "
-                f"{self.n_params}) array"
+                f"{self.name}: regressor: out must be a writeable, C-contiguous float "
+                f"({self.nv}, {self.n_params}) array"
             )
         return self._regressor_into(q, v, v_c, sigma, out)
 

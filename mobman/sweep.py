@@ -639,8 +639,19 @@ def _csv_cell(value: Any) -> Any:
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, (list, dict)):
-        return _format_value(value)
+        value = _format_value(value)
+    if isinstance(value, str) and value[:1] in ("=", "+", "-", "@", "\t", "\r") \
+            and not _is_number_text(value):
+        return "'" + value  # a spreadsheet would run it as a formula
     return value
+
+
+def _is_number_text(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _write_results(path: Path, plan: SweepPlan, records: Mapping[int, RunRecord]) -> None:
