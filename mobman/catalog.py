@@ -186,7 +186,11 @@ def load_robot(
             rs = bundled_spec(name)
             for k, v in d.items():
                 if not hasattr(rs, k):
-                    raise RobotSpecError(f"robot spec: unknown key {k!r}")
+                    raise RobotSpecError(f"robot spec: unknown key {k!r}"
+                                         f"{did_you_mean(k, vars(rs))}")
+                if k == "urdf" and isinstance(v, (str, os.PathLike)) and base_dir is not None \
+                        and not str(v).lstrip().startswith("<") and not os.path.isabs(v):
+                    v = str(Path(base_dir) / v)  # relative to the scenario, not the shell
                 setattr(rs, k, v)
         else:
             rs = spec_from_dict(d, Path(base_dir) if base_dir else None)

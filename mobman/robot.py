@@ -444,6 +444,9 @@ class MobileManipulator:
         self.home = self._home_configuration()
         self.servo = self._default_servo()
         r = self.spec.footprint_radius
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float))
+                              or not (math.isfinite(r) and r > 0)):
+            raise RobotSpecError(f"footprint_radius must be a radius > 0 [m], got {r!r}")
         self.footprint_radius = float(r) if r is not None else self._estimate_footprint()
 
     def _home_configuration(self) -> np.ndarray:

@@ -370,6 +370,21 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             f"{did_you_mean(dyn['mode'], ('off', 'fixed', 'adaptive'))}; valid: off, fixed, "
             "adaptive", source)
     _check_solvers(d, source)
+    _check_kinematic_table(d["kinematic"], "kinematic", source)
+    for i, rob in enumerate(robots):
+        if isinstance(rob.get("kinematic"), Mapping):
+            _check_kinematic_table(rob["kinematic"], f"robots.{i}.kinematic", source)
+    if isinstance(d.get("shape"), Mapping):
+        _check_shape_table(d["shape"], source)
+    labels: dict[str, int] = {}
+    for i, rob in enumerate(robots):
+        label = rob.get("label")
+        if label is not None:
+            if label in labels:
+                raise ScenarioError(f"robots.{i}.label", f"{label!r} is robots.{labels[label]}"
+                                    "'s label too: labels name the robots in the results, "
+                                    "they must differ", source)
+            labels[label] = i
     pe = dyn["parameter_error"]
     if not (0 <= pe < 1):
         raise ScenarioError("dynamics.parameter_error", f"must be in [0, 1), got {pe!r}", source)
@@ -439,6 +454,62 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     if len(imp) != 3 or not all(isinstance(x, NUM) and x > 0 for x in imp):
         raise ScenarioError("avoidance.impedance", "must be [I, B, K], all > 0", source)
     return d
+
+
+#: the QP options of ``[kinematic] qp`` (``mobman.kinematic.qp.QPController`` keywords) and their
+#: types, checked at load whether the QP is used or not
+QP_OPTIONS: dict[str, Any] = {
+    "task": str, "task_weight": NUM, "secondary_weight": NUM, "regularization": NUM,
+    "acceleration_limit": (NUM, list), "position_limit_margin": NUM, "damper_gain": NUM,
+    "damper_distances": list, "solver_options": dict, "slack_weight": NUM, "max_dampers": int,
+}
+
+
+def _check_kinematic_table(table: Mapping[str, Any], field: str, source: str) -> None:
+    """Element types of the list-valued gains and the QP options' types."""
+    for key in ("K", "L_K", "D", "L_D", "W", "k_v"):
+        value = table.get(key)
+        if isinstance(value, list):
+            for j, x in enumerate(value):
+                if isinstance(x, bool) or not isinstance(x, NUM) or not math.isfinite(x):
+                    raise ScenarioError(f"{field}.{key}.{j}", f"must be a finite number, got "
+                                        f"{x!r}", source)
+    qp = table.get("qp")
+    if isinstance(qp, Mapping):
+        for key, value in qp.items():
+            if key not in QP_OPTIONS:
+                raise ScenarioError(f"{field}.qp.{key}", f"unknown QP option"
+                                    f"{did_you_mean(key, QP_OPTIONS)}; valid: "
+                                    f"{', '.join(sorted(QP_OPTIONS))}", source)
+            _check_type(f"{field}.qp.{key}", value, QP_OPTIONS[key], source)
+
+
+def _check_shape_table(shape: Mapping[str, Any], source: str) -> None:
+    """Every shape entry a number or a list of numbers, ``times`` increasing numbers, and the
+    lists as long as ``times``.
+    """
+    times = shape.get("times")
+    if times is not None:
+        if not isinstance(times, list) or not times:
+            raise ScenarioError("shape.times", f"must be a list of times [s], got {times!r}",
+                                source)
+        for j, x in enumerate(times):
+            if isinstance(x, bool) or not isinstance(x, NUM) or not math.isfinite(x):
+                raise ScenarioError(f"shape.times.{j}", f"must be a finite time [s], got {x!r}",
+                                    source)
+        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            raise ScenarioError("shape.times", f"must increase, got {times}", source)
+    for key, value in shape.items():
+        if key == "times":
+            continue
+        values = value if isinstance(value, list) else [value]
+        for j, x in enumerate(values):
+            if isinstance(x, bool) or not isinstance(x, NUM) or not math.isfinite(x):
+                where = f"shape.{key}.{j}" if isinstance(value, list) else f"shape.{key}"
+                raise ScenarioError(where, f"must be a finite number, got {x!r}", source)
+        if isinstance(value, list) and times is not None and len(value) != len(times):
+            raise ScenarioError(f"shape.{key}", f"has {len(value)} values for "
+                                f"{len(times)} shape.times", source)
 
 
 def _check_solvers(d: Mapping[str, Any], source: str) -> None:

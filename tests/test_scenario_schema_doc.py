@@ -17,7 +17,8 @@ def test_docstring_schema_is_a_valid_scenario():
     start = doc.index("```toml\n") + len("```toml\n")
     block = doc[start:doc.index("```\n", start)]
     data = tomllib.loads(block)
-    data["robots"] = data["robots"] * 3
+    # three robots, labelled apart (duplicate labels are refused)
+    data["robots"] = [dict(r, label=f"R{i + 1}") for i, r in enumerate(data["robots"] * 3)]
     checked = scenario.validate(data)
     documented = {k for k in data if isinstance(data[k], dict)}
     # every section of the schema is documented, with every key validate() accepts

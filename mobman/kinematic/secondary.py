@@ -53,7 +53,11 @@ class SecondaryObjectives:
             raise ScenarioError(
                 "theta_d", f"needs {robot.n_arm} finite joint values for {robot.name}"
             )
-        k = np.broadcast_to(np.asarray(k_v, dtype=float), (robot.n_arm,)).copy()
+        try:
+            k = np.broadcast_to(np.asarray(k_v, dtype=float), (robot.n_arm,)).copy()
+        except (TypeError, ValueError):
+            raise ScenarioError("k_v", f"needs one number or {robot.n_arm} (one per arm joint "
+                                f"of {robot.name}), got {k_v!r}") from None
         if np.any(~np.isfinite(k)) or np.any(k < 0):
             raise ScenarioError("k_v", f"must be >= 0, got {k_v!r}")
         self.robot = robot
