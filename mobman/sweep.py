@@ -32,8 +32,12 @@ and a ``DONE`` marker), ``sweep.json`` (the expanded plan) and ``plots/*.png`` (
 of the RMS formation and velocity errors per value of the first dimension that is not a
 seed, coloured by the next one, pooled over the others). A campaign
 started again with the same ``out_dir`` skips every run whose ``DONE`` marker matches its
-overrides. Runs execute in local worker processes (``spawn`` context) or on a Dask cluster;
-each run's seed comes from its scenario, so results do not depend on where it ran.
+resolved scenario (the SHA-256 of the base with every override applied, defaults filled
+in): editing the base, or anything else that changes a run's scenario, runs it again. One
+sweep at a time holds ``out_dir`` (a lock on ``out_dir/.sweep.lock``); another is refused.
+Runs execute in local worker processes (``spawn`` context; they die with the sweep process)
+or on a Dask cluster; each run's seed comes from its scenario, so results do not depend on
+where it ran.
 """
 
 from __future__ import annotations
@@ -49,10 +53,12 @@ import math
 import os
 import re
 import signal
+import stat as _stat
 import sys
+import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -88,6 +94,7 @@ Runner = Callable[..., Mapping[str, Any]]
 """Signature of :func:`mobman.runner.run_scenario` (scenario, out_dir, *, live, replay, ...)."""
 
 DONE_MARKER = "DONE"
+LOCK_NAME = ".sweep.lock"
 MAX_RUNS = 100_000
 _TOP_KEYS = ("base", "set", "axes", "zip", "repeats", "plots", "replay", "description", "name")
 _KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*|\.[0-9]+)*$")
@@ -506,6 +513,48 @@ class _Task:
     plots: bool
     replay: bool
     runner: Runner | None
+    scenario_sha256: str = ""  #: :func:`_scenario_digest` of the run's scenario when planned
+
+
+def _scenario_digest(data: Mapping[str, Any]) -> str:
+    """SHA-256 of a resolved scenario (``Scenario.data``) as canonical JSON: the run's key."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                      default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _invalid_digest(base: str | Path, overrides: Sequence[str]) -> str:
+    """The key of a run whose scenario does not load: the base's bytes and the overrides."""
+    h = hashlib.sha256(b"mobman-invalid-scenario\0")
+    try:
+        h.update(hashlib.sha256(read_regular(Path(base), MAX_TOML_BYTES)).digest())
+    except UnsafeFileError as exc:
+        h.update(f"unreadable: {exc}".encode())
+    h.update(json.dumps(list(overrides)).encode("utf-8"))
+    return h.hexdigest()
+
+
+def _plan_digests(base: Path, overrides: Sequence[tuple[str, ...]]) -> list[str]:
+    """The key of each run (what :func:`_execute` will compute when it loads the scenario).
+
+    The base is read once; each run's overrides are applied to a copy and validated as
+    :func:`mobman.scenario.load_scenario` does.
+    """
+    from mobman.scenario import Scenario, apply_overrides, read_toml
+
+    try:
+        raw = read_toml(base)
+    except Exception:  # noqa: BLE001 - the runs fail the same way in the workers
+        return [_invalid_digest(base, o) for o in overrides]
+    out = []
+    for items in overrides:
+        try:
+            data = Scenario.from_dict(apply_overrides(raw, items), str(base), base.parent).data
+        except Exception:  # noqa: BLE001 - recorded as a failed run by the worker
+            out.append(_invalid_digest(base, items))
+        else:
+            out.append(_scenario_digest(data))
+    return out
 
 
 def _mean(values: Iterable[Any]) -> float:
@@ -560,9 +609,11 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _done_payload(task: _Task, record: RunRecord) -> str:
+def _done_payload(task: _Task, record: RunRecord, digest: str | None = None) -> str:
+    """The DONE marker; ``digest`` is the key of the scenario that ran (default: planned)."""
     return json.dumps({
         "run_id": record.run_id, "index": record.index, "base": task.base,
+        "scenario_sha256": task.scenario_sha256 if digest is None else digest,
         "overrides": list(task.overrides), "values": record.values,
         "status": record.status, "error": record.error, "metrics": record.metrics,
     }, indent=1, default=str)
@@ -576,10 +627,17 @@ def _execute(task: _Task) -> RunRecord:
         with contextlib.suppress(FileNotFoundError):
             (run_dir / stale).unlink()
     status, error, metrics = "ok", "", {}
+    digest = None
     try:
         from mobman.scenario import load_scenario
 
-        scenario = load_scenario(task.base, task.overrides)
+        try:
+            scenario = load_scenario(task.base, task.overrides)
+        except Exception:
+            digest = _invalid_digest(task.base, task.overrides)
+            raise
+        # The key of what runs now (the base may have changed since the plan was made).
+        digest = _scenario_digest(scenario.data)
         if task.runner is None:
             from mobman.runner import run_scenario as runner
         else:
@@ -594,19 +652,25 @@ def _execute(task: _Task) -> RunRecord:
         status, error = "failed", f"{type(exc).__name__}: {exc}"
         _write_atomic(run_dir / "error.txt", traceback.format_exc())
     record = RunRecord(task.index, task.run_id, task.values, status, error, metrics)
-    _write_atomic(run_dir / DONE_MARKER, _done_payload(task, record))
+    _write_atomic(run_dir / DONE_MARKER, _done_payload(task, record, digest or ""))
     return record
 
 
 def _finished(task: _Task, retry_failed: bool) -> RunRecord | None:
-    """The record of a run finished by an earlier invocation, if its DONE marker matches."""
+    """The record of a run finished by an earlier invocation, if its DONE marker matches.
+
+    It matches when it was written for the same overrides and the scenario that ran then
+    resolves to the same content as the run's scenario now (``scenario_sha256``): a marker
+    of an older base, or without that key (an older mobman), is run again.
+    """
     run_dir = Path(task.run_dir)
     try:
         done = loads_json(read_regular(run_dir / DONE_MARKER, 1 << 20))
     except (UnsafeFileError, ValueError, UnicodeDecodeError):  # missing, unsafe or malformed
         return None
     if not isinstance(done, dict) or done.get("overrides") != list(task.overrides) \
-            or Path(str(done.get("base"))).name != Path(task.base).name:
+            or not task.scenario_sha256 \
+            or done.get("scenario_sha256") != task.scenario_sha256:
         return None
     status = done.get("status")
     if status not in ("ok", "failed") or (status == "failed" and retry_failed):
@@ -828,20 +892,57 @@ def _run_serial(tasks: Sequence[_Task], on_done: _OnDone) -> None:
         on_done(task, _execute(task))
 
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_PARENT_POLL_S = 0.5
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit the worker as soon as its parent (the sweep) is gone (it is then re-parented)."""
+    while True:
+        time.sleep(_PARENT_POLL_S)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(parent: int, pdeathsig: bool) -> None:
+    """Initializer of each local worker: die with the sweep process ``parent``.
+
+    On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``, armed
+    only when the pool was started from the main thread: the signal follows the thread
+    that started the worker, not the process); everywhere, a daemon thread exits the worker
+    once ``os.getppid()`` is no longer ``parent``, even after a SIGKILL of the sweep.
+    """
+    if pdeathsig and sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):  # no ctypes, or no prctl: the thread remains
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(ctypes.c_int(_PR_SET_PDEATHSIG), ctypes.c_ulong(signal.SIGKILL),
+                       ctypes.c_ulong(0), ctypes.c_ulong(0), ctypes.c_ulong(0))
+    if os.getppid() != parent:  # the sweep died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), name="mobman-sweep-parent",
+                     daemon=True).start()
+
+
 def _run_processes(tasks: Sequence[_Task], workers: int,
                    on_done: _OnDone) -> None:
     """Local worker processes (spawn), at most ``workers`` runs in flight.
 
     A worker that dies (e.g. a segfault) breaks the pool: the runs in flight are retried
-    once in a fresh pool, then recorded as failed.
+    once in a fresh pool, then recorded as failed. The workers die with this process
+    (:func:`_worker_init`), even when it is killed.
     """
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
     queue = list(tasks)[::-1]
     crashes: dict[int, int] = {}
+    main_thread = threading.current_thread() is threading.main_thread()
     while queue:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                   initializer=_worker_init,
+                                   initargs=(os.getpid(), main_thread))
         inflight: dict[Future[RunRecord], _Task] = {}
         broken = False
         try:
@@ -917,6 +1018,103 @@ def _run_dask(tasks: Sequence[_Task], dask: str, workers: int | None,
 # ----------------------------------------------------------------------------------------
 # The campaign
 # ----------------------------------------------------------------------------------------
+
+
+def _try_lock(fd: int) -> bool:
+    """Lock ``fd`` exclusively without waiting; False when another process holds it."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        import msvcrt
+
+        try:
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        except OSError:
+            return False
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def _release_when_idle(fd: int, others: Iterable[Any]) -> None:
+    """Close the lock ``fd`` once the local workers of this sweep have ended.
+
+    After an interrupt the workers finish their runs in flight (and write into the run
+    folders): the folder stays locked until then. A daemon thread waits for the child
+    processes started since the sweep began (not ``others``, which were there before); the
+    kernel releases the lock anyway when the process ends.
+    """
+    import multiprocessing
+    from multiprocessing.connection import wait as wait_ready
+
+    before = {id(c) for c in others}
+    children = [c for c in multiprocessing.active_children() if id(c) not in before]
+    if not children:
+        os.close(fd)
+        return
+
+    def release() -> None:
+        pending = [c.sentinel for c in children]
+        with contextlib.suppress(OSError, ValueError):  # a sentinel closed: it has ended
+            while pending:
+                ready = wait_ready(pending)
+                pending = [s for s in pending if s not in ready]
+        os.close(fd)
+
+    threading.Thread(target=release, name="mobman-sweep-unlock", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """Hold ``out/.sweep.lock`` for the sweep's lifetime: one sweep per folder at a time.
+
+    The lock (``flock``) is released by the kernel when the process ends, even on SIGKILL;
+    the file stays (removing it would let a third sweep lock a new file while a second
+    one holds the old). A symlink or a non-regular file there is refused. When the sweep
+    is interrupted, the lock is held until the local workers have finished their runs.
+
+    Raises:
+        MobmanError: another sweep holds the folder, or the lock file cannot be used.
+
+    """
+    path = out / LOCK_NAME
+    flags = (os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+             | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        fd = os.open(path, flags, 0o644)
+    except OSError as exc:
+        raise MobmanError(f"cannot lock the sweep folder {out}: {path}: "
+                          f"{exc.strerror or exc}") from None
+    try:
+        if not _stat.S_ISREG(os.fstat(fd).st_mode):
+            raise MobmanError(f"cannot lock the sweep folder {out}: {path} is not a "
+                              "regular file")
+        if not _try_lock(fd):
+            try:
+                holder = os.read(fd, 32).decode("ascii", "replace").strip()
+            except OSError:
+                holder = ""
+            who = f" (pid {holder})" if holder.isdigit() else ""
+            raise MobmanError(f"the sweep folder {out} is in use: another sweep{who} holds "
+                              f"its lock {path}; wait for it to end or choose another --out")
+        with contextlib.suppress(OSError):  # who holds it, for the message above
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+    except BaseException:
+        os.close(fd)
+        raise
+    import multiprocessing
+
+    others = multiprocessing.active_children()
+    try:
+        yield
+    except BaseException:
+        _release_when_idle(fd, others)
+        raise
+    os.close(fd)  # releases the lock
 
 
 @dataclass(frozen=True)
@@ -996,58 +1194,65 @@ def run_sweep(
     if dask is not None and (not isinstance(dask, str) or not dask.strip()):
         raise MobmanError(f"dask must be 'local' or a scheduler address, got {dask!r}")
     out = Path(out_dir).resolve()
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / "sweep.json", json.dumps({
-        "source": plan.source, "base": str(plan.base), "fixed": plan.fixed,
-        "dimensions": [{"field": d.field, "keys": list(d.keys), "values": [list(v) for v in
-                                                                          d.values]}
-                       for d in plan.dimensions],
-        "runs": [{"index": r.index, "run_id": r.run_id, "overrides": list(r.overrides)}
-                 for r in plan.runs],
-    }, indent=1))
-    tasks = [_Task(r.index, r.run_id, r.values, r.overrides, str(plan.base),
-                   str(out / "runs" / r.run_id), plan.plots, plan.replay, runner)
-             for r in plan.runs]
-    records: dict[int, RunRecord] = {}
-    todo = []
-    for task in tasks:
-        rec = _finished(task, retry_failed)
-        if rec is None:
-            todo.append(task)
-        else:
-            records[task.index] = rec
-    n_skipped = len(records)
-    csv_path = out / "results.csv"
-    _write_results(csv_path, plan, records)
-    bar = _Progress(len(todo), progress)
-
-    def on_done(task: _Task, record: RunRecord, persist: bool = True) -> None:
-        # A crashed worker leaves no DONE marker: the run is retried on resume.
-        if persist and not (Path(task.run_dir) / DONE_MARKER).is_file():
-            # Remote workers without a shared folder, or a crashed worker.
-            Path(task.run_dir).mkdir(parents=True, exist_ok=True)
-            _write_atomic(Path(task.run_dir) / DONE_MARKER, _done_payload(task, record))
-        records[task.index] = record
-        _write_results(csv_path, plan, records)
-        bar.update(record)
-
     try:
-        if todo:
-            if dask is not None:
-                _run_dask(todo, dask, workers, on_done)
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MobmanError(f"cannot create the sweep folder {out}: {exc.strerror or exc}"
+                          ) from None
+    with _locked(out):
+        (out / "runs").mkdir(exist_ok=True)
+        # Each run's key: its resolved scenario, so that a changed base runs it again.
+        digests = _plan_digests(plan.base, [r.overrides for r in plan.runs])
+        _write_atomic(out / "sweep.json", json.dumps({
+            "source": plan.source, "base": str(plan.base), "fixed": plan.fixed,
+            "dimensions": [{"field": d.field, "keys": list(d.keys),
+                            "values": [list(v) for v in d.values]} for d in plan.dimensions],
+            "runs": [{"index": r.index, "run_id": r.run_id, "overrides": list(r.overrides),
+                      "scenario_sha256": h} for r, h in zip(plan.runs, digests, strict=True)],
+        }, indent=1))
+        tasks = [_Task(r.index, r.run_id, r.values, r.overrides, str(plan.base),
+                       str(out / "runs" / r.run_id), plan.plots, plan.replay, runner, h)
+                 for r, h in zip(plan.runs, digests, strict=True)]
+        records: dict[int, RunRecord] = {}
+        todo = []
+        for task in tasks:
+            rec = _finished(task, retry_failed)
+            if rec is None:
+                todo.append(task)
             else:
-                n = min(workers or os.cpu_count() or 1, len(todo))
-                if n == 1:
-                    _run_serial(todo, on_done)
-                else:
-                    _run_processes(todo, n, on_done)
-    finally:
-        bar.close()
+                records[task.index] = rec
+        n_skipped = len(records)
+        csv_path = out / "results.csv"
         _write_results(csv_path, plan, records)
-    ordered = tuple(records[i] for i in sorted(records))
-    figures = _aggregate_plots(plan, ordered, out / "plots") if plots else ()
-    return SweepResult(plan, out, csv_path, ordered, figures, n_skipped,
-                       time.perf_counter() - t0)
+        bar = _Progress(len(todo), progress)
+
+        def on_done(task: _Task, record: RunRecord, persist: bool = True) -> None:
+            # A crashed worker leaves no DONE marker: the run is retried on resume.
+            if persist and not (Path(task.run_dir) / DONE_MARKER).is_file():
+                # Remote workers without a shared folder, or a crashed worker.
+                Path(task.run_dir).mkdir(parents=True, exist_ok=True)
+                _write_atomic(Path(task.run_dir) / DONE_MARKER, _done_payload(task, record))
+            records[task.index] = record
+            _write_results(csv_path, plan, records)
+            bar.update(record)
+
+        try:
+            if todo:
+                if dask is not None:
+                    _run_dask(todo, dask, workers, on_done)
+                else:
+                    n = min(workers or os.cpu_count() or 1, len(todo))
+                    if n == 1:
+                        _run_serial(todo, on_done)
+                    else:
+                        _run_processes(todo, n, on_done)
+        finally:
+            bar.close()
+            _write_results(csv_path, plan, records)
+        ordered = tuple(records[i] for i in sorted(records))
+        figures = _aggregate_plots(plan, ordered, out / "plots") if plots else ()
+        return SweepResult(plan, out, csv_path, ordered, figures, n_skipped,
+                           time.perf_counter() - t0)
 
 
 # ----------------------------------------------------------------------------------------
