@@ -335,6 +335,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError(
             "rates.plant_hz", "must be an integer multiple of rates.control_hz", source
         )
+    _check_sizes(d, source)
     engine = d["plant"]["engine"]
     if engine not in PLANT_ENGINES:
         raise ScenarioError("plant.engine", f"unknown engine {engine!r}"
@@ -510,6 +511,32 @@ def _check_shape_table(shape: Mapping[str, Any], source: str) -> None:
         if isinstance(value, list) and times is not None and len(value) != len(times):
             raise ScenarioError(f"shape.{key}", f"has {len(value)} values for "
                                 f"{len(times)} shape.times", source)
+
+
+#: bounds of the size-like inputs: what one run on this machine class can hold and compute in
+#: reasonable time (the recording's size is checked against the machine's memory when built)
+MAX_ROBOTS = 1000
+MAX_OBSTACLES = 10_000
+MAX_WAYPOINTS = 100_000
+MAX_SHAPE_TIMES = 100_000
+
+
+def _check_sizes(d: Mapping[str, Any], source: str) -> None:
+    """Counts of robots, obstacles, spline waypoints and shape key times within their bounds."""
+    for field, items, limit, name in (
+        ("robots", d.get("robots") or [], MAX_ROBOTS, "MAX_ROBOTS"),
+        ("environment.obstacles", d["environment"].get("obstacles") or [], MAX_OBSTACLES,
+         "MAX_OBSTACLES"),
+        ("trajectory.times", d["trajectory"].get("times") or [], MAX_WAYPOINTS,
+         "MAX_WAYPOINTS"),
+        ("trajectory.points", d["trajectory"].get("points") or [], MAX_WAYPOINTS,
+         "MAX_WAYPOINTS"),
+        ("shape.times", (d.get("shape") or {}).get("times") or [], MAX_SHAPE_TIMES,
+         "MAX_SHAPE_TIMES"),
+    ):
+        if isinstance(items, list) and len(items) > limit:
+            raise ScenarioError(field, f"{len(items)} entries: more than the {limit} one run "
+                                f"accepts (mobman.scenario.{name})", source)
 
 
 def _check_solvers(d: Mapping[str, Any], source: str) -> None:

@@ -40,3 +40,15 @@ def test_the_recording_estimate_matches_what_is_allocated() -> None:
 def test_a_faster_control_rate_counts(hz) -> None:
     team = build_team(load_scenario(EXP1, [f"rates.control_hz={hz}"]))
     assert recording_bytes(team, 10, False) == 10 * recording_bytes(team, 1, False)
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("environment.obstacles",
+     "[" + ", ".join(["{kind = 'cylinder', center = [50.0, 50.0], radius = 0.1, height = 0.1}"]
+                     * 10_001) + "]"),
+    ("shape.times", "[" + ", ".join(str(float(k)) for k in range(100_001)) + "]"),
+])
+def test_counts_beyond_their_bounds_are_refused(tmp_path, capsys, field, value) -> None:
+    code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--set", f"{field}={value}"])
+    err = capsys.readouterr().err
+    assert code == 2 and f"[{field}]" in err and "more than the" in err, err[-300:]
