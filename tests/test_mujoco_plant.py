@@ -96,6 +96,20 @@ def _set_state(plant: MujocoPlant, robot, q: np.ndarray, qd: np.ndarray) -> np.n
     return S
 
 
+def _rigid_body_errors_for(robot) -> float:
+    """The largest relative error of MuJoCo's planar mass matrix against crba for ``robot``."""
+    plant = MujocoPlant([robot], [robot.neutral()], DT_PLANT)
+    m, d = plant.model, plant.data
+    rng = np.random.default_rng(0)
+    q, qd = _random_state(robot, rng)
+    S = _set_state(plant, robot, q, qd)
+    mujoco.mj_forward(m, d)
+    M_mj = S.T @ _full_m(m, d) @ S - np.diag(S.T @ m.dof_armature)
+    M_pin = pin.crba(robot.model, robot.model.createData(), q)
+    M_pin = np.triu(M_pin) + np.triu(M_pin, 1).T
+    return float(np.abs(M_mj - M_pin).max() / np.abs(M_pin).max())
+
+
 def _rigid_body_errors(name: str) -> dict:
     """Relative errors of S^T M S - armature vs crba and of S^T qfrc_bias vs rnea at three
     random configurations, and the tendon armature's share of S^T M S.
@@ -510,3 +524,35 @@ def test_write_scene_loads_as_the_simulated_model(tmp_path, name):
     # the initial state as the keyframe "initial"
     assert model.nkey == 1
     np.testing.assert_array_equal(model.key_qpos[0], plant.data.qpos)
+
+
+def test_a_users_urdf_robot_loads_and_drives(tmp_path):
+    """A robot from a user's own URDF file (an arm with a mesh of its own, on a box platform
+    mobman adds) becomes a MuJoCo robot like the bundled ones.
+    """
+    import trimesh
+
+    trimesh.creation.box(extents=(0.06, 0.06, 0.3)).export(tmp_path / "link.stl")
+    inertial = ('<inertial><origin xyz="0 0 0.15"/><mass value="1.0"/><inertia ixx="0.008" '
+                'iyy="0.008" izz="0.0006" ixy="0" ixz="0" iyz="0"/></inertial>')
+    (tmp_path / "arm.urdf").write_text(
+        '<robot name="arm"><link name="base">' + inertial + '</link>'
+        '<link name="l1">' + inertial + '<collision><origin xyz="0 0 0.15"/><geometry>'
+        '<mesh filename="link.stl"/></geometry></collision></link><link name="tool"/>'
+        '<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>'
+        '<origin xyz="0 0 0.1"/><axis xyz="0 1 0"/>'
+        '<limit lower="-2" upper="2" effort="40" velocity="2"/></joint>'
+        '<joint name="tool_joint" type="fixed"><parent link="l1"/><child link="tool"/>'
+        '<origin xyz="0 0 0.3"/></joint></robot>')
+    robot = mobman.load_robot({"urdf": str(tmp_path / "arm.urdf"), "platform": "omni",
+                               "end_effector": "tool", "mount": {"xyz": [0, 0, 0.3]},
+                               "platform_body": {"mass": 20.0, "size": [0.5, 0.4, 0.3]},
+                               "name": "mine"})
+    plant = MujocoPlant([robot], [robot.neutral()], DT_PLANT)
+    assert plant.scene.assets  # the user's mesh, as a convex hull
+    for k in range(50):
+        plant.step([np.array([0.2, 0.0, 0.0, 0.0])], k * DT_CONTROL, DT_CONTROL)
+    (q,), (v,) = plant.measure()
+    assert 0.05 < q[0] < 0.11 and abs(q[1]) < 1e-3  # driven forward by its servos
+    e = _rigid_body_errors_for(robot)
+    assert e < 1e-9
