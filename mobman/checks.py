@@ -66,6 +66,27 @@ def finite_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.nd
 F64 = np.dtype(np.float64)
 
 
+def as_float64(value: Any, n: int, name: str, error: type[MobmanError] = MobmanError,
+               numbers_only: bool = False) -> np.ndarray:
+    """``value`` converted to a contiguous float64 array (any shape: callers check theirs).
+
+    Complex values are refused (not silently truncated); with ``numbers_only`` so are booleans,
+    text and dates. The messages start with ``name`` and say ``n`` numbers were expected.
+    """
+    try:
+        kind = np.asarray(value).dtype.kind
+    except (TypeError, ValueError):  # ragged nesting, ...
+        kind = "O"
+    if kind == "c":
+        raise error(f"{name} must be {n} real numbers, got complex values")
+    if numbers_only and kind in "bUSVMm":
+        raise error(f"{name} must be {n} numbers, got {value!r}")
+    try:
+        return np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be {n} numbers, got {value!r}") from None
+
+
 def kernel_vector(value: Any, n: int, name: str, error: type[MobmanError] = MobmanError
                   ) -> np.ndarray:
     """``value`` as the 1-D float64 array of length n a compiled kernel may index blindly.
@@ -77,12 +98,7 @@ def kernel_vector(value: Any, n: int, name: str, error: type[MobmanError] = Mobm
     """
     if type(value) is np.ndarray and value.dtype is F64 and value.shape == (n,):
         return value
-    if np.iscomplexobj(value):
-        raise error(f"{name} must be {n} real numbers, got complex values")
-    try:
-        a = np.ascontiguousarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise error(f"{name} must be {n} numbers, got {value!r}") from None
+    a = as_float64(value, n, name, error)
     if a.shape != (n,):
         raise error(f"{name} must have shape ({n},), got {a.shape}")
     return a

@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._annotations import resolved_fields
-from .checks import F64
+from .checks import F64, as_float64
 from .errors import FrameNotFoundError, RobotSpecError
 from .jit import jit
 from .platforms import (
@@ -521,18 +521,7 @@ class MobileManipulator:
         where = f"{self.name}: {method}: {arg}" if method else f"{self.name}: {arg}"
         a = value
         if not (type(value) is np.ndarray and value.dtype is F64):
-            try:
-                kind = np.asarray(value).dtype.kind
-            except (TypeError, ValueError):  # ragged nesting, ...
-                kind = "O"
-            if kind == "c":
-                raise RobotSpecError(f"{where} must be {n} real numbers, got complex values")
-            if kind in "bUSVMm":
-                raise RobotSpecError(f"{where} must be {n} numbers, got {value!r}")
-            try:
-                a = np.ascontiguousarray(value, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise RobotSpecError(f"{where} must be {n} numbers, got {value!r}") from None
+            a = as_float64(value, n, where, RobotSpecError, numbers_only=True)
         if a.shape != (n,):
             raise RobotSpecError(f"{where} must be {n} numbers: expected shape ({n},), got "
                                  f"{a.shape}")

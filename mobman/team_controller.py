@@ -32,7 +32,7 @@ import numpy as np
 
 from ._annotations import resolved_fields
 from .avoidance import PlatformAvoidance
-from .checks import F64
+from .checks import F64, as_float64
 from .dynamic_compensation import DynamicCompensation
 from .errors import ControlError, SimulationError
 from .formation import FormationController
@@ -291,12 +291,7 @@ class TeamController:
         model = self.robots[i].model
         what = f"{name}[{i}] ({model.name})"
         layout = _layout(model, name)
-        if np.iscomplexobj(a):
-            raise ControlError(f"{what}: must be real numbers, got complex values")
-        try:
-            arr = np.ascontiguousarray(a, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ControlError(f"{what}: must be {n} numbers ({layout}), got {a!r}") from None
+        arr = as_float64(a, n, f"{what}:", ControlError)
         if arr.shape != (n,):
             raise ControlError(f"{what}: must have {n} entries ({layout}), got shape "
                                f"{arr.shape}")
