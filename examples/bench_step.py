@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mobman.bench import add_bench_arguments, bench_command
+from mobman.experiments.bench import add_bench_arguments, bench_command
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mobman.runner import run_scenario
-from mobman.scenario import load_scenario
+from mobman.experiments.runner import run_scenario
+from mobman.experiments.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
 SCENARIOS = ("paper_experiment1.toml", "paper_experiment1_hard.toml")

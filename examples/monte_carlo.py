@@ -1,7 +1,8 @@
 """Monte-Carlo campaign of the paper's claim, printed as the README's Markdown table.
 
 Runs ``monte_carlo.toml`` (dynamics mode x parameter error x seeds, experiment 1) with
-:func:`mobman.sweep.run_sweep`, then prints, per mode and parameter error, mean +- std over
+:func:`mobman.experiments.sweep.run_sweep`, then prints, per mode and parameter error, mean +- std
+over
 the seeds of:
 
 - RMS position error [m]: the RMS over time and over the formation variables in metres
@@ -28,8 +29,8 @@ import statistics
 import sys
 from pathlib import Path
 
-from mobman.scenario import read_toml
-from mobman.sweep import read_results, run_sweep
+from mobman.experiments.scenario import read_toml
+from mobman.experiments.sweep import read_results, run_sweep
 
 SWEEP_FILE = Path(__file__).with_name("monte_carlo.toml")
 QUICK_DURATION_S = 4.0

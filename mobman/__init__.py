@@ -1,15 +1,15 @@
 """mobman: adaptive coordinated cooperative control of multi-mobile manipulators.
 
-Layers (paper Fig. 1), one module each: :mod:`mobman.planning` -> :mod:`mobman.formation`
--> :mod:`mobman.kinematic` (eq. 13, pseudo-inverse or QP) -> :mod:`mobman.dynamic_compensation`
-(eq. 20, 25) -> the robots (:mod:`mobman.plant`, :mod:`mobman.pinocchio_plant`, eq. 3) ->
-:mod:`mobman.environment` (obstacles, :mod:`mobman.sensing`, :mod:`mobman.avoidance`). The
-whole controller as one object: :class:`TeamController` (:mod:`mobman.team_controller`); the
-loop around it: :mod:`mobman.simulation`. Robot models: :mod:`mobman.robot`.
+The subpackages follow the paper's Fig. 1, downwards: :mod:`mobman.robots` (the models) <-
+:mod:`mobman.control` (planning -> formation -> kinematic -> compensation, avoidance; the whole
+controller as one object, :class:`TeamController`) <- :mod:`mobman.world` (plants,
+environment, lasers, the loop) <- :mod:`mobman.viz` (scene, live view, replay, figures) <-
+:mod:`mobman.experiments` (scenarios, runs, sweeps, bench) <- :mod:`mobman.cli`.
 """
 
-from .catalog import BUNDLED, load_robot
-from .errors import (
+from mobman import _legacy
+from mobman.control.team import RobotController, RobotDiagnostics, TeamCommand, TeamController
+from mobman.errors import (
     ControlError,
     FormationError,
     FrameNotFoundError,
@@ -20,8 +20,11 @@ from .errors import (
     SolverError,
     URDFError,
 )
-from .robot import MobileManipulator, RobotSpec
-from .team_controller import RobotController, RobotDiagnostics, TeamCommand, TeamController
+from mobman.robots.catalog import BUNDLED, load_robot
+from mobman.robots.model import MobileManipulator
+from mobman.robots.spec import RobotSpec
+
+_legacy.install()
 
 __version__ = "0.1.0"
 

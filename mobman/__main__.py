@@ -1,6 +1,6 @@
 """``python -m mobman``: the command-line interface."""
 
-from .cli import main
+from mobman.cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MobmanError, ScenarioError
+from mobman.errors import MobmanError, ScenarioError
 
 
 def finite(field: str, value: Any) -> float:

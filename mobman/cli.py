@@ -7,11 +7,11 @@ import json
 import sys
 from collections.abc import Sequence
 
-from .errors import MobmanError
+from mobman.errors import MobmanError
 
 
 def _cmd_robots(args: argparse.Namespace) -> int:
-    from .catalog import BUNDLED, load_robot
+    from mobman.robots.catalog import BUNDLED, load_robot
 
     rows = []
     for name in BUNDLED:
@@ -28,8 +28,8 @@ def _cmd_robots(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run_scenario
-    from .scenario import load_scenario
+    from mobman.experiments.runner import run_scenario
+    from mobman.experiments.scenario import load_scenario
 
     sc = load_scenario(args.scenario, args.set or ())
     live_options = {"speed": args.speed, "open_browser": args.open, "host": args.host,
@@ -82,7 +82,7 @@ def _report_safety(safety: dict) -> bool:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from .plots import plot_run
+    from mobman.viz.figures import plot_run
 
     for p in plot_run(args.dir, args.out):
         print(p)
@@ -90,13 +90,13 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import bench_command
+    from mobman.experiments.bench import bench_command
 
     return bench_command(args)
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .sweep import sweep_command
+    from mobman.experiments.sweep import sweep_command
 
     return sweep_command(args)
 
@@ -137,8 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None)
     s.set_defaults(func=_cmd_plot)
 
-    from .bench import add_bench_arguments
-    from .sweep import add_sweep_arguments
+    from mobman.experiments.bench import add_bench_arguments
+    from mobman.experiments.sweep import add_sweep_arguments
 
     s = sub.add_parser("bench", help="benchmark the control step and the loop")
     add_bench_arguments(s)

@@ -42,6 +42,6 @@ def _noop(x: float) -> float:
 
 def initialize() -> None:
     """Start Numba's code generator now (~0.3 s, once per process) rather than inside the
-    first timed control step; :class:`mobman.simulation.Simulation` calls it when built.
+    first timed control step; :class:`mobman.world.simulation.Simulation` calls it when built.
     """
     _noop(0.0)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from mobman.scenario import Scenario, read_toml
+from mobman.experiments.scenario import Scenario, read_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"

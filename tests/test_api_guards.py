@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 import mobman
-from mobman.dynamic_compensation import CompensationGains, DynamicCompensation
-from mobman.environment import CylinderObstacle, Environment
+from mobman.control.compensation import CompensationGains, DynamicCompensation
+from mobman.control.formation import Formation, FormationController
+from mobman.control.kinematic import KinematicGains, KinematicTask, make_kinematic_controller
 from mobman.errors import FormationError, MobmanError, RobotSpecError, SolverError
-from mobman.formation import Formation, FormationController
-from mobman.kinematic import KinematicGains, KinematicTask, make_kinematic_controller
-from mobman.plant import PlantBatch, RobotPlant
-from mobman.robot import ServoParameters
+from mobman.robots.spec import ServoParameters
+from mobman.world.environment import CylinderObstacle, Environment
+from mobman.world.plant import PlantBatch, RobotPlant
 
 R = mobman.load_robot("paper")
 
@@ -206,7 +206,7 @@ def test_settings_are_validated_when_assigned() -> None:
 
 def test_laser_exclude_must_index_a_platform() -> None:
     from mobman.errors import ScenarioError, SimulationError
-    from mobman.sensing import LaserRangefinder
+    from mobman.world.sensing import LaserRangefinder
 
     laser = LaserRangefinder(n_beams=8, max_range=5.0)
     xy = np.array([[0.0, 0.0], [1.5, 0.0], [0.0, 1.5]])

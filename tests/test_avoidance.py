@@ -1,4 +1,4 @@
-"""Tests of mobman.avoidance: impedance filter, eq. 16-17, Lambda entries per platform."""
+"""Tests of mobman.control.avoidance: impedance filter, eq. 16-17, Lambda entries per platform."""
 
 from __future__ import annotations
 
@@ -9,16 +9,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mobman.avoidance import (
+from mobman.control.avoidance import (
     AvoidanceVelocities,
     ImpedanceFilter,
     ObstacleAvoidance,
     platform_avoidance_vector,
 )
-from mobman.environment import CylinderObstacle, Environment
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
-from mobman.platforms import PLATFORM_KINDS
-from mobman.sensing import LaserRangefinder
+from mobman.robots.platforms import PLATFORM_KINDS
+from mobman.world.environment import CylinderObstacle, Environment
+from mobman.world.sensing import LaserRangefinder
 
 
 def step_response(inertia, damping, stiffness, force, t):

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from mobman.bench import (
+from mobman.experiments.bench import (
     add_bench_arguments,
     bench_command,
     format_report,
@@ -51,7 +51,7 @@ def test_quick_json_has_every_key(quick_json) -> None:
                 "peers"):
         assert key in res, key
     assert "pinv" in res["step_us"]
-    from mobman.kinematic.qp import available_qp_solvers
+    from mobman.control.kinematic.qp import available_qp_solvers
 
     if "osqp" in available_qp_solvers():
         assert "qp-osqp" in res["step_us"]
@@ -97,7 +97,7 @@ def test_summarize_statistics() -> None:
 
 @pytest.mark.parametrize("n", [3, 4, 7])
 def test_formation_scenario_starts_on_the_desired_strip(n) -> None:
-    from mobman.runner import build_simulation
+    from mobman.experiments.runner import build_simulation
 
     sim = build_simulation(formation_scenario(n, 0.05))
     x = [rs.model.kinematics(p.q).h for rs, p in zip(sim.robots, sim.plant.plants, strict=True)]

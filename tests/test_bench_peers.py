@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("pink")
 
-from mobman.bench_peers import (  # noqa: E402
+from mobman.experiments.bench_peers import (  # noqa: E402
     PINK_TIGHT,
     _problem,
     mobman_velocity,

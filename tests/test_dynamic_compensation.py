@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import mobman
-from mobman.dynamic_compensation import CompensationGains, DynamicCompensation
-from mobman.plant import RobotPlant
+from mobman.control.compensation import CompensationGains, DynamicCompensation
+from mobman.world.plant import RobotPlant
 
 R = mobman.load_robot("paper")
 

@@ -1,4 +1,4 @@
-"""Tests of mobman.environment: obstacles, dict round trips, clearances."""
+"""Tests of mobman.world.environment: obstacles, dict round trips, clearances."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobman.environment import (
+from mobman.errors import MobmanError, ScenarioError
+from mobman.world.environment import (
     OBSTACLE_KINDS,
     BoxObstacle,
     CylinderObstacle,
@@ -18,7 +19,6 @@ from mobman.environment import (
     min_clearance,
     obstacle_from_dict,
 )
-from mobman.errors import MobmanError, ScenarioError
 
 finite = st.floats(-50.0, 50.0, allow_nan=False)
 positive = st.floats(0.01, 10.0, allow_nan=False)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mobman.runner import build_simulation, summarize
-from mobman.scenario import Scenario, read_toml
+from mobman.experiments.runner import build_simulation, summarize
+from mobman.experiments.scenario import Scenario, read_toml
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, experiment1_dict
 
-from mobman.catalog import load_robot
-from mobman.formation import Formation
-from mobman.runner import build_plan, run_scenario
-from mobman.scenario import Scenario
+from mobman.control.formation import Formation
+from mobman.experiments.runner import build_plan, run_scenario
+from mobman.experiments.scenario import Scenario
+from mobman.robots.catalog import load_robot
 
 DURATION = 4.0
 RATES = {"plant_hz": 500.0, "control_hz": 100.0}

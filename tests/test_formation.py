@@ -1,4 +1,4 @@
-"""Tests of mobman.formation: the prism maps, their Jacobians and the eq. 7 controller."""
+"""Tests of mobman.control.formation: the prism maps, their Jacobians and the eq. 7 controller."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mobman.errors import FormationError, MobmanError
-from mobman.formation import (
+from mobman.control.formation import (
     Formation,
     FormationCommand,
     FormationController,
@@ -18,7 +17,8 @@ from mobman.formation import (
     structure_variable_names,
     wrap_angle,
 )
-from mobman.planning import paper_plan
+from mobman.control.planning import paper_plan
+from mobman.errors import FormationError, MobmanError
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -420,7 +420,7 @@ def test_closed_loop_eq8_lyapunov_decreases(jacobian_at):
 
 def test_chained_closed_loop_converges():
     """Six robots (strip), a moving plan: every prism's error goes to ~0."""
-    from mobman.planning import ConstantShape, FormationPlan, LemniscateTrajectory
+    from mobman.control.planning import ConstantShape, FormationPlan, LemniscateTrajectory
 
     n = 6
     F = Formation(n, strip_handedness(n))

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT, experiment1_dict
 
-import mobman.runner as runner
+import mobman.experiments.runner as runner
 from mobman.errors import SolverError
-from mobman.scenario import Scenario
+from mobman.experiments.scenario import Scenario
 
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 

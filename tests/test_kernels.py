@@ -16,9 +16,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mobman.environment import BoxObstacle, CylinderObstacle, Environment
-from mobman.formation import Formation, FormationController, _wrap, wrap_angle
-from mobman.kinematic.qp import QPData, _violation_and_gap
+from mobman.control.formation import Formation, FormationController, _wrap, wrap_angle
+from mobman.control.kinematic.qp import QPData, _violation_and_gap
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
 
 
 def _bits(x: float) -> bytes:

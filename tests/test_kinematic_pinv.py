@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mobman
-from mobman.kinematic import KinematicGains, KinematicTask, make_kinematic_controller
-from mobman.kinematic.pinv import inv3_sym
-from mobman.kinematic.secondary import SecondaryObjectives
+from mobman.control.kinematic import KinematicGains, KinematicTask, make_kinematic_controller
+from mobman.control.kinematic.pinv import inv3_sym
+from mobman.control.kinematic.secondary import SecondaryObjectives
 
 PAPER = mobman.load_robot("paper")
 TIAGO = mobman.load_robot("tiago")

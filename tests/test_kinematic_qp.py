@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from mobman.catalog import load_robot
+from mobman.control.kinematic import make_kinematic_controller
+from mobman.control.kinematic.base import KinematicGains, KinematicTask, PlatformConstraint
+from mobman.control.kinematic.pinv import PseudoInverseController
+from mobman.control.kinematic.qp import VIOLATION_TOLERANCE, QPController, available_qp_solvers
 from mobman.errors import SolverError
-from mobman.kinematic import make_kinematic_controller
-from mobman.kinematic.base import KinematicGains, KinematicTask, PlatformConstraint
-from mobman.kinematic.pinv import PseudoInverseController
-from mobman.kinematic.qp import VIOLATION_TOLERANCE, QPController, available_qp_solvers
+from mobman.robots.catalog import load_robot
 
 INSTALLED = [s for s in ("osqp", "proxqp", "daqp") if s in qpsolvers.available_solvers]
 #: persistent backends by their plain name, plus the same solvers through qpsolvers

@@ -6,9 +6,9 @@ import pytest
 from conftest import EXAMPLES
 
 from mobman import cli
-from mobman.recorder import memory_budget_bytes, recording_bytes
-from mobman.runner import build_team
-from mobman.scenario import load_scenario
+from mobman.experiments.runner import build_team
+from mobman.experiments.scenario import load_scenario
+from mobman.world.recorder import memory_budget_bytes, recording_bytes
 
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 
@@ -23,8 +23,8 @@ def test_a_run_too_long_to_record_is_refused_before_anything_is_allocated(tmp_pa
 
 
 def test_the_recording_estimate_matches_what_is_allocated() -> None:
-    from mobman.recorder import Recorder
-    from mobman.simulation import Faults
+    from mobman.world.recorder import Recorder
+    from mobman.world.simulation import Faults
 
     team = build_team(load_scenario(EXP1))
     rec = Recorder(team, 1000, Faults(), rays=False)

@@ -12,7 +12,7 @@ from conftest import EXAMPLES
 
 from mobman import cli
 from mobman.errors import ScenarioError, did_you_mean
-from mobman.scenario import load_scenario
+from mobman.experiments.scenario import load_scenario
 
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 
@@ -43,7 +43,7 @@ def test_an_error_of_the_file_cites_the_file_not_a_set(tmp_path):
     bad.write_text((EXAMPLES / "paper_experiment1.toml").read_text().replace(
         'kind = "paper"', 'kind = "papr"'))
     with pytest.raises(ScenarioError) as info:
-        from mobman.runner import build_simulation
+        from mobman.experiments.runner import build_simulation
 
         build_simulation(load_scenario(bad, ["duration=2"]))
     assert str(info.value).startswith(f"{bad}: [trajectory.kind]")

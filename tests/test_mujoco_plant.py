@@ -1,4 +1,5 @@
-"""Tests of the MuJoCo plant (mobman.mujoco_plant, mobman.mujoco_scene) against mobman's own.
+"""Tests of the MuJoCo plant (mobman.world.mujoco_plant, mobman.world.mujoco_scene) against
+mobman's own.
 
 - the rigid-body terms: MuJoCo's mass matrix and bias forces restricted to planar platform
   motion against Pinocchio's ``crba`` / ``rnea`` for every bundled robot;
@@ -21,13 +22,13 @@ import pytest
 from conftest import EXAMPLES, experiment1_dict
 
 import mobman
-from mobman.environment import BoxObstacle, CylinderObstacle, Environment
-from mobman.mujoco_plant import MujocoPlant
-from mobman.mujoco_scene import LASER_HEIGHT_M
-from mobman.pinocchio_plant import PinocchioPlant
-from mobman.runner import build_simulation, run_scenario
-from mobman.scenario import Scenario, load_scenario
-from mobman.sensing import LaserRangefinder
+from mobman.experiments.runner import build_simulation, run_scenario
+from mobman.experiments.scenario import Scenario, load_scenario
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
+from mobman.world.mujoco_plant import MujocoPlant
+from mobman.world.mujoco_scene import LASER_HEIGHT_M
+from mobman.world.pinocchio_plant import PinocchioPlant
+from mobman.world.sensing import LaserRangefinder
 
 ROBOTS = ["paper", "tiago", "ur5-unicycle", "panda-omni", "kinova-carlike", "z1-omni"]
 DT_PLANT, DT_CONTROL = 0.001, 0.01
@@ -187,7 +188,7 @@ def test_platform_servo_armature_under_rolling(name):
     D = robot.servo.D
     assert reflected[0, 0] == pytest.approx(D[0], rel=1e-12)
     if m.ntendon == 2:
-        from mobman.mujoco_scene import wheel_spec
+        from mobman.world.mujoco_scene import wheel_spec
 
         b = wheel_spec(robot).track
         assert reflected[1, 1] == pytest.approx(D[0] * b**2 / 4, rel=1e-12)

@@ -7,12 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from mobman.avoidance import AvoidanceVelocities, ObstacleAvoidance, platform_avoidance_vector
-from mobman.catalog import load_robot
-from mobman.environment import CylinderObstacle, Environment
-from mobman.kinematic import KinematicGains, KinematicTask, PseudoInverseController
-from mobman.kinematic.secondary import SecondaryObjectives
-from mobman.sensing import LaserRangefinder
+from mobman.control.avoidance import (
+    AvoidanceVelocities,
+    ObstacleAvoidance,
+    platform_avoidance_vector,
+)
+from mobman.control.kinematic import KinematicGains, KinematicTask, PseudoInverseController
+from mobman.control.kinematic.secondary import SecondaryObjectives
+from mobman.robots.catalog import load_robot
+from mobman.world.environment import CylinderObstacle, Environment
+from mobman.world.sensing import LaserRangefinder
 
 PAPER_ARM = np.array([0.0, -0.6065, 1.2346])
 

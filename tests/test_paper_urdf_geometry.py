@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES
 
-from mobman.catalog import URDF_DIR, bundled_spec
-from mobman.scenario import read_toml
-from mobman.urdf_check import read_urdf
+from mobman.experiments.scenario import read_toml
+from mobman.robots.catalog import URDF_DIR, bundled_spec
+from mobman.robots.urdf_check import read_urdf
 
 pin = pytest.importorskip("pinocchio")
 coal = pytest.importorskip("coal")
@@ -158,8 +158,8 @@ def test_the_check_sees_the_pre_mend_intersection() -> None:
 @pytest.mark.parametrize("example", ["paper_experiment1.toml", "paper_experiment2.toml"])
 def test_no_arm_body_near_the_platform_along_the_experiments(geometry, example) -> None:
     """The configurations the experiments reach (every 10th control sample of the whole run)."""
-    from mobman.runner import build_simulation
-    from mobman.scenario import load_scenario
+    from mobman.experiments.runner import build_simulation
+    from mobman.experiments.scenario import load_scenario
 
     res = build_simulation(load_scenario(EXAMPLES / example)).run()
     assert res.completed, res.stop_reason

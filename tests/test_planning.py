@@ -1,4 +1,4 @@
-"""Tests of mobman.planning: trajectories, shapes, and their derivatives."""
+"""Tests of mobman.control.planning: trajectories, shapes, and their derivatives."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from mobman.errors import MobmanError, ScenarioError
-from mobman.planning import (
+from mobman.control.planning import (
     PAPER_SHAPE,
     CircleTrajectory,
     ConstantShape,
@@ -23,6 +22,7 @@ from mobman.planning import (
     shape_names,
     shape_vector,
 )
+from mobman.errors import MobmanError, ScenarioError
 
 
 def _fd_check(sample_pair, times, h=1e-5, atol=1e-6):
@@ -250,7 +250,7 @@ def test_formation_plan_concatenates():
 
 def test_plan_drives_formation_inverse():
     """The planned r_d is a valid formation: f(f^-1(r_d)) = r_d along the paper trajectory."""
-    from mobman.formation import Formation, wrap_angle
+    from mobman.control.formation import Formation, wrap_angle
 
     F = Formation(3)
     plan = paper_plan()

@@ -1,8 +1,9 @@
 """The plant layer against independent references: Pinocchio on each robot, np.linalg.
 
-- :func:`mobman.plant.team_model`: the team's ``crba`` is block diagonal with every robot's own
+- :func:`mobman.world.plant.team_model`: the team's ``crba`` is block diagonal with every robot's
+own
   ``crba``, its ``rnea`` stacks theirs;
-- :class:`mobman.plant.PlantBatch` over several team chunks and platform kinds equals
+- :class:`mobman.world.plant.PlantBatch` over several team chunks and platform kinds equals
   :meth:`RobotPlant.step` one by one;
 - the compiled Cholesky solve equals ``np.linalg.solve``;
 - non-finite inputs do not produce a silent NaN state.
@@ -16,9 +17,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobman.catalog import load_robot
 from mobman.errors import RobotSpecError, SimulationError
-from mobman.plant import TEAM_SIZE, PlantBatch, RobotPlant, _cholesky_solve, team_model
+from mobman.robots.catalog import load_robot
+from mobman.world.plant import TEAM_SIZE, PlantBatch, RobotPlant, _cholesky_solve, team_model
 
 #: robots with equal model.nq: (paper x3), two heterogeneous pairs of platform kinds
 SAME_NQ_SETS = {

@@ -1,4 +1,4 @@
-"""Tests of mobman.plots on synthetic run directories (3 and 4 robots)."""
+"""Tests of mobman.viz.figures on synthetic run directories (3 and 4 robots)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,8 @@ from matplotlib.colors import rgb_to_hsv
 from matplotlib.figure import Figure
 from matplotlib.image import imread
 
-from mobman.environment import BoxObstacle, CylinderObstacle, Environment, obstacle_from_dict
 from mobman.errors import MobmanError
-from mobman.plots import (
+from mobman.viz.figures import (
     FIGURE_SIZES_IN,
     RunDataError,
     clearance_figure,
@@ -37,7 +36,8 @@ from mobman.plots import (
     triangles_coincide,
     velocity_errors_figure,
 )
-from mobman.safety import footprint_gaps
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment, obstacle_from_dict
+from mobman.world.safety import footprint_gaps
 
 DPI = 40
 N_SAMPLES = 121

@@ -20,12 +20,12 @@ import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mobman.catalog import BUNDLED, load_robot
-from mobman.dynamic_compensation import CompensationGains, DynamicCompensation
-from mobman.formation import Formation, wrap_angle
-from mobman.kinematic import KinematicGains, KinematicTask
-from mobman.kinematic.pinv import PseudoInverseController
-from mobman.robot import KinematicState
+from mobman.control.compensation import CompensationGains, DynamicCompensation
+from mobman.control.formation import Formation, wrap_angle
+from mobman.control.kinematic import KinematicGains, KinematicTask
+from mobman.control.kinematic.pinv import PseudoInverseController
+from mobman.robots.catalog import BUNDLED, load_robot
+from mobman.robots.model import KinematicState
 
 SETTINGS = settings(max_examples=15, deadline=None)
 SEEDS = st.integers(0, 2**32 - 1)

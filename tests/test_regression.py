@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import mobman
-from mobman.runner import build_simulation
-from mobman.scenario import load_scenario
+from mobman.experiments.runner import build_simulation
+from mobman.experiments.scenario import load_scenario
 
 DATA = Path(__file__).parent / "data" / "regression_exp1.npz"
 EXAMPLE = Path(mobman.__file__).parent.parent / "examples" / "paper_experiment1.toml"
@@ -65,7 +65,7 @@ ROBOTS = ("paper", "panda-omni", "kinova-carlike")
 
 @pytest.fixture(scope="module")
 def robots():
-    from mobman.catalog import load_robot
+    from mobman.robots.catalog import load_robot
 
     return {name: load_robot(name) for name in ROBOTS}
 
@@ -96,7 +96,7 @@ def test_crba_fills_the_whole_symmetric_matrix(robots, name) -> None:
 @pytest.mark.parametrize("name", ROBOTS)
 def test_plant_batch_matches_one_by_one(robots, name) -> None:
     """PlantBatch = RobotPlant.step in a loop (with a disturbance and a model swap)."""
-    from mobman.plant import PlantBatch, RobotPlant
+    from mobman.world.plant import PlantBatch, RobotPlant
 
     r = robots[name]
     rng = np.random.default_rng(3)

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import mobman
-from mobman.catalog import BUNDLED
+from mobman.robots.catalog import BUNDLED
 
 NAMES = list(BUNDLED)
 _CACHE: dict[str, mobman.MobileManipulator] = {}

@@ -12,7 +12,7 @@ from conftest import EXAMPLES
 
 from mobman import cli
 from mobman.errors import MobmanError
-from mobman.run_folder import MANIFEST, RunFolder
+from mobman.experiments.run_folder import MANIFEST, RunFolder
 
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 EXP2 = str(EXAMPLES / "paper_experiment2.toml")

@@ -9,9 +9,9 @@ import pytest
 from conftest import EXAMPLES
 
 from mobman import cli
-from mobman.environment import BoxObstacle, CylinderObstacle, Environment
-from mobman.safety import collision_intervals, footprint_gaps
-from mobman.sweep import headline_metrics
+from mobman.experiments.sweep import headline_metrics
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
+from mobman.world.safety import collision_intervals, footprint_gaps
 
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 #: experiment 1 with the prism shrinking to 0.5 m sides by t = 8 s: the platforms (0.3 m

@@ -3,7 +3,8 @@
 Each test asserts the exception type (:class:`ScenarioError`, a :class:`MobmanError`) and that
 the error names the offending field. Checks that need the built layers (robots, plan,
 formation) go through :func:`build_checked`, which uses ``runner.build_simulation`` and, until
-the runner calls :func:`mobman.validation.check_scenario_feasibility` itself, calls it here.
+the runner calls :func:`mobman.experiments.validation.check_scenario_feasibility` itself, calls it
+here.
 """
 
 from __future__ import annotations
@@ -18,10 +19,16 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, experiment1_dict
 
-import mobman.runner as runner
+import mobman.experiments.runner as runner
 from mobman.errors import MobmanError, ScenarioError
-from mobman.scenario import SCHEMA, Scenario, apply_overrides, load_scenario, parse_value
-from mobman.validation import (
+from mobman.experiments.scenario import (
+    SCHEMA,
+    Scenario,
+    apply_overrides,
+    load_scenario,
+    parse_value,
+)
+from mobman.experiments.validation import (
     check_scenario_feasibility,
     reachable_height_range,
     time_grid,
@@ -267,7 +274,7 @@ def test_plant_engine_wrong_type_and_unknown_key():
 def test_plant_engine_override_reaches_the_simulation(tmp_path):
     sc = load_scenario(EXAMPLES / "paper_experiment1.toml",
                        ["plant.engine=pinocchio", "duration=0.1"])
-    from mobman.pinocchio_plant import PinocchioPlant
+    from mobman.world.pinocchio_plant import PinocchioPlant
 
     assert isinstance(runner.build_simulation(sc).plant, PinocchioPlant)
     with pytest.raises(ScenarioError, match=r"\[plant.engine\] unknown engine 'bullet'"):
@@ -396,7 +403,7 @@ def test_height_below_floor():
 
 def test_reachable_range_of_paper_robot():
     """Closed form for the paper's arm: z = 0.16 + 0.25 + 0.1 + 0.3 s2 + 0.3 s23 (URDF)."""
-    from mobman.catalog import load_robot
+    from mobman.robots.catalog import load_robot
 
     r = load_robot("paper")
     rng = reachable_height_range(r)

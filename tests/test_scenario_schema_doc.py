@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-import mobman.scenario as scenario
+import mobman.experiments.scenario as scenario
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -1,4 +1,4 @@
-"""Tests of mobman.sensing: analytic ray casting, noise, nearest return."""
+"""Tests of mobman.world.sensing: analytic ray casting, noise, nearest return."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobman.environment import BoxObstacle, CylinderObstacle, Environment
 from mobman.errors import ScenarioError, SimulationError
-from mobman.sensing import LaserRangefinder
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
+from mobman.world.sensing import LaserRangefinder
 
 
 def _circle_ranges(angles_world, origin, center, radius, max_range):

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mobman.runner import build_simulation, run_scenario
+from mobman.experiments.runner import build_simulation, run_scenario
 
 
 def test_short_closed_loop_run_of_the_whole_stack(exp1_scenario, tmp_path):
@@ -90,7 +90,7 @@ def test_laser_rays_are_recorded_for_the_replay(tmp_path):
     """With obstacles, each robot's beams that hit something are kept as world segments."""
     from conftest import EXAMPLES
 
-    from mobman.scenario import load_scenario
+    from mobman.experiments.scenario import load_scenario
 
     sc = load_scenario(EXAMPLES / "paper_experiment2.toml", ["duration=2.0"])
     res = build_simulation(sc).run()

@@ -2,7 +2,7 @@
 suite (``@pytest.mark.slow``; run with ``pytest -m slow tests/test_soak.py``).
 
 1800 s simulated at 200 Hz plant / 50 Hz control (the plant integrates the servo term
-implicitly, so 5 ms plant steps are stable; see ``mobman.plant``), paper trajectory, 30%
+implicitly, so 5 ms plant steps are stable; see ``mobman.world.plant``), paper trajectory, 30%
 parameter error, sigma-modification leakage 0.01 1/s toward zero.
 
 Bounds:
@@ -41,8 +41,8 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, experiment1_dict
 
-from mobman.runner import build_simulation, summarize
-from mobman.scenario import Scenario
+from mobman.experiments.runner import build_simulation, summarize
+from mobman.experiments.scenario import Scenario
 
 DURATION_S = 1800.0
 CHI_BOUND_FACTOR = 20.0

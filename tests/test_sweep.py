@@ -1,4 +1,5 @@
-"""Tests of mobman.sweep: plan expansion, validation, failures, resume, local vs Dask."""
+"""Tests of mobman.experiments.sweep: plan expansion, validation, failures, resume, local vs
+Dask."""
 
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mobman.errors import MobmanError, ScenarioError
-from mobman.scenario import parse_value
-from mobman.sweep import (
+from mobman.experiments.scenario import parse_value
+from mobman.experiments.sweep import (
     DONE_MARKER,
     _expand_range,
     _override,
@@ -280,7 +281,8 @@ def test_killed_campaign_resumes(tmp_path):
                      '"dynamics.mode" = ["off", "adaptive"]\nseed = [1, 2, 3]\n')
     out = tmp_path / "out"
     code = (f"import sys; sys.path.insert(0, {str(TESTS)!r}); from test_sweep import fake_runner;"
-            f"from mobman.sweep import run_sweep; run_sweep({str(sweep)!r}, {str(out)!r}, "
+            "from mobman.experiments.sweep import run_sweep; "
+            f"run_sweep({str(sweep)!r}, {str(out)!r}, "
             "workers=1, runner=fake_runner, progress=False)")
     env = {**os.environ, "MOBMAN_TEST_SLEEP": "0.4"}
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=ROOT)
@@ -378,7 +380,7 @@ def test_missing_dask_is_a_clear_error(tmp_path, monkeypatch):
 
 def test_cli_reports_invalid_sweep(tmp_path, capsys):
     """``mobman sweep`` exits with 2 and names the field of an invalid sweep file."""
-    from mobman.sweep import main
+    from mobman.experiments.sweep import main
 
     bad = tmp_path / "s.toml"
     bad.write_text(f'base = "{BASE.as_posix()}"\n[axes]\nseed = []\n')

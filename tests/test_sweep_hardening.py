@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from mobman.errors import MobmanError
-from mobman.sweep import DONE_MARKER, LOCK_NAME, main, run_sweep
+from mobman.experiments.sweep import DONE_MARKER, LOCK_NAME, main, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "examples" / "paper_experiment1.toml"

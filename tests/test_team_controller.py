@@ -14,20 +14,20 @@ import pytest
 from conftest import EXAMPLES
 
 import mobman
-from mobman.avoidance import (
+from mobman.control.avoidance import (
     ImpedanceFilter,
     ObstacleAvoidance,
     PlatformAvoidance,
     platform_avoidance_vector,
 )
-from mobman.dynamic_compensation import DynamicCompensation
-from mobman.kinematic.base import PlatformConstraint
-from mobman.pinocchio_plant import PinocchioPlant
-from mobman.plant import GroundTruth, Plant
-from mobman.runner import build_simulation
-from mobman.scenario import Scenario, load_scenario, read_toml
-from mobman.sensing import Scan, as_scan
-from mobman.simulation import Simulation
+from mobman.control.compensation import DynamicCompensation
+from mobman.control.kinematic.base import PlatformConstraint
+from mobman.experiments.runner import build_simulation
+from mobman.experiments.scenario import Scenario, load_scenario, read_toml
+from mobman.world.pinocchio_plant import PinocchioPlant
+from mobman.world.plant import GroundTruth, Plant
+from mobman.world.sensing import Scan, as_scan
+from mobman.world.simulation import Simulation
 
 EXP1 = EXAMPLES / "paper_experiment1.toml"
 EXP2 = EXAMPLES / "paper_experiment2.toml"
@@ -72,7 +72,7 @@ class LaggedUnicycles:
 
 
 class LaggedPlant(LaggedUnicycles):
-    """The same robots behind the :class:`mobman.plant.Plant` interface."""
+    """The same robots behind the :class:`mobman.world.plant.Plant` interface."""
 
     def __init__(self, models, q0) -> None:
         super().__init__(models, q0)
@@ -375,7 +375,7 @@ def test_bad_scans_name_the_robot(team1):
     refused([None, (np.ones(5), angles, 0.0), None], r"^scans\[1\].*max_range")
     refused([None, (np.ones(5), angles, "far"), None], r"^scans\[1\]")
     refused([None, None, {"ranges": np.ones(5)}], rf"^scans\[2\] \({lab[2]}\): expected a "
-            r"mobman.sensing.Scan")
+            r"mobman.control.scan.Scan")
     refused([None, None, np.ones(5)], r"^scans\[2\].*expected")
     refused([None, None, (np.ones(5),)], r"^scans\[2\].*expected")
     refused([1.0, None, None], r"^scans\[0\].*expected")
@@ -636,7 +636,8 @@ def test_plant_protocol_and_a_simulation_of_the_test_plant(plain_loop):
     for bad in (NoGroundTruth(), Driver(team.models, team.initial_configurations()), object()):
         assert not isinstance(bad, Plant)
         with pytest.raises(mobman.SimulationError,
-                           match=rf"{type(bad).__name__} does not implement mobman.plant.Plant"
+                           match=rf"{type(bad).__name__} does not implement "
+                                 r"mobman.world.plant.Plant"
                            r" \(measure, step, scan, attach_payload, ground_truth\)"):
             Simulation(team, bad, 1.0)
     plant = LaggedPlant(team.models, team.initial_configurations())

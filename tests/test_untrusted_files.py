@@ -13,9 +13,9 @@ import pytest
 from conftest import EXAMPLES
 
 from mobman.errors import ScenarioError
+from mobman.experiments.scenario import read_toml
+from mobman.experiments.sweep import load_sweep
 from mobman.files import UnsafeFileError, check_npz, loads_json, read_regular
-from mobman.scenario import read_toml
-from mobman.sweep import load_sweep
 
 
 def test_a_device_is_refused_before_it_is_read() -> None:
@@ -26,7 +26,7 @@ def test_a_device_is_refused_before_it_is_read() -> None:
 def test_a_fifo_is_refused_without_blocking(tmp_path) -> None:
     fifo = tmp_path / "scenario.toml"
     os.mkfifo(fifo)
-    code = ("import sys; from mobman.scenario import read_toml\n"
+    code = ("import sys; from mobman.experiments.scenario import read_toml\n"
             "try:\n    read_toml(sys.argv[1])\nexcept Exception as e:\n    print(e)\n")
     out = subprocess.run([sys.executable, "-c", code, str(fifo)], capture_output=True,
                          text=True, timeout=60)
@@ -72,7 +72,7 @@ def test_a_decompression_bomb_is_refused_before_numpy_reads_it(tmp_path) -> None
     _bomb(p, (10**9,))
     with pytest.raises(UnsafeFileError, match="would take"):
         check_npz(p, 1 << 30)
-    from mobman.plots import RunDataError, load_run
+    from mobman.viz.figures import RunDataError, load_run
 
     with pytest.raises(RunDataError, match="would take"):
         load_run(tmp_path)

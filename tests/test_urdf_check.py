@@ -1,4 +1,4 @@
-"""Tests of mobman.urdf_check: hostile URDFs are refused before Pinocchio sees them."""
+"""Tests of mobman.robots.urdf_check: hostile URDFs are refused before Pinocchio sees them."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mobman.errors import URDFError
-from mobman.urdf_check import (
+from mobman.robots.urdf_check import (
     _INERTIA_KEYS,
     MAX_URDF_BYTES,
     MAX_XML_DEPTH,
@@ -645,7 +645,7 @@ def test_urdfdom_silent_drop_is_caught():
     code = textwrap.dedent(f"""
         import json, pinocchio as pin
         from mobman.errors import URDFError
-        from mobman.urdf_check import read_urdf, check_model_inertias
+        from mobman.robots.urdf_check import read_urdf, check_model_inertias
         model = pin.buildModelFromXML({bad!r})   # urdfdom drops the inertial
         try:
             check_model_inertias(read_urdf({good!r}), model)

@@ -11,7 +11,7 @@ import textwrap
 import pytest
 
 from mobman.errors import URDFError
-from mobman.urdf_check import MAX_JOINTS, MAX_LINKS, MAX_TREE_DEPTH, read_urdf
+from mobman.robots.urdf_check import MAX_JOINTS, MAX_LINKS, MAX_TREE_DEPTH, read_urdf
 
 
 def _chain(n: int, kind: str = "fixed", branches: int = 1) -> str:

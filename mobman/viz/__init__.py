@@ -10,9 +10,9 @@ meshcat (and tornado) are imported only when a viewer or a replay is made, never
 ``import mobman`` or ``import mobman.viz``.
 """
 
-from .live import LiveViewer
-from .replay import ReplayInfo, write_replay, write_replay_info
-from .scene import (
+from mobman.viz.live import LiveViewer
+from mobman.viz.replay import ReplayInfo, write_replay, write_replay_info
+from mobman.viz.scene import (
     COLOR_ACTUAL,
     COLOR_DESIRED,
     COLOR_MATCH,

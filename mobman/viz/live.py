@@ -42,7 +42,14 @@ from typing import Any
 
 import numpy as np
 
-from .scene import CAMERA_TARGET, ROOT, FormationScene, VizError, camera_js, matrix_from_trs
+from mobman.viz.scene import (
+    CAMERA_TARGET,
+    ROOT,
+    FormationScene,
+    VizError,
+    camera_js,
+    matrix_from_trs,
+)
 
 _COMMANDS = ("set_transform", "set_object", "delete", "set_property", "set_animation")
 
@@ -231,7 +238,7 @@ class _Server:
         import tornado.web
         import tornado.websocket
 
-        from .scene import viewer_root
+        from mobman.viz.scene import viewer_root
 
         server = self
 
@@ -451,7 +458,7 @@ class LiveViewer:
         trail_points: int = 2000,
         trail_period_s: float = 0.5,
     ) -> None:
-        from .scene import require_meshcat
+        from mobman.viz.scene import require_meshcat
 
         require_meshcat()
         import meshcat

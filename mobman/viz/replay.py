@@ -22,9 +22,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._annotations import resolved_fields
-from ..files import write_new
-from .scene import (
+from mobman._annotations import resolved_fields
+from mobman.files import write_new
+from mobman.viz.scene import (
     CAMERA_TARGET,
     ROOT,
     TRS,
@@ -222,7 +222,7 @@ _HTML = """<!DOCTYPE html>
 
 
 def _viewer_js() -> str:
-    from .scene import viewer_root
+    from mobman.viz.scene import viewer_root
 
     js_path = os.path.join(viewer_root(), "main.min.js")
     with open(js_path, encoding="utf-8") as f:
@@ -376,7 +376,7 @@ def write_replay_info(
 
 
 def _segments(rays: np.ndarray) -> TRS:
-    from .scene import segments_trs
+    from mobman.viz.scene import segments_trs
 
     return segments_trs(rays[..., 0, :], rays[..., 1, :])
 

@@ -1,0 +1,476 @@
+"""Impedance-based obstacle avoidance of the platform (paper eq. 16-18, README reading note §3).
+
+A fictitious repulsion force, built from the laser's nearest distance ``d`` and its
+incidence angle ``alpha``, drives a virtual mass-spring-damper ``Z = I s^2 + B s + K``;
+its output is the platform velocity correction that enters the null-space vector
+Lambda of the kinematic controller (eq. 13, 18):
+
+    u_obs     = Z^-1( k_u     (d_o - d)            [pi/2 - |alpha|] )      (16)
+    omega_obs = Z^-1( k_omega (d_o - d) sign(alpha) [pi/2 - |alpha|] )      (17)
+
+Conventions (read them before wiring the signs into eq. 18):
+
+- ``u_obs >= 0`` is a *braking* speed [m/s]: eq. 18 puts ``-u_obs`` in Lambda, so an
+  obstacle ahead slows the platform down.
+- ``omega_obs`` is a yaw-rate correction [rad/s], counter-clockwise positive, that turns
+  the platform *away* from the obstacle; it enters Lambda with a plus sign, as in eq. 18.
+- ``alpha`` is CCW positive by default (``alpha_convention="ccw"``, an obstacle on the
+  left has ``alpha > 0``, as :meth:`mobman.control.scan.Scan.nearest` reports it). With that
+  convention eq. 17 taken literally would turn the platform *toward* the obstacle, so
+  the paper's incidence angle must be clockwise positive; we evaluate eq. 17 with
+  ``alpha_paper = -alpha``. ``alpha_convention="cw"`` takes alpha as clockwise positive
+  and applies eq. 17 verbatim. Either way, sign(0) = 1 (paper): an obstacle dead ahead
+  makes the platform turn left (counter-clockwise) and pass it on its right.
+- The force is zero for ``d >= d_o`` (no effect beyond d_o; the filter then relaxes back
+  to zero). The bracket ``[pi/2 - |alpha|]`` is clipped at zero, so obstacles behind the
+  platform (``|alpha| > pi/2``, seen only with a field of view wider than the paper's
+  180 degrees) do not push; within +-pi/2 this is exactly eq. 16-17.
+
+The filter is discretised with the exact zero-order-hold (ZOH) solution of the
+second-order system (matrix exponential computed once at construction for the nominal period,
+on demand for another one), which is unconditionally stable for any positive I, B, K and any
+step dt.
+
+:class:`PlatformAvoidance` is the avoidance layer of one robot as the team controller runs it: a
+laser scan in, the platform entries of Lambda (eq. 18) and the QP's distance constraint out. It
+needs no map: a real robot has a laser, not a list of obstacles.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Literal, NamedTuple
+
+import numpy as np
+from scipy.linalg import expm
+
+from mobman._annotations import resolved_fields
+from mobman.checks import positive, positive_array
+from mobman.control.kinematic.base import PlatformConstraint
+from mobman.errors import RobotSpecError, ScenarioError, SimulationError
+from mobman.robots.platforms import PLATFORM_KINDS
+
+__all__ = [
+    "AvoidanceVelocities",
+    "ImpedanceFilter",
+    "ObstacleAvoidance",
+    "PlatformAvoidance",
+    "platform_avoidance_vector",
+]
+
+_HALF_PI = 0.5 * math.pi
+
+
+def _positive(value: float, name: str) -> float:
+    return positive(name, value)
+
+
+def _positive_array(value: float | np.ndarray, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    return positive_array(name, value, shape)
+
+
+class ImpedanceFilter:
+    r"""Discrete mechanical impedance :math:`Z^{-1}`, :math:`Z = I s^2 + B s + K`.
+
+    The output ``y`` of ``I y'' + B y' + K y = F`` with F held constant over each step
+    (exact ZOH discretisation): with ``x = (y, y')``,
+    ``x[k+1] = A_d x[k] + b_d F[k]``, ``[A_d b_d; 0 1] = expm([[A, b], [0, 0]] dt)``,
+    ``A = [[0, 1], [-K/I, -B/I]]``, ``b = (0, 1/I)``. The eigenvalues of ``A_d`` are
+    ``exp(lambda dt)`` with ``Re lambda < 0``, so it is stable for every dt; the
+    steady-state output for a constant F is ``F / K``.
+
+    Args:
+        inertia: I > 0 (scalar or one per channel).
+        damping: B > 0.
+        stiffness: K > 0.
+        dt: sample period [s].
+        shape: shape of the channel array (``()`` for a single channel, ``(2,)`` for
+            (u, omega), ``(2, n)`` for n robots).
+
+    """
+
+    def __init__(
+        self,
+        inertia: float | np.ndarray,
+        damping: float | np.ndarray,
+        stiffness: float | np.ndarray,
+        dt: float,
+        shape: Sequence[int] | int = (),
+    ) -> None:
+        shape = (int(shape),) if isinstance(shape, (int, np.integer)) else tuple(shape)
+        self.shape = shape
+        self.dt = _positive(dt, "dt")
+        self.inertia = _positive_array(inertia, "inertia", shape)
+        self.damping = _positive_array(damping, "damping", shape)
+        self.stiffness = _positive_array(stiffness, "stiffness", shape)
+        coefficients = np.empty((6,) + shape)
+        cache: dict[tuple[float, float, float], np.ndarray] = {}
+        for index in np.ndindex(*shape):
+            key = (self.inertia[index], self.damping[index], self.stiffness[index])
+            if key not in cache:
+                cache[key] = self._zoh(*key, self.dt)
+            coefficients[(slice(None),) + index] = cache[key]
+        # y' = a11 y + a12 v + b1 F ; v' = a21 y + a22 v + b2 F  (v = dy/dt)
+        self._a11, self._a12, self._a21, self._a22, self._b1, self._b2 = coefficients
+        self._nominal = coefficients
+        self._other: tuple[float, np.ndarray] | None = None  # the last other dt and its ZOH
+        self._y = np.zeros(shape)
+        self._v = np.zeros(shape)
+
+    def coefficients(self, dt: float) -> np.ndarray:
+        """The ZOH coefficients (a11, a12, a21, a22, b1, b2) for a step of ``dt`` [s], (6,) +
+        shape: those of the nominal ``dt`` are computed once, another dt's on demand (the last
+        one is kept).
+        """
+        if dt == self.dt:
+            return self._nominal
+        if self._other is not None and self._other[0] == dt:
+            return self._other[1]
+        dt = _positive(dt, "dt")
+        coefficients = np.empty((6,) + self.shape)
+        for index in np.ndindex(*self.shape):
+            key = (self.inertia[index], self.damping[index], self.stiffness[index])
+            coefficients[(slice(None),) + index] = self._zoh(*key, dt)
+        self._other = (dt, coefficients)
+        return coefficients
+
+    @staticmethod
+    def _zoh(inertia: float, damping: float, stiffness: float, dt: float) -> np.ndarray:
+        augmented = np.array(
+            [
+                [0.0, 1.0, 0.0],
+                [-stiffness / inertia, -damping / inertia, 1.0 / inertia],
+                [0.0, 0.0, 0.0],
+            ]
+        )
+        e = expm(augmented * dt)
+        return np.array([e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2]])
+
+    @property
+    def transition(self) -> np.ndarray:
+        """(2, 2) + shape discrete state matrix A_d (for inspection and tests)."""
+        return np.array([[self._a11, self._a12], [self._a21, self._a22]])
+
+    @property
+    def output(self) -> np.ndarray:
+        """Current output y (a copy)."""
+        return self._y.copy()
+
+    @property
+    def rate(self) -> np.ndarray:
+        """Current output rate y' (a copy)."""
+        return self._v.copy()
+
+    def reset(self) -> None:
+        """Set the state (y, y') back to zero."""
+        self._y = np.zeros(self.shape)
+        self._v = np.zeros(self.shape)
+
+    def step(self, force: float | np.ndarray, dt: float | None = None) -> np.ndarray:
+        """Advance one period with ``force`` held constant; return the new output y.
+
+        Args:
+            force: F, broadcastable to the channel shape.
+            dt: the period [s] (None: the nominal ``dt``); the solution is exact for any dt.
+
+        Returns:
+            y at the end of the period (a fresh array of the channel shape).
+
+        """
+        y, v = self._y, self._v
+        if dt is None or dt == self.dt:
+            a11, a12, a21, a22, b1, b2 = self._a11, self._a12, self._a21, self._a22, self._b1, \
+                self._b2
+        else:
+            a11, a12, a21, a22, b1, b2 = self.coefficients(dt)
+        y_new = a11 * y + a12 * v + b1 * force
+        self._v = a21 * y + a22 * v + b2 * force
+        self._y = y_new
+        return np.array(y_new)  # a copy: callers cannot alter the filter state
+
+
+@resolved_fields
+class AvoidanceVelocities(NamedTuple):
+    """Output of eq. 16-17 (floats for one robot, (n,) arrays for n robots).
+
+    Attributes:
+        u_obs: braking speed [m/s]; eq. 18 uses ``-u_obs``.
+        omega_obs: yaw-rate correction [rad/s], CCW positive, turns away from the obstacle.
+
+    """
+
+    u_obs: float | np.ndarray
+    omega_obs: float | np.ndarray
+
+
+class ObstacleAvoidance:
+    """Repulsion velocities of eq. 16-17 through the impedance filter Z^-1.
+
+    Args:
+        k_u: gain k_uobs of eq. 16 (> 0).
+        k_omega: gain k_omegaobs of eq. 17 (> 0).
+        d_o: distance at which avoidance starts [m] (> 0).
+        impedance: (I, B, K) of Z = I s^2 + B s + K, all > 0 (one filter per channel).
+        dt: control period [s].
+        n_robots: None for one robot (scalar inputs/outputs), or the number of robots
+            handled at once ((n,) inputs/outputs).
+        alpha_convention: ``"ccw"`` (default; alpha CCW positive, obstacle on the left
+            > 0) or ``"cw"`` (the paper's literal reading of eq. 17); see module doc.
+
+    """
+
+    def __init__(
+        self,
+        k_u: float,
+        k_omega: float,
+        d_o: float,
+        impedance: tuple[float, float, float],
+        dt: float,
+        n_robots: int | None = None,
+        alpha_convention: Literal["ccw", "cw"] = "ccw",
+    ) -> None:
+        self.k_u = _positive(k_u, "k_u")
+        self.k_omega = _positive(k_omega, "k_omega")
+        self.d_o = _positive(d_o, "d_o")
+        if alpha_convention not in ("ccw", "cw"):
+            raise ScenarioError(
+                "alpha_convention", f"must be 'ccw' or 'cw', got {alpha_convention!r}"
+            )
+        self.alpha_convention = alpha_convention
+        self._alpha_to_paper = -1.0 if alpha_convention == "ccw" else 1.0
+        if len(impedance) != 3:
+            raise ScenarioError("impedance", "must be (inertia, damping, stiffness)")
+        if n_robots is not None and (isinstance(n_robots, bool) or int(n_robots) < 1):
+            raise ScenarioError("n_robots", f"must be None or >= 1, got {n_robots!r}")
+        self.n_robots = None if n_robots is None else int(n_robots)
+        shape = (2,) if n_robots is None else (2, self.n_robots)
+        inertia, damping, stiffness = impedance
+        self.filter = ImpedanceFilter(inertia, damping, stiffness, dt, shape=shape)
+        self._force = np.zeros(shape)
+
+    def reset(self) -> None:
+        """Zero the impedance filter state."""
+        self.filter.reset()
+
+    def forces(
+        self, d: float | np.ndarray, alpha: float | np.ndarray
+    ) -> tuple[float | np.ndarray, float | np.ndarray]:
+        """Repulsion forces (inputs of Z^-1 in eq. 16 and 17), before filtering.
+
+        Args:
+            d: nearest distance [m] (``inf`` when nothing is seen), >= 0.
+            alpha: incidence angle [rad] in ``alpha_convention``.
+
+        Returns:
+            (F_u, F_omega); F_omega is CCW positive and turns away from the obstacle.
+
+        Raises:
+            SimulationError: d is NaN or alpha is not finite.
+
+        """
+        if self.n_robots is None:
+            d = float(d)
+            alpha = float(alpha)
+            if math.isnan(d) or not math.isfinite(alpha):
+                raise SimulationError(f"non-finite laser reading d={d!r}, alpha={alpha!r}")
+            if d >= self.d_o:
+                return 0.0, 0.0
+            alpha = math.remainder(alpha, 2.0 * math.pi)
+            bracket = _HALF_PI - abs(alpha)
+            if bracket <= 0.0:
+                return 0.0, 0.0
+            push = (self.d_o - d) * bracket
+            # sign(alpha_paper) with sign(0) = 1; alpha_paper = -alpha for "ccw" (module doc)
+            turn = 1.0 if self._alpha_to_paper * alpha >= 0.0 else -1.0
+            return self.k_u * push, self.k_omega * turn * push
+        d = np.broadcast_to(np.asarray(d, dtype=float), (self.n_robots,))
+        alpha = np.broadcast_to(np.asarray(alpha, dtype=float), (self.n_robots,))
+        if np.isnan(d).any() or not np.isfinite(alpha).all():
+            raise SimulationError("non-finite laser reading in d or alpha")
+        alpha = np.remainder(alpha + math.pi, 2.0 * math.pi) - math.pi
+        bracket = np.maximum(_HALF_PI - np.abs(alpha), 0.0)
+        push = np.where(d < self.d_o, self.d_o - np.minimum(d, self.d_o), 0.0) * bracket
+        turn = np.where(self._alpha_to_paper * alpha >= 0.0, 1.0, -1.0)
+        return self.k_u * push, self.k_omega * turn * push
+
+    def update(
+        self, d: float | np.ndarray, alpha: float | np.ndarray, dt: float | None = None
+    ) -> AvoidanceVelocities:
+        """One control period of eq. 16-17: filtered (u_obs, omega_obs).
+
+        Args:
+            d: nearest distance [m] from the laser (``inf`` or >= d_o: no force).
+            alpha: its incidence angle [rad] in ``alpha_convention``.
+            dt: the time since the previous update [s] (None: the nominal control period).
+
+        Returns:
+            The velocity corrections (see :class:`AvoidanceVelocities` for signs).
+
+        """
+        f_u, f_omega = self.forces(d, alpha)
+        force = self._force
+        force[0] = f_u
+        force[1] = f_omega
+        y = self.filter.step(force, dt)
+        if self.n_robots is None:
+            return AvoidanceVelocities(float(y[0]), float(y[1]))
+        return AvoidanceVelocities(y[0], y[1])
+
+
+def platform_avoidance_vector(
+    kind: str,
+    velocities: AvoidanceVelocities,
+    *,
+    lateral_lever_arm: float = 0.5,
+    wheelbase: float | None = None,
+    speed: float | np.ndarray = 0.0,
+    steering_angle: float | np.ndarray = 0.0,
+    steering_gain: float = 2.0,
+    min_speed: float = 0.1,
+    max_steer: float | None = None,
+) -> np.ndarray:
+    """Platform entries of the null-space vector Lambda (eq. 18) for each platform kind.
+
+    Kinds and mobility vectors are those of :mod:`mobman.robots.platforms`:
+
+    - ``"unicycle"``, v = (u, omega): ``[-u_obs, omega_obs]`` (eq. 18 as in the paper).
+    - ``"omni"``, v = (v_forward, v_lateral, omega): ``[-u_obs, l omega_obs, omega_obs]``:
+      besides braking and turning, the platform translates sideways at the speed that a
+      point ``l = lateral_lever_arm`` ahead of it has when it turns at omega_obs, i.e. it
+      swerves away directly (same side, same sign(0) = 1 tie-break, zero beyond d_o).
+    - ``"carlike"``, v = (u, phi_dot): ``[-u_obs, k_s (phi* - phi)]``. The bicycle's yaw
+      rate is ``u tan(phi) / L``; ``phi* = atan(tan(phi) + L omega_obs / u_eff)`` is the
+      steering angle that adds omega_obs to it (``u_eff = sign(u) max(|u|, u_min)``,
+      sign(0) = 1, so that the car steers sensibly at rest and when reversing), clipped
+      to ``max_steer``; the steering rate tracks it with gain ``steering_gain`` k_s [1/s].
+
+    Args:
+        kind: one of :data:`mobman.robots.platforms.PLATFORM_KINDS`.
+        velocities: output of :meth:`ObstacleAvoidance.update`.
+        lateral_lever_arm: l [m] (omni only), >= 0.
+        wheelbase: L [m] (carlike only, required).
+        speed: current forward speed u [m/s] (carlike only).
+        steering_angle: current steering angle phi [rad] (carlike only).
+        steering_gain: k_s [1/s] (carlike only).
+        min_speed: u_min [m/s] > 0 (carlike only), avoids dividing by zero at rest.
+        max_steer: steering limit [rad] for phi* (carlike only), None: no clipping.
+
+    Returns:
+        (k,) vector, or (n, k) for (n,) velocities; k = 2 or 3.
+
+    Raises:
+        RobotSpecError: unknown kind (lists the valid ones) or invalid parameter.
+
+    """
+    u_obs = np.asarray(velocities[0], dtype=float)
+    omega_obs = np.asarray(velocities[1], dtype=float)
+    if kind == "unicycle":
+        return np.stack((-u_obs, omega_obs), axis=-1)
+    if kind == "omni":
+        if not (math.isfinite(lateral_lever_arm) and lateral_lever_arm >= 0.0):
+            raise RobotSpecError(f"lateral_lever_arm must be >= 0, got {lateral_lever_arm!r}")
+        return np.stack((-u_obs, lateral_lever_arm * omega_obs, omega_obs), axis=-1)
+    if kind == "carlike":
+        if wheelbase is None or not (math.isfinite(wheelbase) and wheelbase > 0.0):
+            raise RobotSpecError(f"carlike platforms need a positive wheelbase, got {wheelbase!r}")
+        if not (math.isfinite(min_speed) and min_speed > 0.0):
+            raise RobotSpecError(f"min_speed must be positive, got {min_speed!r}")
+        u = np.asarray(speed, dtype=float)
+        phi = np.asarray(steering_angle, dtype=float)
+        u_eff = np.where(u >= 0.0, 1.0, -1.0) * np.maximum(np.abs(u), min_speed)
+        target = np.arctan(np.tan(phi) + wheelbase * omega_obs / u_eff)
+        if max_steer is not None:
+            target = np.clip(target, -max_steer, max_steer)
+        return np.stack((-u_obs, steering_gain * (target - phi)), axis=-1)
+    raise RobotSpecError(
+        f"unknown platform kind {kind!r}; valid kinds: {', '.join(PLATFORM_KINDS)}"
+    )
+
+
+class PlatformAvoidance:
+    """One robot's platform obstacle avoidance from its own laser (paper §6.2.1, eq. 16-18).
+
+    Every control step, the nearest return ``(d, alpha)`` of the robot's scan gives
+
+    - the QP's distance constraint (:class:`mobman.control.kinematic.base.PlatformConstraint`): the
+      clearance ``d - footprint_radius`` [m] and its rate per unit of the mobility inputs,
+      ``-cos(alpha)`` per m/s of forward speed (and ``-sin(alpha)`` per m/s of lateral speed on
+      an omnidirectional platform), for a return within the laser's range;
+    - through ``repulsion`` (eq. 16-17, the impedance filter), the platform entries of the
+      null-space vector Lambda (eq. 18, :func:`platform_avoidance_vector`).
+
+    A step without a new scan holds the last one (a laser usually runs slower than the
+    controller); before the first scan nothing is avoided.
+
+    Args:
+        robot: the controller's robot model (platform kind, footprint radius, wheelbase).
+        repulsion: the eq. 16-17 filter of this robot, or None (the QP constraint only).
+
+    """
+
+    def __init__(self, robot: Any, repulsion: ObstacleAvoidance | None = None) -> None:
+        if repulsion is not None and not isinstance(repulsion, ObstacleAvoidance):
+            raise ScenarioError("avoidance", f"repulsion must be an ObstacleAvoidance or None, "
+                                f"got {type(repulsion).__name__}")
+        if repulsion is not None and repulsion.n_robots is not None:
+            raise ScenarioError("avoidance", "repulsion must be a one-robot ObstacleAvoidance "
+                                "(n_robots=None)")
+        self.robot = robot
+        self.repulsion = repulsion
+        pf = robot.platform
+        self._kind = pf.kind
+        self._omni = pf.kind == "omni"
+        self._carlike = pf.kind == "carlike"
+        self._radius = float(robot.footprint_radius)
+        self._nv = robot.nv
+        self._last: tuple[float, float, float] | None = None  # d, alpha, max_range
+
+    def reset(self) -> None:
+        """Forget the last scan and zero the impedance filter."""
+        self._last = None
+        if self.repulsion is not None:
+            self.repulsion.reset()
+
+    @property
+    def nearest(self) -> tuple[float, float] | None:
+        """The last nearest return ``(d [m], alpha [rad])`` used, or None before any scan."""
+        return None if self._last is None else (self._last[0], self._last[1])
+
+    def update(
+        self, scan: Any, q: np.ndarray, v: np.ndarray, dt: float | None = None
+    ) -> tuple[np.ndarray | None, tuple]:
+        """The platform entries of Lambda (None without a filter or a scan) and the QP's
+        distance constraints (a tuple of zero or one ``PlatformConstraint``).
+
+        Args:
+            scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to hold
+                the last one.
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,).
+            dt: time since the previous control step [s] (None: the filter's nominal period).
+
+        """
+        if scan is not None:
+            d, alpha = scan.nearest()
+            self._last = (d, alpha, scan.max_range)
+        elif self._last is None:
+            return None, ()
+        d, alpha, max_range = self._last
+        cons: tuple = ()
+        if math.isfinite(d) and d < max_range:
+            grad = np.zeros(self._nv)
+            grad[0] = -math.cos(alpha)
+            if self._omni:
+                grad[1] = -math.sin(alpha)
+            cons = (PlatformConstraint(d - self._radius, grad),)
+        if self.repulsion is None:
+            return None, cons
+        vel = self.repulsion.update(d if math.isfinite(d) else np.inf, alpha, dt)
+        pf = self.robot.platform
+        lam = platform_avoidance_vector(
+            self._kind, vel, wheelbase=pf.wheelbase, speed=v[0],
+            steering_angle=q[3] if self._carlike else 0.0,
+            max_steer=pf.max_steer if self._carlike else None,
+        )
+        return lam, cons

@@ -1,0 +1,64 @@
+"""Kinematic control layer (paper §6.2): eq. 13 and a QP variant, chosen by name.
+
+>>> from mobman.control.kinematic import make_kinematic_controller
+>>> ctrl = make_kinematic_controller("pinv", robot, gains)   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from mobman.control.kinematic.base import (
+    KinematicController,
+    KinematicGains,
+    KinematicTask,
+    PlatformConstraint,
+)
+from mobman.control.kinematic.pinv import PseudoInverseController
+from mobman.errors import ScenarioError, did_you_mean
+
+KINEMATIC_METHODS: dict[str, Callable[..., KinematicController]] = {
+    "pinv": PseudoInverseController,
+}
+
+
+def _register_qp() -> None:
+    try:
+        from mobman.control.kinematic.qp import QPController
+    except ImportError:  # pragma: no cover - qp module is part of the package
+        return
+    KINEMATIC_METHODS["qp"] = QPController
+
+
+_register_qp()
+
+
+def make_kinematic_controller(
+    method: str, robot: Any, gains: KinematicGains, **options: Any
+) -> KinematicController:
+    """Build a kinematic controller by registry name (``"pinv"``, ``"qp"``).
+
+    Raises:
+        ScenarioError: unknown method, listing the valid ones.
+
+    """
+    try:
+        factory = KINEMATIC_METHODS[method]
+    except KeyError:
+        raise ScenarioError(
+            "method", f"unknown method {method!r}{did_you_mean(method, KINEMATIC_METHODS)}; "
+            f"valid: {', '.join(KINEMATIC_METHODS)}"
+        ) from None
+    return factory(robot, gains, **options)
+
+
+__all__ = [
+    "KINEMATIC_METHODS",
+    "KinematicController",
+    "KinematicGains",
+    "KinematicTask",
+    "PlatformConstraint",
+    "PseudoInverseController",
+    "make_kinematic_controller",
+]

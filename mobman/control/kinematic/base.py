@@ -1,0 +1,197 @@
+"""The kinematic-control interface (paper §6.2): one controller per robot, swappable.
+
+A kinematic controller maps the end-effector task (desired position and velocity from the
+formation layer, eq. 7) and the secondary-objective vector Lambda (eq. 18) to the mobility
+velocity command ``v_c`` of one robot. Implementations: :mod:`mobman.control.kinematic.pinv` (eq.
+13)
+and :mod:`mobman.control.kinematic.qp`.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from mobman._annotations import resolved_fields
+from mobman.checks import positive_array
+from mobman.errors import ScenarioError
+from mobman.jit import jit
+from mobman.robots.model import KinematicState, MobileManipulator
+
+
+@resolved_fields
+class KinematicTask(NamedTuple):
+    """What the kinematic layer must achieve during one control step.
+
+    Attributes:
+        h_d: desired end-effector position [m], (3,).
+        h_d_dot: desired end-effector velocity [m/s], (3,) (the formation layer's x_d_dot).
+        Lambda: secondary-objective velocity vector of eq. 18, (nv,), already in mobility units.
+
+    """
+
+    h_d: np.ndarray
+    h_d_dot: np.ndarray
+    Lambda: np.ndarray
+
+
+@resolved_fields
+class PlatformConstraint(NamedTuple):
+    """A platform-obstacle distance seen by the QP as a velocity damper.
+
+    ``d_dot = grad @ v`` is the rate of change of the distance d [m] under mobility velocity v.
+    """
+
+    distance: float
+    grad: np.ndarray
+
+
+@dataclass(frozen=True)
+class KinematicGains:
+    """Gains of eq. 13 (all diagonal, positive); validated when built, then frozen (the
+    kernels index them by the robot's dimensions).
+
+    Attributes:
+        K: end-effector error gain [1/s], (3,).
+        L_K: saturation of the error term [m/s], (3,).
+        D: secondary-objective gain, (nv,).
+        L_D: saturation of the secondary term, (nv,) [mobility units].
+        W: weights of the mobility inputs in ``J# = W^-1 J^T (J W^-1 J^T)^-1``, (nv,).
+        damping: maximal damping lambda_max^2 added to ``J W^-1 J^T`` near singularities.
+        w_threshold: manipulability below which damping starts (eq. 15 measure).
+
+    """
+
+    K: np.ndarray
+    L_K: np.ndarray
+    D: np.ndarray
+    L_D: np.ndarray
+    W: np.ndarray
+    damping: float = 1e-3
+    w_threshold: float = 1e-2
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        nv = np.size(self.D)
+        for name, n in (("K", 3), ("L_K", 3), ("D", nv), ("L_D", nv), ("W", nv)):
+            object.__setattr__(self, name, positive_array(f"gains.{name}",
+                                                          getattr(self, name), n))
+        for name in ("damping", "w_threshold"):
+            val = getattr(self, name)
+            # both > 0: without them the inverse of eq. 12 is unguarded at singularities
+            if isinstance(val, bool) or not (isinstance(val, (int, float, np.floating))
+                                             and math.isfinite(val) and val > 0):
+                raise ScenarioError(f"gains.{name}", f"must be > 0, got {val!r}")
+            object.__setattr__(self, name, float(val))
+
+    @property
+    def nv(self) -> int:
+        """Number of mobility inputs the gains are for."""
+        return self.D.shape[0]
+
+    @classmethod
+    def create(
+        cls, nv: int, K: float | np.ndarray = 1.0, L_K: float | np.ndarray = 0.3,
+        D: float | np.ndarray = 1.0, L_D: float | np.ndarray = 0.5,
+        W: float | np.ndarray = 1.0, damping: float = 1e-3, w_threshold: float = 1e-2,
+        field_prefix: str = "gains",
+    ) -> KinematicGains:
+        """Build gains from scalars or arrays, validating each (errors name the field)."""
+
+        def vec(value, n, name):
+            return positive_array(f"{field_prefix}.{name}", value, n)
+
+        for name, val in (("damping", damping), ("w_threshold", w_threshold)):
+            # both > 0: without them the inverse of eq. 12 is unguarded at singularities
+            if not (math.isfinite(val) and val > 0):
+                raise ScenarioError(f"{field_prefix}.{name}", f"must be > 0, got {val!r}")
+        return cls(
+            vec(K, 3, "K"), vec(L_K, 3, "L_K"), vec(D, nv, "D"), vec(L_D, nv, "L_D"),
+            vec(W, nv, "W"), float(damping), float(w_threshold),
+        )
+
+
+class KinematicController(ABC):
+    """Base class of the per-robot kinematic controllers (eq. 13 and its QP variant).
+
+    Attributes:
+        robot: the robot model (limits, dimensions).
+        gains: :class:`KinematicGains`.
+        name: registry name of the method.
+
+    """
+
+    name = "base"
+
+    def __init__(self, robot: MobileManipulator, gains: KinematicGains) -> None:
+        self.robot = robot
+        self.gains = gains
+        self.fallbacks = 0  #: number of steps that took a documented fallback
+
+    @property
+    def gains(self) -> KinematicGains:
+        """The gains of eq. 13; assigning new ones takes effect at the next step."""
+        return self._gains
+
+    @gains.setter
+    def gains(self, gains: KinematicGains) -> None:
+        if not isinstance(gains, KinematicGains):
+            raise ScenarioError("gains", f"must be KinematicGains, got {gains!r}")
+        self._gains = gains
+        self._gains_changed()
+
+    def _gains_changed(self) -> None:  # noqa: B027 - optional hook
+        """Refresh what is derived from the gains (called when they are assigned)."""
+
+    def primary_velocity(self, ks: KinematicState, task: KinematicTask) -> np.ndarray:
+        """The saturated end-effector velocity reference ``h_d_dot + L_K tanh(L_K^-1 K h~)``."""
+        g = self.gains
+        out = np.empty(3)
+        primary_velocity(ks.h, task.h_d, task.h_d_dot, g.K, g.L_K, out)
+        return out
+
+    def secondary_velocity(self, task: KinematicTask) -> np.ndarray:
+        """The saturated secondary vector ``L_D tanh(L_D^-1 D Lambda)`` (eq. 13, second term)."""
+        g = self.gains
+        out = np.empty(len(task.Lambda))
+        secondary_velocity(task.Lambda, g.D, g.L_D, out)
+        return out
+
+    @abstractmethod
+    def compute(
+        self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
+        dt: float, constraints: tuple[PlatformConstraint, ...] = (),
+    ) -> np.ndarray:
+        """Return the mobility velocity command v_c, (nv,).
+
+        Args:
+            ks: the robot's kinematic state at the measured configuration q.
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,) (previous command for rate limits).
+            task: end-effector task and secondary vector.
+            dt: control period [s].
+            constraints: platform-obstacle distances (used by the QP; the paper's law ignores
+                them, its avoidance acts through Lambda).
+
+        """
+
+    def reset(self) -> None:  # noqa: B027 - optional hook, most controllers are stateless
+        """Forget any internal state (warm starts, previous command)."""
+
+
+@jit
+def primary_velocity(h, h_d, h_d_dot, K, L_K, out) -> None:
+    """``out = h_d_dot + L_K tanh(L_K^-1 K (h_d - h))`` (eq. 13, first term's reference)."""
+    for i in range(3):
+        out[i] = h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
+
+
+@jit
+def secondary_velocity(Lam, D, L_D, out) -> None:
+    """``out = L_D tanh(L_D^-1 D Lambda)`` (eq. 13, second term)."""
+    for a in range(Lam.shape[0]):
+        out[a] = L_D[a] * math.tanh(D[a] * Lam[a] / L_D[a])

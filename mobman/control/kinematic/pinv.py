@@ -1,0 +1,138 @@
+"""The paper's kinematic controller, eq. 13 (weighted, damped pseudo-inverse).
+
+``v_c = J# (h_d_dot + L_K tanh(L_K^-1 K h~)) + (I - J# J) L_D tanh(L_D^-1 D Lambda)``
+with ``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1`` (eq. 12). ``lambda^2`` is zero away from
+singular configurations and grows as the manipulability w (eq. 15) falls below
+``w_threshold``: ``lambda^2 = damping (1 - (w / w_threshold)^2)`` (README reading note §3,
+guarded inverse).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mobman.checks import F64, kernel_vector
+from mobman.control.kinematic.base import (
+    KinematicController,
+    KinematicTask,
+    PlatformConstraint,
+    primary_velocity,
+    secondary_velocity,
+)
+from mobman.errors import SolverError
+from mobman.jit import jit
+from mobman.robots.model import KinematicState
+
+
+def inv3_sym(A: np.ndarray) -> np.ndarray:
+    """Closed-form inverse of a symmetric positive definite 3x3 matrix."""
+    adj = np.empty((3, 3))
+    det = adjugate3_sym(np.ascontiguousarray(A, dtype=np.float64), adj)
+    return adj / det
+
+
+@jit
+def adjugate3_sym(A: np.ndarray, adj: np.ndarray) -> float:
+    """Adjugate of the symmetric 3x3 matrix A (its upper triangle read) into adj; returns
+    det(A), so that ``A^-1 = adj / det``.
+    """
+    a, b, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 1], A[1, 2], A[2, 2]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    adj[0, 0] = c00
+    adj[0, 1] = adj[1, 0] = c01
+    adj[0, 2] = adj[2, 0] = c02
+    adj[1, 1] = a * f - c * c
+    adj[1, 2] = adj[2, 1] = b * c - a * e
+    adj[2, 2] = a * d - b * b
+    return a * c00 + b * c01 + c * c02
+
+
+class PseudoInverseController(KinematicController):
+    """Eq. 13 with a weighted, damped pseudo-inverse; the null-space term carries Lambda."""
+
+    name = "pinv"
+
+    def _gains_changed(self) -> None:
+        self._Winv = 1.0 / self.gains.W
+
+    def pseudo_inverse(self, ks: KinematicState) -> np.ndarray:
+        """``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1``, (nv, 3)."""
+        g = self.gains
+        JW = ks.J * self._Winv  # J W^-1
+        A = JW @ ks.J.T
+        if ks.w < g.w_threshold:
+            lam2 = g.damping * (1.0 - (ks.w / g.w_threshold) ** 2)
+            A[0, 0] += lam2
+            A[1, 1] += lam2
+            A[2, 2] += lam2
+        return JW.T @ inv3_sym(A)
+
+    def compute(
+        self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
+        dt: float, constraints: tuple[PlatformConstraint, ...] = (),
+    ) -> np.ndarray:
+        """Eq. 13.
+
+        ``J# (p - J s) = W^-1 J^T y`` with ``(J W^-1 J^T + lambda^2 I) y = p - J s``, the 3x3
+        symmetric system solved in closed form (no inverse, no ``np.linalg`` call).
+        """
+        g = self.gains
+        nv = len(self._Winv)
+        J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
+        nd = np.ndarray
+        if not (type(J) is nd and J.dtype is F64 and J.shape == (3, nv)
+                and type(h) is nd and h.dtype is F64 and h.shape == (3,)
+                and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == (3,)
+                and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == (3,)
+                and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == (nv,)):
+            J = np.ascontiguousarray(J, dtype=np.float64)
+            if J.shape != (3, nv):
+                raise SolverError(f"eq. 13: J must be (3, {nv}) for gains of {nv} inputs, "
+                                  f"got {J.shape}")
+            h = kernel_vector(h, 3, "eq. 13: h", SolverError)
+            h_d = kernel_vector(h_d, 3, "eq. 13: h_d", SolverError)
+            h_d_dot = kernel_vector(h_d_dot, 3, "eq. 13: h_d_dot", SolverError)
+            Lam = kernel_vector(Lam, nv, "eq. 13: Lambda", SolverError)
+        v_c = np.empty(nv)
+        _eq13(
+            J, h, ks.w, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
+            g.damping, v_c,
+        )
+        return v_c
+
+
+@jit
+def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping,
+          v_c) -> None:
+    """Eq. 13 into v_c: ``v_c = s + W^-1 J^T y``, ``(J W^-1 J^T + lambda^2 I) y = p - J s``,
+    ``p = h_d_dot + L_K tanh(L_K^-1 K h~)``, ``s = L_D tanh(L_D^-1 D Lambda)``.
+    """
+    nv = J.shape[1]
+    secondary_velocity(Lam, D, L_D, v_c)  # the secondary term s, in v_c
+    r = np.empty(3)
+    primary_velocity(h, h_d, h_d_dot, K, L_K, r)
+    A = np.empty((3, 3))
+    for i in range(3):
+        for k in range(i, 3):
+            acc = 0.0
+            for a in range(nv):
+                acc += J[i, a] * Winv[a] * J[k, a]
+            A[i, k] = acc
+        js = 0.0
+        for a in range(nv):
+            js += J[i, a] * v_c[a]
+        r[i] -= js
+    if w < w_threshold:
+        lam2 = damping * (1.0 - (w / w_threshold) ** 2)
+        for i in range(3):
+            A[i, i] += lam2
+    adj = np.empty((3, 3))
+    det = adjugate3_sym(A, adj)
+    y0 = (adj[0, 0] * r[0] + adj[0, 1] * r[1] + adj[0, 2] * r[2]) / det
+    y1 = (adj[1, 0] * r[0] + adj[1, 1] * r[1] + adj[1, 2] * r[2]) / det
+    y2 = (adj[2, 0] * r[0] + adj[2, 1] * r[1] + adj[2, 2] * r[2]) / det
+    for k in range(nv):  # (I - J# J) s + J# p = s + J# (p - J s)
+        v_c[k] += Winv[k] * (J[0, k] * y0 + J[1, k] * y1 + J[2, k] * y2)

@@ -1,0 +1,122 @@
+"""Secondary objectives of the kinematic layer: the null-space vector Lambda (eq. 18).
+
+``Lambda = [platform avoidance (eq. 16-17), k_v (theta_d - theta) per arm joint]``: the arm is
+pulled toward joint values of good manipulability (paper §6.2.1), or, with
+``objective="gradient"``, up the gradient of the manipulability measure w (eq. 15) from the
+robot model. The platform entries come from :mod:`mobman.control.avoidance` (zero without
+obstacles).
+
+Car-like platforms: the steering rate does not move the end-effector (its column of J is zero),
+so eq. 13 alone never steers. Their steering entry of Lambda therefore also steers the platform
+toward the direction of the end-effector's desired planar velocity:
+``k_steer (phi* - phi)`` with ``phi* = atan(L k_heading e / (+-max(s, 0.1)))``, gamma and s the
+direction and speed of ``h_d_dot``, e the heading error to gamma (forward, +) or to gamma + pi
+(backward, -), whichever is smaller (phi* = 0 when s < 0.02 m/s), clipped to 90% of the
+steering limit. It acts in the null space like every secondary objective.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mobman.errors import ScenarioError
+from mobman.robots.model import MobileManipulator
+
+OBJECTIVES = ("joints", "gradient")
+
+
+class SecondaryObjectives:
+    """Builds Lambda (eq. 18) for one robot.
+
+    Args:
+        robot: the robot model.
+        theta_d: desired arm joint positions [rad or m], (n_arm,).
+        k_v: joint-pull gains [1/s], scalar or (n_arm,).
+        objective: ``"joints"`` (eq. 18) or ``"gradient"`` (k_w * dw/dtheta).
+        k_w: gain of the manipulability gradient (>= 0).
+        k_steer: car-like steering pull [1/s] (>= 0); k_heading: heading gain [1/s] (>= 0).
+
+    """
+
+    def __init__(
+        self, robot: MobileManipulator, theta_d: np.ndarray, k_v: float | np.ndarray = 1.0,
+        objective: str = "joints", k_w: float = 1.0, k_steer: float = 2.0,
+        k_heading: float = 1.0,
+    ) -> None:
+        if objective not in OBJECTIVES:
+            raise ScenarioError(
+                "objective", f"unknown objective {objective!r}; valid: {OBJECTIVES}"
+            )
+        theta_d = np.asarray(theta_d, dtype=float)
+        if theta_d.shape != (robot.n_arm,) or not np.all(np.isfinite(theta_d)):
+            raise ScenarioError(
+                "theta_d", f"needs {robot.n_arm} finite joint values for {robot.name}"
+            )
+        try:
+            k = np.broadcast_to(np.asarray(k_v, dtype=float), (robot.n_arm,)).copy()
+        except (TypeError, ValueError):
+            raise ScenarioError("k_v", f"needs one number or {robot.n_arm} (one per arm joint "
+                                f"of {robot.name}), got {k_v!r}") from None
+        if np.any(~np.isfinite(k)) or np.any(k < 0):
+            raise ScenarioError("k_v", f"must be >= 0, got {k_v!r}")
+        self.robot = robot
+        self.theta_d = theta_d
+        self.k_v = k
+        self.objective = objective
+        for name, val in (("k_w", k_w), ("k_steer", k_steer), ("k_heading", k_heading)):
+            if not (isinstance(val, (int, float)) and np.isfinite(val) and val >= 0):
+                raise ScenarioError(
+                    name, f"must be a finite number >= 0, got {val!r}"
+                )
+        self.k_w = float(k_w)
+        self.k_steer = float(k_steer)
+        self.k_heading = float(k_heading)
+        self._Lambda = np.zeros(robot.nv)
+
+    def compute(
+        self, q: np.ndarray, platform: np.ndarray | None = None,
+        ee_velocity: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Lambda (eq. 18) at configuration q.
+
+        Args:
+            q: configuration.
+            platform: the avoidance entries (eq. 16-17) of the platform, or None.
+            ee_velocity: desired end-effector velocity (x, y[, z]) [m/s], used by car-like
+                platforms' steering.
+        """
+        r = self.robot
+        L = self._Lambda
+        if platform is None:
+            L[: r.nv_p] = 0.0
+        else:
+            L[: r.nv_p] = platform
+        if r.platform.kind == "carlike" and self.k_steer > 0:
+            L[1] += self.k_steer * (self._steer_target(q, ee_velocity) - q[3])
+        if self.objective == "joints":
+            L[r.nv_p :] = self.k_v * (self.theta_d - q[r.nq_p :])
+        else:
+            L[r.nv_p :] = self.k_w * r.manipulability_gradient(q)[r.nq_p :]
+        return L
+
+    def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None) -> float:
+        """Steering angle phi* that turns the platform toward the desired motion [rad]."""
+        if ee_velocity is None:
+            return 0.0
+        vx, vy = float(ee_velocity[0]), float(ee_velocity[1])
+        speed = math.hypot(vx, vy)
+        if speed < 0.02:
+            return 0.0
+        # align forward or backward, whichever is closer (u < 0 reverses the steering's effect)
+        err = math.atan2(vy, vx) - q[2]
+        err = math.atan2(math.sin(err), math.cos(err))
+        direction = 1.0
+        if abs(err) > 0.5 * math.pi:
+            err = err - math.copysign(math.pi, err)
+            direction = -1.0
+        pf = self.robot.platform
+        phi = math.atan(pf.wheelbase * self.k_heading * err / (direction * max(speed, 0.1)))
+        lim = 0.9 * pf.max_steer
+        return min(max(phi, -lim), lim)

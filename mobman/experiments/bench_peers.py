@@ -1,0 +1,218 @@
+"""Peer comparison: one IK step of pink (PyPI ``pin-pink``) against one step of mobman's QP.
+
+Same robot (``ur5-unicycle``), same Pinocchio model, same configuration (the arm at home) and
+the same end-effector task: reach a point ~5 cm away from the current end-effector position
+with a first-order gain ``K = 1/s`` and ``dt = 0.01 s``. Not identical problems, though:
+
+- pink solves a holonomic differential IK over all of the model's joints, the planar base joints
+  ``mobman_base_x``, ``mobman_base_y``, ``mobman_base_yaw`` included (nv = 9), with a
+  ``pink.tasks.FrameTask`` of position cost 1 and orientation cost 0, configuration limits
+  and velocity limits;
+- mobman's QP (:class:`mobman.control.kinematic.qp.QPController`) solves eq. 13's task with limits
+over
+  the unicycle's mobility inputs (forward speed, yaw rate, arm joints; nv = 8), the
+  non-holonomic constraint built into its Jacobian.
+
+Both are timed by :func:`mobman.experiments.bench.time_us` on a fixed state, back to back in one
+call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Iterator
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from mobman._annotations import resolved_fields
+
+#: The robot both libraries control.
+ROBOT = "ur5-unicycle"
+#: Control period [s].
+DT = 0.01
+#: End-effector error gain K [1/s] (mobman's ``KinematicGains.K``; pink's task gain is K dt).
+GAIN = 1.0
+#: Target offset from the end-effector position at home [m] (norm ~5.2 cm).
+TARGET_OFFSET = (0.03, -0.03, 0.03)
+#: pink's second setting: damping that fixes the null space, OSQP tolerances of mobman's QP.
+PINK_TIGHT: dict[str, float] = {"damping": 1e-4, "eps_abs": 1e-9, "eps_rel": 1e-9}
+
+
+@resolved_fields
+class PeerProblem(NamedTuple):
+    """The shared problem of :func:`pink_peer`, set up once.
+
+    Attributes:
+        robot: the :class:`mobman.robots.model.MobileManipulator`.
+        q: configuration, (nq,) (a Pinocchio configuration, used as is by both).
+        v: measured mobility velocity of mobman's step, (nv,) (zero).
+        dt: control period [s].
+        h: end-effector position at q [m], (3,).
+        h_d: target end-effector position [m], (3,).
+        task: mobman's :class:`mobman.control.kinematic.base.KinematicTask` (Lambda = 0).
+        controller: mobman's QP kinematic controller (OSQP backend).
+        configuration: pink's ``Configuration`` at q.
+        tasks: pink's task list (one ``FrameTask`` on the end-effector frame).
+        limits: pink's limits (configuration limits, velocity limits incl. the base).
+
+    """
+
+    robot: Any
+    q: np.ndarray
+    v: np.ndarray
+    dt: float
+    h: np.ndarray
+    h_d: np.ndarray
+    task: Any
+    controller: Any
+    configuration: Any
+    tasks: list
+    limits: list
+
+
+def _problem() -> PeerProblem:
+    """Build the robot, the target and both libraries' solvers (needs pink installed)."""
+    import pink
+    import pinocchio as pin
+    from pink.limits import ConfigurationLimit, VelocityLimit
+
+    from mobman.control.kinematic import KinematicGains, make_kinematic_controller
+    from mobman.control.kinematic.base import KinematicTask
+    from mobman.robots.catalog import load_robot
+
+    robot = load_robot(ROBOT)
+    q = robot.neutral()  # mobman's q is the Pinocchio configuration (all joints 1-DoF)
+    h = robot.kinematics(q).h
+    h_d = h + np.asarray(TARGET_OFFSET)
+    gains = KinematicGains.create(
+        robot.nv, K=GAIN, L_K=0.5, D=1.0, L_D=0.5, W=1.0, damping=1e-3, w_threshold=1e-2
+    )
+    controller = make_kinematic_controller("qp", robot, gains, solver="osqp")
+    task = KinematicTask(h_d, np.zeros(3), np.zeros(robot.nv))
+
+    model = robot.model
+    configuration = pink.Configuration(model, robot.data, q)  # works on a copy of robot.data
+    frame = model.frames[robot.ee_frame_id].name
+    frame_task = pink.tasks.FrameTask(
+        frame, position_cost=1.0, orientation_cost=0.0, gain=GAIN * DT
+    )
+    target = configuration.get_transform_frame_to_world(frame).copy()
+    frame_task.set_target(pin.SE3(target.rotation, h_d))
+    # The base joints mobman adds have no velocity limit in the Pinocchio model (DBL_MAX), which
+    # pink's default VelocityLimit skips: give them mobman's platform limits (1 m/s, 2 rad/s).
+    v_max = model.velocityLimit.copy()
+    v_max[: robot.nq_p] = (robot.velocity_limit[0], robot.velocity_limit[0],
+                           robot.velocity_limit[1])
+    limits = [ConfigurationLimit(model), VelocityLimit(model, v_max)]
+    return PeerProblem(robot, q, np.zeros(robot.nv), DT, h, h_d, task, controller,
+                       configuration, [frame_task], limits)
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence the warnings of every pink call: qpsolvers converting pink's dense matrices for
+    OSQP, and OSQP's notice that the default of its ``raise_error`` will change.
+    """
+    from qpsolvers.warnings import SparseConversionWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SparseConversionWarning)
+        warnings.filterwarnings("ignore", category=PendingDeprecationWarning, module="osqp")
+        yield
+
+
+def pink_velocity(p: PeerProblem, **settings: float) -> np.ndarray:
+    """The joint velocity pink returns for the problem, (model.nv,) (OSQP).
+
+    Args:
+        p: the shared problem (:class:`PeerProblem`).
+        settings: ``damping`` and OSQP settings passed to ``pink.solve_ik``.
+
+    """
+    import pink
+
+    with _quiet():
+        return pink.solve_ik(p.configuration, p.tasks, p.dt, solver="osqp", limits=p.limits,
+                             **settings)
+
+
+def mobman_velocity(p: PeerProblem) -> np.ndarray:
+    """The mobility command v_c of mobman's step, (nv,): kinematics pass + QP."""
+    return p.controller.compute(p.robot.kinematics(p.q), p.q, p.v, p.task, p.dt)
+
+
+def pink_peer(number: int, repeats: int) -> dict | None:
+    """Time one pink IK step against one mobman QP kinematic step on the same task [us].
+
+    pink's holonomic differential IK over the planar base joints (``pink.solve_ik``, OSQP
+    through qpsolvers) against mobman's non-holonomic QP (eq. 13's task with limits, persistent
+    OSQP), on ``ur5-unicycle`` reaching a point ~5 cm from the end-effector: the same task, not
+    identical problems. Both are timed by :func:`mobman.experiments.bench.time_us` on a fixed state.
+
+    Args:
+        number: calls per timing sample.
+        repeats: timing samples (median, quartiles, min, max reported).
+
+    Returns:
+        ``robot``, ``task``, ``pink_version``, ``solver``, ``pink_solve_ik_us`` (pink's
+        defaults), ``mobman_qp_step_us`` (kinematics pass + QP), ``ratio`` (pink median over
+        mobman median), ``pink_solve_ik_tight_us`` / ``ratio_tight`` (:data:`PINK_TIGHT`),
+        ``pink_configuration_update_us`` (pink's kinematics pass, not in its step), settings
+        and ``notes``; None when pink is not installed.
+
+    Raises:
+        ValueError: ``number`` or ``repeats`` below 1.
+
+    """
+    try:
+        import pink
+    except ImportError:
+        return None
+    if number < 1 or repeats < 1:
+        raise ValueError("number and repeats must be >= 1")
+    from mobman.experiments.bench import time_us
+
+    p = _problem()
+    conf, tasks, limits, dt, q = p.configuration, p.tasks, p.limits, p.dt, p.q
+    with _quiet():
+        pink_us = time_us(
+            lambda: pink.solve_ik(conf, tasks, dt, solver="osqp", limits=limits),
+            number, repeats,
+        )
+        mobman_us = time_us(lambda: mobman_velocity(p), number, repeats)
+        tight_us = time_us(
+            lambda: pink.solve_ik(conf, tasks, dt, solver="osqp", limits=limits, **PINK_TIGHT),
+            number, repeats,
+        )
+        update_us = time_us(lambda: conf.update(q), number, repeats)
+    robot = p.robot
+    return {
+        "robot": ROBOT,
+        "task": "end-effector position",
+        "pink_version": str(getattr(pink, "__version__", "unknown")),
+        "solver": "osqp",
+        "dt": dt,
+        "target_offset_m": list(TARGET_OFFSET),
+        "nv": {"pink": int(robot.model.nv), "mobman": int(robot.nv)},
+        "pink_solve_ik_us": pink_us,
+        "mobman_qp_step_us": mobman_us,
+        "ratio": pink_us["median"] / mobman_us["median"],
+        "pink_solve_ik_tight_us": tight_us,
+        "ratio_tight": tight_us["median"] / mobman_us["median"],
+        "pink_configuration_update_us": update_us,
+        "pink_settings": {"default": {"damping": 1e-12}, "tight": dict(PINK_TIGHT)},
+        "notes": [
+            "pink: FrameTask(position_cost=1, orientation_cost=0, gain=K dt) on the "
+            "end-effector frame, no posture task; default damping 1e-12 and OSQP defaults "
+            "(eps 1e-3), which leave the task's null space to OSQP's scaling; 'tight' adds "
+            "damping 1e-4 and eps 1e-9 (mobman's OSQP tolerances)",
+            "pink: ConfigurationLimit + VelocityLimit with mobman's platform limits on the "
+            "base joints (the model's are DBL_MAX, which pink's default limits skip)",
+            "pink: each solve_ik builds a new OSQP problem through qpsolvers (no warm start); "
+            "mobman updates a persistent, warm-started OSQP problem",
+            "mobman: step = kinematics pass + QPController.compute, Lambda = 0, no secondary "
+            "objective; pink's step excludes Configuration.update (timed separately)",
+        ],
+    }

@@ -1,0 +1,424 @@
+"""The robots on MuJoCo (``[plant] engine = "mujoco"``): wheels on the ground, contacts, the
+carried object as a rigid body.
+
+:class:`MujocoPlant` implements :class:`mobman.world.plant.Plant` on the scene of
+:mod:`mobman.world.mujoco_scene`. It measures mobman's coordinates from MuJoCo's state (the platform
+pose from the chassis' free joint, the mobility vector in the platform frame), holds the servo
+references over ``mj_step`` ticks, casts the lasers into the scene (``mj_multiRay``), attaches
+the payload (point masses at the end-effectors, or the rigid object on ``connect`` constraints),
+logs every contact between robots, with obstacles and of an arm with the floor, and measures the
+object's internal forces (the end-effector forces in the null space of the grasp matrix). The
+controller knows none of this.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from mobman.errors import SimulationError
+from mobman.files import ensure_dir, write_new
+from mobman.robots.model import MobileManipulator
+from mobman.world.environment import Environment
+from mobman.world.mujoco_scene import (
+    GROUP_BODY,
+    LASER_HEIGHT_M,
+    RigidObject,
+    Scene,
+    build_scene,
+)
+from mobman.world.pinocchio_plant import Disturbance
+from mobman.world.plant import GroundTruth, step_ticks
+from mobman.world.sensing import LaserRangefinder, Scan
+
+__all__ = ["MujocoPlant"]
+
+_FREE, _PLANAR = 0, 1
+
+
+class MujocoPlant:
+    """The robots of a run simulated by MuJoCo.
+
+    Args:
+        models: per robot, the true model (its URDF, inertias and servo parameters), in
+            formation order.
+        q0: per robot, the initial configuration (nq,).
+        plant_dt: MuJoCo's time step [s].
+        environment: the obstacles (static geometry in the scene).
+        lasers: per robot, its laser (None: none).
+        disturbance: d(t) of eq. 3, subtracted from the servo references at every tick.
+        rigid_object: the carried object as a rigid body (None: point masses).
+
+    """
+
+    def __init__(
+        self, models: Sequence[MobileManipulator], q0: Sequence[np.ndarray], plant_dt: float,
+        environment: Environment | None = None,
+        lasers: Sequence[LaserRangefinder | None] | None = None,
+        disturbance: Disturbance | None = None, rigid_object: RigidObject | None = None,
+    ) -> None:
+        self.models = list(models)
+        n = len(self.models)
+        self.plant_dt = float(plant_dt)
+        self.environment = environment
+        self.lasers = list(lasers) if lasers is not None else [None] * n
+        self.disturbance = disturbance or Disturbance()
+        rng = np.random.default_rng(self.disturbance.seed)
+        self._phases = [rng.uniform(0, 2 * np.pi, m.nv) for m in self.models]
+        self.scene: Scene = build_scene(self.models, q0, plant_dt, environment, rigid_object)
+        try:
+            self.model = mujoco.MjModel.from_xml_string(self.scene.xml, self.scene.assets)
+        except ValueError as exc:
+            raise SimulationError(f"MuJoCo could not compile the scene: {exc}") from None
+        self.data = mujoco.MjData(self.model)
+        self.rigid_object = rigid_object
+        self._index(q0)
+        self._radii = np.array([m.footprint_radius for m in self.models])
+        self.payload_mass = 0.0
+        self.contact_events: list[dict] = []  #: closed contact intervals (see contacts())
+        self._open: dict[tuple, dict] = {}
+        self.internal_force = math.nan  #: |internal force| of the rigid object now [N]
+        self.t = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        self._qpos0 = self.data.qpos.copy()  # the initial state, a keyframe of scene.xml
+        self._read()
+
+    # ------------------------------------------------------------------ indexing
+    def _index(self, q0: Sequence[np.ndarray]) -> None:
+        m, d = self.model, self.data
+        jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        self._robots = []
+        for i, (robot, idx) in enumerate(zip(self.models, self.scene.robots, strict=True)):
+            q = np.asarray(q0[i], dtype=float)
+            if idx.platform_joints[0].endswith("free"):
+                j = jid(idx.platform_joints[0])
+                qa, va = int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
+                d.qpos[qa : qa + 3] = (q[0], q[1], 0.0)
+                d.qpos[qa + 3 : qa + 7] = (math.cos(q[2] / 2), 0.0, 0.0, math.sin(q[2] / 2))
+                mode = _FREE
+            else:
+                adr = [int(m.jnt_qposadr[jid(n)]) for n in idx.platform_joints]
+                qa, va = adr[0], int(m.jnt_dofadr[jid(idx.platform_joints[0])])
+                d.qpos[qa : qa + 3] = q[:3]
+                mode = _PLANAR
+            names = ([idx.steer] if idx.steer else []) + idx.arm_joints
+            rest_q = np.array([m.jnt_qposadr[jid(n)] for n in names], dtype=int)
+            rest_v = np.array([m.jnt_dofadr[jid(n)] for n in names], dtype=int)
+            d.qpos[rest_q] = q[3:] if idx.steer else q[robot.nq_p :]
+            acts = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+                             for a in idx.actuators], dtype=int)
+            if len(acts) != robot.nv or np.any(acts < 0):
+                raise SimulationError(f"{robot.name}: the scene has {len(acts)} servos for "
+                                      f"{robot.nv} mobility inputs")
+            body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, idx.chassis)
+            site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, idx.ee_site)
+            pay = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, idx.payload_body)
+            self._robots.append({
+                "mode": mode, "qa": qa, "va": va, "rest_q": rest_q, "rest_v": rest_v,
+                "acts": acts, "body": body, "ee_site": site, "payload": pay,
+                "yaw": float(q[2]), "q": np.array(q), "v": np.zeros(robot.nv),
+                "carlike": robot.platform.kind == "carlike", "omni": mode == _PLANAR,
+                "nq_p": robot.nq_p, "nv_p": robot.nv_p,
+            })
+        # who owns each geom: robot index (or -1) and its role, for the contact log
+        ng = m.ngeom
+        self._geom_robot = np.full(ng, -1, dtype=int)
+        self._geom_role = np.zeros(ng, dtype=int)  # 0 world/floor, 1 obstacle, 2 body, 3 wheel
+        body_robot = np.full(m.nbody, -1, dtype=int)
+        for i, r in enumerate(self._robots):
+            root = r["body"]
+            body_robot[root] = i
+        for b in range(1, m.nbody):  # bodies are ordered parents first
+            if body_robot[b] < 0 and body_robot[m.body_parentid[b]] >= 0:
+                body_robot[b] = body_robot[m.body_parentid[b]]
+        wheel = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+                 for idx in self.scene.robots for g in idx.wheel_geoms}
+        for g in range(ng):
+            self._geom_robot[g] = body_robot[m.geom_bodyid[g]]
+            if self._geom_robot[g] >= 0:
+                self._geom_role[g] = 3 if g in wheel else 2
+        self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        self._obstacle_names = {}
+        for k, name in enumerate(self.scene.obstacles):
+            g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+            self._geom_role[g] = 1
+            self._obstacle_names[g] = f"obstacle {k}"
+        self._object = None
+        if self.scene.object_body is not None:
+            self._object = {
+                "body": mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object"),
+                "qa": int(m.jnt_qposadr[jid("object_free")]),
+                "va": int(m.jnt_dofadr[jid("object_free")]),
+                "park": mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, "object_park"),
+                "grasp": [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, r.prefix + "grasp")
+                          for r in self.scene.robots],
+                "attached": False,
+            }
+        self._ray_groups = np.zeros(6, dtype=np.uint8)
+        self._ray_groups[GROUP_BODY] = 1
+
+    # ------------------------------------------------------------------ the Plant interface
+    @property
+    def n_robots(self) -> int:
+        """Number of robots."""
+        return len(self.models)
+
+    def measure(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per robot (q, v) in mobman's coordinates, from MuJoCo's state (exact)."""
+        return [r["q"] for r in self._robots], [r["v"] for r in self._robots]
+
+    def ground_truth(self) -> GroundTruth:
+        """The state and the smallest platform clearance (footprint discs, as on the Pinocchio
+        plant) [m]; the physical contacts are in :attr:`contact_events`.
+        """
+        q, v = self.measure()
+        clearance = math.nan
+        if self.environment is not None:
+            xy = np.array([qi[:2] for qi in q])
+            clearance = self.environment.nearest_clearance(xy, self._radii)
+        return GroundTruth(q, v, clearance, self.internal_force)
+
+    def step(self, v_refs: Sequence[np.ndarray], t: float, duration: float) -> None:
+        """``duration / plant_dt`` MuJoCo steps from ``t`` with the servo references held."""
+        nstep = step_ticks(duration, self.plant_dt, v_refs, len(self._robots))
+        m, d = self.model, self.data
+        ctrl = d.ctrl
+        for i, r in enumerate(self._robots):
+            u = np.asarray(v_refs[i], dtype=float)
+            if u.shape != (len(r["acts"]),) or not np.all(np.isfinite(u)):
+                raise SimulationError(f"plant step of {self.models[i].name}: the servo "
+                                      "reference must be finite, one per mobility input")
+            ctrl[r["acts"]] = u
+        if self.disturbance.amplitude == 0.0:
+            mujoco.mj_step(m, d, nstep)
+        else:
+            dist = self.disturbance
+            base = [np.asarray(u, dtype=float) for u in v_refs]
+            tk = t
+            for _ in range(nstep):
+                for i, r in enumerate(self._robots):
+                    ctrl[r["acts"]] = base[i] - dist.amplitude * np.sin(
+                        2 * np.pi * dist.frequency * tk + self._phases[i])
+                mujoco.mj_step(m, d)
+                tk += self.plant_dt
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            raise SimulationError(f"MuJoCo's state became non-finite at t = {t + duration:.3f} s")
+        self.t = t + duration
+        self._read()
+        self._log_contacts(self.t)
+        if self._object is not None and self._object["attached"]:
+            self.internal_force = self._internal_force()
+
+    def scan(self, i: int) -> Scan | None:
+        """Robot i's laser: rays in the plane ``LASER_HEIGHT_M`` above the floor, cast into the
+        scene (every body's collision geometry, the obstacles); returns off the robot itself are
+        masked (no return), as a real laser's self-filter does.
+        """
+        laser = self.lasers[i]
+        if laser is None:
+            return None
+        r = self._robots[i]
+        x, y, yaw = r["q"][:3]
+        c, s = math.cos(yaw), math.sin(yaw)
+        mx, my = laser.mount_xy
+        pnt = np.array([x + c * mx - s * my, y + s * mx + c * my, LASER_HEIGHT_M])
+        ang = yaw + laser.angles
+        n = len(ang)
+        vec = np.zeros((n, 3))
+        vec[:, 0] = np.cos(ang)
+        vec[:, 1] = np.sin(ang)
+        geomid = np.zeros(n, dtype=np.int32)
+        dist = np.zeros(n)
+        mujoco.mj_multiRay(self.model, self.data, pnt, vec.reshape(-1), self._ray_groups, True,
+                           r["body"], geomid, dist, None, n, laser.max_range)
+        ranges = np.where((dist < 0) | (dist >= laser.max_range), laser.max_range, dist)
+        own = (geomid >= 0) & (self._geom_robot[np.maximum(geomid, 0)] == i)
+        ranges[own] = laser.max_range
+        if laser.noise_std > 0.0:
+            hit = ranges < laser.max_range
+            ranges[hit] += laser._rng.normal(0.0, laser.noise_std, int(hit.sum()))
+            np.clip(ranges, 0.0, laser.max_range, out=ranges)
+        return Scan(laser.angles, ranges, laser.max_range, laser.mount_xy)
+
+    def attach_payload(self, mass: float) -> None:
+        """Point masses of ``mass / n`` at the end-effectors, or the rigid object (its own mass)
+        placed at the end-effectors' centroid and held by one ``connect`` each.
+        """
+        if not (math.isfinite(mass) and mass >= 0):
+            raise SimulationError(f"payload mass must be >= 0 kg, got {mass!r}")
+        m, d = self.model, self.data
+        if self._object is None:
+            share = mass / len(self._robots)
+            for r in self._robots:
+                m.body_mass[r["payload"]] = max(share, 1e-6)
+        else:
+            ob = self._object
+            ee = np.array([d.site_xpos[r["ee_site"]] for r in self._robots])
+            centre = ee.mean(axis=0)
+            d.qpos[ob["qa"] : ob["qa"] + 3] = centre
+            d.qpos[ob["qa"] + 3 : ob["qa"] + 7] = (1.0, 0.0, 0.0, 0.0)
+            # taken with the hands' motion: the rigid motion that fits their velocities best
+            vel = np.zeros((len(ee), 6))
+            for k, r in enumerate(self._robots):
+                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, r["ee_site"], vel[k], 0)
+            lin = vel[:, 3:]
+            A = np.zeros((3 * len(ee), 6))
+            for k, pk in enumerate(ee - centre):
+                A[3 * k : 3 * k + 3, :3] = np.eye(3)
+                A[3 * k : 3 * k + 3, 3:] = -np.array([[0, -pk[2], pk[1]], [pk[2], 0, -pk[0]],
+                                                      [-pk[1], pk[0], 0]])
+            sol = np.linalg.lstsq(A, lin.reshape(-1), rcond=None)[0]
+            d.qvel[ob["va"] : ob["va"] + 3] = sol[:3]  # world linear velocity of the centre
+            d.qvel[ob["va"] + 3 : ob["va"] + 6] = sol[3:]  # angular (body = world axes here)
+            for k, r in enumerate(self._robots):
+                e = ob["grasp"][k]
+                m.eq_data[e, 0:3] = ee[k] - centre  # on the object (its frame is world-aligned)
+                m.eq_data[e, 3:6] = m.site_pos[r["ee_site"]]  # on the end-effector's body
+                d.eq_active[e] = 1
+            d.eq_active[ob["park"]] = 0
+            ob["attached"] = True
+            mujoco.mj_forward(m, d)
+            self.internal_force = self._internal_force()
+        self.payload_mass = float(mass)
+
+    # ------------------------------------------------------------------ the state
+    def _read(self) -> None:
+        """Read the q and v of every robot (fresh arrays) from qpos / qvel."""
+        qpos, qvel = self.data.qpos, self.data.qvel
+        for r in self._robots:
+            q = np.empty(len(r["q"]))
+            v = np.empty(len(r["v"]))
+            qa, va = r["qa"], r["va"]
+            if r["mode"] == _FREE:
+                w, qx, qy, qz = qpos[qa + 3 : qa + 7]
+                yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                vx, vy = qvel[va], qvel[va + 1]
+                # the yaw rate: the body-frame angular velocity mapped to the world's z axis
+                wx, wy, wz = qvel[va + 3 : va + 6]
+                R20 = 2.0 * (qx * qz - w * qy)
+                R21 = 2.0 * (qy * qz + w * qx)
+                R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+                omega = R20 * wx + R21 * wy + R22 * wz
+                x, y = qpos[qa], qpos[qa + 1]
+            else:
+                x, y, yaw = qpos[qa], qpos[qa + 1], qpos[qa + 2]
+                vx, vy, omega = qvel[va], qvel[va + 1], qvel[va + 2]
+            yaw = r["yaw"] + math.remainder(yaw - r["yaw"], 2.0 * math.pi)  # continuous
+            r["yaw"] = yaw
+            c, s = math.cos(yaw), math.sin(yaw)
+            q[0], q[1], q[2] = x, y, yaw
+            npq = r["nq_p"]
+            if r["carlike"]:
+                q[3:] = qpos[r["rest_q"]]
+                v[0], v[1:] = c * vx + s * vy, qvel[r["rest_v"]]
+            elif r["omni"]:
+                q[npq:] = qpos[r["rest_q"]]
+                v[0], v[1], v[2] = c * vx + s * vy, -s * vx + c * vy, omega
+                v[3:] = qvel[r["rest_v"]]
+            else:
+                q[npq:] = qpos[r["rest_q"]]
+                v[0], v[1] = c * vx + s * vy, omega
+                v[2:] = qvel[r["rest_v"]]
+            r["q"], r["v"] = q, v
+
+    def _log_contacts(self, t: float) -> None:
+        """Open, extend or close the contact intervals of robots with robots, obstacles and
+        (arms) the floor, from this tick's contacts.
+        """
+        d = self.data
+        now: dict[tuple, float] = {}
+        ncon = d.ncon
+        if ncon:
+            geoms = d.contact.geom[:ncon]
+            dist = d.contact.dist[:ncon]
+            owner, role = self._geom_robot, self._geom_role
+            for k in range(ncon):
+                g1, g2 = int(geoms[k, 0]), int(geoms[k, 1])
+                a, b = owner[g1], owner[g2]
+                if a < 0 and b < 0:
+                    continue
+                if a < 0 or (b >= 0 and b < a):
+                    g1, g2, a, b = g2, g1, b, a
+                if b >= 0:
+                    if a == b:
+                        if role[g1] == 3 or role[g2] == 3:
+                            continue  # a wheel against its own chassis' neighbours
+                    key = (self.models[a].name, self.models[b].name)
+                elif role[g2] == 1:
+                    key = (self.models[a].name, self._obstacle_names[g2])
+                elif g2 == self._floor and role[g1] == 2:
+                    key = (self.models[a].name, "floor")
+                else:
+                    continue
+                pen = max(-float(dist[k]), 0.0)
+                now[key] = max(now.get(key, 0.0), pen)
+        for key, pen in now.items():
+            ev = self._open.get(key)
+            if ev is None:
+                self._open[key] = {"between": list(key), "t_start": t, "t_end": t,
+                                   "max_penetration_m": pen}
+            else:
+                ev["t_end"] = t
+                ev["max_penetration_m"] = max(ev["max_penetration_m"], pen)
+        for key in [k for k in self._open if k not in now]:
+            self.contact_events.append(self._open.pop(key))
+
+    def contacts(self) -> list[dict]:
+        """Every contact interval so far: ``{between, t_start, t_end, max_penetration_m}``."""
+        return sorted(self.contact_events + [dict(e) for e in self._open.values()],
+                      key=lambda e: (e["t_start"], e["between"]))
+
+    def end_effector_forces(self) -> np.ndarray | None:
+        """(n, 3) forces the end-effectors apply on the rigid object [N] (None: not held)."""
+        ob = self._object
+        if ob is None or not ob["attached"]:
+            return None
+        d = self.data
+        f = np.zeros((len(self._robots), 3))
+        eq_rows = np.flatnonzero(d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        for k, e in enumerate(ob["grasp"]):
+            rows = eq_rows[d.efc_id[eq_rows] == e]
+            if len(rows) == 3:
+                f[k] = d.efc_force[rows]  # on body1 (the object), from body2 (the hand)
+        return f
+
+    def _internal_force(self) -> float:
+        """|f_int|: the end-effector forces in the null space of the grasp matrix [N]."""
+        f = self.end_effector_forces()
+        if f is None:
+            return math.nan
+        com = self.data.xipos[self._object["body"]]
+        ee = np.array([self.data.site_xpos[r["ee_site"]] for r in self._robots])
+        G = np.zeros((6, 3 * len(ee)))
+        for k, p in enumerate(ee - com):
+            G[:3, 3 * k : 3 * k + 3] = np.eye(3)
+            G[3:, 3 * k : 3 * k + 3] = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]],
+                                                 [-p[1], p[0], 0]])
+        fv = f.reshape(-1)
+        f_int = fv - np.linalg.pinv(G) @ (G @ fv)
+        return float(np.linalg.norm(f_int))
+
+    def write_scene(self, folder: str | os.PathLike) -> Path:
+        """Write the simulated model as ``scene.xml`` (and its meshes) into ``folder``, with the
+        initial state as the keyframe ``initial``; open it with
+        ``python -m mujoco.viewer --mjcf folder/scene.xml``.
+        """
+        out = ensure_dir(folder)
+        if self.scene.assets:
+            ensure_dir(out / "meshes")
+        for name, data in self.scene.assets.items():
+            write_new(out / name, data)
+        root = ET.fromstring(self.scene.xml)
+        keys = ET.SubElement(root, "keyframe")
+        ET.SubElement(keys, "key", name="initial", time="0",
+                      qpos=" ".join(repr(float(x)) for x in self._qpos0))
+        ET.indent(root)
+        path = out / "scene.xml"
+        write_new(path, ET.tostring(root, encoding="unicode").encode("utf-8"))
+        return path

@@ -1,0 +1,262 @@
+"""What a run records: :class:`Results` (one row per control step), checkpoints of it, the
+formation-breakdown check, and the laser beams drawn in the replay.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mobman.control.team import TeamCommand, TeamController
+from mobman.jit import jit
+from mobman.world.faults import Faults
+from mobman.world.plant import GroundTruth
+
+__all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "Recorder", "Results",
+           "memory_budget_bytes", "recording_bytes"]
+
+#: beams of each scan kept for the replay, and the height they are drawn at [m]
+RAYS_RECORDED = 15
+LASER_HEIGHT_M = 0.2
+
+
+@dataclass
+class Results:
+    """Time series recorded at the control rate, plus run metadata."""
+
+    t: np.ndarray
+    r: np.ndarray
+    r_desired: np.ndarray
+    r_tilde: np.ndarray
+    h: np.ndarray
+    h_desired: np.ndarray
+    q: list[np.ndarray]
+    v: list[np.ndarray]
+    v_c: list[np.ndarray]
+    v_ref: list[np.ndarray]
+    chi_hat: list[np.ndarray]
+    min_clearance: np.ndarray
+    internal_force: np.ndarray
+    variable_names: list[str]
+    robot_names: list[str]
+    wall_time_s: float = 0.0
+    completed: bool = True
+    stop_reason: str = ""
+    n_steps: int = 0
+    info: dict = field(default_factory=dict)
+
+    def truncated(self, n: int) -> Results:
+        """The first n samples."""
+        return Results(
+            self.t[:n], self.r[:n], self.r_desired[:n], self.r_tilde[:n], self.h[:n],
+            self.h_desired[:n], [a[:n] for a in self.q], [a[:n] for a in self.v],
+            [a[:n] for a in self.v_c], [a[:n] for a in self.v_ref],
+            [a[:n] for a in self.chi_hat], self.min_clearance[:n], self.internal_force[:n],
+            self.variable_names,
+            self.robot_names, self.wall_time_s, self.completed, self.stop_reason, n, self.info,
+        )
+
+
+def recording_bytes(team: TeamController, n_samples: int, rays: bool) -> int:
+    """The memory [bytes] a :class:`Recorder` preallocates for ``n_samples``."""
+    n, nvar = team.n, team.formation.formation.n_vars
+    per = 1 + 3 * nvar + 6 * n + 2  # t, r, r_d, r_tilde, h, h_d, clearance, internal force
+    per += sum(m.nq + 3 * m.nv + m.n_params for m in team.models)
+    if rays:
+        per += n * RAYS_RECORDED * 6
+    return 8 * per * n_samples
+
+
+def memory_budget_bytes() -> int:
+    """What a run may preallocate for its recording: a quarter of the machine's memory."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return 4 << 30
+
+
+class BreakdownError(Exception):
+    """The formation broke down (reported in the results, not raised to the caller)."""
+
+
+class Recorder:
+    """Owns a run's :class:`Results`: records every control step, writes checkpoints, checks
+    for a formation breakdown.
+
+    Args:
+        team: the controller (labels, sizes, variable names, the estimates chi_hat).
+        n_samples: rows to allocate.
+        faults: the breakdown limits and what to do on a breakdown.
+        rays: record the replay's laser beams.
+        checkpoint_every_s: wall time between checkpoints [s].
+
+    """
+
+    def __init__(
+        self, team: TeamController, n_samples: int, faults: Faults, rays: bool,
+        checkpoint_every_s: float = 5.0,
+    ) -> None:
+        N, n = n_samples, team.n
+        F = team.formation.formation
+        models = team.models
+        self.team = team
+        self.faults = faults
+        self.res = Results(
+            t=np.full(N, np.nan), r=np.full((N, F.n_vars), np.nan),
+            r_desired=np.full((N, F.n_vars), np.nan), r_tilde=np.full((N, F.n_vars), np.nan),
+            h=np.full((N, n, 3), np.nan), h_desired=np.full((N, n, 3), np.nan),
+            q=[np.full((N, m.nq), np.nan) for m in models],
+            v=[np.full((N, m.nv), np.nan) for m in models],
+            v_c=[np.full((N, m.nv), np.nan) for m in models],
+            v_ref=[np.full((N, m.nv), np.nan) for m in models],
+            chi_hat=[np.full((N, m.n_params), np.nan) for m in models],
+            min_clearance=np.full(N, np.nan),
+            internal_force=np.full(N, np.nan),
+            variable_names=list(F.variable_names),
+            robot_names=[m.name for m in models],
+        )
+        self._h = self.res.h.reshape(N, 3 * n)  # views: one row per sample
+        self._hd = self.res.h_desired.reshape(N, 3 * n)
+        self._angles = np.asarray(F.angle_mask, dtype=bool)
+        self._limits = np.where(self._angles, faults.breakdown_angle_rad,
+                                faults.breakdown_position_m)
+        self.rays = [np.full((N, RAYS_RECORDED, 2, 3), np.nan) for _ in models] if rays else None
+        self._ray_beams: dict[int, np.ndarray] = {}  # beams drawn in the replay, per beam count
+        self.breakdown: dict | None = None
+        self.checkpoint_every_s = checkpoint_every_s
+        self._next_checkpoint = time.perf_counter() + checkpoint_every_s
+
+    def record(
+        self, k: int, cmd: TeamCommand, truth: GroundTruth, scans: Sequence | None = None
+    ) -> None:
+        """Row k: the command, the true state, the estimates, the clearance, the beams."""
+        res = self.res
+        res.t[k] = cmd.t
+        res.r[k] = cmd.r
+        res.r_desired[k] = cmd.r_d
+        res.r_tilde[k] = cmd.r_tilde
+        self._h[k] = cmd.x
+        self._hd[k] = cmd.x_d
+        res.min_clearance[k] = truth.min_clearance_m
+        res.internal_force[k] = truth.internal_force_n
+        for i, rc in enumerate(self.team.robots):
+            res.q[i][k] = truth.q[i]
+            res.v[i][k] = truth.v[i]
+            res.v_c[i][k] = cmd.v_c[i]
+            res.v_ref[i][k] = cmd.v_ref[i]
+            res.chi_hat[i][k] = rc.compensation.chi_hat
+        if self.rays is not None and scans is not None:
+            self._record_rays(k, truth.q, scans)
+
+    def check_breakdown(self, t: float, r_tilde: np.ndarray) -> bool:
+        """Record the first breakdown; True when the run must stop for it."""
+        f = self.faults
+        if t < f.breakdown_after_s or not _exceeds(r_tilde, self._limits):
+            return False
+        if self.breakdown is None:
+            self.breakdown = {"t": t, "reason": self._breakdown_reason(r_tilde)}
+            return f.on_breakdown == "stop"
+        return False
+
+    def _breakdown_reason(self, r_tilde: np.ndarray) -> str:
+        f, angles = self.faults, self._angles
+        bad_len = np.abs(r_tilde[~angles]) > f.breakdown_position_m
+        bad_ang = np.abs(r_tilde[angles]) > f.breakdown_angle_rad
+        names = np.array(self.res.variable_names)
+        worst = list(names[~angles][bad_len]) + list(names[angles][bad_ang])
+        return (
+            "formation breakdown: errors beyond the limits on " + ", ".join(worst)
+            + f" (faults.breakdown_position_m = {f.breakdown_position_m} m, "
+            f"faults.breakdown_angle_rad = {f.breakdown_angle_rad} rad; "
+            "faults.on_breakdown = 'continue' keeps running)"
+        )
+
+    def checkpoint(self, n_done: int, on_checkpoint: Callable[[Results], None] | None) -> None:
+        """Hand the first ``n_done`` samples to ``on_checkpoint`` when one is due; never spends
+        more than ~1/6 of the wall time on checkpoints.
+        """
+        if on_checkpoint is None or time.perf_counter() < self._next_checkpoint:
+            return
+        tc = time.perf_counter()
+        on_checkpoint(self.res.truncated(n_done))
+        cost = time.perf_counter() - tc
+        self._next_checkpoint = time.perf_counter() + max(self.checkpoint_every_s, 5.0 * cost)
+
+    def results(self, n_done: int, completed: bool, stop_reason: str = "") -> Results:
+        """The first ``n_done`` samples with the run's status and the beams."""
+        res = self.res if completed else self.res.truncated(n_done)
+        res.completed, res.stop_reason = completed, stop_reason
+        if completed:
+            res.n_steps = n_done
+        res.info["breakdown"] = self.breakdown
+        if self.rays is not None:
+            res.info["laser_rays"] = [a[: len(res.t)] for a in self.rays]
+        return res
+
+    def _record_rays(self, k: int, qs: list[np.ndarray], scans: Sequence) -> None:
+        """World segments of a few beams of each robot's scan (for the replay); beams that hit
+        nothing are recorded with zero length.
+        """
+        for i, scan in enumerate(scans):
+            if scan is None:
+                continue
+            sel = self._ray_beams.get(len(scan.angles))
+            if sel is None:
+                sel = np.linspace(0, len(scan.angles) - 1, RAYS_RECORDED).astype(int)
+                self._ray_beams[len(scan.angles)] = sel
+            mx, my = scan.mount_xy
+            _beam_segments(qs[i], mx, my, scan.angles, scan.ranges, sel, scan.max_range,
+                           LASER_HEIGHT_M, self.rays[i][k])
+
+
+def unresponsive_robots(res: Results, models: Sequence, control_dt: float) -> list[str]:
+    """Robots that stopped moving while commanded to move, for over a second."""
+    out = []
+    window = max(1, int(round(1.0 / control_dt)))
+    for i, m in enumerate(models):
+        if len(res.t) < window:
+            continue
+        # the platform's inputs: no gravity there, so a lag is not mistaken for a failure
+        n_p = m.nv_p
+        moving = np.linalg.norm(res.v[i][:, :n_p], axis=1)
+        cmd = np.linalg.norm(res.v_c[i][:, :n_p], axis=1)
+        bad = (moving < 0.2 * cmd) & (cmd > 0.05)
+        run = 0
+        for b in bad:
+            run = run + 1 if b else 0
+            if run >= window:
+                out.append(m.name)
+                break
+    return out
+
+
+@jit
+def _exceeds(r_tilde: np.ndarray, limits: np.ndarray) -> bool:
+    """True if any ``|r_tilde_i| > limits_i`` (the breakdown check, cheap when all is well)."""
+    for i in range(r_tilde.shape[0]):
+        if abs(r_tilde[i]) > limits[i]:
+            return True
+    return False
+
+
+@jit
+def _beam_segments(q, mx, my, angles, ranges, sel, max_range, height, seg) -> None:
+    """World segments (RAYS_RECORDED, 2, 3) of the beams ``sel`` of a scan from pose q[:3] with
+    the laser at (mx, my) in the platform frame; beams that hit nothing have zero length.
+    """
+    x, y, th = q[0], q[1], q[2]
+    c, s = math.cos(th), math.sin(th)
+    ox, oy = x + c * mx - s * my, y + s * mx + c * my
+    for m in range(sel.shape[0]):
+        b = sel[m]
+        a = th + angles[b]
+        rng = ranges[b] if ranges[b] < max_range else 0.0  # hits only
+        seg[m, 0, 0], seg[m, 0, 1], seg[m, 0, 2] = ox, oy, height
+        seg[m, 1, 0] = ox + rng * math.cos(a)
+        seg[m, 1, 1] = oy + rng * math.sin(a)
+        seg[m, 1, 2] = height

@@ -1,0 +1,195 @@
+"""The closed loop of Fig. 1: a plant, the fault channel, the team controller, a recorder.
+
+:class:`Simulation` is the loop and nothing else. Every control period (zero-order hold on
+``v_ref`` in between):
+
+    plant.ground_truth / plant.measure -> FaultChannel.measure (noise)
+      -> TeamController.step (planning -> eq. 7 -> per robot eq. 18, eq. 13 / QP, eq. 20/25)
+      -> Recorder.record -> FaultChannel.command (delay, drops, saturation) -> plant.step
+
+The plant is any :class:`mobman.world.plant.Plant`; the scenario builder
+(:func:`mobman.experiments.runner.build_simulation`) uses
+:class:`mobman.world.pinocchio_plant.PinocchioPlant`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from mobman.control.team import RobotController, TeamController
+from mobman.errors import SimulationError
+from mobman.jit import compile_seconds, initialize
+from mobman.world.environment import Environment
+from mobman.world.faults import FaultChannel, Faults
+from mobman.world.pinocchio_plant import Disturbance
+from mobman.world.plant import Plant
+from mobman.world.recorder import (
+    LASER_HEIGHT_M,
+    RAYS_RECORDED,
+    BreakdownError,
+    Recorder,
+    Results,
+    memory_budget_bytes,
+    recording_bytes,
+)
+from mobman.world.recorder import unresponsive_robots as _unresponsive_robots
+
+__all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "Disturbance", "Faults", "Payload", "Results",
+           "RobotController", "Simulation"]
+
+
+@dataclass
+class Payload:
+    """Mass carried by the end-effectors: ``mass`` [kg] in total, shared equally, from
+    ``attach_time`` [s] on. It changes the plant only (the controller does not know it).
+    """
+
+    mass: float = 0.0
+    attach_time: float = 0.0
+
+
+class Simulation:
+    """The closed loop of Fig. 1 for n >= 3 robots.
+
+    Args:
+        team: the controller (:class:`mobman.control.team.TeamController`).
+        plant: the robots (:class:`mobman.world.plant.Plant`), in the team's order.
+        duration: simulated time [s], sampled every ``team.control_dt``.
+        faults: :class:`mobman.world.faults.Faults` (default: none).
+        payload: :class:`Payload` (default: none).
+        environment: the obstacles, for viewers and reports (default: the plant's, if any).
+
+    """
+
+    def __init__(
+        self, team: TeamController, plant: Plant, duration: float,
+        faults: Faults | None = None, payload: Payload | None = None,
+        environment: Environment | None = None,
+    ) -> None:
+        if not isinstance(plant, Plant):
+            raise SimulationError(f"plant: {type(plant).__name__} does not implement "
+                                  "mobman.world.plant.Plant (measure, step, scan, attach_payload, "
+                                  "ground_truth)")
+        self.team = team
+        self.plant = plant
+        self.n = team.n
+        self.duration = float(duration)
+        self.control_dt = team.control_dt
+        self.faults = faults or Faults()
+        self.channel = FaultChannel(self.faults, team.models)
+        self.payload = payload or Payload()
+        self.payload_attached = False
+        self.environment = environment if environment is not None else getattr(
+            plant, "environment", None)
+        #: robots whose controllers use a laser: the plant is asked for their scans
+        self.sensing = [i for i, rc in enumerate(team.robots) if rc.avoidance is not None]
+        samples = int(round(self.duration / self.control_dt)) + 1
+        need, budget = recording_bytes(team, samples, bool(self.sensing)), memory_budget_bytes()
+        if need > budget:
+            raise SimulationError(
+                f"recording {samples} control samples would take {need / 2**30:.1f} GiB, more "
+                f"than the {budget / 2**30:.1f} GiB a run may take (a quarter of this machine's "
+                "memory): shorten the run (duration) or lower the control rate "
+                "(rates.control_hz)")
+        initialize()  # the compiled kernels' runtime, once per process
+
+    @property
+    def robots(self) -> list[RobotController]:
+        """The team's per-robot layers."""
+        return self.team.robots
+
+    @property
+    def plan(self):  # noqa: ANN201 - FormationPlan
+        """The planning layer."""
+        return self.team.plan
+
+    @property
+    def formation(self):  # noqa: ANN201 - FormationController
+        """The formation controller (eq. 7)."""
+        return self.team.formation
+
+    def run(
+        self, progress: Callable[[float], None] | None = None,
+        on_frame: Callable[[float, list[np.ndarray], np.ndarray, np.ndarray], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        on_checkpoint: Callable[[Results], None] | None = None,
+        checkpoint_every_s: float = 5.0,
+    ) -> Results:
+        """Run the closed loop; returns the recorded :class:`Results`.
+
+        A ``KeyboardInterrupt``, an exception inside a layer or a formation breakdown stops the
+        run: the results up to the last complete step are returned with ``completed = False``
+        and the reason. ``on_checkpoint`` receives the results so far every
+        ``checkpoint_every_s`` of wall time (so that a killed run leaves them on disk).
+        """
+        team, plant, channel, dt, n = self.team, self.plant, self.channel, self.control_dt, self.n
+        N = int(round(self.duration / dt)) + 1
+        rec = Recorder(team, N, self.faults, bool(self.sensing), checkpoint_every_s)
+        sensing = self.sensing
+        t_layers0 = dict(team.layer_time_s)
+        compile0, wall0 = compile_seconds(), time.perf_counter()
+        k, completed, reason = 0, False, ""
+        try:
+            for k in range(N):
+                t = k * dt
+                self._attach_payload_if_due(t)
+                truth = plant.ground_truth()
+                q, v = channel.measure(*plant.measure())
+                scans = [plant.scan(i) if i in sensing else None for i in range(n)] \
+                    if sensing else None
+                cmd = team.step(t, q, v, scans)
+                rec.record(k, cmd, truth, scans)
+                if on_frame is not None:
+                    on_frame(t, truth.q, cmd.x.reshape(n, 3), cmd.x_d.reshape(n, 3))
+                if rec.check_breakdown(t, cmd.r_tilde):
+                    k += 1
+                    raise BreakdownError(rec.breakdown["reason"])
+                if k == N - 1:
+                    break
+                plant.step(channel.command(cmd.v_ref, t), t, dt)
+                if progress is not None and k % 50 == 0:
+                    progress((k + 1) * dt)
+                rec.checkpoint(k + 1, on_checkpoint)
+                if should_stop is not None and should_stop():
+                    k += 1  # sample k is complete
+                    raise KeyboardInterrupt
+            k, completed = N, True
+        except BreakdownError as exc:
+            reason = f"{exc} at t = {rec.breakdown['t']:.3f} s"
+        except KeyboardInterrupt:
+            last = (k - 1) * dt if k > 0 else 0.0
+            reason = f"interrupted at t = {last:.3f} s (last complete sample)"
+        except Exception as exc:  # noqa: BLE001 - reported, results kept
+            reason = f"{type(exc).__name__} at t = {k * dt:.3f} s: {exc}"
+            rec.res.info["exception"] = exc
+        res = rec.results(k, completed, reason)
+        self._report(res, time.perf_counter() - wall0, compile_seconds() - compile0, t_layers0)
+        return res
+
+    def _attach_payload_if_due(self, t: float) -> None:
+        p = self.payload
+        if self.payload_attached or p.mass <= 0 or t + 1e-12 < p.attach_time:
+            return
+        self.plant.attach_payload(p.mass)
+        self.payload_attached = True
+
+    def _report(self, res: Results, wall_s: float, compile_s: float, t_layers0: dict) -> None:
+        """Run metadata in ``res.info``: timings, fallbacks, faults, unresponsive robots."""
+        team = self.team
+        res.wall_time_s = wall_s
+        res.info["jit_compile_s"] = compile_s
+        res.info["kinematic_fallbacks"] = {rc.model.name: rc.kinematic.fallbacks
+                                           for rc in team.robots}
+        steps = max(len(res.t), 1) * self.n
+        res.info["layer_time_us"] = {
+            k: 1e6 * (team.layer_time_s[k] - t_layers0[k]) / steps for k in team.layer_time_s
+        }
+        res.info["faults"] = dict(self.channel.counters)
+        contacts = getattr(self.plant, "contacts", None)
+        if callable(contacts):  # a physics plant's contact log
+            res.info["contacts"] = contacts()
+        res.info["unresponsive"] = _unresponsive_robots(res, team.models, self.control_dt)
