@@ -17,7 +17,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from mobman.control.formation import Formation, FormationController, _wrap, wrap_angle
-from mobman.control.kinematic.qp import QPData, _violation_and_gap
+from mobman.control.kinematic.qp_problem import QPData
+from mobman.control.kinematic.qp_problem import violation_and_gap_impl as _violation_and_gap
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
 
 

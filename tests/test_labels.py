@@ -9,7 +9,7 @@ import json
 from conftest import EXAMPLES
 
 from mobman import cli
-from mobman.experiments.sweep import _csv_cell
+from mobman.experiments.sweep.results import _csv_cell
 
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 LABELS = ["$\\frac{1}{0}$", "<script>alert(1)</script>", '=HYPERLINK("http://x")']

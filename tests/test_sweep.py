@@ -21,13 +21,12 @@ from mobman.errors import MobmanError, ScenarioError
 from mobman.experiments.scenario import parse_value
 from mobman.experiments.sweep import (
     DONE_MARKER,
-    _expand_range,
-    _override,
     headline_metrics,
     load_sweep,
     read_results,
     run_sweep,
 )
+from mobman.experiments.sweep.plan import _expand_range, _override
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "examples" / "paper_experiment1.toml"

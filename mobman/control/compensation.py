@@ -33,7 +33,8 @@ import numpy as np
 from mobman.checks import F64, kernel_vector, positive_array
 from mobman.errors import ControlError, ScenarioError, did_you_mean
 from mobman.jit import jit
-from mobman.robots.model import MobileManipulator, regressor_inputs, regressor_reduce
+from mobman.robots.dynamics import RegressorWorkspace, regressor_inputs, regressor_reduce
+from mobman.robots.model import MobileManipulator
 
 MODES = ("off", "fixed", "adaptive")
 #: Largest gain of one sampled adaptation step on v_ref (see DynamicCompensation.compute).
@@ -122,6 +123,7 @@ class DynamicCompensation:
         self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
+        self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
@@ -214,18 +216,19 @@ class DynamicCompensation:
             self._vc_prev[:] = v_c
             self._have_prev = True
             return v_c.copy()
+        # RegressorWorkspace.fill's three steps, its two kernels fused with eq. 20 and 25's
+        ws = self._regressor
         _before_regressor(
             v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
-            r._platform_code, q, r._wheelbase, r._TTd, r._U,
+            ws.code, q, ws.wheelbase, ws.TTd, ws.U,
         )
         self._have_prev = True
-        Y1, Y2 = r._torque_regressors(q)
-        v_ref = np.empty(r.nv)
+        Y1, Y2 = ws.torque_regressors(q)
+        v_ref = np.empty(nv)
         if _after_regressor(
-            r._TTd, Y1, Y2, r._param_cols, r.nq_p, r.nv_p, v_c, self._vstate, self._gains_v,
+            ws.TTd, Y1, Y2, ws.cols, ws.nq_p, ws.nv_p, v_c, self._vstate, self._gains_v,
             self._Phi, self._chi, self._leak, self._leak_to_zero(), self._mode == "adaptive",
-            dt,
-            STEP_GAIN, v_ref,
+            dt, STEP_GAIN, v_ref,
         ):
             self.guarded_steps += 1
         return v_ref

@@ -1,5 +1,11 @@
 """Kinematic control layer (paper §6.2): eq. 13 and a QP variant, chosen by name.
 
+The interface is :mod:`mobman.control.kinematic.base`; eq. 13 is
+:mod:`mobman.control.kinematic.pinv`; the QP variant is :mod:`mobman.control.kinematic.qp`
+(its problem in :mod:`mobman.control.kinematic.qp_problem`, its solvers in
+:mod:`mobman.control.kinematic.backends`); Lambda (eq. 18) is
+:mod:`mobman.control.kinematic.secondary`.
+
 >>> from mobman.control.kinematic import make_kinematic_controller
 >>> ctrl = make_kinematic_controller("pinv", robot, gains)   # doctest: +SKIP
 """
@@ -16,22 +22,14 @@ from mobman.control.kinematic.base import (
     PlatformConstraint,
 )
 from mobman.control.kinematic.pinv import PseudoInverseController
+from mobman.control.kinematic.qp import QPController
 from mobman.errors import ScenarioError, did_you_mean
 
+#: The kinematic controllers by registry name.
 KINEMATIC_METHODS: dict[str, Callable[..., KinematicController]] = {
     "pinv": PseudoInverseController,
+    "qp": QPController,
 }
-
-
-def _register_qp() -> None:
-    try:
-        from mobman.control.kinematic.qp import QPController
-    except ImportError:  # pragma: no cover - qp module is part of the package
-        return
-    KINEMATIC_METHODS["qp"] = QPController
-
-
-_register_qp()
 
 
 def make_kinematic_controller(
@@ -60,5 +58,6 @@ __all__ = [
     "KinematicTask",
     "PlatformConstraint",
     "PseudoInverseController",
+    "QPController",
     "make_kinematic_controller",
 ]

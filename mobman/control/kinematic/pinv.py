@@ -4,22 +4,22 @@
 with ``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1`` (eq. 12). ``lambda^2`` is zero away from
 singular configurations and grows as the manipulability w (eq. 15) falls below
 ``w_threshold``: ``lambda^2 = damping (1 - (w / w_threshold)^2)`` (README reading note §3,
-guarded inverse).
+guarded inverse; :func:`mobman.control.kinematic.base.damping_lambda2`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mobman.checks import F64, kernel_vector
 from mobman.control.kinematic.base import (
     KinematicController,
     KinematicTask,
     PlatformConstraint,
-    primary_velocity,
-    secondary_velocity,
+    damping_lambda2,
+    kernel_task,
+    primary_velocity_impl,
+    secondary_velocity_impl,
 )
-from mobman.errors import SolverError
 from mobman.jit import jit
 from mobman.robots.model import KinematicState
 
@@ -63,11 +63,10 @@ class PseudoInverseController(KinematicController):
         g = self.gains
         JW = ks.J * self._Winv  # J W^-1
         A = JW @ ks.J.T
-        if ks.w < g.w_threshold:
-            lam2 = g.damping * (1.0 - (ks.w / g.w_threshold) ** 2)
-            A[0, 0] += lam2
-            A[1, 1] += lam2
-            A[2, 2] += lam2
+        lam2 = damping_lambda2(ks.w, g.w_threshold, g.damping)  # 0 away from singularities
+        A[0, 0] += lam2
+        A[1, 1] += lam2
+        A[2, 2] += lam2
         return JW.T @ inv3_sym(A)
 
     def compute(
@@ -81,21 +80,7 @@ class PseudoInverseController(KinematicController):
         """
         g = self.gains
         nv = len(self._Winv)
-        J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
-        nd = np.ndarray
-        if not (type(J) is nd and J.dtype is F64 and J.shape == (3, nv)
-                and type(h) is nd and h.dtype is F64 and h.shape == (3,)
-                and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == (3,)
-                and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == (3,)
-                and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == (nv,)):
-            J = np.ascontiguousarray(J, dtype=np.float64)
-            if J.shape != (3, nv):
-                raise SolverError(f"eq. 13: J must be (3, {nv}) for gains of {nv} inputs, "
-                                  f"got {J.shape}")
-            h = kernel_vector(h, 3, "eq. 13: h", SolverError)
-            h_d = kernel_vector(h_d, 3, "eq. 13: h_d", SolverError)
-            h_d_dot = kernel_vector(h_d_dot, 3, "eq. 13: h_d_dot", SolverError)
-            Lam = kernel_vector(Lam, nv, "eq. 13: Lambda", SolverError)
+        J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "eq. 13")
         v_c = np.empty(nv)
         _eq13(
             J, h, ks.w, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
@@ -111,9 +96,9 @@ def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping
     ``p = h_d_dot + L_K tanh(L_K^-1 K h~)``, ``s = L_D tanh(L_D^-1 D Lambda)``.
     """
     nv = J.shape[1]
-    secondary_velocity(Lam, D, L_D, v_c)  # the secondary term s, in v_c
+    secondary_velocity_impl(Lam, D, L_D, v_c)  # the secondary term s, in v_c
     r = np.empty(3)
-    primary_velocity(h, h_d, h_d_dot, K, L_K, r)
+    primary_velocity_impl(h, h_d, h_d_dot, K, L_K, r)
     A = np.empty((3, 3))
     for i in range(3):
         for k in range(i, 3):
@@ -125,10 +110,9 @@ def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping
         for a in range(nv):
             js += J[i, a] * v_c[a]
         r[i] -= js
-    if w < w_threshold:
-        lam2 = damping * (1.0 - (w / w_threshold) ** 2)
-        for i in range(3):
-            A[i, i] += lam2
+    lam2 = damping_lambda2(w, w_threshold, damping)  # 0 away from singularities
+    for i in range(3):
+        A[i, i] += lam2
     adj = np.empty((3, 3))
     det = adjugate3_sym(A, adj)
     y0 = (adj[0, 0] * r[0] + adj[0, 1] * r[1] + adj[0, 2] * r[2]) / det

@@ -1,0 +1,232 @@
+"""The QP of one control step of :class:`mobman.control.kinematic.qp.QPController`, built in place.
+
+Variables ``x = [v (nv), s (n_eq)]``; cost ``0.5 x^T P x + q^T x`` with the task and the
+secondary term of eq. 13 (:func:`fill_task_and_box`); equality rows ``J v + s = xdot_ref``
+(equality variant); the box ``lb <= v <= ub`` of the velocity, position-over-the-step and
+acceleration limits; velocity-damper rows ``-grad @ v <= xi (d - d_s) / (d_i - d_s)``
+(:meth:`QPData.set_dampers`). :class:`QPData` holds the preallocated arrays the solver
+backends (:mod:`mobman.control.kinematic.backends`) read.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import qpsolvers
+
+from mobman.control.kinematic.base import (
+    PlatformConstraint,
+    primary_velocity_impl,
+    secondary_velocity_impl,
+)
+from mobman.errors import SolverError
+from mobman.jit import jit
+from mobman.robots.model import MobileManipulator
+
+
+class QPData:
+    """Preallocated QP data of one robot, refilled in place every step.
+
+    Variables ``x = [v (nv), s (n_eq)]``. Cost ``0.5 x^T P x + q^T x``; equality rows
+    ``Aeq x = beq`` (n_eq = 3 for the equality variant, 0 otherwise); box ``lb <= v <= ub``;
+    damper rows ``G v <= h`` of which the first ``m_active`` are live (the others are zero rows
+    with ``h = inf``).
+    """
+
+    def __init__(self, nv: int, n_eq: int, max_dampers: int) -> None:
+        self.nv = nv
+        self.n_eq = n_eq
+        self.n = nv + n_eq
+        self.md = max_dampers
+        self.P = np.zeros((self.n, self.n))
+        self.q = np.zeros(self.n)
+        self.Aeq = np.zeros((n_eq, self.n))
+        self.Aeq[:, nv:] = np.eye(n_eq)
+        self.beq = np.zeros(n_eq)
+        self.box = np.zeros((2, nv))  # lb, ub (views below)
+        self.lb, self.ub = self.box
+        self.G = np.zeros((max_dampers, nv))
+        self.h = np.full(max_dampers, np.inf)
+        self.m_active = 0
+        self.P_changed = True
+
+    def violation_and_gap(self, v: np.ndarray) -> tuple[float, float]:
+        """:meth:`violation` and :meth:`slack` at v, in one pass (kernel
+        :func:`violation_and_gap_impl`).
+        """
+        return violation_and_gap_impl(v, self.lb, self.ub, self.G, self.h, self.m_active)
+
+    def violation(self, v: np.ndarray) -> float:
+        """Largest violation of the box and damper constraints at v (equalities have slack)."""
+        return self.violation_and_gap(v)[0]
+
+    def slack(self, v: np.ndarray) -> float:
+        """Smallest distance of v to a box bound or a live damper (> 0: none is active)."""
+        return self.violation_and_gap(v)[1]
+
+    def set_dampers(
+        self, constraints: Sequence[PlatformConstraint], d_safe: float, d_influence: float,
+        scale: float,
+    ) -> None:
+        """The damper rows ``-grad @ v <= scale (d - d_safe)`` of the constraints closer than
+        ``d_influence`` (the ``md`` closest ones), ``scale = xi / (d_influence - d_safe)``.
+
+        Raises:
+            SolverError: a gradient whose length is not nv.
+
+        """
+        nv = self.nv
+        m_old = self.m_active
+        m = 0
+        if constraints:
+            live = [c for c in constraints if c.distance < d_influence]
+            if len(live) > self.md:
+                live.sort(key=lambda c: c.distance)
+                live = live[: self.md]
+            for c in live:
+                grad = c.grad
+                if len(grad) != nv:
+                    raise SolverError(
+                        f"PlatformConstraint.grad has {len(grad)} entries, expected nv={nv}"
+                    )
+                np.negative(grad, out=self.G[m])
+                self.h[m] = scale * (c.distance - d_safe)
+                m += 1
+        if m < m_old:
+            self.G[m:m_old] = 0.0
+            self.h[m:m_old] = np.inf
+        self.m_active = m
+
+    def to_qpsolvers(self) -> qpsolvers.Problem:
+        """The current data as a (freshly allocated) ``qpsolvers.Problem``.
+
+        ``x = [v, s]``: the slack is unbounded (bounds +-inf); only live dampers appear in G.
+        """
+        nv, n, ne, m = self.nv, self.n, self.n_eq, self.m_active
+        P = self.P.copy()
+        lb = np.full(n, -np.inf)
+        ub = np.full(n, np.inf)
+        lb[:nv] = self.lb
+        ub[:nv] = self.ub
+        G = h = None
+        if m:
+            G = np.zeros((m, n))
+            G[:, :nv] = self.G[:m]
+            h = self.h[:m].copy()
+        A = b = None
+        if ne:
+            A, b = self.Aeq.copy(), self.beq.copy()
+        return qpsolvers.Problem(P, self.q.copy(), G, h, A, b, lb, ub)
+
+
+def position_limits(robot: MobileManipulator, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """The position-limited coordinates moved 1:1 by one input (arm joints, car-like
+    steering) and their bounds.
+
+    Returns:
+        ``(indices, bounds)``: (2, k) int64 rows ``[q index, v index]``, and (2, k) rows
+        ``[lower + margin, upper - margin]`` (the margin at most half the range).
+
+    """
+    pairs = [(robot.nq_p + k, robot.nv_p + k) for k in range(robot.n_arm)]
+    if robot.platform.kind == "carlike":
+        pairs.append((3, 1))
+    pairs = [(iq, iv) for iq, iv in pairs if robot.position_limited[iq]]
+    indices = np.array([[p[0] for p in pairs], [p[1] for p in pairs]],
+                       dtype=np.int64).reshape(2, len(pairs))
+    lo, hi = robot.lower[indices[0]], robot.upper[indices[0]]
+    m_eff = np.minimum(margin, 0.5 * (hi - lo))
+    return indices, np.array([lo + m_eff, hi - m_eff]).reshape(2, len(pairs))
+
+
+@jit
+def fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, tw2, lim, lim_b,
+                      q, v, dt, has_accel, P, qv, Aeq, beq, box, pos, r, s2) -> bool:
+    """Kernel: this step's task (eq. 13) and box into the QP data (no checks).
+
+    ``vec`` = [2 c W, velocity limits, acceleration limits]; ``lim`` = the (q, v) indices of
+    the position-limited coordinates, ``lim_b`` their bounds (:func:`position_limits`);
+    ``box`` = [lb, ub] and ``pos`` = this step's position bounds on v (outputs); ``r``, ``s2``
+    = the two vectors of eq. 13 (outputs). Equality variant: ``q_v = -2 c W s2``,
+    ``Aeq[:, :nv] = J``, ``beq = r``; cost variant: ``P = tw2 J^T J + 2 c W``,
+    ``q = -(tw2 J^T r + 2 c W s2)``. Box: velocity limits, position limits over the step
+    clamped into the velocity limits, acceleration limits. Returns whether ``lb <= ub``
+    everywhere.
+    """
+    Wc2, vmax, accel = vec[0], vec[1], vec[2]
+    lb, ub = box[0], box[1]
+    lim_q, lim_v, lim_lo, lim_hi = lim[0], lim[1], lim_b[0], lim_b[1]
+    pos_lb, pos_ub = pos[0], pos[1]
+    nv = J.shape[1]
+    primary_velocity_impl(h, h_d, h_d_dot, K, L_K, r)
+    secondary_velocity_impl(Lam, D, L_D, s2)
+    if equality:
+        for a in range(nv):
+            qv[a] = -(Wc2[a] * s2[a])
+            for i in range(3):
+                Aeq[i, a] = J[i, a]
+        for i in range(3):
+            beq[i] = r[i]
+    else:
+        for a in range(nv):
+            for b in range(nv):
+                acc = 0.0
+                for i in range(3):
+                    acc += J[i, a] * J[i, b]
+                P[a, b] = acc * tw2
+            P[a, a] += Wc2[a]
+            rj = 0.0
+            for i in range(3):
+                rj += r[i] * J[i, a]
+            qv[a] = -(tw2 * rj + Wc2[a] * s2[a])
+    for a in range(nv):
+        lb[a] = -vmax[a]
+        ub[a] = vmax[a]
+    inv_dt = 1.0 / dt
+    for k in range(lim_q.shape[0]):
+        iq, iv = lim_q[k], lim_v[k]
+        if not math.isfinite(q[iq]):
+            return False  # no bound can be set: the caller falls back
+        vm = vmax[iv]
+        lo = (lim_lo[k] - q[iq]) * inv_dt
+        hi = (lim_hi[k] - q[iq]) * inv_dt
+        # clamped into the velocity limits: the box stays non-empty when q is outside
+        pos_lb[k] = min(max(lo, -vm), vm)
+        pos_ub[k] = min(max(hi, -vm), vm)
+        lb[iv] = pos_lb[k]
+        ub[iv] = pos_ub[k]
+    if has_accel:
+        for a in range(nv):
+            if not math.isfinite(v[a]):
+                return False
+            step = accel[a] * dt
+            lb[a] = max(lb[a], v[a] - step)
+            ub[a] = min(ub[a], v[a] + step)
+    for a in range(nv):
+        if not lb[a] <= ub[a]:
+            return False
+    return True
+
+
+@jit
+def violation_and_gap_impl(v, lb, ub, G, h, m) -> tuple[float, float]:
+    """Kernel of :meth:`QPData.violation_and_gap`: the largest violation of the box and the
+    first m damper rows at v (>= 0; inf if v is not finite), and the smallest distance to any
+    of them (> 0: none is active).
+    """
+    viol = 0.0
+    gap = np.inf
+    for a in range(v.shape[0]):
+        if not math.isfinite(v[a]):
+            return np.inf, -np.inf
+        viol = max(viol, lb[a] - v[a], v[a] - ub[a])
+        gap = min(gap, v[a] - lb[a], ub[a] - v[a])
+    for k in range(m):
+        acc = 0.0
+        for a in range(v.shape[0]):
+            acc += G[k, a] * v[a]
+        viol = max(viol, acc - h[k])
+        gap = min(gap, h[k] - acc)
+    return viol, gap

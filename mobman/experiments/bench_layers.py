@@ -1,0 +1,181 @@
+"""Per-call timings of ``mobman bench``: each layer of Fig. 1 on one robot of experiment 1
+(eq. 1/15, 7, 13, 18, 20/25), the full per-robot step per kinematic backend, a whole
+:meth:`mobman.TeamController.step`, the plant tick, and the bare Pinocchio calls (the floor).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mobman.experiments.bench_runs import experiment1, formation_scenario, run_closed_loop
+from mobman.experiments.bench_timers import map_timing, time_us
+
+__all__ = ["QP_SOLVERS", "layer_timings", "plant_batch_timings", "team_step_timings"]
+
+#: Persistent QP backends tried in order (those installed are timed).
+QP_SOLVERS = ("osqp", "proxqp", "daqp")
+
+
+def _qp_solvers() -> list[str]:
+    try:
+        from mobman.control.kinematic.qp import available_qp_solvers
+    except ImportError:
+        return []
+    installed = available_qp_solvers()
+    return [s for s in QP_SOLVERS if s in installed]
+
+
+def layer_timings(number: int, repeats: int) -> dict[str, Any]:
+    """Per-robot, per-step timings of every layer on experiment 1's first robot [us]."""
+    import pinocchio as pin
+
+    from mobman.control.kinematic import make_kinematic_controller
+    from mobman.control.kinematic.base import KinematicTask
+    from mobman.experiments.build import build_simulation
+    from mobman.world.plant import PlantBatch, RobotPlant
+
+    sim = build_simulation(experiment1(1.0))
+    n = sim.n
+    rs = sim.robots[0]
+    model = rs.model
+    plants = sim.plant.plants
+    q = plants[0].q.copy()
+    v = np.linspace(0.05, 0.15, model.nv)
+    dt = sim.control_dt
+    x = np.concatenate([r.model.kinematics(p.q).h for r, p in zip(sim.robots, plants,
+                                                                     strict=True)])
+    plan, fc = sim.plan, sim.formation
+
+    def formation() -> Any:
+        p = plan.sample(0.5)
+        return fc.compute(p.r_d, p.r_d_dot, x)
+
+    cmd = formation()
+    ks = model.kinematics(q)
+    Lambda = rs.secondary.compute(q, None).copy()
+    task = KinematicTask(cmd.x_d[:3].copy(), cmd.x_d_dot[:3].copy(), Lambda)
+    comp = rs.compensation
+    v_c = rs.kinematic.compute(ks, q, v, task, dt)
+
+    kin: dict[str, Any] = {"pinv": rs.kinematic}
+    qp_errors: dict[str, str] = {}
+    for solver in _qp_solvers():
+        try:
+            kin[f"qp-{solver}"] = make_kinematic_controller(
+                "qp", model, rs.kinematic.gains, solver=solver
+            )
+        except Exception as exc:  # noqa: BLE001 - a broken backend is reported, not fatal
+            qp_errors[solver] = f"{type(exc).__name__}: {exc}"
+
+    layers: dict[str, Any] = {
+        "kinematics": time_us(lambda: model.kinematics(q), number, repeats),
+        "formation_total": time_us(formation, number, repeats),
+        "secondary": time_us(lambda: rs.secondary.compute(q, None), number, repeats),
+    }
+    layers["formation_per_robot"] = map_timing(layers["formation_total"], lambda val: val / n)
+    for name, ctrl in kin.items():
+        layers[name] = time_us(lambda c=ctrl: c.compute(ks, q, v, task, dt), number, repeats)
+    layers["compensation"] = time_us(lambda: comp.compute(q, v, v_c), number, repeats)
+    comp.reset()
+
+    step: dict[str, Any] = {}
+    share = layers["formation_per_robot"]["median"]
+    for name, ctrl in kin.items():
+
+        def robot_step(c=ctrl) -> Any:
+            k = model.kinematics(q)
+            lam = rs.secondary.compute(q, None)
+            t = KinematicTask(task.h_d, task.h_d_dot, lam)
+            vc = c.compute(k, q, v, t, dt)
+            return comp.compute(q, v, vc)
+
+        st = time_us(robot_step, number, repeats)
+        step[name] = map_timing(st, lambda val: val + share)
+        comp.reset()
+        ctrl.reset()
+
+    plant = RobotPlant(plants[0].robot, q, v)
+    v_ref = comp.compute(q, v, v_c)
+    comp.reset()
+    plant_dt = sim.plant.plant_dt
+    plant_reference = time_us(lambda: plant.step(v_ref, plant_dt), number, repeats)
+    # what the loop runs: experiment 1's plants stepped together, 10 ticks per control period
+    batch = PlantBatch([RobotPlant(p.robot, p.q, v) for p in plants])
+    v_refs = [v_ref] * n
+    ticks = int(round(dt / plant_dt))
+    st = time_us(lambda: batch.step(v_refs, plant_dt, ticks), max(1, number // ticks), repeats)
+    plant_tick = map_timing(st, lambda val: val / (n * ticks))
+
+    m, d = model.model, model.data
+    qd = np.full(model.nq, 0.1)
+    frame, lwa = model.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+    floor = {
+        "computeFrameJacobian": time_us(
+            lambda: pin.computeFrameJacobian(m, d, q, frame, lwa), number, repeats),
+        "crba": time_us(lambda: pin.crba(m, d, q), number, repeats),
+        "rnea": time_us(lambda: pin.rnea(m, d, q, qd, qd), number, repeats),
+        "computeJointTorqueRegressor": time_us(
+            lambda: pin.computeJointTorqueRegressor(m, d, q, qd, qd), number, repeats),
+    }
+    med = {k: val["median"] for k, val in floor.items()}
+    floor["control_step"] = med["computeFrameJacobian"] + 2 * med["computeJointTorqueRegressor"]
+    floor["plant_tick"] = med["crba"] + med["rnea"]
+    ratio = {name: st["median"] / floor["control_step"] for name, st in step.items()}
+    ratio["plant_tick"] = plant_tick["median"] / floor["plant_tick"]
+    return {
+        "layers_us": layers, "step_us": step, "plant_tick_us": plant_tick,
+        "plant_tick_reference_us": plant_reference, "floor_us": floor,
+        "floor_ratio": ratio, "qp_errors": qp_errors,
+        "robot": {"name": model.spec.name, "nq": model.nq, "nv": model.nv,
+                  "n_params": model.n_params},
+    }
+
+
+def team_step_timings(number: int, repeats: int) -> dict[str, Any]:
+    """A whole :meth:`mobman.TeamController.step` of experiment 1, per robot [us].
+
+    The measured states are those of a 1 s closed-loop run of experiment 1, replayed in a
+    cycle with the time advancing by one control period per call (the controller's filters,
+    adaptation and warm starts run as in the loop).
+    """
+    from mobman.experiments.build import build_team
+
+    sc = experiment1(1.0)
+    _, res = run_closed_loop(sc)
+    team = build_team(sc)
+    qs = [[res.q[i][k].copy() for i in range(team.n)] for k in range(len(res.t))]
+    vs = [[res.v[i][k].copy() for i in range(team.n)] for k in range(len(res.t))]
+    state = {"k": 0, "t": 0.0}
+    dt = team.control_dt
+
+    def step() -> Any:
+        k = state["k"]
+        cmd = team.step(state["t"], qs[k], vs[k])
+        state["k"] = (k + 1) % len(qs)
+        state["t"] += dt
+        return cmd
+
+    st = time_us(step, number, repeats)
+    return map_timing(st, lambda val: val / team.n)
+
+
+def plant_batch_timings(ns: Sequence[int], ticks: int, repeats: int) -> dict[str, Any]:
+    """Per-robot cost [us] of a plant tick, n plants stepped by
+    :class:`mobman.world.plant.PlantBatch`.
+    """
+    from mobman.experiments.build import build_simulation
+    from mobman.world.plant import PlantBatch
+
+    out = {}
+    for n in ns:
+        sim = build_simulation(formation_scenario(n, 0.05))
+        batch = PlantBatch(sim.plant.plants)
+        rng = np.random.default_rng(0)
+        v_refs = [rng.uniform(-0.2, 0.2, p.robot.nv) for p in sim.plant.plants]
+        dt = sim.plant.plant_dt
+        st = time_us(lambda b=batch, u=v_refs, h=dt: b.step(u, h, ticks), 1, repeats, 1)
+        out[str(n)] = map_timing(st, lambda val, n=n: val / (n * ticks))
+    return out

@@ -1,0 +1,42 @@
+"""MuJoCo measures of ``mobman bench``: experiment 1 on the MuJoCo plant (one robot's share of
+a 1 ms ``mj_step`` as the loop runs it, and the real-time factor of the closed loop).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from mobman.experiments.bench_runs import experiment1, run_closed_loop
+from mobman.experiments.bench_timers import map_timing, summarize, time_us
+
+__all__ = ["mujoco_timings"]
+
+
+def mujoco_timings(number: int, repeats: int, duration: float | None) -> dict[str, Any] | None:
+    """Experiment 1 on the MuJoCo plant: one robot's share of a 1 ms step [us] and the
+    real-time factor of the closed loop (None when MuJoCo is not installed).
+    """
+    try:
+        import mujoco
+    except ImportError:  # pragma: no cover - a dependency
+        return None
+    from mobman.experiments.build import build_simulation
+
+    sc = experiment1(duration)
+    sc.data["plant"]["engine"] = "mujoco"
+    sim = build_simulation(sc)
+    plant = sim.plant
+    refs = [np.zeros(m.nv) for m in plant.models]
+    n = len(refs)
+    ticks = int(round(sim.control_dt / plant.plant_dt))
+    st = time_us(lambda: plant.step(refs, 0.0, sim.control_dt), max(1, number // ticks),
+                 repeats)
+    tick = map_timing(st, lambda val: val / (n * ticks))
+    samples = []
+    for _ in range(repeats):
+        _, res = run_closed_loop(sc)
+        samples.append(float(res.t[-1]) / res.wall_time_s)
+    return {"plant_tick_us": tick, "rtf_experiment1": summarize(samples),
+            "version": mujoco.__version__}

@@ -1,0 +1,300 @@
+"""Build a validated scenario's closed loop: every layer of Fig. 1, the plant, the simulation.
+
+Errors name the scenario field (and the ``--set`` item) that caused them; the built layers pass
+:func:`mobman.experiments.validation.check_scenario_feasibility` before a controller is returned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import os
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from mobman.control.avoidance import ObstacleAvoidance, PlatformAvoidance
+from mobman.control.compensation import CompensationGains, DynamicCompensation
+from mobman.control.formation import Formation, FormationController
+from mobman.control.kinematic import KinematicGains, make_kinematic_controller
+from mobman.control.kinematic.secondary import SecondaryObjectives
+from mobman.control.planning import (
+    ConstantShape,
+    FormationPlan,
+    InterpolatedShape,
+    make_trajectory,
+    shape_names,
+)
+from mobman.control.team import RobotController, TeamController
+from mobman.errors import ControlError, MobmanError, ScenarioError, SimulationError, SolverError
+from mobman.experiments.scenario import Scenario, apply_override_values, attribute, load_scenario
+from mobman.experiments.validation import check_scenario_feasibility
+from mobman.robots.catalog import load_robot
+from mobman.world.environment import Environment, obstacle_from_dict
+from mobman.world.pinocchio_plant import Disturbance, PinocchioPlant
+from mobman.world.plant import Plant
+from mobman.world.sensing import LaserRangefinder
+from mobman.world.simulation import Faults, Payload, Simulation
+
+__all__ = ["build_plan", "build_plant", "build_simulation", "build_team", "team_from_scenario"]
+
+
+def _robot_model(spec: Any, base_dir: Path, field: str):
+    try:
+        return load_robot(spec, base_dir=base_dir)
+    except MobmanError as exc:
+        raise ScenarioError(field, str(exc)) from exc
+
+
+def build_plan(sc: Scenario) -> FormationPlan:
+    """The planning layer from ``[trajectory]`` and ``[shape]``."""
+    d = sc.data
+    params = dict(d["trajectory"])
+    kind = params.pop("kind")
+    centroid = make_trajectory(kind, **params)
+    n = sc.n_robots
+    names = shape_names(n)
+    shape = dict(d.get("shape", {}))
+    times = shape.pop("times", None)
+    unknown = set(shape) - set(names)
+    if unknown:
+        raise ScenarioError(
+            "shape", f"unknown entries {sorted(unknown)} for {n} robots; valid: {names}"
+        )
+    missing = [k for k in names if k not in shape]
+    if missing:
+        raise ScenarioError("shape", f"missing entries {missing} for {n} robots")
+    if any(isinstance(v, list) for v in shape.values()):
+        if not times:
+            raise ScenarioError("shape.times", "needed when a shape entry is a list")
+        keys = [
+            [shape[k][j] if isinstance(shape[k], list) else shape[k] for k in names]
+            for j in range(len(times))
+        ]
+        sched = InterpolatedShape(np.asarray(times, float), np.asarray(keys, float))
+    else:
+        sched = ConstantShape.from_names(n, **{k: float(shape[k]) for k in names})
+    return FormationPlan(centroid, sched)
+
+
+@contextlib.contextmanager
+def _fields(names: dict[str, str], section: str) -> Iterator[None]:
+    """Re-raise a layer's ScenarioError (which names the layer's argument) with the scenario
+    field: ``names[argument]``, else ``section.<argument without its "gains." prefix>``.
+    """
+    try:
+        yield
+    except ScenarioError as exc:
+        arg = exc.field
+        field = names.get(arg) or f"{section}.{arg.removeprefix('gains.')}"
+        raise ScenarioError(field, exc.problem, exc.source) from exc
+
+
+class _Parts(NamedTuple):
+    """What a scenario builds: the controller, and what the plant needs."""
+
+    team: TeamController
+    true_models: list
+    lasers: list
+    environment: Environment
+
+
+def _build(sc: Scenario) -> _Parts:
+    """Every layer of Fig. 1 from a validated scenario; errors name the file (and the
+    ``--set`` item that caused them).
+    """
+    try:
+        return _build_layers(sc)
+    except ScenarioError as exc:
+        raise attribute(exc, sc.source, sc.overrides) from None
+
+
+def _build_layers(sc: Scenario) -> _Parts:
+    """Every layer of Fig. 1 from a validated scenario (one pass, one random stream)."""
+    d = sc.data
+    n = sc.n_robots
+    rng = np.random.default_rng(d["seed"])
+    control_dt = 1.0 / d["rates"]["control_hz"]
+    env_d = d["environment"]
+    obstacles = [
+        obstacle_from_dict(o, f"environment.obstacles.{k}")
+        for k, o in enumerate(env_d["obstacles"])
+    ]
+    environment = Environment(obstacles, arm_clearance_height=env_d["arm_clearance_height"])
+    use_avoidance = bool(obstacles) and d["avoidance"]["enabled"]
+    robots: list[RobotController] = []
+    lasers: list[LaserRangefinder | None] = []
+    for i in range(n):
+        rc, laser = _robot_layers(sc, i, rng, control_dt, use_avoidance)
+        robots.append(rc)
+        lasers.append(laser)
+    # the plant reads the true parameters (the models' own); the controller only chi_hat
+    true_models = [rc.model for rc in robots]
+    fd = d["formation"]
+    try:
+        formation = Formation(n, fd["handedness"])
+    except (MobmanError, TypeError, ValueError) as exc:
+        raise ScenarioError("formation.handedness", str(exc)) from exc
+    try:
+        fc = FormationController(formation, fd["k1"], fd["k2"], jacobian_at=fd["jacobian_at"])
+    except (MobmanError, TypeError, ValueError) as exc:
+        raise ScenarioError("formation", str(exc)) from exc
+    plan = build_plan(sc)
+    check_scenario_feasibility(sc, true_models, plan, formation)
+    team = TeamController(plan, fc, robots, control_dt)
+    return _Parts(team, true_models, lasers, environment)
+
+
+def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: float,
+                  use_avoidance: bool) -> tuple[RobotController, LaserRangefinder | None]:
+    """Robot ``i``'s layers (eq. 13/QP, eq. 18, eq. 20/25, avoidance) and its laser; draws
+    from ``rng`` the parameter error, then the laser's seed.
+    """
+    d = sc.data
+    rob = d["robots"][i]
+    dyn = d["dynamics"]
+    f = f"robots.{i}"
+    model = _robot_model(rob["model"], sc.base_dir, f + ".model")
+    if "label" in rob:
+        model.name = rob["label"]
+    else:
+        model.name = f"R{i + 1}-{model.name}"
+    q0 = model.neutral()
+    init = rob["initial"]
+    q0[0], q0[1], q0[2] = init.get("x", 0.0), init.get("y", 0.0), init.get("yaw", 0.0)
+    if "arm_initial" in rob:
+        arm = np.asarray(rob["arm_initial"], float)
+        if arm.shape != (model.n_arm,):
+            raise ScenarioError(
+                f + ".arm_initial", f"{model.name} has {model.n_arm} arm joints: "
+                f"{model.arm_joint_names}"
+            )
+        q0[model.nq_p :] = arm
+    lim = model.position_limited
+    bad = lim & ((q0 < model.lower - 1e-9) | (q0 > model.upper + 1e-9))
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        name = model.model.names[k + 1]
+        raise ScenarioError(
+            f + ".arm_initial", f"joint {name} = {q0[k]:.4f} is outside its limits "
+            f"[{model.lower[k]:.4f}, {model.upper[k]:.4f}]"
+        )
+    theta_d = np.asarray(rob.get("arm_desired", q0[model.nq_p :]), float)
+    if theta_d.shape != (model.n_arm,):
+        raise ScenarioError(f + ".arm_desired", f"needs {model.n_arm} values")
+    kd = dict(d["kinematic"])
+    kd.update(rob.get("kinematic", {}))
+    where = f"{f}.kinematic" if rob.get("kinematic") else "kinematic"
+    gains = KinematicGains.create(
+        model.nv, K=kd["K"], L_K=kd["L_K"], D=kd["D"], L_D=kd["L_D"], W=kd["W"],
+        damping=kd["damping"], w_threshold=kd["w_threshold"], field_prefix=where,
+    )
+    options: dict[str, Any] = {}
+    if kd["method"] == "qp":
+        options = {"solver": kd["solver"], **dict(kd.get("qp", {}))}
+        from mobman.control.kinematic.qp import QPController
+
+        valid = set(inspect.signature(QPController).parameters) - {"robot", "gains"}
+        unknown = set(options) - valid
+        if unknown:
+            raise ScenarioError(
+                f"{where}.qp", f"unknown options {sorted(unknown)}; valid: "
+                f"{', '.join(sorted(valid - {'solver'}))}"
+            )
+    try:
+        kin = make_kinematic_controller(kd["method"], model, gains, **options)
+    except ScenarioError as exc:  # the layer names its argument; the scenario, its field
+        sub = "method" if exc.field == "method" else f"qp.{exc.field}"
+        raise ScenarioError(f"{where}.{sub}", exc.problem) from exc
+    except SolverError as exc:
+        raise ScenarioError(f"{where}.solver", str(exc)) from exc
+    with _fields({"theta_d": f"{f}.arm_desired", "objective": f"{where}.secondary"}, where):
+        sec = SecondaryObjectives(model, theta_d, k_v=kd["k_v"], objective=kd["secondary"],
+                                  k_w=kd["k_w"])
+    chi0 = model.perturbed_parameters(dyn["parameter_error"], rng)
+    cg = CompensationGains(
+        K_v=dyn["K_v"], L_v=dyn["L_v"], adaptation_rate=dyn["adaptation_rate"],
+        leakage=dyn["leakage"], floor=dyn["floor"], leak_to=dyn["leak_to"],
+        vc_dot_filter=dyn["vc_dot_filter"],
+    )
+    with _fields({"dt": "rates.control_hz", "chi_hat0": "dynamics"}, "dynamics"):
+        comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
+    laser = avoidance = None
+    if use_avoidance:
+        ld = d["laser"]
+        laser = LaserRangefinder(ld["fov"], ld["n_beams"], ld["max_range"], ld["noise_std"],
+                                 mount_xy=ld["mount_xy"], seed=int(rng.integers(2**31)))
+        a = d["avoidance"]
+        repulsion = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"],
+                                      tuple(a["impedance"]), control_dt)
+        avoidance = PlatformAvoidance(model, repulsion)
+    return RobotController(model, kin, sec, comp, avoidance, q0), laser
+
+
+def build_team(sc: Scenario) -> TeamController:
+    """The controller of a validated scenario (planning, formation, every robot's layers)."""
+    return _build(sc).team
+
+
+def build_plant(sc: Scenario, parts: _Parts) -> Plant:
+    """The simulated robots of ``[plant]`` for the controller ``parts`` were built with."""
+    d = sc.data
+    engine = d["plant"]["engine"]
+    args = (parts.true_models, parts.team.initial_configurations(), 1.0 / d["rates"]["plant_hz"])
+    disturbance = Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
+                              d["seed"])
+    if engine == "mujoco":
+        from mobman.world.mujoco_plant import MujocoPlant
+        from mobman.world.mujoco_scene import RigidObject
+
+        pay = d["payload"]
+        rigid = (RigidObject(float(pay["mass"]), tuple(float(x) for x in pay["size"]))
+                 if pay["model"] == "rigid" else None)
+        try:
+            return MujocoPlant(*args, environment=parts.environment, lasers=parts.lasers,
+                               disturbance=disturbance, rigid_object=rigid)
+        except SimulationError as exc:
+            raise ScenarioError("plant.engine", str(exc)) from exc
+    if engine != "pinocchio":  # pragma: no cover - validated in the scenario
+        raise ScenarioError("plant.engine", f"unknown engine {engine!r}")
+    return PinocchioPlant(*args, environment=parts.environment, lasers=parts.lasers,
+                          disturbance=disturbance)
+
+
+def build_simulation(sc: Scenario) -> Simulation:
+    """The closed loop of a validated scenario: its controller, its plant, faults, payload."""
+    d = sc.data
+    parts = _build(sc)
+    plant = build_plant(sc, parts)
+    try:
+        return Simulation(
+            parts.team, plant, d["duration"],
+            faults=Faults(**d["faults"], seed=d["seed"]),
+            payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
+            environment=parts.environment,
+        )
+    except SimulationError as exc:
+        if "recording" in str(exc):
+            raise attribute(ScenarioError("duration", str(exc)), sc.source,
+                            sc.overrides) from None
+        raise
+
+
+def team_from_scenario(source: str | os.PathLike | Scenario,
+                       overrides: Mapping[str, Any] | None = None) -> TeamController:
+    """The team controller a scenario (a path or a :class:`mobman.experiments.scenario.Scenario`)
+    describes; see :meth:`mobman.TeamController.from_scenario`.
+    """
+    if isinstance(source, Scenario):
+        sc = source
+        if overrides:
+            data = apply_override_values(sc.data, overrides)
+            sc = Scenario.from_dict(data, sc.source, sc.base_dir)
+    elif isinstance(source, (str, os.PathLike)):
+        sc = load_scenario(source, values=overrides or {})
+    else:
+        raise ControlError(f"source: expected a scenario path or a Scenario, got "
+                           f"{type(source).__name__}")
+    return build_team(sc)

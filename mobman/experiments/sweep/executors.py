@@ -1,0 +1,154 @@
+"""Where the runs execute: in this process, in local worker processes that die with the
+sweep, or on a Dask cluster. Each calls ``on_done(task, record[, persist])`` per finished run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+from mobman.errors import MobmanError
+from mobman.experiments.sweep.results import RunRecord
+from mobman.experiments.sweep.runs import _execute, _Task
+
+_OnDone = Callable[..., None]
+
+
+def _crash_record(task: _Task, why: str) -> RunRecord:
+    return RunRecord(task.index, task.run_id, task.values, "failed", why)
+
+
+def _run_serial(tasks: Sequence[_Task], on_done: _OnDone) -> None:
+    for task in tasks:
+        on_done(task, _execute(task))
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_PARENT_POLL_S = 0.5
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit the worker as soon as its parent (the sweep) is gone (it is then re-parented)."""
+    while True:
+        time.sleep(_PARENT_POLL_S)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _worker_init(parent: int, pdeathsig: bool) -> None:
+    """Initializer of each local worker: die with the sweep process ``parent``.
+
+    On Linux the kernel kills the worker when its parent dies (``PR_SET_PDEATHSIG``, armed
+    only when the pool was started from the main thread: the signal follows the thread
+    that started the worker, not the process); everywhere, a daemon thread exits the worker
+    once ``os.getppid()`` is no longer ``parent``, even after a SIGKILL of the sweep.
+    """
+    if pdeathsig and sys.platform.startswith("linux"):
+        with contextlib.suppress(Exception):  # no ctypes, or no prctl: the thread remains
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(ctypes.c_int(_PR_SET_PDEATHSIG), ctypes.c_ulong(signal.SIGKILL),
+                       ctypes.c_ulong(0), ctypes.c_ulong(0), ctypes.c_ulong(0))
+    if os.getppid() != parent:  # the sweep died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), name="mobman-sweep-parent",
+                     daemon=True).start()
+
+
+def _run_processes(tasks: Sequence[_Task], workers: int,
+                   on_done: _OnDone) -> None:
+    """Local worker processes (spawn), at most ``workers`` runs in flight.
+
+    A worker that dies (e.g. a segfault) breaks the pool: the runs in flight are retried
+    once in a fresh pool, then recorded as failed. The workers die with this process
+    (:func:`_worker_init`), even when it is killed.
+    """
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    queue = list(tasks)[::-1]
+    crashes: dict[int, int] = {}
+    main_thread = threading.current_thread() is threading.main_thread()
+    while queue:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                   initializer=_worker_init,
+                                   initargs=(os.getpid(), main_thread))
+        inflight: dict[Future[RunRecord], _Task] = {}
+        broken = False
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < workers and not broken:
+                    task = queue.pop()
+                    try:
+                        inflight[pool.submit(_execute, task)] = task
+                    except BrokenProcessPool:
+                        queue.append(task)
+                        broken = True
+                if not inflight:
+                    break
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    task = inflight.pop(fut)
+                    try:
+                        record = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        crashes[task.index] = crashes.get(task.index, 0) + 1
+                        if crashes[task.index] >= 2:
+                            on_done(task, _crash_record(task, "worker process crashed twice"),
+                                    False)
+                        else:
+                            queue.append(task)
+                        continue
+                    on_done(task, record)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=not broken, cancel_futures=True)
+
+
+def _run_dask(tasks: Sequence[_Task], dask: str, workers: int | None,
+              on_done: _OnDone) -> None:
+    """Runs on a Dask cluster: ``"local"`` starts a loopback LocalCluster, else an address."""
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:
+        raise MobmanError("--dask needs dask.distributed: pip install 'mobman[cluster]'"
+                          ) from exc
+    with contextlib.ExitStack() as stack:
+        if dask == "local":
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers or 2, threads_per_worker=1, processes=True,
+                host="127.0.0.1", dashboard_address=None))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(dask, timeout="20s"))
+            except (OSError, TimeoutError) as exc:
+                raise MobmanError(f"cannot connect to the Dask scheduler at {dask}: {exc}"
+                                  ) from exc
+        futures = {}
+        for task in tasks:
+            key = f"mobman-run-{task.run_id}-{hashlib.sha1(task.run_dir.encode()).hexdigest()}"
+            futures[client.submit(_execute, task, key=key, pure=False)] = task
+        try:
+            for fut in as_completed(list(futures)):
+                task = futures[fut]
+                try:
+                    record = fut.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker
+                    on_done(task, _crash_record(task, f"{type(exc).__name__}: {exc}"), False)
+                else:
+                    on_done(task, record)
+        finally:
+            for fut in futures:
+                fut.cancel()
