@@ -1,0 +1,197 @@
+"""The formation controller (paper §6.1, eq. 7): end-effector references from the prism error.
+
+``x_d_dot = J_F^-1 (r_d_dot + K1 tanh(K2 r_tilde))`` with ``r_tilde = r_d - r``, ``r = f(x)``
+and ``x_d = f^-1(r_d)``; the maps are those of :mod:`mobman.control.formation_kinematics`,
+evaluated for a :class:`mobman.control.virtual_structure.Formation` in one compiled kernel.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from mobman._annotations import resolved_fields
+from mobman.control.formation_kinematics import (
+    end_effector_positions_impl,
+    end_effector_velocities_impl,
+    shape_violation,
+    structure_variables_impl,
+    wrap_angle_impl,
+)
+from mobman.control.virtual_structure import Formation
+from mobman.errors import FormationError
+from mobman.jit import jit
+
+__all__ = ["FormationCommand", "FormationController"]
+
+_JACOBIAN_POINTS = ("actual", "desired")
+
+#: statuses of :func:`compute_impl`
+_OK, _BAD_RATE, _BAD_ACTUAL, _MIRRORED, _BAD_DESIRED = 0, 1, 2, 3, 4
+
+
+@resolved_fields
+class FormationCommand(NamedTuple):
+    """Output of :meth:`FormationController.compute` (eq. 7).
+
+    Attributes:
+        r: actual structure variables f(x), shape (3n,).
+        r_tilde: formation error r_d - r, angles wrapped to (-pi, pi], shape (3n,).
+        r_dot_ref: reference rate r_d_dot + K1 tanh(K2 r_tilde), shape (3n,).
+        x_d: desired end-effector positions f^-1(r_d) [m], shape (3n,).
+        x_d_dot: desired end-effector velocities J_F^-1 r_dot_ref [m/s], shape (3n,).
+
+    """
+
+    r: np.ndarray
+    r_tilde: np.ndarray
+    r_dot_ref: np.ndarray
+    x_d: np.ndarray
+    x_d_dot: np.ndarray
+
+
+def _gain(name: str, value: float | Sequence[float] | np.ndarray, size: int) -> np.ndarray:
+    g = np.asarray(value, dtype=float)
+    if g.ndim == 0:
+        g = np.full(size, float(g))
+    if g.shape != (size,):
+        raise FormationError(f"{name} must be a scalar or have shape ({size},), got {g.shape}")
+    if not np.all(np.isfinite(g)) or np.any(g <= 0.0):
+        raise FormationError(f"{name} must be finite and positive, got {g.tolist()}")
+    return g
+
+
+class FormationController:
+    """Formation controller, eq. 7: ``x_d_dot = J_F^-1 (r_d_dot + K1 tanh(K2 r_tilde))``.
+
+    With perfect velocity tracking it gives ``V_dot = -r_tilde^T K1 tanh(K2 r_tilde) < 0``
+    (eq. 8) for ``V = |r_tilde|^2 / 2``.
+
+    Args:
+        formation: the formation.
+        k1: K1 diagonal (saturation level [units of r / s]), scalar or shape (3n,), positive.
+        k2: K2 diagonal (slope [1 / units of r]), scalar or shape (3n,), positive.
+        jacobian_at: "actual" evaluates J_F^-1 at the actual r = f(x) (eq. 5, with the
+            actual handedness, i.e. exactly J_F(x)^-1); "desired" at r_d (this formation's
+            handedness).
+        check_handedness: raise if the actual robots form the mirror image of a prism
+            (f^-1 would then place the desired positions on the other side).
+
+    """
+
+    def __init__(
+        self,
+        formation: Formation,
+        k1: float | Sequence[float] | np.ndarray,
+        k2: float | Sequence[float] | np.ndarray,
+        jacobian_at: str = "actual",
+        *,
+        check_handedness: bool = True,
+    ) -> None:
+        if not isinstance(formation, Formation):
+            raise FormationError(f"formation must be a Formation, got {type(formation)!r}")
+        if jacobian_at not in _JACOBIAN_POINTS:
+            raise FormationError(
+                f"jacobian_at must be one of {list(_JACOBIAN_POINTS)}, got {jacobian_at!r}"
+            )
+        self.formation = formation
+        self.k1 = _gain("k1", k1, formation.n_vars)
+        self.k2 = _gain("k2", k2, formation.n_vars)
+        self.jacobian_at = jacobian_at
+        self.check_handedness = check_handedness
+
+    def compute(
+        self,
+        r_d: np.ndarray | Sequence[float],
+        r_d_dot: np.ndarray | Sequence[float],
+        x: np.ndarray | Sequence[float],
+    ) -> FormationCommand:
+        """One step of the formation controller (eq. 7).
+
+        Args:
+            r_d: desired structure variables, shape (3n,).
+            r_d_dot: their time derivatives, shape (3n,).
+            x: actual end-effector positions [m], shape (3n,) or (n, 3).
+
+        Returns:
+            The command; ``x_d_dot`` is the velocity reference of every end-effector.
+
+        Raises:
+            FormationError: degenerate actual or desired formation, mirrored handedness.
+
+        """
+        F = self.formation
+        r_d = F._vector(r_d, "r_d")
+        r_d_dot = F._vector(r_d_dot, "r_d_dot")
+        P = np.asarray(x, dtype=float)
+        if P.shape not in ((F.n_vars,), (F.n_robots, 3)):
+            F._positions(x)  # raises, naming the shape
+        P = np.ascontiguousarray(P).reshape(F.n_robots, 3)
+        nv = F.n_vars
+        r, e, r_dot_ref, x_d, x_d_dot = (np.empty(nv) for _ in range(5))
+        signs = np.empty(F.n_robots - 2, dtype=np.int64)
+        code = compute_impl(
+            P, r_d, r_d_dot, self.k1, self.k2, F.angle_mask,
+            F._hand_arr, self.jacobian_at == "actual", self.check_handedness, F._length_arr,
+            F._beta_arr, F.min_length, F.angle_margin, r, signs, e, r_dot_ref,
+            x_d.reshape(F.n_robots, 3), x_d_dot,
+        )
+        if code != _OK:
+            self._raise(code, r_d, P, signs)
+        return FormationCommand(r, e, r_dot_ref, x_d, x_d_dot)
+
+    def _raise(self, code: int, r_d: np.ndarray, P: np.ndarray, signs: np.ndarray) -> None:
+        """Raise the error that :func:`compute_impl` reported, with its message."""
+        F = self.formation
+        if code == _BAD_RATE:
+            raise FormationError("r_d_dot contains non-finite values")
+        if code == _MIRRORED:
+            j = next(k for k, (a, b) in enumerate(zip(signs, F.handedness, strict=True))
+                     if a != b)
+            raise FormationError(
+                f"prism {j + 1} of the actual formation has handedness {int(signs[j]):+d}, the "
+                f"formation expects {F.handedness[j]:+d} (robots in the mirror arrangement)"
+            )
+        F._forward(F._positions(P))  # non-finite or degenerate actual formation
+        F.validate(r_d)  # degenerate desired formation
+        raise FormationError(f"formation controller: unexpected kernel status {code}")
+
+
+@jit
+def compute_impl(P, r_d, r_d_dot, k1, k2, angle_mask, hand, jac_actual, check_hand,
+                 length_idx, beta_idx, lmin, margin, r, signs, e, r_dot_ref, pts_d,
+                 x_d_dot) -> int:
+    """Kernel of :meth:`FormationController.compute` (eq. 7) into the outputs: ``r = f(x)``,
+    ``r~ = r_d - r`` (angles wrapped), ``r_dot_ref = r_d_dot + K1 tanh(K2 r~)``,
+    ``x_d = f^-1(r_d)``, ``x_d_dot = J_F^-1 r_dot_ref``.
+    Returns a status (``_OK`` or the first failed check, in the order of the Python API).
+    """
+    for i in range(r_d_dot.shape[0]):
+        if not math.isfinite(r_d_dot[i]):
+            return _BAD_RATE
+    for i in range(P.shape[0]):
+        for c in range(3):
+            if not math.isfinite(P[i, c]):
+                return _BAD_ACTUAL
+    structure_variables_impl(P, r, signs)
+    if shape_violation(r, length_idx, beta_idx, lmin, margin) >= 0:
+        return _BAD_ACTUAL
+    if check_hand:
+        for j in range(hand.shape[0]):
+            if signs[j] != hand[j]:
+                return _MIRRORED
+    if shape_violation(r_d, length_idx, beta_idx, lmin, margin) >= 0:
+        return _BAD_DESIRED
+    for i in range(r.shape[0]):
+        ei = r_d[i] - r[i]
+        e[i] = wrap_angle_impl(ei) if angle_mask[i] else ei
+        r_dot_ref[i] = r_d_dot[i] + k1[i] * math.tanh(k2[i] * e[i])
+    end_effector_positions_impl(r_d, hand, pts_d)
+    if jac_actual:  # J_F^-1 at the measured positions (their own handedness)
+        end_effector_velocities_impl(r, r_dot_ref, P, signs, x_d_dot)
+    else:
+        end_effector_velocities_impl(r_d, r_dot_ref, pts_d, hand, x_d_dot)
+    return _OK
