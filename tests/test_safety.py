@@ -18,6 +18,8 @@ EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 #: footprint radius) must overlap
 SQUEEZE = ["duration=12", "analysis.transient_s=3", "shape.p=[1.75, 0.5]",
            "shape.q=[1.2, 0.5]", "shape.times=[0.0, 8.0]"]
+#: ... with the paper's pure scheme: no avoidance of team-mates, no safety governor
+UNGUARDED = [*SQUEEZE, "avoidance.enabled=false", "safety.governor=false"]
 
 
 def _run(tmp_path, sets, *flags):
@@ -29,7 +31,7 @@ def _run(tmp_path, sets, *flags):
 
 
 def test_a_collision_is_reported_and_fails_the_run(tmp_path, capsys):
-    code, s = _run(tmp_path, SQUEEZE)
+    code, s = _run(tmp_path, UNGUARDED)
     out = capsys.readouterr().out
     assert code == 4
     assert s["completed"] is True  # the run went through: it is flagged, not lost
@@ -50,8 +52,22 @@ def test_a_collision_is_reported_and_fails_the_run(tmp_path, capsys):
 
 
 def test_allow_collisions_keeps_exit_code_zero(tmp_path):
-    code, s = _run(tmp_path, SQUEEZE, "--allow-collisions")
+    code, s = _run(tmp_path, UNGUARDED, "--allow-collisions")
     assert code == 0 and s["safety"]["collisions"]
+
+
+def test_the_governor_stops_a_squeezing_team_before_contact(tmp_path, capsys):
+    """The same squeeze with the defaults: the team-mates repel, the governor slows the shape's
+    schedule down and holds it; the run ends blocked, naming the robots, with no contact."""
+    code, s = _run(tmp_path, [*SQUEEZE, "safety.blocked_timeout=2.0"])
+    out = capsys.readouterr()
+    assert s["safety"]["collisions"] == []
+    assert s["safety"]["min_clearance_m"]["robots"] > 0.0
+    assert s["completed"] is False and s["stop_reason"].startswith("blocked:")
+    assert "team-mate" in s["stop_reason"] and "safety.blocked_timeout" in s["stop_reason"]
+    gov = s["safety"]["governor"]
+    assert gov["slowed_s"] > 0.0 and gov["trajectory_time_s"] < 8.0  # the shape never closed
+    assert code == 3 and "blocked" in out.out + out.err
 
 
 def test_limits_are_measured_per_robot(tmp_path, capsys):

@@ -452,8 +452,8 @@ def _record_run(sc: Scenario):
     for i, rc in enumerate(team.robots):
         update = rc.avoidance.update
 
-        def av_spy(scan, q, v, dt=None, _update=update, _i=i):
-            lam, cons = _update(scan, q, v, dt)
+        def av_spy(scan, q, v, dt=None, teammate=None, _update=update, _i=i):
+            lam, cons = _update(scan, q, v, dt, teammate)
             live[_i].append((None if lam is None else lam.copy(), cons))
             return lam, cons
 
@@ -491,14 +491,19 @@ def test_avoidance_from_a_scan_equals_the_old_simulation_loop(mixed):
             lam_old, cons_old = _old_platform_terms(model, max_range, old_av, scan, q[i], v[i])
             lam_new, cons_new = new_av.update(as_scan(scan), q[i], v[i], cmd.dt)
             lam_live, cons_live = live[i][k]
-            np.testing.assert_array_equal(lam_new, lam_old)
-            np.testing.assert_array_equal(lam_live, lam_old)
-            assert lam_new.shape == (model.nv_p,)
-            assert len(cons_new) == len(cons_old) == len(cons_live)
-            for c_new, c_old, c_live in zip(cons_new, cons_old, cons_live, strict=True):
+            # at rest with nothing within d_o, the layer gives None for Lambda's zeros
+            zero = np.zeros(model.nv_p)
+            np.testing.assert_array_equal(zero if lam_new is None else lam_new, lam_old)
+            if cmd.robots[i].clearance >= 0.15 or lam_live is None:
+                # no team-mate within its repulsion gap: exactly the laser's Lambda
+                np.testing.assert_array_equal(zero if lam_live is None else lam_live, lam_old)
+            assert len(cons_new) == len(cons_old) == len(cons_live) - 1  # + the team-mate's
+            for c_new, c_old, c_live in zip(cons_new, cons_old, cons_live, strict=False):
                 assert c_new.distance == c_old.distance == c_live.distance
                 np.testing.assert_array_equal(c_new.grad, c_old.grad)
                 np.testing.assert_array_equal(c_live.grad, c_old.grad)
+            mate = cons_live[-1]
+            assert mate.distance >= cmd.robots[i].clearance
             assert cmd.robots[i].nearest_obstacle == tuple(scan.nearest())
             n_cons += bool(cons_old)
             n_push += bool(np.any(lam_old != 0.0))
@@ -549,11 +554,10 @@ def test_a_scan_that_sees_nothing_gives_no_constraint_and_no_force():
     assert tuple(nothing.nearest()) == (math.inf, 0.0)
     assert av.repulsion.forces(*nothing.nearest()) == (0.0, 0.0)
     lam, cons = av.update(nothing, q, v, 0.01)
-    assert cons == ()
-    np.testing.assert_array_equal(lam, [0.0, 0.0])
+    assert cons == () and lam is None  # None: Lambda's platform entries are zero
+    assert av.repulsion.filter.at_rest
     lam, cons = av.update(None, q, v, 0.01)  # held
-    assert cons == ()
-    np.testing.assert_array_equal(lam, [0.0, 0.0])
+    assert cons == () and lam is None
     # after a return, a scan that sees nothing only lets the filter relax (zero force)
     hit = as_scan((np.r_[0.4, np.full(30, math.inf)], angles))
     lam_hit, cons_hit = av.update(hit, q, v, 0.01)
@@ -701,7 +705,7 @@ def test_team_command_contents(team1):
     np.testing.assert_allclose(turns, np.round(turns), atol=1e-12)
     assert mobman.RobotDiagnostics._fields == (
         "fallback", "fallbacks", "guarded", "guarded_steps", "v_ref_limit_ratio",
-        "nearest_obstacle")
+        "nearest_obstacle", "clearance")
     for i, (diag, rc) in enumerate(zip(cmd.robots, team.robots, strict=True)):
         assert isinstance(diag, mobman.RobotDiagnostics)
         assert isinstance(diag.fallback, bool) and isinstance(diag.guarded, bool)

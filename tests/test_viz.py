@@ -484,3 +484,147 @@ def test_live_viewer_refuses_remote_host_without_opt_in(robots3):
         with LiveViewer(robots3, host="localhost", allow_remote=True) as viewer:
             assert viewer.port > 0
     assert any("anyone" in str(w.message) for w in caught)
+
+
+# ----------------------------------------------------------------------------- collisions
+@pytest.fixture(scope="module")
+def named3():
+    """Three robots with distinct names (the labels of summary.json's collisions)."""
+    robots = make_robots(3)
+    for i, robot in enumerate(robots):
+        robot.name = f"r{i}"
+        if not hasattr(robot, "footprint_radius"):  # the stand-in robot
+            robot.footprint_radius = 0.39
+    return robots
+
+
+def _replay_commands(html: str) -> tuple[set[str], dict[str, dict[str, tuple]]]:
+    """The set_object paths of a replay file and its animation: path -> track name ->
+    (key times [s], values)."""
+    import base64
+    import json
+
+    import umsgpack
+
+    def unpack(v):
+        return np.frombuffer(v.data, np.float32) if isinstance(v, umsgpack.Ext) else np.asarray(v)
+
+    commands = json.loads(re.search(r"var COMMANDS = (.*);\n", html).group(1))
+    objects, tracks = set(), {}
+    for c in commands:
+        if isinstance(c, list):
+            objects.add(c[1])
+            continue
+        cmd = umsgpack.unpackb(base64.b64decode(c))
+        for anim in cmd.get("animations", ()) if cmd["type"] == "set_animation" else ():
+            for track in anim["clip"]["tracks"]:
+                tracks.setdefault(anim["path"], {})[track["name"]] = (
+                    unpack(track["times"]), unpack(track["values"]))
+    return objects, tracks
+
+
+def _held(track: tuple, when: np.ndarray) -> np.ndarray:
+    """Values of a discrete (step) track at the times ``when``."""
+    times, values = track
+    k = np.searchsorted(times, np.asarray(when, np.float32) + 1e-6, side="right") - 1
+    return values[k]
+
+
+def test_replay_marks_collision_intervals(named3, tmp_path):
+    """Robots in a collision interval show a red disc that follows the platform, an obstacle
+    in one a red overlay; each visible exactly on the key frames inside its intervals.
+    Unknown labels mark nothing; malformed collisions are refused."""
+    from mobman.viz import write_replay_info
+    from mobman.viz.collisions import CollisionMarks
+
+    t, qs, h, hd = run_of(named3, T=50, duration=4.0)
+    collisions = [
+        {"between": ["r0", "r1"], "t_start": 1.0, "t_end": 2.0, "max_penetration_m": 0.05},
+        {"between": ["r2", "obstacle 1"], "t_start": 2.5, "t_end": 3.0,
+         "max_penetration_m": 0.01},
+        {"between": ["r1", "floor"], "t_start": 3.5, "t_end": 3.6, "max_penetration_m": 0.0},
+        {"between": ["nobody", "obstacle 7"], "t_start": 0.0, "t_end": 4.0,
+         "max_penetration_m": 0.2},
+    ]
+    info = write_replay_info(tmp_path / "c.html", named3, t, qs, h, hd, OBSTACLES, fps=25,
+                             collisions=collisions)
+    assert info.n_frames == len(t)  # every sample is a key frame
+    objects, tracks = _replay_commands(info.path.read_text(encoding="utf-8"))
+    disc = [f"/mobman/collisions/robots/r{i}" for i in range(3)]
+    overlay = "/mobman/collisions/obstacles/1"
+    assert {p for p in objects if p.startswith("/mobman/collisions/")} == {*disc, overlay}
+    expected = {
+        disc[0]: (t >= 1.0) & (t <= 2.0),
+        disc[1]: ((t >= 1.0) & (t <= 2.0)) | ((t >= 3.5) & (t <= 3.6)),
+        disc[2]: (t >= 2.5) & (t <= 3.0),
+        overlay: (t >= 2.5) & (t <= 3.0),
+    }
+    for path, inside in expected.items():
+        assert inside.any()
+        assert _held(tracks[path][".visible"], t).tolist() == inside.tolist(), path
+    for i, path in enumerate(disc):  # the disc follows the platform
+        times, values = tracks[path][".position"]
+        assert np.allclose(times, t, atol=1e-5)
+        assert np.allclose(values.reshape(-1, 3)[:, :2], qs[i][:, :2], atol=1e-5)
+    scene = FormationScene(named3, OBSTACLES)
+    assert CollisionMarks.of(scene, collisions[3:]).paths() == []
+    with pytest.raises(VizError):
+        write_replay_info(tmp_path / "bad.html", named3, t, qs, h, hd,
+                          collisions=[{"between": ["r0", "r1"], "t_start": 1.0}])
+
+
+def test_replay_without_collisions_has_no_mark(replay3, named3, tmp_path):
+    """No collisions, or only unknown labels: no collision node at all."""
+    from mobman.viz import write_replay
+
+    info, _ = replay3
+    assert "/mobman/collisions" not in info.path.read_text(encoding="utf-8")
+    t, qs, h, hd = run_of(named3, T=10, duration=1.0)
+    out = write_replay(tmp_path / "u.html", named3, t, qs, h, hd, collisions=[
+        {"between": ["somebody", "floor"], "t_start": 0.0, "t_end": 1.0}])
+    assert "/mobman/collisions" not in out.read_text(encoding="utf-8")
+
+
+def test_live_viewer_marks_overlapping_footprints(named3):
+    """The live view shows a robot's disc while its footprint overlaps another's or an
+    obstacle (and the obstacle's overlay), hides it when they part, and sends a visibility
+    command only when it changes."""
+    from mobman.viz import LiveViewer
+
+    robots = named3[:2]
+    r = robots[0].footprint_radius + robots[1].footprint_radius
+    x1 = [3.0, 0.9 * r, 0.8 * r, 3.0, 3.0, 3.0]  # apart, overlap twice, apart, ...
+    y1 = [0.0, 0.0, 0.0, 0.0, 1.8 - 0.3 - 0.5 * robots[1].footprint_radius, 0.0]
+    with LiveViewer(robots, OBSTACLES, speed=float("inf"), max_fps=1e9) as viewer:
+        disc = [viewer.marks.robot_path(i) for i in range(2)]
+        overlay = [viewer.marks.obstacle_path(k) for k in range(2)]
+        assert set(disc + overlay) <= set(viewer.scene_paths())
+        sent: list[list[dict]] = []
+        window = viewer.vis.window
+        forward = window.send
+
+        def record(command):
+            sent[-1].append(command.lower())
+            forward(command)
+
+        window.send = record
+        for k, (x, y) in enumerate(zip(x1, y1, strict=True)):
+            sent.append([])
+            qs = [robot.neutral() for robot in robots]
+            qs[1][:2] = (x, y)
+            assert viewer.update(0.1 * k, qs)
+    visible = [{c["path"]: c["value"] for c in frame
+                if c["type"] == "set_property" and c["path"] in disc + overlay}
+               for frame in sent]
+    assert visible == [
+        {},
+        {disc[0]: True, disc[1]: True},
+        {},  # still overlapping: nothing sent
+        {disc[0]: False, disc[1]: False},
+        {disc[1]: True, overlay[0]: True},
+        {disc[1]: False, overlay[0]: False},
+    ]
+    moved = [{c["path"]: c["matrix"] for c in frame if c["type"] == "set_transform"
+              and c["path"] in disc} for frame in sent]
+    assert [sorted(m) for m in moved] == [[], disc, disc, [], [disc[1]], []]
+    assert np.allclose(moved[2][disc[1]][12:14], (0.8 * r, 0.0), atol=1e-6)

@@ -162,6 +162,11 @@ class ImpedanceFilter:
         """Current output rate y' (a copy)."""
         return self._v.copy()
 
+    @property
+    def at_rest(self) -> bool:
+        """True when the state (y, y') is exactly zero: a zero force keeps it there."""
+        return not (self._y.any() or self._v.any())
+
     def reset(self) -> None:
         """Set the state (y, y') back to zero."""
         self._y = np.zeros(self.shape)
@@ -254,13 +259,17 @@ class ObstacleAvoidance:
         self.filter.reset()
 
     def forces(
-        self, d: float | np.ndarray, alpha: float | np.ndarray
+        self, d: float | np.ndarray, alpha: float | np.ndarray, full_circle: bool = False,
     ) -> tuple[float | np.ndarray, float | np.ndarray]:
         """Repulsion forces (inputs of Z^-1 in eq. 16 and 17), before filtering.
 
         Args:
             d: nearest distance [m] (``inf`` when nothing is seen), >= 0.
             alpha: incidence angle [rad] in ``alpha_convention``.
+            full_circle: one robot only: the bracket ``[pi/2 - |alpha|]`` of eq. 16 unclipped,
+                so that an obstacle behind (``|alpha| > pi/2``) pushes the platform forward, away
+                from it (and turns it not: F_omega = 0 behind); the paper's laser sees only
+                ahead.
 
         Returns:
             (F_u, F_omega); F_omega is CCW positive and turns away from the obstacle.
@@ -279,7 +288,8 @@ class ObstacleAvoidance:
             alpha = math.remainder(alpha, 2.0 * math.pi)
             bracket = _HALF_PI - abs(alpha)
             if bracket <= 0.0:
-                return 0.0, 0.0
+                # behind: nothing (the paper), or a push forward and no turn (full circle)
+                return (self.k_u * (self.d_o - d) * bracket, 0.0) if full_circle else (0.0, 0.0)
             push = (self.d_o - d) * bracket
             # sign(alpha_paper) with sign(0) = 1; alpha_paper = -alpha for "ccw" (module doc)
             turn = 1.0 if self._alpha_to_paper * alpha >= 0.0 else -1.0
@@ -309,6 +319,14 @@ class ObstacleAvoidance:
 
         """
         f_u, f_omega = self.forces(d, alpha)
+        return self.filtered(f_u, f_omega, dt)
+
+    def filtered(
+        self, f_u: float | np.ndarray, f_omega: float | np.ndarray, dt: float | None = None
+    ) -> AvoidanceVelocities:
+        """One period of the impedance filter Z^-1 on given forces (e.g. summed over several
+        obstacles): the filtered (u_obs, omega_obs).
+        """
         force = self._force
         force[0] = f_u
         force[1] = f_omega
@@ -388,10 +406,16 @@ def platform_avoidance_vector(
     )
 
 
-class PlatformAvoidance:
-    """One robot's platform obstacle avoidance from its own laser (paper §6.2.1, eq. 16-18).
+#: Default gap between two footprints [m] below which a team-mate repels (eq. 16-17): below
+#: the 0.25 m at which experiment 1's platforms pass each other, so the paper's runs are unchanged.
+TEAMMATE_GAP_M = 0.15
 
-    Every control step, the nearest return ``(d, alpha)`` of the robot's scan gives
+
+class PlatformAvoidance:
+    """One robot's platform obstacle avoidance (paper §6.2.1, eq. 16-18): its own laser and the
+    team-mates' platforms.
+
+    Every control step, the nearest laser return ``(d, alpha)`` of the robot's scan gives
 
     - the QP's distance constraint (:class:`mobman.control.kinematic.base.PlatformConstraint`): the
       clearance ``d - footprint_radius`` [m] and its rate per unit of the mobility inputs,
@@ -400,24 +424,42 @@ class PlatformAvoidance:
     - through ``repulsion`` (eq. 16-17, the impedance filter), the platform entries of the
       null-space vector Lambda (eq. 18, :func:`platform_avoidance_vector`).
 
+    The nearest team-mate (:class:`mobman.control.teammates.Teammate`, from the measured
+    configurations) is an obstacle too, laser or not: its footprint gap g gives a second
+    distance constraint, and when ``g < teammate_gap`` and the laser does not see it (no scan,
+    or its bearing outside the scan's beams: behind the paper's 180 degree laser), it adds the
+    force of a return at ``d = d_o g / teammate_gap`` to the laser's (eq. 16-17 continued round
+    the platform, :meth:`ObstacleAvoidance.forces` with ``full_circle``): zero at
+    ``teammate_gap``, a laser return's largest push at contact; a team-mate behind pushes the
+    platform forward, so that braking for what is ahead does not back it into a team-mate.
+
     A step without a new scan holds the last one (a laser usually runs slower than the
-    controller); before the first scan nothing is avoided.
+    controller); before the first scan only team-mates are avoided.
 
     Args:
         robot: the controller's robot model (platform kind, footprint radius, wheelbase).
-        repulsion: the eq. 16-17 filter of this robot, or None (the QP constraint only).
+        repulsion: the eq. 16-17 filter of this robot, or None (the QP constraints only).
+        teammate_gap: footprint gap below which a team-mate repels [m] (>= 0; 0: team-mates
+            only constrain the QP).
 
     """
 
-    def __init__(self, robot: Any, repulsion: ObstacleAvoidance | None = None) -> None:
+    def __init__(self, robot: Any, repulsion: ObstacleAvoidance | None = None,
+                 teammate_gap: float = TEAMMATE_GAP_M) -> None:
         if repulsion is not None and not isinstance(repulsion, ObstacleAvoidance):
             raise ScenarioError("avoidance", f"repulsion must be an ObstacleAvoidance or None, "
                                 f"got {type(repulsion).__name__}")
         if repulsion is not None and repulsion.n_robots is not None:
             raise ScenarioError("avoidance", "repulsion must be a one-robot ObstacleAvoidance "
                                 "(n_robots=None)")
+        if isinstance(teammate_gap, bool) or not isinstance(teammate_gap, (int, float)) or not (
+            math.isfinite(teammate_gap) and teammate_gap >= 0.0
+        ):
+            raise ScenarioError("teammate_gap", f"must be a distance >= 0 [m], got "
+                                f"{teammate_gap!r}")
         self.robot = robot
         self.repulsion = repulsion
+        self.teammate_gap = float(teammate_gap)
         pf = robot.platform
         self._kind = pf.kind
         self._omni = pf.kind == "omni"
@@ -425,48 +467,98 @@ class PlatformAvoidance:
         self._radius = float(robot.footprint_radius)
         self._nv = robot.nv
         self._last: tuple[float, float, float] | None = None  # d, alpha, max_range
+        self._mate: tuple[float, float] | None = None  # this step's team-mate gap, angle
+        #: what the last :meth:`observe`'s clearance is to: ``"laser"`` (a laser return),
+        #: ``("teammate", j)`` (team-mate j's footprint) or None (nothing seen)
+        self.clearance_source: str | tuple[str, int] | None = None
+        self._span: tuple[float, float] | None = None  # bearings the last scan covers [rad]
+        self._span_of: np.ndarray | None = None
 
     def reset(self) -> None:
-        """Forget the last scan and zero the impedance filter."""
+        """Forget the last scan and team-mate and zero the impedance filter."""
         self._last = None
+        self._mate = None
+        self._span = self._span_of = None
+        self.clearance_source = None
         if self.repulsion is not None:
             self.repulsion.reset()
 
     @property
     def nearest(self) -> tuple[float, float] | None:
-        """The last nearest return ``(d [m], alpha [rad])`` used, or None before any scan."""
+        """The last nearest laser return ``(d [m], alpha [rad])`` used (None before a scan)."""
         return None if self._last is None else (self._last[0], self._last[1])
 
-    def update(
-        self, scan: Any, q: np.ndarray, v: np.ndarray, dt: float | None = None
-    ) -> tuple[np.ndarray | None, tuple]:
-        """The platform entries of Lambda (None without a filter or a scan) and the QP's
-        distance constraints (a tuple of zero or one ``PlatformConstraint``).
+    def observe(self, scan: Any, teammate: Any = None) -> float:
+        """Take this step's readings; return the platform's clearance [m]: the smaller of the
+        laser's ``d - footprint_radius`` (a return within range) and the team-mate's gap, inf
+        when there is neither.
 
         Args:
-            scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to hold
-                the last one.
-            q: measured configuration, (nq,).
-            v: measured mobility velocity, (nv,).
-            dt: time since the previous control step [s] (None: the filter's nominal period).
+            scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to
+                hold the last one.
+            teammate: this step's nearest :class:`mobman.control.teammates.Teammate`, or None.
 
         """
         if scan is not None:
             d, alpha = scan.nearest()
             self._last = (d, alpha, scan.max_range)
-        elif self._last is None:
+            if self._span is None or self._span_of is not scan.angles:
+                a = scan.angles  # the beams' bearings (one laser: computed once)
+                self._span = (float(a.min()), float(a.max()))
+                self._span_of = a
+        self._mate = None if teammate is None else (float(teammate.gap), float(teammate.angle))
+        clearance, source = math.inf, None
+        if self._last is not None:
+            d, _, max_range = self._last
+            if d < max_range:
+                clearance, source = d - self._radius, "laser"
+        if self._mate is not None and self._mate[0] < clearance:
+            clearance, source = self._mate[0], ("teammate", int(teammate.index))
+        self.clearance_source = source
+        return clearance
+
+    def update(
+        self, scan: Any, q: np.ndarray, v: np.ndarray, dt: float | None = None,
+        teammate: Any = None,
+    ) -> tuple[np.ndarray | None, tuple]:
+        """The platform entries of Lambda (None without a filter or anything to avoid) and the
+        QP's distance constraints (a tuple of zero to two ``PlatformConstraint``).
+
+        Args:
+            scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to hold
+                the last one (what :meth:`observe` took, if it was called this step).
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,).
+            dt: time since the previous control step [s] (None: the filter's nominal period).
+            teammate: the nearest :class:`mobman.control.teammates.Teammate`, or None (with
+                ``scan=None``: keep what :meth:`observe` took).
+
+        """
+        if scan is not None or teammate is not None:
+            self.observe(scan, teammate)
+        last, mate = self._last, self._mate
+        if last is None and mate is None:
             return None, ()
-        d, alpha, max_range = self._last
         cons: tuple = ()
-        if math.isfinite(d) and d < max_range:
-            grad = np.zeros(self._nv)
-            grad[0] = -math.cos(alpha)
-            if self._omni:
-                grad[1] = -math.sin(alpha)
-            cons = (PlatformConstraint(d - self._radius, grad),)
-        if self.repulsion is None:
-            return None, cons
-        vel = self.repulsion.update(d if math.isfinite(d) else np.inf, alpha, dt)
+        rep = self.repulsion
+        f_u = f_omega = 0.0
+        if last is not None:
+            d, alpha, max_range = last
+            if math.isfinite(d) and d < max_range:
+                cons = (PlatformConstraint(d - self._radius, self._grad(alpha)),)
+            if rep is not None:
+                f_u, f_omega = rep.forces(d if math.isfinite(d) else np.inf, alpha)
+        if mate is not None:
+            gap, angle = mate
+            cons = cons + (PlatformConstraint(gap, self._grad(angle)),)
+            if rep is not None and gap < self.teammate_gap and not self._laser_sees(angle):
+                m_u, m_omega = rep.forces(max(rep.d_o * gap / self.teammate_gap, 0.0), angle,
+                                          full_circle=True)
+                f_u += m_u
+                f_omega += m_omega
+        if rep is None or (f_u == 0.0 and f_omega == 0.0 and rep.filter.at_rest):
+            return None, cons  # nothing to push and nothing left to relax: Lambda's entries are 0
+        vel = rep.filtered(f_u, f_omega, dt)
         pf = self.robot.platform
         lam = platform_avoidance_vector(
             self._kind, vel, wheelbase=pf.wheelbase, speed=v[0],
@@ -474,3 +566,16 @@ class PlatformAvoidance:
             max_steer=pf.max_steer if self._carlike else None,
         )
         return lam, cons
+
+    def _laser_sees(self, angle: float) -> bool:
+        """Whether the last scan's beams span the bearing ``angle`` [rad]."""
+        span = self._span
+        return span is not None and span[0] <= angle <= span[1]
+
+    def _grad(self, alpha: float) -> np.ndarray:
+        """Rate of the distance to a point at bearing alpha per unit of the mobility inputs."""
+        grad = np.zeros(self._nv)
+        grad[0] = -math.cos(alpha)
+        if self._omni:
+            grad[1] = -math.sin(alpha)
+        return grad

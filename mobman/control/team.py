@@ -35,10 +35,12 @@ from mobman.checks import F64, as_float64
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.compensation import DynamicCompensation
 from mobman.control.formation import FormationController
+from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
 from mobman.control.scan import as_scan
+from mobman.control.teammates import Teammate, nearest_teammates
 from mobman.errors import ControlError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -85,6 +87,8 @@ class RobotDiagnostics(NamedTuple):
             the robot's velocity limits).
         nearest_obstacle: the laser's nearest return ``(d [m], alpha [rad])`` used in this
             step, or None (no avoidance, no scan yet).
+        clearance: the platform's smallest clearance this step [m], to the laser's nearest
+            return or the nearest team-mate (inf: no avoidance or nothing seen).
 
     """
 
@@ -94,6 +98,7 @@ class RobotDiagnostics(NamedTuple):
     guarded_steps: int
     v_ref_limit_ratio: float
     nearest_obstacle: tuple[float, float] | None
+    clearance: float
 
 
 @resolved_fields
@@ -109,6 +114,8 @@ class TeamCommand(NamedTuple):
         r, r_d, r_d_dot, r_tilde: actual, desired (planning) and error of the structure
             variables (eq. 5-7), (3n,) each.
         robots: per robot, :class:`RobotDiagnostics`.
+        governor: the safety governor's :class:`mobman.control.governor.GovernorState` this
+            step, or None (no governor).
 
     """
 
@@ -124,6 +131,7 @@ class TeamCommand(NamedTuple):
     r_d_dot: np.ndarray
     r_tilde: np.ndarray
     robots: list[RobotDiagnostics]
+    governor: GovernorState | None = None
 
 
 class TeamController:
@@ -134,6 +142,11 @@ class TeamController:
         formation: the formation controller (eq. 7) for ``len(robots)`` robots.
         robots: one :class:`RobotController` per robot, in formation order R1..Rn (n >= 3).
         control_dt: the nominal control period [s] (the first step's dt).
+        governor: the safety governor between planning and formation control
+            (:class:`mobman.control.governor.SafetyGovernor`), or None: the paper's scheme.
+
+    Every robot with avoidance also avoids its nearest team-mate, whose footprint the
+    controller knows from the measured configurations (no laser needed).
 
     Build one from a scenario with :meth:`from_scenario`.
     """
@@ -141,6 +154,7 @@ class TeamController:
     def __init__(
         self, plan: FormationPlan, formation: FormationController,
         robots: Sequence[RobotController], control_dt: float,
+        governor: SafetyGovernor | None = None,
     ) -> None:
         robots = list(robots)
         if len(robots) < 3:
@@ -155,15 +169,28 @@ class TeamController:
         if not (isinstance(control_dt, (int, float)) and not isinstance(control_dt, bool)
                 and math.isfinite(control_dt) and control_dt > 0):
             raise ControlError(f"control_dt must be > 0 [s], got {control_dt!r}")
+        if governor is not None and not isinstance(governor, SafetyGovernor):
+            raise ControlError(f"governor: expected a SafetyGovernor or None, got "
+                               f"{type(governor).__name__}")
         self.plan = plan
         self.formation = formation
         self.robots = robots
+        self.governor = governor
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
         self._no_scans = (None,) * self.n
+        n = self.n
+        self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
+        self._radii = np.array([rc.model.footprint_radius for rc in robots], dtype=float)
+        self._xy = np.empty((n, 2))
+        self._yaw = np.empty(n)
+        self._mate_index = np.empty(n, dtype=np.int64)
+        self._mate_gap = np.empty(n)
+        self._mate_angle = np.empty(n)
+        self._clearance = np.full(n, math.inf)
         self._t_prev: float | None = None
         self.layer_time_s = {"kinematic": 0.0, "dynamic_compensation": 0.0}
         self.steps = 0  #: steps since the controller was built or reset
@@ -228,6 +255,8 @@ class TeamController:
             rc.compensation.guarded_steps = 0
             if rc.avoidance is not None:
                 rc.avoidance.reset()
+        if self.governor is not None:
+            self.governor.reset()
 
     # ------------------------------------------------------------------ the step
     def _time_step(self, t: float) -> float:
@@ -341,7 +370,16 @@ class TeamController:
             ks = rc.model.kinematics(qs[i])
             kss.append(ks)
             x[3 * i : 3 * i + 3] = ks.h
-        plan = self.plan.sample(t)
+        clearance = self._observe(qs, readings)
+        gov = None
+        if self.governor is None:
+            plan = self.plan.sample(t)
+        else:
+            gov = self.governor.update(t, dt, clearance)
+            plan = self.plan.sample(gov.tau)
+            if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
+                plan.r_d_dot[:] *= gov.sigma
+        sigma = 1.0 if gov is None else gov.sigma
         cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
         x_d = cmd.x_d.reshape(self.n, 3)
         x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
@@ -355,10 +393,12 @@ class TeamController:
             qi, vi = qs[i], vs[i]
             av = rc.avoidance
             if av is not None:
-                lam_p, cons = av.update(readings[i], qi, vi, dt)
+                lam_p, cons = av.update(None, qi, vi, dt)  # what _observe gave it
+                if lam_p is not None and sigma == 0.0:
+                    lam_p[1:] = 0.0  # stopped: braking only, no turning in place
             else:
                 lam_p, cons = None, ()
-            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2])
+            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
             kin, comp = rc.kinematic, rc.compensation
             fb0, gs0 = kin.fallbacks, comp.guarded_steps
@@ -378,12 +418,34 @@ class TeamController:
             diags.append(RobotDiagnostics(
                 kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
                 comp.guarded_steps, ratio, None if av is None else av.nearest,
+                float(clearance[i]),
             ))
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
-                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags)
+                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov)
+
+    def _observe(self, qs: list[np.ndarray], readings: Sequence[Any]) -> np.ndarray:
+        """Give every robot with avoidance its scan and nearest team-mate.
+
+        Returns the clearances [m] (inf for a robot without avoidance).
+        """
+        clearance = self._clearance
+        if not self._avoiding:
+            return clearance
+        xy, yaw = self._xy, self._yaw
+        for i, q in enumerate(qs):
+            xy[i, 0] = q[0]
+            xy[i, 1] = q[1]
+            yaw[i] = q[2]
+        index, gap, angle = self._mate_index, self._mate_gap, self._mate_angle
+        nearest_teammates(xy, yaw, self._radii, index, gap, angle)
+        robots = self.robots
+        for i in self._avoiding:
+            mate = Teammate(int(index[i]), float(gap[i]), float(angle[i]))
+            clearance[i] = robots[i].avoidance.observe(readings[i], mate)
+        return clearance
 
 
 def _layout(model: MobileManipulator, name: str) -> str:

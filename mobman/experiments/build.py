@@ -18,6 +18,7 @@ import numpy as np
 from mobman.control.avoidance import ObstacleAvoidance, PlatformAvoidance
 from mobman.control.compensation import CompensationGains, DynamicCompensation
 from mobman.control.formation import Formation, FormationController
+from mobman.control.governor import SafetyGovernor
 from mobman.control.kinematic import KinematicGains, make_kinematic_controller
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import (
@@ -123,11 +124,14 @@ def _build_layers(sc: Scenario) -> _Parts:
         for k, o in enumerate(env_d["obstacles"])
     ]
     environment = Environment(obstacles, arm_clearance_height=env_d["arm_clearance_height"])
-    use_avoidance = bool(obstacles) and d["avoidance"]["enabled"]
+    # avoidance acts on the team-mates always (their positions are known), on obstacles through
+    # the lasers, which exist where there are obstacles to see
+    use_avoidance = d["avoidance"]["enabled"]
+    use_lasers = use_avoidance and bool(obstacles)
     robots: list[RobotController] = []
     lasers: list[LaserRangefinder | None] = []
     for i in range(n):
-        rc, laser = _robot_layers(sc, i, rng, control_dt, use_avoidance)
+        rc, laser = _robot_layers(sc, i, rng, control_dt, use_avoidance, use_lasers)
         robots.append(rc)
         lasers.append(laser)
     # the plant reads the true parameters (the models' own); the controller only chi_hat
@@ -143,12 +147,19 @@ def _build_layers(sc: Scenario) -> _Parts:
         raise ScenarioError("formation", str(exc)) from exc
     plan = build_plan(sc)
     check_scenario_feasibility(sc, true_models, plan, formation)
-    team = TeamController(plan, fc, robots, control_dt)
+    sa = d["safety"]
+    governor = None
+    if sa["governor"]:
+        with _fields({}, "safety"):
+            governor = SafetyGovernor(sa["slow_distance"], sa["stop_distance"],
+                                      sa["resume_rate"], sa["blocked_timeout"])
+    team = TeamController(plan, fc, robots, control_dt, governor)
     return _Parts(team, true_models, lasers, environment)
 
 
 def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: float,
-                  use_avoidance: bool) -> tuple[RobotController, LaserRangefinder | None]:
+                  use_avoidance: bool, use_lasers: bool,
+                  ) -> tuple[RobotController, LaserRangefinder | None]:
     """Robot ``i``'s layers (eq. 13/QP, eq. 18, eq. 20/25, avoidance) and its laser; draws
     from ``rng`` the parameter error, then the laser's seed.
     """
@@ -222,14 +233,15 @@ def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: fl
     with _fields({"dt": "rates.control_hz", "chi_hat0": "dynamics"}, "dynamics"):
         comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
     laser = avoidance = None
-    if use_avoidance:
+    if use_lasers:
         ld = d["laser"]
         laser = LaserRangefinder(ld["fov"], ld["n_beams"], ld["max_range"], ld["noise_std"],
                                  mount_xy=ld["mount_xy"], seed=int(rng.integers(2**31)))
+    if use_avoidance:
         a = d["avoidance"]
         repulsion = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"],
                                       tuple(a["impedance"]), control_dt)
-        avoidance = PlatformAvoidance(model, repulsion)
+        avoidance = PlatformAvoidance(model, repulsion, a["teammate_gap"])
     return RobotController(model, kin, sec, comp, avoidance, q0), laser
 
 

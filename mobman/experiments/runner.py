@@ -370,7 +370,8 @@ def run_scenario(
         folder.note("replay.html")
         write_replay(out / "replay.html", [rs.model for rs in sim.robots], res.t, res.q,
                      res.h, res.h_desired, scene["obstacles"],
-                     lasers=res.info.get("laser_rays"))
+                     lasers=res.info.get("laser_rays"),
+                     collisions=summary["safety"]["collisions"])  # marked red while in contact
         summary["replay"] = "replay.html"
     _write_json(out / "summary.json", summary)
     folder.close()

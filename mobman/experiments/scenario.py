@@ -88,12 +88,20 @@ frequency = 0.5            # [Hz]
 obstacles = []             # {kind = "cylinder", center = [x, y], radius = r, height = h} or
                            # {kind = "box", center = [x, y], size = [sx, sy, sz], yaw = 0.0}
 
-[avoidance]                # eq. 16-17, active when there are obstacles
+[avoidance]                # eq. 16-17: obstacles (through the lasers) and team-mates
 enabled = true
 k_u = 0.5
 k_omega = 1.0
 d_o = 1.0                  # [m] distance at which avoidance starts
 impedance = [1.0, 4.0, 4.0]   # I, B, K of Z = I s^2 + B s + K
+teammate_gap = 0.15        # [m] footprint gap below which a team-mate repels
+
+[safety]                   # the safety governor between planning and formation control
+governor = true            # false: the paper's pure scheme
+slow_distance = 0.08       # [m] platform clearance below which the trajectory slows down
+stop_distance = 0.03       # [m] ... at which it stops
+resume_rate = 0.5          # [1/s] largest rise of the speed factor
+blocked_timeout = 10.0     # [s] held (nearly) stopped this long: the run ends, blocked
 
 [laser]
 fov = 3.14159              # [rad]
@@ -158,7 +166,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
-        "faults": dict, "plant": dict,
+        "faults": dict, "plant": dict, "safety": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "plant": {"engine": str},
@@ -184,7 +192,10 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "payload": {"mass": NUM, "attach_time": NUM, "model": str, "size": list},
     "disturbance": {"amplitude": NUM, "frequency": NUM},
     "environment": {"arm_clearance_height": NUM, "obstacles": list},
-    "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list},
+    "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list,
+                  "teammate_gap": NUM},
+    "safety": {"governor": bool, "slow_distance": NUM, "stop_distance": NUM,
+               "resume_rate": NUM, "blocked_timeout": NUM},
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
@@ -216,7 +227,10 @@ DEFAULTS: dict[str, Any] = {
     "disturbance": {"amplitude": 0.0, "frequency": 0.5},
     "environment": {"arm_clearance_height": math.inf, "obstacles": []},
     "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
-                  "impedance": [1.0, 4.0, 4.0]},
+                  "impedance": [1.0, 4.0, 4.0], "teammate_gap": 0.15},
+    # below the 0.107 m at which experiment 2 passes its obstacles: the paper's runs unchanged
+    "safety": {"governor": True, "slow_distance": 0.08, "stop_distance": 0.03,
+               "resume_rate": 0.5, "blocked_timeout": 10.0},
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
               "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
@@ -317,7 +331,8 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         else:
             d.setdefault(key, default)
     for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
-                    "disturbance", "environment", "avoidance", "laser", "analysis", "faults"):
+                    "disturbance", "environment", "avoidance", "laser", "analysis", "faults",
+                    "safety"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -454,6 +469,14 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     imp = d["avoidance"]["impedance"]
     if len(imp) != 3 or not all(isinstance(x, NUM) and x > 0 for x in imp):
         raise ScenarioError("avoidance.impedance", "must be [I, B, K], all > 0", source)
+    _positive(av, "teammate_gap", "avoidance.teammate_gap", source, allow_zero=True)
+    sa = d["safety"]
+    _positive(sa, "stop_distance", "safety.stop_distance", source, allow_zero=True)
+    for k in ("slow_distance", "resume_rate", "blocked_timeout"):
+        _positive(sa, k, f"safety.{k}", source)
+    if not sa["slow_distance"] > sa["stop_distance"]:
+        raise ScenarioError("safety.slow_distance", f"must be > safety.stop_distance "
+                            f"({sa['stop_distance']} m), got {sa['slow_distance']} m", source)
     return d
 
 

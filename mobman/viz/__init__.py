@@ -4,7 +4,12 @@
 - :func:`write_replay` writes one HTML file that plays a whole run offline.
 - :class:`FormationScene` is what both draw: robots, desired (pink) / actual (yellow) /
   coincident (orange) prism triangles and edges, the carried plate, obstacles, trails,
-  laser rays.
+  laser rays; both mark collisions in red (:mod:`mobman.viz.collisions`).
+
+The scene's parts: :mod:`mobman.viz.transforms` (node motions), :mod:`mobman.viz.geometry`
+(meshcat objects), :mod:`mobman.viz.inputs` (checked inputs), :mod:`mobman.viz.viewer_page`
+(what both pages share); the live view's server: :mod:`mobman.viz.server` and its request
+checks :mod:`mobman.viz.host_guard`. The run figures are in :mod:`mobman.viz.figures`.
 
 meshcat (and tornado) are imported only when a viewer or a replay is made, never by
 ``import mobman`` or ``import mobman.viz``.

@@ -1,39 +1,14 @@
 """Live meshcat viewer of a running simulation, served on loopback only by default.
 
-meshcat's own ``ZMQWebSocketBridge`` binds its web server to every interface
-(``app.listen(port)`` without an address) and takes fixed default ports. This module serves
-the same viewer files and websocket protocol itself, from a tornado server in a background
-thread bound to ``127.0.0.1`` on a free port; drawing commands are packed in the caller's
-thread and handed to the server loop without a ZMQ round trip. A browser that connects late
-gets the current scene (the server keeps meshcat's scene tree).
-
-Every request is checked against the address and port the viewer serves on, before it is
-routed (against DNS rebinding: a web page whose own name the attacker points at 127.0.0.1
-would otherwise reach the viewer from the user's browser). The ``Host`` header must name
-port :attr:`LiveViewer.port` and one of the accepted hosts; an ``Origin`` header, when the
-request has one (always on a browser's WebSocket upgrade), must be ``http://`` with one of
-the accepted hosts and the same port; ``Origin: null`` is refused. Anything else gets
-``403 Forbidden`` (for the WebSocket: the upgrade is refused). Accepted hosts:
-
-* always: every loopback address (``127.0.0.1``, any ``127.x.y.z``, ``[::1]``, IPv4-mapped
-  ``[::ffff:127.x.y.z]``), the name ``localhost``, and the host the viewer was given (e.g. a
-  name that resolves to loopback only);
-* when serving beyond loopback (``allow_remote``): also the address or name it serves on
-  (not ``0.0.0.0`` / ``::`` themselves), the address of this machine that the connection
-  came in on (what a browser on another machine sends for ``http://<that address>:PORT/``),
-  and this machine's own names (``socket.gethostname()`` and ``socket.getfqdn()``). To
-  browse under another name, serve on it: ``host=<name>`` with ``allow_remote``.
-
-Names are compared case-insensitively and exactly (no trailing dot, no sub-domains);
-IP literals are compared as addresses (browsers send them in canonical form).
+:class:`LiveViewer` draws the team (:class:`mobman.viz.scene.FormationScene`) as it moves,
+from a server of its own (:mod:`mobman.viz.server`) that answers only requests naming its own
+address and port (:mod:`mobman.viz.host_guard`). It marks the robots and obstacles whose
+footprints overlap (:mod:`mobman.viz.collisions`).
 """
 
 from __future__ import annotations
 
-import ipaddress
 import math
-import socket
-import threading
 import time
 import warnings
 import webbrowser
@@ -42,382 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from mobman.viz.scene import (
-    CAMERA_TARGET,
-    ROOT,
-    FormationScene,
-    VizError,
-    camera_js,
-    matrix_from_trs,
-)
-
-_COMMANDS = ("set_transform", "set_object", "delete", "set_property", "set_animation")
-
-_PAGE = """<!DOCTYPE html>
-<html>
-<head><meta charset="utf-8"><title>mobman live</title>
-<style>body { margin: 0; } #meshcat-pane { width: 100vw; height: 100vh; overflow: hidden; }
-</style></head>
-<body>
-<div id="meshcat-pane"></div>
-<script src="main.min.js"></script>
-<script>
-var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-%(camera)s
-mobmanFollowCamera(viewer, MeshCat.THREE);
-viewer.connect();
-</script>
-</body>
-</html>
-"""
-
-
-def _loopback_ip(ip: ipaddress.IPv4Address | ipaddress.IPv6Address) -> bool:
-    """A loopback address of either family (``127.0.0.0/8``, ``::1``, ``::ffff:127.x.y.z``)."""
-    mapped = getattr(ip, "ipv4_mapped", None)
-    return ip.is_loopback or (mapped is not None and mapped.is_loopback)
-
-
-def _is_loopback(host: str) -> bool:
-    """Whether every address ``host`` resolves to (it is bound to all of them) is loopback."""
-    name = host.strip()
-    if name.startswith("[") and name.endswith("]"):
-        name = name[1:-1]
-    if not name:
-        return False
-    try:
-        infos = socket.getaddrinfo(name, None, type=socket.SOCK_STREAM)
-        ips = {ipaddress.ip_address(str(info[4][0]).split("%")[0]) for info in infos}
-    except (OSError, UnicodeError, ValueError):
-        return False
-    return bool(ips) and all(_loopback_ip(ip) for ip in ips)
-
-
-def _split_authority(value: str, default_port: int) -> tuple[str, int] | None:
-    """``host[:port]`` or ``[v6][:port]`` -> (lower-case host, no brackets; port), or None."""
-    if value.startswith("["):
-        end = value.find("]")
-        if end < 0:
-            return None
-        host, rest = value[1:end], value[end + 1:]
-        try:
-            ipaddress.IPv6Address(host)
-        except ValueError:
-            return None
-    else:
-        host, colon, port = value.partition(":")
-        rest = colon + port
-    if not host:
-        return None
-    if not rest:
-        return host.lower(), default_port
-    digits = rest[1:]
-    if rest[0] != ":" or not (digits.isascii() and digits.isdigit()) or len(digits) > 5:
-        return None
-    return host.lower(), int(digits)
-
-
-def _machine_names() -> set[str]:
-    """The names of this machine (lower case)."""
-    names = set()
-    for get in (socket.gethostname, socket.getfqdn):
-        try:
-            names.add(get().strip().lower())
-        except OSError:
-            pass
-    names.discard("")
-    return names
-
-
-class _HostGuard:
-    """Which ``Host`` and ``Origin`` headers the viewer answers (see the module docstring).
-
-    Args:
-        host: the address or name the server is bound to.
-        port: the port it listens on.
-        names: further accepted host names (this machine's, when serving beyond loopback).
-
-    """
-
-    def __init__(self, host: str, port: int, names: Sequence[str] = ()) -> None:
-        self.port = int(port)
-        served = host.strip().strip("[]").lower()
-        self.names = {"localhost", *(n.lower() for n in names)}
-        self.ips: set[ipaddress.IPv4Address | ipaddress.IPv6Address] = set()
-        try:
-            ip = ipaddress.ip_address(served)
-        except ValueError:
-            if served:
-                self.names.add(served)
-        else:
-            if not ip.is_unspecified:
-                self.ips.add(ip)
-
-    def _host_ok(self, host: str, local_ip: str | None) -> bool:
-        try:
-            ip = ipaddress.ip_address(host)
-        except ValueError:
-            return host in self.names
-        if _loopback_ip(ip) or ip in self.ips:
-            return True
-        if local_ip is None or ip.is_unspecified:
-            return False
-        try:
-            return ip == ipaddress.ip_address(local_ip.split("%")[0])
-        except ValueError:
-            return False
-
-    def host_ok(self, value: str | None, local_ip: str | None = None) -> bool:
-        """Whether a ``Host`` header names this server (``local_ip``: the connection's)."""
-        if not value:
-            return False
-        parsed = _split_authority(value.strip(), 80)
-        return (parsed is not None and parsed[1] == self.port
-                and self._host_ok(parsed[0], local_ip))
-
-    def origin_ok(self, value: str | None, local_ip: str | None = None) -> bool:
-        """Whether an ``Origin`` header is a page of this server (absent: None, accepted)."""
-        if value is None:
-            return True
-        value = value.strip()
-        if value[:7].lower() != "http://":
-            return False  # also "null" (sandboxed frames, file: pages) and https
-        authority = value[7:]
-        if not authority or any(c in authority for c in "/?#@\\ \t"):
-            return False
-        parsed = _split_authority(authority, 80)
-        return (parsed is not None and parsed[1] == self.port
-                and self._host_ok(parsed[0], local_ip))
-
-    def request_ok(self, request: Any) -> bool:
-        """Check a tornado ``HTTPServerRequest``: its ``Host`` and (if any) ``Origin``."""
-        local_ip = _local_ip(request)
-        headers = request.headers
-        return (self.host_ok(headers.get("Host"), local_ip)
-                and self.origin_ok(headers.get("Origin"), local_ip))
-
-
-def _local_ip(request: Any) -> str | None:
-    """The local address a tornado request came in on, or None if unknown."""
-    try:
-        return str(request.connection.stream.socket.getsockname()[0])
-    except (AttributeError, OSError, IndexError, TypeError):
-        return None
-
-
-class _Server:
-    """meshcat's viewer (static files + websocket) on one address, in a daemon thread."""
-
-    def __init__(self, host: str, port: int = 0, timeout_s: float = 10.0) -> None:
-        self.host = host
-        self.port = 0
-        self._lock = threading.Lock()
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self._loop: Any = None
-        self._sockets: set[Any] = set()
-        self.guard = _HostGuard(host, 0)
-        self._names = sorted(_machine_names()) if not _is_loopback(host) else []
-        from meshcat.servers.tree import SceneTree
-
-        self.tree = SceneTree()
-        self._thread = threading.Thread(target=self._run, args=(port,), daemon=True,
-                                        name="mobman-meshcat-server")
-        self._thread.start()
-        if not self._ready.wait(timeout_s):
-            raise VizError("the meshcat server thread did not start")
-        if self._error is not None:
-            raise VizError(f"cannot serve meshcat on {host}: {self._error}") from self._error
-
-    # server thread --------------------------------------------------------
-    def _run(self, port: int) -> None:
-        import asyncio
-
-        import tornado.httpserver
-        import tornado.netutil
-        import tornado.web
-        import tornado.websocket
-
-        from mobman.viz.scene import viewer_root
-
-        server = self
-
-        class WebSocket(tornado.websocket.WebSocketHandler):
-            def check_origin(self, origin: str) -> bool:  # noqa: D102
-                # tornado calls this only for origins it sees as cross-origin; the guard
-                # has already checked every request in Guarded.find_handler
-                return server.guard.origin_ok(origin, _local_ip(self.request))
-
-            def open(self) -> None:  # noqa: D102
-                server._sockets.add(self)
-                server._send_scene(self)
-
-            def on_message(self, message: Any) -> None:  # noqa: D102
-                pass  # image capture replies are not used
-
-            def on_close(self) -> None:  # noqa: D102
-                server._sockets.discard(self)
-
-        page = (_PAGE % {"camera": camera_js()}).encode("utf-8")
-
-        class Page(tornado.web.RequestHandler):
-            def get(self) -> None:  # noqa: D102
-                self.set_header("Content-Type", "text/html; charset=utf-8")
-                self.set_header("Cache-Control", "no-store")
-                self.write(page)
-
-        class NoCache(tornado.web.StaticFileHandler):
-            def set_extra_headers(self, path: str) -> None:  # noqa: D102
-                self.set_header("Cache-Control", "no-store, no-cache, must-revalidate, max-age=0")
-
-        class Refused(tornado.web.RequestHandler):
-            def prepare(self) -> None:  # noqa: D102
-                self.set_status(403)
-                self.set_header("Content-Type", "text/plain; charset=utf-8")
-                self.set_header("Cache-Control", "no-store")
-                self.finish("403 Forbidden: the mobman viewer answers only requests whose "
-                            "Host and Origin name its own address and port\n")
-
-        class Guarded(tornado.web.Application):
-            """Routes a request whose Host or Origin is not accepted to ``Refused``."""
-
-            def find_handler(self, request: Any, **kwargs: Any) -> Any:  # noqa: D102
-                if not server.guard.request_ok(request):
-                    return self.get_handler_delegate(request, Refused)
-                return super().find_handler(request, **kwargs)
-
-        try:
-            loop = asyncio.new_event_loop()
-            asyncio.set_event_loop(loop)
-            app = Guarded([
-                (r"/static/(?:index.html)?", Page),
-                (r"/static/(.*)", NoCache, {"path": viewer_root()}),
-                (r"/", WebSocket),
-            ], log_function=lambda handler: None)
-            socks = tornado.netutil.bind_sockets(port, address=self.host)
-            http = tornado.httpserver.HTTPServer(app)
-            http.add_sockets(socks)
-            self.port = socks[0].getsockname()[1]
-            self.guard = _HostGuard(self.host, self.port, self._names)
-            self._loop = loop
-        except BaseException as err:  # reported to the constructor
-            self._error = err
-            self._ready.set()
-            return
-        self._ready.set()
-        try:
-            loop.run_forever()
-        finally:
-            http.stop()
-            for ws in list(self._sockets):
-                ws.close()
-            loop.run_until_complete(asyncio.sleep(0))
-            loop.close()
-
-    def _send_scene(self, ws: Any) -> None:
-        from meshcat.servers.tree import walk
-
-        with self._lock:
-            blobs = []
-            for node in walk(self.tree):
-                if node.object is not None:
-                    blobs.append(node.object)
-                props = node.properties
-                blobs.extend(props.values() if isinstance(props, dict) else props)
-                if node.transform is not None:
-                    blobs.append(node.transform)
-                if node.animation is not None:
-                    blobs.append(node.animation)
-        for blob in blobs:
-            ws.write_message(blob, binary=True)
-
-    def _handle(self, cmd: str, path_str: str, key: str, data: bytes) -> None:
-        from meshcat.servers.tree import SceneTree, find_node
-
-        path = [p for p in path_str.split("/") if p]
-        with self._lock:
-            if cmd == "delete":
-                if path:
-                    parent = find_node(self.tree, path[:-1])
-                    parent.pop(path[-1], None)
-                else:
-                    self.tree = SceneTree()
-            else:
-                node = find_node(self.tree, path)
-                if cmd == "set_object":
-                    node.object = data
-                    node.properties = {}
-                elif cmd == "set_transform":
-                    node.transform = data
-                elif cmd == "set_property":
-                    if not isinstance(node.properties, dict):
-                        node.properties = {}
-                    node.properties[key] = data
-                elif cmd == "set_animation":
-                    node.animation = data
-        for ws in list(self._sockets):
-            try:
-                ws.write_message(data, binary=True)
-            except Exception:  # a closing socket; on_close removes it  # noqa: BLE001
-                self._sockets.discard(ws)
-
-    # caller thread --------------------------------------------------------
-    def submit(self, cmd: str, path: str, key: str, data: bytes) -> None:
-        """Queue one packed command for the server loop (thread-safe)."""
-        if cmd not in _COMMANDS:
-            raise VizError(f"unknown meshcat command {cmd!r}")
-        loop = self._loop
-        if loop is None or loop.is_closed():
-            raise VizError("the viewer is closed")
-        loop.call_soon_threadsafe(self._handle, cmd, path, key, data)
-
-    def object_paths(self) -> list[str]:
-        """Paths of every node holding an object in the server's scene tree."""
-        out: list[str] = []
-
-        def visit(node: Any, prefix: str) -> None:
-            if node.object is not None:
-                out.append(prefix or "/")
-            for name, child in list(node.items()):
-                visit(child, f"{prefix}/{name}")
-
-        with self._lock:
-            visit(self.tree, "")
-        return out
-
-    def flush(self, timeout_s: float = 5.0) -> None:
-        """Wait until the server loop has handled every command queued so far."""
-        done = threading.Event()
-        self._loop.call_soon_threadsafe(done.set)
-        if not done.wait(timeout_s):
-            raise VizError("the meshcat server loop is not responding")
-
-    def close(self) -> None:
-        """Stop the loop and the thread (idempotent)."""
-        loop = self._loop
-        if loop is not None and not loop.is_closed():
-            loop.call_soon_threadsafe(loop.stop)
-            self._thread.join(5.0)
-        self._loop = None
-
-
-class _ServerWindow:
-    """A meshcat ``ViewerWindow`` stand-in that hands packed commands to a :class:`_Server`."""
-
-    def __init__(self, server: _Server, web_url: str) -> None:
-        self.server = server
-        self.web_url = web_url
-
-    def send(self, command: Any) -> None:
-        import umsgpack
-
-        data = command.lower()
-        self.server.submit(data["type"], data.get("path", ""), str(data.get("property", "")),
-                           umsgpack.packb(data))
-
-    def open(self) -> _ServerWindow:
-        webbrowser.open(self.web_url, new=2)
-        return self
+from mobman.errors import VizError
+from mobman.viz.collisions import CollisionMarks
+from mobman.viz.host_guard import _HostGuard as _HostGuard  # kept importable here
+from mobman.viz.host_guard import _is_loopback
+from mobman.viz.host_guard import _machine_names as _machine_names  # kept importable here
+from mobman.viz.scene import COLOR_LASER, FormationScene
+from mobman.viz.server import _Server, _ServerWindow
+from mobman.viz.transforms import matrix_from_trs
+from mobman.viz.viewer_page import CAMERA_TARGET, ROOT, require_meshcat
 
 
 class LiveViewer:
@@ -426,10 +34,13 @@ class LiveViewer:
     Args:
         robots: the robots (``.name``, ``.model``, ``.visual_model``, ``.ee_position``).
         obstacles: obstacle dicts or objects (see :class:`mobman.viz.scene.FormationScene`).
+            While a robot's footprint disc (``footprint_radius``) overlaps another's or an
+            obstacle, both are marked red (:mod:`mobman.viz.collisions`).
         host: address to serve on; must be a loopback address unless ``allow_remote``.
             The server answers only requests whose ``Host`` (and ``Origin``, if any) name
             it: loopback addresses and ``localhost``, plus, beyond loopback, this host, the
-            machine's address the client connected to and its names (module docstring).
+            machine's address the client connected to and its names
+            (:mod:`mobman.viz.host_guard`).
         open_browser: open the viewer page in the default browser.
         speed: playback speed, simulated seconds per wall-clock second; ``update`` sleeps so
             that simulated time tracks wall time times ``speed``. ``inf`` or 0: no pacing.
@@ -458,8 +69,6 @@ class LiveViewer:
         trail_points: int = 2000,
         trail_period_s: float = 0.5,
     ) -> None:
-        from mobman.viz.scene import require_meshcat
-
         require_meshcat()
         import meshcat
         from meshcat.path import Path as MPath
@@ -495,7 +104,9 @@ class LiveViewer:
         self.vis = meshcat.Visualizer(window=_ServerWindow(self._server, self._url))
         self.vis.path = MPath(())
         self.scene.build(self.vis)
-        self._visible: dict[str, bool] = {}
+        self.marks = CollisionMarks(self.scene)
+        self.marks.build(self.vis)
+        self._visible: dict[str, bool] = dict.fromkeys(self.marks.paths(), False)
         self._trails: dict[str, list[np.ndarray]] = {}
         self._t0: float | None = None
         self._wall0 = 0.0
@@ -583,6 +194,11 @@ class LiveViewer:
             h_now[None], None if h_desired is None else np.asarray(h_desired, float)[None])
         frames.trs.update(formation.trs)
         frames.visible.update(formation.visible)
+        platforms = scene.platform_positions(q_rows)
+        marked = self.marks.visibility(*(hit[None] for hit in self.marks.overlapping(q_rows)))
+        frames.visible.update(marked)
+        frames.trs.update((path, trs) for path, trs in self.marks.disc_trs(platforms).items()
+                          if marked[path][0])  # a hidden disc is not moved
         for path, trs in frames.trs.items():
             self.vis[path].set_transform(matrix_from_trs(trs)[0])
         for path, vis in frames.visible.items():
@@ -591,7 +207,7 @@ class LiveViewer:
                 self.vis[path].set_property("visible", v)
                 self._visible[path] = v
         self._set_camera(h_now)
-        self._draw_trails(h_now, scene.platform_positions(q_rows)[0])
+        self._draw_trails(h_now, platforms[0])
         if lasers is not None:
             self._draw_lasers(lasers)
         self._last_t = t
@@ -648,7 +264,7 @@ class LiveViewer:
                 continue
             geom = mg.PointsGeometry(rays.reshape(-1, 3).astype(np.float32).T)
             self.vis[scene.laser_path(i)].set_object(
-                mg.LineSegments(geom, mg.LineBasicMaterial(color=0xE02020)))
+                mg.LineSegments(geom, mg.LineBasicMaterial(color=COLOR_LASER)))
 
     # ---------------------------------------------------------------- lifetime
     def close(self) -> None:

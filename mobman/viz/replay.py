@@ -7,7 +7,9 @@ visual model, embedding every distinct mesh once (robots sharing a mesh reuse it
 meshes and animation tracks as float32 binary arrays, and sub-sampling frames to ``fps``.
 
 The page loops the animation; ``replay.html#t=3.5`` opens it paused at t = 3.5 s (seconds
-from the start of the run), ``#t=3.5&play`` starts playing from there.
+from the start of the run), ``#t=3.5&play`` starts playing from there. Given the run's
+collisions (summary.json's ``safety.collisions``), it marks the robots and obstacles in
+contact during each interval (:mod:`mobman.viz.collisions`).
 """
 
 from __future__ import annotations
@@ -16,24 +18,20 @@ import base64
 import hashlib
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.errors import VizError
 from mobman.files import write_new
-from mobman.viz.scene import (
-    CAMERA_TARGET,
-    ROOT,
-    TRS,
-    FormationScene,
-    Frames,
-    VizError,
-    as_trajectories,
-    camera_js,
-)
+from mobman.viz.collisions import CollisionMarks
+from mobman.viz.inputs import as_trajectories
+from mobman.viz.scene import COLOR_LASER, FormationScene, Frames
+from mobman.viz.transforms import TRS, segments_trs
+from mobman.viz.viewer_page import CAMERA_TARGET, ROOT, camera_js, viewer_root
 
 _EXT_FLOAT32 = 0x17
 
@@ -222,8 +220,6 @@ _HTML = """<!DOCTYPE html>
 
 
 def _viewer_js() -> str:
-    from mobman.viz.scene import viewer_root
-
     js_path = os.path.join(viewer_root(), "main.min.js")
     with open(js_path, encoding="utf-8") as f:
         js = f.read()
@@ -287,6 +283,7 @@ def write_replay_info(
     trail_chunks: int = 60,
     max_rays: int = 16,
     follow: bool = True,
+    collisions: Sequence[Mapping[str, Any]] = (),
 ) -> ReplayInfo:
     """Write the replay file; see :func:`write_replay`. Returns sizes and counts."""
     scene = FormationScene(robots, obstacles, tol=tol)  # imports meshcat, quietly
@@ -337,12 +334,19 @@ def write_replay_info(
                 vis[node].set_object(mg.Line(mg.PointsGeometry(chunk.T.astype(np.float32)),
                                              mg.LineBasicMaterial(color=color)))
                 frames.visible[node] = times >= t0 - 1e-9
+    # collisions: red marks, shown on the key frames inside each interval
+    collisions = list(collisions)
+    if collisions:
+        marks = CollisionMarks.of(scene, collisions)
+        marks.build(vis)
+        frames.trs.update(marks.disc_trs(platforms[idx]))
+        frames.visible.update(marks.visibility(*marks.during(collisions, t[idx])))
     # laser rays: unit segments moved onto each ray
     if lasers is not None:
         if len(lasers) != n:
             raise VizError(f"lasers needs one (T, n_rays, 2, 3) array per robot, got {len(lasers)}")
         unit = mg.Line(mg.PointsGeometry(np.array([[0, 0, 0], [1, 0, 0]], np.float32).T),
-                       mg.LineBasicMaterial(color=0xE02020))
+                       mg.LineBasicMaterial(color=COLOR_LASER))
         for i, rays in enumerate(lasers):
             rays = np.asarray(rays, dtype=float)
             if rays.ndim != 4 or rays.shape[0] != len(t) or rays.shape[2:] != (2, 3):
@@ -350,7 +354,7 @@ def write_replay_info(
             pick = np.unique(np.linspace(0, rays.shape[1] - 1, min(max_rays, rays.shape[1]))
                              .astype(int))
             seg = rays[idx][:, pick]
-            trs = _segments(seg)
+            trs = segments_trs(seg[..., 0, :], seg[..., 1, :])
             for r in range(len(pick)):
                 node = f"{scene.laser_path(i)}/{r}"
                 vis[node].set_object(unit)
@@ -375,12 +379,6 @@ def write_replay_info(
                       len(window.templates))
 
 
-def _segments(rays: np.ndarray) -> TRS:
-    from mobman.viz.scene import segments_trs
-
-    return segments_trs(rays[..., 0, :], rays[..., 1, :])
-
-
 def write_replay(
     path: str | os.PathLike,
     robots: Sequence[Any],
@@ -392,6 +390,8 @@ def write_replay(
     fps: float = 25.0,
     max_frames: int = 1500,
     lasers: Sequence[np.ndarray] | None = None,
+    *,
+    collisions: Sequence[Mapping[str, Any]] = (),
     **options: Any,
 ) -> Path:
     """Write a self-contained HTML file that plays the run in a browser, offline.
@@ -408,6 +408,11 @@ def write_replay(
         max_frames: upper bound on the number of key frames.
         lasers: optional, per robot a (T, n_rays, 2, 3) array of ray start/end points [m]
             (world frame); at most ``max_rays`` (default 16) rays per robot are drawn.
+        collisions: the run's collision intervals, as summary.json's ``safety.collisions``:
+            ``{"between": [label, label], "t_start": s, "t_end": s, ...}``, times [s] on the
+            clock of ``t``; a label is a robot's ``.name`` or ``"obstacle <k>"`` (others are
+            ignored). On the key frames inside an interval, a red disc of each robot's
+            ``footprint_radius`` follows its platform and an obstacle in it is covered in red.
         options: ``tol`` [m], ``title``, ``trail_chunks``, ``max_rays``, ``follow``
             (camera follows the formation, default True).
 
@@ -417,7 +422,7 @@ def write_replay(
 
     """
     return write_replay_info(path, robots, t, qs, h, h_desired, obstacles, fps, max_frames,
-                             lasers, **options).path
+                             lasers, collisions=collisions, **options).path
 
 
 __all__ = ["RecordingWindow", "ReplayInfo", "animation_command", "render_html", "write_replay",

@@ -127,4 +127,6 @@ def safety_summary(
         "v_ref_limit_ratio_max": {
             m.name: _ratio_max(res.v_ref[i], m.velocity_limit) for i, m in enumerate(models)},
         "ee_below_floor_s": float(below.sum() * dt),
+        # the safety governor's slowed and stopped times [s] (None: no governor)
+        "governor": res.info.get("governor"),
     }

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobman.control.team import RobotController, TeamController
+from mobman.control.team import RobotController, TeamCommand, TeamController
 from mobman.errors import SimulationError
 from mobman.jit import compile_seconds, initialize
 from mobman.world.environment import Environment
@@ -37,6 +37,12 @@ from mobman.world.recorder import (
     recording_bytes,
 )
 from mobman.world.recorder import unresponsive_robots as _unresponsive_robots
+from mobman.world.safety import footprint_gaps
+
+
+class BlockedError(Exception):
+    """The safety governor kept the team stopped past its timeout (reported in the results)."""
+
 
 __all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "Disturbance", "Faults", "Payload", "Results",
            "RobotController", "Simulation"]
@@ -148,6 +154,9 @@ class Simulation:
                 if rec.check_breakdown(t, cmd.r_tilde):
                     k += 1
                     raise BreakdownError(rec.breakdown["reason"])
+                if cmd.governor is not None and cmd.governor.blocked:
+                    k += 1
+                    raise BlockedError(self._blocked_reason(cmd, truth.q))
                 if k == N - 1:
                     break
                 plant.step(channel.command(cmd.v_ref, t), t, dt)
@@ -160,6 +169,8 @@ class Simulation:
             k, completed = N, True
         except BreakdownError as exc:
             reason = f"{exc} at t = {rec.breakdown['t']:.3f} s"
+        except BlockedError as exc:
+            reason = str(exc)
         except KeyboardInterrupt:
             last = (k - 1) * dt if k > 0 else 0.0
             reason = f"interrupted at t = {last:.3f} s (last complete sample)"
@@ -169,6 +180,29 @@ class Simulation:
         res = rec.results(k, completed, reason)
         self._report(res, time.perf_counter() - wall0, compile_seconds() - compile0, t_layers0)
         return res
+
+    def _blocked_reason(self, cmd: TeamCommand, q: list[np.ndarray]) -> str:
+        """Which robot the safety governor stopped, by what, for how long."""
+        g = cmd.governor
+        team = self.team
+        label = team.labels[g.robot]
+        source = team.robots[g.robot].avoidance.clearance_source
+        if isinstance(source, tuple):
+            what = f"team-mate {team.labels[source[1]]}"
+        else:
+            what = "a laser return"
+            env = self.environment
+            if env is not None and env.obstacles:
+                radii = np.array([m.footprint_radius for m in team.models])
+                pairs, gaps = footprint_gaps([qi[None, :] for qi in q], radii, env)
+                mine = [(gaps[0, c], pair[1]) for c, pair in enumerate(pairs)
+                        if pair[0] == g.robot and isinstance(pair[1], str)]
+                if mine:
+                    obstacle = int(min(mine)[1].split()[1])  # pairs name it "obstacle m"
+                    what = f"environment.obstacles.{obstacle}"
+        return (f"blocked: the safety governor stopped the team for {g.stopped_s:.1f} s "
+                f"(safety.blocked_timeout), {label} {g.clearance:.3f} m from {what} "
+                f"(safety.stop_distance) at t = {cmd.t:.3f} s")
 
     def _attach_payload_if_due(self, t: float) -> None:
         p = self.payload
@@ -189,6 +223,11 @@ class Simulation:
             k: 1e6 * (team.layer_time_s[k] - t_layers0[k]) / steps for k in team.layer_time_s
         }
         res.info["faults"] = dict(self.channel.counters)
+        gov = team.governor
+        res.info["governor"] = None if gov is None else {
+            "slowed_s": gov.slowed_time_s, "stopped_s": gov.stopped_time_s,
+            "trajectory_time_s": gov.tau,  # how far along the planned trajectory it got
+        }
         contacts = getattr(self.plant, "contacts", None)
         if callable(contacts):  # a physics plant's contact log
             res.info["contacts"] = contacts()

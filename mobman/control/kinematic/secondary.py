@@ -77,7 +77,7 @@ class SecondaryObjectives:
 
     def compute(
         self, q: np.ndarray, platform: np.ndarray | None = None,
-        ee_velocity: np.ndarray | None = None,
+        ee_velocity: np.ndarray | None = None, task_scale: float = 1.0,
     ) -> np.ndarray:
         """Lambda (eq. 18) at configuration q.
 
@@ -86,6 +86,9 @@ class SecondaryObjectives:
             platform: the avoidance entries (eq. 16-17) of the platform, or None.
             ee_velocity: desired end-effector velocity (x, y[, z]) [m/s], used by car-like
                 platforms' steering.
+            task_scale: factor in [0, 1] on the entries that serve the task only (the arm's
+                pull, the car-like steering pull), not on the avoidance: the safety governor's
+                sigma (:mod:`mobman.control.governor`).
         """
         r = self.robot
         L = self._Lambda
@@ -94,11 +97,14 @@ class SecondaryObjectives:
         else:
             L[: r.nv_p] = platform
         if r.platform.kind == "carlike" and self.k_steer > 0:
-            L[1] += self.k_steer * (self._steer_target(q, ee_velocity) - q[3])
+            pull = self.k_steer * (self._steer_target(q, ee_velocity) - q[3])
+            L[1] += pull if task_scale == 1.0 else task_scale * pull
         if self.objective == "joints":
             L[r.nv_p :] = self.k_v * (self.theta_d - q[r.nq_p :])
         else:
             L[r.nv_p :] = self.k_w * r.manipulability_gradient(q)[r.nq_p :]
+        if task_scale != 1.0:
+            L[r.nv_p :] *= task_scale
         return L
 
     def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None) -> float:

@@ -1,0 +1,98 @@
+"""Closed-loop runs of the safety layer (issue 15): scenarios that collide under the paper's pure
+scheme run without contact with the defaults (team-mates avoided, the safety governor on).
+
+Written for the tests (not the issue's own scenarios): a heterogeneous team on a figure eight
+whose platforms the shape drives into each other, and experiment 2 with its last cylinder moved
+onto the centroid's line.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mobman import cli
+from tests.conftest import EXAMPLES
+
+HETERO = """
+name = "hetero_lemniscate_b"
+duration = 40.0
+seed = 3
+[[robots]]
+model = "panda-omni"
+label = "A"
+initial = { x = 1.1, y = 0.5, yaw = 0.3 }
+[[robots]]
+model = "kinova-carlike"
+label = "B"
+initial = { x = -0.3, y = 1.0, yaw = 0.0 }
+[[robots]]
+model = "ur5-unicycle"
+label = "C"
+initial = { x = -0.2, y = -0.9, yaw = 0.0 }
+[trajectory]
+kind = "lemniscate"
+size = 2.0
+period = 40.0
+[shape]
+p = 1.6
+q = 1.3
+beta = 1.3
+z1 = 0.7
+z2 = 0.8
+z3 = 0.6
+"""
+PURE = ["avoidance.enabled=false", "safety.governor=false"]
+CYLINDER_ON_THE_LINE = ["duration=60", "environment.obstacles.2.center=[7.8, 0.0]"]
+
+
+def _run(tmp_path, scenario, sets, name):
+    out = tmp_path / name
+    argv = ["run", str(scenario), "--out", str(out), "--no-plots", "--no-replay", "--quiet",
+            "--allow-collisions"]
+    for s in sets:
+        argv += ["--set", s]
+    code = cli.main(argv)
+    return code, json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def hetero(tmp_path_factory):
+    path = tmp_path_factory.mktemp("hetero") / "hetero.toml"
+    path.write_text(HETERO)
+    return path
+
+
+def test_a_heterogeneous_team_collides_under_the_pure_scheme(tmp_path, hetero):
+    _, s = _run(tmp_path, hetero, PURE, "pure")
+    assert s["safety"]["collisions"], "the scenario must be a hard one"
+    assert s["safety"]["min_clearance_m"]["robots"] < -0.1
+
+
+def test_the_same_team_with_the_defaults_never_touches(tmp_path, hetero):
+    code, s = _run(tmp_path, hetero, [], "defaults")
+    safety = s["safety"]
+    assert safety["collisions"] == [] and safety["min_clearance_m"]["robots"] > 0.0
+    assert safety["governor"]["slowed_s"] > 0.0
+    # it cannot pass without contact: held, then ended blocked with the robots named
+    if not s["completed"]:
+        assert s["stop_reason"].startswith("blocked:") and "team-mate" in s["stop_reason"]
+        assert code == 3
+
+
+def test_a_cylinder_on_the_line_is_hit_without_the_governor(tmp_path):
+    _, s = _run(tmp_path, EXAMPLES / "paper_experiment2.toml",
+                [*CYLINDER_ON_THE_LINE, "safety.governor=false"], "nogov")
+    hits = {tuple(c["between"]) for c in s["safety"]["collisions"]}
+    assert any("obstacle 2" in pair for pair in hits), hits
+
+
+def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path):
+    code, s = _run(tmp_path, EXAMPLES / "paper_experiment2.toml", CYLINDER_ON_THE_LINE, "gov")
+    safety = s["safety"]
+    assert code == 0 and s["completed"]
+    assert safety["collisions"] == []
+    assert 0.0 < safety["min_clearance_m"]["obstacles"] < 0.08  # it came into the slow band
+    assert safety["governor"]["slowed_s"] > 1.0
+    assert safety["governor"]["trajectory_time_s"] < 60.0  # time was lost, not the shape
