@@ -12,16 +12,77 @@ from mobman.world.plant import RobotPlant
 R = mobman.load_robot("paper")
 
 
-def test_off_mode_passes_the_command_through():
-    comp = DynamicCompensation(R, "off", R.parameters(), CompensationGains(), 0.01)
-    v_c = np.arange(R.nv, dtype=float)
+def test_off_mode_passes_the_command_through_within_the_limits():
+    comp = DynamicCompensation(R, "off", R.parameters(), CompensationGains(), 0.01,
+                               saturate="all")
+    v_c = 0.9 * R.velocity_limit * np.where(np.arange(R.nv) % 2, -1.0, 1.0)
     np.testing.assert_array_equal(comp.compute(R.neutral(), np.zeros(R.nv), v_c), v_c)
+    assert comp.saturated_steps == 0
+    big = np.arange(R.nv, dtype=float) - 2.0  # beyond the limits in both directions
+    v_ref = comp.compute(R.neutral(), np.zeros(R.nv), big)
+    np.testing.assert_array_equal(v_ref, np.clip(big, -R.velocity_limit, R.velocity_limit))
+    assert comp.saturated_steps == 1
+    raw = DynamicCompensation(R, "off", R.parameters(), CompensationGains(), 0.01,
+                              saturate="none")
+    np.testing.assert_array_equal(raw.compute(R.neutral(), np.zeros(R.nv), big), big)
+
+
+@pytest.mark.parametrize("mode", ["fixed", "adaptive"])
+def test_v_ref_is_clipped_to_the_velocity_limits_and_counted(mode):
+    comp = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01,
+                               saturate="all")
+    raw = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01,
+                              saturate="none")
+    q, v = R.neutral(), np.zeros(R.nv)
+    v_c = 3.0 * R.velocity_limit  # far beyond: eq. 20 asks for more still
+    unclipped = raw.compute(q, v, v_c)
+    v_ref = comp.compute(q, v, v_c)
+    assert np.all(np.abs(unclipped) > R.velocity_limit)
+    np.testing.assert_array_equal(v_ref, np.clip(unclipped, -R.velocity_limit,
+                                                 R.velocity_limit))
+    assert comp.saturated_steps == 1 and raw.saturated_steps == 0
+    platform = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01)
+    v_ref = platform.compute(q, v, v_c)  # the default: the platform's inputs only
+    np.testing.assert_array_equal(v_ref[R.nv_p:], unclipped[R.nv_p:])
+    np.testing.assert_array_equal(v_ref[: R.nv_p], np.clip(unclipped[: R.nv_p],
+                                  -R.velocity_limit[: R.nv_p], R.velocity_limit[: R.nv_p]))
+    with pytest.raises(mobman.ScenarioError, match="saturate"):
+        DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01, saturate=True)
+
+
+def test_no_windup_a_clipped_input_does_not_adapt():
+    """Eq. 25 with conditional integration: the clipped inputs' terms H_i v~_i Phi_i are left
+    out, the others and the leakage stay (checked against the formula in NumPy)."""
+    chi0 = R.perturbed_parameters(0.3, np.random.default_rng(1))
+    g = CompensationGains(vc_dot_filter=0)
+    comp = DynamicCompensation(R, "adaptive", chi0, g, 0.01, saturate="all")
+    q = R.neutral()
+    q[2] = 0.3
+    v = np.zeros(R.nv)
+    v_c = 0.01 * R.velocity_limit
+    v_c[0] = 5.0 * R.velocity_limit[0]  # input 0 saturates
+    comp.compute(q, v, v_c)  # the same command twice: v_c_dot = 0 in the second step
+    chi_before = comp.chi_hat.copy()
+    v_ref = comp.compute(q, v, v_c)
+    lim = R.velocity_limit
+    assert abs(v_ref[0]) == lim[0] and np.all(np.abs(v_ref[1:]) < lim[1:]), v_ref / lim
+    # the regressor of this step, from the model: Phi(q, v, v_c, sigma) (eq. 20)
+    sigma = g.L_v * np.tanh(g.K_v * (v_c - v) / g.L_v)
+    Phi = R.regressor(q, v, v_c, sigma)
+    H, v_tilde = R.servo.H, v_c - v
+    keep = np.abs(v_ref) < R.velocity_limit
+    gain = 0.01 * np.sum(H * ((Phi**2) @ comp.gamma_inv))
+    scale = min(1.0, 0.5 / gain)
+    chi_dot = comp.gamma_inv * (Phi[keep].T @ (H[keep] * v_tilde[keep])) * scale
+    chi_dot -= g.leakage * chi_before
+    np.testing.assert_allclose(comp.chi_hat, chi_before + 0.01 * chi_dot, rtol=1e-9,
+                               atol=1e-12)
 
 
 def test_control_law_eq20_with_exact_parameters_is_the_model():
     """v_ref = Phi chi = M sigma + C(q, v) v_c + G (eq. 20) when chi_hat = chi."""
     comp = DynamicCompensation(R, "fixed", R.parameters(), CompensationGains(vc_dot_filter=0),
-                               0.01)
+                               0.01, saturate="none")  # the law itself, unbounded
     rng = np.random.default_rng(0)
     q = R.neutral()
     q[2] = 0.4

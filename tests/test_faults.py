@@ -130,13 +130,14 @@ def test_actuator_saturation(tmp_path):
     sc = scenario(start_on_formation=False, robots=robots, faults={"saturation": True})
     s, ts = run(tmp_path, sc)
     assert s["completed"]
-    assert s["faults"]["saturated_commands"] > 0
+    # the controller's compensation clips the platforms' references itself (no windup); the
+    # fault channel's actuator saturation clips whatever is left
+    assert sum(s["safety"]["v_ref_saturated_steps"].values()) > 0
     lim = load_robot(model).velocity_limit
     for i in range(3):
         v = np.abs(ts[f"robot{i}_v"])
         assert np.all(v <= lim * 1.05 + 0.02), (i, v.max(axis=0), lim)
-        # ... while the controller asked for more
-    assert max(np.abs(ts[f"robot{i}_v_ref"][:, 0]).max() for i in range(3)) > lim[0]
+        assert np.all(np.abs(ts[f"robot{i}_v_ref"][:, :2]) <= lim[:2]), i
 
 
 def test_payload_step(tmp_path):

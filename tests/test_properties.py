@@ -169,7 +169,7 @@ def test_compensation_with_exact_parameters_equals_model(name, seed, mode):
     vc2 = vc1 + rng.normal(scale=0.01, size=r.nv)
     dt = 0.01
     gains = CompensationGains(K_v=10.0, L_v=5.0, vc_dot_filter=0.02)
-    comp = DynamicCompensation(r, mode, r.parameters(), gains, dt)
+    comp = DynamicCompensation(r, mode, r.parameters(), gains, dt, saturate="none")  # the law
     dyn = r.dynamics(q, v)
 
     def model_terms(vc, vc_dot):

@@ -705,7 +705,7 @@ def test_team_command_contents(team1):
     np.testing.assert_allclose(turns, np.round(turns), atol=1e-12)
     assert mobman.RobotDiagnostics._fields == (
         "fallback", "fallbacks", "guarded", "guarded_steps", "v_ref_limit_ratio",
-        "nearest_obstacle", "clearance")
+        "nearest_obstacle", "clearance", "saturated", "saturated_steps")
     for i, (diag, rc) in enumerate(zip(cmd.robots, team.robots, strict=True)):
         assert isinstance(diag, mobman.RobotDiagnostics)
         assert isinstance(diag.fallback, bool) and isinstance(diag.guarded, bool)

@@ -17,6 +17,17 @@ successive commands (first step: zero), optionally low-pass filtered.
 The adaptation gain is set per parameter relative to its nominal size,
 ``gamma^-1_jj = rate * max(|chi_hat0_j|, floor_j)^2``, so masses and small inertias adapt at
 comparable relative speeds; ``Gamma = leakage * gamma`` (the leakage is a rate [1/s]).
+
+Actuator limits: ``v_ref`` is saturated to the robot's velocity limits (``robot.velocity_limit``,
+what its servos accept), in every mode, and ``saturated_steps`` counts the steps where that
+clipped anything. ``saturate="platform"`` (the default) clips the platform's inputs only:
+with eq. 3's servo, ``tau = H (v_ref - v) - b v``, an arm joint holding a load at rest needs
+``v_ref = G / H``, which for heavy joints is beyond their velocity limit (TIAGo's torso lift:
+0.1 of 0.07 m/s) although a real servo holds them; the platform's inputs carry no gravity.
+``"all"`` clips every input, ``"none"`` keeps the paper's unbounded law. No windup: in a step where
+input i is clipped, eq. 25 leaves out that input's term ``H_i v~_i Phi_i`` (conditional
+integration: the velocity error a saturated servo cannot close says nothing about the
+parameters); the leakage still acts.
 Eq. 25 is integrated with an explicit Euler step at the control rate; where one such step
 would change ``v_ref`` by more than half the velocity error (fast adaptation on a light joint
 with a small servo gain H), the step is scaled down (``guarded_steps`` counts them): the
@@ -37,6 +48,8 @@ from mobman.robots.dynamics import RegressorWorkspace, regressor_inputs, regress
 from mobman.robots.model import MobileManipulator
 
 MODES = ("off", "fixed", "adaptive")
+#: which inputs' servo references are clipped to the velocity limits (module doc)
+SATURATE = ("platform", "all", "none")
 #: Largest gain of one sampled adaptation step on v_ref (see DynamicCompensation.compute).
 STEP_GAIN = 0.5
 
@@ -75,12 +88,14 @@ class DynamicCompensation:
         chi_hat0: initial parameter estimates, (n_params,).
         gains: :class:`CompensationGains`.
         dt: control period [s].
+        saturate: which inputs' ``v_ref`` are clipped to ``robot.velocity_limit``:
+            ``"platform"``, ``"all"`` or ``"none"`` (the paper's unbounded eq. 20; module doc).
 
     """
 
     def __init__(
         self, robot: MobileManipulator, mode: str, chi_hat0: np.ndarray,
-        gains: CompensationGains, dt: float,
+        gains: CompensationGains, dt: float, saturate: str = "platform",
     ) -> None:
         if mode not in MODES:
             raise ScenarioError(
@@ -122,6 +137,14 @@ class DynamicCompensation:
         self._vc_prev, self._vc_dot, self._v_tilde, self._sigma = self._vstate
         self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
+        self.saturated_steps = 0  #: steps whose v_ref was clipped to the velocity limits
+        if saturate not in SATURATE:
+            raise ScenarioError("saturate", f"must be one of {', '.join(SATURATE)}, got "
+                                f"{saturate!r}")
+        self.saturate = saturate
+        self._limit = np.full(nv, np.inf)  # inf: not clipped
+        clipped = {"platform": robot.nv_p, "all": nv, "none": 0}[saturate]
+        self._limit[:clipped] = np.asarray(robot.velocity_limit, dtype=float)[:clipped]
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
         self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
         self._alpha = (
@@ -215,22 +238,28 @@ class DynamicCompensation:
         if self.mode == "off":
             self._vc_prev[:] = v_c
             self._have_prev = True
-            return v_c.copy()
+            v_ref = v_c.copy()
+            if _clip(v_ref, self._limit):
+                self.saturated_steps += 1
+            return v_ref
         # RegressorWorkspace.fill's three steps, its two kernels fused with eq. 20 and 25's
         ws = self._regressor
-        _before_regressor(
+        _error_terms_and_regressor_inputs(
             v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
             ws.code, q, ws.wheelbase, ws.TTd, ws.U,
         )
         self._have_prev = True
         Y1, Y2 = ws.torque_regressors(q)
         v_ref = np.empty(nv)
-        if _after_regressor(
+        status = _servo_reference_and_adaptation(
             ws.TTd, Y1, Y2, ws.cols, ws.nq_p, ws.nv_p, v_c, self._vstate, self._gains_v,
             self._Phi, self._chi, self._leak, self._leak_to_zero(), self._mode == "adaptive",
-            dt, STEP_GAIN, v_ref,
-        ):
+            dt, STEP_GAIN, self._limit, v_ref,
+        )
+        if status & GUARDED:
             self.guarded_steps += 1
+        if status & SATURATED:
+            self.saturated_steps += 1
         return v_ref
 
 
@@ -251,22 +280,46 @@ def _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tild
 
 
 @jit
+def _clip(v_ref, limit) -> bool:
+    """Clip v_ref into [-limit, limit] in place; True when anything was clipped."""
+    clipped = False
+    for i in range(v_ref.shape[0]):
+        if v_ref[i] > limit[i]:
+            v_ref[i] = limit[i]
+            clipped = True
+        elif v_ref[i] < -limit[i]:
+            v_ref[i] = -limit[i]
+            clipped = True
+    return clipped
+
+
+#: status bits of :func:`_update`
+GUARDED = 1
+SATURATED = 2
+
+
+@jit
 def _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, adaptive, dt,
-            step_gain, v_ref) -> bool:
-    """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, then one Euler step of eq. 25 on chi_hat.
+            step_gain, limit, v_ref) -> int:
+    """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, clipped to the limits, then one Euler step
+    of eq. 25 on chi_hat without the clipped inputs' terms (no windup).
 
     The discrete-time guard: one step changes v_ref by ``dt Phi gamma^-1 Phi^T H v~``; the
     gain of that map (bounded by ``dt sum_i H_i sum_j Phi_ij^2 gamma^-1_j``) is kept below
-    ``step_gain``. Returns True when the step was scaled down.
+    ``step_gain``. Returns the status bits ``GUARDED`` (the step was scaled down) and
+    ``SATURATED`` (v_ref was clipped).
     """
     nv, n_par = Phi.shape
+    status = 0
     for i in range(nv):
         acc = 0.0
         for j in range(n_par):
             acc += Phi[i, j] * chi_hat[j]
         v_ref[i] = acc
+    if _clip(v_ref, limit):
+        status |= SATURATED
     if not adaptive:
-        return False
+        return status
     gain = 0.0
     for i in range(nv):
         acc = 0.0
@@ -278,27 +331,33 @@ def _update(Phi, chi_hat, chi_hat0, gamma_inv, H, v_tilde, leak, leak_to_zero, a
     for j in range(n_par):
         acc = 0.0
         for i in range(nv):
-            acc += H[i] * v_tilde[i] * Phi[i, j]
+            if abs(v_ref[i]) < limit[i]:  # a clipped input's error does not adapt
+                acc += H[i] * v_tilde[i] * Phi[i, j]
         chi_dot = gamma_inv[j] * acc * scale
         chi_dot -= leak * (chi_hat[j] if leak_to_zero else chi_hat[j] - chi_hat0[j])
         chi_hat[j] += chi_dot * dt
-    return gain > step_gain
+    if gain > step_gain:
+        status |= GUARDED
+    return status
 
 
 @jit
-def _before_regressor(v, v_c, vstate, have_prev, alpha, dt, gains_v, code, q, L, TTd,
-                      U) -> None:
-    """:func:`_error_terms`, then the inputs of the regressor's Pinocchio calls."""
+def _error_terms_and_regressor_inputs(v, v_c, vstate, have_prev, alpha, dt, gains_v, code, q,
+                                      L, TTd, U) -> None:
+    """:func:`_error_terms` (v_c_dot, v~, sigma of eq. 20), then the inputs of the
+    regressor's two Pinocchio calls (:func:`mobman.robots.dynamics.regressor_inputs`).
+    """
     _error_terms(v, v_c, vstate[0], have_prev, vstate[1], alpha, dt, gains_v[0], gains_v[1],
                  vstate[2], vstate[3])
     regressor_inputs(code, q, v, v_c, vstate[3], L, TTd[0], TTd[1], U)
 
 
 @jit
-def _after_regressor(TTd, Y1, Y2, cols, nq_p, nv_p, v_c, vstate, gains_v, Phi, chi, leak,
-                     leak_to_zero, adaptive, dt, step_gain, v_ref) -> bool:
-    """Phi from the Pinocchio regressors, then :func:`_update`."""
+def _servo_reference_and_adaptation(TTd, Y1, Y2, cols, nq_p, nv_p, v_c, vstate, gains_v, Phi,
+                                    chi, leak, leak_to_zero, adaptive, dt, step_gain, limit,
+                                    v_ref) -> int:
+    """Phi from the Pinocchio regressors (eq. 21-22), then :func:`_update` (eq. 20, 25)."""
     H = gains_v[2]
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
     return _update(Phi, chi[0], chi[1], chi[2], H, vstate[2], leak, leak_to_zero, adaptive,
-                   dt, step_gain, v_ref)
+                   dt, step_gain, limit, v_ref)

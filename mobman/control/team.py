@@ -89,6 +89,9 @@ class RobotDiagnostics(NamedTuple):
             step, or None (no avoidance, no scan yet).
         clearance: the platform's smallest clearance this step [m], to the laser's nearest
             return or the nearest team-mate (inf: no avoidance or nothing seen).
+        saturated: v_ref was clipped to the velocity limits in this step (the compensation's
+            actuator limits).
+        saturated_steps: saturated steps since the controller was built or reset.
 
     """
 
@@ -99,6 +102,8 @@ class RobotDiagnostics(NamedTuple):
     v_ref_limit_ratio: float
     nearest_obstacle: tuple[float, float] | None
     clearance: float
+    saturated: bool
+    saturated_steps: int
 
 
 @resolved_fields
@@ -253,6 +258,7 @@ class TeamController:
             rc.kinematic.fallbacks = 0
             rc.compensation.reset()
             rc.compensation.guarded_steps = 0
+            rc.compensation.saturated_steps = 0
             if rc.avoidance is not None:
                 rc.avoidance.reset()
         if self.governor is not None:
@@ -401,7 +407,7 @@ class TeamController:
             Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
             kin, comp = rc.kinematic, rc.compensation
-            fb0, gs0 = kin.fallbacks, comp.guarded_steps
+            fb0, gs0, ss0 = kin.fallbacks, comp.guarded_steps, comp.saturated_steps
             t0 = clock()
             v_c = kin.compute(kss[i], qi, vi, task, dt, cons)
             t1 = clock()
@@ -418,7 +424,7 @@ class TeamController:
             diags.append(RobotDiagnostics(
                 kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
                 comp.guarded_steps, ratio, None if av is None else av.nearest,
-                float(clearance[i]),
+                float(clearance[i]), comp.saturated_steps != ss0, comp.saturated_steps,
             ))
         lt = self.layer_time_s
         lt["kinematic"] += t_kin

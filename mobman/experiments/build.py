@@ -230,8 +230,9 @@ def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: fl
         leakage=dyn["leakage"], floor=dyn["floor"], leak_to=dyn["leak_to"],
         vc_dot_filter=dyn["vc_dot_filter"],
     )
-    with _fields({"dt": "rates.control_hz", "chi_hat0": "dynamics"}, "dynamics"):
-        comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt)
+    fields = {"dt": "rates.control_hz", "chi_hat0": "dynamics", "saturate": "dynamics.saturate"}
+    with _fields(fields, "dynamics"):
+        comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt, dyn["saturate"])
     laser = avoidance = None
     if use_lasers:
         ld = d["laser"]

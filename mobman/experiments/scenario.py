@@ -71,6 +71,7 @@ leakage = 0.01             # sigma-modification [1/s]
 leak_to = "zero"           # eq. 25 as printed, or "initial"
 vc_dot_filter = 0.02       # time constant of the v_c_dot filter [s]
 floor = 1e-3               # smallest parameter scale of the adaptation gain (relative)
+saturate = "platform"      # v_ref clipped to the velocity limits: platform | all | none
 
 [payload]
 mass = 0.0                 # [kg], total, shared by the end-effectors (true model only)
@@ -187,7 +188,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "dynamics": {
         "mode": str, "parameter_error": NUM, "K_v": (NUM, list), "L_v": (NUM, list),
         "adaptation_rate": NUM, "leakage": NUM, "leak_to": str, "vc_dot_filter": NUM,
-        "floor": NUM,
+        "floor": NUM, "saturate": str,
     },
     "payload": {"mass": NUM, "attach_time": NUM, "model": str, "size": list},
     "disturbance": {"amplitude": NUM, "frequency": NUM},
@@ -221,7 +222,7 @@ DEFAULTS: dict[str, Any] = {
     "dynamics": {
         "mode": "adaptive", "parameter_error": 0.3, "K_v": 10.0, "L_v": 5.0,
         "adaptation_rate": 2.0, "leakage": 0.01, "leak_to": "zero", "vc_dot_filter": 0.02,
-        "floor": 1e-3,
+        "floor": 1e-3, "saturate": "platform",
     },
     "payload": {"mass": 0.0, "attach_time": 0.0, "model": "point", "size": [1.0, 1.0, 0.05]},
     "disturbance": {"amplitude": 0.0, "frequency": 0.5},

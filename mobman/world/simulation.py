@@ -218,6 +218,8 @@ class Simulation:
         res.info["jit_compile_s"] = compile_s
         res.info["kinematic_fallbacks"] = {rc.model.name: rc.kinematic.fallbacks
                                            for rc in team.robots}
+        res.info["v_ref_saturated_steps"] = {rc.model.name: rc.compensation.saturated_steps
+                                             for rc in team.robots}
         steps = max(len(res.t), 1) * self.n
         res.info["layer_time_us"] = {
             k: 1e6 * (team.layer_time_s[k] - t_layers0[k]) / steps for k in team.layer_time_s
