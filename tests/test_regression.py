@@ -1,9 +1,11 @@
 """Regression: a shortened paper experiment 1 reproduces the recorded time series.
 
 ``tests/data/regression_exp1.npz`` was recorded before the performance work of issue 7 (and
-re-recorded twice for intended changes: the discrete-time guard of the adaptation law, then
-the URDF mend of the paper robot, whose arm no longer intersects its platform: the platform box
-is a low slab, the arm's column taller, the shoulder still at 0.35 m): 10 s
+re-recorded three times for intended changes: the discrete-time guard of the adaptation law;
+the URDF mend of the paper robot, whose arm no longer intersects its platform (the platform box
+is a low slab, the arm's column taller, the shoulder still at 0.35 m); the saturation of the
+platforms' servo references to their velocity limits, with conditional integration of eq. 25
+(issue 15: the start-up transient asked R3 for 2.7 times its forward speed limit)): 10 s
 of ``examples/paper_experiment1.toml``, every 5th control sample. Any
 optimisation of the control loop must leave the trajectory unchanged up to round-off.
 """
