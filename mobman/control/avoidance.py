@@ -117,6 +117,7 @@ class ImpedanceFilter:
         self._other: tuple[float, np.ndarray] | None = None  # the last other dt and its ZOH
         self._y = np.zeros(shape)
         self._v = np.zeros(shape)
+        self._rest = True  # the state is exactly zero (see at_rest)
 
     def coefficients(self, dt: float) -> np.ndarray:
         """The ZOH coefficients (a11, a12, a21, a22, b1, b2) for a step of ``dt`` [s], (6,) +
@@ -164,13 +165,16 @@ class ImpedanceFilter:
 
     @property
     def at_rest(self) -> bool:
-        """True when the state (y, y') is exactly zero: a zero force keeps it there."""
-        return not (self._y.any() or self._v.any())
+        """True when the state (y, y') is known to be exactly zero (after construction or a
+        reset, until the first step): a zero force keeps it there.
+        """
+        return self._rest
 
     def reset(self) -> None:
         """Set the state (y, y') back to zero."""
         self._y = np.zeros(self.shape)
         self._v = np.zeros(self.shape)
+        self._rest = True
 
     def step(self, force: float | np.ndarray, dt: float | None = None) -> np.ndarray:
         """Advance one period with ``force`` held constant; return the new output y.
@@ -192,6 +196,7 @@ class ImpedanceFilter:
         y_new = a11 * y + a12 * v + b1 * force
         self._v = a21 * y + a22 * v + b2 * force
         self._y = y_new
+        self._rest = False
         return np.array(y_new)  # a copy: callers cannot alter the filter state
 
 
@@ -496,7 +501,8 @@ class PlatformAvoidance:
         Args:
             scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to
                 hold the last one.
-            teammate: this step's nearest :class:`mobman.control.teammates.Teammate`, or None.
+            teammate: this step's nearest :class:`mobman.control.teammates.Teammate` (or an
+                ``(index, gap, angle)`` tuple), or None.
 
         """
         if scan is not None:
@@ -506,14 +512,14 @@ class PlatformAvoidance:
                 a = scan.angles  # the beams' bearings (one laser: computed once)
                 self._span = (float(a.min()), float(a.max()))
                 self._span_of = a
-        self._mate = None if teammate is None else (float(teammate.gap), float(teammate.angle))
+        self._mate = None if teammate is None else (float(teammate[1]), float(teammate[2]))
         clearance, source = math.inf, None
         if self._last is not None:
             d, _, max_range = self._last
             if d < max_range:
                 clearance, source = d - self._radius, "laser"
         if self._mate is not None and self._mate[0] < clearance:
-            clearance, source = self._mate[0], ("teammate", int(teammate.index))
+            clearance, source = self._mate[0], ("teammate", int(teammate[0]))
         self.clearance_source = source
         return clearance
 

@@ -115,7 +115,7 @@ class SafetyGovernor:
             clearances: (n,) each robot's smallest clearance this step [m] (inf: none).
 
         """
-        k = int(np.argmin(clearances))
+        k = int(clearances.argmin())
         c = float(clearances[k])
         if self.tau is not None:
             # the previous step's speed over the elapsed interval: tau = t - time lost, exactly

@@ -40,7 +40,7 @@ from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
 from mobman.control.scan import as_scan
-from mobman.control.teammates import Teammate, nearest_teammates
+from mobman.control.teammates import nearest_teammates
 from mobman.errors import ControlError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -448,8 +448,8 @@ class TeamController:
         index, gap, angle = self._mate_index, self._mate_gap, self._mate_angle
         nearest_teammates(xy, yaw, self._radii, index, gap, angle)
         robots = self.robots
-        for i in self._avoiding:
-            mate = Teammate(int(index[i]), float(gap[i]), float(angle[i]))
+        for i in self._avoiding:  # (index, gap, angle) as a Teammate, without its constructor
+            mate = (int(index[i]), float(gap[i]), float(angle[i]))
             clearance[i] = robots[i].avoidance.observe(readings[i], mate)
         return clearance
 

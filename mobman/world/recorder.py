@@ -4,11 +4,13 @@ formation-breakdown check, and the laser beams drawn in the replay.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -17,8 +19,8 @@ from mobman.jit import jit
 from mobman.world.faults import Faults
 from mobman.world.plant import GroundTruth
 
-__all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "Recorder", "Results",
-           "memory_budget_bytes", "recording_bytes"]
+__all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "DiskArrays", "Recorder",
+           "Results", "memory_budget_bytes", "recording_bytes"]
 
 #: beams of each scan kept for the replay, and the height they are drawn at [m]
 RAYS_RECORDED = 15
@@ -80,6 +82,54 @@ def memory_budget_bytes() -> int:
         return 4 << 30
 
 
+class DiskArrays:
+    """Arrays backed by files in one folder (``numpy.memmap``): a long run's recording streams
+    to disk as it is written, the memory holding only the pages in use.
+
+    Each file is created new (``O_EXCL``, ``O_NOFOLLOW``: never through a link planted in the
+    folder) and sparse until written. :meth:`close` drops the files (after the run folder's
+    ``timeseries.npz`` has been written from the arrays).
+
+    Args:
+        folder: an existing folder mobman owns (e.g. ``<run folder>/.recording``).
+
+    """
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        self.paths: list[Path] = []
+
+    def new(self, shape: int | tuple[int, ...], fill: float) -> np.ndarray:
+        """A float64 array of ``shape`` on disk, every entry ``fill`` where it is read before
+        being written (NaN: "not recorded").
+        """
+        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        path = self.folder / f"array{len(self.paths)}.f64"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        self.paths.append(path)
+        size = 8 * int(np.prod(shape))
+        with os.fdopen(fd, "r+b") as f:
+            f.truncate(size)
+            a = np.memmap(f, dtype=np.float64, mode="r+", shape=shape)
+        if fill != 0.0:
+            _fill_in_chunks(a, fill)  # a chunk at a time: the memory holds one chunk
+        return a
+
+    def close(self) -> None:
+        """Remove the files (the arrays must not be used afterwards)."""
+        for path in self.paths:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+        self.paths.clear()
+
+
+def _fill_in_chunks(a: np.ndarray, fill: float, chunk: int = 1 << 20) -> None:
+    """``a[:] = fill``, ``chunk`` entries at a time (each written page can be paged out)."""
+    flat = a.reshape(-1)
+    for k in range(0, flat.size, chunk):
+        flat[k : k + chunk] = fill
+
+
 class BreakdownError(Exception):
     """The formation broke down (reported in the results, not raised to the caller)."""
 
@@ -94,29 +144,33 @@ class Recorder:
         faults: the breakdown limits and what to do on a breakdown.
         rays: record the replay's laser beams.
         checkpoint_every_s: wall time between checkpoints [s].
+        spill: where the arrays live when the recording is streamed to disk
+            (:class:`DiskArrays`); None: in memory.
 
     """
 
     def __init__(
         self, team: TeamController, n_samples: int, faults: Faults, rays: bool,
-        checkpoint_every_s: float = 5.0,
+        checkpoint_every_s: float = 5.0, spill: DiskArrays | None = None,
     ) -> None:
         N, n = n_samples, team.n
         F = team.formation.formation
         models = team.models
         self.team = team
         self.faults = faults
+        new = np.full if spill is None else spill.new
+        nan = np.nan
         self.res = Results(
-            t=np.full(N, np.nan), r=np.full((N, F.n_vars), np.nan),
-            r_desired=np.full((N, F.n_vars), np.nan), r_tilde=np.full((N, F.n_vars), np.nan),
-            h=np.full((N, n, 3), np.nan), h_desired=np.full((N, n, 3), np.nan),
-            q=[np.full((N, m.nq), np.nan) for m in models],
-            v=[np.full((N, m.nv), np.nan) for m in models],
-            v_c=[np.full((N, m.nv), np.nan) for m in models],
-            v_ref=[np.full((N, m.nv), np.nan) for m in models],
-            chi_hat=[np.full((N, m.n_params), np.nan) for m in models],
-            min_clearance=np.full(N, np.nan),
-            internal_force=np.full(N, np.nan),
+            t=new(N, nan), r=new((N, F.n_vars), nan),
+            r_desired=new((N, F.n_vars), nan), r_tilde=new((N, F.n_vars), nan),
+            h=new((N, n, 3), nan), h_desired=new((N, n, 3), nan),
+            q=[new((N, m.nq), nan) for m in models],
+            v=[new((N, m.nv), nan) for m in models],
+            v_c=[new((N, m.nv), nan) for m in models],
+            v_ref=[new((N, m.nv), nan) for m in models],
+            chi_hat=[new((N, m.n_params), nan) for m in models],
+            min_clearance=new(N, nan),
+            internal_force=new(N, nan),
             variable_names=list(F.variable_names),
             robot_names=[m.name for m in models],
         )
@@ -125,7 +179,7 @@ class Recorder:
         self._angles = np.asarray(F.angle_mask, dtype=bool)
         self._limits = np.where(self._angles, faults.breakdown_angle_rad,
                                 faults.breakdown_position_m)
-        self.rays = [np.full((N, RAYS_RECORDED, 2, 3), np.nan) for _ in models] if rays else None
+        self.rays = [new((N, RAYS_RECORDED, 2, 3), nan) for _ in models] if rays else None
         self._ray_beams: dict[int, np.ndarray] = {}  # beams drawn in the replay, per beam count
         self.breakdown: dict | None = None
         self.checkpoint_every_s = checkpoint_every_s

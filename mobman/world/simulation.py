@@ -14,14 +14,18 @@ The plant is any :class:`mobman.world.plant.Plant`; the scenario builder
 
 from __future__ import annotations
 
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from mobman.control.team import RobotController, TeamCommand, TeamController
 from mobman.errors import SimulationError
+from mobman.files import ensure_dir
 from mobman.jit import compile_seconds, initialize
 from mobman.world.environment import Environment
 from mobman.world.faults import FaultChannel, Faults
@@ -31,6 +35,7 @@ from mobman.world.recorder import (
     LASER_HEIGHT_M,
     RAYS_RECORDED,
     BreakdownError,
+    DiskArrays,
     Recorder,
     Results,
     memory_budget_bytes,
@@ -38,6 +43,9 @@ from mobman.world.recorder import (
 )
 from mobman.world.recorder import unresponsive_robots as _unresponsive_robots
 from mobman.world.safety import footprint_gaps
+
+#: a recording larger than this streams to ``recording_dir`` (when one is given) [bytes]
+STREAM_ABOVE_BYTES = 256 << 20
 
 
 class BlockedError(Exception):
@@ -68,6 +76,10 @@ class Simulation:
         faults: :class:`mobman.world.faults.Faults` (default: none).
         payload: :class:`Payload` (default: none).
         environment: the obstacles, for viewers and reports (default: the plant's, if any).
+        recording_dir: a folder (created if missing, its parent must exist) the recording
+            streams to when it is larger than ``STREAM_ABOVE_BYTES`` (the results' arrays are
+            then disk-backed, bounded by the free disk space instead of a quarter of the
+            memory; close ``results.info["recording"]`` once they are saved); None: in memory.
 
     """
 
@@ -75,6 +87,7 @@ class Simulation:
         self, team: TeamController, plant: Plant, duration: float,
         faults: Faults | None = None, payload: Payload | None = None,
         environment: Environment | None = None,
+        recording_dir: str | os.PathLike | None = None,
     ) -> None:
         if not isinstance(plant, Plant):
             raise SimulationError(f"plant: {type(plant).__name__} does not implement "
@@ -95,12 +108,24 @@ class Simulation:
         self.sensing = [i for i, rc in enumerate(team.robots) if rc.avoidance is not None]
         samples = int(round(self.duration / self.control_dt)) + 1
         need, budget = recording_bytes(team, samples, bool(self.sensing)), memory_budget_bytes()
-        if need > budget:
+        #: where the recording streams to (a folder), or None: in memory
+        self.recording_dir = None
+        if recording_dir is not None and need > STREAM_ABOVE_BYTES:
+            self.recording_dir = Path(recording_dir)
+            free = shutil.disk_usage(self.recording_dir.parent).free
+            if 2 * need > free:  # the recording, then timeseries.npz written from it
+                raise SimulationError(
+                    f"recording {samples} control samples takes {need / 2**30:.1f} GiB twice "
+                    f"(the stream, then timeseries.npz), more than the {free / 2**30:.1f} GiB "
+                    f"free on {self.recording_dir.parent}: shorten the run (duration), lower "
+                    "the control rate (rates.control_hz) or free disk space")
+        elif need > budget:
             raise SimulationError(
                 f"recording {samples} control samples would take {need / 2**30:.1f} GiB, more "
                 f"than the {budget / 2**30:.1f} GiB a run may take (a quarter of this machine's "
                 "memory): shorten the run (duration) or lower the control rate "
-                "(rates.control_hz)")
+                "(rates.control_hz), or give the simulation a recording_dir (mobman run does: "
+                "the recording then streams to the run folder)")
         initialize()  # the compiled kernels' runtime, once per process
 
     @property
@@ -134,7 +159,10 @@ class Simulation:
         """
         team, plant, channel, dt, n = self.team, self.plant, self.channel, self.control_dt, self.n
         N = int(round(self.duration / dt)) + 1
-        rec = Recorder(team, N, self.faults, bool(self.sensing), checkpoint_every_s)
+        spill = None
+        if self.recording_dir is not None:
+            spill = DiskArrays(ensure_dir(self.recording_dir))
+        rec = Recorder(team, N, self.faults, bool(self.sensing), checkpoint_every_s, spill)
         sensing = self.sensing
         t_layers0 = dict(team.layer_time_s)
         compile0, wall0 = compile_seconds(), time.perf_counter()
@@ -178,6 +206,8 @@ class Simulation:
             reason = f"{type(exc).__name__} at t = {k * dt:.3f} s: {exc}"
             rec.res.info["exception"] = exc
         res = rec.results(k, completed, reason)
+        if spill is not None:
+            res.info["recording"] = spill  # the caller closes it once the arrays are saved
         self._report(res, time.perf_counter() - wall0, compile_seconds() - compile0, t_layers0)
         return res
 
