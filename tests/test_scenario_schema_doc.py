@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 import mobman.experiments.scenario as scenario
+import mobman.experiments.scenario_schema as scenario_schema
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -13,7 +14,7 @@ else:  # pragma: no cover
 
 
 def test_docstring_schema_is_a_valid_scenario():
-    doc = scenario.__doc__
+    doc = scenario_schema.__doc__
     start = doc.index("```toml\n") + len("```toml\n")
     block = doc[start:doc.index("```\n", start)]
     data = tomllib.loads(block)

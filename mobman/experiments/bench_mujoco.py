@@ -24,8 +24,7 @@ def mujoco_timings(number: int, repeats: int, duration: float | None) -> dict[st
         return None
     from mobman.experiments.build import build_simulation
 
-    sc = experiment1(duration)
-    sc.data["plant"]["engine"] = "mujoco"
+    sc = experiment1(duration, engine="mujoco")
     sim = build_simulation(sc)
     plant = sim.plant
     refs = [np.zeros(m.nv) for m in plant.models]

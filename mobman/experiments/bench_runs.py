@@ -27,14 +27,17 @@ def examples_dir() -> Path:
     return Path(mobman.__file__).resolve().parent.parent / "examples"
 
 
-def experiment1(duration: float | None = None) -> Scenario:
-    """The validated scenario of the paper's experiment 1, optionally shortened."""
+def experiment1(duration: float | None = None, engine: str = "pinocchio") -> Scenario:
+    """The validated scenario of the paper's experiment 1, optionally shortened, simulated by
+    ``engine`` (``[plant] engine``).
+    """
     from mobman.experiments.scenario import load_scenario
 
     overrides: list[str] = []
     if duration is not None:
         overrides = [f"duration={duration}", f"analysis.transient_s={duration / 4}"]
-    return load_scenario(examples_dir() / "paper_experiment1.toml", overrides)
+    return load_scenario(examples_dir() / "paper_experiment1.toml", overrides,
+                         {"plant.engine": engine})
 
 
 def formation_scenario(n: int, duration: float = 1.0, spacing: float = 1.2) -> Scenario:

@@ -7,7 +7,7 @@ Errors name the scenario field (and the ``--set`` item) that caused them; the bu
 from __future__ import annotations
 
 import contextlib
-import inspect
+import dataclasses
 import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -30,10 +30,11 @@ from mobman.control.planning import (
 )
 from mobman.control.team import RobotController, TeamController
 from mobman.errors import ControlError, MobmanError, ScenarioError, SimulationError, SolverError
+from mobman.experiments.config import thaw
 from mobman.experiments.scenario import Scenario, apply_override_values, attribute, load_scenario
 from mobman.experiments.validation import check_scenario_feasibility
 from mobman.robots.catalog import load_robot
-from mobman.world.environment import Environment, obstacle_from_dict
+from mobman.world.environment import Environment
 from mobman.world.pinocchio_plant import Disturbance, PinocchioPlant
 from mobman.world.plant import Plant
 from mobman.world.sensing import LaserRangefinder
@@ -51,14 +52,12 @@ def _robot_model(spec: Any, base_dir: Path, field: str):
 
 def build_plan(sc: Scenario) -> FormationPlan:
     """The planning layer from ``[trajectory]`` and ``[shape]``."""
-    d = sc.data
-    params = dict(d["trajectory"])
-    kind = params.pop("kind")
-    centroid = make_trajectory(kind, **params)
+    cfg = sc.config
+    centroid = make_trajectory(cfg.trajectory.kind, **cfg.trajectory.params)
     n = sc.n_robots
     names = shape_names(n)
-    shape = dict(d.get("shape", {}))
-    times = shape.pop("times", None)
+    shape = cfg.shape.values
+    times = cfg.shape.times
     unknown = set(shape) - set(names)
     if unknown:
         raise ScenarioError(
@@ -67,16 +66,16 @@ def build_plan(sc: Scenario) -> FormationPlan:
     missing = [k for k in names if k not in shape]
     if missing:
         raise ScenarioError("shape", f"missing entries {missing} for {n} robots")
-    if any(isinstance(v, list) for v in shape.values()):
+    if any(isinstance(v, tuple) for v in shape.values()):
         if not times:
             raise ScenarioError("shape.times", "needed when a shape entry is a list")
         keys = [
-            [shape[k][j] if isinstance(shape[k], list) else shape[k] for k in names]
+            [shape[k][j] if isinstance(shape[k], tuple) else shape[k] for k in names]
             for j in range(len(times))
         ]
         sched = InterpolatedShape(np.asarray(times, float), np.asarray(keys, float))
     else:
-        sched = ConstantShape.from_names(n, **{k: float(shape[k]) for k in names})
+        sched = ConstantShape.from_names(n, **{k: shape[k] for k in names})
     return FormationPlan(centroid, sched)
 
 
@@ -114,19 +113,16 @@ def _build(sc: Scenario) -> _Parts:
 
 def _build_layers(sc: Scenario) -> _Parts:
     """Every layer of Fig. 1 from a validated scenario (one pass, one random stream)."""
-    d = sc.data
+    cfg = sc.config
     n = sc.n_robots
-    rng = np.random.default_rng(d["seed"])
-    control_dt = 1.0 / d["rates"]["control_hz"]
-    env_d = d["environment"]
-    obstacles = [
-        obstacle_from_dict(o, f"environment.obstacles.{k}")
-        for k, o in enumerate(env_d["obstacles"])
-    ]
-    environment = Environment(obstacles, arm_clearance_height=env_d["arm_clearance_height"])
+    rng = np.random.default_rng(cfg.seed)
+    control_dt = 1.0 / cfg.rates.control_hz
+    obstacles = cfg.environment.obstacle_models()
+    environment = Environment(obstacles,
+                              arm_clearance_height=cfg.environment.arm_clearance_height)
     # avoidance acts on the team-mates always (their positions are known), on obstacles through
     # the lasers, which exist where there are obstacles to see
-    use_avoidance = d["avoidance"]["enabled"]
+    use_avoidance = cfg.avoidance.enabled
     use_lasers = use_avoidance and bool(obstacles)
     robots: list[RobotController] = []
     lasers: list[LaserRangefinder | None] = []
@@ -136,23 +132,23 @@ def _build_layers(sc: Scenario) -> _Parts:
         lasers.append(laser)
     # the plant reads the true parameters (the models' own); the controller only chi_hat
     true_models = [rc.model for rc in robots]
-    fd = d["formation"]
+    fd = cfg.formation
     try:
-        formation = Formation(n, fd["handedness"])
+        formation = Formation(n, fd.handedness)
     except (MobmanError, TypeError, ValueError) as exc:
         raise ScenarioError("formation.handedness", str(exc)) from exc
     try:
-        fc = FormationController(formation, fd["k1"], fd["k2"], jacobian_at=fd["jacobian_at"])
+        fc = FormationController(formation, fd.k1, fd.k2, jacobian_at=fd.jacobian_at)
     except (MobmanError, TypeError, ValueError) as exc:
         raise ScenarioError("formation", str(exc)) from exc
     plan = build_plan(sc)
     check_scenario_feasibility(sc, true_models, plan, formation)
-    sa = d["safety"]
+    sa = cfg.safety
     governor = None
-    if sa["governor"]:
+    if sa.governor:
         with _fields({}, "safety"):
-            governor = SafetyGovernor(sa["slow_distance"], sa["stop_distance"],
-                                      sa["resume_rate"], sa["blocked_timeout"])
+            governor = SafetyGovernor(sa.slow_distance, sa.stop_distance, sa.resume_rate,
+                                      sa.blocked_timeout)
     team = TeamController(plan, fc, robots, control_dt, governor)
     return _Parts(team, true_models, lasers, environment)
 
@@ -163,26 +159,21 @@ def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: fl
     """Robot ``i``'s layers (eq. 13/QP, eq. 18, eq. 20/25, avoidance) and its laser; draws
     from ``rng`` the parameter error, then the laser's seed.
     """
-    d = sc.data
-    rob = d["robots"][i]
-    dyn = d["dynamics"]
+    cfg = sc.config
+    rob = cfg.robots[i]
+    dyn = cfg.dynamics
     f = f"robots.{i}"
-    model = _robot_model(rob["model"], sc.base_dir, f + ".model")
-    if "label" in rob:
-        model.name = rob["label"]
+    model = _robot_model(thaw(rob.model), sc.base_dir, f + ".model")
+    if rob.label is not None:
+        model.name = rob.label
     else:
         model.name = f"R{i + 1}-{model.name}"
-    q0 = model.neutral()
-    init = rob["initial"]
-    q0[0], q0[1], q0[2] = init.get("x", 0.0), init.get("y", 0.0), init.get("yaw", 0.0)
-    if "arm_initial" in rob:
-        arm = np.asarray(rob["arm_initial"], float)
-        if arm.shape != (model.n_arm,):
-            raise ScenarioError(
-                f + ".arm_initial", f"{model.name} has {model.n_arm} arm joints: "
-                f"{model.arm_joint_names}"
-            )
-        q0[model.nq_p :] = arm
+    if rob.arm_initial is not None and len(rob.arm_initial) != model.n_arm:
+        raise ScenarioError(
+            f + ".arm_initial", f"{model.name} has {model.n_arm} arm joints: "
+            f"{model.arm_joint_names}"
+        )
+    q0 = rob.initial_configuration(model)
     lim = model.position_limited
     bad = lim & ((q0 < model.lower - 1e-9) | (q0 > model.upper + 1e-9))
     if np.any(bad):
@@ -192,57 +183,44 @@ def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: fl
             f + ".arm_initial", f"joint {name} = {q0[k]:.4f} is outside its limits "
             f"[{model.lower[k]:.4f}, {model.upper[k]:.4f}]"
         )
-    theta_d = np.asarray(rob.get("arm_desired", q0[model.nq_p :]), float)
+    theta_d = np.asarray(q0[model.nq_p :] if rob.arm_desired is None else rob.arm_desired,
+                         float)
     if theta_d.shape != (model.n_arm,):
         raise ScenarioError(f + ".arm_desired", f"needs {model.n_arm} values")
-    kd = dict(d["kinematic"])
-    kd.update(rob.get("kinematic", {}))
-    where = f"{f}.kinematic" if rob.get("kinematic") else "kinematic"
+    kd = cfg.kinematic_for(i)
+    where = f"{f}.kinematic" if rob.kinematic else "kinematic"
     gains = KinematicGains.create(
-        model.nv, K=kd["K"], L_K=kd["L_K"], D=kd["D"], L_D=kd["L_D"], W=kd["W"],
-        damping=kd["damping"], w_threshold=kd["w_threshold"], field_prefix=where,
+        model.nv, K=kd.K, L_K=kd.L_K, D=kd.D, L_D=kd.L_D, W=kd.W, damping=kd.damping,
+        w_threshold=kd.w_threshold, field_prefix=where,
     )
-    options: dict[str, Any] = {}
-    if kd["method"] == "qp":
-        options = {"solver": kd["solver"], **dict(kd.get("qp", {}))}
-        from mobman.control.kinematic.qp import QPController
-
-        valid = set(inspect.signature(QPController).parameters) - {"robot", "gains"}
-        unknown = set(options) - valid
-        if unknown:
-            raise ScenarioError(
-                f"{where}.qp", f"unknown options {sorted(unknown)}; valid: "
-                f"{', '.join(sorted(valid - {'solver'}))}"
-            )
+    options = {"solver": kd.solver, **kd.qp.keywords()} if kd.method == "qp" else {}
     try:
-        kin = make_kinematic_controller(kd["method"], model, gains, **options)
+        kin = make_kinematic_controller(kd.method, model, gains, **options)
     except ScenarioError as exc:  # the layer names its argument; the scenario, its field
         sub = "method" if exc.field == "method" else f"qp.{exc.field}"
         raise ScenarioError(f"{where}.{sub}", exc.problem) from exc
     except SolverError as exc:
         raise ScenarioError(f"{where}.solver", str(exc)) from exc
     with _fields({"theta_d": f"{f}.arm_desired", "objective": f"{where}.secondary"}, where):
-        sec = SecondaryObjectives(model, theta_d, k_v=kd["k_v"], objective=kd["secondary"],
-                                  k_w=kd["k_w"])
-    chi0 = model.perturbed_parameters(dyn["parameter_error"], rng)
+        sec = SecondaryObjectives(model, theta_d, k_v=kd.k_v, objective=kd.secondary,
+                                  k_w=kd.k_w)
+    chi0 = model.perturbed_parameters(dyn.parameter_error, rng)
     cg = CompensationGains(
-        K_v=dyn["K_v"], L_v=dyn["L_v"], adaptation_rate=dyn["adaptation_rate"],
-        leakage=dyn["leakage"], floor=dyn["floor"], leak_to=dyn["leak_to"],
-        vc_dot_filter=dyn["vc_dot_filter"],
+        K_v=dyn.K_v, L_v=dyn.L_v, adaptation_rate=dyn.adaptation_rate, leakage=dyn.leakage,
+        floor=dyn.floor, leak_to=dyn.leak_to, vc_dot_filter=dyn.vc_dot_filter,
     )
     fields = {"dt": "rates.control_hz", "chi_hat0": "dynamics", "saturate": "dynamics.saturate"}
     with _fields(fields, "dynamics"):
-        comp = DynamicCompensation(model, dyn["mode"], chi0, cg, control_dt, dyn["saturate"])
+        comp = DynamicCompensation(model, dyn.mode, chi0, cg, control_dt, dyn.saturate)
     laser = avoidance = None
     if use_lasers:
-        ld = d["laser"]
-        laser = LaserRangefinder(ld["fov"], ld["n_beams"], ld["max_range"], ld["noise_std"],
-                                 mount_xy=ld["mount_xy"], seed=int(rng.integers(2**31)))
+        ld = cfg.laser
+        laser = LaserRangefinder(ld.fov, ld.n_beams, ld.max_range, ld.noise_std,
+                                 mount_xy=ld.mount_xy, seed=int(rng.integers(2**31)))
     if use_avoidance:
-        a = d["avoidance"]
-        repulsion = ObstacleAvoidance(a["k_u"], a["k_omega"], a["d_o"],
-                                      tuple(a["impedance"]), control_dt)
-        avoidance = PlatformAvoidance(model, repulsion, a["teammate_gap"])
+        a = cfg.avoidance
+        repulsion = ObstacleAvoidance(a.k_u, a.k_omega, a.d_o, a.impedance, control_dt)
+        avoidance = PlatformAvoidance(model, repulsion, a.teammate_gap)
     return RobotController(model, kin, sec, comp, avoidance, q0), laser
 
 
@@ -253,18 +231,16 @@ def build_team(sc: Scenario) -> TeamController:
 
 def build_plant(sc: Scenario, parts: _Parts) -> Plant:
     """The simulated robots of ``[plant]`` for the controller ``parts`` were built with."""
-    d = sc.data
-    engine = d["plant"]["engine"]
-    args = (parts.true_models, parts.team.initial_configurations(), 1.0 / d["rates"]["plant_hz"])
-    disturbance = Disturbance(d["disturbance"]["amplitude"], d["disturbance"]["frequency"],
-                              d["seed"])
+    cfg = sc.config
+    engine = cfg.plant.engine
+    args = (parts.true_models, parts.team.initial_configurations(), 1.0 / cfg.rates.plant_hz)
+    disturbance = Disturbance(cfg.disturbance.amplitude, cfg.disturbance.frequency, cfg.seed)
     if engine == "mujoco":
         from mobman.world.mujoco_plant import MujocoPlant
         from mobman.world.mujoco_scene import RigidObject
 
-        pay = d["payload"]
-        rigid = (RigidObject(float(pay["mass"]), tuple(float(x) for x in pay["size"]))
-                 if pay["model"] == "rigid" else None)
+        pay = cfg.payload
+        rigid = RigidObject(pay.mass, pay.size) if pay.model == "rigid" else None
         try:
             return MujocoPlant(*args, environment=parts.environment, lasers=parts.lasers,
                                disturbance=disturbance, rigid_object=rigid)
@@ -278,14 +254,14 @@ def build_plant(sc: Scenario, parts: _Parts) -> Plant:
 
 def build_simulation(sc: Scenario) -> Simulation:
     """The closed loop of a validated scenario: its controller, its plant, faults, payload."""
-    d = sc.data
+    cfg = sc.config
     parts = _build(sc)
     plant = build_plant(sc, parts)
     try:
         return Simulation(
-            parts.team, plant, d["duration"],
-            faults=Faults(**d["faults"], seed=d["seed"]),
-            payload=Payload(d["payload"]["mass"], d["payload"]["attach_time"]),
+            parts.team, plant, cfg.duration,
+            faults=Faults(**dataclasses.asdict(cfg.faults), seed=cfg.seed),
+            payload=Payload(cfg.payload.mass, cfg.payload.attach_time),
             environment=parts.environment,
         )
     except SimulationError as exc:

@@ -59,7 +59,7 @@ def settling_time(res: Results, pos_tol: float, ang_tol: float) -> float | None:
 
 
 def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
-    """The ``summary.json`` dict of a run."""
+    """The ``summary.json`` dict of a run (the scenario's values as written in it)."""
     d = sc.data
     names = res.variable_names
     t = res.t
@@ -168,7 +168,7 @@ def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = Tru
         "h": res.h, "h_desired": res.h_desired,
         "variable_names": np.array(res.variable_names), "robot_names": np.array(res.robot_names),
         "min_clearance": res.min_clearance,
-        "transient_s": np.array(sc.data["analysis"]["transient_s"]),
+        "transient_s": np.array(sc.get("analysis.transient_s")),
     }
     if np.isfinite(res.internal_force).any():
         arrays["internal_force"] = res.internal_force
@@ -308,7 +308,7 @@ def run_scenario(
               scenario_toml(scenario.data, scenario.base_dir).encode("utf-8"))
     folder.note("scenario.toml")
     meta = {"overrides": list(overrides), "command": list(command) if command else None,
-            "versions": versions(scenario.data["plant"]["engine"])}
+            "versions": versions(scenario.config.plant.engine)}
     scene = {
         "obstacles": [o.to_dict() for o in sim.environment.obstacles]
         if sim.environment is not None else [],
@@ -331,7 +331,7 @@ def run_scenario(
         def on_frame(t, qs, h, hd):
             viewer.update(t, qs, h, hd)
 
-    bar = _Progress(scenario.data["duration"], progress)
+    bar = _Progress(scenario.config.duration, progress)
     folder.note("timeseries.npz", "summary.json")
 
     def checkpoint(partial: Results) -> None:

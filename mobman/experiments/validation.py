@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,6 +30,7 @@ from mobman._annotations import resolved_fields
 from mobman.control.formation import Formation
 from mobman.control.planning import FormationPlan
 from mobman.errors import FormationError, ScenarioError
+from mobman.experiments.config import thaw
 from mobman.experiments.scenario import Scenario
 from mobman.robots.model import MobileManipulator
 from mobman.world.environment import Environment
@@ -194,17 +195,6 @@ def _check_shape(formation: Formation, t: float, r_d: np.ndarray, source: str) -
                             source) from None
 
 
-def _initial_configuration(robot: MobileManipulator, rob: dict[str, Any]) -> np.ndarray:
-    q0 = robot.neutral()
-    init = rob.get("initial", {})
-    q0[0], q0[1], q0[2] = init.get("x", 0.0), init.get("y", 0.0), init.get("yaw", 0.0)
-    if "arm_initial" in rob:
-        arm = np.asarray(rob["arm_initial"], float)
-        if arm.shape == (robot.n_arm,):
-            q0[robot.nq_p :] = arm
-    return q0
-
-
 def check_scenario_feasibility(
     scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
     formation: Formation,
@@ -225,14 +215,14 @@ def check_scenario_feasibility(
 
     """
     source = scenario.source
-    d = scenario.data
+    cfg = scenario.config
     n = len(robots)
     if n != formation.n_robots or n != plan.n_robots:
         raise ScenarioError(
             "robots", f"{n} robots, but the formation has {formation.n_robots} and the plan "
             f"{plan.n_robots}", source,
         )
-    duration = float(d["duration"])
+    duration = cfg.duration
     grid = time_grid(duration, plan)
     names = formation.variable_names
     z_idx = [names.index(f"z{k + 1}") for k in range(n)]
@@ -291,8 +281,7 @@ def check_scenario_feasibility(
                 source,
             )
     # initial platforms
-    rob_d = d["robots"]
-    q0s = [_initial_configuration(r, rob_d[i]) for i, r in enumerate(robots)]
+    q0s = [cfg.robots[i].initial_configuration(r) for i, r in enumerate(robots)]
     for j in range(1, n):
         for i in range(j):
             dist = math.hypot(q0s[j][0] - q0s[i][0], q0s[j][1] - q0s[i][1])
@@ -304,13 +293,11 @@ def check_scenario_feasibility(
                     f"{_robot_label(robots[j], j)} overlap at the start: centres "
                     f"{dist:.3f} m apart, footprint radii sum to {need:.3f} m", source,
                 )
-    obstacles = d.get("environment", {}).get("obstacles", [])
+    obstacles = thaw(cfg.environment.obstacles)
     if obstacles:
-        from mobman.world.environment import obstacle_from_dict
         from mobman.world.safety import footprint_gaps
 
-        env = Environment(tuple(obstacle_from_dict(o, f"environment.obstacles.{k}")
-                                for k, o in enumerate(obstacles)))
+        env = Environment(cfg.environment.obstacle_models())
         radii = np.array([r.footprint_radius for r in robots])
         pairs, gaps = footprint_gaps([q[None, :2] for q in q0s], radii, env)
         for (i, what), gap in zip(pairs, gaps[0], strict=True):

@@ -368,7 +368,7 @@ def load_sweep(sweep: str | Path | Mapping[str, Any], *, check_base: bool = True
                                 f"({owners['seed']}); sweep the seed alone", source)
         seed0 = fixed.get("seed")
         if seed0 is None and scenario is not None:
-            seed0 = scenario.data.get("seed")
+            seed0 = scenario.config.seed
         if not isinstance(seed0, int) or isinstance(seed0, bool):
             raise ScenarioError("repeats", "needs an integer seed in the base scenario or "
                                 "in [set]", source)

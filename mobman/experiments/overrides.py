@@ -1,0 +1,85 @@
+"""Overrides of a scenario dict: ``--set dotted.key=value`` items (:func:`apply_overrides`),
+``{dotted.key: value}`` mappings (:func:`apply_override_values`) and their TOML literals
+(:func:`parse_value`). List indices are numbers: ``robots.0.label``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from mobman.errors import ScenarioError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["apply_override_values", "apply_overrides", "parse_value"]
+
+
+def parse_value(text: str) -> Any:
+    """Parse an override value as a TOML literal (``3``, ``0.5``, ``"x"``, ``[1, 2]``,
+    ``true``), falling back to the raw string.
+    """
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError:
+            return text
+
+
+def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
+    """``d[key] = value`` for a dotted key (list indices as numbers), creating tables."""
+    parts = key.split(".")
+    if not all(parts):
+        raise ScenarioError(key, "empty part in the dotted key")
+    node: Any = d
+    for j, part in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ScenarioError(key, f"no list element {part!r}")
+            node = node[int(part)]
+        else:
+            if part not in node:
+                node[part] = {}
+            node = node[part]
+            if not isinstance(node, (dict, list)):
+                raise ScenarioError(".".join(parts[: j + 1]), "is not a table")
+    last = parts[-1]
+    if isinstance(node, list):
+        if not last.isdigit() or int(last) >= len(node):
+            raise ScenarioError(key, f"no list element {last!r}")
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``"dotted.key=value"`` overrides (list indices as numbers: ``robots.0.label``)."""
+    d = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(str(item), "an override must look like dotted.key=value")
+        key, text = item.split("=", 1)
+        _set_dotted(d, key.strip(), parse_value(text.strip()))
+    return d
+
+
+def apply_override_values(data: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    """Apply ``{dotted.key: value}`` overrides (values as Python objects, not TOML text)."""
+    if not isinstance(values, Mapping):
+        raise ScenarioError("<overrides>", f"must be a dict of dotted keys, got "
+                            f"{type(values).__name__}")
+    d = copy.deepcopy(dict(data))
+    for key, value in values.items():
+        if not isinstance(key, str):
+            raise ScenarioError(repr(key), "override keys must be dotted strings")
+        _set_dotted(d, key.strip(), copy.deepcopy(value))
+    return d
+

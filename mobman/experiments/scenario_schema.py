@@ -1,0 +1,248 @@
+"""The scenario schema (TOML): every section, key, type and default, documented by example.
+
+Schema (every key optional unless marked; units in brackets). Unknown keys are errors.
+
+```toml
+name = "paper_experiment1"
+description = "..."
+duration = 60.0            # [s] (required)
+seed = 1                   # >= 0; seeds the parameter error, the noise and the faults
+
+[rates]
+plant_hz = 1000.0          # plant integration rate [Hz]
+control_hz = 100.0         # controller rate [Hz], zero-order hold (plant_hz a multiple of it)
+
+[plant]
+engine = "pinocchio"       # the simulated robots: mobman's batched Pinocchio model of eq. 3,
+                           # or "mujoco": wheels on the ground, contacts, a rigid object
+
+[[robots]]                 # n >= 3 tables, in formation order R1..Rn (required)
+model = "paper"            # a bundled name, or a table: {robot = "paper", <RobotSpec field> = ...}
+                           # or {urdf = "...", platform = "...", end_effector = "...", ...}
+                           # (fields of mobman.robots.spec.RobotSpec, e.g. mount, locked_joints,
+                           # platform_body, position_limits = {joint = [lower, upper]})
+label = "R1"
+initial = { x = 3.0, y = 6.0, yaw = 0.0 }   # platform pose [m, m, rad] (required)
+arm_initial = [0.0, -0.6, 1.2]             # arm joints [rad or m], default: the robot's home
+arm_desired = [0.0, -0.6065, 1.2346]       # theta_d of eq. 18, default: arm_initial
+kinematic = { method = "qp", solver = "daqp" }   # per-robot override of [kinematic] keys
+
+[formation]
+handedness = 1             # +1 / -1, or a list with one per prism
+k1 = 0.5                   # eq. 7 gains, a number or 3n numbers
+k2 = 1.0
+jacobian_at = "actual"     # or "desired"
+
+[trajectory]
+kind = "paper"             # paper | line | circle | lemniscate | spline, plus the parameters
+                           # of that kind (mobman.control.planning: e.g. line: start, velocity, psi)
+
+[shape]                    # desired shape: p, q, beta, z1, z2, z3, then q2, beta2, z4, ...
+p = 1.75                   # [m] (angles in rad); lists with `times` make it time-varying
+q = 1.2
+beta = 1.4
+z1 = 0.4
+z2 = 0.3
+z3 = 0.3
+# times = [0.0, 30.0]      # [s] key times for list-valued entries
+
+[kinematic]
+method = "pinv"            # pinv (eq. 13) | qp
+solver = "osqp"            # QP backend: osqp | proxqp | daqp | qpsolvers:<name>
+K = 1.0                    # eq. 13 gains: a number or one per entry
+L_K = 0.5
+D = 1.0
+L_D = 0.5
+W = 1.0                    # weights of the mobility inputs in J#
+damping = 1e-3             # > 0: lambda^2 near singular configurations
+w_threshold = 1e-2         # > 0: manipulability below which the damping starts
+k_v = 1.0                  # eq. 18 joint pull [1/s]
+secondary = "joints"       # or "gradient" (of the manipulability, eq. 15)
+k_w = 1.0                  # gain of the gradient
+qp = {}                    # QP options (mobman.control.kinematic.qp.QPController keywords)
+
+[dynamics]
+mode = "adaptive"          # off | fixed | adaptive
+parameter_error = 0.3      # relative error of the initial estimates (paper: 30%)
+K_v = 10.0
+L_v = 5.0
+adaptation_rate = 2.0
+leakage = 0.01             # sigma-modification [1/s]
+leak_to = "zero"           # eq. 25 as printed, or "initial"
+vc_dot_filter = 0.02       # time constant of the v_c_dot filter [s]
+floor = 1e-3               # smallest parameter scale of the adaptation gain (relative)
+saturate = "platform"      # v_ref clipped to the velocity limits: platform | all | none
+
+[payload]
+mass = 0.0                 # [kg], total, shared by the end-effectors (true model only)
+attach_time = 0.0          # [s]
+model = "point"            # point masses at the end-effectors, or "rigid": one rigid box held
+                           # at every end-effector (plant.engine = "mujoco")
+size = [1.0, 1.0, 0.05]    # the rigid box's extents [m] (uniform density)
+
+[disturbance]
+amplitude = 0.0            # bounded d(t) of eq. 3 [velocity units]
+frequency = 0.5            # [Hz]
+
+[environment]
+# arm_clearance_height = 0.25   # [m] obstacles lower than this are avoided (default: all)
+obstacles = []             # {kind = "cylinder", center = [x, y], radius = r, height = h} or
+                           # {kind = "box", center = [x, y], size = [sx, sy, sz], yaw = 0.0}
+
+[avoidance]                # eq. 16-17: obstacles (through the lasers) and team-mates
+enabled = true
+k_u = 0.5
+k_omega = 1.0
+d_o = 1.0                  # [m] distance at which avoidance starts
+impedance = [1.0, 4.0, 4.0]   # I, B, K of Z = I s^2 + B s + K
+teammate_gap = 0.15        # [m] footprint gap below which a team-mate repels
+
+[safety]                   # the safety governor between planning and formation control
+governor = true            # false: the paper's pure scheme
+slow_distance = 0.08       # [m] platform clearance below which the trajectory slows down
+stop_distance = 0.03       # [m] ... at which it stops
+resume_rate = 0.5          # [1/s] largest rise of the speed factor
+blocked_timeout = 10.0     # [s] held (nearly) stopped this long: the run ends, blocked
+
+[laser]
+fov = 3.14159              # [rad]
+n_beams = 91
+max_range = 4.0            # [m]
+noise_std = 0.0            # [m]
+mount_xy = [0.0, 0.0]      # laser position on the platform (forward, left) [m]
+
+[faults]                   # reliability testing: no fault by default
+noise_q = 0.0              # measurement noise std on q [m, rad]
+noise_v = 0.0              # ... on v
+delay_steps = 0            # servo references arrive this many control periods late
+drop_probability = 0.0     # controller updates lost at random
+saturation = false         # clip references to the velocity limits
+# unresponsive_robot = 2   # a robot (0-based) that stops responding ...
+unresponsive_at = 0.0      # ... from this time on [s]
+# Breakdown detection is on by default, from breakdown_after_s on (default: the transient):
+breakdown_position_m = 1.0 # formation error beyond which the run reports a breakdown [m]
+breakdown_angle_rad = 1.0  # ... [rad]
+on_breakdown = "stop"      # or "continue"
+
+[analysis]
+transient_s = 15.0         # default: a quarter of the run
+position_tolerance = 0.02  # [m]
+angle_tolerance = 0.02     # [rad]
+```
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+__all__ = ["DEFAULTS", "INFINITE_OK", "MAX_OBSTACLES", "MAX_ROBOTS", "MAX_SHAPE_TIMES",
+           "MAX_WAYPOINTS", "NUM", "PAYLOAD_MODELS", "PLANT_ENGINES", "QP_OPTIONS", "SCHEMA"]
+
+#: the number types of a numeric field (an integer is accepted where a number is expected)
+NUM = (int, float)
+#: the simulated robots' engines (``[plant] engine``)
+PLANT_ENGINES = ("pinocchio", "mujoco")
+#: the carried object's models (``[payload] model``)
+PAYLOAD_MODELS = ("point", "rigid")
+#: keys whose value may be infinite (TOML ``inf``)
+INFINITE_OK = frozenset({"environment.arm_clearance_height"})
+
+#: section -> {key: expected type(s)} (a type, NUM, or a tuple of those).
+SCHEMA: dict[str, dict[str, Any]] = {
+    "": {
+        "name": str, "description": str, "duration": NUM, "seed": int, "rates": dict,
+        "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
+        "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
+        "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
+        "faults": dict, "plant": dict, "safety": dict,
+    },
+    "rates": {"plant_hz": NUM, "control_hz": NUM},
+    "plant": {"engine": str},
+    "robots": {
+        "model": (str, dict), "label": str, "initial": dict, "arm_initial": list,
+        "arm_desired": list, "kinematic": dict,
+    },
+    "robots.initial": {"x": NUM, "y": NUM, "yaw": NUM},
+    "formation": {"handedness": (int, list), "k1": (NUM, list), "k2": (NUM, list),
+                  "jacobian_at": str},
+    "trajectory": {"kind": str},
+    "shape": None,  # names depend on n; checked against the formation
+    "kinematic": {
+        "method": str, "solver": str, "K": (NUM, list), "L_K": (NUM, list), "D": (NUM, list),
+        "L_D": (NUM, list), "W": (NUM, list), "damping": NUM, "w_threshold": NUM,
+        "k_v": (NUM, list), "secondary": str, "k_w": NUM, "qp": dict,
+    },
+    "dynamics": {
+        "mode": str, "parameter_error": NUM, "K_v": (NUM, list), "L_v": (NUM, list),
+        "adaptation_rate": NUM, "leakage": NUM, "leak_to": str, "vc_dot_filter": NUM,
+        "floor": NUM, "saturate": str,
+    },
+    "payload": {"mass": NUM, "attach_time": NUM, "model": str, "size": list},
+    "disturbance": {"amplitude": NUM, "frequency": NUM},
+    "environment": {"arm_clearance_height": NUM, "obstacles": list},
+    "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list,
+                  "teammate_gap": NUM},
+    "safety": {"governor": bool, "slow_distance": NUM, "stop_distance": NUM,
+               "resume_rate": NUM, "blocked_timeout": NUM},
+    "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
+              "mount_xy": list},
+    "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
+    "faults": {
+        "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
+        "saturation": bool, "unresponsive_robot": int, "unresponsive_at": NUM,
+        "breakdown_position_m": NUM, "breakdown_angle_rad": NUM, "breakdown_after_s": NUM,
+        "on_breakdown": str,
+    },
+}
+
+DEFAULTS: dict[str, Any] = {
+    "seed": 0,
+    "rates": {"plant_hz": 1000.0, "control_hz": 100.0},
+    "plant": {"engine": "pinocchio"},
+    "formation": {"handedness": 1, "k1": 0.5, "k2": 1.0, "jacobian_at": "actual"},
+    "trajectory": {"kind": "paper"},
+    "kinematic": {
+        "method": "pinv", "solver": "osqp", "K": 1.0, "L_K": 0.5, "D": 1.0, "L_D": 0.5,
+        "W": 1.0, "damping": 1e-3, "w_threshold": 1e-2, "k_v": 1.0, "secondary": "joints",
+        "k_w": 1.0, "qp": {},
+    },
+    "dynamics": {
+        "mode": "adaptive", "parameter_error": 0.3, "K_v": 10.0, "L_v": 5.0,
+        "adaptation_rate": 2.0, "leakage": 0.01, "leak_to": "zero", "vc_dot_filter": 0.02,
+        "floor": 1e-3, "saturate": "platform",
+    },
+    "payload": {"mass": 0.0, "attach_time": 0.0, "model": "point", "size": [1.0, 1.0, 0.05]},
+    "disturbance": {"amplitude": 0.0, "frequency": 0.5},
+    "environment": {"arm_clearance_height": math.inf, "obstacles": []},
+    "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
+                  "impedance": [1.0, 4.0, 4.0], "teammate_gap": 0.15},
+    # below the 0.107 m at which experiment 2 passes its obstacles: the paper's runs unchanged
+    "safety": {"governor": True, "slow_distance": 0.08, "stop_distance": 0.03,
+               "resume_rate": 0.5, "blocked_timeout": 10.0},
+    "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
+              "mount_xy": [0.0, 0.0]},
+    "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
+    "faults": {
+        "noise_q": 0.0, "noise_v": 0.0, "delay_steps": 0, "drop_probability": 0.0,
+        "saturation": False, "unresponsive_at": 0.0, "breakdown_position_m": 1.0,
+        "breakdown_angle_rad": 1.0, "on_breakdown": "stop",
+    },
+}
+
+#: the QP options of ``[kinematic] qp`` (keywords of
+#: :class:`mobman.control.kinematic.qp.QPController`) and their types, checked at load whether the
+#: QP is used or not
+QP_OPTIONS: dict[str, Any] = {
+    "task": str, "task_weight": NUM, "secondary_weight": NUM, "regularization": NUM,
+    "acceleration_limit": (NUM, list), "position_limit_margin": NUM, "damper_gain": NUM,
+    "damper_distances": list, "solver_options": dict, "slack_weight": NUM, "max_dampers": int,
+}
+
+#: bounds of the size-like inputs: what one run on this machine class can hold and compute in
+#: reasonable time (the recording's size is checked against the machine's memory when built)
+MAX_ROBOTS = 1000
+MAX_OBSTACLES = 10_000
+MAX_WAYPOINTS = 100_000
+MAX_SHAPE_TIMES = 100_000
+
