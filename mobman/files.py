@@ -14,8 +14,9 @@ import json
 import os
 import stat
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -95,6 +96,13 @@ def write_new(path: str | os.PathLike, data: bytes) -> None:
     never written through), then renamed over ``path`` (a link at ``path`` is replaced, not
     followed).
     """
+    write_new_with(path, lambda f: f.write(data))
+
+
+def write_new_with(path: str | os.PathLike, write: Callable[[BinaryIO], object]) -> None:
+    """:func:`write_new` for content that ``write(file)`` streams into the (seekable) file,
+    e.g. ``numpy.savez``: nothing is held in memory beyond what ``write`` holds.
+    """
     path = Path(path)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
     for k in range(100):
@@ -104,8 +112,8 @@ def write_new(path: str | os.PathLike, data: bytes) -> None:
         except FileExistsError:
             continue
         try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
+            with os.fdopen(fd, "w+b") as f:
+                write(f)
             os.replace(tmp, path)
         except BaseException:
             tmp.unlink(missing_ok=True)

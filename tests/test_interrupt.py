@@ -113,8 +113,8 @@ def _short(**changes) -> Scenario:
 def _patched_build(monkeypatch, layer: str, robot: int, at_step: int, action):
     orig = runner.build_simulation
 
-    def build(sc):
-        sim = orig(sc)
+    def build(sc, **kwargs):
+        sim = orig(sc, **kwargs)
         obj = getattr(sim.robots[robot], layer)
         compute = obj.compute
         calls = {"n": 0}

@@ -13,11 +13,20 @@ from mobman.world.recorder import memory_budget_bytes, recording_bytes
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 
 
-def test_a_run_too_long_to_record_is_refused_before_anything_is_allocated(tmp_path, capsys):
+def test_a_run_too_long_to_record_is_refused_before_anything_is_allocated(tmp_path, capsys,
+                                                                          monkeypatch):
+    import collections
+
+    import mobman.world.simulation as simulation
+
+    usage = collections.namedtuple("Usage", "total used free")(1 << 40, 0, 100 << 30)
+    monkeypatch.setattr(simulation.shutil, "disk_usage", lambda path: usage)  # 100 GiB free
     code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--set", "duration=1e6"])
     err = capsys.readouterr().err
     assert code == 2
-    assert "[duration] recording 100000001 control samples would take" in err
+    # mobman run streams a long recording to the run folder: the bound is the free disk
+    assert "[duration] recording 100000001 control samples takes" in err
+    assert "GiB free on" in err
     assert "rates.control_hz" in err and "(--set duration=1e6)" in err
     assert not (tmp_path / "x").exists()
 

@@ -79,3 +79,18 @@ def test_disk_arrays_never_write_through_a_planted_link(tmp_path):
     with pytest.raises(OSError):
         DiskArrays(folder).new((10,), np.nan)
     assert target.read_bytes() == b"keep"
+
+
+def test_mobman_run_streams_into_the_run_folder_and_cleans_up(tmp_path, monkeypatch):
+    from mobman import cli
+
+    argv = ["run", str(EXP1), "--no-plots", "--no-replay", "--quiet", "--set", "duration=1.0"]
+    assert cli.main([*argv, "--out", str(tmp_path / "memory")]) == 0
+    monkeypatch.setattr(simulation, "STREAM_ABOVE_BYTES", 0)
+    out = tmp_path / "streamed"
+    assert cli.main([*argv, "--out", str(out)]) == 0
+    assert not (out / ".recording").exists()  # the stream is gone once saved
+    a, b = np.load(tmp_path / "memory" / "timeseries.npz"), np.load(out / "timeseries.npz")
+    assert a.files == b.files
+    for name in a.files:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)

@@ -252,8 +252,11 @@ def build_plant(sc: Scenario, parts: _Parts) -> Plant:
                           disturbance=disturbance)
 
 
-def build_simulation(sc: Scenario) -> Simulation:
-    """The closed loop of a validated scenario: its controller, its plant, faults, payload."""
+def build_simulation(sc: Scenario, recording_dir: str | os.PathLike | None = None) -> Simulation:
+    """The closed loop of a validated scenario: its controller, its plant, faults, payload;
+    ``recording_dir``: where a long run's recording streams (see
+    :class:`mobman.world.simulation.Simulation`).
+    """
     cfg = sc.config
     parts = _build(sc)
     plant = build_plant(sc, parts)
@@ -262,7 +265,7 @@ def build_simulation(sc: Scenario) -> Simulation:
             parts.team, plant, cfg.duration,
             faults=Faults(**dataclasses.asdict(cfg.faults), seed=cfg.seed),
             payload=Payload(cfg.payload.mass, cfg.payload.attach_time),
-            environment=parts.environment,
+            environment=parts.environment, recording_dir=recording_dir,
         )
     except SimulationError as exc:
         if "recording" in str(exc):

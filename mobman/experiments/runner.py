@@ -11,7 +11,6 @@ re-exported here.
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import math
 import os
@@ -34,9 +33,12 @@ from mobman.experiments.build import (
 from mobman.experiments.progress import Progress
 from mobman.experiments.run_folder import RunFolder, scenario_toml
 from mobman.experiments.scenario import Scenario
-from mobman.files import write_new
+from mobman.files import write_new, write_new_with
 from mobman.world.safety import safety_summary
 from mobman.world.simulation import Results, Simulation
+
+#: the folder inside the run folder a long run's recording streams to (removed at the end)
+RECORDING_DIR = ".recording"
 
 __all__ = ["build_plan", "build_plant", "build_simulation", "build_team", "run_scenario",
            "save_timeseries", "settling_time", "summarize", "team_from_scenario", "versions"]
@@ -178,9 +180,8 @@ def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = Tru
         arrays[f"robot{i}_v_c"] = res.v_c[i]
         arrays[f"robot{i}_v_ref"] = res.v_ref[i]
         arrays[f"robot{i}_chi_hat"] = res.chi_hat[i]
-    buf = io.BytesIO()
-    (np.savez_compressed if compress else np.savez)(buf, **arrays)
-    write_new(path, buf.getvalue())
+    save = np.savez_compressed if compress else np.savez
+    write_new_with(path, lambda f: save(f, **arrays))  # streamed: the arrays may be on disk
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -302,7 +303,8 @@ def run_scenario(
 
     """
     folder = RunFolder(out_dir, force)  # checked before anything is built or written
-    sim = build_simulation(scenario)
+    recording = Path(out_dir) / RECORDING_DIR  # a long run's recording streams there
+    sim = build_simulation(scenario, recording_dir=recording)
     out = folder.open()
     write_new(out / "scenario.toml",
               scenario_toml(scenario.data, scenario.base_dir).encode("utf-8"))
@@ -333,6 +335,8 @@ def run_scenario(
 
     bar = _Progress(scenario.config.duration, progress)
     folder.note("timeseries.npz", "summary.json")
+    if sim.recording_dir is not None:
+        folder.note(RECORDING_DIR, f"{RECORDING_DIR}/*")
 
     def checkpoint(partial: Results) -> None:
         save_timeseries(out / "timeseries.npz", partial, scenario, compress=False)
@@ -374,5 +378,10 @@ def run_scenario(
                      collisions=summary["safety"]["collisions"])  # marked red while in contact
         summary["replay"] = "replay.html"
     _write_json(out / "summary.json", summary)
+    spill = res.info.pop("recording", None)
+    if spill is not None:  # timeseries.npz, the figures and the replay have what it held
+        spill.close()
+        with contextlib.suppress(OSError):
+            recording.rmdir()
     folder.close()
     return summary

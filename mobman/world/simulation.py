@@ -76,7 +76,7 @@ class Simulation:
         faults: :class:`mobman.world.faults.Faults` (default: none).
         payload: :class:`Payload` (default: none).
         environment: the obstacles, for viewers and reports (default: the plant's, if any).
-        recording_dir: a folder (created if missing, its parent must exist) the recording
+        recording_dir: a folder (created if missing, with its parents) the recording
             streams to when it is larger than ``STREAM_ABOVE_BYTES`` (the results' arrays are
             then disk-backed, bounded by the free disk space instead of a quarter of the
             memory; close ``results.info["recording"]`` once they are saved); None: in memory.
@@ -112,12 +112,15 @@ class Simulation:
         self.recording_dir = None
         if recording_dir is not None and need > STREAM_ABOVE_BYTES:
             self.recording_dir = Path(recording_dir)
-            free = shutil.disk_usage(self.recording_dir.parent).free
+            existing = self.recording_dir.parent
+            while not existing.exists() and existing != existing.parent:
+                existing = existing.parent  # the run folder may not exist yet
+            free = shutil.disk_usage(existing).free
             if 2 * need > free:  # the recording, then timeseries.npz written from it
                 raise SimulationError(
                     f"recording {samples} control samples takes {need / 2**30:.1f} GiB twice "
                     f"(the stream, then timeseries.npz), more than the {free / 2**30:.1f} GiB "
-                    f"free on {self.recording_dir.parent}: shorten the run (duration), lower "
+                    f"free on {existing}: shorten the run (duration), lower "
                     "the control rate (rates.control_hz) or free disk space")
         elif need > budget:
             raise SimulationError(
