@@ -425,8 +425,8 @@ def _experiment2_mixed() -> Scenario:
     d["environment"]["obstacles"] += [
         {"kind": "cylinder", "center": [1.9, 0.0], "radius": 0.15, "height": 0.2},
         {"kind": "cylinder", "center": [0.6, 1.1], "radius": 0.15, "height": 0.2},
-        {"kind": "box", "center": [0.5, -1.0], "size": [0.3, 0.3, 0.15], "yaw": 0.3},
-        {"kind": "cylinder", "center": [-0.6, -0.3], "radius": 0.15, "height": 0.2},
+        {"kind": "box", "center": [0.8, -1.0], "size": [0.3, 0.3, 0.15], "yaw": 0.3},
+        {"kind": "cylinder", "center": [-0.75, -0.3], "radius": 0.15, "height": 0.2},
     ]
     return Scenario.from_dict(d, "paper_experiment2-mixed-test", EXAMPLES)
 

@@ -17,7 +17,13 @@ import pinocchio as pin
 
 from mobman.errors import FrameNotFoundError, RobotSpecError
 from mobman.robots.platforms import Platform
-from mobman.robots.spec import RobotSpec, ServoParameters, finite_vector, mount_placement
+from mobman.robots.spec import (
+    WHEEL_RADIUS_M,
+    RobotSpec,
+    ServoParameters,
+    finite_vector,
+    mount_placement,
+)
 
 __all__ = [
     "PLATFORM_JOINTS",
@@ -250,7 +256,9 @@ def default_servo(spec: RobotSpec, Mbar: np.ndarray, nv_p: int) -> ServoParamete
 
 def footprint_radius(spec: RobotSpec) -> float:
     """Radius of the disc bounding the platform [m]: the spec's, else half the diagonal of the
-    platform box, else 0.35 m.
+    platform box (0.35 m without one), and for a car-like platform at least out to its front
+    wheel (``wheelbase + wheel radius``: the steered wheel stands ahead of the rear axle, the
+    platform's origin).
     """
     r = spec.footprint_radius
     if r is not None:
@@ -259,7 +267,11 @@ def footprint_radius(spec: RobotSpec) -> float:
             raise RobotSpecError(f"footprint_radius must be a radius > 0 [m], got {r!r}")
         return float(r)
     body = spec.platform_body
+    r = 0.35
     if body is not None:
         size = np.asarray(body.get("size", (0.6, 0.5, 0.3)), dtype=float)
-        return float(0.5 * math.hypot(size[0], size[1]))
-    return 0.35
+        r = float(0.5 * math.hypot(size[0], size[1]))
+    if spec.platform == "carlike":
+        wheel = (spec.wheels or {}).get("radius", WHEEL_RADIUS_M)
+        r = max(r, float(spec.wheelbase) + float(wheel))
+    return r

@@ -134,6 +134,9 @@ def finite_vector(value: Any, n: int, name: str) -> np.ndarray:
     return arr
 
 
+#: the wheel radius a physics plant uses when ``RobotSpec.wheels`` names none [m]
+WHEEL_RADIUS_M = 0.08
+
 #: the keys of RobotSpec.wheels
 WHEEL_KEYS = ("radius", "track", "mass", "caster_x", "traction", "yaw_torque", "steer_torque")
 

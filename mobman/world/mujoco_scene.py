@@ -38,6 +38,7 @@ import pinocchio as pin
 
 from mobman.errors import SimulationError
 from mobman.robots.model import PLATFORM_JOINTS, MobileManipulator
+from mobman.robots.spec import WHEEL_RADIUS_M
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
 
 __all__ = ["LASER_HEIGHT_M", "RigidObject", "Scene", "WheelSpec", "build_scene"]
@@ -50,7 +51,7 @@ FLOOR_BIT, BODY_BIT = 1, 2
 #: geom groups: collision geoms of bodies (the laser sees them), of wheels (it does not)
 GROUP_BODY, GROUP_WHEEL = 0, 2
 #: default wheel radius [m], wheel mass [kg], caster radius [m]
-WHEEL_RADIUS, WHEEL_MASS, WHEEL_WIDTH, CASTER_RADIUS = 0.08, 0.5, 0.05, 0.03
+WHEEL_RADIUS, WHEEL_MASS, WHEEL_WIDTH, CASTER_RADIUS = WHEEL_RADIUS_M, 0.5, 0.05, 0.03
 #: default traction limit of the platform's u servo, as an acceleration of the robot [m/s^2]
 TRACTION_ACCELERATION = 4.0
 
