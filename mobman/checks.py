@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,15 @@ def positive(field: str, value: Any, allow_zero: bool = False) -> float:
             field, f"must be {'non-negative' if allow_zero else 'positive'}, got {value!r}"
         )
     return number
+
+
+def real_positive(field: str, value: Any, allow_zero: bool = False) -> float:
+    """:func:`positive` for a value that must already be a real number: text, bools and other
+    types are refused rather than converted.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ScenarioError(field, f"must be a number, got {value!r}")
+    return positive(field, value, allow_zero)
 
 
 def positive_array(field: str, value: Any, shape: int | tuple[int, ...]) -> np.ndarray:

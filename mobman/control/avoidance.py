@@ -44,7 +44,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
-from mobman.checks import positive
+from mobman.checks import positive, real_positive
 from mobman.control.impedance import ImpedanceFilter
 from mobman.control.kinematic.base import PlatformConstraint
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
@@ -322,14 +322,9 @@ class PlatformAvoidance:
         if repulsion is not None and repulsion.n_robots is not None:
             raise ScenarioError("avoidance", "repulsion must be a one-robot ObstacleAvoidance "
                                 "(n_robots=None)")
-        if isinstance(teammate_gap, bool) or not isinstance(teammate_gap, (int, float)) or not (
-            math.isfinite(teammate_gap) and teammate_gap >= 0.0
-        ):
-            raise ScenarioError("teammate_gap", f"must be a distance >= 0 [m], got "
-                                f"{teammate_gap!r}")
         self.robot = robot
         self.repulsion = repulsion
-        self.teammate_gap = float(teammate_gap)
+        self.teammate_gap = real_positive("teammate_gap", teammate_gap, allow_zero=True)
         pf = robot.platform
         self._kind = pf.kind
         self._omni = pf.kind == "omni"

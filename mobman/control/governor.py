@@ -32,6 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.checks import real_positive
 from mobman.errors import ScenarioError
 
 __all__ = ["STALLED_SIGMA", "GovernorState", "SafetyGovernor"]
@@ -64,14 +65,6 @@ class GovernorState(NamedTuple):
     blocked: bool
 
 
-def _distance(value: float, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-        math.isfinite(value) and value >= 0.0
-    ):
-        raise ScenarioError(name, f"must be a finite number >= 0, got {value!r}")
-    return float(value)
-
-
 class SafetyGovernor:
     """Time scaling of the desired trajectory from the platforms' clearances (module doc).
 
@@ -86,15 +79,13 @@ class SafetyGovernor:
 
     def __init__(self, slow_distance: float = 0.08, stop_distance: float = 0.03,
                  resume_rate: float = 0.5, blocked_timeout: float = 10.0) -> None:
-        self.slow_distance = _distance(slow_distance, "slow_distance")
-        self.stop_distance = _distance(stop_distance, "stop_distance")
+        self.slow_distance = real_positive("slow_distance", slow_distance)
+        self.stop_distance = real_positive("stop_distance", stop_distance, allow_zero=True)
         if not self.slow_distance > self.stop_distance:
             raise ScenarioError("slow_distance", f"must be > stop_distance "
                                 f"({self.stop_distance} m), got {self.slow_distance} m")
-        self.resume_rate = _distance(resume_rate, "resume_rate")
-        self.blocked_timeout = _distance(blocked_timeout, "blocked_timeout")
-        if not (self.resume_rate > 0.0 and self.blocked_timeout > 0.0):
-            raise ScenarioError("resume_rate", "resume_rate and blocked_timeout must be > 0")
+        self.resume_rate = real_positive("resume_rate", resume_rate)
+        self.blocked_timeout = real_positive("blocked_timeout", blocked_timeout)
         self.reset()
 
     def reset(self) -> None:
