@@ -96,3 +96,35 @@ def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path):
     assert 0.0 < safety["min_clearance_m"]["obstacles"] < 0.08  # it came into the slow band
     assert safety["governor"]["slowed_s"] > 1.0
     assert safety["governor"]["trajectory_time_s"] < 60.0  # time was lost, not the shape
+
+
+def test_ten_heterogeneous_robots_meet_a_cylinder_without_contact(tmp_path):
+    """Not tuned for: the ten-robot chain (three platform kinds) with a cylinder on its path."""
+    _, s = _run(tmp_path, EXAMPLES / "ten_robots.toml",
+                ['environment.obstacles=[{kind="cylinder", center=[3.0, 0.0], radius=0.2, '
+                 'height=0.2}]'], "ten")
+    safety = s["safety"]
+    assert safety["collisions"] == []
+    assert safety["min_clearance_m"]["obstacles"] > 0.0
+    assert safety["min_clearance_m"]["robots"] > 0.0
+    if not s["completed"]:
+        assert s["stop_reason"].startswith("blocked:") and "environment.obstacles.0" in \
+            s["stop_reason"]
+
+
+@pytest.mark.parametrize("sets, field", [
+    (["safety.stop_distance=0.2"], "safety.slow_distance"),
+    (["safety.slow_distance=-1"], "safety.slow_distance"),
+    (["safety.blocked_timeout=0"], "safety.blocked_timeout"),
+    (['safety.governor="yes"'], "safety.governor"),
+    (["avoidance.teammate_gap=-0.1"], "avoidance.teammate_gap"),
+    (['dynamics.saturate="wheels"'], "dynamics.saturate"),
+])
+def test_bad_safety_settings_are_refused_naming_the_field(tmp_path, capsys, sets, field):
+    argv = ["run", str(EXAMPLES / "paper_experiment1.toml"), "--out", str(tmp_path / "x"),
+            "--no-plots", "--no-replay", "--quiet"]
+    for item in sets:
+        argv += ["--set", item]
+    assert cli.main(argv) == 2
+    assert f"[{field}]" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
