@@ -54,6 +54,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"{summary['stop_reason'] or 'the run is shorter'}")
     collided = _report_safety(summary.get("safety") or {})
     print(f"results in {args.out}")
+    if (summary.get("envelope") or {}).get("status", "ok") != "ok":
+        return 5  # the envelope supervisor stopped the team
     if not summary["completed"]:
         return 3
     if collided and not args.allow_collisions:
@@ -69,8 +71,8 @@ def _report_safety(safety: dict) -> bool:
             f"{' / '.join(map(str, c['between']))} from t = {c['t_start']:.2f} to "
             f"{c['t_end']:.2f} s ({1000 * c['max_penetration_m']:.0f} mm deep)"
             for c in collisions[:3]) + " (summary.json safety.collisions)")
-    for key, what in (("v_ref_limit_ratio_max", "commanded"), ("velocity_limit_ratio_max",
-                                                               "measured")):
+    for key, what in (("v_ref_envelope_ratio_max", "commanded"), ("velocity_limit_ratio_max",
+                                                                  "measured")):
         over = {k: v for k, v in (safety.get(key) or {}).items() if v is not None and v > 1.0}
         if over:
             print(f"velocity limits exceeded ({what}): " + ", ".join(

@@ -28,21 +28,37 @@ def test_off_mode_passes_the_command_through_within_the_limits():
 
 
 @pytest.mark.parametrize("mode", ["fixed", "adaptive"])
-def test_v_ref_is_clipped_to_the_velocity_limits_and_counted(mode):
+def test_v_ref_is_clipped_to_the_envelope_round_the_gravity_reference_and_counted(mode):
+    """The envelope is [G - limit, G + limit], G = H^-1 Gbar of eq. 3 (here from the true
+    parameters, compared with Pinocchio's gravity through the robot's dynamics)."""
     comp = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01,
                                saturate="all")
     raw = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01,
                               saturate="none")
     q, v = R.neutral(), np.zeros(R.nv)
-    v_c = 3.0 * R.velocity_limit  # far beyond: eq. 20 asks for more still
+    q[3:] = [0.3, -0.5, 0.9]
+    G = R.dynamics(q, v).G
+    assert np.any(np.abs(G[R.nv_p:]) > 0.05)  # gravity matters for this pose
+    lim = R.velocity_limit
+    for sign in (1.0, -1.0):
+        v_c = sign * 3.0 * lim  # far beyond: eq. 20 asks for more still
+        unclipped = raw.compute(q, v, v_c)
+        v_ref = comp.compute(q, v, v_c)
+        if mode == "fixed" or sign > 0:  # adaptive: the second step's estimates moved
+            np.testing.assert_allclose(comp.envelope_center, G, rtol=1e-9, atol=1e-12)
+        c = comp.envelope_center
+        assert np.all(np.abs(unclipped - c) > lim)
+        np.testing.assert_allclose(v_ref, np.clip(unclipped, c - lim, c + lim), rtol=0,
+                                   atol=1e-12)
+        assert comp.envelope_ratio == pytest.approx(1.0)
+    assert comp.saturated_steps == 2 and raw.saturated_steps == 0
+    assert raw.max_envelope_ratio > 1.0
+    platform = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01,
+                                   saturate="platform")
+    v_c = 3.0 * lim
+    raw.reset()  # both on their first step (v_c_dot = 0)
     unclipped = raw.compute(q, v, v_c)
-    v_ref = comp.compute(q, v, v_c)
-    assert np.all(np.abs(unclipped) > R.velocity_limit)
-    np.testing.assert_array_equal(v_ref, np.clip(unclipped, -R.velocity_limit,
-                                                 R.velocity_limit))
-    assert comp.saturated_steps == 1 and raw.saturated_steps == 0
-    platform = DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01)
-    v_ref = platform.compute(q, v, v_c)  # the default: the platform's inputs only
+    v_ref = platform.compute(q, v, v_c)  # the platform's inputs only
     np.testing.assert_array_equal(v_ref[R.nv_p:], unclipped[R.nv_p:])
     np.testing.assert_array_equal(v_ref[: R.nv_p], np.clip(unclipped[: R.nv_p],
                                   -R.velocity_limit[: R.nv_p], R.velocity_limit[: R.nv_p]))
@@ -65,18 +81,19 @@ def test_no_windup_a_clipped_input_does_not_adapt():
     chi_before = comp.chi_hat.copy()
     v_ref = comp.compute(q, v, v_c)
     lim = R.velocity_limit
-    assert abs(v_ref[0]) == lim[0] and np.all(np.abs(v_ref[1:]) < lim[1:]), v_ref / lim
+    c = comp.envelope_center
+    assert abs(v_ref[0]) == lim[0] and np.all(np.abs(v_ref[1:] - c[1:]) < lim[1:]), v_ref / lim
     # the regressor of this step, from the model: Phi(q, v, v_c, sigma) (eq. 20)
     sigma = g.L_v * np.tanh(g.K_v * (v_c - v) / g.L_v)
     Phi = R.regressor(q, v, v_c, sigma)
     H, v_tilde = R.servo.H, v_c - v
-    keep = np.abs(v_ref) < R.velocity_limit
+    keep = np.abs(v_ref - c) < R.velocity_limit
     gain = 0.01 * np.sum(H * ((Phi**2) @ comp.gamma_inv))
-    scale = min(1.0, 0.5 / gain)
+    scale = min(1.0, g.step_gain / gain)
     chi_dot = comp.gamma_inv * (Phi[keep].T @ (H[keep] * v_tilde[keep])) * scale
     chi_dot -= g.leakage * chi_before
-    np.testing.assert_allclose(comp.chi_hat, chi_before + 0.01 * chi_dot, rtol=1e-9,
-                               atol=1e-12)
+    expected = np.clip(chi_before + 0.01 * chi_dot, comp.lower, comp.upper)  # the projection
+    np.testing.assert_allclose(comp.chi_hat, expected, rtol=1e-9, atol=1e-12)
 
 
 def test_control_law_eq20_with_exact_parameters_is_the_model():
@@ -157,8 +174,9 @@ def test_bad_inputs_raise():
 
 
 def test_sampled_adaptation_stays_stable_on_light_joints():
-    """TIAGo's wrist joints have small servo gains H: an unguarded Euler step of eq. 25 blows
-    up within a few control periods; the discrete-time guard keeps it bounded."""
+    """TIAGo's wrist joints have small servo gains H: at the physical rates an Euler step of
+    eq. 25 has a gain far above 1 on them; the sampled rates cap those parameters, so the loop
+    stays bounded without the step guard."""
     tiago = mobman.load_robot("tiago")
     comp = DynamicCompensation(tiago, "adaptive", tiago.parameters(), CompensationGains(), 0.01)
     p = RobotPlant(tiago, tiago.neutral())
@@ -172,5 +190,13 @@ def test_sampled_adaptation_stays_stable_on_light_joints():
             p.step(v_ref, 1e-3)
         errs.append(np.linalg.norm(v_c - p.v))
     assert np.all(np.isfinite(errs)) and max(errs[100:]) < 0.1
-    assert comp.guarded_steps > 0
+    assert comp.guarded_steps == 0
+    # the uncapped physical rates: the step's gain in this state would be far beyond the
+    # stability limit of the Euler step (2); the sampled rates keep it within step_gain
+    scale = comp.parameter_set.scale
+    Phi = tiago.regressor(p.q, p.v, v_c, np.zeros(tiago.nv))
+    H = tiago.servo.H
+    uncapped = 0.01 * np.sum(H * ((Phi**2) @ (comp.gains.adaptation_rate * scale**2)))
+    capped = 0.01 * np.sum(H * ((Phi**2) @ comp.gamma_inv))
+    assert uncapped > 2.0 and capped <= comp.gains.step_gain, (uncapped, capped)
     assert np.linalg.norm(comp.chi_hat) < 2 * np.linalg.norm(tiago.parameters())

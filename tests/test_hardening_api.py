@@ -201,6 +201,7 @@ METHODS = {
     "rigid_body_dynamics": ("q", "v"),
     "dynamics": ("q", "v"),
     "regressor": ("q", "v", "v_c", "sigma"),
+    "holding_capacity": ("q",),
 }
 
 
@@ -219,9 +220,12 @@ def _call(r, method: str, vals: dict):
 def _snapshot(x):
     """A copy of a result (some methods return internal buffers)."""
     if isinstance(x, tuple):
-        return type(x)(*(_snapshot(e) for e in x))
+        items = [_snapshot(e) for e in x]
+        return type(x)(*items) if hasattr(x, "_fields") else tuple(items)
     if isinstance(x, np.ndarray):
         return x.copy()
+    if isinstance(x, str):
+        return x
     return float(x)
 
 
@@ -233,6 +237,8 @@ def _assert_bitwise_equal(a, b) -> None:
     elif isinstance(a, np.ndarray):
         assert a.dtype == b.dtype and a.shape == b.shape
         assert a.tobytes() == b.tobytes()  # 0 ulp (and the same signed zeros)
+    elif isinstance(a, str):
+        assert a == b
     else:
         assert np.float64(a).tobytes() == np.float64(b).tobytes()
 

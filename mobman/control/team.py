@@ -34,6 +34,7 @@ from mobman._annotations import resolved_fields
 from mobman.checks import F64, as_float64
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.compensation import DynamicCompensation
+from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
 from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
@@ -83,8 +84,10 @@ class RobotDiagnostics(NamedTuple):
         fallbacks: fallback steps since the controller was built or reset.
         guarded: the adaptation step was scaled down by its discrete-time guard (eq. 25).
         guarded_steps: guarded steps since the controller was built or reset.
-        v_ref_limit_ratio: ``max_j |v_ref_j| / velocity_limit_j`` (> 1: the command exceeds
-            the robot's velocity limits).
+        v_ref_limit_ratio: ``max_j |v_ref_j - c_j| / velocity_limit_j``, c the
+            gravity-holding reference of the command envelope
+            (:mod:`mobman.control.compensation`; zero for the platform): > 1, the command
+            would drive the robot beyond its velocity limits.
         nearest_obstacle: the laser's nearest return ``(d [m], alpha [rad])`` used in this
             step, or None (no avoidance, no scan yet).
         clearance: the platform's smallest clearance this step [m], to the laser's nearest
@@ -121,6 +124,9 @@ class TeamCommand(NamedTuple):
         robots: per robot, :class:`RobotDiagnostics`.
         governor: the safety governor's :class:`mobman.control.governor.GovernorState` this
             step, or None (no governor).
+        envelope: the envelope supervisor's :class:`mobman.control.envelope.EnvelopeState`
+            after this step: ``"ok"``, ``"stopping"`` (the commands are the controlled stop's)
+            or ``"stopped"`` (the team is at rest: end the run).
 
     """
 
@@ -137,6 +143,7 @@ class TeamCommand(NamedTuple):
     r_tilde: np.ndarray
     robots: list[RobotDiagnostics]
     governor: GovernorState | None = None
+    envelope: EnvelopeState | None = None
 
 
 class TeamController:
@@ -149,6 +156,8 @@ class TeamController:
         control_dt: the nominal control period [s] (the first step's dt).
         governor: the safety governor between planning and formation control
             (:class:`mobman.control.governor.SafetyGovernor`), or None: the paper's scheme.
+        envelope: the envelope supervisor's settings
+            (:class:`mobman.control.envelope.EnvelopeSettings`; None: the defaults, on).
 
     Every robot with avoidance also avoids its nearest team-mate, whose footprint the
     controller knows from the measured configurations (no laser needed).
@@ -160,6 +169,7 @@ class TeamController:
         self, plan: FormationPlan, formation: FormationController,
         robots: Sequence[RobotController], control_dt: float,
         governor: SafetyGovernor | None = None,
+        envelope: EnvelopeSettings | None = None,
     ) -> None:
         robots = list(robots)
         if len(robots) < 3:
@@ -177,6 +187,11 @@ class TeamController:
         if governor is not None and not isinstance(governor, SafetyGovernor):
             raise ControlError(f"governor: expected a SafetyGovernor or None, got "
                                f"{type(governor).__name__}")
+        if envelope is None:
+            envelope = EnvelopeSettings()
+        if not isinstance(envelope, EnvelopeSettings):
+            raise ControlError(f"envelope: expected EnvelopeSettings or None, got "
+                               f"{type(envelope).__name__}")
         self.plan = plan
         self.formation = formation
         self.robots = robots
@@ -196,6 +211,17 @@ class TeamController:
         self._mate_gap = np.empty(n)
         self._mate_angle = np.empty(n)
         self._clearance = np.full(n, math.inf)
+        models = [rc.model for rc in robots]
+        #: the envelope supervisor (:class:`mobman.control.envelope.EnvelopeSupervisor`)
+        self.envelope = EnvelopeSupervisor(
+            envelope, self._limits,
+            [np.where(m.position_limited, m.lower, -np.inf) for m in models],
+            [np.where(m.position_limited, m.upper, np.inf) for m in models],
+            [input_names(m) for m in models], [configuration_names(m) for m in models],
+            [m.n_params for m in models], [m.name for m in models],
+            formation.formation.angle_mask, [(m.nq_p, m.nv_p) for m in models],
+        )
+        self._modes_before_stop: list[str] | None = None
         self._t_prev: float | None = None
         self.layer_time_s = {"kinematic": 0.0, "dynamic_compensation": 0.0}
         self.steps = 0  #: steps since the controller was built or reset
@@ -263,6 +289,11 @@ class TeamController:
                 rc.avoidance.reset()
         if self.governor is not None:
             self.governor.reset()
+        self.envelope.reset()
+        if self._modes_before_stop is not None:  # the controlled stop froze the adaptation
+            for rc, mode in zip(self.robots, self._modes_before_stop, strict=True):
+                rc.compensation.mode = mode
+            self._modes_before_stop = None
 
     # ------------------------------------------------------------------ the step
     def _time_step(self, t: float) -> float:
@@ -356,7 +387,12 @@ class TeamController:
             ControlError: a non-finite or non-increasing ``t``; ``q``, ``v`` or ``scans`` of
                 the wrong length, shape or type, or non-finite (the message names the robot
                 and the argument).
-            SimulationError: a layer produced a non-finite command.
+            SimulationError: a layer produced a non-finite command with the envelope
+                supervisor disabled (enabled, it stops the team instead).
+
+        The envelope supervisor (:mod:`mobman.control.envelope`) checks every step; once it
+        trips, the commands are those of its controlled stop (``envelope.status`` says so),
+        and :meth:`request_stop` starts the same stop from the caller's side.
 
         Once the inputs are checked the step's time is taken: if a layer then raises, the
         robots before it have advanced, and the next call needs a later ``t``.
@@ -392,9 +428,13 @@ class TeamController:
         # from here on the layers' states advance: a failure below consumes this t
         self._t_prev = t
         self.steps += 1
+        envelope = self.envelope
+        if envelope.tripped:
+            return self._stopping(t, dt, qs, vs, clearance, x, cmd, plan, gov)
         clock = time.perf_counter
         t_kin = t_comp = 0.0
         v_refs, v_cs, diags = [], [], []
+        at_bound, nonfinite = [], []
         for i, rc in enumerate(robots):
             qi, vi = qs[i], vs[i]
             av = rc.avoidance
@@ -408,19 +448,22 @@ class TeamController:
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
             kin, comp = rc.kinematic, rc.compensation
             fb0, gs0, ss0 = kin.fallbacks, comp.guarded_steps, comp.saturated_steps
+            nf0 = comp.nonfinite_steps
             t0 = clock()
             v_c = kin.compute(kss[i], qi, vi, task, dt, cons)
             t1 = clock()
             v_ref = comp.compute(qi, vi, v_c, dt)
             t_kin += t1 - t0
             t_comp += clock() - t1
-            ratio = _limit_ratio(v_ref, self._limits[i])
+            ratio = comp.envelope_ratio
             if not math.isfinite(ratio):
                 raise SimulationError(
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
             v_refs.append(v_ref)
             v_cs.append(v_c)
+            at_bound.append(comp.at_bound)
+            nonfinite.append(comp.nonfinite_steps != nf0 or not _finite1(v_c))
             diags.append(RobotDiagnostics(
                 kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
                 comp.guarded_steps, ratio, None if av is None else av.nearest,
@@ -429,8 +472,49 @@ class TeamController:
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
+        envelope.check(t, dt, qs, vs, v_cs, at_bound, nonfinite, cmd.r_tilde)
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
-                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov)
+                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state)
+
+    def request_stop(self, reason: str) -> None:
+        """Bring the team to a controlled stop from the next :meth:`step` on (the envelope
+        supervisor's, :mod:`mobman.control.envelope`): e.g. a lost robot or a user's button.
+        :meth:`reset` clears it.
+        """
+        self.envelope.request_stop(str(reason), math.nan if self._t_prev is None
+                                   else self._t_prev)
+
+    def _stopping(self, t: float, dt: float, qs: list[np.ndarray], vs: list[np.ndarray],
+                  clearance: np.ndarray, x: np.ndarray, cmd: Any, plan: Any,
+                  gov: GovernorState | None) -> TeamCommand:
+        """A step of the envelope supervisor's controlled stop: every robot's kinematic
+        command ramps to zero, through its compensation with the initial estimates, frozen.
+        """
+        envelope = self.envelope
+        if self._modes_before_stop is None:
+            self._modes_before_stop = [rc.compensation.mode for rc in self.robots]
+            for rc in self.robots:
+                comp = rc.compensation
+                comp.reset()  # the initial estimates, in the box
+                if comp.mode == "adaptive":
+                    comp.mode = "fixed"
+        v_cs = envelope.stop_commands(dt, qs, vs)
+        v_refs, diags = [], []
+        for i, rc in enumerate(self.robots):
+            comp, kin = rc.compensation, rc.kinematic
+            ss0 = comp.saturated_steps
+            v_ref = comp.compute(qs[i], vs[i], v_cs[i], dt)
+            ratio = comp.envelope_ratio
+            v_refs.append(v_ref)
+            av = rc.avoidance
+            diags.append(RobotDiagnostics(
+                False, kin.fallbacks, False, comp.guarded_steps, ratio,
+                None if av is None else av.nearest, float(clearance[i]),
+                comp.saturated_steps != ss0, comp.saturated_steps,
+            ))
+        envelope.update_rest(t, dt, vs)
+        return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
+                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state)
 
     def _observe(self, qs: list[np.ndarray], readings: Sequence[Any]) -> np.ndarray:
         """Give every robot with avoidance its scan and nearest team-mate.
@@ -452,6 +536,21 @@ class TeamController:
             mate = (int(index[i]), float(gap[i]), float(angle[i]))
             clearance[i] = robots[i].avoidance.observe(readings[i], mate)
         return clearance
+
+
+_PLATFORM_INPUTS = {"unicycle": ["u", "omega"], "omni": ["v_forward", "v_lateral", "omega"],
+                    "carlike": ["u", "steering_rate"]}
+
+
+def input_names(model: MobileManipulator) -> list[str]:
+    """A name for every entry of a robot's mobility vector v (platform inputs, arm joints)."""
+    return _PLATFORM_INPUTS[model.platform.kind] + list(model.arm_joint_names)
+
+
+def configuration_names(model: MobileManipulator) -> list[str]:
+    """A name for every entry of a robot's configuration q."""
+    steer = ["steer"] if model.platform.kind == "carlike" else []
+    return ["x", "y", "yaw"] + steer + list(model.arm_joint_names)
 
 
 def _layout(model: MobileManipulator, name: str) -> str:
@@ -478,13 +577,9 @@ def _finite2(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 @jit
-def _limit_ratio(v: np.ndarray, limit: np.ndarray) -> float:
-    """``max_j |v_j| / limit_j`` (NaN if any v_j is not finite)."""
-    worst = 0.0
-    for j in range(v.shape[0]):
-        if not math.isfinite(v[j]):
-            return math.nan
-        r = abs(v[j]) / limit[j]
-        if r > worst:
-            worst = r
-    return worst
+def _finite1(a: np.ndarray) -> bool:
+    """True if every entry of the 1-D array a is finite."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True

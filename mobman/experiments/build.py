@@ -17,6 +17,7 @@ import numpy as np
 
 from mobman.control.avoidance import ObstacleAvoidance, PlatformAvoidance
 from mobman.control.compensation import CompensationGains, DynamicCompensation
+from mobman.control.envelope import EnvelopeSettings
 from mobman.control.formation import Formation, FormationController
 from mobman.control.governor import SafetyGovernor
 from mobman.control.kinematic import KinematicGains, make_kinematic_controller
@@ -149,7 +150,9 @@ def _build_layers(sc: Scenario) -> _Parts:
         with _fields({}, "safety"):
             governor = SafetyGovernor(sa.slow_distance, sa.stop_distance, sa.resume_rate,
                                       sa.blocked_timeout)
-    team = TeamController(plan, fc, robots, control_dt, governor)
+    with _fields({}, "envelope"):
+        envelope = EnvelopeSettings(**dataclasses.asdict(cfg.envelope))
+    team = TeamController(plan, fc, robots, control_dt, governor, envelope)
     return _Parts(team, true_models, lasers, environment)
 
 
@@ -208,6 +211,9 @@ def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: fl
     cg = CompensationGains(
         K_v=dyn.K_v, L_v=dyn.L_v, adaptation_rate=dyn.adaptation_rate, leakage=dyn.leakage,
         floor=dyn.floor, leak_to=dyn.leak_to, vc_dot_filter=dyn.vc_dot_filter,
+        projection=dyn.projection, mass_ratio=dyn.mass_ratio,
+        payload_capacity=dyn.payload_capacity, size_margin=dyn.size_margin,
+        dead_zone=np.asarray(dyn.dead_zone, dtype=float), step_gain=dyn.step_gain,
     )
     fields = {"dt": "rates.control_hz", "chi_hat0": "dynamics", "saturate": "dynamics.saturate"}
     with _fields(fields, "dynamics"):

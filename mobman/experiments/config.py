@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from mobman.world.environment import Obstacle
 
 __all__ = [
-    "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig",
+    "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig", "EnvelopeConfig",
     "EnvironmentConfig", "FaultsConfig", "FormationConfig", "KinematicConfig", "LaserConfig",
     "PayloadConfig", "PlantConfig", "PoseConfig", "QPOptions", "RatesConfig", "RobotConfig",
     "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TrajectoryConfig", "freeze", "thaw",
@@ -241,7 +241,31 @@ class DynamicsConfig:
     leak_to: str  #: ``"zero"`` (eq. 25 as printed) or ``"initial"``
     vc_dot_filter: float  #: time constant of the v_c_dot filter [s]
     floor: float  #: smallest parameter scale of the adaptation gain (relative)
-    saturate: str  #: v_ref clipped to the velocity limits: platform | all | none
+    saturate: str  #: v_ref clipped to the command envelope: all | platform | none
+    projection: str  #: ``"box"`` (physical parameters) or ``"none"`` (eq. 25 as printed)
+    mass_ratio: tuple[float, ...]  #: (low, high) multiples of every body's mass estimate
+    payload_capacity: float  #: [kg] the end-effector may carry beyond its estimate
+    size_margin: float  #: factor on every body's radius in the bounds
+    dead_zone: Gain  #: [velocity units] no adaptation within this velocity error
+    step_gain: float  #: largest gain of one sampled adaptation step
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """``[envelope]``: the envelope supervisor (:mod:`mobman.control.envelope`)."""
+
+    enabled: bool
+    velocity_ratio: float
+    hold_s: float
+    velocity_error_ratio: float
+    velocity_error_hold_s: float
+    joint_limit_margin: float
+    at_bound_fraction: float
+    at_bound_s: float
+    error_m: float
+    error_rad: float
+    stop_time_s: float
+    rest_ratio: float
 
 
 @dataclass(frozen=True)
@@ -352,6 +376,7 @@ class ScenarioConfig:
     shape: ShapeConfig
     kinematic: KinematicConfig  #: the defaults of every robot
     dynamics: DynamicsConfig
+    envelope: EnvelopeConfig
     payload: PayloadConfig
     disturbance: DisturbanceConfig
     environment: EnvironmentConfig
@@ -387,9 +412,12 @@ class ScenarioConfig:
             shape=ShapeConfig(MappingProxyType({k: _gain(v) for k, v in shape.items()}),
                               None if times is None else _floats(times)),
             kinematic=KinematicConfig(**_kinematic_values(d["kinematic"])),
-            dynamics=_section(DynamicsConfig, d["dynamics"], (
-                "parameter_error", "adaptation_rate", "leakage", "vc_dot_filter", "floor"),
-                ("K_v", "L_v")),
+            dynamics=_section(DynamicsConfig, {**d["dynamics"], "mass_ratio": _floats(
+                d["dynamics"]["mass_ratio"])}, (
+                "parameter_error", "adaptation_rate", "leakage", "vc_dot_filter", "floor",
+                "payload_capacity", "size_margin", "step_gain"), ("K_v", "L_v", "dead_zone")),
+            envelope=_section(EnvelopeConfig, d["envelope"], tuple(
+                k for k in d["envelope"] if k != "enabled")),
             payload=_section(PayloadConfig, {**d["payload"], "size": _floats(
                 d["payload"]["size"])}, ("mass", "attach_time")),
             disturbance=_section(DisturbanceConfig, d["disturbance"], ("amplitude", "frequency")),

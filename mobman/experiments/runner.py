@@ -141,6 +141,8 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         },
         "safety": safety_summary(res, sim.team.models, sim.environment,
                                  contacts=res.info.get("contacts")),
+        "envelope": res.info.get("envelope"),
+        "adaptation": res.info.get("adaptation", {}),
         "plant": d["plant"]["engine"],
         "plant_warnings": list(getattr(getattr(sim.plant, "scene", None), "warnings", [])),
         "contacts": res.info.get("contacts", []),

@@ -89,7 +89,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             d.setdefault(key, default)
     for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
                     "disturbance", "environment", "avoidance", "laser", "analysis", "faults",
-                    "safety"):
+                    "safety", "envelope"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -148,7 +148,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         if isinstance(rob.get("kinematic"), Mapping):
             _check_kinematic_table(rob["kinematic"], f"robots.{i}.kinematic", source)
     _check_numbers(d["formation"], ("k1", "k2"), "formation", source)
-    _check_numbers(dyn, ("K_v", "L_v"), "dynamics", source)
+    _check_numbers(dyn, ("K_v", "L_v", "dead_zone", "mass_ratio"), "dynamics", source)
     if isinstance(d.get("shape"), Mapping):
         _check_shape_table(d["shape"], source)
     labels: dict[str, int] = {}

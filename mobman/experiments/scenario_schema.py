@@ -70,8 +70,28 @@ adaptation_rate = 2.0
 leakage = 0.01             # sigma-modification [1/s]
 leak_to = "zero"           # eq. 25 as printed, or "initial"
 vc_dot_filter = 0.02       # time constant of the v_c_dot filter [s]
-floor = 1e-3               # smallest parameter scale of the adaptation gain (relative)
-saturate = "platform"      # v_ref clipped to the velocity limits: platform | all | none
+floor = 0.0                # smallest parameter scale of the adaptation gain (relative)
+saturate = "all"           # v_ref clipped to the command envelope: all | platform | none
+projection = "box"         # estimates kept in the box of physical parameters, or "none"
+mass_ratio = [0.25, 4.0]   # every body's mass within these multiples of its estimate
+payload_capacity = 5.0     # [kg] the end-effector may carry beyond its estimate
+size_margin = 1.5          # factor on every body's radius in the bounds
+dead_zone = 0.0            # [velocity units] no adaptation within this velocity error
+step_gain = 1.0            # largest gain of one sampled adaptation step (> 2 diverges)
+
+[envelope]                 # the envelope supervisor: a controlled stop when a robot leaves it
+enabled = true
+velocity_ratio = 1.5       # a measured velocity beyond this multiple of its limit ...
+hold_s = 0.1               # ... for this long [s]
+velocity_error_ratio = 1.0 # |v_c - v| beyond this multiple of the limit ...
+velocity_error_hold_s = 1.0  # ... for this long [s]
+joint_limit_margin = 0.1   # [rad or m] beyond a joint's position limits
+at_bound_fraction = 0.5    # more than this share of a robot's estimates at a bound ...
+at_bound_s = 5.0           # ... for this long [s]
+error_m = 1.0              # formation error growth beyond its start [m] ...
+error_rad = 1.0            # ... [rad]
+stop_time_s = 1.0          # [s] the controlled stop ramps every input to zero within this
+rest_ratio = 0.02          # at rest: every velocity below this share of its limit
 
 [payload]
 mass = 0.0                 # [kg], total, shared by the end-effectors (true model only)
@@ -155,7 +175,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
-        "faults": dict, "plant": dict, "safety": dict,
+        "faults": dict, "plant": dict, "safety": dict, "envelope": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "plant": {"engine": str},
@@ -176,8 +196,14 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "dynamics": {
         "mode": str, "parameter_error": NUM, "K_v": (NUM, list), "L_v": (NUM, list),
         "adaptation_rate": NUM, "leakage": NUM, "leak_to": str, "vc_dot_filter": NUM,
-        "floor": NUM, "saturate": str,
+        "floor": NUM, "saturate": str, "projection": str, "mass_ratio": list,
+        "payload_capacity": NUM, "size_margin": NUM, "dead_zone": (NUM, list),
+        "step_gain": NUM,
     },
+    "envelope": {"enabled": bool, "velocity_ratio": NUM, "hold_s": NUM,
+                 "velocity_error_ratio": NUM, "velocity_error_hold_s": NUM,
+                 "joint_limit_margin": NUM, "at_bound_fraction": NUM, "at_bound_s": NUM,
+                 "error_m": NUM, "error_rad": NUM, "stop_time_s": NUM, "rest_ratio": NUM},
     "payload": {"mass": NUM, "attach_time": NUM, "model": str, "size": list},
     "disturbance": {"amplitude": NUM, "frequency": NUM},
     "environment": {"arm_clearance_height": NUM, "obstacles": list},
@@ -210,8 +236,14 @@ DEFAULTS: dict[str, Any] = {
     "dynamics": {
         "mode": "adaptive", "parameter_error": 0.3, "K_v": 10.0, "L_v": 5.0,
         "adaptation_rate": 2.0, "leakage": 0.01, "leak_to": "zero", "vc_dot_filter": 0.02,
-        "floor": 1e-3, "saturate": "platform",
+        "floor": 0.0, "saturate": "all", "projection": "box", "mass_ratio": [0.25, 4.0],
+        "payload_capacity": 5.0, "size_margin": 1.5, "dead_zone": 0.0,
+        "step_gain": 1.0,
     },
+    "envelope": {"enabled": True, "velocity_ratio": 1.5, "hold_s": 0.1,
+                 "velocity_error_ratio": 1.0, "velocity_error_hold_s": 1.0,
+                 "joint_limit_margin": 0.1, "at_bound_fraction": 0.5, "at_bound_s": 5.0,
+                 "error_m": 1.0, "error_rad": 1.0, "stop_time_s": 1.0, "rest_ratio": 0.02},
     "payload": {"mass": 0.0, "attach_time": 0.0, "model": "point", "size": [1.0, 1.0, 0.05]},
     "disturbance": {"amplitude": 0.0, "frequency": 0.5},
     "environment": {"arm_clearance_height": math.inf, "obstacles": []},

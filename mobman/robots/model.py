@@ -391,6 +391,27 @@ class MobileManipulator:
         signs = rng.choice((-1.0, 1.0), size=chi.shape)
         return chi * (1.0 + relative_error * signs)
 
+    def holding_capacity(self, q: np.ndarray, share: float = 1.0) -> tuple[float, str]:
+        """The largest payload [kg] the arm's velocity servos hold at rest in configuration
+        ``q`` (e.g. :meth:`neutral`, the home pose) with every servo reference within ``share`` of its velocity
+        limit beyond the gravity reference, and the joint that limits it.
+
+        With eq. 3's servo ``tau = H (v_ref - v) - b v`` a joint holds gravity at rest with
+        ``v_ref = G = H^-1 Gbar``: a payload m adds ``m dG/dm`` (linear in m), so the capacity
+        is ``min_j share limit_j / |dG_j/dm|`` over the arm joints.
+        """
+        if not (isinstance(share, (int, float)) and math.isfinite(share) and share > 0):
+            raise RobotSpecError(f"share must be > 0, got {share!r}")
+        q = self._vector(q, self.nq, "holding_capacity", "q")
+        v = np.zeros(self.nv)
+        dG = np.abs(self.with_payload(1.0).dynamics(q, v).G - self.dynamics(q, v).G)
+        arm = slice(self.nv_p, self.nv)
+        ratio = share * self.velocity_limit[arm] / np.maximum(dG[arm], 1e-300)
+        if ratio.size == 0:
+            return math.inf, ""
+        j = int(np.argmin(ratio))
+        return float(ratio[j]), self.arm_joint_names[j]
+
     def with_payload(self, mass: float) -> MobileManipulator:
         """A copy whose end-effector carries a point mass [kg] (changes the true model only)."""
         if not (math.isfinite(mass) and mass >= 0):

@@ -321,8 +321,12 @@ class _Group:
                          self.plat, self.nq_p, self.nv_p, Q, self.work)
             if info != -1:
                 j = info if info >= 0 else -2 - info
-                why = ("the matrix Mbar + D + dt P is not positive definite" if info >= 0 else
-                       "the state became non-finite (a non-finite disturbance?)")
+                if info >= 0:
+                    why = "the matrix Mbar + D + dt P is not positive definite"
+                else:
+                    why = "the state became non-finite" + (
+                        " (the configured disturbance is part of the input)"
+                        if disturbance is not None else "")
                 raise SimulationError(f"plant step of {plants[j].robot.name}: {why}")
             t += dt
         for j, p in enumerate(plants):

@@ -128,6 +128,8 @@ def safety_summary(
             m.name: _ratio_max(res.v_ref[i], m.velocity_limit) for i, m in enumerate(models)},
         # control steps whose v_ref the compensation clipped to the limits, per robot
         "v_ref_saturated_steps": res.info.get("v_ref_saturated_steps"),
+        # max |v_ref - c| / limit, c the gravity-holding reference (<= 1: within the envelope)
+        "v_ref_envelope_ratio_max": res.info.get("v_ref_envelope_ratio_max"),
         "ee_below_floor_s": float(below.sum() * dt),
         # the safety governor's slowed and stopped times [s] (None: no governor)
         "governor": res.info.get("governor"),

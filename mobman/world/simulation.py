@@ -52,6 +52,10 @@ class BlockedError(Exception):
     """The safety governor kept the team stopped past its timeout (reported in the results)."""
 
 
+class EnvelopeStopError(Exception):
+    """The envelope supervisor brought the team to a stop (reported in the results)."""
+
+
 __all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "Disturbance", "Faults", "Payload", "Results",
            "RobotController", "Simulation"]
 
@@ -188,6 +192,9 @@ class Simulation:
                 if cmd.governor is not None and cmd.governor.blocked:
                     k += 1
                     raise BlockedError(self._blocked_reason(cmd, truth.q))
+                if cmd.envelope is not None and cmd.envelope.status == "stopped":
+                    k += 1
+                    raise EnvelopeStopError(cmd.envelope.reason)
                 if k == N - 1:
                     break
                 plant.step(channel.command(cmd.v_ref, t), t, dt)
@@ -200,7 +207,7 @@ class Simulation:
             k, completed = N, True
         except BreakdownError as exc:
             reason = f"{exc} at t = {rec.breakdown['t']:.3f} s"
-        except BlockedError as exc:
+        except (BlockedError, EnvelopeStopError) as exc:
             reason = str(exc)
         except KeyboardInterrupt:
             last = (k - 1) * dt if k > 0 else 0.0
@@ -253,6 +260,26 @@ class Simulation:
                                            for rc in team.robots}
         res.info["v_ref_saturated_steps"] = {rc.model.name: rc.compensation.saturated_steps
                                              for rc in team.robots}
+        res.info["v_ref_envelope_ratio_max"] = {
+            rc.model.name: rc.compensation.max_envelope_ratio for rc in team.robots}
+        env = team.envelope
+        res.info["envelope"] = {
+            "status": env.state.status, "reason": env.state.reason,
+            "robot": team.labels[env.state.robot] if env.state.robot >= 0 else None,
+            "joint": env.state.joint or None, "quantity": env.state.quantity or None,
+            "t_trip": env.state.t_trip if env.tripped else None,
+            "stop_steps": {rc.model.name: int(env.acted_steps[i])
+                           for i, rc in enumerate(team.robots)},
+        }
+        res.info["adaptation"] = {
+            rc.model.name: {
+                "max_relative_drift": rc.compensation.max_drift,
+                "at_bound_s": rc.compensation.at_bound_steps * self.control_dt,
+                "guarded_steps": rc.compensation.guarded_steps,
+                "saturated_steps": rc.compensation.saturated_steps,
+                "v_ref_envelope_ratio_max": rc.compensation.max_envelope_ratio,
+            } for rc in team.robots
+        }
         steps = max(len(res.t), 1) * self.n
         res.info["layer_time_us"] = {
             k: 1e6 * (team.layer_time_s[k] - t_layers0[k]) / steps for k in team.layer_time_s

@@ -1,0 +1,619 @@
+"""Adaptive dynamic compensation layer (paper §6.3): eq. 20 with the update law eq. 25.
+
+Per robot: receives the kinematic command ``v_c`` and the measured ``(q, v)`` and returns the
+servo reference
+
+``v_ref = Phi(q, v, v_c, sigma) chi_hat`` (eq. 20),
+``sigma = v_c_dot + L_v tanh(L_v^-1 K_v v~)``, ``v~ = v_c - v``,
+
+with the sigma-modification update (eq. 25), projected onto a set of physical parameters
+
+``chi_hat_dot = Proj[gamma^-1 Phi^T H v~ - gamma^-1 Gamma chi_hat]``.
+
+Modes: ``"off"`` (``v_ref = v_c``, the layer suppressed, paper §3), ``"fixed"`` (eq. 20 with the
+initial estimates, never updated) and ``"adaptive"``. ``v_c_dot`` is the backward difference of
+successive commands (first step: zero), optionally low-pass filtered.
+
+Adaptation gain and projection (:mod:`mobman.control.compensation.parameter_set`): the gain of a
+parameter is ``gamma^-1_jj = rate s_j^2`` with ``s_j`` its physical scale (a body's mass, mass
+times radius, mass times radius squared, the servo terms' nominal values), so that a wrist's
+inertia adapts at the rate of its own size and not at that of the heaviest body; after each
+Euler step of eq. 25 the estimates are clipped into the box of physically consistent
+parameters (``projection = "box"``, the default; ``"none"``: eq. 25 as printed). With the
+diagonal gamma the clip is the projection in gamma's metric, so for a true parameter vector
+inside the box ``(chi_hat - chi)^T gamma (chi_hat_proj - chi_hat) <= 0``: the Lyapunov function of
+eq. 24 decreases at least as fast as without projection, and the estimates are bounded by the
+box whatever the noise, the excitation or the duration (the role eq. 26-34 give the leakage).
+A dead zone (``dead_zone``, per input, in velocity units) stops adaptation on inputs whose
+velocity error is within the measurement noise. The leakage still acts (Gamma = leakage gamma).
+
+The command envelope: ``v_ref`` is clipped into ``[c_i - limit_i, c_i + limit_i]``, where limit_i
+is the input's velocity limit and ``c_i = G_i`` the servo reference that holds the robot against
+gravity (eq. 3's G from the estimates clipped into the box; zero for the platform's inputs,
+and in mode ``"off"``, which has no model): the servo ``tau = H (v_ref - v) - b v`` then
+settles at a velocity within the limit, and an arm joint that holds a load at rest (TIAGo's
+torso lift needs ``v_ref = G / H`` = 0.1 of 0.07 m/s) keeps doing so. ``saturate="all"`` (the
+default) clips every input, ``"platform"`` the platform's only, ``"none"`` keeps the paper's
+unbounded law; ``saturated_steps`` counts the steps that clipped anything. No windup: in a step
+where input i is clipped, eq. 25 leaves out that input's term
+``H_i v~_i Phi_i`` (conditional integration).
+
+Eq. 25 is integrated with an explicit Euler step at the control rate. One step changes ``v_ref``
+by ``g v~`` with g the step's gain; the rates are sized so that g <= ``step_gain`` (1 by default:
+the sampled step never overshoots the velocity error it corrects; Euler's stability limit is 2)
+over the operating envelope, and a step beyond it is scaled down (``guarded_steps`` counts them,
+a last resort that healthy runs of the bundled robots do not need).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from mobman.checks import F64, kernel_vector, positive_array
+from mobman.control.compensation.parameter_set import PROJECTIONS, ParameterSet, parameter_box
+from mobman.errors import ControlError, ScenarioError, did_you_mean
+from mobman.jit import jit
+from mobman.robots.dynamics import RegressorWorkspace, regressor_inputs, regressor_reduce
+from mobman.robots.model import MobileManipulator
+
+MODES = ("off", "fixed", "adaptive")
+#: which inputs' servo references are clipped to the command envelope (module doc)
+SATURATE = ("all", "platform", "none")
+#: Largest gain of one sampled adaptation step on v_ref (the default of
+#: ``CompensationGains.step_gain``).
+STEP_GAIN = 1.0
+
+
+@dataclass
+class CompensationGains:
+    """Gains of eq. 20 and eq. 25 and the set the estimates are kept in.
+
+    Attributes:
+        K_v: velocity-error gain [1/s], (nv,) or scalar.
+        L_v: saturation of the velocity-error term [units/s^2], (nv,) or scalar.
+        adaptation_rate: relative adaptation rate [1/(s (units)^2)]: gamma^-1_jj = rate s_j^2.
+        leakage: sigma-modification rate [1/s]: Gamma = leakage * gamma.
+        floor: smallest parameter scale in gamma^-1, relative to the largest (0: none).
+        leak_to: ``"zero"`` (eq. 25 as printed) or ``"initial"`` (leak toward chi_hat0).
+        vc_dot_filter: time constant of the low-pass filter on v_c_dot [s] (0: none).
+        projection: ``"box"`` (estimates kept physical) or ``"none"`` (eq. 25 as printed).
+        mass_ratio: (low, high): every body's mass between these multiples of its estimate.
+        payload_capacity: mass the end-effector may carry beyond the estimate [kg].
+        size_margin: factor (>= 1) on every body's radius in the bounds.
+        dead_zone: velocity error below which an input does not adapt [units/s], (nv,) or
+            scalar (0: none).
+        step_gain: largest gain of one sampled adaptation step on v_ref (the rates are sized
+            for it, the step guard enforces it; above 1 the sampled law can diverge).
+
+    """
+
+    K_v: float | np.ndarray = 10.0
+    L_v: float | np.ndarray = 5.0
+    adaptation_rate: float = 20.0
+    leakage: float = 0.01
+    floor: float = 0.0
+    leak_to: str = "zero"
+    vc_dot_filter: float = 0.02
+    projection: str = "box"
+    mass_ratio: tuple[float, float] = (0.25, 4.0)
+    payload_capacity: float = 5.0
+    size_margin: float = 1.5
+    dead_zone: float | np.ndarray = 0.0
+    step_gain: float = STEP_GAIN
+
+
+#: random states of the robot's envelope sampled for :func:`sampled_rates`
+RATE_SAMPLES = 64
+#: the share of the velocity limits the sampled states' velocities and velocity errors span
+RATE_ENVELOPE = 0.5
+
+
+def sampled_rates(robot: MobileManipulator, gamma_inv: np.ndarray, dt: float,
+                  L_v: np.ndarray, step_gain: float, samples: int = RATE_SAMPLES) -> np.ndarray:
+    """The diagonal of gamma^-1 with its fastest entries capped so that one Euler step of eq. 25
+    is stable over the robot's envelope.
+
+    One step changes v_ref by ``dt Phi gamma^-1 Phi^T H v~``; parameter j's share of that
+    map's gain is ``g_j = dt gamma^-1_j sum_i H_i Phi_ij^2``. Over ``samples`` random
+    states of the operating envelope (arm joints within their limits, velocities and velocity
+    errors within ``RATE_ENVELOPE`` of the velocity limits, sigma within L_v) the largest
+    ``g_j`` is taken, and the largest are cut to a common level c (water-filling) such that in
+    every sampled state the step's gain ``sum_j g_j`` is at most ``step_gain``; parameters
+    whose share stays below c keep their physical rate. Beyond that envelope the step guard
+    of ``_update`` still scales the step.
+    """
+    gamma_inv = np.asarray(gamma_inv, dtype=float).copy()
+    if not np.any(gamma_inv > 0):
+        return gamma_inv
+    rng = np.random.default_rng(12345)  # the same rates for the same robot, every run
+    nv, nq = robot.nv, robot.nq
+    lim = np.asarray(robot.velocity_limit, dtype=float)
+    lower = np.where(robot.position_limited, robot.lower, -math.pi)
+    upper = np.where(robot.position_limited, robot.upper, math.pi)
+    H = np.asarray(robot.servo.H, dtype=float)
+    g = np.empty((samples, robot.n_params))  # parameter j's share of the gain in state s
+    Phi = np.empty((nv, robot.n_params))
+    for k in range(samples):
+        q = rng.uniform(lower, upper) if nq else np.zeros(0)
+        v = RATE_ENVELOPE * rng.uniform(-lim, lim)
+        v_c = v + RATE_ENVELOPE * rng.uniform(-lim, lim)
+        sigma = rng.uniform(-L_v, L_v)
+        robot.regressor(q, v, v_c, sigma, out=Phi)
+        g[k] = dt * (H[:, None] * Phi * Phi).sum(axis=0) * gamma_inv
+    if g.sum(axis=1).max() <= step_gain:
+        return gamma_inv
+    worst = g.max(axis=0)  # each parameter's largest share
+    # the level c: every parameter's share capped at c, the worst state's gain = step_gain
+    lo, hi = 0.0, float(worst.max())
+    for _ in range(60):
+        c = 0.5 * (lo + hi)
+        f = np.minimum(1.0, c / np.maximum(worst, 1e-300))
+        if (g @ f).max() > step_gain:
+            hi = c
+        else:
+            lo = c
+    return gamma_inv * np.minimum(1.0, lo / np.maximum(worst, 1e-300))
+
+
+def _nonnegative_array(field: str, value: float | np.ndarray, n: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy() \
+        if np.ndim(value) == 0 else np.asarray(value, dtype=float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ScenarioError(field, f"must be a number >= 0 or {n} of them, got {value!r}")
+    return arr
+
+
+class DynamicCompensation:
+    """One robot's adaptive dynamic compensation (eq. 20, 25) and its command envelope.
+
+    Args:
+        robot: the controller's model of the robot (its own parameters are never read:
+            the estimates come from ``chi_hat0``; its geometry sets the parameter bounds).
+        mode: ``"off"``, ``"fixed"`` or ``"adaptive"``.
+        chi_hat0: initial parameter estimates, (n_params,).
+        gains: :class:`CompensationGains`.
+        dt: control period [s].
+        saturate: which inputs' ``v_ref`` are clipped to the command envelope: ``"all"``,
+            ``"platform"`` or ``"none"`` (the paper's unbounded eq. 20; module doc).
+
+    Attributes:
+        parameter_set: the bounds and scales of the estimates
+            (:class:`mobman.control.compensation.parameter_set.ParameterSet`).
+        gamma_inv: the diagonal of gamma^-1, (n_params,).
+        guarded_steps, saturated_steps: steps scaled down by the sampling guard / clipped.
+        at_bound: estimates at a bound of the box after the last step.
+        at_bound_steps: steps after which some estimate was at a bound.
+        max_drift: largest ``|chi_hat_j - chi_hat0_j| / s_j`` so far (relative to the scale).
+
+    """
+
+    def __init__(
+        self, robot: MobileManipulator, mode: str, chi_hat0: np.ndarray,
+        gains: CompensationGains, dt: float, saturate: str = "all",
+    ) -> None:
+        if mode not in MODES:
+            raise ScenarioError(
+                "mode",
+                f"unknown mode {mode!r}{did_you_mean(mode, MODES)}; valid: {', '.join(MODES)}",
+            )
+        if not (math.isfinite(dt) and dt > 0):
+            raise ScenarioError("dt", f"the control period must be > 0 [s], got {dt!r}")
+        chi_hat0 = np.asarray(chi_hat0, dtype=float)
+        if chi_hat0.shape != (robot.n_params,) or not np.all(np.isfinite(chi_hat0)):
+            raise ScenarioError(
+                "chi_hat0", f"must be {robot.n_params} finite numbers (the robot's parameters)"
+            )
+        nv = robot.nv
+        self.robot = robot
+        self._mode = mode
+        self.dt = float(dt)
+        self.gains = gains
+        K_v = positive_array("gains.K_v", gains.K_v, nv)
+        L_v = positive_array("gains.L_v", gains.L_v, nv)
+        if not (isinstance(gains.step_gain, (int, float)) and math.isfinite(gains.step_gain)
+                and gains.step_gain > 0):
+            raise ScenarioError("gains.step_gain", f"must be > 0, got {gains.step_gain!r}")
+        for name in ("adaptation_rate", "leakage", "floor", "vc_dot_filter"):
+            val = getattr(gains, name)
+            if not (math.isfinite(val) and val >= 0):
+                raise ScenarioError(f"gains.{name}", f"must be >= 0, got {val!r}")
+        if gains.leak_to not in ("zero", "initial"):
+            raise ScenarioError("gains.leak_to", "must be 'zero' or 'initial'")
+        if gains.projection not in PROJECTIONS:
+            raise ScenarioError("gains.projection", f"must be one of {', '.join(PROJECTIONS)}, "
+                                f"got {gains.projection!r}")
+        dead_zone = _nonnegative_array("gains.dead_zone", gains.dead_zone, nv)
+        ps = parameter_box(robot, chi_hat0, gains.mass_ratio, gains.payload_capacity,
+                           gains.size_margin)
+        self.parameter_set: ParameterSet = ps
+        self._project = gains.projection == "box"
+        # packed rows (views below), so that a kernel call passes few arrays:
+        # chi_hat, chi_hat0, diag(gamma^-1), lower, upper, scale
+        self._chi = np.zeros((6, robot.n_params))
+        self._chi[1] = chi_hat0
+        self._chi[0] = chi_hat0
+        self.chi_hat0 = self._chi[1]
+        scale = ps.scale
+        if gains.floor > 0:
+            scale = np.maximum(scale, gains.floor * scale.max())
+        # diagonal of gamma^-1: the physical rate, the fastest capped for the sampled law
+        self._step_gain = float(gains.step_gain)
+        self._chi[2] = sampled_rates(robot, gains.adaptation_rate * scale**2, self.dt,
+                                     L_v, self._step_gain)
+        self._chi[3], self._chi[4], self._chi[5] = ps.lower, ps.upper, scale
+        self.gamma_inv = self._chi[2]
+        self._leak = gains.leakage  # gamma^-1 Gamma = leakage * I
+        # K_v, L_v, H, dead zone (views: properties)
+        self._gains_v = np.array([K_v, L_v, robot.servo.H, dead_zone])
+        self._H = self._gains_v[2]
+        # previous v_c, filtered v_c_dot, v~, sigma, envelope centre
+        self._vstate = np.zeros((5, nv))
+        self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate
+        self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
+        self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
+        self.saturated_steps = 0  #: steps whose v_ref was clipped to the command envelope
+        self.at_bound = 0  #: estimates at a bound of the box after the last step
+        self.at_bound_steps = 0  #: steps after which some estimate was at a bound
+        # max drift so far, estimates at a bound this step, envelope ratio this step / max
+        self._stats = np.zeros(4)
+        self.nonfinite_steps = 0  #: steps whose raw v_ref was not finite (held at the centre)
+        if saturate not in SATURATE:
+            raise ScenarioError("saturate", f"must be one of {', '.join(SATURATE)}, got "
+                                f"{saturate!r}")
+        self.saturate = saturate
+        # the velocity limits, and the half-widths of the envelope (inf: not clipped)
+        self._limits = np.full((2, nv), np.inf)
+        self._vlimit, self._limit = self._limits
+        self._vlimit[:] = np.asarray(robot.velocity_limit, dtype=float)
+        clipped = {"platform": robot.nv_p, "all": nv, "none": 0}[saturate]
+        self._limit[:clipped] = self._vlimit[:clipped]
+        self._gravity = clipped > robot.nv_p  # arm inputs clipped: the centre needs G
+        self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
+        self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
+        self._data_g = robot.model.createData()  # for the gravity regressor of the centre
+        self._zeros_q = np.zeros(robot.nq)
+        self._alpha = (
+            self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
+        )
+
+    @property
+    def mode(self) -> str:
+        """``"off"``, ``"fixed"`` or ``"adaptive"``; assigning validates (next step on)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ScenarioError(
+                "mode",
+                f"unknown mode {mode!r}{did_you_mean(mode, MODES)}; valid: {', '.join(MODES)}",
+            )
+        self._mode = mode
+
+    @property
+    def K_v(self) -> np.ndarray:
+        """Velocity-error gain of eq. 20 [1/s], (nv,) (a view; assigning validates)."""
+        return self._gains_v[0]
+
+    @K_v.setter
+    def K_v(self, value: float | np.ndarray) -> None:
+        self._gains_v[0] = positive_array("gains.K_v", value, self.robot.nv)
+
+    @property
+    def L_v(self) -> np.ndarray:
+        """Saturation of the velocity-error term of eq. 20, (nv,) (a view; assigning validates)."""
+        return self._gains_v[1]
+
+    @L_v.setter
+    def L_v(self, value: float | np.ndarray) -> None:
+        self._gains_v[1] = positive_array("gains.L_v", value, self.robot.nv)
+
+    @property
+    def chi_hat(self) -> np.ndarray:
+        """The current parameter estimates chi_hat, (n_params,) (a view, updated in place)."""
+        return self._chi[0]
+
+    @chi_hat.setter
+    def chi_hat(self, value: np.ndarray) -> None:
+        self._chi[0] = value
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bounds of the estimates, (n_params,) (the projection's box)."""
+        return self._chi[3]
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bounds of the estimates, (n_params,)."""
+        return self._chi[4]
+
+    @property
+    def envelope_center(self) -> np.ndarray:
+        """The last step's gravity-holding servo reference c (module doc), (nv,) (a view)."""
+        return self._center
+
+    @property
+    def max_drift(self) -> float:
+        """Largest ``|chi_hat_j - chi_hat0_j| / s_j`` since built or reset (s_j: the scale)."""
+        return float(self._stats[0])
+
+    @property
+    def envelope_ratio(self) -> float:
+        """The last step's ``max_i |v_ref_i - c_i| / limit_i`` (<= 1: within the envelope)."""
+        return float(self._stats[2])
+
+    @property
+    def max_envelope_ratio(self) -> float:
+        """The largest :attr:`envelope_ratio` since built or reset."""
+        return float(self._stats[3])
+
+    @property
+    def velocity_error(self) -> np.ndarray:
+        """The last step's velocity error ``v~ = v_c - v``, (nv,) (a view)."""
+        return self._v_tilde
+
+    def _leak_to_zero(self) -> bool:
+        """gains.leak_to (read at every step, like every gain) as the kernel's flag."""
+        leak_to = self.gains.leak_to
+        if leak_to == "zero":
+            return True
+        if leak_to == "initial":
+            return False
+        raise ScenarioError("gains.leak_to", f"must be 'zero' or 'initial', got {leak_to!r}")
+
+    def reset(self) -> None:
+        """Restore the initial estimates and forget the previous command."""
+        self.chi_hat[:] = self.chi_hat0
+        self._have_prev = False
+        self._vc_dot[:] = 0.0
+        self._stats[:] = 0.0
+        self.at_bound = 0
+
+    def compute(
+        self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float | None = None
+    ) -> np.ndarray:
+        """Return v_ref for this control step and update chi_hat (adaptive mode).
+
+        Args:
+            q: measured configuration, (nq,).
+            v: measured mobility velocity, (nv,).
+            v_c: the kinematic command (eq. 13), (nv,).
+            dt: time since the previous step [s]: the backward difference of v_c, its filter
+                and the Euler step of eq. 25 use it (None: the nominal period ``self.dt``).
+
+        """
+        r = self.robot
+        if dt is None or dt == self.dt:
+            dt, alpha = self.dt, self._alpha
+        else:
+            if not (dt > 0.0 and math.isfinite(dt)):
+                raise ControlError(f"compensation of {r.name}: dt must be > 0, got {dt!r}")
+            tau = self.gains.vc_dot_filter
+            alpha = dt / (tau + dt) if tau > 0 else 1.0
+        nd, nv = np.ndarray, r.nv
+        if not (type(q) is nd and q.dtype is F64 and q.shape == (r.nq,)
+                and type(v) is nd and v.dtype is F64 and v.shape == (nv,)
+                and type(v_c) is nd and v_c.dtype is F64 and v_c.shape == (nv,)):
+            q = kernel_vector(q, r.nq, "compensation: q")
+            v = kernel_vector(v, nv, "compensation: v")
+            v_c = kernel_vector(v_c, nv, "compensation: v_c")
+        ws = self._regressor
+        if self.mode == "off":  # no model: the plain velocity limits
+            self._center[:] = 0.0
+            self._vc_prev[:] = v_c
+            self._have_prev = True
+            v_ref = v_c.copy()
+            if _clip_band(v_ref, self._center, self._limit):
+                self.saturated_steps += 1
+            _envelope_ratio(v_ref, self._center, self._vlimit, self._stats)
+            return v_ref
+        if self._gravity:  # the gravity-holding references c of the envelope
+            Yg = pin.computeJointTorqueRegressor(r.model, self._data_g, q, self._zeros_q,
+                                                 self._zeros_q)
+            _envelope_center(Yg, ws.cols, ws.nq_p, ws.nv_p, self._chi, self._gains_v[2],
+                             self._center)
+        # RegressorWorkspace.fill's three steps, its two kernels fused with eq. 20 and 25's
+        _error_terms_and_regressor_inputs(
+            v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
+            ws.code, q, ws.wheelbase, ws.TTd, ws.U,
+        )
+        self._have_prev = True
+        Y1, Y2 = ws.torque_regressors(q)
+        v_ref = np.empty(nv)
+        status = _servo_reference_and_adaptation(
+            ws.TTd, Y1, Y2, ws.cols, ws.nq_p, ws.nv_p, v_c, self._vstate, self._gains_v,
+            self._Phi, self._chi, self._leak, self._leak_to_zero(), self._mode == "adaptive",
+            self._project, dt, self._step_gain, self._limits, v_ref, self._stats,
+        )
+        if status:
+            if status & GUARDED:
+                self.guarded_steps += 1
+            if status & SATURATED:
+                self.saturated_steps += 1
+            if status & NONFINITE:
+                self.nonfinite_steps += 1
+        self.at_bound = int(self._stats[1])
+        if self.at_bound:
+            self.at_bound_steps += 1
+        return v_ref
+
+
+# ---------------------------------------------------------------------------- kernels
+@jit
+def _error_terms(v, v_c, vc_prev, have_prev, vc_dot, alpha, dt, K_v, L_v, v_tilde,
+                 sigma) -> None:
+    """``v_c_dot`` (filtered backward difference), ``v~ = v_c - v`` and
+    ``sigma = v_c_dot + L_v tanh(L_v^-1 K_v v~)`` (eq. 20); remembers v_c.
+    """
+    for i in range(v.shape[0]):
+        if have_prev:
+            raw = (v_c[i] - vc_prev[i]) / dt
+            vc_dot[i] += alpha * (raw - vc_dot[i])
+        vc_prev[i] = v_c[i]
+        v_tilde[i] = v_c[i] - v[i]
+        sigma[i] = vc_dot[i] + L_v[i] * math.tanh(K_v[i] * v_tilde[i] / L_v[i])
+
+
+@jit
+def _clip_band(v_ref, center, limit) -> bool:
+    """Clip v_ref into [center - limit, center + limit] in place (a non-finite entry becomes
+    the centre); True when anything was clipped.
+    """
+    clipped = False
+    for i in range(v_ref.shape[0]):
+        lo = center[i] - limit[i]
+        hi = center[i] + limit[i]
+        if v_ref[i] > hi:
+            v_ref[i] = hi
+            clipped = True
+        elif v_ref[i] < lo:
+            v_ref[i] = lo
+            clipped = True
+        elif not math.isfinite(v_ref[i]):
+            v_ref[i] = center[i]
+            clipped = True
+    return clipped
+
+
+@jit
+def _envelope_ratio(v_ref, center, vlimit, stats) -> None:
+    """``max_i |v_ref_i - c_i| / limit_i`` into stats[2] and its running maximum into stats[3]."""
+    worst = 0.0
+    for i in range(v_ref.shape[0]):
+        r = abs(v_ref[i] - center[i]) / vlimit[i]
+        if r > worst:
+            worst = r
+    stats[2] = worst
+    if worst > stats[3]:
+        stats[3] = worst
+
+
+@jit
+def _envelope_center(Yg, cols, nq_p, nv_p, chi, H, center) -> None:
+    """``c = H^-1 Gbar(q)`` from the gravity regressor ``Yg = Y(q, 0, 0)`` and the estimates
+    clipped into the box (rows 0, 3, 4 of chi); zero for the platform's inputs.
+    """
+    nv = center.shape[0]
+    for a in range(nv_p):
+        center[a] = 0.0
+    ni = cols.shape[0]
+    for i in range(nq_p, Yg.shape[0]):
+        acc = 0.0
+        for p in range(ni):
+            x = chi[0, p]
+            if x < chi[3, p]:
+                x = chi[3, p]
+            elif x > chi[4, p]:
+                x = chi[4, p]
+            acc += Yg[i, cols[p]] * x
+        a = i - nq_p + nv_p
+        if a < nv:
+            center[a] = acc / H[a]
+
+
+#: status bits of ``_update``
+GUARDED = 1
+SATURATED = 2
+NONFINITE = 4
+
+
+@jit
+def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, project, dt,
+            step_gain, center, limit, v_ref, stats) -> int:
+    """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, clipped to the envelope
+    ``[center - limit, center + limit]``, then one Euler step of eq. 25 on chi_hat without the
+    clipped inputs' terms (no windup) nor those within the dead zone, projected onto the box
+    (rows of chi: chi_hat, chi_hat0, gamma^-1, lower, upper, scale).
+
+    The discrete-time guard: one step changes v_ref by ``dt Phi gamma^-1 Phi^T H v~``; the
+    gain of that map (bounded by ``dt sum_i H_i sum_j Phi_ij^2 gamma^-1_j``) is kept below
+    ``step_gain``. ``stats``: the largest relative drift so far (updated), the estimates at a
+    bound after this step (entries 0 and 1). Returns the status bits ``GUARDED``,
+    ``SATURATED``, ``NONFINITE``.
+    """
+    nv, n_par = Phi.shape
+    chi_hat, chi_hat0, gamma_inv = chi[0], chi[1], chi[2]
+    lower, upper, scale = chi[3], chi[4], chi[5]
+    status = 0
+    finite = True
+    for i in range(nv):
+        acc = 0.0
+        for j in range(n_par):
+            acc += Phi[i, j] * chi_hat[j]
+        v_ref[i] = acc
+        if not math.isfinite(acc):
+            finite = False
+    if not finite:
+        status |= NONFINITE
+    if _clip_band(v_ref, center, limit):
+        status |= SATURATED
+    if not adaptive:
+        return status
+    gain = 0.0
+    for i in range(nv):
+        acc = 0.0
+        for j in range(n_par):
+            acc += Phi[i, j] * Phi[i, j] * gamma_inv[j]
+        gain += H[i] * acc
+    gain *= dt
+    scale_step = step_gain / gain if gain > step_gain else 1.0
+    if not math.isfinite(gain):
+        scale_step = 0.0
+    at_bound = 0
+    drift = stats[0]
+    for j in range(n_par):
+        acc = 0.0
+        for i in range(nv):
+            # no windup: an input clipped while its command is beyond the limit does not
+            # adapt (clipped with the command within it, the servo cannot hold the robot: a
+            # gravity estimate that is off, which adaptation corrects); nor within the dead zone
+            if ((abs(v_ref[i] - center[i]) < limit[i] or abs(v_c[i]) < limit[i])
+                    and abs(v_tilde[i]) > dead_zone[i]):
+                acc += H[i] * v_tilde[i] * Phi[i, j]
+        chi_dot = gamma_inv[j] * acc * scale_step
+        chi_dot -= leak * (chi_hat[j] if leak_to_zero else chi_hat[j] - chi_hat0[j])
+        x = chi_hat[j] + chi_dot * dt
+        if project:
+            if x <= lower[j]:
+                x = lower[j]
+                at_bound += 1
+            elif x >= upper[j]:
+                x = upper[j]
+                at_bound += 1
+        chi_hat[j] = x
+        d = abs(x - chi_hat0[j]) / scale[j]
+        if d > drift:
+            drift = d
+    stats[0] = drift
+    stats[1] = at_bound
+    if gain > step_gain:
+        status |= GUARDED
+    return status
+
+
+@jit
+def _error_terms_and_regressor_inputs(v, v_c, vstate, have_prev, alpha, dt, gains_v, code, q,
+                                      L, TTd, U) -> None:
+    """``_error_terms`` (v_c_dot, v~, sigma of eq. 20), then the inputs of the
+    regressor's two Pinocchio calls (:func:`mobman.robots.dynamics.regressor_inputs`).
+    """
+    _error_terms(v, v_c, vstate[0], have_prev, vstate[1], alpha, dt, gains_v[0], gains_v[1],
+                 vstate[2], vstate[3])
+    regressor_inputs(code, q, v, v_c, vstate[3], L, TTd[0], TTd[1], U)
+
+
+@jit
+def _servo_reference_and_adaptation(TTd, Y1, Y2, cols, nq_p, nv_p, v_c, vstate, gains_v, Phi,
+                                    chi, leak, leak_to_zero, adaptive, project, dt, step_gain,
+                                    limit, v_ref, stats) -> int:
+    """Phi from the Pinocchio regressors (eq. 21-22), then ``_update`` (eq. 20, 25)."""
+    H = gains_v[2]
+    regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
+    status = _update(Phi, chi, H, v_c, vstate[2], gains_v[3], leak, leak_to_zero, adaptive, project,
+                     dt, step_gain, vstate[4], limit[1], v_ref, stats)
+    _envelope_ratio(v_ref, vstate[4], limit[0], stats)
+    return status

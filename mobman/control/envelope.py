@@ -1,0 +1,341 @@
+"""The envelope supervisor between the controller and the robots.
+
+Every servo reference is already clipped to the command envelope by the compensation layer
+(:mod:`mobman.control.compensation`): no command beyond a velocity limit reaches a servo. The
+supervisor watches what the loop does with them and, when a robot has clearly left the envelope
+its controller was designed for, brings the whole team to a controlled stop:
+
+- ``velocity``: a measured velocity beyond ``velocity_ratio`` times its limit for
+  ``hold_s`` [s];
+- ``velocity_error``: ``|sat(v_c) - v|`` beyond ``velocity_error_ratio`` times the input's
+  limit for ``velocity_error_hold_s`` [s], with the kinematic command saturated to the limits
+  (the servo no longer follows what it can follow; a command beyond a limit is no failure);
+- ``joint_limit``: a joint beyond its position limits by more than ``joint_limit_margin``
+  [rad or m];
+- ``estimates_at_bound``: more than ``at_bound_fraction`` of a robot's estimates held at a
+  bound of the projection's box for ``at_bound_s`` [s];
+- ``formation_error``: the formation error (eq. 6) beyond its value at the first step by more
+  than ``error_m`` [m] (positions, lengths, heights) or ``error_rad`` [rad] (angles), so that a
+  start far from the formation is not a failure while a divergence is;
+- ``non_finite``: a servo reference that was not finite (held at the gravity reference);
+- ``requested``: :meth:`EnvelopeSupervisor.request_stop` (a user's loop, a lost network link).
+
+The controlled stop: from the step it trips, every robot's kinematic command ramps from its
+measured velocity to zero in at most ``stop_time_s`` (each input at ``limit / stop_time_s``),
+and each arm joint then holds the position the ramp brought it to (``v_c = ramp +
+HOLD_GAIN (q_hold - q)``: with estimates of gravity that are off, a pure zero velocity command
+would let the arm sag), through the compensation with its estimates reset to the initial ones
+and adaptation frozen, inside the command envelope. The team is ``stopped`` once every
+measured velocity is below ``rest_ratio`` of its limit, or ``3 stop_time_s`` after the trip.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from mobman._annotations import resolved_fields
+from mobman.errors import ScenarioError
+from mobman.jit import jit
+
+__all__ = ["EnvelopeSettings", "EnvelopeState", "EnvelopeSupervisor"]
+
+#: the quantities that trip the supervisor (``EnvelopeState.quantity``)
+QUANTITIES = ("velocity", "velocity_error", "joint_limit", "estimates_at_bound",
+              "formation_error", "non_finite", "requested")
+
+
+@dataclass(frozen=True)
+class EnvelopeSettings:
+    """The supervisor's thresholds (module doc), ``[envelope]`` in a scenario."""
+
+    enabled: bool = True
+    velocity_ratio: float = 1.5
+    hold_s: float = 0.1
+    velocity_error_ratio: float = 1.0
+    velocity_error_hold_s: float = 1.0
+    joint_limit_margin: float = 0.1
+    at_bound_fraction: float = 0.5
+    at_bound_s: float = 5.0
+    error_m: float = 1.0
+    error_rad: float = 1.0
+    stop_time_s: float = 1.0
+    rest_ratio: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("velocity_ratio", "hold_s", "velocity_error_ratio",
+                     "velocity_error_hold_s", "joint_limit_margin", "at_bound_s", "error_m",
+                     "error_rad", "stop_time_s", "rest_ratio", "at_bound_fraction"):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
+                    math.isfinite(val) and val > 0 or val == math.inf):
+                raise ScenarioError(f"envelope.{name}", f"must be a number > 0, got {val!r}")
+        if self.velocity_ratio < 1.0:
+            raise ScenarioError("envelope.velocity_ratio", f"must be >= 1 (a multiple of the "
+                                f"limit), got {self.velocity_ratio}")
+        if self.at_bound_fraction > 1.0:
+            raise ScenarioError("envelope.at_bound_fraction",
+                                f"must be in (0, 1], got {self.at_bound_fraction}")
+        if self.rest_ratio >= 1.0:
+            raise ScenarioError("envelope.rest_ratio", f"must be in (0, 1), got "
+                                f"{self.rest_ratio}")
+
+
+@resolved_fields
+class EnvelopeState(NamedTuple):
+    """The supervisor's state after a step.
+
+    Attributes:
+        status: ``"ok"``, ``"stopping"`` (the controlled stop is under way) or ``"stopped"``.
+        reason: why it tripped, naming the robot, the joint and the quantity ("" while ok).
+        robot: index of the robot that tripped it (-1: none, or a requested stop).
+        joint: the input or joint's name ("" if none).
+        quantity: one of ``QUANTITIES`` ("" while ok).
+        t_trip: time of the trip [s] (nan while ok).
+
+    """
+
+    status: str
+    reason: str
+    robot: int
+    joint: str
+    quantity: str
+    t_trip: float
+
+
+_OK = EnvelopeState("ok", "", -1, "", "", math.nan)
+#: gain of the arm joints' position hold during the controlled stop [1/s]
+HOLD_GAIN = 2.0
+
+
+class EnvelopeSupervisor:
+    """Watches the team's loop against the envelope (module doc); one per team.
+
+    Args:
+        settings: :class:`EnvelopeSettings`.
+        limits: per robot, its velocity limits (nv,).
+        lower, upper: per robot, its configuration's position limits (nq,) (inf: none).
+        input_names: per robot, a name for every mobility input (nv,).
+        joint_names: per robot, a name for every configuration entry (nq,).
+        n_params: per robot, the size of its parameter vector.
+        labels: the robots' names.
+        angle_mask: which entries of the structure variables r are angles (3n,).
+        platform_sizes: per robot, ``(nq_p, nv_p)``: the platform's entries of q and v (the
+            arm's follow, one each).
+
+    """
+
+    def __init__(self, settings: EnvelopeSettings, limits: list[np.ndarray],
+                 lower: list[np.ndarray], upper: list[np.ndarray], input_names: list[list[str]],
+                 joint_names: list[list[str]], n_params: list[int], labels: list[str],
+                 angle_mask: np.ndarray, platform_sizes: list[tuple[int, int]]) -> None:
+        self.settings = settings
+        self.labels = list(labels)
+        self._limits = [np.asarray(x, dtype=float) for x in limits]
+        self._lower = [np.asarray(x, dtype=float) for x in lower]
+        self._upper = [np.asarray(x, dtype=float) for x in upper]
+        self._inputs = input_names
+        self._joints = joint_names
+        self._n_params = n_params
+        self._angles = np.asarray(angle_mask, dtype=bool)
+        self._platform = [(int(a), int(b)) for a, b in platform_sizes]
+        self._hold: list[np.ndarray] | None = None
+        n = len(limits)
+        self._over_v = [np.zeros(len(x)) for x in limits]  # time beyond the ratio [s]
+        self._over_e = [np.zeros(len(x)) for x in limits]
+        self._at_bound_t = np.zeros(n)
+        self._e0: np.ndarray | None = None
+        self.state = _OK
+        self._stop_cmd: list[np.ndarray] | None = None
+        self._rest_t = 0.0
+        self.acted_steps = np.zeros(n, dtype=np.int64)  #: steps each robot was under the stop
+
+    # ------------------------------------------------------------------ state
+    @property
+    def tripped(self) -> bool:
+        """Whether the team is being (or has been) brought to a stop."""
+        return self.state.status != "ok"
+
+    def reset(self) -> None:
+        """Back to ``ok`` with every timer zeroed."""
+        for a in self._over_v + self._over_e:
+            a[:] = 0.0
+        self._at_bound_t[:] = 0.0
+        self._e0 = None
+        self.state = _OK
+        self._stop_cmd = None
+        self._hold = None
+        self._rest_t = 0.0
+        self.acted_steps[:] = 0
+
+    def request_stop(self, reason: str, t: float = math.nan) -> None:
+        """Bring the team to a controlled stop from the next step (a user's loop, a lost
+        node); a stop already under way keeps its first reason.
+        """
+        if not self.tripped:
+            self.state = EnvelopeState("stopping", f"stop requested: {reason}", -1, "",
+                                       "requested", float(t))
+
+    def _trip(self, t: float, robot: int, joint: str, quantity: str, what: str) -> None:
+        label = self.labels[robot] if robot >= 0 else "the team"
+        self.state = EnvelopeState(
+            "stopping", f"envelope: {label} {joint + ' ' if joint else ''}{what} at "
+            f"t = {t:.3f} s; the team was brought to a controlled stop", robot, joint, quantity,
+            float(t))
+
+    # ------------------------------------------------------------------ the checks
+    def check(self, t: float, dt: float, qs: list[np.ndarray], vs: list[np.ndarray],
+              v_cs: list[np.ndarray], at_bound: list[int], nonfinite: list[bool],
+              r_tilde: np.ndarray) -> None:
+        """One step's checks (module doc) on the measured ``qs``, ``vs``, the kinematic
+        commands ``v_cs``, the estimates at a bound, the non-finite flags and the formation
+        error; trips the supervisor at the first failure.
+        """
+        if self.tripped or not self.settings.enabled:
+            return
+        s = self.settings
+        e = np.abs(r_tilde)
+        if self._e0 is None:
+            self._e0 = e.copy()
+        for i in range(len(qs)):
+            lim = self._limits[i]
+            if nonfinite[i]:
+                return self._trip(t, i, "", "non_finite",
+                                  "servo reference was not finite (held at its gravity "
+                                  "reference)")
+            j = _timed_over(vs[i], lim, s.velocity_ratio, dt, self._over_v[i], s.hold_s)
+            if j >= 0:
+                return self._trip(t, i, self._inputs[i][j], "velocity",
+                                  f"velocity {abs(vs[i][j]) / lim[j]:.2f}x its limit "
+                                  f"{lim[j]:g} for {self._over_v[i][j]:.2f} s "
+                                  "(envelope.velocity_ratio)")
+            j = _timed_error(v_cs[i], vs[i], lim, s.velocity_error_ratio, dt, self._over_e[i],
+                             s.velocity_error_hold_s)
+            if j >= 0:
+                err = abs(min(max(v_cs[i][j], -lim[j]), lim[j]) - vs[i][j])
+                return self._trip(t, i, self._inputs[i][j], "velocity_error",
+                                  f"velocity error {err / lim[j]:.2f}x its limit for "
+                                  f"{self._over_e[i][j]:.2f} s (envelope.velocity_error_ratio)")
+            j = _beyond(qs[i], self._lower[i], self._upper[i], s.joint_limit_margin)
+            if j >= 0:
+                lo, hi = self._lower[i][j], self._upper[i][j]
+                return self._trip(t, i, self._joints[i][j], "joint_limit",
+                                  f"position {qs[i][j]:.4f} outside its limits "
+                                  f"[{lo:.4f}, {hi:.4f}] by more than "
+                                  f"{s.joint_limit_margin:g} (envelope.joint_limit_margin)")
+            if at_bound[i] > s.at_bound_fraction * self._n_params[i]:
+                self._at_bound_t[i] += dt
+                if self._at_bound_t[i] >= s.at_bound_s:
+                    return self._trip(t, i, "", "estimates_at_bound",
+                                      f"{at_bound[i]} of {self._n_params[i]} parameter "
+                                      f"estimates at a bound for {self._at_bound_t[i]:.1f} s "
+                                      "(envelope.at_bound_s)")
+            else:
+                self._at_bound_t[i] = 0.0
+        grown = e - self._e0
+        bound = np.where(self._angles, s.error_rad, s.error_m)
+        k = int(np.argmax(grown - bound))
+        if grown[k] > bound[k]:
+            robot = -1 if k < 9 else (k - 9) // 3 + 3
+            unit = "rad" if self._angles[k] else "m"
+            field = "error_rad" if self._angles[k] else "error_m"
+            self._trip(t, robot, "", "formation_error",
+                       f"formation error {e[k]:.3f} {unit} in r[{k}], {grown[k]:.3f} {unit} "
+                       f"beyond its start (envelope.{field})")
+
+    # ------------------------------------------------------------------ the stop
+    def stop_commands(self, dt: float, qs: list[np.ndarray],
+                      vs: list[np.ndarray]) -> list[np.ndarray]:
+        """The kinematic commands of the controlled stop for this step (module doc)."""
+        s = self.settings
+        if self._stop_cmd is None:
+            self._stop_cmd = [np.clip(v, -lim, lim) for v, lim in
+                              zip(vs, self._limits, strict=True)]
+            self._hold = [q[nq_p:].copy() for q, (nq_p, _) in
+                          zip(qs, self._platform, strict=True)]
+        out = []
+        for i, cmd in enumerate(self._stop_cmd):
+            nq_p, nv_p = self._platform[i]
+            _ramp_to_zero(cmd, self._limits[i], dt / s.stop_time_s)
+            hold = self._hold[i]
+            hold += dt * cmd[nv_p:]  # where the ramp takes the arm
+            v_c = cmd.copy()
+            v_c[nv_p:] += HOLD_GAIN * (hold - qs[i][nq_p:])
+            np.clip(v_c, -self._limits[i], self._limits[i], out=v_c)
+            out.append(v_c)
+            self.acted_steps[i] += 1
+        return out
+
+    def update_rest(self, t: float, dt: float, vs: list[np.ndarray]) -> None:
+        """Mark the team ``stopped`` once it is at rest (or the stop has taken too long)."""
+        if self.state.status != "stopping":
+            return
+        s = self.settings
+        rest = all(np.all(np.abs(v) <= s.rest_ratio * lim)
+                   for v, lim in zip(vs, self._limits, strict=True))
+        self._rest_t = self._rest_t + dt if rest else 0.0
+        if math.isnan(self.state.t_trip):  # a requested stop: timed from its first step
+            self.state = self.state._replace(t_trip=float(t))
+        t_trip = self.state.t_trip
+        if self._rest_t >= s.hold_s or t - t_trip >= 3.0 * s.stop_time_s:
+            took = t - t_trip
+            how = (f"at rest {took:.2f} s after the trip" if rest else
+                   f"not at rest {took:.2f} s after the trip")
+            self.state = self.state._replace(status="stopped",
+                                             reason=f"{self.state.reason} ({how})")
+
+
+@jit
+def _timed_over(x, limit, ratio, dt, timer, hold) -> int:
+    """Advance each entry's time beyond ``ratio * limit`` (reset below it); the first entry
+    whose time reaches ``hold``, or -1.
+    """
+    first = -1
+    for j in range(x.shape[0]):
+        if abs(x[j]) > ratio * limit[j]:
+            timer[j] += dt
+            if timer[j] >= hold - 1e-12 and first < 0:
+                first = j
+        else:
+            timer[j] = 0.0
+    return first
+
+
+@jit
+def _timed_error(v_c, v, limit, ratio, dt, timer, hold) -> int:
+    """:func:`_timed_over` on ``sat(v_c) - v``, v_c saturated to the limits."""
+    first = -1
+    for j in range(v.shape[0]):
+        c = min(max(v_c[j], -limit[j]), limit[j])
+        if abs(c - v[j]) > ratio * limit[j]:
+            timer[j] += dt
+            if timer[j] >= hold - 1e-12 and first < 0:
+                first = j
+        else:
+            timer[j] = 0.0
+    return first
+
+
+@jit
+def _beyond(q, lower, upper, margin) -> int:
+    """The first entry of q outside [lower - margin, upper + margin], or -1."""
+    for j in range(q.shape[0]):
+        if q[j] < lower[j] - margin or q[j] > upper[j] + margin:
+            return j
+    return -1
+
+
+@jit
+def _ramp_to_zero(cmd, limit, fraction) -> None:
+    """Move every entry toward zero by ``fraction * limit`` (not past zero)."""
+    for j in range(cmd.shape[0]):
+        step = fraction * limit[j]
+        if cmd[j] > step:
+            cmd[j] -= step
+        elif cmd[j] < -step:
+            cmd[j] += step
+        else:
+            cmd[j] = 0.0
