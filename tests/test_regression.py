@@ -4,8 +4,9 @@
 re-recorded three times for intended changes: the discrete-time guard of the adaptation law;
 the URDF mend of the paper robot, whose arm no longer intersects its platform (the platform box
 is a low slab, the arm's column taller, the shoulder still at 0.35 m); the saturation of the
-platforms' servo references to their velocity limits, with conditional integration of eq. 25
-(issue 15: the start-up transient asked R3 for 2.7 times its forward speed limit)): 10 s
+platforms' servo references to their velocity limits, with conditional integration of eq. 25;
+eq. 25 projected onto physical parameters with rates from the parameters' physical scales and
+every input's reference clipped to its gravity-centred envelope): 10 s
 of ``examples/paper_experiment1.toml``, every 5th control sample. Any
 optimisation of the control loop must leave the trajectory unchanged up to round-off.
 """
