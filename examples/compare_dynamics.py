@@ -44,23 +44,28 @@ def main() -> None:
             s = run_scenario(sc, out, replay=False, plots=False)
             rms = s["formation_error"]["rms"]
             mat = s["formation_error"]["max_after_transient"]
+            rat = s["formation_error"]["rms_after_transient"]
             rows.append({
                 "scenario": Path(name).stem, "mode": mode,
                 "rms_pos_mm": 1e3 * float(np.sqrt(np.mean([rms[k] ** 2 for k in POSITION]))),
                 "rms_ang_mrad": 1e3 * float(np.sqrt(np.mean([rms[k] ** 2 for k in ANGLE]))),
                 "max_pos_after_mm": 1e3 * max(mat[k] for k in POSITION),
                 "max_ang_after_mrad": 1e3 * max(mat[k] for k in ANGLE),
+                "rms_pos_after_mm": 1e3 * float(np.sqrt(np.mean([rat[k] ** 2 for k in POSITION]))),
+                "rms_ang_after_mrad": 1e3 * float(np.sqrt(np.mean([rat[k] ** 2 for k in ANGLE]))),
                 "vel_rms": float(np.mean(list(s["velocity_error_rms"].values()))),
             })
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "compare.json").write_text(json.dumps(rows, indent=2))
     print("| scenario | dynamics | RMS position error [mm] | RMS angle error [mrad] | "
           "max position error after transient [mm] | max angle error after transient [mrad] | "
+          "RMS position error after transient [mm] | RMS angle error after transient [mrad] | "
           "RMS velocity error (mean over robots) |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['scenario']} | {r['mode']} | {r['rms_pos_mm']:.1f} | {r['rms_ang_mrad']:.1f} "
               f"| {r['max_pos_after_mm']:.1f} | {r['max_ang_after_mrad']:.1f} | "
+              f"{r['rms_pos_after_mm']:.1f} | {r['rms_ang_after_mrad']:.1f} | "
               f"{r['vel_rms']:.4f} |")
 
 

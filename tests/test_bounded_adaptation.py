@@ -4,6 +4,7 @@ of every bundled robot with measurement noise and a payload step."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 
@@ -20,7 +21,7 @@ from mobman.control.compensation import CompensationGains, DynamicCompensation, 
 from mobman.control.envelope import EnvelopeSettings, EnvelopeSupervisor
 from mobman.control.formation import Formation
 from mobman.experiments.runner import build_simulation, summarize
-from mobman.experiments.scenario import Scenario, load_scenario
+from mobman.experiments.scenario import load_scenario
 from mobman.robots.catalog import BUNDLED
 from mobman.robots.dynamics import parameter_joints
 from mobman.world.plant import RobotPlant
@@ -223,26 +224,16 @@ def test_envelope_settings_are_checked_by_name():
 
 
 # ---------------------------------------------------------------------------- closed loop
-def team_of_three(model: str, duration: float, noise: tuple[float, float],
-                  payload: float, attach: float) -> Scenario:
-    """Three of one robot on a circle, the platforms placed under the desired prism."""
-    robot = ROBOTS[model]
-    h0 = robot.kinematics(robot.neutral()).h
-    z = float(h0[2])
-    r0 = np.array([3.0, 0.0, 0.0, 1.6, 1.6, 1.0, z, z, z])
-    P = Formation(3, 1).inverse(r0).reshape(3, 3)
-    yaw = math.pi / 2  # the circle's heading at t = 0
-    off = np.array([-h0[1], h0[0]])  # h0's planar offset rotated by the yaw
-    robots = [{"model": model, "label": f"R{k + 1}",
-               "initial": {"x": float(P[k, 0] - off[0]), "y": float(P[k, 1] - off[1]),
-                           "yaw": yaw}} for k in range(3)]
-    d = {"name": f"three_{model}", "duration": duration, "seed": 4, "robots": robots,
-         "trajectory": {"kind": "circle", "radius": 3.0, "angular_speed": 0.08},
-         "shape": {"p": 1.6, "q": 1.6, "beta": 1.0, "z1": z, "z2": z, "z3": z},
-         "faults": {"noise_q": noise[0], "noise_v": noise[1]},
-         "payload": {"mass": payload, "attach_time": attach},
-         "analysis": {"transient_s": duration / 6}}
-    return Scenario.from_dict(d, d["name"], EXAMPLES)
+def _soak_example():
+    """examples/adaptation_soak.py as a module (its team builder and payload rule)."""
+    spec = importlib.util.spec_from_file_location("adaptation_soak",
+                                                  EXAMPLES / "adaptation_soak.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+SOAK = _soak_example()
 
 
 @pytest.mark.parametrize("name", BUNDLED)
@@ -252,8 +243,8 @@ def test_every_bundled_robot_adapts_stably_with_noise_and_a_payload_step(name):
     box, the step guard never acts, no measured velocity beyond 1.1x its limit, no command
     beyond its envelope, and the formation error after the transient stays below 5 cm / 5 cm
     rad."""
-    each = min(1.0, ROBOTS[name].holding_capacity(ROBOTS[name].neutral(), share=0.5)[0])
-    sc = team_of_three(name, 36.0, (0.004, 0.02), 3 * each, 18.0)
+    each = SOAK.payload_per_robot([ROBOTS[name]])
+    sc = SOAK.team_of_three(name, 36.0, (0.004, 0.02), 3 * each, 18.0)
     sim = build_simulation(sc)
     res = sim.run()
     assert res.completed, res.stop_reason

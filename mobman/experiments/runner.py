@@ -76,6 +76,8 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
     fe: dict[str, Any] = {
         "rms": per_var(np.sqrt(np.mean(rt**2, axis=0))) if n_done else {},
         "max_after_transient": per_var(np.max(np.abs(rt[after]), axis=0)) if after.any() else {},
+        "rms_after_transient": per_var(np.sqrt(np.mean(rt[after] ** 2, axis=0)))
+        if after.any() else {},
         "final": per_var(rt[-1]) if n_done else {},
     }
     formation = sim.formation.formation

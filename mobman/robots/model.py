@@ -393,8 +393,8 @@ class MobileManipulator:
 
     def holding_capacity(self, q: np.ndarray, share: float = 1.0) -> tuple[float, str]:
         """The largest payload [kg] the arm's velocity servos hold at rest in configuration
-        ``q`` (e.g. :meth:`neutral`, the home pose) with every servo reference within ``share`` of its velocity
-        limit beyond the gravity reference, and the joint that limits it.
+        ``q`` (e.g. :meth:`neutral`, the home pose) with every servo reference within ``share``
+        of its velocity limit beyond the gravity reference, and the joint that limits it.
 
         With eq. 3's servo ``tau = H (v_ref - v) - b v`` a joint holds gravity at rest with
         ``v_ref = G = H^-1 Gbar``: a payload m adds ``m dG/dm`` (linear in m), so the capacity
