@@ -7,6 +7,7 @@ import json
 import sys
 from collections.abc import Sequence
 
+from mobman.boundary import boundary, exit_code
 from mobman.errors import MobmanError
 
 
@@ -156,10 +157,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.command_line = ["mobman", *argv]
     try:
-        return int(args.func(args) or 0)
+        with boundary(f"mobman {args.command}"):
+            return int(args.func(args) or 0)
     except MobmanError as exc:
-        print(f"mobman: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"mobman: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return exit_code(exc)
     except KeyboardInterrupt:
         print("mobman: interrupted", file=sys.stderr)
         return 130

@@ -71,6 +71,20 @@ class ControlError(MobmanError):
     """
 
 
+class ResourceError(MobmanError):
+    """The operating system refused a file, a folder or memory (disk full, read-only, name
+    too long, out of memory, ...); the message names the path and the cause.
+    """
+
+
+class InternalError(MobmanError):
+    """An unexpected exception inside mobman (a bug); ``log_path`` holds its traceback."""
+
+    def __init__(self, message: str, log_path: object) -> None:
+        self.log_path = log_path
+        super().__init__(message)
+
+
 def did_you_mean(name: object, options: Iterable[str]) -> str:
     """``" (did you mean 'x'?)"`` for the closest of ``options`` to ``name``, else ``""``."""
     import difflib

@@ -20,11 +20,13 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from mobman.errors import MobmanError
+
 __all__ = ["UnsafeFileError", "check_npz", "ensure_dir", "loads_json", "read_regular",
            "write_new"]
 
 
-class UnsafeFileError(Exception):
+class UnsafeFileError(MobmanError):
     """A file cannot be read safely; the message says why (the caller names the file)."""
 
 

@@ -14,6 +14,7 @@ deleted, and the resolved scenario written next to the results.
 
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import json
 import math
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mobman.errors import MobmanError
-from mobman.files import write_new
+from mobman.files import loads_json, read_regular, write_new
 
 __all__ = ["MANIFEST", "RunFolder", "scenario_toml"]
 
@@ -49,6 +50,7 @@ class RunFolder:
         self.path = Path(path)
         self._previous: Path | None = None
         self._written: set[str] = set()
+        self._opened = False
         p = self.path
         if p.exists() and not p.is_dir():
             raise MobmanError(f"--out {p}: exists and is not a directory")
@@ -90,6 +92,7 @@ class RunFolder:
             p.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise MobmanError(f"--out {p}: cannot create the directory ({exc.strerror})") from None
+        self._opened = True
         self.note()
         return p
 
@@ -100,6 +103,25 @@ class RunFolder:
         self._written.update(names)
         write_new(self.path / MANIFEST, json.dumps(
             {"mobman_run": 1, "files": sorted(self._written)}, indent=1).encode("utf-8"))
+
+    def log_folder(self) -> Path | None:
+        """Where a failed run's ``error.log`` goes: DIR once it is open, else None."""
+        return self.path if self._opened else None
+
+    def fail(self, error: BaseException) -> None:
+        """The run failed with ``error``: list its ``error.log`` and record the error in the
+        summary written so far (the folder stays a consistent, incomplete run).
+        """
+        if not self._opened:
+            return
+        with contextlib.suppress(OSError, ValueError, MobmanError):
+            if (self.path / "error.log").exists():
+                self.note("error.log")
+            summary = self.path / "summary.json"
+            if summary.exists():
+                data = loads_json(read_regular(summary, 1 << 28))
+                data.update(completed=False, error=" ".join(str(error).split()))
+                write_new(summary, json.dumps(data, indent=2).encode("utf-8"))
 
     def close(self) -> None:
         """The new run is complete: delete the previous one."""

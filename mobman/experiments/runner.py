@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.boundary import as_mobman_error, boundary
 from mobman.experiments.build import (
     build_plan,
     build_plant,
@@ -302,7 +303,24 @@ def run_scenario(
         The ``summary.json`` dict.
 
     """
-    folder = RunFolder(out_dir, force)  # checked before anything is built or written
+    what = f"running {getattr(scenario, 'source', 'the scenario')} into {os.fspath(out_dir)!r}"
+    with boundary(what):
+        folder = RunFolder(out_dir, force)  # checked before anything is built or written
+    try:
+        return _run(scenario, folder, live=live, replay=replay, plots=plots, progress=progress,
+                    live_options=live_options, overrides=overrides, command=command)
+    except Exception as exc:
+        err = as_mobman_error(exc, what, folder.log_folder())
+        folder.fail(err)
+        if err is exc:
+            raise
+        raise err from exc
+
+
+def _run(scenario: Scenario, folder: RunFolder, *, live: bool, replay: bool, plots: bool,
+         progress: bool, live_options: dict[str, Any] | None, overrides: Sequence[str],
+         command: Sequence[str] | None) -> dict[str, Any]:
+    out_dir = folder.path
     recording = Path(out_dir) / RECORDING_DIR  # a long run's recording streams there
     sim = build_simulation(scenario, recording_dir=recording)
     out = folder.open()

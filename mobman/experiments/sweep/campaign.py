@@ -12,9 +12,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mobman.boundary import boundary
 from mobman.errors import MobmanError
 from mobman.experiments.progress import Progress
-from mobman.experiments.sweep.executors import _run_dask, _run_processes, _run_serial
+from mobman.experiments.sweep.executors import (
+    _run_dask,
+    _run_processes,
+    _run_serial,
+    dask_address,
+)
 from mobman.experiments.sweep.figures import _aggregate_plots
 from mobman.experiments.sweep.lock import _locked
 from mobman.experiments.sweep.plan import SweepPlan, load_sweep
@@ -124,12 +130,23 @@ def run_sweep(
         MobmanError: Dask was asked for and is not installed or not reachable.
 
     """
+    what = f"the sweep {sweep_file_or_dict if isinstance(sweep_file_or_dict, (str, Path)) else ''}"
+    with boundary(" ".join(what.split()) + f" into {os.fspath(out_dir)!r}"):
+        return _run_sweep(sweep_file_or_dict, out_dir, workers, dask, progress, runner,
+                          retry_failed=retry_failed, plots=plots)
+
+
+def _run_sweep(sweep_file_or_dict: str | Path | Mapping[str, Any], out_dir: str | Path,
+               workers: int | None, dask: str | None, progress: bool, runner: Runner | None,
+               *, retry_failed: bool, plots: bool) -> SweepResult:
     t0 = time.perf_counter()
     plan = load_sweep(sweep_file_or_dict)
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise MobmanError(f"workers must be a positive integer, got {workers!r}")
     if dask is not None and (not isinstance(dask, str) or not dask.strip()):
         raise MobmanError(f"dask must be 'local' or a scheduler address, got {dask!r}")
+    if dask is not None and dask != "local":
+        dask_address(dask)  # refused before anything is written
     out = Path(out_dir).resolve()
     try:
         out.mkdir(parents=True, exist_ok=True)

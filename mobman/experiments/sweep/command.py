@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mobman.boundary import boundary, exit_code
 from mobman.errors import MobmanError
 from mobman.experiments.sweep.campaign import run_sweep
 
@@ -48,12 +49,13 @@ def sweep_command(args: argparse.Namespace) -> int:
     with contextlib.suppress(ValueError):  # not in the main thread
         signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        result = run_sweep(args.sweep, args.out, workers=args.workers, dask=args.dask,
-                           progress=not args.no_progress, retry_failed=args.retry_failed,
-                           plots=not args.no_plots)
+        with boundary("mobman sweep"):
+            result = run_sweep(args.sweep, args.out, workers=args.workers, dask=args.dask,
+                               progress=not args.no_progress,
+                               retry_failed=args.retry_failed, plots=not args.no_plots)
     except MobmanError as exc:
-        print(f"mobman sweep: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"mobman sweep: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return exit_code(exc)
     except KeyboardInterrupt:
         print(f"mobman sweep: interrupted; run again with --out {args.out} to resume",
               file=sys.stderr)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import re
 import signal
 import sys
 import threading
@@ -14,6 +15,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from typing import Any
 
 from mobman.errors import MobmanError
 from mobman.experiments.sweep.results import RunRecord
@@ -116,6 +118,55 @@ def _run_processes(tasks: Sequence[_Task], workers: int,
         pool.shutdown(wait=not broken, cancel_futures=True)
 
 
+#: the schemes of a Dask scheduler address mobman connects to
+DASK_SCHEMES = ("tcp", "tls")
+#: the longest wait for a Dask scheduler to connect and answer the handshake [s]
+DASK_CONNECT_TIMEOUT_S = 20.0
+_ADDRESS = re.compile(r"(?:(?P<scheme>[a-z][a-z0-9+.-]*)://)?(?P<host>\[[0-9a-fA-F:.]+\]|"
+                      r"[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252}[A-Za-z0-9])?):(?P<port>[0-9]{1,5})")
+
+
+def dask_address(address: str) -> str:
+    """``address`` checked as ``[tcp|tls://]host:port`` (returned with its scheme).
+
+    Raises:
+        MobmanError: any other form (an unknown or in-process scheme, no port, spaces, ...).
+
+    """
+    m = _ADDRESS.fullmatch(address) if isinstance(address, str) else None
+    scheme = (m.group("scheme") or "tcp") if m else None
+    if m is None or scheme not in DASK_SCHEMES or not 0 < int(m.group("port")) < 65536:
+        raise MobmanError(
+            f"--dask {address!r}: not a Dask scheduler address; expected 'local' or "
+            f"[{'|'.join(DASK_SCHEMES)}://]host:port, e.g. tcp://10.0.0.5:8786")
+    return f"{scheme}://{m.group('host')}:{m.group('port')}"
+
+
+def _connect(client_type: Any, address: str, timeout_s: float = DASK_CONNECT_TIMEOUT_S) -> Any:
+    """A Dask client of the scheduler at ``address``, connected within ``timeout_s`` (a server
+    that accepts and then stays silent, or is not a scheduler, is an error, not a hang).
+    """
+    box: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = client_type(address, timeout=f"{timeout_s}s")
+        except BaseException as exc:  # noqa: BLE001 - reported by the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, name="mobman-dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s + 5.0)
+    if thread.is_alive():
+        raise MobmanError(f"the Dask scheduler at {address} did not answer within "
+                          f"{timeout_s + 5.0:.0f} s (is it a Dask scheduler?)")
+    if "error" in box:
+        exc = box["error"]
+        raise MobmanError(f"cannot connect to the Dask scheduler at {address}: "
+                          f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}") from exc
+    return box["client"]
+
+
 def _run_dask(tasks: Sequence[_Task], dask: str, workers: int | None,
               on_done: _OnDone) -> None:
     """Runs on a Dask cluster: ``"local"`` starts a loopback LocalCluster, else an address."""
@@ -131,11 +182,7 @@ def _run_dask(tasks: Sequence[_Task], dask: str, workers: int | None,
                 host="127.0.0.1", dashboard_address=None))
             client = stack.enter_context(Client(cluster))
         else:
-            try:
-                client = stack.enter_context(Client(dask, timeout="20s"))
-            except (OSError, TimeoutError) as exc:
-                raise MobmanError(f"cannot connect to the Dask scheduler at {dask}: {exc}"
-                                  ) from exc
+            client = stack.enter_context(_connect(Client, dask_address(dask)))
         futures = {}
         for task in tasks:
             key = f"mobman-run-{task.run_id}-{hashlib.sha1(task.run_dir.encode()).hexdigest()}"
