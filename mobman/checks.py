@@ -76,6 +76,30 @@ def finite_array(field: str, value: Any, shape: tuple[int | None, ...]) -> np.nd
 F64 = np.dtype(np.float64)
 
 
+_ALL_REAL = object()
+
+
+def first_non_real(value: Any) -> Any:
+    """The first element of ``value`` (a number, or a nested list / tuple / array) that is not
+    a real number: a bool, text, bytes, a date, a complex number, None, any other object; or
+    ``_ALL_REAL`` when there is none. A NumPy array is judged by its dtype (integers and
+    floats only), a list element by element (``[True, 1.0]`` would become a float array).
+    """
+    stack = [value]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, np.ndarray):
+            if x.dtype.kind not in "fiu":
+                return x.flat[0] if x.size else x
+            continue
+        if isinstance(x, (list, tuple)):
+            stack.extend(reversed(x))
+            continue
+        if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Real):
+            return x
+    return _ALL_REAL
+
+
 def as_float64(value: Any, n: int, name: str, error: type[MobmanError] = MobmanError,
                numbers_only: bool = False) -> np.ndarray:
     """``value`` converted to a contiguous float64 array (any shape: callers check theirs).
@@ -89,8 +113,10 @@ def as_float64(value: Any, n: int, name: str, error: type[MobmanError] = MobmanE
         kind = "O"
     if kind == "c":
         raise error(f"{name} must be {n} real numbers, got complex values")
-    if numbers_only and kind in "bUSVMm":
-        raise error(f"{name} must be {n} numbers, got {value!r}")
+    if numbers_only:
+        bad = first_non_real(value)
+        if bad is not _ALL_REAL:
+            raise error(f"{name} must be {n} real numbers, got {bad!r} in {value!r}"[:400])
     try:
         return np.ascontiguousarray(value, dtype=np.float64)
     except (TypeError, ValueError):

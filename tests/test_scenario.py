@@ -287,10 +287,10 @@ def test_rigid_payload_needs_the_mujoco_plant_a_mass_and_a_size():
     expect("payload.model", validate, base(payload={"model": "solid"}), contains="rigid")
     expect("payload.mass", validate,
            base(plant={"engine": "mujoco"}, payload={"model": "rigid"}), contains="> 0")
-    for size in ([1.0, 1.0], [1.0, -1.0, 0.1], [1.0, True, 0.1]):
-        expect("payload.size", validate, base(plant={"engine": "mujoco"},
-                                              payload={"model": "rigid", "mass": 1.0,
-                                                       "size": size}))
+    for size, field in (([1.0, 1.0], "payload.size"), ([1.0, -1.0, 0.1], "payload.size.1"),
+                        ([1.0, True, 0.1], "payload.size.1")):
+        expect(field, validate, base(plant={"engine": "mujoco"},
+                                     payload={"model": "rigid", "mass": 1.0, "size": size}))
 
 
 def test_override_values_are_python_values():

@@ -13,6 +13,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.checks import _ALL_REAL, first_non_real
 from mobman.errors import ControlError
 
 __all__ = ["NearestObstacle", "Scan", "as_scan"]
@@ -90,6 +91,10 @@ def as_scan(reading: Any, what: str = "scan") -> Scan:
             f"{what}: expected a mobman.control.scan.Scan or (ranges, angles[, max_range]), got "
             f"{type(reading).__name__}"
         )
+    for part, values in (("ranges", ranges), ("angles", angles), ("max_range", max_range)):
+        bad = first_non_real(values)
+        if bad is not _ALL_REAL:
+            raise ControlError(f"{what}: {part} must be real numbers, got {bad!r}")
     try:
         ranges = np.asarray(ranges, dtype=np.float64)
         angles = np.asarray(angles, dtype=np.float64)

@@ -317,7 +317,7 @@ class TeamController:
         model = self.robots[i].model
         what = f"{name}[{i}] ({model.name})"
         layout = _layout(model, name)
-        arr = as_float64(a, n, f"{what}:", ControlError)
+        arr = as_float64(a, n, f"{what}:", ControlError, numbers_only=True)
         if arr.shape != (n,):
             raise ControlError(f"{what}: must have {n} entries ({layout}), got shape "
                                f"{arr.shape}")

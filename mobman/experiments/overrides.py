@@ -26,12 +26,16 @@ def parse_value(text: str) -> Any:
     ``true``), falling back to the raw string.
     """
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        doc = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
         try:
             return json.loads(text)
         except json.JSONDecodeError:
             return text
+    if list(doc) != ["v"]:
+        raise ScenarioError("--set", f"{text!r}: one value expected, found more after it "
+                            f"({', '.join(k for k in doc if k != 'v')})")
+    return doc["v"]
 
 
 def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
@@ -67,7 +71,11 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
         if "=" not in item:
             raise ScenarioError(str(item), "an override must look like dotted.key=value")
         key, text = item.split("=", 1)
-        _set_dotted(d, key.strip(), parse_value(text.strip()))
+        try:
+            value = parse_value(text.strip())
+        except ScenarioError as exc:
+            raise ScenarioError(key.strip(), exc.problem) from None
+        _set_dotted(d, key.strip(), value)
     return d
 
 

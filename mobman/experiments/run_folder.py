@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import json
-import math
 import os
 import shutil
 from collections.abc import Mapping
@@ -151,23 +150,29 @@ def _manifest_files(folder: Path) -> set[str] | None:
 
 # ---------------------------------------------------------------------------- scenario.toml
 def scenario_toml(data: Mapping[str, Any], base_dir: Path) -> str:
-    """The resolved scenario as TOML text (relative URDF paths resolved against ``base_dir``)."""
+    """The resolved scenario as TOML text (relative URDF paths resolved against ``base_dir``),
+    written by a TOML writer: every string (quotes, newlines, emoji, control characters) and
+    number (``inf`` included) reads back as it was.
+    """
+    import tomli_w
+
     data = dict(data)
     robots = [_absolute_urdf(dict(r), base_dir) for r in data.pop("robots", [])]
-    lines = ["# the fully resolved scenario of this run (written by mobman)"]
-    tables = []
-    for key, value in data.items():
-        if isinstance(value, Mapping):
-            tables.append((key, value))
-        else:
-            lines.append(f"{_key(key)} = {_value(value)}")
-    for key, table in tables:
-        lines += ["", f"[{_key(key)}]"]
-        lines += [f"{_key(k)} = {_value(v)}" for k, v in table.items()]
-    for robot in robots:
-        lines += ["", "[[robots]]"]
-        lines += [f"{_key(k)} = {_value(v)}" for k, v in robot.items()]
-    return "\n".join(lines) + "\n"
+    data["robots"] = robots
+    try:
+        body = tomli_w.dumps(_plain(data))
+    except (TypeError, ValueError) as exc:
+        raise MobmanError(f"scenario.toml: cannot write the scenario ({exc})") from None
+    return "# the fully resolved scenario of this run (written by mobman)\n" + body
+
+
+def _plain(v: Any) -> Any:
+    """Tuples as lists, mappings as dicts, None (a default) left out: what TOML holds."""
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
 
 
 def _absolute_urdf(robot: dict, base_dir: Path) -> dict:
@@ -177,28 +182,3 @@ def _absolute_urdf(robot: dict, base_dir: Path) -> dict:
         if not urdf.lstrip().startswith("<") and not os.path.isabs(urdf):
             robot["model"] = {**model, "urdf": str((base_dir / urdf).resolve())}
     return robot
-
-
-def _key(key: str) -> str:
-    bare = key.replace("_", "").replace("-", "").isalnum() and key.isascii()
-    return key if bare else json.dumps(key)
-
-
-def _value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    raise MobmanError(f"scenario.toml: cannot write a value of type {type(v).__name__}")

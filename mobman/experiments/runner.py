@@ -186,7 +186,24 @@ def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = Tru
 
 
 def _write_json(path: Path, data: Any) -> None:
-    write_new(path, json.dumps(data, indent=2, default=_json_default).encode("utf-8"))
+    """Strict JSON (a non-finite number is written as null: JSON has no NaN or Infinity)."""
+    write_new(path, json.dumps(finite_json(data), indent=2, default=_json_default,
+                               allow_nan=False).encode("utf-8"))
+
+
+def finite_json(data: Any) -> Any:
+    """``data`` with every non-finite float (also inside lists and dicts) replaced by None."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, np.floating):
+        return float(data) if np.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: finite_json(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [finite_json(v) for v in data]
+    if isinstance(data, np.ndarray):
+        return finite_json(data.tolist())
+    return data
 
 
 def _json_default(o: Any) -> Any:

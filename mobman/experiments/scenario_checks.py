@@ -12,11 +12,12 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from mobman.errors import ScenarioError, did_you_mean
+from mobman.errors import MobmanError, ScenarioError, did_you_mean
 from mobman.experiments.scenario_schema import (
     DEFAULTS,
     INFINITE_OK,
     MAX_OBSTACLES,
+    MAX_QP_NUMBER,
     MAX_ROBOTS,
     MAX_SHAPE_TIMES,
     MAX_WAYPOINTS,
@@ -24,8 +25,10 @@ from mobman.experiments.scenario_schema import (
     PAYLOAD_MODELS,
     PLANT_ENGINES,
     QP_OPTIONS,
+    RANGES,
     SCHEMA,
 )
+from mobman.robots.spec import range_text
 
 __all__ = ["validate"]
 
@@ -95,6 +98,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             continue
         _check_section(section, {k: v for k, v in data.get(section, {}).items()}, source,
                        section + ".")
+    _check_ranges(d, source)
     if "duration" not in d:
         raise ScenarioError("duration", "missing: the simulated time [s]", source)
     _positive(d, "duration", "duration", source)
@@ -226,7 +230,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError("laser.mount_xy", f"must be [forward, left] in m, got {mxy!r}",
                             source)
     imp = d["avoidance"]["impedance"]
-    if len(imp) != 3 or not all(isinstance(x, NUM) and x > 0 for x in imp):
+    if len(imp) != 3:
         raise ScenarioError("avoidance.impedance", "must be [I, B, K], all > 0", source)
     _positive(av, "teammate_gap", "avoidance.teammate_gap", source, allow_zero=True)
     sa = d["safety"]
@@ -264,6 +268,17 @@ def _check_kinematic_table(table: Mapping[str, Any], field: str, source: str) ->
                                     f"{', '.join(sorted(QP_OPTIONS))}", source)
             _check_type(f"{field}.qp.{key}", value, QP_OPTIONS[key], source)
         _check_numbers(qp, ("acceleration_limit", "damper_distances"), f"{field}.qp", source)
+        for key, value in qp.items():
+            if key != "solver_options":
+                _in_range(f"{field}.qp.{key}", value, (-MAX_QP_NUMBER, MAX_QP_NUMBER, True),
+                          source)
+        if isinstance(qp.get("solver_options"), Mapping):
+            from mobman.control.kinematic.backends import check_solver_options
+
+            try:
+                check_solver_options(qp["solver_options"])
+            except MobmanError as exc:
+                raise ScenarioError(f"{field}.qp.solver_options", str(exc), source) from None
 
 
 def _check_shape_table(shape: Mapping[str, Any], source: str) -> None:
@@ -331,3 +346,53 @@ def _check_solvers(d: Mapping[str, Any], source: str) -> None:
                 f"{did_you_mean(name, installed)}; installed: {', '.join(installed)}", source)
 
 
+
+
+def _in_range(field: str, value: Any, bounds: tuple[float, float, bool], source: str,
+              nested: bool = False) -> None:
+    """A number, or every element of a list (of lists with ``nested``), real and within
+    ``bounds`` (lowest, highest, lowest allowed?); other values (text, tables, None) are
+    typed elsewhere.
+    """
+    if isinstance(value, list):
+        for j, x in enumerate(value):
+            if isinstance(x, bool) or not isinstance(x, (list, *NUM) if nested else NUM):
+                raise ScenarioError(f"{field}.{j}", f"must be a finite number, got {x!r}",
+                                    source)
+            _in_range(f"{field}.{j}", x, bounds, source, nested)
+        return
+    if isinstance(value, bool) or not isinstance(value, NUM):
+        return
+    lo, hi, lo_ok = bounds
+    if math.isnan(value) or (math.isinf(value) and not math.isinf(hi)):
+        raise ScenarioError(field, f"must be finite, got {value!r}", source)
+    if value > hi or value < lo or (value == lo and not lo_ok):
+        raise ScenarioError(field, f"must be {range_text(bounds)}, got {value!r} (outside "
+                            "the physical range: scenario_schema.RANGES)", source)
+
+
+def _check_ranges(d: Mapping[str, Any], source: str) -> None:
+    """Every numeric field (and list element) within its physical range
+    (:data:`mobman.experiments.scenario_schema.RANGES`), bools refused in numeric lists.
+    """
+    robots = [r for r in d.get("robots") or [] if isinstance(r, Mapping)]
+    for field, bounds in RANGES.items():
+        parts = field.split(".")
+        if parts[0] == "robots":
+            for i, rob in enumerate(robots):
+                node: Any = rob
+                for part in parts[1:]:
+                    node = node.get(part) if isinstance(node, Mapping) else None
+                _in_range(f"robots.{i}.{'.'.join(parts[1:])}", node, bounds, source)
+        elif len(parts) == 1:
+            for key, value in (d.get(field) or {}).items():
+                if field == "shape" and key == "times":
+                    continue  # times [s], checked with the shape's lists
+                _in_range(f"{field}.{key}", value, bounds, source, nested=field == "trajectory")
+        else:
+            _in_range(field, (d.get(parts[0]) or {}).get(parts[1]), bounds, source)
+    for i, rob in enumerate(robots):
+        for key, value in (rob.get("kinematic") or {}).items():
+            bounds = RANGES.get(f"kinematic.{key}")
+            if bounds is not None:
+                _in_range(f"robots.{i}.kinematic.{key}", value, bounds, source)

@@ -246,3 +246,67 @@ MAX_OBSTACLES = 10_000
 MAX_WAYPOINTS = 100_000
 MAX_SHAPE_TIMES = 100_000
 
+
+#: the physical ranges of the numeric fields: field -> (lowest, highest, lowest allowed?).
+#: A list-valued field's every element is checked. Bounds from physics, not taste: a
+#: gain beyond them makes the zero-order-hold loop at any control rate mobman accepts unstable
+#: or the commanded speeds exceed any wheeled robot's by orders of magnitude; distances are
+#: bounded by a site of 10 km, masses by what a team of mobile manipulators can carry.
+RANGES: dict[str, tuple[float, float, bool]] = {
+    "rates.plant_hz": (0.0, 1e6, False),            # [Hz] a microsecond step at the finest
+    "rates.control_hz": (0.0, 1e5, False),          # [Hz]
+    "formation.k1": (0.0, 100.0, False),            # saturation of eq. 7 [units of r / s]
+    "formation.k2": (0.0, 1e3, False),              # slope of eq. 7 [1 / units of r]
+    "kinematic.K": (0.0, 1e3, False),               # eq. 13 saturation [m/s, rad/s]
+    "kinematic.L_K": (0.0, 1e3, False),             # eq. 13 slope [1/m, 1/rad]
+    "kinematic.D": (0.0, 1e3, False),
+    "kinematic.L_D": (0.0, 1e3, False),
+    "kinematic.W": (0.0, 1e6, False),               # relative weights of J#
+    "kinematic.damping": (0.0, 1.0, False),         # lambda^2
+    "kinematic.w_threshold": (0.0, 1e3, False),
+    "kinematic.k_v": (0.0, 1e3, True),              # [1/s]
+    "kinematic.k_w": (0.0, 1e3, True),
+    "dynamics.K_v": (0.0, 1e3, False),              # eq. 20 [1/s]
+    "dynamics.L_v": (0.0, 1e3, False),
+    "dynamics.adaptation_rate": (0.0, 1e4, False),
+    "dynamics.leakage": (0.0, 1e3, True),           # [1/s]
+    "dynamics.vc_dot_filter": (0.0, 10.0, False),   # [s]
+    "dynamics.floor": (0.0, 1.0, False),            # relative
+    "payload.mass": (0.0, 1e4, True),               # [kg]
+    "payload.attach_time": (0.0, 1e6, True),        # [s]
+    "payload.size": (0.01, 100.0, True),            # [m] an object of 1 cm and more
+    "disturbance.amplitude": (0.0, 100.0, True),    # [m/s, rad/s]: beyond any actuator
+    "disturbance.frequency": (0.0, 1e5, False),     # [Hz]
+    "environment.arm_clearance_height": (0.0, math.inf, True),  # [m]
+    "avoidance.k_u": (0.0, 100.0, False),           # eq. 16 [1/s]
+    "avoidance.k_omega": (0.0, 100.0, False),       # eq. 17 [rad/(m s)]
+    "avoidance.d_o": (0.0, 100.0, False),           # [m]
+    "avoidance.impedance": (1e-6, 1e6, True),       # I, B, K of Z (its poles within reach)
+    "avoidance.teammate_gap": (0.0, 10.0, True),    # [m]
+    "safety.slow_distance": (0.0, 10.0, False),     # [m]
+    "safety.stop_distance": (0.0, 10.0, True),      # [m]
+    "safety.resume_rate": (0.0, 1e3, False),        # [1/s]
+    "safety.blocked_timeout": (0.0, 1e6, False),    # [s]
+    "laser.fov": (0.0, 2 * math.pi + 1e-9, False),  # [rad]
+    "laser.max_range": (0.0, 1e3, False),           # [m]
+    "laser.noise_std": (0.0, 10.0, True),           # [m]
+    "laser.mount_xy": (-10.0, 10.0, True),          # [m] on the platform
+    "analysis.transient_s": (0.0, 1e6, True),       # [s]
+    "analysis.position_tolerance": (0.0, 1e3, False),  # [m]
+    "analysis.angle_tolerance": (0.0, 2 * math.pi, False),  # [rad]
+    "faults.noise_q": (0.0, 10.0, True),            # [m, rad]
+    "faults.noise_v": (0.0, 100.0, True),           # [m/s, rad/s]
+    "faults.unresponsive_at": (0.0, 1e6, True),     # [s]
+    "faults.breakdown_position_m": (0.0, 1e4, False),
+    "faults.breakdown_angle_rad": (0.0, 1e3, False),
+    "faults.breakdown_after_s": (0.0, 1e6, True),
+    "robots.initial.x": (-1e4, 1e4, True),          # [m] a site of 10 km
+    "robots.initial.y": (-1e4, 1e4, True),
+    "robots.initial.yaw": (-1e3, 1e3, True),        # [rad]
+    "robots.arm_initial": (-1e3, 1e3, True),        # [rad or m]
+    "robots.arm_desired": (-1e3, 1e3, True),
+    "shape": (-1e4, 1e4, True),                     # every shape entry [m or rad]
+    "trajectory": (-1e6, 1e6, True),                # every number of the trajectory table
+}
+#: the largest magnitude of a QP option's number (weights, limits, solver tolerances)
+MAX_QP_NUMBER = 1e12

@@ -64,7 +64,7 @@ from mobman.robots.platforms import (
     transform_dot_platform,
     transform_platform,
 )
-from mobman.robots.spec import RobotSpec, ServoParameters, check_wheels
+from mobman.robots.spec import RobotSpec, ServoParameters, check_spec
 
 #: What this module offers: the robot, and the names that were defined here before the split
 #: (re-exported from :mod:`mobman.robots.assembly`, ``kinematics`` and ``dynamics``).
@@ -102,9 +102,11 @@ class MobileManipulator:
     def __init__(self, spec: RobotSpec) -> None:
         from mobman.robots.urdf_check import check_model_inertias, read_urdf
 
+        if not isinstance(spec, RobotSpec):
+            raise RobotSpecError(f"expected a RobotSpec, got {type(spec).__name__}")
+        check_spec(spec)
         self.spec = spec
         self.name = spec.name
-        check_wheels(spec.wheels)
         self.platform = Platform(spec.platform, spec.wheelbase, spec.max_steer)
         info = read_urdf(spec.urdf, spec.package_dirs, check_meshes=spec.check_meshes)
         self._xml = normalise_xml(info.xml)

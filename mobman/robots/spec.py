@@ -5,6 +5,7 @@ a platform kind, a mount, limits, servo settings), its checks and :func:`spec_fr
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -155,6 +156,170 @@ def check_wheels(wheels: Any) -> None:
             math.isfinite(val) and val > 0
         ):
             raise RobotSpecError(f"wheels.{k}: must be a number > 0, got {val!r}")
+
+
+#: the physical range of each numeric RobotSpec field and wheel entry: (lowest, highest,
+#: lowest allowed?). A servo faster than 1e4 rad/s (1.6 kHz) or a viscous friction ten
+#: times the servo gain is no velocity servo mobman's plants can integrate at their rates;
+#: lengths are those of a vehicle (wheel track of 1 cm to 20 m).
+SPEC_RANGES: dict[str, tuple[float, float, bool]] = {
+    "wheelbase": (0.0, 100.0, False),                 # [m]
+    "max_steer": (0.0, math.pi / 2, False),           # [rad]
+    "platform_velocity_limits": (0.0, 1e3, False),    # [m/s, rad/s]
+    "servo_bandwidth": (0.0, 1e4, False),             # [rad/s]
+    "armature_ratio": (0.0, 100.0, False),
+    "friction_ratio": (0.0, 10.0, True),
+    "footprint_radius": (0.0, 100.0, False),          # [m]
+    "home": (-1e3, 1e3, True),                        # [rad or m]
+    "position_limits": (-1e3, 1e3, True),             # [rad or m]
+    "mount": (-100.0, 100.0, True),                   # xyz [m] / rpy [rad]
+    "platform_body.mass": (0.0, 1e5, False),          # [kg]
+    "platform_body.size": (0.0, 100.0, False),        # [m]
+    "wheels.radius": (0.005, 5.0, True),              # [m]
+    "wheels.track": (0.01, 20.0, True),               # [m]
+    "wheels.mass": (0.0, 1e4, False),                 # [kg]
+    "wheels.caster_x": (0.0, 20.0, False),            # [m]
+    "wheels.traction": (0.0, 1e6, False),             # [N]
+    "wheels.yaw_torque": (0.0, 1e6, False),           # [N m]
+    "wheels.steer_torque": (0.0, 1e6, False),         # [N m]
+}
+
+
+def range_text(bounds: tuple[float, float, bool]) -> str:
+    """``"> 0 and <= 5"``, ``"in [-1, 1]"``: a range (lowest, highest, lowest allowed?) in words."""
+    lo, hi, lo_ok = bounds
+    if lo == 0.0:
+        return f"{'>=' if lo_ok else '>'} 0" + ("" if math.isinf(hi) else f" and <= {hi:g}")
+    return f"in {'[' if lo_ok else '('}{lo:g}, {hi:g}]"
+
+
+def real_number(value: Any, field: str, bounds: tuple[float, float, bool] | None = None
+                ) -> float:
+    """``value`` as a float: a real number (not a bool, text, date or complex), finite, within
+    ``bounds`` (lowest, highest, lowest allowed?); else a RobotSpecError naming ``field``.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise RobotSpecError(f"{field}: must be a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise RobotSpecError(f"{field}: must be finite, got {value!r}")
+    if bounds is not None:
+        lo, hi, lo_ok = bounds
+        if x > hi or x < lo or (x == lo and not lo_ok):
+            raise RobotSpecError(f"{field}: must be {range_text(bounds)}, got {value!r} "
+                                 "(robots.spec.SPEC_RANGES)")
+    return x
+
+
+def _real_values(value: Any, field: str, bounds: tuple[float, float, bool] | None) -> None:
+    """Every element of a (nested) list / tuple / array a real number within ``bounds``."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "fiu":
+            raise RobotSpecError(f"{field}: must hold numbers, got an array of {value.dtype}")
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        for j, x in enumerate(value):
+            _real_values(x, f"{field}[{j}]", bounds)
+        return
+    real_number(value, field, bounds)
+
+
+def _names_to_numbers(value: Any, field: str, bounds: tuple[float, float, bool]) -> None:
+    if not isinstance(value, Mapping):
+        raise RobotSpecError(f"{field}: must be a table joint name -> value, got {value!r}")
+    for k, x in value.items():
+        if not isinstance(k, str):
+            raise RobotSpecError(f"{field}: joint names must be text, got {k!r}")
+        _real_values(x, f"{field}.{k}", bounds)
+
+
+def check_spec(spec: RobotSpec) -> None:
+    """Every field of ``spec`` of its documented type (bools, text, dates and complex numbers
+    refused where numbers are expected, text where a list is) and within
+    :data:`SPEC_RANGES`.
+
+    Raises:
+        RobotSpecError: naming the field and the value.
+
+    """
+    r = SPEC_RANGES
+    urdf = spec.urdf
+    if not isinstance(urdf, (str, os.PathLike)) or not str(urdf).strip():
+        raise RobotSpecError(f"urdf: must be a file path or the URDF's XML text, got {urdf!r}")
+    for key in ("platform", "end_effector", "name"):
+        value = getattr(spec, key)
+        if not isinstance(value, str):
+            raise RobotSpecError(f"{key}: must be text, got {value!r}")
+    if not spec.name.strip() or len(spec.name) > 200:
+        raise RobotSpecError(f"name: must be 1 to 200 characters, got {spec.name!r}")
+    if not isinstance(spec.check_meshes, (bool, np.bool_)):
+        raise RobotSpecError(f"check_meshes: must be true/false, got {spec.check_meshes!r}")
+    dirs = spec.package_dirs
+    if isinstance(dirs, (str, bytes, os.PathLike)) or not isinstance(dirs, (list, tuple)):
+        raise RobotSpecError(f"package_dirs: must be a list of folders, got {dirs!r} (one "
+                             "folder is written as a list of one)")
+    for j, d in enumerate(dirs):
+        if not isinstance(d, (str, os.PathLike)) or not str(d).strip():
+            raise RobotSpecError(f"package_dirs[{j}]: must be a folder path, got {d!r}")
+    locked = spec.locked_joints
+    if isinstance(locked, Mapping):
+        _names_to_numbers(locked, "locked_joints", r["home"])
+    elif isinstance(locked, (str, bytes)) or not isinstance(locked, (list, tuple)):
+        raise RobotSpecError(f"locked_joints: must be a list of joint names or a table name "
+                             f"-> position, got {locked!r}")
+    elif not all(isinstance(x, str) for x in locked):
+        raise RobotSpecError(f"locked_joints: joint names must be text, got {locked!r}")
+    for key in ("wheelbase", "max_steer", "armature_ratio", "friction_ratio"):
+        real_number(getattr(spec, key), key, r[key])
+    if spec.footprint_radius is not None:
+        real_number(spec.footprint_radius, "footprint_radius", r["footprint_radius"])
+    if spec.platform_velocity_limits is not None:
+        if isinstance(spec.platform_velocity_limits, (str, bytes, Mapping)):
+            raise RobotSpecError("platform_velocity_limits: must be a list of numbers, got "
+                                 f"{spec.platform_velocity_limits!r}")
+        _real_values(spec.platform_velocity_limits, "platform_velocity_limits",
+                     r["platform_velocity_limits"])
+    bw = spec.servo_bandwidth
+    if not isinstance(bw, Mapping):
+        raise RobotSpecError(f"servo_bandwidth: must be a table {{platform, arm}} [rad/s], got "
+                             f"{bw!r}")
+    for k, x in bw.items():
+        real_number(x, f"servo_bandwidth.{k}", r["servo_bandwidth"])
+    _names_to_numbers(spec.home, "home", r["home"])
+    limits = spec.position_limits
+    _names_to_numbers(limits, "position_limits", r["position_limits"])
+    for k, pair in limits.items():
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2 or not pair[0] < pair[1]:
+            raise RobotSpecError(f"position_limits.{k}: must be [lower, upper] with lower < "
+                                 f"upper, got {pair!r}")
+    mount = spec.mount
+    if isinstance(mount, Mapping):
+        for k, x in mount.items():
+            if isinstance(x, (str, bytes)):
+                raise RobotSpecError(f"mount.{k}: must be 3 numbers, got {x!r}")
+            _real_values(x, f"mount.{k}", r["mount"])
+    elif mount is not None and not isinstance(mount, pin.SE3):
+        if isinstance(mount, (str, bytes)):
+            raise RobotSpecError(f"mount: must be {{xyz, rpy}} or a 4x4 matrix, got {mount!r}")
+        _real_values(mount, "mount", None)
+    body = spec.platform_body
+    if body is not None:
+        if not isinstance(body, Mapping):
+            raise RobotSpecError(f"platform_body: must be a table {{mass, size}}, got {body!r}")
+        unknown = set(body) - {"mass", "size"}
+        if unknown:
+            raise RobotSpecError(f"platform_body: unknown keys {sorted(unknown)}; valid: mass, "
+                                 "size")
+        if "mass" in body:
+            real_number(body["mass"], "platform_body.mass", r["platform_body.mass"])
+        if "size" in body:
+            size = body["size"]
+            if not isinstance(size, (list, tuple, np.ndarray)) or len(size) != 3:
+                raise RobotSpecError(f"platform_body.size: must be 3 lengths [m], got {size!r}")
+            _real_values(size, "platform_body.size", r["platform_body.size"])
+    check_wheels(spec.wheels)
+    for k, x in (spec.wheels or {}).items():
+        real_number(x, f"wheels.{k}", r[f"wheels.{k}"])
 
 
 def spec_from_dict(d: Mapping[str, Any], base_dir: Path | None = None) -> RobotSpec:

@@ -17,6 +17,7 @@ import os
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 from xml.etree import ElementTree as ET
 
 import defusedxml
@@ -71,6 +72,27 @@ def _is_under(path: Path, root: Path) -> bool:
     return path == root or root in path.parents
 
 
+def confined_package_dirs(package_dirs: Any, values: ValueReader) -> list[Path]:
+    """``package_dirs`` as resolved folders: a list (a lone string would be iterated
+    character by character, making ``/`` a root), of paths, none of them the file system's
+    root (which would let a URDF reach any file).
+    """
+    if isinstance(package_dirs, (str, bytes, os.PathLike)) or not isinstance(
+            package_dirs, (list, tuple)):
+        raise values.fail(f"package_dirs must be a list of folders, got {package_dirs!r} "
+                          "(one folder is a list of one)")
+    out = []
+    for d in package_dirs:
+        if not isinstance(d, (str, os.PathLike)) or not os.fspath(d).strip():
+            raise values.fail(f"package_dirs: {d!r} is not a folder path")
+        p = Path(os.path.realpath(os.fspath(d)))
+        if p.parent == p:
+            raise values.fail(f"package_dirs: {os.fspath(d)!r} is the file system's root; "
+                              "name the folder that holds the packages")
+        out.append(p)
+    return out
+
+
 class MeshResolver:
     """Resolves and checks the mesh and texture files of one URDF.
 
@@ -92,7 +114,7 @@ class MeshResolver:
     ) -> None:
         self.values = values
         self.base_dir = base_dir
-        self.package_dirs = [Path(os.path.realpath(os.fspath(d))) for d in package_dirs]
+        self.package_dirs = confined_package_dirs(package_dirs, values)
         self.roots = ([base_dir] if base_dir is not None else []) + self.package_dirs
         self.check_meshes = check_meshes
         self.meshes: dict[Path, None] = {}

@@ -9,6 +9,8 @@ qpsolvers backend (or ``"qpsolvers:<name>"``) goes through ``qpsolvers.solve_pro
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Any
 
 import qpsolvers
@@ -19,7 +21,7 @@ from mobman.control.kinematic.backends.generic import QpsolversBackend
 from mobman.control.kinematic.backends.osqp import OSQPBackend
 from mobman.control.kinematic.backends.proxqp import ProxQPBackend
 from mobman.control.kinematic.qp_problem import QPData
-from mobman.errors import SolverError, did_you_mean
+from mobman.errors import MobmanError, SolverError, did_you_mean
 
 #: The backends that keep a solver object between steps, by solver name.
 PERSISTENT_BACKENDS: dict[str, type[QPBackend]] = {
@@ -42,6 +44,37 @@ def available_qp_solvers() -> list[str]:
     return names
 
 
+#: the largest magnitude of a solver setting (tolerances, iteration counts, time limits)
+MAX_SOLVER_NUMBER = 1e12
+
+
+def check_solver_options(options: Any) -> None:
+    """The QP solver's settings: a table of scalars (true/false, text, or finite numbers in
+    [0, 1e12]; iteration counts, ``*iter*``, integers >= 1). Tolerances, counts and time
+    limits are never negative, and a NaN tolerance would fail every solve silently.
+
+    Raises:
+        SolverError: naming the setting.
+
+    """
+    if not isinstance(options, Mapping):
+        raise SolverError(f"solver options must be a table, got {options!r}")
+    for key, value in options.items():
+        if not isinstance(key, str):
+            raise SolverError(f"solver option names must be text, got {key!r}")
+        if isinstance(value, (bool, str)):
+            continue
+        if not isinstance(value, (int, float)):
+            raise SolverError(f"solver option {key!r} must be true/false, text or a number, "
+                              f"got {value!r}")
+        if "iter" in key.lower() and not (isinstance(value, int) and value >= 1):
+            raise SolverError(f"solver option {key!r} (an iteration count) must be an "
+                              f"integer >= 1, got {value!r}")
+        if not (math.isfinite(value) and 0 <= value <= MAX_SOLVER_NUMBER):
+            raise SolverError(f"solver option {key!r} must be a finite number in [0, "
+                              f"{MAX_SOLVER_NUMBER:g}], got {value!r}")
+
+
 def make_qp_backend(name: str, data: QPData, options: dict[str, Any]) -> QPBackend:
     """The backend called ``name`` (one of :func:`available_qp_solvers`), bound to ``data``.
 
@@ -50,12 +83,20 @@ def make_qp_backend(name: str, data: QPData, options: dict[str, Any]) -> QPBacke
             solver refuses.
 
     """
+    check_solver_options(options)
     installed = list(qpsolvers.available_solvers)
-    if name in PERSISTENT_BACKENDS and name in installed:
-        return PERSISTENT_BACKENDS[name](data, options)
     generic = name.split(":", 1)[1] if name.startswith("qpsolvers:") else name
-    if generic in installed:
-        return QpsolversBackend(data, options, generic)
+    if (name in PERSISTENT_BACKENDS and name in installed) or generic in installed:
+        try:
+            if name in PERSISTENT_BACKENDS and name in installed:
+                return PERSISTENT_BACKENDS[name](data, options)
+            return QpsolversBackend(data, options, generic)
+        except MobmanError:
+            raise
+        except Exception as exc:  # the solver's own refusal of a setting
+            raise SolverError(f"the QP solver {name} refused the settings {options!r}: "
+                              f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+                              ) from exc
     raise SolverError(
         f"unknown or uninstalled QP solver {name!r}"
         f"{did_you_mean(name, available_qp_solvers())}; installed: "
