@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from mobman.errors import FrameNotFoundError, RobotSpecError
+from mobman.errors import FrameNotFoundError, RobotSpecError, URDFError
 from mobman.robots.platforms import Platform
 from mobman.robots.spec import (
     WHEEL_RADIUS_M,
@@ -73,6 +74,62 @@ def normalise_xml(xml: str) -> str:
             joint.set("name", joint.get("name") + "_joint")
             changed = True
     return ET.tostring(root, encoding="unicode") if changed else xml
+
+
+def honour_mimics(
+    arm: pin.Model, locked: Sequence[str] | Mapping[str, float],
+    mimics: Mapping[str, Any], source: str,
+) -> Sequence[str] | Mapping[str, float]:
+    """The locked joints with every URDF ``<mimic>`` relation kept: a mimicking joint is
+    locked at ``multiplier * q_mimicked + offset`` with the joint it mimics locked too.
+    mobman's models do not couple moving joints, so a mimic whose joints are not both locked
+    is refused (an independent, actuated copy would break the relation silently).
+
+    Args:
+        arm: the URDF's model.
+        locked: the spec's ``locked_joints``.
+        mimics: joint name -> its :class:`mobman.robots.urdf_joints.MimicInfo`.
+        source: the URDF (named in errors).
+
+    Raises:
+        URDFError: a mimic relation that cannot be kept, naming both joints.
+
+    """
+    if not mimics:
+        return locked
+    values: dict[str, float | None] = (
+        {k: float(v) for k, v in locked.items()} if isinstance(locked, Mapping)
+        else dict.fromkeys(locked))
+    out: dict[str, float] = {}
+
+    def value(name: str) -> float:
+        given = values.get(name)
+        if given is not None:
+            return given
+        j = arm.joints[arm.getJointId(name)]
+        lo, hi = arm.lowerPositionLimit[j.idx_q], arm.upperPositionLimit[j.idx_q]
+        return 0.0 if lo <= 0.0 <= hi else float(lo)
+
+    for name in values:
+        if name not in mimics and arm.existJointName(name):
+            out[name] = value(name)
+    for name, mimic in mimics.items():
+        relation = (f"joint {name!r} mimics {mimic.joint!r} (q = {mimic.multiplier:g} q_"
+                    f"{mimic.joint} + {mimic.offset:g})")
+        if name not in values or mimic.joint not in values:
+            raise URDFError(source, f"{relation}: mobman does not couple moving joints; lock "
+                            f"both in locked_joints (the relation is then kept), or remove the "
+                            "<mimic>")
+        target = mimic.multiplier * value(mimic.joint) + mimic.offset
+        given = values.get(name)
+        if given is not None and abs(given - target) > 1e-9:
+            raise URDFError(source, f"{relation}: locked at {given!r}, the relation gives "
+                            f"{target!r}")
+        out[name] = target
+    for name in values:
+        if not arm.existJointName(name):
+            out[name] = values[name]  # lock_joints names the unknown joint
+    return out
 
 
 def lock_joints(

@@ -38,6 +38,7 @@ from mobman.robots.assembly import (
     default_servo,
     footprint_radius,
     home_configuration,
+    honour_mimics,
     lock_joints,
     normalise_xml,
     platform_model,
@@ -116,7 +117,9 @@ class MobileManipulator:
             raise RobotSpecError(f"{info.source}: Pinocchio could not build it: {exc}") from exc
         check_model_inertias(info, arm)
         self._source = info.source
-        arm, self._lock_ids, self._q_lock = lock_joints(arm, spec.locked_joints)
+        mimics = {n: j.mimic for n, j in info.joints.items() if j.mimic is not None}
+        locked = honour_mimics(arm, spec.locked_joints, mimics, info.source)
+        arm, self._lock_ids, self._q_lock = lock_joints(arm, locked)
         self.model = assemble(spec, self.platform, arm)
         self._setup()
 
