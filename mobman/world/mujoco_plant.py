@@ -42,6 +42,22 @@ __all__ = ["MujocoPlant"]
 _FREE, _PLANAR = 0, 1
 
 
+#: MuJoCo's warnings (``mjtWarning`` index) -> (what it means, fatal?)
+_WARNINGS: dict[int, tuple[str, bool]] = {
+    int(mujoco.mjtWarning.mjWARN_INERTIA): ("a body's inertia is invalid", False),
+    int(mujoco.mjtWarning.mjWARN_CONTACTFULL): ("the contact buffer is full", False),
+    int(mujoco.mjtWarning.mjWARN_CNSTRFULL): ("the constraint buffer is full", False),
+    int(mujoco.mjtWarning.mjWARN_BADQPOS): ("NaN, Inf or huge value in the positions", True),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL): ("NaN, Inf or huge value in the velocities", True),
+    int(mujoco.mjtWarning.mjWARN_BADQACC): ("NaN, Inf or huge value in the accelerations",
+                                            True),
+    int(mujoco.mjtWarning.mjWARN_BADCTRL): ("NaN, Inf or huge value in the controls", True),
+}
+#: the warnings whose ``lastinfo`` is a DOF index
+_DOF_WARNINGS = frozenset(int(getattr(mujoco.mjtWarning, n)) for n in (
+    "mjWARN_BADQVEL", "mjWARN_BADQACC"))
+
+
 class MujocoPlant:
     """The robots of a run simulated by MuJoCo.
 
@@ -86,6 +102,8 @@ class MujocoPlant:
         self.internal_force = math.nan  #: |internal force| of the rigid object now [N]
         self.t = 0.0
         mujoco.mj_forward(self.model, self.data)
+        self._warning_counts = [int(w.number) for w in self.data.warning]
+        self._warned: set[str] = set()
         self._qpos0 = self.data.qpos.copy()  # the initial state, a keyframe of scene.xml
         self._read()
 
@@ -207,6 +225,7 @@ class MujocoPlant:
                         2 * np.pi * dist.frequency * tk + self._phases[i])
                 mujoco.mj_step(m, d)
                 tk += self.plant_dt
+        self._check_health(t, t + duration)
         if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
             raise SimulationError(f"MuJoCo's state became non-finite at t = {t + duration:.3f} s")
         self.t = t + duration
@@ -214,6 +233,47 @@ class MujocoPlant:
         self._log_contacts(self.t)
         if self._object is not None and self._object["attached"]:
             self.internal_force = self._internal_force()
+
+    def _check_health(self, t0: float, t1: float) -> None:
+        """MuJoCo's warning counters (``data.warning``) since the last step: a non-finite or
+        huge position, velocity, acceleration or control (after which MuJoCo resets the state,
+        so the robots would silently stand still) stops the run, naming the joint and the
+        likely cause; a full contact or constraint buffer or a bad inertia is recorded in
+        :attr:`scene` ``.warnings`` once.
+
+        Raises:
+            SimulationError: a fatal warning, with its cause (also in ``scene.warnings``).
+
+        """
+        counts = [int(w.number) for w in self.data.warning]
+        seen = self._warning_counts
+        if counts == seen:
+            return
+        self._warning_counts = counts
+        for index, (now, before) in enumerate(zip(counts, seen, strict=True)):
+            if now <= before:
+                continue
+            name, fatal = _WARNINGS.get(index, (f"warning {index}", False))
+            where = self._dof_name(int(self.data.warning[index].lastinfo), index)
+            text = (f"MuJoCo at t = {t0:.3f}-{t1:.3f} s: {name}{where} ({now - before} time(s)"
+                    ")")
+            if fatal:
+                text += ("; MuJoCo reset the state, the run cannot go on. Likely cause: a servo "
+                         "bandwidth, friction ratio or gain too high, or a wheel track or mass "
+                         "too small, for the plant rate (rates.plant_hz)")
+                self.scene.warnings.append(text)
+                raise SimulationError(text)
+            if name not in self._warned:
+                self._warned.add(name)
+                self.scene.warnings.append(text)
+
+    def _dof_name(self, info: int, index: int) -> str:
+        """`` at joint 'x' (robot)`` for the DOF a QPOS / QVEL / QACC warning names."""
+        if index not in _DOF_WARNINGS or not 0 <= info < self.model.nv:
+            return ""
+        joint = int(self.model.dof_jntid[info])
+        name = mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, joint) or str(joint)
+        return f" at DOF {info} (joint {name!r})"
 
     def scan(self, i: int) -> Scan | None:
         """Robot i's laser: rays in the plane ``LASER_HEIGHT_M`` above the floor, cast into the
