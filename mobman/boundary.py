@@ -36,7 +36,9 @@ def write_log(exc: BaseException, what: str, folder: Path | None = None) -> Path
     """
     text = (f"mobman internal error while {what}\n{datetime.datetime.now().isoformat()}\n\n"
             + "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
-    candidates = [folder / "error.log"] if folder is not None else []
+    # never over a file already there (it may be a user's, in a folder written with --force)
+    candidates = [folder / "error.log"] if folder is not None and not os.path.lexists(
+        folder / "error.log") else []
     for path in candidates:
         with contextlib.suppress(OSError):
             from mobman.files import write_new

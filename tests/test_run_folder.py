@@ -69,14 +69,21 @@ def test_files_added_to_a_run_are_never_deleted(tmp_path):
     assert (out / "analysis.ipynb").exists()
 
 
-def test_a_crash_leaves_the_new_run_and_the_old_one_apart(tmp_path):
+def test_a_crash_leaves_the_old_run_whole_and_the_next_run_cleans_up(tmp_path, capsys):
     out = tmp_path / "run"
     assert _run(EXP1, out, "--set", "duration=1", "--no-plots", "--no-replay") == 0
+    before = sorted(p.name for p in out.iterdir())
     folder = RunFolder(out)
-    folder.open()  # the new run begins ... and the process dies here
-    aside = list(tmp_path.glob(".run.previous-*"))
-    assert len(aside) == 1 and (aside[0] / "summary.json").exists()
-    assert sorted(p.name for p in out.iterdir()) == [MANIFEST]  # nothing of the old run
+    stage = folder.open()  # the new run begins ... and the process dies here
+    folder.note("summary.json")
+    (stage / "summary.json").write_text("{}")
+    folder.release()
+    assert sorted(p.name for p in out.iterdir()) == before  # the old run, untouched
+    assert stage.parent == tmp_path and stage.name.startswith(".run.mobman-new-")
+    capsys.readouterr()
+    assert _run(EXP1, out, "--set", "duration=1", "--no-plots", "--no-replay") == 0
+    assert "removed the unfinished run" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
 def test_the_resolved_scenario_reproduces_the_run(tmp_path):

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from mobman.boundary import as_mobman_error, boundary
+from mobman.errors import InternalError
 from mobman.experiments.build import (
     build_plan,
     build_plant,
@@ -244,10 +245,16 @@ def _interrupt_once() -> Iterator[_InterruptOnce]:
         yield state
         return
     previous = signal.signal(signal.SIGINT, state)
+    term = signal.getsignal(signal.SIGTERM)
+    own_term = term in (signal.SIG_DFL, None, signal.default_int_handler)
+    if own_term:  # SIGTERM as SIGINT (unless the caller, e.g. a sweep, handles it)
+        signal.signal(signal.SIGTERM, state)
     try:
         yield state
     finally:
         signal.signal(signal.SIGINT, previous)
+        if own_term:
+            signal.signal(signal.SIGTERM, term)
 
 
 class _Progress:
@@ -321,29 +328,62 @@ def run_scenario(
 
     """
     what = f"running {getattr(scenario, 'source', 'the scenario')} into {os.fspath(out_dir)!r}"
-    with boundary(what):
-        folder = RunFolder(out_dir, force)  # checked before anything is built or written
-    try:
-        return _run(scenario, folder, live=live, replay=replay, plots=plots, progress=progress,
-                    live_options=live_options, overrides=overrides, command=command)
-    except Exception as exc:
-        err = as_mobman_error(exc, what, folder.log_folder())
-        folder.fail(err)
-        if err is exc:
+    with _terminate_as_interrupt():
+        with boundary(what):
+            folder = RunFolder(out_dir, force)  # checked and locked before anything is built
+        for line in folder.notes:
+            print(f"mobman: {line}", file=sys.stderr)
+        try:
+            return _run(scenario, folder, live=live, replay=replay, plots=plots,
+                        progress=progress, live_options=live_options, overrides=overrides,
+                        command=command)
+        except KeyboardInterrupt:  # outside the loop (which keeps its results itself)
+            folder.fail(KeyboardInterrupt("interrupted"))
             raise
-        raise err from exc
+        except Exception as exc:
+            stage = folder.stage
+            keep = stage is not None and (stage / "summary.json").exists()
+            err = as_mobman_error(exc, what, stage if keep else None)
+            folder.fail(err)
+            if isinstance(err, InternalError) and keep and err.log_path is not None:
+                final = folder.path / Path(err.log_path).name  # where the swap put it
+                err = InternalError(str(err).replace(str(err.log_path), str(final)), final)
+            if err is exc:
+                raise
+            raise err from exc
+        finally:
+            folder.release()
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM handled as SIGINT (a ``KeyboardInterrupt``) while a run writes its folder, so
+    that ``kill`` keeps the results as Ctrl-C does (main thread only).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous not in (signal.SIG_DFL, None):  # someone else handles it (e.g. a sweep)
+        yield
+        return
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run(scenario: Scenario, folder: RunFolder, *, live: bool, replay: bool, plots: bool,
          progress: bool, live_options: dict[str, Any] | None, overrides: Sequence[str],
          command: Sequence[str] | None) -> dict[str, Any]:
-    out_dir = folder.path
-    recording = Path(out_dir) / RECORDING_DIR  # a long run's recording streams there
+    final = folder.path
+    out = folder.open()  # the new run's own folder, swapped in at the end
+    recording = out / RECORDING_DIR  # a long run's recording streams there
     sim = build_simulation(scenario, recording_dir=recording)
-    out = folder.open()
+    folder.note("scenario.toml")
     write_new(out / "scenario.toml",
               scenario_toml(scenario.data, scenario.base_dir).encode("utf-8"))
-    folder.note("scenario.toml")
     meta = {"overrides": list(overrides), "command": list(command) if command else None,
             "versions": versions(scenario.config.plant.engine)}
     scene = {
@@ -371,7 +411,7 @@ def _run(scenario: Scenario, folder: RunFolder, *, live: bool, replay: bool, plo
     bar = _Progress(scenario.config.duration, progress)
     folder.note("timeseries.npz", "summary.json")
     if sim.recording_dir is not None:
-        folder.note(RECORDING_DIR, f"{RECORDING_DIR}/*")
+        folder.note(RECORDING_DIR)
 
     def checkpoint(partial: Results) -> None:
         save_timeseries(out / "timeseries.npz", partial, scenario, compress=False)
@@ -392,17 +432,16 @@ def _run(scenario: Scenario, folder: RunFolder, *, live: bool, replay: bool, plo
         summary = {**summarize(scenario, sim, res), **meta}
         _write_json(out / "summary.json", summary)
     if not res.completed:
-        print(f"run stopped early: {res.stop_reason}; results so far are in {out}",
+        print(f"run stopped early: {res.stop_reason}; results so far are in {final}",
               file=sys.stderr)
     if interrupts.held:
-        print(f"interrupted: the results are saved in {out}, the figures and the replay "
+        print(f"interrupted: the results are saved in {final}, the figures and the replay "
               "skipped", file=sys.stderr)
         plots = replay = False
     if plots and len(res.t) > 1:
         from mobman.viz.figures import plot_run
 
-        folder.note("*.png")  # before writing: a crash while plotting leaves only mobman's
-        summary["plots"] = [str(p.name) for p in plot_run(out)]
+        summary["plots"] = [str(p.name) for p in plot_run(out, note=folder.note)]
     if replay and len(res.t) > 1:
         from mobman.viz.replay import write_replay
 
@@ -418,5 +457,5 @@ def _run(scenario: Scenario, folder: RunFolder, *, live: bool, replay: bool, plo
         spill.close()
         with contextlib.suppress(OSError):
             recording.rmdir()
-    folder.close()
+    folder.commit()
     return summary
