@@ -414,7 +414,7 @@ def test_reachable_range_of_paper_robot():
 
 def test_line_trajectory_too_fast():
     d = base(trajectory={"kind": "line", "start": [3.0, 5.9], "velocity": [5.0, 0.0]})
-    exc = expect("trajectory", build_checked, d, contains="centroid speed")
+    exc = expect("trajectory.velocity", build_checked, d, contains="centroid speed")
     assert "5.000 m/s" in str(exc)
 
 

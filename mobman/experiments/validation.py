@@ -7,8 +7,12 @@ names the field, what would otherwise fail or silently misbehave minutes into a 
   pi, zero or negative side lengths, anything :meth:`mobman.control.formation.Formation.validate`
   rejects);
 - desired end-effector heights ``z_k`` outside what robot R_k can reach over its arm joint
-  limits (the platform moves on the floor, so the height only depends on the arm) or below
-  the floor;
+  limits (the platform moves on the floor, so the height only depends on the arm) or closer
+  to the floor than the position tolerance the run holds them to (:func:`check_floor_clearance`);
+- a keyframed shape or a trajectory whose peak rate falls between the samples: the
+  centroid's peak speed is computed analytically per trajectory kind and per spline segment
+  (:func:`centroid_peak_speed`), and the instants where each keyframe blend's rate peaks are
+  sampled (:func:`interval_peak_times`);
 - a trajectory faster than the robots can move: the desired centroid speed and every desired
   end-effector speed ``x_d_dot = J_F^-1 r_d_dot`` (eq. 5) against the platform's forward-speed
   limit;
@@ -22,7 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -223,7 +227,9 @@ def check_scenario_feasibility(
             f"{plan.n_robots}", source,
         )
     duration = cfg.duration
-    grid = time_grid(duration, plan)
+    check_centroid_peak_speed(plan, duration, robots, source)
+    check_keyframe_rates(plan, formation, robots, duration, source)
+    grid = np.union1d(time_grid(duration, plan), interval_peak_times(plan, duration))
     names = formation.variable_names
     z_idx = [names.index(f"z{k + 1}") for k in range(n)]
     z_lo = np.full(n, np.inf)
@@ -245,6 +251,7 @@ def check_scenario_feasibility(
         for i in range(n):
             if sp[i] > worst_ee[i][0]:
                 worst_ee[i] = (float(sp[i]), t)
+    check_floor_clearance(z_lo, cfg.analysis.position_tolerance, source)
     # heights
     for i, robot in enumerate(robots):
         rng_z = reachable_height_range(robot)
@@ -327,3 +334,228 @@ def check_scenario_feasibility(
                 f"formation.handedness expects {b:+d} (robots in the mirror arrangement)",
                 source,
             )
+
+
+# ---------------------------------------------------------------------------- per interval
+#: where the quintic rest-to-rest blend of a keyframe interval moves fastest (tau = 1/2), and
+#: two points either side (the end-effector speed adds the centroid's motion to it)
+_BLEND_PEAKS = (0.25, 0.4, 0.5, 0.6, 0.75)
+#: the most interior instants :func:`interval_peak_times` returns
+MAX_INTERVAL_POINTS = 500_000
+
+
+def interval_peak_times(plan: FormationPlan, duration: float) -> np.ndarray:
+    """Instants [s] inside every keyframe interval of the shape (and every spline segment of
+    the trajectory) where its rate peaks: a 1 ms keyframe falls between any uniform grid's
+    points, not between these.
+    """
+    out = []
+    for knots in (getattr(plan.shape, "times", None), getattr(plan.centroid, "times", None)):
+        if knots is None:
+            continue
+        k = np.asarray(knots, dtype=float)
+        if k.size < 2:
+            continue
+        a, b = k[:-1], k[1:]
+        pts = (a[:, None] + np.asarray(_BLEND_PEAKS)[None, :] * (b - a)[:, None]).ravel()
+        out.append(pts[(pts > 0.0) & (pts < duration)])
+    if not out:
+        return np.zeros(0)
+    pts = np.concatenate(out)
+    return pts[:MAX_INTERVAL_POINTS]
+
+
+def centroid_peak_speed(plan: FormationPlan, duration: float) -> tuple[float, float, str] | None:
+    """The desired centroid's largest speed over [0, duration] [m/s], when it is, and the
+    trajectory field that sets it; computed from the trajectory's formula (line, circle,
+    lemniscate, the paper's) or per spline segment at its speed's stationary points. None
+    for a trajectory kind without a formula.
+    """
+    from mobman.control.trajectories import (
+        CircleTrajectory,
+        LemniscateTrajectory,
+        LineTrajectory,
+        PaperTrajectory,
+        WaypointSpline,
+    )
+
+    c = plan.centroid
+    with np.errstate(over="ignore", invalid="ignore"):
+        if isinstance(c, LineTrajectory):
+            return float(np.hypot(*c.velocity)), 0.0, "trajectory.velocity"
+        if isinstance(c, CircleTrajectory):
+            return c.radius * abs(c.angular_speed), 0.0, "trajectory.angular_speed"
+        if isinstance(c, LemniscateTrajectory):
+            w = 2.0 * math.pi / c.period  # |v|^2 = (a w)^2 (cos^2 wt + cos^2 2wt), 2 at t = 0
+            return c.size * w * math.sqrt(2.0), 0.0, "trajectory.period"
+        if isinstance(c, PaperTrajectory):
+            w, amp = abs(c.y_angular_frequency), abs(c.y_amplitude)
+            t_peak = min(math.pi / (2.0 * w), duration) if w > 0 else 0.0
+            vy = amp * w * math.sin(w * t_peak)
+            field = ("trajectory.x_speed" if abs(c.x_speed) >= abs(vy)
+                     else "trajectory.y_angular_frequency")
+            return math.hypot(c.x_speed, vy), t_peak, field
+        if isinstance(c, WaypointSpline):
+            return _spline_peak_speed(c, duration)
+    return None
+
+
+def _spline_peak_speed(c: Any, duration: float) -> tuple[float, float, str]:
+    """Per segment: the speed at its ends and at the maximum of ``|v|^2`` inside (a quartic
+    in the segment's time: its stationary point bracketed on 33 points, then Newton steps on
+    ``v . v' = 0``), over the segments that start before ``duration``.
+    """
+    knots = np.asarray(c._knots, dtype=float)
+    coef = np.asarray(c._coef, dtype=float)  # (N-1, 4, 2): c0 dt^3 + c1 dt^2 + c2 dt + c3
+    keep = knots[:-1] < duration
+    knots0, h = knots[:-1][keep], np.diff(knots)[keep]
+    h = np.minimum(h, duration - knots0)
+    c0, c1, c2 = coef[keep, 0, :], coef[keep, 1, :], coef[keep, 2, :]
+    if h.size == 0:
+        return 0.0, 0.0, "trajectory.points"
+
+    def vel(tau: np.ndarray) -> np.ndarray:
+        return (3.0 * c0 * tau[:, None] + 2.0 * c1) * tau[:, None] + c2
+
+    with np.errstate(over="ignore", invalid="ignore"):
+        grid = h[:, None] * np.linspace(0.0, 1.0, 33)[None, :]
+        sp = np.stack([np.hypot(*vel(grid[:, j]).T) for j in range(33)], axis=1)
+        tau = grid[np.arange(h.size), np.argmax(sp, axis=1)]
+        for _ in range(8):  # Newton on f = v . v', f' = v' . v' + v . v''
+            v, a = vel(tau), 6.0 * c0 * tau[:, None] + 2.0 * c1
+            f = np.sum(v * a, axis=1)
+            df = np.sum(a * a, axis=1) + np.sum(v * 6.0 * c0, axis=1)
+            step = np.where(df < 0.0, f / np.where(df == 0.0, 1.0, df), 0.0)
+            tau = np.clip(tau - step, 0.0, h)
+        refined = np.hypot(*vel(tau).T)
+        best_grid = np.max(sp, axis=1)
+        speeds = np.maximum(best_grid, refined)
+        where = np.where(refined >= best_grid, tau,
+                         grid[np.arange(h.size), np.argmax(sp, axis=1)])
+    k = int(np.argmax(np.where(np.isfinite(speeds), speeds, np.inf)))
+    return float(speeds[k]), float(knots0[k] + where[k]), "trajectory.points"
+
+
+def check_centroid_peak_speed(plan: FormationPlan, duration: float,
+                              robots: list[MobileManipulator], source: str) -> None:
+    """The centroid's analytic peak speed (:func:`centroid_peak_speed`) finite and within
+    the slowest platform's speed limit.
+
+    Raises:
+        ScenarioError: naming the trajectory parameter that sets the speed.
+
+    """
+    peak = centroid_peak_speed(plan, duration)
+    if peak is None:
+        return
+    speed, t, field = peak
+    limits = [_max_planar_speed(r) for r in robots]
+    slowest = int(np.argmin(limits))
+    if not math.isfinite(speed) or speed > limits[slowest] * (1 + SPEED_TOLERANCE):
+        raise ScenarioError(
+            field, f"the desired centroid speed reaches "
+            f"{f'{speed:.3f}' if speed < 1e6 else f'{speed:.6g}'} m/s at t = {t:.3f} s, "
+            f"above the platform speed limit {limits[slowest]:.3f} m/s of "
+            f"{_robot_label(robots[slowest], slowest)}", source)
+
+
+#: the largest floor clearance :func:`check_floor_clearance` asks for [m]
+MAX_FLOOR_CLEARANCE_M = 0.05
+
+
+_VZ_CACHE: dict[tuple, float] = {}
+
+
+def max_vertical_speed(robot: MobileManipulator, n_samples: int = 256, seed: int = 0) -> float:
+    """An upper estimate of the end-effector's vertical speed [m/s] over the arm's workspace:
+    the largest ``sum_j |dz/dq_j| v_max_j`` (eq. 1's Jacobian, joint velocity limits) over
+    ``n_samples`` arm configurations within the limits. Cached per model.
+    """
+    key = _model_key(robot) + (n_samples, seed)
+    hit = _VZ_CACHE.get(key)
+    if hit is not None:
+        return hit
+    lo, hi = _arm_bounds(robot)
+    rng = np.random.default_rng(seed)
+    q = robot.neutral()
+    arm = slice(robot.nq_p, robot.nq)
+    vlim = np.abs(robot.velocity_limit[robot.nv_p:])
+    best = 0.0
+    for sample in rng.uniform(lo, hi, size=(n_samples, robot.n_arm)):
+        q[arm] = sample
+        jz = robot.kinematics(q).J[2, robot.nv_p:]
+        best = max(best, float(np.abs(jz) @ vlim))
+    # the platform's own z does not move; a margin for the configurations not sampled
+    out = 1.5 * best if best > 0 else math.inf
+    _VZ_CACHE[key] = out
+    return out
+
+
+def check_keyframe_rates(plan: FormationPlan, formation: Formation,
+                         robots: list[MobileManipulator], duration: float, source: str) -> None:
+    """Each keyframe interval of the shape on its own: at the blend's peak (mid-interval,
+    rates 15/8 of the mean), the end-effector speeds the shape's rates alone ask for (eq. 5
+    with the centroid at rest) within every platform's speed limit.
+
+    Raises:
+        ScenarioError: ``shape.<name>`` of the entry that moves the end-effectors most, with
+            the interval and the speed.
+
+    """
+    knots = getattr(plan.shape, "times", None)
+    if knots is None or len(knots) < 2:
+        return
+    n = len(robots)
+    limits = np.array([_max_planar_speed(r) for r in robots])
+    names = formation.variable_names
+    k = np.asarray(knots, dtype=float)
+    for a, b in zip(k[:-1].tolist(), k[1:].tolist(), strict=True):
+        if a >= duration:
+            break
+        s = plan.shape.sample(0.5 * (a + b))
+        centre = plan.sample(0.5 * (a + b))
+        r_dot = np.concatenate((np.zeros(3), s.rates))
+        x_dot = formation.inverse_velocity(centre.r_d, r_dot).reshape(n, 3)
+        speeds = np.hypot(x_dot[:, 0], x_dot[:, 1])
+        for i, robot in enumerate(robots):
+            vz, vz_max = abs(float(x_dot[i, 2])), max_vertical_speed(robot)
+            if vz > vz_max * (1 + SPEED_TOLERANCE):
+                raise ScenarioError(
+                    f"shape.z{i + 1}", f"the keyframes from t = {a:.6g} to {b:.6g} s move "
+                    f"{_robot_label(robot, i)}'s end-effector up or down at {vz:.4g} m/s "
+                    f"mid-interval, above the {vz_max:.3f} m/s its arm's joint velocity "
+                    "limits give at most: spread the keys further apart", source)
+        if np.all(speeds <= limits * (1 + SPEED_TOLERANCE)):
+            continue
+        worst, j_worst = -1.0, 3
+        for j in np.flatnonzero(s.rates).tolist():
+            only = np.zeros_like(r_dot)
+            only[3 + j] = s.rates[j]
+            v = np.hypot(*formation.inverse_velocity(centre.r_d, only).reshape(n, 3)[:, :2].T)
+            if float(np.max(v / limits)) > worst:
+                worst, j_worst = float(np.max(v / limits)), 3 + j
+        i = int(np.argmax(speeds / limits))
+        raise ScenarioError(
+            f"shape.{names[j_worst]}", f"the keyframes from t = {a:.6g} to {b:.6g} s change "
+            f"the shape so fast that {_robot_label(robots[i], i)}'s end-effector must move at "
+            f"{speeds[i]:.4g} m/s mid-interval, above its platform speed limit "
+            f"{limits[i]:.3f} m/s: spread the keys further apart", source)
+
+
+def check_floor_clearance(z_min: np.ndarray, tolerance_m: float, source: str) -> None:
+    """Every desired end-effector height at least ``tolerance_m`` (the position tolerance
+    the run holds the formation to, at most :data:`MAX_FLOOR_CLEARANCE_M`) above the floor: a
+    height within it of the floor lets the tracking error put the end-effector into it.
+    ``z_min`` is each height's lowest value over the run (a blend never overshoots its keys).
+
+    Raises:
+        ScenarioError: ``shape.z<k>``.
+
+    """
+    floor = FLOOR_Z_M + min(tolerance_m, MAX_FLOOR_CLEARANCE_M)
+    for i, z in enumerate(np.asarray(z_min, dtype=float).tolist()):
+        if not z >= floor:
+            raise ScenarioError(
+                f"shape.z{i + 1}", f"the desired height z{i + 1} goes down to {z:.4g} m: "
+                f"less than {floor - FLOOR_Z_M:g} m (analysis.position_tolerance) above the floor "
+                f"(z = {FLOOR_Z_M:g} m); the end-effector would touch or enter it", source)
