@@ -22,8 +22,8 @@ import numpy as np
 
 from mobman.errors import MobmanError
 
-__all__ = ["UnsafeFileError", "check_npz", "ensure_dir", "loads_json", "read_regular",
-           "write_new"]
+__all__ = ["UnsafeFileError", "check_npz", "ensure_dir", "loads_json",
+           "memory_available_bytes", "read_regular", "write_new"]
 
 
 class UnsafeFileError(MobmanError):
@@ -131,3 +131,81 @@ def ensure_dir(path: str | os.PathLike) -> Path:
         raise UnsafeFileError(f"{path} is a symbolic link: mobman writes only real folders")
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+# ---------------------------------------------------------------------------- memory limits
+def _read_small(path: str) -> str | None:
+    try:
+        return read_regular(path, 1 << 16).decode("ascii", "replace")
+    except (UnsafeFileError, OSError):
+        return None
+
+
+def _proc_status_kib(field: str) -> int | None:
+    text = _read_small("/proc/self/status")
+    for line in (text or "").splitlines():
+        if line.startswith(field + ":"):
+            parts = line.split()
+            if len(parts) >= 2 and parts[1].isdigit():
+                return int(parts[1]) * 1024
+    return None
+
+
+def _cgroup_available() -> int | None:
+    """``memory.max - memory.current`` of this process's cgroup (v2), or v1's
+    ``memory.limit_in_bytes - memory.usage_in_bytes``; None without a limit.
+    """
+    text = _read_small("/proc/self/cgroup") or ""
+    best = None
+    for line in text.splitlines():
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        rel = parts[2].lstrip("/")
+        if parts[0] == "0":  # v2
+            pairs = [("/sys/fs/cgroup", "memory.max", "memory.current")]
+        elif "memory" in parts[1].split(","):
+            pairs = [("/sys/fs/cgroup/memory", "memory.limit_in_bytes",
+                      "memory.usage_in_bytes")]
+        else:
+            continue
+        for root, limit_name, usage_name in pairs:
+            folder = os.path.join(root, rel)
+            while True:  # the tightest limit of the cgroup and its parents
+                limit = (_read_small(os.path.join(folder, limit_name)) or "").strip()
+                usage = (_read_small(os.path.join(folder, usage_name)) or "0").strip()
+                if limit.isdigit() and usage.isdigit() and int(limit) < 1 << 60:
+                    free = max(int(limit) - int(usage), 0)
+                    best = free if best is None else min(best, free)
+                if os.path.normpath(folder) == os.path.normpath(root):
+                    break
+                folder = os.path.dirname(folder)
+    return best
+
+
+def memory_available_bytes() -> int:
+    """The memory this process may still take [bytes]: the least of the physical memory,
+    ``RLIMIT_AS`` minus the address space in use, ``RLIMIT_DATA`` minus the data in use, and
+    the cgroup's limit minus its usage (the ``ulimit -v`` or the container a run is given,
+    not the machine's RAM).
+    """
+    candidates = []
+    try:
+        candidates.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        candidates.append(4 << 30)
+    try:
+        import resource
+
+        for which, used_field in ((resource.RLIMIT_AS, "VmSize"),
+                                  (resource.RLIMIT_DATA, "VmData")):
+            soft, _ = resource.getrlimit(which)
+            if soft != resource.RLIM_INFINITY and soft > 0:
+                used = _proc_status_kib(used_field) or 0
+                candidates.append(max(soft - used, 0))
+    except (ImportError, OSError, ValueError):  # pragma: no cover - not POSIX
+        pass
+    cgroup = _cgroup_available()
+    if cgroup is not None:
+        candidates.append(cgroup)
+    return int(min(candidates))

@@ -75,11 +75,14 @@ def recording_bytes(team: TeamController, n_samples: int, rays: bool) -> int:
 
 
 def memory_budget_bytes() -> int:
-    """What a run may preallocate for its recording: a quarter of the machine's memory."""
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
-        return 4 << 30
+    """What a run may preallocate for its recording, and the most an untrusted array file
+    may decompress to: a quarter of the memory this process may still take
+    (:func:`mobman.files.memory_available_bytes`: physical memory, ``RLIMIT_AS`` /
+    ``RLIMIT_DATA``, the cgroup's ``memory.max``).
+    """
+    from mobman.files import memory_available_bytes
+
+    return memory_available_bytes() // 4
 
 
 class DiskArrays:

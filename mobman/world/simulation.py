@@ -125,8 +125,9 @@ class Simulation:
         elif need > budget:
             raise SimulationError(
                 f"recording {samples} control samples would take {need / 2**30:.1f} GiB, more "
-                f"than the {budget / 2**30:.1f} GiB a run may take (a quarter of this machine's "
-                "memory): shorten the run (duration) or lower the control rate "
+                f"than the {budget / 2**30:.1f} GiB a run may take (a quarter of the memory "
+                "this process may take: RAM, rlimit, cgroup): shorten the run (duration) or "
+                "lower the control rate "
                 "(rates.control_hz), or give the simulation a recording_dir (mobman run does: "
                 "the recording then streams to the run folder)")
         initialize()  # the compiled kernels' runtime, once per process

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mobman.experiments.sweep.plan import SweepDimension, SweepPlan, _is_number
 from mobman.experiments.sweep.results import RunRecord
+from mobman.viz.figures.load import MAX_PLOTTED
 
 
 def _box_figure(plan: SweepPlan, records: Sequence[RunRecord], stat: str, path: Path) -> bool:
@@ -54,7 +55,8 @@ def _box_figure(plan: SweepPlan, records: Sequence[RunRecord], stat: str, path: 
             for i in range(len(first.values)):
                 xs = [float(r.metrics[name]) for r in ok if step_of(r, first) == i
                       and (hue is None or step_of(r, hue) == h)
-                      and _is_number(r.metrics.get(name)) and math.isfinite(r.metrics[name])]
+                      and _is_number(r.metrics.get(name)) and math.isfinite(r.metrics[name])
+                      and abs(r.metrics[name]) <= MAX_PLOTTED]  # a box's range must not overflow
                 if xs:
                     data.append(xs)
                     pos.append(i + (h - (n_hue - 1) / 2) * width)

@@ -162,7 +162,19 @@ def _float_array(data: Any, key: str, path: Path, shape: tuple[int | None, ...])
     ):
         want_text = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         raise RunDataError(path, key, f"expected shape {want_text}, got {array.shape}")
-    return array.astype(float, copy=False)
+    out = array.astype(float, copy=False)
+    huge = np.abs(out) > MAX_PLOTTED
+    if huge.any():  # beyond what an axis can span (its limits would overflow): not drawn
+        out = np.where(huge, np.nan, out)
+    return out
+
+
+#: the largest magnitude drawn: a value beyond it (finite, but a diverged run's) is left out
+#: of the figures, whose axis limits and tick spacing would otherwise overflow
+MAX_PLOTTED = 1e100
+#: the most obstacles and robots a run folder's scene.json may list (a run's own bounds)
+MAX_SCENE_OBSTACLES = 10_000
+MAX_SCENE_ROBOTS = 1000
 
 
 def _string_array(data: Any, key: str, path: Path, length: int | None) -> tuple[str, ...]:
@@ -262,6 +274,9 @@ def load_run(run_dir: str | Path) -> RunData:
             raise RunDataError(path, "t", "no samples")
         robot_names = _string_array(data, "robot_names", path, None)
         n = len(robot_names)
+        if n > MAX_SCENE_ROBOTS:
+            raise RunDataError(path, "robot_names", f"{n} robots: more than the "
+                               f"{MAX_SCENE_ROBOTS} a run has")
         if n < 3:
             raise RunDataError(path, "robot_names", f"need at least 3 robots, got {n}")
         variable_names = _string_array(data, "variable_names", path, 3 * n)
@@ -342,6 +357,9 @@ def _obstacles(scene: dict[str, Any], path: Path) -> tuple[Obstacle, ...]:
     entries = scene.get("obstacles", [])
     if not isinstance(entries, list):
         raise RunDataError(path, "obstacles", "expected a list")
+    if len(entries) > MAX_SCENE_OBSTACLES:
+        raise RunDataError(path, "obstacles", f"{len(entries)} entries: more than the "
+                           f"{MAX_SCENE_OBSTACLES} a run has")
     obstacles = []
     for k, entry in enumerate(entries):
         try:
