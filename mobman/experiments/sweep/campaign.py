@@ -156,7 +156,13 @@ def _run_sweep(sweep_file_or_dict: str | Path | Mapping[str, Any], out_dir: str 
     with _locked(out):
         (out / "runs").mkdir(exist_ok=True)
         # Each run's key: its resolved scenario, so that a changed base runs it again.
-        digests = _plan_digests(plan.base, [r.overrides for r in plan.runs])
+        bar = Progress(progress, "mobman sweep (planning)")
+        try:
+            digests = _plan_digests(
+                plan.base, [r.overrides for r in plan.runs],
+                on_progress=lambda k, n: bar.show(k / n, f"checked {k} of {n} runs' scenarios"))
+        finally:
+            bar.close()
         _write_atomic(out / "sweep.json", json.dumps({
             "source": plan.source, "base": str(plan.base), "fixed": plan.fixed,
             "dimensions": [{"field": d.field, "keys": list(d.keys),

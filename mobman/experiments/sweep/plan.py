@@ -231,6 +231,13 @@ def _check_schema_key(key: str, field: str, source: str) -> None:
         raise ScenarioError(field, f"unknown scenario key {key!r}; valid top-level keys: "
                             f"{', '.join(sorted(top))}", source)
     section = SCHEMA.get(parts[0])
+    if parts[0] == "trajectory":  # the parameters of every kind, as --set takes them
+        import inspect
+
+        from mobman.control.planning import TRAJECTORY_KINDS
+
+        section = {"kind": str, **{name: None for cls in TRAJECTORY_KINDS.values()
+                                   for name in inspect.signature(cls).parameters}}
     if len(parts) >= 2 and isinstance(section, dict) and parts[0] != "robots":
         if parts[1] not in section:
             raise ScenarioError(field, f"unknown scenario key {key!r}; valid keys of "

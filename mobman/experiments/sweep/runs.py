@@ -43,11 +43,88 @@ class _Task:
     scenario_sha256: str = ""  #: :func:`_scenario_digest` of the run's scenario when planned
 
 
-def _scenario_digest(data: Mapping[str, Any]) -> str:
-    """SHA-256 of a resolved scenario (``Scenario.data``) as canonical JSON: the run's key."""
+def _scenario_digest(data: Mapping[str, Any], base_dir: Path | None = None,
+                     cache: dict | None = None) -> str:
+    """SHA-256 of a resolved scenario (``Scenario.data``) as canonical JSON and, with
+    ``base_dir`` (what relative paths resolve against), of every file it references: each
+    robot's URDF and the meshes and textures that URDF names (:func:`_files_digest`). The
+    run's key: editing a URDF or a mesh runs the run again.
+    """
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
                       default=str)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+    h = hashlib.sha256(text.encode("utf-8"))
+    if base_dir is not None:
+        h.update(_files_digest(data, Path(base_dir), {} if cache is None else cache))
+    return h.hexdigest()
+
+
+#: the largest file a run's key reads (a URDF or a mesh) [bytes]
+MAX_REFERENCED_BYTES = 1 << 30
+
+
+def _file_sha(path: Path) -> bytes:
+    """SHA-256 of a file's bytes, streamed (a missing or unreadable file hashes its error)."""
+    import os
+    import stat
+
+    h = hashlib.sha256(os.fsencode(str(path)) + b"\0")
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_REFERENCED_BYTES:
+            raise OSError("not a regular file of a bounded size")
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError as exc:
+        h.update(f"unreadable: {exc}".encode())
+    return h.digest()
+
+
+def _files_digest(data: Mapping[str, Any], base_dir: Path, cache: dict) -> bytes:
+    """One digest of the files the scenario's robots reference: each URDF given by path
+    (relative to ``base_dir``) or as text, and every mesh or texture file it names (resolved
+    as the robot loader resolves them, with the robot's ``package_dirs``). Cached per URDF
+    in ``cache`` for one plan.
+    """
+    import os
+
+    from mobman.robots.catalog import bundled_spec
+    from mobman.robots.urdf_check import read_urdf
+
+    h = hashlib.sha256()
+    for robot in data.get("robots") or []:
+        model = robot.get("model") if isinstance(robot, Mapping) else None
+        if not isinstance(model, Mapping):
+            continue
+        urdf, dirs = model.get("urdf"), model.get("package_dirs")
+        if "robot" in model and (urdf is None or dirs is None):
+            try:
+                spec = bundled_spec(str(model["robot"]))
+            except Exception:  # noqa: BLE001 - the run fails the same way
+                continue
+            urdf = spec.urdf if urdf is None else urdf
+            dirs = spec.package_dirs if dirs is None else dirs
+        if not isinstance(urdf, (str, os.PathLike)):
+            continue
+        dirs = tuple(str(d) for d in dirs) if isinstance(dirs, (list, tuple)) else ()
+        text = str(urdf)
+        is_xml = text.lstrip().startswith("<")
+        source = text if is_xml else str((base_dir / text).resolve())
+        key = (source if not is_xml else hashlib.sha256(text.encode()).hexdigest(), dirs)
+        if key not in cache:
+            part = hashlib.sha256()
+            if not is_xml:
+                part.update(_file_sha(Path(source)))
+            try:
+                info = read_urdf(source, [str((base_dir / d).resolve()) for d in dirs],
+                                 check_meshes=False)
+                for mesh in info.meshes:
+                    part.update(_file_sha(Path(mesh)))
+            except Exception as exc:  # noqa: BLE001 - the run fails the same way
+                part.update(f"unreadable: {type(exc).__name__}: {exc}".encode())
+            cache[key] = part.digest()
+        h.update(cache[key])
+    return h.digest()
 
 
 def _invalid_digest(base: str | Path, overrides: Sequence[str]) -> str:
@@ -61,11 +138,13 @@ def _invalid_digest(base: str | Path, overrides: Sequence[str]) -> str:
     return h.hexdigest()
 
 
-def _plan_digests(base: Path, overrides: Sequence[tuple[str, ...]]) -> list[str]:
+def _plan_digests(base: Path, overrides: Sequence[tuple[str, ...]],
+                  on_progress: Callable[[int, int], object] | None = None) -> list[str]:
     """The key of each run (what :func:`_execute` will compute when it loads the scenario).
 
     The base is read once; each run's overrides are applied to a copy and validated as
-    :func:`mobman.experiments.scenario.load_scenario` does.
+    :func:`mobman.experiments.scenario.load_scenario` does. ``on_progress(done, total)`` is
+    called as the runs are checked (planning 100,000 runs takes a while).
     """
     from mobman.experiments.scenario import Scenario, apply_overrides, read_toml
 
@@ -74,13 +153,17 @@ def _plan_digests(base: Path, overrides: Sequence[tuple[str, ...]]) -> list[str]
     except Exception:  # noqa: BLE001 - the runs fail the same way in the workers
         return [_invalid_digest(base, o) for o in overrides]
     out = []
-    for items in overrides:
+    cache: dict = {}
+    total = len(overrides)
+    for k, items in enumerate(overrides):
+        if on_progress is not None and (k % 100 == 0 or k == total - 1):
+            on_progress(k + 1, total)
         try:
             data = Scenario.from_dict(apply_overrides(raw, items), str(base), base.parent).data
         except Exception:  # noqa: BLE001 - recorded as a failed run by the worker
             out.append(_invalid_digest(base, items))
         else:
-            out.append(_scenario_digest(data))
+            out.append(_scenario_digest(data, base.parent, cache))
     return out
 
 
@@ -112,7 +195,7 @@ def _execute(task: _Task) -> RunRecord:
             digest = _invalid_digest(task.base, task.overrides)
             raise
         # The key of what runs now (the base may have changed since the plan was made).
-        digest = _scenario_digest(scenario.data)
+        digest = _scenario_digest(scenario.data, Path(scenario.base_dir))
         if task.runner is None:
             from mobman.experiments.runner import run_scenario as runner
         else:
@@ -152,5 +235,10 @@ def _finished(task: _Task, retry_failed: bool) -> RunRecord | None:
         return None
     if status == "ok" and not (run_dir / "summary.json").is_file():
         return None
-    return RunRecord(task.index, task.run_id, task.values, status, str(done.get("error", "")),
-                     dict(done.get("metrics") or {}), reused=True)
+    metrics, error = done.get("metrics") or {}, done.get("error", "")
+    if not isinstance(metrics, dict) or not isinstance(error, str) or not all(
+            isinstance(k, str) and (v is None or isinstance(v, (str, int, float)))
+            for k, v in metrics.items()):
+        return None  # a marker of the wrong shape: the run is done again
+    return RunRecord(task.index, task.run_id, task.values, status, error, dict(metrics),
+                     reused=True)
