@@ -12,6 +12,7 @@ routed.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import webbrowser
 from typing import Any
@@ -21,6 +22,19 @@ from mobman.viz.host_guard import _HostGuard, _is_loopback, _local_ip, _machine_
 from mobman.viz.viewer_page import camera_js, viewer_root
 
 _COMMANDS = ("set_transform", "set_object", "delete", "set_property", "set_animation")
+#: commands a slow client may miss: the next one of the same kind supersedes them
+_DROPPABLE = frozenset({"set_transform", "set_property", "set_animation"})
+#: bytes queued for one browser beyond which its frames are dropped (it does not read fast
+#: enough), and beyond which it is disconnected (it does not read at all)
+MAX_CLIENT_BUFFER_BYTES = 4 << 20
+MAX_CLIENT_BACKLOG_BYTES = 32 << 20
+#: the most browsers (websockets) and TCP connections served at once
+MAX_VIEWERS = 16
+MAX_CONNECTIONS = 64
+#: the longest wait for a request's headers (or an idle keep-alive connection) [s]
+HEADER_TIMEOUT_S = 10.0
+#: the largest request header accepted [bytes]
+MAX_HEADER_BYTES = 16 << 10
 
 _PAGE = """<!DOCTYPE html>
 <html>
@@ -41,6 +55,18 @@ viewer.connect();
 """
 
 
+def _quiet_disconnects(loop: Any, context: dict) -> None:
+    """The event loop's handler of unretrieved errors: a browser that closed its connection
+    early (a closed stream or websocket) is normal, everything else is reported as usual.
+    """
+    exc = context.get("exception")
+    names = {type(exc).__name__} if exc is not None else set()
+    if names & {"StreamClosedError", "WebSocketClosedError", "ConnectionResetError",
+                "BrokenPipeError"}:
+        return
+    loop.default_exception_handler(context)
+
+
 class _Server:
     """meshcat's viewer (static files + websocket) on one address, in a daemon thread."""
 
@@ -52,6 +78,8 @@ class _Server:
         self._error: BaseException | None = None
         self._loop: Any = None
         self._sockets: set[Any] = set()
+        self.refused_connections = 0  #: TCP connections closed at once (over the limit)
+        self.dropped_frames = 0  #: frames not sent to a slow browser
         self.guard = _HostGuard(host, 0)
         self._names = sorted(_machine_names()) if not _is_loopback(host) else []
         from meshcat.servers.tree import SceneTree
@@ -83,6 +111,11 @@ class _Server:
                 return server.guard.origin_ok(origin, _local_ip(self.request))
 
             def open(self) -> None:  # noqa: D102
+                if len(server._sockets) >= MAX_VIEWERS:
+                    self.close(1013, f"mobman viewer: at most {MAX_VIEWERS} viewers at once")
+                    return
+                self.pending_bytes = 0
+                self.dropped_frames = 0
                 server._sockets.add(self)
                 server._send_scene(self)
 
@@ -129,7 +162,21 @@ class _Server:
                 (r"/", WebSocket),
             ], log_function=lambda handler: None)
             socks = tornado.netutil.bind_sockets(port, address=self.host)
-            http = tornado.httpserver.HTTPServer(app)
+            class Limited(tornado.httpserver.HTTPServer):
+                """At most MAX_CONNECTIONS connections (the rest closed at once), headers
+                within HEADER_TIMEOUT_S: half-sent requests cannot exhaust the descriptors.
+                """
+
+                def handle_stream(self, stream: Any, address: Any) -> None:  # noqa: D102
+                    if len(getattr(self, "_connections", ())) >= MAX_CONNECTIONS:
+                        server.refused_connections += 1
+                        stream.close()
+                        return
+                    super().handle_stream(stream, address)
+
+            http = Limited(app, idle_connection_timeout=HEADER_TIMEOUT_S,
+                           body_timeout=HEADER_TIMEOUT_S, max_header_size=MAX_HEADER_BYTES)
+            loop.set_exception_handler(_quiet_disconnects)
             http.add_sockets(socks)
             self.port = socks[0].getsockname()[1]
             self.guard = _HostGuard(self.host, self.port, self._names)
@@ -163,7 +210,38 @@ class _Server:
                 if node.animation is not None:
                     blobs.append(node.animation)
         for blob in blobs:
-            ws.write_message(blob, binary=True)
+            if not self._send(ws, blob, droppable=False):
+                return
+
+    def _send(self, ws: Any, data: bytes, droppable: bool) -> bool:
+        """Queue ``data`` for one browser, within its buffer bound: a droppable frame is left
+        out while the browser is behind, and a browser that stops reading is disconnected.
+        A browser that has gone is forgotten quietly. False when ``ws`` is gone.
+        """
+        pending = getattr(ws, "pending_bytes", 0)
+        if droppable and pending > MAX_CLIENT_BUFFER_BYTES:
+            ws.dropped_frames = getattr(ws, "dropped_frames", 0) + 1
+            self.dropped_frames += 1
+            return True
+        if pending > MAX_CLIENT_BACKLOG_BYTES:
+            self._sockets.discard(ws)
+            with contextlib.suppress(Exception):
+                ws.close(1008, "mobman viewer: the browser does not read its updates")
+            return False
+        try:
+            future = ws.write_message(data, binary=True)
+        except Exception:  # noqa: BLE001 - closed meanwhile: on_close removes it
+            self._sockets.discard(ws)
+            return False
+        ws.pending_bytes = pending + len(data)
+
+        def sent(f: Any, n: int = len(data)) -> None:
+            ws.pending_bytes = max(getattr(ws, "pending_bytes", n) - n, 0)
+            if not f.cancelled():
+                f.exception()  # retrieved: a closed socket is not an error to report
+
+        future.add_done_callback(sent)
+        return True
 
     def _handle(self, cmd: str, path_str: str, key: str, data: bytes) -> None:
         from meshcat.servers.tree import SceneTree, find_node
@@ -189,11 +267,9 @@ class _Server:
                     node.properties[key] = data
                 elif cmd == "set_animation":
                     node.animation = data
+        droppable = cmd in _DROPPABLE
         for ws in list(self._sockets):
-            try:
-                ws.write_message(data, binary=True)
-            except Exception:  # a closing socket; on_close removes it  # noqa: BLE001
-                self._sockets.discard(ws)
+            self._send(ws, data, droppable)
 
     # caller thread --------------------------------------------------------
     def submit(self, cmd: str, path: str, key: str, data: bytes) -> None:
