@@ -38,6 +38,7 @@ from mobman.robots.assembly import (
     default_servo,
     footprint_radius,
     home_configuration,
+    honour_mimics,
     lock_joints,
     normalise_xml,
     platform_model,
@@ -64,7 +65,7 @@ from mobman.robots.platforms import (
     transform_dot_platform,
     transform_platform,
 )
-from mobman.robots.spec import RobotSpec, ServoParameters, check_wheels
+from mobman.robots.spec import RobotSpec, ServoParameters, check_spec
 
 #: What this module offers: the robot, and the names that were defined here before the split
 #: (re-exported from :mod:`mobman.robots.assembly`, ``kinematics`` and ``dynamics``).
@@ -102,9 +103,11 @@ class MobileManipulator:
     def __init__(self, spec: RobotSpec) -> None:
         from mobman.robots.urdf_check import check_model_inertias, read_urdf
 
+        if not isinstance(spec, RobotSpec):
+            raise RobotSpecError(f"expected a RobotSpec, got {type(spec).__name__}")
+        check_spec(spec)
         self.spec = spec
         self.name = spec.name
-        check_wheels(spec.wheels)
         self.platform = Platform(spec.platform, spec.wheelbase, spec.max_steer)
         info = read_urdf(spec.urdf, spec.package_dirs, check_meshes=spec.check_meshes)
         self._xml = normalise_xml(info.xml)
@@ -114,7 +117,9 @@ class MobileManipulator:
             raise RobotSpecError(f"{info.source}: Pinocchio could not build it: {exc}") from exc
         check_model_inertias(info, arm)
         self._source = info.source
-        arm, self._lock_ids, self._q_lock = lock_joints(arm, spec.locked_joints)
+        mimics = {n: j.mimic for n, j in info.joints.items() if j.mimic is not None}
+        locked = honour_mimics(arm, spec.locked_joints, mimics, info.source)
+        arm, self._lock_ids, self._q_lock = lock_joints(arm, locked)
         self.model = assemble(spec, self.platform, arm)
         self._setup()
 
