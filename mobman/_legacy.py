@@ -25,7 +25,7 @@ MOVED = {
     "mobman.kinematic.pinv": "mobman.control.kinematic.pinv",
     "mobman.kinematic.qp": "mobman.control.kinematic.qp",
     "mobman.kinematic.secondary": "mobman.control.kinematic.secondary",
-    "mobman.mujoco_assets": "mobman.world.mujoco_assets",
+    "mobman.mujoco_assets": "mobman.robots.collision",
     "mobman.mujoco_plant": "mobman.world.mujoco_plant",
     "mobman.mujoco_scene": "mobman.world.mujoco_scene",
     "mobman.pinocchio_plant": "mobman.world.pinocchio_plant",
@@ -46,6 +46,7 @@ MOVED = {
     "mobman.team_controller": "mobman.control.team",
     "mobman.urdf_check": "mobman.robots.urdf_check",
     "mobman.validation": "mobman.experiments.validation",
+    "mobman.world.mujoco_assets": "mobman.robots.collision",
 }
 
 

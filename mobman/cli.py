@@ -13,6 +13,23 @@ from mobman.errors import MobmanError
 def _cmd_robots(args: argparse.Namespace) -> int:
     from mobman.robots.catalog import BUNDLED, load_robot
 
+    action = getattr(args, "robots_command", None)
+    if action == "show":
+        from mobman.robots.describe import describe, describe_text
+
+        info = describe(load_robot(args.name))
+        print(json.dumps(info, indent=2) if args.json else describe_text(info))
+        return 0
+    if action == "export":
+        from mobman.robots.export import export_urdf
+
+        out = export_urdf(args.name, args.file)
+        for w in out.warnings:
+            print(f"mobman: warning: {w}", file=sys.stderr)
+        print(f"wrote {out.path} ({len(out.joints)} joints, end-effector link "
+              f"{out.end_effector!r}, {len(out.meshes)} STL meshes in "
+              f"{out.path.parent / (out.path.stem + '_meshes')})")
+        return 0
     rows = []
     for name in BUNDLED:
         r = load_robot(name)
@@ -106,9 +123,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mobman", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("robots", help="list the bundled robots")
-    s.add_argument("--json", action="store_true")
+    s = sub.add_parser("robots", help="list the bundled robots, show one, export one as URDF")
+    s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=_cmd_robots)
+    rsub = s.add_subparsers(dest="robots_command")
+    r = rsub.add_parser("show", help="what a bundled robot is made of")
+    r.add_argument("name")
+    r.add_argument("--json", action="store_true", help="print JSON")
+    r = rsub.add_parser("export", help="write a bundled robot as one URDF (STL meshes beside it)")
+    r.add_argument("name")
+    r.add_argument("file", help="the .urdf file to write")
 
     s = sub.add_parser("run", help="run a scenario file")
     s.add_argument("scenario")

@@ -1,4 +1,4 @@
-"""Tests of mobman.world.mujoco_assets: collision geoms and convex STL meshes for MuJoCo."""
+"""Tests of mobman.robots.collision: collision geoms and convex STL meshes (MuJoCo, URDF export)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import mobman
 from mobman import mujoco_assets as ma
 from mobman.errors import URDFError
 from mobman.robots.catalog import BUNDLED
-from mobman.world.mujoco_assets import CollisionAssets, collision_assets
+from mobman.robots.collision import CollisionAssets, collision_assets
 
 KINDS = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2, "mesh": 0}
 NAMES = list(BUNDLED)

@@ -15,7 +15,9 @@ Modules:
   defaults), :mod:`mobman.robots.model` (:class:`mobman.robots.model.MobileManipulator`),
   :mod:`mobman.robots.kinematics` (eq. 1, 15), :mod:`mobman.robots.dynamics` (eq. 3, the
   regressor and its workspace);
-- :mod:`mobman.robots.visual` (the viewer's geometry).
+- :mod:`mobman.robots.visual` (the viewer's geometry), :mod:`mobman.robots.collision`
+  (collision geoms and convex STL meshes), :mod:`mobman.robots.export` (the assembled robot
+  as one URDF, written with yourdfpy).
 
 Imports nothing else of mobman but the helpers at the top (errors, checks, files, jit).
 """

@@ -92,7 +92,7 @@ __all__ = [
 ]
 
 # The private names of the module before its split, still imported by others.
-_read_bounded = read_bounded  # mobman.world.mujoco_assets
+_read_bounded = read_bounded  # mobman.robots.collision
 _INERTIA_KEYS = INERTIA_KEYS  # tests/test_urdf_check.py
 
 _GEOMETRY_TAGS = ("box", "cylinder", "sphere", "mesh")

@@ -240,7 +240,7 @@ class _Builder:
         return name
 
     def robot(self, i: int, robot: MobileManipulator, q0: np.ndarray) -> RobotIndex:
-        from mobman.world.mujoco_assets import collision_assets
+        from mobman.robots.collision import collision_assets
 
         p = f"r{i}_"
         m = robot.model

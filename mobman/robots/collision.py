@@ -1,4 +1,6 @@
-"""Collision geometry of a mobile manipulator as MuJoCo-ready data: geoms and STL meshes.
+"""Collision geometry of a mobile manipulator as geoms and STL meshes: what the MuJoCo scene
+(:mod:`mobman.world.mujoco_scene`) and the URDF export (:mod:`mobman.robots.export`) are built
+from.
 
 :func:`collision_assets` turns the URDF's ``<collision>`` elements (plus mobman's box platform
 body, when the spec adds one) into :class:`CollisionGeom` records, each attached to a Pinocchio
