@@ -146,3 +146,16 @@ def test_cross_references_resolve(api_docs):
         if "::</p>" in markup:
             problems.append(f"{name}: a reStructuredText '::' shows in the page (use ':')")
     assert not problems, "\n".join(problems)
+
+
+def test_every_namedtuple_field_has_its_own_docstring():
+    """Fields read their entry of the class's Attributes section, not "Alias for field N"."""
+    bare = []
+    for name in public_modules():
+        module = importlib.import_module(name)
+        for cname, obj in vars(module).items():
+            if (inspect.isclass(obj) and issubclass(obj, tuple) and hasattr(obj, "_fields")
+                    and obj.__module__ == name and not cname.startswith("_")):
+                bare += [f"{name}.{cname}.{f}" for f in obj._fields
+                         if (getattr(obj, f).__doc__ or "").startswith("Alias for field")]
+    assert not bare, bare

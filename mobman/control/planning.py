@@ -63,7 +63,13 @@ __all__ = [
 
 @resolved_fields
 class PlanSample(NamedTuple):
-    """Desired structure variables r_d and rates r_d_dot, shape (3n,)."""
+    """Desired structure variables r_d and rates r_d_dot, shape (3n,).
+
+    Attributes:
+        r_d: the desired structure variables (3n,) [m, rad] (eq. 5).
+        r_d_dot: their rates (3n,) [m/s, rad/s].
+
+    """
 
     r_d: np.ndarray
     r_d_dot: np.ndarray

@@ -45,7 +45,13 @@ PAPER_SHAPE: dict[str, float] = {
 
 @resolved_fields
 class ShapeSample(NamedTuple):
-    """Shape entries of r (everything after x, y, psi) and their rates, shape (3n - 3,)."""
+    """Shape entries of r (everything after x, y, psi) and their rates, shape (3n - 3,).
+
+    Attributes:
+        values: the shape entries p, q, beta, z1, ... (3n - 3,) [m, rad].
+        rates: their rates (3n - 3,) [m/s, rad/s].
+
+    """
 
     values: np.ndarray
     rates: np.ndarray

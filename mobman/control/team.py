@@ -13,9 +13,13 @@ joints...)``; ``v`` is the mobility vector: ``(u [m/s], omega [rad/s], arm rates
 unicycle, ``(v_forward, v_lateral [m/s], omega [rad/s], ...)`` for an omnidirectional platform,
 ``(u [m/s], steering rate [rad/s], ...)`` for a car-like one.
 
-Timing: the adaptation, the ``v_c`` difference and filter and the impedance filter integrate
-over the actual time since the previous step (the first step uses ``control_dt``); a step
-within round-off (1e-9 relative) of ``control_dt`` uses ``control_dt`` itself.
+Timing: ``t`` is in seconds. The adaptation, the ``v_c`` difference and filter and the
+impedance filter integrate over the actual time since the previous step (the first step uses
+``control_dt``); a step within round-off (1e-9 relative) of ``control_dt`` uses ``control_dt``
+itself. A gap longer than :attr:`TeamController.max_time_gap` (by default
+:data:`MAX_GAP_PERIODS` control periods) is refused: integrating the estimates over it would
+zero or blow them up, and it is the mark of a clock in the wrong unit (milliseconds) or of a
+loop that stalled; after a pause, :meth:`TeamController.reset` starts again from a first step.
 """
 
 from __future__ import annotations
@@ -45,10 +49,13 @@ from mobman.errors import ControlError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
-__all__ = ["RobotController", "RobotDiagnostics", "TeamCommand", "TeamController"]
+__all__ = ["MAX_GAP_PERIODS", "RobotController", "RobotDiagnostics", "TeamCommand",
+           "TeamController", "planned_platform_poses", "platform_poses_on_formation"]
 
 #: relative distance from control_dt within which a step is taken as exactly control_dt
 DT_ROUNDOFF = 1e-9
+#: default largest time between two steps, in control periods (:attr:`TeamController.max_time_gap`)
+MAX_GAP_PERIODS = 5.0
 
 
 @dataclass
@@ -111,13 +118,18 @@ class TeamCommand(NamedTuple):
     """The output of one :meth:`TeamController.step`.
 
     Attributes:
-        t: the step's time [s]; dt: the time integrated over since the previous step [s].
-        v_ref: per robot, the servo reference (eq. 20), (nv,): what the velocity servos take.
-        v_c: per robot, the kinematic command (eq. 13), (nv,).
-        x: actual end-effector positions [m], (3n,); x_d, x_d_dot: desired ones and their
-            velocity references (eq. 7) [m, m/s], (3n,).
-        r, r_d, r_d_dot, r_tilde: actual, desired (planning) and error of the structure
-            variables (eq. 5-7), (3n,) each.
+        t: the step's time [s] (float).
+        dt: the time integrated over since the previous step [s] (float).
+        v_ref: per robot, the servo reference (eq. 20), (nv,) [m/s, rad/s]: what the velocity
+            servos take.
+        v_c: per robot, the kinematic command (eq. 13), (nv,) [m/s, rad/s].
+        x: actual end-effector positions, (3n,) [m].
+        x_d: desired end-effector positions (eq. 7), (3n,) [m].
+        x_d_dot: the end-effectors' velocity references (eq. 7), (3n,) [m/s].
+        r: actual structure variables (eq. 5), (3n,) [m, rad].
+        r_d: desired structure variables (planning), (3n,) [m, rad].
+        r_d_dot: their rates, (3n,) [m/s, rad/s].
+        r_tilde: the structure error r_d - r (angles wrapped), (3n,) [m, rad].
         robots: per robot, :class:`RobotDiagnostics`.
         governor: the safety governor's :class:`mobman.control.governor.GovernorState` this
             step, or None (no governor).
@@ -154,6 +166,31 @@ class TeamController:
     controller knows from the measured configurations (no laser needed).
 
     Build one from a scenario with :meth:`from_scenario`.
+
+    Attributes:
+        plan: the planning layer (:class:`mobman.control.planning.FormationPlan`): r_d(t) and
+            its rate, t in s.
+        formation: the formation controller (:class:`mobman.control.formation.FormationController`,
+            eq. 7); its ``formation`` (:class:`mobman.control.formation.Formation`) holds the
+            maps between x and r.
+        robots: one :class:`RobotController` per robot (list), in formation order R1..Rn.
+        governor: the :class:`mobman.control.governor.SafetyGovernor`, or None.
+        n: the number of robots (int).
+        control_dt: the nominal control period [s] (float): the first step's dt.
+        max_time_gap: the longest time between two steps accepted [s] (float, settable).
+        layer_time_s: wall-clock time spent in each robot layer since the controller was built
+            or reset, ``{"kinematic": s, "dynamic_compensation": s}`` (dict of float) [s].
+        steps: steps since the controller was built or reset (int).
+
+    Servo parameters (H, D, P of eq. 3) and velocity limits: the compensation (eq. 20) uses
+    ``robots[i].model.servo`` (:class:`mobman.robots.spec.ServoParameters`, one entry per
+    mobility input) and clips to ``robots[i].model.velocity_limit`` [m/s, rad/s] when it
+    saturates. mobman derives both from the robot spec (``servo_bandwidth``,
+    ``armature_ratio``, ``friction_ratio``, ``platform_velocity_limits`` and the URDF's
+    limits); for a real robot, give its own before the first step:
+    ``team.robots[i].model.set_servo(ServoParameters(H=..., D=..., P=...))`` and
+    ``team.robots[i].model.velocity_limit[:] = ...``, or build the robot with
+    ``load_robot(name, servo_bandwidth=..., platform_velocity_limits=...)``.
     """
 
     def __init__(
@@ -203,14 +240,28 @@ class TeamController:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_scenario(
-        cls, source: str | os.PathLike | Any, overrides: Mapping[str, Any] | None = None
+        cls, source: str | os.PathLike | Mapping[str, Any] | Any,
+        overrides: Mapping[str, Any] | None = None
     ) -> TeamController:
         """The controller a scenario describes.
 
+        Only the controller is built, so a file or dict may leave out what a simulation
+        needs: without ``duration`` the plan's feasibility is checked over the first
+        :data:`mobman.experiments.build.CONTROLLER_HORIZON_S` seconds; a robot without
+        ``initial`` is placed on the desired formation at t = 0
+        (:meth:`desired_platform_poses`, with its ``arm_initial`` or home arm), which is then
+        its ``q0`` (:meth:`initial_configurations`).
+
         Args:
-            source: a scenario file path or a :class:`mobman.experiments.scenario.Scenario`.
+            source: a scenario file path, a scenario as a dict (the TOML's tables; relative
+                paths from the current folder), or a
+                :class:`mobman.experiments.scenario.Scenario`.
             overrides: dotted keys and values applied before validation, like ``--set``
                 (``{"dynamics.mode": "fixed", "robots.0.label": "A"}``).
+
+        Raises:
+            ScenarioError: the scenario is invalid or infeasible (the message names the field).
+            ControlError: ``source`` is not a path, a dict or a Scenario.
 
         """
         # The one call-time crossing from control to the experiments: building a team needs
@@ -229,6 +280,49 @@ class TeamController:
     def labels(self) -> list[str]:
         """The robots' labels (their models' names)."""
         return [rc.model.name for rc in self.robots]
+
+    @property
+    def angle_mask(self) -> np.ndarray:
+        """Which entries of r (3n,) are angles [rad] (psi and every beta), the others lengths
+        or coordinates [m]: a bool array (a copy); angle errors are wrapped to (-pi, pi].
+        """
+        return self.formation.formation.angle_mask.copy()
+
+    @property
+    def variable_names(self) -> list[str]:
+        """The names of the entries of r (3n,): ``x, y, psi, p, q, beta, z1, z2, z3, ...``."""
+        return list(self.formation.formation.variable_names)
+
+    def desired_platform_poses(
+        self, t: float = 0.0, arm: Sequence[np.ndarray | None] | None = None
+    ) -> np.ndarray:
+        """Platform poses that put the end-effectors on the desired formation at time ``t``.
+
+        Every platform faces the direction the formation's centroid moves in at ``t`` (the
+        heading of the planned x, y rate; psi of r_d(t) when the centroid is at rest); robot i
+        stands where its end-effector, with its arm at ``arm[i]`` (default: the robot's home),
+        is at the desired x, y (eq. 5 inverted). The end-effector height is the arm's, not the
+        desired z.
+
+        Args:
+            t: the time [s] of the plan r_d(t) (the safety governor's slowing is not applied).
+            arm: per robot, the arm joint positions [rad or m] (n_arm,), or None (home).
+
+        Returns:
+            (n, 3): x [m], y [m], yaw [rad] of every platform, in formation order. With the
+            arms and a zero steering angle they are full configurations; see
+            :func:`platform_poses_on_formation`.
+
+        Raises:
+            ControlError: ``t`` not a finite time, or ``arm`` of the wrong length or shape.
+            FormationError: r_d(t) is not a valid formation.
+
+        """
+        if isinstance(t, bool) or not isinstance(t, (numbers.Real, np.ndarray)) or not \
+                math.isfinite(float(t)):
+            raise ControlError(f"t must be a finite time in s, got {t!r}")
+        return planned_platform_poses(self.plan, self.models, self.formation.formation,
+                                      float(t), arm)
 
     def initial_configurations(self) -> list[np.ndarray]:
         """The initial configuration of every robot (copies), e.g. the scenario's.
@@ -265,9 +359,32 @@ class TeamController:
             self.governor.reset()
 
     # ------------------------------------------------------------------ the step
+    @property
+    def max_time_gap(self) -> float:
+        """The longest time between two steps :meth:`step` accepts [s] (float).
+
+        By default :data:`MAX_GAP_PERIODS` times ``control_dt``; set it to a number of seconds
+        (``math.inf``: no limit) or to None for the default again.
+        """
+        gap = getattr(self, "_max_time_gap", None)
+        return MAX_GAP_PERIODS * self.control_dt if gap is None else gap
+
+    @max_time_gap.setter
+    def max_time_gap(self, value: float | None) -> None:
+        if value is not None:
+            ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)
+                  and not math.isnan(value) and value >= self.control_dt)
+            if not ok:
+                raise ControlError(f"max_time_gap must be a time in s >= control_dt = "
+                                   f"{self.control_dt!r} s (or None: the default), got {value!r}")
+            value = float(value)
+        self._max_time_gap = value
+
     def _time_step(self, t: float) -> float:
         if type(t) is not float:
-            if isinstance(t, bool) or not isinstance(t, numbers.Real):
+            if isinstance(t, np.ndarray) and t.ndim == 0 and t.dtype.kind in "iuf":
+                t = float(t)  # a 0-d array, like the NumPy scalar it holds
+            elif isinstance(t, bool) or not isinstance(t, numbers.Real):
                 raise ControlError(f"t must be a time in s (a real number), got {t!r}")
             t = float(t)
         if not math.isfinite(t):
@@ -281,6 +398,14 @@ class TeamController:
                                f"t = {prev!r} s")
         if abs(dt - self.control_dt) <= DT_ROUNDOFF * self.control_dt:
             return self.control_dt
+        gap = self.max_time_gap
+        if dt > gap:
+            raise ControlError(
+                f"t = {t!r} s is {dt:.6g} s after the previous step (t = {prev!r} s), more "
+                f"than max_time_gap = {gap:.6g} s ({gap / self.control_dt:.3g} control periods "
+                f"of {self.control_dt:.6g} s): t must be in seconds; after a pause call "
+                f"reset() first, or raise max_time_gap"
+            )
         return dt
 
     def _state(self, values: Any, name: str, which: int) -> list[np.ndarray]:
@@ -317,6 +442,8 @@ class TeamController:
         model = self.robots[i].model
         what = f"{name}[{i}] ({model.name})"
         layout = _layout(model, name)
+        if a is None:
+            raise ControlError(f"{what}: is None; expected an array of {n} numbers ({layout})")
         arr = as_float64(a, n, f"{what}:", ControlError)
         if arr.shape != (n,):
             raise ControlError(f"{what}: must have {n} entries ({layout}), got shape "
@@ -342,7 +469,9 @@ class TeamController:
         """One control step of the whole team.
 
         Args:
-            t: the time of the measurement [s]; it must increase from step to step.
+            t: the time of the measurement [s] (a real number: float, int, NumPy scalar or
+                0-d array); it must increase from step to step, by at most
+                :attr:`max_time_gap`.
             q: per robot, the measured configuration (nq,) in mobman's coordinates.
             v: per robot, the measured mobility velocity (nv,).
             scans: None, or per robot a laser reading (a :class:`mobman.control.scan.Scan` or
@@ -353,9 +482,12 @@ class TeamController:
             The :class:`TeamCommand`; send ``v_ref[i]`` to robot i's velocity servos.
 
         Raises:
-            ControlError: a non-finite or non-increasing ``t``; ``q``, ``v`` or ``scans`` of
+            ControlError: a non-finite or non-increasing ``t``, or one more than
+                :attr:`max_time_gap` after the previous step; ``q``, ``v`` or ``scans`` of
                 the wrong length, shape or type, or non-finite (the message names the robot
                 and the argument).
+            FormationError: the measured end-effectors form a degenerate prism (coincident
+                or collinear points) or one of the mirrored handedness, so eq. 7 is undefined.
             SimulationError: a layer produced a non-finite command.
 
         Once the inputs are checked the step's time is taken: if a layer then raises, the
@@ -452,6 +584,65 @@ class TeamController:
             mate = (int(index[i]), float(gap[i]), float(angle[i]))
             clearance[i] = robots[i].avoidance.observe(readings[i], mate)
         return clearance
+
+
+def planned_platform_poses(
+    plan: FormationPlan, models: Sequence[MobileManipulator], formation: Any, t: float,
+    arm: Sequence[np.ndarray | None] | None = None,
+) -> np.ndarray:
+    """:meth:`TeamController.desired_platform_poses` for a plan, robots and formation."""
+    sample = plan.sample(t)
+    vx, vy = float(sample.r_d_dot[0]), float(sample.r_d_dot[1])
+    heading = math.atan2(vy, vx) if math.hypot(vx, vy) > 1e-9 else None
+    return platform_poses_on_formation(models, formation, sample.r_d, arm, heading)
+
+
+def platform_poses_on_formation(
+    models: Sequence[MobileManipulator], formation: Any, r: np.ndarray,
+    arm: Sequence[np.ndarray | None] | None = None, heading: float | None = None,
+) -> np.ndarray:
+    """Platform poses (n, 3) placing the end-effectors of ``models`` on the formation ``r``.
+
+    Args:
+        models: the robots, in formation order.
+        formation: the :class:`mobman.control.formation.Formation` of r.
+        r: structure variables (3n,), eq. 5.
+        arm: per robot, arm joint positions (n_arm,) or None (the robot's home); None: all home.
+        heading: the platforms' yaw [rad]; None: r's psi.
+
+    Returns:
+        Per robot ``(x [m], y [m], yaw [rad])``: x, y put the end-effector (at the arm
+        configuration, zero steering) over the formation's point.
+
+    Raises:
+        ControlError: ``arm`` of the wrong length or shape.
+        FormationError: ``r`` is not a valid formation.
+
+    """
+    models = list(models)
+    n = len(models)
+    if arm is None:
+        arm = [None] * n
+    if isinstance(arm, (str, bytes)) or len(arm) != n:
+        raise ControlError(f"arm must have one entry per robot ({n} robots), got {arm!r}")
+    points = formation.inverse(r).reshape(n, 3)
+    psi = float(r[formation.variable_names.index("psi")]) if heading is None else float(heading)
+    c, s = math.cos(psi), math.sin(psi)
+    out = np.empty((n, 3))
+    for i, model in enumerate(models):
+        q = model.home.copy()
+        q[: model.nq_p] = 0.0
+        if arm[i] is not None:
+            a = as_float64(arm[i], model.n_arm, f"arm[{i}] ({model.name}):", ControlError)
+            if a.shape != (model.n_arm,):
+                raise ControlError(f"arm[{i}] ({model.name}): must have {model.n_arm} entries "
+                                   f"({model.arm_joint_names}), got shape {a.shape}")
+            q[model.nq_p :] = a
+        h = model.ee_position(q)  # in the platform frame (platform at the origin, yaw 0)
+        out[i, 0] = points[i, 0] - (c * h[0] - s * h[1])
+        out[i, 1] = points[i, 1] - (s * h[0] + c * h[1])
+        out[i, 2] = psi
+    return out
 
 
 def _layout(model: MobileManipulator, name: str) -> str:

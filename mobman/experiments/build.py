@@ -7,6 +7,7 @@ Errors name the scenario field (and the ``--set`` item) that caused them; the bu
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import os
 from collections.abc import Iterator, Mapping
@@ -28,10 +29,15 @@ from mobman.control.planning import (
     make_trajectory,
     shape_names,
 )
-from mobman.control.team import RobotController, TeamController
+from mobman.control.team import RobotController, TeamController, planned_platform_poses
 from mobman.errors import ControlError, MobmanError, ScenarioError, SimulationError, SolverError
 from mobman.experiments.config import thaw
-from mobman.experiments.scenario import Scenario, apply_override_values, attribute, load_scenario
+from mobman.experiments.scenario import (
+    Scenario,
+    apply_override_values,
+    attribute,
+    read_toml,
+)
 from mobman.experiments.validation import check_scenario_feasibility
 from mobman.robots.catalog import load_robot
 from mobman.world.environment import Environment
@@ -40,7 +46,8 @@ from mobman.world.plant import Plant
 from mobman.world.sensing import LaserRangefinder
 from mobman.world.simulation import Faults, Payload, Simulation
 
-__all__ = ["build_plan", "build_plant", "build_simulation", "build_team", "team_from_scenario"]
+__all__ = ["CONTROLLER_HORIZON_S", "build_plan", "build_plant", "build_simulation", "build_team",
+           "team_from_scenario"]
 
 
 def _robot_model(spec: Any, base_dir: Path, field: str):
@@ -274,19 +281,70 @@ def build_simulation(sc: Scenario, recording_dir: str | os.PathLike | None = Non
         raise
 
 
-def team_from_scenario(source: str | os.PathLike | Scenario,
+#: Without a ``duration``, :func:`team_from_scenario` checks the plan over this time [s].
+CONTROLLER_HORIZON_S = 60.0
+
+
+def team_from_scenario(source: str | os.PathLike | Mapping[str, Any] | Scenario,
                        overrides: Mapping[str, Any] | None = None) -> TeamController:
-    """The team controller a scenario (a path or a :class:`mobman.experiments.scenario.Scenario`)
-    describes; see :meth:`mobman.TeamController.from_scenario`.
+    """The team controller a scenario (a path, a dict or a
+    :class:`mobman.experiments.scenario.Scenario`) describes; ``duration`` and the robots'
+    ``initial`` may be left out (see :meth:`mobman.TeamController.from_scenario`).
     """
     if isinstance(source, Scenario):
         sc = source
         if overrides:
             data = apply_override_values(sc.data, overrides)
             sc = Scenario.from_dict(data, sc.source, sc.base_dir)
-    elif isinstance(source, (str, os.PathLike)):
-        sc = load_scenario(source, values=overrides or {})
+        return build_team(sc)
+    if isinstance(source, (str, os.PathLike)):
+        raw, name, base_dir = read_toml(source), str(source), Path(source).resolve().parent
+    elif isinstance(source, Mapping):
+        raw, name, base_dir = copy.deepcopy(dict(source)), "<dict>", Path(".")
     else:
-        raise ControlError(f"source: expected a scenario path or a Scenario, got "
+        raise ControlError(f"source: expected a scenario path, a dict or a Scenario, got "
                            f"{type(source).__name__}")
-    return build_team(sc)
+    if overrides:
+        raw = apply_override_values(raw, overrides)
+    try:
+        raw = _controller_defaults(raw, name, base_dir)
+        sc = Scenario.from_dict(raw, name, base_dir)
+        return build_team(sc)
+    except ScenarioError as exc:
+        raise attribute(exc, name, (), overrides) from None
+
+
+def _controller_defaults(raw: dict[str, Any], name: str, base_dir: Path) -> dict[str, Any]:
+    """``raw`` with a ``duration`` (:data:`CONTROLLER_HORIZON_S`) and, for every robot without
+    ``initial``, the platform pose on the desired formation at t = 0.
+    """
+    raw.setdefault("duration", CONTROLLER_HORIZON_S)
+    robots = raw.get("robots")
+    if not isinstance(robots, list) or not robots or not all(
+            isinstance(r, Mapping) for r in robots):
+        return raw  # validation names the problem
+    missing = [i for i, r in enumerate(robots) if "initial" not in r]
+    if not missing:
+        return raw
+    # a provisional pose (10 m apart) for the schema's check, then the formation's
+    probe = copy.deepcopy(raw)
+    for i in missing:
+        probe["robots"][i] = {**probe["robots"][i],
+                              "initial": {"x": 10.0 * i, "y": 0.0, "yaw": 0.0}}
+    sc = Scenario.from_dict(probe, name, base_dir)
+    cfg = sc.config
+    models = [_robot_model(thaw(rob.model), sc.base_dir, f"robots.{i}.model")
+              for i, rob in enumerate(cfg.robots)]
+    arms = [None if rob.arm_initial is None or len(rob.arm_initial) != m.n_arm
+            else np.asarray(rob.arm_initial, float) for rob, m in zip(cfg.robots, models,
+                                                                        strict=True)]
+    try:
+        formation = Formation(sc.n_robots, cfg.formation.handedness)
+        poses = planned_platform_poses(build_plan(sc), models, formation, 0.0, arms)
+    except (MobmanError, TypeError, ValueError) as exc:
+        raise ScenarioError("robots", f"no initial poses given, and the desired formation at "
+                            f"t = 0 cannot be placed: {exc}") from exc
+    for i in missing:
+        x, y, yaw = (float(v) for v in poses[i])
+        robots[i] = {**robots[i], "initial": {"x": x, "y": y, "yaw": yaw}}
+    return raw

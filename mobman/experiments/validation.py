@@ -53,7 +53,13 @@ _REACH_CACHE: dict[tuple, HeightRange] = {}
 
 @resolved_fields
 class HeightRange(NamedTuple):
-    """Reachable end-effector height range of a robot over its arm joint limits [m]."""
+    """Reachable end-effector height range of a robot over its arm joint limits [m].
+
+    Attributes:
+        low: the lowest end-effector height [m] (float).
+        high: the highest [m] (float).
+
+    """
 
     low: float
     high: float

@@ -46,7 +46,14 @@ INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "
 
 @resolved_fields
 class Dynamics(NamedTuple):
-    """The velocity-input dynamic model of eq. 3: ``M v_dot + C v + G + d = v_ref``."""
+    """The velocity-input dynamic model of eq. 3: ``M v_dot + C v + G + d = v_ref``.
+
+    Attributes:
+        M: inertia matrix of eq. 3, (nv, nv) [s].
+        C: velocity terms, (nv, nv) [1].
+        G: gravity terms, (nv,) [m/s or rad/s].
+
+    """
 
     M: np.ndarray
     C: np.ndarray
@@ -55,7 +62,15 @@ class Dynamics(NamedTuple):
 
 @resolved_fields
 class RigidBodyDynamics(NamedTuple):
-    """Rigid-body terms in mobility coordinates (README reading note §4): Mbar, Cbar, Gbar."""
+    """Rigid-body terms in mobility coordinates: Mbar, Cbar, Gbar
+    (``Mbar v_dot + Cbar v + Gbar = tau``).
+
+    Attributes:
+        M: Mbar, the inertia matrix in mobility coordinates, (nv, nv) [kg, kg m, kg m^2].
+        C: Cbar, the Coriolis and centrifugal matrix, (nv, nv) [kg/s, kg m^2/s].
+        G: Gbar, the gravity forces and torques, (nv,) [N, N m].
+
+    """
 
     M: np.ndarray
     C: np.ndarray

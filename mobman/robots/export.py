@@ -47,6 +47,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from mobman._annotations import resolved_fields
 from mobman.errors import RobotSpecError
 from mobman.robots.assembly import PLATFORM_JOINTS
 from mobman.robots.model import MobileManipulator
@@ -66,19 +67,24 @@ _PLATFORM_LINK = "mobman_platform"
 _COLOURS = {"platform": (0.35, 0.35, 0.4, 1.0), "arm": (0.85, 0.55, 0.2, 1.0)}
 
 
+@resolved_fields
 class UrdfRobot(NamedTuple):
-    """What :func:`urdf_robot` returns."""
+    """What :func:`urdf_robot` returns.
+
+    Attributes:
+        robot: the ``yourdfpy.Robot``.
+        files: mesh file name (relative to the URDF file) -> binary STL bytes.
+        joints: names of the moving joints, in mobman's configuration order (q).
+        end_effector: the link of the end-effector frame.
+        warnings: what was changed to make the file loadable, naming the link or file.
+
+    """
 
     robot: Any
-    """The ``yourdfpy.Robot``."""
     files: dict[str, bytes]
-    """Mesh file name (relative to the URDF file) -> binary STL bytes."""
     joints: list[str]
-    """Names of the moving joints, in mobman's configuration order (q)."""
     end_effector: str
-    """The link of the end-effector frame."""
     warnings: list[str]
-    """What was changed to make the file loadable, naming the link or file."""
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,8 @@ class GroundTruth(NamedTuple):
     """The true state of every robot, for metrics (never shown to the controller).
 
     Attributes:
-        q: per robot, the configuration (nq,); v: per robot, the mobility velocity (nv,).
+        q: per robot, the configuration (nq,) [m, rad].
+        v: per robot, the mobility velocity (nv,) [m/s, rad/s].
         min_clearance_m: the smallest platform-obstacle or platform-platform clearance [m]
             (NaN when the plant does not know its obstacles).
         internal_force_n: the norm of the carried object's internal forces [N] (NaN: no rigid

@@ -48,6 +48,11 @@ class PlatformConstraint(NamedTuple):
     """A platform-obstacle distance seen by the QP as a velocity damper.
 
     ``d_dot = grad @ v`` is the rate of change of the distance d [m] under mobility velocity v.
+
+    Attributes:
+        distance: the platform-obstacle distance d [m] (float).
+        grad: its gradient with respect to the mobility velocity, (nv,) [m per unit of v].
+
     """
 
     distance: float

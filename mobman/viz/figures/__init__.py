@@ -42,7 +42,12 @@ from matplotlib.figure import Figure
 
 from mobman.errors import MobmanError
 from mobman.files import write_new
-from mobman.viz.figures.clearance import Clearances, clearance_figure, clearances
+from mobman.viz.figures.clearance import (
+    Clearances,
+    clearance_figure,
+    clearances,
+    safety_distances,
+)
 from mobman.viz.figures.errors import (
     heights_figure,
     plot_error_curves,
@@ -105,6 +110,7 @@ __all__ = [
     "RunDataError",
     "Snapshots",
     "clearance_figure",
+    "safety_distances",
     "clearances",
     "default_prisms",
     "heights_figure",
@@ -168,7 +174,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, dpi: flo
     for j in range(1, run.n_robots - 2):
         figures.append((f"prism{j}_errors", lambda j=j: prism_errors_figure(run, j)))
     if run.min_clearance is not None:
-        figures.append(("clearance", lambda: clearance_figure(run)))
+        distances = safety_distances(run_dir)
+        figures.append(("clearance", lambda: clearance_figure(run, distances)))
     paths = []
     for name, build in figures:
         path = out / f"{name}.png"

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 import textwrap
+from collections.abc import Mapping
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -19,7 +21,8 @@ from mobman.viz.figures.style import new_figure
 from mobman.world.environment import Environment
 from mobman.world.safety import footprint_gaps
 
-__all__ = ["Clearances", "clearance_figure", "clearances", "inferred_footprint_radii"]
+__all__ = ["MIN_SHOWN_M", "Clearances", "clearance_figure", "clearances",
+           "inferred_footprint_radii", "safety_distances"]
 
 _MATCH_TOL_M = 1e-6  # inferred footprint radii must reproduce min_clearance to this
 
@@ -118,8 +121,24 @@ def _common_radius(run: RunData) -> np.ndarray | None:
     return np.full(n, radius)
 
 
-def clearance_figure(run: RunData) -> Figure:
-    """Smallest platform clearance over time (robots and obstacles), split when known."""
+#: the y axis shows at least this clearance [m]
+MIN_SHOWN_M = 0.25
+
+
+def clearance_figure(run: RunData, distances: Mapping[str, float] | None = None) -> Figure:
+    """Smallest platform clearance over time (robots and obstacles), split when known.
+
+    The y axis runs from just below 0 to a few times the smallest clearance and the largest
+    of ``distances`` (at least :data:`MIN_SHOWN_M`), so the minimum can be read; larger
+    clearances (the start, far from everything) leave the top of the plot.
+
+    Args:
+        run: the run.
+        distances: clearances [m] drawn as dashed lines, label -> value (e.g. the safety
+            governor's ``slow_distance`` and ``stop_distance``); see
+            :func:`safety_distances`.
+
+    """
     split = clearances(run)
     if split is None:
         raise MobmanError("the run has no min_clearance")
@@ -140,14 +159,27 @@ def clearance_figure(run: RunData) -> Figure:
             labels[k] += f"\n(min {column[m]:.3f} m at {run.t[m]:.1f} s)"
     figure = new_figure("clearance")
     axes, factors = error_grid(figure, run, [(values, labels, "footprint gap", "m")])
+    drawn = {k: float(v) for k, v in (distances or {}).items() if math.isfinite(v) and v > 0}
     for c, ax in enumerate(axes[0]):
         ax.axhline(0.0, color="tab:red", lw=0.8)
         shown = run.t >= (run.transient_s if ax.get_label() == "zoom" else -math.inf) - 1e-12
+        lowest = math.inf
         for k, color in enumerate(_curve_colors(values.shape[1])):
             column = np.where(shown, values[:, k], np.nan)
             if np.isfinite(column).any():
                 m = int(np.nanargmin(column))
+                lowest = min(lowest, float(column[m]))
                 ax.plot(run.t[m], factors[0, c] * column[m], "v", color=color, ms=6)
+        f = factors[0, c]
+        for j, (label, d) in enumerate(sorted(drawn.items(), key=lambda kv: kv[1])):
+            ax.axhline(f * d, color="0.35", lw=0.8, ls=(0, (4, 2 + 2 * j)),
+                       gid="safety_distance")
+            ax.annotate(f"{label} {d:g} m", (1.0, f * d), xycoords=("axes fraction", "data"),
+                        ha="right", va="bottom", fontsize=7, color="0.25")
+        if math.isfinite(lowest):
+            top = max(MIN_SHOWN_M, 3.0 * max(lowest, 0.0), 1.5 * max(drawn.values(), default=0.0))
+            bottom = min(-0.05 * top, 1.1 * lowest)
+            ax.set_ylim(f * bottom, f * top)
     if split.radii_source == "scene.json":
         note = "footprint discs of scene.json"
     elif split.radii_source is not None:
@@ -158,11 +190,40 @@ def clearance_figure(run: RunData) -> Figure:
         note = "footprint radii not recorded; the scene has no obstacles"
     legend = axes[0, -1].get_legend()
     if legend is not None:
-        legend.set_title(textwrap.fill(note + "; red line: contact (0 m)", 34),
+        legend.set_title(textwrap.fill(note + "; red line: contact (0 m)"
+                                       + ("; dashed: the safety governor's distances"
+                                          if drawn else ""), 34),
                          prop={"size": 7})
         legend._legend_box.align = "left"
     figure.suptitle(title)
     return figure
+
+
+def safety_distances(run_dir: str | Path) -> dict[str, float]:
+    """The safety governor's clearances of a run folder's ``scenario.toml`` [m]:
+    ``{"slow": slow_distance, "stop": stop_distance}`` when the governor was on, else ``{}``
+    (also when the file is missing or unreadable: the figure is drawn without them).
+    """
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+
+    from mobman.files import UnsafeFileError, read_regular
+
+    try:
+        data = tomllib.loads(read_regular(Path(run_dir) / "scenario.toml", 1 << 20).decode())
+    except (UnsafeFileError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return {}
+    safety = data.get("safety")
+    if not isinstance(safety, dict) or safety.get("governor") is not True:
+        return {}
+    out = {}
+    for key, label in (("slow_distance", "slow"), ("stop_distance", "stop")):
+        v = safety.get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+            out[label] = float(v)
+    return out
 
 
 def _curve_colors(n: int) -> list[str]:
