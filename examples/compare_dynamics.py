@@ -3,7 +3,8 @@
 Runs experiment 1 and its harder variant (faster, payload attached mid-run) in each mode and
 prints a Markdown table of RMS formation errors and velocity errors.
 
-    python examples/compare_dynamics.py [--out runs/compare] [--duration S] [--set KEY=VALUE ...]
+    python examples/compare_dynamics.py [--out runs/compare] [--duration S] [--quick]
+        [--set KEY=VALUE ...]
 
 (``--set plant.engine=mujoco`` measures the same table on the MuJoCo plant.)
 """
@@ -30,9 +31,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="runs/compare")
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--quick", action="store_true", help="3 s runs (a smoke test)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="scenario override applied to every run (as mobman run --set)")
     args = ap.parse_args()
+    if args.quick:
+        args.duration = 3.0
     rows = []
     for name in SCENARIOS:
         for mode in MODES:

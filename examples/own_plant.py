@@ -5,7 +5,7 @@ follow the reference with a first-order lag (time constant TAU), integrated at 1
 controller runs at 100 Hz and sees only the measured q and v. Replace `LaggedUnicycles` by your
 robots' drivers (or another simulator) and the loop stays the same.
 
-    python examples/own_plant.py [--duration 30]
+    python examples/own_plant.py [--duration 30] [--quick]
 """
 
 import argparse
@@ -40,11 +40,14 @@ class LaggedUnicycles:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0, help="simulated time [s]")
+    parser.add_argument("--quick", action="store_true", help="a 4 s run")
     args = parser.parse_args()
+    if args.quick:
+        args.duration = 4.0
     scenario = Path(__file__).parent / "paper_experiment1.toml"
     team = mobman.TeamController.from_scenario(scenario, {"duration": args.duration})
     plant = LaggedUnicycles(team.initial_configurations())
-    angles = np.asarray(team.formation.formation.angle_mask)
+    angles = team.angle_mask  # which entries of r are angles [rad]
     transient = args.duration / 2
     worst = np.zeros(len(angles))
     for k in range(round(args.duration / team.control_dt) + 1):
