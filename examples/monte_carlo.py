@@ -1,4 +1,4 @@
-"""Monte-Carlo campaign of the paper's claim, printed as the README's Markdown table.
+"""Monte-Carlo campaign of the paper's claim, printed as a Markdown table.
 
 Runs ``monte_carlo.toml`` (dynamics mode x parameter error x seeds, experiment 1) with
 :func:`mobman.experiments.sweep.run_sweep`, then prints, per mode and parameter error, mean +- std

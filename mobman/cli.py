@@ -26,9 +26,10 @@ def _cmd_robots(args: argparse.Namespace) -> int:
         out = export_urdf(args.name, args.file)
         for w in out.warnings:
             print(f"mobman: warning: {w}", file=sys.stderr)
+        meshes = (f"{len(out.meshes)} STL meshes in {out.meshes[0].parent}" if out.meshes
+                  else "no mesh file: primitive shapes only")
         print(f"wrote {out.path} ({len(out.joints)} joints, end-effector link "
-              f"{out.end_effector!r}, {len(out.meshes)} STL meshes in "
-              f"{out.path.parent / (out.path.stem + '_meshes')})")
+              f"{out.end_effector!r}, {meshes})")
         return 0
     rows = []
     for name in BUNDLED:

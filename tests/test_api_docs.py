@@ -1,9 +1,9 @@
-r"""The API reference: pdoc builds it from the (Google style) docstrings without a warning.
+r"""The docstrings as an API reference: pdoc builds it from the (Google style) docstrings
+without a warning (the documentation site's reference, docs/api/*.md, renders the same
+docstrings with mkdocstrings; tests/test_docs_site.py builds it). Standalone pages, from every
+public module of the package:
 
-The README's command writes the same pages, from the same modules (every public module of the
-package), to ``docs/api``:
-
-MUJOCO_GL=disable .venv/bin/python -m pdoc -d google -o docs/api mobman/*.py mobman/*/*.py '!.*\._'
+MUJOCO_GL=disable .venv/bin/python -m pdoc -d google -o /tmp/api mobman/*.py mobman/*/*.py '!.*\._'
 
 Here the reference is built once into a temporary directory with pdoc's Python API; any warning
 pdoc emits (an annotation it cannot resolve, a module it cannot import, ...) fails the test, and
@@ -91,7 +91,7 @@ def plain(docstring_line: str) -> str:
 def api_docs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str], list[str]]:
     modules = public_modules()
     # Imported first, outside pdoc's import sandbox: it replaces subprocess.Popen, which breaks
-    # the probe of glfw that `import mujoco` runs (the README's command sets MUJOCO_GL=disable
+    # the probe of glfw that `import mujoco` runs (the command above sets MUJOCO_GL=disable
     # for that); and what third-party libraries warn at import is no docstring problem.
     for name in modules:
         importlib.import_module(name)

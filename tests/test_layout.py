@@ -1,4 +1,4 @@
-"""The package layout (README, Architecture): dependencies run one way, downwards, with no
+"""The package layout (docs/architecture.md): dependencies run one way, downwards, with no
 import cycle; the control layers import nothing from the simulated world, the experiments or
 the viewer; the module paths before the subpackages still import the same objects."""
 

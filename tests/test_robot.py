@@ -108,7 +108,7 @@ def test_mass_matrix_symmetric_positive_definite(name, seed):
 @SETTINGS
 @given(seed=seeds)
 def test_skew_symmetry_of_Mbar_dot_minus_2_Cbar(name, seed):
-    """Mbar_dot - 2 Cbar is skew-symmetric (README reading note §4, used by the proof of eq. 24)."""
+    """Mbar_dot - 2 Cbar is skew-symmetric (reading note §4, used by the proof of eq. 24)."""
     r = robot(name)
     q, v = random_state(r, seed)
     eps = 1e-6
@@ -258,7 +258,7 @@ def test_bad_specs_raise_mobman_errors():
 
 
 def test_paper_robot_reaches_the_paper_heights():
-    """At the paper's desired arm joints (README reading note §5) the end-effector is 0.3-0.4 m
+    """At the paper's desired arm joints (reading note §5) the end-effector is 0.3-0.4 m
     high."""
     r = robot("paper")
     for arm in ((0.0, -0.6065, 1.2346), (0.0, 0.6065, -1.2346)):

@@ -1,4 +1,4 @@
-"""Impedance-based obstacle avoidance of the platform (paper eq. 16-18, README reading note §3).
+"""Impedance-based obstacle avoidance of the platform (paper eq. 16-18, reading note §3).
 
 A fictitious repulsion force, built from the laser's nearest distance ``d`` and its
 incidence angle ``alpha``, drives a virtual mass-spring-damper ``Z = I s^2 + B s + K``;

@@ -1,6 +1,6 @@
 """Kinematics of the virtual structure (prism): r = f(x), x = f^-1(r) and J_F (paper §4-§5).
 
-Conventions (paper §4, §5; README reading notes §1, §2)
+Conventions (paper §4, §5; reading notes §1, §2)
 --------------------------------------------------------------
 Robots are labelled R1..Rn; ``h_k = (x_k, y_k, z_k)`` is the end-effector position of R_k in
 the world frame [m], and ``x = [h1, h2, ..., hn]`` (3n entries). The structure variables are
@@ -17,7 +17,7 @@ Leader prism (R1, R2, R3), first 9 entries:
 - ``beta``: angle at h1 between (h2 - h1) and (h3 - h1), in (0, pi) [rad] (law of cosines).
 - ``z1, z2, z3``: heights of h1, h2, h3 [m].
 
-Chained prisms (paper §5, README reading note §2): robot R_k, k >= 4, forms prism
+Chained prisms (paper §5, reading note §2): robot R_k, k >= 4, forms prism
 ``j = k - 2`` with apex R_{k-2} and base robot R_{k-1} (the shared edge of the previous prism)
 and adds
 
@@ -38,7 +38,7 @@ Forward kinematics cannot tell the two apart, so the handedness is fixed per pri
 flat strip of non-overlapping triangles alternates: ``(+1, -1, +1, ...)`` (see
 :func:`strip_handedness`).
 
-Inverse map (README reading note §1), with ``e(a) = (sin a, cos a)`` a unit vector at angle
+Inverse map (reading note §1), with ``e(a) = (sin a, cos a)`` a unit vector at angle
 ``a`` from +Y toward +X:
 
     hF    = sqrt(p^2 + q^2 + 2 p q cos(beta)) / 2      (median from h1)
@@ -203,7 +203,7 @@ def structure_variables_impl(P, r, signs) -> None:
 
 # ---------------------------------------------------------------------------- inverse
 def end_effector_positions(r: np.ndarray, signs: Sequence[int]) -> np.ndarray:
-    """Positions x = f^-1(r) (README reading notes §1, §2) for a handedness per prism.
+    """Positions x = f^-1(r) (reading notes §1, §2) for a handedness per prism.
 
     Args:
         r: structure variables, shape (3n,).

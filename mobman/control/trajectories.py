@@ -168,7 +168,8 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
         velocity: (x_dot, y_dot) [m/s].
         psi: constant orientation [rad]; None for the heading of the velocity (needs a
             non-zero velocity).
-        psi_offset, heading_sign: heading-based psi (module doc).
+        psi_offset: heading-based psi: psi when the velocity points along +X [rad] (module doc).
+        heading_sign: heading-based psi: +1 or -1 (module doc).
 
     """
 
@@ -204,7 +205,8 @@ class CircleTrajectory(CentroidTrajectory, _HeadingPsi):
         angular_speed: w [rad/s] (positive: counter-clockwise), non-zero for heading psi.
         phase: angle at t = 0 [rad].
         psi: constant orientation [rad]; None for the heading of the velocity.
-        psi_offset, heading_sign: heading-based psi (module doc).
+        psi_offset: heading-based psi: psi when the velocity points along +X [rad] (module doc).
+        heading_sign: heading-based psi: +1 or -1 (module doc).
 
     """
 
@@ -247,7 +249,8 @@ class LemniscateTrajectory(CentroidTrajectory, _HeadingPsi):
         size: half-width along X [m], positive.
         period: time of one full figure eight [s], positive.
         psi: constant orientation [rad]; None for the heading of the velocity.
-        psi_offset, heading_sign: heading-based psi (module doc).
+        psi_offset: heading-based psi: psi when the velocity points along +X [rad] (module doc).
+        heading_sign: heading-based psi: +1 or -1 (module doc).
 
     """
 
@@ -290,7 +293,9 @@ class WaypointSpline(CentroidTrajectory, _HeadingPsi):
             same spline); None for the heading of the velocity.
         bc_type: end conditions of ``scipy.interpolate.CubicSpline``: "natural" (zero
             acceleration), "clamped" (zero velocity) or "not-a-knot".
-        psi_offset, heading_sign, min_speed: heading-based psi (module doc).
+        psi_offset: heading-based psi: psi when the velocity points along +X [rad] (module doc).
+        heading_sign: heading-based psi: +1 or -1 (module doc).
+        min_speed: below this speed [m/s] the heading guard applies (module doc).
 
     """
 

@@ -164,7 +164,7 @@ def _internal_force_summary(res: Results, after: np.ndarray) -> dict[str, float]
 
 
 def save_timeseries(path: Path, res: Results, sc: Scenario, compress: bool = True) -> None:
-    """Write ``timeseries.npz`` (format documented in the README)."""
+    """Write ``timeseries.npz`` (format documented in docs/cli.md, "Outputs of a run")."""
     arrays: dict[str, Any] = {
         "t": res.t, "r": res.r, "r_desired": res.r_desired, "r_tilde": res.r_tilde,
         "h": res.h, "h_desired": res.h_desired,

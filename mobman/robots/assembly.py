@@ -4,7 +4,7 @@ model (platform joints + arm), its limits, home configuration, servo defaults an
 The platform is three 1-DoF joints (prismatic x, prismatic y, revolute yaw: :data:`PLATFORM_JOINTS`)
 plus a revolute steering joint for car-like platforms; the arm's URDF (``continuous`` joints made
 1-DoF, locked joints removed) is appended under the yaw body at the spec's mount (Remark 1,
-README reading note §4). :class:`mobman.robots.model.MobileManipulator` builds itself with these.
+reading note §4). :class:`mobman.robots.model.MobileManipulator` builds itself with these.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ UNBOUNDED = 1.0e9
 def normalise_xml(xml: str) -> str:
     """Prepare a validated URDF for Pinocchio.
 
-    - ``continuous`` joints become revolute joints with huge limits (1-DoF in q, README reading
-      note §4);
+    - ``continuous`` joints become revolute joints with huge limits (1-DoF in q, reading note
+      §4);
     - a fixed joint named like a link is renamed ``<name>_joint`` (Pinocchio's appendModel
       cannot tell two frames of one name apart).
     """

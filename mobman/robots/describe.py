@@ -14,7 +14,7 @@ __all__ = ["describe", "describe_text"]
 
 
 def _floats(a: Any) -> list[float]:
-    return [float(x) for x in np.asarray(a, dtype=float).ravel()]
+    return [float(x) + 0.0 for x in np.asarray(a, dtype=float).ravel()]  # no -0.0
 
 
 def describe(robot: MobileManipulator) -> dict[str, Any]:
@@ -55,8 +55,8 @@ def describe(robot: MobileManipulator) -> dict[str, Any]:
     if kind == "carlike":
         platform["wheelbase"] = float(robot.platform.wheelbase)
         platform["max_steer"] = float(robot.platform.max_steer)
-    inputs = {"unicycle": ["v", "omega"], "omni": ["vx", "vy", "omega"],
-              "carlike": ["v", "steer_rate"]}[kind] + robot.arm_joint_names
+    inputs = {"unicycle": ["u", "omega"], "omni": ["v_forward", "v_lateral", "omega"],
+              "carlike": ["u", "steering_rate"]}[kind] + robot.arm_joint_names
     urdf = spec.urdf
     urdf_text = "<xml text>" if str(urdf).lstrip().startswith("<") else str(urdf)
     return {

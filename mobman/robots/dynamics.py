@@ -2,7 +2,7 @@
 
 With ``q_dot = T(q) v`` (Remark 1) the rigid body's joint-space terms ``M_q``, ``C_q``, ``G_q``
 become ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``
-(README reading note §4), and the velocity servos make them eq. 3,
+(reading note §4), and the velocity servos make them eq. 3,
 ``M = H^-1 (Mbar + D)``, ``C = H^-1 (Cbar + P)``, ``G = H^-1 Gbar``. The regressor Phi of eq. 20
 (``Phi chi = M sigma + C(q, v) v_c + G``) comes from two calls of Pinocchio's joint torque
 regressor (Property 4); :class:`RegressorWorkspace` holds what those calls and the two compiled

@@ -147,8 +147,8 @@ def _writer_class():
                 return
             origin = np.asarray(origin, dtype=float)
             etree.SubElement(xml_parent, "origin", attrib={
-                "xyz": " ".join(repr(float(x)) for x in origin[:3, 3]),
-                "rpy": " ".join(repr(float(x)) for x in _rpy(origin[:3, :3])),
+                "xyz": " ".join(repr(float(x) + 0.0) for x in origin[:3, 3]),  # no -0.0
+                "rpy": " ".join(repr(float(x) + 0.0) for x in _rpy(origin[:3, :3])),
             })
 
     return _Writer

@@ -6,7 +6,7 @@ joints, so the configuration ``q`` is an ordinary Pinocchio configuration with
 ``q_dot = T(q) v`` (Remark 1), ``v`` being the mobility vector of dimension ``nv`` =
 delta_n. All joints are 1-DoF (URDF ``continuous`` joints become unbounded revolute joints), so
 Pinocchio's Coriolis matrix is Christoffel-consistent and has the symmetry
-``C(q, a) b = C(q, b) a`` that the regressor of Property 4 uses (README reading note §4).
+``C(q, a) b = C(q, b) a`` that the regressor of Property 4 uses (reading note §4).
 
 Everything numeric comes from Pinocchio: frame Jacobians, ``crba``, ``computeCoriolisMatrix``,
 ``computeGeneralizedGravity`` and ``computeJointTorqueRegressor``. This module holds the robot
@@ -307,7 +307,7 @@ class MobileManipulator:
 
     # ------------------------------------------------------------------ dynamics (eq. 3)
     def rigid_body_dynamics(self, q: np.ndarray, v: np.ndarray) -> RigidBodyDynamics:
-        """Mbar, Cbar(q, v), Gbar in mobility coordinates (README reading note §4).
+        """Mbar, Cbar(q, v), Gbar in mobility coordinates (reading note §4).
 
         ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``
         (:func:`mobman.robots.dynamics.mobility_dynamics`).
@@ -342,7 +342,7 @@ class MobileManipulator:
     ) -> np.ndarray:
         """Phi(q, v, v_c, sigma), (nv, n_params): ``Phi chi = M sigma + C(q, v) v_c + G`` (eq. 20).
 
-        From two calls of Pinocchio's joint torque regressor (Property 4, README reading note
+        From two calls of Pinocchio's joint torque regressor (Property 4, reading note
         §4): with ``a = T sigma + T_dot v_c``, ``b = T v``, ``c = T v_c`` and the polarisation
         identity ``C_q(b) c = [C_q(b+c)(b+c) - C_q(b-c)(b-c)] / 4``,
         ``M_q a + C_q(b) c + g = Y(q, (b+c)/2, a) - Y_0g(q, (b-c)/2, 0)`` where ``Y_0g`` is the

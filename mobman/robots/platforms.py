@@ -3,7 +3,7 @@
 Every platform is modelled in Pinocchio with ordinary 1-DoF joints (prismatic x, prismatic y,
 revolute yaw, and a revolute steering joint for car-like platforms) so that the configuration
 velocity ``q_dot`` is the joint-velocity vector and Pinocchio's Coriolis matrix has the
-symmetry the regressor relies on (README reading note §4). The mobility vector ``v`` (paper
+symmetry the regressor relies on (reading note §4). The mobility vector ``v`` (paper
 §2.1) is mapped by ``q_dot = T(q) v``; this module holds the platform block of ``T``, its time
 derivative and an exact (or RK4) integrator of ``q_dot = T(q) v`` for constant ``v`` over a
 step.

@@ -84,7 +84,7 @@ def prism_triples(n_robots: int) -> list[tuple[int, int, int]]:
     """Robot indices (0-based) of every prism of a chain formation.
 
     Prism 0 is the leader prism (R1, R2, R3); every further robot R_k closes a prism with
-    the two robots just before it (paper section 5, README reading note §2), i.e. prism j
+    the two robots just before it (paper section 5, reading note §2), i.e. prism j
     joins robots (j, j+1, j+2). Fewer than three robots make no prism.
     """
     if n_robots < 0:

@@ -1,4 +1,4 @@
-"""Obstacles on the ground and platform clearances (paper section 6.2.1, README reading note §3).
+"""Obstacles on the ground and platform clearances (paper section 6.2.1, reading note §3).
 
 The paper assumes obstacles "have a maximum height that does not interfere with the
 robotic arms": only the platforms avoid them, the arms keep tracking the formation.

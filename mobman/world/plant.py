@@ -23,7 +23,7 @@ integrates, and prepares the next tick's ``T v`` and ``T_dot v``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -236,7 +236,7 @@ class PlantBatch:
 
     def step(
         self, v_refs: list[np.ndarray], dt: float, substeps: int = 1, t0: float = 0.0,
-        disturbance=None,
+        disturbance: Callable[[int, float], np.ndarray | None] | None = None,
     ) -> None:
         """Advance every plant by ``substeps`` ticks of ``dt`` [s] under held ``v_refs``.
 

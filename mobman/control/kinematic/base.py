@@ -276,7 +276,7 @@ def secondary_velocity_impl(Lam, D, L_D, out) -> None:
 @jit
 def damping_lambda2(w: float, w_threshold: float, damping: float) -> float:
     """Damping of eq. 12's inverse: ``lambda^2 = damping (1 - (w / w_threshold)^2)`` below the
-    manipulability threshold (w of eq. 15), 0 above it (README reading note §3).
+    manipulability threshold (w of eq. 15), 0 above it (reading note §3).
 
     Compiled, so that eq. 13's kernel and the Python callers compute the same number.
     """

@@ -3,7 +3,7 @@
 ``v_c = J# (h_d_dot + L_K tanh(L_K^-1 K h~)) + (I - J# J) L_D tanh(L_D^-1 D Lambda)``
 with ``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1`` (eq. 12). ``lambda^2`` is zero away from
 singular configurations and grows as the manipulability w (eq. 15) falls below
-``w_threshold``: ``lambda^2 = damping (1 - (w / w_threshold)^2)`` (README reading note §3,
+``w_threshold``: ``lambda^2 = damping (1 - (w / w_threshold)^2)`` (reading note §3,
 guarded inverse; :func:`mobman.control.kinematic.base.damping_lambda2`).
 """
 
