@@ -1,5 +1,6 @@
 """The module paths of mobman 0.1 before the subpackages (``mobman.robot``,
-``mobman.kinematic.qp``, ...), kept importable: each old name is the new module itself.
+``mobman.kinematic.qp``, ``mobman.control.formation_kinematics``, ``mobman.control.scan``, ...),
+kept importable: each old name is the new module itself.
 """
 
 from __future__ import annotations
@@ -47,6 +48,12 @@ MOVED = {
     "mobman.urdf_check": "mobman.robots.urdf_check",
     "mobman.validation": "mobman.experiments.validation",
     "mobman.world.mujoco_assets": "mobman.robots.collision",
+    "mobman.control.formation_kinematics": "mobman.control.formation.kinematics",
+    "mobman.control.virtual_structure": "mobman.control.formation.virtual_structure",
+    "mobman.control.formation_control": "mobman.control.formation.controller",
+    "mobman.control.impedance": "mobman.control.avoidance.impedance",
+    "mobman.control.teammates": "mobman.control.avoidance.teammates",
+    "mobman.control.scan": "mobman.control.avoidance.scan",
 }
 
 

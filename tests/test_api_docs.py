@@ -47,13 +47,13 @@ KEY_OBJECTS = [
     ("mobman.world.simulation", "Simulation", "mobman.world.simulation"),
     # the layers of Fig. 1
     ("mobman.control.planning", "FormationPlan", "mobman.control.planning"),
-    ("mobman.control.formation", "FormationController", "mobman.control.formation"),
+    ("mobman.control.formation", "FormationController", "mobman.control.formation.controller"),
     ("mobman.control.kinematic.pinv", "PseudoInverseController", "mobman.control.kinematic.pinv"),
     ("mobman.control.kinematic.qp", "QPController", "mobman.control.kinematic.qp"),
     ("mobman.control.kinematic.secondary", "SecondaryObjectives",
      "mobman.control.kinematic.secondary"),
     ("mobman.control.compensation", "DynamicCompensation", "mobman.control.compensation"),
-    ("mobman.control.avoidance", "PlatformAvoidance", "mobman.control.avoidance"),
+    ("mobman.control.avoidance", "PlatformAvoidance", "mobman.control.avoidance.platform"),
     ("mobman.world.sensing", "LaserRangefinder", "mobman.world.sensing"),
     ("mobman.world.environment", "Environment", "mobman.world.environment"),
 ]

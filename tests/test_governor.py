@@ -1,5 +1,5 @@
 """The safety governor (mobman.control.governor) and the team-mates as obstacles
-(mobman.control.teammates, PlatformAvoidance.observe), each layer on its own."""
+(mobman.control.avoidance.teammates, PlatformAvoidance.observe), each layer on its own."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 
 import mobman
 from mobman.control.avoidance import ObstacleAvoidance, PlatformAvoidance
+from mobman.control.avoidance.scan import as_scan
+from mobman.control.avoidance.teammates import Teammate, nearest_teammates
 from mobman.control.governor import STALLED_SIGMA, SafetyGovernor
-from mobman.control.scan import as_scan
-from mobman.control.teammates import Teammate, nearest_teammates
 from mobman.errors import ScenarioError
 
 

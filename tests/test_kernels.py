@@ -17,7 +17,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from mobman.control.formation import Formation, FormationController, wrap_angle
-from mobman.control.formation_kinematics import wrap_angle_impl as _wrap
+from mobman.control.formation.kinematics import wrap_angle_impl as _wrap
 from mobman.control.kinematic.qp_problem import QPData
 from mobman.control.kinematic.qp_problem import violation_and_gap_impl as _violation_and_gap
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment

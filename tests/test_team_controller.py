@@ -375,7 +375,7 @@ def test_bad_scans_name_the_robot(team1):
     refused([None, (np.ones(5), angles, 0.0), None], r"^scans\[1\].*max_range")
     refused([None, (np.ones(5), angles, "far"), None], r"^scans\[1\]")
     refused([None, None, {"ranges": np.ones(5)}], rf"^scans\[2\] \({lab[2]}\): expected a "
-            r"mobman.control.scan.Scan")
+            r"mobman.control.avoidance.scan.Scan")
     refused([None, None, np.ones(5)], r"^scans\[2\].*expected")
     refused([None, None, (np.ones(5),)], r"^scans\[2\].*expected")
     refused([1.0, None, None], r"^scans\[0\].*expected")

@@ -5,7 +5,7 @@ A :class:`FormationPlan` combines a :class:`mobman.control.trajectories.Centroid
 :class:`mobman.control.shapes.ShapeSchedule` (the 3n - 3 remaining structure variables
 ``p, q, beta, z1, z2, z3, q2, beta2, z4, ...`` and their rates) into the references
 ``r_d, r_d_dot`` of the formation controller (eq. 7). Conventions of r are those of
-:mod:`mobman.control.formation_kinematics`. The trajectories (:mod:`mobman.control.trajectories`)
+:mod:`mobman.control.formation.kinematics`. The trajectories (:mod:`mobman.control.trajectories`)
 and shape schedules (:mod:`mobman.control.shapes`) are re-exported here.
 """
 

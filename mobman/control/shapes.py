@@ -1,7 +1,7 @@
 """Desired shape of the prism: every structure variable but the centroid pose (paper §3, §7).
 
 A :class:`ShapeSchedule` gives the 3n - 3 entries ``p, q, beta, z1, z2, z3, q2, beta2, z4, ...``
-of r after ``x, y, psi`` (conventions of :mod:`mobman.control.formation_kinematics`) and their
+of r after ``x, y, psi`` (conventions of :mod:`mobman.control.formation.kinematics`) and their
 rates as functions of time: constant (:class:`ConstantShape`) or through keyframes
 (:class:`InterpolatedShape`).
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from mobman._annotations import resolved_fields
 from mobman.checks import finite, finite_array
-from mobman.control.formation_kinematics import structure_variable_names
+from mobman.control.formation.kinematics import structure_variable_names
 from mobman.control.trajectories import increasing_times
 from mobman.errors import ScenarioError
 

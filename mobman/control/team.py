@@ -37,14 +37,14 @@ import numpy as np
 from mobman._annotations import resolved_fields
 from mobman.checks import F64, as_float64
 from mobman.control.avoidance import PlatformAvoidance
+from mobman.control.avoidance.scan import as_scan
+from mobman.control.avoidance.teammates import nearest_teammates
 from mobman.control.compensation import DynamicCompensation
 from mobman.control.formation import FormationController
 from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
-from mobman.control.scan import as_scan
-from mobman.control.teammates import nearest_teammates
 from mobman.errors import ControlError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -474,9 +474,10 @@ class TeamController:
                 :attr:`max_time_gap`.
             q: per robot, the measured configuration (nq,) in mobman's coordinates.
             v: per robot, the measured mobility velocity (nv,).
-            scans: None, or per robot a laser reading (a :class:`mobman.control.scan.Scan` or
-                ``(ranges, angles[, max_range])`` in the platform frame) or None (no new
-                reading: the last one is held). Used by robots with avoidance.
+            scans: None, or per robot a laser reading (a
+                :class:`mobman.control.avoidance.scan.Scan` or ``(ranges, angles[,
+                max_range])`` in the platform frame) or None (no new reading: the last one is
+                held). Used by robots with avoidance.
 
         Returns:
             The :class:`TeamCommand`; send ``v_ref[i]`` to robot i's velocity servos.

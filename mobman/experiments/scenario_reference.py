@@ -4,10 +4,8 @@
 Every section and key with its type (``SCHEMA``), its default (``DEFAULTS``) and its meaning and
 unit (the comments of the schema's TOML example), the QP options, the robot spec fields of a
 ``model`` table and the trajectory kinds with their parameters (their classes' signatures and
-docstrings). The documentation's ``docs/scenario.md`` is this page::
-
-    python -m mobman.experiments.scenario_reference > docs/scenario.md
-
+docstrings). The documentation's ``docs/scenario.md`` is this page, written by
+``python -m mobman.experiments.scenario_reference > docs/scenario.md``
 (``tests/test_docs_site.py`` checks that the file is up to date).
 """
 

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from mobman import checks
-from mobman.control.scan import NearestObstacle, Scan, as_scan
+from mobman.control.avoidance.scan import NearestObstacle, Scan, as_scan
 from mobman.errors import ScenarioError, SimulationError
 from mobman.jit import jit
 from mobman.world.environment import Environment

@@ -1,8 +1,9 @@
 """The formation controller (paper §6.1, eq. 7): end-effector references from the prism error.
 
 ``x_d_dot = J_F^-1 (r_d_dot + K1 tanh(K2 r_tilde))`` with ``r_tilde = r_d - r``, ``r = f(x)``
-and ``x_d = f^-1(r_d)``; the maps are those of :mod:`mobman.control.formation_kinematics`,
-evaluated for a :class:`mobman.control.virtual_structure.Formation` in one compiled kernel.
+and ``x_d = f^-1(r_d)``; the maps are those of :mod:`mobman.control.formation.kinematics`,
+evaluated for a :class:`mobman.control.formation.virtual_structure.Formation` in one compiled
+kernel.
 """
 
 from __future__ import annotations
@@ -14,14 +15,14 @@ from typing import NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
-from mobman.control.formation_kinematics import (
+from mobman.control.formation.kinematics import (
     end_effector_positions_impl,
     end_effector_velocities_impl,
     shape_violation,
     structure_variables_impl,
     wrap_angle_impl,
 )
-from mobman.control.virtual_structure import Formation
+from mobman.control.formation.virtual_structure import Formation
 from mobman.errors import FormationError
 from mobman.jit import jit
 

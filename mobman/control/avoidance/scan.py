@@ -1,7 +1,7 @@
 """A laser scan as the control layers read it: the input of eq. 16-17.
 
 Plants produce scans (:class:`mobman.world.sensing.LaserRangefinder` simulates one); the
-avoidance layer (:mod:`mobman.control.avoidance`) and the team controller consume them.
+avoidance layer (:mod:`mobman.control.avoidance.platform`) and the team controller consume them.
 """
 
 from __future__ import annotations
@@ -87,8 +87,8 @@ def as_scan(reading: Any, what: str = "scan") -> Scan:
         mount = (0.0, 0.0)
     else:
         raise ControlError(
-            f"{what}: expected a mobman.control.scan.Scan or (ranges, angles[, max_range]), got "
-            f"{type(reading).__name__}"
+            f"{what}: expected a mobman.control.avoidance.scan.Scan or (ranges, angles[, "
+            f"max_range]), got {type(reading).__name__}"
         )
     try:
         ranges = np.asarray(ranges, dtype=np.float64)

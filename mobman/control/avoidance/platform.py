@@ -15,8 +15,8 @@ Conventions (read them before wiring the signs into eq. 18):
 - ``omega_obs`` is a yaw-rate correction [rad/s], counter-clockwise positive, that turns
   the platform *away* from the obstacle; it enters Lambda with a plus sign, as in eq. 18.
 - ``alpha`` is CCW positive by default (``alpha_convention="ccw"``, an obstacle on the
-  left has ``alpha > 0``, as :meth:`mobman.control.scan.Scan.nearest` reports it). With that
-  convention eq. 17 taken literally would turn the platform *toward* the obstacle, so
+  left has ``alpha > 0``, as :meth:`mobman.control.avoidance.scan.Scan.nearest` reports
+  it). With that convention eq. 17 taken literally would turn the platform *toward* the obstacle, so
   the paper's incidence angle must be clockwise positive; we evaluate eq. 17 with
   ``alpha_paper = -alpha``. ``alpha_convention="cw"`` takes alpha as clockwise positive
   and applies eq. 17 verbatim. Either way, sign(0) = 1 (paper): an obstacle dead ahead
@@ -26,10 +26,10 @@ Conventions (read them before wiring the signs into eq. 18):
   platform (``|alpha| > pi/2``, seen only with a field of view wider than the paper's
   180 degrees) do not push; within +-pi/2 this is exactly eq. 16-17.
 
-The filter (:class:`mobman.control.impedance.ImpedanceFilter`) is discretised with the exact
-zero-order-hold (ZOH) solution of the second-order system (matrix exponential computed once at
-construction for the nominal period, on demand for another one), which is unconditionally
-stable for any positive I, B, K and any step dt.
+The filter (:class:`mobman.control.avoidance.impedance.ImpedanceFilter`) is discretised with
+the exact zero-order-hold (ZOH) solution of the second-order system (matrix exponential
+computed once at construction for the nominal period, on demand for another one), which is
+unconditionally stable for any positive I, B, K and any step dt.
 
 :class:`PlatformAvoidance` is the avoidance layer of one robot as the team controller runs it: a
 laser scan in, the platform entries of Lambda (eq. 18) and the QP's distance constraint out. It
@@ -45,7 +45,7 @@ import numpy as np
 
 from mobman._annotations import resolved_fields
 from mobman.checks import positive, real_positive
-from mobman.control.impedance import ImpedanceFilter
+from mobman.control.avoidance.impedance import ImpedanceFilter
 from mobman.control.kinematic.base import PlatformConstraint
 from mobman.errors import RobotSpecError, ScenarioError, SimulationError
 from mobman.robots.platforms import PLATFORM_KINDS
@@ -294,7 +294,7 @@ class PlatformAvoidance:
     - through ``repulsion`` (eq. 16-17, the impedance filter), the platform entries of the
       null-space vector Lambda (eq. 18, :func:`platform_avoidance_vector`).
 
-    The nearest team-mate (:class:`mobman.control.teammates.Teammate`, from the measured
+    The nearest team-mate (:class:`mobman.control.avoidance.teammates.Teammate`, from the measured
     configurations) is an obstacle too, laser or not: its footprint gap g gives a second
     distance constraint, and when ``g < teammate_gap`` and the laser does not see it (no scan,
     or its bearing outside the scan's beams: behind the paper's 180 degree laser), it adds the
@@ -359,10 +359,10 @@ class PlatformAvoidance:
         when there is neither.
 
         Args:
-            scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to
-                hold the last one.
-            teammate: this step's nearest :class:`mobman.control.teammates.Teammate` (or an
-                ``(index, gap, angle)`` tuple), or None.
+            scan: this step's :class:`mobman.control.avoidance.scan.Scan` (already checked), or
+                None to hold the last one.
+            teammate: this step's nearest :class:`mobman.control.avoidance.teammates.Teammate`
+                (or an ``(index, gap, angle)`` tuple), or None.
 
         """
         if scan is not None:
@@ -391,13 +391,14 @@ class PlatformAvoidance:
         QP's distance constraints (a tuple of zero to two ``PlatformConstraint``).
 
         Args:
-            scan: this step's :class:`mobman.control.scan.Scan` (already checked), or None to hold
-                the last one (what :meth:`observe` took, if it was called this step).
+            scan: this step's :class:`mobman.control.avoidance.scan.Scan` (already checked), or
+                None to hold the last one (what :meth:`observe` took, if it was called this
+                step).
             q: measured configuration, (nq,).
             v: measured mobility velocity, (nv,).
             dt: time since the previous control step [s] (None: the filter's nominal period).
-            teammate: the nearest :class:`mobman.control.teammates.Teammate`, or None (with
-                ``scan=None``: keep what :meth:`observe` took).
+            teammate: the nearest :class:`mobman.control.avoidance.teammates.Teammate`, or None
+                (with ``scan=None``: keep what :meth:`observe` took).
 
         """
         if scan is not None or teammate is not None:

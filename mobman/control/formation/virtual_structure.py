@@ -2,7 +2,7 @@
 
 :class:`Formation` fixes the number of robots and the handedness of every prism and gives the
 checked forward/inverse maps and Jacobians (eq. 4-5); the conventions of x and r and the
-formulas are those of :mod:`mobman.control.formation_kinematics`.
+formulas are those of :mod:`mobman.control.formation.kinematics`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from mobman.control.formation_kinematics import (
+from mobman.control.formation.kinematics import (
     end_effector_positions,
     end_effector_velocities,
     formation_jacobian,

@@ -34,8 +34,8 @@ Handedness: every prism (apex A, base robot B, new robot C) = (R1, R2, R3) for t
 - ``s = -1`` ("R1R3R2"): the mirror image.
 
 Forward kinematics cannot tell the two apart, so the handedness is fixed per prism when the
-:class:`mobman.control.virtual_structure.Formation` is built and used by the inverse map. A
-flat strip of non-overlapping triangles alternates: ``(+1, -1, +1, ...)`` (see
+:class:`mobman.control.formation.virtual_structure.Formation` is built and used by the inverse
+map. A flat strip of non-overlapping triangles alternates: ``(+1, -1, +1, ...)`` (see
 :func:`strip_handedness`).
 
 Inverse map (reading note §1), with ``e(a) = (sin a, cos a)`` a unit vector at angle
@@ -57,8 +57,8 @@ triangular in the robot order: robot R_k only depends on the prisms 1..k-2, so
 (:func:`end_effector_velocities`).
 
 The functions here take positions ``P`` of shape (n, 3) and check nothing; the checked API is
-:class:`mobman.control.virtual_structure.Formation`. Each compiled kernel ``<name>_impl`` comes
-with its NumPy-facing function ``<name>``.
+:class:`mobman.control.formation.virtual_structure.Formation`. Each compiled kernel
+``<name>_impl`` comes with its NumPy-facing function ``<name>``.
 """
 
 from __future__ import annotations
@@ -137,7 +137,7 @@ def wrap_angle_impl(a: float) -> float:
 def shape_violation(r, length_idx, beta_idx, lmin, margin) -> int:
     """Index of the first non-finite entry of r, distance not above lmin or angle outside
     (margin, pi - margin); -1 if there is none (the check of
-    :meth:`mobman.control.virtual_structure.Formation.validate`).
+    :meth:`mobman.control.formation.virtual_structure.Formation.validate`).
     """
     for i in range(r.shape[0]):
         if not math.isfinite(r[i]):
