@@ -187,3 +187,24 @@ def test_a_scenario_error_of_a_dict_names_the_field():
         mobman.TeamController.from_scenario(raw)
     with pytest.raises(mobman.ControlError, match="expected a scenario path, a dict"):
         mobman.TeamController.from_scenario(42)
+
+
+def test_exact_servo_parameters_by_rebuilding_the_compensation():
+    """The documented recipe for a real robot's H, D, P: the gravity share of v_ref (G / H at
+    rest) halves when H doubles (measured 0.510 and 0.508 for the shoulder and elbow)."""
+    from mobman.control.compensation import CompensationGains, DynamicCompensation
+    from mobman.robots.spec import ServoParameters
+
+    team = mobman.TeamController.from_scenario(
+        EXP1, {"dynamics.mode": "fixed", "dynamics.parameter_error": 0.0})
+    q, v = rest(team)
+    before = team.step(0.0, q, v)
+    rc = team.robots[0]
+    s = rc.model.servo
+    rc.model.set_servo(ServoParameters(H=2 * s.H, D=s.D, P=2 * s.P))
+    rc.compensation = DynamicCompensation(rc.model, "fixed", rc.model.parameters(),
+                                          CompensationGains(), team.control_dt)
+    team.reset()
+    after = team.step(0.0, q, v)
+    ratio = (after.v_ref[0] - after.v_c[0])[3:] / (before.v_ref[0] - before.v_c[0])[3:]
+    np.testing.assert_allclose(ratio, 0.5, atol=0.05)

@@ -182,15 +182,14 @@ class TeamController:
             or reset, ``{"kinematic": s, "dynamic_compensation": s}`` (dict of float) [s].
         steps: steps since the controller was built or reset (int).
 
-    Servo parameters (H, D, P of eq. 3) and velocity limits: the compensation (eq. 20) uses
-    ``robots[i].model.servo`` (:class:`mobman.robots.spec.ServoParameters`, one entry per
-    mobility input) and clips to ``robots[i].model.velocity_limit`` [m/s, rad/s] when it
-    saturates. mobman derives both from the robot spec (``servo_bandwidth``,
-    ``armature_ratio``, ``friction_ratio``, ``platform_velocity_limits`` and the URDF's
-    limits); for a real robot, give its own before the first step:
-    ``team.robots[i].model.set_servo(ServoParameters(H=..., D=..., P=...))`` and
-    ``team.robots[i].model.velocity_limit[:] = ...``, or build the robot with
-    ``load_robot(name, servo_bandwidth=..., platform_velocity_limits=...)``.
+    Servo parameters (H, D, P of eq. 3) and velocity limits: the compensation (eq. 20) uses the
+    robot model's ``servo`` (:class:`mobman.robots.spec.ServoParameters`, one entry per mobility
+    input) and clips to its ``velocity_limit`` [m/s, rad/s], both copied when the compensation
+    is built. mobman derives them from the robot spec (``servo_bandwidth``,
+    ``armature_ratio``, ``friction_ratio``, ``platform_velocity_limits``, the URDF's limits);
+    for a real robot's exact H, D, P, call ``team.robots[i].model.set_servo(...)`` and build
+    ``team.robots[i].compensation`` again
+    (:class:`mobman.control.compensation.DynamicCompensation`) before the first step.
     """
 
     def __init__(
