@@ -20,7 +20,7 @@ from mobman.experiments.scenario_reference import scenario_reference_markdown
 
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
-#: pages other work adds under these names; this site must not hold files of its own there
+#: pages other work adds under these names (their nav entries wait, commented out, in mkdocs.yml)
 RESERVED = ("adaptation.md", "safety.md", "reliability.md")
 
 
@@ -85,12 +85,17 @@ def test_the_scenario_reference_is_generated_from_the_schema() -> None:
         assert f"`kinematic.qp.{key}`" in page
 
 
-def test_no_page_takes_a_name_reserved_for_other_pages() -> None:
-    for name in RESERVED:
-        assert not (DOCS / name).exists(), name
+def test_the_pages_other_work_adds_have_their_nav_entries() -> None:
+    """adaptation.md, safety.md, reliability.md come with other work: listed in the nav when the
+    page exists, a commented-out entry until then (mkdocs --strict refuses a missing page)."""
     nav = (ROOT / "mkdocs.yml").read_text()
-    for name in RESERVED:  # listed for the merge, commented out
-        assert re.search(rf"^\s*# - \w+: {name}$", nav, re.M), name
+    for name in RESERVED:
+        active = re.search(rf"^\s*- [\w ]+: {name}$", nav, re.M)
+        commented = re.search(rf"^\s*# - [\w ]+: {name}$", nav, re.M)
+        if (DOCS / name).exists():
+            assert active, f"{name} exists: list it in mkdocs.yml's nav"
+        else:
+            assert commented and not active, name
 
 
 def test_user_facing_text_names_no_issue_numbers() -> None:
