@@ -1,9 +1,9 @@
-r"""The API reference: pdoc builds it from the (Google style) docstrings without a warning.
+r"""The docstrings as an API reference: pdoc builds it from the (Google style) docstrings
+without a warning (the documentation site's reference, docs/api/*.md, renders the same
+docstrings with mkdocstrings; tests/test_docs_site.py builds it). Standalone pages, from every
+public module of the package:
 
-The README's command writes the same pages, from the same modules (every public module of the
-package), to ``docs/api``:
-
-MUJOCO_GL=disable .venv/bin/python -m pdoc -d google -o docs/api mobman/*.py mobman/*/*.py '!.*\._'
+MUJOCO_GL=disable .venv/bin/python -m pdoc -d google -o /tmp/api mobman/*.py mobman/*/*.py '!.*\._'
 
 Here the reference is built once into a temporary directory with pdoc's Python API; any warning
 pdoc emits (an annotation it cannot resolve, a module it cannot import, ...) fails the test, and
@@ -47,13 +47,13 @@ KEY_OBJECTS = [
     ("mobman.world.simulation", "Simulation", "mobman.world.simulation"),
     # the layers of Fig. 1
     ("mobman.control.planning", "FormationPlan", "mobman.control.planning"),
-    ("mobman.control.formation", "FormationController", "mobman.control.formation"),
+    ("mobman.control.formation", "FormationController", "mobman.control.formation.controller"),
     ("mobman.control.kinematic.pinv", "PseudoInverseController", "mobman.control.kinematic.pinv"),
     ("mobman.control.kinematic.qp", "QPController", "mobman.control.kinematic.qp"),
     ("mobman.control.kinematic.secondary", "SecondaryObjectives",
      "mobman.control.kinematic.secondary"),
     ("mobman.control.compensation", "DynamicCompensation", "mobman.control.compensation"),
-    ("mobman.control.avoidance", "PlatformAvoidance", "mobman.control.avoidance"),
+    ("mobman.control.avoidance", "PlatformAvoidance", "mobman.control.avoidance.platform"),
     ("mobman.world.sensing", "LaserRangefinder", "mobman.world.sensing"),
     ("mobman.world.environment", "Environment", "mobman.world.environment"),
 ]
@@ -91,7 +91,7 @@ def plain(docstring_line: str) -> str:
 def api_docs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[str], list[str]]:
     modules = public_modules()
     # Imported first, outside pdoc's import sandbox: it replaces subprocess.Popen, which breaks
-    # the probe of glfw that `import mujoco` runs (the README's command sets MUJOCO_GL=disable
+    # the probe of glfw that `import mujoco` runs (the command above sets MUJOCO_GL=disable
     # for that); and what third-party libraries warn at import is no docstring problem.
     for name in modules:
         importlib.import_module(name)
@@ -146,3 +146,16 @@ def test_cross_references_resolve(api_docs):
         if "::</p>" in markup:
             problems.append(f"{name}: a reStructuredText '::' shows in the page (use ':')")
     assert not problems, "\n".join(problems)
+
+
+def test_every_namedtuple_field_has_its_own_docstring():
+    """Fields read their entry of the class's Attributes section, not "Alias for field N"."""
+    bare = []
+    for name in public_modules():
+        module = importlib.import_module(name)
+        for cname, obj in vars(module).items():
+            if (inspect.isclass(obj) and issubclass(obj, tuple) and hasattr(obj, "_fields")
+                    and obj.__module__ == name and not cname.startswith("_")):
+                bare += [f"{name}.{cname}.{f}" for f in obj._fields
+                         if (getattr(obj, f).__doc__ or "").startswith("Alias for field")]
+    assert not bare, bare

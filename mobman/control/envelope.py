@@ -117,7 +117,8 @@ class EnvelopeSupervisor:
     Args:
         settings: :class:`EnvelopeSettings`.
         limits: per robot, its velocity limits (nv,).
-        lower, upper: per robot, its configuration's position limits (nq,) (inf: none).
+        lower: per robot, its configuration's lower position limits (nq,) (-inf: none).
+        upper: per robot, its configuration's upper position limits (nq,) (inf: none).
         input_names: per robot, a name for every mobility input (nv,).
         joint_names: per robot, a name for every configuration entry (nq,).
         n_params: per robot, the size of its parameter vector.

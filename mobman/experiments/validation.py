@@ -57,7 +57,13 @@ _REACH_CACHE: dict[tuple, HeightRange] = {}
 
 @resolved_fields
 class HeightRange(NamedTuple):
-    """Reachable end-effector height range of a robot over its arm joint limits [m]."""
+    """Reachable end-effector height range of a robot over its arm joint limits [m].
+
+    Attributes:
+        low: the lowest end-effector height [m] (float).
+        high: the highest [m] (float).
+
+    """
 
     low: float
     high: float
@@ -366,7 +372,7 @@ def interval_peak_times(plan: FormationPlan, duration: float) -> np.ndarray:
 
 
 def centroid_peak_speed(plan: FormationPlan, duration: float) -> tuple[float, float, str] | None:
-    """The desired centroid's largest speed over [0, duration] [m/s], when it is, and the
+    """The desired centroid's largest speed [m/s] over the run (0 to duration), when it is, and the
     trajectory field that sets it; computed from the trajectory's formula (line, circle,
     lemniscate, the paper's) or per spline segment at its speed's stationary points. None
     for a trajectory kind without a formula.

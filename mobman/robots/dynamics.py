@@ -2,7 +2,7 @@
 
 With ``q_dot = T(q) v`` (Remark 1) the rigid body's joint-space terms ``M_q``, ``C_q``, ``G_q``
 become ``Mbar = T^T M_q T``, ``Cbar = T^T (M_q T_dot + C_q(q, T v) T)``, ``Gbar = T^T G_q``
-(README reading note §4), and the velocity servos make them eq. 3,
+(reading note §4), and the velocity servos make them eq. 3,
 ``M = H^-1 (Mbar + D)``, ``C = H^-1 (Cbar + P)``, ``G = H^-1 Gbar``. The regressor Phi of eq. 20
 (``Phi chi = M sigma + C(q, v) v_c + G``) comes from two calls of Pinocchio's joint torque
 regressor (Property 4); :class:`RegressorWorkspace` holds what those calls and the two compiled
@@ -46,7 +46,14 @@ INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "
 
 @resolved_fields
 class Dynamics(NamedTuple):
-    """The velocity-input dynamic model of eq. 3: ``M v_dot + C v + G + d = v_ref``."""
+    """The velocity-input dynamic model of eq. 3: ``M v_dot + C v + G + d = v_ref``.
+
+    Attributes:
+        M: inertia matrix of eq. 3, (nv, nv) [s].
+        C: velocity terms, (nv, nv) [1].
+        G: gravity terms, (nv,) [m/s or rad/s].
+
+    """
 
     M: np.ndarray
     C: np.ndarray
@@ -55,7 +62,15 @@ class Dynamics(NamedTuple):
 
 @resolved_fields
 class RigidBodyDynamics(NamedTuple):
-    """Rigid-body terms in mobility coordinates (README reading note §4): Mbar, Cbar, Gbar."""
+    """Rigid-body terms in mobility coordinates: Mbar, Cbar, Gbar
+    (``Mbar v_dot + Cbar v + Gbar = tau``).
+
+    Attributes:
+        M: Mbar, the inertia matrix in mobility coordinates, (nv, nv) [kg, kg m, kg m^2].
+        C: Cbar, the Coriolis and centrifugal matrix, (nv, nv) [kg/s, kg m^2/s].
+        G: Gbar, the gravity forces and torques, (nv,) [N, N m].
+
+    """
 
     M: np.ndarray
     C: np.ndarray

@@ -23,7 +23,7 @@ integrates, and prepares the next tick's ``T v`` and ``T_dot v``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -50,7 +50,8 @@ class GroundTruth(NamedTuple):
     """The true state of every robot, for metrics (never shown to the controller).
 
     Attributes:
-        q: per robot, the configuration (nq,); v: per robot, the mobility velocity (nv,).
+        q: per robot, the configuration (nq,) [m, rad].
+        v: per robot, the mobility velocity (nv,) [m/s, rad/s].
         min_clearance_m: the smallest platform-obstacle or platform-platform clearance [m]
             (NaN when the plant does not know its obstacles).
         internal_force_n: the norm of the carried object's internal forces [N] (NaN: no rigid
@@ -235,7 +236,7 @@ class PlantBatch:
 
     def step(
         self, v_refs: list[np.ndarray], dt: float, substeps: int = 1, t0: float = 0.0,
-        disturbance=None,
+        disturbance: Callable[[int, float], np.ndarray | None] | None = None,
     ) -> None:
         """Advance every plant by ``substeps`` ticks of ``dt`` [s] under held ``v_refs``.
 

@@ -184,7 +184,8 @@ class DynamicCompensation:
         parameter_set: the bounds and scales of the estimates
             (:class:`mobman.control.compensation.parameter_set.ParameterSet`).
         gamma_inv: the diagonal of gamma^-1, (n_params,).
-        guarded_steps, saturated_steps: steps scaled down by the sampling guard / clipped.
+        guarded_steps: steps scaled down by the sampling guard.
+        saturated_steps: steps whose v_ref was clipped to the command envelope.
         at_bound: estimates at a bound of the box after the last step.
         at_bound_steps: steps after which some estimate was at a bound.
         max_drift: largest ``|chi_hat_j - chi_hat0_j| / s_j`` so far (relative to the scale).

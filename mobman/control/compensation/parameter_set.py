@@ -47,7 +47,8 @@ class ParameterSet(NamedTuple):
     """Bounds and scales of a robot's parameter vector chi, each (n_params,).
 
     Attributes:
-        lower, upper: the box the estimates are projected onto.
+        lower: lower bounds of the box the estimates are projected onto.
+        upper: upper bounds of that box.
         scale: the physical size of every parameter (its adaptation gain is ``rate scale^2``).
         radius: per body, the radius of the ball about its joint frame holding it [m].
 
