@@ -53,12 +53,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"no sample after the transient ({summary['transient_s']} s): "
               f"{summary['stop_reason'] or 'the run is shorter'}")
     collided = _report_safety(summary.get("safety") or {})
+    done = _report_task(summary.get("task") or {})
     print(f"results in {args.out}")
     if not summary["completed"]:
         return 3
     if collided and not args.allow_collisions:
         return 4
+    if not done and not args.allow_incomplete:
+        return 6
     return 0
+
+
+def _report_task(task: dict) -> bool:
+    """Print how far the run got with its task; True if it did its task."""
+    if not task:
+        return True
+    worst = task["max_error_after_transient"]
+    err = ", ".join(f"{v:.3f} {unit}" for v, unit in ((worst["position_m"], "m"),
+                                                      (worst["angle_rad"], "rad"))
+                    if v is not None) or "none"
+    tol = task["tolerance"]
+    line = (f"{100 * task['trajectory_fraction']:.1f} % of the trajectory "
+            f"({task['trajectory_time_s']:.1f} s), largest error after the transient {err} "
+            f"(tolerance {tol['position_m']} m, {tol['angle_rad']} rad)")
+    print(f"task {'done' if task['completed'] else 'incomplete'}: {line}")
+    if not task["completed"]:
+        print(f"TASK INCOMPLETE: {task['reason']} (summary.json task)")
+    return bool(task["completed"])
 
 
 def _report_safety(safety: dict) -> bool:
@@ -130,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write into a non-empty --out folder that is not a mobman run")
     s.add_argument("--allow-collisions", action="store_true",
                    help="exit with 0 even when the run had a collision (default: exit code 4)")
+    s.add_argument("--allow-incomplete", action="store_true",
+                   help="exit with 0 even when the run did not do its task: trajectory "
+                        "unfinished or error beyond [task] tolerance (default: exit code 6)")
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("plot", help="regenerate the plots of a run directory")

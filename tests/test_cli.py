@@ -23,7 +23,7 @@ def test_robots_lists_every_bundled_robot(capsys):
 def test_run_with_overrides_writes_the_outputs(tmp_path):
     out = tmp_path / "run"
     code = main(["run", str(EXAMPLES / "paper_experiment1.toml"), "--out", str(out), "--no-viz",
-                 "--no-replay", "--quiet", "--set", "duration=2.0",
+                 "--no-replay", "--quiet", "--allow-incomplete", "--set", "duration=2.0",
                  "--set", "dynamics.mode=fixed", "--set", "robots.0.label=leader"])
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())

@@ -19,7 +19,8 @@ def test_hostile_labels_do_not_break_the_figures_or_the_replay(tmp_path) -> None
     sets = ["--set", "duration=2"]
     for i, label in enumerate(LABELS):
         sets += ["--set", f"robots.{i}.label={json.dumps(label)}"]
-    assert cli.main(["run", EXP1, "--out", str(tmp_path), "--quiet", *sets]) == 0
+    assert cli.main(["run", EXP1, "--out", str(tmp_path), "--quiet", "--allow-incomplete",
+                     *sets]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["robots"] == LABELS
     assert {"stroboscopic.png", "pose_errors.png", "parameters.png"} <= set(summary["plots"])

@@ -19,7 +19,9 @@ EXP2 = str(EXAMPLES / "paper_experiment2.toml")
 
 
 def _run(scenario, out, *args) -> int:
-    return cli.main(["run", str(scenario), "--out", str(out), "--quiet", *args])
+    # short runs: the task (after the transient) is not what these tests judge
+    return cli.main(["run", str(scenario), "--out", str(out), "--quiet", "--allow-incomplete",
+                     *args])
 
 
 def test_a_reused_folder_holds_only_the_last_run(tmp_path):

@@ -71,7 +71,7 @@ def test_the_governor_stops_a_squeezing_team_before_contact(tmp_path, capsys):
 
 
 def test_limits_are_measured_per_robot(tmp_path, capsys):
-    code, s = _run(tmp_path, ["duration=4", "analysis.transient_s=1"])
+    code, s = _run(tmp_path, ["duration=4", "analysis.transient_s=1"], "--allow-incomplete")
     assert code == 0 and not s["safety"]["collisions"]
     ts = np.load(tmp_path / "timeseries.npz")
     import mobman

@@ -88,14 +88,22 @@ def test_a_cylinder_on_the_line_is_hit_without_the_governor(tmp_path):
     assert any("obstacle 2" in pair for pair in hits), hits
 
 
-def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path):
+def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path, capsys):
     code, s = _run(tmp_path, EXAMPLES / "paper_experiment2.toml", CYLINDER_ON_THE_LINE, "gov")
+    out = capsys.readouterr().out
     safety = s["safety"]
-    assert code == 0 and s["completed"]
+    assert s["completed"]
     assert safety["collisions"] == []
     assert 0.0 < safety["min_clearance_m"]["obstacles"] < 0.08  # it came into the slow band
     assert safety["governor"]["slowed_s"] > 1.0
-    assert safety["governor"]["trajectory_time_s"] < 60.0  # time was lost, not the shape
+    reached = safety["governor"]["trajectory_time_s"]
+    assert reached < 60.0  # time was lost, not the shape
+    # the trajectory is unfinished when the run ends: the task is incomplete and says so
+    task = s["task"]
+    assert task["trajectory_fraction"] == pytest.approx(reached / 60.0)
+    assert task["trajectory_fraction"] < task["tolerance"]["min_trajectory_fraction"]
+    assert task["completed"] is False and code == 6
+    assert f"reached {reached:.1f} s of the 60.0 s trajectory" in out
 
 
 def test_ten_heterogeneous_robots_meet_a_cylinder_without_contact(tmp_path):

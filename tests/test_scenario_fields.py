@@ -38,6 +38,6 @@ def test_bad_field_is_refused_naming_it(tmp_path, capsys, item, field, text):
 def test_a_relative_urdf_resolves_against_the_scenario_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the shell is elsewhere
     code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--quiet", "--no-plots",
-                     "--no-replay", "--set", "duration=0.5", "--set",
+                     "--no-replay", "--allow-incomplete", "--set", "duration=0.5", "--set",
                      'robots.0.model={robot = "paper", urdf = "../urdf/paper_mm.urdf"}'])
     assert code == 0

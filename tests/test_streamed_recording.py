@@ -84,7 +84,8 @@ def test_disk_arrays_never_write_through_a_planted_link(tmp_path):
 def test_mobman_run_streams_into_the_run_folder_and_cleans_up(tmp_path, monkeypatch):
     from mobman import cli
 
-    argv = ["run", str(EXP1), "--no-plots", "--no-replay", "--quiet", "--set", "duration=1.0"]
+    argv = ["run", str(EXP1), "--no-plots", "--no-replay", "--quiet", "--allow-incomplete",
+            "--set", "duration=1.0"]
     assert cli.main([*argv, "--out", str(tmp_path / "memory")]) == 0
     monkeypatch.setattr(simulation, "STREAM_ABOVE_BYTES", 0)
     out = tmp_path / "streamed"

@@ -24,7 +24,8 @@ __all__ = [
     "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig",
     "EnvironmentConfig", "FaultsConfig", "FormationConfig", "KinematicConfig", "LaserConfig",
     "PayloadConfig", "PlantConfig", "PoseConfig", "QPOptions", "RatesConfig", "RobotConfig",
-    "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TrajectoryConfig", "freeze", "thaw",
+    "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TaskConfig", "TrajectoryConfig", "freeze",
+    "thaw",
 ]
 
 #: a gain: one number for every entry, or one number per entry
@@ -322,6 +323,15 @@ class AnalysisConfig:
 
 
 @dataclass(frozen=True)
+class TaskConfig:
+    """``[task]``: when a run counts as having done its task (summary ``task``)."""
+
+    tolerance_m: float  #: [m] largest position error after the transient
+    tolerance_rad: float  #: [rad] largest angle error after the transient
+    min_trajectory_fraction: float  #: share of the planned trajectory to reach, in (0, 1]
+
+
+@dataclass(frozen=True)
 class FaultsConfig:
     """``[faults]``: the fields of :class:`mobman.world.faults.Faults` but its seed."""
 
@@ -360,6 +370,7 @@ class ScenarioConfig:
     laser: LaserConfig
     analysis: AnalysisConfig
     faults: FaultsConfig
+    task: TaskConfig
     name: str | None = None
     description: str | None = None
 
@@ -406,6 +417,8 @@ class ScenarioConfig:
             faults=_section(FaultsConfig, d["faults"], (
                 "noise_q", "noise_v", "drop_probability", "unresponsive_at",
                 "breakdown_position_m", "breakdown_angle_rad", "breakdown_after_s")),
+            task=_section(TaskConfig, d["task"], (
+                "tolerance_m", "tolerance_rad", "min_trajectory_fraction")),
         )
 
     def kinematic_for(self, i: int) -> KinematicConfig:

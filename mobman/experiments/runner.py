@@ -41,7 +41,8 @@ from mobman.world.simulation import Results, Simulation
 RECORDING_DIR = ".recording"
 
 __all__ = ["build_plan", "build_plant", "build_simulation", "build_team", "run_scenario",
-           "save_timeseries", "settling_time", "summarize", "team_from_scenario", "versions"]
+           "save_timeseries", "settling_time", "summarize", "task_outcome", "team_from_scenario",
+           "versions"]
 
 
 # ---------------------------------------------------------------------------- results
@@ -58,6 +59,53 @@ def settling_time(res: Results, pos_tol: float, ang_tol: float) -> float | None:
         return None
     bad = np.flatnonzero(~ok)
     return 0.0 if len(bad) == 0 else float(res.t[min(bad[-1] + 1, len(res.t) - 1)])
+
+
+def task_outcome(sc: Scenario, res: Results, max_after_transient: dict[str, float],
+                 trajectory_time_s: float | None) -> dict[str, Any]:
+    """The summary's ``task`` block: did the run do its task?
+
+    The task is done when the run went to its end, reached at least ``[task]
+    min_trajectory_fraction`` of the planned trajectory (the safety governor slows and stops it:
+    ``trajectory_time_s`` is the planning time reached) and its largest formation error after
+    the transient is within ``[task] tolerance_m`` (positions) and ``tolerance_rad`` (angles).
+    ``reason`` says, in words, why not (empty when done).
+    """
+    cfg = sc.config.task
+    duration = sc.config.duration
+    reached = (float(res.t[-1]) if len(res.t) else 0.0) if trajectory_time_s is None \
+        else float(trajectory_time_s)
+    fraction = min(max(reached / duration, 0.0), 1.0)
+    angles = _angle_names(list(max_after_transient))
+    pos = [v for k, v in max_after_transient.items() if k not in angles]
+    ang = [v for k, v in max_after_transient.items() if k in angles]
+    worst_m = max(pos) if pos else None
+    worst_rad = max(ang) if ang else None
+    reasons = []
+    if not res.completed:
+        reasons.append("the run stopped early")
+    if fraction < cfg.min_trajectory_fraction:
+        reasons.append(f"reached {reached:.1f} s of the {duration:.1f} s trajectory "
+                       f"({100 * fraction:.1f} %, task.min_trajectory_fraction = "
+                       f"{100 * cfg.min_trajectory_fraction:.0f} %)")
+    if not max_after_transient:
+        reasons.append("no sample after the transient")
+    else:
+        if worst_m is not None and worst_m > cfg.tolerance_m:
+            reasons.append(f"position error {worst_m:.3f} m after the transient, beyond "
+                           f"task.tolerance_m = {cfg.tolerance_m} m")
+        if worst_rad is not None and worst_rad > cfg.tolerance_rad:
+            reasons.append(f"angle error {worst_rad:.3f} rad after the transient, beyond "
+                           f"task.tolerance_rad = {cfg.tolerance_rad} rad")
+    return {
+        "completed": not reasons,
+        "trajectory_fraction": fraction,
+        "trajectory_time_s": reached,
+        "max_error_after_transient": {"position_m": worst_m, "angle_rad": worst_rad},
+        "tolerance": {"position_m": cfg.tolerance_m, "angle_rad": cfg.tolerance_rad,
+                      "min_trajectory_fraction": cfg.min_trajectory_fraction},
+        "reason": "; ".join(reasons),
+    }
 
 
 def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
@@ -125,6 +173,8 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         "transient_s": transient,
         "settling_time_s": settling_time(res, pos_tol, ang_tol),
         "within_tolerance_after_transient": within,
+        "task": task_outcome(sc, res, mat, (res.info.get("governor") or {}).get(
+            "trajectory_time_s")),
         "joint_limit_violation_max": joint_violations,
         "min_clearance_m": float(clear.min()) if clear.size else None,
         "kinematic_fallbacks": res.info.get("kinematic_fallbacks", {}),

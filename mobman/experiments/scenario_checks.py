@@ -89,7 +89,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             d.setdefault(key, default)
     for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
                     "disturbance", "environment", "avoidance", "laser", "analysis", "faults",
-                    "safety"):
+                    "safety", "task"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -188,6 +188,12 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError("analysis.transient_s", "must be shorter than the run", source)
     for k in ("position_tolerance", "angle_tolerance"):
         _positive(an, k, f"analysis.{k}", source)
+    tk = d["task"]
+    for k in ("tolerance_m", "tolerance_rad"):
+        _positive(tk, k, f"task.{k}", source)
+    if not 0.0 < tk["min_trajectory_fraction"] <= 1.0:
+        raise ScenarioError("task.min_trajectory_fraction", f"must be in (0, 1], got "
+                            f"{tk['min_trajectory_fraction']!r}", source)
     fl = d["faults"]
     fl.setdefault("breakdown_after_s", an["transient_s"])
     _positive(fl, "breakdown_after_s", "faults.breakdown_after_s", source, allow_zero=True)

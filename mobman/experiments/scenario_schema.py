@@ -128,6 +128,11 @@ on_breakdown = "stop"      # or "continue"
 transient_s = 15.0         # default: a quarter of the run
 position_tolerance = 0.02  # [m]
 angle_tolerance = 0.02     # [rad]
+
+[task]                     # did the run do its task? (summary.json task; exit code 6 if not)
+tolerance_m = 0.05         # [m] largest formation error after the transient, positions
+tolerance_rad = 0.05       # [rad] ... angles (psi, beta...)
+min_trajectory_fraction = 0.99   # share of the planned trajectory the run must reach
 ```
 """
 
@@ -155,7 +160,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
-        "faults": dict, "plant": dict, "safety": dict,
+        "faults": dict, "plant": dict, "safety": dict, "task": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "plant": {"engine": str},
@@ -188,6 +193,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
+    "task": {"tolerance_m": NUM, "tolerance_rad": NUM, "min_trajectory_fraction": NUM},
     "faults": {
         "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
         "saturation": bool, "unresponsive_robot": int, "unresponsive_at": NUM,
@@ -223,6 +229,10 @@ DEFAULTS: dict[str, Any] = {
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
               "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
+    # above the largest errors after the transient of experiments 1 (0.012 m, 0.011 rad),
+    # 2 (0.011 m, 0.006 rad) and ten_robots (0.030 m, 0.006 rad); a governor that slowed the
+    # team briefly may cost up to 1 % of the trajectory
+    "task": {"tolerance_m": 0.05, "tolerance_rad": 0.05, "min_trajectory_fraction": 0.99},
     "faults": {
         "noise_q": 0.0, "noise_v": 0.0, "delay_steps": 0, "drop_probability": 0.0,
         "saturation": False, "unresponsive_at": 0.0, "breakdown_position_m": 1.0,

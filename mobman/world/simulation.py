@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mobman.control.governor import STALLED_SIGMA
 from mobman.control.team import RobotController, TeamCommand, TeamController
 from mobman.errors import SimulationError
 from mobman.files import ensure_dir
@@ -233,9 +234,12 @@ class Simulation:
                 if mine:
                     obstacle = int(min(mine)[1].split()[1])  # pairs name it "obstacle m"
                     what = f"environment.obstacles.{obstacle}"
-        return (f"blocked: the safety governor stopped the team for {g.stopped_s:.1f} s "
-                f"(safety.blocked_timeout), {label} {g.clearance:.3f} m from {what} "
-                f"(safety.stop_distance) at t = {cmd.t:.3f} s")
+        stopped = team.governor.stopped_time_s
+        return (f"blocked: the safety governor held the team below "
+                f"{100 * STALLED_SIGMA:.0f} % of its planned speed for {g.stopped_s:.1f} s "
+                f"without a break (safety.blocked_timeout, governor.stalled_s; stopped "
+                f"outright for {stopped:.2f} s in all, governor.stopped_s), {label} "
+                f"{g.clearance:.3f} m from {what} (safety.stop_distance) at t = {cmd.t:.3f} s")
 
     def _attach_payload_if_due(self, t: float) -> None:
         p = self.payload
@@ -261,6 +265,8 @@ class Simulation:
         gov = team.governor
         res.info["governor"] = None if gov is None else {
             "slowed_s": gov.slowed_time_s, "stopped_s": gov.stopped_time_s,
+            # the last stretch held below STALLED_SIGMA of the planned speed (blocked_timeout)
+            "stalled_s": gov.stopped_s,
             "trajectory_time_s": gov.tau,  # how far along the planned trajectory it got
         }
         contacts = getattr(self.plant, "contacts", None)

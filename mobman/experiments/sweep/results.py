@@ -64,7 +64,9 @@ def headline_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     ``real_time_factor``, ``completed`` and ``stop_reason``, and the safety columns
     ``collisions`` (their number), ``min_clearance_robots_m``, ``min_clearance_obstacles_m``,
     ``velocity_limit_ratio_max``, ``v_ref_limit_ratio_max`` (over the robots) and
-    ``ee_below_floor_s``. Missing entries are skipped.
+    ``ee_below_floor_s``, and the task's ``task_completed``, ``task_trajectory_fraction``,
+    ``task_max_error_position_m`` and ``task_max_error_angle_rad`` (summary ``task``). Missing
+    entries are skipped.
     """
     out: dict[str, Any] = {}
     ferr = summary.get("formation_error") or {}
@@ -90,6 +92,13 @@ def headline_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
             ratios = [v for v in (safety.get(key) or {}).values() if _is_number(v)]
             out[key] = max(ratios) if ratios else None
         out["ee_below_floor_s"] = safety.get("ee_below_floor_s")
+    task = summary.get("task")
+    if isinstance(task, Mapping):  # a completed run may still have missed its task
+        out["task_completed"] = task.get("completed")
+        out["task_trajectory_fraction"] = task.get("trajectory_fraction")
+        worst = task.get("max_error_after_transient") or {}
+        out["task_max_error_position_m"] = worst.get("position_m")
+        out["task_max_error_angle_rad"] = worst.get("angle_rad")
     return out
 
 
