@@ -96,6 +96,11 @@ def _report_safety(safety: dict) -> bool:
         if over:
             print(f"velocity limits exceeded ({what}): " + ", ".join(
                 f"{k} {v:.2f}x" for k, v in over.items()))
+    own = safety.get("self_contacts") or []
+    if own:
+        print(f"self-contacts (not collisions): {len(own)} interval(s), e.g. " + "; ".join(
+            f"{c['robot']} {' / '.join(c['bodies'])} from t = {c['t_start']:.2f} to "
+            f"{c['t_end']:.2f} s" for c in own[:3]) + " (summary.json safety.self_contacts)")
     below = safety.get("ee_below_floor_s") or 0.0
     if below > 0:
         print(f"end-effectors below the floor for {below:.2f} s")

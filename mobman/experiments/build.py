@@ -241,9 +241,15 @@ def build_plant(sc: Scenario, parts: _Parts) -> Plant:
 
         pay = cfg.payload
         rigid = RigidObject(pay.mass, pay.size) if pay.model == "rigid" else None
+        rest = []  # each robot also rests with its arm at theta_d (eq. 18)
+        for rc, q in zip(parts.team.robots, args[1], strict=True):
+            qd = np.array(q)
+            qd[rc.model.nq_p :] = rc.secondary.theta_d
+            rest.append([qd])
         try:
             return MujocoPlant(*args, environment=parts.environment, lasers=parts.lasers,
-                               disturbance=disturbance, rigid_object=rigid)
+                               disturbance=disturbance, rigid_object=rigid,
+                               rest_configurations=rest)
         except SimulationError as exc:
             raise ScenarioError("plant.engine", str(exc)) from exc
     if engine != "pinocchio":  # pragma: no cover - validated in the scenario

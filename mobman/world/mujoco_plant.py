@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import os
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import mujoco
@@ -62,6 +62,7 @@ class MujocoPlant:
         environment: Environment | None = None,
         lasers: Sequence[LaserRangefinder | None] | None = None,
         disturbance: Disturbance | None = None, rigid_object: RigidObject | None = None,
+        rest_configurations: Sequence[Sequence[np.ndarray]] | None = None,
     ) -> None:
         self.models = list(models)
         n = len(self.models)
@@ -71,7 +72,8 @@ class MujocoPlant:
         self.disturbance = disturbance or Disturbance()
         rng = np.random.default_rng(self.disturbance.seed)
         self._phases = [rng.uniform(0, 2 * np.pi, m.nv) for m in self.models]
-        self.scene: Scene = build_scene(self.models, q0, plant_dt, environment, rigid_object)
+        self.scene: Scene = build_scene(self.models, q0, plant_dt, environment, rigid_object,
+                                        rest_configurations=rest_configurations)
         try:
             self.model = mujoco.MjModel.from_xml_string(self.scene.xml, self.scene.assets)
         except ValueError as exc:
@@ -83,6 +85,8 @@ class MujocoPlant:
         self.payload_mass = 0.0
         self.contact_events: list[dict] = []  #: closed contact intervals (see contacts())
         self._open: dict[tuple, dict] = {}
+        self.self_contact_events: list[dict] = []  #: closed self-contact intervals
+        self._open_self: dict[tuple, dict] = {}
         self.internal_force = math.nan  #: |internal force| of the rigid object now [N]
         self.t = 0.0
         mujoco.mj_forward(self.model, self.data)
@@ -333,6 +337,7 @@ class MujocoPlant:
         """
         d = self.data
         now: dict[tuple, float] = {}
+        mine: dict[tuple, float] = {}  # one robot's bodies against each other
         ncon = d.ncon
         if ncon:
             geoms = d.contact.geom[:ncon]
@@ -349,6 +354,9 @@ class MujocoPlant:
                     if a == b:
                         if role[g1] == 3 or role[g2] == 3:
                             continue  # a wheel against its own chassis' neighbours
+                        key = (self.models[a].name, *self._body_pair(g1, g2, a))
+                        mine[key] = max(mine.get(key, 0.0), max(-float(dist[k]), 0.0))
+                        continue
                     key = (self.models[a].name, self.models[b].name)
                 elif role[g2] == 1:
                     key = (self.models[a].name, self._obstacle_names[g2])
@@ -358,16 +366,24 @@ class MujocoPlant:
                     continue
                 pen = max(-float(dist[k]), 0.0)
                 now[key] = max(now.get(key, 0.0), pen)
-        for key, pen in now.items():
-            ev = self._open.get(key)
-            if ev is None:
-                self._open[key] = {"between": list(key), "t_start": t, "t_end": t,
-                                   "max_penetration_m": pen}
-            else:
-                ev["t_end"] = t
-                ev["max_penetration_m"] = max(ev["max_penetration_m"], pen)
-        for key in [k for k in self._open if k not in now]:
-            self.contact_events.append(self._open.pop(key))
+        _intervals(t, now, self._open, self.contact_events,
+                   lambda key: {"between": list(key)})
+        _intervals(t, mine, self._open_self, self.self_contact_events,
+                   lambda key: {"robot": key[0], "bodies": list(key[1:])})
+
+    def _body_pair(self, g1: int, g2: int, i: int) -> tuple[str, str]:
+        """The names of the bodies of geoms g1, g2 of robot i (without the scene's prefix)."""
+        m, p = self.model, self.scene.robots[i].prefix
+        n1, n2 = sorted((m.body(int(m.geom_bodyid[g1])).name,
+                         m.body(int(m.geom_bodyid[g2])).name))
+        return n1.removeprefix(p), n2.removeprefix(p)
+
+    def self_contacts(self) -> list[dict]:
+        """Every interval of a robot's bodies touching each other (those that touch at rest are
+        excluded in the scene): ``{robot, bodies, t_start, t_end, max_penetration_m}``.
+        """
+        return sorted(self.self_contact_events + [dict(e) for e in self._open_self.values()],
+                      key=lambda e: (e["t_start"], e["robot"], e["bodies"]))
 
     def contacts(self) -> list[dict]:
         """Every contact interval so far: ``{between, t_start, t_end, max_penetration_m}``."""
@@ -422,3 +438,17 @@ class MujocoPlant:
         path = out / "scene.xml"
         write_new(path, ET.tostring(root, encoding="unicode").encode("utf-8"))
         return path
+
+
+def _intervals(t: float, now: dict[tuple, float], open_: dict[tuple, dict], closed: list[dict],
+               head: Callable[[tuple], dict]) -> None:
+    """Open, extend or close contact intervals from this tick's ``{key: penetration [m]}``."""
+    for key, pen in now.items():
+        ev = open_.get(key)
+        if ev is None:
+            open_[key] = {**head(key), "t_start": t, "t_end": t, "max_penetration_m": pen}
+        else:
+            ev["t_end"] = t
+            ev["max_penetration_m"] = max(ev["max_penetration_m"], pen)
+    for key in [k for k in open_ if k not in now]:
+        closed.append(open_.pop(key))

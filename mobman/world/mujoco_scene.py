@@ -20,7 +20,11 @@ The wheels' masses are taken out of the chassis (their dynamic parameters subtra
 Pinocchio's platform body), so that the whole robot weighs what the controller's model says.
 Arm servos: D as armature, b as damping, a velocity actuator of gain H limited to the URDF's
 ``effort``. Contacts: the chassis touches robots and obstacles, not the floor (the wheels do);
-arms touch everything, the floor included; MuJoCo filters parent-child pairs only. Obstacles are
+arms touch everything, the floor included; MuJoCo filters parent-child pairs, and the scene
+excludes every other pair of one robot's bodies that touch in the robot's own initial or desired
+configurations, and every grandparent pair closer than ``GRANDPARENT_MARGIN_M`` there
+(:func:`resting_self_contacts`: e.g. TIAGo's torso column and its first arm link); the pairs
+left touch only when the arm folds onto itself. Obstacles are
 static boxes and cylinders; the carried object (``[payload] model = "rigid"``) is a free box
 held by ``connect`` equality constraints at the end-effectors, switched on at attach time.
 """
@@ -41,7 +45,8 @@ from mobman.robots.model import PLATFORM_JOINTS, MobileManipulator
 from mobman.robots.spec import WHEEL_RADIUS_M
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
 
-__all__ = ["LASER_HEIGHT_M", "RigidObject", "Scene", "WheelSpec", "build_scene"]
+__all__ = ["LASER_HEIGHT_M", "RigidObject", "Scene", "WheelSpec", "build_scene",
+           "resting_self_contacts"]
 
 #: height of the platforms' laser plane in MuJoCo [m] (below the lowest obstacles of the
 #: examples, above the chassis' lower edges)
@@ -52,6 +57,9 @@ FLOOR_BIT, BODY_BIT = 1, 2
 GROUP_BODY, GROUP_WHEEL = 0, 2
 #: default wheel radius [m], wheel mass [kg], caster radius [m]
 WHEEL_RADIUS, WHEEL_MASS, WHEEL_WIDTH, CASTER_RADIUS = WHEEL_RADIUS_M, 0.5, 0.05, 0.03
+#: a grandparent pair of one robot's bodies this close in a rest configuration is excluded
+#: from contact (:func:`resting_self_contacts`) [m]
+GRANDPARENT_MARGIN_M = 0.025
 #: default traction limit of the platform's u servo, as an acceleration of the robot [m/s^2]
 TRACTION_ACCELERATION = 4.0
 
@@ -139,6 +147,8 @@ class Scene:
     obstacles: list[str]
     object_body: str | None
     warnings: list[str]
+    #: per robot, the body pairs excluded from contact (names without the robot's prefix)
+    excluded: list[list[tuple[str, str]]] = field(default_factory=list)
 
 
 def mesh_file(name: str) -> str:
@@ -460,17 +470,106 @@ class _Builder:
         return "object"
 
 
+def resting_self_contacts(
+    robot: MobileManipulator, configurations: Sequence[np.ndarray],
+) -> list[tuple[str, str]]:
+    """The pairs of the robot's bodies (scene names without the robot's prefix) whose collision
+    geometries touch or overlap in any of ``configurations`` (mobman's q), or come within
+    ``GRANDPARENT_MARGIN_M`` of each other there when one is the other's grandparent;
+    parent-child pairs aside (MuJoCo filters those).
+
+    The robot is compiled alone (no floor, no other robot) and each configuration posed with
+    ``mj_forward``: a contact there is the robot's construction (meshes of neighbouring links
+    that overlap at rest), not an event of the run. MuJoCo collides the convex hulls of the
+    meshes, larger than the links: two links one joint apart whose hulls nearly touch at rest
+    touch as soon as the joint between them moves a little (TIAGo's torso column and its first
+    arm link, 13 mm apart in its home configuration).
+    """
+    import mujoco
+
+    b = _Builder()
+    idx = b.robot(0, robot, np.zeros(robot.nq))  # the pose does not matter: at the origin
+    for parent in (b.tendon, b.actuator, b.equality, b.contact):
+        if len(parent) == 0:
+            b.root.remove(parent)
+    xml = ET.tostring(b.root, encoding="unicode")
+    configurations = [np.asarray(q, dtype=float) for q in configurations]
+    key = hashlib.sha1("\0".join([xml, *(q.tobytes().hex() for q in configurations)])
+                       .encode()).hexdigest()
+    if key in _RESTING:
+        return list(_RESTING[key])
+    try:
+        model = mujoco.MjModel.from_xml_string(xml, dict(b.assets))
+    except ValueError as exc:
+        raise SimulationError(f"MuJoCo could not compile {robot.name}'s bodies: {exc}") from None
+    data = mujoco.MjData(model)
+    m = robot.model
+    jyaw = m.getJointId(PLATFORM_JOINTS[2])
+    adr = []  # (MuJoCo qpos address, mobman q index) of every joint below the platform
+    for j in range(jyaw + 1, m.njoints):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, idx.prefix + m.names[j])
+        adr.append((int(model.jnt_qposadr[jid]), int(m.joints[j].idx_q)))
+    parent = model.body_parentid
+    candidates = []  # geom pairs of two bodies of the robot that MuJoCo does not filter
+    for g1 in range(model.ngeom):
+        for g2 in range(g1 + 1, model.ngeom):
+            b1, b2 = int(model.geom_bodyid[g1]), int(model.geom_bodyid[g2])
+            if b1 == b2 or b1 == 0 or b2 == 0 or parent[b1] == b2 or parent[b2] == b1:
+                continue
+            if not (model.geom_contype[g1] & model.geom_conaffinity[g2]
+                    or model.geom_contype[g2] & model.geom_conaffinity[g1]):
+                continue
+            grand = parent[parent[b1]] == b2 or parent[parent[b2]] == b1
+            candidates.append((g1, g2, b1, b2, GRANDPARENT_MARGIN_M if grand else 0.0))
+    pairs: set[tuple[str, str]] = set()
+    for q in configurations:
+        q = np.asarray(q, dtype=float)
+        mujoco.mj_resetData(model, data)
+        for qa, iq in adr:
+            data.qpos[qa] = q[iq]
+        mujoco.mj_forward(model, data)
+        for g1, g2, b1, b2, margin in candidates:
+            reach = margin + 1e-3
+            if mujoco.mj_geomDistance(model, data, g1, g2, reach, None) <= margin:
+                pairs.add(tuple(sorted(model.body(b).name.removeprefix(idx.prefix)
+                                       for b in (b1, b2))))
+    out = sorted(pairs)
+    if len(_RESTING) > 64:
+        _RESTING.clear()
+    _RESTING[key] = tuple(out)
+    return out
+
+
+#: resting_self_contacts' answers by robot bodies and configurations (a robot type's are the
+#: same in every run of a process)
+_RESTING: dict[str, tuple[tuple[str, str], ...]] = {}
+
+
 def build_scene(
     robots: Sequence[MobileManipulator], q0: Sequence[np.ndarray], plant_dt: float,
     environment: Environment | None = None, rigid_object: RigidObject | None = None,
     floor_friction: float = 1.0,
+    rest_configurations: Sequence[Sequence[np.ndarray]] | None = None,
 ) -> Scene:
-    """The MJCF scene of a run: floor, robots at ``q0``, obstacles, the carried object."""
+    """The MJCF scene of a run: floor, robots at ``q0``, obstacles, the carried object.
+
+    ``rest_configurations``: per robot, further configurations it rests in (e.g. the arm at
+    its desired ``theta_d`` of eq. 18); the body pairs that touch in them or in ``q0`` are
+    excluded from contact (:func:`resting_self_contacts`).
+    """
     b = _Builder()
     b.option.set("timestep", repr(float(plant_dt)))
     b.floor(floor_friction)
     index = [b.robot(i, r, np.asarray(q, dtype=float))
              for i, (r, q) in enumerate(zip(robots, q0, strict=True))]
+    excluded = []
+    for i, (r, q) in enumerate(zip(robots, q0, strict=True)):
+        extra = list(rest_configurations[i]) if rest_configurations is not None else []
+        pairs = resting_self_contacts(r, [q, *extra])
+        p = index[i].prefix
+        for n1, n2 in pairs:
+            ET.SubElement(b.contact, "exclude", body1=p + n1, body2=p + n2)
+        excluded.append(pairs)
     obstacles = []
     if environment is not None:
         obstacles = [b.obstacle(k, ob) for k, ob in enumerate(environment.obstacles)]
@@ -480,4 +579,4 @@ def build_scene(
             b.root.remove(parent)
     ET.indent(b.root)
     xml = ET.tostring(b.root, encoding="unicode")
-    return Scene(xml, dict(b.assets), index, obstacles, obj, b.warnings)
+    return Scene(xml, dict(b.assets), index, obstacles, obj, b.warnings, excluded)

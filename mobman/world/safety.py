@@ -96,7 +96,7 @@ def _ratio_max(values: np.ndarray, limit: np.ndarray) -> float | None:
 
 def safety_summary(
     res: Any, models: Sequence[Any], environment: Environment | None,
-    contacts: list[dict] | None = None,
+    contacts: list[dict] | None = None, self_contacts: list[dict] | None = None,
 ) -> dict[str, Any]:
     """The ``safety`` table of summary.json for a run's :class:`mobman.world.recorder.Results`."""
     names = [m.name for m in models]
@@ -120,6 +120,9 @@ def safety_summary(
     return {
         "collisions": collisions,
         "collision_source": "contacts" if contacts is not None else "footprints",
+        # a robot's bodies against each other (a physics plant's; not collisions): the pairs
+        # that touch at rest are excluded in the scene, these touched in the run
+        "self_contacts": list(self_contacts) if self_contacts is not None else [],
         "min_clearance_m": {"robots": smallest(robot_cols),
                             "obstacles": smallest(obstacle_cols)},
         "velocity_limit_ratio_max": {

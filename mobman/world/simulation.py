@@ -272,4 +272,7 @@ class Simulation:
         contacts = getattr(self.plant, "contacts", None)
         if callable(contacts):  # a physics plant's contact log
             res.info["contacts"] = contacts()
+        self_contacts = getattr(self.plant, "self_contacts", None)
+        if callable(self_contacts):  # ... and its robots' own bodies against each other
+            res.info["self_contacts"] = self_contacts()
         res.info["unresponsive"] = _unresponsive_robots(res, team.models, self.control_dt)
