@@ -18,8 +18,8 @@ EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 #: footprint radius) must overlap
 SQUEEZE = ["duration=12", "analysis.transient_s=3", "shape.p=[1.75, 0.5]",
            "shape.q=[1.2, 0.5]", "shape.times=[0.0, 8.0]"]
-#: ... with the paper's pure scheme: no avoidance of team-mates, no safety governor
-UNGUARDED = [*SQUEEZE, "avoidance.enabled=false", "safety.governor=false"]
+#: ... with the paper's pure scheme: no avoidance of team-mates, no safety governor, no filter
+UNGUARDED = [*SQUEEZE, "avoidance.enabled=false", "safety.governor=false", "safety.filter=false"]
 
 
 def _run(tmp_path, sets, *flags):
@@ -57,9 +57,10 @@ def test_allow_collisions_keeps_exit_code_zero(tmp_path):
 
 
 def test_the_governor_stops_a_squeezing_team_before_contact(tmp_path, capsys):
-    """The same squeeze with the defaults: the team-mates repel, the governor slows the shape's
-    schedule down and holds it; the run ends blocked, naming the robots, with no contact."""
-    code, s = _run(tmp_path, [*SQUEEZE, "safety.blocked_timeout=2.0"])
+    """The same squeeze with avoidance and the governor (no safety filter): the team-mates repel,
+    the governor slows the shape's schedule down and holds it; the run ends blocked, naming the
+    robots, with no contact."""
+    code, s = _run(tmp_path, [*SQUEEZE, "safety.blocked_timeout=2.0", "safety.filter=false"])
     out = capsys.readouterr()
     assert s["safety"]["collisions"] == []
     assert s["safety"]["min_clearance_m"]["robots"] > 0.0

@@ -43,8 +43,10 @@ z1 = 0.7
 z2 = 0.8
 z3 = 0.6
 """
-PURE = ["avoidance.enabled=false", "safety.governor=false"]
-CYLINDER_ON_THE_LINE = ["duration=60", "environment.obstacles.2.center=[7.8, 0.0]"]
+PURE = ["avoidance.enabled=false", "safety.governor=false", "safety.filter=false"]
+#: the governor's cases: without the safety filter (tests/test_safety_filter.py has its own)
+CYLINDER_ON_THE_LINE = ["duration=60", "environment.obstacles.2.center=[7.8, 0.0]",
+                        "safety.filter=false"]
 
 
 def _run(tmp_path, scenario, sets, name):

@@ -54,7 +54,8 @@ def test_a_blocked_run_says_how_far_it_got_and_agrees_with_the_governor(tmp_path
     """Experiment 1 with the prism shrinking below what the footprints allow: the governor holds
     the shape's schedule and the run ends blocked; the message's times are the summary's."""
     sets = ["duration=12", "analysis.transient_s=3", "shape.p=[1.75, 0.5]",
-            "shape.q=[1.2, 0.5]", "shape.times=[0.0, 8.0]", "safety.blocked_timeout=2.0"]
+            "shape.q=[1.2, 0.5]", "shape.times=[0.0, 8.0]", "safety.blocked_timeout=2.0",
+            "safety.filter=false"]
     code, s = _run(tmp_path, sets)
     out = capsys.readouterr().out
     assert code == 3 and s["completed"] is False

@@ -39,6 +39,7 @@ from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
+from mobman.control.safety_filter import FilterState, SafetyFilter
 from mobman.control.scan import as_scan
 from mobman.control.teammates import nearest_teammates
 from mobman.errors import ControlError, SimulationError
@@ -113,7 +114,7 @@ class TeamCommand(NamedTuple):
     Attributes:
         t: the step's time [s]; dt: the time integrated over since the previous step [s].
         v_ref: per robot, the servo reference (eq. 20), (nv,): what the velocity servos take.
-        v_c: per robot, the kinematic command (eq. 13), (nv,).
+        v_c: per robot, the kinematic command (eq. 13) as the safety filter passed it, (nv,).
         x: actual end-effector positions [m], (3n,); x_d, x_d_dot: desired ones and their
             velocity references (eq. 7) [m, m/s], (3n,).
         r, r_d, r_d_dot, r_tilde: actual, desired (planning) and error of the structure
@@ -121,6 +122,8 @@ class TeamCommand(NamedTuple):
         robots: per robot, :class:`RobotDiagnostics`.
         governor: the safety governor's :class:`mobman.control.governor.GovernorState` this
             step, or None (no governor).
+        safety_filter: the safety filter's
+            :class:`mobman.control.safety_filter.FilterState` this step, or None (no filter).
 
     """
 
@@ -137,6 +140,7 @@ class TeamCommand(NamedTuple):
     r_tilde: np.ndarray
     robots: list[RobotDiagnostics]
     governor: GovernorState | None = None
+    safety_filter: FilterState | None = None
 
 
 class TeamController:
@@ -149,6 +153,8 @@ class TeamController:
         control_dt: the nominal control period [s] (the first step's dt).
         governor: the safety governor between planning and formation control
             (:class:`mobman.control.governor.SafetyGovernor`), or None: the paper's scheme.
+        safety_filter: the control barrier functions between the kinematic layer and the
+            compensation (:class:`mobman.control.safety_filter.SafetyFilter`), or None.
 
     Every robot with avoidance also avoids its nearest team-mate, whose footprint the
     controller knows from the measured configurations (no laser needed).
@@ -159,7 +165,7 @@ class TeamController:
     def __init__(
         self, plan: FormationPlan, formation: FormationController,
         robots: Sequence[RobotController], control_dt: float,
-        governor: SafetyGovernor | None = None,
+        governor: SafetyGovernor | None = None, safety_filter: SafetyFilter | None = None,
     ) -> None:
         robots = list(robots)
         if len(robots) < 3:
@@ -177,10 +183,15 @@ class TeamController:
         if governor is not None and not isinstance(governor, SafetyGovernor):
             raise ControlError(f"governor: expected a SafetyGovernor or None, got "
                                f"{type(governor).__name__}")
+        if safety_filter is not None and not (isinstance(safety_filter, SafetyFilter)
+                                              and safety_filter.n == len(robots)):
+            raise ControlError(f"safety_filter: expected a SafetyFilter for {len(robots)} "
+                               f"robots or None, got {safety_filter!r}")
         self.plan = plan
         self.formation = formation
         self.robots = robots
         self.governor = governor
+        self.safety_filter = safety_filter
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
@@ -197,7 +208,10 @@ class TeamController:
         self._mate_angle = np.empty(n)
         self._clearance = np.full(n, math.inf)
         self._t_prev: float | None = None
+        self._filter_held: tuple[int, ...] = ()  # robots the safety filter held last step
         self.layer_time_s = {"kinematic": 0.0, "dynamic_compensation": 0.0}
+        if safety_filter is not None:
+            self.layer_time_s["safety_filter"] = 0.0
         self.steps = 0  #: steps since the controller was built or reset
 
     # ------------------------------------------------------------------ construction
@@ -250,6 +264,7 @@ class TeamController:
         zeroed.
         """
         self._t_prev = None
+        self._filter_held = ()
         self.steps = 0
         for k in self.layer_time_s:
             self.layer_time_s[k] = 0.0
@@ -263,6 +278,8 @@ class TeamController:
                 rc.avoidance.reset()
         if self.governor is not None:
             self.governor.reset()
+        if self.safety_filter is not None:
+            self.safety_filter.reset()
 
     # ------------------------------------------------------------------ the step
     def _time_step(self, t: float) -> float:
@@ -381,7 +398,7 @@ class TeamController:
         if self.governor is None:
             plan = self.plan.sample(t)
         else:
-            gov = self.governor.update(t, dt, clearance)
+            gov = self.governor.update(t, dt, self._held_by_filter(clearance))
             plan = self.plan.sample(gov.tau)
             if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
                 plan.r_d_dot[:] *= gov.sigma
@@ -394,8 +411,8 @@ class TeamController:
         self.steps += 1
         clock = time.perf_counter
         t_kin = t_comp = 0.0
-        v_refs, v_cs, diags = [], [], []
-        for i, rc in enumerate(robots):
+        v_refs, v_cs, diags, fallbacks = [], [], [], []
+        for i, rc in enumerate(robots):  # the kinematic layer of every robot
             qi, vi = qs[i], vs[i]
             av = rc.avoidance
             if av is not None:
@@ -406,13 +423,25 @@ class TeamController:
                 lam_p, cons = None, ()
             Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
-            kin, comp = rc.kinematic, rc.compensation
-            fb0, gs0, ss0 = kin.fallbacks, comp.guarded_steps, comp.saturated_steps
+            kin = rc.kinematic
+            fallbacks.append(kin.fallbacks)
             t0 = clock()
-            v_c = kin.compute(kss[i], qi, vi, task, dt, cons)
+            v_cs.append(kin.compute(kss[i], qi, vi, task, dt, cons))
+            t_kin += clock() - t0
+        # ---- the safety filter: every platform's command, the whole team at once
+        filt = None
+        if self.safety_filter is not None:
+            t0 = clock()
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+            self.layer_time_s["safety_filter"] += clock() - t0
+            self._filter_held = filt.robots
+        # ---- end of the safety filter
+        for i, rc in enumerate(robots):  # the dynamic compensation of every robot
+            qi, vi, v_c = qs[i], vs[i], v_cs[i]
+            av, kin, comp = rc.avoidance, rc.kinematic, rc.compensation
+            fb0, gs0, ss0 = fallbacks[i], comp.guarded_steps, comp.saturated_steps
             t1 = clock()
             v_ref = comp.compute(qi, vi, v_c, dt)
-            t_kin += t1 - t0
             t_comp += clock() - t1
             ratio = _limit_ratio(v_ref, self._limits[i])
             if not math.isfinite(ratio):
@@ -420,7 +449,6 @@ class TeamController:
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
             v_refs.append(v_ref)
-            v_cs.append(v_c)
             diags.append(RobotDiagnostics(
                 kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
                 comp.guarded_steps, ratio, None if av is None else av.nearest,
@@ -430,7 +458,20 @@ class TeamController:
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
-                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov)
+                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, filt)
+
+    def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
+        """The clearances the governor sees: those of the robots the safety filter held back in
+        the previous step at most the stop distance (the trajectory waits while the filter
+        holds a platform, instead of pulling the formation apart).
+        """
+        held = self._filter_held
+        if not held:
+            return clearance
+        c = clearance.copy()
+        for i in held:
+            c[i] = min(c[i], self.governor.stop_distance)
+        return c
 
     def _observe(self, qs: list[np.ndarray], readings: Sequence[Any]) -> np.ndarray:
         """Give every robot with avoidance its scan and nearest team-mate.

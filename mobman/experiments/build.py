@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -28,13 +28,14 @@ from mobman.control.planning import (
     make_trajectory,
     shape_names,
 )
+from mobman.control.safety_filter import SafetyFilter
 from mobman.control.team import RobotController, TeamController
 from mobman.errors import ControlError, MobmanError, ScenarioError, SimulationError, SolverError
 from mobman.experiments.config import thaw
 from mobman.experiments.scenario import Scenario, apply_override_values, attribute, load_scenario
 from mobman.experiments.validation import check_scenario_feasibility
 from mobman.robots.catalog import load_robot
-from mobman.world.environment import Environment
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment, Obstacle
 from mobman.world.pinocchio_plant import Disturbance, PinocchioPlant
 from mobman.world.plant import Plant
 from mobman.world.sensing import LaserRangefinder
@@ -149,8 +150,24 @@ def _build_layers(sc: Scenario) -> _Parts:
         with _fields({}, "safety"):
             governor = SafetyGovernor(sa.slow_distance, sa.stop_distance, sa.resume_rate,
                                       sa.blocked_timeout)
-    team = TeamController(plan, fc, robots, control_dt, governor)
+    safety_filter = None
+    if sa.filter:
+        with _fields({}, "safety"):
+            safety_filter = SafetyFilter([rc.model for rc in robots], sa.filter_margin,
+                                         sa.filter_rate, *obstacle_map(obstacles),
+                                         response_s=sa.filter_response_s)
+    team = TeamController(plan, fc, robots, control_dt, governor, safety_filter)
     return _Parts(team, true_models, lasers, environment)
+
+
+def obstacle_map(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
+    """The safety filter's map of ``obstacles``: cylinder rows ``(x, y, radius)`` and box rows
+    ``(x, y, yaw, size_x, size_y)`` [m, rad].
+    """
+    circles = [(*o.center, o.radius) for o in obstacles if isinstance(o, CylinderObstacle)]
+    boxes = [(*o.center, o.yaw, *o.size[:2]) for o in obstacles if isinstance(o, BoxObstacle)]
+    return (np.array(circles, dtype=float).reshape(-1, 3),
+            np.array(boxes, dtype=float).reshape(-1, 5))
 
 
 def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: float,

@@ -300,6 +300,10 @@ class SafetyConfig:
     stop_distance: float  #: [m] ... at which it stops
     resume_rate: float  #: [1/s] largest rise of the speed factor
     blocked_timeout: float  #: [s] held stopped this long: the run ends, blocked
+    filter: bool  #: the safety filter (control barrier functions) on the platforms' commands
+    filter_margin: float  #: [m] clearance the filter keeps between footprints
+    filter_rate: float  #: [1/s] the barriers' decay rate
+    filter_response_s: float  #: [s] time the platforms' velocities take to follow a command
 
 
 @dataclass(frozen=True)
@@ -409,7 +413,8 @@ class ScenarioConfig:
             avoidance=_section(AvoidanceConfig, {**d["avoidance"], "impedance": _floats(
                 d["avoidance"]["impedance"])}, ("k_u", "k_omega", "d_o", "teammate_gap")),
             safety=_section(SafetyConfig, d["safety"], (
-                "slow_distance", "stop_distance", "resume_rate", "blocked_timeout")),
+                "slow_distance", "stop_distance", "resume_rate", "blocked_timeout",
+                "filter_margin", "filter_rate", "filter_response_s")),
             laser=_section(LaserConfig, {**d["laser"], "mount_xy": _floats(
                 d["laser"]["mount_xy"])}, ("fov", "max_range", "noise_std")),
             analysis=_section(AnalysisConfig, d["analysis"], (

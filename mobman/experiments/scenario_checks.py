@@ -237,8 +237,10 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     _positive(av, "teammate_gap", "avoidance.teammate_gap", source, allow_zero=True)
     sa = d["safety"]
     _positive(sa, "stop_distance", "safety.stop_distance", source, allow_zero=True)
-    for k in ("slow_distance", "resume_rate", "blocked_timeout"):
+    for k in ("slow_distance", "resume_rate", "blocked_timeout", "filter_rate"):
         _positive(sa, k, f"safety.{k}", source)
+    for k in ("filter_margin", "filter_response_s"):
+        _positive(sa, k, f"safety.{k}", source, allow_zero=True)
     if not sa["slow_distance"] > sa["stop_distance"]:
         raise ScenarioError("safety.slow_distance", f"must be > safety.stop_distance "
                             f"({sa['stop_distance']} m), got {sa['slow_distance']} m", source)

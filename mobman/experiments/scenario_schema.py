@@ -103,6 +103,10 @@ slow_distance = 0.08       # [m] platform clearance below which the trajectory s
 stop_distance = 0.03       # [m] ... at which it stops
 resume_rate = 0.5          # [1/s] largest rise of the speed factor
 blocked_timeout = 10.0     # [s] held (nearly) stopped this long: the run ends, blocked
+filter = true              # control barrier functions on the platforms' commands (docs/safety.md)
+filter_margin = 0.05       # [m] clearance the filter keeps between footprints
+filter_rate = 1.0          # [1/s] a clearance may shrink at most at this rate times itself
+filter_response_s = 0.3    # [s] time the platforms' velocities take to follow a command
 
 [laser]
 fov = 3.14159              # [rad]
@@ -189,7 +193,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list,
                   "teammate_gap": NUM},
     "safety": {"governor": bool, "slow_distance": NUM, "stop_distance": NUM,
-               "resume_rate": NUM, "blocked_timeout": NUM},
+               "resume_rate": NUM, "blocked_timeout": NUM, "filter": bool, "filter_margin": NUM,
+               "filter_rate": NUM, "filter_response_s": NUM},
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
@@ -224,8 +229,11 @@ DEFAULTS: dict[str, Any] = {
     "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
                   "impedance": [1.0, 4.0, 4.0], "teammate_gap": 0.15},
     # below the 0.107 m at which experiment 2 passes its obstacles: the paper's runs unchanged
+    # the filter's margin and rate: inactive all along experiments 1, 2 and ten_robots (their
+    # platforms' clearances shrink at most at 0.63 times themselves per second there)
     "safety": {"governor": True, "slow_distance": 0.08, "stop_distance": 0.03,
-               "resume_rate": 0.5, "blocked_timeout": 10.0},
+               "resume_rate": 0.5, "blocked_timeout": 10.0, "filter": True,
+               "filter_margin": 0.05, "filter_rate": 1.0, "filter_response_s": 0.3},
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
               "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},

@@ -134,4 +134,6 @@ def safety_summary(
         "ee_below_floor_s": float(below.sum() * dt),
         # the safety governor's slowed and stopped times [s] (None: no governor)
         "governor": res.info.get("governor"),
+        # the safety filter: how long it changed commands, by how much (None: no filter)
+        "filter": res.info.get("safety_filter"),
     }

@@ -269,6 +269,13 @@ class Simulation:
             "stalled_s": gov.stopped_s,
             "trajectory_time_s": gov.tau,  # how far along the planned trajectory it got
         }
+        filt = team.safety_filter
+        res.info["safety_filter"] = None if filt is None else {
+            "active_steps": filt.active_steps, "active_s": filt.active_steps * self.control_dt,
+            "max_change": filt.max_change,  # relative to the velocity limit
+            "min_barrier_m": filt.min_barrier if filt.min_barrier < float("inf") else None,
+            "fallbacks": filt.fallbacks,
+        }
         contacts = getattr(self.plant, "contacts", None)
         if callable(contacts):  # a physics plant's contact log
             res.info["contacts"] = contacts()

@@ -1,0 +1,329 @@
+"""The safety filter: a team-level control barrier function on the platforms' commands, between
+the kinematic controller (eq. 13 / QP) and the dynamic compensation (eq. 20), that no layer
+above it can override.
+
+Barriers (footprints are discs of radius ``r_i`` around the platform origin ``p_i = (x_i, y_i)``,
+the rear axle of a car-like platform):
+
+- team-mates i, j: ``h_ij = |p_i - p_j| - r_i - r_j - margin``;
+- obstacles (cylinders and boxes of the filter's map): ``h_io = sd_o(p_i) - r_i - margin``, with
+  ``sd_o`` the signed distance to the obstacle's footprint.
+
+Each platform's real kinematics gives ``dp_i/dt = J_i z_i``: ``z_i = u`` and ``J_i = (cos th,
+sin th)`` for a unicycle and a car-like platform (their origin cannot move sideways; turning does
+not move it), ``z_i = (v_forward, v_lateral)`` and ``J_i`` the platform's rotation for an omni one.
+So ``dh/dt`` is linear in the commands (the distance rows of a QP), and the filter solves
+
+    min  sum_i |z_i - z_i^c|^2 / limit_i^2    s.t.   dh/dt >= -rate h  (every barrier near)
+                                                    |z_i| <= velocity limit
+
+(``z^c``: what the kinematic layer commands; a slack of large weight keeps it solvable when a
+barrier is already violated). The velocities follow the commands with a lag: each barrier is
+taken smaller by ``response_s`` times its measured closing speed (the way still covered while
+the platform brakes), so a platform closing in too fast is commanded away at once. Zero
+translation satisfies every barrier with ``h >= 0``, so the problem is always feasible before an
+overlap. Only the translational platform commands change
+(the yaw rate and the arm are untouched; arms are outside this filter); the end-effector task
+gives way and the formation error grows, measured as usual.
+
+What it knows: the team-mates' footprints from the measured configurations (no laser needed) and
+the obstacles of the map it is given (a real deployment's map: the laser's 180 degree view does
+not see what is behind a platform backing up). It is exactly inactive -- the commands pass
+unchanged, bit for bit -- whenever every barrier holds for the nominal commands, e.g. whenever
+every clearance exceeds ``margin`` plus (closing speed) / ``rate``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from mobman._annotations import resolved_fields
+from mobman.checks import real_positive
+from mobman.errors import ControlError
+from mobman.jit import jit
+from mobman.robots.model import MobileManipulator
+
+__all__ = ["FilterState", "SafetyFilter"]
+
+#: relative weight of the barrier slack against the commands' change (large: a barrier gives way
+#: only when it cannot hold)
+SLACK_WEIGHT = 1e6
+
+
+@resolved_fields
+class FilterState(NamedTuple):
+    """What the safety filter did in one step.
+
+    Attributes:
+        active: it changed at least one platform's command.
+        barriers: the barriers near enough to be checked this step.
+        min_barrier: the smallest barrier value ``h`` this step [m] (inf: none near).
+        change: the largest change of a command, relative to its velocity limit.
+        robots: the indices of the robots whose commands it changed.
+
+    """
+
+    active: bool
+    barriers: int
+    min_barrier: float
+    change: float
+    robots: tuple[int, ...] = ()
+
+
+class SafetyFilter:
+    """Control barrier functions on the platforms' commands (module doc).
+
+    Args:
+        models: the robots' models, in formation order (footprints, platform kinds, limits).
+        margin: extra clearance kept between footprints [m] (>= 0).
+        rate: the barriers' decay rate [1/s] (> 0): a barrier h may shrink at most at
+            ``rate * h`` per second.
+        circles: the map's cylinders, rows ``(x [m], y [m], radius [m])``, or None.
+        boxes: the map's boxes, rows ``(x [m], y [m], yaw [rad], size_x [m], size_y [m])``, or
+            None. (Every obstacle of the map, low or tall: a footprint must not enter any.)
+        response_s: the time the platforms' velocities take to follow a command [s] (>= 0):
+            a barrier is taken smaller by the distance the measured closing speed covers in it.
+
+    """
+
+    def __init__(self, models: Sequence[MobileManipulator], margin: float = 0.05,
+                 rate: float = 1.0, circles: np.ndarray | None = None,
+                 boxes: np.ndarray | None = None, response_s: float = 0.3) -> None:
+        models = list(models)
+        if len(models) < 2:
+            raise ControlError(f"the safety filter needs at least 2 robots, got {len(models)}")
+        self.margin = real_positive("filter_margin", margin, allow_zero=True)
+        self.rate = real_positive("filter_rate", rate)
+        self.response_s = real_positive("filter_response_s", response_s, allow_zero=True)
+        self.n = len(models)
+        self.radii = np.array([m.footprint_radius for m in models], dtype=float)
+        self.omni = np.array([m.platform.kind == "omni" for m in models])
+        #: per robot, the mobility indices of its translational commands and their limits
+        self.cols = [(0, 1) if o else (0,) for o in self.omni]
+        self.limits = [np.asarray(m.velocity_limit, dtype=float)[list(c)]
+                       for m, c in zip(models, self.cols, strict=True)]
+        # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
+        speed = np.array([float(np.hypot(*lim)) if len(lim) == 2 else float(lim[0])
+                          for lim in self.limits])
+        self._reach_pair = (2.0 * float(speed.max())) / self.rate
+        self._reach_obstacle = float(speed.max()) / self.rate
+        circ = _rows(circles, 3, "circles")
+        box = _rows(boxes, 5, "boxes")
+        if np.any(circ[:, 2] <= 0) or np.any(box[:, 3:] <= 0):
+            raise ControlError("safety filter: obstacle radii and sizes must be > 0 m")
+        self._circles = np.ascontiguousarray(circ)
+        # boxes as (x, y, cos yaw, sin yaw, half size x, half size y)
+        self._boxes = np.ascontiguousarray(np.column_stack(
+            [box[:, :2], np.cos(box[:, 2]), np.sin(box[:, 2]), box[:, 3:5] / 2]))
+        n = self.n
+        self._xy = np.empty((n, 2))
+        self._yaw = np.empty(n)
+        self._zc = np.zeros((n, 2))
+        self._zm = np.zeros((n, 2))
+        rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
+        self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
+                      np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
+        self.reset()
+
+    def reset(self) -> None:
+        """Counters back to zero."""
+        self.active_steps = 0  #: steps in which a command was changed
+        self.fallbacks = 0  #: steps the QP failed and the involved platforms were stopped
+        self.max_change = 0.0  #: largest change of a command, relative to its limit
+        self.min_barrier = math.inf  #: smallest barrier value seen [m]
+
+    # ------------------------------------------------------------------ the step
+    def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray],
+               v: Sequence[np.ndarray] | None = None) -> tuple[list[np.ndarray], FilterState]:
+        """The commands with every platform's translation made safe.
+
+        Args:
+            q: per robot, the measured configuration (x, y, yaw first).
+            v_c: per robot, the kinematic command (nv,), mobman's mobility order.
+            v: per robot, the measured mobility velocity (nv,), or None: at rest (no lag to
+                allow for).
+
+        Returns:
+            ``(commands, state)``: the same list entries (the same arrays) for the robots it
+            leaves alone, new arrays for those it changes; :class:`FilterState`.
+
+        """
+        xy, yaw, zc, zm = self._xy, self._yaw, self._zc, self._zm
+        omni = self.omni
+        for i in range(self.n):
+            qi, ci = q[i], v_c[i]
+            xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
+            zc[i, 0] = ci[0]
+            zc[i, 1] = ci[1] if omni[i] else 0.0
+        if v is None:
+            zm[:] = 0.0
+        else:
+            for i in range(self.n):
+                vi = v[i]
+                zm[i, 0] = vi[0]
+                zm[i, 1] = vi[1] if omni[i] else 0.0
+        ri, rj, ai, aj, hr = self._rows
+        count, violated, hmin = _barrier_rows(
+            xy, yaw, self.radii, omni, zc, zm, self.margin, self.rate, self.response_s,
+            self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
+            ri, rj, ai, aj, hr)
+        if count:
+            self.min_barrier = min(self.min_barrier, hmin)
+        if not violated:
+            return list(v_c), FilterState(False, count, hmin, 0.0)
+        rows = []
+        for r in range(count):
+            i, j = int(ri[r]), int(rj[r])
+            terms = [(i, ai[r, : len(self.cols[i])].copy())]
+            if j >= 0:
+                terms.append((j, aj[r, : len(self.cols[j])].copy()))
+            rows.append((float(hr[r]), terms))
+        involved = {i for _, terms in rows for i, _ in terms}
+        z_c = {i: zc[i, : len(self.cols[i])].copy() for i in involved}
+        z = self._solve(rows, z_c)
+        out = list(v_c)
+        change = 0.0
+        changed = []
+        for i, zi in sorted(z.items()):
+            if np.array_equal(zi, z_c[i]):
+                continue
+            vi = np.array(v_c[i], dtype=float)
+            vi[list(self.cols[i])] = zi
+            change = max(change, float(np.max(np.abs(zi - z_c[i]) / self.limits[i])))
+            out[i] = vi
+            changed.append(i)
+        self.active_steps += 1
+        self.max_change = max(self.max_change, change)
+        return out, FilterState(True, count, hmin, change, tuple(changed))
+
+    def _solve(self, rows: list, z_c: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """The QP of the module doc over the robots in ``z_c``."""
+        import daqp
+
+        robots = sorted(z_c)
+        offset, k = {}, 0
+        for i in robots:
+            offset[i] = k
+            k += len(self.cols[i])
+        m = len(rows)
+        nz = k
+        w = np.concatenate([1.0 / self.limits[i] ** 2 for i in robots])
+        zc = np.concatenate([z_c[i] for i in robots])
+        A = np.zeros((m, nz))
+        bl = np.empty(m)
+        for r, (h, terms) in enumerate(rows):
+            for i, a in terms:
+                A[r, offset[i] : offset[i] + len(a)] += a
+            bl[r] = -self.rate * h
+        lim = np.concatenate([self.limits[i] for i in robots])
+        big = 1e30
+        # the barriers as hard constraints; infeasible only once a barrier is violated (h < 0):
+        # then each gets a slack of large weight, the least violation
+        x, _, flag, _ = daqp.solve(np.diag(2.0 * w), -2.0 * w * zc, A,
+                                   np.concatenate([lim, np.full(m, big)]),
+                                   np.concatenate([-lim, bl]), np.zeros(nz + m, dtype=np.int32))
+        if flag < 1:
+            H = np.diag(np.concatenate([2.0 * w, np.full(m, 2.0 * SLACK_WEIGHT * w.max())]))
+            f = np.concatenate([-2.0 * w * zc, np.zeros(m)])
+            x, _, flag, _ = daqp.solve(H, f, np.hstack([A, np.eye(m)]),
+                                       np.concatenate([lim, np.full(2 * m, big)]),
+                                       np.concatenate([-lim, np.zeros(m), bl]),
+                                       np.zeros(nz + 2 * m, dtype=np.int32))
+        if flag < 1 or not np.all(np.isfinite(x)):
+            self.fallbacks += 1  # stop every involved platform's translation: always safe
+            x = np.zeros(nz)
+        x = np.clip(x[:nz], -lim, lim)
+        return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
+
+
+def _rows(values: np.ndarray | None, width: int, name: str) -> np.ndarray:
+    """``values`` as a finite (m, width) float array (m = 0 for None)."""
+    if values is None:
+        return np.zeros((0, width))
+    a = np.asarray(values, dtype=float).reshape(-1, width) if np.size(values) else \
+        np.zeros((0, width))
+    if not np.all(np.isfinite(a)):
+        raise ControlError(f"safety filter: {name} must be finite")
+    return a
+
+
+@jit
+def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.ndarray) -> None:
+    """``n^T J``: the rate of a distance along the unit vector n per translational command."""
+    out[0] = n0 * c + n1 * s
+    out[1] = (-n0 * s + n1 * c) if omni else 0.0
+
+
+@jit
+def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pair,
+                  reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
+    """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
+    their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
+    measured closing speed covers in ``response`` s; returns ``(count, violated, min h)``.
+    """
+    n = xy.shape[0]
+    count = 0
+    violated = False
+    hmin = np.inf
+    for i in range(n):
+        ci, si = math.cos(yaw[i]), math.sin(yaw[i])
+        for j in range(i + 1, n):
+            dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+            dist = math.hypot(dx, dy)
+            gap = dist - radii[i] - radii[j] - margin
+            if gap >= reach_pair or dist <= 0.0:
+                continue
+            n0, n1 = dx / dist, dy / dist
+            _platform_row(n0, n1, ci, si, omni[i], ai[count])
+            _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
+            meas = (ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
+                    + aj[count, 0] * zm[j, 0] + aj[count, 1] * zm[j, 1])
+            h = gap - response * max(0.0, -meas)
+            cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
+                   + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
+            ri[count], rj[count], hr[count] = i, j, h
+            violated = violated or cmd < -rate * h
+            hmin = min(hmin, h)
+            count += 1
+        r = radii[i] + margin
+        for k in range(circles.shape[0] + boxes.shape[0]):
+            if k < circles.shape[0]:
+                dx, dy = xy[i, 0] - circles[k, 0], xy[i, 1] - circles[k, 1]
+                dist = math.hypot(dx, dy)
+                gap = dist - circles[k, 2] - r
+                if gap >= reach_obstacle or dist <= 0.0:
+                    continue
+                g0, g1 = dx / dist, dy / dist
+            else:
+                b = k - circles.shape[0]
+                dx, dy = xy[i, 0] - boxes[b, 0], xy[i, 1] - boxes[b, 1]
+                co, so = boxes[b, 2], boxes[b, 3]
+                lx, ly = co * dx + so * dy, -so * dx + co * dy
+                ex, ey = abs(lx) - boxes[b, 4], abs(ly) - boxes[b, 5]
+                if ex > 0.0 or ey > 0.0:  # outside: toward the nearest point of the box
+                    px, py = max(ex, 0.0), max(ey, 0.0)
+                    sd = math.hypot(px, py)
+                    lgx = px / sd * (1.0 if lx >= 0.0 else -1.0)
+                    lgy = py / sd * (1.0 if ly >= 0.0 else -1.0)
+                elif ex > ey:  # inside: out through the nearest face
+                    sd, lgx, lgy = ex, (1.0 if lx >= 0.0 else -1.0), 0.0
+                else:
+                    sd, lgx, lgy = ey, 0.0, (1.0 if ly >= 0.0 else -1.0)
+                gap = sd - r
+                if gap >= reach_obstacle:
+                    continue
+                g0, g1 = co * lgx - so * lgy, so * lgx + co * lgy
+            _platform_row(g0, g1, ci, si, omni[i], ai[count])
+            aj[count, 0] = aj[count, 1] = 0.0
+            meas = ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
+            h = gap - response * max(0.0, -meas)
+            cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
+            ri[count], rj[count], hr[count] = i, -1, h
+            violated = violated or cmd < -rate * h
+            hmin = min(hmin, h)
+            count += 1
+    return count, violated, hmin

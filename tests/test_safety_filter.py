@@ -1,0 +1,253 @@
+"""The safety filter (control barrier functions on the platforms' commands) as a guarantee.
+
+- its quadratic program against closed forms: two unicycles head on, an omni platform sliding
+  into a wall, the filter exactly inactive when clearances are large;
+- adversarial closed loops: random teams of 3-10 heterogeneous bundled robots whose kinematic
+  layer is replaced by commands at the velocity limits (half the time aimed at a cylinder in
+  the middle of the team, where the others are), 60 s on the reduced plant and a shorter run on
+  MuJoCo: no footprint ever overlaps a team-mate's or the cylinder's;
+- the scenarios that collide under the paper's pure scheme run without contact with the filter
+  alone (no avoidance, no governor).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import mobman
+from mobman import cli
+from mobman.control.safety_filter import SafetyFilter
+from mobman.control.virtual_structure import Formation
+from mobman.errors import FormationError
+from mobman.experiments.build import build_simulation
+from mobman.experiments.scenario import Scenario
+from mobman.robots.catalog import BUNDLED
+from mobman.world.safety import footprint_gaps
+from tests.conftest import EXAMPLES
+
+
+def _q(model, x, y, yaw):
+    q = model.neutral()
+    q[:3] = (x, y, yaw)
+    return q
+
+
+def test_far_apart_the_commands_pass_unchanged():
+    paper = mobman.load_robot("paper")
+    f = SafetyFilter([paper] * 3, margin=0.05, rate=1.0)
+    q = [_q(paper, 0, 0, 0), _q(paper, 5, 0, math.pi), _q(paper, 0, 5, 0)]
+    v = [paper.velocity_limit.copy() for _ in range(3)]
+    out, state = f.filter(q, v)
+    assert all(a is b for a, b in zip(out, v, strict=True)) and not state.active
+
+
+def test_two_unicycles_head_on_share_the_braking():
+    """Head on at full speed, 0.3 m apart (footprints 0.3 m): the barrier row is
+    u_1 + u_2 <= rate h, the least change of equal weights brakes both alike."""
+    paper = mobman.load_robot("paper")
+    f = SafetyFilter([paper] * 2, margin=0.05, rate=1.0)
+    gap = 0.3
+    d = 2 * paper.footprint_radius + gap
+    q = [_q(paper, 0, 0, 0), _q(paper, d, 0, math.pi)]
+    u = float(paper.velocity_limit[0])
+    v = [np.r_[u, 0.2, np.zeros(paper.n_arm)], np.r_[u, -0.1, np.zeros(paper.n_arm)]]
+    out, state = f.filter(q, v)
+    h = gap - 0.05
+    assert state.active and state.min_barrier == pytest.approx(h)
+    assert out[0][0] + out[1][0] == pytest.approx(h, abs=1e-7)  # on the barrier
+    assert out[0][0] == pytest.approx(h / 2, abs=1e-7) and out[1][0] == pytest.approx(h / 2,
+                                                                                       abs=1e-7)
+    assert out[0][1] == 0.2 and out[1][1] == -0.1  # turning is left alone
+    assert v[0][0] == u  # the input is not written into
+
+
+def test_an_omni_platform_slides_along_a_wall_instead_of_into_it():
+    """An omni platform 0.2 m from a box, commanded diagonally into it: the normal component is
+    cut to rate h, the tangential one kept."""
+    panda = mobman.load_robot("panda-omni")
+    paper = mobman.load_robot("paper")
+    r = panda.footprint_radius
+    boxes = np.array([[0.0, r + 0.2 + 0.5, 0.0, 4.0, 1.0]])  # its near face 0.2 m ahead in +y
+    f = SafetyFilter([panda, paper], margin=0.05, rate=2.0, boxes=boxes)
+    q = [_q(panda, 0, 0, 0), _q(paper, 0, -5, 0)]
+    lim = panda.velocity_limit
+    v0 = np.zeros(panda.nv)
+    v0[:2] = (0.8 * lim[0], 0.8 * lim[1])  # forward is +x, lateral +y
+    out, state = f.filter(q, [v0, np.zeros(paper.nv)])
+    h = 0.2 - 0.05
+    assert state.active
+    assert out[0][1] == pytest.approx(2.0 * h, abs=1e-7)
+    assert out[0][0] == pytest.approx(v0[0], abs=1e-7)
+
+
+# ---------------------------------------------------------------------- adversarial loops
+class _Adversary:
+    """Stands in for a robot's kinematic layer: commands at the velocity limits, in segments of
+    0.3-1.5 s, either at random or driving the platform at a point (the team's middle)."""
+
+    name = "adversary"
+
+    def __init__(self, model, target, rng, arms=True):
+        self.model, self.target, self.rng, self.arms = model, np.asarray(target), rng, arms
+        self.fallbacks = 0
+        self._until = -1.0
+        self._t = 0.0
+        self._mode = 0
+        self._v = np.zeros(model.nv)
+
+    def reset(self) -> None:
+        self._t, self._until = 0.0, -1.0
+
+    def compute(self, ks, q, v, task, dt, constraints=()):
+        self._t += dt
+        lim = self.model.velocity_limit
+        if self._t >= self._until:
+            self._until = self._t + self.rng.uniform(0.3, 1.5)
+            self._mode = int(self.rng.integers(2))
+            self._v = lim * self.rng.choice([-1.0, 1.0], size=lim.shape)
+            if not self.arms:
+                self._v[self.model.nv_p :] = 0.0
+        out = self._v.copy()
+        if self._mode == 1:  # at the target, full speed
+            d = self.target - q[:2]
+            c, s = math.cos(q[2]), math.sin(q[2])
+            fwd, left = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+            if self.model.platform.kind == "omni":
+                nrm = math.hypot(fwd, left) or 1.0
+                out[0], out[1] = lim[0] * fwd / nrm, lim[1] * left / nrm
+            else:
+                out[0] = lim[0] * math.copysign(1.0, fwd)
+                if self.model.platform.kind == "unicycle":
+                    out[1] = lim[1] * math.copysign(1.0, left * fwd)
+        return out
+
+
+class _AnyArrangement:
+    """The formation controller, holding its last command when the adversary mirrors or flattens
+    a prism (the formation is not what these runs test)."""
+
+    def __init__(self, controller):
+        self._controller, self._last = controller, None
+
+    def __getattr__(self, name):
+        return getattr(self._controller, name)
+
+    def compute(self, r_d, r_d_dot, x):
+        try:
+            self._last = self._controller.compute(r_d, r_d_dot, x)
+        except FormationError:
+            if self._last is None:
+                raise
+        return self._last
+
+
+def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float = 60.0):
+    rng = np.random.default_rng(seed)
+    bundled = sorted(BUNDLED)
+    names = [bundled[k] for k in rng.integers(len(bundled), size=n)]
+    models = [mobman.load_robot(nm) for nm in names]
+    cyl = 0.25
+    spots: list[tuple[float, float, float]] = []
+    while len(spots) < n:  # platforms around a cylinder, none overlapping, 0.1-0.6 m apart
+        rad = models[len(spots)].footprint_radius
+        x, y = rng.uniform(-0.9, 0.9, 2) * math.sqrt(n)
+        ok = math.hypot(x, y) > cyl + rad + 0.1 and all(
+            math.hypot(x - a, y - b) > rad + rb + 0.1 for a, b, rb in spots)
+        if ok:
+            spots.append((x, y, rad))
+    yaw = rng.uniform(-math.pi, math.pi, n)
+    x0 = np.concatenate([m.kinematics(_q(m, sx, sy, th)).h
+                         for m, (sx, sy, _), th in zip(models, spots, yaw, strict=True)])
+    hand = Formation(n).handedness_of(x0)
+    if 0 in hand:
+        return None
+    r0 = Formation(n, hand).forward(x0)
+    names_r = Formation(n).variable_names
+    shape = {k: float(v) for k, v in zip(names_r, r0, strict=True)
+             if k not in ("x", "y", "psi")}
+    data = {
+        "name": f"adversarial-{seed}", "duration": duration, "seed": seed,
+        "robots": [{"model": nm, "label": f"R{i + 1}",
+                    "initial": {"x": sx, "y": sy, "yaw": float(th)}}
+                   for i, (nm, (sx, sy, _), th) in enumerate(zip(names, spots, yaw,
+                                                                 strict=True))],
+        "formation": {"handedness": list(hand)},
+        "trajectory": {"kind": "line", "start": [float(r0[0]), float(r0[1])],
+                       "velocity": [0.0, 0.0], "psi": float(r0[2])},
+        "shape": shape,
+        "plant": {"engine": engine},
+        "environment": {"obstacles": [{"kind": "cylinder", "center": [0.0, 0.0],
+                                       "radius": cyl, "height": 0.5}]},
+        "avoidance": {"enabled": False},
+        "safety": {"governor": False},
+        "faults": {"on_breakdown": "continue"},
+        "dynamics": {"mode": "fixed", "parameter_error": 0.0},
+    }
+    sc = Scenario.from_dict(data, f"<adversarial {seed}>", EXAMPLES)
+    sim = build_simulation(sc)
+    sim.team.formation = _AnyArrangement(sim.team.formation)
+    for i, rc in enumerate(sim.team.robots):
+        rc.kinematic = _Adversary(rc.model, (0.0, 0.0), np.random.default_rng(seed * 100 + i),
+                                  arms=engine != "mujoco")
+    return sim
+
+
+def _worst_gap(sim, res) -> float:
+    radii = np.array([m.footprint_radius for m in sim.team.models])
+    _, gaps = footprint_gaps(res.q, radii, sim.environment)
+    return float(gaps.min())
+
+
+@pytest.mark.parametrize("seed, n", [(1, 3), (2, 5), (3, 7), (4, 10)])
+def test_adversarial_commands_never_bring_footprints_into_contact(seed, n):
+    sim = None
+    while sim is None:  # a start with a flat prism is drawn again
+        sim = _random_team(seed, n)
+        seed += 1000
+    res = sim.run()
+    assert res.completed, res.stop_reason
+    assert sim.team.safety_filter.active_steps > 100  # the adversary was a real one
+    gap = _worst_gap(sim, res)
+    print(f"{n} robots: smallest footprint gap {gap:.4f} m, filter active "
+          f"{sim.team.safety_filter.active_steps} of {len(res.t)} steps")
+    assert gap >= 0.0
+
+
+def test_adversarial_commands_on_mujoco_make_no_contact():
+    """The platforms' commands only (the arms held: an arm driven into the floor lifts and
+    shoves its platform, a push outside what velocity commands answer for)."""
+    sim = None
+    seed = 11
+    while sim is None:
+        sim = _random_team(seed, 4, engine="mujoco", duration=15.0)
+        seed += 1000
+    res = sim.run()
+    assert res.completed, res.stop_reason
+    contacts = [c for c in res.info["contacts"] if "floor" not in c["between"]]
+    assert contacts == [], contacts
+    assert _worst_gap(sim, res) >= 0.0
+
+
+# ---------------------------------------------------------------------- the pure scheme
+@pytest.mark.parametrize("method", ["pinv", "qp"])
+def test_the_pure_scheme_with_the_filter_alone_never_touches(tmp_path, method):
+    """Experiment 1 squeezed to a prism the footprints cannot take, with no avoidance and no
+    governor (they collide without the filter, tests/test_safety.py): the filter holds them
+    apart, the formation error grows instead."""
+    sets = ["duration=12", "analysis.transient_s=3", "shape.p=[1.75, 0.5]",
+            "shape.q=[1.2, 0.5]", "shape.times=[0.0, 8.0]", "avoidance.enabled=false",
+            "safety.governor=false", f"kinematic.method={method}"]
+    out = tmp_path / "run"
+    argv = ["run", str(EXAMPLES / "paper_experiment1.toml"), "--out", str(out), "--quiet",
+            "--no-plots", "--no-replay", "--allow-incomplete"]
+    code = cli.main([*argv, *[a for s in sets for a in ("--set", s)]])
+    s = json.loads((out / "summary.json").read_text())
+    assert code == 0 and s["safety"]["collisions"] == []
+    assert s["safety"]["min_clearance_m"]["robots"] > 0.0
+    filt = s["safety"]["filter"]
+    assert filt["active_s"] > 1.0 and filt["fallbacks"] == 0
+    assert s["task"]["completed"] is False  # the shape was not reached: said so
