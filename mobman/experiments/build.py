@@ -33,7 +33,7 @@ from mobman.control.team import RobotController, TeamController
 from mobman.errors import ControlError, MobmanError, ScenarioError, SimulationError, SolverError
 from mobman.experiments.config import thaw
 from mobman.experiments.scenario import Scenario, apply_override_values, attribute, load_scenario
-from mobman.experiments.validation import check_scenario_feasibility
+from mobman.experiments.validation import check_scenario_feasibility, check_speed_margins
 from mobman.robots.catalog import load_robot
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment, Obstacle
 from mobman.world.pinocchio_plant import Disturbance, PinocchioPlant
@@ -100,6 +100,7 @@ class _Parts(NamedTuple):
     true_models: list
     lasers: list
     environment: Environment
+    warnings: list = []  #: what the feasibility checks accepted with a warning
 
 
 def _build(sc: Scenario) -> _Parts:
@@ -144,6 +145,7 @@ def _build_layers(sc: Scenario) -> _Parts:
         raise ScenarioError("formation", str(exc)) from exc
     plan = build_plan(sc)
     check_scenario_feasibility(sc, true_models, plan, formation)
+    speed_warnings = check_speed_margins(sc, true_models, plan, formation)
     sa = cfg.safety
     governor = None
     if sa.governor:
@@ -157,7 +159,7 @@ def _build_layers(sc: Scenario) -> _Parts:
                                          sa.filter_rate, *obstacle_map(obstacles),
                                          response_s=sa.filter_response_s)
     team = TeamController(plan, fc, robots, control_dt, governor, safety_filter)
-    return _Parts(team, true_models, lasers, environment)
+    return _Parts(team, true_models, lasers, environment, speed_warnings)
 
 
 def obstacle_map(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
@@ -284,12 +286,14 @@ def build_simulation(sc: Scenario, recording_dir: str | os.PathLike | None = Non
     parts = _build(sc)
     plant = build_plant(sc, parts)
     try:
-        return Simulation(
+        sim = Simulation(
             parts.team, plant, cfg.duration,
             faults=Faults(**dataclasses.asdict(cfg.faults), seed=cfg.seed),
             payload=Payload(cfg.payload.mass, cfg.payload.attach_time),
             environment=parts.environment, recording_dir=recording_dir,
         )
+        sim.feasibility_warnings = list(parts.warnings)
+        return sim
     except SimulationError as exc:
         if "recording" in str(exc):
             raise attribute(ScenarioError("duration", str(exc)), sc.source,

@@ -194,6 +194,8 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
                                  self_contacts=res.info.get("self_contacts")),
         "plant": d["plant"]["engine"],
         "plant_warnings": list(getattr(getattr(sim.plant, "scene", None), "warnings", [])),
+        # what the checks before the run accepted within their margins
+        "feasibility_warnings": list(getattr(sim, "feasibility_warnings", [])),
         "contacts": res.info.get("contacts", []),
         "internal_force_n": _internal_force_summary(res, after),
         "controller_time_per_step_us": res.info.get("layer_time_us", {}),
@@ -356,6 +358,8 @@ def run_scenario(
     folder = RunFolder(out_dir, force)  # checked before anything is built or written
     recording = Path(out_dir) / RECORDING_DIR  # a long run's recording streams there
     sim = build_simulation(scenario, recording_dir=recording)
+    for warning in getattr(sim, "feasibility_warnings", []):
+        print(f"warning: {warning}", file=sys.stderr)
     out = folder.open()
     write_new(out / "scenario.toml",
               scenario_toml(scenario.data, scenario.base_dir).encode("utf-8"))

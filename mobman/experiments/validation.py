@@ -327,3 +327,83 @@ def check_scenario_feasibility(
                 f"formation.handedness expects {b:+d} (robots in the mirror arrangement)",
                 source,
             )
+
+
+# ---------------------------------------------------------------------------- speed margins
+#: share of the reachable platform speed within which a task is warned about: the kinematic
+#: law needs headroom above the desired motion to correct its errors
+SPEED_HEADROOM = 0.10
+
+
+def steady_platform_speed(robot: MobileManipulator, saturate: str) -> float:
+    """The platform speed in the plane [m/s] the velocity servo holds with its reference at the
+    velocity limit: eq. 3 at steady state on a straight line gives ``v = (H / P) v_ref``
+    (``P = H + b``, b the viscous friction), so a reference clipped to the limit
+    (``[dynamics] saturate`` = platform or all) tops out at ``H / (H + b)`` of it; unclipped
+    (``none``), the limit itself.
+    """
+    lim = np.asarray(robot.velocity_limit, dtype=float)
+    servo = robot.servo
+    ratio = np.ones(2) if saturate == "none" else np.minimum(
+        np.asarray(servo.H[:2], dtype=float) / np.asarray(servo.P[:2], dtype=float), 1.0)
+    if robot.platform.kind == "omni":
+        return float(math.hypot(lim[0] * ratio[0], lim[1] * ratio[1]))
+    return float(lim[0] * ratio[0])
+
+
+def arm_reach(robot: MobileManipulator, q0: np.ndarray) -> float:
+    """The horizontal distance from the platform origin to the end-effector in ``q0`` [m]."""
+    h = robot.ee_position(q0)
+    return float(math.hypot(h[0] - q0[0], h[1] - q0[1]))
+
+
+def check_speed_margins(
+    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+    formation: Formation,
+) -> list[str]:
+    """Refuse a trajectory the platforms cannot reach; return warnings for one within
+    ``SPEED_HEADROOM`` of it.
+
+    Robot i's platform must move its end-effector at the desired ``|x_d_dot_i|`` (eq. 5) while
+    turning with the formation (``psi_d_dot``), which carries the platform origin around the
+    end-effector at ``|psi_d_dot| * reach_i`` (the arm's horizontal reach in its initial
+    configuration): it needs up to ``|x_d_dot_i| + |psi_d_dot| reach_i``, against what its
+    saturated servo holds (:func:`steady_platform_speed`).
+
+    Raises:
+        ScenarioError: field ``trajectory``, with the numbers.
+
+    """
+    source = scenario.source
+    cfg = scenario.config
+    n = len(robots)
+    grid = time_grid(cfg.duration, plan)
+    q0s = [cfg.robots[i].initial_configuration(r) for i, r in enumerate(robots)]
+    reach = [arm_reach(r, q) for r, q in zip(robots, q0s, strict=True)]
+    worst = [(0.0, 0.0, 0.0, 0.0)] * n  # (need, t, ee speed, psi rate)
+    for t in grid.tolist():
+        s = plan.sample(t)
+        x_dot = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)
+        sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
+        w = abs(float(s.r_d_dot[2]))
+        for i in range(n):
+            need = float(sp[i]) + w * reach[i]
+            if need > worst[i][0]:
+                worst[i] = (need, t, float(sp[i]), w)
+    warnings = []
+    for i, robot in enumerate(robots):
+        need, t, ee, w = worst[i]
+        top = steady_platform_speed(robot, cfg.dynamics.saturate)
+        limit = _max_planar_speed(robot)
+        what = (f"{_robot_label(robot, i)} needs its platform at up to {need:.3f} m/s at "
+                f"t = {t:.2f} s (end-effector {ee:.3f} m/s plus the formation's rotation "
+                f"{w:.3f} rad/s times its arm's reach {reach[i]:.3f} m)")
+        held = (f"the {top:.3f} m/s its velocity servo holds ({100 * top / limit:.1f} % of "
+                f"the {limit:.3f} m/s limit: H / (H + b) with dynamics.saturate = "
+                f"{cfg.dynamics.saturate!r})")
+        if need > top * (1 + SPEED_TOLERANCE):
+            raise ScenarioError("trajectory", f"{what}, more than {held}", source)
+        if need > (1.0 - SPEED_HEADROOM) * top:
+            warnings.append(f"trajectory: {what}, {100 * need / top:.1f} % of {held}: less "
+                            f"than {100 * SPEED_HEADROOM:.0f} % left to correct errors")
+    return warnings

@@ -130,6 +130,9 @@ class Simulation:
                 "memory): shorten the run (duration) or lower the control rate "
                 "(rates.control_hz), or give the simulation a recording_dir (mobman run does: "
                 "the recording then streams to the run folder)")
+        #: what the checks before the run accepted within their margins (the scenario builder
+        #: fills it)
+        self.feasibility_warnings: list[str] = []
         initialize()  # the compiled kernels' runtime, once per process
 
     @property

@@ -1,0 +1,81 @@
+"""The checks before a run use the speed the platforms can reach: the saturated servo's steady
+speed with its friction, less the share the formation's rotation takes through the arm's reach.
+
+Cases: experiment 1's robots on a circle of 3 m at 0.25 rad/s (its end-effectors need 97.7 % of
+the platform speed limit) and at 0.235 rad/s (91.8 %): both passed the limit check and broke
+down or missed their task; both are refused now, with the numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES
+
+import mobman
+from mobman import cli
+from mobman.experiments.build import build_simulation
+from mobman.experiments.scenario import load_scenario
+from mobman.experiments.validation import steady_platform_speed
+
+EXP1 = str(EXAMPLES / "paper_experiment1.toml")
+
+
+def _circle(w: float) -> list[str]:
+    sets = ['trajectory.kind="circle"', "trajectory.center=[3.0, 3.0]", "trajectory.radius=3.0",
+            f"trajectory.angular_speed={w}"]
+    return [a for s in sets for a in ("--set", s)]
+
+
+def test_the_servo_tops_out_below_the_limit_by_its_friction():
+    paper = mobman.load_robot("paper")
+    H, P = paper.servo.H[0], paper.servo.P[0]
+    assert P > H  # viscous friction b = P - H
+    limit = float(paper.velocity_limit[0])
+    assert steady_platform_speed(paper, "platform") == pytest.approx(limit * H / P, rel=1e-12)
+    assert steady_platform_speed(paper, "none") == limit
+    omni = mobman.load_robot("panda-omni")
+    lim, s = omni.velocity_limit, omni.servo
+    assert steady_platform_speed(omni, "all") == pytest.approx(
+        math.hypot(lim[0] * s.H[0] / s.P[0], lim[1] * s.H[1] / s.P[1]), rel=1e-12)
+
+
+@pytest.mark.parametrize("w", [0.25, 0.235])
+def test_a_circle_beyond_what_the_servo_holds_is_refused_with_the_numbers(tmp_path, capsys, w):
+    code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--quiet", *_circle(w)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "[trajectory]" in err and "its velocity servo holds" in err
+    assert "95.2 % of the 1.000 m/s limit" in err and "arm's reach" in err
+    assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
+def test_a_task_within_the_headroom_is_warned_about():
+    """Experiment 1 hard needs 90.3 % of what R2's servo holds: accepted, with a warning."""
+    sim = build_simulation(load_scenario(EXAMPLES / "paper_experiment1_hard.toml"))
+    warnings = sim.feasibility_warnings
+    assert len(warnings) == 1 and "R2" in warnings[0] and "90.3 %" in warnings[0]
+    assert "less than 10 % left" in warnings[0]
+
+
+@pytest.mark.parametrize("name", ["paper_experiment1", "paper_experiment2", "ten_robots"])
+def test_the_examples_are_well_within_reach(name):
+    sim = build_simulation(load_scenario(EXAMPLES / f"{name}.toml"))
+    assert sim.feasibility_warnings == []
+
+
+def test_the_circle_numbers_are_the_end_effector_speeds():
+    """The 97.7 % and 91.8 % quoted above: the fastest end-effector's desired speed (eq. 5)
+    over the platform limit."""
+    from mobman.experiments import build
+
+    for w, share in ((0.25, 0.977), (0.235, 0.918)):
+        sc = load_scenario(EXP1, [s for s in _circle(w) if s != "--set"])
+        plan = build.build_plan(sc)
+        form = mobman.control.formation.Formation(3, 1)
+        top = max(float(np.max(np.hypot(*form.inverse_velocity(
+            plan.sample(t).r_d, plan.sample(t).r_d_dot).reshape(3, 3)[:, :2].T)))
+            for t in np.linspace(0.0, 60.0, 1201))
+        assert top == pytest.approx(share, abs=1e-3)
