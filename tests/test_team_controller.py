@@ -676,10 +676,15 @@ def test_team_command_contents(team1):
     angles = _angles(team)
     n = team.n
     nvar = team.formation.formation.n_vars
-    # turned by 0.8 pi: r_d - r of psi is beyond pi before wrapping
+    # turned by 0.8 pi: r_d - r of psi is beyond pi before wrapping (eq. 7 itself: the move
+    # into the formation that such a start gets is tests/test_acquisition.py's)
     qs = _rotated(team.initial_configurations(), 0.8 * math.pi)
     vs = [np.linspace(-0.05, 0.05, m.nv) for m in team.models]
-    cmd = team.step(0.0, qs, vs)
+    acquisition, team.acquisition = team.acquisition, None
+    try:
+        cmd = team.step(0.0, qs, vs)
+    finally:
+        team.acquisition = acquisition
     assert isinstance(cmd, mobman.TeamCommand)
     assert len(cmd.v_ref) == len(cmd.v_c) == len(cmd.robots) == n
     for i, m in enumerate(team.models):

@@ -32,6 +32,7 @@ import numpy as np
 
 from mobman._annotations import resolved_fields
 from mobman.checks import F64, as_float64
+from mobman.control.acquisition import FormationAcquisition
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.compensation import DynamicCompensation
 from mobman.control.formation import FormationController
@@ -42,7 +43,7 @@ from mobman.control.planning import FormationPlan
 from mobman.control.safety_filter import FilterState, SafetyFilter
 from mobman.control.scan import as_scan
 from mobman.control.teammates import nearest_teammates
-from mobman.errors import ControlError, SimulationError
+from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
@@ -155,6 +156,9 @@ class TeamController:
             (:class:`mobman.control.governor.SafetyGovernor`), or None: the paper's scheme.
         safety_filter: the control barrier functions between the kinematic layer and the
             compensation (:class:`mobman.control.safety_filter.SafetyFilter`), or None.
+        acquisition: the move into the formation from a far start before tracking
+            (:class:`mobman.control.acquisition.FormationAcquisition`; the trajectory then
+            starts late by its ``acquisition_time_s``), or None.
 
     Every robot with avoidance also avoids its nearest team-mate, whose footprint the
     controller knows from the measured configurations (no laser needed).
@@ -166,6 +170,7 @@ class TeamController:
         self, plan: FormationPlan, formation: FormationController,
         robots: Sequence[RobotController], control_dt: float,
         governor: SafetyGovernor | None = None, safety_filter: SafetyFilter | None = None,
+        acquisition: FormationAcquisition | None = None,
     ) -> None:
         robots = list(robots)
         if len(robots) < 3:
@@ -192,6 +197,10 @@ class TeamController:
         self.robots = robots
         self.governor = governor
         self.safety_filter = safety_filter
+        if acquisition is not None and not isinstance(acquisition, FormationAcquisition):
+            raise ControlError(f"acquisition: expected a FormationAcquisition or None, got "
+                               f"{type(acquisition).__name__}")
+        self.acquisition = acquisition
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
@@ -280,6 +289,8 @@ class TeamController:
             self.governor.reset()
         if self.safety_filter is not None:
             self.safety_filter.reset()
+        if self.acquisition is not None:
+            self.acquisition.reset()
 
     # ------------------------------------------------------------------ the step
     def _time_step(self, t: float) -> float:
@@ -394,16 +405,31 @@ class TeamController:
             kss.append(ks)
             x[3 * i : 3 * i + 3] = ks.h
         clearance = self._observe(qs, readings)
+        # ---- formation acquisition: decided at the first step, the move before tracking
+        acq = self.acquisition
+        acquiring, advance = False, dt
+        if acq is not None:
+            if not acq.started:
+                self._begin_acquisition(t, x)
+                advance = 0.0
+            acquiring = acq.active
+        lag = 0.0 if acq is None else acq.acquisition_time_s  # the trajectory starts after it
+        # ---- end of formation acquisition
         gov = None
         if self.governor is None:
-            plan = self.plan.sample(t)
+            plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
         else:
             gov = self.governor.update(t, dt, self._held_by_filter(clearance))
-            plan = self.plan.sample(gov.tau)
-            if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
-                plan.r_d_dot[:] *= gov.sigma
+            if acquiring:
+                plan = acq.sample(gov.sigma, advance)
+            else:
+                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
+                if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
+                    plan.r_d_dot[:] *= gov.sigma
         sigma = 1.0 if gov is None else gov.sigma
         cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
+        if acquiring:
+            acq.update(t, dt, cmd.r_tilde)
         x_d = cmd.x_d.reshape(self.n, 3)
         x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
         # from here on the layers' states advance: a failure below consumes this t
@@ -459,6 +485,16 @@ class TeamController:
         lt["dynamic_compensation"] += t_comp
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
                            plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, filt)
+
+    def _begin_acquisition(self, t: float, x: np.ndarray) -> None:
+        """At the first step: move into the formation first if the start is far from it."""
+        formation = self.formation.formation
+        try:
+            r = formation.forward(x)
+        except FormationError:  # a flat start: the formation controller reports it
+            self.acquisition.started = True
+            return
+        self.acquisition.begin(t, r, self.plan.sample(t).r_d, formation.angle_mask)
 
     def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
         """The clearances the governor sees: those of the robots the safety filter held back in

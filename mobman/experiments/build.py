@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mobman.control.acquisition import FormationAcquisition
 from mobman.control.avoidance import ObstacleAvoidance, PlatformAvoidance
 from mobman.control.compensation import CompensationGains, DynamicCompensation
 from mobman.control.formation import Formation, FormationController
@@ -158,7 +159,14 @@ def _build_layers(sc: Scenario) -> _Parts:
             safety_filter = SafetyFilter([rc.model for rc in robots], sa.filter_margin,
                                          sa.filter_rate, *obstacle_map(obstacles),
                                          response_s=sa.filter_response_s)
-    team = TeamController(plan, fc, robots, control_dt, governor, safety_filter)
+    acquisition = None
+    ac = cfg.acquisition
+    if ac.enabled:
+        with _fields({}, "acquisition"):
+            acquisition = FormationAcquisition(
+                ac.position_threshold_m, ac.angle_threshold_rad, ac.speed_m_s, ac.rate_rad_s,
+                ac.settle_position_m, ac.settle_angle_rad, ac.settle_timeout_s)
+    team = TeamController(plan, fc, robots, control_dt, governor, safety_filter, acquisition)
     return _Parts(team, true_models, lasers, environment, speed_warnings)
 
 

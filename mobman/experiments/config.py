@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from mobman.world.environment import Obstacle
 
 __all__ = [
-    "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig",
+    "AcquisitionConfig", "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig",
     "EnvironmentConfig", "FaultsConfig", "FormationConfig", "KinematicConfig", "LaserConfig",
     "PayloadConfig", "PlantConfig", "PoseConfig", "QPOptions", "RatesConfig", "RobotConfig",
     "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TaskConfig", "TrajectoryConfig", "freeze",
@@ -336,6 +336,20 @@ class TaskConfig:
 
 
 @dataclass(frozen=True)
+class AcquisitionConfig:
+    """``[acquisition]``: the move into the formation from a far start."""
+
+    enabled: bool
+    position_threshold_m: float  #: [m]
+    angle_threshold_rad: float  #: [rad]
+    speed_m_s: float  #: [m/s]
+    rate_rad_s: float  #: [rad/s]
+    settle_position_m: float  #: [m]
+    settle_angle_rad: float  #: [rad]
+    settle_timeout_s: float  #: [s]
+
+
+@dataclass(frozen=True)
 class FaultsConfig:
     """``[faults]``: the fields of :class:`mobman.world.faults.Faults` but its seed."""
 
@@ -375,6 +389,7 @@ class ScenarioConfig:
     analysis: AnalysisConfig
     faults: FaultsConfig
     task: TaskConfig
+    acquisition: AcquisitionConfig
     name: str | None = None
     description: str | None = None
 
@@ -424,6 +439,8 @@ class ScenarioConfig:
                 "breakdown_position_m", "breakdown_angle_rad", "breakdown_after_s")),
             task=_section(TaskConfig, d["task"], (
                 "tolerance_m", "tolerance_rad", "min_trajectory_fraction")),
+            acquisition=_section(AcquisitionConfig, d["acquisition"], tuple(
+                k for k in d["acquisition"] if k != "enabled")),
         )
 
     def kinematic_for(self, i: int) -> KinematicConfig:

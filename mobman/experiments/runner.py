@@ -62,20 +62,22 @@ def settling_time(res: Results, pos_tol: float, ang_tol: float) -> float | None:
 
 
 def task_outcome(sc: Scenario, res: Results, max_after_transient: dict[str, float],
-                 trajectory_time_s: float | None) -> dict[str, Any]:
+                 trajectory_time_s: float | None, acquisition_s: float = 0.0) -> dict[str, Any]:
     """The summary's ``task`` block: did the run do its task?
 
     The task is done when the run went to its end, reached at least ``[task]
     min_trajectory_fraction`` of the planned trajectory (the safety governor slows and stops it:
     ``trajectory_time_s`` is the planning time reached) and its largest formation error after
     the transient is within ``[task] tolerance_m`` (positions) and ``tolerance_rad`` (angles).
-    ``reason`` says, in words, why not (empty when done).
+    ``reason`` says, in words, why not (empty when done). After a move into the formation
+    (``acquisition_s``), the trajectory has the rest of the run.
     """
     cfg = sc.config.task
-    duration = sc.config.duration
-    reached = (float(res.t[-1]) if len(res.t) else 0.0) if trajectory_time_s is None \
-        else float(trajectory_time_s)
-    fraction = min(max(reached / duration, 0.0), 1.0)
+    duration = sc.config.duration - acquisition_s
+    end = float(res.t[-1]) if len(res.t) else 0.0
+    reached = end if trajectory_time_s is None else float(trajectory_time_s)
+    reached = max(reached - acquisition_s, 0.0)
+    fraction = min(max(reached / duration, 0.0), 1.0) if duration > 0 else 0.0
     angles = _angle_names(list(max_after_transient))
     pos = [v for k, v in max_after_transient.items() if k not in angles]
     ang = [v for k, v in max_after_transient.items() if k in angles]
@@ -114,7 +116,9 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
     names = res.variable_names
     t = res.t
     transient = float(d["analysis"]["transient_s"])
-    after = t >= transient - 1e-12
+    acquisition = float(res.info.get("acquisition_time_s") or 0.0)
+    # the transient counts from the start of tracking (after a move into the formation)
+    after = t >= acquisition + transient - 1e-12 if acquisition else t >= transient - 1e-12
     rt = res.r_tilde
     n_done = len(t)
 
@@ -174,7 +178,8 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         "settling_time_s": settling_time(res, pos_tol, ang_tol),
         "within_tolerance_after_transient": within,
         "task": task_outcome(sc, res, mat, (res.info.get("governor") or {}).get(
-            "trajectory_time_s")),
+            "trajectory_time_s"), acquisition),
+        "acquisition_time_s": acquisition,
         "joint_limit_violation_max": joint_violations,
         "min_clearance_m": float(clear.min()) if clear.size else None,
         "kinematic_fallbacks": res.info.get("kinematic_fallbacks", {}),

@@ -89,7 +89,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             d.setdefault(key, default)
     for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
                     "disturbance", "environment", "avoidance", "laser", "analysis", "faults",
-                    "safety", "task"):
+                    "safety", "task", "acquisition"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -188,6 +188,9 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError("analysis.transient_s", "must be shorter than the run", source)
     for k in ("position_tolerance", "angle_tolerance"):
         _positive(an, k, f"analysis.{k}", source)
+    for k in ("position_threshold_m", "angle_threshold_rad", "speed_m_s", "rate_rad_s",
+              "settle_position_m", "settle_angle_rad", "settle_timeout_s"):
+        _positive(d["acquisition"], k, f"acquisition.{k}", source)
     tk = d["task"]
     for k in ("tolerance_m", "tolerance_rad"):
         _positive(tk, k, f"task.{k}", source)

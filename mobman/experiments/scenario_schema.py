@@ -108,6 +108,16 @@ filter_margin = 0.05       # [m] clearance the filter keeps between footprints
 filter_rate = 1.0          # [1/s] a clearance may shrink at most at this rate times itself
 filter_response_s = 0.3    # [s] time the platforms' velocities take to follow a command
 
+[acquisition]              # from a start far from the formation: move into it, then track
+enabled = true
+position_threshold_m = 1.0 # [m] start errors beyond which the team moves into the formation
+angle_threshold_rad = 1.0  # [rad] ... (psi, beta...); experiment 1 starts at 0.90 m, 0.72 rad
+speed_m_s = 0.3            # [m/s] fastest change of a position or length during the move
+rate_rad_s = 0.3           # [rad/s] fastest change of an angle during the move
+settle_position_m = 0.05   # [m] error within which tracking starts ...
+settle_angle_rad = 0.05    # [rad] ...
+settle_timeout_s = 20.0    # [s] tracking starts at the latest this long after the move
+
 [laser]
 fov = 3.14159              # [rad]
 n_beams = 91
@@ -164,7 +174,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
-        "faults": dict, "plant": dict, "safety": dict, "task": dict,
+        "faults": dict, "plant": dict, "safety": dict, "task": dict, "acquisition": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "plant": {"engine": str},
@@ -195,6 +205,9 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "safety": {"governor": bool, "slow_distance": NUM, "stop_distance": NUM,
                "resume_rate": NUM, "blocked_timeout": NUM, "filter": bool, "filter_margin": NUM,
                "filter_rate": NUM, "filter_response_s": NUM},
+    "acquisition": {"enabled": bool, "position_threshold_m": NUM, "angle_threshold_rad": NUM,
+                    "speed_m_s": NUM, "rate_rad_s": NUM, "settle_position_m": NUM,
+                    "settle_angle_rad": NUM, "settle_timeout_s": NUM},
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
@@ -234,6 +247,10 @@ DEFAULTS: dict[str, Any] = {
     "safety": {"governor": True, "slow_distance": 0.08, "stop_distance": 0.03,
                "resume_rate": 0.5, "blocked_timeout": 10.0, "filter": True,
                "filter_margin": 0.05, "filter_rate": 1.0, "filter_response_s": 0.3},
+    # above experiment 1's start (0.90 m, 0.72 rad from the formation), which eq. 7 corrects
+    "acquisition": {"enabled": True, "position_threshold_m": 1.0, "angle_threshold_rad": 1.0,
+                    "speed_m_s": 0.3, "rate_rad_s": 0.3, "settle_position_m": 0.05,
+                    "settle_angle_rad": 0.05, "settle_timeout_s": 20.0},
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
               "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},

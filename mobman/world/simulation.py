@@ -272,6 +272,8 @@ class Simulation:
             "stalled_s": gov.stopped_s,
             "trajectory_time_s": gov.tau,  # how far along the planned trajectory it got
         }
+        acq = team.acquisition
+        res.info["acquisition_time_s"] = 0.0 if acq is None else acq.acquisition_time_s
         filt = team.safety_filter
         res.info["safety_filter"] = None if filt is None else {
             "active_steps": filt.active_steps, "active_s": filt.active_steps * self.control_dt,

@@ -1,0 +1,114 @@
+"""Formation acquisition: a team that starts far from its formation moves into it first.
+
+Case written for the tests: experiment 2's four robots starting in the desired formation turned
+by 150 degrees about its centroid (eq. 7 alone drives the platforms through each other, 0.6 m
+deep, and the run ends blocked); the profile's rates against finite differences; experiment 1's
+start (0.90 m, 0.72 rad off) left to eq. 7.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES
+
+import mobman
+from mobman import cli
+from mobman.control.acquisition import PEAK_RATE, FormationAcquisition
+
+EXP2 = str(EXAMPLES / "paper_experiment2.toml")
+
+
+def _turned_start(angle: float) -> list[str]:
+    """Experiment 2's platforms turned by ``angle`` about the desired centroid (1, 0)."""
+    start = [(1.30, 0.10), (0.10, 0.70), (0.05, -0.55), (-1.15, 0.10)]
+    c, s = math.cos(angle), math.sin(angle)
+    out = []
+    for i, (x, y) in enumerate(start):
+        dx, dy = x - 1.0, y
+        out += ["--set", f"robots.{i}.initial={{x={1.0 + c * dx - s * dy:.4f},"
+                         f"y={s * dx + c * dy:.4f},yaw={angle:.4f}}}"]
+    return out
+
+
+def test_a_start_turned_by_150_degrees_is_acquired_then_tracked(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = cli.main(["run", EXP2, "--out", str(out), "--quiet", "--no-plots", "--no-replay",
+                     "--set", "duration=40", *_turned_start(math.radians(150))])
+    s = json.loads((out / "summary.json").read_text())
+    assert code == 0, capsys.readouterr()
+    # the move: 150 degrees at 0.3 rad/s with the profile's peak rate, then settled
+    assert 2.618 * PEAK_RATE / 0.3 <= s["acquisition_time_s"] < 2.618 * PEAK_RATE / 0.3 + 3.0
+    assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.2
+    task = s["task"]
+    assert task["completed"] and task["max_error_after_transient"]["position_m"] < 0.05
+    assert task["trajectory_time_s"] == pytest.approx(40.0 - s["acquisition_time_s"], abs=0.02)
+
+
+def test_experiment1_s_start_is_left_to_the_formation_controller():
+    team = mobman.TeamController.from_scenario(EXAMPLES / "paper_experiment1.toml")
+    q = team.initial_configurations()
+    cmd = team.step(0.0, q, [np.zeros(m.nv) for m in team.models])
+    acq = team.acquisition
+    assert acq.started and not acq.active and acq.acquisition_time_s == 0.0
+    np.testing.assert_array_equal(cmd.r_d, team.plan.sample(0.0).r_d)
+
+
+def test_in_a_user_loop_the_move_starts_where_the_team_is():
+    """TeamController.step on its own (no simulation): the first desired formation is the
+    actual one, turned toward the plan's start along psi's shorter way round."""
+    team = mobman.TeamController.from_scenario(EXP2)
+    qs = team.initial_configurations()
+    a = math.radians(150)
+    c, s = math.cos(a), math.sin(a)
+    for q in qs:
+        dx, dy = q[0] - 1.0, q[1]
+        q[0], q[1], q[2] = 1.0 + c * dx - s * dy, s * dx + c * dy, q[2] + a
+    vs = [np.zeros(m.nv) for m in team.models]
+    first = team.step(0.0, qs, vs)
+    assert team.acquisition.active
+    np.testing.assert_allclose(first.r_d, first.r, atol=1e-12)
+    assert np.all(first.r_d_dot == 0.0)
+    second = team.step(team.control_dt, qs, vs)
+    psi_rate = second.r_d_dot[2]
+    target = team.plan.sample(0.0).r_d[2]
+    turn = (target - first.r[2] + math.pi) % (2 * math.pi) - math.pi
+    assert math.copysign(1.0, psi_rate) == math.copysign(1.0, turn)
+
+
+def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start():
+    names = ["x", "y", "psi", "p", "q", "beta"]
+    angles = np.array([n in ("psi", "beta") for n in names])
+    acq = FormationAcquisition(speed_m_s=0.2, rate_rad_s=0.25)
+    r0 = np.array([0.0, 0.0, 3.0, 1.0, 1.2, 1.0])
+    r1 = np.array([2.0, -1.0, -3.0, 1.5, 1.2, 1.1])  # psi: 0.28 rad the short way round
+    assert acq.begin(0.0, r0, r1, angles)
+    dt = 0.001
+    rs, rates = [acq.sample(1.0, 0.0).r_d], []
+    while acq._s < acq.move_s:
+        smp = acq.sample(1.0, dt)
+        rs.append(smp.r_d)
+        rates.append(smp.r_d_dot)
+    rs, rates = np.array(rs), np.array(rates)
+    np.testing.assert_allclose(rs[-1][~angles], r1[~angles], atol=1e-12)
+    assert math.cos(rs[-1][2] - r1[2]) == pytest.approx(1.0, abs=1e-12)
+    fd = np.diff(np.unwrap(rs, axis=0), axis=0) / dt
+    np.testing.assert_allclose(fd, rates, atol=2e-4)  # the rates are the profile's derivative
+    assert np.max(np.abs(rates[:, ~angles])) <= 0.2 * (1 + 1e-6)
+    assert np.max(np.abs(rates[:, angles])) <= 0.25 * (1 + 1e-6)
+    assert np.max(np.abs(np.unwrap(rs[:, 2]) - 3.0)) < 0.3  # the short way round
+    acq.update(acq.move_s, dt, np.zeros(6))
+    assert not acq.active and acq.acquisition_time_s == acq.move_s
+
+
+@pytest.mark.parametrize("item, field", [
+    ("acquisition.speed_m_s=0", "acquisition.speed_m_s"),
+    ("acquisition.settle_timeout_s=-1", "acquisition.settle_timeout_s"),
+    ('acquisition.enabled="yes"', "acquisition.enabled"),
+])
+def test_bad_acquisition_settings_are_refused_naming_the_field(tmp_path, capsys, item, field):
+    code = cli.main(["run", EXP2, "--out", str(tmp_path / "x"), "--quiet", "--set", item])
+    assert code == 2 and field in capsys.readouterr().err
