@@ -13,7 +13,7 @@ Each robot keeps its label's vertex: the prism turns, moves and changes its shap
 profile lasts long enough that no entry changes faster than ``speed_m_s`` or ``rate_rad_s``
 (the profile's peak rate is 15/8 of its mean). Then ``r_d(0)`` is held until every error is
 within ``settle_position_m`` and ``settle_angle_rad`` (or ``settle_timeout_s`` has passed), and
-the planned trajectory starts from its time 0: :attr:`FormationAcquisition.tracking_from_s`.
+the planned trajectory starts from its time 0 (``tracking_from_s``).
 
 The profile's clock runs at the safety governor's speed factor when there is one (the move
 slows and waits like the trajectory). A start within the thresholds is left to the formation
@@ -76,7 +76,7 @@ class FormationAcquisition:
 
     def begin(self, t: float, r: np.ndarray, r_d0: np.ndarray, angles: np.ndarray) -> bool:
         """At the first step: acquire when the start ``r`` is beyond the thresholds from the
-        plan's ``r_d0`` (``angles``: the angle entries' mask); returns :attr:`active`.
+        plan's ``r_d0`` (``angles``: the angle entries' mask); returns ``active``.
         """
         self.started = True
         delta = np.asarray(r_d0, dtype=float) - np.asarray(r, dtype=float)
