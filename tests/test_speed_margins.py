@@ -3,7 +3,7 @@ speed with its friction, less the share the formation's rotation takes through t
 
 Cases: experiment 1's robots on a circle of 3 m at 0.25 rad/s (its end-effectors need 97.7 % of
 the platform speed limit) and at 0.235 rad/s (91.8 %): both passed the limit check and broke
-down or missed their task; both are refused now, with the numbers.
+down or missed their task; the first is refused now, the second warned about, with the numbers.
 """
 
 from __future__ import annotations
@@ -42,18 +42,26 @@ def test_the_servo_tops_out_below_the_limit_by_its_friction():
         math.hypot(lim[0] * s.H[0] / s.P[0], lim[1] * s.H[1] / s.P[1]), rel=1e-12)
 
 
-@pytest.mark.parametrize("w", [0.25, 0.235])
-def test_a_circle_beyond_what_the_servo_holds_is_refused_with_the_numbers(tmp_path, capsys, w):
-    code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--quiet", *_circle(w)])
+def test_a_circle_beyond_what_the_servo_holds_is_refused_with_the_numbers(tmp_path, capsys):
+    code = cli.main(["run", EXP1, "--out", str(tmp_path / "x"), "--quiet", *_circle(0.25)])
     err = capsys.readouterr().err
     assert code == 2, err
     assert "[trajectory]" in err and "its velocity servo holds" in err
-    assert "95.2 % of the 1.000 m/s limit" in err and "arm's reach" in err
+    assert "97.7 % of its limit" in err and "95.2 % of the 1.000 m/s limit" in err
     assert not (tmp_path / "x").exists()  # refused before anything is written
 
 
+def test_a_circle_whose_turn_may_take_the_headroom_is_warned_about():
+    """At 91.8 % of the limit the end-effectors are within what the servo holds, but turning
+    with the formation may take the rest: accepted, with the numbers in a warning."""
+    sc = load_scenario(EXP1, [s for s in _circle(0.235) if s != "--set"])
+    warnings = build_simulation(sc).feasibility_warnings
+    assert any("R3" in w and "arm's reach 0.439 m" in w and "107.2 %" in w for w in warnings), \
+        warnings
+
+
 def test_a_task_within_the_headroom_is_warned_about():
-    """Experiment 1 hard needs 90.3 % of what R2's servo holds: accepted, with a warning."""
+    """Experiment 1 hard may need 90.3 % of what R2's servo holds: accepted, with a warning."""
     sim = build_simulation(load_scenario(EXAMPLES / "paper_experiment1_hard.toml"))
     warnings = sim.feasibility_warnings
     assert len(warnings) == 1 and "R2" in warnings[0] and "90.3 %" in warnings[0]

@@ -361,14 +361,16 @@ def check_speed_margins(
     scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
     formation: Formation,
 ) -> list[str]:
-    """Refuse a trajectory the platforms cannot reach; return warnings for one within
-    ``SPEED_HEADROOM`` of it.
+    """Refuse a trajectory the platforms cannot reach; return warnings for one that leaves
+    them less than ``SPEED_HEADROOM`` of it.
 
-    Robot i's platform must move its end-effector at the desired ``|x_d_dot_i|`` (eq. 5) while
-    turning with the formation (``psi_d_dot``), which carries the platform origin around the
+    Robot i's platform must carry its end-effector at the desired ``|x_d_dot_i|`` (eq. 5):
+    beyond what its saturated servo holds (:func:`steady_platform_speed`) the task is refused.
+    Turning with the formation (``psi_d_dot``) also carries the platform origin around the
     end-effector at ``|psi_d_dot| * reach_i`` (the arm's horizontal reach in its initial
-    configuration): it needs up to ``|x_d_dot_i| + |psi_d_dot| reach_i``, against what its
-    saturated servo holds (:func:`steady_platform_speed`).
+    configuration); how much of it adds to the end-effector's speed depends on the path, so
+    ``|x_d_dot_i| + |psi_d_dot| reach_i`` (its upper bound) beyond ``1 - SPEED_HEADROOM`` of
+    the servo's speed is a warning.
 
     Raises:
         ScenarioError: field ``trajectory``, with the numbers.
@@ -380,6 +382,7 @@ def check_speed_margins(
     grid = time_grid(cfg.duration, plan)
     q0s = [cfg.robots[i].initial_configuration(r) for i, r in enumerate(robots)]
     reach = [arm_reach(r, q) for r, q in zip(robots, q0s, strict=True)]
+    fastest = [(0.0, 0.0)] * n  # (end-effector speed, t)
     worst = [(0.0, 0.0, 0.0, 0.0)] * n  # (need, t, ee speed, psi rate)
     for t in grid.tolist():
         s = plan.sample(t)
@@ -387,23 +390,30 @@ def check_speed_margins(
         sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
         w = abs(float(s.r_d_dot[2]))
         for i in range(n):
+            if sp[i] > fastest[i][0]:
+                fastest[i] = (float(sp[i]), t)
             need = float(sp[i]) + w * reach[i]
             if need > worst[i][0]:
                 worst[i] = (need, t, float(sp[i]), w)
     warnings = []
     for i, robot in enumerate(robots):
-        need, t, ee, w = worst[i]
         top = steady_platform_speed(robot, cfg.dynamics.saturate)
         limit = _max_planar_speed(robot)
-        what = (f"{_robot_label(robot, i)} needs its platform at up to {need:.3f} m/s at "
-                f"t = {t:.2f} s (end-effector {ee:.3f} m/s plus the formation's rotation "
-                f"{w:.3f} rad/s times its arm's reach {reach[i]:.3f} m)")
         held = (f"the {top:.3f} m/s its velocity servo holds ({100 * top / limit:.1f} % of "
                 f"the {limit:.3f} m/s limit: H / (H + b) with dynamics.saturate = "
                 f"{cfg.dynamics.saturate!r})")
-        if need > top * (1 + SPEED_TOLERANCE):
-            raise ScenarioError("trajectory", f"{what}, more than {held}", source)
+        ee, t = fastest[i]
+        if ee > top * (1 + SPEED_TOLERANCE):
+            raise ScenarioError(
+                "trajectory", f"the desired end-effector speed of {_robot_label(robot, i)} "
+                f"reaches {ee:.3f} m/s at t = {t:.2f} s ({100 * ee / limit:.1f} % of its "
+                f"limit), more than {held}", source)
+        need, t, ee, w = worst[i]
         if need > (1.0 - SPEED_HEADROOM) * top:
-            warnings.append(f"trajectory: {what}, {100 * need / top:.1f} % of {held}: less "
-                            f"than {100 * SPEED_HEADROOM:.0f} % left to correct errors")
+            warnings.append(
+                f"trajectory: {_robot_label(robot, i)} may need its platform at up to "
+                f"{need:.3f} m/s at t = {t:.2f} s (end-effector {ee:.3f} m/s plus the "
+                f"formation's rotation {w:.3f} rad/s times its arm's reach {reach[i]:.3f} m), "
+                f"{100 * need / top:.1f} % of {held}: less than {100 * SPEED_HEADROOM:.0f} % "
+                "left to correct errors")
     return warnings
