@@ -165,7 +165,7 @@ def test_each_check_trips_naming_robot_joint_and_quantity(quantity):
     sup.check(0.0, dt, q, v, vt, at_bound, bad, e)
     assert sup.state.status == "ok"
     if quantity == "velocity":
-        v[1][3] = 2.0 * r.velocity_limit[3]
+        v[1][3] = 3.0 * r.velocity_limit[3]
     elif quantity == "velocity_error":
         vt[1][3] = 0.9 * r.velocity_limit[3]  # an achievable command ...
         v[1][3] = -0.3 * r.velocity_limit[3]  # ... the servo does not follow

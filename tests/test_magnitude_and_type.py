@@ -203,7 +203,7 @@ def test_team_step_refuses_arrays_of_non_real_dtype(team, dtype):
                          ids=lambda b: type(b).__name__)
 @pytest.mark.parametrize("part", [0, 1, 2])
 def test_scans_refuse_non_real_entries(team, bad, part):
-    from mobman.control.scan import as_scan
+    from mobman.control.avoidance.scan import as_scan
 
     reading = [[1.0, 2.0], [0.0, 0.5], 4.0]
     if part == 2:

@@ -43,8 +43,10 @@ z1 = 0.7
 z2 = 0.8
 z3 = 0.6
 """
-PURE = ["avoidance.enabled=false", "safety.governor=false"]
-CYLINDER_ON_THE_LINE = ["duration=60", "environment.obstacles.2.center=[7.8, 0.0]"]
+PURE = ["avoidance.enabled=false", "safety.governor=false", "safety.filter=false"]
+#: the governor's cases: without the safety filter (tests/test_safety_filter.py has its own)
+CYLINDER_ON_THE_LINE = ["duration=60", "environment.obstacles.2.center=[7.8, 0.0]",
+                        "safety.filter=false"]
 
 
 def _run(tmp_path, scenario, sets, name):
@@ -88,14 +90,22 @@ def test_a_cylinder_on_the_line_is_hit_without_the_governor(tmp_path):
     assert any("obstacle 2" in pair for pair in hits), hits
 
 
-def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path):
+def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path, capsys):
     code, s = _run(tmp_path, EXAMPLES / "paper_experiment2.toml", CYLINDER_ON_THE_LINE, "gov")
+    out = capsys.readouterr().out
     safety = s["safety"]
-    assert code == 0 and s["completed"]
+    assert s["completed"]
     assert safety["collisions"] == []
     assert 0.0 < safety["min_clearance_m"]["obstacles"] < 0.08  # it came into the slow band
     assert safety["governor"]["slowed_s"] > 1.0
-    assert safety["governor"]["trajectory_time_s"] < 60.0  # time was lost, not the shape
+    reached = safety["governor"]["trajectory_time_s"]
+    assert reached < 60.0  # time was lost, not the shape
+    # the trajectory is unfinished when the run ends: the task is incomplete and says so
+    task = s["task"]
+    assert task["trajectory_fraction"] == pytest.approx(reached / 60.0)
+    assert task["trajectory_fraction"] < task["tolerance"]["min_trajectory_fraction"]
+    assert task["completed"] is False and code == 6
+    assert f"reached {reached:.1f} s of the 60.0 s trajectory" in out
 
 
 def test_ten_heterogeneous_robots_meet_a_cylinder_without_contact(tmp_path):

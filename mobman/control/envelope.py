@@ -53,8 +53,8 @@ class EnvelopeSettings:
     """The supervisor's thresholds (module doc), ``[envelope]`` in a scenario."""
 
     enabled: bool = True
-    velocity_ratio: float = 1.5
-    hold_s: float = 0.1
+    velocity_ratio: float = 2.0
+    hold_s: float = 0.25
     velocity_error_ratio: float = 1.0
     velocity_error_hold_s: float = 1.0
     joint_limit_margin: float = 0.1

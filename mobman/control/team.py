@@ -36,6 +36,7 @@ import numpy as np
 
 from mobman._annotations import resolved_fields
 from mobman.checks import F64, as_float64
+from mobman.control.acquisition import FormationAcquisition
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
 from mobman.control.avoidance.teammates import nearest_teammates
@@ -46,7 +47,8 @@ from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
-from mobman.errors import ControlError, SimulationError
+from mobman.control.safety_filter import FilterState, SafetyFilter
+from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
@@ -125,7 +127,8 @@ class TeamCommand(NamedTuple):
         dt: the time integrated over since the previous step [s] (float).
         v_ref: per robot, the servo reference (eq. 20), (nv,) [m/s, rad/s]: what the velocity
             servos take.
-        v_c: per robot, the kinematic command (eq. 13), (nv,) [m/s, rad/s].
+        v_c: per robot, the kinematic command (eq. 13) as the safety filter passed it, (nv,)
+            [m/s, rad/s].
         x: actual end-effector positions, (3n,) [m].
         x_d: desired end-effector positions (eq. 7), (3n,) [m].
         x_d_dot: the end-effectors' velocity references (eq. 7), (3n,) [m/s].
@@ -139,6 +142,8 @@ class TeamCommand(NamedTuple):
         envelope: the envelope supervisor's :class:`mobman.control.envelope.EnvelopeState`
             after this step: ``"ok"``, ``"stopping"`` (the commands are the controlled stop's)
             or ``"stopped"`` (the team is at rest: end the run).
+        safety_filter: the safety filter's
+            :class:`mobman.control.safety_filter.FilterState` this step, or None (no filter).
 
     """
 
@@ -156,6 +161,7 @@ class TeamCommand(NamedTuple):
     robots: list[RobotDiagnostics]
     governor: GovernorState | None = None
     envelope: EnvelopeState | None = None
+    safety_filter: FilterState | None = None
 
 
 class TeamController:
@@ -170,6 +176,11 @@ class TeamController:
             (:class:`mobman.control.governor.SafetyGovernor`), or None: the paper's scheme.
         envelope: the envelope supervisor's settings
             (:class:`mobman.control.envelope.EnvelopeSettings`; None: the defaults, on).
+        safety_filter: the control barrier functions between the kinematic layer and the
+            compensation (:class:`mobman.control.safety_filter.SafetyFilter`), or None.
+        acquisition: the move into the formation from a far start before tracking
+            (:class:`mobman.control.acquisition.FormationAcquisition`; the trajectory then
+            starts late by its ``acquisition_time_s``), or None.
 
     Every robot with avoidance also avoids its nearest team-mate, whose footprint the
     controller knows from the measured configurations (no laser needed).
@@ -205,7 +216,8 @@ class TeamController:
         self, plan: FormationPlan, formation: FormationController,
         robots: Sequence[RobotController], control_dt: float,
         governor: SafetyGovernor | None = None,
-        envelope: EnvelopeSettings | None = None,
+        envelope: EnvelopeSettings | None = None, safety_filter: SafetyFilter | None = None,
+        acquisition: FormationAcquisition | None = None,
     ) -> None:
         robots = list(robots)
         if len(robots) < 3:
@@ -228,10 +240,19 @@ class TeamController:
         if not isinstance(envelope, EnvelopeSettings):
             raise ControlError(f"envelope: expected EnvelopeSettings or None, got "
                                f"{type(envelope).__name__}")
+        if safety_filter is not None and not (isinstance(safety_filter, SafetyFilter)
+                                              and safety_filter.n == len(robots)):
+            raise ControlError(f"safety_filter: expected a SafetyFilter for {len(robots)} "
+                               f"robots or None, got {safety_filter!r}")
         self.plan = plan
         self.formation = formation
         self.robots = robots
         self.governor = governor
+        self.safety_filter = safety_filter
+        if acquisition is not None and not isinstance(acquisition, FormationAcquisition):
+            raise ControlError(f"acquisition: expected a FormationAcquisition or None, got "
+                               f"{type(acquisition).__name__}")
+        self.acquisition = acquisition
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
@@ -259,7 +280,10 @@ class TeamController:
         )
         self._modes_before_stop: list[str] | None = None
         self._t_prev: float | None = None
+        self._filter_held: tuple[int, ...] = ()  # robots the safety filter held last step
         self.layer_time_s = {"kinematic": 0.0, "dynamic_compensation": 0.0}
+        if safety_filter is not None:
+            self.layer_time_s["safety_filter"] = 0.0
         self.steps = 0  #: steps since the controller was built or reset
 
     # ------------------------------------------------------------------ construction
@@ -369,6 +393,7 @@ class TeamController:
         zeroed.
         """
         self._t_prev = None
+        self._filter_held = ()
         self.steps = 0
         for k in self.layer_time_s:
             self.layer_time_s[k] = 0.0
@@ -387,6 +412,10 @@ class TeamController:
             for rc, mode in zip(self.robots, self._modes_before_stop, strict=True):
                 rc.compensation.mode = mode
             self._modes_before_stop = None
+        if self.safety_filter is not None:
+            self.safety_filter.reset()
+        if self.acquisition is not None:
+            self.acquisition.reset()
 
     # ------------------------------------------------------------------ the step
     @property
@@ -545,16 +574,31 @@ class TeamController:
             kss.append(ks)
             x[3 * i : 3 * i + 3] = ks.h
         clearance = self._observe(qs, readings)
+        # ---- formation acquisition: decided at the first step, the move before tracking
+        acq = self.acquisition
+        acquiring, advance = False, dt
+        if acq is not None:
+            if not acq.started:
+                self._begin_acquisition(t, x)
+                advance = 0.0
+            acquiring = acq.active
+        lag = 0.0 if acq is None else acq.acquisition_time_s  # the trajectory starts after it
+        # ---- end of formation acquisition
         gov = None
         if self.governor is None:
-            plan = self.plan.sample(t)
+            plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
         else:
-            gov = self.governor.update(t, dt, clearance)
-            plan = self.plan.sample(gov.tau)
-            if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
-                plan.r_d_dot[:] *= gov.sigma
+            gov = self.governor.update(t, dt, self._held_by_filter(clearance))
+            if acquiring:
+                plan = acq.sample(gov.sigma, advance)
+            else:
+                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
+                if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
+                    plan.r_d_dot[:] *= gov.sigma
         sigma = 1.0 if gov is None else gov.sigma
         cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
+        if acquiring:
+            acq.update(t, dt, cmd.r_tilde)
         x_d = cmd.x_d.reshape(self.n, 3)
         x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
         # from here on the layers' states advance: a failure below consumes this t
@@ -565,9 +609,9 @@ class TeamController:
             return self._stopping(t, dt, qs, vs, clearance, x, cmd, plan, gov)
         clock = time.perf_counter
         t_kin = t_comp = 0.0
-        v_refs, v_cs, diags = [], [], []
+        v_refs, v_cs, diags, fallbacks = [], [], [], []
         at_bound, nonfinite = [], []
-        for i, rc in enumerate(robots):
+        for i, rc in enumerate(robots):  # the kinematic layer of every robot
             qi, vi = qs[i], vs[i]
             av = rc.avoidance
             if av is not None:
@@ -578,14 +622,26 @@ class TeamController:
                 lam_p, cons = None, ()
             Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
-            kin, comp = rc.kinematic, rc.compensation
-            fb0, gs0, ss0 = kin.fallbacks, comp.guarded_steps, comp.saturated_steps
-            nf0 = comp.nonfinite_steps
+            kin = rc.kinematic
+            fallbacks.append(kin.fallbacks)
             t0 = clock()
-            v_c = kin.compute(kss[i], qi, vi, task, dt, cons)
+            v_cs.append(kin.compute(kss[i], qi, vi, task, dt, cons))
+            t_kin += clock() - t0
+        # ---- the safety filter: every platform's command, the whole team at once
+        filt = None
+        if self.safety_filter is not None:
+            t0 = clock()
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+            self.layer_time_s["safety_filter"] += clock() - t0
+            self._filter_held = filt.robots
+        # ---- end of the safety filter
+        for i, rc in enumerate(robots):  # the dynamic compensation of every robot
+            qi, vi, v_c = qs[i], vs[i], v_cs[i]
+            av, kin, comp = rc.avoidance, rc.kinematic, rc.compensation
+            fb0, gs0, ss0 = fallbacks[i], comp.guarded_steps, comp.saturated_steps
+            nf0 = comp.nonfinite_steps
             t1 = clock()
             v_ref = comp.compute(qi, vi, v_c, dt)
-            t_kin += t1 - t0
             t_comp += clock() - t1
             ratio = comp.envelope_ratio
             if not math.isfinite(ratio):
@@ -593,7 +649,6 @@ class TeamController:
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
             v_refs.append(v_ref)
-            v_cs.append(v_c)
             at_bound.append(comp.at_bound)
             nonfinite.append(comp.nonfinite_steps != nf0 or not _finite1(v_c))
             diags.append(RobotDiagnostics(
@@ -606,7 +661,8 @@ class TeamController:
         lt["dynamic_compensation"] += t_comp
         envelope.check(t, dt, qs, vs, v_cs, at_bound, nonfinite, cmd.r_tilde)
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
-                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state)
+                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
+                           filt)
 
     def request_stop(self, reason: str) -> None:
         """Bring the team to a controlled stop from the next :meth:`step` on (the envelope
@@ -631,6 +687,9 @@ class TeamController:
                 if comp.mode == "adaptive":
                     comp.mode = "fixed"
         v_cs = envelope.stop_commands(dt, qs, vs)
+        filt = None
+        if self.safety_filter is not None:  # the stop's commands pass the filter too
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
         v_refs, diags = [], []
         for i, rc in enumerate(self.robots):
             comp, kin = rc.compensation, rc.kinematic
@@ -646,7 +705,31 @@ class TeamController:
             ))
         envelope.update_rest(t, dt, vs)
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
-                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state)
+                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
+                           filt)
+
+    def _begin_acquisition(self, t: float, x: np.ndarray) -> None:
+        """At the first step: move into the formation first if the start is far from it."""
+        formation = self.formation.formation
+        try:
+            r = formation.forward(x)
+        except FormationError:  # a flat start: the formation controller reports it
+            self.acquisition.started = True
+            return
+        self.acquisition.begin(t, r, self.plan.sample(t).r_d, formation.angle_mask)
+
+    def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
+        """The clearances the governor sees: those of the robots the safety filter held back in
+        the previous step at most the stop distance (the trajectory waits while the filter
+        holds a platform, instead of pulling the formation apart).
+        """
+        held = self._filter_held
+        if not held:
+            return clearance
+        c = clearance.copy()
+        for i in held:
+            c[i] = min(c[i], self.governor.stop_distance)
+        return c
 
     def _observe(self, qs: list[np.ndarray], readings: Sequence[Any]) -> np.ndarray:
         """Give every robot with avoidance its scan and nearest team-mate.

@@ -10,12 +10,13 @@ import contextlib
 import copy
 import dataclasses
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from mobman.control.acquisition import FormationAcquisition
 from mobman.control.avoidance import ObstacleAvoidance, PlatformAvoidance
 from mobman.control.compensation import CompensationGains, DynamicCompensation
 from mobman.control.envelope import EnvelopeSettings
@@ -30,6 +31,7 @@ from mobman.control.planning import (
     make_trajectory,
     shape_names,
 )
+from mobman.control.safety_filter import SafetyFilter
 from mobman.control.team import RobotController, TeamController, planned_platform_poses
 from mobman.errors import ControlError, MobmanError, ScenarioError, SimulationError, SolverError
 from mobman.experiments.config import thaw
@@ -39,9 +41,9 @@ from mobman.experiments.scenario import (
     attribute,
     read_toml,
 )
-from mobman.experiments.validation import check_scenario_feasibility
+from mobman.experiments.validation import check_scenario_feasibility, check_speed_margins
 from mobman.robots.catalog import load_robot
-from mobman.world.environment import Environment
+from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment, Obstacle
 from mobman.world.pinocchio_plant import Disturbance, PinocchioPlant
 from mobman.world.plant import Plant
 from mobman.world.sensing import LaserRangefinder
@@ -107,6 +109,7 @@ class _Parts(NamedTuple):
     true_models: list
     lasers: list
     environment: Environment
+    warnings: list = []  #: what the feasibility checks accepted with a warning
 
 
 def _build(sc: Scenario) -> _Parts:
@@ -151,6 +154,7 @@ def _build_layers(sc: Scenario) -> _Parts:
         raise ScenarioError("formation", str(exc)) from exc
     plan = build_plan(sc)
     check_scenario_feasibility(sc, true_models, plan, formation)
+    speed_warnings = check_speed_margins(sc, true_models, plan, formation)
     sa = cfg.safety
     governor = None
     if sa.governor:
@@ -159,8 +163,32 @@ def _build_layers(sc: Scenario) -> _Parts:
                                       sa.blocked_timeout)
     with _fields({}, "envelope"):
         envelope = EnvelopeSettings(**dataclasses.asdict(cfg.envelope))
-    team = TeamController(plan, fc, robots, control_dt, governor, envelope)
-    return _Parts(team, true_models, lasers, environment)
+    safety_filter = None
+    if sa.filter:
+        with _fields({}, "safety"):
+            safety_filter = SafetyFilter([rc.model for rc in robots], sa.filter_margin,
+                                         sa.filter_rate, *obstacle_map(obstacles),
+                                         response_s=sa.filter_response_s)
+    acquisition = None
+    ac = cfg.acquisition
+    if ac.enabled:
+        with _fields({}, "acquisition"):
+            acquisition = FormationAcquisition(
+                ac.position_threshold_m, ac.angle_threshold_rad, ac.speed_m_s, ac.rate_rad_s,
+                ac.settle_position_m, ac.settle_angle_rad, ac.settle_timeout_s)
+    team = TeamController(plan, fc, robots, control_dt, governor, envelope=envelope,
+                          safety_filter=safety_filter, acquisition=acquisition)
+    return _Parts(team, true_models, lasers, environment, speed_warnings)
+
+
+def obstacle_map(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray]:
+    """The safety filter's map of ``obstacles``: cylinder rows ``(x, y, radius)`` and box rows
+    ``(x, y, yaw, size_x, size_y)`` [m, rad].
+    """
+    circles = [(*o.center, o.radius) for o in obstacles if isinstance(o, CylinderObstacle)]
+    boxes = [(*o.center, o.yaw, *o.size[:2]) for o in obstacles if isinstance(o, BoxObstacle)]
+    return (np.array(circles, dtype=float).reshape(-1, 3),
+            np.array(boxes, dtype=float).reshape(-1, 5))
 
 
 def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: float,
@@ -254,9 +282,15 @@ def build_plant(sc: Scenario, parts: _Parts) -> Plant:
 
         pay = cfg.payload
         rigid = RigidObject(pay.mass, pay.size) if pay.model == "rigid" else None
+        rest = []  # each robot also rests with its arm at theta_d (eq. 18)
+        for rc, q in zip(parts.team.robots, args[1], strict=True):
+            qd = np.array(q)
+            qd[rc.model.nq_p :] = rc.secondary.theta_d
+            rest.append([qd])
         try:
             return MujocoPlant(*args, environment=parts.environment, lasers=parts.lasers,
-                               disturbance=disturbance, rigid_object=rigid)
+                               disturbance=disturbance, rigid_object=rigid,
+                               rest_configurations=rest)
         except SimulationError as exc:
             raise ScenarioError("plant.engine", str(exc)) from exc
     if engine != "pinocchio":  # pragma: no cover - validated in the scenario
@@ -274,12 +308,14 @@ def build_simulation(sc: Scenario, recording_dir: str | os.PathLike | None = Non
     parts = _build(sc)
     plant = build_plant(sc, parts)
     try:
-        return Simulation(
+        sim = Simulation(
             parts.team, plant, cfg.duration,
             faults=Faults(**dataclasses.asdict(cfg.faults), seed=cfg.seed),
             payload=Payload(cfg.payload.mass, cfg.payload.attach_time),
             environment=parts.environment, recording_dir=recording_dir,
         )
+        sim.feasibility_warnings = list(parts.warnings)
+        return sim
     except SimulationError as exc:
         if "recording" in str(exc):
             raise attribute(ScenarioError("duration", str(exc)), sc.source,

@@ -21,10 +21,12 @@ if TYPE_CHECKING:
     from mobman.world.environment import Obstacle
 
 __all__ = [
-    "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig", "EnvelopeConfig",
+    "AcquisitionConfig", "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig",
+    "EnvelopeConfig",
     "EnvironmentConfig", "FaultsConfig", "FormationConfig", "KinematicConfig", "LaserConfig",
     "PayloadConfig", "PlantConfig", "PoseConfig", "QPOptions", "RatesConfig", "RobotConfig",
-    "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TrajectoryConfig", "freeze", "thaw",
+    "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TaskConfig", "TrajectoryConfig", "freeze",
+    "thaw",
 ]
 
 #: a gain: one number for every entry, or one number per entry
@@ -323,6 +325,10 @@ class SafetyConfig:
     stop_distance: float  #: [m] ... at which it stops
     resume_rate: float  #: [1/s] largest rise of the speed factor
     blocked_timeout: float  #: [s] held stopped this long: the run ends, blocked
+    filter: bool  #: the safety filter (control barrier functions) on the platforms' commands
+    filter_margin: float  #: [m] clearance the filter keeps between footprints
+    filter_rate: float  #: [1/s] the barriers' decay rate
+    filter_response_s: float  #: [s] time the platforms' velocities take to follow a command
 
 
 @dataclass(frozen=True)
@@ -343,6 +349,29 @@ class AnalysisConfig:
     transient_s: float  #: [s]
     position_tolerance: float  #: [m]
     angle_tolerance: float  #: [rad]
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """``[task]``: when a run counts as having done its task (summary ``task``)."""
+
+    tolerance_m: float  #: [m] largest position error after the transient
+    tolerance_rad: float  #: [rad] largest angle error after the transient
+    min_trajectory_fraction: float  #: share of the planned trajectory to reach, in (0, 1]
+
+
+@dataclass(frozen=True)
+class AcquisitionConfig:
+    """``[acquisition]``: the move into the formation from a far start."""
+
+    enabled: bool
+    position_threshold_m: float  #: [m]
+    angle_threshold_rad: float  #: [rad]
+    speed_m_s: float  #: [m/s]
+    rate_rad_s: float  #: [rad/s]
+    settle_position_m: float  #: [m]
+    settle_angle_rad: float  #: [rad]
+    settle_timeout_s: float  #: [s]
 
 
 @dataclass(frozen=True)
@@ -385,6 +414,8 @@ class ScenarioConfig:
     laser: LaserConfig
     analysis: AnalysisConfig
     faults: FaultsConfig
+    task: TaskConfig
+    acquisition: AcquisitionConfig
     name: str | None = None
     description: str | None = None
 
@@ -426,7 +457,8 @@ class ScenarioConfig:
             avoidance=_section(AvoidanceConfig, {**d["avoidance"], "impedance": _floats(
                 d["avoidance"]["impedance"])}, ("k_u", "k_omega", "d_o", "teammate_gap")),
             safety=_section(SafetyConfig, d["safety"], (
-                "slow_distance", "stop_distance", "resume_rate", "blocked_timeout")),
+                "slow_distance", "stop_distance", "resume_rate", "blocked_timeout",
+                "filter_margin", "filter_rate", "filter_response_s")),
             laser=_section(LaserConfig, {**d["laser"], "mount_xy": _floats(
                 d["laser"]["mount_xy"])}, ("fov", "max_range", "noise_std")),
             analysis=_section(AnalysisConfig, d["analysis"], (
@@ -434,6 +466,10 @@ class ScenarioConfig:
             faults=_section(FaultsConfig, d["faults"], (
                 "noise_q", "noise_v", "drop_probability", "unresponsive_at",
                 "breakdown_position_m", "breakdown_angle_rad", "breakdown_after_s")),
+            task=_section(TaskConfig, d["task"], (
+                "tolerance_m", "tolerance_rad", "min_trajectory_fraction")),
+            acquisition=_section(AcquisitionConfig, d["acquisition"], tuple(
+                k for k in d["acquisition"] if k != "enabled")),
         )
 
     def kinematic_for(self, i: int) -> KinematicConfig:

@@ -92,7 +92,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             d.setdefault(key, default)
     for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
                     "disturbance", "environment", "avoidance", "laser", "analysis", "faults",
-                    "safety", "envelope"):
+                    "safety", "envelope", "task", "acquisition"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -192,6 +192,15 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
         raise ScenarioError("analysis.transient_s", "must be shorter than the run", source)
     for k in ("position_tolerance", "angle_tolerance"):
         _positive(an, k, f"analysis.{k}", source)
+    for k in ("position_threshold_m", "angle_threshold_rad", "speed_m_s", "rate_rad_s",
+              "settle_position_m", "settle_angle_rad", "settle_timeout_s"):
+        _positive(d["acquisition"], k, f"acquisition.{k}", source)
+    tk = d["task"]
+    for k in ("tolerance_m", "tolerance_rad"):
+        _positive(tk, k, f"task.{k}", source)
+    if not 0.0 < tk["min_trajectory_fraction"] <= 1.0:
+        raise ScenarioError("task.min_trajectory_fraction", f"must be in (0, 1], got "
+                            f"{tk['min_trajectory_fraction']!r}", source)
     fl = d["faults"]
     fl.setdefault("breakdown_after_s", an["transient_s"])
     _positive(fl, "breakdown_after_s", "faults.breakdown_after_s", source, allow_zero=True)
@@ -235,8 +244,10 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     _positive(av, "teammate_gap", "avoidance.teammate_gap", source, allow_zero=True)
     sa = d["safety"]
     _positive(sa, "stop_distance", "safety.stop_distance", source, allow_zero=True)
-    for k in ("slow_distance", "resume_rate", "blocked_timeout"):
+    for k in ("slow_distance", "resume_rate", "blocked_timeout", "filter_rate"):
         _positive(sa, k, f"safety.{k}", source)
+    for k in ("filter_margin", "filter_response_s"):
+        _positive(sa, k, f"safety.{k}", source, allow_zero=True)
     if not sa["slow_distance"] > sa["stop_distance"]:
         raise ScenarioError("safety.slow_distance", f"must be > safety.stop_distance "
                             f"({sa['stop_distance']} m), got {sa['slow_distance']} m", source)

@@ -81,8 +81,8 @@ step_gain = 1.0            # largest gain of one sampled adaptation step (> 2 di
 
 [envelope]                 # the envelope supervisor: a controlled stop when a robot leaves it
 enabled = true
-velocity_ratio = 1.5       # a measured velocity beyond this multiple of its limit ...
-hold_s = 0.1               # ... for this long [s]
+velocity_ratio = 2.0       # a measured velocity beyond this multiple of its limit ...
+hold_s = 0.25              # ... for this long [s]
 velocity_error_ratio = 1.0 # |v_c - v| beyond this multiple of the limit ...
 velocity_error_hold_s = 1.0  # ... for this long [s]
 joint_limit_margin = 0.1   # [rad or m] beyond a joint's position limits
@@ -123,6 +123,20 @@ slow_distance = 0.08       # [m] platform clearance below which the trajectory s
 stop_distance = 0.03       # [m] ... at which it stops
 resume_rate = 0.5          # [1/s] largest rise of the speed factor
 blocked_timeout = 10.0     # [s] held (nearly) stopped this long: the run ends, blocked
+filter = true              # control barrier functions on the platforms' commands (docs/safety.md)
+filter_margin = 0.05       # [m] clearance the filter keeps between footprints
+filter_rate = 1.0          # [1/s] a clearance may shrink at most at this rate times itself
+filter_response_s = 0.3    # [s] time the platforms' velocities take to follow a command
+
+[acquisition]              # from a start far from the formation: move into it, then track
+enabled = true
+position_threshold_m = 1.0 # [m] start errors beyond which the team moves into the formation
+angle_threshold_rad = 1.0  # [rad] ... (psi, beta...); experiment 1 starts at 0.90 m, 0.72 rad
+speed_m_s = 0.3            # [m/s] fastest change of a position or length during the move
+rate_rad_s = 0.3           # [rad/s] fastest change of an angle during the move
+settle_position_m = 0.05   # [m] error within which tracking starts ...
+settle_angle_rad = 0.05    # [rad] ...
+settle_timeout_s = 20.0    # [s] tracking starts at the latest this long after the move
 
 [laser]
 fov = 3.14159              # [rad]
@@ -148,6 +162,11 @@ on_breakdown = "stop"      # or "continue"
 transient_s = 15.0         # default: a quarter of the run
 position_tolerance = 0.02  # [m]
 angle_tolerance = 0.02     # [rad]
+
+[task]                     # did the run do its task? (summary.json task; exit code 6 if not)
+tolerance_m = 0.05         # [m] largest formation error after the transient, positions
+tolerance_rad = 0.05       # [rad] ... angles (psi, beta...)
+min_trajectory_fraction = 0.99   # share of the planned trajectory the run must reach
 ```
 """
 
@@ -175,7 +194,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "robots": list, "formation": dict, "trajectory": dict, "shape": dict,
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
-        "faults": dict, "plant": dict, "safety": dict, "envelope": dict,
+        "faults": dict, "plant": dict, "safety": dict, "envelope": dict, "task": dict,
+        "acquisition": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "plant": {"engine": str},
@@ -210,10 +230,15 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "avoidance": {"enabled": bool, "k_u": NUM, "k_omega": NUM, "d_o": NUM, "impedance": list,
                   "teammate_gap": NUM},
     "safety": {"governor": bool, "slow_distance": NUM, "stop_distance": NUM,
-               "resume_rate": NUM, "blocked_timeout": NUM},
+               "resume_rate": NUM, "blocked_timeout": NUM, "filter": bool, "filter_margin": NUM,
+               "filter_rate": NUM, "filter_response_s": NUM},
+    "acquisition": {"enabled": bool, "position_threshold_m": NUM, "angle_threshold_rad": NUM,
+                    "speed_m_s": NUM, "rate_rad_s": NUM, "settle_position_m": NUM,
+                    "settle_angle_rad": NUM, "settle_timeout_s": NUM},
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
+    "task": {"tolerance_m": NUM, "tolerance_rad": NUM, "min_trajectory_fraction": NUM},
     "faults": {
         "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
         "saturation": bool, "unresponsive_robot": int, "unresponsive_at": NUM,
@@ -240,7 +265,7 @@ DEFAULTS: dict[str, Any] = {
         "payload_capacity": 5.0, "size_margin": 1.5, "dead_zone": 0.0,
         "step_gain": 1.0,
     },
-    "envelope": {"enabled": True, "velocity_ratio": 1.5, "hold_s": 0.1,
+    "envelope": {"enabled": True, "velocity_ratio": 2.0, "hold_s": 0.25,
                  "velocity_error_ratio": 1.0, "velocity_error_hold_s": 1.0,
                  "joint_limit_margin": 0.1, "at_bound_fraction": 0.5, "at_bound_s": 5.0,
                  "error_m": 1.0, "error_rad": 1.0, "stop_time_s": 1.0, "rest_ratio": 0.02},
@@ -250,11 +275,22 @@ DEFAULTS: dict[str, Any] = {
     "avoidance": {"enabled": True, "k_u": 0.5, "k_omega": 1.0, "d_o": 1.0,
                   "impedance": [1.0, 4.0, 4.0], "teammate_gap": 0.15},
     # below the 0.107 m at which experiment 2 passes its obstacles: the paper's runs unchanged
+    # the filter's margin and rate: inactive all along experiments 1, 2 and ten_robots (their
+    # platforms' clearances shrink at most at 0.63 times themselves per second there)
     "safety": {"governor": True, "slow_distance": 0.08, "stop_distance": 0.03,
-               "resume_rate": 0.5, "blocked_timeout": 10.0},
+               "resume_rate": 0.5, "blocked_timeout": 10.0, "filter": True,
+               "filter_margin": 0.05, "filter_rate": 1.0, "filter_response_s": 0.3},
+    # above experiment 1's start (0.90 m, 0.72 rad from the formation), which eq. 7 corrects
+    "acquisition": {"enabled": True, "position_threshold_m": 1.0, "angle_threshold_rad": 1.0,
+                    "speed_m_s": 0.3, "rate_rad_s": 0.3, "settle_position_m": 0.05,
+                    "settle_angle_rad": 0.05, "settle_timeout_s": 20.0},
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
               "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},
+    # above the largest errors after the transient of experiments 1 (0.012 m, 0.011 rad),
+    # 2 (0.011 m, 0.006 rad) and ten_robots (0.030 m, 0.006 rad); a governor that slowed the
+    # team briefly may cost up to 1 % of the trajectory
+    "task": {"tolerance_m": 0.05, "tolerance_rad": 0.05, "min_trajectory_fraction": 0.99},
     "faults": {
         "noise_q": 0.0, "noise_v": 0.0, "delay_steps": 0, "drop_probability": 0.0,
         "saturation": False, "unresponsive_at": 0.0, "breakdown_position_m": 1.0,

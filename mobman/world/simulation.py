@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mobman.control.governor import STALLED_SIGMA
 from mobman.control.team import RobotController, TeamCommand, TeamController
 from mobman.errors import SimulationError
 from mobman.files import ensure_dir
@@ -134,6 +135,9 @@ class Simulation:
                 "lower the control rate "
                 "(rates.control_hz), or give the simulation a recording_dir (mobman run does: "
                 "the recording then streams to the run folder)")
+        #: what the checks before the run accepted within their margins (the scenario builder
+        #: fills it)
+        self.feasibility_warnings: list[str] = []
         initialize()  # the compiled kernels' runtime, once per process
 
     @property
@@ -241,9 +245,12 @@ class Simulation:
                 if mine:
                     obstacle = int(min(mine)[1].split()[1])  # pairs name it "obstacle m"
                     what = f"environment.obstacles.{obstacle}"
-        return (f"blocked: the safety governor stopped the team for {g.stopped_s:.1f} s "
-                f"(safety.blocked_timeout), {label} {g.clearance:.3f} m from {what} "
-                f"(safety.stop_distance) at t = {cmd.t:.3f} s")
+        stopped = team.governor.stopped_time_s
+        return (f"blocked: the safety governor held the team below "
+                f"{100 * STALLED_SIGMA:.0f} % of its planned speed for {g.stopped_s:.1f} s "
+                f"without a break (safety.blocked_timeout, governor.stalled_s; stopped "
+                f"outright for {stopped:.2f} s in all, governor.stopped_s), {label} "
+                f"{g.clearance:.3f} m from {what} (safety.stop_distance) at t = {cmd.t:.3f} s")
 
     def _attach_payload_if_due(self, t: float) -> None:
         p = self.payload
@@ -289,9 +296,23 @@ class Simulation:
         gov = team.governor
         res.info["governor"] = None if gov is None else {
             "slowed_s": gov.slowed_time_s, "stopped_s": gov.stopped_time_s,
+            # the last stretch held below STALLED_SIGMA of the planned speed (blocked_timeout)
+            "stalled_s": gov.stopped_s,
             "trajectory_time_s": gov.tau,  # how far along the planned trajectory it got
+        }
+        acq = team.acquisition
+        res.info["acquisition_time_s"] = 0.0 if acq is None else acq.acquisition_time_s
+        filt = team.safety_filter
+        res.info["safety_filter"] = None if filt is None else {
+            "active_steps": filt.active_steps, "active_s": filt.active_steps * self.control_dt,
+            "max_change": filt.max_change,  # relative to the velocity limit
+            "min_barrier_m": filt.min_barrier if filt.min_barrier < float("inf") else None,
+            "fallbacks": filt.fallbacks,
         }
         contacts = getattr(self.plant, "contacts", None)
         if callable(contacts):  # a physics plant's contact log
             res.info["contacts"] = contacts()
+        self_contacts = getattr(self.plant, "self_contacts", None)
+        if callable(self_contacts):  # ... and its robots' own bodies against each other
+            res.info["self_contacts"] = self_contacts()
         res.info["unresponsive"] = _unresponsive_robots(res, team.models, self.control_dt)
