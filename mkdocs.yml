@@ -57,7 +57,9 @@ nav:
       - Command line and run folders: cli.md
       - MuJoCo: mujoco.md
       - Kinematic layer, pinv or QP: kinematic.md
+      - Adaptation and the command envelope: adaptation.md
       - Safety in the loop: safety-in-the-loop.md
+      - Safety by construction: safety.md
       - Campaigns: campaigns.md
   - Results:
       - Experiments: experiments.md
@@ -73,6 +75,4 @@ nav:
       - Viewer and figures: api/viz.md
       - Experiments: api/experiments.md
   # Pages other branches add (the lead enables them at merge):
-  # - Adaptation: adaptation.md
-  # - Safety: safety.md
   # - Reliability: reliability.md
