@@ -1,6 +1,7 @@
-"""The error boundary of mobman's entry points (the ``mobman`` commands, :func:`run_scenario`,
-:func:`run_sweep`): whatever goes wrong leaves as one :class:`mobman.MobmanError` with a
-one-line message naming what failed.
+"""The error boundary of mobman's entry points (the ``mobman`` commands,
+:func:`mobman.experiments.runner.run_scenario`, :func:`mobman.experiments.sweep.run_sweep`):
+whatever goes wrong leaves as one :class:`mobman.MobmanError` with a one-line message naming
+what failed.
 
 - :class:`mobman.MobmanError` passes unchanged (bad input: exit code 2).
 - ``OSError`` (a full or read-only disk, a name too long, a busy mount point, ...) and
