@@ -241,3 +241,26 @@ def test_scenario_toml_reloads_as_the_same_scenario():
     text = scenario_toml(sc.data, Path(EXAMPLES))
     again = Scenario.from_dict(tomllib.loads(text), "again", EXAMPLES)
     assert again.data == sc.data
+
+
+@pytest.mark.parametrize("obstacle,field", [
+    ({"kind": "cylinder", "center": [True, 0.0], "radius": 0.3, "height": 1.0}, "center.0"),
+    ({"kind": "cylinder", "center": [1e300, 0.0], "radius": 0.3, "height": 1.0}, "center.0"),
+    ({"kind": "cylinder", "center": [50.0, 0.0], "radius": 1e9, "height": 1.0}, "radius"),
+    ({"kind": "cylinder", "center": [50.0, 0.0], "radius": 0.3, "height": "1"}, "height"),
+    ({"kind": "box", "center": [50.0, 0.0], "size": ["1", 1, 1]}, "size.0"),
+    ({"kind": "box", "center": [50.0, 0.0], "size": [1, 1, 1], "yaw": 1e300}, "yaw"),
+])
+def test_obstacle_numbers_are_typed_and_ranged(obstacle, field):
+    d = experiment1_dict()
+    d["environment"] = {"obstacles": [obstacle]}
+    assert _refused(d, "environment.obstacles.0").field == f"environment.obstacles.0.{field}"
+
+
+@pytest.mark.parametrize("value,field", [(True, "formation.handedness"),
+                                         (2, "formation.handedness"),
+                                         ([1, False], "formation.handedness.1")])
+def test_handedness_is_plus_or_minus_one(value, field):
+    d = experiment1_dict()
+    d["formation"]["handedness"] = value
+    assert _refused(d, "formation.handedness").field == field

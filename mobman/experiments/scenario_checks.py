@@ -22,6 +22,7 @@ from mobman.experiments.scenario_schema import (
     MAX_SHAPE_TIMES,
     MAX_WAYPOINTS,
     NUM,
+    OBSTACLE_RANGES,
     PAYLOAD_MODELS,
     PLANT_ENGINES,
     QP_OPTIONS,
@@ -396,3 +397,20 @@ def _check_ranges(d: Mapping[str, Any], source: str) -> None:
             bounds = RANGES.get(f"kinematic.{key}")
             if bounds is not None:
                 _in_range(f"robots.{i}.kinematic.{key}", value, bounds, source)
+    obstacles = (d.get("environment") or {}).get("obstacles")
+    for k, ob in enumerate(obstacles if isinstance(obstacles, list) else []):
+        for key, value in (ob.items() if isinstance(ob, Mapping) else ()):
+            bounds = OBSTACLE_RANGES.get(key)
+            if bounds is not None:
+                field = f"environment.obstacles.{k}.{key}"
+                if isinstance(value, bool) or (value is not None and not isinstance(
+                        value, (list, *NUM))):
+                    raise ScenarioError(field, f"must be a number or a list of numbers, got "
+                                        f"{value!r}", source)
+                _in_range(field, value, bounds, source)
+    hand = (d.get("formation") or {}).get("handedness")
+    for j, h in enumerate(hand if isinstance(hand, list) else [hand]):
+        if h is not None and (isinstance(h, bool) or h not in (-1, 1)):
+            where = f"formation.handedness.{j}" if isinstance(hand, list) else \
+                "formation.handedness"
+            raise ScenarioError(where, f"must be +1 or -1, got {h!r}", source)

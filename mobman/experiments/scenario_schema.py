@@ -308,5 +308,10 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "shape": (-1e4, 1e4, True),                     # every shape entry [m or rad]
     "trajectory": (-1e6, 1e6, True),                # every number of the trajectory table
 }
+#: the ranges of an obstacle's numbers (``environment.obstacles.<k>.<key>``) [m, rad]
+OBSTACLE_RANGES: dict[str, tuple[float, float, bool]] = {
+    "center": (-1e4, 1e4, True), "radius": (0.0, 1e3, False), "height": (0.0, 1e3, False),
+    "size": (0.0, 1e3, False), "yaw": (-1e3, 1e3, True),
+}
 #: the largest magnitude of a QP option's number (weights, limits, solver tolerances)
 MAX_QP_NUMBER = 1e12

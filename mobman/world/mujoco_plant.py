@@ -251,6 +251,8 @@ class MujocoPlant:
             return
         self._warning_counts = counts
         for index, (now, before) in enumerate(zip(counts, seen, strict=True)):
+            if now < before:  # the data were reset (mj_resetData zeroes the counters)
+                before = 0
             if now <= before:
                 continue
             name, fatal = _WARNINGS.get(index, (f"warning {index}", False))
