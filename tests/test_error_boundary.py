@@ -143,3 +143,15 @@ def test_a_silent_server_does_not_hang_the_dask_connection():
             _connect(Client, f"tcp://127.0.0.1:{port}", timeout_s=1.0)
     finally:
         server.close()
+
+
+@pytest.mark.parametrize("scenario,out", [("examples/paper_experiment1.toml", "/tmp/x"),
+                                          (None, "/tmp/x"), ("sc", 3)])
+def test_run_scenario_refuses_arguments_of_the_wrong_type(scenario, out, exp1_scenario):
+    from mobman.experiments.runner import run_scenario
+
+    if scenario == "sc":
+        scenario = exp1_scenario(duration=0.3)
+    with pytest.raises(MobmanError) as info:
+        run_scenario(scenario, out)
+    assert not isinstance(info.value, InternalError)

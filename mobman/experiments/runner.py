@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from mobman.boundary import as_mobman_error, boundary
-from mobman.errors import InternalError
+from mobman.errors import InternalError, MobmanError
 from mobman.experiments.build import (
     build_plan,
     build_plant,
@@ -327,7 +327,12 @@ def run_scenario(
         The ``summary.json`` dict.
 
     """
-    what = f"running {getattr(scenario, 'source', 'the scenario')} into {os.fspath(out_dir)!r}"
+    if not isinstance(scenario, Scenario):
+        raise MobmanError(f"run_scenario: expected a Scenario (mobman.experiments.scenario."
+                          f"load_scenario(path)), got {type(scenario).__name__}")
+    if not isinstance(out_dir, (str, os.PathLike)):
+        raise MobmanError(f"run_scenario: out_dir must be a folder path, got {out_dir!r}")
+    what = f"running {scenario.source} into {os.fspath(out_dir)!r}"
     with _terminate_as_interrupt():
         with boundary(what):
             folder = RunFolder(out_dir, force)  # checked and locked before anything is built
