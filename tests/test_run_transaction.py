@@ -238,3 +238,16 @@ def test_sigterm_keeps_the_run_like_ctrl_c(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stop_reason"].startswith("interrupted at t = ")
     assert read_manifest(out)["complete"] is True
+
+
+def test_a_run_of_the_earlier_manifest_format_is_replaced_without_its_patterns(tmp_path):
+    out = tmp_path / "run"
+    _run(out, 1)
+    files = read_manifest(out)["files"]
+    (out / MANIFEST).write_text(json.dumps({"mobman_run": 1, "files": [*files, "*.png"]}))
+    (out / "mine.png").write_text("a user's figure")
+    with pytest.raises(MobmanError, match="mine.png"):
+        RunFolder(out)  # a pattern no longer claims a file
+    (out / "mine.png").unlink()
+    _run(out, 2)
+    assert _consistent(out, {2}) == 2

@@ -86,6 +86,8 @@ def read_manifest(folder: str | os.PathLike) -> dict[str, Any] | None:
         return None
     names = [f.split("/", 1)[0] if isinstance(f, str) and f.endswith("/*") else f
              for f in files]  # a folder mobman wrote whole was once listed as "name/*"
+    if data.get("mobman_run") == 1:  # an earlier format: its patterns match nothing now
+        names = [f for f in names if not (isinstance(f, str) and any(c in f for c in "*?["))]
     if not all(_valid_name(f) for f in names):
         return None
     run_id = data.get("run_id")
