@@ -83,9 +83,11 @@ def _report_safety(safety: dict) -> bool:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from mobman.experiments.run_folder import add_to_manifest
     from mobman.viz.figures import plot_run
 
-    for p in plot_run(args.dir, args.out):
+    out = args.dir if args.out is None else args.out
+    for p in plot_run(args.dir, args.out, note=lambda name: add_to_manifest(out, [name])):
         print(p)
     return 0
 

@@ -18,7 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mobman"
 
 #: Each layer may import those before it (and itself), never those after it.
 LAYERS = ["base", "robots", "control", "world", "viz", "experiments", "cli"]
-BASE = {"errors", "checks", "files", "jit", "_annotations", "_legacy"}
+BASE = {"errors", "checks", "files", "jit", "_annotations", "_legacy", "boundary"}
 
 
 def layer_of(module: str) -> str:

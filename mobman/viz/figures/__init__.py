@@ -141,9 +141,9 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, dpi: flo
         dpi: resolution [dots per inch]; a figure of size (w, h) [in] is
             ``round(w * dpi) x round(h * dpi)`` pixels (see :data:`FIGURE_SIZES_IN`).
         n_snapshots: instants drawn in the stroboscopic view.
-        note: called with each file's name before it is written; by default, when the
-            output folder is a mobman run, the name is listed in its manifest (the next
-            run into the folder then replaces the figures rather than refusing them).
+        note: called with each file's name before it is written (``mobman plot`` lists it
+            in the run folder's manifest: the next run into the folder then replaces the
+            figures rather than refusing them).
 
     Returns:
         Paths of the written files: ``stroboscopic.png``, ``pose_errors.png``,
@@ -173,15 +173,10 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, dpi: flo
     if run.min_clearance is not None:
         figures.append(("clearance", lambda: clearance_figure(run)))
     paths = []
-    if note is None:
-        from mobman.experiments.run_folder import add_to_manifest
-
-        def note(filename: str) -> None:
-            add_to_manifest(out, [filename])
-
     for name, build in figures:
         path = out / f"{name}.png"
-        note(path.name)
+        if note is not None:
+            note(path.name)
         buf = io.BytesIO()
         build().savefig(buf, dpi=dpi, format="png")
         write_new(path, buf.getvalue())  # never through a link planted in the folder
