@@ -251,3 +251,18 @@ def test_a_run_of_the_earlier_manifest_format_is_replaced_without_its_patterns(t
     (out / "mine.png").unlink()
     _run(out, 2)
     assert _consistent(out, {2}) == 2
+
+
+def test_a_folder_that_refuses_the_swap_gets_the_run_moved_in(tmp_path, monkeypatch):
+    import errno
+
+    out = tmp_path / "run"
+    _run(out, 1)
+
+    def busy(a, b):
+        raise OSError(errno.EBUSY, "Device or resource busy", str(a))
+
+    monkeypatch.setattr(rf, "_swap", busy)  # a bind mount os.path.ismount does not see
+    _run(out, 2)
+    assert _consistent(out, {2}) == 2
+    _no_leftovers(tmp_path, out)

@@ -458,8 +458,20 @@ class RunFolder:
             write_new(stage / JOURNAL, b"1")
             self._move_in(stage, p / f"{OLD}{self.run_id}", self._previous)
         else:
-            _swap(stage, p)
-            _delete_run(stage, self.notes)
+            try:
+                _swap(stage, p)
+            except OSError as exc:
+                if exc.errno not in (errno.EBUSY, errno.EXDEV, errno.EPERM, errno.EACCES,
+                                     errno.EINVAL):
+                    raise
+                # DIR cannot be swapped (a mount point ismount does not see): move in
+                inside = p / f"{STAGING}{self.run_id}"
+                os.replace(stage, inside)
+                self._stage = inside
+                write_new(inside / JOURNAL, b"1")
+                self._move_in(inside, p / f"{OLD}{self.run_id}", self._previous)
+            else:
+                _delete_run(stage, self.notes)
         self._stage = None
         self._created = []
         self.release()
