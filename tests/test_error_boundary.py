@@ -155,3 +155,10 @@ def test_run_scenario_refuses_arguments_of_the_wrong_type(scenario, out, exp1_sc
     with pytest.raises(MobmanError) as info:
         run_scenario(scenario, out)
     assert not isinstance(info.value, InternalError)
+
+
+@pytest.mark.parametrize("args", [["--scaling", "100000000"], ["--number", "1000000000"],
+                                  ["--repeats", "1000000"]])
+def test_bench_sizes_beyond_a_run_are_refused_at_once(args, capsys):
+    assert cli.main(["bench", "--quick", *args]) == 2
+    assert "mobman bench:" in capsys.readouterr().err

@@ -293,6 +293,20 @@ def bench_command(args: argparse.Namespace) -> int:
     if args.scaling is not None and any(n < 3 for n in args.scaling):
         print("mobman bench: --scaling needs robot counts >= 3", file=sys.stderr)
         return 2
+    from mobman.experiments.scenario_schema import MAX_ROBOTS
+
+    if args.scaling is not None and any(n > MAX_ROBOTS for n in args.scaling):
+        print(f"mobman bench: --scaling takes at most {MAX_ROBOTS} robots (a run's bound)",
+              file=sys.stderr)
+        return 2
+    number = getattr(args, "number", None)
+    if number is not None and number > 10_000_000:
+        print(f"mobman bench: --number must be <= 10000000, got {number}", file=sys.stderr)
+        return 2
+    repeats = getattr(args, "repeats", None)
+    if repeats is not None and repeats > 10_000:
+        print(f"mobman bench: --repeats must be <= 10000, got {repeats}", file=sys.stderr)
+        return 2
     out = getattr(args, "out", None)
     if out is not None:
         try:
