@@ -60,6 +60,7 @@ nav:
       - Adaptation and the command envelope: adaptation.md
       - Safety in the loop: safety-in-the-loop.md
       - Safety by construction: safety.md
+      - Reliability: reliability.md
       - Campaigns: campaigns.md
   - Results:
       - Experiments: experiments.md
@@ -74,5 +75,3 @@ nav:
       - Simulated world: api/world.md
       - Viewer and figures: api/viz.md
       - Experiments: api/experiments.md
-  # Pages other branches add (the lead enables them at merge):
-  # - Reliability: reliability.md

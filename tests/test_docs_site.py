@@ -20,8 +20,6 @@ from mobman.experiments.scenario_reference import scenario_reference_markdown
 
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
-#: pages other work adds under these names (their nav entries wait, commented out, in mkdocs.yml)
-RESERVED = ("adaptation.md", "safety.md", "reliability.md")
 
 
 def public_modules() -> list[str]:
@@ -83,19 +81,6 @@ def test_the_scenario_reference_is_generated_from_the_schema() -> None:
         assert f"### `{kind}`" in page
     for key in scenario_schema.QP_OPTIONS:
         assert f"`kinematic.qp.{key}`" in page
-
-
-def test_the_pages_other_work_adds_have_their_nav_entries() -> None:
-    """adaptation.md, safety.md, reliability.md come with other work: listed in the nav when the
-    page exists, a commented-out entry until then (mkdocs --strict refuses a missing page)."""
-    nav = (ROOT / "mkdocs.yml").read_text()
-    for name in RESERVED:
-        active = re.search(rf"^\s*- [\w ]+: {name}$", nav, re.M)
-        commented = re.search(rf"^\s*# - [\w ]+: {name}$", nav, re.M)
-        if (DOCS / name).exists():
-            assert active, f"{name} exists: list it in mkdocs.yml's nav"
-        else:
-            assert commented and not active, name
 
 
 def test_user_facing_text_names_no_issue_numbers() -> None:

@@ -238,3 +238,31 @@ def test_sigterm_keeps_the_run_like_ctrl_c(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stop_reason"].startswith("interrupted at t = ")
     assert read_manifest(out)["complete"] is True
+
+
+def test_a_run_of_the_earlier_manifest_format_is_replaced_without_its_patterns(tmp_path):
+    out = tmp_path / "run"
+    _run(out, 1)
+    files = read_manifest(out)["files"]
+    (out / MANIFEST).write_text(json.dumps({"mobman_run": 1, "files": [*files, "*.png"]}))
+    (out / "mine.png").write_text("a user's figure")
+    with pytest.raises(MobmanError, match="mine.png"):
+        RunFolder(out)  # a pattern no longer claims a file
+    (out / "mine.png").unlink()
+    _run(out, 2)
+    assert _consistent(out, {2}) == 2
+
+
+def test_a_folder_that_refuses_the_swap_gets_the_run_moved_in(tmp_path, monkeypatch):
+    import errno
+
+    out = tmp_path / "run"
+    _run(out, 1)
+
+    def busy(a, b):
+        raise OSError(errno.EBUSY, "Device or resource busy", str(a))
+
+    monkeypatch.setattr(rf, "_swap", busy)  # a bind mount os.path.ismount does not see
+    _run(out, 2)
+    assert _consistent(out, {2}) == 2
+    _no_leftovers(tmp_path, out)

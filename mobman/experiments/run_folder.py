@@ -86,6 +86,8 @@ def read_manifest(folder: str | os.PathLike) -> dict[str, Any] | None:
         return None
     names = [f.split("/", 1)[0] if isinstance(f, str) and f.endswith("/*") else f
              for f in files]  # a folder mobman wrote whole was once listed as "name/*"
+    if data.get("mobman_run") == 1:  # an earlier format: its patterns match nothing now
+        names = [f for f in names if not (isinstance(f, str) and any(c in f for c in "*?["))]
     if not all(_valid_name(f) for f in names):
         return None
     run_id = data.get("run_id")
@@ -456,8 +458,20 @@ class RunFolder:
             write_new(stage / JOURNAL, b"1")
             self._move_in(stage, p / f"{OLD}{self.run_id}", self._previous)
         else:
-            _swap(stage, p)
-            _delete_run(stage, self.notes)
+            try:
+                _swap(stage, p)
+            except OSError as exc:
+                if exc.errno not in (errno.EBUSY, errno.EXDEV, errno.EPERM, errno.EACCES,
+                                     errno.EINVAL):
+                    raise
+                # DIR cannot be swapped (a mount point ismount does not see): move in
+                inside = p / f"{STAGING}{self.run_id}"
+                os.replace(stage, inside)
+                self._stage = inside
+                write_new(inside / JOURNAL, b"1")
+                self._move_in(inside, p / f"{OLD}{self.run_id}", self._previous)
+            else:
+                _delete_run(stage, self.notes)
         self._stage = None
         self._created = []
         self.release()
