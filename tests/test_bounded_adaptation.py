@@ -184,7 +184,7 @@ def test_each_check_trips_naming_robot_joint_and_quantity(quantity):
     s = sup.state
     assert s.status == "stopping" and s.quantity == quantity, s
     if quantity != "non_finite":
-        assert "(envelope." in s.reason  # the setting that decided it
+        assert "envelope." in s.reason.removeprefix("envelope:")  # the setting that decided it
     if quantity != "formation_error":
         assert s.robot == 1 and s.reason.startswith("envelope: B")
     if quantity in ("velocity", "velocity_error", "joint_limit"):

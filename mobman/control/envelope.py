@@ -6,7 +6,7 @@ supervisor watches what the loop does with them and, when a robot has clearly le
 its controller was designed for, brings the whole team to a controlled stop:
 
 - ``velocity``: a measured velocity beyond ``velocity_ratio`` times its limit for
-  ``hold_s`` [s];
+  ``hold_s`` [s] (bursts add up: a step below the threshold takes back a third of its length);
 - ``velocity_error``: ``|sat(v_c) - v|`` beyond ``velocity_error_ratio`` times the input's
   limit for ``velocity_error_hold_s`` [s], with the kinematic command saturated to the limits
   (the servo no longer follows what it can follow; a command beyond a limit is no failure);
@@ -211,15 +211,16 @@ class EnvelopeSupervisor:
             if j >= 0:
                 return self._trip(t, i, self._inputs[i][j], "velocity",
                                   f"velocity {abs(vs[i][j]) / lim[j]:.2f}x its limit "
-                                  f"{lim[j]:g} for {self._over_v[i][j]:.2f} s "
-                                  "(envelope.velocity_ratio)")
+                                  f"{lim[j]:g} (beyond {s.velocity_ratio:g}x for "
+                                  f"{self._over_v[i][j]:.2f} s, envelope.velocity_ratio)")
             j = _timed_error(v_cs[i], vs[i], lim, s.velocity_error_ratio, dt, self._over_e[i],
                              s.velocity_error_hold_s)
             if j >= 0:
                 err = abs(min(max(v_cs[i][j], -lim[j]), lim[j]) - vs[i][j])
                 return self._trip(t, i, self._inputs[i][j], "velocity_error",
-                                  f"velocity error {err / lim[j]:.2f}x its limit for "
-                                  f"{self._over_e[i][j]:.2f} s (envelope.velocity_error_ratio)")
+                                  f"velocity error {err / lim[j]:.2f}x its limit (beyond "
+                                  f"{s.velocity_error_ratio:g}x for {self._over_e[i][j]:.2f} s, "
+                                  "envelope.velocity_error_ratio)")
             j = _beyond(qs[i], self._lower[i], self._upper[i], s.joint_limit_margin)
             if j >= 0:
                 lo, hi = self._lower[i][j], self._upper[i][j]
@@ -291,8 +292,9 @@ class EnvelopeSupervisor:
 
 @jit
 def _timed_over(x, limit, ratio, dt, timer, hold) -> int:
-    """Advance each entry's time beyond ``ratio * limit`` (reset below it); the first entry
-    whose time reaches ``hold``, or -1.
+    """Advance each entry's time beyond ``ratio * limit`` (a step below it takes back a third
+    of its length: bursts add up, a single one fades); the first entry whose time reaches
+    ``hold``, or -1.
     """
     first = -1
     for j in range(x.shape[0]):
@@ -300,8 +302,8 @@ def _timed_over(x, limit, ratio, dt, timer, hold) -> int:
             timer[j] += dt
             if timer[j] >= hold - 1e-12 and first < 0:
                 first = j
-        else:
-            timer[j] = 0.0
+        elif timer[j] > 0.0:
+            timer[j] = max(timer[j] - dt / 3.0, 0.0)
     return first
 
 
@@ -315,8 +317,8 @@ def _timed_error(v_c, v, limit, ratio, dt, timer, hold) -> int:
             timer[j] += dt
             if timer[j] >= hold - 1e-12 and first < 0:
                 first = j
-        else:
-            timer[j] = 0.0
+        elif timer[j] > 0.0:
+            timer[j] = max(timer[j] - dt / 3.0, 0.0)
     return first
 
 
