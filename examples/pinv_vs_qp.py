@@ -5,8 +5,10 @@ the object low, with shoulders limited to +-0.9 rad.
     python examples/pinv_vs_qp.py [--duration 30] [--quick]
 
 Prints, per method, the RMS formation error, the largest error after the transient, the
-largest joint-limit violation and the time the kinematic layer took per step. Eq. 13 tracks
-better by going past the limits; the QP keeps the joints inside and gives up some height.
+largest joint-limit violation and the time the kinematic layer took per step, then the stop
+reason of a run that stopped early. Eq. 13 drives the shoulders past their limits, until the
+envelope supervisor stops the team (a joint 0.1 rad past its limit, ``[envelope]
+joint_limit_margin``); the QP keeps the joints inside and completes.
 """
 
 import argparse
@@ -28,6 +30,7 @@ def main() -> None:
     print("| method | RMS position error [m] | max error after transient [m] "
           "| joint-limit violation [rad] | kinematic layer [us/step] |")
     print("|---|---|---|---|---|")
+    stopped = []
     with tempfile.TemporaryDirectory() as tmp:
         for method in ("pinv", "qp"):
             overrides = [f"duration={duration}", f"analysis.transient_s={duration / 2}",
@@ -44,6 +47,10 @@ def main() -> None:
                 violation = max(violation.values(), default=0.0)
             us = s["controller_time_per_step_us"]["kinematic"]
             print(f"| {method} | {rms_pos:.4f} | {worst:.4f} | {violation:.4f} | {us:.1f} |")
+            if not s["completed"]:
+                stopped.append(f"{method}: {s['stop_reason']}")
+    for line in stopped:  # e.g. the envelope supervisor stopping a joint past its limit
+        print(line)
 
 
 if __name__ == "__main__":
