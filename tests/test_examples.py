@@ -128,6 +128,21 @@ def test_monte_carlo_quick(tmp_path) -> None:
     assert re.search(r"\| 30% \| adaptive \| 2 \|", out), out
 
 
+def test_adaptation_soak_quick() -> None:
+    """examples/adaptation_soak.py: every bundled robot as a team of three (and ten_robots),
+    noise at twice the fault tests' level, with and without a payload step: every run completes,
+    no servo reference leaves its envelope, the step guard never acts (measured: 0 in all 14)."""
+    out = run_example("adaptation_soak.py", "--quick", timeout=300)
+    rows = [line.split("|")[1:-1] for line in out.splitlines()
+            if line.startswith("| ") and not line.startswith("| team")]
+    assert len(rows) == 14, out
+    for row in rows:
+        cells = [c.strip() for c in row]
+        assert cells[3] == "yes", out
+        assert float(cells[7]) <= 1.0 + 1e-9, out
+        assert cells[9] == "0", out
+
+
 def test_bench_step_quick() -> None:
     out = run_example("bench_step.py", "--quick", timeout=240)
     assert "real-time factor" in out, out
