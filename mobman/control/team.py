@@ -683,7 +683,7 @@ class TeamController:
             self._modes_before_stop = [rc.compensation.mode for rc in self.robots]
             for rc in self.robots:
                 comp = rc.compensation
-                comp.reset()  # the initial estimates, in the box
+                comp.chi_hat[:] = comp.chi_hat0  # the initial estimates (their drift is kept)
                 if comp.mode == "adaptive":
                     comp.mode = "fixed"
         v_cs = envelope.stop_commands(dt, qs, vs)
