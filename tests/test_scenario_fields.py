@@ -41,3 +41,16 @@ def test_a_relative_urdf_resolves_against_the_scenario_folder(tmp_path, monkeypa
                      "--no-replay", "--allow-incomplete", "--set", "duration=0.5", "--set",
                      'robots.0.model={robot = "paper", urdf = "../urdf/paper_mm.urdf"}'])
     assert code == 0
+
+
+@pytest.mark.parametrize("value", ["fixed", 'a "quoted" value', 3, 0.5, True, [1.0, 2.0],
+                                   {"method": "qp", "K": 2.0}, float("inf")])
+def test_python_overrides_are_echoed_as_the_set_items_that_give_them_back(value):
+    """An override given as a Python value is echoed as a ``--set`` item (a TOML literal) that
+    parses back to the same value."""
+    from mobman.experiments.overrides import override_item, parse_value
+
+    item = override_item("dynamics.mode", value)
+    key, text = item.split("=", 1)
+    assert key == "dynamics.mode"
+    assert parse_value(text) == value

@@ -18,7 +18,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["apply_override_values", "apply_overrides", "parse_value"]
+__all__ = ["apply_override_values", "apply_overrides", "override_item", "parse_value",
+           "toml_literal"]
 
 
 def parse_value(text: str) -> Any:
@@ -36,6 +37,35 @@ def parse_value(text: str) -> Any:
         raise ScenarioError("--set", f"{text!r}: one value expected, found more after it "
                             f"({', '.join(k for k in doc if k != 'v')})")
     return doc["v"]
+
+
+def toml_literal(value: Any) -> str:
+    """``value`` as the TOML literal :func:`parse_value` reads back (strings double-quoted
+    with escapes, ``true``/``false``, arrays, inline tables, ``inf``/``nan``).
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if value != value:
+            return "nan"
+        if value in (float("inf"), float("-inf")):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, Mapping):
+        items = ", ".join(f"{json.dumps(str(k))} = {toml_literal(v)}" for k, v in value.items())
+        return "{" + items + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
+    return json.dumps(str(value))
+
+
+def override_item(key: str, value: Any) -> str:
+    """The ``--set`` item that sets ``key`` to the Python ``value``: ``key=<TOML literal>``."""
+    return f"{key}={toml_literal(value)}"
 
 
 def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:

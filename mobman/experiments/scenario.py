@@ -19,6 +19,7 @@ from mobman.experiments.config import ScenarioConfig
 from mobman.experiments.overrides import (
     apply_override_values,
     apply_overrides,
+    override_item,
     parse_value,
     tomllib,
 )
@@ -167,7 +168,7 @@ def load_scenario(
         d = validate(raw, str(path))
     except ScenarioError as exc:
         raise attribute(exc, str(path), overrides, values) from None
-    applied = tuple(overrides) + tuple(f"{k}={v!r}" for k, v in (values or {}).items())
+    applied = tuple(overrides) + tuple(override_item(k, v) for k, v in (values or {}).items())
     return Scenario(d, str(path), Path(path).resolve().parent, applied)
 
 
@@ -178,7 +179,8 @@ def attribute(exc: ScenarioError, path: str, overrides: Sequence[str] = (),
     """
     field = exc.field
     keys = [(item.split("=", 1)[0].strip(), f"--set {item}") for item in overrides
-            if "=" in item] + [(k, f"override {k}={v!r}") for k, v in (values or {}).items()]
+            if "=" in item]
+    keys += [(k, f"override {override_item(k, v)}") for k, v in (values or {}).items()]
     for key, where in reversed(keys):  # the last override of a key wins
         if field == key or field.startswith(key + ".") or key.startswith(field + "."):
             return ScenarioError(field, exc.problem, f"{path} ({where})")
