@@ -61,6 +61,7 @@ nav:
       - Safety in the loop: safety-in-the-loop.md
       - Safety by construction: safety.md
       - Reliability: reliability.md
+      - The team over a network: deployment.md
       - Campaigns: campaigns.md
   - Results:
       - Experiments: experiments.md
@@ -75,3 +76,4 @@ nav:
       - Simulated world: api/world.md
       - Viewer and figures: api/viz.md
       - Experiments: api/experiments.md
+      - Deployment: api/deployment.md

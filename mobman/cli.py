@@ -1,4 +1,4 @@
-"""The ``mobman`` command line: robots, run, plot, bench, sweep."""
+"""The ``mobman`` command line: robots, run, node, plot, bench, sweep."""
 
 from __future__ import annotations
 
@@ -74,8 +74,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     collided = _report_safety(summary.get("safety") or {})
     done = _report_task(summary.get("task") or {})
     print(f"results in {args.out}")
-    if (summary.get("envelope") or {}).get("status", "ok") != "ok":
-        return 5  # the envelope supervisor stopped the team
+    if (summary.get("network") or {}).get("lost_nodes"):
+        return 3  # a node was lost: the team was stopped, the run ended early
+    if (summary.get("envelope") or {}).get("status") == "stopped":
+        return 5  # the run ended with the envelope supervisor's controlled stop
     if not summary["completed"]:
         return 3
     if collided and not args.allow_collisions:
@@ -126,6 +128,30 @@ def _report_safety(safety: dict) -> bool:
     if below > 0:
         print(f"end-effectors below the floor for {below:.2f} s")
     return bool(collisions)
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from mobman.experiments.scenario import load_scenario
+
+    if args.role == "plant":
+        if not args.out:
+            print("mobman: error: mobman node plant needs --out (the run folder)",
+                  file=sys.stderr)
+            return 2
+        args.set = [*(args.set or ()), "deployment.mode=zenoh", "deployment.launch=false"]
+        if args.listen:
+            args.set.append(f"deployment.listen={args.listen}")
+        for name, value in (("viz", False), ("no_replay", False), ("no_plots", False),
+                            ("speed", 1.0), ("open", False), ("host", "127.0.0.1"),
+                            ("allow_remote", False), ("quiet", False), ("force", False),
+                            ("allow_collisions", False)):
+            setattr(args, name, getattr(args, name, value))
+        return _cmd_run(args)
+    from mobman.deployment.launcher import run_node
+
+    sc = load_scenario(args.scenario, args.set or ())
+    return run_node(args.role, sc, args.robot, [args.listen] if args.listen else [],
+                    [args.connect] if args.connect else [])
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -190,6 +216,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit with 0 even when the run did not do its task: trajectory "
                         "unfinished or error beyond [task] tolerance (default: exit code 6)")
     s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("node", help="run one node of a deployed team (docs/deployment.md)")
+    s.add_argument("role", choices=("formation", "robot", "plant"))
+    s.add_argument("scenario")
+    s.add_argument("--robot", type=int, default=None, metavar="I",
+                   help="robot node: its index (robots I*k .. I*k+k-1, k = "
+                        "deployment.robots_per_process)")
+    s.add_argument("--connect", default=None, metavar="ENDPOINT",
+                   help="a Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447")
+    s.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help="a Zenoh endpoint to listen on (plant default: tcp/127.0.0.1:7447)")
+    s.add_argument("--out", default=None, help="plant node: the run folder")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario value (the same on every node; repeatable)")
+    s.add_argument("--quiet", action="store_true", help="plant node: no progress bar")
+    s.add_argument("--force", action="store_true")
+    s.set_defaults(func=_cmd_node)
 
     s = sub.add_parser("plot", help="regenerate the plots of a run directory")
     s.add_argument("dir")

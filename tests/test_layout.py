@@ -17,7 +17,7 @@ from mobman._legacy import MOVED
 PACKAGE = Path(__file__).resolve().parents[1] / "mobman"
 
 #: Each layer may import those before it (and itself), never those after it.
-LAYERS = ["base", "robots", "control", "world", "viz", "experiments", "cli"]
+LAYERS = ["base", "robots", "control", "world", "viz", "experiments", "deployment", "cli"]
 BASE = {"errors", "checks", "files", "jit", "_annotations", "_legacy", "boundary"}
 
 
@@ -94,7 +94,10 @@ def test_imports_run_downwards(path: Path):
             assert target == "mobman" or mine == "base", f"{me} imports {target}"
             continue
         if me.startswith("mobman.control.team") and func == "from_scenario":
-            continue  # the one call-time crossing, documented in TeamController.from_scenario
+            continue  # a call-time crossing, documented in TeamController.from_scenario
+        if (me == "mobman.experiments.runner" and target.startswith("mobman.deployment.")
+                and func in ("run_scenario", "_run")):  # _run: run_scenario's body
+            continue  # the other: run_scenario hands a deployment.mode = "zenoh" run over
         assert LAYERS.index(theirs) <= LAYERS.index(mine), (
             f"{me} ({mine}) imports {target} ({theirs}), a layer above it")
 

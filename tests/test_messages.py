@@ -67,7 +67,7 @@ def test_did_you_mean_only_for_close_names() -> None:
 def _run_piped(*extra: str) -> str:
     out = subprocess.run(
         [sys.executable, "-m", "mobman", "run", EXP1, "--out", "OUT", "--no-plots",
-         "--no-replay", "--set", "duration=6", *extra],
+         "--no-replay", "--allow-incomplete", "--set", "duration=6", *extra],
         capture_output=True, text=True, timeout=300, check=True, cwd=EXTRA_DIR[0],
     )
     return out.stdout

@@ -63,7 +63,8 @@ def test_a_too_fast_servo_for_the_plant_rate_stops_the_run(tmp_path, capsys):
 def test_a_healthy_run_has_no_engine_warnings(tmp_path):
     out = tmp_path / "r"
     assert cli.main(["run", EXP1, "--out", str(out), "--quiet", "--no-plots", "--no-replay",
-                     "--set", "plant.engine=mujoco", "--set", "duration=0.5"]) in (0, 4)
+                     "--set", "plant.engine=mujoco", "--set", "duration=0.5",
+                     "--allow-incomplete"]) in (0, 4)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["completed"] is True
     assert not any(w.startswith("MuJoCo at") for w in summary["plant_warnings"])

@@ -184,6 +184,9 @@ def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float =
                                        "radius": cyl, "height": 0.5}]},
         "avoidance": {"enabled": False},
         "safety": {"governor": False},
+        # the adversarial commands drive the arms past their limits, which the envelope
+        # supervisor would stop: this is the filter's guarantee alone
+        "envelope": {"enabled": False},
         "faults": {"on_breakdown": "continue"},
         "dynamics": {"mode": "fixed", "parameter_error": 0.0},
     }

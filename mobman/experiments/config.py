@@ -21,12 +21,11 @@ if TYPE_CHECKING:
     from mobman.world.environment import Obstacle
 
 __all__ = [
-    "AcquisitionConfig", "AnalysisConfig", "AvoidanceConfig", "DisturbanceConfig", "DynamicsConfig",
-    "EnvelopeConfig",
-    "EnvironmentConfig", "FaultsConfig", "FormationConfig", "KinematicConfig", "LaserConfig",
-    "PayloadConfig", "PlantConfig", "PoseConfig", "QPOptions", "RatesConfig", "RobotConfig",
-    "SafetyConfig", "ScenarioConfig", "ShapeConfig", "TaskConfig", "TrajectoryConfig", "freeze",
-    "thaw",
+    "AcquisitionConfig", "AnalysisConfig", "AvoidanceConfig", "DeploymentConfig",
+    "DisturbanceConfig", "DynamicsConfig", "EnvelopeConfig", "EnvironmentConfig", "FaultsConfig",
+    "FormationConfig", "KinematicConfig", "LaserConfig", "NetworkConfig", "PayloadConfig",
+    "PlantConfig", "PoseConfig", "QPOptions", "RatesConfig", "RobotConfig", "SafetyConfig",
+    "ScenarioConfig", "ShapeConfig", "TaskConfig", "TrajectoryConfig", "freeze", "thaw",
 ]
 
 #: a gain: one number for every entry, or one number per entry
@@ -392,6 +391,31 @@ class FaultsConfig:
 
 
 @dataclass(frozen=True)
+class DeploymentConfig:
+    """``[deployment]``: where the layers run (:mod:`mobman.deployment`)."""
+
+    mode: str  #: ``"process"`` (one process) or ``"zenoh"`` (a process per node)
+    robots_per_process: int  #: robots a robot node hosts
+    launch: bool  #: start the nodes' processes (False: started by hand)
+    key_prefix: str  #: the prefix of every message key
+    deadline_s: float  #: [s wall] wait for the current step's message, then hold the last
+    startup_timeout_s: float  #: [s wall] for the nodes to start
+    lost_after_s: float  #: [s wall] silence after which a node is lost
+    heartbeat_s: float  #: [s wall] heartbeat period
+    listen: str  #: the plant node's endpoint ("": loopback, a free port)
+    zenoh: Mapping[str, Any]  #: more Zenoh settings (config path -> value)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """``[network]``: faults added at the sending side of every link."""
+
+    latency_s: float  #: [s] added delay
+    jitter_s: float  #: [s] uniform extra delay in [0, jitter_s]
+    loss: float  #: probability that a message is dropped
+
+
+@dataclass(frozen=True)
 class ScenarioConfig:
     """A whole scenario, typed and immutable."""
 
@@ -416,6 +440,8 @@ class ScenarioConfig:
     faults: FaultsConfig
     task: TaskConfig
     acquisition: AcquisitionConfig
+    deployment: DeploymentConfig | None = None
+    network: NetworkConfig | None = None
     name: str | None = None
     description: str | None = None
 
@@ -470,6 +496,10 @@ class ScenarioConfig:
                 "tolerance_m", "tolerance_rad", "min_trajectory_fraction")),
             acquisition=_section(AcquisitionConfig, d["acquisition"], tuple(
                 k for k in d["acquisition"] if k != "enabled")),
+            deployment=_section(DeploymentConfig, {**d["deployment"], "zenoh": freeze(
+                d["deployment"]["zenoh"])}, ("deadline_s", "startup_timeout_s", "lost_after_s",
+                                             "heartbeat_s")),
+            network=_section(NetworkConfig, d["network"], ("latency_s", "jitter_s", "loss")),
         )
 
     def kinematic_for(self, i: int) -> KinematicConfig:

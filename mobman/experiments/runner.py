@@ -215,6 +215,7 @@ def summarize(sc: Scenario, sim: Simulation, res: Results) -> dict[str, Any]:
         "jit_compile_s": res.info.get("jit_compile_s", 0.0),
         "real_time_factor": sim_time / res.wall_time_s if res.wall_time_s > 0 else None,
         "rates_hz": dict(d["rates"]),
+        **({"network": res.info["network"]} if "network" in res.info else {}),
     }
 
 
@@ -450,6 +451,10 @@ def _run(scenario: Scenario, folder: RunFolder, *, live: bool, replay: bool, plo
     sim = build_simulation(scenario, recording_dir=recording)
     for warning in getattr(sim, "feasibility_warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
+    if scenario.config.deployment.mode == "zenoh":  # every layer its own process
+        from mobman.deployment.launcher import build_deployment
+
+        sim = build_deployment(scenario, sim)
     folder.note("scenario.toml")
     write_new(out / "scenario.toml",
               scenario_toml(scenario.data, scenario.base_dir).encode("utf-8"))

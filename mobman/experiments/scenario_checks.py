@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
 
 from mobman.errors import MobmanError, ScenarioError, did_you_mean
 from mobman.experiments.scenario_schema import (
     DEFAULTS,
+    DEPLOYMENT_MODES,
     INFINITE_OK,
+    KEY_PREFIX_PATTERN,
     MAX_OBSTACLES,
     MAX_QP_NUMBER,
     MAX_ROBOTS,
@@ -78,6 +81,37 @@ def _positive(d: Mapping[str, Any], key: str, field: str, source: str, allow_zer
         raise ScenarioError(field, f"must be {'>= 0' if allow_zero else '> 0'}, got {v!r}", source)
 
 
+def _check_deployment(d: dict[str, Any], source: str) -> None:
+    """``[deployment]`` and ``[network]`` (docs/deployment.md)."""
+    dep, net = d["deployment"], d["network"]
+    if dep["mode"] not in DEPLOYMENT_MODES:
+        raise ScenarioError("deployment.mode", f"unknown mode {dep['mode']!r}"
+                            f"{did_you_mean(dep['mode'], DEPLOYMENT_MODES)}; valid: "
+                            f"{', '.join(DEPLOYMENT_MODES)}", source)
+    rpp = dep["robots_per_process"]
+    if not 1 <= rpp <= MAX_ROBOTS:
+        raise ScenarioError("deployment.robots_per_process",
+                            f"must be an integer in [1, {MAX_ROBOTS}], got {rpp}", source)
+    for k in ("deadline_s", "startup_timeout_s", "lost_after_s", "heartbeat_s"):
+        _positive(dep, k, f"deployment.{k}", source)
+    if dep["heartbeat_s"] >= dep["lost_after_s"]:
+        raise ScenarioError("deployment.heartbeat_s", f"must be shorter than "
+                            f"deployment.lost_after_s ({dep['lost_after_s']} s), got "
+                            f"{dep['heartbeat_s']}", source)
+    if not re.match(KEY_PREFIX_PATTERN, dep["key_prefix"]):
+        raise ScenarioError("deployment.key_prefix", f"{dep['key_prefix']!r} is not a key "
+                            "prefix (segments of letters, digits, '_' or '-' separated by "
+                            "'/', no wildcard)", source)
+    listen = dep["listen"]
+    if listen and not re.match(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$", listen):
+        raise ScenarioError("deployment.listen", f"{listen!r} is not a Zenoh endpoint "
+                            "(e.g. tcp/127.0.0.1:7447)", source)
+    for k in ("latency_s", "jitter_s"):
+        _positive(net, k, f"network.{k}", source, allow_zero=True)
+    if not (isinstance(net["loss"], NUM) and 0 <= net["loss"] < 1):
+        raise ScenarioError("network.loss", f"must be in [0, 1), got {net['loss']!r}", source)
+
+
 def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     """Check every field of a scenario dict and return it with defaults filled in."""
     if not isinstance(data, Mapping):
@@ -93,7 +127,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
             d.setdefault(key, default)
     for section in ("rates", "plant", "formation", "trajectory", "kinematic", "dynamics", "payload",
                     "disturbance", "environment", "avoidance", "laser", "analysis", "faults",
-                    "safety", "envelope", "task", "acquisition"):
+                    "safety", "envelope", "task", "acquisition", "deployment", "network"):
         if section == "trajectory":
             _check_type("trajectory.kind", d["trajectory"]["kind"], str, source)
             continue
@@ -219,6 +253,7 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     if ur is not None and not 0 <= ur < len(robots):
         raise ScenarioError("faults.unresponsive_robot",
                             f"must be a robot index in [0, {len(robots)}), got {ur}", source)
+    _check_deployment(d, source)
     if d["formation"]["jacobian_at"] not in ("actual", "desired"):
         raise ScenarioError("formation.jacobian_at", "must be 'actual' or 'desired'", source)
     if d["seed"] < 0 or d["seed"] >= 2**63:

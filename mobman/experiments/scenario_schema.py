@@ -158,6 +158,24 @@ breakdown_position_m = 1.0 # formation error beyond which the run reports a brea
 breakdown_angle_rad = 1.0  # ... [rad]
 on_breakdown = "stop"      # or "continue"
 
+[deployment]               # where the layers run (docs/deployment.md)
+mode = "process"           # one process, or "zenoh": every node its own process on Eclipse Zenoh
+robots_per_process = 1     # robots a robot node hosts
+launch = true              # start the nodes (false: they are started by hand, `mobman node`)
+key_prefix = "mobman"      # the messages' keys: <key_prefix>/state, .../command/<node>, ...
+deadline_s = 1.0           # [s wall] a node waits this long for the current step's message, then
+                           # holds the last one (counted late)
+startup_timeout_s = 120.0  # [s wall] the nodes have this long to start (and load their kernels)
+lost_after_s = 2.0         # [s wall] a node silent this long (or its liveliness gone) is lost
+heartbeat_s = 0.05         # [s wall] period of every node's heartbeat
+listen = ""                # the plant node's endpoint ("": tcp/127.0.0.1 on a free port)
+zenoh = {}                 # more Zenoh settings: {"transport/link/tls/root_ca_certificate" = ...}
+
+[network]                  # faults added at the sending side of every Zenoh link
+latency_s = 0.0            # [s] added delay (in simulated time in lock-step)
+jitter_s = 0.0             # [s] uniform extra delay in [0, jitter_s]
+loss = 0.0                 # probability that a message is dropped, in [0, 1)
+
 [analysis]
 transient_s = 15.0         # default: a quarter of the run
 position_tolerance = 0.02  # [m]
@@ -175,13 +193,19 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["DEFAULTS", "INFINITE_OK", "MAX_OBSTACLES", "MAX_ROBOTS", "MAX_SHAPE_TIMES",
-           "MAX_WAYPOINTS", "NUM", "PAYLOAD_MODELS", "PLANT_ENGINES", "QP_OPTIONS", "SCHEMA"]
+__all__ = ["DEFAULTS", "DEPLOYMENT_MODES", "INFINITE_OK", "KEY_PREFIX_PATTERN", "MAX_OBSTACLES",
+           "MAX_ROBOTS", "MAX_SHAPE_TIMES", "MAX_WAYPOINTS", "NUM", "PAYLOAD_MODELS",
+           "PLANT_ENGINES", "QP_OPTIONS", "SCHEMA"]
 
 #: the number types of a numeric field (an integer is accepted where a number is expected)
 NUM = (int, float)
 #: the simulated robots' engines (``[plant] engine``)
 PLANT_ENGINES = ("pinocchio", "mujoco")
+#: where the layers run (``[deployment] mode``)
+DEPLOYMENT_MODES = ("process", "zenoh")
+#: a message key prefix (``[deployment] key_prefix``): segments of letters, digits, ``_``,
+#: ``-`` separated by ``/``, no wildcard
+KEY_PREFIX_PATTERN = r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$"
 #: the carried object's models (``[payload] model``)
 PAYLOAD_MODELS = ("point", "rigid")
 #: keys whose value may be infinite (TOML ``inf``)
@@ -195,7 +219,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "kinematic": dict, "dynamics": dict, "payload": dict, "disturbance": dict,
         "environment": dict, "avoidance": dict, "laser": dict, "analysis": dict,
         "faults": dict, "plant": dict, "safety": dict, "envelope": dict, "task": dict,
-        "acquisition": dict,
+        "acquisition": dict, "deployment": dict, "network": dict,
     },
     "rates": {"plant_hz": NUM, "control_hz": NUM},
     "plant": {"engine": str},
@@ -239,6 +263,10 @@ SCHEMA: dict[str, dict[str, Any]] = {
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
     "task": {"tolerance_m": NUM, "tolerance_rad": NUM, "min_trajectory_fraction": NUM},
+    "deployment": {"mode": str, "robots_per_process": int, "launch": bool, "key_prefix": str,
+                   "deadline_s": NUM, "startup_timeout_s": NUM, "lost_after_s": NUM,
+                   "heartbeat_s": NUM, "listen": str, "zenoh": dict},
+    "network": {"latency_s": NUM, "jitter_s": NUM, "loss": NUM},
     "faults": {
         "noise_q": NUM, "noise_v": NUM, "delay_steps": int, "drop_probability": NUM,
         "saturation": bool, "unresponsive_robot": int, "unresponsive_at": NUM,
@@ -291,6 +319,11 @@ DEFAULTS: dict[str, Any] = {
     # 2 (0.011 m, 0.006 rad) and ten_robots (0.030 m, 0.006 rad); a governor that slowed the
     # team briefly may cost up to 1 % of the trajectory
     "task": {"tolerance_m": 0.05, "tolerance_rad": 0.05, "min_trajectory_fraction": 0.99},
+    "deployment": {"mode": "process", "robots_per_process": 1, "launch": True,
+                   "key_prefix": "mobman",
+                   "deadline_s": 1.0, "startup_timeout_s": 120.0, "lost_after_s": 2.0,
+                   "heartbeat_s": 0.05, "listen": "", "zenoh": {}},
+    "network": {"latency_s": 0.0, "jitter_s": 0.0, "loss": 0.0},
     "faults": {
         "noise_q": 0.0, "noise_v": 0.0, "delay_steps": 0, "drop_probability": 0.0,
         "saturation": False, "unresponsive_at": 0.0, "breakdown_position_m": 1.0,

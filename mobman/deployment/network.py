@@ -1,0 +1,190 @@
+"""The links of the deployed team: network faults at the sending side, delivery in simulated
+time, and the per-link statistics of the ``network`` summary block.
+
+A :class:`Sender` publishes a node's messages on one key. ``[network]`` acts there, on the real
+Zenoh link: a message is dropped with probability ``loss`` (seeded: a run is reproducible), and
+its ``deliver_t`` is set to its time plus ``latency_s`` plus a uniform ``[0, jitter_s]``. The
+frame itself travels at once; in lock-step the receiver uses its content only from the control
+step whose simulated time reaches ``deliver_t`` (the newest such message; older ones are
+superseded), so an added latency delays the content by whole control periods, as a real link
+with that latency would, while the run stays reproducible and as fast as the machine allows.
+
+An :class:`Inbox` receives frames on Zenoh's threads, keeps per link (kind, sender) the frames
+not yet used and the statistics: messages, lost (gaps in the sequence numbers), latency (the
+receiver's wall clock minus the sender's ``sent_ns``: meaningful across machines only with
+synchronized clocks), late (a step that had to use an older message or none).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mobman.deployment.messages import Message, MessageError, decode, encode
+
+__all__ = ["Inbox", "LinkFaults", "LinkStats", "Sender"]
+
+#: slack of the delivery-time comparison [s] (round-off of t + 0)
+DELIVER_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """``[network]``: added latency [s], uniform jitter [s], loss probability."""
+
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+
+
+class Sender:
+    """Publishes one node's messages on one key, with the link's faults (module doc)."""
+
+    def __init__(self, session: Any, key_expr: str, faults: LinkFaults | None = None,
+                 seed: int = 0) -> None:
+        self.key_expr = key_expr
+        self.faults = faults or LinkFaults()
+        self._pub = session.declare_publisher(key_expr)
+        self._rng = np.random.default_rng(seed)
+        self.sent = 0  #: messages put on the link
+        self.dropped = 0  #: messages the loss model dropped
+
+    def send(self, msg: Message) -> bool:
+        """Publish ``msg`` (its ``deliver_t`` set from the faults); False if dropped."""
+        f = self.faults
+        if f.loss > 0.0 and self._rng.random() < f.loss:
+            self.dropped += 1
+            return False
+        delay = f.latency_s + (f.jitter_s * self._rng.random() if f.jitter_s > 0 else 0.0)
+        msg.deliver_t = msg.t + delay
+        self._pub.put(encode(msg, time.time_ns()))
+        self.sent += 1
+        return True
+
+    def undeclare(self) -> None:
+        """Release the publisher (errors of a closing session ignored)."""
+        try:
+            self._pub.undeclare()
+        except Exception:  # noqa: BLE001 - the session may already be closed
+            pass
+
+
+@dataclass
+class LinkStats:
+    """What a receiver saw on one link (kind, sender)."""
+
+    messages: int = 0
+    first_seq: int = -1
+    last_seq: int = -1
+    last_t: float = 0.0  #: simulated time of the frame with the highest seq [s]
+    late: int = 0
+    latencies_ns: list[int] = field(default_factory=list)
+    _seen: set[int] = field(default_factory=set)
+
+    def add(self, msg: Message, now_ns: int) -> None:
+        """Count ``msg``, received at ``now_ns`` [ns since the epoch]."""
+        self.messages += 1
+        self._seen.add(msg.seq)
+        self.first_seq = msg.seq if self.first_seq < 0 else min(self.first_seq, msg.seq)
+        if msg.seq >= self.last_seq:
+            self.last_seq, self.last_t = msg.seq, msg.t
+        self.latencies_ns.append(now_ns - msg.sent_ns)
+
+    def summary(self, expected_last: int | None = None) -> dict[str, Any]:
+        """``{messages, lost, latency_ms: {median, p99, max}, late}``; ``expected_last``: the
+        last sequence number the sender sent (gaps at the end count as lost).
+        """
+        last = self.last_seq if expected_last is None else max(self.last_seq, expected_last)
+        lost = (last + 1 - len(self._seen)) if last >= 0 else 0
+        lat = np.asarray(self.latencies_ns, dtype=float) / 1e6
+        return {"messages": self.messages, "lost": int(max(lost, 0)), "late": self.late,
+                "latency_ms": {"median": float(np.median(lat)),
+                               "p99": float(np.percentile(lat, 99)),
+                               "max": float(lat.max())} if lat.size else None}
+
+
+class Inbox:
+    """The frames a node received, per link, and a condition to wait on (module doc).
+
+    Args:
+        on_message: called (on Zenoh's thread, under the inbox's lock) with every message,
+            e.g. to note that its sender is alive.
+
+    """
+
+    def __init__(self, on_message: Callable[[Message], None] | None = None) -> None:
+        self.cond = threading.Condition()
+        self._pending: dict[tuple[str, str], list[Message]] = {}
+        self.stats: dict[tuple[str, str], LinkStats] = {}
+        self.errors: list[str] = []
+        self._on_message = on_message
+
+    def callback(self, sample: Any) -> None:
+        """The Zenoh subscriber's callback: decode, count, store, wake the waiters."""
+        now = time.time_ns()
+        try:
+            msg = decode(sample.payload.to_bytes())
+        except MessageError as exc:
+            with self.cond:
+                self.errors.append(f"{sample.key_expr}: {exc}")
+                self.cond.notify_all()
+            return
+        self.put(msg, now)
+
+    def put(self, msg: Message, now_ns: int | None = None) -> None:
+        """Store a decoded message (what :meth:`callback` does)."""
+        link = (msg.kind, msg.sender)
+        with self.cond:
+            st = self.stats.get(link)
+            if st is None:
+                st = self.stats[link] = LinkStats()
+            st.add(msg, time.time_ns() if now_ns is None else now_ns)
+            if msg.kind in ("state", "reference", "command", "report", "control"):
+                self._pending.setdefault(link, []).append(msg)
+            if self._on_message is not None:
+                self._on_message(msg)
+            self.cond.notify_all()
+
+    def newest_seq(self, kind: str, sender: str) -> int:
+        """The highest sequence number received on the link (-1: none); call under ``cond``."""
+        st = self.stats.get((kind, sender))
+        return -1 if st is None else st.last_seq
+
+    def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait until ``predicate()`` (evaluated under the lock) or the timeout [s wall]."""
+        with self.cond:
+            return self.cond.wait_for(predicate, timeout=max(timeout_s, 0.0))
+
+    def take(self, kind: str, sender: str, t: float, seq: int) -> Message | None:
+        """The newest message on the link with ``seq`` at most ``seq`` whose content is
+        deliverable at simulated time ``t`` (``deliver_t <= t``); older ones are dropped.
+        None if there is none (the caller holds what it had).
+        """
+        with self.cond:
+            pending = self._pending.get((kind, sender))
+            if not pending:
+                return None
+            best, keep = None, []
+            for m in pending:
+                if m.seq <= seq and m.deliver_t <= t + DELIVER_EPS:
+                    if best is None or m.seq > best.seq:
+                        best = m
+                else:
+                    keep.append(m)
+            if best is not None:
+                keep = [m for m in keep if m.seq > best.seq]
+            self._pending[(kind, sender)] = keep
+            return best
+
+    def note_late(self, kind: str, sender: str) -> None:
+        """Count a step that used an older message of the link (or none)."""
+        with self.cond:
+            st = self.stats.get((kind, sender))
+            if st is None:
+                st = self.stats[(kind, sender)] = LinkStats()
+            st.late += 1

@@ -1,0 +1,402 @@
+"""The plant node: the simulated robots (the reduced Pinocchio plant or MuJoCo) standing in for
+the robots' drivers, the clock of the lock-step, the recorder and the fail-safe.
+
+Every control step k it publishes one ``state`` frame (every robot's measured q, v, the
+lasers' scans, the clearances the robot nodes reported in step k-1, and a team stop to relay,
+if any), then waits for the ``command`` of step k of every robot node and the formation node's
+``reference`` up to ``deployment.deadline_s`` of wall time (the nodes load their compiled
+kernels before they declare themselves ready, so the first step is no slower). A command that
+is not there in time, or not yet deliverable after the link's latency, is counted late and the
+robot's last command is held; then the plant integrates one control period. The run is
+recorded and summarized exactly as a single-process run (:class:`DeployedSimulation` is a
+:class:`mobman.world.simulation.Simulation` whose team is :class:`RemoteTeam`).
+
+The fail-safe: a node lost (:mod:`mobman.deployment.liveness`) or an envelope trip reported
+by a node makes the plant relay a team stop in its next ``state`` frame: every remaining robot
+node follows the envelope supervisor's controlled stop (:mod:`mobman.control.envelope`). The
+robots of a lost robot node get no more commands: their drivers (this node) ramp the last
+servo reference to zero at ``limit / envelope.stop_time_s``, as a driver's watchdog would. The
+run ends once every robot is stopped, with a ``stop_reason`` naming the lost node.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from mobman.control.envelope import EnvelopeState
+from mobman.control.governor import GovernorState
+from mobman.control.team import RobotDiagnostics, TeamCommand, TeamController
+from mobman.deployment.liveness import Watch
+from mobman.deployment.messages import Message
+from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_node_name
+from mobman.deployment.transport import DeploymentError
+from mobman.experiments.scenario import Scenario
+from mobman.world.simulation import Simulation
+
+__all__ = ["DeployedSimulation", "PlantLink", "RemoteTeam"]
+
+#: wall time the plant waits for the nodes' reports at the end [s]
+REPORT_TIMEOUT_S = 10.0
+#: slice of a wait after which the silence of the nodes is checked [s]
+WAIT_SLICE_S = 0.05
+
+
+class PlantLink(Node):
+    """The plant node's session: it listens, publishes ``state``, receives the rest."""
+
+    def __init__(self, scenario: Scenario, n_robots: int, listen: Sequence[str] = (),
+                 connect: Sequence[str] = ()) -> None:
+        super().__init__(scenario, PLANT, listen, connect, mode="router")
+        dep = scenario.config.deployment
+        self.groups = robot_groups(n_robots, dep.robots_per_process)
+        self.robot_nodes = [robot_node_name(j) for j in range(len(self.groups))]
+        self.nodes = [FORMATION, *self.robot_nodes]
+        self.watch = Watch(self.session, self.prefix, self.nodes, dep.lost_after_s, self.inbox)
+        for kind in ("command", "report", "heartbeat"):
+            self.subscribe(kind, "*")
+        self.subscribe("reference")
+        self.out = self.sender("state")
+        self.control = self.sender("control", faults=False)
+        self.liveness_up = False
+
+    def _seen(self, msg: Message) -> None:
+        w = getattr(self, "watch", None)
+        if w is not None:
+            w.seen(msg)
+
+    def wait_ready(self, timeout_s: float, alive: Callable[[], str | None]) -> None:
+        """Declare the plant's token, then wait until every node's token is seen;
+        :class:`mobman.deployment.transport.DeploymentError` naming the missing nodes after
+        ``timeout_s`` [s wall], or at once if ``alive()`` says a launched process died.
+        """
+        from mobman.deployment.liveness import Liveness
+
+        self.liveness = Liveness(self.session, self.prefix, PLANT, self.config.heartbeat_s)
+        self.watch.lost_after_s = timeout_s  # until the first step is done (kernels load)
+        end = time.perf_counter() + timeout_s
+        w = self.watch
+        while True:
+            if self.inbox.wait(lambda: set(self.nodes) <= w.alive, 0.2):
+                return
+            dead = alive()
+            if dead:
+                raise DeploymentError(dead)
+            if time.perf_counter() > end:
+                missing = sorted(set(self.nodes) - w.alive)
+                raise DeploymentError(
+                    f"node(s) {', '.join(missing)} did not come up within "
+                    f"{timeout_s:g} s (deployment.startup_timeout_s); the plant node listens "
+                    f"on {self.config.listen or 'its launcher-chosen endpoint'}")
+
+    def end(self) -> dict[str, dict[str, Any]]:
+        """Tell every node to end; their reports (node -> fields), waited for up to
+        ``REPORT_TIMEOUT_S`` for the nodes still alive.
+        """
+        self.control.send(Message("control", 0, 0.0, PLANT, {"command": "end"}))
+        inbox, w = self.inbox, self.watch
+
+        def done() -> bool:
+            return all(inbox.newest_seq("report", n) >= 0 for n in self.nodes
+                       if n in w.alive and n not in w.lost)
+
+        inbox.wait(done, REPORT_TIMEOUT_S)
+        out = {}
+        for n in self.nodes:
+            m = inbox.take("report", n, math.inf, 2**62)
+            if m is not None:
+                out[n] = m.fields
+        return out
+
+
+class RemoteTeam:
+    """A :class:`mobman.TeamController` whose layers run in other processes (module doc).
+
+    Attributes it does not override come from ``local``, the team built from the same
+    scenario (models, formation, labels...), whose states are not stepped here.
+    """
+
+    def __init__(self, local: TeamController, link: PlantLink) -> None:
+        self.local = local
+        self.link = link
+        cfg = link.config
+        self.deadline_s = cfg.deadline_s
+        n = local.n
+        self.k = 0
+        self._t_prev: float | None = None
+        self._v_ref = [np.zeros(m.nv) for m in local.models]
+        self._v_c = [np.zeros(m.nv) for m in local.models]
+        self._diag = [RobotDiagnostics(False, 0, False, 0, 0.0, None, math.inf, False, 0)
+                      for _ in range(n)]
+        self._clearance = np.full(n, math.inf)
+        x0 = np.concatenate([m.kinematics(q).h for m, q in
+                             zip(local.models, local.initial_configurations(), strict=True)])
+        nv = local.formation.formation.n_vars
+        self._ref = {"x": x0, "x_d": x0.copy(), "x_d_dot": np.zeros(3 * n),
+                     "r": np.zeros(nv), "r_d": np.zeros(nv), "r_d_dot": np.zeros(nv),
+                     "r_tilde": np.zeros(nv)}
+        self._ref_fields: dict[str, Any] = {"sigma": 1.0}
+        self._status = {node: "ok" for node in link.robot_nodes}
+        self.trip: EnvelopeState | None = None
+        self.stop_relay = ""
+        self.lost: dict[str, dict[str, Any]] = {}
+        self.lost_robots: set[int] = set()
+        self.held_commands = {m.name: 0 for m in local.models}
+        self.wait_s: list[float] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.local, name)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, t: float, q: Sequence[np.ndarray], v: Sequence[np.ndarray],
+             scans: Sequence[Any] | None = None) -> TeamCommand:
+        """Publish the state of step k, wait for the nodes' answers, assemble the command."""
+        link, local, k = self.link, self.local, self.k
+        dt = local.control_dt if self._t_prev is None else t - self._t_prev
+        msg = Message("state", k, t, PLANT, {"stop": self.stop_relay})
+        for i in range(local.n):
+            msg.arrays[f"q{i}"] = q[i]
+            msg.arrays[f"v{i}"] = v[i]
+        msg.arrays["clearance"] = self._clearance
+        for i, s in enumerate(scans or ()):
+            if s is not None:
+                msg.arrays[f"ranges{i}"] = s.ranges
+                msg.arrays[f"angles{i}"] = s.angles
+                msg.fields[f"max_range{i}"] = float(s.max_range)
+                msg.fields[f"mount_x{i}"] = float(s.mount_xy[0])
+                msg.fields[f"mount_y{i}"] = float(s.mount_xy[1])
+        t0 = time.perf_counter()
+        link.out.send(msg)
+        self._wait(k, self.deadline_s)
+        self.wait_s.append(time.perf_counter() - t0)
+        if k == 0:  # the nodes have loaded their kernels: silence counts from now on
+            link.watch.lost_after_s = link.config.lost_after_s
+        self._collect(t, k)
+        self._note_losses(t)
+        self._ramp_lost(dt)
+        env = self._envelope(t)
+        local.envelope.state = env  # what the run's report reads
+        ref, rf = self._ref, self._ref_fields
+        gov = None
+        if local.governor is not None and "tau" in rf:
+            gov = GovernorState(float(rf["sigma"]), float(rf["tau"]), float(rf["clearance"]),
+                                int(rf["clearance_robot"]), float(rf["stopped_s"]),
+                                bool(rf["blocked"]))
+        self._t_prev = t
+        self.k += 1
+        return TeamCommand(t, dt, [a.copy() for a in self._v_ref],
+                           [a.copy() for a in self._v_c], ref["x"].copy(), ref["x_d"].copy(),
+                           ref["x_d_dot"].copy(), ref["r"].copy(), ref["r_d"].copy(),
+                           ref["r_d_dot"].copy(), ref["r_tilde"].copy(), list(self._diag),
+                           gov, env)
+
+    def _wait(self, k: int, limit_s: float) -> None:
+        link, inbox, w = self.link, self.link.inbox, self.link.watch
+        end = time.perf_counter() + limit_s
+        n_lost = len(w.lost)
+
+        def ready() -> bool:
+            if len(w.lost) != n_lost:
+                return True
+            if FORMATION not in w.lost and inbox.newest_seq("reference", FORMATION) < k:
+                return False
+            return all(inbox.newest_seq("command", node) >= k for node in link.robot_nodes
+                       if node not in w.lost)
+
+        while True:
+            left = end - time.perf_counter()
+            if inbox.wait(ready, min(WAIT_SLICE_S, max(left, 0.0))) or left <= 0:
+                return
+            with inbox.cond:
+                w.check_silence()
+
+    def _collect(self, t: float, k: int) -> None:
+        inbox, link = self.link.inbox, self.link
+        ref = inbox.take("reference", FORMATION, t, k)
+        if ref is not None and not ref.fields.get("hold"):
+            self._ref = ref.arrays
+            self._ref_fields = ref.fields
+        if ref is None or ref.seq < k:
+            inbox.note_late("reference", FORMATION)
+        for node, hosted in zip(link.robot_nodes, link.groups, strict=True):
+            if node in self.lost:
+                continue
+            cmd = inbox.take("command", node, t, k)
+            if cmd is None or cmd.seq < k or cmd.fields.get("hold"):
+                inbox.note_late("command", node)
+                for i in hosted:
+                    self.held_commands[self.local.models[i].name] += 1
+            if cmd is None or cmd.fields.get("hold"):
+                continue
+            f = cmd.fields
+            self._status[node] = f["status"]
+            if f["status"] != "ok" and f["quantity"] != "requested" and self.trip is None:
+                self.trip = EnvelopeState("stopping", f["reason"], int(f["robot"]),
+                                          f["joint"], f["quantity"], float(f["t_trip"]))
+            for i in hosted:
+                self._v_ref[i] = cmd.arrays[f"v_ref{i}"]
+                self._v_c[i] = cmd.arrays[f"v_c{i}"]
+                self.local.robots[i].compensation.chi_hat[:] = cmd.arrays[f"chi_hat{i}"]
+                self._clearance[i] = f[f"clearance{i}"]
+                near = f[f"nearest{i}"]
+                self._diag[i] = RobotDiagnostics(
+                    bool(f[f"fallback{i}"]), int(f[f"fallbacks{i}"]), bool(f[f"guarded{i}"]),
+                    int(f[f"guarded_steps{i}"]), float(f[f"ratio{i}"]),
+                    None if near is None else (near[0], near[1]), float(f[f"clearance{i}"]),
+                    bool(f[f"saturated{i}"]), int(f[f"saturated_steps{i}"]))
+        rf = self._ref_fields
+        if self.trip is None and rf.get("status", "ok") != "ok":
+            self.trip = EnvelopeState("stopping", rf["reason"], int(rf["robot"]), "",
+                                      rf["quantity"], float(rf["t_trip"]))
+
+    def _note_losses(self, t: float) -> None:
+        link, w = self.link, self.link.watch
+        with link.inbox.cond:
+            lost = dict(w.lost)
+        for node, (how, when) in lost.items():
+            if node in self.lost:
+                continue
+            hosted = link.groups[link.robot_nodes.index(node)] if node != FORMATION else []
+            labels = [self.local.models[i].name for i in hosted]
+            what = f"node {node}" + (f" ({', '.join(labels)})" if labels else "")
+            self.lost[node] = {"how": how, "t_detected": t, "robots": labels,
+                               "detected_unix_s": when}
+            self.lost_robots.update(hosted)
+            reason = f"{what} lost: {how}; detected at t = {t:.3f} s"
+            if self.trip is None:
+                self.trip = EnvelopeState("stopping", f"stop requested: {reason}", -1, "",
+                                          "requested", t)
+        if self.trip is not None and not self.stop_relay:
+            self.stop_relay = self.trip.reason
+
+    def _ramp_lost(self, dt: float) -> None:
+        stop_s = self.local.envelope.settings.stop_time_s
+        for i in self.lost_robots:
+            lim = self.local.models[i].velocity_limit
+            v = self._v_ref[i].copy()
+            step = lim * dt / stop_s
+            self._v_ref[i] = np.where(np.abs(v) <= step, 0.0, v - np.sign(v) * step)
+            self._v_c[i] = self._v_ref[i].copy()
+
+    def _envelope(self, t: float) -> EnvelopeState:
+        trip = self.trip
+        if trip is None:
+            return EnvelopeState("ok", "", -1, "", "", math.nan)
+        alive = [n for n in self.link.robot_nodes if n not in self.lost]
+        ramps_done = all(not np.any(self._v_ref[i]) for i in self.lost_robots)
+        t_trip = trip.t_trip if math.isfinite(trip.t_trip) else t
+        if ramps_done and all(self._status[n] == "stopped" for n in alive):
+            return trip._replace(status="stopped", t_trip=t_trip, reason=(
+                f"{trip.reason} (the team at rest {t - t_trip:.2f} s after the trip)"))
+        if t - t_trip > 3.0 * self.local.envelope.settings.stop_time_s + 1.0:
+            # the nodes stop on their own within 3 stop_time_s: one that has not is gone
+            return trip._replace(status="stopped", t_trip=t_trip, reason=(
+                f"{trip.reason} (not every node reported its robots at rest "
+                f"{t - t_trip:.2f} s after the trip)"))
+        return trip._replace(t_trip=t_trip)
+
+
+class DeployedSimulation(Simulation):
+    """A :class:`mobman.world.simulation.Simulation` whose layers run in other processes.
+
+    Args:
+        scenario: the validated scenario (``deployment``, ``network``).
+        sim: the single-process simulation of the same scenario (its team, plant, faults).
+        listen: the plant node's Zenoh endpoints to listen on.
+        connect: the plant node's Zenoh endpoints to connect to.
+        launch: called once the plant node listens, to start the other nodes; returns a
+            callable that says whether one of them died (its message) and one that stops them.
+
+    """
+
+    def __init__(self, scenario: Scenario, sim: Simulation, listen: Sequence[str] = (),
+                 connect: Sequence[str] = (),
+                 launch: Callable[[], tuple[Callable[[], str | None], Callable[[], dict]]]
+                 | None = None) -> None:
+        self.__dict__.update(sim.__dict__)
+        self.local_team = sim.team
+        self.scenario = scenario
+        self._listen, self._connect, self._launch = list(listen), list(connect), launch
+        self.reports: dict[str, dict[str, Any]] = {}
+        self.processes: dict[str, Any] = {}
+
+    def run(self, *args: Any, **kwargs: Any) -> Any:
+        """Start the plant's session, the nodes, run the lock-step loop, end the nodes."""
+        link = PlantLink(self.scenario, self.local_team.n, self._listen, self._connect)
+        stop_nodes: Callable[[], dict] | None = None
+        try:
+            dead: Callable[[], str | None] = lambda: None  # noqa: E731
+            if self._launch is not None:
+                dead, stop_nodes = self._launch()
+            else:  # the nodes are started by hand (mobman node)
+                print(f"plant node listening on {', '.join(self._listen) or 'Zenoh defaults'}"
+                      f" (key prefix {link.prefix!r}); waiting for {', '.join(link.nodes)}",
+                      file=sys.stderr, flush=True)
+            wall0 = time.perf_counter()
+            link.wait_ready(self.scenario.config.deployment.startup_timeout_s, dead)
+            self.startup_s = time.perf_counter() - wall0
+            self.team = RemoteTeam(self.local_team, link)
+            res = super().run(*args, **kwargs)
+            self.reports = link.end()
+            self._network(res, link)
+            return res
+        finally:
+            if stop_nodes is not None:
+                self.processes = stop_nodes()
+                net = getattr(self, "_network_block", None)
+                if net is not None:
+                    net["processes"] = self.processes
+            link.close()
+            self.team = self.local_team
+
+    def _network(self, res: Any, link: PlantLink) -> None:
+        """The nodes' counters into ``res.info`` (as a single-process run reports them) and
+        the ``network`` block.
+        """
+        info, team = res.info, self.team
+        steps = max(len(res.t), 1) * self.n
+        layer = {"kinematic": 0.0, "dynamic_compensation": 0.0}
+        links: dict[str, Any] = {}
+        senders: dict[str, Any] = {}
+        for rep in self.reports.values():
+            for name, r in rep.get("robots", {}).items():
+                info["kinematic_fallbacks"][name] = r["kinematic_fallbacks"]
+                info["v_ref_saturated_steps"][name] = r["v_ref_saturated_steps"]
+                info["v_ref_envelope_ratio_max"][name] = r["v_ref_envelope_ratio_max"]
+                info["adaptation"][name] = r["adaptation"]
+                info["envelope"]["stop_steps"][name] = r["stop_steps"]
+            for k2, s in rep.get("layer_time_s", {}).items():
+                layer[k2] += s
+            if rep.get("governor") is not None:
+                info["governor"] = rep["governor"]
+            links.update(rep.get("links", {}))
+            senders.update(rep.get("senders", {}))
+        info["layer_time_us"] = {k2: 1e6 * s / steps for k2, s in layer.items()}
+        links.update(link.link_summaries())
+        senders.update(link.senders_summary())
+        cfg = self.scenario.config
+        lost = [{"node": n, **d} for n, d in team.lost.items()]
+        wait = np.asarray(team.wait_s) * 1e3
+        info["network"] = self._network_block = {
+            "mode": "zenoh",
+            "nodes": {PLANT: "this process", FORMATION: "formation layer",
+                      **{n: [self.local_team.labels[i] for i in g]
+                         for n, g in zip(link.robot_nodes, link.groups, strict=True)}},
+            "robots_per_process": cfg.deployment.robots_per_process,
+            "configured": {"latency_s": cfg.network.latency_s, "jitter_s": cfg.network.jitter_s,
+                           "loss": cfg.network.loss, "deadline_s": cfg.deployment.deadline_s,
+                           "lost_after_s": cfg.deployment.lost_after_s},
+            "links": links,
+            "senders": senders,
+            "held_commands": dict(team.held_commands),
+            "round_ms": {"median": float(np.median(wait)), "p99": float(np.percentile(wait, 99)),
+                         "max": float(wait.max())} if wait.size else None,
+            "startup_s": getattr(self, "startup_s", None),
+            "lost_nodes": lost,
+            "reports_missing": sorted(set(link.nodes) - set(self.reports)),
+        }

@@ -1,0 +1,301 @@
+"""The robot node: one or several robots' layers below formation control, in their own process.
+
+Per hosted robot, every control step, exactly what :meth:`mobman.TeamController.step` does for
+it: its laser and nearest team-mate (eq. 16-17, the team-mates' footprints from the measured
+configurations), the secondary objectives (eq. 18), the kinematic controller (eq. 13 or the QP)
+and the adaptive compensation (eq. 20, 25); then the envelope checks of its robots
+(:mod:`mobman.control.envelope`; the formation-error check is the formation node's). Once the
+node's supervisor trips, or the plant node relays a team stop (a lost node, another node's
+trip), its robots follow the envelope supervisor's controlled stop.
+
+The loop, in lock-step with the plant's clock: a ``state`` frame (step k) arrives; the node
+takes the newest measurement deliverable at ``t_k``, waits up to ``deployment.deadline_s`` for
+the formation node's ``reference`` of step k and, if it is not there (late, lost, or not yet
+deliverable after the link's latency), holds the last reference it used (counted: ``late``);
+it publishes its ``command`` of step k.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mobman.control.avoidance.scan import Scan
+from mobman.control.avoidance.teammates import nearest_teammates
+from mobman.control.envelope import EnvelopeSupervisor
+from mobman.control.kinematic.base import KinematicTask
+from mobman.control.team import (
+    DT_ROUNDOFF,
+    TeamController,
+    configuration_names,
+    input_names,
+)
+from mobman.deployment.messages import Message
+from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_node_name
+from mobman.experiments.build import build_team
+from mobman.experiments.scenario import Scenario
+
+__all__ = ["RobotLayers", "RobotNode", "scan_from_state"]
+
+
+def scan_from_state(msg: Message, i: int) -> Scan | None:
+    """Robot i's laser scan in a ``state`` message (None: no laser, or no new reading)."""
+    ranges = msg.arrays.get(f"ranges{i}")
+    if ranges is None:
+        return None
+    f = msg.fields
+    return Scan(msg.arrays[f"angles{i}"], ranges, float(f[f"max_range{i}"]),
+                (float(f[f"mount_x{i}"]), float(f[f"mount_y{i}"])))
+
+
+class RobotLayers:
+    """The layers of the robots ``hosted`` (indices in formation order) of ``team``."""
+
+    def __init__(self, team: TeamController, hosted: Sequence[int]) -> None:
+        self.team = team
+        self.hosted = list(hosted)
+        self.rcs = [team.robots[i] for i in self.hosted]
+        models = [rc.model for rc in self.rcs]
+        self.envelope = EnvelopeSupervisor(
+            team.envelope.settings, [m.velocity_limit for m in models],
+            [np.where(m.position_limited, m.lower, -np.inf) for m in models],
+            [np.where(m.position_limited, m.upper, np.inf) for m in models],
+            [input_names(m) for m in models], [configuration_names(m) for m in models],
+            [m.n_params for m in models], [m.name for m in models],
+            np.zeros(1, dtype=bool), [(m.nq_p, m.nv_p) for m in models])
+        n = team.n
+        self._radii = np.array([rc.model.footprint_radius for rc in team.robots], dtype=float)
+        self._xy = np.empty((n, 2))
+        self._yaw = np.empty(n)
+        self._mi = np.empty(n, dtype=np.int64)
+        self._mg = np.empty(n)
+        self._ma = np.empty(n)
+        self._no_error = np.zeros(1)
+        self._t_prev: float | None = None
+        self._modes: list[str] | None = None
+        self.layer_time_s = {"kinematic": 0.0, "dynamic_compensation": 0.0}
+        self.steps = 0
+
+    def _dt(self, t: float) -> float:
+        prev, dt0 = self._t_prev, self.team.control_dt
+        if prev is None:
+            return dt0
+        dt = t - prev
+        return dt0 if abs(dt - dt0) <= DT_ROUNDOFF * dt0 else dt
+
+    def step(self, t: float, qs: list[np.ndarray], vs: list[np.ndarray],
+             scans: dict[int, Scan | None], x_d: np.ndarray | None,
+             x_d_dot: np.ndarray | None, sigma: float) -> list[dict[str, Any]]:
+        """One control step of the hosted robots (module doc); per hosted robot a dict
+        ``v_ref, v_c, clearance, ratio, fallback, guarded, saturated, nonfinite, at_bound``.
+        ``qs``, ``vs``: every robot's measurement (the team-mates' footprints need them).
+        """
+        dt = self._dt(t)
+        clearance = self._observe(qs, scans)
+        self._t_prev = t
+        self.steps += 1
+        if self.envelope.tripped:
+            return self._stopping(t, dt, qs, vs, clearance)
+        x_d = x_d.reshape(-1, 3)
+        x_d_dot = x_d_dot.reshape(-1, 3)
+        clock = time.perf_counter
+        out, v_cs, at_bound, nonfinite = [], [], [], []
+        for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
+            qi, vi = qs[i], vs[i]
+            av = rc.avoidance
+            if av is not None:
+                lam_p, cons = av.update(None, qi, vi, dt)
+                if lam_p is not None and sigma == 0.0:
+                    lam_p[1:] = 0.0
+            else:
+                lam_p, cons = None, ()
+            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
+            task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
+            kin, comp = rc.kinematic, rc.compensation
+            fb0, gs0, ss0, nf0 = (kin.fallbacks, comp.guarded_steps, comp.saturated_steps,
+                                  comp.nonfinite_steps)
+            t0 = clock()
+            ks = rc.model.kinematics(qi)
+            v_c = kin.compute(ks, qi, vi, task, dt, cons)
+            t1 = clock()
+            v_ref = comp.compute(qi, vi, v_c, dt)
+            self.layer_time_s["kinematic"] += t1 - t0
+            self.layer_time_s["dynamic_compensation"] += clock() - t1
+            bad = comp.nonfinite_steps != nf0 or not bool(np.all(np.isfinite(v_c)))
+            v_cs.append(v_c)
+            at_bound.append(comp.at_bound)
+            nonfinite.append(bad)
+            out.append({"v_ref": v_ref, "v_c": v_c, "clearance": float(clearance[li]),
+                        "ratio": comp.envelope_ratio, "fallback": kin.fallbacks != fb0,
+                        "guarded": comp.guarded_steps != gs0,
+                        "saturated": comp.saturated_steps != ss0, "nonfinite": bad,
+                        "at_bound": int(comp.at_bound)})
+        mine = [qs[i] for i in self.hosted], [vs[i] for i in self.hosted]
+        self.envelope.check(t, dt, mine[0], mine[1], v_cs, at_bound, nonfinite, self._no_error)
+        return out
+
+    def request_stop(self, reason: str, t: float) -> None:
+        """The team is being stopped (relayed by the plant node)."""
+        self.envelope.request_stop(reason, t)
+
+    def _stopping(self, t: float, dt: float, qs: list[np.ndarray], vs: list[np.ndarray],
+                  clearance: np.ndarray) -> list[dict[str, Any]]:
+        """The envelope supervisor's controlled stop (:meth:`TeamController._stopping`)."""
+        env = self.envelope
+        if self._modes is None:
+            self._modes = [rc.compensation.mode for rc in self.rcs]
+            for rc in self.rcs:
+                rc.compensation.reset()
+                if rc.compensation.mode == "adaptive":
+                    rc.compensation.mode = "fixed"
+        mine_q = [qs[i] for i in self.hosted]
+        mine_v = [vs[i] for i in self.hosted]
+        v_cs = env.stop_commands(dt, mine_q, mine_v)
+        out = []
+        for li, rc in enumerate(self.rcs):
+            comp = rc.compensation
+            ss0 = comp.saturated_steps
+            v_ref = comp.compute(mine_q[li], mine_v[li], v_cs[li], dt)
+            out.append({"v_ref": v_ref, "v_c": v_cs[li], "clearance": float(clearance[li]),
+                        "ratio": comp.envelope_ratio, "fallback": False, "guarded": False,
+                        "saturated": comp.saturated_steps != ss0, "nonfinite": False,
+                        "at_bound": int(comp.at_bound)})
+        env.update_rest(t, dt, mine_v)
+        return out
+
+    def _observe(self, qs: list[np.ndarray], scans: dict[int, Scan | None]) -> np.ndarray:
+        """Every hosted robot's scan and nearest team-mate; their clearances [m]."""
+        clearance = np.full(len(self.hosted), math.inf)
+        if not any(rc.avoidance is not None for rc in self.rcs):
+            return clearance
+        xy, yaw = self._xy, self._yaw
+        for i, q in enumerate(qs):
+            xy[i, 0], xy[i, 1], yaw[i] = q[0], q[1], q[2]
+        nearest_teammates(xy, yaw, self._radii, self._mi, self._mg, self._ma)
+        for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
+            if rc.avoidance is not None:
+                mate = (int(self._mi[i]), float(self._mg[i]), float(self._ma[i]))
+                clearance[li] = rc.avoidance.observe(scans.get(i), mate)
+        return clearance
+
+    def report(self) -> dict[str, Any]:
+        """The hosted robots' counters (what a single-process run's summary reports)."""
+        dt = self.team.control_dt
+        rep = {}
+        for li, rc in enumerate(self.rcs):
+            comp = rc.compensation
+            rep[rc.model.name] = {
+                "kinematic_fallbacks": rc.kinematic.fallbacks,
+                "v_ref_saturated_steps": comp.saturated_steps,
+                "v_ref_envelope_ratio_max": comp.max_envelope_ratio,
+                "adaptation": {"max_relative_drift": comp.max_drift,
+                               "at_bound_s": comp.at_bound_steps * dt,
+                               "guarded_steps": comp.guarded_steps,
+                               "saturated_steps": comp.saturated_steps,
+                               "v_ref_envelope_ratio_max": comp.max_envelope_ratio},
+                "stop_steps": int(self.envelope.acted_steps[li]),
+            }
+        return {"robots": rep, "layer_time_s": dict(self.layer_time_s), "steps": self.steps}
+
+
+class RobotNode(Node):
+    """Robot node ``index`` of the deployment: hosts ``deployment.robots_per_process`` robots
+    (module doc).
+    """
+
+    def __init__(self, scenario: Scenario, index: int, listen: Sequence[str] = (),
+                 connect: Sequence[str] = ()) -> None:
+        cfg = scenario.config
+        groups = robot_groups(len(cfg.robots), cfg.deployment.robots_per_process)
+        if not 0 <= index < len(groups):
+            from mobman.deployment.transport import DeploymentError
+
+            raise DeploymentError(f"--robot {index}: the deployment has robot nodes 0.."
+                                  f"{len(groups) - 1} ({cfg.deployment.robots_per_process} "
+                                  "robots each, deployment.robots_per_process)")
+        super().__init__(scenario, robot_node_name(index), listen, connect)
+        self.team = build_team(scenario)
+        self.layers = RobotLayers(self.team, groups[index])
+        self.subscribe("state")
+        self.subscribe("reference")
+        self.out = self.sender("command", self.name)
+
+    def run(self) -> str:
+        """The node's loop until the end (module doc); returns why it ended."""
+        self.ready()
+        cfg = self.config
+        if not self.wait_plant(cfg.startup_timeout_s):
+            return "the plant node did not appear within deployment.startup_timeout_s"
+        inbox, layers = self.inbox, self.layers
+        n, k_done = self.team.n, -1
+        state = ref = None
+        stopped_relay = False
+        while True:
+            why, k, t = self.next_state(k_done)
+            if why is not None:
+                return why
+            new = inbox.take("state", PLANT, t, k)
+            if new is not None:
+                state = new
+            if new is None or new.seq < k:
+                inbox.note_late("state", PLANT)
+            if state is not None and state.fields.get("stop") and not stopped_relay:
+                layers.request_stop(str(state.fields["stop"]), t)
+                stopped_relay = True
+            if not layers.envelope.tripped:
+                inbox.wait(lambda k=k: inbox.newest_seq("reference", FORMATION) >= k
+                           or self.should_end() is not None, cfg.deadline_s)
+                new_ref = inbox.take("reference", FORMATION, t, k)
+                if new_ref is not None and new_ref.fields.get("hold"):
+                    new_ref = None  # the formation node had no measurement yet
+                if new_ref is not None:
+                    ref = new_ref
+                if new_ref is None or new_ref.seq < k:
+                    inbox.note_late("reference", FORMATION)
+            msg = Message("command", k, t, self.name)
+            if state is None or (ref is None and not layers.envelope.tripped):
+                msg.fields["hold"] = True  # no measurement or reference deliverable yet
+            else:
+                qs = [state.arrays[f"q{i}"] for i in range(n)]
+                vs = [state.arrays[f"v{i}"] for i in range(n)]
+                scans = {i: scan_from_state(state, i) for i in layers.hosted}
+                x_d = None if ref is None else ref.arrays["x_d"]  # None: stopping
+                x_d_dot = None if ref is None else ref.arrays["x_d_dot"]
+                sigma = 1.0 if ref is None else float(ref.fields["sigma"])
+                out = layers.step(t, qs, vs, scans, x_d, x_d_dot, sigma)
+                _fill_command(msg, layers, out)
+            self.out.send(msg)
+            k_done = k
+
+    def report(self) -> Message:
+        """The ``report`` message (counters, links) sent at the end."""
+        return Message("report", 0, 0.0, self.name, {
+            "node": self.name, "hosts": self.layers.hosted, **self.layers.report(),
+            "links": self.link_summaries(), "senders": self.senders_summary()})
+
+
+def _fill_command(msg: Message, layers: RobotLayers, out: list[dict[str, Any]]) -> None:
+    """The command message's arrays and fields (messages module doc)."""
+    st = layers.envelope.state
+    f = msg.fields
+    f["status"], f["reason"], f["quantity"] = st.status, st.reason, st.quantity
+    f["joint"] = st.joint
+    f["robot"] = -1 if st.robot < 0 else layers.hosted[st.robot]
+    f["t_trip"] = st.t_trip
+    for i, rc, o in zip(layers.hosted, layers.rcs, out, strict=True):
+        msg.arrays[f"v_ref{i}"] = o["v_ref"]
+        msg.arrays[f"v_c{i}"] = o["v_c"]
+        msg.arrays[f"chi_hat{i}"] = rc.compensation.chi_hat
+        for name in ("clearance", "ratio", "fallback", "guarded", "saturated", "nonfinite",
+                     "at_bound"):
+            f[f"{name}{i}"] = o[name]
+        f[f"fallbacks{i}"] = rc.kinematic.fallbacks
+        f[f"guarded_steps{i}"] = rc.compensation.guarded_steps
+        f[f"saturated_steps{i}"] = rc.compensation.saturated_steps
+        av = rc.avoidance
+        near = None if av is None else av.nearest
+        f[f"nearest{i}"] = None if near is None else [float(near[0]), float(near[1])]
