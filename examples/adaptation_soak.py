@@ -85,10 +85,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=300.0, help="simulated time [s]")
     ap.add_argument("--robots", nargs="+", default=[*BUNDLED, "ten_robots"],
                     help="bundled robot names and/or ten_robots")
-    ap.add_argument("--quick", action="store_true", help="10 s runs, noise at twice the level")
+    ap.add_argument("--quick", action="store_true", help="5 s runs, noise at twice the level")
     ap.add_argument("--json", default=None, help="also write the rows to this file")
     args = ap.parse_args()
-    duration = 10.0 if args.quick else args.duration
+    duration = 5.0 if args.quick else args.duration
     noises = {"twice": NOISE["twice"]} if args.quick else NOISE
     rows = []
     print("| team | noise | payload [kg] | completed | max position error [mm] | max angle "

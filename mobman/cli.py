@@ -144,7 +144,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
         for name, value in (("viz", False), ("no_replay", False), ("no_plots", False),
                             ("speed", 1.0), ("open", False), ("host", "127.0.0.1"),
                             ("allow_remote", False), ("quiet", False), ("force", False),
-                            ("allow_collisions", False)):
+                            ("allow_collisions", False), ("allow_incomplete", False)):
             setattr(args, name, getattr(args, name, value))
         return _cmd_run(args)
     from mobman.deployment.launcher import run_node
@@ -232,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a scenario value (the same on every node; repeatable)")
     s.add_argument("--quiet", action="store_true", help="plant node: no progress bar")
     s.add_argument("--force", action="store_true")
+    s.add_argument("--allow-incomplete", action="store_true",
+                   help="plant node: exit with 0 even when the task was not done")
     s.set_defaults(func=_cmd_node)
 
     s = sub.add_parser("plot", help="regenerate the plots of a run directory")

@@ -193,7 +193,8 @@ def _mobman_run(out: Path, scenario: Path, *sets: str, popen: bool = False):
     import sys
 
     args = [sys.executable, "-m", "mobman", "run", str(scenario), "--out", str(out),
-            "--no-replay", "--no-plots", "--quiet", "--set", 'deployment.mode="zenoh"',
+            "--no-replay", "--no-plots", "--quiet", "--allow-incomplete",  # runs of 1 s
+            "--set", 'deployment.mode="zenoh"',
             "--set", f'deployment.key_prefix="test{out.name}"']
     for s in sets:
         args += ["--set", s]
@@ -225,7 +226,8 @@ def test_experiment1_deployed_by_hand_matches_the_single_process_run_bit_for_bit
     common = ["--set", "duration=1.0", "--set", 'deployment.key_prefix="testhand"']
     node = [sys.executable, "-m", "mobman", "node"]
     plant = subprocess.Popen([*node, "plant", str(EXP1), "--out", str(tmp_path / "zen"),
-                              "--listen", endpoint, "--quiet", *common], cwd=ROOT,
+                              "--listen", endpoint, "--quiet", "--allow-incomplete", *common],
+                             cwd=ROOT,
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     others = [subprocess.Popen([*node, *role, str(EXP1), "--connect", endpoint, *common],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

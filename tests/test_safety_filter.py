@@ -205,7 +205,8 @@ def _worst_gap(sim, res) -> float:
     return float(gaps.min())
 
 
-@pytest.mark.parametrize("seed, n", [(1, 3), (2, 5), (3, 7), (4, 10)])
+@pytest.mark.parametrize("seed, n", [(1, 3), (2, 5), pytest.param(3, 7, marks=pytest.mark.slow),
+                                     pytest.param(4, 10, marks=pytest.mark.slow)])
 def test_adversarial_commands_never_bring_footprints_into_contact(seed, n):
     sim = None
     while sim is None:  # a start with a flat prism is drawn again

@@ -167,6 +167,7 @@ def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
                           text=True, timeout=300, cwd=cwd)
 
 
+@pytest.mark.slow  # every robot through the CLI: the library call is tested robot by robot
 def test_cli_robots_show_and_export(tmp_path):
     p = run_cli("robots", "show", "paper")
     assert p.returncode == 0, p.stderr

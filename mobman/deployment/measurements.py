@@ -4,8 +4,8 @@ per process.
 
 Usage::
 
-    python examples/deployment_measurements.py errors [--duration S] [--out DIR]
-    python examples/deployment_measurements.py rtf [--duration S] [--out DIR]
+    python -m mobman.deployment.measurements errors [--duration S] [--out DIR]
+    python -m mobman.deployment.measurements rtf [--duration S] [--out DIR]
 
 Every run is ``mobman run SCENARIO --set deployment.mode="zenoh" ...`` on loopback; the tables
 are printed as Markdown, with the machine's load average before and after.
@@ -20,8 +20,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # this checkout's mobman, as the runs (python -m mobman here) use
+#: the source checkout (the runs are ``python -m mobman`` there, on its examples)
+ROOT = Path(__file__).resolve().parent.parent.parent
 EXPERIMENTS = {"1": ROOT / "examples" / "paper_experiment1.toml",
                "2": ROOT / "examples" / "paper_experiment2.toml"}
 
