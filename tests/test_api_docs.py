@@ -22,6 +22,10 @@ from pathlib import Path
 
 import pytest
 
+# pdoc's standalone pages: the documentation site (tests/test_docs_site.py, mkdocstrings) is the
+# reference users read; these checks of the same docstrings run with ``pytest -m slow``
+pytestmark = pytest.mark.slow
+
 pdoc = pytest.importorskip("pdoc", minversion="14", reason="pdoc is in the test and docs extras")
 
 import mobman  # noqa: E402

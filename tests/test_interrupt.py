@@ -190,7 +190,7 @@ def test_checkpoints_written_during_run(tmp_path):
     assert len(seen) >= 50 and seen == sorted(seen) and seen[-1] <= len(res.t)
 
 
-@pytest.mark.parametrize("gap_s", [0.001, 0.0])
+@pytest.mark.parametrize("gap_s", [pytest.param(0.001, marks=pytest.mark.slow), 0.0])
 def test_a_second_interrupt_right_after_the_first_loses_nothing(tmp_path, gap_s):
     """Two SIGINTs 1 ms apart (or at once): the second lands while the loop unwinds or the
     results are saved, and is held until they are on disk.

@@ -2,7 +2,7 @@
 the added latency and loss of every Zenoh link, and the real-time factor against the robots
 per process.
 
-Usage::
+Usage:
 
     python -m mobman.deployment.measurements errors [--duration S] [--out DIR]
     python -m mobman.deployment.measurements rtf [--duration S] [--out DIR]
