@@ -291,19 +291,27 @@ class EnvelopeSupervisor:
 
 
 @jit
+def _advance(timer, j, over, dt, hold) -> bool:
+    """Entry j's time beyond its threshold: ``dt`` more when ``over``, else a third of ``dt``
+    less (bursts add up, a single one fades); True once it reaches ``hold``.
+    """
+    if over:
+        timer[j] += dt
+        return timer[j] >= hold - 1e-12
+    if timer[j] > 0.0:
+        timer[j] = max(timer[j] - dt / 3.0, 0.0)
+    return False
+
+
+@jit
 def _timed_over(x, limit, ratio, dt, timer, hold) -> int:
-    """Advance each entry's time beyond ``ratio * limit`` (a step below it takes back a third
-    of its length: bursts add up, a single one fades); the first entry whose time reaches
-    ``hold``, or -1.
+    """:func:`_advance` for every entry of ``|x| > ratio * limit``; the first entry whose time
+    reaches ``hold``, or -1.
     """
     first = -1
     for j in range(x.shape[0]):
-        if abs(x[j]) > ratio * limit[j]:
-            timer[j] += dt
-            if timer[j] >= hold - 1e-12 and first < 0:
-                first = j
-        elif timer[j] > 0.0:
-            timer[j] = max(timer[j] - dt / 3.0, 0.0)
+        if _advance(timer, j, abs(x[j]) > ratio * limit[j], dt, hold) and first < 0:
+            first = j
     return first
 
 
@@ -313,12 +321,8 @@ def _timed_error(v_c, v, limit, ratio, dt, timer, hold) -> int:
     first = -1
     for j in range(v.shape[0]):
         c = min(max(v_c[j], -limit[j]), limit[j])
-        if abs(c - v[j]) > ratio * limit[j]:
-            timer[j] += dt
-            if timer[j] >= hold - 1e-12 and first < 0:
-                first = j
-        elif timer[j] > 0.0:
-            timer[j] = max(timer[j] - dt / 3.0, 0.0)
+        if _advance(timer, j, abs(c - v[j]) > ratio * limit[j], dt, hold) and first < 0:
+            first = j
     return first
 
 
