@@ -24,26 +24,28 @@ def resolved_fields(cls: _T) -> _T:
     """
     cls.__new__.__annotations__ = typing.get_type_hints(cls)
     fields = getattr(cls, "_fields", ())
-    for names, text in _attribute_entries(inspect.getdoc(cls) or ""):
+    for names, text in section_entries(inspect.getdoc(cls) or ""):
         for name in names:
             if name in fields:
                 getattr(cls, name).__doc__ = text
     return cls
 
 
-_ENTRY = re.compile(r"^([A-Za-z_]\w*(?:\s*,\s*[A-Za-z_]\w*)*)\s*(?:\([^)]*\))?:\s*(.*)$")
+_ENTRY = re.compile(r"^(\*{0,2}[A-Za-z_]\w*(?:\s*,\s*[A-Za-z_]\w*)*)\s*(?:\([^)]*\))?:\s*(.*)$")
 
 
-def _attribute_entries(doc: str) -> list[tuple[list[str], str]]:
-    """(names, text) of every entry of a docstring's ``Attributes:`` section."""
-    lines = doc.splitlines()
+def section_entries(doc: str, section: str = "Attributes") -> list[tuple[list[str], str]]:
+    """(names, text) of every entry of a Google-style docstring section (``Attributes:``,
+    ``Args:``; ``a, b: text`` names both), continuation lines joined.
+    """
+    lines = (doc or "").splitlines()
     out: list[tuple[list[str], str]] = []
     inside, base = False, 0
     for line in lines:
         stripped = line.strip()
         indent = len(line) - len(line.lstrip())
         if not inside:
-            if stripped == "Attributes:":
+            if stripped == f"{section}:":
                 inside, base = True, indent
             continue
         if not stripped:

@@ -18,6 +18,7 @@ import re
 import sys
 from typing import Any
 
+from mobman._annotations import section_entries
 from mobman.control.planning import TRAJECTORY_KINDS
 from mobman.experiments import scenario_schema as schema
 from mobman.robots.spec import RobotSpec
@@ -118,29 +119,7 @@ def _documented() -> tuple[dict[str, str], dict[tuple[str, str], str]]:
 
 def _args_section(doc: str) -> dict[str, str]:
     """Map each name to its text in a Google-style ``Args:`` section (``a, b: text`` gives both)."""
-    out: dict[str, str] = {}
-    inside, base, current = False, 0, None
-    for line in (doc or "").splitlines():
-        stripped = line.strip()
-        indent = len(line) - len(line.lstrip())
-        if not inside:
-            if stripped == "Args:":
-                inside, base = True, indent
-            continue
-        if not stripped:
-            continue
-        if indent <= base:
-            break
-        m = re.match(r"^([\w*]+(?:\s*,\s*\w+)*):\s*(.*)$", stripped) if indent == base + 4 \
-            else None
-        if m:
-            current = [n.strip() for n in m.group(1).split(",")]
-            for n in current:
-                out[n] = m.group(2)
-        elif current:
-            for n in current:
-                out[n] = f"{out[n]} {stripped}"
-    return out
+    return {name: text for names, text in section_entries(doc, "Args") for name in names}
 
 
 def _table(rows: list[tuple[str, str, str, str]]) -> list[str]:
