@@ -142,6 +142,8 @@ class EnvelopeSupervisor:
         self._joints = joint_names
         self._n_params = n_params
         self._angles = np.asarray(angle_mask, dtype=bool)
+        #: the formation error's allowed growth per entry of r [m or rad]
+        self._bound = np.where(self._angles, settings.error_rad, settings.error_m)
         self._platform = [(int(a), int(b)) for a, b in platform_sizes]
         self._hold: list[np.ndarray] | None = None
         n = len(limits)
@@ -238,7 +240,7 @@ class EnvelopeSupervisor:
             else:
                 self._at_bound_t[i] = 0.0
         grown = e - self._e0
-        bound = np.where(self._angles, s.error_rad, s.error_m)
+        bound = self._bound
         k = int(np.argmax(grown - bound))
         if grown[k] > bound[k]:
             robot = -1 if k < 9 else (k - 9) // 3 + 3
