@@ -32,7 +32,8 @@ NOISE = {"off": (0.0, 0.0), "test level": (0.002, 0.01), "twice": (0.004, 0.02)}
 
 
 def team_of_three(model: str, duration: float, noise: tuple[float, float] = (0.0, 0.0),
-                  payload: float = 0.0, attach: float = 0.0, seed: int = 4) -> Scenario:
+                  payload: float = 0.0, attach: float = 0.0, seed: int = 4,
+                  sections: dict | None = None) -> Scenario:
     """Three of one bundled robot on a circle (radius 3 m, 0.08 rad/s), each platform placed
     where its home pose puts its end-effector on the desired prism (heading along the circle).
     """
@@ -52,6 +53,8 @@ def team_of_three(model: str, duration: float, noise: tuple[float, float] = (0.0
          "faults": {"noise_q": noise[0], "noise_v": noise[1]},
          "payload": {"mass": float(payload), "attach_time": float(attach)},
          "analysis": {"transient_s": duration / 10}}
+    for key, value in (sections or {}).items():
+        d.setdefault(key, {}).update(value)
     return Scenario.from_dict(d, d["name"], HERE)
 
 

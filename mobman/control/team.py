@@ -620,7 +620,7 @@ class TeamController:
                     lam_p[1:] = 0.0  # stopped: braking only, no turning in place
             else:
                 lam_p, cons = None, ()
-            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
+            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma, kss[i].h)
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
             kin = rc.kinematic
             fallbacks.append(kin.fallbacks)

@@ -248,7 +248,8 @@ def _robot_layers(sc: Scenario, i: int, rng: np.random.Generator, control_dt: fl
         floor=dyn.floor, leak_to=dyn.leak_to, vc_dot_filter=dyn.vc_dot_filter,
         projection=dyn.projection, mass_ratio=dyn.mass_ratio,
         payload_capacity=dyn.payload_capacity, size_margin=dyn.size_margin,
-        dead_zone=np.asarray(dyn.dead_zone, dtype=float), step_gain=dyn.step_gain,
+        dead_zone=np.asarray(dyn.dead_zone, dtype=float),
+        noise_dead_zone=dyn.noise_dead_zone, step_gain=dyn.step_gain,
     )
     fields = {"dt": "rates.control_hz", "chi_hat0": "dynamics", "saturate": "dynamics.saturate"}
     with _fields(fields, "dynamics"):

@@ -248,6 +248,7 @@ class DynamicsConfig:
     payload_capacity: float  #: [kg] the end-effector may carry beyond its estimate
     size_margin: float  #: factor on every body's radius in the bounds
     dead_zone: Gain  #: [velocity units] no adaptation within this velocity error
+    noise_dead_zone: float  #: plus this many standard deviations of the estimated noise
     step_gain: float  #: largest gain of one sampled adaptation step
 
 
@@ -472,7 +473,8 @@ class ScenarioConfig:
             dynamics=_section(DynamicsConfig, {**d["dynamics"], "mass_ratio": _floats(
                 d["dynamics"]["mass_ratio"])}, (
                 "parameter_error", "adaptation_rate", "leakage", "vc_dot_filter", "floor",
-                "payload_capacity", "size_margin", "step_gain"), ("K_v", "L_v", "dead_zone")),
+                "payload_capacity", "size_margin", "noise_dead_zone", "step_gain"),
+                ("K_v", "L_v", "dead_zone")),
             envelope=_section(EnvelopeConfig, d["envelope"], tuple(
                 k for k in d["envelope"] if k != "enabled")),
             payload=_section(PayloadConfig, {**d["payload"], "size": _floats(

@@ -77,6 +77,7 @@ mass_ratio = [0.25, 4.0]   # every body's mass within these multiples of its est
 payload_capacity = 5.0     # [kg] the end-effector may carry beyond its estimate
 size_margin = 1.5          # factor on every body's radius in the bounds
 dead_zone = 0.0            # [velocity units] no adaptation within this velocity error
+noise_dead_zone = 2.0      # plus this many standard deviations of the estimated noise
 step_gain = 1.0            # largest gain of one sampled adaptation step (> 2 diverges)
 
 [envelope]                 # the envelope supervisor: a controlled stop when a robot leaves it
@@ -242,7 +243,7 @@ SCHEMA: dict[str, dict[str, Any]] = {
         "adaptation_rate": NUM, "leakage": NUM, "leak_to": str, "vc_dot_filter": NUM,
         "floor": NUM, "saturate": str, "projection": str, "mass_ratio": list,
         "payload_capacity": NUM, "size_margin": NUM, "dead_zone": (NUM, list),
-        "step_gain": NUM,
+        "noise_dead_zone": NUM, "step_gain": NUM,
     },
     "envelope": {"enabled": bool, "velocity_ratio": NUM, "hold_s": NUM,
                  "velocity_error_ratio": NUM, "velocity_error_hold_s": NUM,
@@ -291,7 +292,7 @@ DEFAULTS: dict[str, Any] = {
         "adaptation_rate": 2.0, "leakage": 0.01, "leak_to": "zero", "vc_dot_filter": 0.02,
         "floor": 0.0, "saturate": "all", "projection": "box", "mass_ratio": [0.25, 4.0],
         "payload_capacity": 5.0, "size_margin": 1.5, "dead_zone": 0.0,
-        "step_gain": 1.0,
+        "noise_dead_zone": 2.0, "step_gain": 1.0,
     },
     "envelope": {"enabled": True, "velocity_ratio": 2.0, "hold_s": 0.25,
                  "velocity_error_ratio": 1.0, "velocity_error_hold_s": 1.0,
@@ -377,6 +378,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "dynamics.payload_capacity": (0.0, 1e4, True),  # [kg]
     "dynamics.size_margin": (1.0, 100.0, True),
     "dynamics.dead_zone": (0.0, 100.0, True),       # [m/s, rad/s]
+    "dynamics.noise_dead_zone": (0.0, 100.0, True), # standard deviations of the noise
     "dynamics.step_gain": (0.0, 1e3, False),        # > 2: the sampled law diverges
     "envelope.velocity_ratio": (1.0, 1e3, True),    # multiples of the velocity limits
     "envelope.hold_s": (0.0, 1e3, False),           # [s]

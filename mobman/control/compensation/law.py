@@ -24,8 +24,22 @@ diagonal gamma the clip is the projection in gamma's metric, so for a true param
 inside the box ``(chi_hat - chi)^T gamma (chi_hat_proj - chi_hat) <= 0``: the Lyapunov function of
 eq. 24 decreases at least as fast as without projection, and the estimates are bounded by the
 box whatever the noise, the excitation or the duration (the role eq. 26-34 give the leakage).
-A dead zone (``dead_zone``, per input, in velocity units) stops adaptation on inputs whose
-velocity error is within the measurement noise. The leakage still acts (Gamma = leakage gamma).
+A dead zone sized to the measurement noise (Ioannou & Sun, Robust Adaptive Control, 8.5.4)
+keeps noise from driving the estimates: with a noisy velocity error ``v~ = e + n`` the products
+of eq. 25 (``Phi(sigma) v~`` with ``sigma`` holding ``K_v v~``) have a mean proportional to the
+noise's variance, a bias that integrates for as long as the run lasts (a wrist's inertia grows
+tenfold in 170 s at 0.02 rad/s of noise). Each input's noise is estimated online from the
+second differences of its velocity error, ``s_i``: a mean absolute value over
+``NOISE_TIME_S``, scaled to a standard deviation for white noise, each sample capped at four
+times the estimate (start-up transients and single spikes barely move it). Eq. 25 then uses
+the velocity error shrunk by ``d_i = max(dead_zone_i, noise_dead_zone (s_i - floor_i))``
+(``v~ - clip(v~, -d, d)``, a continuous dead zone), with ``floor_i = NOISE_FLOOR`` times the
+input's velocity limit: a noise-free run's estimate stays below it, its law is exactly eq. 25
+projected. For white noise the continuous dead zone leaves ``2 (1 - Phi(k))`` of the bias
+(k standard deviations: 4.6 % at the default k = 2, 0.3 % at 3); its cost is a steady error
+where the velocity error stays within d (an arm sagging under a payload until the kinematic
+command exceeds it), which is why the default is 2 and not 3. The leakage still acts
+(Gamma = leakage gamma).
 
 The command envelope: ``v_ref`` is clipped into ``[c_i - limit_i, c_i + limit_i]``, where limit_i
 is the input's velocity limit and ``c_i = G_i`` the servo reference that holds the robot against
@@ -85,7 +99,9 @@ class CompensationGains:
         payload_capacity: mass the end-effector may carry beyond the estimate [kg].
         size_margin: factor (>= 1) on every body's radius in the bounds.
         dead_zone: velocity error below which an input does not adapt [units/s], (nv,) or
-            scalar (0: none).
+            scalar (0: none); the noise-sized dead zone is added to it (module doc).
+        noise_dead_zone: the noise-sized dead zone in standard deviations of each input's
+            estimated velocity-error noise (0: off).
         step_gain: largest gain of one sampled adaptation step on v_ref (the rates are sized
             for it, the step guard enforces it; above 1 the sampled law can diverge).
 
@@ -103,7 +119,16 @@ class CompensationGains:
     payload_capacity: float = 5.0
     size_margin: float = 1.5
     dead_zone: float | np.ndarray = 0.0
+    noise_dead_zone: float = 2.0
     step_gain: float = STEP_GAIN
+
+
+#: time constant of the online estimate of each input's velocity-error noise [s]
+NOISE_TIME_S = 2.0
+#: below this share of an input's velocity limit the estimated noise sizes no dead zone
+NOISE_FLOOR = 1e-3
+#: E|second difference of white noise| / its standard deviation: sqrt(6) sqrt(2 / pi)
+_SECOND_DIFFERENCE_MEAN = math.sqrt(12.0 / math.pi)
 
 
 #: random states of the robot's envelope sampled for :func:`sampled_rates`
@@ -218,7 +243,8 @@ class DynamicCompensation:
         if not (isinstance(gains.step_gain, (int, float)) and math.isfinite(gains.step_gain)
                 and gains.step_gain > 0):
             raise ScenarioError("gains.step_gain", f"must be > 0, got {gains.step_gain!r}")
-        for name in ("adaptation_rate", "leakage", "floor", "vc_dot_filter"):
+        for name in ("adaptation_rate", "leakage", "floor", "vc_dot_filter",
+                     "noise_dead_zone"):
             val = getattr(gains, name)
             if not (math.isfinite(val) and val >= 0):
                 raise ScenarioError(f"gains.{name}", f"must be >= 0, got {val!r}")
@@ -251,9 +277,12 @@ class DynamicCompensation:
         # K_v, L_v, H, dead zone (views: properties)
         self._gains_v = np.array([K_v, L_v, robot.servo.H, dead_zone])
         self._H = self._gains_v[2]
-        # previous v_c, filtered v_c_dot, v~, sigma, envelope centre
-        self._vstate = np.zeros((5, nv))
-        self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate
+        # previous v_c, filtered v_c_dot, v~, sigma, envelope centre; the noise estimate's
+        # previous two v~, the estimate s, the dead zone d in use, the floor (module doc)
+        self._vstate = np.zeros((10, nv))
+        self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate[:5]
+        self._noise = self._vstate[5:]
+        self._n_seen = 0  # velocity errors seen by the noise estimate (up to 2)
         self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self.saturated_steps = 0  #: steps whose v_ref was clipped to the command envelope
@@ -272,6 +301,11 @@ class DynamicCompensation:
         self._vlimit[:] = np.asarray(robot.velocity_limit, dtype=float)
         clipped = {"platform": robot.nv_p, "all": nv, "none": 0}[saturate]
         self._limit[:clipped] = self._vlimit[:clipped]
+        self._noise[4] = NOISE_FLOOR * np.where(np.isfinite(self._vlimit), self._vlimit, 1.0)
+        self._noise[3] = dead_zone
+        # the fixed dead zone, the noise-sized one's factor, the estimate's filter constant
+        self._noise_gains = np.array([gains.noise_dead_zone,
+                                      min(1.0, self.dt / NOISE_TIME_S)])
         self._gravity = clipped > robot.nv_p  # arm inputs clipped: the centre needs G
         self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
         self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
@@ -353,6 +387,18 @@ class DynamicCompensation:
         return float(self._stats[3])
 
     @property
+    def velocity_noise(self) -> np.ndarray:
+        """The estimated standard deviation of each input's velocity-error noise, (nv,)
+        [units/s] (a view).
+        """
+        return self._noise[2]
+
+    @property
+    def dead_zone(self) -> np.ndarray:
+        """The dead zone eq. 25 used in the last step, per input [units/s], (nv,) (a view)."""
+        return self._noise[3]
+
+    @property
     def velocity_error(self) -> np.ndarray:
         """The last step's velocity error ``v~ = v_c - v``, (nv,) (a view)."""
         return self._v_tilde
@@ -373,6 +419,9 @@ class DynamicCompensation:
         self._vc_dot[:] = 0.0
         self._stats[:] = 0.0
         self.at_bound = 0
+        self._noise[:4] = 0.0
+        self._noise[3] = self._gains_v[3]
+        self._n_seen = 0
 
     def compute(
         self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float | None = None
@@ -420,9 +469,11 @@ class DynamicCompensation:
         # RegressorWorkspace.fill's three steps, its two kernels fused with eq. 20 and 25's
         _error_terms_and_regressor_inputs(
             v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
-            ws.code, q, ws.wheelbase, ws.TTd, ws.U,
+            ws.code, q, ws.wheelbase, ws.TTd, ws.U, self._n_seen, self._noise_gains,
         )
         self._have_prev = True
+        if self._n_seen < 2:
+            self._n_seen += 1
         Y1, Y2 = ws.torque_regressors(q)
         v_ref = np.empty(nv)
         status = _servo_reference_and_adaptation(
@@ -566,15 +617,24 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
         scale_step = 0.0
     at_bound = 0
     drift = stats[0]
+    # each input's weight H_i e_i, e the velocity error shrunk by the dead zone; zero for an
+    # input clipped while its command is beyond the limit (no windup; clipped with the command
+    # within it, the servo cannot hold the robot: a gravity estimate that is off, which
+    # adaptation corrects)
+    w = np.zeros(nv)
+    for i in range(nv):
+        if abs(v_ref[i] - center[i]) < limit[i] or abs(v_c[i]) < limit[i]:
+            e = v_tilde[i]
+            dz = dead_zone[i]
+            if e > dz:
+                w[i] = H[i] * (e - dz) if dz > 0.0 else H[i] * e
+            elif e < -dz:
+                w[i] = H[i] * (e + dz) if dz > 0.0 else H[i] * e
     for j in range(n_par):
         acc = 0.0
         for i in range(nv):
-            # no windup: an input clipped while its command is beyond the limit does not
-            # adapt (clipped with the command within it, the servo cannot hold the robot: a
-            # gravity estimate that is off, which adaptation corrects); nor within the dead zone
-            if ((abs(v_ref[i] - center[i]) < limit[i] or abs(v_c[i]) < limit[i])
-                    and abs(v_tilde[i]) > dead_zone[i]):
-                acc += H[i] * v_tilde[i] * Phi[i, j]
+            if w[i] != 0.0:
+                acc += w[i] * Phi[i, j]
         chi_dot = gamma_inv[j] * acc * scale_step
         chi_dot -= leak * (chi_hat[j] if leak_to_zero else chi_hat[j] - chi_hat0[j])
         x = chi_hat[j] + chi_dot * dt
@@ -598,13 +658,36 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
 
 @jit
 def _error_terms_and_regressor_inputs(v, v_c, vstate, have_prev, alpha, dt, gains_v, code, q,
-                                      L, TTd, U) -> None:
-    """``_error_terms`` (v_c_dot, v~, sigma of eq. 20), then the inputs of the
-    regressor's two Pinocchio calls (:func:`mobman.robots.dynamics.regressor_inputs`).
+                                      L, TTd, U, n_seen, noise_gains) -> None:
+    """``_error_terms`` (v_c_dot, v~, sigma of eq. 20), the noise-sized dead zone, then the
+    inputs of the regressor's two Pinocchio calls
+    (:func:`mobman.robots.dynamics.regressor_inputs`).
     """
     _error_terms(v, v_c, vstate[0], have_prev, vstate[1], alpha, dt, gains_v[0], gains_v[1],
                  vstate[2], vstate[3])
+    _noise_dead_zone(vstate[2], vstate[5:], n_seen, gains_v[3], noise_gains[0],
+                     noise_gains[1])
     regressor_inputs(code, q, v, v_c, vstate[3], L, TTd[0], TTd[1], U)
+
+
+@jit
+def _noise_dead_zone(v_tilde, noise, n_seen, dead_zone, factor, rate) -> None:
+    """Update each input's noise estimate s from the second difference of v~ and the dead
+    zone ``d = max(dead_zone, factor (s - floor))`` (module doc). Rows of noise: v~ one and
+    two steps back, s, d, floor.
+    """
+    prev1, prev2, s, d, floor = noise[0], noise[1], noise[2], noise[3], noise[4]
+    for i in range(v_tilde.shape[0]):
+        if n_seen >= 2:
+            e = abs(v_tilde[i] - 2.0 * prev1[i] + prev2[i]) / _SECOND_DIFFERENCE_MEAN
+            cap = 4.0 * s[i] + floor[i]
+            if e > cap:
+                e = cap
+            s[i] += rate * (e - s[i])
+        prev2[i] = prev1[i]
+        prev1[i] = v_tilde[i]
+        dz = factor * (s[i] - floor[i])
+        d[i] = dz if dz > dead_zone[i] else dead_zone[i]
 
 
 @jit
@@ -614,7 +697,7 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, cols, nq_p, nv_p, v_c, vstate, 
     """Phi from the Pinocchio regressors (eq. 21-22), then ``_update`` (eq. 20, 25)."""
     H = gains_v[2]
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
-    status = _update(Phi, chi, H, v_c, vstate[2], gains_v[3], leak, leak_to_zero, adaptive, project,
+    status = _update(Phi, chi, H, v_c, vstate[2], vstate[8], leak, leak_to_zero, adaptive, project,
                      dt, step_gain, vstate[4], limit[1], v_ref, stats)
     _envelope_ratio(v_ref, vstate[4], limit[0], stats)
     return status

@@ -13,6 +13,14 @@ toward the direction of the end-effector's desired planar velocity:
 direction and speed of ``h_d_dot``, e the heading error to gamma (forward, +) or to gamma + pi
 (backward, -), whichever is smaller (phi* = 0 when s < 0.02 m/s), clipped to 90% of the
 steering limit. It acts in the null space like every secondary objective.
+
+A car-like platform cannot move sideways, so nothing else brings it back when it drifts
+sideways off the place where its arm would be at ``theta_d`` (the arm stretches instead,
+until the measurement noise of a long run has walked it to its limits). Given the measured
+end-effector position, the direction gamma is that of ``h_d_dot + k_lateral e_l n``, with n
+the platform's left and e_l how far the end-effector is left of where ``theta_d`` puts it in
+the platform's frame, the correction capped at ``tan(30 deg) s``: the lateral offset decays
+with time constant ``1 / k_lateral`` at any speed.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from mobman.errors import ScenarioError
 from mobman.robots.model import MobileManipulator
 
 OBJECTIVES = ("joints", "gradient")
+_TAN_30 = math.tan(math.radians(30.0))
 
 
 class SecondaryObjectives:
@@ -37,13 +46,14 @@ class SecondaryObjectives:
         objective: ``"joints"`` (eq. 18) or ``"gradient"`` (k_w * dw/dtheta).
         k_w: gain of the manipulability gradient (>= 0).
         k_steer: car-like steering pull [1/s] (>= 0); k_heading: heading gain [1/s] (>= 0).
+        k_lateral: car-like lateral correction [1/s] (>= 0; module doc).
 
     """
 
     def __init__(
         self, robot: MobileManipulator, theta_d: np.ndarray, k_v: float | np.ndarray = 1.0,
         objective: str = "joints", k_w: float = 1.0, k_steer: float = 2.0,
-        k_heading: float = 1.0,
+        k_heading: float = 1.0, k_lateral: float = 0.5,
     ) -> None:
         if objective not in OBJECTIVES:
             raise ScenarioError(
@@ -65,7 +75,8 @@ class SecondaryObjectives:
         self.theta_d = theta_d
         self.k_v = k
         self.objective = objective
-        for name, val in (("k_w", k_w), ("k_steer", k_steer), ("k_heading", k_heading)):
+        for name, val in (("k_w", k_w), ("k_steer", k_steer), ("k_heading", k_heading),
+                          ("k_lateral", k_lateral)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val >= 0):
                 raise ScenarioError(
                     name, f"must be a finite number >= 0, got {val!r}"
@@ -73,11 +84,19 @@ class SecondaryObjectives:
         self.k_w = float(k_w)
         self.k_steer = float(k_steer)
         self.k_heading = float(k_heading)
+        self.k_lateral = float(k_lateral)
         self._Lambda = np.zeros(robot.nv)
+        self._lateral0 = 0.0  # the end-effector's lateral offset at theta_d [m]
+        if robot.platform.kind == "carlike":
+            q0 = robot.neutral()
+            q0[: robot.nq_p] = 0.0  # at the origin, heading along x, wheels straight
+            q0[robot.nq_p :] = theta_d
+            self._lateral0 = float(robot.ee_position(q0)[1])
 
     def compute(
         self, q: np.ndarray, platform: np.ndarray | None = None,
         ee_velocity: np.ndarray | None = None, task_scale: float = 1.0,
+        ee_position: np.ndarray | None = None,
     ) -> np.ndarray:
         """Lambda (eq. 18) at configuration q.
 
@@ -89,6 +108,8 @@ class SecondaryObjectives:
             task_scale: factor in [0, 1] on the entries that serve the task only (the arm's
                 pull, the car-like steering pull), not on the avoidance: the safety governor's
                 sigma (:mod:`mobman.control.governor`).
+            ee_position: the measured end-effector position [m], for the car-like lateral
+                correction (None: none).
         """
         r = self.robot
         L = self._Lambda
@@ -97,7 +118,7 @@ class SecondaryObjectives:
         else:
             L[: r.nv_p] = platform
         if r.platform.kind == "carlike" and self.k_steer > 0:
-            pull = self.k_steer * (self._steer_target(q, ee_velocity) - q[3])
+            pull = self.k_steer * (self._steer_target(q, ee_velocity, ee_position) - q[3])
             L[1] += pull if task_scale == 1.0 else task_scale * pull
         if self.objective == "joints":
             L[r.nv_p :] = self.k_v * (self.theta_d - q[r.nq_p :])
@@ -107,7 +128,8 @@ class SecondaryObjectives:
             L[r.nv_p :] *= task_scale
         return L
 
-    def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None) -> float:
+    def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None,
+                      ee_position: np.ndarray | None = None) -> float:
         """Steering angle phi* that turns the platform toward the desired motion [rad]."""
         if ee_velocity is None:
             return 0.0
@@ -115,6 +137,13 @@ class SecondaryObjectives:
         speed = math.hypot(vx, vy)
         if speed < 0.02:
             return 0.0
+        if ee_position is not None and self.k_lateral > 0:
+            c, s = math.cos(q[2]), math.sin(q[2])
+            lateral = -s * (ee_position[0] - q[0]) + c * (ee_position[1] - q[1])
+            cap = _TAN_30 * speed
+            corr = min(max(self.k_lateral * (lateral - self._lateral0), -cap), cap)
+            vx -= s * corr
+            vy += c * corr
         # align forward or backward, whichever is closer (u < 0 reverses the steering's effect)
         err = math.atan2(vy, vx) - q[2]
         err = math.atan2(math.sin(err), math.cos(err))
