@@ -18,8 +18,10 @@ from hypothesis import strategies as st
 import mobman
 from mobman.cli import main
 from mobman.control.compensation import CompensationGains, DynamicCompensation, parameter_box
+from mobman.control.compensation.law import NOISE_FLOOR
 from mobman.control.envelope import EnvelopeSettings, EnvelopeSupervisor
 from mobman.control.formation import Formation
+from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.experiments.runner import build_simulation, summarize
 from mobman.experiments.scenario import load_scenario
 from mobman.robots.catalog import BUNDLED
@@ -221,6 +223,89 @@ def test_envelope_settings_are_checked_by_name():
                          ("at_bound_fraction", 2.0), ("error_m", math.nan), ("stop_time_s", 0)):
         with pytest.raises(mobman.ScenarioError, match=f"envelope.{field}"):
             EnvelopeSettings(**{field: value})
+
+
+# ---------------------------------------------------------------------------- noise dead zone
+def _compensation(name: str, noise_dead_zone: float = 2.0) -> DynamicCompensation:
+    r = ROBOTS[name]
+    gains = CompensationGains(noise_dead_zone=noise_dead_zone, leakage=0.0)
+    return DynamicCompensation(r, "adaptive", r.parameters(), gains, dt=0.01)
+
+
+@pytest.mark.parametrize("sigma", [0.003, 0.02, 0.08])
+def test_the_noise_estimate_is_the_white_noise_standard_deviation(sigma):
+    """Velocity measurements with white noise of a known standard deviation: after 20 time
+    constants the online estimate of every input is within 15 % of it, and the dead zone in
+    use is 2 (estimate - floor)."""
+    comp = _compensation("panda-omni")
+    r = comp.robot
+    q, v_c = r.neutral(), np.zeros(r.nv)
+    rng = np.random.default_rng(3)
+    for _ in range(4000):
+        comp.compute(q, sigma * rng.standard_normal(r.nv), v_c)
+    assert np.all(np.abs(comp.velocity_noise / sigma - 1) < 0.15), comp.velocity_noise
+    floor = NOISE_FLOOR * np.asarray(r.velocity_limit)
+    np.testing.assert_allclose(comp.dead_zone, 2 * (comp.velocity_noise - floor), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_smooth_motion_sizes_no_dead_zone(name):
+    """Noise-free, smooth velocities (a 0.5 Hz sine at a third of the limits, with a step in
+    the command): the estimate stays below the floor and the dead zone is exactly zero, so
+    eq. 25 runs as printed (projected)."""
+    comp = _compensation(name)
+    r = comp.robot
+    q = r.neutral()
+    lim = 0.3 * np.minimum(np.asarray(r.velocity_limit), 1.0)
+    for k in range(1000):
+        t = 0.01 * k
+        v = lim * math.sin(math.pi * t)
+        v_c = v + (0.05 * lim if k > 300 else 0.0)
+        comp.compute(q, v, v_c)
+        assert np.all(comp.dead_zone == 0.0)
+    assert np.all(comp.velocity_noise < NOISE_FLOOR * np.asarray(r.velocity_limit))
+
+
+def test_the_noise_dead_zone_removes_the_noise_driven_drift():
+    """A robot at rest whose velocity measurements carry 0.02 rad/s of white noise: eq. 25's
+    products of noisy terms have a mean that integrates (the estimates, scaled by their
+    physical size, walk to the box's bounds in 40 s); with the noise-sized dead zone the
+    mean drift is at least 5 times smaller and no estimate reaches a bound."""
+    drift = {}
+    for k in (0.0, 2.0):
+        comp = _compensation("panda-omni", noise_dead_zone=k)
+        r = comp.robot
+        q, v_c = r.neutral(), np.zeros(r.nv)
+        rng = np.random.default_rng(1)
+        for _ in range(4000):
+            comp.compute(q, 0.02 * rng.standard_normal(r.nv), v_c)
+        d = (comp.chi_hat - comp.chi_hat0) / comp.parameter_set.scale
+        drift[k] = (float(np.mean(d)), comp.at_bound)
+    assert drift[0.0][1] > 0
+    assert drift[2.0][1] == 0
+    assert abs(drift[2.0][0]) * 5 < abs(drift[0.0][0]), drift
+
+
+def test_a_carlike_platform_steers_back_under_its_arm():
+    """The end-effector 0.2 m left of where the arm's desired posture puts it in the platform's
+    frame, driving forward along the heading: the steering target turns left (toward it) by
+    atan(L k_heading atan(k_lateral 0.2 / s) / s); right of it, right; without the measured
+    end-effector position, straight."""
+    r = ROBOTS["kinova-carlike"]
+    sec = SecondaryObjectives(r, r.neutral()[r.nq_p:])
+    q = r.neutral()
+    q[2] = 0.3
+    h = r.ee_position(q)
+    left = np.array([-math.sin(q[2]), math.cos(q[2]), 0.0])
+    speed = 0.25
+    vel = speed * np.array([math.cos(q[2]), math.sin(q[2])])
+    L = r.platform.wheelbase
+    expected = math.atan(L * sec.k_heading * math.atan(sec.k_lateral * 0.2 / speed) / speed)
+    expected = min(expected, 0.9 * r.platform.max_steer)
+    assert sec._steer_target(q, vel, h + 0.2 * left) == pytest.approx(expected, rel=1e-9)
+    assert sec._steer_target(q, vel, h - 0.2 * left) == pytest.approx(-expected, rel=1e-9)
+    assert sec._steer_target(q, vel, h) == pytest.approx(0.0, abs=1e-9)
+    assert sec._steer_target(q, vel, None) == 0.0
 
 
 # ---------------------------------------------------------------------------- closed loop

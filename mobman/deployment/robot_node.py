@@ -192,11 +192,7 @@ class RobotLayers:
                 "kinematic_fallbacks": rc.kinematic.fallbacks,
                 "v_ref_saturated_steps": comp.saturated_steps,
                 "v_ref_envelope_ratio_max": comp.max_envelope_ratio,
-                "adaptation": {"max_relative_drift": comp.max_drift,
-                               "at_bound_s": comp.at_bound_steps * dt,
-                               "guarded_steps": comp.guarded_steps,
-                               "saturated_steps": comp.saturated_steps,
-                               "v_ref_envelope_ratio_max": comp.max_envelope_ratio},
+                "adaptation": comp.report(dt),
                 "stop_steps": int(self.envelope.acted_steps[li]),
             }
         return {"robots": rep, "layer_time_s": dict(self.layer_time_s), "steps": self.steps}

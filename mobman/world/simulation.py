@@ -280,14 +280,7 @@ class Simulation:
                            for i, rc in enumerate(team.robots)},
         }
         res.info["adaptation"] = {
-            rc.model.name: {
-                "max_relative_drift": rc.compensation.max_drift,
-                "at_bound_s": rc.compensation.at_bound_steps * self.control_dt,
-                "guarded_steps": rc.compensation.guarded_steps,
-                "saturated_steps": rc.compensation.saturated_steps,
-                "v_ref_envelope_ratio_max": rc.compensation.max_envelope_ratio,
-            } for rc in team.robots
-        }
+            rc.model.name: rc.compensation.report(self.control_dt) for rc in team.robots}
         steps = max(len(res.t), 1) * self.n
         res.info["layer_time_us"] = {
             k: 1e6 * (team.layer_time_s[k] - t_layers0[k]) / steps for k in team.layer_time_s

@@ -403,6 +403,22 @@ class DynamicCompensation:
         """The last step's velocity error ``v~ = v_c - v``, (nv,) (a view)."""
         return self._v_tilde
 
+    def report(self, control_dt: float) -> dict:
+        """What a run's summary reports of this layer (``adaptation.<robot>``): the largest
+        relative drift, the time [s] any estimate spent at a bound (steps times
+        ``control_dt``), the guarded and saturated steps, the largest envelope ratio, and the
+        last step's largest estimated velocity-error noise and dead zone [units/s].
+        """
+        return {
+            "max_relative_drift": self.max_drift,
+            "at_bound_s": self.at_bound_steps * control_dt,
+            "guarded_steps": self.guarded_steps,
+            "saturated_steps": self.saturated_steps,
+            "v_ref_envelope_ratio_max": self.max_envelope_ratio,
+            "velocity_noise": float(self.velocity_noise.max()),
+            "dead_zone": float(self.dead_zone.max()),
+        }
+
     def _leak_to_zero(self) -> bool:
         """gains.leak_to (read at every step, like every gain) as the kernel's flag."""
         leak_to = self.gains.leak_to
