@@ -3,8 +3,8 @@
 Runs experiment 1 and its harder variant (faster, payload attached mid-run) in each mode and
 prints a Markdown table of RMS formation errors and velocity errors. For a run with a payload
 step the last two columns are the largest errors once the payload's own transient is over too
-(from ``attach_time + analysis.transient_s`` on); without one they repeat the errors after the
-transient.
+(from ``attach_time + analysis.transient_s`` on; nan for a run that ends before); without one
+they repeat the errors after the transient.
 
     python examples/compare_dynamics.py [--out runs/compare] [--duration S] [--quick]
         [--set KEY=VALUE ...]
@@ -58,7 +58,8 @@ def main() -> None:
             if float(sc.get("payload.mass")) > 0:
                 start += float(sc.get("payload.attach_time"))
             after = np.abs(run.r_tilde[run.t >= start])
-            late = dict(zip(run.variable_names, after.max(axis=0), strict=True))
+            late = dict(zip(run.variable_names, after.max(axis=0) if len(after) else
+                            np.full(len(run.variable_names), np.nan), strict=True))
             rows.append({
                 "scenario": Path(name).stem, "mode": mode,
                 "rms_pos_mm": 1e3 * float(np.sqrt(np.mean([rms[k] ** 2 for k in POSITION]))),

@@ -113,13 +113,13 @@ class RobotLayers:
                     lam_p[1:] = 0.0
             else:
                 lam_p, cons = None, ()
-            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
+            t0 = clock()
+            ks = rc.model.kinematics(qi)
+            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma, ks.h)
             task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
             kin, comp = rc.kinematic, rc.compensation
             fb0, gs0, ss0, nf0 = (kin.fallbacks, comp.guarded_steps, comp.saturated_steps,
                                   comp.nonfinite_steps)
-            t0 = clock()
-            ks = rc.model.kinematics(qi)
             v_c = kin.compute(ks, qi, vi, task, dt, cons)
             t1 = clock()
             v_ref = comp.compute(qi, vi, v_c, dt)
