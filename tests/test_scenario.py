@@ -433,9 +433,12 @@ def test_overlapping_initial_platforms():
 
 
 def test_mirrored_initial_formation():
+    """Refused without formation acquisition; with it (the default) the team turns over."""
     d = base()
     d["robots"][1]["initial"], d["robots"][2]["initial"] = (
         d["robots"][2]["initial"], d["robots"][1]["initial"])
+    build_checked(d)
+    d["acquisition"] = {"enabled": False}
     expect("robots.2.initial", build_checked, d, contains="handedness")
 
 

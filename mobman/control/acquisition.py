@@ -18,20 +18,106 @@ the planned trajectory starts from its time 0 (``tracking_from_s``).
 The profile's clock runs at the safety governor's speed factor when there is one (the move
 slows and waits like the trajectory). A start within the thresholds is left to the formation
 controller (eq. 7): tracking starts at once.
+
+A start in the mirror arrangement (every prism's handedness the opposite of the formation's)
+cannot be reached in structure-variable space: turning a triangle over takes its three points
+through a line. The team then first **unfolds** in end-effector space, like a page turned over
+at its edge (:func:`unfold_waypoints`):
+
+1. it grows about its centroid (every distance grows in proportion) until, along a chosen
+   direction ``u``, any two end-effectors are at least their ``spacing`` apart;
+2. every end-effector moves straight across to its mirror image in the hinge line: the line
+   along ``u`` that touches the team's outermost end-effector. All paths are parallel (normal to
+   ``u``), run outside the prism on the hinge's side and keep each pair's distance along ``u``;
+   with a spacing of both footprints, both arms' reach and a margin, no two platforms can meet.
+
+Each end-effector follows its straight segments with the minimum-jerk profile above, at most
+``speed_m_s`` fast, and the velocity reference ``x_d_dot + K1 tanh(K2 (x_d - x))`` (eq. 7 with
+the identity in place of ``J_F``). The turned-over team has the right handedness and the
+start's shape; once it has reached its points (``settle_position_m``, at most
+``settle_timeout_s``), the move in structure-variable space above brings it to ``r_d(0)``.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mobman.checks import real_positive
-from mobman.control.formation.kinematics import wrap_angle
+from mobman.control.formation.controller import FormationCommand
+from mobman.control.formation.kinematics import structure_variables, wrap_angle
 from mobman.control.planning import PlanSample
+from mobman.errors import FormationError
 
-__all__ = ["FormationAcquisition"]
+__all__ = ["FormationAcquisition", "unfold_spacing", "unfold_waypoints"]
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
+#: directions ``u`` tried for the hinge line (over half a turn)
+HINGE_DIRECTIONS = 360
+
+
+def _min_jerk(s: float) -> tuple[float, float]:
+    """The minimum-jerk profile p(s) and dp/ds on s in [0, 1]."""
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s)), 30.0 * s * s * (1.0 - s) ** 2
+
+
+def unfold_spacing(radii: np.ndarray, reach: np.ndarray, margin: float) -> np.ndarray:
+    """The distance [m] two end-effectors keep along the hinge while the team turns over:
+    ``S_ij = r_i + r_j + reach_i + reach_j + margin`` (footprint radii and the horizontal
+    distances from the platforms to their end-effectors [m]), so that no two platforms meet
+    whatever their headings.
+    """
+    radii = np.asarray(radii, dtype=float)
+    reach = np.asarray(reach, dtype=float)
+    return radii[:, None] + radii[None, :] + reach[:, None] + reach[None, :] + float(margin)
+
+
+def unfold_waypoints(points: np.ndarray, spacing: np.ndarray,
+                     toward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unfolding's two waypoints (module doc) of end-effectors ``points`` (n, 2 or 3) [m].
+
+    Args:
+        points: the end-effector positions now (heights, if given, are kept).
+        spacing: (n, n) the distance [m] each pair keeps along the hinge
+            (:func:`unfold_spacing`).
+        toward: a point (x, y) [m]: of the two hinge lines, the one that turns the team
+            toward it (the plan's start).
+
+    Returns:
+        ``(grown, turned)``: the points after growing about their centroid, and after turning
+        over at the hinge, both shaped like ``points``.
+
+    """
+    P = np.array(points, dtype=float)
+    xy = P[:, :2]
+    n = xy.shape[0]
+    iu = np.triu_indices(n, 1)
+    c = xy.mean(axis=0)
+    best_k, best_u = math.inf, np.array([1.0, 0.0])
+    for a in np.linspace(0.0, math.pi, HINGE_DIRECTIONS, endpoint=False):
+        u = np.array([math.cos(a), math.sin(a)])
+        proj = xy @ u
+        sep = np.abs(proj[:, None] - proj[None, :])[iu]
+        if np.any(sep <= 1e-9):
+            continue
+        k = float(np.max(spacing[iu] / sep))
+        if k < best_k:
+            best_k, best_u = k, u
+    if not math.isfinite(best_k):  # every point on one line: the formation is flat
+        raise FormationError("formation acquisition: the end-effectors are collinear")
+    grown = P.copy()
+    grown[:, :2] = c + max(best_k, 1.0) * (xy - c)
+    nrm = np.array([-best_u[1], best_u[0]])
+    d = (grown[:, :2] - c) @ nrm
+    toward = np.asarray(toward, dtype=float)[:2]
+    options = []
+    for hinge in (float(d.max()), float(d.min())):
+        turned = grown.copy()
+        turned[:, :2] += np.outer(2.0 * (hinge - d), nrm)
+        options.append((float(np.linalg.norm(turned[:, :2].mean(axis=0) - toward)), turned))
+    return grown, min(options, key=lambda o: o[0])[1]
 
 
 class FormationAcquisition:
@@ -73,25 +159,120 @@ class FormationAcquisition:
         self._s = 0.0  # the profile's clock [s]
         self._held = 0.0  # time at r_d(0) after the move [s]
         self._t0 = self._t_last = 0.0
+        self._moved = False  # a move was needed
+        #: the team is turning over in end-effector space (module doc)
+        self.unfolding = False
+        #: the unfolding is done: the move in structure variables starts at the next step
+        self.unfolded = False
+        self._legs: list[np.ndarray] = []
+        self._leg_T: list[float] = []
+        self._leg = 0
+        self._r_d_prev: np.ndarray | None = None
+
+    def begin_unfold(self, t: float, points: np.ndarray, spacing: np.ndarray,
+                     toward: np.ndarray) -> None:
+        """At the first step, for a start in the mirror arrangement: turn the team over first
+        (module doc); ``points`` (n, 3) the end-effectors [m], ``spacing`` and ``toward`` as
+        in :func:`unfold_waypoints`.
+        """
+        P = np.array(points, dtype=float).reshape(-1, 3)
+        grown, turned = unfold_waypoints(P, spacing, toward)
+        self.started = self.active = self.unfolding = self._moved = True
+        self.unfolded = False
+        self._t0 = self._t_last = float(t)
+        self._legs = [P, grown, turned]
+        self._leg_T = [PEAK_RATE * float(np.max(np.linalg.norm(b[:, :2] - a[:, :2], axis=1)))
+                       / self.speed_m_s for a, b in zip(self._legs[:-1], self._legs[1:],
+                                                        strict=True)]
+        self._leg = 0
+        self._s = 0.0
+        self._held = 0.0
+        self._r_d_prev = None
+
+    @property
+    def started_at_s(self) -> float:
+        """The time of the first step [s]: the plan's start is its sample there."""
+        return self._t0
+
+    @property
+    def waypoints(self) -> list[np.ndarray]:
+        """The unfolding's end-effector waypoints (start, grown, turned over), each (n, 3) [m];
+        empty when the team does not unfold.
+        """
+        return [w.copy() for w in self._legs]
+
+    def unfold_command(self, sigma: float, dt: float, x: np.ndarray, k1: float, k2: float,
+                       hand: tuple[int, ...],
+                       angles: np.ndarray) -> tuple[PlanSample, FormationCommand]:
+        """One step of the unfolding: advance the clock by ``sigma * dt`` and give every
+        end-effector its point and velocity reference ``x_d_dot + k1 tanh(k2 (x_d - x))``
+        (``x`` the end-effectors (3n,) [m], ``k1`` [m/s], ``k2`` [1/m]). ``hand``: the
+        formation's handedness, reached when the turned-over points are held; ``angles``: the
+        angle entries' mask of r.
+
+        Returns the desired structure variables of the points (their rates by finite
+        difference) and the command in the formation controller's terms.
+        """
+        legs, Ts = self._legs, self._leg_T
+        self._s += sigma * dt
+        while self._leg < len(Ts) and self._s >= Ts[self._leg]:
+            self._s -= Ts[self._leg]
+            self._leg += 1
+        if self._leg < len(Ts):
+            a, b, T = legs[self._leg], legs[self._leg + 1], Ts[self._leg]
+            p, dp = _min_jerk(self._s / T)
+            pts = a + p * (b - a)
+            vel = (dp * sigma / T) * (b - a)
+        else:
+            self._s = 0.0
+            pts, vel = legs[-1].copy(), np.zeros_like(legs[-1])
+        P = np.asarray(x, dtype=float).reshape(-1, 3)
+        err = pts - P
+        x_d_dot = (vel + k1 * np.tanh(k2 * err)).ravel()
+        r, signs = structure_variables(np.ascontiguousarray(P))
+        r_d, _ = structure_variables(np.ascontiguousarray(pts))
+        r_tilde = r_d - r
+        r_tilde[angles] = wrap_angle(r_tilde[angles])
+        if self._r_d_prev is None or dt <= 0.0:
+            r_d_dot = np.zeros_like(r_d)
+        else:
+            r_d_dot = r_d - self._r_d_prev
+            r_d_dot[angles] = wrap_angle(r_d_dot[angles])
+            r_d_dot /= dt
+        self._r_d_prev = r_d
+        if self._leg >= len(Ts):  # at the turned-over points: wait until they are reached
+            self._held += dt
+            near = float(np.max(np.linalg.norm(err[:, :2], axis=1))) <= self.settle_position_m
+            right = tuple(int(v) for v in signs) == tuple(hand)
+            if right and (near or self._held >= self.settle_timeout_s):
+                self.unfolding = False
+                self.unfolded = True
+        cmd = FormationCommand(r, r_tilde, r_d_dot, pts.ravel(), x_d_dot)
+        return PlanSample(r_d, r_d_dot), cmd
 
     def begin(self, t: float, r: np.ndarray, r_d0: np.ndarray, angles: np.ndarray) -> bool:
         """At the first step: acquire when the start ``r`` is beyond the thresholds from the
         plan's ``r_d0`` (``angles``: the angle entries' mask); returns ``active``.
         """
         self.started = True
+        after_unfold = self.unfolded
+        self.unfolded = False
         delta = np.asarray(r_d0, dtype=float) - np.asarray(r, dtype=float)
         delta[angles] = wrap_angle(delta[angles])
         pos = float(np.max(np.abs(delta[~angles]), initial=0.0))
         ang = float(np.max(np.abs(delta[angles]), initial=0.0))
-        if pos <= self.position_threshold_m and ang <= self.angle_threshold_rad:
+        if (pos <= self.position_threshold_m and ang <= self.angle_threshold_rad
+                and not after_unfold):
             self.tracking_from_s = float(t)
             return False
-        self.active = True
-        self._t0 = self._t_last = float(t)
+        self.active = self._moved = True
+        if not after_unfold:
+            self._t0 = float(t)
+        self._t_last = float(t)
         self._r0 = np.array(r, dtype=float)
         self._delta = delta
         self._angles = np.asarray(angles, dtype=bool)
-        self._T = PEAK_RATE * max(pos / self.speed_m_s, ang / self.rate_rad_s)
+        self._T = max(PEAK_RATE * max(pos / self.speed_m_s, ang / self.rate_rad_s), 1e-9)
         self._s = 0.0
         self._held = 0.0
         return True
@@ -131,7 +312,7 @@ class FormationAcquisition:
         """How long the team took to move into the formation before tracking started [s]
         (0: none was needed; so far, while it is moving).
         """
-        if self._T == 0.0:
+        if not self._moved:
             return 0.0
         end = self._t_last if self.tracking_from_s is None else self.tracking_from_s
         return float(end - self._t0)

@@ -36,7 +36,7 @@ import numpy as np
 
 from mobman._annotations import resolved_fields
 from mobman.checks import F64, as_float64
-from mobman.control.acquisition import FormationAcquisition
+from mobman.control.acquisition import FormationAcquisition, unfold_spacing
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
 from mobman.control.avoidance.teammates import nearest_teammates
@@ -579,26 +579,38 @@ class TeamController:
         acquiring, advance = False, dt
         if acq is not None:
             if not acq.started:
-                self._begin_acquisition(t, x)
+                self._begin_acquisition(t, x, qs)
                 advance = 0.0
             acquiring = acq.active
         lag = 0.0 if acq is None else acq.acquisition_time_s  # the trajectory starts after it
         # ---- end of formation acquisition
+        unfolding = acquiring and acq.unfolding
         gov = None
         if self.governor is None:
-            plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
+            if not unfolding:
+                plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
         else:
             gov = self.governor.update(t, dt, self._held_by_filter(clearance))
-            if acquiring:
+            if unfolding:
+                pass
+            elif acquiring:
                 plan = acq.sample(gov.sigma, advance)
             else:
                 plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
                 if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
                     plan.r_d_dot[:] *= gov.sigma
         sigma = 1.0 if gov is None else gov.sigma
-        cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
-        if acquiring:
-            acq.update(t, dt, cmd.r_tilde)
+        if unfolding:  # turning a mirrored start over, in end-effector space
+            fc = self.formation
+            plan, cmd = acq.unfold_command(sigma, advance, x, float(fc.k1[0]),
+                                           float(fc.k2[0]), fc.formation.handedness,
+                                           fc.formation.angle_mask)
+            if acq.unfolded:  # turned over: the move in structure variables from here
+                self._begin_acquisition(t, x)
+        else:
+            cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
+            if acquiring:
+                acq.update(t, dt, cmd.r_tilde)
         x_d = cmd.x_d.reshape(self.n, 3)
         x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
         # from here on the layers' states advance: a failure below consumes this t
@@ -708,15 +720,30 @@ class TeamController:
                            plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
                            filt)
 
-    def _begin_acquisition(self, t: float, x: np.ndarray) -> None:
-        """At the first step: move into the formation first if the start is far from it."""
+    def _begin_acquisition(self, t: float, x: np.ndarray,
+                           qs: list[np.ndarray] | None = None) -> None:
+        """At the first step (``qs`` given): move into the formation first if the start is far
+        from it, turning a start in the mirror arrangement over first; after the turn: the
+        move in structure variables.
+        """
         formation = self.formation.formation
+        acq = self.acquisition
         try:
             r = formation.forward(x)
         except FormationError:  # a flat start: the formation controller reports it
-            self.acquisition.started = True
+            acq.started = True
             return
-        self.acquisition.begin(t, r, self.plan.sample(t).r_d, formation.angle_mask)
+        r_d0 = self.plan.sample(t if qs is not None else acq.started_at_s).r_d
+        hand = formation.handedness_of(x)
+        if qs is not None and all(a == -b for a, b in zip(hand, formation.handedness,
+                                                          strict=True)):
+            reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
+                              for i, q in enumerate(qs)])
+            margin = 0.05 if self.safety_filter is None else self.safety_filter.margin
+            spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
+            acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2])
+            return
+        acq.begin(t, r, r_d0, formation.angle_mask)
 
     def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
         """The clearances the governor sees: those of the robots the safety filter held back in

@@ -1,0 +1,181 @@
+"""Formation acquisition from a start in the mirror arrangement, and from turned and moved
+starts: the team turns over (or turns) into its formation without contact, within the velocity
+limits, each robot keeping its vertex, then tracks its trajectory.
+
+Teams written for the tests: 3-6 heterogeneous bundled robots (unicycles, omni platforms and a
+car-like one) on a strip of prisms that moves along x; they start in their formation mirrored,
+turned by 90-180 degrees and moved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import mobman
+from mobman.control.formation import Formation, strip_handedness
+from mobman.control.planning import shape_names
+from mobman.experiments.build import build_simulation
+from mobman.experiments.runner import summarize
+from mobman.experiments.scenario import Scenario
+from mobman.world.safety import footprint_gaps
+from tests.conftest import EXAMPLES
+
+
+def _scenario(names, *, mirror=False, turn_deg=0.0, shift=(0.0, 0.0), duration=60.0,
+              spacing=1.6, method="pinv", engine="pinocchio", transient=10.0):
+    """A strip of prisms (each end-effector at its robot's home height) moving along x at
+    0.1 m/s; the platforms start on it, mirrored about its long axis, turned by ``turn_deg``
+    about its centroid and moved by ``shift``."""
+    models = [mobman.load_robot(nm) for nm in names]
+    n = len(models)
+    hand = strip_handedness(n)
+    h0 = [m.kinematics(m.neutral()).h for m in models]
+    P = np.array([[spacing * k, 0.0 if k % 2 else 0.9 * spacing, h[2]]
+                  for k, h in enumerate(h0)])
+    r = Formation(n, hand).forward(P)
+    start = np.array([[P[k, 0] - h[0], P[k, 1] - h[1], 0.0] for k, h in enumerate(h0)])
+    c = P[:, :2].mean(axis=0)
+    if mirror:
+        start[:, 1] = 2 * c[1] - start[:, 1]
+        start[:, 2] = -start[:, 2]
+    a = math.radians(turn_deg)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    start[:, :2] = c + (start[:, :2] - c) @ rot.T + np.asarray(shift)
+    start[:, 2] += a
+    data = {
+        "name": "acquisition", "duration": duration, "seed": 1,
+        "robots": [{"model": nm, "label": f"R{k + 1}",
+                    "initial": {"x": float(x), "y": float(y), "yaw": float(th)}}
+                   for k, (nm, (x, y, th)) in enumerate(zip(names, start, strict=True))],
+        "formation": {"handedness": list(hand)},
+        "trajectory": {"kind": "line", "start": [float(r[0]), float(r[1])],
+                       "velocity": [0.1, 0.0], "psi": float(r[2])},
+        "shape": {nm: float(r[3 + j]) for j, nm in enumerate(shape_names(n))},
+        "kinematic": {"method": method},
+        "plant": {"engine": engine},
+        "analysis": {"transient_s": transient},
+    }
+    return Scenario.from_dict(data, "<acquisition test>", EXAMPLES)
+
+
+def _run(sc):
+    sim = build_simulation(sc)
+    res = sim.run()
+    summary = summarize(sc, sim, res)
+    return sim, res, summary
+
+
+def _check_acquired_and_tracked(sim, res, s, mirrored: bool):
+    team = sim.team
+    n = team.n
+    models = team.models
+    assert res.completed, res.stop_reason
+    assert s["safety"]["collisions"] == [], s["safety"]["collisions"]
+    radii = np.array([m.footprint_radius for m in models])
+    _, gaps = footprint_gaps(res.q, radii, sim.environment)
+    assert gaps.min() > 0.0
+    acq = team.acquisition
+    assert s["acquisition_time_s"] > 0.0 and not acq.active
+    if mirrored:
+        assert len(acq.waypoints) == 3
+    # the commands stay within the velocity limits
+    for i, m in enumerate(models):
+        assert np.all(np.abs(res.v_c[i][:, : m.nv_p]) <= m.velocity_limit[: m.nv_p] + 1e-9)
+    # every robot at its own vertex: the formation's handedness from tracking on
+    F = Formation(n, team.formation.formation.handedness)
+    after = res.t >= s["acquisition_time_s"]
+    for k in np.flatnonzero(after)[::200]:
+        assert F.handedness_of(res.h[k]) == F.handedness
+    task = s["task"]
+    assert task["max_error_after_transient"]["position_m"] < 0.05, task
+    assert task["max_error_after_transient"]["angle_rad"] < 0.05, task
+    return gaps.min()
+
+
+def test_a_mirrored_team_of_three_turns_over_then_tracks():
+    sc = _scenario(["paper", "panda-omni", "tiago"], mirror=True, duration=75.0)
+    sim, res, s = _run(sc)
+    gap = _check_acquired_and_tracked(sim, res, s, mirrored=True)
+    print(f"3 robots mirrored: acquired in {s['acquisition_time_s']:.1f} s, smallest gap "
+          f"{gap:.3f} m, error after the transient {s['task']['max_error_after_transient']}")
+
+
+def test_the_unfolding_s_paths_are_parallel_and_keep_their_spacing():
+    """The waypoints: growing keeps the shape, turning over mirrors it at a line touching the
+    team, along which every pair keeps at least its spacing."""
+    from mobman.control.acquisition import unfold_spacing, unfold_waypoints
+
+    rng = np.random.default_rng(3)
+    for n in range(3, 8):
+        P = np.column_stack([rng.uniform(-2, 2, (n, 2)), rng.uniform(0.5, 1.0, n)])
+        spacing = unfold_spacing(rng.uniform(0.3, 0.6, n), rng.uniform(0.2, 0.8, n), 0.1)
+        grown, turned = unfold_waypoints(P, spacing, (10.0, 0.0))
+        c = P[:, :2].mean(axis=0)
+        k = np.linalg.norm(grown[:, :2] - c, axis=1) / np.linalg.norm(P[:, :2] - c, axis=1)
+        np.testing.assert_allclose(k, k[0])  # a homothety about the centroid
+        np.testing.assert_array_equal(turned[:, 2], P[:, 2])  # heights kept
+        moves = turned[:, :2] - grown[:, :2]
+        lengths = np.linalg.norm(moves, axis=1)
+        u = moves[np.argmax(lengths)] / lengths.max()
+        np.testing.assert_allclose(np.abs(moves @ np.array([-u[1], u[0]])), 0, atol=1e-9)
+        along = grown[:, :2] @ np.array([-u[1], u[0]])
+        iu = np.triu_indices(n, 1)
+        assert np.all(np.abs(along[:, None] - along[None, :])[iu] >= spacing[iu] - 1e-9)
+        # the hinge: the robot that does not move touches the line; all move to one side
+        assert lengths.min() < 1e-9 and np.all(moves @ u >= -1e-9)
+        # mirrored: every prism's handedness flips
+        h0 = Formation(n, (1,) * (n - 2)).handedness_of(grown)
+        h1 = Formation(n, (1,) * (n - 2)).handedness_of(turned)
+        assert all(a == -b for a, b in zip(h0, h1, strict=True))
+        # of the two lines touching the team, the one that turns it toward the plan's start
+        m = u if lengths.max() > 0 else np.zeros(2)
+        d = grown[:, :2] @ m
+        other = grown[:, :2] + np.outer(2.0 * ((d.min() if moves @ m @ np.ones(n) > 0 else
+                                                d.max()) - d), m)
+        assert np.linalg.norm(turned[:, :2].mean(axis=0) - (10, 0)) <= np.linalg.norm(
+            other.mean(axis=0) - (10, 0)) + 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("names, method, engine", [
+    (["paper", "z1-omni", "ur5-unicycle", "paper"], "pinv", "pinocchio"),
+    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper"], "qp", "pinocchio"),
+    (["paper", "panda-omni", "tiago"], "pinv", "mujoco"),
+    (["paper", "z1-omni", "tiago"], "qp", "mujoco"),
+])
+def test_mirrored_teams_turn_over_then_track(names, method, engine):
+    sc = _scenario(names, mirror=True, duration=110.0, method=method, engine=engine)
+    sim, res, s = _run(sc)
+    gap = _check_acquired_and_tracked(sim, res, s, mirrored=True)
+    print(f"{len(names)} robots mirrored ({method}, {engine}): acquired in "
+          f"{s['acquisition_time_s']:.1f} s, smallest gap {gap:.3f} m, error after the "
+          f"transient {s['task']['max_error_after_transient']}")
+
+
+def test_a_team_turned_by_120_degrees_and_moved_is_acquired_then_tracked():
+    sc = _scenario(["paper", "z1-omni", "tiago"], turn_deg=120.0, shift=(1.5, -1.0),
+                   duration=45.0)
+    sim, res, s = _run(sc)
+    gap = _check_acquired_and_tracked(sim, res, s, mirrored=False)
+    print(f"3 robots turned by 120 deg, moved: acquired in {s['acquisition_time_s']:.1f} s, "
+          f"smallest gap {gap:.3f} m, error after the transient "
+          f"{s['task']['max_error_after_transient']}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("names, turn, shift, method", [
+    (["paper", "panda-omni", "tiago", "paper"], 90.0, (0.0, 0.0), "pinv"),
+    (["paper", "ur5-unicycle", "z1-omni", "paper", "tiago"], 180.0, (2.0, 1.0), "qp"),
+    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], 150.0,
+     (-1.5, 2.0), "pinv"),
+])
+def test_turned_and_moved_teams_are_acquired_then_tracked(names, turn, shift, method):
+    sc = _scenario(names, turn_deg=turn, shift=shift, duration=80.0, method=method)
+    sim, res, s = _run(sc)
+    gap = _check_acquired_and_tracked(sim, res, s, mirrored=False)
+    print(f"{len(names)} robots turned by {turn} deg, moved by {shift} ({method}): acquired "
+          f"in {s['acquisition_time_s']:.1f} s, smallest gap {gap:.3f} m, error after the "
+          f"transient {s['task']['max_error_after_transient']}")
