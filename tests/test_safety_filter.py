@@ -4,8 +4,9 @@
   into a wall, the filter exactly inactive when clearances are large;
 - adversarial closed loops: random teams of 3-10 heterogeneous bundled robots whose kinematic
   layer is replaced by commands at the velocity limits (half the time aimed at a cylinder in
-  the middle of the team, where the others are), 60 s on the reduced plant and a shorter run on
-  MuJoCo: no footprint ever overlaps a team-mate's or the cylinder's;
+  the middle of the team, where the others are), 60 s on the reduced plant and on MuJoCo
+  (``pytest -m slow``; short runs in the default suite): no footprint ever overlaps a
+  team-mate's or the cylinder's, and MuJoCo logs no contact;
 - the scenarios that collide under the paper's pure scheme run without contact with the filter
   alone (no avoidance, no governor).
 """
@@ -24,7 +25,7 @@ from mobman.control.formation import Formation
 from mobman.control.safety_filter import SafetyFilter
 from mobman.errors import FormationError
 from mobman.experiments.build import build_simulation
-from mobman.experiments.scenario import Scenario
+from mobman.experiments.scenario import Scenario, load_scenario
 from mobman.robots.catalog import BUNDLED
 from mobman.world.safety import footprint_gaps
 from tests.conftest import EXAMPLES
@@ -199,41 +200,92 @@ def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float =
     return sim
 
 
-def _worst_gap(sim, res) -> float:
+def _worst_gaps(sim, res) -> tuple[float, float]:
+    """The smallest gap between two footprints and between a footprint and the cylinder [m]."""
     radii = np.array([m.footprint_radius for m in sim.team.models])
-    _, gaps = footprint_gaps(res.q, radii, sim.environment)
-    return float(gaps.min())
+    pairs, gaps = footprint_gaps(res.q, radii, sim.environment)
+    mates = [k for k, (_, j) in enumerate(pairs) if not isinstance(j, str)]
+    others = [k for k, (_, j) in enumerate(pairs) if isinstance(j, str)]
+    return float(gaps[:, mates].min()), float(gaps[:, others].min())
 
 
-@pytest.mark.parametrize("seed, n", [(1, 3), (2, 5), pytest.param(3, 7, marks=pytest.mark.slow),
-                                     pytest.param(4, 10, marks=pytest.mark.slow)])
-def test_adversarial_commands_never_bring_footprints_into_contact(seed, n):
+def _platform_contacts(plant) -> dict[str, dict]:
+    """Hooks the MuJoCo plant's contact log. Returns the deepest penetration [m] by kind, filled
+    as the run goes: ``platform`` (two robots' platform bodies, or a platform body and an
+    obstacle: the bodies no arm joint moves, wheels included) and ``arm`` (the rest)."""
+    import mujoco
+
+    m, d = plant.model, plant.data
+    arm_bodies = {int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)])
+                  for idx in plant.scene.robots for name in idx.arm_joints}
+    by_arm = np.zeros(m.nbody, dtype=bool)
+    for b in range(1, m.nbody):  # parents first
+        by_arm[b] = by_arm[m.body_parentid[b]] or b in arm_bodies
+    owner, role = plant._geom_robot, plant._geom_role
+    platform = (owner >= 0) & ~by_arm[m.geom_bodyid]
+    found: dict[str, dict] = {"platform": {}, "arm": {}}
+    log = plant._log_contacts
+
+    def logged(t: float) -> None:
+        log(t)
+        for k in range(d.ncon):
+            g1, g2 = (int(g) for g in d.contact.geom[k])
+            a, b = owner[g1], owner[g2]
+            robots = a >= 0 and b >= 0 and a != b
+            obstacle = (a >= 0 and role[g2] == 1) or (b >= 0 and role[g1] == 1)
+            if not (robots or obstacle):
+                continue
+            mine = [g for g in (g1, g2) if owner[g] >= 0]
+            kind = "platform" if all(platform[g] for g in mine) else "arm"
+            key = (min(a, b) if robots else max(a, b), max(a, b) if robots else "obstacle")
+            found[kind][key] = max(found[kind].get(key, 0.0), -float(d.contact.dist[k]))
+
+    plant._log_contacts = logged
+    return found
+
+
+def _adversarial_run(seed: int, n: int, engine: str, duration: float) -> None:
+    """A random team of n driven by the adversary for ``duration`` s: no footprint overlaps a
+    team-mate's or the cylinder's; on MuJoCo no platform touches another or the cylinder."""
     sim = None
     while sim is None:  # a start with a flat prism is drawn again
-        sim = _random_team(seed, n)
+        sim = _random_team(seed, n, engine=engine, duration=duration)
         seed += 1000
+    found = _platform_contacts(sim.plant) if engine == "mujoco" else {"platform": {},
+                                                                      "arm": {}}
     res = sim.run()
     assert res.completed, res.stop_reason
-    assert sim.team.safety_filter.active_steps > 100  # the adversary was a real one
-    gap = _worst_gap(sim, res)
-    print(f"{n} robots: smallest footprint gap {gap:.4f} m, filter active "
-          f"{sim.team.safety_filter.active_steps} of {len(res.t)} steps")
-    assert gap >= 0.0
+    filt = sim.team.safety_filter
+    assert filt.active_steps > 0.3 * len(res.t)  # the adversary was a real one
+    mates, obstacle = _worst_gaps(sim, res)
+    print(f"{n} robots, {engine}, {duration:g} s: smallest gap between footprints "
+          f"{mates:.4f} m, to the cylinder {obstacle:.4f} m, filter active "
+          f"{filt.active_steps} of {len(res.t)} steps; contacts of platforms "
+          f"{len(found['platform'])}, of arms {len(found['arm'])} (deepest "
+          f"{max(found['arm'].values(), default=0.0):.4f} m)")
+    assert mates >= 0.0 and obstacle >= 0.0
+    assert found["platform"] == {}, found["platform"]
 
 
-def test_adversarial_commands_on_mujoco_make_no_contact():
-    """The platforms' commands only (the arms held: an arm driven into the floor lifts and
-    shoves its platform, a push outside what velocity commands answer for)."""
-    sim = None
-    seed = 11
-    while sim is None:
-        sim = _random_team(seed, 4, engine="mujoco", duration=15.0)
-        seed += 1000
-    res = sim.run()
-    assert res.completed, res.stop_reason
-    contacts = [c for c in res.info["contacts"] if "floor" not in c["between"]]
-    assert contacts == [], contacts
-    assert _worst_gap(sim, res) >= 0.0
+@pytest.mark.parametrize("seed, n, engine, duration", [
+    (2, 5, "pinocchio", 15.0),
+    (11, 4, "mujoco", 5.0),
+])
+def test_adversarial_commands_for_seconds_bring_no_footprints_into_contact(seed, n, engine,
+                                                                            duration):
+    """The default suite's short counterpart of the 60 s runs below."""
+    _adversarial_run(seed, n, engine, duration)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine", ["pinocchio", "mujoco"])
+@pytest.mark.parametrize("seed, n", [(1, 3), (2, 5), (3, 7), (4, 10)])
+def test_adversarial_commands_for_60_s_never_bring_footprints_into_contact(seed, n, engine):
+    """The platforms' commands only on MuJoCo (the arms held: an arm driven into the floor
+    lifts and shoves its platform, a push outside what velocity commands answer for). Arms
+    reach beyond the footprints and are outside this filter: their contacts are counted, not
+    failures."""
+    _adversarial_run(seed, n, engine, 60.0)
 
 
 # ---------------------------------------------------------------------- the pure scheme
@@ -255,3 +307,43 @@ def test_the_pure_scheme_with_the_filter_alone_never_touches(tmp_path, method):
     filt = s["safety"]["filter"]
     assert filt["active_s"] > 1.0 and filt["fallbacks"] == 0
     assert s["task"]["completed"] is False  # the shape was not reached: said so
+
+
+# ---------------------------------------------------------------------- with and without a laser
+EXP2 = EXAMPLES / "paper_experiment2.toml"
+
+
+def test_without_lasers_the_map_alone_keeps_the_platforms_off_the_obstacles():
+    """Experiment 2 with no avoidance, so no laser: the obstacles are known only from the
+    scenario's map. The filter holds R1 at its margin before the first cylinder; the team is
+    blocked there (nothing steers it round), without contact."""
+    from mobman.world.simulation import Simulation
+
+    sc = load_scenario(EXP2, ["duration=30", "avoidance.enabled=false",
+                              "safety.blocked_timeout=3"])
+    sim = build_simulation(sc)
+    assert all(rc.avoidance is None for rc in sim.team.robots)
+    assert isinstance(sim, Simulation) and len(sim.team.safety_filter._circles) == 2
+    res = sim.run()
+    assert not res.completed and "held by the safety filter" in res.stop_reason
+    assert "environment.obstacles.0" in res.stop_reason
+    radii = np.array([m.footprint_radius for m in sim.team.models])
+    _, gaps = footprint_gaps(res.q, radii, sim.environment)
+    print(f"no laser: smallest gap {gaps.min():.4f} m")
+    assert gaps.min() >= 0.9 * sim.team.safety_filter.margin
+
+
+def test_with_obstacles_seen_only_by_the_lasers_the_team_keeps_off_them():
+    """Experiment 2 past its first two obstacles with a filter that has no map (team-mates
+    only): the lasers alone see the obstacles, the null-space avoidance steers round them."""
+    sc = load_scenario(EXP2, ["duration=40"])
+    sim = build_simulation(sc)
+    models = sim.team.models
+    sim.team.safety_filter = SafetyFilter(models, margin=0.05, rate=1.0, response_s=0.3)
+    res = sim.run()
+    assert res.completed, res.stop_reason
+    radii = np.array([m.footprint_radius for m in models])
+    pairs, gaps = footprint_gaps(res.q, radii, sim.environment)
+    obstacle = [k for k, (_, j) in enumerate(pairs) if isinstance(j, str)]
+    print(f"laser only: smallest gap to an obstacle {gaps[:, obstacle].min():.4f} m")
+    assert gaps.min() > 0.0

@@ -19,8 +19,12 @@ So ``dh/dt`` is linear in the commands (the distance rows of a QP), and the filt
 
 (``z^c``: what the kinematic layer commands; a slack of large weight keeps it solvable when a
 barrier is already violated). The velocities follow the commands with a lag: each barrier is
-taken smaller by ``response_s`` times its measured closing speed (the way still covered while
-the platform brakes), so a platform closing in too fast is commanded away at once. Zero
+taken smaller by ``response_s`` times its worst closing speed over that time (the way still
+covered while the platform brakes), so a platform closing in too fast is commanded away at
+once. The worst closing speed counts the turning the filter leaves alone: each platform's
+measured velocity, turned toward the other footprint by up to its largest yaw rate times
+``response_s`` (a unicycle's or an omni platform's yaw-rate limit; a car-like one's speed limit
+times ``tan(max_steer) / wheelbase``). Zero
 translation satisfies every barrier with ``h >= 0``, so the problem is always feasible before an
 overlap. Only the translational platform commands change
 (the yaw rate and the arm are untouched; arms are outside this filter); the end-effector task
@@ -104,6 +108,8 @@ class SafetyFilter:
         self.omni = np.array([m.platform.kind == "omni" for m in models])
         #: per robot, the mobility indices of its translational commands and their limits
         self.cols = [(0, 1) if o else (0,) for o in self.omni]
+        #: per robot, its largest yaw rate [rad/s] (the heading the lag term allows for)
+        self.turn_rate = np.array([_turn_rate(m) for m in models], dtype=float)
         self.limits = [np.asarray(m.velocity_limit, dtype=float)[list(c)]
                        for m, c in zip(models, self.cols, strict=True)]
         # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
@@ -168,7 +174,8 @@ class SafetyFilter:
                 zm[i, 1] = vi[1] if omni[i] else 0.0
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
-            xy, yaw, self.radii, omni, zc, zm, self.margin, self.rate, self.response_s,
+            xy, yaw, self.radii, omni, self.turn_rate, zc, zm, self.margin, self.rate,
+            self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr)
         if count:
@@ -240,6 +247,31 @@ class SafetyFilter:
         return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
 
 
+def _turn_rate(model: MobileManipulator) -> float:
+    """A platform's largest yaw rate [rad/s]."""
+    lim = np.asarray(model.velocity_limit, dtype=float)
+    kind = model.platform.kind
+    if kind == "carlike":
+        p = model.platform
+        return float(lim[0] * math.tan(p.max_steer) / p.wheelbase)
+    return float(lim[2] if kind == "omni" else lim[1])
+
+
+@jit
+def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: float,
+                   z1: float, turn: float) -> float:
+    """The fastest a platform moving at its measured commands ``(z0, z1)`` (heading cos, sin
+    ``c, s``) closes along ``-n``, with its velocity turned by up to ``turn`` [rad].
+    """
+    vx = c * z0 - s * z1 if omni else c * z0
+    vy = s * z0 + c * z1 if omni else s * z0
+    speed = math.hypot(vx, vy)
+    if speed == 0.0:
+        return 0.0
+    cos_phi = min(max(-(n0 * vx + n1 * vy) / speed, -1.0), 1.0)
+    return speed * math.cos(max(math.acos(cos_phi) - turn, 0.0))
+
+
 def _rows(values: np.ndarray | None, width: int, name: str) -> np.ndarray:
     """``values`` as a finite (m, width) float array (m = 0 for None)."""
     if values is None:
@@ -259,11 +291,12 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 
 
 @jit
-def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pair,
+def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, reach_pair,
                   reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
     their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
-    measured closing speed covers in ``response`` s; returns ``(count, violated, min h)``.
+    worst closing speed (the measured velocities turned by up to ``turn * response``) covers
+    in ``response`` s; returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
     count = 0
@@ -280,9 +313,12 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
             n0, n1 = dx / dist, dy / dist
             _platform_row(n0, n1, ci, si, omni[i], ai[count])
             _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
-            meas = (ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
-                    + aj[count, 0] * zm[j, 0] + aj[count, 1] * zm[j, 1])
-            h = gap - response * max(0.0, -meas)
+            closing = (_worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
+                                      min(turn[i] * response, math.pi))
+                       + _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]),
+                                        omni[j], zm[j, 0], zm[j, 1],
+                                        min(turn[j] * response, math.pi)))
+            h = gap - response * max(0.0, closing)
             cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                    + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
             ri[count], rj[count], hr[count] = i, j, h
@@ -319,8 +355,9 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
                 g0, g1 = co * lgx - so * lgy, so * lgx + co * lgy
             _platform_row(g0, g1, ci, si, omni[i], ai[count])
             aj[count, 0] = aj[count, 1] = 0.0
-            meas = ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
-            h = gap - response * max(0.0, -meas)
+            closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1],
+                                     min(turn[i] * response, math.pi))
+            h = gap - response * max(0.0, closing)
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h

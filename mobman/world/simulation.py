@@ -230,27 +230,35 @@ class Simulation:
         """Which robot the safety governor stopped, by what, for how long."""
         g = cmd.governor
         team = self.team
-        label = team.labels[g.robot]
-        source = team.robots[g.robot].avoidance.clearance_source
-        if isinstance(source, tuple):
+        robot, clearance = g.robot, g.clearance
+        radii = np.array([m.footprint_radius for m in team.models])
+        pairs, gaps = footprint_gaps([qi[None, :] for qi in q], radii, self.environment)
+        if robot < 0:  # no clearance this step (the safety filter let go): the nearest pair's
+            robot = pairs[int(np.argmin(gaps[0]))][0]
+        label = team.labels[robot]
+        av = team.robots[robot].avoidance
+        source = None if av is None else av.clearance_source
+        if av is None:  # held by the safety filter: the nearest footprint or obstacle
+            mine = [(gaps[0, c], pair[1] if pair[0] == robot else pair[0])
+                    for c, pair in enumerate(pairs) if robot in pair]
+            clearance, near = min(mine, key=lambda m: m[0])
+            what = (f"environment.obstacles.{int(near.split()[1])}" if isinstance(near, str)
+                    else f"team-mate {team.labels[near]}") + " (held by the safety filter)"
+        elif isinstance(source, tuple):
             what = f"team-mate {team.labels[source[1]]}"
         else:
             what = "a laser return"
-            env = self.environment
-            if env is not None and env.obstacles:
-                radii = np.array([m.footprint_radius for m in team.models])
-                pairs, gaps = footprint_gaps([qi[None, :] for qi in q], radii, env)
-                mine = [(gaps[0, c], pair[1]) for c, pair in enumerate(pairs)
-                        if pair[0] == g.robot and isinstance(pair[1], str)]
-                if mine:
-                    obstacle = int(min(mine)[1].split()[1])  # pairs name it "obstacle m"
-                    what = f"environment.obstacles.{obstacle}"
+            mine = [(gaps[0, c], pair[1]) for c, pair in enumerate(pairs)
+                    if pair[0] == robot and isinstance(pair[1], str)]
+            if mine:
+                obstacle = int(min(mine)[1].split()[1])  # pairs name it "obstacle m"
+                what = f"environment.obstacles.{obstacle}"
         stopped = team.governor.stopped_time_s
         return (f"blocked: the safety governor held the team below "
                 f"{100 * STALLED_SIGMA:.0f} % of its planned speed for {g.stopped_s:.1f} s "
                 f"without a break (safety.blocked_timeout, governor.stalled_s; stopped "
                 f"outright for {stopped:.2f} s in all, governor.stopped_s), {label} "
-                f"{g.clearance:.3f} m from {what} (safety.stop_distance) at t = {cmd.t:.3f} s")
+                f"{clearance:.3f} m from {what} (safety.stop_distance) at t = {cmd.t:.3f} s")
 
     def _attach_payload_if_due(self, t: float) -> None:
         p = self.payload
