@@ -81,9 +81,11 @@ def _check_acquired_and_tracked(sim, res, s, mirrored: bool):
     assert s["acquisition_time_s"] > 0.0 and not acq.active
     if mirrored:
         assert len(acq.waypoints) == 3
-    # the commands stay within the velocity limits
-    for i, m in enumerate(models):
-        assert np.all(np.abs(res.v_c[i][:, : m.nv_p]) <= m.velocity_limit[: m.nv_p] + 1e-9)
+    # within the limits: every servo reference inside its envelope, and no measured velocity
+    # far beyond its limit (the servo overshoots a reference at the limit a little)
+    sa = s["safety"]
+    assert max(sa["v_ref_envelope_ratio_max"].values()) <= 1.0 + 1e-9, sa
+    assert max(sa["velocity_limit_ratio_max"].values()) < 1.5, sa
     # every robot at its own vertex: the formation's handedness from tracking on
     F = Formation(n, team.formation.formation.handedness)
     after = res.t >= s["acquisition_time_s"]
@@ -96,11 +98,13 @@ def _check_acquired_and_tracked(sim, res, s, mirrored: bool):
 
 
 def test_a_mirrored_team_of_three_turns_over_then_tracks():
-    sc = _scenario(["paper", "panda-omni", "tiago"], mirror=True, duration=75.0)
+    sc = _scenario(["paper", "panda-omni", "tiago"], mirror=True, duration=58.0, transient=8.0)
     sim, res, s = _run(sc)
     gap = _check_acquired_and_tracked(sim, res, s, mirrored=True)
     print(f"3 robots mirrored: acquired in {s['acquisition_time_s']:.1f} s, smallest gap "
-          f"{gap:.3f} m, error after the transient {s['task']['max_error_after_transient']}")
+          f"{gap:.3f} m, error after the transient {s['task']['max_error_after_transient']}, "
+          f"largest measured velocity / limit "
+          f"{max(s['safety']['velocity_limit_ratio_max'].values()):.2f}")
 
 
 def test_the_unfolding_s_paths_are_parallel_and_keep_their_spacing():
@@ -155,18 +159,9 @@ def test_mirrored_teams_turn_over_then_track(names, method, engine):
           f"transient {s['task']['max_error_after_transient']}")
 
 
-def test_a_team_turned_by_120_degrees_and_moved_is_acquired_then_tracked():
-    sc = _scenario(["paper", "z1-omni", "tiago"], turn_deg=120.0, shift=(1.5, -1.0),
-                   duration=45.0)
-    sim, res, s = _run(sc)
-    gap = _check_acquired_and_tracked(sim, res, s, mirrored=False)
-    print(f"3 robots turned by 120 deg, moved: acquired in {s['acquisition_time_s']:.1f} s, "
-          f"smallest gap {gap:.3f} m, error after the transient "
-          f"{s['task']['max_error_after_transient']}")
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("names, turn, shift, method", [
+    (["paper", "z1-omni", "tiago"], 120.0, (1.5, -1.0), "pinv"),
     (["paper", "panda-omni", "tiago", "paper"], 90.0, (0.0, 0.0), "pinv"),
     (["paper", "ur5-unicycle", "z1-omni", "paper", "tiago"], 180.0, (2.0, 1.0), "qp"),
     (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], 150.0,

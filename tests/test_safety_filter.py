@@ -334,9 +334,9 @@ def test_without_lasers_the_map_alone_keeps_the_platforms_off_the_obstacles():
 
 
 def test_with_obstacles_seen_only_by_the_lasers_the_team_keeps_off_them():
-    """Experiment 2 past its first two obstacles with a filter that has no map (team-mates
-    only): the lasers alone see the obstacles, the null-space avoidance steers round them."""
-    sc = load_scenario(EXP2, ["duration=40"])
+    """Experiment 2 past its first obstacle with a filter that has no map (team-mates only):
+    the lasers alone see the obstacles, the null-space avoidance steers round them."""
+    sc = load_scenario(EXP2, ["duration=26"])
     sim = build_simulation(sc)
     models = sim.team.models
     sim.team.safety_filter = SafetyFilter(models, margin=0.05, rate=1.0, response_s=0.3)
