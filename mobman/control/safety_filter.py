@@ -22,9 +22,10 @@ barrier is already violated). The velocities follow the commands with a lag: eac
 taken smaller by ``response_s`` times its worst closing speed over that time (the way still
 covered while the platform brakes), so a platform closing in too fast is commanded away at
 once. The worst closing speed counts the turning the filter leaves alone: each platform's
-measured velocity, turned toward the other footprint by up to its largest yaw rate times
-``response_s`` (a unicycle's or an omni platform's yaw-rate limit; a car-like one's speed limit
-times ``tan(max_steer) / wheelbase``). Zero
+measured velocity, turned toward the other footprint by up to its yaw rate times
+``response_s``; the yaw rate is the larger of the measured and the commanded one (a unicycle's
+or an omni platform's; for a car-like one, the larger speed times ``tan(max_steer) /
+wheelbase``). Zero
 translation satisfies every barrier with ``h >= 0``, so the problem is always feasible before an
 overlap. Only the translational platform commands change
 (the yaw rate and the arm are untouched; arms are outside this filter); the end-effector task
@@ -108,8 +109,13 @@ class SafetyFilter:
         self.omni = np.array([m.platform.kind == "omni" for m in models])
         #: per robot, the mobility indices of its translational commands and their limits
         self.cols = [(0, 1) if o else (0,) for o in self.omni]
-        #: per robot, its largest yaw rate [rad/s] (the heading the lag term allows for)
-        self.turn_rate = np.array([_turn_rate(m) for m in models], dtype=float)
+        #: per robot: the mobility index of its yaw rate (-1: car-like), and for a car-like
+        #: one its yaw rate per unit speed, tan(max_steer) / wheelbase [1/m]
+        self._yaw_col = [-1 if m.platform.kind == "carlike" else (2 if o else 1)
+                         for m, o in zip(models, self.omni, strict=True)]
+        self._yaw_per_speed = [math.tan(m.platform.max_steer) / m.platform.wheelbase
+                               if m.platform.kind == "carlike" else 0.0 for m in models]
+        self._turn = np.zeros(len(models))
         self.limits = [np.asarray(m.velocity_limit, dtype=float)[list(c)]
                        for m, c in zip(models, self.cols, strict=True)]
         # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
@@ -165,16 +171,24 @@ class SafetyFilter:
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
             zc[i, 0] = ci[0]
             zc[i, 1] = ci[1] if omni[i] else 0.0
+        turn, cols, per_speed, tau = self._turn, self._yaw_col, self._yaw_per_speed, \
+            self.response_s
         if v is None:
             zm[:] = 0.0
+            for i in range(self.n):
+                k = cols[i]
+                turn[i] = tau * (abs(v_c[i][k]) if k >= 0 else per_speed[i] * abs(v_c[i][0]))
         else:
             for i in range(self.n):
-                vi = v[i]
+                vi, ci = v[i], v_c[i]
                 zm[i, 0] = vi[0]
                 zm[i, 1] = vi[1] if omni[i] else 0.0
+                k = cols[i]
+                turn[i] = tau * (max(abs(vi[k]), abs(ci[k])) if k >= 0 else
+                                 per_speed[i] * max(abs(vi[0]), abs(ci[0])))
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
-            xy, yaw, self.radii, omni, self.turn_rate, zc, zm, self.margin, self.rate,
+            xy, yaw, self.radii, omni, turn, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr)
@@ -247,16 +261,6 @@ class SafetyFilter:
         return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
 
 
-def _turn_rate(model: MobileManipulator) -> float:
-    """A platform's largest yaw rate [rad/s]."""
-    lim = np.asarray(model.velocity_limit, dtype=float)
-    kind = model.platform.kind
-    if kind == "carlike":
-        p = model.platform
-        return float(lim[0] * math.tan(p.max_steer) / p.wheelbase)
-    return float(lim[2] if kind == "omni" else lim[1])
-
-
 @jit
 def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: float,
                    z1: float, turn: float) -> float:
@@ -295,8 +299,8 @@ def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, re
                   reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
     their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
-    worst closing speed (the measured velocities turned by up to ``turn * response``) covers
-    in ``response`` s; returns ``(count, violated, min h)``.
+    worst closing speed (the measured velocities turned by up to ``turn`` rad) covers in
+    ``response`` s; returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
     count = 0
@@ -314,10 +318,9 @@ def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, re
             _platform_row(n0, n1, ci, si, omni[i], ai[count])
             _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
             closing = (_worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
-                                      min(turn[i] * response, math.pi))
+                                      min(turn[i], math.pi))
                        + _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]),
-                                        omni[j], zm[j, 0], zm[j, 1],
-                                        min(turn[j] * response, math.pi)))
+                                        omni[j], zm[j, 0], zm[j, 1], min(turn[j], math.pi)))
             h = gap - response * max(0.0, closing)
             cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                    + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
@@ -356,7 +359,7 @@ def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, re
             _platform_row(g0, g1, ci, si, omni[i], ai[count])
             aj[count, 0] = aj[count, 1] = 0.0
             closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1],
-                                     min(turn[i] * response, math.pi))
+                                     min(turn[i], math.pi))
             h = gap - response * max(0.0, closing)
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h

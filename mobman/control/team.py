@@ -179,8 +179,9 @@ class TeamController:
         safety_filter: the control barrier functions between the kinematic layer and the
             compensation (:class:`mobman.control.safety_filter.SafetyFilter`), or None.
         acquisition: the move into the formation from a far start before tracking
-            (:class:`mobman.control.acquisition.FormationAcquisition`; the trajectory then
-            starts late by its ``acquisition_time_s``), or None.
+            (:class:`mobman.control.acquisition.FormationAcquisition`; a start in the mirror
+            arrangement is turned over first; the trajectory then starts late by its
+            ``acquisition_time_s``), or None.
 
     Every robot with avoidance also avoids its nearest team-mate, whose footprint the
     controller knows from the measured configurations (no laser needed).
