@@ -109,13 +109,12 @@ class SafetyFilter:
         self.omni = np.array([m.platform.kind == "omni" for m in models])
         #: per robot, the mobility indices of its translational commands and their limits
         self.cols = [(0, 1) if o else (0,) for o in self.omni]
-        #: per robot: the mobility index of its yaw rate (-1: car-like), and for a car-like
-        #: one its yaw rate per unit speed, tan(max_steer) / wheelbase [1/m]
-        self._yaw_col = [-1 if m.platform.kind == "carlike" else (2 if o else 1)
+        #: per robot: the mobility index its yaw rate is read from (a car-like one's speed),
+        #: and the yaw rate per unit of it (tan(max_steer) / wheelbase [1/m] for a car-like one)
+        self._yaw_col = [0 if m.platform.kind == "carlike" else (2 if o else 1)
                          for m, o in zip(models, self.omni, strict=True)]
-        self._yaw_per_speed = [math.tan(m.platform.max_steer) / m.platform.wheelbase
-                               if m.platform.kind == "carlike" else 0.0 for m in models]
-        self._turn = np.zeros(len(models))
+        self._yaw_scale = np.array([math.tan(m.platform.max_steer) / m.platform.wheelbase
+                                    if m.platform.kind == "carlike" else 1.0 for m in models])
         self.limits = [np.asarray(m.velocity_limit, dtype=float)[list(c)]
                        for m, c in zip(models, self.cols, strict=True)]
         # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
@@ -134,8 +133,9 @@ class SafetyFilter:
         n = self.n
         self._xy = np.empty((n, 2))
         self._yaw = np.empty(n)
-        self._zc = np.zeros((n, 2))
-        self._zm = np.zeros((n, 2))
+        # per robot: its translational commands and the entry its yaw rate comes from
+        self._zc = np.zeros((n, 3))
+        self._zm = np.zeros((n, 3))
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
         self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
                       np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
@@ -166,29 +166,24 @@ class SafetyFilter:
         """
         xy, yaw, zc, zm = self._xy, self._yaw, self._zc, self._zm
         omni = self.omni
+        cols = self._yaw_col
         for i in range(self.n):
             qi, ci = q[i], v_c[i]
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
             zc[i, 0] = ci[0]
             zc[i, 1] = ci[1] if omni[i] else 0.0
-        turn, cols, per_speed, tau = self._turn, self._yaw_col, self._yaw_per_speed, \
-            self.response_s
+            zc[i, 2] = ci[cols[i]]
         if v is None:
             zm[:] = 0.0
-            for i in range(self.n):
-                k = cols[i]
-                turn[i] = tau * (abs(v_c[i][k]) if k >= 0 else per_speed[i] * abs(v_c[i][0]))
         else:
             for i in range(self.n):
-                vi, ci = v[i], v_c[i]
+                vi = v[i]
                 zm[i, 0] = vi[0]
                 zm[i, 1] = vi[1] if omni[i] else 0.0
-                k = cols[i]
-                turn[i] = tau * (max(abs(vi[k]), abs(ci[k])) if k >= 0 else
-                                 per_speed[i] * max(abs(vi[0]), abs(ci[0])))
+                zm[i, 2] = vi[cols[i]]
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
-            xy, yaw, self.radii, omni, turn, zc, zm, self.margin, self.rate,
+            xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr)
@@ -295,14 +290,18 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 
 
 @jit
-def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, reach_pair,
-                  reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
+def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
+                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
     their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
-    worst closing speed (the measured velocities turned by up to ``turn`` rad) covers in
-    ``response`` s; returns ``(count, violated, min h)``.
+    worst closing speed (the measured velocities turned by as much as the larger of the
+    measured and commanded yaw rates, ``yaw_scale * |z[:, 2]|``, turns them in ``response`` s)
+    covers in ``response`` s; returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
+    turn = np.empty(n)
+    for i in range(n):
+        turn[i] = min(response * yaw_scale[i] * max(abs(zm[i, 2]), abs(zc[i, 2])), math.pi)
     count = 0
     violated = False
     hmin = np.inf
@@ -318,9 +317,9 @@ def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, re
             _platform_row(n0, n1, ci, si, omni[i], ai[count])
             _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
             closing = (_worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
-                                      min(turn[i], math.pi))
+                                      turn[i])
                        + _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]),
-                                        omni[j], zm[j, 0], zm[j, 1], min(turn[j], math.pi)))
+                                        omni[j], zm[j, 0], zm[j, 1], turn[j]))
             h = gap - response * max(0.0, closing)
             cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                    + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
@@ -358,8 +357,7 @@ def _barrier_rows(xy, yaw, radii, omni, turn, zc, zm, margin, rate, response, re
                 g0, g1 = co * lgx - so * lgy, so * lgx + co * lgy
             _platform_row(g0, g1, ci, si, omni[i], ai[count])
             aj[count, 0] = aj[count, 1] = 0.0
-            closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1],
-                                     min(turn[i], math.pi))
+            closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1], turn[i])
             h = gap - response * max(0.0, closing)
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
