@@ -181,8 +181,10 @@ def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float =
                        "velocity": [0.0, 0.0], "psi": float(r0[2])},
         "shape": shape,
         "plant": {"engine": engine},
+        # lower than the arms (outside this filter: an arm reaching over a footprint would hit
+        # a taller one and shove its platform), as tall as the platforms' bodies
         "environment": {"obstacles": [{"kind": "cylinder", "center": [0.0, 0.0],
-                                       "radius": cyl, "height": 0.5}]},
+                                       "radius": cyl, "height": 0.15}]},
         "avoidance": {"enabled": False},
         "safety": {"governor": False},
         # the adversarial commands drive the arms past their limits, which the envelope
