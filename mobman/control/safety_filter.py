@@ -54,6 +54,8 @@ from mobman.robots.model import MobileManipulator
 
 __all__ = ["FilterState", "SafetyFilter"]
 
+#: the clearance kept between footprints by default [m]
+DEFAULT_MARGIN_M = 0.05
 #: relative weight of the barrier slack against the commands' change (large: a barrier gives way
 #: only when it cannot hold)
 SLACK_WEIGHT = 1e6
@@ -95,7 +97,7 @@ class SafetyFilter:
 
     """
 
-    def __init__(self, models: Sequence[MobileManipulator], margin: float = 0.05,
+    def __init__(self, models: Sequence[MobileManipulator], margin: float = DEFAULT_MARGIN_M,
                  rate: float = 1.0, circles: np.ndarray | None = None,
                  boxes: np.ndarray | None = None, response_s: float = 0.3) -> None:
         models = list(models)

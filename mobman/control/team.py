@@ -47,7 +47,7 @@ from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
-from mobman.control.safety_filter import FilterState, SafetyFilter
+from mobman.control.safety_filter import DEFAULT_MARGIN_M, FilterState, SafetyFilter
 from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -592,10 +592,9 @@ class TeamController:
                 plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
         else:
             gov = self.governor.update(t, dt, self._held_by_filter(clearance))
-            if unfolding:
-                pass
-            elif acquiring:
-                plan = acq.sample(gov.sigma, advance)
+            if acquiring:
+                if not unfolding:
+                    plan = acq.sample(gov.sigma, advance)
             else:
                 plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
                 if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
@@ -740,7 +739,8 @@ class TeamController:
                                                           strict=True)):
             reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
                               for i, q in enumerate(qs)])
-            margin = 0.05 if self.safety_filter is None else self.safety_filter.margin
+            margin = (DEFAULT_MARGIN_M if self.safety_filter is None
+                      else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
             acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2])
             return
