@@ -19,8 +19,13 @@ So ``dh/dt`` is linear in the commands (the distance rows of a QP), and the filt
 
 (``z^c``: what the kinematic layer commands; a slack of large weight keeps it solvable when a
 barrier is already violated). The velocities follow the commands with a lag: each barrier is
-taken smaller by ``response_s`` times its measured closing speed (the way still covered while
-the platform brakes), so a platform closing in too fast is commanded away at once. Zero
+taken smaller by ``response_s`` times its worst closing speed over that time (the way still
+covered while the platform brakes), so a platform closing in too fast is commanded away at
+once. The worst closing speed counts the turning the filter leaves alone: each platform's
+measured velocity, turned toward the other footprint by up to its yaw rate times
+``response_s``; the yaw rate is the larger of the measured and the commanded one (a unicycle's
+or an omni platform's; for a car-like one, the larger speed times ``tan(max_steer) /
+wheelbase``). Zero
 translation satisfies every barrier with ``h >= 0``, so the problem is always feasible before an
 overlap. Only the translational platform commands change
 (the yaw rate and the arm are untouched; arms are outside this filter); the end-effector task
@@ -49,6 +54,8 @@ from mobman.robots.model import MobileManipulator
 
 __all__ = ["FilterState", "SafetyFilter"]
 
+#: the clearance kept between footprints by default [m]
+DEFAULT_MARGIN_M = 0.05
 #: relative weight of the barrier slack against the commands' change (large: a barrier gives way
 #: only when it cannot hold)
 SLACK_WEIGHT = 1e6
@@ -90,7 +97,7 @@ class SafetyFilter:
 
     """
 
-    def __init__(self, models: Sequence[MobileManipulator], margin: float = 0.05,
+    def __init__(self, models: Sequence[MobileManipulator], margin: float = DEFAULT_MARGIN_M,
                  rate: float = 1.0, circles: np.ndarray | None = None,
                  boxes: np.ndarray | None = None, response_s: float = 0.3) -> None:
         models = list(models)
@@ -104,6 +111,12 @@ class SafetyFilter:
         self.omni = np.array([m.platform.kind == "omni" for m in models])
         #: per robot, the mobility indices of its translational commands and their limits
         self.cols = [(0, 1) if o else (0,) for o in self.omni]
+        #: per robot: the mobility index its yaw rate is read from (a car-like one's speed),
+        #: and the yaw rate per unit of it (tan(max_steer) / wheelbase [1/m] for a car-like one)
+        self._yaw_col = [0 if m.platform.kind == "carlike" else (2 if o else 1)
+                         for m, o in zip(models, self.omni, strict=True)]
+        self._yaw_scale = np.array([math.tan(m.platform.max_steer) / m.platform.wheelbase
+                                    if m.platform.kind == "carlike" else 1.0 for m in models])
         self.limits = [np.asarray(m.velocity_limit, dtype=float)[list(c)]
                        for m, c in zip(models, self.cols, strict=True)]
         # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
@@ -122,8 +135,9 @@ class SafetyFilter:
         n = self.n
         self._xy = np.empty((n, 2))
         self._yaw = np.empty(n)
-        self._zc = np.zeros((n, 2))
-        self._zm = np.zeros((n, 2))
+        # per robot: its translational commands and the entry its yaw rate comes from
+        self._zc = np.zeros((n, 3))
+        self._zm = np.zeros((n, 3))
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
         self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
                       np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
@@ -154,11 +168,13 @@ class SafetyFilter:
         """
         xy, yaw, zc, zm = self._xy, self._yaw, self._zc, self._zm
         omni = self.omni
+        cols = self._yaw_col
         for i in range(self.n):
             qi, ci = q[i], v_c[i]
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
             zc[i, 0] = ci[0]
             zc[i, 1] = ci[1] if omni[i] else 0.0
+            zc[i, 2] = ci[cols[i]]
         if v is None:
             zm[:] = 0.0
         else:
@@ -166,9 +182,11 @@ class SafetyFilter:
                 vi = v[i]
                 zm[i, 0] = vi[0]
                 zm[i, 1] = vi[1] if omni[i] else 0.0
+                zm[i, 2] = vi[cols[i]]
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
-            xy, yaw, self.radii, omni, zc, zm, self.margin, self.rate, self.response_s,
+            xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
+            self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr)
         if count:
@@ -240,6 +258,21 @@ class SafetyFilter:
         return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
 
 
+@jit
+def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: float,
+                   z1: float, turn: float) -> float:
+    """The fastest a platform moving at its measured commands ``(z0, z1)`` (heading cos, sin
+    ``c, s``) closes along ``-n``, with its velocity turned by up to ``turn`` [rad].
+    """
+    vx = c * z0 - s * z1 if omni else c * z0
+    vy = s * z0 + c * z1 if omni else s * z0
+    speed = math.hypot(vx, vy)
+    if speed == 0.0:
+        return 0.0
+    cos_phi = min(max(-(n0 * vx + n1 * vy) / speed, -1.0), 1.0)
+    return speed * math.cos(max(math.acos(cos_phi) - turn, 0.0))
+
+
 def _rows(values: np.ndarray | None, width: int, name: str) -> np.ndarray:
     """``values`` as a finite (m, width) float array (m = 0 for None)."""
     if values is None:
@@ -259,13 +292,18 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 
 
 @jit
-def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pair,
-                  reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
+def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
+                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
     their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
-    measured closing speed covers in ``response`` s; returns ``(count, violated, min h)``.
+    worst closing speed (the measured velocities turned by as much as the larger of the
+    measured and commanded yaw rates, ``yaw_scale * |z[:, 2]|``, turns them in ``response`` s)
+    covers in ``response`` s; returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
+    turn = np.empty(n)
+    for i in range(n):
+        turn[i] = min(response * yaw_scale[i] * max(abs(zm[i, 2]), abs(zc[i, 2])), math.pi)
     count = 0
     violated = False
     hmin = np.inf
@@ -280,9 +318,11 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
             n0, n1 = dx / dist, dy / dist
             _platform_row(n0, n1, ci, si, omni[i], ai[count])
             _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
-            meas = (ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
-                    + aj[count, 0] * zm[j, 0] + aj[count, 1] * zm[j, 1])
-            h = gap - response * max(0.0, -meas)
+            closing = (_worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
+                                      turn[i])
+                       + _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]),
+                                        omni[j], zm[j, 0], zm[j, 1], turn[j]))
+            h = gap - response * max(0.0, closing)
             cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                    + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
             ri[count], rj[count], hr[count] = i, j, h
@@ -319,8 +359,8 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
                 g0, g1 = co * lgx - so * lgy, so * lgx + co * lgy
             _platform_row(g0, g1, ci, si, omni[i], ai[count])
             aj[count, 0] = aj[count, 1] = 0.0
-            meas = ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
-            h = gap - response * max(0.0, -meas)
+            closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1], turn[i])
+            h = gap - response * max(0.0, closing)
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h
