@@ -109,6 +109,8 @@ class SafetyFilter:
         # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
         speed = np.array([float(np.hypot(*lim)) if len(lim) == 2 else float(lim[0])
                           for lim in self.limits])
+        self._speed = speed
+        self._everyone = np.ones(self.n, dtype=bool)
         self._reach_pair = (2.0 * float(speed.max())) / self.rate
         self._reach_obstacle = float(speed.max()) / self.rate
         circ = _rows(circles, 3, "circles")
@@ -137,15 +139,25 @@ class SafetyFilter:
         self.min_barrier = math.inf  #: smallest barrier value seen [m]
 
     # ------------------------------------------------------------------ the step
-    def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray],
-               v: Sequence[np.ndarray] | None = None) -> tuple[list[np.ndarray], FilterState]:
+    def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray | None],
+               v: Sequence[np.ndarray] | None = None,
+               own: Sequence[int] | None = None) -> tuple[list[np.ndarray], FilterState]:
         """The commands with every platform's translation made safe.
 
         Args:
             q: per robot, the measured configuration (x, y, yaw first).
-            v_c: per robot, the kinematic command (nv,), mobman's mobility order.
+            v_c: per robot, the kinematic command (nv,), mobman's mobility order (None for a
+                robot outside ``own``).
             v: per robot, the measured mobility velocity (nv,), or None: at rest (no lag to
                 allow for).
+            own: the robots whose commands this filter decides (None: every robot, the
+                team-level filter). The decentralised form of the barrier certificates: a
+                barrier between a robot of ``own`` and a team-mate outside it, whose command
+                is not known here, is kept by each side for its share of it, the robots'
+                translational speed limits' ratio (``h_ij`` shrinking at most at
+                ``rate * share_i * h_ij`` through robot i's command), so the two sides'
+                filters together keep the pair's barrier; obstacles for the robots of
+                ``own`` only. With ``own`` every robot it is the team-level filter exactly.
 
         Returns:
             ``(commands, state)``: the same list entries (the same arrays) for the robots it
@@ -154,11 +166,19 @@ class SafetyFilter:
         """
         xy, yaw, zc, zm = self._xy, self._yaw, self._zc, self._zm
         omni = self.omni
+        if own is None:
+            mask = self._everyone
+        else:
+            mask = np.zeros(self.n, dtype=bool)
+            mask[list(own)] = True
         for i in range(self.n):
             qi, ci = q[i], v_c[i]
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
-            zc[i, 0] = ci[0]
-            zc[i, 1] = ci[1] if omni[i] else 0.0
+            if mask[i]:
+                zc[i, 0] = ci[0]
+                zc[i, 1] = ci[1] if omni[i] else 0.0
+            else:
+                zc[i, 0] = zc[i, 1] = 0.0
         if v is None:
             zm[:] = 0.0
         else:
@@ -170,7 +190,7 @@ class SafetyFilter:
         count, violated, hmin = _barrier_rows(
             xy, yaw, self.radii, omni, zc, zm, self.margin, self.rate, self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
-            ri, rj, ai, aj, hr)
+            ri, rj, ai, aj, hr, mask, self._speed)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
@@ -260,10 +280,12 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 
 @jit
 def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pair,
-                  reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
-    """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
-    their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
-    measured closing speed covers in ``response`` s; returns ``(count, violated, min h)``.
+                  reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed):
+    """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
+    or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
+    values ``hr`` less the way the measured closing speed covers in ``response`` s (for a
+    team-mate outside ``own``: the own robot's share of it, by the ``speed`` limits); returns
+    ``(count, violated, min h)``.
     """
     n = xy.shape[0]
     count = 0
@@ -272,6 +294,8 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
     for i in range(n):
         ci, si = math.cos(yaw[i]), math.sin(yaw[i])
         for j in range(i + 1, n):
+            if not (own[i] or own[j]):
+                continue
             dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
             dist = math.hypot(dx, dy)
             gap = dist - radii[i] - radii[j] - margin
@@ -283,12 +307,24 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
             meas = (ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]
                     + aj[count, 0] * zm[j, 0] + aj[count, 1] * zm[j, 1])
             h = gap - response * max(0.0, -meas)
-            cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
-                   + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
-            ri[count], rj[count], hr[count] = i, j, h
-            violated = violated or cmd < -rate * h
             hmin = min(hmin, h)
+            if own[i] and own[j]:
+                cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
+                       + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
+                ri[count], rj[count], hr[count] = i, j, h
+            else:  # the own robot's share; its row in the first slot
+                k = i if own[i] else j
+                share = speed[k] / (speed[i] + speed[j])
+                if k == j:
+                    ai[count, 0], ai[count, 1] = aj[count, 0], aj[count, 1]
+                aj[count, 0] = aj[count, 1] = 0.0
+                h = share * h
+                cmd = ai[count, 0] * zc[k, 0] + ai[count, 1] * zc[k, 1]
+                ri[count], rj[count], hr[count] = k, -1, h
+            violated = violated or cmd < -rate * h
             count += 1
+        if not own[i]:
+            continue
         r = radii[i] + margin
         for k in range(circles.shape[0] + boxes.shape[0]):
             if k < circles.shape[0]:

@@ -53,7 +53,8 @@ from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
 __all__ = ["MAX_GAP_PERIODS", "RobotController", "RobotDiagnostics", "TeamCommand",
-           "TeamController", "planned_platform_poses", "platform_poses_on_formation"]
+           "TeamController", "freeze_for_stop", "kinematic_command", "planned_platform_poses",
+           "platform_poses_on_formation"]
 
 #: relative distance from control_dt within which a step is taken as exactly control_dt
 DT_ROUNDOFF = 1e-9
@@ -708,6 +709,40 @@ class TeamController:
                            plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
                            filt)
 
+    def formation_reference(self, t: float, dt: float, x: np.ndarray, clearance: np.ndarray,
+                            filter_held: Sequence[int] = ()) -> tuple[Any, Any, Any]:
+        """The layers above the robots for one step, as :meth:`step` runs them: the formation
+        acquisition, the safety governor (from the platforms' ``clearance`` [m], those of the
+        robots in ``filter_held``, which the safety filter held back in the previous step,
+        taken at most the stop distance), planning and eq. 7 at the end-effector positions
+        ``x`` (3n,) [m]. For a node that runs only these layers (a deployment's formation
+        node); returns ``(plan sample, governor state or None, formation command)``.
+        """
+        self._filter_held = tuple(filter_held)
+        acq = self.acquisition
+        acquiring, advance = False, dt
+        if acq is not None:
+            if not acq.started:
+                self._begin_acquisition(t, x)
+                advance = 0.0
+            acquiring = acq.active
+        lag = 0.0 if acq is None else acq.acquisition_time_s
+        gov = None
+        if self.governor is None:
+            plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
+        else:
+            gov = self.governor.update(t, dt, self._held_by_filter(clearance))
+            if acquiring:
+                plan = acq.sample(gov.sigma, advance)
+            else:
+                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
+                if gov.sigma != 1.0:
+                    plan.r_d_dot[:] *= gov.sigma
+        cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
+        if acquiring:
+            acq.update(t, dt, cmd.r_tilde)
+        return plan, gov, cmd
+
     def _begin_acquisition(self, t: float, x: np.ndarray) -> None:
         """At the first step: move into the formation first if the start is far from it."""
         formation = self.formation.formation
@@ -751,6 +786,40 @@ class TeamController:
             mate = (int(index[i]), float(gap[i]), float(angle[i]))
             clearance[i] = robots[i].avoidance.observe(readings[i], mate)
         return clearance
+
+
+def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray,
+                      x_d: np.ndarray, x_d_dot: np.ndarray, sigma: float,
+                      dt: float) -> np.ndarray:
+    """One robot's kinematic layer as :meth:`TeamController.step` runs it, for a node that
+    runs one robot's layers: its avoidance (eq. 16-17, from what ``avoidance.observe`` gave it;
+    braking only, no turning, while the governor holds the team, ``sigma = 0``), the secondary
+    objectives (eq. 18) and eq. 13 or the QP at its kinematics ``ks``, toward the end-effector
+    reference ``x_d`` (3,) [m], ``x_d_dot`` (3,) [m/s]; returns the command v_c (nv,).
+    """
+    av = rc.avoidance
+    if av is not None:
+        lam_p, cons = av.update(None, q, v, dt)
+        if lam_p is not None and sigma == 0.0:
+            lam_p[1:] = 0.0
+    else:
+        lam_p, cons = None, ()
+    Lambda = rc.secondary.compute(q, lam_p, x_d_dot[:2], sigma)
+    return rc.kinematic.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
+
+
+def freeze_for_stop(robots: Sequence[RobotController]) -> list[str]:
+    """The compensation of the envelope supervisor's controlled stop, as
+    :meth:`TeamController.step` sets it once the supervisor trips: the initial estimates (the
+    drift statistics kept), the adaptation frozen; returns the modes before.
+    """
+    modes = [rc.compensation.mode for rc in robots]
+    for rc in robots:
+        comp = rc.compensation
+        comp.chi_hat[:] = comp.chi_hat0
+        if comp.mode == "adaptive":
+            comp.mode = "fixed"
+    return modes
 
 
 _PLATFORM_INPUTS = {"unicycle": ["u", "omega"], "omni": ["v_forward", "v_lateral", "omega"],

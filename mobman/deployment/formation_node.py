@@ -1,9 +1,12 @@
 """The formation node: the planning layer, the safety governor and eq. 7 for the whole team.
 
-Every control step, what :meth:`mobman.TeamController.step` does above the robots: the
-end-effector positions from the measured configurations (the forward kinematics of every
-robot), the governor's time scaling (:mod:`mobman.control.governor`) from the platforms'
-clearances, the desired structure variables r_d(tau) (planning), and the formation controller
+Every control step, what :meth:`mobman.TeamController.step` does above the robots
+(:meth:`mobman.TeamController.formation_reference`): the end-effector positions from the
+measured configurations (the forward kinematics of every robot), the formation acquisition
+(:mod:`mobman.control.acquisition`), the governor's time scaling
+(:mod:`mobman.control.governor`) from the platforms' clearances (those of the robots the
+safety filter held back taken at most the stop distance), the desired structure variables
+r_d(tau) (planning), and the formation controller
 (eq. 7) with every prism (the first prism's three robots and each later robot's prism), plus the
 envelope supervisor's formation-error check. It publishes one ``reference`` frame per step:
 the robots' desired end-effector positions and velocities ``x_d``, ``x_d_dot`` (eq. 7), and
@@ -41,8 +44,12 @@ class FormationLayers:
         self._x = np.empty(3 * team.n)
         self._t_prev: float | None = None
 
-    def step(self, t: float, qs: Sequence[np.ndarray], clearance: np.ndarray) -> Message:
-        """The ``reference`` message of the step at ``t`` [s] (its seq set by the caller)."""
+    def step(self, t: float, qs: Sequence[np.ndarray], clearance: np.ndarray,
+             filter_held: Sequence[int] = ()) -> Message:
+        """The ``reference`` message of the step at ``t`` [s] (its seq set by the caller);
+        ``clearance``: the platforms' clearances [m], ``filter_held``: the robots the safety
+        filter held back (both of the previous step, relayed by the plant node).
+        """
         team = self.team
         prev, dt0 = self._t_prev, team.control_dt
         dt = dt0 if prev is None else t - prev
@@ -51,15 +58,7 @@ class FormationLayers:
         x = self._x
         for i, rc in enumerate(team.robots):
             x[3 * i: 3 * i + 3] = rc.model.kinematics(qs[i]).h
-        gov = None
-        if team.governor is None:
-            plan = team.plan.sample(t)
-        else:
-            gov = team.governor.update(t, dt, clearance)
-            plan = team.plan.sample(gov.tau)
-            if gov.sigma != 1.0:
-                plan.r_d_dot[:] *= gov.sigma
-        cmd = team.formation.compute(plan.r_d, plan.r_d_dot, x)
+        plan, gov, cmd = team.formation_reference(t, dt, x, clearance, filter_held)
         self._t_prev = t
         env = team.envelope
         env.check(t, dt, [], [], [], [], [], cmd.r_tilde)
@@ -76,9 +75,10 @@ class FormationLayers:
         return Message("reference", 0, t, FORMATION, fields, arrays)
 
     def report(self) -> dict[str, Any]:
-        """The governor's counters."""
-        gov = self.team.governor
-        return {"governor": None if gov is None else {
+        """The governor's counters and the formation acquisition's time."""
+        gov, acq = self.team.governor, self.team.acquisition
+        return {"acquisition_time_s": 0.0 if acq is None else acq.acquisition_time_s,
+                "governor": None if gov is None else {
             "slowed_s": gov.slowed_time_s, "stopped_s": gov.stopped_time_s,
             "trajectory_time_s": gov.tau}}
 
@@ -116,7 +116,9 @@ class FormationNode(Node):
                 qs = [state.arrays[f"q{i}"] for i in range(n)]
                 c = state.arrays.get("clearance")
                 clearance = np.full(n, math.inf) if c is None else c
-                msg = self.layers.step(t, qs, clearance)
+                h = state.arrays.get("filter_held")
+                held = () if h is None else tuple(int(i) for i in np.flatnonzero(h))
+                msg = self.layers.step(t, qs, clearance, held)
                 msg.seq = k
             self.out.send(msg)
             k_done = k

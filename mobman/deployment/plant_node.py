@@ -31,6 +31,7 @@ import numpy as np
 
 from mobman.control.envelope import EnvelopeState
 from mobman.control.governor import GovernorState
+from mobman.control.safety_filter import FilterState
 from mobman.control.team import RobotDiagnostics, TeamCommand, TeamController
 from mobman.deployment.liveness import Watch
 from mobman.deployment.messages import Message
@@ -134,6 +135,13 @@ class RemoteTeam:
         self._diag = [RobotDiagnostics(False, 0, False, 0, 0.0, None, math.inf, False, 0)
                       for _ in range(n)]
         self._clearance = np.full(n, math.inf)
+        self._held = np.zeros(n)  # the robots the safety filter held back last step (1.0)
+        #: the safety filter over the team: steps in which a node's filter acted, the largest
+        #: change, the smallest barrier (the fallbacks come with the nodes' reports)
+        self.filter_active_steps = 0
+        self.filter_max_change = 0.0
+        self.filter_min_barrier = math.inf
+        self._filter_state: FilterState | None = None
         x0 = np.concatenate([m.kinematics(q).h for m, q in
                              zip(local.models, local.initial_configurations(), strict=True)])
         nv = local.formation.formation.n_vars
@@ -163,6 +171,8 @@ class RemoteTeam:
             msg.arrays[f"q{i}"] = q[i]
             msg.arrays[f"v{i}"] = v[i]
         msg.arrays["clearance"] = self._clearance
+        if local.safety_filter is not None:
+            msg.arrays["filter_held"] = self._held
         for i, s in enumerate(scans or ()):
             if s is not None:
                 msg.arrays[f"ranges{i}"] = s.ranges
@@ -193,7 +203,7 @@ class RemoteTeam:
                            [a.copy() for a in self._v_c], ref["x"].copy(), ref["x_d"].copy(),
                            ref["x_d_dot"].copy(), ref["r"].copy(), ref["r_d"].copy(),
                            ref["r_d_dot"].copy(), ref["r_tilde"].copy(), list(self._diag),
-                           gov, env)
+                           gov, env, self._filter_state)
 
     def _wait(self, k: int, limit_s: float) -> None:
         link, inbox, w = self.link, self.link.inbox, self.link.watch
@@ -223,6 +233,8 @@ class RemoteTeam:
             self._ref_fields = ref.fields
         if ref is None or ref.seq < k:
             inbox.note_late("reference", FORMATION)
+        filt = self.local.safety_filter is not None
+        active, barriers, change, hmin, held_robots = False, 0, 0.0, math.inf, []
         for node, hosted in zip(link.robot_nodes, link.groups, strict=True):
             if node in self.lost:
                 continue
@@ -234,6 +246,11 @@ class RemoteTeam:
             if cmd is None or cmd.fields.get("hold"):
                 continue
             f = cmd.fields
+            if filt and "filter_active" in f:
+                active = active or bool(f["filter_active"])
+                barriers += int(f["filter_barriers"])
+                change = max(change, float(f["filter_change"]))
+                hmin = min(hmin, float(f["filter_min_barrier"]))
             self._status[node] = f["status"]
             if f["status"] != "ok" and f["quantity"] != "requested" and self.trip is None:
                 self.trip = EnvelopeState("stopping", f["reason"], int(f["robot"]),
@@ -243,12 +260,21 @@ class RemoteTeam:
                 self._v_c[i] = cmd.arrays[f"v_c{i}"]
                 self.local.robots[i].compensation.chi_hat[:] = cmd.arrays[f"chi_hat{i}"]
                 self._clearance[i] = f[f"clearance{i}"]
+                self._held[i] = 1.0 if f.get(f"held{i}") else 0.0
+                if self._held[i]:
+                    held_robots.append(i)
                 near = f[f"nearest{i}"]
                 self._diag[i] = RobotDiagnostics(
                     bool(f[f"fallback{i}"]), int(f[f"fallbacks{i}"]), bool(f[f"guarded{i}"]),
                     int(f[f"guarded_steps{i}"]), float(f[f"ratio{i}"]),
                     None if near is None else (near[0], near[1]), float(f[f"clearance{i}"]),
                     bool(f[f"saturated{i}"]), int(f[f"saturated_steps{i}"]))
+        if filt:
+            self._filter_state = FilterState(active, barriers, hmin, change,
+                                             tuple(sorted(held_robots)))
+            self.filter_active_steps += active
+            self.filter_max_change = max(self.filter_max_change, change)
+            self.filter_min_barrier = min(self.filter_min_barrier, hmin)
         rf = self._ref_fields
         if self.trip is None and rf.get("status", "ok") != "ok":
             self.trip = EnvelopeState("stopping", rf["reason"], int(rf["robot"]), "",
@@ -363,6 +389,7 @@ class DeployedSimulation(Simulation):
         layer = {"kinematic": 0.0, "dynamic_compensation": 0.0}
         links: dict[str, Any] = {}
         senders: dict[str, Any] = {}
+        filt_fallbacks = 0
         for rep in self.reports.values():
             for name, r in rep.get("robots", {}).items():
                 info["kinematic_fallbacks"][name] = r["kinematic_fallbacks"]
@@ -371,12 +398,24 @@ class DeployedSimulation(Simulation):
                 info["adaptation"][name] = r["adaptation"]
                 info["envelope"]["stop_steps"][name] = r["stop_steps"]
             for k2, s in rep.get("layer_time_s", {}).items():
-                layer[k2] += s
+                layer[k2] = layer.get(k2, 0.0) + s
             if rep.get("governor") is not None:
                 info["governor"] = rep["governor"]
+            if "acquisition_time_s" in rep:
+                info["acquisition_time_s"] = rep["acquisition_time_s"]
+            if rep.get("safety_filter") is not None:
+                filt_fallbacks += rep["safety_filter"]["fallbacks"]
             links.update(rep.get("links", {}))
             senders.update(rep.get("senders", {}))
         info["layer_time_us"] = {k2: 1e6 * s / steps for k2, s in layer.items()}
+        if info.get("safety_filter") is not None:  # the whole team's, from the nodes
+            hmin = team.filter_min_barrier
+            info["safety_filter"] = {
+                "active_steps": team.filter_active_steps,
+                "active_s": team.filter_active_steps * self.control_dt,
+                "max_change": team.filter_max_change,
+                "min_barrier_m": hmin if hmin < math.inf else None,
+                "fallbacks": filt_fallbacks}
         links.update(link.link_summaries())
         senders.update(link.senders_summary())
         cfg = self.scenario.config

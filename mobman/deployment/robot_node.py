@@ -1,12 +1,22 @@
 """The robot node: one or several robots' layers below formation control, in their own process.
 
-Per hosted robot, every control step, exactly what :meth:`mobman.TeamController.step` does for
-it: its laser and nearest team-mate (eq. 16-17, the team-mates' footprints from the measured
-configurations), the secondary objectives (eq. 18), the kinematic controller (eq. 13 or the QP)
-and the adaptive compensation (eq. 20, 25); then the envelope checks of its robots
+Per hosted robot, every control step, what :meth:`mobman.TeamController.step` does for it,
+through the same functions: its laser and nearest team-mate (eq. 16-17, the team-mates'
+footprints from the measured configurations), the secondary objectives (eq. 18) and the
+kinematic controller (eq. 13 or the QP; :func:`mobman.control.team.kinematic_command`), the
+safety filter (:mod:`mobman.control.safety_filter`) on the hosted robots' commands, the
+adaptive compensation (eq. 20, 25); then the envelope checks of its robots
 (:mod:`mobman.control.envelope`; the formation-error check is the formation node's). Once the
 node's supervisor trips, or the plant node relays a team stop (a lost node, another node's
 trip), its robots follow the envelope supervisor's controlled stop.
+
+The safety filter: a node hosting every robot runs the team-level filter, exactly as a single
+process; a node hosting fewer runs its decentralised form (barrier certificates): its robots'
+barriers with the obstacles and with each other in full, and with each team-mate of another
+node its share of the pair's barrier, from the team-mates' measured positions and velocities
+in the ``state`` frame (their commands are not known here). The two sides' shares add up to
+the pair's barrier, so the team keeps every barrier as the team-level filter does, more
+cautiously (a robot brakes for its share even when its team-mate would have braked for it).
 
 The loop, in lock-step with the plant's clock: a ``state`` frame (step k) arrives; the node
 takes the newest measurement deliverable at ``t_k``, waits up to ``deployment.deadline_s`` for
@@ -27,12 +37,14 @@ import numpy as np
 from mobman.control.avoidance.scan import Scan
 from mobman.control.avoidance.teammates import nearest_teammates
 from mobman.control.envelope import EnvelopeSupervisor
-from mobman.control.kinematic.base import KinematicTask
+from mobman.control.safety_filter import FilterState
 from mobman.control.team import (
     DT_ROUNDOFF,
     TeamController,
     configuration_names,
+    freeze_for_stop,
     input_names,
+    kinematic_command,
 )
 from mobman.deployment.messages import Message
 from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_node_name
@@ -68,6 +80,11 @@ class RobotLayers:
             [m.n_params for m in models], [m.name for m in models],
             np.zeros(1, dtype=bool), [(m.nq_p, m.nv_p) for m in models])
         n = team.n
+        #: the safety filter (its counters: this node's), deciding the hosted robots' commands
+        #: (all of them: the team-level filter; fewer: its decentralised form)
+        self.filter = team.safety_filter
+        self._own = None if sorted(self.hosted) == list(range(n)) else tuple(self.hosted)
+        self._v_c_all: list[np.ndarray | None] = [None] * n
         self._radii = np.array([rc.model.footprint_radius for rc in team.robots], dtype=float)
         self._xy = np.empty((n, 2))
         self._yaw = np.empty(n)
@@ -78,6 +95,10 @@ class RobotLayers:
         self._t_prev: float | None = None
         self._modes: list[str] | None = None
         self.layer_time_s = {"kinematic": 0.0, "dynamic_compensation": 0.0}
+        if self.filter is not None:
+            self.layer_time_s["safety_filter"] = 0.0
+        #: the safety filter's state of the last step (None: no filter)
+        self.filter_state: FilterState | None = None
         self.steps = 0
 
     def _dt(self, t: float) -> float:
@@ -89,51 +110,65 @@ class RobotLayers:
 
     def step(self, t: float, qs: list[np.ndarray], vs: list[np.ndarray],
              scans: dict[int, Scan | None], x_d: np.ndarray | None,
-             x_d_dot: np.ndarray | None, sigma: float) -> list[dict[str, Any]]:
+             x_d_dot: np.ndarray | None, sigma: float,
+             observed: np.ndarray | None = None) -> list[dict[str, Any]]:
         """One control step of the hosted robots (module doc); per hosted robot a dict
-        ``v_ref, v_c, clearance, ratio, fallback, guarded, saturated, nonfinite, at_bound``.
-        ``qs``, ``vs``: every robot's measurement (the team-mates' footprints need them).
+        ``v_ref, v_c, clearance, ratio, fallback, guarded, saturated, nonfinite, at_bound,
+        held`` (``held``: the safety filter changed its command).
+        ``qs``, ``vs``: every robot's measurement (the team-mates' footprints need them);
+        ``observed``: the clearances if :meth:`observe` already ran for this step.
         """
         dt = self._dt(t)
-        clearance = self._observe(qs, scans)
+        clearance = self.observe(qs, scans) if observed is None else observed
         self._t_prev = t
         self.steps += 1
         if self.envelope.tripped:
             return self._stopping(t, dt, qs, vs, clearance)
-        x_d = x_d.reshape(-1, 3)
-        x_d_dot = x_d_dot.reshape(-1, 3)
+        return self.act(t, dt, qs, vs, clearance, x_d.reshape(-1, 3),
+                        x_d_dot.reshape(-1, 3), sigma)
+
+    def act(self, t: float, dt: float, qs: list[np.ndarray], vs: list[np.ndarray],
+            clearance: np.ndarray, x_d: np.ndarray, x_d_dot: np.ndarray,
+            sigma: float) -> list[dict[str, Any]]:
+        """The hosted robots' layers below formation control for one step, in the order of
+        :meth:`mobman.TeamController.step`: every hosted robot's kinematic layer
+        (:func:`mobman.control.team.kinematic_command`), the safety filter, the compensation,
+        the envelope checks; ``x_d``, ``x_d_dot``: (n, 3), every robot's references (the
+        hosted robots' rows are used).
+        """
         clock = time.perf_counter
-        out, v_cs, at_bound, nonfinite = [], [], [], []
-        for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
+        fbs, v_c_all, kin_s = [], self._v_c_all, 0.0
+        for i, rc in zip(self.hosted, self.rcs, strict=True):
             qi, vi = qs[i], vs[i]
-            av = rc.avoidance
-            if av is not None:
-                lam_p, cons = av.update(None, qi, vi, dt)
-                if lam_p is not None and sigma == 0.0:
-                    lam_p[1:] = 0.0
-            else:
-                lam_p, cons = None, ()
-            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma)
-            task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
-            kin, comp = rc.kinematic, rc.compensation
-            fb0, gs0, ss0, nf0 = (kin.fallbacks, comp.guarded_steps, comp.saturated_steps,
-                                  comp.nonfinite_steps)
+            fbs.append(rc.kinematic.fallbacks)
             t0 = clock()
             ks = rc.model.kinematics(qi)
-            v_c = kin.compute(ks, qi, vi, task, dt, cons)
-            t1 = clock()
+            v_c_all[i] = kinematic_command(rc, ks, qi, vi, x_d[i], x_d_dot[i], sigma, dt)
+            kin_s += clock() - t0
+        self.layer_time_s["kinematic"] += kin_s
+        held: tuple[int, ...] = ()
+        if self.filter is not None:
+            t0 = clock()
+            v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own)
+            self.layer_time_s["safety_filter"] += clock() - t0
+            held = self.filter_state.robots
+        out, v_cs, at_bound, nonfinite = [], [], [], []
+        t1 = clock()
+        for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
+            qi, vi, v_c = qs[i], vs[i], v_c_all[i]
+            kin, comp = rc.kinematic, rc.compensation
+            gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
             v_ref = comp.compute(qi, vi, v_c, dt)
-            self.layer_time_s["kinematic"] += t1 - t0
-            self.layer_time_s["dynamic_compensation"] += clock() - t1
             bad = comp.nonfinite_steps != nf0 or not bool(np.all(np.isfinite(v_c)))
             v_cs.append(v_c)
             at_bound.append(comp.at_bound)
             nonfinite.append(bad)
             out.append({"v_ref": v_ref, "v_c": v_c, "clearance": float(clearance[li]),
-                        "ratio": comp.envelope_ratio, "fallback": kin.fallbacks != fb0,
+                        "ratio": comp.envelope_ratio, "fallback": kin.fallbacks != fbs[li],
                         "guarded": comp.guarded_steps != gs0,
                         "saturated": comp.saturated_steps != ss0, "nonfinite": bad,
-                        "at_bound": int(comp.at_bound)})
+                        "at_bound": int(comp.at_bound), "held": i in held})
+        self.layer_time_s["dynamic_compensation"] += clock() - t1
         mine = [qs[i] for i in self.hosted], [vs[i] for i in self.hosted]
         self.envelope.check(t, dt, mine[0], mine[1], v_cs, at_bound, nonfinite, self._no_error)
         return out
@@ -144,30 +179,37 @@ class RobotLayers:
 
     def _stopping(self, t: float, dt: float, qs: list[np.ndarray], vs: list[np.ndarray],
                   clearance: np.ndarray) -> list[dict[str, Any]]:
-        """The envelope supervisor's controlled stop (:meth:`TeamController._stopping`)."""
+        """The envelope supervisor's controlled stop (as :meth:`mobman.TeamController.step`
+        runs it: the stop's commands through the safety filter and the compensation with the
+        initial estimates, frozen).
+        """
         env = self.envelope
         if self._modes is None:
-            self._modes = [rc.compensation.mode for rc in self.rcs]
-            for rc in self.rcs:
-                rc.compensation.reset()
-                if rc.compensation.mode == "adaptive":
-                    rc.compensation.mode = "fixed"
+            self._modes = freeze_for_stop(self.rcs)
         mine_q = [qs[i] for i in self.hosted]
         mine_v = [vs[i] for i in self.hosted]
         v_cs = env.stop_commands(dt, mine_q, mine_v)
+        held: tuple[int, ...] = ()
+        if self.filter is not None:
+            v_c_all = self._v_c_all
+            for i, v_c in zip(self.hosted, v_cs, strict=True):
+                v_c_all[i] = v_c
+            v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own)
+            v_cs = [v_c_all[i] for i in self.hosted]
+            held = self.filter_state.robots
         out = []
-        for li, rc in enumerate(self.rcs):
+        for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
             comp = rc.compensation
             ss0 = comp.saturated_steps
             v_ref = comp.compute(mine_q[li], mine_v[li], v_cs[li], dt)
             out.append({"v_ref": v_ref, "v_c": v_cs[li], "clearance": float(clearance[li]),
                         "ratio": comp.envelope_ratio, "fallback": False, "guarded": False,
                         "saturated": comp.saturated_steps != ss0, "nonfinite": False,
-                        "at_bound": int(comp.at_bound)})
+                        "at_bound": int(comp.at_bound), "held": i in held})
         env.update_rest(t, dt, mine_v)
         return out
 
-    def _observe(self, qs: list[np.ndarray], scans: dict[int, Scan | None]) -> np.ndarray:
+    def observe(self, qs: list[np.ndarray], scans: dict[int, Scan | None]) -> np.ndarray:
         """Every hosted robot's scan and nearest team-mate; their clearances [m]."""
         clearance = np.full(len(self.hosted), math.inf)
         if not any(rc.avoidance is not None for rc in self.rcs):
@@ -199,7 +241,13 @@ class RobotLayers:
                                "v_ref_envelope_ratio_max": comp.max_envelope_ratio},
                 "stop_steps": int(self.envelope.acted_steps[li]),
             }
-        return {"robots": rep, "layer_time_s": dict(self.layer_time_s), "steps": self.steps}
+        filt = self.filter
+        return {"robots": rep, "layer_time_s": dict(self.layer_time_s), "steps": self.steps,
+                "safety_filter": None if filt is None else {
+                    "active_steps": filt.active_steps, "fallbacks": filt.fallbacks,
+                    "max_change": filt.max_change,
+                    "min_barrier_m": filt.min_barrier if math.isfinite(filt.min_barrier)
+                    else None}}
 
 
 class RobotNode(Node):
@@ -286,12 +334,16 @@ def _fill_command(msg: Message, layers: RobotLayers, out: list[dict[str, Any]]) 
     f["joint"] = st.joint
     f["robot"] = -1 if st.robot < 0 else layers.hosted[st.robot]
     f["t_trip"] = st.t_trip
+    fs = layers.filter_state
+    if fs is not None:
+        f["filter_active"], f["filter_change"] = fs.active, fs.change
+        f["filter_min_barrier"], f["filter_barriers"] = fs.min_barrier, fs.barriers
     for i, rc, o in zip(layers.hosted, layers.rcs, out, strict=True):
         msg.arrays[f"v_ref{i}"] = o["v_ref"]
         msg.arrays[f"v_c{i}"] = o["v_c"]
         msg.arrays[f"chi_hat{i}"] = rc.compensation.chi_hat
         for name in ("clearance", "ratio", "fallback", "guarded", "saturated", "nonfinite",
-                     "at_bound"):
+                     "at_bound", "held"):
             f[f"{name}{i}"] = o[name]
         f[f"fallbacks{i}"] = rc.kinematic.fallbacks
         f[f"guarded_steps{i}"] = rc.compensation.guarded_steps
