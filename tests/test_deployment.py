@@ -369,3 +369,42 @@ def test_ten_robot_deployment_two_robots_per_process(tmp_path):
     b = np.load(tmp_path / "ten" / "timeseries.npz")
     for k in ("r_tilde", "robot9_q", "robot5_v_ref", "robot3_chi_hat"):
         assert np.array_equal(a[k], b[k]), k
+
+
+SQUEEZED = ["shape.p=[1.75, 0.5]", "shape.q=[1.2, 0.5]", "shape.times=[0.0, 2.0]",
+            "avoidance.enabled=false", "safety.governor=false"]
+
+
+def test_safety_filter_acts_on_every_robot_node(tmp_path):
+    """Experiment 1 squeezed to a prism the footprints cannot take, without avoidance and
+    governor, one robot per node: every node's decentralised filter keeps its share of the
+    barriers, the team never touches."""
+    rc, log = _mobman_run(tmp_path / "filt", EXP1, "duration=2.0", *SQUEEZED)
+    assert rc == 0, log
+    s = _summary(tmp_path / "filt")
+    filt = s["safety"]["filter"]
+    assert filt["active_s"] > 1.0 and filt["fallbacks"] == 0, filt
+    assert filt["min_barrier_m"] > 0.0
+    assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.05
+    assert s["network"]["lost_nodes"] == [] and set(s["network"]["held_commands"].values()) == {0}
+
+
+@pytest.mark.slow
+def test_safety_filter_on_one_robot_node_is_the_single_process_filter(tmp_path):
+    """The squeezed experiment 1 with every robot on one node (the team-level filter): the same
+    numbers as the single process, bit for bit, while the filter acts."""
+    from mobman.experiments.runner import run_scenario
+    from mobman.experiments.scenario import load_scenario
+
+    run_scenario(load_scenario(EXP1, ["duration=2.0", *SQUEEZED]), tmp_path / "one",
+                 replay=False, plots=False)
+    rc, log = _mobman_run(tmp_path / "all", EXP1, "duration=2.0", *SQUEEZED,
+                          "deployment.robots_per_process=3")
+    assert rc == 0, log
+    s1, s2 = _summary(tmp_path / "one"), _summary(tmp_path / "all")
+    assert s2["safety"]["filter"] == s1["safety"]["filter"]
+    assert s1["safety"]["filter"]["active_s"] > 1.0
+    a = np.load(tmp_path / "one" / "timeseries.npz")
+    b = np.load(tmp_path / "all" / "timeseries.npz")
+    for k in a.files:
+        assert np.array_equal(a[k], b[k]), k
