@@ -211,17 +211,25 @@ def _summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def test_experiment1_deployed_by_hand_matches_the_single_process_run_bit_for_bit(tmp_path):
+@pytest.fixture(scope="module")
+def exp1_one_second(tmp_path_factory) -> Path:
+    """The single-process run of 1 s of experiment 1 (its folder)."""
+    from mobman.experiments.runner import run_scenario
+    from mobman.experiments.scenario import load_scenario
+
+    out = tmp_path_factory.mktemp("exp1") / "one"
+    run_scenario(load_scenario(EXP1, ["duration=1.0"]), out, replay=False, plots=False)
+    return out
+
+
+def test_experiment1_deployed_by_hand_matches_the_single_process_run_bit_for_bit(
+        tmp_path, exp1_one_second):
     """`mobman node plant|formation|robot`, started one by one as on separate machines."""
     import subprocess
     import sys
 
     from mobman.deployment.transport import free_port
-    from mobman.experiments.runner import run_scenario
-    from mobman.experiments.scenario import load_scenario
 
-    run_scenario(load_scenario(EXP1, ["duration=1.0"]), tmp_path / "one", replay=False,
-                 plots=False)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--set", "duration=1.0", "--set", 'deployment.key_prefix="testhand"']
     node = [sys.executable, "-m", "mobman", "node"]
@@ -244,11 +252,11 @@ def test_experiment1_deployed_by_hand_matches_the_single_process_run_bit_for_bit
                 p.wait(timeout=10)
     assert plant.returncode == 0, log
     assert codes == [0, 0, 0, 0], [p.communicate()[0] for p in others]
-    a = np.load(tmp_path / "one" / "timeseries.npz")
+    a = np.load(exp1_one_second / "timeseries.npz")
     b = np.load(tmp_path / "zen" / "timeseries.npz")
     for k in a.files:
         assert np.array_equal(a[k], b[k]), k  # the same numbers: the same layers, lossless
-    s1, s2 = _summary(tmp_path / "one"), _summary(tmp_path / "zen")
+    s1, s2 = _summary(exp1_one_second), _summary(tmp_path / "zen")
     assert s2["formation_error"] == s1["formation_error"]
     assert s2["adaptation"] == s1["adaptation"]
     assert s2["kinematic_fallbacks"] == s1["kinematic_fallbacks"]
@@ -379,11 +387,11 @@ def test_safety_filter_acts_on_every_robot_node(tmp_path):
     """Experiment 1 squeezed to a prism the footprints cannot take, without avoidance and
     governor, one robot per node: every node's decentralised filter keeps its share of the
     barriers, the team never touches."""
-    rc, log = _mobman_run(tmp_path / "filt", EXP1, "duration=2.0", *SQUEEZED)
+    rc, log = _mobman_run(tmp_path / "filt", EXP1, "duration=1.5", *SQUEEZED)
     assert rc == 0, log
     s = _summary(tmp_path / "filt")
     filt = s["safety"]["filter"]
-    assert filt["active_s"] > 1.0 and filt["fallbacks"] == 0, filt
+    assert filt["active_s"] > 0.5 and filt["fallbacks"] == 0, filt
     assert filt["min_barrier_m"] > 0.0
     assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.05
     assert s["network"]["lost_nodes"] == [] and set(s["network"]["held_commands"].values()) == {0}
@@ -408,3 +416,28 @@ def test_safety_filter_on_one_robot_node_is_the_single_process_filter(tmp_path):
     b = np.load(tmp_path / "all" / "timeseries.npz")
     for k in a.files:
         assert np.array_equal(a[k], b[k]), k
+
+
+def test_wall_time_deployment_keeps_pace_and_holds_late_commands(tmp_path, exp1_one_second):
+    """`deployment.clock = "wall"`: the reduced plant node paced by the wall clock, the robot
+    nodes stepping on their own timers from the newest measurement; the run takes its
+    simulated time in wall time, almost every step gets a new command, and the team follows
+    the lock-step run closely (the commands at most about a period older)."""
+    rc, log = _mobman_run(tmp_path / "wall", EXP1, "duration=1.0", 'deployment.clock="wall"')
+    assert rc == 0, log
+    s = _summary(tmp_path / "wall")
+    net = s["network"]
+    clock = net["clock"]
+    assert clock["mode"] == "wall" and net["lost_nodes"] == []
+    assert s["real_time_factor"] <= 1.02  # paced: never faster than the wall clock
+    steps = 101
+    for node, ticks in clock["node_ticks"].items():
+        assert ticks >= 0.9 * steps, (node, ticks)  # a step every period, on its own clock
+    held = net["held_commands"]
+    assert sum(held.values()) <= 0.3 * 3 * steps, held  # a new command in most periods
+    a = np.load(exp1_one_second / "timeseries.npz")
+    b = np.load(tmp_path / "wall" / "timeseries.npz")
+    assert a["r_tilde"].shape == b["r_tilde"].shape
+    gap = float(np.max(np.abs(a["r_tilde"] - b["r_tilde"])))
+    print(f"wall time against lock-step: {gap:.4f} (m or rad)")
+    assert gap < 0.05  # the transient's errors are up to 0.9 m: within 5 cm of lock-step

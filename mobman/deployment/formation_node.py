@@ -105,7 +105,7 @@ class FormationNode(Node):
             why, k, t = self.next_state(k_done)
             if why is not None:
                 return why
-            new = inbox.take("state", PLANT, t, k)
+            new = inbox.take("state", PLANT, self.now(t), k)
             if new is not None:
                 state = new
             if new is None or new.seq < k:

@@ -8,6 +8,9 @@ frame itself travels at once; in lock-step the receiver uses its content only fr
 step whose simulated time reaches ``deliver_t`` (the newest such message; older ones are
 superseded), so an added latency delays the content by whole control periods, as a real link
 with that latency would, while the run stays reproducible and as fast as the machine allows.
+On wall time (``deployment.clock = "wall"``) ``deliver_t`` is the sender's wall clock plus the
+delay [s since the epoch], and the receiver uses the content once its own wall clock reaches
+it (across machines: with synchronized clocks).
 
 An :class:`Inbox` receives frames on Zenoh's threads, keeps per link (kind, sender) the frames
 not yet used and the statistics: messages, lost (gaps in the sequence numbers), latency (the
@@ -46,8 +49,9 @@ class Sender:
     """Publishes one node's messages on one key, with the link's faults (module doc)."""
 
     def __init__(self, session: Any, key_expr: str, faults: LinkFaults | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, wall: bool = False) -> None:
         self.key_expr = key_expr
+        self.wall = wall  #: deliver_t on the wall clock [s since the epoch] (wall-time mode)
         self.faults = faults or LinkFaults()
         self._pub = session.declare_publisher(key_expr)
         self._rng = np.random.default_rng(seed)
@@ -61,7 +65,7 @@ class Sender:
             self.dropped += 1
             return False
         delay = f.latency_s + (f.jitter_s * self._rng.random() if f.jitter_s > 0 else 0.0)
-        msg.deliver_t = msg.t + delay
+        msg.deliver_t = (time.time() if self.wall else msg.t) + delay
         self._pub.put(encode(msg, time.time_ns()))
         self.sent += 1
         return True
@@ -162,7 +166,8 @@ class Inbox:
 
     def take(self, kind: str, sender: str, t: float, seq: int) -> Message | None:
         """The newest message on the link with ``seq`` at most ``seq`` whose content is
-        deliverable at simulated time ``t`` (``deliver_t <= t``); older ones are dropped.
+        deliverable at simulated time ``t`` (``deliver_t <= t``; of several with the same seq,
+        the last one received); older ones are dropped.
         None if there is none (the caller holds what it had).
         """
         with self.cond:
@@ -172,7 +177,7 @@ class Inbox:
             best, keep = None, []
             for m in pending:
                 if m.seq <= seq and m.deliver_t <= t + DELIVER_EPS:
-                    if best is None or m.seq > best.seq:
+                    if best is None or m.seq >= best.seq:  # of equal seqs: the last one
                         best = m
                 else:
                     keep.append(m)

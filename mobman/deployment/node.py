@@ -66,6 +66,8 @@ class Node:
         net = cfg.network
         self.faults = LinkFaults(net.latency_s, net.jitter_s, net.loss)
         self.seed = int(cfg.seed)
+        #: on wall time (``deployment.clock = "wall"``): deliver_t is on the wall clock
+        self.wall = cfg.deployment.clock == "wall"
         self.session = open_session(listen, connect, cfg.deployment.zenoh, mode,
                                     retry_s=cfg.deployment.startup_timeout_s
                                     if mode == "client" else 0.0)
@@ -96,9 +98,16 @@ class Node:
         """
         k = key(self.prefix, kind, node)
         s = Sender(self.session, k, self.faults if faults else None,
-                   seed=(self.seed * 1_000_003 + zlib.crc32(k.encode())) % 2**63)
+                   seed=(self.seed * 1_000_003 + zlib.crc32(k.encode())) % 2**63,
+                   wall=self.wall)
         self._senders.append(s)
         return s
+
+    def now(self, t: float) -> float:
+        """The time a message's ``deliver_t`` is compared with: the step's simulated time
+        ``t`` [s] in lock-step, the wall clock [s since the epoch] on wall time.
+        """
+        return time.time() if self.wall else t
 
     def warm_up(self) -> None:
         """Load the compiled kernels of every layer (one step of a throwaway team built from

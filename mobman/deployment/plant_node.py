@@ -11,6 +11,14 @@ robot's last command is held; then the plant integrates one control period. The 
 recorded and summarized exactly as a single-process run (:class:`DeployedSimulation` is a
 :class:`mobman.world.simulation.Simulation` whose team is :class:`RemoteTeam`).
 
+On wall time (``deployment.clock = "wall"``, the nodes standing in for real robots' computers)
+the plant keeps pace with the wall clock: it publishes the ``state`` of step k at k control
+periods of wall time after the first, takes the newest command of every robot node that arrived
+by the end of the period (the robot nodes step on their own timers, :mod:`.robot_node`), holds
+the last one of a node that sent none computed from this step's measurement (counted in
+``held_commands``), and integrates the period. Steps that began more than a period late (the
+machine could not keep up) are counted in ``network.clock.overrun_steps``.
+
 The fail-safe: a node lost (:mod:`mobman.deployment.liveness`) or an envelope trip reported
 by a node makes the plant relay a team stop in its next ``state`` frame: every remaining robot
 node follows the envelope supervisor's controlled stop (:mod:`mobman.control.envelope`). The
@@ -156,6 +164,12 @@ class RemoteTeam:
         self.lost_robots: set[int] = set()
         self.held_commands = {m.name: 0 for m in local.models}
         self.wait_s: list[float] = []
+        self.wall = cfg.clock == "wall"
+        self._wall0: float | None = None
+        #: on wall time: steps that began more than a control period behind the wall clock,
+        #: and the largest lag [s]
+        self.overrun_steps = 0
+        self.max_lag_s = 0.0
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.local, name)
@@ -180,9 +194,22 @@ class RemoteTeam:
                 msg.fields[f"max_range{i}"] = float(s.max_range)
                 msg.fields[f"mount_x{i}"] = float(s.mount_xy[0])
                 msg.fields[f"mount_y{i}"] = float(s.mount_xy[1])
+        limit = self.deadline_s
+        if self.wall:  # publish on the wall clock's grid; answers up to the period's end
+            now = time.perf_counter()
+            if self._wall0 is None:
+                self._wall0 = now - t
+            lag = now - (self._wall0 + t)
+            if lag < 0:
+                time.sleep(-lag)
+            elif lag > local.control_dt:  # behind: on the grid again from here (no burst)
+                self.overrun_steps += 1
+                self._wall0 += lag
+            self.max_lag_s = max(self.max_lag_s, lag)
+            limit = self._wall0 + t + local.control_dt - time.perf_counter()
         t0 = time.perf_counter()
         link.out.send(msg)
-        self._wait(k, self.deadline_s)
+        self._wait(k, limit)
         self.wait_s.append(time.perf_counter() - t0)
         if k == 0:  # the nodes have loaded their kernels: silence counts from now on
             link.watch.lost_after_s = link.config.lost_after_s
@@ -227,7 +254,8 @@ class RemoteTeam:
 
     def _collect(self, t: float, k: int) -> None:
         inbox, link = self.link.inbox, self.link
-        ref = inbox.take("reference", FORMATION, t, k)
+        now = link.now(t)
+        ref = inbox.take("reference", FORMATION, now, k)
         if ref is not None and not ref.fields.get("hold"):
             self._ref = ref.arrays
             self._ref_fields = ref.fields
@@ -238,11 +266,12 @@ class RemoteTeam:
         for node, hosted in zip(link.robot_nodes, link.groups, strict=True):
             if node in self.lost:
                 continue
-            cmd = inbox.take("command", node, t, k)
+            cmd = inbox.take("command", node, now, k)
             if cmd is None or cmd.seq < k or cmd.fields.get("hold"):
                 inbox.note_late("command", node)
-                for i in hosted:
-                    self.held_commands[self.local.models[i].name] += 1
+                if not self.wall or cmd is None or cmd.fields.get("hold"):
+                    for i in hosted:  # on wall time: no new command in the period
+                        self.held_commands[self.local.models[i].name] += 1
             if cmd is None or cmd.fields.get("hold"):
                 continue
             f = cmd.fields
@@ -433,6 +462,13 @@ class DeployedSimulation(Simulation):
             "links": links,
             "senders": senders,
             "held_commands": dict(team.held_commands),
+            "clock": {"mode": cfg.deployment.clock, **({
+                "overrun_steps": team.overrun_steps, "max_lag_ms": 1e3 * team.max_lag_s,
+                "node_ticks": {n: r.get("ticks") for n, r in self.reports.items()
+                               if "ticks" in r},
+                "node_missed_ticks": {n: r.get("missed_ticks") for n, r in
+                                      self.reports.items() if "ticks" in r}}
+                if team.wall else {})},
             "round_ms": {"median": float(np.median(wait)), "p99": float(np.percentile(wait, 99)),
                          "max": float(wait.max())} if wait.size else None,
             "startup_s": getattr(self, "startup_s", None),

@@ -51,7 +51,11 @@ from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_n
 from mobman.experiments.build import build_team
 from mobman.experiments.scenario import Scenario
 
-__all__ = ["RobotLayers", "RobotNode", "scan_from_state"]
+__all__ = ["WALL_SLACK", "RobotLayers", "RobotNode", "scan_from_state"]
+
+#: on wall time, a robot node steps when a new measurement arrives, within this share of a
+#: control period of one period after its previous step (at the latest: from the last one)
+WALL_SLACK = 0.5
 
 
 def scan_from_state(msg: Message, i: int) -> Scan | None:
@@ -278,51 +282,121 @@ class RobotNode(Node):
         cfg = self.config
         if not self.wait_plant(cfg.startup_timeout_s):
             return "the plant node did not appear within deployment.startup_timeout_s"
+        self._state = self._ref = None
+        self._stop_relayed = False
+        if cfg.clock == "wall":
+            return self._run_wall()
         inbox, layers = self.inbox, self.layers
-        n, k_done = self.team.n, -1
-        state = ref = None
-        stopped_relay = False
+        k_done = -1
         while True:
             why, k, t = self.next_state(k_done)
             if why is not None:
                 return why
-            new = inbox.take("state", PLANT, t, k)
-            if new is not None:
-                state = new
+            new = inbox.take("state", PLANT, self.now(t), k)
             if new is None or new.seq < k:
                 inbox.note_late("state", PLANT)
-            if state is not None and state.fields.get("stop") and not stopped_relay:
-                layers.request_stop(str(state.fields["stop"]), t)
-                stopped_relay = True
-            if not layers.envelope.tripped:
+            self._relay_stop(new, t)
+            if not layers.envelope.tripped and (new is not None or self._state is not None):
                 inbox.wait(lambda k=k: inbox.newest_seq("reference", FORMATION) >= k
                            or self.should_end() is not None, cfg.deadline_s)
-                new_ref = inbox.take("reference", FORMATION, t, k)
-                if new_ref is not None and new_ref.fields.get("hold"):
-                    new_ref = None  # the formation node had no measurement yet
-                if new_ref is not None:
-                    ref = new_ref
-                if new_ref is None or new_ref.seq < k:
-                    inbox.note_late("reference", FORMATION)
-            msg = Message("command", k, t, self.name)
-            if state is None or (ref is None and not layers.envelope.tripped):
-                msg.fields["hold"] = True  # no measurement or reference deliverable yet
-            else:
-                qs = [state.arrays[f"q{i}"] for i in range(n)]
-                vs = [state.arrays[f"v{i}"] for i in range(n)]
-                scans = {i: scan_from_state(state, i) for i in layers.hosted}
-                x_d = None if ref is None else ref.arrays["x_d"]  # None: stopping
-                x_d_dot = None if ref is None else ref.arrays["x_d_dot"]
-                sigma = 1.0 if ref is None else float(ref.fields["sigma"])
-                out = layers.step(t, qs, vs, scans, x_d, x_d_dot, sigma)
-                _fill_command(msg, layers, out)
-            self.out.send(msg)
+            self.out.send(self._command(k, t, new, k))
             k_done = k
+
+    def _run_wall(self) -> str:
+        """The loop on wall time (module doc): a control step when a new measurement arrives,
+        but no sooner than ``1 - WALL_SLACK`` control periods after the previous step, and at
+        the latest ``1 + WALL_SLACK`` periods after it, from the newest measurement there is
+        (a late one: the last one held).
+        """
+        inbox, dt = self.inbox, self.team.control_dt
+        why, _, t = self.next_state(-1)  # the clock starts with the first measurement
+        if why is not None:
+            return why
+        last_seq, last_wall = -1, None
+        while True:
+            if last_wall is not None:
+                earliest = last_wall + (1.0 - WALL_SLACK) * dt
+                latest = last_wall + (1.0 + WALL_SLACK) * dt
+                while True:  # a new measurement, or the latest time
+                    now = time.perf_counter()
+                    if now >= latest:
+                        break
+                    if now >= earliest and inbox.newest_seq("state", PLANT) > last_seq:
+                        break
+                    wait_until = earliest if now < earliest else latest
+                    inbox.wait(lambda s=last_seq, e=earliest: self.should_end() is not None or (
+                        inbox.newest_seq("state", PLANT) > s
+                        and time.perf_counter() >= e), min(wait_until - now, 0.25))
+                    if self.should_end() is not None:
+                        break
+                with inbox.cond:
+                    if self.plant_watch is not None:
+                        self.plant_watch.check_silence()
+                periods = max(1, round((time.perf_counter() - last_wall) / dt))
+                self.missed_ticks += periods - 1
+                t += periods * dt
+            why = self.should_end()
+            if why is not None:
+                return why
+            last_wall = time.perf_counter()
+            new = inbox.take("state", PLANT, time.time(), 2**62)
+            if new is None:
+                inbox.note_late("state", PLANT)
+            else:
+                last_seq = new.seq
+            self.out.send(self._command(max(last_seq, 0), t, new, 2**62))
+            self.ticks += 1
+
+    ticks = 0  #: wall-time control steps taken
+    missed_ticks = 0  #: wall-time control steps skipped because the node was late
+
+    def _relay_stop(self, new: Message | None, t: float) -> None:
+        """Keep the new ``state`` (None: the last one is held); follow the team stop it
+        relays, if any.
+        """
+        if new is not None:
+            self._state = new
+        state = self._state
+        if state is not None and state.fields.get("stop") and not self._stop_relayed:
+            self.layers.request_stop(str(state.fields["stop"]), t)
+            self._stop_relayed = True
+
+    def _command(self, seq: int, t: float, new: Message | None, ref_seq: int) -> Message:
+        """The ``command`` message (``seq``: the step of the measurement it uses) of one
+        control step at ``t`` [s], from the new ``state`` (None: hold the last), the newest
+        reference deliverable (with seq at most ``ref_seq``; otherwise the last one is held).
+        """
+        inbox, layers, n = self.inbox, self.layers, self.team.n
+        self._relay_stop(new, t)
+        state = self._state
+        if not layers.envelope.tripped:
+            new_ref = inbox.take("reference", FORMATION, self.now(t), ref_seq)
+            if new_ref is not None and new_ref.fields.get("hold"):
+                new_ref = None  # the formation node had no measurement yet
+            if new_ref is not None:
+                self._ref = new_ref
+            if new_ref is None or (ref_seq < 2**62 and new_ref.seq < ref_seq):
+                inbox.note_late("reference", FORMATION)
+        ref = self._ref
+        msg = Message("command", max(seq, 0), t, self.name)
+        if state is None or (ref is None and not layers.envelope.tripped):
+            msg.fields["hold"] = True  # no measurement or reference deliverable yet
+            return msg
+        qs = [state.arrays[f"q{i}"] for i in range(n)]
+        vs = [state.arrays[f"v{i}"] for i in range(n)]
+        scans = {i: scan_from_state(state, i) for i in layers.hosted}
+        x_d = None if ref is None else ref.arrays["x_d"]  # None: stopping
+        x_d_dot = None if ref is None else ref.arrays["x_d_dot"]
+        sigma = 1.0 if ref is None else float(ref.fields["sigma"])
+        out = layers.step(t, qs, vs, scans, x_d, x_d_dot, sigma)
+        _fill_command(msg, layers, out)
+        return msg
 
     def report(self) -> Message:
         """The ``report`` message (counters, links) sent at the end."""
         return Message("report", 0, 0.0, self.name, {
             "node": self.name, "hosts": self.layers.hosted, **self.layers.report(),
+            "ticks": self.ticks, "missed_ticks": self.missed_ticks,
             "links": self.link_summaries(), "senders": self.senders_summary()})
 
 

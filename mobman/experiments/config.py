@@ -396,6 +396,8 @@ class DeploymentConfig:
 
     mode: str  #: ``"process"`` (one process) or ``"zenoh"`` (a process per node)
     robots_per_process: int  #: robots a robot node hosts
+    clock: str  #: ``"simulated"`` (lock-step on the plant's clock) or ``"wall"``
+    later_prisms: str  #: where the later prisms' controllers run: ``"formation"``, ``"robot"``
     launch: bool  #: start the nodes' processes (False: started by hand)
     key_prefix: str  #: the prefix of every message key
     deadline_s: float  #: [s wall] wait for the current step's message, then hold the last

@@ -16,9 +16,11 @@ from typing import Any
 from mobman.errors import MobmanError, ScenarioError, did_you_mean
 from mobman.experiments.scenario_schema import (
     DEFAULTS,
+    DEPLOYMENT_CLOCKS,
     DEPLOYMENT_MODES,
     INFINITE_OK,
     KEY_PREFIX_PATTERN,
+    LATER_PRISMS,
     MAX_OBSTACLES,
     MAX_QP_NUMBER,
     MAX_ROBOTS,
@@ -88,6 +90,11 @@ def _check_deployment(d: dict[str, Any], source: str) -> None:
         raise ScenarioError("deployment.mode", f"unknown mode {dep['mode']!r}"
                             f"{did_you_mean(dep['mode'], DEPLOYMENT_MODES)}; valid: "
                             f"{', '.join(DEPLOYMENT_MODES)}", source)
+    for k, valid in (("clock", DEPLOYMENT_CLOCKS), ("later_prisms", LATER_PRISMS)):
+        if dep[k] not in valid:
+            raise ScenarioError(f"deployment.{k}", f"unknown value {dep[k]!r}"
+                                f"{did_you_mean(str(dep[k]), valid)}; valid: "
+                                f"{', '.join(valid)}", source)
     rpp = dep["robots_per_process"]
     if not 1 <= rpp <= MAX_ROBOTS:
         raise ScenarioError("deployment.robots_per_process",

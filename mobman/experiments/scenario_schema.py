@@ -161,6 +161,10 @@ on_breakdown = "stop"      # or "continue"
 [deployment]               # where the layers run (docs/deployment.md)
 mode = "process"           # one process, or "zenoh": every node its own process on Eclipse Zenoh
 robots_per_process = 1     # robots a robot node hosts
+clock = "simulated"        # lock-step on the plant's clock, or "wall": every node on its own
+                           # wall-clock timer at the control rate (real robots)
+later_prisms = "formation" # each later prism's controller (eq. 7) on the formation node, or
+                           # "robot": on its robot's node (Remark 6)
 launch = true              # start the nodes (false: they are started by hand, `mobman node`)
 key_prefix = "mobman"      # the messages' keys: <key_prefix>/state, .../command/<node>, ...
 deadline_s = 1.0           # [s wall] a node waits this long for the current step's message, then
@@ -193,9 +197,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["DEFAULTS", "DEPLOYMENT_MODES", "INFINITE_OK", "KEY_PREFIX_PATTERN", "MAX_OBSTACLES",
-           "MAX_ROBOTS", "MAX_SHAPE_TIMES", "MAX_WAYPOINTS", "NUM", "PAYLOAD_MODELS",
-           "PLANT_ENGINES", "QP_OPTIONS", "SCHEMA"]
+__all__ = ["DEFAULTS", "DEPLOYMENT_CLOCKS", "DEPLOYMENT_MODES", "INFINITE_OK",
+           "KEY_PREFIX_PATTERN", "LATER_PRISMS", "MAX_OBSTACLES", "MAX_ROBOTS",
+           "MAX_SHAPE_TIMES", "MAX_WAYPOINTS", "NUM", "PAYLOAD_MODELS", "PLANT_ENGINES",
+           "QP_OPTIONS", "SCHEMA"]
 
 #: the number types of a numeric field (an integer is accepted where a number is expected)
 NUM = (int, float)
@@ -203,6 +208,10 @@ NUM = (int, float)
 PLANT_ENGINES = ("pinocchio", "mujoco")
 #: where the layers run (``[deployment] mode``)
 DEPLOYMENT_MODES = ("process", "zenoh")
+#: the deployed nodes' clock (``[deployment] clock``)
+DEPLOYMENT_CLOCKS = ("simulated", "wall")
+#: where the later prisms' controllers run (``[deployment] later_prisms``)
+LATER_PRISMS = ("formation", "robot")
 #: a message key prefix (``[deployment] key_prefix``): segments of letters, digits, ``_``,
 #: ``-`` separated by ``/``, no wildcard
 KEY_PREFIX_PATTERN = r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$"
@@ -263,7 +272,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
     "task": {"tolerance_m": NUM, "tolerance_rad": NUM, "min_trajectory_fraction": NUM},
-    "deployment": {"mode": str, "robots_per_process": int, "launch": bool, "key_prefix": str,
+    "deployment": {"mode": str, "robots_per_process": int, "clock": str, "later_prisms": str,
+                   "launch": bool, "key_prefix": str,
                    "deadline_s": NUM, "startup_timeout_s": NUM, "lost_after_s": NUM,
                    "heartbeat_s": NUM, "listen": str, "zenoh": dict},
     "network": {"latency_s": NUM, "jitter_s": NUM, "loss": NUM},
@@ -319,7 +329,8 @@ DEFAULTS: dict[str, Any] = {
     # 2 (0.011 m, 0.006 rad) and ten_robots (0.030 m, 0.006 rad); a governor that slowed the
     # team briefly may cost up to 1 % of the trajectory
     "task": {"tolerance_m": 0.05, "tolerance_rad": 0.05, "min_trajectory_fraction": 0.99},
-    "deployment": {"mode": "process", "robots_per_process": 1, "launch": True,
+    "deployment": {"mode": "process", "robots_per_process": 1, "clock": "simulated",
+                   "later_prisms": "formation", "launch": True,
                    "key_prefix": "mobman",
                    "deadline_s": 1.0, "startup_timeout_s": 120.0, "lost_after_s": 2.0,
                    "heartbeat_s": 0.05, "listen": "", "zenoh": {}},
