@@ -358,7 +358,12 @@ def test_killed_robot_node_stops_the_team_within_the_documented_time(tmp_path):
     assert _node_pids(proc.pid) == {}  # every node ended
 
 
-def test_ten_robot_deployment_two_robots_per_process(tmp_path):
+@pytest.mark.parametrize("later", [
+    "robot", pytest.param("formation", marks=pytest.mark.slow)])
+def test_ten_robot_deployment_two_robots_per_process(tmp_path, later):
+    """Ten robots, two per robot node; each later prism's controller (eq. 7, Remark 6) on its
+    robot's node (``robot``: the formation node sends the first prism's references only) or
+    every prism's on the formation node: the single-process run bit for bit."""
     from mobman.experiments.runner import run_scenario
     from mobman.experiments.scenario import load_scenario
 
@@ -366,16 +371,16 @@ def test_ten_robot_deployment_two_robots_per_process(tmp_path):
     run_scenario(load_scenario(ten, ["duration=0.5"]), tmp_path / "one", replay=False,
                  plots=False)
     rc, log = _mobman_run(tmp_path / "ten", ten, "duration=0.5",
-                          "deployment.robots_per_process=2")
+                          "deployment.robots_per_process=2", f'deployment.later_prisms="{later}"')
     assert rc == 0, log
     s = _summary(tmp_path / "ten")
     net = s["network"]
     assert net["nodes"]["robot-4"] == ["R9-ur5-unicycle", "R10-paper"]
     assert len(net["nodes"]) == 7 and net["lost_nodes"] == []
-    assert set(net["held_commands"].values()) == {0}
+    assert set(net["held_commands"].values()) == {0} and net["later_prisms"] == later
     a = np.load(tmp_path / "one" / "timeseries.npz")
     b = np.load(tmp_path / "ten" / "timeseries.npz")
-    for k in ("r_tilde", "robot9_q", "robot5_v_ref", "robot3_chi_hat"):
+    for k in a.files:  # h_desired: the later robots' references as their nodes computed them
         assert np.array_equal(a[k], b[k]), k
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import mobman
+from mobman.control.formation.controller import later_prism_references
 from mobman.control.safety_filter import SafetyFilter
 from mobman.deployment.formation_node import FormationLayers
 from mobman.deployment.robot_node import RobotLayers
@@ -133,3 +134,29 @@ def test_decentralised_filters_keep_every_pair_barrier():
                     checked += 1
                     assert rate >= -f.rate * h - 1e-6, (i, j, rate, h, cmds is z)
     assert checked > 100 and acted > 50
+
+
+@pytest.mark.parametrize("jacobian_at", ["actual", "desired"])
+def test_later_prisms_controllers_give_eq7_bit_for_bit(jacobian_at):
+    """Each later prism's controller, from the first prism's references and its own prism's
+    variables, gives the formation controller's x_d and x_d_dot (eq. 7) for every robot of
+    the ten-robot example, at perturbed configurations and along the trajectory."""
+    sc = load_scenario(EXAMPLES / "ten_robots.toml", [f'formation.jacobian_at="{jacobian_at}"'])
+    team = build_team(sc)
+    rng = np.random.default_rng(1)
+    q0 = team.initial_configurations()
+    for _ in range(30):
+        qs = [q + rng.normal(scale=0.05, size=q.shape) for q in q0]
+        x = np.array([m.kinematics(q).h for m, q in zip(team.models, qs, strict=True)])
+        s = team.plan.sample(float(rng.uniform(0, 20)))
+        cmd = team.formation.compute(s.r_d, s.r_d_dot, x)
+        for upto in (3, 6, team.n - 1):
+            x_d = np.full((team.n, 3), np.nan)
+            x_d_dot = np.full(3 * team.n, np.nan)
+            x_d[:3] = cmd.x_d.reshape(-1, 3)[:3]
+            x_d_dot[:9] = cmd.x_d_dot[:9]
+            later_prism_references(team.formation, upto, x, s.r_d, s.r_d_dot, x_d, x_d_dot)
+            k = 3 * (upto + 1)
+            assert np.array_equal(x_d.ravel()[:k], cmd.x_d[:k])
+            assert np.array_equal(x_d_dot[:k], cmd.x_d_dot[:k])
+            assert np.isnan(x_d_dot[k:]).all()  # nothing beyond the last robot asked for

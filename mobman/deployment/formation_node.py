@@ -39,8 +39,10 @@ __all__ = ["FormationLayers", "FormationNode"]
 class FormationLayers:
     """Planning, the governor and eq. 7 of ``team`` (module doc)."""
 
-    def __init__(self, team: TeamController) -> None:
+    def __init__(self, team: TeamController, first_prism_only: bool = False) -> None:
         self.team = team
+        #: publish the first prism's references only (``deployment.later_prisms = "robot"``)
+        self.first_prism_only = first_prism_only
         self._x = np.empty(3 * team.n)
         self._t_prev: float | None = None
 
@@ -70,7 +72,10 @@ class FormationLayers:
         if gov is not None:
             fields.update(tau=gov.tau, clearance=gov.clearance, clearance_robot=gov.robot,
                           stopped_s=gov.stopped_s, blocked=gov.blocked)
-        arrays = {"x": x.copy(), "x_d": cmd.x_d, "x_d_dot": cmd.x_d_dot, "r": cmd.r,
+        x_d, x_d_dot = cmd.x_d, cmd.x_d_dot
+        if self.first_prism_only:  # the later prisms' references come from their robots
+            x_d, x_d_dot = x_d[:9], x_d_dot[:9]
+        arrays = {"x": x.copy(), "x_d": x_d, "x_d_dot": x_d_dot, "r": cmd.r,
                   "r_d": plan.r_d, "r_d_dot": plan.r_d_dot, "r_tilde": cmd.r_tilde}
         return Message("reference", 0, t, FORMATION, fields, arrays)
 
@@ -90,7 +95,8 @@ class FormationNode(Node):
                  connect: Sequence[str] = ()) -> None:
         super().__init__(scenario, FORMATION, listen, connect)
         self.team = build_team(scenario)
-        self.layers = FormationLayers(self.team)
+        self.layers = FormationLayers(
+            self.team, first_prism_only=scenario.config.deployment.later_prisms == "robot")
         self.subscribe("state")
         self.out = self.sender("reference")
 

@@ -257,7 +257,13 @@ class RemoteTeam:
         now = link.now(t)
         ref = inbox.take("reference", FORMATION, now, k)
         if ref is not None and not ref.fields.get("hold"):
-            self._ref = ref.arrays
+            arrays = ref.arrays
+            if arrays["x_d"].shape[0] < self._ref["x_d"].shape[0]:  # the later prisms' come
+                for name in ("x_d", "x_d_dot"):                    # from their robot nodes
+                    full = self._ref[name].copy()
+                    full[:9] = arrays[name]
+                    arrays[name] = full
+            self._ref = arrays
             self._ref_fields = ref.fields
         if ref is None or ref.seq < k:
             inbox.note_late("reference", FORMATION)
@@ -285,6 +291,9 @@ class RemoteTeam:
                 self.trip = EnvelopeState("stopping", f["reason"], int(f["robot"]),
                                           f["joint"], f["quantity"], float(f["t_trip"]))
             for i in hosted:
+                if f"x_d{i}" in cmd.arrays:  # a later prism's references, from its robot
+                    self._ref["x_d"][3 * i: 3 * i + 3] = cmd.arrays[f"x_d{i}"]
+                    self._ref["x_d_dot"][3 * i: 3 * i + 3] = cmd.arrays[f"x_d_dot{i}"]
                 self._v_ref[i] = cmd.arrays[f"v_ref{i}"]
                 self._v_c[i] = cmd.arrays[f"v_c{i}"]
                 self.local.robots[i].compensation.chi_hat[:] = cmd.arrays[f"chi_hat{i}"]
@@ -456,6 +465,7 @@ class DeployedSimulation(Simulation):
                       **{n: [self.local_team.labels[i] for i in g]
                          for n, g in zip(link.robot_nodes, link.groups, strict=True)}},
             "robots_per_process": cfg.deployment.robots_per_process,
+            "later_prisms": cfg.deployment.later_prisms,
             "configured": {"latency_s": cfg.network.latency_s, "jitter_s": cfg.network.jitter_s,
                            "loss": cfg.network.loss, "deadline_s": cfg.deployment.deadline_s,
                            "lost_after_s": cfg.deployment.lost_after_s},

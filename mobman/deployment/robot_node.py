@@ -37,6 +37,7 @@ import numpy as np
 from mobman.control.avoidance.scan import Scan
 from mobman.control.avoidance.teammates import nearest_teammates
 from mobman.control.envelope import EnvelopeSupervisor
+from mobman.control.formation.controller import later_prism_references
 from mobman.control.safety_filter import FilterState
 from mobman.control.team import (
     DT_ROUNDOFF,
@@ -272,9 +273,29 @@ class RobotNode(Node):
         super().__init__(scenario, robot_node_name(index), listen, connect)
         self.team = build_team(scenario)
         self.layers = RobotLayers(self.team, groups[index])
+        #: later_prisms = "robot": the last hosted later robot (its references computed here)
+        self._later = max(groups[index]) if (cfg.deployment.later_prisms == "robot"
+                                             and max(groups[index]) >= 3) else 0
+        n = self.team.n
+        self._P, self._x_d = np.zeros((n, 3)), np.zeros((n, 3))
+        self._x_d_dot = np.zeros(3 * n)
         self.subscribe("state")
         self.subscribe("reference")
         self.out = self.sender("command", self.name)
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels (:meth:`Node.warm_up`), the later prisms' controllers'
+        too when this node runs them.
+        """
+        super().warm_up()
+        if self._later:
+            team = self.team
+            x = np.array([m.kinematics(q).h for m, q in
+                          zip(team.models, team.initial_configurations(), strict=True)])
+            s = team.plan.sample(0.0)
+            cmd = team.formation.compute(s.r_d, s.r_d_dot, x)
+            later_prism_references(team.formation, self._later, x, s.r_d, s.r_d_dot,
+                                   cmd.x_d.reshape(-1, 3).copy(), cmd.x_d_dot.copy())
 
     def run(self) -> str:
         """The node's loop until the end (module doc); returns why it ended."""
@@ -385,12 +406,36 @@ class RobotNode(Node):
         qs = [state.arrays[f"q{i}"] for i in range(n)]
         vs = [state.arrays[f"v{i}"] for i in range(n)]
         scans = {i: scan_from_state(state, i) for i in layers.hosted}
-        x_d = None if ref is None else ref.arrays["x_d"]  # None: stopping
-        x_d_dot = None if ref is None else ref.arrays["x_d_dot"]
+        x_d = x_d_dot = None  # None: stopping
+        if ref is not None:
+            x_d, x_d_dot = ref.arrays["x_d"], ref.arrays["x_d_dot"]
+            if self._later:
+                x_d, x_d_dot = self._later_prisms(qs, ref)
         sigma = 1.0 if ref is None else float(ref.fields["sigma"])
         out = layers.step(t, qs, vs, scans, x_d, x_d_dot, sigma)
         _fill_command(msg, layers, out)
+        if self._later and x_d is not None:
+            for i in layers.hosted:
+                if i >= 3:
+                    msg.arrays[f"x_d{i}"] = x_d[3 * i: 3 * i + 3].copy()
+                    msg.arrays[f"x_d_dot{i}"] = x_d_dot[3 * i: 3 * i + 3].copy()
         return msg
+
+    def _later_prisms(self, qs: list[np.ndarray], ref: Message) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's references up to the last hosted one: the first prism's from the
+        formation node, each later prism's from its own controller
+        (:func:`mobman.control.formation.controller.later_prism_references`: this node's
+        robots', and those of the prisms they chain from, from the same measurements).
+        """
+        team, upto = self.team, self._later
+        P, x_d, x_d_dot = self._P, self._x_d, self._x_d_dot
+        for i in range(1, upto + 1):
+            P[i] = team.robots[i].model.kinematics(qs[i]).h
+        x_d[:3] = ref.arrays["x_d"][:9].reshape(3, 3)
+        x_d_dot[:9] = ref.arrays["x_d_dot"][:9]
+        later_prism_references(team.formation, upto, P, ref.arrays["r_d"],
+                               ref.arrays["r_d_dot"], x_d, x_d_dot)
+        return x_d.reshape(-1), x_d_dot
 
     def report(self) -> Message:
         """The ``report`` message (counters, links) sent at the end."""

@@ -26,7 +26,7 @@ from mobman.control.formation.virtual_structure import Formation
 from mobman.errors import FormationError
 from mobman.jit import jit
 
-__all__ = ["FormationCommand", "FormationController"]
+__all__ = ["FormationCommand", "FormationController", "later_prism_references"]
 
 _JACOBIAN_POINTS = ("actual", "desired")
 
@@ -196,3 +196,89 @@ def compute_impl(P, r_d, r_d_dot, k1, k2, angle_mask, hand, jac_actual, check_ha
     else:
         end_effector_velocities_impl(r_d, r_dot_ref, pts_d, hand, x_d_dot)
     return _OK
+
+
+def later_prism_references(controller: FormationController, upto: int, P: np.ndarray,
+                           r_d: np.ndarray, r_d_dot: np.ndarray, x_d: np.ndarray,
+                           x_d_dot: np.ndarray) -> None:
+    """The later prisms' controllers (eq. 7 per prism, Remark 6) of robots 3 .. ``upto``
+    (0-based), each from its own prism's structure variables and the references of its apex
+    and base robots: a robot's controller, run on its own node.
+
+    Robot k >= 3 closes prism k - 2 with apex R_{k-2} and base R_{k-1}: its desired position
+    is f^-1 of the prism's desired ``q``, ``beta``, ``z`` on its apex's and base's desired
+    positions, its velocity reference the prism's row of J_F^-1 (eq. 5) applied to
+    ``r_d_dot + K1 tanh(K2 r~)`` of its prism's entries and to its apex's and base's velocity
+    references. The same arithmetic as :meth:`FormationController.compute` (which the checks
+    of degenerate or mirrored prisms stay with).
+
+    Args:
+        controller: the team's formation controller (gains, handedness, Jacobian point).
+        upto: the last robot (0-based, >= 3) whose references to compute.
+        P: actual end-effector positions [m], (n, 3); rows 1 .. ``upto`` are used.
+        r_d: desired structure variables (3n,).
+        r_d_dot: their rates (3n,).
+        x_d: desired end-effector positions [m], (n, 3): rows 0-2 given (the first prism's,
+            from the formation node), rows 3 .. ``upto`` written.
+        x_d_dot: velocity references [m/s], (3n,): entries of robots 0-2 given, those of
+            robots 3 .. ``upto`` written.
+
+    """
+    F = controller.formation
+    _later_prisms_impl(upto, np.ascontiguousarray(P, dtype=float), r_d, r_d_dot, controller.k1,
+                       controller.k2, F._hand_arr, controller.jacobian_at == "actual", x_d,
+                       x_d_dot)
+
+
+@jit
+def _later_prisms_impl(upto, P, r_d, r_d_dot, k1, k2, hand, jac_actual, pts_d, x_d_dot):
+    """Kernel of :func:`later_prism_references` (the per-robot loops of
+    :func:`structure_variables_impl`, :func:`end_effector_positions_impl` and
+    :func:`end_effector_velocities_impl`, in their order of operations).
+    """
+    for i in range(3, upto + 1):
+        k = 3 * i
+        # the prism's actual structure variables and handedness (r = f(x))
+        ax, ay = P[i - 2, 0], P[i - 2, 1]
+        bx, by = P[i - 1, 0] - ax, P[i - 1, 1] - ay
+        dx, dy = P[i, 0] - ax, P[i, 1] - ay
+        cr = bx * dy - by * dx
+        rq = math.hypot(dx, dy)
+        rb = math.atan2(abs(cr), bx * dx + by * dy)
+        sign = 1 if cr >= 0.0 else -1
+        # the prism's rates: r_d_dot + K1 tanh(K2 r~)
+        e0 = r_d[k] - rq
+        e1 = wrap_angle_impl(r_d[k + 1] - rb)
+        e2 = r_d[k + 2] - P[i, 2]
+        d0 = r_d_dot[k] + k1[k] * math.tanh(k2[k] * e0)
+        d1 = r_d_dot[k + 1] + k1[k + 1] * math.tanh(k2[k + 1] * e1)
+        d2 = r_d_dot[k + 2] + k1[k + 2] * math.tanh(k2[k + 2] * e2)
+        # the desired position f^-1(r_d) on the apex's and base's desired positions
+        qj, bj = r_d[k], r_d[k + 1]
+        pax, pay = pts_d[i - 2, 0], pts_d[i - 2, 1]
+        ux, uy = pts_d[i - 1, 0] - pax, pts_d[i - 1, 1] - pay
+        f = qj / math.hypot(ux, uy)
+        th = hand[i - 2] * bj
+        ct, st = math.cos(th), math.sin(th)
+        pts_d[i, 0] = pax + f * (ct * ux - st * uy)
+        pts_d[i, 1] = pay + f * (st * ux + ct * uy)
+        pts_d[i, 2] = r_d[k + 2]
+        # the velocity reference: J_F^-1's row of the prism (at the actual or desired points)
+        if jac_actual:
+            q_, s_ = rq, sign
+            ax_, ay_ = ax, ay
+            ux_, uy_ = bx, by
+            wx, wy = (P[i, 0] - ax_) / q_, (P[i, 1] - ay_) / q_
+        else:
+            q_, s_ = qj, hand[i - 2]
+            ax_, ay_ = pax, pay
+            ux_, uy_ = ux, uy
+            wx, wy = (pts_d[i, 0] - ax_) / q_, (pts_d[i, 1] - ay_) / q_
+        L2 = ux_ * ux_ + uy_ * uy_
+        a0, a1 = 3 * (i - 2), 3 * (i - 1)
+        dax, day = x_d_dot[a0], x_d_dot[a0 + 1]
+        dbx, dby = x_d_dot[a1] - dax, x_d_dot[a1 + 1] - day
+        omega = (ux_ * dby - uy_ * dbx) / L2 + s_ * d1
+        x_d_dot[k] = dax + d0 * wx - q_ * omega * wy
+        x_d_dot[k + 1] = day + d0 * wy + q_ * omega * wx
+        x_d_dot[k + 2] = d2
