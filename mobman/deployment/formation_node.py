@@ -132,5 +132,5 @@ class FormationNode(Node):
     def report(self) -> Message:
         """The ``report`` message sent at the end."""
         return Message("report", 0, 0.0, self.name, {
-            "node": self.name, **self.layers.report(), "links": self.link_summaries(),
-            "senders": self.senders_summary()})
+            "node": self.name, **self.layers.report(), "cost_s": self.cost(),
+            "links": self.link_summaries(), "senders": self.senders_summary()})

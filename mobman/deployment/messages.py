@@ -123,19 +123,20 @@ def encode(msg: Message, sent_ns: int | None = None) -> bytes:
     arrays = []
     blobs = []
     for name, a in msg.arrays.items():
-        arr = np.ascontiguousarray(a, dtype=_F64)
+        arr = np.asarray(a, dtype=_F64)
         if arr.ndim != 1:
             raise MessageError(f"{msg.kind} message: array {name!r} must be 1-D, got shape "
                                f"{arr.shape}")
-        arrays.append([name, int(arr.shape[0])])
-        blobs.append(arr.tobytes())
+        arrays.append([name, arr.shape[0]])
+        blobs.append(arr)
+    blob = np.concatenate(blobs).tobytes() if blobs else b""
     meta = json.dumps({"sender": msg.sender, "fields": msg.fields, "arrays": arrays},
                       separators=(",", ":"), allow_nan=True).encode("utf-8")
     deliver = msg.t if math.isnan(msg.deliver_t) else msg.deliver_t
     ns = msg.sent_ns if sent_ns is None else sent_ns
     head = _HEADER.pack(MAGIC, SCHEMA_VERSION, code, int(msg.seq), float(msg.t), int(ns),
                         float(deliver), len(meta))
-    return b"".join([head, meta, *blobs])
+    return b"".join((head, meta, blob))
 
 
 def decode(frame: bytes | bytearray | memoryview) -> Message:
@@ -162,15 +163,22 @@ def decode(frame: bytes | bytearray | memoryview) -> Message:
         sender, fields, layout = meta["sender"], meta["fields"], meta["arrays"]
     except (ValueError, KeyError, TypeError) as exc:
         raise MessageError(f"{kind} frame: bad JSON block ({exc})") from None
-    arrays = {}
     off = end
     for name, n in layout:
-        stop = off + 8 * int(n)
+        if not isinstance(n, int) or n < 0:
+            raise MessageError(f"{kind} frame: array {name!r} has length {n!r}")
+        stop = off + 8 * n
         if stop > len(buf):
             raise MessageError(f"{kind} frame truncated: array {name!r} needs bytes "
                                f"{off}..{stop}, the frame has {len(buf)}")
-        arrays[name] = np.frombuffer(buf[off:stop], dtype=_F64).astype(float)
         off = stop
     if off != len(buf):
         raise MessageError(f"{kind} frame: {len(buf) - off} bytes after the last array")
+    # one copy of the whole block (native, writable), every array a view into it
+    block = np.frombuffer(buf, dtype=_F64, count=(off - end) // 8, offset=end).astype(float)
+    arrays = {}
+    off = 0
+    for name, n in layout:
+        arrays[name] = block[off: off + n]
+        off += n
     return Message(kind, seq, t, sender, fields, arrays, sent_ns, deliver)

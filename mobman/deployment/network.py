@@ -57,6 +57,8 @@ class Sender:
         self._rng = np.random.default_rng(seed)
         self.sent = 0  #: messages put on the link
         self.dropped = 0  #: messages the loss model dropped
+        self.encode_s = 0.0  #: wall time spent encoding frames [s]
+        self.put_s = 0.0  #: wall time spent in Zenoh's put [s]
 
     def send(self, msg: Message) -> bool:
         """Publish ``msg`` (its ``deliver_t`` set from the faults); False if dropped."""
@@ -66,7 +68,12 @@ class Sender:
             return False
         delay = f.latency_s + (f.jitter_s * self._rng.random() if f.jitter_s > 0 else 0.0)
         msg.deliver_t = (time.time() if self.wall else msg.t) + delay
-        self._pub.put(encode(msg, time.time_ns()))
+        t0 = time.perf_counter()
+        frame = encode(msg, time.time_ns())
+        t1 = time.perf_counter()
+        self._pub.put(frame)
+        self.encode_s += t1 - t0
+        self.put_s += time.perf_counter() - t1
         self.sent += 1
         return True
 
@@ -127,12 +134,15 @@ class Inbox:
         self.stats: dict[tuple[str, str], LinkStats] = {}
         self.errors: list[str] = []
         self._on_message = on_message
+        self.decode_s = 0.0  #: wall time spent decoding frames (Zenoh's threads) [s]
 
     def callback(self, sample: Any) -> None:
         """The Zenoh subscriber's callback: decode, count, store, wake the waiters."""
         now = time.time_ns()
+        t0 = time.perf_counter()
         try:
             msg = decode(sample.payload.to_bytes())
+            self.decode_s += time.perf_counter() - t0  # (a float add: atomic enough)
         except MessageError as exc:
             with self.cond:
                 self.errors.append(f"{sample.key_expr}: {exc}")

@@ -79,6 +79,7 @@ class Node:
         parent = os.environ.get(PARENT_ENV)
         self._parent = int(parent) if parent and parent.isdigit() else None
         self.ended = False
+        self._cpu0: float | None = None  # process CPU time at the first step [s]
 
     def _seen(self, msg: Message) -> None:
         if self.plant_watch is not None:
@@ -163,6 +164,8 @@ class Node:
             with inbox.cond:
                 if self.plant_watch is not None:
                     self.plant_watch.check_silence()
+        if self._cpu0 is None:
+            self._cpu0 = time.process_time()
         with inbox.cond:
             st = inbox.stats.get(("state", PLANT))
             if self.plant_watch is not None and st is not None and st.last_seq >= 1:
@@ -181,6 +184,15 @@ class Node:
             return {f"{kind} {sender} -> {self.name}": st.summary()
                     for (kind, sender), st in self.inbox.stats.items()
                     if kind in ("state", "reference", "command")}
+
+    def cost(self) -> dict[str, float]:
+        """Where this node's time went since its first step [s]: ``cpu`` (the process's CPU
+        time, every thread), ``decode``, ``encode``, ``put`` (wall time in each).
+        """
+        cpu = 0.0 if self._cpu0 is None else time.process_time() - self._cpu0
+        return {"cpu": cpu, "decode": self.inbox.decode_s,
+                "encode": sum(s.encode_s for s in self._senders),
+                "put": sum(s.put_s for s in self._senders)}
 
     def senders_summary(self) -> dict[str, Any]:
         """Per key this node sent on: ``{sent, dropped}`` (the loss model's drops)."""

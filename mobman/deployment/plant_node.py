@@ -213,6 +213,7 @@ class RemoteTeam:
         self.wait_s.append(time.perf_counter() - t0)
         if k == 0:  # the nodes have loaded their kernels: silence counts from now on
             link.watch.lost_after_s = link.config.lost_after_s
+            link._cpu0 = time.process_time()
         self._collect(t, k)
         self._note_losses(t)
         self._ramp_lost(dt)
@@ -479,9 +480,26 @@ class DeployedSimulation(Simulation):
                 "node_missed_ticks": {n: r.get("missed_ticks") for n, r in
                                       self.reports.items() if "ticks" in r}}
                 if team.wall else {})},
+            "cost_ms_per_round": _costs(self.reports, link, max(len(res.t), 1)),
             "round_ms": {"median": float(np.median(wait)), "p99": float(np.percentile(wait, 99)),
                          "max": float(wait.max())} if wait.size else None,
             "startup_s": getattr(self, "startup_s", None),
             "lost_nodes": lost,
             "reports_missing": sorted(set(link.nodes) - set(self.reports)),
         }
+
+
+def _costs(reports: dict[str, dict[str, Any]], link: PlantLink, rounds: int) -> dict[str, Any]:
+    """Per node and in total, milliseconds per lock-step round: ``cpu`` (the process's CPU
+    time, every thread; the plant node's includes the simulated robots and the recorder),
+    ``decode``, ``encode``, ``put`` (wall time in each), ``step`` (a robot node's layers).
+    """
+    per: dict[str, dict[str, float]] = {}
+    for name, rep in [(PLANT, {"cost_s": link.cost()}), *reports.items()]:
+        c = dict(rep.get("cost_s") or {})
+        if "layer_time_s" in rep:
+            c["step"] = float(sum(rep["layer_time_s"].values()))
+        per[name] = {k: 1e3 * v / rounds for k, v in c.items()}
+    total = {k: sum(p.get(k, 0.0) for p in per.values())
+             for k in ("cpu", "decode", "encode", "put", "step")}
+    return {"nodes": per, "total": total}

@@ -442,7 +442,8 @@ class RobotNode(Node):
         return Message("report", 0, 0.0, self.name, {
             "node": self.name, "hosts": self.layers.hosted, **self.layers.report(),
             "ticks": self.ticks, "missed_ticks": self.missed_ticks,
-            "links": self.link_summaries(), "senders": self.senders_summary()})
+            "cost_s": self.cost(), "links": self.link_summaries(),
+            "senders": self.senders_summary()})
 
 
 def _fill_command(msg: Message, layers: RobotLayers, out: list[dict[str, Any]]) -> None:
