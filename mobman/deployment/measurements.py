@@ -80,8 +80,9 @@ def rtf(args: argparse.Namespace) -> None:
 
     print(f"load average before: {os.getloadavg()}")
     print("| robots | robots per process | processes | real-time factor | round median "
-          "[ms] | round p99 [ms] | held commands |")
-    print("|---|---|---|---|---|---|---|")
+          "[ms] | round p99 [ms] | CPU per round [ms] | plant CPU [ms] | robot nodes' CPU "
+          "[ms] | of which step, decode, encode [ms] | held commands |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n, per_list in ((10, args.per_process), (30, args.per_process_30)):
         if n not in args.robots:
             continue
@@ -98,9 +99,16 @@ def rtf(args: argparse.Namespace) -> None:
             s = run(scenario, out, [f"duration={args.duration}",
                                     f"deployment.robots_per_process={per}"])
             net = s["network"]
+            cost = net["cost_ms_per_round"]
+            robots = [c for k, c in cost["nodes"].items() if k.startswith("robot-")]
+            rcpu = sum(c["cpu"] for c in robots)
+            parts = ", ".join(f"{sum(c.get(k, 0.0) for c in robots):.2f}"
+                              for k in ("step", "decode", "encode"))
             print(f"| {n} | {per} | {len(net['nodes'])} | {s['real_time_factor']:.2f} | "
                   f"{net['round_ms']['median']:.1f} | {net['round_ms']['p99']:.1f} | "
-                  f"{sum(net['held_commands'].values())} |", flush=True)
+                  f"{cost['total']['cpu']:.1f} | {cost['nodes']['plant']['cpu']:.1f} | "
+                  f"{rcpu:.1f} | {parts} | {sum(net['held_commands'].values())} |",
+                  flush=True)
     print(f"load average after: {os.getloadavg()}")
 
 

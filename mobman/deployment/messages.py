@@ -55,7 +55,7 @@ __all__ = ["KINDS", "SCHEMA_VERSION", "Message", "MessageError", "decode", "enco
            "check_prefix"]
 
 #: the version of the frame layout and of the kinds' fields; bumped on any change
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAGIC = b"MM"
 #: kind name -> code in the header
 KINDS: dict[str, int] = {"state": 1, "reference": 2, "command": 3, "heartbeat": 4,

@@ -161,8 +161,8 @@ on_breakdown = "stop"      # or "continue"
 [deployment]               # where the layers run (docs/deployment.md)
 mode = "process"           # one process, or "zenoh": every node its own process on Eclipse Zenoh
 robots_per_process = 1     # robots a robot node hosts
-clock = "simulated"        # lock-step on the plant's clock, or "wall": every node on its own
-                           # wall-clock timer at the control rate (real robots)
+clock = "simulated"        # lock-step on the plant's clock, or "wall": the plant paced by the
+                           # wall clock, every robot node stepping at the control rate on its own
 later_prisms = "formation" # each later prism's controller (eq. 7) on the formation node, or
                            # "robot": on its robot's node (Remark 6)
 launch = true              # start the nodes (false: they are started by hand, `mobman node`)
