@@ -51,8 +51,8 @@ import numpy as np
 from mobman.errors import MobmanError
 from mobman.experiments.scenario_schema import KEY_PREFIX_PATTERN
 
-__all__ = ["KINDS", "SCHEMA_VERSION", "Message", "MessageError", "decode", "encode", "key",
-           "check_prefix"]
+__all__ = ["DIAGNOSTICS", "KINDS", "LASER", "SCHEMA_VERSION", "Message", "MessageError",
+           "check_prefix", "decode", "encode", "key"]
 
 #: the version of the frame layout and of the kinds' fields; bumped on any change
 SCHEMA_VERSION = 2
@@ -61,6 +61,13 @@ MAGIC = b"MM"
 KINDS: dict[str, int] = {"state": 1, "reference": 2, "command": 3, "heartbeat": 4,
                          "report": 5, "control": 6}
 _KIND_NAMES = {v: k for k, v in KINDS.items()}
+#: the entries of a command's ``diag<i>`` array (one robot's diagnostics of the step; flags and
+#: counters as 0/1 and whole numbers, ``nearest_*`` NaN when the laser saw nothing)
+DIAGNOSTICS = ("clearance", "ratio", "fallback", "fallbacks", "guarded", "guarded_steps",
+               "saturated", "saturated_steps", "nonfinite", "at_bound", "held", "nearest_d",
+               "nearest_alpha")
+#: the entries of a state's ``laser<i>`` array: ``max_range`` [m], ``mount_x``, ``mount_y`` [m]
+LASER = ("max_range", "mount_x", "mount_y")
 _HEADER = struct.Struct("<2sBBQdqdI")
 HEADER_BYTES = _HEADER.size
 _F64 = np.dtype("<f8")

@@ -191,9 +191,8 @@ class RemoteTeam:
             if s is not None:
                 msg.arrays[f"ranges{i}"] = s.ranges
                 msg.arrays[f"angles{i}"] = s.angles
-                msg.fields[f"max_range{i}"] = float(s.max_range)
-                msg.fields[f"mount_x{i}"] = float(s.mount_xy[0])
-                msg.fields[f"mount_y{i}"] = float(s.mount_xy[1])
+                msg.arrays[f"laser{i}"] = np.array([s.max_range, s.mount_xy[0],
+                                                    s.mount_xy[1]], dtype=float)
         limit = self.deadline_s
         if self.wall:  # publish on the wall clock's grid; answers up to the period's end
             now = time.perf_counter()
@@ -298,16 +297,16 @@ class RemoteTeam:
                 self._v_ref[i] = cmd.arrays[f"v_ref{i}"]
                 self._v_c[i] = cmd.arrays[f"v_c{i}"]
                 self.local.robots[i].compensation.chi_hat[:] = cmd.arrays[f"chi_hat{i}"]
-                self._clearance[i] = f[f"clearance{i}"]
-                self._held[i] = 1.0 if f.get(f"held{i}") else 0.0
-                if self._held[i]:
+                (clearance, ratio, fallback, fallbacks, guarded, guarded_steps, saturated,
+                 saturated_steps, _, _, held, near_d, near_a) = cmd.arrays[f"diag{i}"].tolist()
+                self._clearance[i] = clearance
+                self._held[i] = held
+                if held:
                     held_robots.append(i)
-                near = f[f"nearest{i}"]
                 self._diag[i] = RobotDiagnostics(
-                    bool(f[f"fallback{i}"]), int(f[f"fallbacks{i}"]), bool(f[f"guarded{i}"]),
-                    int(f[f"guarded_steps{i}"]), float(f[f"ratio{i}"]),
-                    None if near is None else (near[0], near[1]), float(f[f"clearance{i}"]),
-                    bool(f[f"saturated{i}"]), int(f[f"saturated_steps{i}"]))
+                    bool(fallback), int(fallbacks), bool(guarded), int(guarded_steps), ratio,
+                    None if math.isnan(near_d) else (near_d, near_a), clearance,
+                    bool(saturated), int(saturated_steps))
         if filt:
             self._filter_state = FilterState(active, barriers, hmin, change,
                                              tuple(sorted(held_robots)))

@@ -64,9 +64,8 @@ def scan_from_state(msg: Message, i: int) -> Scan | None:
     ranges = msg.arrays.get(f"ranges{i}")
     if ranges is None:
         return None
-    f = msg.fields
-    return Scan(msg.arrays[f"angles{i}"], ranges, float(f[f"max_range{i}"]),
-                (float(f[f"mount_x{i}"]), float(f[f"mount_y{i}"])))
+    max_range, mount_x, mount_y = msg.arrays[f"laser{i}"].tolist()
+    return Scan(msg.arrays[f"angles{i}"], ranges, max_range, (mount_x, mount_y))
 
 
 class RobotLayers:
@@ -462,12 +461,10 @@ def _fill_command(msg: Message, layers: RobotLayers, out: list[dict[str, Any]]) 
         msg.arrays[f"v_ref{i}"] = o["v_ref"]
         msg.arrays[f"v_c{i}"] = o["v_c"]
         msg.arrays[f"chi_hat{i}"] = rc.compensation.chi_hat
-        for name in ("clearance", "ratio", "fallback", "guarded", "saturated", "nonfinite",
-                     "at_bound", "held"):
-            f[f"{name}{i}"] = o[name]
-        f[f"fallbacks{i}"] = rc.kinematic.fallbacks
-        f[f"guarded_steps{i}"] = rc.compensation.guarded_steps
-        f[f"saturated_steps{i}"] = rc.compensation.saturated_steps
-        av = rc.avoidance
+        av, comp = rc.avoidance, rc.compensation
         near = None if av is None else av.nearest
-        f[f"nearest{i}"] = None if near is None else [float(near[0]), float(near[1])]
+        msg.arrays[f"diag{i}"] = np.array([  # messages.DIAGNOSTICS
+            o["clearance"], o["ratio"], o["fallback"], rc.kinematic.fallbacks, o["guarded"],
+            comp.guarded_steps, o["saturated"], comp.saturated_steps, o["nonfinite"],
+            o["at_bound"], o["held"], math.nan if near is None else near[0],
+            math.nan if near is None else near[1]], dtype=float)
