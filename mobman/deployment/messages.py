@@ -25,13 +25,16 @@ All integers little-endian. Keys (Zenoh key expressions) are ``<prefix>/<kind>``
 The kinds and what they carry (docs/deployment.md lists every field):
 
 - ``state`` (plant -> formation, robot nodes; seq = control step): ``q<i>``, ``v<i>`` per robot,
-  ``ranges<i>``, ``angles<i>`` and field ``max_range<i>`` for robots with a laser; field
-  ``stop``: a team stop the plant relays ("" while none).
-- ``reference`` (formation -> robot nodes, plant): ``x``, ``x_d``, ``x_d_dot``, ``r``, ``r_d``,
+  ``ranges<i>``, ``angles<i>`` and ``laser<i>`` (``LASER``) for robots with a laser,
+  ``clearance`` and ``filter_held`` of the previous step; field ``stop``: a team stop the plant
+  relays ("" while none).
+- ``reference`` (formation -> robot nodes, plant): ``x``, ``x_d``, ``x_d_dot`` (the first
+  prism's only when the later prisms' controllers run on their robots' nodes), ``r``, ``r_d``,
   ``r_d_dot``, ``r_tilde`` (3n each, eq. 5-7); the governor's state and the formation-error
   check of the envelope supervisor as fields.
-- ``command`` (robot node -> plant): per hosted robot ``v_ref<i>``, ``v_c<i>``, ``chi_hat<i>``
-  and its diagnostics as fields; the node's envelope state.
+- ``command`` (robot node -> plant): per hosted robot ``v_ref<i>``, ``v_c<i>``, ``chi_hat<i>``,
+  its diagnostics ``diag<i>`` (``DIAGNOSTICS``) and, for a later robot whose prism's controller
+  runs here, ``x_d<i>``, ``x_d_dot<i>``; the node's safety filter and envelope state as fields.
 - ``heartbeat`` (every node, on wall time): fields ``node``, ``period_s``.
 - ``report`` (every node, at the end): the node's counters (JSON fields).
 - ``control`` (plant -> every node): field ``command`` = ``"end"``.

@@ -111,18 +111,15 @@ class Node:
         return time.time() if self.wall else t
 
     def warm_up(self) -> None:
-        """Load the compiled kernels of every layer (one step of the node's team, then
-        :meth:`mobman.TeamController.reset`: the state after construction again), so that the
+        """Load the compiled kernels of every layer (one step of a throwaway team built from
+        the same scenario: a reset team still carries statistics of its steps), so that the
         first real step is as fast as the others.
         """
-        team = getattr(self, "team", None)
-        if team is None:
-            from mobman.experiments.build import build_team
+        from mobman.experiments.build import build_team
 
-            team = build_team(self.scenario)
+        team = build_team(self.scenario)
         q0 = team.initial_configurations()
         team.step(0.0, q0, [np.zeros(m.nv) for m in team.models])
-        team.reset()
 
     def ready(self, watch_plant: bool = True) -> None:
         """Load the kernels, declare the liveliness token (the node is ready) and watch the
