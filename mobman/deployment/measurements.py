@@ -6,6 +6,7 @@ Usage:
 
     python -m mobman.deployment.measurements errors [--duration S] [--out DIR]
     python -m mobman.deployment.measurements rtf [--duration S] [--out DIR]
+    python -m mobman.deployment.measurements frames
 
 Every run is ``mobman run SCENARIO --set deployment.mode="zenoh" ...`` on loopback; the tables
 are printed as Markdown, with the machine's load average before and after.
@@ -112,11 +113,59 @@ def rtf(args: argparse.Namespace) -> None:
     print(f"load average after: {os.getloadavg()}")
 
 
+def frames(args: argparse.Namespace) -> None:
+    """Size, encoding and decoding time of the frames of a round (best of 5 batches)."""
+    import math
+    import time
+
+    import numpy as np
+
+    from mobman.deployment.messages import DIAGNOSTICS, Message, decode, encode
+
+    def state(n: int) -> Message:
+        m = Message("state", 5, 0.05, "plant", {"stop": ""})
+        for i in range(n):  # paper robots with their 91-beam lasers
+            m.arrays.update({f"q{i}": np.zeros(9), f"v{i}": np.zeros(8),
+                             f"ranges{i}": np.zeros(91), f"angles{i}": np.zeros(91),
+                             f"laser{i}": np.array([4.0, 0.0, 0.0])})
+        m.arrays["clearance"] = np.zeros(n)
+        return m
+
+    def command(k: int) -> Message:
+        m = Message("command", 5, 0.05, "robot-1", {"status": "ok", "reason": "",
+                                                    "quantity": "", "joint": "", "robot": -1,
+                                                    "t_trip": math.nan})
+        for i in range(k):
+            m.arrays.update({f"v_ref{i}": np.zeros(8), f"v_c{i}": np.zeros(8),
+                             f"chi_hat{i}": np.zeros(40),
+                             f"diag{i}": np.zeros(len(DIAGNOSTICS))})
+        return m
+
+    print(f"load average before: {os.getloadavg()}")
+    print("| frame | bytes | encode [us] | decode [us] |")
+    print("|---|---|---|---|")
+    for label, m in (("state, 10 robots", state(10)), ("state, 30 robots", state(30)),
+                     ("command, 1 robot", command(1)), ("command, 10 robots", command(10))):
+        frame, n = encode(m), 600
+        enc = dec = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                encode(m)
+            t1 = time.perf_counter()
+            for _ in range(n):
+                decode(frame)
+            t2 = time.perf_counter()
+            enc, dec = min(enc, (t1 - t0) / n), min(dec, (t2 - t1) / n)
+        print(f"| {label} | {len(frame)} | {1e6 * enc:.0f} | {1e6 * dec:.0f} |")
+    print(f"load average after: {os.getloadavg()}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments and run one of the measurements."""
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("errors", "rtf"))
+    p.add_argument("what", choices=("errors", "rtf", "frames"))
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--transient", type=float, default=15.0)
     p.add_argument("--experiments", nargs="+", default=["1", "2"])
@@ -125,7 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--per-process-30", type=int, nargs="+", default=[5, 10, 15, 30])
     p.add_argument("--out", default="/tmp/mobman-deployment-measurements")
     args = p.parse_args(argv)
-    if args.what == "errors":
+    if args.what == "frames":
+        frames(args)
+    elif args.what == "errors":
         args.duration = args.duration or 30.0
         errors(args)
     else:
