@@ -49,6 +49,10 @@ from mobman.robots.model import MobileManipulator
 
 __all__ = ["FilterState", "SafetyFilter"]
 
+#: the decentralised form's responsibility of a robot for a pair's barrier: its measured
+#: closing speed plus this share of its speed limit, over the pair's sum (both sides compute it
+#: from the same measurements, so the two shares add up to one)
+SHARE_FLOOR = 0.1
 #: relative weight of the barrier slack against the commands' change (large: a barrier gives way
 #: only when it cannot hold)
 SLACK_WEIGHT = 1e6
@@ -153,10 +157,11 @@ class SafetyFilter:
             own: the robots whose commands this filter decides (None: every robot, the
                 team-level filter). The decentralised form of the barrier certificates: a
                 barrier between a robot of ``own`` and a team-mate outside it, whose command
-                is not known here, is kept by each side for its share of it, the robots'
-                translational speed limits' ratio (``h_ij`` shrinking at most at
-                ``rate * share_i * h_ij`` through robot i's command), so the two sides'
-                filters together keep the pair's barrier; obstacles for the robots of
+                is not known here, is kept by each side for its share of it (``h_ij``
+                shrinking at most at ``rate * share_i * h_ij`` through robot i's command;
+                ``share_i``: robot i's measured closing speed plus ``SHARE_FLOOR`` times its
+                speed limit, over the pair's sum), so the two sides' filters together keep the
+                pair's barrier; obstacles for the robots of
                 ``own`` only. With ``own`` every robot it is the team-level filter exactly.
 
         Returns:
@@ -314,7 +319,11 @@ def _barrier_rows(xy, yaw, radii, omni, zc, zm, margin, rate, response, reach_pa
                 ri[count], rj[count], hr[count] = i, j, h
             else:  # the own robot's share; its row in the first slot
                 k = i if own[i] else j
-                share = speed[k] / (speed[i] + speed[j])
+                wi = max(0.0, -(ai[count, 0] * zm[i, 0] + ai[count, 1] * zm[i, 1]))
+                wj = max(0.0, -(aj[count, 0] * zm[j, 0] + aj[count, 1] * zm[j, 1]))
+                wi += SHARE_FLOOR * speed[i]
+                wj += SHARE_FLOOR * speed[j]
+                share = (wi if k == i else wj) / (wi + wj)
                 if k == j:
                     ai[count, 0], ai[count, 1] = aj[count, 0], aj[count, 1]
                 aj[count, 0] = aj[count, 1] = 0.0
