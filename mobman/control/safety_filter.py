@@ -56,6 +56,10 @@ __all__ = ["FilterState", "SafetyFilter"]
 
 #: the clearance kept between footprints by default [m]
 DEFAULT_MARGIN_M = 0.05
+#: the decentralised form's responsibility of a robot for a pair's barrier: its measured
+#: closing speed plus this share of its speed limit, over the pair's sum (both sides compute it
+#: from the same measurements, so the two shares add up to one)
+SHARE_FLOOR = 0.1
 #: relative weight of the barrier slack against the commands' change (large: a barrier gives way
 #: only when it cannot hold)
 SLACK_WEIGHT = 1e6
@@ -122,6 +126,8 @@ class SafetyFilter:
         # the fastest closing speed of two platforms, and of one with an obstacle [m/s]
         speed = np.array([float(np.hypot(*lim)) if len(lim) == 2 else float(lim[0])
                           for lim in self.limits])
+        self._speed = speed
+        self._everyone = np.ones(self.n, dtype=bool)
         self._reach_pair = (2.0 * float(speed.max())) / self.rate
         self._reach_obstacle = float(speed.max()) / self.rate
         circ = _rows(circles, 3, "circles")
@@ -151,15 +157,26 @@ class SafetyFilter:
         self.min_barrier = math.inf  #: smallest barrier value seen [m]
 
     # ------------------------------------------------------------------ the step
-    def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray],
-               v: Sequence[np.ndarray] | None = None) -> tuple[list[np.ndarray], FilterState]:
+    def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray | None],
+               v: Sequence[np.ndarray] | None = None,
+               own: Sequence[int] | None = None) -> tuple[list[np.ndarray], FilterState]:
         """The commands with every platform's translation made safe.
 
         Args:
             q: per robot, the measured configuration (x, y, yaw first).
-            v_c: per robot, the kinematic command (nv,), mobman's mobility order.
+            v_c: per robot, the kinematic command (nv,), mobman's mobility order (None for a
+                robot outside ``own``).
             v: per robot, the measured mobility velocity (nv,), or None: at rest (no lag to
                 allow for).
+            own: the robots whose commands this filter decides (None: every robot, the
+                team-level filter). The decentralised form of the barrier certificates: a
+                barrier between a robot of ``own`` and a team-mate outside it, whose command
+                is not known here, is kept by each side for its share of it (``h_ij``
+                shrinking at most at ``rate * share_i * h_ij`` through robot i's command;
+                ``share_i``: robot i's measured closing speed plus ``SHARE_FLOOR`` times its
+                speed limit, over the pair's sum), so the two sides' filters together keep the
+                pair's barrier; obstacles for the robots of
+                ``own`` only. With ``own`` every robot it is the team-level filter exactly.
 
         Returns:
             ``(commands, state)``: the same list entries (the same arrays) for the robots it
@@ -169,12 +186,20 @@ class SafetyFilter:
         xy, yaw, zc, zm = self._xy, self._yaw, self._zc, self._zm
         omni = self.omni
         cols = self._yaw_col
+        if own is None:
+            mask = self._everyone
+        else:
+            mask = np.zeros(self.n, dtype=bool)
+            mask[list(own)] = True
         for i in range(self.n):
             qi, ci = q[i], v_c[i]
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
-            zc[i, 0] = ci[0]
-            zc[i, 1] = ci[1] if omni[i] else 0.0
-            zc[i, 2] = ci[cols[i]]
+            if mask[i]:
+                zc[i, 0] = ci[0]
+                zc[i, 1] = ci[1] if omni[i] else 0.0
+                zc[i, 2] = ci[cols[i]]
+            else:  # a team-mate's command is not known here: only its measurement
+                zc[i, 0] = zc[i, 1] = zc[i, 2] = 0.0
         if v is None:
             zm[:] = 0.0
         else:
@@ -188,7 +213,7 @@ class SafetyFilter:
             xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
-            ri, rj, ai, aj, hr)
+            ri, rj, ai, aj, hr, mask, self._speed)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
@@ -293,23 +318,30 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 
 @jit
 def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
-                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr):
-    """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle),
-    their coefficients ``ai, aj`` on the commands, their values ``hr`` less the way the
-    worst closing speed (the measured velocities turned by as much as the larger of the
-    measured and commanded yaw rates, ``yaw_scale * |z[:, 2]|``, turns them in ``response`` s)
-    covers in ``response`` s; returns ``(count, violated, min h)``.
+                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed):
+    """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
+    or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
+    values ``hr`` less the way the worst closing speed (the measured velocities turned by as
+    much as the larger of the measured and commanded yaw rates, ``yaw_scale * |z[:, 2]|``,
+    turns them in ``response`` s) covers in ``response`` s (for a team-mate outside ``own``:
+    the own robot's share of it, by the closing speeds plus ``SHARE_FLOOR`` of the ``speed``
+    limits, the turn from the measured yaw rates only, which both sides know, so that the two
+    shares add up to the pair's barrier); returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
-    turn = np.empty(n)
+    turn = np.empty(n)  # from the measured and commanded yaw rates
+    turn_m = np.empty(n)  # from the measured ones: what both sides of a shared pair know
     for i in range(n):
         turn[i] = min(response * yaw_scale[i] * max(abs(zm[i, 2]), abs(zc[i, 2])), math.pi)
+        turn_m[i] = min(response * yaw_scale[i] * abs(zm[i, 2]), math.pi)
     count = 0
     violated = False
     hmin = np.inf
     for i in range(n):
         ci, si = math.cos(yaw[i]), math.sin(yaw[i])
         for j in range(i + 1, n):
+            if not (own[i] or own[j]):
+                continue
             dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
             dist = math.hypot(dx, dy)
             gap = dist - radii[i] - radii[j] - margin
@@ -318,17 +350,34 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             n0, n1 = dx / dist, dy / dist
             _platform_row(n0, n1, ci, si, omni[i], ai[count])
             _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
-            closing = (_worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
-                                      turn[i])
-                       + _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]),
-                                        omni[j], zm[j, 0], zm[j, 1], turn[j]))
-            h = gap - response * max(0.0, closing)
-            cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
-                   + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
-            ri[count], rj[count], hr[count] = i, j, h
-            violated = violated or cmd < -rate * h
+            both = own[i] and own[j]
+            close_i = _worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
+                                     turn[i] if both else turn_m[i])
+            close_j = _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j],
+                                     zm[j, 0], zm[j, 1], turn[j] if both else turn_m[j])
+            h = gap - response * max(0.0, close_i + close_j)
             hmin = min(hmin, h)
+            if both:
+                cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
+                       + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
+                ri[count], rj[count], hr[count] = i, j, h
+            else:  # the own robot's share; its row in the first slot
+                k = i if own[i] else j
+                wi = max(0.0, close_i)
+                wj = max(0.0, close_j)
+                wi += SHARE_FLOOR * speed[i]
+                wj += SHARE_FLOOR * speed[j]
+                share = (wi if k == i else wj) / (wi + wj)
+                if k == j:
+                    ai[count, 0], ai[count, 1] = aj[count, 0], aj[count, 1]
+                aj[count, 0] = aj[count, 1] = 0.0
+                h = share * h
+                cmd = ai[count, 0] * zc[k, 0] + ai[count, 1] * zc[k, 1]
+                ri[count], rj[count], hr[count] = k, -1, h
+            violated = violated or cmd < -rate * h
             count += 1
+        if not own[i]:
+            continue
         r = radii[i] + margin
         for k in range(circles.shape[0] + boxes.shape[0]):
             if k < circles.shape[0]:

@@ -53,7 +53,8 @@ from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
 __all__ = ["MAX_GAP_PERIODS", "RobotController", "RobotDiagnostics", "TeamCommand",
-           "TeamController", "planned_platform_poses", "platform_poses_on_formation"]
+           "TeamController", "freeze_for_stop", "kinematic_command", "planned_platform_poses",
+           "platform_poses_on_formation"]
 
 #: relative distance from control_dt within which a step is taken as exactly control_dt
 DT_ROUNDOFF = 1e-9
@@ -575,42 +576,8 @@ class TeamController:
             kss.append(ks)
             x[3 * i : 3 * i + 3] = ks.h
         clearance = self._observe(qs, readings)
-        # ---- formation acquisition: decided at the first step, the move before tracking
-        acq = self.acquisition
-        acquiring, advance = False, dt
-        if acq is not None:
-            if not acq.started:
-                self._begin_acquisition(t, x, qs)
-                advance = 0.0
-            acquiring = acq.active
-        lag = 0.0 if acq is None else acq.acquisition_time_s  # the trajectory starts after it
-        # ---- end of formation acquisition
-        unfolding = acquiring and acq.unfolding
-        gov = None
-        if self.governor is None:
-            if not unfolding:
-                plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
-        else:
-            gov = self.governor.update(t, dt, self._held_by_filter(clearance))
-            if acquiring:
-                if not unfolding:
-                    plan = acq.sample(gov.sigma, advance)
-            else:
-                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
-                if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
-                    plan.r_d_dot[:] *= gov.sigma
+        plan, gov, cmd = self.formation_reference(t, dt, x, clearance, None, qs)
         sigma = 1.0 if gov is None else gov.sigma
-        if unfolding:  # turning a mirrored start over, in end-effector space
-            fc = self.formation
-            plan, cmd = acq.unfold_command(sigma, advance, x, float(fc.k1[0]),
-                                           float(fc.k2[0]), fc.formation.handedness,
-                                           fc.formation.angle_mask)
-            if acq.unfolded:  # turned over: the move in structure variables from here
-                self._begin_acquisition(t, x)
-        else:
-            cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
-            if acquiring:
-                acq.update(t, dt, cmd.r_tilde)
         x_d = cmd.x_d.reshape(self.n, 3)
         x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
         # from here on the layers' states advance: a failure below consumes this t
@@ -624,20 +591,10 @@ class TeamController:
         v_refs, v_cs, diags, fallbacks = [], [], [], []
         at_bound, nonfinite = [], []
         for i, rc in enumerate(robots):  # the kinematic layer of every robot
-            qi, vi = qs[i], vs[i]
-            av = rc.avoidance
-            if av is not None:
-                lam_p, cons = av.update(None, qi, vi, dt)  # what _observe gave it
-                if lam_p is not None and sigma == 0.0:
-                    lam_p[1:] = 0.0  # stopped: braking only, no turning in place
-            else:
-                lam_p, cons = None, ()
-            Lambda = rc.secondary.compute(qi, lam_p, x_d_dot[i, :2], sigma, kss[i].h)
-            task = KinematicTask(x_d[i], x_d_dot[i], Lambda)
-            kin = rc.kinematic
-            fallbacks.append(kin.fallbacks)
+            fallbacks.append(rc.kinematic.fallbacks)
             t0 = clock()
-            v_cs.append(kin.compute(kss[i], qi, vi, task, dt, cons))
+            v_cs.append(kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma,
+                                          dt))
             t_kin += clock() - t0
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
@@ -720,6 +677,57 @@ class TeamController:
                            plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
                            filt)
 
+    def formation_reference(self, t: float, dt: float, x: np.ndarray, clearance: np.ndarray,
+                            filter_held: Sequence[int] | None = None,
+                            qs: list[np.ndarray] | None = None) -> tuple[Any, Any, Any]:
+        """The layers above the robots for one step, as :meth:`step` runs them: the formation
+        acquisition (at the first step, with the measured configurations ``qs``, the
+        unfolding of a start in the mirror arrangement), the safety governor (from the
+        platforms' ``clearance`` [m], those of the robots in ``filter_held``, which the safety
+        filter held back in the previous step, taken at most the stop distance; None: those
+        :meth:`step` recorded), planning and eq. 7 at the end-effector positions ``x`` (3n,)
+        [m]. A node that runs only these layers (a deployment's formation node) calls it;
+        returns ``(plan sample, governor state or None, formation command)``.
+        """
+        if filter_held is not None:
+            self._filter_held = tuple(filter_held)
+        # ---- formation acquisition: decided at the first step, the move before tracking
+        acq = self.acquisition
+        acquiring, advance = False, dt
+        if acq is not None:
+            if not acq.started:
+                self._begin_acquisition(t, x, qs)
+                advance = 0.0
+            acquiring = acq.active
+        lag = 0.0 if acq is None else acq.acquisition_time_s  # the trajectory starts after it
+        unfolding = acquiring and acq.unfolding
+        gov = plan = None
+        if self.governor is None:
+            if not unfolding:
+                plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
+        else:
+            gov = self.governor.update(t, dt, self._held_by_filter(clearance))
+            if acquiring:
+                if not unfolding:
+                    plan = acq.sample(gov.sigma, advance)
+            else:
+                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
+                if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
+                    plan.r_d_dot[:] *= gov.sigma
+        sigma = 1.0 if gov is None else gov.sigma
+        if unfolding:  # turning a mirrored start over, in end-effector space
+            fc = self.formation
+            plan, cmd = acq.unfold_command(sigma, advance, x, float(fc.k1[0]),
+                                           float(fc.k2[0]), fc.formation.handedness,
+                                           fc.formation.angle_mask)
+            if acq.unfolded:  # turned over: the move in structure variables from here
+                self._begin_acquisition(t, x)
+        else:
+            cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
+            if acquiring:
+                acq.update(t, dt, cmd.r_tilde)
+        return plan, gov, cmd
+
     def _begin_acquisition(self, t: float, x: np.ndarray,
                            qs: list[np.ndarray] | None = None) -> None:
         """At the first step (``qs`` given): move into the formation first if the start is far
@@ -779,6 +787,40 @@ class TeamController:
             mate = (int(index[i]), float(gap[i]), float(angle[i]))
             clearance[i] = robots[i].avoidance.observe(readings[i], mate)
         return clearance
+
+
+def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray,
+                      x_d: np.ndarray, x_d_dot: np.ndarray, sigma: float,
+                      dt: float) -> np.ndarray:
+    """One robot's kinematic layer as :meth:`TeamController.step` runs it, for a node that
+    runs one robot's layers: its avoidance (eq. 16-17, from what ``avoidance.observe`` gave it;
+    braking only, no turning, while the governor holds the team, ``sigma = 0``), the secondary
+    objectives (eq. 18) and eq. 13 or the QP at its kinematics ``ks``, toward the end-effector
+    reference ``x_d`` (3,) [m], ``x_d_dot`` (3,) [m/s]; returns the command v_c (nv,).
+    """
+    av = rc.avoidance
+    if av is not None:
+        lam_p, cons = av.update(None, q, v, dt)  # what avoidance.observe gave it
+        if lam_p is not None and sigma == 0.0:
+            lam_p[1:] = 0.0  # stopped: braking only, no turning in place
+    else:
+        lam_p, cons = None, ()
+    Lambda = rc.secondary.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
+    return rc.kinematic.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
+
+
+def freeze_for_stop(robots: Sequence[RobotController]) -> list[str]:
+    """The compensation of the envelope supervisor's controlled stop, as
+    :meth:`TeamController.step` sets it once the supervisor trips: the initial estimates (the
+    drift statistics kept), the adaptation frozen; returns the modes before.
+    """
+    modes = [rc.compensation.mode for rc in robots]
+    for rc in robots:
+        comp = rc.compensation
+        comp.chi_hat[:] = comp.chi_hat0
+        if comp.mode == "adaptive":
+            comp.mode = "fixed"
+    return modes
 
 
 _PLATFORM_INPUTS = {"unicycle": ["u", "omega"], "omni": ["v_forward", "v_lateral", "omega"],

@@ -25,13 +25,16 @@ All integers little-endian. Keys (Zenoh key expressions) are ``<prefix>/<kind>``
 The kinds and what they carry (docs/deployment.md lists every field):
 
 - ``state`` (plant -> formation, robot nodes; seq = control step): ``q<i>``, ``v<i>`` per robot,
-  ``ranges<i>``, ``angles<i>`` and field ``max_range<i>`` for robots with a laser; field
-  ``stop``: a team stop the plant relays ("" while none).
-- ``reference`` (formation -> robot nodes, plant): ``x``, ``x_d``, ``x_d_dot``, ``r``, ``r_d``,
+  ``ranges<i>``, ``angles<i>`` and ``laser<i>`` (``LASER``) for robots with a laser,
+  ``clearance`` and ``filter_held`` of the previous step; field ``stop``: a team stop the plant
+  relays ("" while none).
+- ``reference`` (formation -> robot nodes, plant): ``x``, ``x_d``, ``x_d_dot`` (the first
+  prism's only when the later prisms' controllers run on their robots' nodes), ``r``, ``r_d``,
   ``r_d_dot``, ``r_tilde`` (3n each, eq. 5-7); the governor's state and the formation-error
   check of the envelope supervisor as fields.
-- ``command`` (robot node -> plant): per hosted robot ``v_ref<i>``, ``v_c<i>``, ``chi_hat<i>``
-  and its diagnostics as fields; the node's envelope state.
+- ``command`` (robot node -> plant): per hosted robot ``v_ref<i>``, ``v_c<i>``, ``chi_hat<i>``,
+  its diagnostics ``diag<i>`` (``DIAGNOSTICS``) and, for a later robot whose prism's controller
+  runs here, ``x_d<i>``, ``x_d_dot<i>``; the node's safety filter and envelope state as fields.
 - ``heartbeat`` (every node, on wall time): fields ``node``, ``period_s``.
 - ``report`` (every node, at the end): the node's counters (JSON fields).
 - ``control`` (plant -> every node): field ``command`` = ``"end"``.
@@ -51,16 +54,23 @@ import numpy as np
 from mobman.errors import MobmanError
 from mobman.experiments.scenario_schema import KEY_PREFIX_PATTERN
 
-__all__ = ["KINDS", "SCHEMA_VERSION", "Message", "MessageError", "decode", "encode", "key",
-           "check_prefix"]
+__all__ = ["DIAGNOSTICS", "KINDS", "LASER", "SCHEMA_VERSION", "Message", "MessageError",
+           "check_prefix", "decode", "encode", "key"]
 
 #: the version of the frame layout and of the kinds' fields; bumped on any change
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAGIC = b"MM"
 #: kind name -> code in the header
 KINDS: dict[str, int] = {"state": 1, "reference": 2, "command": 3, "heartbeat": 4,
                          "report": 5, "control": 6}
 _KIND_NAMES = {v: k for k, v in KINDS.items()}
+#: the entries of a command's ``diag<i>`` array (one robot's diagnostics of the step; flags and
+#: counters as 0/1 and whole numbers, ``nearest_*`` NaN when the laser saw nothing)
+DIAGNOSTICS = ("clearance", "ratio", "fallback", "fallbacks", "guarded", "guarded_steps",
+               "saturated", "saturated_steps", "nonfinite", "at_bound", "held", "nearest_d",
+               "nearest_alpha")
+#: the entries of a state's ``laser<i>`` array: ``max_range`` [m], ``mount_x``, ``mount_y`` [m]
+LASER = ("max_range", "mount_x", "mount_y")
 _HEADER = struct.Struct("<2sBBQdqdI")
 HEADER_BYTES = _HEADER.size
 _F64 = np.dtype("<f8")
@@ -123,19 +133,20 @@ def encode(msg: Message, sent_ns: int | None = None) -> bytes:
     arrays = []
     blobs = []
     for name, a in msg.arrays.items():
-        arr = np.ascontiguousarray(a, dtype=_F64)
+        arr = np.asarray(a, dtype=_F64)
         if arr.ndim != 1:
             raise MessageError(f"{msg.kind} message: array {name!r} must be 1-D, got shape "
                                f"{arr.shape}")
-        arrays.append([name, int(arr.shape[0])])
-        blobs.append(arr.tobytes())
+        arrays.append([name, arr.shape[0]])
+        blobs.append(arr)
+    blob = np.concatenate(blobs).tobytes() if blobs else b""
     meta = json.dumps({"sender": msg.sender, "fields": msg.fields, "arrays": arrays},
                       separators=(",", ":"), allow_nan=True).encode("utf-8")
     deliver = msg.t if math.isnan(msg.deliver_t) else msg.deliver_t
     ns = msg.sent_ns if sent_ns is None else sent_ns
     head = _HEADER.pack(MAGIC, SCHEMA_VERSION, code, int(msg.seq), float(msg.t), int(ns),
                         float(deliver), len(meta))
-    return b"".join([head, meta, *blobs])
+    return b"".join((head, meta, blob))
 
 
 def decode(frame: bytes | bytearray | memoryview) -> Message:
@@ -162,15 +173,22 @@ def decode(frame: bytes | bytearray | memoryview) -> Message:
         sender, fields, layout = meta["sender"], meta["fields"], meta["arrays"]
     except (ValueError, KeyError, TypeError) as exc:
         raise MessageError(f"{kind} frame: bad JSON block ({exc})") from None
-    arrays = {}
     off = end
     for name, n in layout:
-        stop = off + 8 * int(n)
+        if not isinstance(n, int) or n < 0:
+            raise MessageError(f"{kind} frame: array {name!r} has length {n!r}")
+        stop = off + 8 * n
         if stop > len(buf):
             raise MessageError(f"{kind} frame truncated: array {name!r} needs bytes "
                                f"{off}..{stop}, the frame has {len(buf)}")
-        arrays[name] = np.frombuffer(buf[off:stop], dtype=_F64).astype(float)
         off = stop
     if off != len(buf):
         raise MessageError(f"{kind} frame: {len(buf) - off} bytes after the last array")
+    # one copy of the whole block (native, writable), every array a view into it
+    block = np.frombuffer(buf, dtype=_F64, count=(off - end) // 8, offset=end).astype(float)
+    arrays = {}
+    off = 0
+    for name, n in layout:
+        arrays[name] = block[off: off + n]
+        off += n
     return Message(kind, seq, t, sender, fields, arrays, sent_ns, deliver)

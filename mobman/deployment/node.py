@@ -66,6 +66,8 @@ class Node:
         net = cfg.network
         self.faults = LinkFaults(net.latency_s, net.jitter_s, net.loss)
         self.seed = int(cfg.seed)
+        #: on wall time (``deployment.clock = "wall"``): deliver_t is on the wall clock
+        self.wall = cfg.deployment.clock == "wall"
         self.session = open_session(listen, connect, cfg.deployment.zenoh, mode,
                                     retry_s=cfg.deployment.startup_timeout_s
                                     if mode == "client" else 0.0)
@@ -77,6 +79,7 @@ class Node:
         parent = os.environ.get(PARENT_ENV)
         self._parent = int(parent) if parent and parent.isdigit() else None
         self.ended = False
+        self._cpu0: float | None = None  # process CPU time at the first step [s]
 
     def _seen(self, msg: Message) -> None:
         if self.plant_watch is not None:
@@ -96,13 +99,21 @@ class Node:
         """
         k = key(self.prefix, kind, node)
         s = Sender(self.session, k, self.faults if faults else None,
-                   seed=(self.seed * 1_000_003 + zlib.crc32(k.encode())) % 2**63)
+                   seed=(self.seed * 1_000_003 + zlib.crc32(k.encode())) % 2**63,
+                   wall=self.wall)
         self._senders.append(s)
         return s
 
+    def now(self, t: float) -> float:
+        """The time a message's ``deliver_t`` is compared with: the step's simulated time
+        ``t`` [s] in lock-step, the wall clock [s since the epoch] on wall time.
+        """
+        return time.time() if self.wall else t
+
     def warm_up(self) -> None:
         """Load the compiled kernels of every layer (one step of a throwaway team built from
-        the same scenario), so that the first real step is as fast as the others.
+        the same scenario: a reset team still carries statistics of its steps), so that the
+        first real step is as fast as the others.
         """
         from mobman.experiments.build import build_team
 
@@ -150,6 +161,8 @@ class Node:
             with inbox.cond:
                 if self.plant_watch is not None:
                     self.plant_watch.check_silence()
+        if self._cpu0 is None:
+            self._cpu0 = time.process_time()
         with inbox.cond:
             st = inbox.stats.get(("state", PLANT))
             if self.plant_watch is not None and st is not None and st.last_seq >= 1:
@@ -168,6 +181,15 @@ class Node:
             return {f"{kind} {sender} -> {self.name}": st.summary()
                     for (kind, sender), st in self.inbox.stats.items()
                     if kind in ("state", "reference", "command")}
+
+    def cost(self) -> dict[str, float]:
+        """Where this node's time went since its first step [s]: ``cpu`` (the process's CPU
+        time, every thread), ``decode``, ``encode``, ``put`` (wall time in each).
+        """
+        cpu = 0.0 if self._cpu0 is None else time.process_time() - self._cpu0
+        return {"cpu": cpu, "decode": self.inbox.decode_s,
+                "encode": sum(s.encode_s for s in self._senders),
+                "put": sum(s.put_s for s in self._senders)}
 
     def senders_summary(self) -> dict[str, Any]:
         """Per key this node sent on: ``{sent, dropped}`` (the loss model's drops)."""

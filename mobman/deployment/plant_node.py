@@ -11,6 +11,14 @@ robot's last command is held; then the plant integrates one control period. The 
 recorded and summarized exactly as a single-process run (:class:`DeployedSimulation` is a
 :class:`mobman.world.simulation.Simulation` whose team is :class:`RemoteTeam`).
 
+On wall time (``deployment.clock = "wall"``, the nodes standing in for real robots' computers)
+the plant keeps pace with the wall clock: it publishes the ``state`` of step k at k control
+periods of wall time after the first, takes the newest command of every robot node that arrived
+by the end of the period (the robot nodes step on their own timers, :mod:`.robot_node`), holds
+the last one of a node that sent none computed from this step's measurement (counted in
+``held_commands``), and integrates the period. Steps that began more than a period late (the
+machine could not keep up) are counted in ``network.clock.overrun_steps``.
+
 The fail-safe: a node lost (:mod:`mobman.deployment.liveness`) or an envelope trip reported
 by a node makes the plant relay a team stop in its next ``state`` frame: every remaining robot
 node follows the envelope supervisor's controlled stop (:mod:`mobman.control.envelope`). The
@@ -31,6 +39,7 @@ import numpy as np
 
 from mobman.control.envelope import EnvelopeState
 from mobman.control.governor import GovernorState
+from mobman.control.safety_filter import FilterState
 from mobman.control.team import RobotDiagnostics, TeamCommand, TeamController
 from mobman.deployment.liveness import Watch
 from mobman.deployment.messages import Message
@@ -134,6 +143,13 @@ class RemoteTeam:
         self._diag = [RobotDiagnostics(False, 0, False, 0, 0.0, None, math.inf, False, 0)
                       for _ in range(n)]
         self._clearance = np.full(n, math.inf)
+        self._held = np.zeros(n)  # the robots the safety filter held back last step (1.0)
+        #: the safety filter over the team: steps in which a node's filter acted, the largest
+        #: change, the smallest barrier (the fallbacks come with the nodes' reports)
+        self.filter_active_steps = 0
+        self.filter_max_change = 0.0
+        self.filter_min_barrier = math.inf
+        self._filter_state: FilterState | None = None
         x0 = np.concatenate([m.kinematics(q).h for m, q in
                              zip(local.models, local.initial_configurations(), strict=True)])
         nv = local.formation.formation.n_vars
@@ -148,6 +164,12 @@ class RemoteTeam:
         self.lost_robots: set[int] = set()
         self.held_commands = {m.name: 0 for m in local.models}
         self.wait_s: list[float] = []
+        self.wall = cfg.clock == "wall"
+        self._wall0: float | None = None
+        #: on wall time: steps that began more than a control period behind the wall clock,
+        #: and the largest lag [s]
+        self.overrun_steps = 0
+        self.max_lag_s = 0.0
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.local, name)
@@ -163,19 +185,34 @@ class RemoteTeam:
             msg.arrays[f"q{i}"] = q[i]
             msg.arrays[f"v{i}"] = v[i]
         msg.arrays["clearance"] = self._clearance
+        if local.safety_filter is not None:
+            msg.arrays["filter_held"] = self._held
         for i, s in enumerate(scans or ()):
             if s is not None:
                 msg.arrays[f"ranges{i}"] = s.ranges
                 msg.arrays[f"angles{i}"] = s.angles
-                msg.fields[f"max_range{i}"] = float(s.max_range)
-                msg.fields[f"mount_x{i}"] = float(s.mount_xy[0])
-                msg.fields[f"mount_y{i}"] = float(s.mount_xy[1])
+                msg.arrays[f"laser{i}"] = np.array([s.max_range, s.mount_xy[0],
+                                                    s.mount_xy[1]], dtype=float)
+        limit = self.deadline_s
+        if self.wall:  # publish on the wall clock's grid; answers up to the period's end
+            now = time.perf_counter()
+            if self._wall0 is None:
+                self._wall0 = now - t
+            lag = now - (self._wall0 + t)
+            if lag < 0:
+                time.sleep(-lag)
+            elif lag > local.control_dt:  # behind: on the grid again from here (no burst)
+                self.overrun_steps += 1
+                self._wall0 += lag
+            self.max_lag_s = max(self.max_lag_s, lag)
+            limit = self._wall0 + t + local.control_dt - time.perf_counter()
         t0 = time.perf_counter()
         link.out.send(msg)
-        self._wait(k, self.deadline_s)
+        self._wait(k, limit)
         self.wait_s.append(time.perf_counter() - t0)
         if k == 0:  # the nodes have loaded their kernels: silence counts from now on
             link.watch.lost_after_s = link.config.lost_after_s
+            link._cpu0 = time.process_time()
         self._collect(t, k)
         self._note_losses(t)
         self._ramp_lost(dt)
@@ -193,7 +230,7 @@ class RemoteTeam:
                            [a.copy() for a in self._v_c], ref["x"].copy(), ref["x_d"].copy(),
                            ref["x_d_dot"].copy(), ref["r"].copy(), ref["r_d"].copy(),
                            ref["r_d_dot"].copy(), ref["r_tilde"].copy(), list(self._diag),
-                           gov, env)
+                           gov, env, self._filter_state)
 
     def _wait(self, k: int, limit_s: float) -> None:
         link, inbox, w = self.link, self.link.inbox, self.link.watch
@@ -217,38 +254,65 @@ class RemoteTeam:
 
     def _collect(self, t: float, k: int) -> None:
         inbox, link = self.link.inbox, self.link
-        ref = inbox.take("reference", FORMATION, t, k)
+        now = link.now(t)
+        ref = inbox.take("reference", FORMATION, now, k)
         if ref is not None and not ref.fields.get("hold"):
-            self._ref = ref.arrays
+            arrays = ref.arrays
+            if arrays["x_d"].shape[0] < self._ref["x_d"].shape[0]:  # the later prisms' come
+                for name in ("x_d", "x_d_dot"):                    # from their robot nodes
+                    full = self._ref[name].copy()
+                    full[:9] = arrays[name]
+                    arrays[name] = full
+            self._ref = arrays
             self._ref_fields = ref.fields
         if ref is None or ref.seq < k:
             inbox.note_late("reference", FORMATION)
+        filt = self.local.safety_filter is not None
+        active, barriers, change, hmin, held_robots = False, 0, 0.0, math.inf, []
         for node, hosted in zip(link.robot_nodes, link.groups, strict=True):
             if node in self.lost:
                 continue
-            cmd = inbox.take("command", node, t, k)
+            cmd = inbox.take("command", node, now, k)
             if cmd is None or cmd.seq < k or cmd.fields.get("hold"):
                 inbox.note_late("command", node)
-                for i in hosted:
-                    self.held_commands[self.local.models[i].name] += 1
+                if not self.wall or cmd is None or cmd.fields.get("hold"):
+                    for i in hosted:  # on wall time: no new command in the period
+                        self.held_commands[self.local.models[i].name] += 1
             if cmd is None or cmd.fields.get("hold"):
                 continue
             f = cmd.fields
+            if filt and "filter_active" in f:
+                active = active or bool(f["filter_active"])
+                barriers += int(f["filter_barriers"])
+                change = max(change, float(f["filter_change"]))
+                hmin = min(hmin, float(f["filter_min_barrier"]))
             self._status[node] = f["status"]
             if f["status"] != "ok" and f["quantity"] != "requested" and self.trip is None:
                 self.trip = EnvelopeState("stopping", f["reason"], int(f["robot"]),
                                           f["joint"], f["quantity"], float(f["t_trip"]))
             for i in hosted:
+                if f"x_d{i}" in cmd.arrays:  # a later prism's references, from its robot
+                    self._ref["x_d"][3 * i: 3 * i + 3] = cmd.arrays[f"x_d{i}"]
+                    self._ref["x_d_dot"][3 * i: 3 * i + 3] = cmd.arrays[f"x_d_dot{i}"]
                 self._v_ref[i] = cmd.arrays[f"v_ref{i}"]
                 self._v_c[i] = cmd.arrays[f"v_c{i}"]
                 self.local.robots[i].compensation.chi_hat[:] = cmd.arrays[f"chi_hat{i}"]
-                self._clearance[i] = f[f"clearance{i}"]
-                near = f[f"nearest{i}"]
+                (clearance, ratio, fallback, fallbacks, guarded, guarded_steps, saturated,
+                 saturated_steps, _, _, held, near_d, near_a) = cmd.arrays[f"diag{i}"].tolist()
+                self._clearance[i] = clearance
+                self._held[i] = held
+                if held:
+                    held_robots.append(i)
                 self._diag[i] = RobotDiagnostics(
-                    bool(f[f"fallback{i}"]), int(f[f"fallbacks{i}"]), bool(f[f"guarded{i}"]),
-                    int(f[f"guarded_steps{i}"]), float(f[f"ratio{i}"]),
-                    None if near is None else (near[0], near[1]), float(f[f"clearance{i}"]),
-                    bool(f[f"saturated{i}"]), int(f[f"saturated_steps{i}"]))
+                    bool(fallback), int(fallbacks), bool(guarded), int(guarded_steps), ratio,
+                    None if math.isnan(near_d) else (near_d, near_a), clearance,
+                    bool(saturated), int(saturated_steps))
+        if filt:
+            self._filter_state = FilterState(active, barriers, hmin, change,
+                                             tuple(sorted(held_robots)))
+            self.filter_active_steps += active
+            self.filter_max_change = max(self.filter_max_change, change)
+            self.filter_min_barrier = min(self.filter_min_barrier, hmin)
         rf = self._ref_fields
         if self.trip is None and rf.get("status", "ok") != "ok":
             self.trip = EnvelopeState("stopping", rf["reason"], int(rf["robot"]), "",
@@ -363,6 +427,7 @@ class DeployedSimulation(Simulation):
         layer = {"kinematic": 0.0, "dynamic_compensation": 0.0}
         links: dict[str, Any] = {}
         senders: dict[str, Any] = {}
+        filt_fallbacks = 0
         for rep in self.reports.values():
             for name, r in rep.get("robots", {}).items():
                 info["kinematic_fallbacks"][name] = r["kinematic_fallbacks"]
@@ -371,12 +436,24 @@ class DeployedSimulation(Simulation):
                 info["adaptation"][name] = r["adaptation"]
                 info["envelope"]["stop_steps"][name] = r["stop_steps"]
             for k2, s in rep.get("layer_time_s", {}).items():
-                layer[k2] += s
+                layer[k2] = layer.get(k2, 0.0) + s
             if rep.get("governor") is not None:
                 info["governor"] = rep["governor"]
+            if "acquisition_time_s" in rep:
+                info["acquisition_time_s"] = rep["acquisition_time_s"]
+            if rep.get("safety_filter") is not None:
+                filt_fallbacks += rep["safety_filter"]["fallbacks"]
             links.update(rep.get("links", {}))
             senders.update(rep.get("senders", {}))
         info["layer_time_us"] = {k2: 1e6 * s / steps for k2, s in layer.items()}
+        if info.get("safety_filter") is not None:  # the whole team's, from the nodes
+            hmin = team.filter_min_barrier
+            info["safety_filter"] = {
+                "active_steps": team.filter_active_steps,
+                "active_s": team.filter_active_steps * self.control_dt,
+                "max_change": team.filter_max_change,
+                "min_barrier_m": hmin if hmin < math.inf else None,
+                "fallbacks": filt_fallbacks}
         links.update(link.link_summaries())
         senders.update(link.senders_summary())
         cfg = self.scenario.config
@@ -388,15 +465,40 @@ class DeployedSimulation(Simulation):
                       **{n: [self.local_team.labels[i] for i in g]
                          for n, g in zip(link.robot_nodes, link.groups, strict=True)}},
             "robots_per_process": cfg.deployment.robots_per_process,
+            "later_prisms": cfg.deployment.later_prisms,
             "configured": {"latency_s": cfg.network.latency_s, "jitter_s": cfg.network.jitter_s,
                            "loss": cfg.network.loss, "deadline_s": cfg.deployment.deadline_s,
                            "lost_after_s": cfg.deployment.lost_after_s},
             "links": links,
             "senders": senders,
             "held_commands": dict(team.held_commands),
+            "clock": {"mode": cfg.deployment.clock, **({
+                "overrun_steps": team.overrun_steps, "max_lag_ms": 1e3 * team.max_lag_s,
+                "node_ticks": {n: r.get("ticks") for n, r in self.reports.items()
+                               if "ticks" in r},
+                "node_missed_ticks": {n: r.get("missed_ticks") for n, r in
+                                      self.reports.items() if "ticks" in r}}
+                if team.wall else {})},
+            "cost_ms_per_round": _costs(self.reports, link, max(len(res.t), 1)),
             "round_ms": {"median": float(np.median(wait)), "p99": float(np.percentile(wait, 99)),
                          "max": float(wait.max())} if wait.size else None,
             "startup_s": getattr(self, "startup_s", None),
             "lost_nodes": lost,
             "reports_missing": sorted(set(link.nodes) - set(self.reports)),
         }
+
+
+def _costs(reports: dict[str, dict[str, Any]], link: PlantLink, rounds: int) -> dict[str, Any]:
+    """Per node and in total, milliseconds per lock-step round: ``cpu`` (the process's CPU
+    time, every thread; the plant node's includes the simulated robots and the recorder),
+    ``decode``, ``encode``, ``put`` (wall time in each), ``step`` (a robot node's layers).
+    """
+    per: dict[str, dict[str, float]] = {}
+    for name, rep in [(PLANT, {"cost_s": link.cost()}), *reports.items()]:
+        c = dict(rep.get("cost_s") or {})
+        if "layer_time_s" in rep:
+            c["step"] = float(sum(rep["layer_time_s"].values()))
+        per[name] = {k: 1e3 * v / rounds for k, v in c.items()}
+    total = {k: sum(p.get(k, 0.0) for p in per.values())
+             for k in ("cpu", "decode", "encode", "put", "step")}
+    return {"nodes": per, "total": total}
