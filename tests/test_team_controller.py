@@ -726,3 +726,34 @@ def test_team_command_contents(team1):
     _same_command(cmd, kept)
     assert later.dt == team.control_dt and later.t == team.control_dt
     assert not np.array_equal(later.x, cmd.x)
+
+
+def test_reset_zeroes_every_counter_of_the_compensation(team1):
+    """After steps that saturate and leave estimates at a bound, reset() zeroes every counter
+    the summary reports, and the same steps again give the same commands bit for bit."""
+    team = team1
+    team.reset()
+    q, v = _rest(team)
+    for rc in team.robots:  # an estimate at its bound from the first step
+        rc.compensation.chi_hat[0] = rc.compensation.upper[0]
+
+    def run():
+        out = []
+        for k in range(30):
+            vk = [vi + 0.5 * (k % 2) for vi in v]  # jumps that the envelope clips
+            out.append(team.step(k * team.control_dt, q, vk).v_ref)
+        return out
+
+    first = run()
+    assert any(rc.compensation.saturated_steps for rc in team.robots)
+    team.reset()
+    for rc in team.robots:
+        c = rc.compensation
+        assert (c.guarded_steps, c.saturated_steps, c.at_bound_steps, c.nonfinite_steps) == \
+            (0, 0, 0, 0)
+        c.chi_hat[0] = c.upper[0]
+    second = run()
+    for a, b in zip(first, second, strict=True):
+        for u, w in zip(a, b, strict=True):
+            np.testing.assert_array_equal(u, w)
+    team.reset()

@@ -405,6 +405,8 @@ class TeamController:
             rc.compensation.reset()
             rc.compensation.guarded_steps = 0
             rc.compensation.saturated_steps = 0
+            rc.compensation.at_bound_steps = 0
+            rc.compensation.nonfinite_steps = 0
             if rc.avoidance is not None:
                 rc.avoidance.reset()
         if self.governor is not None:
