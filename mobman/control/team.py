@@ -256,6 +256,10 @@ class TeamController:
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
+        # the kinematics pass's buffers: h of robot i is a view of x, J one (3, nv) per robot
+        self._h = [self._x[3 * i : 3 * i + 3] for i in range(self.n)]
+        self._J = [np.empty((3, rc.model.nv)) for rc in robots]
+        self._kss: list[Any] = [None] * self.n
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
         self._no_scans = (None,) * self.n
@@ -568,11 +572,9 @@ class TeamController:
                 self._not_finite(qs, vs, i)
         readings = self._scans(scans)
         robots, x = self.robots, self._x
-        kss = []
-        for i, rc in enumerate(robots):
-            ks = rc.model.kinematics(qs[i])
-            kss.append(ks)
-            x[3 * i : 3 * i + 3] = ks.h
+        kss, hs, Js = self._kss, self._h, self._J
+        for i, rc in enumerate(robots):  # the kinematics pass: h into x, J into its buffer
+            kss[i] = rc.model.kinematics_into(qs[i], hs[i], Js[i])
         clearance = self._observe(qs, readings)
         # ---- formation acquisition: decided at the first step, the move before tracking
         acq = self.acquisition

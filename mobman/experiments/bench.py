@@ -9,12 +9,16 @@ inter-quartile range and min/max):
 - ``step_us``: the full per-robot control step keyed by kinematic backend (``"pinv"``,
   ``"qp-osqp"``, ...), formation share included;
 - ``team_step_us``: one robot's share of a whole :meth:`mobman.TeamController.step` of
-  experiment 1 (planning, formation, avoidance, eq. 18, eq. 13, eq. 20/25, input checks) [us];
-- ``peers``: with pink installed, ``peers["pink"]``: pink's ``solve_ik`` and mobman's QP step
-  on the same robot and end-effector task, and their ``ratio``
-  (:mod:`mobman.experiments.bench_peers`);
+  experiment 1 (planning, formation, avoidance, eq. 18, eq. 13, eq. 20/25, input checks) [us],
+  replayed from a closed-loop run; ``team_step_n_us``: the same for n = 3 (experiment 1) and
+  n = 30 (:func:`formation_scenario`), keys n as strings;
+- ``peers``: ``peers["pink"]`` and ``peers["mink"]`` when installed (the ``bench`` extra):
+  the peer's ``solve_ik`` and mobman's QP step on the same robot and end-effector task, with
+  OSQP and with DAQP (:mod:`mobman.experiments.bench_peers`); a peer not installed is listed
+  in ``peers_skipped``;
 - ``mujoco``: experiment 1 on the MuJoCo plant: ``plant_tick_us`` (one robot's share of a
-  1 ms ``mj_step``, as the loop runs it) and ``rtf_experiment1``;
+  1 ms tick, as the loop runs it), ``mj_step_us`` (the bare ``mj_step`` of the same scene per
+  robot), ``tick_over_mj_step`` and ``rtf_experiment1``;
 - ``plant_tick_us``: one robot's share of a plant tick (1 kHz) as the loop runs it (experiment
   1's plants stepped together by :class:`mobman.world.plant.PlantBatch`) [us];
   ``plant_tick_reference_us``: the one-robot NumPy reference
@@ -24,7 +28,16 @@ inter-quartile range and min/max):
 - ``rtf_experiment1``: real-time factor (simulated / wall time of the loop) of the paper's
   experiment 1 (``examples/paper_experiment1.toml``);
 - ``scaling``: wall seconds per simulated second with n robots (keys are n as strings), and
-  ``scaling_per_robot_us``: wall time per robot per simulated millisecond [us].
+  ``scaling_per_robot_us``: wall time per robot per simulated millisecond [us];
+- ``loop_floor_us``: the floor of one robot's simulated millisecond (a plant tick floor plus a
+  tenth of a control-step floor: the control runs every tenth tick);
+- ``callgrind`` (with ``--callgrind N``): instructions of N team steps per robot against N
+  floor calls, counted by Valgrind (:mod:`mobman.experiments.bench_callgrind`);
+- ``ratios``: the figures the performance targets are stated in, each against the floor
+  measured in the same run, with ``targets`` and ``met`` (:data:`TARGETS`);
+- ``thread_pools``: the native thread pools (BLAS, OpenMP) as pinned to one thread by
+  threadpoolctl for the run (empty without threadpoolctl), so that process time charges no
+  other thread's spinning.
 
 Every timing is ``{"median", "q1", "q3", "min", "max", "n"}``. The measures live in
 :mod:`mobman.experiments.bench_layers` (per-call timings), :mod:`mobman.experiments.bench_runs`
@@ -35,13 +48,14 @@ Every timing is ``{"median", "q1", "q3", "min", "max", "n"}``. The measures live
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +77,8 @@ from mobman.experiments.bench_runs import (
 )
 from mobman.experiments.bench_timers import CLOCKS, clock_name, set_clock, summarize, time_us
 
-__all__ = ["CLOCKS", "OUT_NAME", "QP_SOLVERS", "SCALING_N", "add_bench_arguments",
+__all__ = ["CLOCKS", "OUT_NAME", "QP_SOLVERS", "SCALING_N", "TARGETS", "TEAM_N",
+           "add_bench_arguments", "ratios",
            "bench_command", "examples_dir", "experiment1", "format_report",
            "formation_scenario", "layer_timings", "machine_info", "mujoco_timings",
            "plant_batch_timings", "rtf_experiment1", "run_benchmark", "scaling", "summarize",
@@ -71,6 +86,20 @@ __all__ = ["CLOCKS", "OUT_NAME", "QP_SOLVERS", "SCALING_N", "add_bench_arguments
 
 #: Robot counts of the scaling run (full mode; ``--quick`` uses the first two).
 SCALING_N = (3, 10, 30, 100)
+#: Team sizes of ``team_step_n_us`` (``--quick``: the first).
+TEAM_N = (3, 30)
+#: The performance targets: ratio name -> ("<=" or ">=", bound) (``ratios`` in the report).
+TARGETS = {
+    "team_step_over_floor_n3": ("<=", 3.0),
+    "team_step_over_floor_n30": ("<=", 3.0),
+    "step_pinv_over_floor": ("<=", 3.0),
+    "step_qp_daqp_over_floor": ("<=", 4.0),
+    "loop_over_floor_experiment1": ("<=", 3.0),
+    "rtf_n100": (">=", 1.5),
+    "mujoco_tick_over_mj_step": ("<=", 1.3),
+    "qp_over_pink": ("<=", 0.3),
+    "qp_over_mink": ("<=", 0.3),
+}
 #: The file ``mobman bench --out DIR`` writes in an existing folder DIR.
 OUT_NAME = "bench.json"
 
@@ -111,13 +140,24 @@ def machine_info() -> dict[str, Any]:
 def run_benchmark(
     quick: bool = False, repeats: int = 5, number: int | None = None,
     scaling_n: Sequence[int] | None = None, log: Callable[[str], None] | None = None,
+    callgrind: int = 0,
 ) -> dict[str, Any]:
-    """Every measurement of the module docstring, as a JSON-serialisable dict."""
+    """Every measurement of the module docstring, as a JSON-serialisable dict.
+
+    ``callgrind``: team steps counted under Valgrind's callgrind (0: none).
+    """
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
     if number is not None and number < 1:
         raise ValueError("number must be >= 1 (or None for the default)")
-    say = log or (lambda s: None)
+    with _pinned_threads() as pools:
+        res = _run(quick, repeats, number, scaling_n, log or (lambda s: None), callgrind)
+    res["thread_pools"] = pools
+    return res
+
+
+def _run(quick: bool, repeats: int, number: int | None, scaling_n: Sequence[int] | None,
+         say: Callable[[str], None], callgrind: int) -> dict[str, Any]:
     number = number or (100 if quick else 1000)
     ns = tuple(scaling_n or (SCALING_N[:2] if quick else SCALING_N))
     t0 = time.perf_counter()
@@ -128,15 +168,25 @@ def run_benchmark(
     say("layers ...")
     result.update(layer_timings(number, repeats))
     say("team controller ...")
-    result["team_step_us"] = team_step_timings(number, repeats)
+    team_n = TEAM_N[:1] if quick else TEAM_N
+    result["team_step_n_us"] = {str(n): team_step_timings(number if n == 3 else
+                                                          max(1, number // 10), repeats, n)
+                                for n in team_n}
+    result["team_step_us"] = result["team_step_n_us"]["3"]
     say("peers ...")
-    from mobman.experiments.bench_peers import pink_peer
+    from mobman.experiments.bench_peers import mink_peer, pink_peer
 
-    peers = {}
-    pink = pink_peer(max(1, number // 5), repeats)
-    if pink is not None:
-        peers["pink"] = pink
+    peers, skipped = {}, {}
+    for name, peer in (("pink", pink_peer), ("mink", mink_peer)):
+        got = peer(max(1, number // 5), repeats)
+        if got is None:
+            skipped[name] = (f"{name} is not installed: pip install 'mobman[bench]' to compare "
+                             "with it")
+            say(f"peer {name} skipped: not installed")
+        else:
+            peers[name] = got
     result["peers"] = peers
+    result["peers_skipped"] = skipped
     say("MuJoCo plant ...")
     mj = mujoco_timings(number, 1 if quick else repeats, 1.0 if quick else None)
     if mj is not None:
@@ -154,8 +204,71 @@ def run_benchmark(
         ns, sim_s, 1 if quick else repeats
     )
     result["settings"]["scaling_sim_s"] = sim_s
+    fl = result["floor_us"]
+    result["loop_floor_us"] = fl["plant_tick"] + fl["control_step"] / 10.0
+    if callgrind:
+        say(f"callgrind ({callgrind} team steps under valgrind, minutes) ...")
+        from mobman.experiments.bench_callgrind import callgrind_counts
+
+        result["callgrind"] = callgrind_counts(callgrind)
+    result["ratios"] = ratios(result)
     result["bench_wall_s"] = time.perf_counter() - t0
     return result
+
+
+def ratios(res: dict[str, Any]) -> dict[str, Any]:
+    """The ratios of :data:`TARGETS` that a result holds, with the targets and which are met.
+
+    Every ratio is against the floor of the same run: the team step per robot and the
+    per-robot steps over the control-step floor; experiment 1's loop per robot per simulated
+    ms over ``loop_floor_us``; the real-time factor of 100 robots (from ``scaling``); the
+    MuJoCo plant's tick over the bare ``mj_step``; mobman's QP step over each peer's (DAQP
+    for both when installed, else OSQP).
+    """
+    fl = res["floor_us"]["control_step"]
+    out: dict[str, float] = {}
+    for n, st in res.get("team_step_n_us", {}).items():
+        out[f"team_step_over_floor_n{n}"] = st["median"] / fl
+    step = res["step_us"]
+    if "pinv" in step:
+        out["step_pinv_over_floor"] = step["pinv"]["median"] / fl
+    if "qp-daqp" in step:
+        out["step_qp_daqp_over_floor"] = step["qp-daqp"]["median"] / fl
+    n1 = res["robot"].get("n_robots", 3)
+    rtf = res["rtf_experiment1"]["median"]
+    loop_us = 1e3 / (rtf * n1)  # wall us per robot per simulated ms
+    out["loop_per_robot_ms_us"] = loop_us
+    out["loop_over_floor_experiment1"] = loop_us / res["loop_floor_us"]
+    if "100" in res.get("scaling", {}):
+        out["rtf_n100"] = 1.0 / res["scaling"]["100"]["median"]
+    mj = res.get("mujoco")
+    if mj is not None:
+        out["mujoco_tick_over_mj_step"] = mj["tick_over_mj_step"]
+    for name, peer in res.get("peers", {}).items():
+        key = "mobman_over_peer_daqp" if "mobman_over_peer_daqp" in peer else \
+            "mobman_over_peer"
+        out[f"qp_over_{name}"] = peer[key]
+    cg = res.get("callgrind")
+    if cg and cg.get("available"):
+        out["callgrind_team_step_over_floor"] = cg["ratio"]
+    targets = {k: list(v) for k, v in TARGETS.items() if k in out}
+    met = {k: (out[k] <= b if op == "<=" else out[k] >= b)
+           for k, (op, b) in TARGETS.items() if k in out}
+    return {"values": out, "targets": targets, "met": met}
+
+
+@contextlib.contextmanager
+def _pinned_threads() -> Iterator[list[dict[str, Any]]]:
+    """Native thread pools limited to one thread (threadpoolctl), and what they are."""
+    try:
+        from threadpoolctl import threadpool_info, threadpool_limits
+    except ImportError:
+        yield []
+        return
+    with threadpool_limits(limits=1):
+        pools = [{k: p.get(k) for k in ("user_api", "internal_api", "num_threads", "version")}
+                 for p in threadpool_info()]
+        yield pools
 
 
 # ---------------------------------------------------------------------------- report
@@ -180,6 +293,9 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(f"  full step, {name:29s}{_fmt(st)}")
     if "team_step_us" in res:
         lines.append(f"  TeamController.step (experiment 1) {'':5s}{_fmt(res['team_step_us'])}")
+    for n, st in res.get("team_step_n_us", {}).items():
+        if n != "3":
+            lines.append(f"  TeamController.step, n = {n:14s}{_fmt(st)}")
     lines.append(f"  plant tick (experiment 1, batched) {'':5s}{_fmt(res['plant_tick_us'])}")
     if "plant_tick_reference_us" in res:
         lines.append(f"  plant tick, RobotPlant (reference) {'':4s}"
@@ -208,15 +324,36 @@ def format_report(res: dict[str, Any]) -> str:
     if mj is not None:
         lines.append(
             f"MuJoCo {mj['version']} plant, experiment 1: {mj['plant_tick_us']['median']:.1f} us "
-            f"per robot per 1 ms step; real-time factor {_fmt(mj['rtf_experiment1'])}"
+            f"per robot per 1 ms tick, bare mj_step {mj['mj_step_us']['median']:.1f} us "
+            f"({mj['tick_over_mj_step']:.2f}x); real-time factor {_fmt(mj['rtf_experiment1'])}"
         )
-    pink = res.get("peers", {}).get("pink")
-    if pink is not None:
-        lines.append(
-            f"peer: pink {pink['pink_version']} solve_ik on {pink['robot']} "
-            f"{pink['pink_solve_ik_us']['median']:.1f} us vs mobman's QP step "
-            f"{pink['mobman_qp_step_us']['median']:.1f} us: ratio {pink['ratio']:.1f}"
-        )
+    for name, peer in res.get("peers", {}).items():
+        line = (f"peer: {name} {peer.get(name + '_version', '?')} solve_ik on {peer['robot']} "
+                f"{peer[name + '_solve_ik_us']['median']:.1f} us vs mobman's QP step "
+                f"{peer['mobman_qp_step_us']['median']:.1f} us (OSQP): ratio {peer['ratio']:.1f}")
+        if name + "_solve_ik_daqp_us" in peer:
+            line += (f"; DAQP {peer[name + '_solve_ik_daqp_us']['median']:.1f} us vs "
+                     f"{peer['mobman_qp_daqp_step_us']['median']:.1f} us")
+        lines.append(line)
+    for name, why in res.get("peers_skipped", {}).items():
+        lines.append(f"peer: {name} skipped ({why})")
+    cg = res.get("callgrind")
+    if cg is not None:
+        if cg.get("available"):
+            per_robot = cg["team_step_instructions_per_robot"]
+            lines.append(
+                f"callgrind ({cg['steps']} steps): team step {per_robot:.0f} instructions per "
+                f"robot, floor {cg['floor_instructions']:.0f}: {cg['ratio']:.2f}x")
+        else:
+            lines.append(f"callgrind skipped: {cg['reason']}")
+    rat = res.get("ratios")
+    if rat is not None:
+        lines += ["", f"{'ratio':40s} {'value':>9s}  target  met"]
+        for k, v in rat["values"].items():
+            tgt = rat["targets"].get(k)
+            t = f"{tgt[0]} {tgt[1]:g}" if tgt else ""
+            met = {True: "yes", False: "no"}.get(rat["met"].get(k), "")
+            lines.append(f"  {k:38s} {v:9.2f}  {t:6s}  {met}")
     for solver, err in res.get("qp_errors", {}).items():
         lines.append(f"QP backend {solver} skipped: {err}")
     lines.append(f"(benchmark took {res['bench_wall_s']:.1f} s)")
@@ -238,6 +375,9 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"also write the JSON to this file, or to PATH/{OUT_NAME} when "
                              "PATH is an existing folder; checked before the benchmark runs "
                              "(a missing folder or an unwritable path: exit code 2)")
+    parser.add_argument("--callgrind", type=int, default=0, metavar="N",
+                        help="also count the instructions of N team steps against N floor "
+                             "calls under valgrind --tool=callgrind (minutes; 0: off)")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
                         help="timer of the per-call timings (cpu: process time, steadier on a "
                              "loaded machine); whole runs are always wall time")
@@ -316,7 +456,12 @@ def bench_command(args: argparse.Namespace) -> int:
             return 2
     set_clock(getattr(args, "clock", "wall"))
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
-    res = run_benchmark(args.quick, args.repeats, number, args.scaling, log)
+    callgrind = getattr(args, "callgrind", 0) or 0
+    if callgrind < 0 or callgrind > 100_000:
+        print(f"mobman bench: --callgrind must be between 0 and 100000, got {callgrind}",
+              file=sys.stderr)
+        return 2
+    res = run_benchmark(args.quick, args.repeats, number, args.scaling, log, callgrind)
     text = json.dumps(res, indent=2, allow_nan=False)
     written = True
     if out is not None:
@@ -336,7 +481,8 @@ def _numbers(obj: Any, prefix: str = "") -> list[tuple[str, float]]:
     out = []
     if isinstance(obj, dict):
         for k, v in obj.items():
-            if prefix == "" and k in ("machine", "settings", "robot", "qp_errors"):
+            if prefix == "" and k in ("machine", "settings", "robot", "qp_errors",
+                                      "peers_skipped", "thread_pools", "callgrind", "ratios"):
                 continue
             if prefix == "mujoco." and k == "version":
                 continue

@@ -13,7 +13,8 @@ import numpy as np
 from mobman.experiments.bench_runs import experiment1, formation_scenario, run_closed_loop
 from mobman.experiments.bench_timers import map_timing, time_us
 
-__all__ = ["QP_SOLVERS", "layer_timings", "plant_batch_timings", "team_step_timings"]
+__all__ = ["QP_SOLVERS", "layer_timings", "plant_batch_timings", "recorded_team", "replay",
+           "team_step_timings"]
 
 #: Persistent QP backends tried in order (those installed are timed).
 QP_SOLVERS = ("osqp", "proxqp", "daqp")
@@ -130,35 +131,57 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
         "plant_tick_reference_us": plant_reference, "floor_us": floor,
         "floor_ratio": ratio, "qp_errors": qp_errors,
         "robot": {"name": model.spec.name, "nq": model.nq, "nv": model.nv,
-                  "n_params": model.n_params},
+                  "n_params": model.n_params, "n_robots": n},
     }
 
 
-def team_step_timings(number: int, repeats: int) -> dict[str, Any]:
-    """A whole :meth:`mobman.TeamController.step` of experiment 1, per robot [us].
+def recorded_team(n: int = 3, steps: int = 500) -> tuple[Any, list, list, list]:
+    """A team controller and the measured states of ``steps`` control periods of a closed-loop
+    run (experiment 1 for n = 3, :func:`formation_scenario` otherwise): ``(team, t, q, v)``.
 
-    The measured states are those of a 1 s closed-loop run of experiment 1, replayed in a
-    cycle with the time advancing by one control period per call (the controller's filters,
-    adaptation and warm starts run as in the loop).
+    Replayed from a :meth:`mobman.TeamController.reset` on, the controller sees exactly what it
+    saw in the loop (its filters, adaptation and warm starts run as there).
     """
     from mobman.experiments.build import build_team
 
-    sc = experiment1(1.0)
+    duration = steps * 0.01
+    sc = experiment1(duration) if n == 3 else formation_scenario(n, duration)
     _, res = run_closed_loop(sc)
     team = build_team(sc)
-    qs = [[res.q[i][k].copy() for i in range(team.n)] for k in range(len(res.t))]
-    vs = [[res.v[i][k].copy() for i in range(team.n)] for k in range(len(res.t))]
-    state = {"k": 0, "t": 0.0}
-    dt = team.control_dt
+    k = len(res.t)
+    qs = [[res.q[i][j].copy() for i in range(team.n)] for j in range(k)]
+    vs = [[res.v[i][j].copy() for i in range(team.n)] for j in range(k)]
+    return team, [float(x) for x in res.t], qs, vs
+
+
+def replay(team: Any, ts: list, qs: list, vs: list) -> Any:
+    """A no-argument call that runs the next recorded step of ``team`` (from the first again,
+    after a reset, once the recording is used up).
+    """
+    state = [0]
+    k_end = len(ts)
 
     def step() -> Any:
-        k = state["k"]
-        cmd = team.step(state["t"], qs[k], vs[k])
-        state["k"] = (k + 1) % len(qs)
-        state["t"] += dt
-        return cmd
+        k = state[0]
+        if k == k_end:
+            team.reset()
+            k = 0
+        state[0] = k + 1
+        return team.step(ts[k], qs[k], vs[k])
 
-    st = time_us(step, number, repeats)
+    team.reset()
+    return step
+
+
+def team_step_timings(number: int, repeats: int, n: int = 3) -> dict[str, Any]:
+    """A whole :meth:`mobman.TeamController.step` of n robots, per robot [us].
+
+    The measured states are those of a closed-loop run (experiment 1 for n = 3), replayed in
+    order from a reset (:func:`recorded_team`, :func:`replay`): every timed step is a step of
+    the loop, never the envelope's controlled stop.
+    """
+    team, ts, qs, vs = recorded_team(n, max(100, min(number, 1000)))
+    st = time_us(replay(team, ts, qs, vs), number, repeats)
     return map_timing(st, lambda val: val / team.n)
 
 

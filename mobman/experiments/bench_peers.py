@@ -1,4 +1,5 @@
-"""Peer comparison: one IK step of pink (PyPI ``pin-pink``) against one step of mobman's QP.
+"""Peer comparison: one IK step of pink (PyPI ``pin-pink``) and of mink (PyPI ``mink``, on the
+MJCF scene mobman generates for MuJoCo) against one step of mobman's QP.
 
 Same robot (``ur5-unicycle``), same Pinocchio model, same configuration (the arm at home) and
 the same end-effector task: reach a point ~5 cm away from the current end-effector position
@@ -13,8 +14,13 @@ over
   the unicycle's mobility inputs (forward speed, yaw rate, arm joints; nv = 8), the
   non-holonomic constraint built into its Jacobian.
 
+- mink (:func:`mink_peer`) solves the same holonomic differential IK on the MuJoCo model of the
+  same robot (:func:`mobman.world.mujoco_scene.build_scene`): the platform is a free joint
+  there (6 base velocities) and the wheels are joints of their own (nv = 14).
+
 Both are timed by :func:`mobman.experiments.bench.time_us` on a fixed state, back to back in one
-call.
+call; each peer is timed with OSQP (pink's, mobman's persistent one) and with DAQP (the
+solver mobman's fastest QP step uses).
 """
 
 from __future__ import annotations
@@ -72,8 +78,10 @@ class PeerProblem(NamedTuple):
     limits: list
 
 
-def _problem() -> PeerProblem:
-    """Build the robot, the target and both libraries' solvers (needs pink installed)."""
+def _problem(solver: str = "osqp") -> PeerProblem:
+    """Build the robot, the target and both libraries' solvers (needs pink installed);
+    ``solver``: the backend of mobman's QP.
+    """
     import pink
     import pinocchio as pin
     from pink.limits import ConfigurationLimit, VelocityLimit
@@ -89,7 +97,7 @@ def _problem() -> PeerProblem:
     gains = KinematicGains.create(
         robot.nv, K=GAIN, L_K=0.5, D=1.0, L_D=0.5, W=1.0, damping=1e-3, w_threshold=1e-2
     )
-    controller = make_kinematic_controller("qp", robot, gains, solver="osqp")
+    controller = make_kinematic_controller("qp", robot, gains, solver=solver)
     task = KinematicTask(h_d, np.zeros(3), np.zeros(robot.nv))
 
     model = robot.model
@@ -187,6 +195,8 @@ def pink_peer(number: int, repeats: int) -> dict | None:
             number, repeats,
         )
         update_us = time_us(lambda: conf.update(q), number, repeats)
+        daqp = _daqp_pair(lambda: pink.solve_ik(conf, tasks, dt, solver="daqp", limits=limits),
+                          number, repeats)
     robot = p.robot
     return {
         "robot": ROBOT,
@@ -199,9 +209,14 @@ def pink_peer(number: int, repeats: int) -> dict | None:
         "pink_solve_ik_us": pink_us,
         "mobman_qp_step_us": mobman_us,
         "ratio": pink_us["median"] / mobman_us["median"],
+        "mobman_over_peer": mobman_us["median"] / pink_us["median"],
         "pink_solve_ik_tight_us": tight_us,
         "ratio_tight": tight_us["median"] / mobman_us["median"],
         "pink_configuration_update_us": update_us,
+        **({} if daqp is None else {"pink_solve_ik_daqp_us": daqp[0],
+                                    "mobman_qp_daqp_step_us": daqp[1],
+                                    "mobman_over_peer_daqp": daqp[1]["median"]
+                                    / daqp[0]["median"]}),
         "pink_settings": {"default": {"damping": 1e-12}, "tight": dict(PINK_TIGHT)},
         "notes": [
             "pink: FrameTask(position_cost=1, orientation_cost=0, gain=K dt) on the "
@@ -216,3 +231,112 @@ def pink_peer(number: int, repeats: int) -> dict | None:
             "objective; pink's step excludes Configuration.update (timed separately)",
         ],
     }
+
+
+def _daqp_pair(peer: Any, number: int, repeats: int) -> tuple[dict, dict] | None:
+    """The peer's step with DAQP and mobman's QP step on DAQP, timed back to back (None when
+    DAQP is not installed for one of the two).
+    """
+    from mobman.control.kinematic.qp import available_qp_solvers
+    from mobman.experiments.bench import time_us
+
+    if "daqp" not in available_qp_solvers():
+        return None
+    try:
+        peer()
+    except Exception:  # noqa: BLE001 - the peer's qpsolvers without DAQP: no DAQP pair
+        return None
+    p = _problem("daqp")
+    return time_us(peer, number, repeats), time_us(lambda: mobman_velocity(p), number, repeats)
+
+
+def mink_peer(number: int, repeats: int) -> dict | None:
+    """Time one mink IK step against one mobman QP kinematic step on the same task [us].
+
+    mink's differential IK (``mink.solve_ik``) on the MuJoCo model mobman generates for
+    ``ur5-unicycle`` (a free-joint base and wheel joints), a ``FrameTask`` on the end-effector
+    site of position cost 1 and orientation cost 0, ``ConfigurationLimit`` and the arm's
+    ``VelocityLimit``; the target and gain are :func:`pink_peer`'s. Timed with OSQP and DAQP,
+    each against mobman's QP step on the same solver.
+
+    Returns:
+        ``robot``, ``task``, ``mink_version``, ``mink_solve_ik_us`` / ``mobman_qp_step_us``
+        (OSQP), ``mink_solve_ik_daqp_us`` / ``mobman_qp_daqp_step_us`` (DAQP), ``ratio``
+        (mink over mobman, OSQP), ``mobman_over_peer`` and ``mobman_over_peer_daqp``
+        (mobman over mink), ``nv`` and ``notes``; None when mink (or MuJoCo) is not
+        installed.
+
+    Raises:
+        ValueError: ``number`` or ``repeats`` below 1.
+
+    """
+    try:
+        import mink
+        import mujoco
+    except ImportError:
+        return None
+    if number < 1 or repeats < 1:
+        raise ValueError("number and repeats must be >= 1")
+    from mobman.experiments.bench import time_us
+    from mobman.world.mujoco_scene import build_scene
+
+    p = _problem()
+    robot = p.robot
+    scene = build_scene([robot], [p.q], 0.001)
+    model = mujoco.MjModel.from_xml_string(scene.xml, scene.assets)
+    configuration = mink.Configuration(model)
+    configuration.update(model.qpos0 if model.nkey == 0 else model.key_qpos[0])
+    site = scene.robots[0].ee_site
+    task = mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=0.0,
+                          gain=GAIN * DT)
+    pose = configuration.get_transform_frame_to_world(site, "site")
+    offset = np.asarray(TARGET_OFFSET)
+    task.set_target(mink.SE3.from_rotation_and_translation(
+        pose.rotation(), pose.translation() + offset))
+    prefix = scene.robots[0].prefix
+    arm = {prefix + name: [float(lim)] for name, lim in
+           zip(robot.arm_joint_names, robot.velocity_limit[robot.nv_p:], strict=True)}
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, arm)]
+    tasks = [task]
+
+    def solve(solver: str) -> Any:
+        return mink.solve_ik(configuration, tasks, DT, solver, limits=limits)
+
+    with _quiet():
+        mink_us = time_us(lambda: solve("osqp"), number, repeats)
+        mobman_us = time_us(lambda: mobman_velocity(p), number, repeats)
+        daqp = _daqp_pair(lambda: solve("daqp"), number, repeats)
+    out = {
+        "robot": ROBOT,
+        "task": "end-effector position",
+        "mink_version": _version("mink"),
+        "solver": "osqp",
+        "dt": DT,
+        "target_offset_m": list(TARGET_OFFSET),
+        "nv": {"mink": int(model.nv), "mobman": int(robot.nv)},
+        "mink_solve_ik_us": mink_us,
+        "mobman_qp_step_us": mobman_us,
+        "ratio": mink_us["median"] / mobman_us["median"],
+        "mobman_over_peer": mobman_us["median"] / mink_us["median"],
+        "notes": [
+            "mink: FrameTask(position_cost=1, orientation_cost=0, gain=K dt) on the MJCF's "
+            "end-effector site, ConfigurationLimit + the arm's VelocityLimit; the base is a "
+            "free joint (holonomic, 6 velocities) and the wheels are joints (nv = 14)",
+            "mink: each solve_ik builds a new problem through qpsolvers (no warm start); "
+            "mobman updates a persistent, warm-started one",
+        ],
+    }
+    if daqp is not None:
+        out.update({"mink_solve_ik_daqp_us": daqp[0], "mobman_qp_daqp_step_us": daqp[1],
+                    "mobman_over_peer_daqp": daqp[1]["median"] / daqp[0]["median"]})
+    return out
+
+
+def _version(dist: str) -> str:
+    """The installed version of a distribution ("unknown" when its metadata is missing)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "unknown"

@@ -19,7 +19,8 @@ from mobman._annotations import resolved_fields
 from mobman.jit import jit
 from mobman.robots.platforms import Platform, transform_platform
 
-__all__ = ["KinematicState", "manipulability_gradient", "mobility_jacobian", "transform_partial"]
+__all__ = ["KinematicState", "manipulability_gradient", "mobility_jacobian",
+           "mobility_jacobian_and_position", "transform_partial"]
 
 
 @resolved_fields
@@ -112,3 +113,13 @@ def mobility_jacobian(code, q, L, Jq, T, J) -> float:
            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
     return math.sqrt(det) if det > 0.0 else 0.0
+
+
+@jit
+def mobility_jacobian_and_position(code, q, L, Jq, T, J, p, h) -> float:
+    """:func:`mobility_jacobian`, with the end-effector position ``p`` (Pinocchio's frame
+    translation) copied into h on the way.
+    """
+    for r in range(3):
+        h[r] = p[r]
+    return mobility_jacobian(code, q, L, Jq, T, J)

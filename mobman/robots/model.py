@@ -58,7 +58,12 @@ from mobman.robots.dynamics import (
     regressor_reduce,
     servo_dynamics,
 )
-from mobman.robots.kinematics import KinematicState, manipulability_gradient, mobility_jacobian
+from mobman.robots.kinematics import (
+    KinematicState,
+    manipulability_gradient,
+    mobility_jacobian,
+    mobility_jacobian_and_position,
+)
 from mobman.robots.platforms import (
     Platform,
     integrate_configuration,
@@ -281,6 +286,21 @@ class MobileManipulator:
         h = self._oMf[self.ee_frame_id].translation.copy()
         J = np.empty((3, self.nv))
         w = mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T, J)
+        return KinematicState(h, J, w)
+
+    def kinematics_into(self, q: np.ndarray, h: np.ndarray, J: np.ndarray) -> KinematicState:
+        """:meth:`kinematics` into the caller's buffers, without argument checks.
+
+        The control step's path (:meth:`mobman.control.team.TeamController.step` checks its
+        inputs once for the team): ``q`` a finite float64 (nq,) array, ``h`` a float64 (3,)
+        and ``J`` a C-contiguous float64 (3, nv) array, overwritten; the state returned holds
+        them (valid until the next call with the same buffers).
+        """
+        Jq = pin.computeFrameJacobian(
+            self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        w = mobility_jacobian_and_position(self._platform_code, q, self._wheelbase, Jq, self._T,
+                                           J, self._oMf[self.ee_frame_id].translation, h)
         return KinematicState(h, J, w)
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:

@@ -402,21 +402,28 @@ class DynamicCompensation:
             q = kernel_vector(q, r.nq, "compensation: q")
             v = kernel_vector(v, nv, "compensation: v")
             v_c = kernel_vector(v_c, nv, "compensation: v_c")
+        return self._step(q, v, v_c, dt, alpha, np.empty(nv))
+
+    def _step(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float, alpha: float,
+              v_ref: np.ndarray) -> np.ndarray:
+        """:meth:`compute` on checked float64 vectors, into ``v_ref`` (nv,), returned; ``alpha``
+        is the v_c_dot filter's coefficient for ``dt``.
+        """
         ws = self._regressor
-        if self.mode == "off":  # no model: the plain velocity limits
+        mode = self._mode
+        if mode == "off":  # no model: the plain velocity limits
             self._center[:] = 0.0
             self._vc_prev[:] = v_c
             self._have_prev = True
-            v_ref = v_c.copy()
+            v_ref[:] = v_c
             if _clip_band(v_ref, self._center, self._limit):
                 self.saturated_steps += 1
             _envelope_ratio(v_ref, self._center, self._vlimit, self._stats)
             return v_ref
-        if self._gravity:  # the gravity-holding references c of the envelope
-            Yg = pin.computeJointTorqueRegressor(r.model, self._data_g, q, self._zeros_q,
-                                                 self._zeros_q)
-            _envelope_center(Yg, ws.cols, ws.nq_p, ws.nv_p, self._chi, self._gains_v[2],
-                             self._center)
+        gravity = self._gravity
+        # the gravity-holding references c of the envelope: the regressor at rest
+        Yg = pin.computeJointTorqueRegressor(ws.model, self._data_g, q, self._zeros_q,
+                                             self._zeros_q) if gravity else _NO_REGRESSOR
         # RegressorWorkspace.fill's three steps, its two kernels fused with eq. 20 and 25's
         _error_terms_and_regressor_inputs(
             v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
@@ -424,11 +431,11 @@ class DynamicCompensation:
         )
         self._have_prev = True
         Y1, Y2 = ws.torque_regressors(q)
-        v_ref = np.empty(nv)
         status = _servo_reference_and_adaptation(
-            ws.TTd, Y1, Y2, ws.cols, ws.nq_p, ws.nv_p, v_c, self._vstate, self._gains_v,
-            self._Phi, self._chi, self._leak, self._leak_to_zero(), self._mode == "adaptive",
-            self._project, dt, self._step_gain, self._limits, v_ref, self._stats,
+            ws.TTd, Y1, Y2, Yg, gravity, ws.cols, ws.nq_p, ws.nv_p, v_c, self._vstate,
+            self._gains_v, self._Phi, self._chi, self._leak, self._leak_to_zero(),
+            mode == "adaptive", self._project, dt, self._step_gain, self._limits, v_ref,
+            self._stats,
         )
         if status:
             if status & GUARDED:
@@ -437,8 +444,8 @@ class DynamicCompensation:
                 self.saturated_steps += 1
             if status & NONFINITE:
                 self.nonfinite_steps += 1
-        self.at_bound = int(self._stats[1])
-        if self.at_bound:
+        at_bound = self.at_bound = int(self._stats[1])
+        if at_bound:
             self.at_bound_steps += 1
         return v_ref
 
@@ -515,6 +522,9 @@ def _envelope_center(Yg, cols, nq_p, nv_p, chi, H, center) -> None:
         if a < nv:
             center[a] = acc / H[a]
 
+
+#: the kernels' stand-in for the gravity regressor when the envelope needs no centre
+_NO_REGRESSOR = np.zeros((1, 1))
 
 #: status bits of ``_update``
 GUARDED = 1
@@ -608,11 +618,16 @@ def _error_terms_and_regressor_inputs(v, v_c, vstate, have_prev, alpha, dt, gain
 
 
 @jit
-def _servo_reference_and_adaptation(TTd, Y1, Y2, cols, nq_p, nv_p, v_c, vstate, gains_v, Phi,
-                                    chi, leak, leak_to_zero, adaptive, project, dt, step_gain,
-                                    limit, v_ref, stats) -> int:
-    """Phi from the Pinocchio regressors (eq. 21-22), then ``_update`` (eq. 20, 25)."""
+def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, nq_p, nv_p, v_c, vstate,
+                                    gains_v, Phi, chi, leak, leak_to_zero, adaptive, project, dt,
+                                    step_gain, limit, v_ref, stats) -> int:
+    """The envelope's centre from the gravity regressor Yg (when ``gravity``; else the centre
+    is left as it is), Phi from the Pinocchio regressors (eq. 21-22), then ``_update``
+    (eq. 20, 25).
+    """
     H = gains_v[2]
+    if gravity:
+        _envelope_center(Yg, cols, nq_p, nv_p, chi, H, vstate[4])
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
     status = _update(Phi, chi, H, v_c, vstate[2], gains_v[3], leak, leak_to_zero, adaptive, project,
                      dt, step_gain, vstate[4], limit[1], v_ref, stats)

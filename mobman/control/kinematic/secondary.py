@@ -21,7 +21,9 @@ import math
 
 import numpy as np
 
+from mobman.checks import F64
 from mobman.errors import ScenarioError
+from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
 OBJECTIVES = ("joints", "gradient")
@@ -100,7 +102,13 @@ class SecondaryObjectives:
             pull = self.k_steer * (self._steer_target(q, ee_velocity) - q[3])
             L[1] += pull if task_scale == 1.0 else task_scale * pull
         if self.objective == "joints":
-            L[r.nv_p :] = self.k_v * (self.theta_d - q[r.nq_p :])
+            k_v, theta_d = self.k_v, self.theta_d
+            if (type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
+                    and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)
+                    and type(q) is np.ndarray and q.dtype is F64 and q.shape == (r.nq,)):
+                _joint_pull(k_v, theta_d, q, r.nq_p, r.nv_p, float(task_scale), L)
+                return L
+            L[r.nv_p :] = k_v * (theta_d - q[r.nq_p :])
         else:
             L[r.nv_p :] = self.k_w * r.manipulability_gradient(q)[r.nq_p :]
         if task_scale != 1.0:
@@ -126,3 +134,13 @@ class SecondaryObjectives:
         phi = math.atan(pf.wheelbase * self.k_heading * err / (direction * max(speed, 0.1)))
         lim = 0.9 * pf.max_steer
         return min(max(phi, -lim), lim)
+
+
+@jit
+def _joint_pull(k_v, theta_d, q, nq_p, nv_p, task_scale, L) -> None:
+    """Lambda's arm entries (eq. 18), ``k_v (theta_d - theta)`` times ``task_scale``, into L."""
+    for a in range(k_v.shape[0]):
+        x = k_v[a] * (theta_d[a] - q[nq_p + a])
+        if task_scale != 1.0:
+            x *= task_scale
+        L[nv_p + a] = x
