@@ -147,9 +147,37 @@ class EnvelopeSupervisor:
         self._platform = [(int(a), int(b)) for a, b in platform_sizes]
         self._hold: list[np.ndarray] | None = None
         n = len(limits)
-        self._over_v = [np.zeros(len(x)) for x in limits]  # time beyond the ratio [s]
-        self._over_e = [np.zeros(len(x)) for x in limits]
+        # the team's checks run as one kernel over rows padded to the largest robot
+        nvs = [len(x) for x in self._limits]
+        nqs = [len(x) for x in self._lower]
+        nv_max, nq_max = max(nvs, default=0), max(nqs, default=0)
+        self._nv = np.array(nvs, dtype=np.int64)
+        self._nq = np.array(nqs, dtype=np.int64)
+        self._L = np.full((n, nv_max), np.inf)
+        self._LO = np.full((n, nq_max), -np.inf)
+        self._UP = np.full((n, nq_max), np.inf)
+        for i in range(n):
+            self._L[i, : nvs[i]] = self._limits[i]
+            self._LO[i, : nqs[i]] = self._lower[i]
+            self._UP[i, : nqs[i]] = self._upper[i]
+        self._timers = np.zeros((2, n, nv_max))  # time beyond the ratio [s], velocity / error
+        self._over_v = [self._timers[0, i, : nvs[i]] for i in range(n)]
+        self._over_e = [self._timers[1, i, : nvs[i]] for i in range(n)]
         self._at_bound_t = np.zeros(n)
+        self._n_params_arr = np.array(n_params, dtype=float)
+        #: the step's inputs as the checks read them: q (n, nq_max), v and v_c (n, nv_max),
+        #: estimates at a bound and non-finite flags (n,); :meth:`check` fills them, a caller
+        #: that fills them itself calls :meth:`check_filled`
+        self.Q = np.zeros((n, nq_max))
+        self.V = np.zeros((n, nv_max))
+        self.VC = np.zeros((n, nv_max))
+        self.at_bound = np.zeros(n, dtype=np.int64)
+        self.nonfinite = np.zeros(n, dtype=np.bool_)
+        #: row i of Q, V, VC as robot i's (nq,) and (nv,) views
+        self.q_rows = [self.Q[i, : nqs[i]] for i in range(n)]
+        self.v_rows = [self.V[i, : nvs[i]] for i in range(n)]
+        self.vc_rows = [self.VC[i, : nvs[i]] for i in range(n)]
+        self._trip_at = np.zeros(3, dtype=np.int64)  # quantity code, robot, entry
         self._e0: np.ndarray | None = None
         self.state = _OK
         self._stop_cmd: list[np.ndarray] | None = None
@@ -164,8 +192,7 @@ class EnvelopeSupervisor:
 
     def reset(self) -> None:
         """Back to ``ok`` with every timer zeroed."""
-        for a in self._over_v + self._over_e:
-            a[:] = 0.0
+        self._timers[:] = 0.0
         self._at_bound_t[:] = 0.0
         self._e0 = None
         self.state = _OK
@@ -199,56 +226,81 @@ class EnvelopeSupervisor:
         """
         if self.tripped or not self.settings.enabled:
             return
+        n = len(qs)
+        if n > len(self.q_rows):
+            raise ValueError(f"envelope check of {n} robots by a supervisor of "
+                             f"{len(self.q_rows)}")
+        q_rows, v_rows, vc_rows = self.q_rows, self.v_rows, self.vc_rows
+        for i in range(n):
+            q_rows[i][:] = qs[i]
+            v_rows[i][:] = vs[i]
+            vc_rows[i][:] = v_cs[i]
+            self.at_bound[i] = at_bound[i]
+            self.nonfinite[i] = nonfinite[i]
+        self.check_filled(t, dt, n, r_tilde)
+
+    def check_filled(self, t: float, dt: float, n: int, r_tilde: np.ndarray) -> None:
+        """:meth:`check` on the first ``n`` robots' rows of :attr:`Q`, :attr:`V`,
+        :attr:`VC`, :attr:`at_bound` and :attr:`nonfinite` as the caller filled them, and
+        the formation error ``r_tilde`` (float64).
+        """
+        if self.tripped or not self.settings.enabled:
+            return
         s = self.settings
-        e = np.abs(r_tilde)
         if self._e0 is None:
-            self._e0 = e.copy()
-        for i in range(len(qs)):
+            self._e0 = np.abs(r_tilde)
+        out = self._trip_at
+        code = _check_team(
+            n, self.Q, self.V, self.VC, self._nq, self._nv, self._L, self._LO, self._UP,
+            self._timers, self.at_bound, self.nonfinite, self._at_bound_t, self._n_params_arr,
+            s.velocity_ratio, s.hold_s, s.velocity_error_ratio, s.velocity_error_hold_s,
+            s.joint_limit_margin, s.at_bound_fraction, s.at_bound_s, dt, r_tilde, self._e0,
+            self._bound, out,
+        )
+        if code != _PASS:
+            self._report(t, code, int(out[1]), int(out[2]), r_tilde)
+
+    def _report(self, t: float, code: int, i: int, j: int, r_tilde: np.ndarray) -> None:
+        """Trip with the message of the check ``code`` failed by robot i's entry j."""
+        s = self.settings
+        if code == _NONFINITE:
+            return self._trip(t, i, "", "non_finite",
+                              "servo reference was not finite (held at its gravity "
+                              "reference)")
+        if code in (_VELOCITY, _VELOCITY_ERROR):
             lim = self._limits[i]
-            if nonfinite[i]:
-                return self._trip(t, i, "", "non_finite",
-                                  "servo reference was not finite (held at its gravity "
-                                  "reference)")
-            j = _timed_over(vs[i], lim, s.velocity_ratio, dt, self._over_v[i], s.hold_s)
-            if j >= 0:
+            v = self.v_rows[i]
+            if code == _VELOCITY:
                 return self._trip(t, i, self._inputs[i][j], "velocity",
-                                  f"velocity {abs(vs[i][j]) / lim[j]:.2f}x its limit "
+                                  f"velocity {abs(v[j]) / lim[j]:.2f}x its limit "
                                   f"{lim[j]:g} (beyond {s.velocity_ratio:g}x for "
                                   f"{self._over_v[i][j]:.2f} s, envelope.velocity_ratio)")
-            j = _timed_error(v_cs[i], vs[i], lim, s.velocity_error_ratio, dt, self._over_e[i],
-                             s.velocity_error_hold_s)
-            if j >= 0:
-                err = abs(min(max(v_cs[i][j], -lim[j]), lim[j]) - vs[i][j])
-                return self._trip(t, i, self._inputs[i][j], "velocity_error",
-                                  f"velocity error {err / lim[j]:.2f}x its limit (beyond "
-                                  f"{s.velocity_error_ratio:g}x for {self._over_e[i][j]:.2f} s, "
-                                  "envelope.velocity_error_ratio)")
-            j = _beyond(qs[i], self._lower[i], self._upper[i], s.joint_limit_margin)
-            if j >= 0:
-                lo, hi = self._lower[i][j], self._upper[i][j]
-                return self._trip(t, i, self._joints[i][j], "joint_limit",
-                                  f"position {qs[i][j]:.4f} outside its limits "
-                                  f"[{lo:.4f}, {hi:.4f}] by more than "
-                                  f"{s.joint_limit_margin:g} (envelope.joint_limit_margin)")
-            if at_bound[i] > s.at_bound_fraction * self._n_params[i]:
-                self._at_bound_t[i] += dt
-                if self._at_bound_t[i] >= s.at_bound_s:
-                    return self._trip(t, i, "", "estimates_at_bound",
-                                      f"{at_bound[i]} of {self._n_params[i]} parameter "
-                                      f"estimates at a bound for {self._at_bound_t[i]:.1f} s "
-                                      "(envelope.at_bound_s)")
-            else:
-                self._at_bound_t[i] = 0.0
-        grown = e - self._e0
-        bound = self._bound
-        k = int(np.argmax(grown - bound))
-        if grown[k] > bound[k]:
-            robot = -1 if k < 9 else (k - 9) // 3 + 3
-            unit = "rad" if self._angles[k] else "m"
-            field = "error_rad" if self._angles[k] else "error_m"
-            self._trip(t, robot, "", "formation_error",
-                       f"formation error {e[k]:.3f} {unit} in r[{k}], {grown[k]:.3f} {unit} "
-                       f"beyond its start (envelope.{field})")
+            v_c = self.vc_rows[i]
+            err = abs(min(max(v_c[j], -lim[j]), lim[j]) - v[j])
+            return self._trip(t, i, self._inputs[i][j], "velocity_error",
+                              f"velocity error {err / lim[j]:.2f}x its limit (beyond "
+                              f"{s.velocity_error_ratio:g}x for {self._over_e[i][j]:.2f} s, "
+                              "envelope.velocity_error_ratio)")
+        if code == _JOINT_LIMIT:
+            lo, hi = self._lower[i][j], self._upper[i][j]
+            return self._trip(t, i, self._joints[i][j], "joint_limit",
+                              f"position {self.q_rows[i][j]:.4f} outside its limits "
+                              f"[{lo:.4f}, {hi:.4f}] by more than "
+                              f"{s.joint_limit_margin:g} (envelope.joint_limit_margin)")
+        if code == _AT_BOUND:
+            return self._trip(t, i, "", "estimates_at_bound",
+                              f"{int(self.at_bound[i])} of {self._n_params[i]} parameter "
+                              f"estimates at a bound for {self._at_bound_t[i]:.1f} s "
+                              "(envelope.at_bound_s)")
+        k = j
+        e = abs(float(r_tilde[k]))
+        grown = e - float(self._e0[k])
+        robot = -1 if k < 9 else (k - 9) // 3 + 3
+        unit = "rad" if self._angles[k] else "m"
+        field = "error_rad" if self._angles[k] else "error_m"
+        self._trip(t, robot, "", "formation_error",
+                   f"formation error {e:.3f} {unit} in r[{k}], {grown:.3f} {unit} "
+                   f"beyond its start (envelope.{field})")
 
     # ------------------------------------------------------------------ the stop
     def stop_commands(self, dt: float, qs: list[np.ndarray],
@@ -290,6 +342,61 @@ class EnvelopeSupervisor:
                    f"not at rest {took:.2f} s after the trip")
             self.state = self.state._replace(status="stopped",
                                              reason=f"{self.state.reason} ({how})")
+
+
+#: the codes of :func:`_check_team`: all checks passed, or the first that failed
+_PASS, _NONFINITE, _VELOCITY, _VELOCITY_ERROR, _JOINT_LIMIT, _AT_BOUND, _FORMATION = range(7)
+
+
+@jit
+def _check_team(n, Q, V, VC, nq, nv, L, LO, UP, timers, at_bound, nonfinite, at_bound_t,
+                n_params, v_ratio, hold, e_ratio, e_hold, margin, ab_fraction, ab_s, dt,
+                r_tilde, e0, bound, out) -> int:
+    """Every check of a step, robot by robot in order (module doc), then the formation
+    error; stops at the first failure (later robots' timers do not advance), whose code it
+    returns with ``out = (code, robot, entry)``.
+    """
+    for i in range(n):
+        a, b = nv[i], nq[i]
+        out[1] = i
+        out[2] = -1
+        if nonfinite[i]:
+            out[0] = _NONFINITE
+            return _NONFINITE
+        j = _timed_over(V[i, :a], L[i, :a], v_ratio, dt, timers[0, i, :a], hold)
+        if j >= 0:
+            out[0], out[2] = _VELOCITY, j
+            return _VELOCITY
+        j = _timed_error(VC[i, :a], V[i, :a], L[i, :a], e_ratio, dt, timers[1, i, :a], e_hold)
+        if j >= 0:
+            out[0], out[2] = _VELOCITY_ERROR, j
+            return _VELOCITY_ERROR
+        j = _beyond(Q[i, :b], LO[i, :b], UP[i, :b], margin)
+        if j >= 0:
+            out[0], out[2] = _JOINT_LIMIT, j
+            return _JOINT_LIMIT
+        if at_bound[i] > ab_fraction * n_params[i]:
+            at_bound_t[i] += dt
+            if at_bound_t[i] >= ab_s:
+                out[0] = _AT_BOUND
+                return _AT_BOUND
+        else:
+            at_bound_t[i] = 0.0
+    # the formation error's growth: its first largest excess over the bound (NaN first)
+    k = -1
+    worst = -math.inf
+    for m in range(r_tilde.shape[0]):
+        x = (abs(r_tilde[m]) - e0[m]) - bound[m]
+        if x != x:
+            k = m
+            break
+        if x > worst or k < 0:
+            worst = x
+            k = m
+    if k >= 0 and abs(r_tilde[k]) - e0[k] > bound[k]:
+        out[0], out[1], out[2] = _FORMATION, -1, k
+        return _FORMATION
+    return _PASS
 
 
 @jit

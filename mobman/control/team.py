@@ -262,6 +262,8 @@ class TeamController:
         self._kss: list[Any] = [None] * self.n
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
+        self._nq = np.array([d[0] for d in self._dims], dtype=np.int64)
+        self._nv = np.array([d[1] for d in self._dims], dtype=np.int64)
         self._no_scans = (None,) * self.n
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
@@ -567,9 +569,14 @@ class TeamController:
         t = float(t)
         qs = self._state(q, "q", 0)
         vs = self._state(v, "v", 1)
-        for i in range(self.n):
-            if not _finite2(qs[i], vs[i]):
-                self._not_finite(qs, vs, i)
+        envelope = self.envelope
+        q_rows, v_rows = envelope.q_rows, envelope.v_rows
+        for i in range(self.n):  # the team's state in one (n, nq_max) and one (n, nv_max) array
+            q_rows[i][:] = qs[i]
+            v_rows[i][:] = vs[i]
+        bad = _first_not_finite(envelope.Q, envelope.V, self._nq, self._nv)
+        if bad >= 0:
+            self._not_finite(qs, vs, bad)
         readings = self._scans(scans)
         robots, x = self.robots, self._x
         kss, hs, Js = self._kss, self._h, self._J
@@ -606,13 +613,11 @@ class TeamController:
         # from here on the layers' states advance: a failure below consumes this t
         self._t_prev = t
         self.steps += 1
-        envelope = self.envelope
         if envelope.tripped:
             return self._stopping(t, dt, qs, vs, clearance, x, cmd, plan, gov)
         clock = time.perf_counter
         t_kin = t_comp = 0.0
         v_refs, v_cs, diags, fallbacks = [], [], [], []
-        at_bound, nonfinite = [], []
         for i, rc in enumerate(robots):  # the kinematic layer of every robot
             qi, vi = qs[i], vs[i]
             av = rc.avoidance
@@ -637,6 +642,7 @@ class TeamController:
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter
+        vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             qi, vi, v_c = qs[i], vs[i], v_cs[i]
             av, kin, comp = rc.avoidance, rc.kinematic, rc.compensation
@@ -651,8 +657,9 @@ class TeamController:
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
             v_refs.append(v_ref)
-            at_bound.append(comp.at_bound)
-            nonfinite.append(comp.nonfinite_steps != nf0 or not _finite1(v_c))
+            vc_rows[i][:] = v_c
+            at_bound[i] = comp.at_bound
+            nonfinite[i] = comp.nonfinite_steps != nf0 or not _finite1(v_c)
             diags.append(RobotDiagnostics(
                 kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
                 comp.guarded_steps, ratio, None if av is None else av.nearest,
@@ -661,7 +668,7 @@ class TeamController:
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
-        envelope.check(t, dt, qs, vs, v_cs, at_bound, nonfinite, cmd.r_tilde)
+        envelope.check_filled(t, dt, self.n, cmd.r_tilde)
         return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
                            plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
                            filt)
@@ -742,10 +749,7 @@ class TeamController:
         if not self._avoiding:
             return clearance
         xy, yaw = self._xy, self._yaw
-        for i, q in enumerate(qs):
-            xy[i, 0] = q[0]
-            xy[i, 1] = q[1]
-            yaw[i] = q[2]
+        _platform_poses(self.envelope.Q, xy, yaw)  # the step filled Q with qs
         index, gap, angle = self._mate_index, self._mate_gap, self._mate_angle
         nearest_teammates(xy, yaw, self._radii, index, gap, angle)
         robots = self.robots
@@ -841,15 +845,27 @@ def _layout(model: MobileManipulator, name: str) -> str:
 
 
 @jit
-def _finite2(a: np.ndarray, b: np.ndarray) -> bool:
-    """True if every entry of the 1-D arrays a and b is finite."""
-    for i in range(a.shape[0]):
-        if not math.isfinite(a[i]):
-            return False
-    for i in range(b.shape[0]):
-        if not math.isfinite(b[i]):
-            return False
-    return True
+def _first_not_finite(Q: np.ndarray, V: np.ndarray, nq: np.ndarray, nv: np.ndarray) -> int:
+    """The first robot i whose row of Q (its nq[i] entries) or V (nv[i]) holds a non-finite
+    entry, or -1.
+    """
+    for i in range(Q.shape[0]):
+        for j in range(nq[i]):
+            if not math.isfinite(Q[i, j]):
+                return i
+        for j in range(nv[i]):
+            if not math.isfinite(V[i, j]):
+                return i
+    return -1
+
+
+@jit
+def _platform_poses(Q: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> None:
+    """The platforms' x, y and yaw (the first entries of every row of Q) into xy and yaw."""
+    for i in range(Q.shape[0]):
+        xy[i, 0] = Q[i, 0]
+        xy[i, 1] = Q[i, 1]
+        yaw[i] = Q[i, 2]
 
 
 @jit
