@@ -7,8 +7,12 @@ environment, lasers, the loop) <- :mod:`mobman.viz` (scene, live view, replay, f
 :mod:`mobman.experiments` (scenarios, runs, sweeps, bench) <- :mod:`mobman.cli`.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from mobman import _legacy
-from mobman.control.team import RobotController, RobotDiagnostics, TeamCommand, TeamController
 from mobman.errors import (
     ControlError,
     FormationError,
@@ -20,11 +24,39 @@ from mobman.errors import (
     SolverError,
     URDFError,
 )
-from mobman.robots.catalog import BUNDLED, load_robot
-from mobman.robots.model import MobileManipulator
-from mobman.robots.spec import RobotSpec
 
 _legacy.install()
+
+#: The names exported from the layers, imported on first access (``import mobman`` stays
+#: light: Pinocchio, Numba and the layers load when one of them is used).
+_LAZY = {
+    "BUNDLED": "mobman.robots.catalog",
+    "load_robot": "mobman.robots.catalog",
+    "MobileManipulator": "mobman.robots.model",
+    "RobotSpec": "mobman.robots.spec",
+    "RobotController": "mobman.control.team",
+    "RobotDiagnostics": "mobman.control.team",
+    "TeamCommand": "mobman.control.team",
+    "TeamController": "mobman.control.team",
+}
+#: The subpackages, imported on first access as attributes (``mobman.control``).
+_SUBPACKAGES = ("control", "deployment", "experiments", "robots", "viz", "world", "cli", "jit",
+                "checks", "files", "boundary", "errors")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f"mobman.{name}")
+    raise AttributeError(f"module 'mobman' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBPACKAGES))
+
 
 __version__ = "0.1.0"
 

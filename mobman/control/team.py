@@ -581,7 +581,7 @@ class TeamController:
         robots, x = self.robots, self._x
         kss, hs, Js = self._kss, self._h, self._J
         for i, rc in enumerate(robots):  # the kinematics pass: h into x, J into its buffer
-            kss[i] = rc.model.kinematics_into(qs[i], hs[i], Js[i])
+            kss[i] = rc.model._kinematics_into(qs[i], hs[i], Js[i])
         clearance = self._observe(qs, readings)
         # ---- formation acquisition: decided at the first step, the move before tracking
         acq = self.acquisition

@@ -288,7 +288,7 @@ class MobileManipulator:
         w = mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T, J)
         return KinematicState(h, J, w)
 
-    def kinematics_into(self, q: np.ndarray, h: np.ndarray, J: np.ndarray) -> KinematicState:
+    def _kinematics_into(self, q: np.ndarray, h: np.ndarray, J: np.ndarray) -> KinematicState:
         """:meth:`kinematics` into the caller's buffers, without argument checks.
 
         The control step's path (:meth:`mobman.control.team.TeamController.step` checks its

@@ -7,7 +7,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.linalg import expm
 
 from mobman.checks import positive, positive_array
 
@@ -97,6 +96,8 @@ class ImpedanceFilter:
                 [0.0, 0.0, 0.0],
             ]
         )
+        from scipy.linalg import expm  # SciPy loads when a filter is built
+
         e = expm(augmented * dt)
         return np.array([e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2]])
 

@@ -22,14 +22,30 @@ from mobman.control.kinematic.base import (
     PlatformConstraint,
 )
 from mobman.control.kinematic.pinv import PseudoInverseController
-from mobman.control.kinematic.qp import QPController
 from mobman.errors import ScenarioError, did_you_mean
+
+
+def _qp_controller(robot: Any, gains: KinematicGains, **options: Any) -> KinematicController:
+    """:class:`mobman.control.kinematic.qp.QPController` (its solvers imported on first use)."""
+    from mobman.control.kinematic.qp import QPController
+
+    return QPController(robot, gains, **options)
+
 
 #: The kinematic controllers by registry name.
 KINEMATIC_METHODS: dict[str, Callable[..., KinematicController]] = {
     "pinv": PseudoInverseController,
-    "qp": QPController,
+    "qp": _qp_controller,
 }
+
+
+def __getattr__(name: str) -> Any:
+    """``QPController``, imported on first access (the QP solvers load with it)."""
+    if name == "QPController":
+        from mobman.control.kinematic.qp import QPController
+
+        return QPController
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_kinematic_controller(
