@@ -87,6 +87,68 @@ def test_quick_peers_report_pink_next_to_mobman(quick_json) -> None:
     assert "peer: pink" in format_report(res)
 
 
+def test_quick_json_has_the_ratios_of_the_targets(quick_json) -> None:
+    from mobman.experiments.bench import TARGETS
+
+    res = json.loads(quick_json[1])
+    rat = res["ratios"]
+    fl = res["floor_us"]["control_step"]
+    vals = rat["values"]
+    assert vals["team_step_over_floor_n3"] == pytest.approx(
+        res["team_step_n_us"]["3"]["median"] / fl)
+    assert res["team_step_us"] == res["team_step_n_us"]["3"]
+    assert vals["step_pinv_over_floor"] == pytest.approx(res["step_us"]["pinv"]["median"] / fl)
+    loop = 1e3 / (res["rtf_experiment1"]["median"] * 3)
+    assert vals["loop_over_floor_experiment1"] == pytest.approx(loop / res["loop_floor_us"])
+    assert res["loop_floor_us"] == pytest.approx(
+        res["floor_us"]["plant_tick"] + fl / 10.0)
+    for key, (op, bound) in rat["targets"].items():
+        assert TARGETS[key] == (op, bound)
+        assert rat["met"][key] == (vals[key] <= bound if op == "<=" else vals[key] >= bound)
+    mj = res.get("mujoco")
+    if mj is not None:
+        assert mj["mj_step_us"]["median"] > 0
+        assert vals["mujoco_tick_over_mj_step"] == pytest.approx(mj["tick_over_mj_step"])
+    for name in ("pink", "mink"):
+        assert (name in res["peers"]) != (name in res["peers_skipped"])
+        if name in res["peers"]:
+            assert f"qp_over_{name}" in vals
+    assert isinstance(res["thread_pools"], list)
+    text = format_report(res)
+    assert "team_step_over_floor_n3" in text and "bare mj_step" in text
+
+
+def test_a_missing_peer_is_skipped_with_a_line(monkeypatch) -> None:
+    import builtins
+
+    real = builtins.__import__
+
+    def no_mink(name, *args, **kwargs):
+        if name == "mink":
+            raise ImportError("no mink")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_mink)
+    from mobman.experiments.bench_peers import mink_peer
+
+    assert mink_peer(1, 1) is None
+
+
+def test_callgrind_without_valgrind_says_so(monkeypatch, tmp_path) -> None:
+    import shutil
+
+    from mobman.experiments import bench_callgrind
+
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    got = bench_callgrind.callgrind_counts(10)
+    assert got == {"available": False, "reason": "valgrind is not installed (on PATH)"}
+    dump = tmp_path / "callgrind.out.1"
+    dump.write_text("version: 1\ncreator: callgrind\nevents: Ir\nsummary: 123456\n")
+    assert bench_callgrind._total(dump) == 123456
+    with pytest.raises(ValueError):
+        bench_callgrind.callgrind_counts(0)
+
+
 def test_summarize_statistics() -> None:
     st = summarize([4.0, 1.0, 3.0, 2.0, 5.0])
     assert st == {"median": 3.0, "q1": 2.0, "q3": 4.0, "min": 1.0, "max": 5.0, "n": 5}

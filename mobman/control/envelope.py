@@ -352,15 +352,20 @@ _PASS, _NONFINITE, _VELOCITY, _VELOCITY_ERROR, _JOINT_LIMIT, _AT_BOUND, _FORMATI
 def _check_team(n, Q, V, VC, nq, nv, L, LO, UP, timers, at_bound, nonfinite, at_bound_t,
                 n_params, v_ratio, hold, e_ratio, e_hold, margin, ab_fraction, ab_s, dt,
                 r_tilde, e0, bound, out) -> int:
-    """Every check of a step, robot by robot in order (module doc), then the formation
-    error; stops at the first failure (later robots' timers do not advance), whose code it
+    """Every check of a step, robot by robot in order (module doc; a kinematic command with a
+    non-finite entry counts as a non-finite servo reference), then the formation error;
+    stops at the first failure (later robots' timers do not advance), whose code it
     returns with ``out = (code, robot, entry)``.
     """
     for i in range(n):
         a, b = nv[i], nq[i]
         out[1] = i
         out[2] = -1
-        if nonfinite[i]:
+        bad = nonfinite[i]
+        for j in range(a):
+            if not math.isfinite(VC[i, j]):
+                bad = True
+        if bad:
             out[0] = _NONFINITE
             return _NONFINITE
         j = _timed_over(V[i, :a], L[i, :a], v_ratio, dt, timers[0, i, :a], hold)

@@ -659,7 +659,7 @@ class TeamController:
             v_refs.append(v_ref)
             vc_rows[i][:] = v_c
             at_bound[i] = comp.at_bound
-            nonfinite[i] = comp.nonfinite_steps != nf0 or not _finite1(v_c)
+            nonfinite[i] = comp.nonfinite_steps != nf0  # a non-finite v_c: the envelope's check
             diags.append(RobotDiagnostics(
                 kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
                 comp.guarded_steps, ratio, None if av is None else av.nearest,
@@ -866,12 +866,3 @@ def _platform_poses(Q: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> None:
         xy[i, 0] = Q[i, 0]
         xy[i, 1] = Q[i, 1]
         yaw[i] = Q[i, 2]
-
-
-@jit
-def _finite1(a: np.ndarray) -> bool:
-    """True if every entry of the 1-D array a is finite."""
-    for i in range(a.shape[0]):
-        if not math.isfinite(a[i]):
-            return False
-    return True

@@ -1,0 +1,210 @@
+"""The team step's batched pieces: the kinematics pass into buffers, eq. 18's kernel, the
+envelope's one-kernel checks against the per-robot rules, the step's memory, the light import.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from mobman.control.envelope import EnvelopeSettings, EnvelopeSupervisor
+from mobman.control.kinematic.secondary import SecondaryObjectives
+from mobman.robots.catalog import load_robot
+
+
+@pytest.mark.parametrize("name", ["paper", "panda-omni", "kinova-carlike"])
+def test_kinematics_into_is_kinematics_bitwise(name) -> None:
+    robot = load_robot(name)
+    rng = np.random.default_rng(3)
+    h, J = np.empty(3), np.empty((3, robot.nv))
+    for _ in range(5):
+        q = robot.neutral() + rng.uniform(-0.3, 0.3, robot.nq)
+        ref = robot.kinematics(q)
+        got = robot._kinematics_into(q, h, J)
+        assert got.h is h and got.J is J
+        assert h.tobytes() == ref.h.tobytes() and J.tobytes() == ref.J.tobytes()
+        assert got.w == ref.w
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5, 0.0])
+def test_joint_pull_kernel_is_the_numpy_expression(scale) -> None:
+    robot = load_robot("paper")
+    rng = np.random.default_rng(4)
+    theta_d = rng.uniform(-1, 1, robot.n_arm)
+    sec = SecondaryObjectives(robot, theta_d, k_v=rng.uniform(0.5, 2.0, robot.n_arm))
+    q = robot.neutral() + rng.uniform(-0.5, 0.5, robot.nq)
+    platform = np.array([0.1, -0.2])[: robot.nv_p]
+    got = sec.compute(q, platform, None, scale).copy()
+    ref = np.empty(robot.nv)
+    ref[: robot.nv_p] = platform
+    ref[robot.nv_p :] = sec.k_v * (theta_d - q[robot.nq_p :])
+    if scale != 1.0:
+        ref[robot.nv_p :] *= scale
+    assert got.tobytes() == ref.tobytes()
+    sec.theta_d = list(theta_d)  # not an array: the NumPy path, the same values
+    assert sec.compute(q, platform, None, scale).tobytes() == ref.tobytes()
+
+
+class _Reference:
+    """The envelope's per-robot rules (module doc of mobman.control.envelope), in Python."""
+
+    def __init__(self, s, limits, lower, upper, n_params, bound):
+        self.s, self.limits, self.lower, self.upper = s, limits, lower, upper
+        self.n_params, self.bound = n_params, bound
+        self.over_v = [np.zeros(len(x)) for x in limits]
+        self.over_e = [np.zeros(len(x)) for x in limits]
+        self.ab_t = np.zeros(len(limits))
+        self.e0 = None
+
+    @staticmethod
+    def _advance(timer, j, over, dt, hold):
+        if over:
+            timer[j] += dt
+            return timer[j] >= hold - 1e-12
+        if timer[j] > 0.0:
+            timer[j] = max(timer[j] - dt / 3.0, 0.0)
+        return False
+
+    def check(self, dt, qs, vs, vcs, at_bound, nonfinite, r_tilde):
+        s = self.s
+        e = np.abs(r_tilde)
+        if self.e0 is None:
+            self.e0 = e.copy()
+        for i in range(len(qs)):
+            lim = self.limits[i]
+            if nonfinite[i] or not np.all(np.isfinite(vcs[i])):
+                return ("non_finite", i)
+            first = -1
+            for j in range(len(vs[i])):
+                if self._advance(self.over_v[i], j, abs(vs[i][j]) > s.velocity_ratio * lim[j],
+                                 dt, s.hold_s) and first < 0:
+                    first = j
+            if first >= 0:
+                return ("velocity", i, first)
+            for j in range(len(vs[i])):
+                c = min(max(vcs[i][j], -lim[j]), lim[j])
+                if self._advance(self.over_e[i], j,
+                                 abs(c - vs[i][j]) > s.velocity_error_ratio * lim[j], dt,
+                                 s.velocity_error_hold_s) and first < 0:
+                    first = j
+            if first >= 0:
+                return ("velocity_error", i, first)
+            m = s.joint_limit_margin
+            bad = [j for j in range(len(qs[i]))
+                   if qs[i][j] < self.lower[i][j] - m or qs[i][j] > self.upper[i][j] + m]
+            if bad:
+                return ("joint_limit", i, bad[0])
+            if at_bound[i] > s.at_bound_fraction * self.n_params[i]:
+                self.ab_t[i] += dt
+                if self.ab_t[i] >= s.at_bound_s:
+                    return ("estimates_at_bound", i)
+            else:
+                self.ab_t[i] = 0.0
+        grown = e - self.e0
+        k = int(np.argmax(grown - self.bound))
+        if grown[k] > self.bound[k]:
+            return ("formation_error", k)
+        return None
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_envelope_kernel_follows_the_per_robot_rules(seed) -> None:
+    rng = np.random.default_rng(seed)
+    n, dt = 4, 0.01
+    nvs = [int(rng.integers(2, 6)) for _ in range(n)]
+    nqs = [nv + 1 for nv in nvs]
+    limits = [rng.uniform(0.5, 2.0, nv) for nv in nvs]
+    lower = [np.where(rng.random(nq) < 0.5, -1.0, -np.inf) for nq in nqs]
+    upper = [-lo for lo in lower]
+    n_params = [10 * nv for nv in nvs]
+    s = EnvelopeSettings(hold_s=0.05, velocity_error_hold_s=0.05, at_bound_s=0.05,
+                         error_m=0.3, error_rad=0.5)
+    angles = np.zeros(3 * n, dtype=bool)
+    angles[[2, 5]] = True
+    sup = EnvelopeSupervisor(s, limits, lower, upper, [[f"v{j}" for j in range(nv)]
+                                                     for nv in nvs],
+                             [[f"q{j}" for j in range(nq)] for nq in nqs], n_params,
+                             [f"R{i}" for i in range(n)], angles, [(3, 2)] * n)
+    ref = _Reference(s, limits, lower, upper, n_params, np.where(angles, 0.5, 0.3))
+    r0 = rng.uniform(-0.1, 0.1, 3 * n)
+    for step in range(300):
+        grow = 1.0 + step / 100.0
+        qs = [rng.uniform(-1.05, 1.05, nq) for nq in nqs]
+        vs = [rng.uniform(-2.6, 2.6, nv) * lim for nv, lim in zip(nvs, limits, strict=True)]
+        vcs = [v + rng.normal(0.0, 0.6, len(v)) for v in vs]
+        at_bound = [int(rng.integers(0, p + 1)) for p in n_params]
+        nonfinite = [bool(rng.random() < 0.002) for _ in range(n)]
+        if rng.random() < 0.003:
+            vcs[int(rng.integers(n))][0] = math.nan
+        r_tilde = r0 * grow
+        want = ref.check(dt, qs, vs, vcs, at_bound, nonfinite, r_tilde)
+        sup.check(step * dt, dt, qs, vs, vcs, at_bound, nonfinite, r_tilde)
+        st = sup.state
+        if want is None:
+            assert st.status == "ok", (step, st)
+            continue
+        assert st.status == "stopping" and st.quantity == want[0], (step, st, want)
+        if want[0] == "formation_error":
+            k = want[1]
+            assert st.robot == (-1 if k < 9 else (k - 9) // 3 + 3)
+            assert f"r[{k}]" in st.reason
+        else:
+            assert st.robot == want[1]
+            if len(want) == 3:
+                assert st.joint == (f"q{want[2]}" if want[0] == "joint_limit"
+                                    else f"v{want[2]}")
+        for a, b in zip(sup._over_v + sup._over_e, ref.over_v + ref.over_e, strict=True):
+            assert np.array_equal(a, b)
+        break
+    else:
+        pytest.fail("the supervisor never tripped")
+
+
+def test_the_step_keeps_nothing_and_holds_little_at_once() -> None:
+    from mobman.experiments.bench_layers import recorded_team, replay
+
+    team, ts, qs, vs = recorded_team(3, 120)
+    step = replay(team, ts, qs, vs)
+    for _ in range(60):
+        step()  # kernels loaded, buffers built
+    peaks = np.zeros(50)  # allocated before tracing: the loop itself keeps nothing
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        for k in range(50):
+            tracemalloc.reset_peak()
+            before = tracemalloc.get_traced_memory()[0]
+            cmd = step()
+            peaks[k] = tracemalloc.get_traced_memory()[1] - before
+            del cmd
+        kept = tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+    # the step keeps nothing from one call to the next (no list or buffer grows)
+    assert kept < 1024, kept
+    # at most: its command (the returned arrays and diagnostics) and one robot's Pinocchio
+    # results (the Jacobian, three torque regressors) at a time, plus Python's small objects
+    cmd = step()
+    arrays = [a for a in cmd if isinstance(a, np.ndarray)] + list(cmd.v_ref) + list(cmd.v_c)
+    out_bytes = sum(a.nbytes for a in arrays)
+    pin_bytes = max(8 * (6 * m.nq + 3 * m.nq * 10 * (m.model.njoints - 1))
+                    for m in team.models)
+    assert max(peaks) < out_bytes + pin_bytes + 6000 * team.n, (max(peaks), out_bytes,
+                                                                 pin_bytes)
+
+
+def test_import_mobman_loads_no_layer_until_used() -> None:
+    code = ("import sys, mobman; heavy = [m for m in ('numba', 'scipy', 'pinocchio', "
+            "'qpsolvers', 'mujoco', 'zenoh', 'mobman.control.team') if m in sys.modules]; "
+            "print(heavy); assert mobman.TeamController.__name__ == 'TeamController'; "
+            "assert 'mobman.control.team' in sys.modules; assert 'load_robot' in dir(mobman); "
+            "import mobman.control.kinematic as k; assert 'qpsolvers' not in sys.modules; "
+            "assert k.QPController.__name__ == 'QPController'")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
