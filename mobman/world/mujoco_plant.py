@@ -106,7 +106,7 @@ class MujocoPlant:
         self.internal_force = math.nan  #: |internal force| of the rigid object now [N]
         self.t = 0.0
         mujoco.mj_forward(self.model, self.data)
-        self._warning_counts = [int(w.number) for w in self.data.warning]
+        self._warning_counts = self.data.warning.number.tolist()
         self._warned: set[str] = set()
         self._qpos0 = self.data.qpos.copy()  # the initial state, a keyframe of scene.xml
         self._read()
@@ -213,7 +213,7 @@ class MujocoPlant:
         ctrl = d.ctrl
         for i, r in enumerate(self._robots):
             u = np.asarray(v_refs[i], dtype=float)
-            if u.shape != (len(r["acts"]),) or not np.all(np.isfinite(u)):
+            if u.shape != (len(r["acts"]),) or not np.isfinite(u).all():
                 raise SimulationError(f"plant step of {self.models[i].name}: the servo "
                                       "reference must be finite, one per mobility input")
             ctrl[r["acts"]] = u
@@ -230,7 +230,7 @@ class MujocoPlant:
                 mujoco.mj_step(m, d)
                 tk += self.plant_dt
         self._check_health(t, t + duration)
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             raise SimulationError(f"MuJoCo's state became non-finite at t = {t + duration:.3f} s")
         self.t = t + duration
         self._read()
@@ -249,7 +249,7 @@ class MujocoPlant:
             SimulationError: a fatal warning, with its cause (also in ``scene.warnings``).
 
         """
-        counts = [int(w.number) for w in self.data.warning]
+        counts = self.data.warning.number.tolist()
         seen = self._warning_counts
         if counts == seen:
             return
@@ -434,11 +434,17 @@ class MujocoPlant:
                    lambda key: {"robot": key[0], "bodies": list(key[1:])})
 
     def _body_pair(self, g1: int, g2: int, i: int) -> tuple[str, str]:
-        """The names of the bodies of geoms g1, g2 of robot i (without the scene's prefix)."""
-        m, p = self.model, self.scene.robots[i].prefix
-        n1, n2 = sorted((m.body(int(m.geom_bodyid[g1])).name,
-                         m.body(int(m.geom_bodyid[g2])).name))
-        return n1.removeprefix(p), n2.removeprefix(p)
+        """The names of the bodies of geoms g1, g2 of robot i (without the scene's prefix),
+        looked up once per pair of geoms.
+        """
+        names = self.__dict__.setdefault("_pair_names", {})
+        got = names.get((g1, g2))
+        if got is None:
+            m, p = self.model, self.scene.robots[i].prefix
+            n1, n2 = sorted((m.body(int(m.geom_bodyid[g1])).name,
+                             m.body(int(m.geom_bodyid[g2])).name))
+            got = names[(g1, g2)] = (n1.removeprefix(p), n2.removeprefix(p))
+        return got
 
     def self_contacts(self) -> list[dict]:
         """Every interval of a robot's bodies touching each other (those that touch at rest are
