@@ -6,11 +6,12 @@ same code executes on the same inputs does not (to a few parts per million: the 
 the interpreter's caches). One child process, started under ``valgrind --tool=callgrind``,
 builds experiment 1's controller, warms it up on the recorded states of a closed-loop run
 (:func:`mobman.experiments.bench_layers.recorded_team`, recorded by the parent and replayed
-from a reset), then runs N
-team steps and N floor calls (``computeFrameJacobian`` + two ``computeJointTorqueRegressor``
-on the first robot, from Python as the timed floor is). Callgrind's counters are zeroed
-before each part (at a call of the C library's ``usleep(0)``) and dumped after it (at a call
-of ``ualarm(0, 0)``), so imports, building and warm-up are not counted.
+from a reset), then runs N team steps and N floor calls (``computeFrameJacobian`` + two
+``computeJointTorqueRegressor`` on the first robot, from Python as the timed floor is).
+Callgrind's counters are zeroed before each part (at the ``nanosleep`` of the C library's
+``usleep(0)``) and dumped after it (at the ``setitimer`` of ``ualarm(0, 0)``: functions the
+interpreter does not call otherwise, and named even in a C library without symbols), so
+imports, building and warm-up are not counted.
 """
 
 from __future__ import annotations
@@ -133,7 +134,7 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
         np.savez(rec, t=np.asarray(ts), q=q_arr, v=v_arr)
         out = Path(tmp) / "callgrind.out"
         cmd = [valgrind, "--tool=callgrind", f"--callgrind-out-file={out}",
-               "--zero-before=usleep", "--dump-before=ualarm", sys.executable, "-c", CHILD,
+               "--zero-before=nanosleep", "--dump-before=setitimer", sys.executable, "-c", CHILD,
                str(steps), str(warmup), str(n), str(rec)]
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd,
                               timeout=timeout_s, check=False)
