@@ -152,8 +152,11 @@ def test_adaptation_reduces_velocity_error_with_wrong_parameters_and_payload():
     assert np.all(np.isfinite(chis))
 
 
+@pytest.mark.slow
 def test_estimates_stay_bounded_under_sigma_modification_over_a_long_run():
-    """Eq. 34: v~ and chi~ ultimately bounded. 120 s with persistent excitation."""
+    """Eq. 34: v~ and chi~ ultimately bounded. 120 s with persistent excitation (with
+    ``pytest -m slow``; tests/test_bounded_adaptation.py bounds the estimates by the box in
+    closed loop on every bundled robot)."""
     chi0 = R.perturbed_parameters(0.3, np.random.default_rng(5))
     errs, chis = run_velocity_tracking("adaptive", chi0, duration=120)
     norms = np.linalg.norm(chis, axis=1)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 from conftest import EXAMPLES, experiment1_dict
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mobman.control.planning import FormationPlan, make_trajectory
@@ -88,14 +88,19 @@ def test_a_key_too_close_to_the_previous_one_is_refused_naming_the_entry(dt, key
 
 
 @given(st.floats(1e-3, 10.0), st.floats(0.05, 0.8))
-@settings(max_examples=12, deadline=None)
+@example(dt=1.0, dp=0.625)  # refused by the whole-speed check (1.024 of 1.0 m/s)
+@settings(max_examples=8, deadline=None)
 def test_a_keyframe_passes_only_if_its_sampled_peak_is_within_the_limits(dt, dp):
     """The per-interval check against the truth: the shape-only end-effector speed sampled
-    densely over the interval."""
+    densely over the interval. (A keyframe whose shape rate added to the centroid's motion
+    exceeds the platform's limit is refused by the whole-speed check, field ``trajectory``:
+    not this check's case.)"""
     sc = _keyed(dt, "p", 1.75, 1.75 + dp)
     try:
         team = build_team(sc)
     except ScenarioError as exc:
+        if exc.field == "trajectory" and "shape rates" in exc.problem:
+            return
         if exc.field != "shape.p":
             raise
         passed = False

@@ -108,8 +108,10 @@ def test_a_cylinder_on_the_line_is_passed_slowly_with_the_governor(tmp_path, cap
     assert f"reached {reached:.1f} s of the 60.0 s trajectory" in out
 
 
+@pytest.mark.slow
 def test_ten_heterogeneous_robots_meet_a_cylinder_without_contact(tmp_path):
-    """Not tuned for: the ten-robot chain (three platform kinds) with a cylinder on its path."""
+    """Not tuned for: the ten-robot chain (three platform kinds) with a cylinder on its path
+    (with ``pytest -m slow``; the safety filter's adversarial runs meet cylinders by default)."""
     _, s = _run(tmp_path, EXAMPLES / "ten_robots.toml",
                 ['environment.obstacles=[{kind="cylinder", center=[3.0, 0.0], radius=0.2, '
                  'height=0.2}]'], "ten")
