@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,6 +13,23 @@ from mobman.experiments.scenario import Scenario, read_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _temporary_files_inside_the_session(tmp_path_factory):
+    """The files mobman writes to the temporary folder (an internal error's log when no run
+    folder can take it) go to the session's own folder, this process's and its children's,
+    instead of the system's."""
+    folder = tmp_path_factory.mktemp("tmp")
+    before, before_env = tempfile.tempdir, os.environ.get("TMPDIR")
+    tempfile.tempdir = str(folder)
+    os.environ["TMPDIR"] = str(folder)
+    yield
+    tempfile.tempdir = before
+    if before_env is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = before_env
 
 
 def experiment1_dict(**changes) -> dict:
