@@ -18,6 +18,7 @@ from mobman._annotations import resolved_fields
 from mobman.control.formation.kinematics import (
     end_effector_positions_impl,
     end_effector_velocities_impl,
+    later_point_impl,
     shape_violation,
     structure_variables_impl,
     wrap_angle_impl,
@@ -254,15 +255,10 @@ def _later_prisms_impl(upto, P, r_d, r_d_dot, k1, k2, hand, jac_actual, pts_d, x
         d1 = r_d_dot[k + 1] + k1[k + 1] * math.tanh(k2[k + 1] * e1)
         d2 = r_d_dot[k + 2] + k1[k + 2] * math.tanh(k2[k + 2] * e2)
         # the desired position f^-1(r_d) on the apex's and base's desired positions
-        qj, bj = r_d[k], r_d[k + 1]
+        qj = r_d[k]
+        later_point_impl(pts_d, i, qj, r_d[k + 1], r_d[k + 2], hand[i - 2])
         pax, pay = pts_d[i - 2, 0], pts_d[i - 2, 1]
         ux, uy = pts_d[i - 1, 0] - pax, pts_d[i - 1, 1] - pay
-        f = qj / math.hypot(ux, uy)
-        th = hand[i - 2] * bj
-        ct, st = math.cos(th), math.sin(th)
-        pts_d[i, 0] = pax + f * (ct * ux - st * uy)
-        pts_d[i, 1] = pay + f * (st * ux + ct * uy)
-        pts_d[i, 2] = r_d[k + 2]
         # the velocity reference: J_F^-1's row of the prism (at the actual or desired points)
         if jac_actual:
             q_, s_ = rq, sign

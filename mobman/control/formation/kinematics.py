@@ -236,15 +236,23 @@ def end_effector_positions_impl(r, signs, pts) -> None:
     pts[1, 0], pts[1, 1], pts[1, 2] = x1 - p * math.sin(th2), y1 - p * math.cos(th2), r[7]
     pts[2, 0], pts[2, 1], pts[2, 2] = x1 - q * math.sin(th3), y1 - q * math.cos(th3), r[8]
     for i in range(3, n):
-        qj, bj, zk = r[3 * i], r[3 * i + 1], r[3 * i + 2]
-        ax, ay = pts[i - 2, 0], pts[i - 2, 1]
-        ux, uy = pts[i - 1, 0] - ax, pts[i - 1, 1] - ay
-        f = qj / math.hypot(ux, uy)
-        th = signs[i - 2] * bj
-        ct, st = math.cos(th), math.sin(th)
-        pts[i, 0] = ax + f * (ct * ux - st * uy)
-        pts[i, 1] = ay + f * (st * ux + ct * uy)
-        pts[i, 2] = zk
+        later_point_impl(pts, i, r[3 * i], r[3 * i + 1], r[3 * i + 2], signs[i - 2])
+
+
+@jit
+def later_point_impl(pts, i, qj, bj, zk, sign) -> None:
+    """Row i >= 3 of f^-1: robot i's position from its prism's ``q``, ``beta``, ``z`` and the
+    positions of its apex (row i - 2) and base (row i - 1), for the prism's handedness
+    ``sign`` (reading notes §2).
+    """
+    ax, ay = pts[i - 2, 0], pts[i - 2, 1]
+    ux, uy = pts[i - 1, 0] - ax, pts[i - 1, 1] - ay
+    f = qj / math.hypot(ux, uy)
+    th = sign * bj
+    ct, st = math.cos(th), math.sin(th)
+    pts[i, 0] = ax + f * (ct * ux - st * uy)
+    pts[i, 1] = ay + f * (st * ux + ct * uy)
+    pts[i, 2] = zk
 
 
 def end_effector_velocities(
