@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -30,6 +31,19 @@ def _temporary_files_inside_the_session(tmp_path_factory):
         os.environ.pop("TMPDIR", None)
     else:
         os.environ["TMPDIR"] = before_env
+
+
+def run_experiment1(out: Path, sets, *flags) -> tuple[int, dict]:
+    """``mobman run`` of experiment 1 into ``out`` with ``--set`` overrides and flags (no plots,
+    no replay, quiet); returns (exit code, summary)."""
+    from mobman import cli
+
+    argv = ["run", str(EXAMPLES / "paper_experiment1.toml"), "--out", str(out), "--no-plots",
+            "--no-replay", "--quiet"]
+    for s in sets:
+        argv += ["--set", s]
+    code = cli.main([*argv, *flags])
+    return code, json.loads((Path(out) / "summary.json").read_text())
 
 
 def experiment1_dict(**changes) -> dict:

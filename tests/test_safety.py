@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, run_experiment1
 
 from mobman import cli
 from mobman.experiments.sweep import headline_metrics
@@ -22,12 +20,7 @@ SQUEEZE = ["duration=12", "analysis.transient_s=3", "shape.p=[1.75, 0.5]",
 UNGUARDED = [*SQUEEZE, "avoidance.enabled=false", "safety.governor=false", "safety.filter=false"]
 
 
-def _run(tmp_path, sets, *flags):
-    argv = ["run", EXP1, "--out", str(tmp_path), "--no-plots", "--no-replay", "--quiet"]
-    for s in sets:
-        argv += ["--set", s]
-    code = cli.main([*argv, *flags])
-    return code, json.loads((tmp_path / "summary.json").read_text())
+_run = run_experiment1
 
 
 def test_a_collision_is_reported_and_fails_the_run(tmp_path, capsys):

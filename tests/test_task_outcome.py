@@ -6,10 +6,8 @@ reaches, experiment 1 stopped by a shape it cannot take, and a sweep's row.
 
 from __future__ import annotations
 
-import json
-
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, run_experiment1
 
 from mobman import cli
 from mobman.experiments.sweep import headline_metrics
@@ -17,12 +15,7 @@ from mobman.experiments.sweep import headline_metrics
 EXP1 = str(EXAMPLES / "paper_experiment1.toml")
 
 
-def _run(tmp_path, sets, *flags):
-    argv = ["run", EXP1, "--out", str(tmp_path), "--no-plots", "--no-replay", "--quiet"]
-    for s in sets:
-        argv += ["--set", s]
-    code = cli.main([*argv, *flags])
-    return code, json.loads((tmp_path / "summary.json").read_text())
+_run = run_experiment1
 
 
 def test_experiment1_does_its_task_within_the_default_tolerance(tmp_path, capsys):
