@@ -278,10 +278,11 @@ class DynamicCompensation:
         self._gains_v = np.array([K_v, L_v, robot.servo.H, dead_zone])
         self._H = self._gains_v[2]
         # previous v_c, filtered v_c_dot, v~, sigma, envelope centre; the noise estimate's
-        # previous two v~, the estimate s, the dead zone d in use, the floor (module doc)
-        self._vstate = np.zeros((10, nv))
+        # previous two v~, the estimate s, the dead zone d in use, the floor (module doc); eq.
+        # 25's weight per input (the kernel's scratch row)
+        self._vstate = np.zeros((11, nv))
         self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate[:5]
-        self._noise = self._vstate[5:]
+        self._noise = self._vstate[5:10]
         self._n_seen = 0  # velocity errors seen by the noise estimate (up to 2)
         self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
@@ -601,7 +602,7 @@ NONFINITE = 4
 
 @jit
 def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, project, dt,
-            step_gain, center, limit, v_ref, stats) -> int:
+            step_gain, center, limit, v_ref, stats, w) -> int:
     """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, clipped to the envelope
     ``[center - limit, center + limit]``, then one Euler step of eq. 25 on chi_hat without the
     clipped inputs' terms (no windup) nor those within the dead zone, projected onto the box
@@ -646,16 +647,16 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
     # each input's weight H_i e_i, e the velocity error shrunk by the dead zone; zero for an
     # input clipped while its command is beyond the limit (no windup; clipped with the command
     # within it, the servo cannot hold the robot: a gravity estimate that is off, which
-    # adaptation corrects)
-    w = np.zeros(nv)
+    # adaptation corrects); w is a scratch row of nv entries
     for i in range(nv):
+        w[i] = 0.0
         if abs(v_ref[i] - center[i]) < limit[i] or abs(v_c[i]) < limit[i]:
             e = v_tilde[i]
             dz = dead_zone[i]
             if e > dz:
-                w[i] = H[i] * (e - dz) if dz > 0.0 else H[i] * e
+                w[i] = H[i] * (e - dz)
             elif e < -dz:
-                w[i] = H[i] * (e + dz) if dz > 0.0 else H[i] * e
+                w[i] = H[i] * (e + dz)
     for j in range(n_par):
         acc = 0.0
         for i in range(nv):
@@ -691,7 +692,7 @@ def _error_terms_and_regressor_inputs(v, v_c, vstate, have_prev, alpha, dt, gain
     """
     _error_terms(v, v_c, vstate[0], have_prev, vstate[1], alpha, dt, gains_v[0], gains_v[1],
                  vstate[2], vstate[3])
-    _noise_dead_zone(vstate[2], vstate[5:], n_seen, gains_v[3], noise_gains[0],
+    _noise_dead_zone(vstate[2], vstate[5:10], n_seen, gains_v[3], noise_gains[0],
                      noise_gains[1])
     regressor_inputs(code, q, v, v_c, vstate[3], L, TTd[0], TTd[1], U)
 
@@ -729,6 +730,6 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, nq_p, nv_p, 
         _envelope_center(Yg, cols, nq_p, nv_p, chi, H, vstate[4])
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
     status = _update(Phi, chi, H, v_c, vstate[2], vstate[8], leak, leak_to_zero, adaptive, project,
-                     dt, step_gain, vstate[4], limit[1], v_ref, stats)
+                     dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10])
     _envelope_ratio(v_ref, vstate[4], limit[0], stats)
     return status
