@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, run_experiment1
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -401,3 +401,23 @@ def test_team_controller_request_stop_in_a_users_loop():
     team.reset()
     assert team.envelope.state.status == "ok"
     assert all(rc.compensation.mode == "adaptive" for rc in team.robots)
+
+
+def test_noise_free_runs_at_other_control_rates_size_no_dead_zone(tmp_path):
+    """Experiment 1 at 50 Hz (larger second differences of the same motion per step), not the
+    rate the floor was chosen at: the noise estimate stays below the floor, the dead zone in
+    the summary is exactly zero for every robot."""
+    code, s = run_experiment1(tmp_path, ["rates.control_hz=50", "duration=10",
+                                         "analysis.transient_s=5"], "--allow-incomplete")
+    assert code == 0
+    for name, a in s["adaptation"].items():
+        assert a["dead_zone"] == 0.0, (name, a)
+        assert a["velocity_noise"] < 1e-3
+
+
+@pytest.mark.parametrize("value", ["-1.0", "nan", '"two"', "1e9"])
+def test_a_bad_noise_dead_zone_is_refused_naming_the_field(tmp_path, capsys, value):
+    code = main(["run", str(EXAMPLES / "paper_experiment1.toml"), "--out", str(tmp_path),
+                 "--quiet", "--set", f"dynamics.noise_dead_zone={value}"])
+    assert code == 2
+    assert "dynamics.noise_dead_zone" in capsys.readouterr().err
