@@ -98,7 +98,7 @@ def test_the_readme_is_a_front_page() -> None:
     assert ("python3 -m venv .venv && .venv/bin/pip install -e . && .venv/bin/mobman run "
             "examples/paper_experiment1.toml --out runs/experiment1") in text
     assert ('python3 -m venv .venv && .venv/bin/pip install -q -e ".[test]" && '
-            ".venv/bin/python -m pytest -q") in text
+            ".venv/bin/python -m pytest -q -n auto --dist loadfile") in text
     for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
         if not target.startswith("http"):
             assert (ROOT / target).exists(), target

@@ -308,7 +308,7 @@ def _screenshots(html: Path, moments: list[float], tmp: Path, size=(800, 600)) -
                "--virtual-time-budget=500", f"--screenshot={png}",
                f"{html.as_uri()}#t={when:.3f}"]
         # one after the other: on 2 cores, concurrent software-GL browsers are slower
-        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=60)
+        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
         outs.append(png)
     return outs
 
