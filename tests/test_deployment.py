@@ -48,12 +48,42 @@ def test_round_trip_keeps_every_bit():
 
 
 def test_header_layout_is_the_documented_one():
+    import json
+
     frame = encode(_message())
-    magic, version, kind, seq, t, sent, deliver, n = struct.unpack_from("<2sBBQdqdI", frame)
-    assert HEADER_BYTES == 40
+    magic, version, kind, seq, t, sent, deliver, n_layout, n_fields = struct.unpack_from(
+        "<2sBBQdqdII", frame)
+    assert HEADER_BYTES == 44 and SCHEMA_VERSION == 3
     assert (magic, version, kind, seq, t, sent, deliver) == (
         b"MM", SCHEMA_VERSION, KINDS["command"], 41, 0.41, 123456789, 0.46)
-    assert len(frame) == 40 + n + 8 * (5 + 40)
+    layout = json.loads(frame[44: 44 + n_layout])
+    assert layout == {"sender": "robot-1", "arrays": [["v_ref1", 5], ["chi_hat1", 40]]}
+    start = 44 + n_layout + n_fields
+    assert json.loads(frame[44 + n_layout: start])["status"] == "ok"
+    assert start % 8 == 0 and len(frame) == start + 8 * (5 + 40)  # the arrays 8-aligned
+    assert np.array_equal(np.frombuffer(frame, "<f8", 5, start), _message().arrays["v_ref1"])
+
+
+def test_kept_layouts_follow_the_arrays_of_each_frame():
+    """Both ends keep a sender's layout: a frame with other arrays, other lengths or another
+    sender is not read with the layout of the last one."""
+    frames = [encode(Message("state", k, 0.0, sender, {"k": k}, arrays))
+              for k, (sender, arrays) in enumerate([
+                  ("plant", {"q0": np.arange(3.0), "v0": np.arange(2.0)}),
+                  ("plant", {"q0": np.arange(4.0), "v0": np.arange(2.0)}),
+                  ("plant", {"v0": np.arange(2.0), "q0": np.arange(3.0)}),
+                  ("plant2", {"q0": np.arange(3.0), "v0": np.arange(2.0)}),
+                  ("plant", {"q0": np.arange(3.0) + 1, "v0": np.arange(2.0)})])]
+    for _ in range(2):  # the second time from the kept layouts
+        got = [decode(f) for f in frames]
+        assert [m.fields["k"] for m in got] == [0, 1, 2, 3, 4]
+        assert [list(m.arrays) for m in got] == [["q0", "v0"]] * 2 + [["v0", "q0"]] + [
+            ["q0", "v0"]] * 2
+        assert [m.sender for m in got] == ["plant"] * 3 + ["plant2", "plant"]
+        assert [len(m.arrays["q0"]) for m in got] == [3, 4, 3, 3, 3]
+        assert got[4].arrays["q0"].tolist() == [1.0, 2.0, 3.0]
+        got[0].arrays["q0"][0] = 7.0  # a decoded array is the receiver's own (writable)
+        assert decode(frames[0]).arrays["q0"][0] == 0.0
 
 
 def test_deliver_time_defaults_to_the_content_time():
@@ -62,7 +92,8 @@ def test_deliver_time_defaults_to_the_content_time():
 
 
 @pytest.mark.parametrize("mutate, words", [
-    (lambda f: f[:10], "shorter than the 40-byte header"),
+    (lambda f: f[:10], "shorter than the 44-byte header"),
+    (lambda f: f[:50], "truncated: 50 bytes, its JSON blocks end at"),
     (lambda f: b"XX" + f[2:], "not a mobman frame"),
     (lambda f: f[:2] + bytes([SCHEMA_VERSION + 1]) + f[3:], "schema version"),
     (lambda f: f[:3] + bytes([99]) + f[4:], "unknown message kind code 99"),
@@ -105,6 +136,44 @@ class _FakeSession:
 
     def declare_publisher(self, key_expr: str) -> _FakePublisher:
         return _FakePublisher(self.frames)
+
+
+def test_heartbeats_only_while_the_node_sends_nothing_else():
+    """A node answering every step sends no heartbeat; a quiet one beats every period."""
+    import time
+
+    from mobman.deployment.liveness import Liveness
+
+    class _Token:
+        def undeclare(self) -> None:
+            pass
+
+    class _Live:
+        def declare_token(self, key_expr: str) -> _Token:
+            return _Token()
+
+    class _Busy:  # a sender that has just put a frame, or (quiet) never did
+        quiet = False
+
+        @property
+        def last_put(self) -> float:
+            return -math.inf if self.quiet else time.perf_counter()
+
+    session, busy = _FakeSession(), _Busy()
+    session.liveliness = lambda: _Live()
+    live = Liveness(session, "mobman", "robot-0", 0.01, [busy])
+    try:
+        time.sleep(0.15)
+        assert session.frames == []  # busy: its messages say it is alive
+        busy.quiet = True
+        end = time.perf_counter() + 10.0
+        while len(session.frames) < 3 and time.perf_counter() < end:
+            time.sleep(0.01)
+    finally:
+        live.close()
+    beats = [decode(f) for f in session.frames]
+    assert len(beats) >= 3 and {m.kind for m in beats} == {"heartbeat"}
+    assert [m.seq for m in beats] == list(range(len(beats)))
 
 
 def test_sender_applies_latency_jitter_and_seeded_loss():

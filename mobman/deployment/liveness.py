@@ -1,7 +1,9 @@
 """Liveness of the deployed team's nodes: Zenoh liveliness tokens and heartbeats.
 
 Every node declares the token ``<prefix>/alive/<node>`` once it is ready and publishes a
-``heartbeat`` every ``deployment.heartbeat_s`` of wall time. A node is lost when
+``heartbeat`` whenever it sent nothing else for ``deployment.heartbeat_s`` of wall time (any
+message it sends is a sign of life: in lock-step a node that answers every control step sends
+no heartbeat while the run goes on). A node is lost when
 
 - its token goes away (a clean exit, or a killed process: the TCP connection resets; measured
   on loopback about 3 ms after a SIGKILL) and nothing comes from it for ``TOKEN_GRACE_S``
@@ -15,6 +17,7 @@ Every node declares the token ``<prefix>/alive/<node>`` once it is ready and pub
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -30,10 +33,18 @@ TOKEN_GRACE_S = 0.15
 
 
 class Liveness:
-    """A node's liveliness token and heartbeat thread (module doc)."""
+    """A node's liveliness token and heartbeat thread (module doc).
 
-    def __init__(self, session: Any, prefix: str, node: str, period_s: float) -> None:
+    Args:
+        senders: the node's other senders: no heartbeat while one of them sent within the
+            period.
+
+    """
+
+    def __init__(self, session: Any, prefix: str, node: str, period_s: float,
+                 senders: Sequence[Sender] = ()) -> None:
         self.node = node
+        self._senders = senders
         self._token = session.liveliness().declare_token(key(prefix, "alive", node))
         self._hb = Sender(session, key(prefix, "heartbeat", node))
         self._stop = threading.Event()
@@ -43,8 +54,15 @@ class Liveness:
         self._thread.start()
 
     def _beat(self) -> None:
-        seq = 0
-        while not self._stop.wait(self._period):
+        seq, period = 0, self._period
+        wait = period
+        while not self._stop.wait(wait):
+            last = max((s.last_put for s in self._senders), default=-math.inf)
+            quiet = time.perf_counter() - last
+            if quiet < period:  # something else went out: wait for the rest of the period
+                wait = period - quiet
+                continue
+            wait = period
             try:
                 self._hb.send(Message("heartbeat", seq, 0.0, self.node,
                                       {"node": self.node, "period_s": self._period}))

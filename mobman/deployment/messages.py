@@ -1,6 +1,7 @@
 """The wire format of the deployed team: one versioned binary frame per message.
 
-A frame is a fixed header, a JSON block and the float64 arrays the JSON block names:
+A frame is a fixed header, two JSON blocks (the layout: who sent it and which arrays it
+carries; the fields) and the float64 arrays the layout names:
 
 ```text
 offset  size  field
@@ -13,11 +14,19 @@ offset  size  field
 20      8     sent_ns: the sender's wall clock when it sent the frame [ns since the epoch]
 28      8     deliver_t: the simulated time from which the content may be used [s]
               (``t`` plus the link's added latency; see :mod:`mobman.deployment.network`)
-36      4     length of the JSON block (uint32)
-40      ...   JSON (UTF-8): {"sender": str, "fields": {name: scalar or string},
-              "arrays": [[name, length], ...]}
-...     ...   the arrays, float64 little-endian, in the order of "arrays"
+36      4     length L of the layout block (uint32)
+40      4     length F of the fields block (uint32)
+44      L     layout, JSON (UTF-8): {"sender": str, "arrays": [[name, length], ...]}
+44+L    F     fields, JSON (UTF-8): {name: scalar or string}, padded with spaces so that
+              the arrays start at a multiple of 8 bytes
+44+L+F  ...   the arrays, float64 little-endian, in the order of "arrays"
 ```
+
+A sender's layout is the same from one control step to the next (the same robots, the same
+arrays), so both ends keep it: the encoder reuses the layout block it wrote for the same
+sender and arrays, the decoder the offsets it read from the same layout block, and a frame
+costs a JSON block of a few fields, one copy of its arrays out and one copy in (every
+decoded array is a view into that copy).
 
 All integers little-endian. Keys (Zenoh key expressions) are ``<prefix>/<kind>`` or
 ``<prefix>/<kind>/<node>`` (:func:`key`); the prefix is ``deployment.key_prefix``.
@@ -58,7 +67,7 @@ __all__ = ["DIAGNOSTICS", "KINDS", "LASER", "SCHEMA_VERSION", "Message", "Messag
            "check_prefix", "decode", "encode", "key"]
 
 #: the version of the frame layout and of the kinds' fields; bumped on any change
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 MAGIC = b"MM"
 #: kind name -> code in the header
 KINDS: dict[str, int] = {"state": 1, "reference": 2, "command": 3, "heartbeat": 4,
@@ -71,10 +80,17 @@ DIAGNOSTICS = ("clearance", "ratio", "fallback", "fallbacks", "guarded", "guarde
                "nearest_alpha")
 #: the entries of a state's ``laser<i>`` array: ``max_range`` [m], ``mount_x``, ``mount_y`` [m]
 LASER = ("max_range", "mount_x", "mount_y")
-_HEADER = struct.Struct("<2sBBQdqdI")
+_HEADER = struct.Struct("<2sBBQdqdII")
 HEADER_BYTES = _HEADER.size
 _F64 = np.dtype("<f8")
 _PREFIX = re.compile(KEY_PREFIX_PATTERN)
+#: layouts kept by each end (a team's senders have a handful); cleared when it grows past this
+_CACHE_SIZE = 256
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=True)
+#: (sender, array names, lengths) -> the layout block (the encoder's)
+_LAYOUT_OUT: dict[tuple, bytes] = {}
+#: layout block -> (sender, [(name, start, stop)], floats in all) (the decoder's)
+_LAYOUT_IN: dict[bytes, tuple[str, list[tuple[str, int, int]], int]] = {}
 
 
 class MessageError(MobmanError):
@@ -130,32 +146,71 @@ def encode(msg: Message, sent_ns: int | None = None) -> bytes:
     code = KINDS.get(msg.kind)
     if code is None:
         raise MessageError(f"unknown message kind {msg.kind!r}; valid: {', '.join(KINDS)}")
-    arrays = []
-    blobs = []
-    for name, a in msg.arrays.items():
-        arr = np.asarray(a, dtype=_F64)
-        if arr.ndim != 1:
-            raise MessageError(f"{msg.kind} message: array {name!r} must be 1-D, got shape "
-                               f"{arr.shape}")
-        arrays.append([name, arr.shape[0]])
-        blobs.append(arr)
-    blob = np.concatenate(blobs).tobytes() if blobs else b""
-    meta = json.dumps({"sender": msg.sender, "fields": msg.fields, "arrays": arrays},
-                      separators=(",", ":"), allow_nan=True).encode("utf-8")
+    arrs = [np.asarray(a, dtype=_F64) for a in msg.arrays.values()]
+    try:
+        lengths = tuple([len(a) if a.ndim == 1 else -1 for a in arrs])
+    except TypeError:  # len() of a 0-d array
+        lengths = (-1,)
+    if -1 in lengths:
+        for name, arr in zip(msg.arrays, arrs, strict=True):
+            if arr.ndim != 1:
+                raise MessageError(f"{msg.kind} message: array {name!r} must be 1-D, got "
+                                   f"shape {arr.shape}")
+    which = (msg.sender, tuple(msg.arrays), lengths)
+    layout = _LAYOUT_OUT.get(which)
+    if layout is None:
+        names = [[name, n] for name, n in zip(which[1], lengths, strict=True)]
+        layout = json.dumps({"sender": msg.sender, "arrays": names},
+                            separators=(",", ":")).encode("utf-8")
+        if len(_LAYOUT_OUT) >= _CACHE_SIZE:
+            _LAYOUT_OUT.clear()
+        _LAYOUT_OUT[which] = layout
+    fields = _JSON.encode(msg.fields).encode("utf-8")
+    pad = -(HEADER_BYTES + len(layout) + len(fields)) % 8
+    if pad:
+        fields += b" " * pad
     deliver = msg.t if math.isnan(msg.deliver_t) else msg.deliver_t
     ns = msg.sent_ns if sent_ns is None else sent_ns
     head = _HEADER.pack(MAGIC, SCHEMA_VERSION, code, int(msg.seq), float(msg.t), int(ns),
-                        float(deliver), len(meta))
-    return b"".join((head, meta, blob))
+                        float(deliver), len(layout), len(fields))
+    if not arrs:
+        return b"".join((head, layout, fields))
+    return b"".join((head, layout, fields, np.concatenate(arrs).data))
+
+
+def _layout(block: bytes, kind: str) -> tuple[str, list[tuple[str, int, int]], int]:
+    """The sender, each array's (name, start, stop) in floats and the floats in all, of a
+    layout block (kept: the next frame of the sender has the same one).
+    """
+    got = _LAYOUT_IN.get(block)
+    if got is not None:
+        return got
+    try:
+        meta = json.loads(block.decode("utf-8"))
+        sender, layout = meta["sender"], meta["arrays"]
+        slices, off = [], 0
+        for name, n in layout:
+            if not isinstance(n, int) or n < 0:
+                raise MessageError(f"{kind} frame: array {name!r} has length {n!r}")
+            slices.append((str(name), off, off + n))
+            off += n
+    except (ValueError, KeyError, TypeError) as exc:
+        raise MessageError(f"{kind} frame: bad layout block ({exc})") from None
+    if len(_LAYOUT_IN) >= _CACHE_SIZE:
+        _LAYOUT_IN.clear()
+    got = _LAYOUT_IN[block] = (str(sender), slices, off)
+    return got
 
 
 def decode(frame: bytes | bytearray | memoryview) -> Message:
     """The :class:`Message` of a frame; :class:`MessageError` naming what is wrong."""
     buf = memoryview(frame)
-    if len(buf) < HEADER_BYTES:
-        raise MessageError(f"frame of {len(buf)} bytes is shorter than the "
+    size = len(buf)
+    if size < HEADER_BYTES:
+        raise MessageError(f"frame of {size} bytes is shorter than the "
                            f"{HEADER_BYTES}-byte header")
-    magic, version, code, seq, t, sent_ns, deliver, n_meta = _HEADER.unpack_from(buf, 0)
+    magic, version, code, seq, t, sent_ns, deliver, n_layout, n_fields = \
+        _HEADER.unpack_from(buf, 0)
     if magic != MAGIC:
         raise MessageError(f"not a mobman frame (magic {bytes(magic)!r})")
     if version != SCHEMA_VERSION:
@@ -164,31 +219,27 @@ def decode(frame: bytes | bytearray | memoryview) -> Message:
     kind = _KIND_NAMES.get(code)
     if kind is None:
         raise MessageError(f"unknown message kind code {code}")
-    end = HEADER_BYTES + n_meta
-    if len(buf) < end:
-        raise MessageError(f"{kind} frame truncated: {len(buf)} bytes, its JSON block ends at "
+    mid = HEADER_BYTES + n_layout
+    end = mid + n_fields
+    if size < end:
+        raise MessageError(f"{kind} frame truncated: {size} bytes, its JSON blocks end at "
                            f"{end}")
+    sender, slices, floats = _layout(bytes(buf[HEADER_BYTES:mid]), kind)
     try:
-        meta = json.loads(bytes(buf[HEADER_BYTES:end]).decode("utf-8"))
-        sender, fields, layout = meta["sender"], meta["fields"], meta["arrays"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise MessageError(f"{kind} frame: bad JSON block ({exc})") from None
-    off = end
-    for name, n in layout:
-        if not isinstance(n, int) or n < 0:
-            raise MessageError(f"{kind} frame: array {name!r} has length {n!r}")
-        stop = off + 8 * n
-        if stop > len(buf):
-            raise MessageError(f"{kind} frame truncated: array {name!r} needs bytes "
-                               f"{off}..{stop}, the frame has {len(buf)}")
-        off = stop
-    if off != len(buf):
-        raise MessageError(f"{kind} frame: {len(buf) - off} bytes after the last array")
+        fields = json.loads(bytes(buf[mid:end]))
+        if not isinstance(fields, dict):
+            raise TypeError(f"not an object: {type(fields).__name__}")
+    except (ValueError, TypeError) as exc:
+        raise MessageError(f"{kind} frame: bad fields block ({exc})") from None
+    stop = end + 8 * floats
+    if stop != size:
+        if stop < size:
+            raise MessageError(f"{kind} frame: {size - stop} bytes after the last array")
+        for name, a, b in slices:
+            if end + 8 * b > size:
+                raise MessageError(f"{kind} frame truncated: array {name!r} needs bytes "
+                                   f"{end + 8 * a}..{end + 8 * b}, the frame has {size}")
     # one copy of the whole block (native, writable), every array a view into it
-    block = np.frombuffer(buf, dtype=_F64, count=(off - end) // 8, offset=end).astype(float)
-    arrays = {}
-    off = 0
-    for name, n in layout:
-        arrays[name] = block[off: off + n]
-        off += n
+    block = np.frombuffer(buf, dtype=_F64, count=floats, offset=end).astype(float)
+    arrays = {name: block[a:b] for name, a, b in slices}
     return Message(kind, seq, t, sender, fields, arrays, sent_ns, deliver)

@@ -20,6 +20,7 @@ synchronized clocks), late (a step that had to use an older message or none).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -59,6 +60,7 @@ class Sender:
         self.dropped = 0  #: messages the loss model dropped
         self.encode_s = 0.0  #: wall time spent encoding frames [s]
         self.put_s = 0.0  #: wall time spent in Zenoh's put [s]
+        self.last_put = -math.inf  #: ``time.perf_counter()`` of the last frame put [s]
 
     def send(self, msg: Message) -> bool:
         """Publish ``msg`` (its ``deliver_t`` set from the faults); False if dropped."""
@@ -72,8 +74,9 @@ class Sender:
         frame = encode(msg, time.time_ns())
         t1 = time.perf_counter()
         self._pub.put(frame)
+        self.last_put = t2 = time.perf_counter()
         self.encode_s += t1 - t0
-        self.put_s += time.perf_counter() - t1
+        self.put_s += t2 - t1
         self.sent += 1
         return True
 
@@ -128,6 +131,9 @@ class Inbox:
 
     """
 
+    #: the kinds a receiver waits for (kept until taken); the others (heartbeats) only count
+    KEPT = frozenset(("state", "reference", "command", "report", "control"))
+
     def __init__(self, on_message: Callable[[Message], None] | None = None) -> None:
         self.cond = threading.Condition()
         self._pending: dict[tuple[str, str], list[Message]] = {}
@@ -158,11 +164,11 @@ class Inbox:
             if st is None:
                 st = self.stats[link] = LinkStats()
             st.add(msg, time.time_ns() if now_ns is None else now_ns)
-            if msg.kind in ("state", "reference", "command", "report", "control"):
-                self._pending.setdefault(link, []).append(msg)
             if self._on_message is not None:
                 self._on_message(msg)
-            self.cond.notify_all()
+            if msg.kind in self.KEPT:  # a heartbeat wakes nobody: silence is checked on time
+                self._pending.setdefault(link, []).append(msg)
+                self.cond.notify_all()
 
     def newest_seq(self, kind: str, sender: str) -> int:
         """The highest sequence number received on the link (-1: none); call under ``cond``."""

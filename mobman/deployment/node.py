@@ -128,7 +128,7 @@ class Node:
         self.warm_up()
         self.subscribe("control")
         self.liveness = Liveness(self.session, self.prefix, self.name,
-                                 self.config.heartbeat_s)
+                                 self.config.heartbeat_s, self._senders)
         if watch_plant:  # silence counts once the first state came (the plant starts first)
             self.plant_watch = Watch(self.session, self.prefix, [PLANT],
                                      self.config.startup_timeout_s, self.inbox)

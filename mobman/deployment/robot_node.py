@@ -274,6 +274,10 @@ class RobotNode(Node):
         n = self.team.n
         self._P, self._x_d = np.zeros((n, 3)), np.zeros((n, 3))
         self._x_d_dot = np.zeros(3 * n)
+        self._q_keys = [f"q{i}" for i in range(n)]
+        self._v_keys = [f"v{i}" for i in range(n)]
+        #: (the state frame, what :meth:`_observe` took from it) of the step under way
+        self._observed: tuple[Message, tuple] | None = None
         self.subscribe("state")
         self.subscribe("reference")
         self.out = self.sender("command", self.name)
@@ -312,6 +316,8 @@ class RobotNode(Node):
             if new is None or new.seq < k:
                 inbox.note_late("state", PLANT)
             self._relay_stop(new, t)
+            if self._state is not None:  # while the formation node computes the references
+                self._observe(self._state)
             if not layers.envelope.tripped and (new is not None or self._state is not None):
                 inbox.wait(lambda k=k: inbox.newest_seq("reference", FORMATION) >= k
                            or self.should_end() is not None, cfg.deadline_s)
@@ -377,12 +383,29 @@ class RobotNode(Node):
             self.layers.request_stop(str(state.fields["stop"]), t)
             self._stop_relayed = True
 
+    def _observe(self, state: Message) -> tuple[list, list, dict, np.ndarray]:
+        """What the hosted robots' layers take from a ``state`` frame before their references
+        are needed: every robot's q and v, the hosted robots' scans and their clearances
+        (:meth:`RobotLayers.observe`: the lasers, the nearest team-mates), once per frame (in
+        lock-step computed while the formation node computes the step's references).
+        """
+        seen = self._observed
+        if seen is not None and seen[0] is state:
+            return seen[1]
+        layers = self.layers
+        qs = [state.arrays[k] for k in self._q_keys]
+        vs = [state.arrays[k] for k in self._v_keys]
+        scans = {i: scan_from_state(state, i) for i in layers.hosted}
+        got = (qs, vs, scans, layers.observe(qs, scans))
+        self._observed = (state, got)
+        return got
+
     def _command(self, seq: int, t: float, new: Message | None, ref_seq: int) -> Message:
         """The ``command`` message (``seq``: the step of the measurement it uses) of one
         control step at ``t`` [s], from the new ``state`` (None: hold the last), the newest
         reference deliverable (with seq at most ``ref_seq``; otherwise the last one is held).
         """
-        inbox, layers, n = self.inbox, self.layers, self.team.n
+        inbox, layers = self.inbox, self.layers
         self._relay_stop(new, t)
         state = self._state
         if not layers.envelope.tripped:
@@ -398,16 +421,15 @@ class RobotNode(Node):
         if state is None or (ref is None and not layers.envelope.tripped):
             msg.fields["hold"] = True  # no measurement or reference deliverable yet
             return msg
-        qs = [state.arrays[f"q{i}"] for i in range(n)]
-        vs = [state.arrays[f"v{i}"] for i in range(n)]
-        scans = {i: scan_from_state(state, i) for i in layers.hosted}
+        qs, vs, scans, clearance = self._observe(state)
+        self._observed = None  # a held frame is observed again next step, as in one process
         x_d = x_d_dot = None  # None: stopping
         if ref is not None:
             x_d, x_d_dot = ref.arrays["x_d"], ref.arrays["x_d_dot"]
             if self._later:
                 x_d, x_d_dot = self._later_prisms(qs, ref)
         sigma = 1.0 if ref is None else float(ref.fields["sigma"])
-        out = layers.step(t, qs, vs, scans, x_d, x_d_dot, sigma)
+        out = layers.step(t, qs, vs, scans, x_d, x_d_dot, sigma, observed=clearance)
         _fill_command(msg, layers, out)
         if self._later and x_d is not None:
             for i in layers.hosted:
