@@ -176,6 +176,34 @@ def test_heartbeats_only_while_the_node_sends_nothing_else():
     assert [m.seq for m in beats] == list(range(len(beats)))
 
 
+def test_a_waiting_loop_wakes_once_its_messages_are_all_there():
+    """The plant waiting for three robot nodes' commands is woken by the third, not by each."""
+    import threading
+
+    from mobman.deployment.network import Inbox
+
+    inbox = Inbox()
+    wakes = []
+    notify = inbox.cond.notify_all
+    inbox.cond.notify_all = lambda: (wakes.append(1), notify())[1]
+    nodes = ["robot-0", "robot-1", "robot-2"]
+    got = []
+    waiter = threading.Thread(target=lambda: got.append(inbox.wait(
+        lambda: all(inbox.newest_seq("command", n) >= 4 for n in nodes), 10.0)))
+    waiter.start()
+    while inbox._waiting is None:
+        waiter.join(0.001)
+    for n in nodes:
+        inbox.put(Message("heartbeat", 9, 0.0, n))  # counted, never a wake-up
+        inbox.put(Message("command", 4, 0.04, n, deliver_t=0.04))
+        if n != nodes[-1]:
+            assert wakes == []
+    waiter.join(10.0)
+    assert got == [True] and wakes == [1] and inbox._waiting is None
+    assert inbox.take("command", "robot-1", 0.04, 4).seq == 4
+    assert inbox.stats[("heartbeat", "robot-0")].messages == 1
+
+
 def test_sender_applies_latency_jitter_and_seeded_loss():
     from mobman.deployment.network import LinkFaults, Sender
 

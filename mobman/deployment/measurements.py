@@ -73,7 +73,9 @@ def errors(args: argparse.Namespace) -> None:
 
 def rtf(args: argparse.Namespace) -> None:
     """Real-time factor against robots per process: the ten-robot example, and a generated
-    chain of prisms for larger teams (``mobman.experiments.bench_runs.formation_scenario``).
+    chain of prisms for larger teams (``mobman.experiments.bench_runs.formation_scenario``);
+    the CPU time per round of every node, and the real-time factor it allows at most on two
+    idle cores (two cores give 2 x 10 ms of CPU per 10 ms control period).
     """
     from mobman.experiments.bench_runs import formation_scenario
     from mobman.experiments.run_folder import scenario_toml
@@ -81,9 +83,10 @@ def rtf(args: argparse.Namespace) -> None:
 
     print(f"load average before: {os.getloadavg()}")
     print("| robots | robots per process | processes | real-time factor | round median "
-          "[ms] | round p99 [ms] | CPU per round [ms] | plant CPU [ms] | robot nodes' CPU "
-          "[ms] | of which step, decode, encode [ms] | held commands |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "[ms] | round p99 [ms] | CPU per round [ms] | plant [ms] | formation [ms] | "
+          "robot node [ms] | robot node's step [ms] | CPU bound on 2 idle cores | "
+          "held commands | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n, per_list in ((10, args.per_process), (30, args.per_process_30)):
         if n not in args.robots:
             continue
@@ -97,24 +100,31 @@ def rtf(args: argparse.Namespace) -> None:
             scenario.write_text(scenario_toml(data, sc.base_dir))
         for per in per_list:
             out = Path(args.out) / f"n{n}-{per}"
+            load0 = os.getloadavg()[0]
             s = run(scenario, out, [f"duration={args.duration}",
-                                    f"deployment.robots_per_process={per}"])
+                                    f"deployment.robots_per_process={per}",
+                                    "deployment.startup_timeout_s=1200"])
+            load1 = os.getloadavg()[0]
             net = s["network"]
             cost = net["cost_ms_per_round"]
             robots = [c for k, c in cost["nodes"].items() if k.startswith("robot-")]
-            rcpu = sum(c["cpu"] for c in robots)
-            parts = ", ".join(f"{sum(c.get(k, 0.0) for c in robots):.2f}"
-                              for k in ("step", "decode", "encode"))
+            rcpu = sum(c["cpu"] for c in robots) / len(robots)
+            rstep = sum(c.get("step", 0.0) for c in robots) / len(robots)
+            total = cost["total"]["cpu"]
+            period_ms = 1e3 / s["rates_hz"]["control_hz"]
             print(f"| {n} | {per} | {len(net['nodes'])} | {s['real_time_factor']:.2f} | "
                   f"{net['round_ms']['median']:.1f} | {net['round_ms']['p99']:.1f} | "
-                  f"{cost['total']['cpu']:.1f} | {cost['nodes']['plant']['cpu']:.1f} | "
-                  f"{rcpu:.1f} | {parts} | {sum(net['held_commands'].values())} |",
-                  flush=True)
+                  f"{total:.1f} | {cost['nodes']['plant']['cpu']:.2f} | "
+                  f"{cost['nodes']['formation']['cpu']:.2f} | {rcpu:.2f} | {rstep:.2f} | "
+                  f"{2 * period_ms / total:.2f} | {sum(net['held_commands'].values())} | "
+                  f"{load0:.1f}-{load1:.1f} |", flush=True)
     print(f"load average after: {os.getloadavg()}")
 
 
 def frames(args: argparse.Namespace) -> None:
-    """Size, encoding and decoding time of the frames of a round (best of 5 batches)."""
+    """Size, encoding and decoding time of the frames of a round (process CPU time, best of
+    5 batches: what the load of other processes changes least).
+    """
     import math
     import time
 
@@ -149,13 +159,13 @@ def frames(args: argparse.Namespace) -> None:
         frame, n = encode(m), 600
         enc = dec = math.inf
         for _ in range(5):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for _ in range(n):
                 encode(m)
-            t1 = time.perf_counter()
+            t1 = time.process_time()
             for _ in range(n):
                 decode(frame)
-            t2 = time.perf_counter()
+            t2 = time.process_time()
             enc, dec = min(enc, (t1 - t0) / n), min(dec, (t2 - t1) / n)
         print(f"| {label} | {len(frame)} | {1e6 * enc:.0f} | {1e6 * dec:.0f} |")
     print(f"load average after: {os.getloadavg()}")
@@ -171,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--experiments", nargs="+", default=["1", "2"])
     p.add_argument("--per-process", type=int, nargs="+", default=[1, 2, 5, 10])
     p.add_argument("--robots", type=int, nargs="+", default=[10, 30])
-    p.add_argument("--per-process-30", type=int, nargs="+", default=[5, 10, 15, 30])
+    p.add_argument("--per-process-30", type=int, nargs="+", default=[1, 3, 10, 15, 30])
     p.add_argument("--out", default="/tmp/mobman-deployment-measurements")
     args = p.parse_args(argv)
     if args.what == "frames":

@@ -140,6 +140,9 @@ class Inbox:
         self.stats: dict[tuple[str, str], LinkStats] = {}
         self.errors: list[str] = []
         self._on_message = on_message
+        #: the predicate the loop waits for (None: nobody waits): a message wakes the loop
+        #: only once it holds, so that a plant waiting for n commands wakes once, not n times
+        self._waiting: Callable[[], bool] | None = None
         self.decode_s = 0.0  #: wall time spent decoding frames (Zenoh's threads) [s]
 
     def callback(self, sample: Any) -> None:
@@ -168,7 +171,9 @@ class Inbox:
                 self._on_message(msg)
             if msg.kind in self.KEPT:  # a heartbeat wakes nobody: silence is checked on time
                 self._pending.setdefault(link, []).append(msg)
-                self.cond.notify_all()
+                waiting = self._waiting
+                if waiting is None or waiting():
+                    self.cond.notify_all()
 
     def newest_seq(self, kind: str, sender: str) -> int:
         """The highest sequence number received on the link (-1: none); call under ``cond``."""
@@ -176,9 +181,15 @@ class Inbox:
         return -1 if st is None else st.last_seq
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Wait until ``predicate()`` (evaluated under the lock) or the timeout [s wall]."""
+        """Wait until ``predicate()`` (evaluated under the lock, also by the receiving thread
+        to decide whether to wake the waiter) or the timeout [s wall]; one waiting thread.
+        """
         with self.cond:
-            return self.cond.wait_for(predicate, timeout=max(timeout_s, 0.0))
+            self._waiting = predicate
+            try:
+                return self.cond.wait_for(predicate, timeout=max(timeout_s, 0.0))
+            finally:
+                self._waiting = None
 
     def take(self, kind: str, sender: str, t: float, seq: int) -> Message | None:
         """The newest message on the link with ``seq`` at most ``seq`` whose content is
