@@ -20,6 +20,7 @@ synchronized clocks), late (a step that had to use an older message or none).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -59,6 +60,7 @@ class Sender:
         self.dropped = 0  #: messages the loss model dropped
         self.encode_s = 0.0  #: wall time spent encoding frames [s]
         self.put_s = 0.0  #: wall time spent in Zenoh's put [s]
+        self.last_put = -math.inf  #: ``time.perf_counter()`` of the last frame put [s]
 
     def send(self, msg: Message) -> bool:
         """Publish ``msg`` (its ``deliver_t`` set from the faults); False if dropped."""
@@ -72,8 +74,9 @@ class Sender:
         frame = encode(msg, time.time_ns())
         t1 = time.perf_counter()
         self._pub.put(frame)
+        self.last_put = t2 = time.perf_counter()
         self.encode_s += t1 - t0
-        self.put_s += time.perf_counter() - t1
+        self.put_s += t2 - t1
         self.sent += 1
         return True
 
@@ -128,12 +131,18 @@ class Inbox:
 
     """
 
+    #: the kinds a receiver waits for (kept until taken); the others (heartbeats) only count
+    KEPT = frozenset(("state", "reference", "command", "report", "control"))
+
     def __init__(self, on_message: Callable[[Message], None] | None = None) -> None:
         self.cond = threading.Condition()
         self._pending: dict[tuple[str, str], list[Message]] = {}
         self.stats: dict[tuple[str, str], LinkStats] = {}
         self.errors: list[str] = []
         self._on_message = on_message
+        #: the predicate the loop waits for (None: nobody waits): a message wakes the loop
+        #: only once it holds, so that a plant waiting for n commands wakes once, not n times
+        self._waiting: Callable[[], bool] | None = None
         self.decode_s = 0.0  #: wall time spent decoding frames (Zenoh's threads) [s]
 
     def callback(self, sample: Any) -> None:
@@ -158,11 +167,13 @@ class Inbox:
             if st is None:
                 st = self.stats[link] = LinkStats()
             st.add(msg, time.time_ns() if now_ns is None else now_ns)
-            if msg.kind in ("state", "reference", "command", "report", "control"):
-                self._pending.setdefault(link, []).append(msg)
             if self._on_message is not None:
                 self._on_message(msg)
-            self.cond.notify_all()
+            if msg.kind in self.KEPT:  # a heartbeat wakes nobody: silence is checked on time
+                self._pending.setdefault(link, []).append(msg)
+                waiting = self._waiting
+                if waiting is None or waiting():
+                    self.cond.notify_all()
 
     def newest_seq(self, kind: str, sender: str) -> int:
         """The highest sequence number received on the link (-1: none); call under ``cond``."""
@@ -170,9 +181,15 @@ class Inbox:
         return -1 if st is None else st.last_seq
 
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Wait until ``predicate()`` (evaluated under the lock) or the timeout [s wall]."""
+        """Wait until ``predicate()`` (evaluated under the lock, also by the receiving thread
+        to decide whether to wake the waiter) or the timeout [s wall]; one waiting thread.
+        """
         with self.cond:
-            return self.cond.wait_for(predicate, timeout=max(timeout_s, 0.0))
+            self._waiting = predicate
+            try:
+                return self.cond.wait_for(predicate, timeout=max(timeout_s, 0.0))
+            finally:
+                self._waiting = None
 
     def take(self, kind: str, sender: str, t: float, seq: int) -> Message | None:
         """The newest message on the link with ``seq`` at most ``seq`` whose content is
