@@ -48,6 +48,7 @@ from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
 from mobman.control.safety_filter import DEFAULT_MARGIN_M, FilterState, SafetyFilter
+from mobman.control.tip_over import TipOverEnvelope
 from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -286,6 +287,9 @@ class TeamController:
             [m.n_params for m in models], [m.name for m in models],
             formation.formation.angle_mask, [(m.nq_p, m.nv_p) for m in models],
         )
+        #: the car-like platforms' tip-over bounds on every command
+        #: (:class:`mobman.control.tip_over.TipOverEnvelope`)
+        self.tip_over = TipOverEnvelope(models)
         self._modes_before_stop: list[str] | None = None
         self._t_prev: float | None = None
         self._filter_held: tuple[int, ...] = ()  # robots the safety filter held last step
@@ -424,6 +428,7 @@ class TeamController:
             self._modes_before_stop = None
         if self.safety_filter is not None:
             self.safety_filter.reset()
+        self.tip_over.reset()
         if self.acquisition is not None:
             self.acquisition.reset()
 
@@ -612,7 +617,8 @@ class TeamController:
             v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
-        # ---- end of the safety filter
+        # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
+        v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             qi, vi, v_c = qs[i], vs[i], v_cs[i]
@@ -670,6 +676,7 @@ class TeamController:
         filt = None
         if self.safety_filter is not None:  # the stop's commands pass the filter too
             v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+        v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         v_refs, diags = [], []
         for i, rc in enumerate(self.robots):
             comp, kin = rc.compensation, rc.kinematic

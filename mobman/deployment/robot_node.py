@@ -47,6 +47,7 @@ from mobman.control.team import (
     input_names,
     kinematic_command,
 )
+from mobman.control.tip_over import TipOverEnvelope
 from mobman.deployment.messages import Message
 from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_node_name
 from mobman.experiments.build import build_team
@@ -89,6 +90,8 @@ class RobotLayers:
         self.filter = team.safety_filter
         self._own = None if sorted(self.hosted) == list(range(n)) else tuple(self.hosted)
         self._v_c_all: list[np.ndarray | None] = [None] * n
+        #: the car-like platforms' tip-over bounds on the hosted robots' commands
+        self.tip_over = TipOverEnvelope([rc.model for rc in team.robots])
         self._radii = np.array([rc.model.footprint_radius for rc in team.robots], dtype=float)
         self._xy = np.empty((n, 2))
         self._yaw = np.empty(n)
@@ -156,6 +159,7 @@ class RobotLayers:
             v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own)
             self.layer_time_s["safety_filter"] += clock() - t0
             held = self.filter_state.robots
+        v_c_all = self.tip_over.apply(qs, vs, v_c_all, dt)
         out, v_cs, at_bound, nonfinite = [], [], [], []
         t1 = clock()
         for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
@@ -199,8 +203,13 @@ class RobotLayers:
             for i, v_c in zip(self.hosted, v_cs, strict=True):
                 v_c_all[i] = v_c
             v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own)
-            v_cs = [v_c_all[i] for i in self.hosted]
             held = self.filter_state.robots
+        else:
+            v_c_all = [None] * self.team.n
+            for i, v_c in zip(self.hosted, v_cs, strict=True):
+                v_c_all[i] = v_c
+        v_c_all = self.tip_over.apply(qs, vs, v_c_all, dt)
+        v_cs = [v_c_all[i] for i in self.hosted]
         out = []
         for li, (i, rc) in enumerate(zip(self.hosted, self.rcs, strict=True)):
             comp = rc.compensation

@@ -1,0 +1,172 @@
+"""The tip-over envelope: every car-like platform's commands bounded by what its wheels hold.
+
+It acts on the kinematic commands after the safety filter and before the dynamic compensation
+(eq. 20), in :meth:`mobman.control.team.TeamController.step` and in the envelope supervisor's
+controlled stop, so that no layer above it (the kinematic law, the QP, the safety filter, the
+stop) can ask a platform for more. Per car-like robot and step, from its measured configuration
+and velocity:
+
+1. the tip-over limits of its wheels' support polygon with its centre of mass in the current
+   configuration (:func:`mobman.robots.stability.tip_over_limits`, with
+   :data:`SAFETY_FACTOR`): the lateral acceleration ``a_lat`` it holds with ``a_x = 0``, of
+   which :data:`LATERAL_SHARE` is given to turning; the forward and backward accelerations
+   ``[a_lo, a_hi]`` the polygon holds with that lateral acceleration at its worst;
+2. the speed: ``u^2 tan|phi| / L <= a_turn / 2`` (the centripetal acceleration of the rear axle,
+   ``u omega``, with ``a_turn`` the lateral budget less the share the centre of mass's offset
+   ``x_c`` ahead of the axle takes when the platform speeds up at full lock,
+   ``|x_c| max(a_hi, -a_lo) tan(max_steer) / L``);
+3. the speed's change: ``u_c`` moves from the previous step's bounded command by at most
+   ``a_hi dt`` forward and ``-a_lo dt`` backward (a speed-up at full servo effort lifts a
+   tricycle's front wheel: its centre of mass is close above the rear axle);
+4. the steering rate: at most ``a_turn L cos^2(max_steer) / (2 |x_c| u_max)`` (the yaw
+   acceleration ``u phi_dot / (L cos^2 phi)`` it gives the centre of mass: the other half of
+   ``a_turn``), and a steering angle that would raise the centripetal acceleration at the
+   larger of the measured and commanded speeds beyond ``a_turn / 2`` within the step is not
+   turned further.
+
+Unicycle and omnidirectional platforms pass unchanged. A command within every bound passes
+unchanged, bit for bit (the same array).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from mobman.jit import jit
+from mobman.robots.model import MobileManipulator
+from mobman.robots.stability import edge_normals, support_polygon, tip_over_limits
+
+__all__ = ["LATERAL_SHARE", "SAFETY_FACTOR", "TipOverEnvelope"]
+
+#: the tip-over limits are those of the support polygon shrunk by this factor about the centre
+#: of mass: it covers the servo's overshoot of a ramped command (measured 1.34 times the ramp's
+#: acceleration on MuJoCo) and the robot's own flexing
+SAFETY_FACTOR = 2.0
+#: the share of the lateral acceleration the polygon holds that is given to turning; the rest
+#: is kept for the forward and backward accelerations that come with it
+LATERAL_SHARE = 0.5
+
+
+class TipOverEnvelope:
+    """Bounds the car-like robots' commands (module doc).
+
+    Args:
+        models: the robots' models, in formation order.
+        safety_factor: :data:`SAFETY_FACTOR` (> 0).
+
+    Attributes:
+        robots: the indices of the car-like robots it bounds.
+        active_steps: control steps in which it changed a command.
+        max_lateral_ratio: the largest measured ``u^2 tan(phi) / L`` over its bound ``a_turn``
+            seen (a measure, not the bound: it is below 1 while the bound holds).
+
+    """
+
+    def __init__(self, models: Sequence[MobileManipulator],
+                 safety_factor: float = SAFETY_FACTOR) -> None:
+        self.models = list(models)
+        self.safety_factor = float(safety_factor)
+        self.robots = [i for i, m in enumerate(self.models) if m.platform.kind == "carlike"]
+        self._data = {i: self.models[i].model.createData() for i in self.robots}
+        self._edges = {}
+        for i in self.robots:
+            self._edges[i] = edge_normals(support_polygon(self.models[i]))
+        self._prev = {i: math.nan for i in self.robots}
+        self.reset()
+
+    def reset(self) -> None:
+        """Counters back to zero; the next step starts from the measured speeds."""
+        self.active_steps = 0
+        self.max_lateral_ratio = 0.0
+        for i in self.robots:
+            self._prev[i] = math.nan
+
+    def limits(self, i: int, q: np.ndarray) -> tuple[float, float, float, float, float]:
+        """Robot ``i``'s bounds in configuration ``q``: ``(a_turn [m/s^2], a_lo, a_hi [m/s^2],
+        x_c [m], largest steering rate [rad/s])`` (module doc).
+        """
+        m = self.models[i]
+        lim = tip_over_limits(m, q, self.safety_factor, self._data[i])
+        return _bounds(lim.normals, lim.bounds, lim.lateral, float(lim.com[0]),
+                       m.platform.wheelbase, m.platform.max_steer,
+                       float(m.velocity_limit[0]), float(m.velocity_limit[1]))
+
+    def apply(self, q: Sequence[np.ndarray], v: Sequence[np.ndarray],
+              v_c: list[np.ndarray | None], dt: float) -> list[np.ndarray | None]:
+        """The commands with every car-like robot's bounded: the same list entries for those it
+        leaves alone (and None, a robot whose command another node decides), new arrays for
+        those it changes. ``q``, ``v``: the measured configurations and velocities; ``dt``:
+        the control step [s].
+        """
+        if not self.robots:
+            return v_c
+        out = list(v_c)
+        changed = False
+        for i in self.robots:
+            m = self.models[i]
+            qi, vi, ci = q[i], v[i], v_c[i]
+            if ci is None:  # a robot another node decides
+                continue
+            a_cent, a_lo, a_hi, _, steer_rate = self.limits(i, qi)
+            L = m.platform.wheelbase
+            prev = self._prev[i]
+            if math.isnan(prev):
+                prev = float(vi[0])
+            u, w = _bound_command(float(ci[0]), float(ci[1]), float(vi[0]), float(qi[3]),
+                                  prev, a_cent, a_lo, a_hi, steer_rate, L,
+                                  m.platform.max_steer, float(dt))
+            self._prev[i] = u
+            if a_cent > 0:
+                ratio = float(vi[0]) ** 2 * abs(math.tan(float(qi[3]))) / L / a_cent
+                self.max_lateral_ratio = max(self.max_lateral_ratio, ratio)
+            if u != ci[0] or w != ci[1]:
+                new = np.array(ci, dtype=float)
+                new[0], new[1] = u, w
+                out[i] = new
+                changed = True
+        if changed:
+            self.active_steps += 1
+        return out
+
+
+def _bounds(normals: np.ndarray, bounds: np.ndarray, lateral: float, x_c: float, L: float,
+            max_steer: float, u_max: float, steer_max: float
+            ) -> tuple[float, float, float, float, float]:
+    """``(a_cent, a_lo, a_hi, x_c, steering rate)`` of :meth:`TipOverEnvelope.limits`."""
+    a_lat = LATERAL_SHARE * lateral
+    hi, lo = math.inf, -math.inf
+    for (nx, ny), b in zip(normals, bounds, strict=True):
+        room = max(b - abs(ny) * a_lat, 0.0)
+        if nx > 1e-12:
+            hi = min(hi, room / nx)
+        elif nx < -1e-12:
+            lo = max(lo, room / nx)
+    a_long = max(hi, -lo)
+    a_turn = max(a_lat - abs(x_c) * a_long * math.tan(max_steer) / L, 0.0)
+    # the yaw acceleration the steering rate gives the centre of mass, at most half of a_turn
+    per_rate = abs(x_c) * u_max / (L * math.cos(max_steer) ** 2)  # [m/s^2 per rad/s]
+    rate = steer_max if per_rate * steer_max <= 0.5 * a_turn else 0.5 * a_turn / per_rate
+    return a_turn - per_rate * rate, lo, hi, x_c, rate
+
+
+@jit
+def _bound_command(u_c: float, w_c: float, u_m: float, phi: float, prev: float,
+                   a_cent: float, a_lo: float, a_hi: float, steer_rate: float, L: float,
+                   max_steer: float, dt: float) -> tuple[float, float]:
+    """One car-like robot's ``(u, steering rate)`` within the envelope (module doc)."""
+    u, w = u_c, w_c
+    t = math.tan(min(abs(phi), max_steer))
+    if t > 0.0:  # the centripetal acceleration at the measured steering angle
+        u_top = math.sqrt(a_cent * L / t)
+        u = min(max(u, -u_top), u_top)
+    u = min(max(u, prev + a_lo * dt), prev + a_hi * dt)  # the speed's change
+    w = min(max(w, -steer_rate), steer_rate)
+    fast = max(abs(u_m), abs(u))
+    if fast > 0.0 and w * phi >= 0.0 and w != 0.0:  # turning further: not beyond the speed's
+        grow = math.atan(a_cent * L / (fast * fast))  # largest steering angle
+        room = max(grow - abs(phi), 0.0) / dt
+        w = min(max(w, -room), room)
+    return u, w
