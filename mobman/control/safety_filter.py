@@ -128,6 +128,7 @@ class SafetyFilter:
                           for lim in self.limits])
         self._speed = speed
         self._everyone = np.ones(self.n, dtype=bool)
+        self._no_braking = np.full((self.n, 2), np.inf)
         self._reach_pair = (2.0 * float(speed.max())) / self.rate
         self._reach_obstacle = float(speed.max()) / self.rate
         circ = _rows(circles, 3, "circles")
@@ -159,7 +160,8 @@ class SafetyFilter:
     # ------------------------------------------------------------------ the step
     def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray | None],
                v: Sequence[np.ndarray] | None = None,
-               own: Sequence[int] | None = None) -> tuple[list[np.ndarray], FilterState]:
+               own: Sequence[int] | None = None,
+               braking: np.ndarray | None = None) -> tuple[list[np.ndarray], FilterState]:
         """The commands with every platform's translation made safe.
 
         Args:
@@ -177,6 +179,11 @@ class SafetyFilter:
                 speed limit, over the pair's sum), so the two sides' filters together keep the
                 pair's barrier; obstacles for the robots of
                 ``own`` only. With ``own`` every robot it is the team-level filter exactly.
+            braking: (n, 2) per robot the largest deceleration [m/s^2] its commands may ask
+                of it moving forward and moving backward (a car-like platform's tip-over
+                bounds, :class:`mobman.control.tip_over.TipOverEnvelope`), or None: the servo
+                lag alone. A barrier is then taken smaller by the braking distance
+                ``c^2 / (2 a)`` of each platform's worst closing speed ``c`` too.
 
         Returns:
             ``(commands, state)``: the same list entries (the same arrays) for the robots it
@@ -213,7 +220,8 @@ class SafetyFilter:
             xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
-            ri, rj, ai, aj, hr, mask, self._speed)
+            ri, rj, ai, aj, hr, mask, self._speed,
+            self._no_braking if braking is None else braking)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
@@ -298,6 +306,17 @@ def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: flo
     return speed * math.cos(max(math.acos(cos_phi) - turn, 0.0))
 
 
+@jit
+def _braking_distance(closing: float, u: float, braking: np.ndarray) -> float:
+    """``closing^2 / (2 a)`` [m], ``a`` the deceleration ``braking`` allows moving forward
+    (``u >= 0``) or backward; 0 when it is unbounded or the platform is not closing in.
+    """
+    a = braking[0] if u >= 0.0 else braking[1]
+    if closing <= 0.0 or math.isinf(a):
+        return 0.0
+    return closing * closing / (2.0 * a)
+
+
 def _rows(values: np.ndarray | None, width: int, name: str) -> np.ndarray:
     """``values`` as a finite (m, width) float array (m = 0 for None)."""
     if values is None:
@@ -318,7 +337,8 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 
 @jit
 def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
-                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed):
+                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed,
+                  braking):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
     or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
     values ``hr`` less the way the worst closing speed (the measured velocities turned by as
@@ -326,7 +346,8 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
     turns them in ``response`` s) covers in ``response`` s (for a team-mate outside ``own``:
     the own robot's share of it, by the closing speeds plus ``SHARE_FLOOR`` of the ``speed``
     limits, the turn from the measured yaw rates only, which both sides know, so that the two
-    shares add up to the pair's barrier); returns ``(count, violated, min h)``.
+    shares add up to the pair's barrier), and less the braking distances ``c^2 / (2 a)`` at the
+    ``braking`` decelerations (inf: none); returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
     turn = np.empty(n)  # from the measured and commanded yaw rates
@@ -356,6 +377,8 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             close_j = _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j],
                                      zm[j, 0], zm[j, 1], turn[j] if both else turn_m[j])
             h = gap - response * max(0.0, close_i + close_j)
+            h -= _braking_distance(close_i, zm[i, 0], braking[i])
+            h -= _braking_distance(close_j, zm[j, 0], braking[j])
             hmin = min(hmin, h)
             if both:
                 cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
@@ -410,6 +433,7 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             aj[count, 0] = aj[count, 1] = 0.0
             closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1], turn[i])
             h = gap - response * max(0.0, closing)
+            h -= _braking_distance(closing, zm[i, 0], braking[i])
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h

@@ -614,7 +614,8 @@ class TeamController:
         filt = None
         if self.safety_filter is not None:
             t0 = clock()
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+            self.tip_over.update(qs)
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
@@ -675,7 +676,8 @@ class TeamController:
         v_cs = envelope.stop_commands(dt, qs, vs)
         filt = None
         if self.safety_filter is not None:  # the stop's commands pass the filter too
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+            self.tip_over.update(qs)
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         v_refs, diags = [], []
         for i, rc in enumerate(self.robots):

@@ -75,6 +75,12 @@ class TipOverEnvelope:
         for i in self.robots:
             self._edges[i] = edge_normals(support_polygon(self.models[i]))
         self._prev = {i: math.nan for i in self.robots}
+        #: per robot, the largest deceleration [m/s^2] its commands may ask moving forward
+        #: and moving backward (inf: unbounded), as of the last :meth:`update`; the safety
+        #: filter allows for the braking distances
+        self.braking = np.full((len(self.models), 2), math.inf)
+        self._lim: dict[int, tuple[float, float, float, float, float]] = {}
+        self._fresh = False
         self.reset()
 
     def reset(self) -> None:
@@ -94,6 +100,16 @@ class TipOverEnvelope:
                        m.platform.wheelbase, m.platform.max_steer,
                        float(m.velocity_limit[0]), float(m.velocity_limit[1]))
 
+    def update(self, q: Sequence[np.ndarray]) -> None:
+        """Every car-like robot's bounds in its measured configuration ``q`` (for the next
+        :meth:`apply`), and :attr:`braking`.
+        """
+        for i in self.robots:
+            lim = self.limits(i, q[i])
+            self._lim[i] = lim
+            self.braking[i, 0], self.braking[i, 1] = -lim[1], lim[2]
+        self._fresh = True
+
     def apply(self, q: Sequence[np.ndarray], v: Sequence[np.ndarray],
               v_c: list[np.ndarray | None], dt: float) -> list[np.ndarray | None]:
         """The commands with every car-like robot's bounded: the same list entries for those it
@@ -103,6 +119,9 @@ class TipOverEnvelope:
         """
         if not self.robots:
             return v_c
+        if not self._fresh:
+            self.update(q)
+        self._fresh = False
         out = list(v_c)
         changed = False
         for i in self.robots:
@@ -110,7 +129,7 @@ class TipOverEnvelope:
             qi, vi, ci = q[i], v[i], v_c[i]
             if ci is None:  # a robot another node decides
                 continue
-            a_cent, a_lo, a_hi, _, steer_rate = self.limits(i, qi)
+            a_cent, a_lo, a_hi, _, steer_rate = self._lim[i]
             L = m.platform.wheelbase
             prev = self._prev[i]
             if math.isnan(prev):
