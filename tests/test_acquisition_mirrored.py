@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import mobman
+from mobman.control.acquisition import unfold_spacing, unfold_waypoints
 from mobman.control.formation import Formation, strip_handedness
 from mobman.control.planning import shape_names
 from mobman.experiments.build import build_simulation
@@ -25,10 +26,13 @@ from tests.conftest import EXAMPLES
 
 
 def _scenario(names, *, mirror=False, turn_deg=0.0, shift=(0.0, 0.0), duration=60.0,
-              spacing=1.6, method="pinv", engine="pinocchio", transient=10.0):
+              spacing=1.6, method="pinv", engine="pinocchio", transient=10.0, mirrored=()):
     """A strip of prisms (each end-effector at its robot's home height) moving along x at
     0.1 m/s; the platforms start on it, mirrored about its long axis, turned by ``turn_deg``
-    about its centroid and moved by ``shift``."""
+    about its centroid and moved by ``shift``. The robots of ``mirrored`` (0-based, >= 3)
+    start with their end-effectors at the mirror image of their vertex in the line through
+    the vertices of their two anchor robots (the robots before them), their platforms
+    turned with it."""
     models = [mobman.load_robot(nm) for nm in names]
     n = len(models)
     hand = strip_handedness(n)
@@ -37,6 +41,15 @@ def _scenario(names, *, mirror=False, turn_deg=0.0, shift=(0.0, 0.0), duration=6
                   for k, h in enumerate(h0)])
     r = Formation(n, hand).forward(P)
     start = np.array([[P[k, 0] - h[0], P[k, 1] - h[1], 0.0] for k, h in enumerate(h0)])
+    for k in mirrored:  # the end-effector's mirror image in its anchors' line, exactly
+        a, b = P[k - 2, :2], P[k - 1, :2]
+        e = (b - a) / np.linalg.norm(b - a)
+        foot = a + e * ((P[k, :2] - a) @ e)
+        yaw = 2.0 * math.atan2(e[1], e[0])
+        c_, s_ = math.cos(yaw), math.sin(yaw)
+        ee = 2.0 * foot - P[k, :2]
+        start[k] = (ee[0] - (c_ * h0[k][0] - s_ * h0[k][1]),
+                    ee[1] - (s_ * h0[k][0] + c_ * h0[k][1]), yaw)
     c = P[:, :2].mean(axis=0)
     if mirror:
         start[:, 1] = 2 * c[1] - start[:, 1]
@@ -157,6 +170,77 @@ def test_mirrored_teams_turn_over_then_track(names, method, engine):
     print(f"{len(names)} robots mirrored ({method}, {engine}): acquired in "
           f"{s['acquisition_time_s']:.1f} s, smallest gap {gap:.3f} m, error after the "
           f"transient {s['task']['max_error_after_transient']}")
+
+
+def _partly_mirrored(names, mirrored, **kw):
+    sc = _scenario(names, mirrored=mirrored, **kw)
+    n = len(names)
+    hand = strip_handedness(n)
+    sim = build_simulation(sc)
+    x0 = np.concatenate([m.ee_position(q) for m, q in
+                         zip(sim.team.models, sim.team.initial_configurations(), strict=True)])
+    start = Formation(n).handedness_of(x0)
+    assert start != hand and any(a == b for a, b in zip(start, hand, strict=True))
+    res = sim.run()
+    s = summarize(sc, sim, res)
+    gap = _check_acquired_and_tracked(sim, res, s, mirrored=True)
+    print(f"{n} robots, {mirrored} mirrored (start {start}, formation {hand}), "
+          f"{kw.get('engine', 'pinocchio')}: acquired in {s['acquisition_time_s']:.1f} s, "
+          f"smallest gap {gap:.3f} m, error after the transient "
+          f"{s['task']['max_error_after_transient']}")
+
+
+@pytest.mark.parametrize("n", [4, 6])
+def test_partly_mirrored_waypoints_move_robots_across_without_meeting(n):
+    """Every subset of mirrored prisms: after growing, the robots move only normal to the hinge
+    (each pair keeps its distance along it, at least its spacing), and the moved team has the
+    formation's handedness."""
+    rng = np.random.default_rng(n)
+    hand = strip_handedness(n)
+    P = np.array([[1.6 * k, 0.0 if k % 2 else 1.44, 0.8] for k in range(n)])
+    spacing = unfold_spacing(np.full(n, 0.35), np.full(n, 0.4), 0.1)
+    iu = np.triu_indices(n, 1)
+    tried = 0
+    for _ in range(6):
+        Q = P.copy()
+        for k in range(3, n):  # some later robots on the wrong side of their anchors' line
+            if rng.random() < 0.5:
+                a, b = Q[k - 2, :2], Q[k - 1, :2]
+                e = (b - a) / np.linalg.norm(b - a)
+                Q[k, :2] = 2.0 * (a + e * ((Q[k, :2] - a) @ e)) - Q[k, :2]
+        start = Formation(n).handedness_of(Q.ravel())
+        if start == hand or all(a == -b for a, b in zip(start, hand, strict=True)):
+            continue
+        tried += 1
+        grown, moved = unfold_waypoints(Q, spacing, (20.0, 0.0), hand)
+        assert Formation(n).handedness_of(moved.ravel()) == hand
+        np.testing.assert_allclose(moved[:, 2], Q[:, 2])
+        step = moved[:, :2] - grown[:, :2]
+        lengths = np.linalg.norm(step, axis=1)
+        assert np.any(lengths > 0.0)
+        u = np.array([-step[np.argmax(lengths), 1], step[np.argmax(lengths), 0]])
+        u /= np.linalg.norm(u)
+        np.testing.assert_allclose(step @ u, 0.0, atol=1e-9)  # all across, none along
+        along = grown[:, :2] @ u
+        sep = np.abs(along[:, None] - along[None, :])[iu]
+        assert np.all(sep >= spacing[iu] - 1e-9)
+        # growing about the centroid keeps the shape (the start's handedness)
+        assert Formation(n).handedness_of(grown.ravel()) == start
+    assert tried >= 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("names, mirrored, method, engine", [
+    (["paper", "z1-omni", "ur5-unicycle", "paper"], (3,), "pinv", "pinocchio"),
+    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], (3,), "pinv",
+     "pinocchio"),
+    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], (3, 5), "qp",
+     "pinocchio"),
+    (["paper", "z1-omni", "ur5-unicycle", "paper"], (3,), "pinv", "mujoco"),
+    (["paper", "panda-omni", "tiago", "paper", "z1-omni", "paper"], (4,), "pinv", "mujoco"),
+])
+def test_partly_mirrored_teams_are_acquired_then_track(names, mirrored, method, engine):
+    _partly_mirrored(names, mirrored, duration=110.0, method=method, engine=engine)
 
 
 @pytest.mark.slow

@@ -50,7 +50,7 @@ from mobman.control.formation.kinematics import structure_variables, wrap_angle
 from mobman.control.planning import PlanSample
 from mobman.errors import FormationError
 
-__all__ = ["FormationAcquisition", "unfold_spacing", "unfold_waypoints"]
+__all__ = ["FormationAcquisition", "rearranged_normals", "unfold_spacing", "unfold_waypoints"]
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
@@ -74,8 +74,8 @@ def unfold_spacing(radii: np.ndarray, reach: np.ndarray, margin: float) -> np.nd
     return radii[:, None] + radii[None, :] + reach[:, None] + reach[None, :] + float(margin)
 
 
-def unfold_waypoints(points: np.ndarray, spacing: np.ndarray,
-                     toward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def unfold_waypoints(points: np.ndarray, spacing: np.ndarray, toward: np.ndarray,
+                     hand: tuple[int, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The unfolding's two waypoints (module doc) of end-effectors ``points`` (n, 2 or 3) [m].
 
     Args:
@@ -84,10 +84,14 @@ def unfold_waypoints(points: np.ndarray, spacing: np.ndarray,
             (:func:`unfold_spacing`).
         toward: a point (x, y) [m]: of the two hinge lines, the one that turns the team
             toward it (the plan's start).
+        hand: the formation's handedness, one sign per prism (None: the opposite of every
+            prism of ``points``, the mirror arrangement). When only some prisms of
+            ``points`` have the wrong one, the robots are moved across instead of mirrored
+            (:func:`rearranged_normals`).
 
     Returns:
         ``(grown, turned)``: the points after growing about their centroid, and after turning
-        over at the hinge, both shaped like ``points``.
+        over at the hinge (or moving across), both shaped like ``points``.
 
     """
     P = np.array(points, dtype=float)
@@ -95,7 +99,13 @@ def unfold_waypoints(points: np.ndarray, spacing: np.ndarray,
     n = xy.shape[0]
     iu = np.triu_indices(n, 1)
     c = xy.mean(axis=0)
-    best_k, best_u = math.inf, np.array([1.0, 0.0])
+    partial = False
+    if hand is not None:
+        _, signs = structure_variables(np.ascontiguousarray(
+            P if P.shape[1] == 3 else np.column_stack([P, np.zeros(n)])))
+        partial = any(int(a) != -int(b) for a, b in zip(signs, hand, strict=True))
+    offset = 0.5 * float(np.min(spacing[iu]))
+    best_k, best_u, best_cost = math.inf, np.array([1.0, 0.0]), math.inf
     for a in np.linspace(0.0, math.pi, HINGE_DIRECTIONS, endpoint=False):
         u = np.array([math.cos(a), math.sin(a)])
         proj = xy @ u
@@ -103,14 +113,28 @@ def unfold_waypoints(points: np.ndarray, spacing: np.ndarray,
         if np.any(sep <= 1e-9):
             continue
         k = float(np.max(spacing[iu] / sep))
-        if k < best_k:
-            best_k, best_u = k, u
+        if partial:  # the direction of the shortest move: growing, then moving across
+            g = c + max(k, 1.0) * (xy - c)
+            nrm = np.array([-u[1], u[0]])
+            d = (g - c) @ nrm
+            d_new = rearranged_normals((g - c) @ u, d, hand, offset)
+            cost = float(np.max(np.linalg.norm(g - xy, axis=1))
+                         + np.max(np.abs(d_new - d)))
+        else:  # the direction of the least growth
+            cost = k
+        if cost < best_cost:
+            best_k, best_u, best_cost = k, u, cost
     if not math.isfinite(best_k):  # every point on one line: the formation is flat
         raise FormationError("formation acquisition: the end-effectors are collinear")
     grown = P.copy()
     grown[:, :2] = c + max(best_k, 1.0) * (xy - c)
     nrm = np.array([-best_u[1], best_u[0]])
     d = (grown[:, :2] - c) @ nrm
+    if partial:
+        d_new = rearranged_normals((grown[:, :2] - c) @ best_u, d, hand, offset)
+        moved = grown.copy()
+        moved[:, :2] += np.outer(d_new - d, nrm)
+        return grown, moved
     toward = np.asarray(toward, dtype=float)[:2]
     options = []
     for hinge in (float(d.max()), float(d.min())):
@@ -118,6 +142,29 @@ def unfold_waypoints(points: np.ndarray, spacing: np.ndarray,
         turned[:, :2] += np.outer(2.0 * (hinge - d), nrm)
         options.append((float(np.linalg.norm(turned[:, :2].mean(axis=0) - toward)), turned))
     return grown, min(options, key=lambda o: o[0])[1]
+
+
+def rearranged_normals(along: np.ndarray, normal: np.ndarray, hand: tuple[int, ...],
+                       offset_m: float) -> np.ndarray:
+    """New coordinates normal to the hinge for points whose coordinates ``along`` it are kept,
+    so that every prism has the handedness ``hand`` (one sign per prism; robot ``k >= 2`` and
+    its anchors ``k - 2``, ``k - 1``, 0-based). Robot by robot along the chain, a robot on the
+    right side of the line through its anchors (as they now are) stays where it is; one on the
+    wrong side moves across that line, along the normal, to ``offset_m`` [m] beyond it (no flat
+    prism). The anchors' coordinates along the hinge differ (the grown team's spacing), so
+    every line crosses the normal direction.
+    """
+    s = np.asarray(along, dtype=float)
+    d = np.array(normal, dtype=float)
+    for k in range(2, s.shape[0]):
+        a, b = k - 2, k - 1
+        ds = s[b] - s[a]
+        line = d[a] + (d[b] - d[a]) * (s[k] - s[a]) / ds  # the anchors' line at s_k
+        want = hand[k - 2] * (1.0 if ds > 0 else -1.0)  # the side of d_k - line it needs
+        off = d[k] - line
+        if off * want <= 0.0:
+            d[k] = line + want * offset_m
+    return d
 
 
 class FormationAcquisition:
@@ -170,13 +217,14 @@ class FormationAcquisition:
         self._r_d_prev: np.ndarray | None = None
 
     def begin_unfold(self, t: float, points: np.ndarray, spacing: np.ndarray,
-                     toward: np.ndarray) -> None:
+                     toward: np.ndarray, hand: tuple[int, ...] | None = None) -> None:
         """At the first step, for a start in the mirror arrangement: turn the team over first
         (module doc); ``points`` (n, 3) the end-effectors [m], ``spacing`` and ``toward`` as
-        in :func:`unfold_waypoints`.
+        in :func:`unfold_waypoints`; ``hand``: the formation's handedness (None: the mirror
+        of the start's, every prism turned over).
         """
         P = np.array(points, dtype=float).reshape(-1, 3)
-        grown, turned = unfold_waypoints(P, spacing, toward)
+        grown, turned = unfold_waypoints(P, spacing, toward, hand)
         self.started = self.active = self.unfolding = self._moved = True
         self.unfolded = False
         self._t0 = self._t_last = float(t)

@@ -763,14 +763,15 @@ class TeamController:
             return
         r_d0 = self.plan.sample(t if qs is not None else acq.started_at_s).r_d
         hand = formation.handedness_of(x)
-        if qs is not None and all(a == -b for a, b in zip(hand, formation.handedness,
-                                                          strict=True)):
+        if qs is not None and any(a != b for a, b in zip(hand, formation.handedness,
+                                                         strict=True)):
             reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
                               for i, q in enumerate(qs)])
             margin = (DEFAULT_MARGIN_M if self.safety_filter is None
                       else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
-            acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2])
+            acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2],
+                             tuple(formation.handedness))
             return
         acq.begin(t, r, r_d0, formation.angle_mask)
 

@@ -18,10 +18,10 @@ names the field, what would otherwise fail or silently misbehave minutes into a 
   limit;
 - initial platforms that overlap (discs of ``footprint_radius``), or that start inside an
   obstacle;
-- initial end-effectors forming a flat prism, or with some prisms of the wrong handedness
-  (the formation controller of eq. 7 would stop at the first step); a start in the mirror
-  arrangement (every prism mirrored) is accepted when formation acquisition is on, which turns
-  the team over first.
+- initial end-effectors forming a flat prism, or with prisms of the wrong handedness (the
+  formation controller of eq. 7 would stop at the first step); such a start (every prism
+  mirrored, or only some) is accepted when formation acquisition is on, which turns the
+  mirrored prisms over first.
 """
 
 from __future__ import annotations
@@ -333,20 +333,16 @@ def check_scenario_feasibility(
             "robots", f"the initial end-effectors form a degenerate formation: {exc}", source
         ) from None
     signs = formation.handedness_of(x0)
-    mirror = all(a == -b for a, b in zip(signs, formation.handedness, strict=True))
-    if mirror and cfg.acquisition.enabled:
-        return  # formation acquisition turns the team over first
+    if cfg.acquisition.enabled:
+        return  # formation acquisition turns the mirrored prisms over first
     for j, (a, b) in enumerate(zip(signs, formation.handedness, strict=True)):
         if a != b:
             k = 2 if j == 0 else j + 2
-            how = ("robots in the mirror arrangement, which formation acquisition turns over "
-                   "when acquisition.enabled = true" if mirror else
-                   "only some prisms mirrored: formation acquisition turns over a start whose "
-                   "every prism is mirrored, not a part of one")
             raise ScenarioError(
                 f"robots.{k}.initial",
                 f"prism {j + 1} of the initial end-effectors has handedness {a:+d}, "
-                f"formation.handedness expects {b:+d} ({how})",
+                f"formation.handedness expects {b:+d} (formation acquisition turns mirrored "
+                "prisms over when acquisition.enabled = true)",
                 source,
             )
 
