@@ -282,26 +282,22 @@ def _adversarial_run(seed: int, n: int, engine: str, duration: float) -> None:
     assert res.completed, res.stop_reason
     filt = sim.team.safety_filter
     assert filt.active_steps > 0.3 * len(res.t)  # the adversary was a real one
-    upright = res.t < min(tipped.values(), default=math.inf)
-    res_up = res.truncated(int(np.count_nonzero(upright)))
-    mates, obstacle = _worst_gaps(sim, res_up)
+    mates, obstacle = _worst_gaps(sim, res)
     print(f"{n} robots, {engine}, {duration:g} s: smallest gap between footprints "
           f"{mates:.4f} m, to the cylinder {obstacle:.4f} m, filter active "
           f"{filt.active_steps} of {len(res.t)} steps; contacts of platforms "
           f"{len(found['platform'])}, of arms {len(found['arm'])} (deepest "
           f"{max(found['arm'].values(), default=0.0):.4f} m); rolled over: "
           f"{ {sim.team.models[i].name: t for i, t in tipped.items()} }")
-    assert mates >= 0.0 and obstacle >= 0.0  # while every platform stands
-    if tipped:  # the plant's robot fell: outside what velocity commands answer for
-        i, t = min(tipped.items(), key=lambda it: it[1])
-        pytest.xfail(f"{sim.team.models[i].name} ({sim.team.models[i].platform.kind}) rolled "
-                     f"over at t = {t:.2f} s under commands at its velocity limits")
+    assert mates >= 0.0 and obstacle >= 0.0
+    # the tip-over envelope keeps every car-like platform on its wheels
+    assert not tipped, {sim.team.models[i].name: t for i, t in tipped.items()}
     assert found["platform"] == {}, found["platform"]
 
 
 @pytest.mark.parametrize("seed, n, engine, duration", [
     (2, 5, "pinocchio", 15.0),
-    (11, 4, "mujoco", 5.0),
+    (4, 10, "mujoco", 2.5),
 ])
 def test_adversarial_commands_for_seconds_bring_no_footprints_into_contact(seed, n, engine,
                                                                             duration):
