@@ -43,6 +43,7 @@ import pinocchio as pin
 from mobman.errors import SimulationError
 from mobman.robots.model import PLATFORM_JOINTS, MobileManipulator
 from mobman.robots.spec import WHEEL_RADIUS_M
+from mobman.robots.stability import wheel_track
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
 
 __all__ = ["LASER_HEIGHT_M", "RigidObject", "Scene", "WheelSpec", "build_scene",
@@ -95,10 +96,8 @@ def wheel_spec(robot: MobileManipulator) -> WheelSpec:
     for k, val in given.items():
         if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
             raise SimulationError(f"{robot.name}: wheels.{k} must be a number, got {val!r}")
-    body = robot.spec.platform_body
-    width = float(body["size"][1]) if body is not None and "size" in body else 0.45
     radius = float(given.get("radius", WHEEL_RADIUS))
-    track = float(given.get("track", 0.9 * width))
+    track = wheel_track(robot)  # the tip-over limits' track (mobman.robots.stability)
     mass = float(given.get("mass", WHEEL_MASS))
     total = float(sum(i.mass for i in robot.model.inertias))
     traction = float(given.get("traction", TRACTION_ACCELERATION * total))

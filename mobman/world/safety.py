@@ -138,4 +138,7 @@ def safety_summary(
         "governor": res.info.get("governor"),
         # the safety filter: how long it changed commands, by how much (None: no filter)
         "filter": res.info.get("safety_filter"),
+        # the car-like platforms' tip-over envelope: how long it bounded their commands, and
+        # the largest measured centripetal acceleration over its bound (None: no car-like one)
+        "tip_over": res.info.get("tip_over"),
     }

@@ -310,6 +310,12 @@ class Simulation:
             "min_barrier_m": filt.min_barrier if filt.min_barrier < float("inf") else None,
             "fallbacks": filt.fallbacks,
         }
+        tip = team.tip_over
+        res.info["tip_over"] = None if not tip.robots else {
+            "robots": [team.models[i].name for i in tip.robots],
+            "active_steps": tip.active_steps, "active_s": tip.active_steps * self.control_dt,
+            "max_lateral_ratio": tip.max_lateral_ratio,
+        }
         contacts = getattr(self.plant, "contacts", None)
         if callable(contacts):  # a physics plant's contact log
             res.info["contacts"] = contacts()
