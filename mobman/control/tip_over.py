@@ -34,10 +34,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import pinocchio as pin
 
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
-from mobman.robots.stability import edge_normals, support_polygon, tip_over_limits
+from mobman.robots.stability import GRAVITY_M_S2, edge_normals, support_polygon
 
 __all__ = ["LATERAL_SHARE", "SAFETY_FACTOR", "TipOverEnvelope"]
 
@@ -71,9 +72,14 @@ class TipOverEnvelope:
         self.safety_factor = float(safety_factor)
         self.robots = [i for i, m in enumerate(self.models) if m.platform.kind == "carlike"]
         self._data = {i: self.models[i].model.createData() for i in self.robots}
-        self._edges = {}
+        self._qbuf = {i: np.zeros(self.models[i].nq) for i in self.robots}
+        self._const = {}
         for i in self.robots:
-            self._edges[i] = edge_normals(support_polygon(self.models[i]))
+            m = self.models[i]
+            normals, offsets = edge_normals(support_polygon(m))
+            self._const[i] = (np.ascontiguousarray(normals), np.ascontiguousarray(offsets),
+                              float(m.platform.wheelbase), float(m.platform.max_steer),
+                              float(m.velocity_limit[0]), float(m.velocity_limit[1]))
         self._prev = {i: math.nan for i in self.robots}
         #: per robot, the largest deceleration [m/s^2] its commands may ask moving forward
         #: and moving backward (inf: unbounded), as of the last :meth:`update`; the safety
@@ -94,11 +100,13 @@ class TipOverEnvelope:
         """Robot ``i``'s bounds in configuration ``q``: ``(a_turn [m/s^2], a_lo, a_hi [m/s^2],
         x_c [m], largest steering rate [rad/s])`` (module doc).
         """
-        m = self.models[i]
-        lim = tip_over_limits(m, q, self.safety_factor, self._data[i])
-        return _bounds(lim.normals, lim.bounds, lim.lateral, float(lim.com[0]),
-                       m.platform.wheelbase, m.platform.max_steer,
-                       float(m.velocity_limit[0]), float(m.velocity_limit[1]))
+        qb = self._qbuf[i]
+        qb[:] = q
+        qb[:3] = 0.0  # the platform frame
+        com = pin.centerOfMass(self.models[i].model, self._data[i], qb)
+        normals, offsets, L, max_steer, u_max, steer_max = self._const[i]
+        return _bounds(com, normals, offsets, self.safety_factor, L, max_steer, u_max,
+                       steer_max)
 
     def update(self, q: Sequence[np.ndarray]) -> None:
         """Every car-like robot's bounds in its measured configuration ``q`` (for the next
@@ -125,18 +133,17 @@ class TipOverEnvelope:
         out = list(v_c)
         changed = False
         for i in self.robots:
-            m = self.models[i]
             qi, vi, ci = q[i], v[i], v_c[i]
             if ci is None:  # a robot another node decides
                 continue
             a_cent, a_lo, a_hi, _, steer_rate = self._lim[i]
-            L = m.platform.wheelbase
+            L, max_steer = self._const[i][2], self._const[i][3]
             prev = self._prev[i]
             if math.isnan(prev):
                 prev = float(vi[0])
             u, w = _bound_command(float(ci[0]), float(ci[1]), float(vi[0]), float(qi[3]),
-                                  prev, a_cent, a_lo, a_hi, steer_rate, L,
-                                  m.platform.max_steer, float(dt))
+                                  prev, a_cent, a_lo, a_hi, steer_rate, L, max_steer,
+                                  float(dt))
             self._prev[i] = u
             if a_cent > 0:
                 ratio = float(vi[0]) ** 2 * abs(math.tan(float(qi[3]))) / L / a_cent
@@ -151,18 +158,35 @@ class TipOverEnvelope:
         return out
 
 
-def _bounds(normals: np.ndarray, bounds: np.ndarray, lateral: float, x_c: float, L: float,
-            max_steer: float, u_max: float, steer_max: float
+@jit
+def _bounds(com: np.ndarray, normals: np.ndarray, offsets: np.ndarray, safety_factor: float,
+            L: float, max_steer: float, u_max: float, steer_max: float
             ) -> tuple[float, float, float, float, float]:
-    """``(a_cent, a_lo, a_hi, x_c, steering rate)`` of :meth:`TipOverEnvelope.limits`."""
+    """``(a_cent, a_lo, a_hi, x_c, steering rate)`` of :meth:`TipOverEnvelope.limits` from the
+    centre of mass ``com`` (platform frame) and the support polygon's inward edge normals and
+    offsets (:func:`mobman.robots.stability.tip_over_limits`, inline).
+    """
+    m = normals.shape[0]
+    h = max(com[2], 1e-9)
+    bounds = np.empty(m)
+    for e in range(m):
+        depth = normals[e, 0] * com[0] + normals[e, 1] * com[1] - offsets[e]
+        bounds[e] = GRAVITY_M_S2 * max(depth, 0.0) / (safety_factor * h)
+    lateral = math.inf  # the largest |a_y| with a_x = 0, either way
+    for e in range(m):
+        ny = abs(normals[e, 1])
+        if ny > 1e-12:
+            lateral = min(lateral, bounds[e] / ny)
     a_lat = LATERAL_SHARE * lateral
     hi, lo = math.inf, -math.inf
-    for (nx, ny), b in zip(normals, bounds, strict=True):
-        room = max(b - abs(ny) * a_lat, 0.0)
+    for e in range(m):
+        nx = normals[e, 0]
+        room = max(bounds[e] - abs(normals[e, 1]) * a_lat, 0.0)
         if nx > 1e-12:
             hi = min(hi, room / nx)
         elif nx < -1e-12:
             lo = max(lo, room / nx)
+    x_c = com[0]
     a_long = max(hi, -lo)
     a_turn = max(a_lat - abs(x_c) * a_long * math.tan(max_steer) / L, 0.0)
     # the yaw acceleration the steering rate gives the centre of mass, at most half of a_turn
