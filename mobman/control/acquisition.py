@@ -31,6 +31,12 @@ at its edge (:func:`unfold_waypoints`):
    ``u``), run outside the prism on the hinge's side and keep each pair's distance along ``u``;
    with a spacing of both footprints, both arms' reach and a margin, no two platforms can meet.
 
+A start with only some prisms mirrored (a chain of four or more robots) grows in the same way
+(along the direction ``u`` of the shortest move) and then, instead of turning over, moves each
+robot that is on the wrong side of the line through its two anchor robots across it, normal to
+``u`` (:func:`rearranged_normals`): the paths are parallel as in the turn-over, and each pair
+keeps its spacing along ``u``.
+
 Each end-effector follows its straight segments with the minimum-jerk profile above, at most
 ``speed_m_s`` fast, and the velocity reference ``x_d_dot + K1 tanh(K2 (x_d - x))`` (eq. 7 with
 the identity in place of ``J_F``). The turned-over team has the right handedness and the
