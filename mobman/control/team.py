@@ -765,12 +765,8 @@ class TeamController:
         hand = formation.handedness_of(x)
         if qs is not None and any(a != b for a, b in zip(hand, formation.handedness,
                                                          strict=True)):
-            # a car-like platform moves its end-effector sideways by manoeuvring: it may
-            # swing out by its turning radius L / tan(max_steer) beyond its arm's reach
             reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
-                              + (m.platform.wheelbase / math.tan(m.platform.max_steer)
-                                 if m.platform.kind == "carlike" else 0.0)
-                              for i, (q, m) in enumerate(zip(qs, self.models, strict=True))])
+                              for i, q in enumerate(qs)])
             margin = (DEFAULT_MARGIN_M if self.safety_filter is None
                       else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
