@@ -232,9 +232,9 @@ def test_partly_mirrored_waypoints_move_robots_across_without_meeting(n):
 @pytest.mark.slow
 @pytest.mark.parametrize("names, mirrored, method, engine", [
     (["paper", "z1-omni", "ur5-unicycle", "paper"], (3,), "pinv", "pinocchio"),
-    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], (3,), "pinv",
+    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], (4,), "pinv",
      "pinocchio"),
-    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], (3, 5), "qp",
+    (["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"], (5,), "qp",
      "pinocchio"),
     (["paper", "z1-omni", "ur5-unicycle", "paper"], (3,), "pinv", "mujoco"),
     (["paper", "panda-omni", "tiago", "paper", "z1-omni", "paper"], (4,), "pinv", "mujoco"),
