@@ -11,18 +11,18 @@ and velocity:
    :data:`SAFETY_FACTOR`): the lateral acceleration ``a_lat`` it holds with ``a_x = 0``, of
    which :data:`LATERAL_SHARE` is given to turning; the forward and backward accelerations
    ``[a_lo, a_hi]`` the polygon holds with that lateral acceleration at its worst;
-2. the speed: ``u^2 tan|phi| / L <= a_turn / 2`` (the centripetal acceleration of the rear axle,
-   ``u omega``, with ``a_turn`` the lateral budget less the share the centre of mass's offset
-   ``x_c`` ahead of the axle takes when the platform speeds up at full lock,
-   ``|x_c| max(a_hi, -a_lo) tan(max_steer) / L``);
-3. the speed's change: ``u_c`` moves from the previous step's bounded command by at most
+2. the steering rate: at most what keeps the yaw acceleration it gives the centre of mass,
+   ``|x_c| u_max phi_dot / (L cos^2(max_steer))`` at the offset ``x_c`` of the centre of mass
+   ahead of the axle, within half of ``a_turn``: the lateral budget less the share the same
+   offset takes when the platform speeds up at full lock,
+   ``|x_c| max(a_hi, -a_lo) tan(max_steer) / L``;
+3. the speed: the centripetal acceleration of the rear axle, ``u omega = u^2 tan|phi| / L``,
+   at most ``a_cent``: ``a_turn`` less what the steering rate's bound takes;
+4. the speed's change: ``u_c`` moves from the previous step's bounded command by at most
    ``a_hi dt`` forward and ``-a_lo dt`` backward (a speed-up at full servo effort lifts a
    tricycle's front wheel: its centre of mass is close above the rear axle);
-4. the steering rate: at most ``a_turn L cos^2(max_steer) / (2 |x_c| u_max)`` (the yaw
-   acceleration ``u phi_dot / (L cos^2 phi)`` it gives the centre of mass: the other half of
-   ``a_turn``), and a steering angle that would raise the centripetal acceleration at the
-   larger of the measured and commanded speeds beyond ``a_turn / 2`` within the step is not
-   turned further.
+5. a steering angle that would raise the centripetal acceleration at the larger of the
+   measured and commanded speeds beyond ``a_cent`` within the step is not turned further.
 
 Unicycle and omnidirectional platforms pass unchanged. A command within every bound passes
 unchanged, bit for bit (the same array).
@@ -61,7 +61,7 @@ class TipOverEnvelope:
     Attributes:
         robots: the indices of the car-like robots it bounds.
         active_steps: control steps in which it changed a command.
-        max_lateral_ratio: the largest measured ``u^2 tan(phi) / L`` over its bound ``a_turn``
+        max_lateral_ratio: the largest measured ``u^2 tan(phi) / L`` over its bound ``a_cent``
             seen (a measure, not the bound: it is below 1 while the bound holds).
 
     """
@@ -97,7 +97,7 @@ class TipOverEnvelope:
             self._prev[i] = math.nan
 
     def limits(self, i: int, q: np.ndarray) -> tuple[float, float, float, float, float]:
-        """Robot ``i``'s bounds in configuration ``q``: ``(a_turn [m/s^2], a_lo, a_hi [m/s^2],
+        """Robot ``i``'s bounds in configuration ``q``: ``(a_cent [m/s^2], a_lo, a_hi [m/s^2],
         x_c [m], largest steering rate [rad/s])`` (module doc).
         """
         qb = self._qbuf[i]
