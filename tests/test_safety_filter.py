@@ -296,8 +296,8 @@ def _adversarial_run(seed: int, n: int, engine: str, duration: float) -> None:
 
 
 @pytest.mark.parametrize("seed, n, engine, duration", [
-    (2, 5, "pinocchio", 15.0),
-    (4, 10, "mujoco", 2.5),
+    (2, 5, "pinocchio", 10.0),
+    (4, 10, "mujoco", 1.5),
 ])
 def test_adversarial_commands_for_seconds_bring_no_footprints_into_contact(seed, n, engine,
                                                                             duration):

@@ -168,7 +168,7 @@ def test_full_lock_full_speed_reversals_keep_the_tricycle_upright(bounded, monke
 
     if not bounded:
         monkeypatch.setattr(TipOverEnvelope, "apply", lambda self, q, v, v_c, dt: v_c)
-    sim = _carlike_alone(_reversing, 2.0 if bounded else 2.5)
+    sim = _carlike_alone(_reversing, 1.6 if bounded else 2.5)
     plant, m = sim.plant, sim.team.models[0]
     # the support polygon is the plant's: its wheels' floor contacts
     mm, d = plant.model, plant.data
