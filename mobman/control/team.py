@@ -48,6 +48,7 @@ from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
 from mobman.control.safety_filter import DEFAULT_MARGIN_M, FilterState, SafetyFilter
+from mobman.control.tip_over import TipOverEnvelope
 from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -286,6 +287,9 @@ class TeamController:
             [m.n_params for m in models], [m.name for m in models],
             formation.formation.angle_mask, [(m.nq_p, m.nv_p) for m in models],
         )
+        #: the car-like platforms' tip-over bounds on every command
+        #: (:class:`mobman.control.tip_over.TipOverEnvelope`)
+        self.tip_over = TipOverEnvelope(models)
         self._modes_before_stop: list[str] | None = None
         self._t_prev: float | None = None
         self._filter_held: tuple[int, ...] = ()  # robots the safety filter held last step
@@ -424,6 +428,7 @@ class TeamController:
             self._modes_before_stop = None
         if self.safety_filter is not None:
             self.safety_filter.reset()
+        self.tip_over.reset()
         if self.acquisition is not None:
             self.acquisition.reset()
 
@@ -609,10 +614,12 @@ class TeamController:
         filt = None
         if self.safety_filter is not None:
             t0 = clock()
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+            self.tip_over.update(qs)
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
-        # ---- end of the safety filter
+        # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
+        v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             qi, vi, v_c = qs[i], vs[i], v_cs[i]
@@ -669,7 +676,9 @@ class TeamController:
         v_cs = envelope.stop_commands(dt, qs, vs)
         filt = None
         if self.safety_filter is not None:  # the stop's commands pass the filter too
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs)
+            self.tip_over.update(qs)
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
+        v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         v_refs, diags = [], []
         for i, rc in enumerate(self.robots):
             comp, kin = rc.compensation, rc.kinematic
@@ -754,14 +763,15 @@ class TeamController:
             return
         r_d0 = self.plan.sample(t if qs is not None else acq.started_at_s).r_d
         hand = formation.handedness_of(x)
-        if qs is not None and all(a == -b for a, b in zip(hand, formation.handedness,
-                                                          strict=True)):
+        if qs is not None and any(a != b for a, b in zip(hand, formation.handedness,
+                                                         strict=True)):
             reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
                               for i, q in enumerate(qs)])
             margin = (DEFAULT_MARGIN_M if self.safety_filter is None
                       else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
-            acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2])
+            acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2],
+                             tuple(formation.handedness))
             return
         acq.begin(t, r, r_d0, formation.angle_mask)
 
