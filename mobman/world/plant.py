@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from operator import is_
 from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -272,16 +273,20 @@ class _Group:
         self.qd_all = self.QDA[0].reshape(k * nq)
         self.a_all = self.QDA[1].reshape(k * nq)
         self.work = np.zeros((nv, nv + 1 + nq))  # kernel scratch: [Mbar + D + dt P | rhs | .]
-        self._key: tuple | None = None
+        self.members = [plants[i] for i in idx]
+        self._robots: list = []
+        self._servos: list = []
+        self._params([p.robot for p in self.members])  # the team model, built once here
 
-    def _params(self, robots) -> None:
-        servos = tuple(r.servo for r in robots)  # set_servo swaps the servo object
-        key = tuple(id(r) for r in robots) + tuple(id(sv) for sv in servos)
-        if key == self._key:
+    def _params(self, robots: list) -> None:
+        """The servo and platform parameters of ``robots`` and their team model, rebuilt only
+        when a robot's model (a payload attached) or its servo object changed.
+        """
+        servos = [r.servo for r in robots]  # set_servo swaps the servo object
+        same_models = len(robots) == len(self._robots) and all(map(is_, robots, self._robots))
+        if same_models and all(map(is_, servos, self._servos)):
             return
-        same_models = self._key is not None and self._key[: len(robots)] == key[: len(robots)]
-        self._key = key
-        self._robots, self._servos = robots, servos  # alive: their ids stay unique
+        self._robots, self._servos = robots, servos
         self.servo = np.array([(sv.H, sv.D, sv.P) for sv in servos])
         self.plat = np.array([(r.platform.wheelbase, r.platform.max_steer) for r in robots])
         if same_models:
@@ -293,7 +298,7 @@ class _Group:
         self.tau = self.team_data.tau
 
     def step(self, v_refs, dt: float, substeps: int, t0: float, disturbance) -> None:
-        plants = [self.plants[i] for i in self.idx]
+        plants = self.members
         self._params([p.robot for p in plants])
         Q, UDV = self.Q, self.UDV
         for j, p in enumerate(plants):

@@ -178,6 +178,10 @@ class Recorder:
             robot_names=[m.name for m in models],
         )
         self._h = self.res.h.reshape(N, 3 * n)  # views: one row per sample
+        res = self.res
+        #: per robot, the arrays its rows go to and its compensation layer (the estimates)
+        self._rows = list(zip(res.q, res.v, res.v_c, res.v_ref, res.chi_hat,
+                              [rc.compensation for rc in team.robots], strict=True))
         self._hd = self.res.h_desired.reshape(N, 3 * n)
         self._angles = np.asarray(F.angle_mask, dtype=bool)
         self._limits = np.where(self._angles, faults.breakdown_angle_rad,
@@ -201,12 +205,13 @@ class Recorder:
         self._hd[k] = cmd.x_d
         res.min_clearance[k] = truth.min_clearance_m
         res.internal_force[k] = truth.internal_force_n
-        for i, rc in enumerate(self.team.robots):
-            res.q[i][k] = truth.q[i]
-            res.v[i][k] = truth.v[i]
-            res.v_c[i][k] = cmd.v_c[i]
-            res.v_ref[i][k] = cmd.v_ref[i]
-            res.chi_hat[i][k] = rc.compensation.chi_hat
+        for (q, v, v_c, v_ref, chi, comp), qi, vi, v_ci, v_refi in zip(
+                self._rows, truth.q, truth.v, cmd.v_c, cmd.v_ref, strict=True):
+            q[k] = qi
+            v[k] = vi
+            v_c[k] = v_ci
+            v_ref[k] = v_refi
+            chi[k] = comp.chi_hat
         if self.rays is not None and scans is not None:
             self._record_rays(k, truth.q, scans)
 

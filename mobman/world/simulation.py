@@ -175,7 +175,8 @@ class Simulation:
         if self.recording_dir is not None:
             spill = DiskArrays(ensure_dir(self.recording_dir))
         rec = Recorder(team, N, self.faults, bool(self.sensing), checkpoint_every_s, spill)
-        sensing = self.sensing
+        sensing = [i in self.sensing for i in range(n)]  # per robot: its scan is asked for
+        any_sensing = bool(self.sensing)
         t_layers0 = dict(team.layer_time_s)
         compile0, wall0 = compile_seconds(), time.perf_counter()
         k, completed, reason = 0, False, ""
@@ -185,8 +186,8 @@ class Simulation:
                 self._attach_payload_if_due(t)
                 truth = plant.ground_truth()
                 q, v = channel.measure(*plant.measure())
-                scans = [plant.scan(i) if i in sensing else None for i in range(n)] \
-                    if sensing else None
+                scans = [plant.scan(i) if s else None for i, s in enumerate(sensing)] \
+                    if any_sensing else None
                 cmd = team.step(t, q, v, scans)
                 rec.record(k, cmd, truth, scans)
                 if on_frame is not None:
