@@ -471,6 +471,67 @@ def test_two_robots_driven_into_each_other():
     assert qs[1][0] - qs[0][0] > 2 * 0.22  # stopped before the platforms overlap
 
 
+def _reference_contact_log(plant: MujocoPlant, ref: mujoco.MjData, t0: float, nstep: int,
+                           log: dict) -> None:
+    """Steps ``ref`` (a copy of the plant's data, with the plant's ctrl) ``nstep`` ticks and
+    logs every tick's contacts of a robot with an obstacle as intervals into ``log``: the
+    contact log's reference, tick by tick in Python."""
+    m = plant.model
+    owner, role = plant._geom_robot, plant._geom_role
+    ref.ctrl[:] = plant.data.ctrl
+    for j in range(nstep):
+        mujoco.mj_step(m, ref)
+        t = t0 + DT_CONTROL * (j + 1) / nstep
+        now = {}
+        for k in range(ref.ncon):
+            g1, g2 = (int(g) for g in ref.contact.geom[k])
+            if owner[g1] >= 0 and role[g2] == 1 or owner[g2] >= 0 and role[g1] == 1:
+                key = "obstacle"
+                now[key] = max(now.get(key, 0.0), max(-float(ref.contact.dist[k]), 0.0))
+        for key, pen in now.items():
+            ev = log["open"].setdefault(key, {"t_start": t, "t_end": t, "pen": 0.0})
+            ev["t_end"], ev["pen"] = t, max(ev["pen"], pen)
+        for key in [k for k in log["open"] if k not in now]:
+            log["closed"].append(log["open"].pop(key))
+
+
+def test_no_contact_between_control_steps_is_missed():
+    """A robot driven into an obstacle and backed off: the plant's contact log, whose compiled
+    scan looks at every MuJoCo step, equals a tick-by-tick reference log of the same trajectory
+    (a second copy of the data with the same ctrl): every interval, to the tick."""
+    robot = mobman.load_robot("paper")
+    env = Environment([CylinderObstacle((1.0, 0.0), 0.15, 0.2)])
+    q0 = robot.neutral()
+    plant = MujocoPlant([robot], [q0], DT_PLANT, environment=env)
+    m = plant.model
+    ref = mujoco.MjData(m)
+    mujoco.mj_copyData(ref, m, plant.data)
+    log: dict = {"open": {}, "closed": []}
+    nstep = round(DT_CONTROL / DT_PLANT)
+    touched = None
+    for k in range(400):
+        (q,), _ = plant.measure()
+        v = np.zeros(robot.nv)
+        v[0] = 0.3 if touched is None or k < touched + 30 else -0.3
+        v[2:] = -K_ARM * (q[3:] - q0[3:])
+        plant.step([v], k * DT_CONTROL, DT_CONTROL)
+        _reference_contact_log(plant, ref, k * DT_CONTROL, nstep, log)
+        if touched is None and plant._open:
+            touched = k
+    np.testing.assert_array_equal(ref.qpos, plant.data.qpos)  # the same trajectory
+    expected = log["closed"] + list(log["open"].values())
+    got = plant.contacts()
+    assert touched is not None and len(got) == len(expected) >= 1
+    for e, r in zip(got, expected, strict=True):
+        assert e["between"] == [robot.name, "obstacle 0"]
+        assert (e["t_start"], e["t_end"]) == (r["t_start"], r["t_end"])
+        assert e["max_penetration_m"] == r["pen"]
+    # at the plant's resolution: the contact began between two control steps (2.405 s)
+    starts = [round(e["t_start"] / DT_PLANT) % nstep for e in got]
+    assert any(s != 0 for s in starts), got
+    assert got[-1]["t_end"] < 399 * DT_CONTROL  # backed off: the interval closed
+
+
 # ---------------------------------------------------------------------------- 7. the laser
 def test_laser_matches_the_analytic_laser():
     robot = mobman.load_robot("paper")

@@ -228,8 +228,8 @@ def _platform_contacts(plant) -> dict[str, dict]:
     found: dict[str, dict] = {"platform": {}, "arm": {}}
     log = plant._log_contacts
 
-    def logged(t: float) -> None:
-        log(t)
+    def logged(t: float, *scan) -> None:
+        log(t, *scan)
         for k in range(d.ncon):
             g1, g2 = (int(g) for g in d.contact.geom[k])
             a, b = owner[g1], owner[g2]
@@ -255,16 +255,16 @@ def _tip_overs(plant) -> dict[int, float]:
     :data:`TIPPED_RAD` (its footprint is then no longer a disc on the floor)."""
     tipped: dict[int, float] = {}
     bodies = [r["body"] for r in plant._robots]
-    log = plant._log_contacts
+    step = plant.step
     cos_tip = math.cos(TIPPED_RAD)
 
-    def logged(t: float) -> None:
-        log(t)
+    def stepped(v_refs, t: float, duration: float) -> None:
+        step(v_refs, t, duration)
         for i, b in enumerate(bodies):
             if i not in tipped and plant.data.xmat[b][8] < cos_tip:
-                tipped[i] = float(t)
+                tipped[i] = float(t + duration)
 
-    plant._log_contacts = logged
+    plant.step = stepped
     return tipped
 
 

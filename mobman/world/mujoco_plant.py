@@ -24,6 +24,7 @@ import numpy as np
 
 from mobman.errors import SimulationError
 from mobman.files import ensure_dir, write_new
+from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 from mobman.world.environment import Environment
 from mobman.world.mujoco_scene import (
@@ -40,6 +41,8 @@ from mobman.world.sensing import LaserRangefinder, Scan
 __all__ = ["MujocoPlant"]
 
 _FREE, _PLANAR = 0, 1
+#: platform kinds of the measurement kernel's table
+_UNICYCLE, _CARLIKE, _OMNI = 0, 1, 2
 
 
 #: MuJoCo's warnings (``mjtWarning`` index) -> (what it means, fatal?)
@@ -106,10 +109,12 @@ class MujocoPlant:
         self.internal_force = math.nan  #: |internal force| of the rigid object now [N]
         self.t = 0.0
         mujoco.mj_forward(self.model, self.data)
-        self._warning_counts = self.data.warning.number.tolist()
+        self._warnings = self.data.warning.number  # a view: MuJoCo's counters as they change
+        self._warning_counts = self._warnings.tolist()
         self._warned: set[str] = set()
         self._qpos0 = self.data.qpos.copy()  # the initial state, a keyframe of scene.xml
-        self._read()
+        if not self._read():
+            raise SimulationError("MuJoCo's initial state is not finite")
 
     # ------------------------------------------------------------------ indexing
     def _index(self, q0: Sequence[np.ndarray]) -> None:
@@ -144,7 +149,6 @@ class MujocoPlant:
             self._robots.append({
                 "mode": mode, "qa": qa, "va": va, "rest_q": rest_q, "rest_v": rest_v,
                 "acts": acts, "body": body, "ee_site": site, "payload": pay,
-                "yaw": float(q[2]), "q": np.array(q), "v": np.zeros(robot.nv),
                 "carlike": robot.platform.kind == "carlike", "omni": mode == _PLANAR,
                 "nq_p": robot.nq_p, "nv_p": robot.nv_p,
             })
@@ -184,6 +188,56 @@ class MujocoPlant:
             }
         self._ray_groups = np.zeros(6, dtype=np.uint8)
         self._ray_groups[GROUP_BODY] = 1
+        self._index_arrays(q0)
+
+    def _index_arrays(self, q0: Sequence[np.ndarray]) -> None:
+        """The flat index arrays a step works with: every servo's actuator (the references are
+        written in one assignment), the measurement kernel's table (per robot its kind, qpos /
+        qvel addresses and where its q and v go in the flat measurement), and views of MuJoCo's
+        arrays (they stay valid as long as the data do).
+        """
+        d = self.data
+        acts = np.concatenate([r["acts"] for r in self._robots])
+        start = int(acts[0])
+        # the servos in robot order, side by side: a slice of ctrl (else an index array)
+        self._act_index = (slice(start, start + len(acts))
+                           if np.array_equal(acts, np.arange(start, start + len(acts)))
+                           else acts)
+        self._u = np.zeros(len(acts))  # every servo reference, robot after robot
+        table, rest_q, rest_v = [], [], []
+        self._q_slices, self._v_slices = [], []
+        oq = ov = 0
+        for robot, r in zip(self.models, self._robots, strict=True):
+            kind = _CARLIKE if r["carlike"] else _OMNI if r["omni"] else _UNICYCLE
+            table.append((kind, r["qa"], r["va"], oq, ov, len(r["rest_q"]), len(rest_q)))
+            rest_q += [int(a) for a in r["rest_q"]]
+            rest_v += [int(a) for a in r["rest_v"]]
+            self._q_slices.append(slice(oq, oq + robot.nq))
+            self._v_slices.append(slice(ov, ov + robot.nv))
+            oq, ov = oq + robot.nq, ov + robot.nv
+        self._table = np.array(table, dtype=np.int64).reshape(-1, 7)
+        self._rest_q = np.array(rest_q, dtype=np.int64)
+        self._rest_v = np.array(rest_v, dtype=np.int64)
+        self._nq_all, self._nv_all = oq, ov
+        self._yaw = np.array([float(np.asarray(q, dtype=float)[2]) for q in q0])
+        self._xy = np.zeros((len(self._robots), 2))  # platform positions, for the clearance
+        self._q: list[np.ndarray] = []
+        self._v: list[np.ndarray] = []
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._phase_all = np.concatenate(self._phases) if self._phases else np.zeros(0)
+        self._logged = np.zeros(64, dtype=np.int64)  # the contacts the log keeps, this tick
+
+    def _scan_contacts(self, geoms: np.ndarray) -> int:
+        """How many of this tick's contacts (``geoms``, MuJoCo's contact geoms) the log keeps;
+        their indices are the first rows of ``self._logged``.
+        """
+        count = _logged_contacts(geoms, self._geom_robot, self._geom_role, self._floor,
+                                 self._logged)
+        if count > len(self._logged):
+            self._logged = np.zeros(2 * count, dtype=np.int64)
+            count = _logged_contacts(geoms, self._geom_robot, self._geom_role, self._floor,
+                                     self._logged)
+        return count
 
     # ------------------------------------------------------------------ the Plant interface
     @property
@@ -193,48 +247,65 @@ class MujocoPlant:
 
     def measure(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Per robot (q, v) in mobman's coordinates, from MuJoCo's state (exact)."""
-        return [r["q"] for r in self._robots], [r["v"] for r in self._robots]
+        return list(self._q), list(self._v)
 
     def ground_truth(self) -> GroundTruth:
         """The state and the smallest platform clearance (footprint discs, as on the Pinocchio
         plant) [m]; the physical contacts are in :attr:`contact_events`.
         """
-        q, v = self.measure()
         clearance = math.nan
         if self.environment is not None:
-            xy = np.array([qi[:2] for qi in q])
-            clearance = self.environment.nearest_clearance(xy, self._radii)
-        return GroundTruth(q, v, clearance, self.internal_force)
+            clearance = self.environment.nearest_clearance(self._xy, self._radii)
+        return GroundTruth(list(self._q), list(self._v), clearance, self.internal_force)
 
     def step(self, v_refs: Sequence[np.ndarray], t: float, duration: float) -> None:
-        """``duration / plant_dt`` MuJoCo steps from ``t`` with the servo references held."""
+        """``duration / plant_dt`` MuJoCo steps from ``t`` with the servo references held.
+
+        The contacts are looked at after every MuJoCo step (a compiled scan of the contact
+        list that finds those the log keeps: between robots, with obstacles, of an arm with the
+        floor, of a robot's own bodies); the log's bookkeeping runs only on the steps that have
+        such a contact or close an interval.
+        """
         nstep = step_ticks(duration, self.plant_dt, v_refs, len(self._robots))
         m, d = self.model, self.data
-        ctrl = d.ctrl
-        for i, r in enumerate(self._robots):
-            u = np.asarray(v_refs[i], dtype=float)
-            if u.shape != (len(r["acts"]),) or not np.isfinite(u).all():
+        u, ctrl, act = self._u, self._ctrl, self._act_index
+        for i, sl in enumerate(self._v_slices):
+            ui = v_refs[i]
+            if not isinstance(ui, np.ndarray):
+                ui = np.asarray(ui, dtype=float)
+            if ui.shape != (sl.stop - sl.start,):
                 raise SimulationError(f"plant step of {self.models[i].name}: the servo "
                                       "reference must be finite, one per mobility input")
-            ctrl[r["acts"]] = u
-        if self.disturbance.amplitude == 0.0:
-            mujoco.mj_step(m, d, nstep)
-        else:
-            dist = self.disturbance
-            base = [np.asarray(u, dtype=float) for u in v_refs]
-            tk = t
-            for _ in range(nstep):
-                for i, r in enumerate(self._robots):
-                    ctrl[r["acts"]] = base[i] - dist.amplitude * np.sin(
-                        2 * np.pi * dist.frequency * tk + self._phases[i])
-                mujoco.mj_step(m, d)
+            u[sl] = ui
+        bad = _first_non_finite(u, self._table)
+        if bad >= 0:
+            raise SimulationError(f"plant step of {self.models[bad].name}: the servo "
+                                  "reference must be finite, one per mobility input")
+        dist = self.disturbance
+        disturbed = dist.amplitude != 0.0
+        if not disturbed:
+            ctrl[act] = u
+        owner, role, floor = self._geom_robot, self._geom_role, self._floor
+        logged = self._logged
+        step1, tk = mujoco.mj_step, t
+        for j in range(nstep):
+            if disturbed:
+                ctrl[act] = u - dist.amplitude * np.sin(
+                    2 * np.pi * dist.frequency * tk + self._phase_all)
                 tk += self.plant_dt
+            step1(m, d)
+            geoms = d.contact.geom
+            count = _logged_contacts(geoms, owner, role, floor, logged)
+            if count > len(logged):
+                count = self._scan_contacts(geoms)
+                logged = self._logged
+            if count or self._open or self._open_self:
+                self._check_health(t, t + duration)  # nothing of a state MuJoCo reset
+                self._log_contacts(t + duration * (j + 1) / nstep, geoms, count)
         self._check_health(t, t + duration)
-        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+        if not self._read():
             raise SimulationError(f"MuJoCo's state became non-finite at t = {t + duration:.3f} s")
         self.t = t + duration
-        self._read()
-        self._log_contacts(self.t)
         if self._object is not None and self._object["attached"]:
             self.internal_force = self._internal_force()
 
@@ -290,7 +361,7 @@ class MujocoPlant:
         if laser is None:
             return None
         r = self._robots[i]
-        x, y, yaw = r["q"][:3]
+        x, y, yaw = self._q[i][:3]
         c, s = math.cos(yaw), math.sin(yaw)
         mx, my = laser.mount_xy
         pnt = np.array([x + c * mx - s * my, y + s * mx + c * my, LASER_HEIGHT_M])
@@ -354,79 +425,49 @@ class MujocoPlant:
         self.payload_mass = float(mass)
 
     # ------------------------------------------------------------------ the state
-    def _read(self) -> None:
-        """Read the q and v of every robot (fresh arrays) from qpos / qvel."""
-        qpos, qvel = self.data.qpos, self.data.qvel
-        for r in self._robots:
-            q = np.empty(len(r["q"]))
-            v = np.empty(len(r["v"]))
-            qa, va = r["qa"], r["va"]
-            if r["mode"] == _FREE:
-                w, qx, qy, qz = qpos[qa + 3 : qa + 7]
-                yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                vx, vy = qvel[va], qvel[va + 1]
-                # the yaw rate: the body-frame angular velocity mapped to the world's z axis
-                wx, wy, wz = qvel[va + 3 : va + 6]
-                R20 = 2.0 * (qx * qz - w * qy)
-                R21 = 2.0 * (qy * qz + w * qx)
-                R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-                omega = R20 * wx + R21 * wy + R22 * wz
-                x, y = qpos[qa], qpos[qa + 1]
-            else:
-                x, y, yaw = qpos[qa], qpos[qa + 1], qpos[qa + 2]
-                vx, vy, omega = qvel[va], qvel[va + 1], qvel[va + 2]
-            yaw = r["yaw"] + math.remainder(yaw - r["yaw"], 2.0 * math.pi)  # continuous
-            r["yaw"] = yaw
-            c, s = math.cos(yaw), math.sin(yaw)
-            q[0], q[1], q[2] = x, y, yaw
-            npq = r["nq_p"]
-            if r["carlike"]:
-                q[3:] = qpos[r["rest_q"]]
-                v[0], v[1:] = c * vx + s * vy, qvel[r["rest_v"]]
-            elif r["omni"]:
-                q[npq:] = qpos[r["rest_q"]]
-                v[0], v[1], v[2] = c * vx + s * vy, -s * vx + c * vy, omega
-                v[3:] = qvel[r["rest_v"]]
-            else:
-                q[npq:] = qpos[r["rest_q"]]
-                v[0], v[1] = c * vx + s * vy, omega
-                v[2:] = qvel[r["rest_v"]]
-            r["q"], r["v"] = q, v
+    def _read(self) -> bool:
+        """Measure every robot's q and v (fresh arrays) from qpos / qvel and the platform
+        positions; False (nothing measured) when MuJoCo's state is not finite.
+        """
+        Q, V = np.empty(self._nq_all), np.empty(self._nv_all)
+        if not _measure(self._qpos, self._qvel, self._table, self._rest_q, self._rest_v,
+                        self._yaw, Q, V, self._xy):
+            return False
+        self._q = [Q[sl] for sl in self._q_slices]
+        self._v = [V[sl] for sl in self._v_slices]
+        return True
 
-    def _log_contacts(self, t: float) -> None:
+    def _log_contacts(self, t: float, geoms: np.ndarray | None = None,
+                      count: int | None = None) -> None:
         """Open, extend or close the contact intervals of robots with robots, obstacles and
-        (arms) the floor, from this tick's contacts.
+        (arms) the floor, from this tick's contacts (``geoms``: MuJoCo's contact geoms, whose
+        first ``count`` rows of ``self._logged`` the compiled scan picked; None: scanned here).
         """
         d = self.data
+        if geoms is None:
+            geoms = d.contact.geom
+            count = self._scan_contacts(geoms)
         now: dict[tuple, float] = {}
         mine: dict[tuple, float] = {}  # one robot's bodies against each other
-        ncon = d.ncon
-        if ncon:
-            geoms = d.contact.geom[:ncon]
-            dist = d.contact.dist[:ncon]
+        if count:
+            dist = d.contact.dist
             owner, role = self._geom_robot, self._geom_role
-            for k in range(ncon):
+            for k in self._logged[:count].tolist():
                 g1, g2 = int(geoms[k, 0]), int(geoms[k, 1])
                 a, b = owner[g1], owner[g2]
-                if a < 0 and b < 0:
-                    continue
                 if a < 0 or (b >= 0 and b < a):
                     g1, g2, a, b = g2, g1, b, a
+                pen = max(-float(dist[k]), 0.0)
+                if a == b:
+                    key = (self.models[a].name, *self._body_pair(g1, g2, a))
+                    mine[key] = max(mine.get(key, 0.0), pen)
+                    continue
                 if b >= 0:
-                    if a == b:
-                        if role[g1] == 3 or role[g2] == 3:
-                            continue  # a wheel against its own chassis' neighbours
-                        key = (self.models[a].name, *self._body_pair(g1, g2, a))
-                        mine[key] = max(mine.get(key, 0.0), max(-float(dist[k]), 0.0))
-                        continue
                     key = (self.models[a].name, self.models[b].name)
                 elif role[g2] == 1:
                     key = (self.models[a].name, self._obstacle_names[g2])
-                elif g2 == self._floor and role[g1] == 2:
+                else:  # an arm on the floor
                     key = (self.models[a].name, "floor")
-                else:
-                    continue
-                pen = max(-float(dist[k]), 0.0)
                 now[key] = max(now.get(key, 0.0), pen)
         _intervals(t, now, self._open, self.contact_events,
                    lambda key: {"between": list(key)})
@@ -520,3 +561,114 @@ def _intervals(t: float, now: dict[tuple, float], open_: dict[tuple, dict], clos
             ev["max_penetration_m"] = max(ev["max_penetration_m"], pen)
     for key in [k for k in open_ if k not in now]:
         closed.append(open_.pop(key))
+
+
+# ---------------------------------------------------------------------------- kernels
+@jit
+def _remainder(x: float, y: float) -> float:
+    """IEEE 754 remainder of x by y > 0 for finite x (``math.remainder``, its algorithm)."""
+    absx, absy = abs(x), abs(y)
+    m = np.fmod(absx, absy)
+    c = absy - m
+    if m < c:
+        r = m
+    elif m > c:
+        r = -c
+    else:  # half-way: the even multiple
+        r = m - 2.0 * np.fmod(0.5 * (absx - m), absy)
+    return math.copysign(1.0, x) * r
+
+
+@jit
+def _measure(qpos, qvel, table, rest_q, rest_v, yaw_prev, Q, V, XY) -> bool:
+    """Every robot's q and v in mobman's coordinates from MuJoCo's qpos / qvel, into the flat
+    Q and V (robot i's at its offsets in ``table``), its platform position into XY; the yaw is
+    continued from ``yaw_prev`` (updated). False, with nothing written, when qpos or qvel is not
+    finite.
+
+    ``table`` rows: kind (unicycle, car-like, omni), qpos and qvel address of the platform
+    joint, offsets in Q and V, the number of the robot's other joints (steering, arm) and their
+    offset in ``rest_q`` / ``rest_v``.
+    """
+    for k in range(qpos.shape[0]):
+        if not math.isfinite(qpos[k]):
+            return False
+    for k in range(qvel.shape[0]):
+        if not math.isfinite(qvel[k]):
+            return False
+    for i in range(table.shape[0]):
+        kind, qa, va, oq, ov = table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
+        nr, orest = table[i, 5], table[i, 6]
+        if kind != _OMNI:  # a free joint: position, quaternion; world linear, body angular
+            w, qx, qy, qz = qpos[qa + 3], qpos[qa + 4], qpos[qa + 5], qpos[qa + 6]
+            yaw = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            vx, vy = qvel[va], qvel[va + 1]
+            # the yaw rate: the body-frame angular velocity mapped to the world's z axis
+            wx, wy, wz = qvel[va + 3], qvel[va + 4], qvel[va + 5]
+            R20 = 2.0 * (qx * qz - w * qy)
+            R21 = 2.0 * (qy * qz + w * qx)
+            R22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+            omega = R20 * wx + R21 * wy + R22 * wz
+            x, y = qpos[qa], qpos[qa + 1]
+        else:
+            x, y, yaw = qpos[qa], qpos[qa + 1], qpos[qa + 2]
+            vx, vy, omega = qvel[va], qvel[va + 1], qvel[va + 2]
+        yaw = yaw_prev[i] + _remainder(yaw - yaw_prev[i], 2.0 * math.pi)  # continuous
+        yaw_prev[i] = yaw
+        c, s = math.cos(yaw), math.sin(yaw)
+        Q[oq], Q[oq + 1], Q[oq + 2] = x, y, yaw
+        XY[i, 0], XY[i, 1] = x, y
+        for k in range(nr):
+            Q[oq + 3 + k] = qpos[rest_q[orest + k]]
+        V[ov] = c * vx + s * vy
+        if kind == _CARLIKE:
+            o = ov + 1
+        elif kind == _OMNI:
+            V[ov + 1] = -s * vx + c * vy
+            V[ov + 2] = omega
+            o = ov + 3
+        else:
+            V[ov + 1] = omega
+            o = ov + 2
+        for k in range(nr):
+            V[o + k] = qvel[rest_v[orest + k]]
+    return True
+
+
+@jit
+def _first_non_finite(u, table) -> int:
+    """The first robot (by its offset in ``table``) with a non-finite servo reference, or -1."""
+    n = table.shape[0]
+    for k in range(u.shape[0]):
+        if not math.isfinite(u[k]):
+            i = n - 1
+            while table[i, 4] > k:
+                i -= 1
+            return i
+    return -1
+
+
+@jit
+def _logged_contacts(geom, owner, role, floor, out) -> int:
+    """The contacts of the list (ncon, 2 geoms) the log keeps, their indices into ``out``
+    (grown by the caller when full; returns their number): between two robots, of a robot with
+    an obstacle, of a robot's body (not a wheel) with the floor, of two bodies of one robot
+    (not a wheel): :meth:`MujocoPlant._log_contacts`'s cases.
+    """
+    count = 0
+    for k in range(geom.shape[0]):
+        g1, g2 = geom[k, 0], geom[k, 1]
+        a, b = owner[g1], owner[g2]
+        if a < 0 and b < 0:
+            continue
+        if a < 0 or (b >= 0 and b < a):
+            g1, g2, a, b = g2, g1, b, a
+        if b >= 0:
+            if a == b and (role[g1] == 3 or role[g2] == 3):
+                continue  # a wheel against its own chassis' neighbours
+        elif not (role[g2] == 1 or (g2 == floor and role[g1] == 2)):
+            continue
+        if count < out.shape[0]:
+            out[count] = k
+        count += 1
+    return count
