@@ -224,6 +224,7 @@ class MujocoPlant:
         self._q: list[np.ndarray] = []
         self._v: list[np.ndarray] = []
         self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._contact = d.contact  # MuJoCo's contact list: follows ncon as the data step
         self._phase_all = np.concatenate(self._phases) if self._phases else np.zeros(0)
         self._logged = np.zeros(64, dtype=np.int64)  # the contacts the log keeps, this tick
 
@@ -287,14 +288,14 @@ class MujocoPlant:
             ctrl[act] = u
         owner, role, floor = self._geom_robot, self._geom_role, self._floor
         logged = self._logged
-        step1, tk = mujoco.mj_step, t
+        step1, tk, contact = mujoco.mj_step, t, self._contact
         for j in range(nstep):
             if disturbed:
                 ctrl[act] = u - dist.amplitude * np.sin(
                     2 * np.pi * dist.frequency * tk + self._phase_all)
                 tk += self.plant_dt
             step1(m, d)
-            geoms = d.contact.geom
+            geoms = contact.geom
             count = _logged_contacts(geoms, owner, role, floor, logged)
             if count > len(logged):
                 count = self._scan_contacts(geoms)
