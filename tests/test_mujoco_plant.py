@@ -509,7 +509,7 @@ def test_no_contact_between_control_steps_is_missed():
     log: dict = {"open": {}, "closed": []}
     nstep = round(DT_CONTROL / DT_PLANT)
     touched = None
-    for k in range(400):
+    for k in range(300):
         (q,), _ = plant.measure()
         v = np.zeros(robot.nv)
         v[0] = 0.3 if touched is None or k < touched + 30 else -0.3
@@ -529,7 +529,7 @@ def test_no_contact_between_control_steps_is_missed():
     # at the plant's resolution: the contact began between two control steps (2.405 s)
     starts = [round(e["t_start"] / DT_PLANT) % nstep for e in got]
     assert any(s != 0 for s in starts), got
-    assert got[-1]["t_end"] < 399 * DT_CONTROL  # backed off: the interval closed
+    assert got[-1]["t_end"] < 299 * DT_CONTROL  # backed off: the interval closed
 
 
 # ---------------------------------------------------------------------------- 7. the laser
