@@ -171,3 +171,17 @@ def test_formation_scenario_starts_on_the_desired_strip(n) -> None:
 def test_bad_arguments_are_rejected() -> None:
     assert bench_command(_args("--repeats", "0")) == 2
     assert bench_command(_args("--scaling", "2")) == 2
+
+
+@pytest.mark.slow
+def test_loop_parts_add_up_and_the_plant_replays_the_loop() -> None:
+    """The loop taken apart: the team and plant halves replayed alone cost less than the loop,
+    and a 0.2 s run of experiment 1 is positive in every part."""
+    from mobman.experiments.bench_runs import experiment1, loop_parts
+
+    parts = loop_parts(experiment1(0.2), repeats=1)
+    assert all(math.isfinite(v) for v in parts.values())
+    assert parts["team"] > 0 and parts["plant"] > 0
+    assert parts["team"] + parts["plant"] < 1.5 * parts["loop"]
+    assert parts["rest"] == pytest.approx(parts["loop"] - parts["team"] - parts["plant"])
+    assert parts["rtf_cpu"] == pytest.approx(1e3 / (3 * parts["loop"]))

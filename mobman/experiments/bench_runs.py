@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from mobman.experiments.scenario import Scenario
     from mobman.world.simulation import Results, Simulation
 
-__all__ = ["examples_dir", "experiment1", "formation_scenario", "rtf_experiment1",
+__all__ = ["examples_dir", "experiment1", "formation_scenario", "loop_parts", "rtf_experiment1",
            "run_closed_loop", "scaling"]
 
 
@@ -116,3 +116,53 @@ def scaling(ns: Sequence[int], duration: float, repeats: int) -> tuple[dict, dic
         out[str(n)] = summarize(samples)
         per_robot[str(n)] = map_timing(out[str(n)], lambda val, n=n: val * 1e3 / n)
     return out, per_robot
+
+
+def loop_parts(sc: Scenario, repeats: int = 3) -> dict[str, float]:
+    """A closed loop taken apart, in process time per robot per simulated ms [us].
+
+    The scenario's loop is run, then its team steps are replayed alone on the recorded states
+    (a fresh controller from a reset) and its plant steps alone with the recorded servo
+    references (a fresh plant, the first step not counted: it loads the kernels); ``rest`` is
+    the loop's time not in either (the loop's own Python, the recorder, the ground truth, and
+    the two halves missing each other's caches). Minimum over ``repeats``.
+
+    Returns ``loop``, ``team``, ``plant``, ``rest`` [us per robot per simulated ms] and
+    ``rtf_cpu`` (simulated over process time of the loop).
+    """
+    import time
+
+    from mobman.experiments.build import build_simulation, build_team
+
+    cpu = time.process_time
+    loop, team_s, plant_s = [], [], []
+    for _ in range(repeats):
+        sim = build_simulation(sc)
+        n = sim.n
+        t0 = cpu()
+        res = sim.run()
+        loop.append(cpu() - t0)
+        if not res.completed:
+            raise RuntimeError(f"benchmark run of {sc.source} stopped: {res.stop_reason}")
+        K = len(res.t)
+        qs = [[res.q[i][k].copy() for i in range(n)] for k in range(K)]
+        vs = [[res.v[i][k].copy() for i in range(n)] for k in range(K)]
+        team = build_team(sc)
+        team.reset()
+        t0 = cpu()
+        for k in range(K):
+            team.step(float(res.t[k]), qs[k], vs[k])
+        team_s.append(cpu() - t0)
+        plant = build_simulation(sc).plant
+        refs = [[res.v_ref[i][k].copy() for i in range(n)] for k in range(K - 1)]
+        dt = sim.control_dt
+        plant.step(refs[0], 0.0, dt)
+        t0 = cpu()
+        for k in range(1, K - 1):
+            plant.step(refs[k], k * dt, dt)
+        plant_s.append((cpu() - t0) * (K - 1) / max(K - 2, 1))
+    per = 1e6 / (sim.duration * 1e3 * n)
+    out = {"loop": min(loop) * per, "team": min(team_s) * per, "plant": min(plant_s) * per}
+    out["rest"] = out["loop"] - out["team"] - out["plant"]
+    out["rtf_cpu"] = sim.duration / min(loop)
+    return out
