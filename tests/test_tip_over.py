@@ -143,15 +143,16 @@ def _carlike_alone(f, duration: float):
 
 
 def _tilt_log(plant):
-    """Hooks the plant's step: the chassis's tilt from upright [rad] of robot 0, per step."""
+    """Hooks the plant's step: the chassis's tilt from upright [rad] of robot 0, per control
+    step."""
     body = plant._robots[0]["body"]
-    log, tilt = plant._log_contacts, []
+    step, tilt = plant.step, []
 
-    def logged(t: float) -> None:
-        log(t)
+    def stepped(v_refs, t: float, duration: float) -> None:
+        step(v_refs, t, duration)
         tilt.append(math.acos(min(1.0, float(plant.data.xmat[body][8]))))
 
-    plant._log_contacts = logged
+    plant.step = stepped
     return tilt
 
 
