@@ -172,7 +172,7 @@ deadline_s = 1.0           # [s wall] a node waits this long for the current ste
                            # holds the last one (counted late)
 startup_timeout_s = 120.0  # [s wall] the nodes have this long to start (and load their kernels)
 lost_after_s = 2.0         # [s wall] a node silent this long (or its liveliness gone) is lost
-heartbeat_s = 0.05         # [s wall] period of every node's heartbeat
+heartbeat_s = 0.05         # [s wall] a node's heartbeat after this long without another message
 listen = ""                # the plant node's endpoint ("": tcp/127.0.0.1 on a free port)
 zenoh = {}                 # more Zenoh settings: {"transport/link/tls/root_ca_certificate" = ...}
 
