@@ -45,6 +45,7 @@ from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSup
 from mobman.control.formation import FormationController
 from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
+from mobman.control.kinematic.pinv import PseudoInverseController
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.control.planning import FormationPlan
 from mobman.control.safety_filter import DEFAULT_MARGIN_M, FilterState, SafetyFilter
@@ -602,14 +603,11 @@ class TeamController:
         if envelope.tripped:
             return self._stopping(t, dt, qs, vs, clearance, x, cmd, plan, gov)
         clock = time.perf_counter
-        t_kin = t_comp = 0.0
-        v_refs, v_cs, diags, fallbacks = [], [], [], []
-        for i, rc in enumerate(robots):  # the kinematic layer of every robot
-            fallbacks.append(rc.kinematic.fallbacks)
-            t0 = clock()
-            v_cs.append(kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma,
-                                          dt))
-            t_kin += clock() - t0
+        t0 = clock()
+        fallbacks = [rc.kinematic.fallbacks for rc in robots]
+        v_cs = [kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
+                for i, rc in enumerate(robots)]  # the kinematic layer of every robot
+        t_kin = clock() - t0
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
         if self.safety_filter is not None:
@@ -621,14 +619,13 @@ class TeamController:
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
+        v_refs, diags = [], []
+        t0 = clock()
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
-            qi, vi, v_c = qs[i], vs[i], v_cs[i]
-            av, kin, comp = rc.avoidance, rc.kinematic, rc.compensation
-            fb0, gs0, ss0 = fallbacks[i], comp.guarded_steps, comp.saturated_steps
-            nf0 = comp.nonfinite_steps
-            t1 = clock()
-            v_ref = comp.compute(qi, vi, v_c, dt)
-            t_comp += clock() - t1
+            v_c = v_cs[i]
+            comp = rc.compensation
+            gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
+            v_ref = comp.compute(qs[i], vs[i], v_c, dt)
             ratio = comp.envelope_ratio
             if not math.isfinite(ratio):
                 raise SimulationError(
@@ -638,11 +635,13 @@ class TeamController:
             vc_rows[i][:] = v_c
             at_bound[i] = comp.at_bound
             nonfinite[i] = comp.nonfinite_steps != nf0  # a non-finite v_c: the envelope's check
+            av, fb = rc.avoidance, rc.kinematic.fallbacks
             diags.append(RobotDiagnostics(
-                kin.fallbacks != fb0, kin.fallbacks, comp.guarded_steps != gs0,
-                comp.guarded_steps, ratio, None if av is None else av.nearest,
-                float(clearance[i]), comp.saturated_steps != ss0, comp.saturated_steps,
+                fb != fallbacks[i], fb, comp.guarded_steps != gs0, comp.guarded_steps, ratio,
+                None if av is None else av.nearest, float(clearance[i]),
+                comp.saturated_steps != ss0, comp.saturated_steps,
             ))
+        t_comp = clock() - t0
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
@@ -816,15 +815,23 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     objectives (eq. 18) and eq. 13 or the QP at its kinematics ``ks``, toward the end-effector
     reference ``x_d`` (3,) [m], ``x_d_dot`` (3,) [m/s]; returns the command v_c (nv,).
     """
-    av = rc.avoidance
-    if av is not None:
-        lam_p, cons = av.update(None, q, v, dt)  # what avoidance.observe gave it
+    av, kin, sec = rc.avoidance, rc.kinematic, rc.secondary
+    if av is not None:  # what avoidance.observe gave it
+        lam_p, cons = av.update(None, q, v, dt, constraints=kin.uses_constraints)
         if lam_p is not None and sigma == 0.0:
             lam_p[1:] = 0.0  # stopped: braking only, no turning in place
     else:
         lam_p, cons = None, ()
-    Lambda = rc.secondary.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
-    return rc.kinematic.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
+    if type(kin) is PseudoInverseController and sec._joint_pull_only(q):  # one kernel
+        return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d, sec.robot.nq_p,
+                                      _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
+                                      sec._Lambda, x_d, x_d_dot)
+    Lambda = sec.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
+    return kin.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
+
+
+#: the platform entries of Lambda when avoidance gives none (zero)
+_NO_PLATFORM = np.zeros(0)
 
 
 def freeze_for_stop(robots: Sequence[RobotController]) -> list[str]:

@@ -385,7 +385,7 @@ class PlatformAvoidance:
 
     def update(
         self, scan: Any, q: np.ndarray, v: np.ndarray, dt: float | None = None,
-        teammate: Any = None,
+        teammate: Any = None, constraints: bool = True,
     ) -> tuple[np.ndarray | None, tuple]:
         """The platform entries of Lambda (None without a filter or anything to avoid) and the
         QP's distance constraints (a tuple of zero to two ``PlatformConstraint``).
@@ -399,6 +399,8 @@ class PlatformAvoidance:
             dt: time since the previous control step [s] (None: the filter's nominal period).
             teammate: the nearest :class:`mobman.control.avoidance.teammates.Teammate`, or None
                 (with ``scan=None``: keep what :meth:`observe` took).
+            constraints: build the distance constraints (False: the tuple is empty, for a
+                kinematic layer that does not use them, eq. 13).
 
         """
         if scan is not None or teammate is not None:
@@ -411,13 +413,14 @@ class PlatformAvoidance:
         f_u = f_omega = 0.0
         if last is not None:
             d, alpha, max_range = last
-            if math.isfinite(d) and d < max_range:
+            if constraints and math.isfinite(d) and d < max_range:
                 cons = (PlatformConstraint(d - self._radius, self._grad(alpha)),)
             if rep is not None:
                 f_u, f_omega = rep.forces(d if math.isfinite(d) else np.inf, alpha)
         if mate is not None:
             gap, angle = mate
-            cons = cons + (PlatformConstraint(gap, self._grad(angle)),)
+            if constraints:
+                cons = cons + (PlatformConstraint(gap, self._grad(angle)),)
             if rep is not None and gap < self.teammate_gap and not self._laser_sees(angle):
                 m_u, m_omega = rep.forces(max(rep.d_o * gap / self.teammate_gap, 0.0), angle,
                                           full_circle=True)

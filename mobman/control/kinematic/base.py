@@ -139,6 +139,8 @@ class KinematicController(ABC):
     """
 
     name = "base"
+    #: whether :meth:`compute` reads its ``constraints`` (False: the caller may pass none)
+    uses_constraints = True
 
     def __init__(self, robot: MobileManipulator, gains: KinematicGains) -> None:
         self.robot = robot

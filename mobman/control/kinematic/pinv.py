@@ -20,6 +20,7 @@ from mobman.control.kinematic.base import (
     primary_velocity_impl,
     secondary_velocity_impl,
 )
+from mobman.control.kinematic.secondary import joint_pull_into
 from mobman.jit import jit
 from mobman.robots.model import KinematicState
 
@@ -54,6 +55,7 @@ class PseudoInverseController(KinematicController):
     """Eq. 13 with a weighted, damped pseudo-inverse; the null-space term carries Lambda."""
 
     name = "pinv"
+    uses_constraints = False  # its avoidance acts through Lambda (eq. 18)
 
     def _gains_changed(self) -> None:
         self._Winv = 1.0 / self.gains.W
@@ -87,6 +89,35 @@ class PseudoInverseController(KinematicController):
             g.damping, v_c,
         )
         return v_c
+
+    def _compute_with_pull(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
+                           theta_d: np.ndarray, nq_p: int, platform: np.ndarray,
+                           task_scale: float, Lam: np.ndarray, h_d: np.ndarray,
+                           h_d_dot: np.ndarray) -> np.ndarray:
+        """Eq. 18's joint pull (:func:`mobman.control.kinematic.secondary.joint_pull_into`,
+        into ``Lam``, its platform entries from ``platform``) and eq. 13 in one kernel: what
+        :meth:`SecondaryObjectives.compute` and :meth:`compute` give, without their checks
+        (the team step's path: ``ks`` from its kinematics pass, the task from eq. 7).
+        """
+        g = self.gains
+        v_c = np.empty(len(self._Winv))
+        _pull_and_eq13(k_v, theta_d, q, nq_p, task_scale, platform, Lam, ks.J, ks.h, ks.w,
+                       h_d, h_d_dot, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
+                       g.damping, v_c)
+        return v_c
+
+
+@jit
+def _pull_and_eq13(k_v, theta_d, q, nq_p, task_scale, platform, Lam, J, h, w, h_d, h_d_dot, K,
+                   L_K, D, L_D, Winv, w_threshold, damping, v_c) -> None:
+    """Lambda (eq. 18: the platform entries ``platform``, zero when it is empty, then the
+    arm's joint pull) into Lam, then :func:`_eq13` into v_c.
+    """
+    nv_p = Lam.shape[0] - k_v.shape[0]
+    for a in range(nv_p):
+        Lam[a] = platform[a] if platform.shape[0] else 0.0
+    joint_pull_into(k_v, theta_d, q, nq_p, nv_p, task_scale, Lam)
+    _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping, v_c)
 
 
 @jit

@@ -127,7 +127,7 @@ class SecondaryObjectives:
             if (type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
                     and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)
                     and type(q) is np.ndarray and q.dtype is F64 and q.shape == (r.nq,)):
-                _joint_pull(k_v, theta_d, q, r.nq_p, r.nv_p, float(task_scale), L)
+                joint_pull_into(k_v, theta_d, q, r.nq_p, r.nv_p, float(task_scale), L)
                 return L
             L[r.nv_p :] = k_v * (theta_d - q[r.nq_p :])
         else:
@@ -135,6 +135,20 @@ class SecondaryObjectives:
         if task_scale != 1.0:
             L[r.nv_p :] *= task_scale
         return L
+
+    def _joint_pull_only(self, q: np.ndarray) -> bool:
+        """Whether Lambda at q is the platform entries and eq. 18's joint pull only (no
+        steering pull, no gradient), with gains and q as the kernel takes them: the team
+        step then fuses the pull into eq. 13's kernel
+        (:meth:`mobman.control.kinematic.pinv.PseudoInverseController._compute_with_pull`).
+        """
+        r = self.robot
+        k_v, theta_d = self.k_v, self.theta_d
+        return (self.objective == "joints"
+                and not (r.platform.kind == "carlike" and self.k_steer > 0)
+                and type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
+                and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)
+                and type(q) is np.ndarray and q.dtype is F64 and q.shape == (r.nq,))
 
     def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None,
                       ee_position: np.ndarray | None = None) -> float:
@@ -166,7 +180,7 @@ class SecondaryObjectives:
 
 
 @jit
-def _joint_pull(k_v, theta_d, q, nq_p, nv_p, task_scale, L) -> None:
+def joint_pull_into(k_v, theta_d, q, nq_p, nv_p, task_scale, L) -> None:
     """Lambda's arm entries (eq. 18), ``k_v (theta_d - theta)`` times ``task_scale``, into L."""
     for a in range(k_v.shape[0]):
         x = k_v[a] * (theta_d[a] - q[nq_p + a])
