@@ -268,6 +268,7 @@ class TeamController:
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
         self._nq = np.array([d[0] for d in self._dims], dtype=np.int64)
         self._nv = np.array([d[1] for d in self._dims], dtype=np.int64)
+        self._nv_shapes = [(d[1],) for d in self._dims]
         self._no_scans = (None,) * self.n
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
@@ -620,13 +621,20 @@ class TeamController:
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
         v_refs, diags = [], []
+        nd, comp_shapes = np.ndarray, self._nv_shapes
         t0 = clock()
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             v_c = v_cs[i]
             comp = rc.compensation
             gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
-            v_ref = comp.compute(qs[i], vs[i], v_c, dt)
-            ratio = comp.envelope_ratio
+            if type(comp) is DynamicCompensation and dt == comp.dt and type(v_c) is nd \
+                    and v_c.dtype is F64 and v_c.shape == comp_shapes[i] \
+                    and "compute" not in comp.__dict__:  # the built-in layer, not patched
+                v_ref = comp._step(qs[i], vs[i], v_c, dt, comp._alpha, np.empty(v_c.shape[0]))
+            else:  # a command the safety filter rebuilt, another period or another layer
+                v_ref = comp.compute(qs[i], vs[i], v_c, dt)
+            ratio = float(comp._stats[2]) if type(comp) is DynamicCompensation \
+                else comp.envelope_ratio
             if not math.isfinite(ratio):
                 raise SimulationError(
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
@@ -636,11 +644,11 @@ class TeamController:
             at_bound[i] = comp.at_bound
             nonfinite[i] = comp.nonfinite_steps != nf0  # a non-finite v_c: the envelope's check
             av, fb = rc.avoidance, rc.kinematic.fallbacks
-            diags.append(RobotDiagnostics(
+            diags.append(_named(RobotDiagnostics, (
                 fb != fallbacks[i], fb, comp.guarded_steps != gs0, comp.guarded_steps, ratio,
                 None if av is None else av.nearest, float(clearance[i]),
                 comp.saturated_steps != ss0, comp.saturated_steps,
-            ))
+            )))
         t_comp = clock() - t0
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
@@ -822,13 +830,18 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
             lam_p[1:] = 0.0  # stopped: braking only, no turning in place
     else:
         lam_p, cons = None, ()
-    if type(kin) is PseudoInverseController and sec._joint_pull_only(q):  # one kernel
+    if (type(kin) is PseudoInverseController and type(sec) is SecondaryObjectives
+            and "compute" not in kin.__dict__ and "compute" not in sec.__dict__
+            and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
         return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d, sec.robot.nq_p,
                                       _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
                                       sec._Lambda, x_d, x_d_dot)
     Lambda = sec.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
     return kin.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
 
+
+#: a named tuple from a tuple of its fields, without the constructor's Python frame
+_named = tuple.__new__
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)

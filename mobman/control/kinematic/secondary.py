@@ -88,6 +88,7 @@ class SecondaryObjectives:
         self.k_heading = float(k_heading)
         self.k_lateral = float(k_lateral)
         self._Lambda = np.zeros(robot.nv)
+        self._pull_checked: tuple = (None, None)  # k_v, theta_d last found kernel-ready
         self._lateral0 = 0.0  # the end-effector's lateral offset at theta_d [m]
         if robot.platform.kind == "carlike":
             q0 = robot.neutral()
@@ -143,12 +144,17 @@ class SecondaryObjectives:
         (:meth:`mobman.control.kinematic.pinv.PseudoInverseController._compute_with_pull`).
         """
         r = self.robot
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (r.nq,)):
+            return False
         k_v, theta_d = self.k_v, self.theta_d
-        return (self.objective == "joints"
-                and not (r.platform.kind == "carlike" and self.k_steer > 0)
-                and type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
-                and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)
-                and type(q) is np.ndarray and q.dtype is F64 and q.shape == (r.nq,))
+        if k_v is self._pull_checked[0] and theta_d is self._pull_checked[1]:
+            return self.objective == "joints" and not (r.platform.kind == "carlike"
+                                                       and self.k_steer > 0)
+        if not (type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
+                and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)):
+            return False
+        self._pull_checked = (k_v, theta_d)  # the gains' arrays as the kernel takes them
+        return self._joint_pull_only(q)
 
     def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None,
                       ee_position: np.ndarray | None = None) -> float:
