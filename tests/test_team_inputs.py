@@ -208,3 +208,23 @@ def test_exact_servo_parameters_by_rebuilding_the_compensation():
     after = team.step(0.0, q, v)
     ratio = (after.v_ref[0] - after.v_c[0])[3:] / (before.v_ref[0] - before.v_c[0])[3:]
     np.testing.assert_allclose(ratio, 0.5, atol=0.05)
+
+
+def test_unpickled_state_arrays_give_the_same_command_without_conversion() -> None:
+    """Float64 arrays whose dtype object is not NumPy's own (unpickled ones) are taken as
+    they are: the same command as for the originals, the caller's list untouched."""
+    import pickle
+
+    from mobman.experiments.bench_layers import recorded_team
+
+    team, ts, qs, vs = recorded_team(3, 3)
+    ref = [team.step(t, q, v) for t, q, v in zip(ts, qs, vs, strict=True)]
+    team.reset()
+    for k, (t, q, v) in enumerate(zip(ts, qs, vs, strict=True)):
+        q2, v2 = pickle.loads(pickle.dumps(q)), pickle.loads(pickle.dumps(v))
+        assert q2[0].dtype is not np.dtype(np.float64)  # what the fast path is for
+        before = [a for a in q2]
+        cmd = team.step(t, q2, v2)
+        assert all(a is b for a, b in zip(q2, before, strict=True))
+        for a, b in zip(cmd.v_ref, ref[k].v_ref, strict=True):
+            assert a.tobytes() == b.tobytes()

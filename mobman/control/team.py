@@ -503,7 +503,12 @@ class TeamController:
             if not (type(a) is nd and a.dtype is F64 and a.shape == (n,)):
                 if out is values:
                     out = list(values)  # never write into the caller's list
-                a = out[i] = self._convert(a, n, name, i)
+                if type(a) is nd and a.shape == (n,) and a.dtype == F64:
+                    # float64 under another dtype object (an unpickled array): a view with
+                    # NumPy's own, which the layers' fast checks recognise
+                    a = out[i] = a.view(F64)
+                else:
+                    a = out[i] = self._convert(a, n, name, i)
         return out
 
     def _not_finite(self, qs: list[np.ndarray], vs: list[np.ndarray], i: int) -> None:
