@@ -11,7 +11,9 @@ from a reset), then runs N team steps and N floor calls (``computeFrameJacobian`
 Callgrind's counters are zeroed before each part (at the ``nanosleep`` of the C library's
 ``usleep(0)``) and dumped after it (at the ``setitimer`` of ``ualarm(0, 0)``: functions the
 interpreter does not call otherwise, and named even in a C library without symbols), so
-imports, building and warm-up are not counted.
+imports, building and warm-up are not counted. The child's kernels are compiled for a generic
+x86-64 (``NUMBA_CPU_NAME=generic``) by one run of it without Valgrind, and loaded from Numba's
+cache under Valgrind.
 """
 
 from __future__ import annotations
@@ -115,8 +117,11 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
         return {"available": False, "reason": "valgrind is not installed (on PATH)"}
     version = subprocess.run([valgrind, "--version"], capture_output=True, text=True,
                              check=False).stdout.strip()
+    # the compiled kernels for a generic x86-64: Valgrind reports another processor than the
+    # host's, so kernels cached for the host would all be compiled again under Valgrind
+    # (tens of minutes); a run of the child without Valgrind first fills the cache for it
     env = dict(os.environ, PYTHONHASHSEED="0", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
-               MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+               MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1", NUMBA_CPU_NAME="generic")
     cwd = os.fspath(source) if source is not None else os.getcwd()
     env["PYTHONPATH"] = os.pathsep.join(p for p in (cwd, env.get("PYTHONPATH", "")) if p)
     import numpy as np
@@ -132,6 +137,13 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
             for i in range(n):
                 q_arr[k, i], v_arr[k, i] = qs[k][i], vs[k][i]
         np.savez(rec, t=np.asarray(ts), q=q_arr, v=v_arr)
+        warm = subprocess.run([sys.executable, "-c", CHILD, "1", "1", str(n), str(rec)],
+                              capture_output=True, text=True, env=env, cwd=cwd,
+                              timeout=timeout_s, check=False)
+        if warm.returncode != 0:
+            tail = "\n".join(warm.stderr.strip().splitlines()[-5:])
+            raise RuntimeError(f"callgrind child failed without Valgrind (exit "
+                               f"{warm.returncode}): {tail}")
         out = Path(tmp) / "callgrind.out"
         cmd = [valgrind, "--tool=callgrind", f"--callgrind-out-file={out}",
                "--zero-before=nanosleep", "--dump-before=setitimer", sys.executable, "-c", CHILD,
