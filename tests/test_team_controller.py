@@ -452,10 +452,10 @@ def _record_run(sc: Scenario):
     for i, rc in enumerate(team.robots):
         update = rc.avoidance.update
 
-        def av_spy(scan, q, v, dt=None, teammate=None, _update=update, _i=i):
-            lam, cons = _update(scan, q, v, dt, teammate)
+        def av_spy(scan, q, v, dt=None, teammate=None, constraints=True, _update=update, _i=i):
+            lam, cons = _update(scan, q, v, dt, teammate)  # with the constraints, to compare
             live[_i].append((None if lam is None else lam.copy(), cons))
-            return lam, cons
+            return lam, (cons if constraints else ())
 
         rc.avoidance.update = av_spy
     sim.plant.scan = scan_spy
@@ -543,6 +543,25 @@ def test_platform_avoidance_holds_the_last_scan_and_starts_empty():
     assert np.all(lam1 != 0.0) and not np.array_equal(lam1, lam2)
     av.reset()
     assert av.nearest is None and av.update(None, q, v) == (None, ())
+
+
+def test_platform_avoidance_without_constraints_gives_the_same_lambda():
+    """For a kinematic layer that ignores the distance constraints (eq. 13), the update
+    builds none; Lambda's platform entries and the filter's state are those of the full one."""
+    model, av = _paper_avoidance()
+    _, ref = _paper_avoidance()
+    q, v = model.neutral(), np.zeros(model.nv)
+    v[0] = 0.2
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 7)
+    scan = as_scan((np.array([3.0, 3.0, 0.5, 3.0, 3.0, 3.0, 3.0]), angles, 3.0))
+    mate = (1, 0.1, 2.5)  # a team-mate 0.1 m away behind the laser's beams
+    for k in range(5):
+        s = scan if k % 2 == 0 else None
+        lam, cons = av.update(s, q, v, 0.01, mate, constraints=False)
+        lam_ref, cons_ref = ref.update(s, q, v, 0.01, mate)
+        assert cons == () and len(cons_ref) == 2
+        np.testing.assert_array_equal(lam, lam_ref)
+    assert av.nearest == ref.nearest
 
 
 def test_a_scan_that_sees_nothing_gives_no_constraint_and_no_force():
