@@ -38,13 +38,16 @@ from mobman.experiments.bench_runs import experiment1, formation_scenario
 from mobman.experiments.build import build_team
 
 steps, warmup, n = (int(a) for a in sys.argv[1:4])
-rec = np.load(sys.argv[4], allow_pickle=True)
+rec = np.load(sys.argv[4])
 libc = ctypes.CDLL(None)
 k = len(rec["t"])
 team = build_team(experiment1(k * 0.01) if n == 3 else formation_scenario(n, k * 0.01))
 ts = [float(x) for x in rec["t"]]
-qs = [list(x) for x in rec["q"]]
-vs = [list(x) for x in rec["v"]]
+# each robot's rows as plain float64 arrays, as a user's loop passes them
+q_rows = [rec[f"q{i}"] for i in range(n)]
+v_rows = [rec[f"v{i}"] for i in range(n)]
+qs = [[q_rows[i][j] for i in range(n)] for j in range(k)]
+vs = [[v_rows[i][j] for i in range(n)] for j in range(k)]
 state = [0]
 
 def step():
@@ -131,12 +134,11 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
     _, ts, qs, vs = recorded_team(n, steps + warmup)
     with tempfile.TemporaryDirectory(prefix="mobman-callgrind-") as tmp:
         rec = Path(tmp) / "recording.npz"
-        q_arr = np.empty((len(ts), n), dtype=object)
-        v_arr = np.empty((len(ts), n), dtype=object)
-        for k in range(len(ts)):
-            for i in range(n):
-                q_arr[k, i], v_arr[k, i] = qs[k][i], vs[k][i]
-        np.savez(rec, t=np.asarray(ts), q=q_arr, v=v_arr)
+        rows = {}
+        for i in range(n):  # one (steps, nq) and one (steps, nv) array per robot
+            rows[f"q{i}"] = np.array([qs[k][i] for k in range(len(ts))], dtype=float)
+            rows[f"v{i}"] = np.array([vs[k][i] for k in range(len(ts))], dtype=float)
+        np.savez(rec, t=np.asarray(ts), **rows)
         warm = subprocess.run([sys.executable, "-c", CHILD, "1", "1", str(n), str(rec)],
                               capture_output=True, text=True, env=env, cwd=cwd,
                               timeout=timeout_s, check=False)
