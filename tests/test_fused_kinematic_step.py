@@ -26,7 +26,7 @@ def team() -> TeamController:
 def test_fused_pull_and_eq13_equal_the_layers_one_by_one(team, sigma, with_platform):
     rng = np.random.default_rng(7)
     fused_robots = 0
-    for rc, q0 in zip(team.robots, team.initial_configurations()):
+    for rc, q0 in zip(team.robots, team.initial_configurations(), strict=True):
         m, kin, sec = rc.model, rc.kinematic, rc.secondary
         if kin.name != "pinv" or not sec._joint_pull_only(q0):
             continue  # e.g. a car-like platform's steering pull: the per-layer path
