@@ -185,3 +185,19 @@ def test_loop_parts_add_up_and_the_plant_replays_the_loop() -> None:
     assert parts["team"] + parts["plant"] < 1.5 * parts["loop"]
     assert parts["rest"] == pytest.approx(parts["loop"] - parts["team"] - parts["plant"])
     assert parts["rtf_cpu"] == pytest.approx(1e3 / (3 * parts["loop"]))
+
+
+def test_callgrind_counts_of_both_team_sizes_give_their_ratios(quick_json) -> None:
+    """The instruction counts at n = 3 and n = 30 each give their ratio and report line."""
+    from mobman.experiments.bench import ratios
+
+    res = json.loads(quick_json[1])
+    for key, n, ratio in (("callgrind", 3, 4.5), ("callgrind_n30", 30, 3.6)):
+        res[key] = {"available": True, "steps": 30 if n == 3 else 3, "n": n,
+                    "team_step_instructions_per_robot": ratio * 1000.0,
+                    "floor_instructions": 1000.0, "ratio": ratio, "valgrind": "valgrind-3.19"}
+    vals = ratios(res)["values"]
+    assert vals["callgrind_team_step_over_floor"] == 4.5
+    assert vals["callgrind_team_step_over_floor_n30"] == 3.6
+    text = format_report(res)
+    assert "callgrind (n = 3, 30 steps)" in text and "callgrind (n = 30, 3 steps)" in text

@@ -32,7 +32,9 @@ inter-quartile range and min/max):
 - ``loop_floor_us``: the floor of one robot's simulated millisecond (a plant tick floor plus a
   tenth of a control-step floor: the control runs every tenth tick);
 - ``callgrind`` (with ``--callgrind N``): instructions of N team steps per robot against N
-  floor calls, counted by Valgrind (:mod:`mobman.experiments.bench_callgrind`);
+  floor calls, counted by Valgrind (:mod:`mobman.experiments.bench_callgrind`), for
+  experiment 1's three robots; ``callgrind_n30`` the same for 30 robots over ``ceil(N / 10)``
+  team steps (as many robot steps);
 - ``ratios``: the figures the performance targets are stated in, each against the floor
   measured in the same run, with ``targets`` and ``met`` (:data:`TARGETS`);
 - ``thread_pools``: the native thread pools (BLAS, OpenMP) as pinned to one thread by
@@ -211,6 +213,7 @@ def _run(quick: bool, repeats: int, number: int | None, scaling_n: Sequence[int]
         from mobman.experiments.bench_callgrind import callgrind_counts
 
         result["callgrind"] = callgrind_counts(callgrind)
+        result["callgrind_n30"] = callgrind_counts(-(-callgrind // 10), n=30)
     result["ratios"] = ratios(result)
     result["bench_wall_s"] = time.perf_counter() - t0
     return result
@@ -248,9 +251,11 @@ def ratios(res: dict[str, Any]) -> dict[str, Any]:
         key = "mobman_over_peer_daqp" if "mobman_over_peer_daqp" in peer else \
             "mobman_over_peer"
         out[f"qp_over_{name}"] = peer[key]
-    cg = res.get("callgrind")
-    if cg and cg.get("available"):
-        out["callgrind_team_step_over_floor"] = cg["ratio"]
+    for key, name in (("callgrind", "callgrind_team_step_over_floor"),
+                      ("callgrind_n30", "callgrind_team_step_over_floor_n30")):
+        cg = res.get(key)
+        if cg and cg.get("available"):
+            out[name] = cg["ratio"]
     targets = {k: list(v) for k, v in TARGETS.items() if k in out}
     met = {k: (out[k] <= b if op == "<=" else out[k] >= b)
            for k, (op, b) in TARGETS.items() if k in out}
@@ -337,15 +342,19 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(line)
     for name, why in res.get("peers_skipped", {}).items():
         lines.append(f"peer: {name} skipped ({why})")
-    cg = res.get("callgrind")
-    if cg is not None:
+    for key in ("callgrind", "callgrind_n30"):
+        cg = res.get(key)
+        if cg is None:
+            continue
         if cg.get("available"):
             per_robot = cg["team_step_instructions_per_robot"]
             lines.append(
-                f"callgrind ({cg['steps']} steps): team step {per_robot:.0f} instructions per "
-                f"robot, floor {cg['floor_instructions']:.0f}: {cg['ratio']:.2f}x")
+                f"callgrind (n = {cg['n']}, {cg['steps']} steps): team step {per_robot:.0f} "
+                f"instructions per robot, floor {cg['floor_instructions']:.0f}: "
+                f"{cg['ratio']:.2f}x")
         else:
             lines.append(f"callgrind skipped: {cg['reason']}")
+            break
     rat = res.get("ratios")
     if rat is not None:
         lines += ["", f"{'ratio':40s} {'value':>9s}  target  met"]
@@ -482,7 +491,8 @@ def _numbers(obj: Any, prefix: str = "") -> list[tuple[str, float]]:
     if isinstance(obj, dict):
         for k, v in obj.items():
             if prefix == "" and k in ("machine", "settings", "robot", "qp_errors",
-                                      "peers_skipped", "thread_pools", "callgrind", "ratios"):
+                                      "peers_skipped", "thread_pools", "callgrind", "callgrind_n30",
+                                      "ratios"):
                 continue
             if prefix == "mujoco." and k == "version":
                 continue
