@@ -81,6 +81,7 @@ class TipOverEnvelope:
                               float(m.platform.wheelbase), float(m.platform.max_steer),
                               float(m.velocity_limit[0]), float(m.velocity_limit[1]))
         self._prev = {i: math.nan for i in self.robots}
+        self._edge = {i: np.empty(len(self._const[i][1])) for i in self.robots}  # scratch
         #: per robot, the largest deceleration [m/s^2] its commands may ask moving forward
         #: and moving backward (inf: unbounded), as of the last :meth:`update`; the safety
         #: filter allows for the braking distances
@@ -105,8 +106,8 @@ class TipOverEnvelope:
         qb[:3] = 0.0  # the platform frame
         com = pin.centerOfMass(self.models[i].model, self._data[i], qb)
         normals, offsets, L, max_steer, u_max, steer_max = self._const[i]
-        return _bounds(com, normals, offsets, self.safety_factor, L, max_steer, u_max,
-                       steer_max)
+        return _bounds(com, normals, offsets, self._edge[i], self.safety_factor, L, max_steer,
+                       u_max, steer_max)
 
     def update(self, q: Sequence[np.ndarray]) -> None:
         """Every car-like robot's bounds in its measured configuration ``q`` (for the next
@@ -159,16 +160,16 @@ class TipOverEnvelope:
 
 
 @jit
-def _bounds(com: np.ndarray, normals: np.ndarray, offsets: np.ndarray, safety_factor: float,
-            L: float, max_steer: float, u_max: float, steer_max: float
+def _bounds(com: np.ndarray, normals: np.ndarray, offsets: np.ndarray, bounds: np.ndarray,
+            safety_factor: float, L: float, max_steer: float, u_max: float, steer_max: float
             ) -> tuple[float, float, float, float, float]:
     """``(a_cent, a_lo, a_hi, x_c, steering rate)`` of :meth:`TipOverEnvelope.limits` from the
     centre of mass ``com`` (platform frame) and the support polygon's inward edge normals and
-    offsets (:func:`mobman.robots.stability.tip_over_limits`, inline).
+    offsets (:func:`mobman.robots.stability.tip_over_limits`, inline); ``bounds``: a scratch
+    row of one entry per edge.
     """
     m = normals.shape[0]
     h = max(com[2], 1e-9)
-    bounds = np.empty(m)
     for e in range(m):
         depth = normals[e, 0] * com[0] + normals[e, 1] * com[1] - offsets[e]
         bounds[e] = GRAVITY_M_S2 * max(depth, 0.0) / (safety_factor * h)
