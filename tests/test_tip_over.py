@@ -204,3 +204,28 @@ def test_full_lock_full_speed_reversals_keep_the_tricycle_upright(bounded, monke
     assert a_fwd.max() < lim.forward
     assert q[:, 3].max() > m.platform.max_steer - 0.01  # at full lock
     assert np.abs(v[:, 0]).max() > 0.85  # at full speed
+
+
+def test_the_envelope_kernel_gives_the_reference_limits_in_any_arm_configuration():
+    """TipOverEnvelope.limits (one compiled kernel) against the NumPy reference
+    tip_over_limits with the same safety factor: the centre of mass's offset, and the forward
+    and backward accelerations the polygon holds with the turning share of its lateral room."""
+    from mobman.control.tip_over import LATERAL_SHARE
+
+    m = mobman.load_robot("kinova-carlike")
+    env = TipOverEnvelope([m])
+    rng = np.random.default_rng(3)
+    lo_j, hi_j = m.model.lowerPositionLimit, m.model.upperPositionLimit
+    for _ in range(20):
+        q = _q(m)
+        arm = slice(m.nq_p, m.nq)
+        q[arm] = rng.uniform(np.maximum(lo_j[arm], -3.0), np.minimum(hi_j[arm], 3.0))
+        a_cent, a_lo, a_hi, x_c, rate = env.limits(0, q)
+        ref = tip_over_limits(m, q, SAFETY_FACTOR)
+        a_lat = LATERAL_SHARE * ref.lateral
+        room = np.maximum(ref.bounds - np.abs(ref.normals[:, 1]) * a_lat, 0.0)
+        fwd, back = ref.normals[:, 0] > 1e-12, ref.normals[:, 0] < -1e-12
+        assert x_c == pytest.approx(ref.com[0], abs=1e-12)
+        assert a_hi == pytest.approx(np.min(room[fwd] / ref.normals[fwd, 0]), rel=1e-9)
+        assert a_lo == pytest.approx(np.max(room[back] / ref.normals[back, 0]), rel=1e-9)
+        assert 0.0 <= a_cent <= a_lat + 1e-12 and rate > 0.0
