@@ -39,7 +39,7 @@ def test_fused_pull_and_eq13_equal_the_layers_one_by_one(team, sigma, with_platf
             x_d_dot = rng.normal(0.0, 0.2, 3)
             platform = rng.normal(0.0, 0.3, m.nv_p) if with_platform else None
             fused = kin._compute_with_pull(
-                ks, q, sec.k_v, sec.theta_d, m.nq_p,
+                ks, q, sec.k_v, sec.theta_d,
                 np.zeros(0) if platform is None else platform, sigma, sec._Lambda, x_d,
                 x_d_dot).copy()
             lam = sec.compute(q, platform, x_d_dot[:2], sigma, ks.h).copy()

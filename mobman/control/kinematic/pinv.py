@@ -91,7 +91,7 @@ class PseudoInverseController(KinematicController):
         return v_c
 
     def _compute_with_pull(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
-                           theta_d: np.ndarray, nq_p: int, platform: np.ndarray,
+                           theta_d: np.ndarray, platform: np.ndarray,
                            task_scale: float, Lam: np.ndarray, h_d: np.ndarray,
                            h_d_dot: np.ndarray) -> np.ndarray:
         """Eq. 18's joint pull (:func:`mobman.control.kinematic.secondary.joint_pull_into`,
@@ -101,14 +101,14 @@ class PseudoInverseController(KinematicController):
         """
         g = self.gains
         v_c = np.empty(len(self._Winv))
-        _pull_and_eq13(k_v, theta_d, q, nq_p, task_scale, platform, Lam, ks.J, ks.h, ks.w,
+        _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w,
                        h_d, h_d_dot, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
                        g.damping, v_c)
         return v_c
 
 
 @jit
-def _pull_and_eq13(k_v, theta_d, q, nq_p, task_scale, platform, Lam, J, h, w, h_d, h_d_dot, K,
+def _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, J, h, w, h_d, h_d_dot, K,
                    L_K, D, L_D, Winv, w_threshold, damping, v_c) -> None:
     """Lambda (eq. 18: the platform entries ``platform``, zero when it is empty, then the
     arm's joint pull) into Lam, then :func:`_eq13` into v_c.
@@ -116,6 +116,7 @@ def _pull_and_eq13(k_v, theta_d, q, nq_p, task_scale, platform, Lam, J, h, w, h_
     nv_p = Lam.shape[0] - k_v.shape[0]
     for a in range(nv_p):
         Lam[a] = platform[a] if platform.shape[0] else 0.0
+    nq_p = q.shape[0] - k_v.shape[0]  # the platform's coordinates come first
     joint_pull_into(k_v, theta_d, q, nq_p, nv_p, task_scale, Lam)
     _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping, v_c)
 
