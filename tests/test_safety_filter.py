@@ -375,3 +375,11 @@ def test_with_obstacles_seen_only_by_the_lasers_the_team_keeps_off_them():
     obstacle = [k for k, (_, j) in enumerate(pairs) if isinstance(j, str)]
     print(f"laser only: smallest gap to an obstacle {gaps[:, obstacle].min():.4f} m")
     assert gaps.min() > 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known defect: in this random team of six (two car-like "
+                   "platforms) on MuJoCo a unicycle's footprint ends 0.026 m inside the "
+                   "cylinder's and touches it (0.3 mm) under adversarial commands")
+def test_adversarial_commands_six_robots_with_two_carlike_on_mujoco_keep_off_the_cylinder():
+    _adversarial_run(11, 6, "mujoco", 20.0)
