@@ -134,7 +134,7 @@ class _FakeSession:
     def __init__(self) -> None:
         self.frames: list[bytes] = []
 
-    def declare_publisher(self, key_expr: str) -> _FakePublisher:
+    def declare_publisher(self, key_expr: str, **options) -> _FakePublisher:
         return _FakePublisher(self.frames)
 
 
@@ -202,6 +202,45 @@ def test_a_waiting_loop_wakes_once_its_messages_are_all_there():
     assert got == [True] and wakes == [1] and inbox._waiting is None
     assert inbox.take("command", "robot-1", 0.04, 4).seq == 4
     assert inbox.stats[("heartbeat", "robot-0")].messages == 1
+
+
+def test_a_loop_reading_its_channel_wakes_for_frames_timeouts_and_notices():
+    """On a real Zenoh link: the loop that reads its own FIFO channel takes the frames that
+    came, times out when asked (the alarm), and wakes when another thread notifies it.
+    """
+    import threading
+    import time
+
+    from mobman.deployment.network import Inbox, Sender
+    from mobman.deployment.transport import free_port, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    a = open_session(listen=[endpoint], mode="router")
+    b = open_session(connect=[endpoint], retry_s=5.0)
+    inbox = Inbox()
+    try:
+        inbox.listen(b, "t27/*", "t27/control")
+        out = Sender(a, "t27/state")
+        t0 = time.perf_counter()
+        assert not inbox.wait(lambda: inbox.newest_seq("state", "plant") >= 0, 0.2)
+        waited = time.perf_counter() - t0
+        assert 0.2 <= waited < 1.0  # the alarm woke the loop once the timeout passed
+        end = time.perf_counter() + 5.0  # the subscription reaches the router
+        while time.perf_counter() < end and inbox.newest_seq("state", "plant") < 0:
+            out.send(Message("state", 0, 0.0, "plant", arrays={"q0": np.arange(3.0)}))
+            inbox.wait(lambda: inbox.newest_seq("state", "plant") >= 0, 0.05)
+        got = inbox.take("state", "plant", 0.0, 0)
+        assert got is not None and got.arrays["q0"].tolist() == [0.0, 1.0, 2.0]
+        flag = []
+        threading.Timer(0.1, lambda: (flag.append(1), inbox.notify())).start()
+        t0 = time.perf_counter()
+        assert inbox.wait(lambda: bool(flag), 10.0)
+        assert time.perf_counter() - t0 < 5.0  # woken by the notice, not the timeout
+        assert all(kind == "state" for kind, _ in inbox.stats)  # the wake-ups: no frames
+    finally:
+        inbox.close()
+        b.close()
+        a.close()
 
 
 def test_sender_applies_latency_jitter_and_seeded_loss():

@@ -12,7 +12,7 @@ no heartbeat while the run goes on). A node is lost when
 - nothing came from it (heartbeat or any message) for ``deployment.lost_after_s`` of wall time
   (a link cut without a reset, a hung process): the bound that holds on any network.
 
-:class:`Watch` sees both, on Zenoh's threads, and wakes whoever waits on the inbox's condition.
+:class:`Watch` sees both, on Zenoh's threads, and wakes whoever waits on the inbox.
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ class Watch:
                 self._suspect.pop(node, None)
             elif node in self.alive and node not in self.lost:
                 self._suspect[node] = time.perf_counter()
-            self.inbox.cond.notify_all()
+        self.inbox.notify()
 
     def seen(self, msg: Message) -> None:
         """Note that ``msg.sender`` is alive now (called under the inbox's lock)."""

@@ -12,10 +12,15 @@ On wall time (``deployment.clock = "wall"``) ``deliver_t`` is the sender's wall 
 delay [s since the epoch], and the receiver uses the content once its own wall clock reaches
 it (across machines: with synchronized clocks).
 
-An :class:`Inbox` receives frames on Zenoh's threads, keeps per link (kind, sender) the frames
-not yet used and the statistics: messages, lost (gaps in the sequence numbers), latency (the
-receiver's wall clock minus the sender's ``sent_ns``: meaningful across machines only with
-synchronized clocks), late (a step that had to use an older message or none).
+An :class:`Inbox` keeps per link (kind, sender) the frames not yet used and the statistics:
+messages, lost (gaps in the sequence numbers), latency (the receiver's wall clock minus the
+sender's ``sent_ns``: meaningful across machines only with synchronized clocks), late (a step
+that had to use an older message or none). A node's inbox receives on the node's own loop
+(:meth:`Inbox.listen`): one Zenoh subscriber with a FIFO channel, read by the thread that
+waits, so that a frame costs one wake-up of that thread and no hand-off through a thread of
+the subscriber's; the waits' timeouts come from an alarm thread that wakes the loop through
+the same channel (an empty sample published to this session only), and only when a timeout
+passes.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ __all__ = ["Inbox", "LinkFaults", "LinkStats", "Sender"]
 
 #: slack of the delivery-time comparison [s] (round-off of t + 0)
 DELIVER_EPS = 1e-9
+#: frames a node's FIFO channel holds before Zenoh's receiving thread waits for the loop
+FIFO_CAPACITY = 1024
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,7 @@ class Sender:
         self.key_expr = key_expr
         self.wall = wall  #: deliver_t on the wall clock [s since the epoch] (wall-time mode)
         self.faults = faults or LinkFaults()
-        self._pub = session.declare_publisher(key_expr)
+        self._pub = _publisher(session, key_expr)
         self._rng = np.random.default_rng(seed)
         self.sent = 0  #: messages put on the link
         self.dropped = 0  #: messages the loss model dropped
@@ -85,6 +92,71 @@ class Sender:
         try:
             self._pub.undeclare()
         except Exception:  # noqa: BLE001 - the session may already be closed
+            pass
+
+
+def _publisher(session: Any, key_expr: str) -> Any:
+    """A publisher whose frames go to the other sessions only (a node never reads its own)."""
+    try:
+        import zenoh
+    except ImportError:  # pragma: no cover - zenoh is a dependency
+        return session.declare_publisher(key_expr)
+    return session.declare_publisher(key_expr, allowed_destination=zenoh.Locality.REMOTE)
+
+
+class _Alarm:
+    """Wakes a loop blocked on its FIFO channel once the time it asked for has passed (an
+    empty sample published to the loop's own session). Asking for a later time than the one
+    it sleeps until costs no wake-up: it sleeps on until then.
+    """
+
+    def __init__(self, publisher: Any) -> None:
+        self._pub = publisher
+        self._cond = threading.Condition()
+        self._at = math.inf  # when the loop wants to be woken [perf_counter s]
+        self._planned = math.inf  # when this thread wakes next [perf_counter s]
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="inbox-alarm", daemon=True)
+        self._thread.start()
+
+    def at(self, when: float) -> None:
+        """Wake the loop at ``when`` [``time.perf_counter()`` s] unless it asks again first."""
+        with self._cond:
+            self._at = when
+            if when < self._planned:
+                self._cond.notify()
+
+    def wake(self) -> None:
+        """Wake the loop now (from any thread)."""
+        try:
+            self._pub.put(b"")
+        except Exception:  # noqa: BLE001 - the session is closing
+            pass
+
+    def _run(self) -> None:
+        with self._cond:
+            while not self._stop:
+                now = time.perf_counter()
+                if self._at <= now:
+                    self._at = self._planned = math.inf
+                    self._cond.release()
+                    try:
+                        self.wake()
+                    finally:
+                        self._cond.acquire()
+                    continue
+                self._planned = self._at
+                self._cond.wait(None if math.isinf(self._at) else self._at - now)
+
+    def close(self) -> None:
+        """Stop the thread and release the publisher."""
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(timeout=2.0)
+        try:
+            self._pub.undeclare()
+        except Exception:  # noqa: BLE001 - the session may be closed already
             pass
 
 
@@ -143,14 +215,52 @@ class Inbox:
         #: the predicate the loop waits for (None: nobody waits): a message wakes the loop
         #: only once it holds, so that a plant waiting for n commands wakes once, not n times
         self._waiting: Callable[[], bool] | None = None
-        self.decode_s = 0.0  #: wall time spent decoding frames (Zenoh's threads) [s]
+        self.decode_s = 0.0  #: wall time spent decoding frames [s]
+        self._sub: Any = None  # the FIFO subscriber read by the waiting loop (listen)
+        self._alarm: _Alarm | None = None
+
+    def listen(self, session: Any, key_expr: str, wake_key: str) -> None:
+        """Receive the frames of ``key_expr`` on the waiting thread (module doc): one
+        subscriber with a FIFO channel; ``wake_key``: a key the subscriber matches, on which
+        the alarm wakes the loop with an empty sample seen by this session only.
+        """
+        import zenoh
+
+        self._sub = session.declare_subscriber(key_expr,
+                                               zenoh.handlers.FifoChannel(FIFO_CAPACITY))
+        self._alarm = _Alarm(session.declare_publisher(
+            wake_key, allowed_destination=zenoh.Locality.SESSION_LOCAL))
+
+    def notify(self) -> None:
+        """Wake the waiting loop to evaluate its predicate again (from any thread: e.g. a
+        liveliness callback that changed what the predicate reads).
+        """
+        with self.cond:
+            self.cond.notify_all()
+        if self._alarm is not None:
+            self._alarm.wake()
+
+    def close(self) -> None:
+        """Stop the alarm and release the subscriber (errors of a closing session ignored)."""
+        if self._alarm is not None:
+            self._alarm.close()
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
 
     def callback(self, sample: Any) -> None:
-        """The Zenoh subscriber's callback: decode, count, store, wake the waiters."""
+        """Take one sample: decode, count, store, wake the waiters (an empty sample is the
+        alarm's wake-up: nothing to take).
+        """
         now = time.time_ns()
         t0 = time.perf_counter()
+        frame = sample.payload.to_bytes()
+        if not frame:
+            return
         try:
-            msg = decode(sample.payload.to_bytes())
+            msg = decode(frame)
             self.decode_s += time.perf_counter() - t0  # (a float add: atomic enough)
         except MessageError as exc:
             with self.cond:
@@ -171,9 +281,10 @@ class Inbox:
                 self._on_message(msg)
             if msg.kind in self.KEPT:  # a heartbeat wakes nobody: silence is checked on time
                 self._pending.setdefault(link, []).append(msg)
-                waiting = self._waiting
-                if waiting is None or waiting():
-                    self.cond.notify_all()
+                if self._sub is None:  # received on another thread: wake the waiter
+                    waiting = self._waiting
+                    if waiting is None or waiting():
+                        self.cond.notify_all()
 
     def newest_seq(self, kind: str, sender: str) -> int:
         """The highest sequence number received on the link (-1: none); call under ``cond``."""
@@ -183,13 +294,33 @@ class Inbox:
     def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         """Wait until ``predicate()`` (evaluated under the lock, also by the receiving thread
         to decide whether to wake the waiter) or the timeout [s wall]; one waiting thread.
+        With :meth:`listen`, the waiting thread takes the frames from the channel itself.
         """
+        if self._sub is not None:
+            return self._pull(predicate, timeout_s)
         with self.cond:
             self._waiting = predicate
             try:
                 return self.cond.wait_for(predicate, timeout=max(timeout_s, 0.0))
             finally:
                 self._waiting = None
+
+    def _pull(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """:meth:`wait` reading the FIFO channel on this thread."""
+        sub, alarm = self._sub, self._alarm
+        end = time.perf_counter() + max(timeout_s, 0.0)
+        while True:
+            sample = sub.try_recv()
+            while sample is not None:  # every frame already there, before the predicate
+                self.callback(sample)
+                sample = sub.try_recv()
+            with self.cond:
+                if predicate():
+                    return True
+            if time.perf_counter() >= end:
+                return False
+            alarm.at(end)
+            self.callback(sub.recv())
 
     def take(self, kind: str, sender: str, t: float, seq: int) -> Message | None:
         """The newest message on the link with ``seq`` at most ``seq`` whose content is

@@ -72,7 +72,7 @@ class Node:
                                     retry_s=cfg.deployment.startup_timeout_s
                                     if mode == "client" else 0.0)
         self.inbox = Inbox(self._seen)
-        self._subs: list[Any] = []
+        self._wanted: list[tuple[str, str | None]] = []
         self._senders: list[Sender] = []
         self.liveness: Liveness | None = None
         self.plant_watch: Watch | None = None
@@ -88,9 +88,20 @@ class Node:
             self.ended = True
 
     def subscribe(self, kind: str, node: str | None = None) -> None:
-        """Receive the messages of ``<prefix>/<kind>[/<node>]`` (``node="*"``: all nodes)."""
-        self._subs.append(self.session.declare_subscriber(key(self.prefix, kind, node),
-                                                          self.inbox.callback))
+        """Receive the messages of ``<prefix>/<kind>[/<node>]`` (``node="*"``: all nodes) once
+        :meth:`listen` is called.
+        """
+        self._wanted.append((kind, node))
+
+    def listen(self) -> None:
+        """Start receiving what :meth:`subscribe` asked for, on the node's loop
+        (:meth:`mobman.deployment.network.Inbox.listen`): one subscriber, on
+        ``<prefix>/*`` when every key has one segment after the prefix, else ``<prefix>/**``
+        (a node's own frames never come back to it).
+        """
+        wide = any(node is not None for _, node in self._wanted)
+        self.inbox.listen(self.session, f"{self.prefix}/{'**' if wide else '*'}",
+                          key(self.prefix, "control"))
 
     def sender(self, kind: str, node: str | None = None, faults: bool = True) -> Sender:
         """A :class:`mobman.deployment.network.Sender` on ``<prefix>/<kind>[/<node>]``, with
@@ -127,6 +138,7 @@ class Node:
         """
         self.warm_up()
         self.subscribe("control")
+        self.listen()
         self.liveness = Liveness(self.session, self.prefix, self.name,
                                  self.config.heartbeat_s, self._senders)
         if watch_plant:  # silence counts once the first state came (the plant starts first)
@@ -204,11 +216,7 @@ class Node:
             self.plant_watch.close()
         for s in self._senders:
             s.undeclare()
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception:  # noqa: BLE001
-                pass
+        self.inbox.close()
         try:
             self.session.close()
         except Exception:  # noqa: BLE001

@@ -70,6 +70,7 @@ class PlantLink(Node):
         for kind in ("command", "report", "heartbeat"):
             self.subscribe(kind, "*")
         self.subscribe("reference")
+        self.listen()
         self.out = self.sender("state")
         self.control = self.sender("control", faults=False)
         self.liveness_up = False
