@@ -25,6 +25,12 @@ __all__ = ["LOOPBACK", "DeploymentError", "free_port", "open_session", "session_
 
 #: the address nodes bind to unless configured otherwise
 LOOPBACK = "127.0.0.1"
+#: Zenoh's runtimes (``ZENOH_RUNTIME``, unless the environment sets it): one worker thread
+#: each. A node has a handful of links and one frame or two per control step on each: with
+#: two receiving workers (Zenoh's default) every frame also wakes the idle one, twice the
+#: thread switches for nothing (measured: docs/deployment.md)
+ZENOH_RUNTIME = ("(app: (worker_threads: 1), acc: (worker_threads: 1), "
+                 "tx: (worker_threads: 1), rx: (worker_threads: 1), net: (worker_threads: 1))")
 
 
 class DeploymentError(MobmanError):
@@ -69,8 +75,11 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (),
     (e.g. the listening port is taken). A client retries for ``retry_s`` [s wall] while
     nothing listens at its endpoints yet (nodes may start before the plant node).
     """
+    import os
+
     import zenoh
 
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # read when the first session opens
     end = time.perf_counter() + retry_s
     while True:
         try:
