@@ -53,7 +53,7 @@ def test_header_layout_is_the_documented_one():
     frame = encode(_message())
     magic, version, kind, seq, t, sent, deliver, n_layout, n_fields = struct.unpack_from(
         "<2sBBQdqdII", frame)
-    assert HEADER_BYTES == 44 and SCHEMA_VERSION == 3
+    assert HEADER_BYTES == 44 and SCHEMA_VERSION == 4
     assert (magic, version, kind, seq, t, sent, deliver) == (
         b"MM", SCHEMA_VERSION, KINDS["command"], 41, 0.41, 123456789, 0.46)
     layout = json.loads(frame[44: 44 + n_layout])
@@ -103,6 +103,26 @@ def test_deliver_time_defaults_to_the_content_time():
 def test_bad_frames_are_refused_naming_the_problem(mutate, words):
     with pytest.raises(MessageError, match=words):
         decode(mutate(encode(_message())))
+
+
+def test_a_bundle_carries_frames_as_they_were_sent():
+    from mobman.deployment.messages import bundle, unbundle
+
+    frames = [encode(_message()), encode(Message("state", 3, 0.03, "plant", {"stop": ""},
+                                                 {"q0": np.arange(9.0)}, deliver_t=0.05))]
+    b = bundle(frames)
+    assert struct.unpack_from("<2sBBII", b) == (b"MB", SCHEMA_VERSION, 2, len(frames[0]),
+                                                len(frames[1]))
+    assert b[12:] == frames[0] + frames[1]
+    back = [decode(f) for f in unbundle(b)]
+    assert [m.kind for m in back] == ["command", "state"] and back[1].deliver_t == 0.05
+    assert unbundle(bundle([])) == []
+    for bad, words in ((b[:3], "shorter than its 4-byte header"), (b"MX" + b[2:], "not a "
+                       "mobman bundle"), (b[:2] + bytes([9]) + b[3:], "schema version 9"),
+                       (b[:6], "truncated in its lengths"), (b[:-1], "bundle truncated"),
+                       (b + b"\0", "1 bytes after the last frame")):
+        with pytest.raises(MessageError, match=words):
+            unbundle(bad)
 
 
 def test_keys_and_prefixes():
@@ -452,7 +472,7 @@ def test_killed_robot_node_stops_the_team_within_the_documented_time(tmp_path):
                 time.sleep(0.2)
         assert session is not None, proc.communicate()[0]
         session.declare_subscriber(
-            "testkill/state", lambda s: seen.__setitem__("t", decode_frame(
+            "testkill/state/formation", lambda s: seen.__setitem__("t", decode_frame(
                 s.payload.to_bytes()).t))
         while seen["t"] < 1.0 and time.time() < end and proc.poll() is None:
             time.sleep(0.01)

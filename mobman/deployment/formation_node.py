@@ -97,7 +97,7 @@ class FormationNode(Node):
         self.team = build_team(scenario)
         self.layers = FormationLayers(
             self.team, first_prism_only=scenario.config.deployment.later_prisms == "robot")
-        self.subscribe("state")
+        self.audience = FORMATION  # the state and control frames sent to it
         self.out = self.sender("reference")
 
     def run(self) -> str:

@@ -29,15 +29,32 @@ costs a JSON block of a few fields, one copy of its arrays out and one copy in (
 decoded array is a view into that copy).
 
 All integers little-endian. Keys (Zenoh key expressions) are ``<prefix>/<kind>`` or
-``<prefix>/<kind>/<node>`` (:func:`key`); the prefix is ``deployment.key_prefix``.
+``<prefix>/<kind>/<node>`` (:func:`key`); the prefix is ``deployment.key_prefix``. A frame
+sent to a node reads ``<prefix>/<kind>/<the node's name>`` (``formation``; ``robots``: every
+robot node), so that each node subscribes to ``<prefix>/*/<its name>`` only.
+
+A bundle carries several frames in one Zenoh sample (the robot nodes' frame of a control
+step: the plant's ``state`` and the formation node's ``reference`` frames it relays, so that a
+robot node wakes once per step; :func:`bundle`, :func:`unbundle`):
+
+```text
+offset  size  field
+0       2     magic b"MB"
+2       1     schema version
+3       1     number m of frames (uint8)
+4       4m    each frame's length (uint32)
+4+4m    ...   the frames, back to back, each as above
+```
 
 The kinds and what they carry (docs/deployment.md lists every field):
 
-- ``state`` (plant -> formation, robot nodes; seq = control step): ``q<i>``, ``v<i>`` per robot,
+- ``state`` (plant -> formation on ``<prefix>/state/formation``, and to the robot nodes in
+  the bundle on ``<prefix>/state/robots``; seq = control step): ``q<i>``, ``v<i>`` per robot,
   ``ranges<i>``, ``angles<i>`` and ``laser<i>`` (``LASER``) for robots with a laser,
   ``clearance`` and ``filter_held`` of the previous step; field ``stop``: a team stop the plant
   relays ("" while none).
-- ``reference`` (formation -> robot nodes, plant): ``x``, ``x_d``, ``x_d_dot`` (the first
+- ``reference`` (formation -> plant on ``<prefix>/reference``; the plant relays every frame
+  to the robot nodes in its next bundle, unchanged): ``x``, ``x_d``, ``x_d_dot`` (the first
   prism's only when the later prisms' controllers run on their robots' nodes), ``r``, ``r_d``,
   ``r_d_dot``, ``r_tilde`` (3n each, eq. 5-7); the governor's state and the formation-error
   check of the envelope supervisor as fields.
@@ -46,7 +63,8 @@ The kinds and what they carry (docs/deployment.md lists every field):
   runs here, ``x_d<i>``, ``x_d_dot<i>``; the node's safety filter and envelope state as fields.
 - ``heartbeat`` (every node, on wall time): fields ``node``, ``period_s``.
 - ``report`` (every node, at the end): the node's counters (JSON fields).
-- ``control`` (plant -> every node): field ``command`` = ``"end"``.
+- ``control`` (plant -> every node, on ``<prefix>/control/formation`` and
+  ``<prefix>/control/robots``): field ``command`` = ``"end"``.
 """
 
 from __future__ import annotations
@@ -64,11 +82,13 @@ from mobman.errors import MobmanError
 from mobman.experiments.scenario_schema import KEY_PREFIX_PATTERN
 
 __all__ = ["DIAGNOSTICS", "KINDS", "LASER", "SCHEMA_VERSION", "Message", "MessageError",
-           "check_prefix", "decode", "encode", "key"]
+           "bundle", "check_prefix", "decode", "encode", "key", "unbundle"]
 
 #: the version of the frame layout and of the kinds' fields; bumped on any change
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 MAGIC = b"MM"
+#: a bundle's magic (module doc)
+BUNDLE_MAGIC = b"MB"
 #: kind name -> code in the header
 KINDS: dict[str, int] = {"state": 1, "reference": 2, "command": 3, "heartbeat": 4,
                          "report": 5, "control": 6}
@@ -81,6 +101,7 @@ DIAGNOSTICS = ("clearance", "ratio", "fallback", "fallbacks", "guarded", "guarde
 #: the entries of a state's ``laser<i>`` array: ``max_range`` [m], ``mount_x``, ``mount_y`` [m]
 LASER = ("max_range", "mount_x", "mount_y")
 _HEADER = struct.Struct("<2sBBQdqdII")
+_BUNDLE = struct.Struct("<2sBB")
 HEADER_BYTES = _HEADER.size
 _F64 = np.dtype("<f8")
 _PREFIX = re.compile(KEY_PREFIX_PATTERN)
@@ -243,3 +264,40 @@ def decode(frame: bytes | bytearray | memoryview) -> Message:
     block = np.frombuffer(buf, dtype=_F64, count=floats, offset=end).astype(float)
     arrays = {name: block[a:b] for name, a, b in slices}
     return Message(kind, seq, t, sender, fields, arrays, sent_ns, deliver)
+
+
+def bundle(frames: list[bytes]) -> bytes:
+    """One sample carrying ``frames`` (module doc; at most 255)."""
+    if len(frames) > 255:
+        raise MessageError(f"a bundle carries at most 255 frames, got {len(frames)}")
+    lengths = struct.pack(f"<{len(frames)}I", *[len(f) for f in frames])
+    return b"".join((_BUNDLE.pack(BUNDLE_MAGIC, SCHEMA_VERSION, len(frames)), lengths,
+                     *frames))
+
+
+def unbundle(payload: bytes | bytearray | memoryview) -> list[memoryview]:
+    """The frames of a bundle (views into ``payload``); :class:`MessageError` naming what
+    is wrong.
+    """
+    buf = memoryview(payload)
+    if len(buf) < _BUNDLE.size:
+        raise MessageError(f"bundle of {len(buf)} bytes is shorter than its 4-byte header")
+    magic, version, m = _BUNDLE.unpack_from(buf, 0)
+    if magic != BUNDLE_MAGIC:
+        raise MessageError(f"not a mobman bundle (magic {bytes(magic)!r})")
+    if version != SCHEMA_VERSION:
+        raise MessageError(f"message schema version {version}, this node speaks version "
+                           f"{SCHEMA_VERSION}: run the same mobman version on every node")
+    off = _BUNDLE.size + 4 * m
+    if len(buf) < off:
+        raise MessageError(f"bundle of {m} frames truncated in its lengths")
+    out = []
+    for n in struct.unpack_from(f"<{m}I", buf, _BUNDLE.size):
+        if off + n > len(buf):
+            raise MessageError(f"bundle truncated: a frame of {n} bytes at {off}, the bundle "
+                               f"has {len(buf)}")
+        out.append(buf[off:off + n])
+        off += n
+    if off != len(buf):
+        raise MessageError(f"bundle: {len(buf) - off} bytes after the last frame")
+    return out

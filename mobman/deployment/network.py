@@ -34,7 +34,15 @@ from typing import Any
 
 import numpy as np
 
-from mobman.deployment.messages import Message, MessageError, decode, encode
+from mobman.deployment.messages import (
+    BUNDLE_MAGIC,
+    Message,
+    MessageError,
+    bundle,
+    decode,
+    encode,
+    unbundle,
+)
 
 __all__ = ["Inbox", "LinkFaults", "LinkStats", "Sender"]
 
@@ -69,12 +77,14 @@ class Sender:
         self.put_s = 0.0  #: wall time spent in Zenoh's put [s]
         self.last_put = -math.inf  #: ``time.perf_counter()`` of the last frame put [s]
 
-    def send(self, msg: Message) -> bool:
-        """Publish ``msg`` (its ``deliver_t`` set from the faults); False if dropped."""
+    def send(self, msg: Message) -> bytes | None:
+        """Publish ``msg`` (its ``deliver_t`` set from the faults): its frame, None if
+        dropped.
+        """
         f = self.faults
         if f.loss > 0.0 and self._rng.random() < f.loss:
             self.dropped += 1
-            return False
+            return None
         delay = f.latency_s + (f.jitter_s * self._rng.random() if f.jitter_s > 0 else 0.0)
         msg.deliver_t = (time.time() if self.wall else msg.t) + delay
         t0 = time.perf_counter()
@@ -85,7 +95,20 @@ class Sender:
         self.encode_s += t1 - t0
         self.put_s += t2 - t1
         self.sent += 1
-        return True
+        return frame
+
+    def send_frames(self, frames: list[bytes]) -> None:
+        """Publish frames already sent on their own links (their faults applied there), as
+        one bundle (:func:`mobman.deployment.messages.bundle`).
+        """
+        t0 = time.perf_counter()
+        payload = bundle(frames)
+        t1 = time.perf_counter()
+        self._pub.put(payload)
+        self.last_put = t2 = time.perf_counter()
+        self.encode_s += t1 - t0
+        self.put_s += t2 - t1
+        self.sent += 1
 
     def undeclare(self) -> None:
         """Release the publisher (errors of a closing session ignored)."""
@@ -216,6 +239,9 @@ class Inbox:
         #: only once it holds, so that a plant waiting for n commands wakes once, not n times
         self._waiting: Callable[[], bool] | None = None
         self.decode_s = 0.0  #: wall time spent decoding frames [s]
+        #: the kinds whose frames are also kept as received, to relay (:meth:`take_relayed`)
+        self.relay: frozenset[str] = frozenset()
+        self._relayed: list[bytes] = []
         self._sub: Any = None  # the FIFO subscriber read by the waiting loop (listen)
         self._alarm: _Alarm | None = None
 
@@ -256,18 +282,31 @@ class Inbox:
         """
         now = time.time_ns()
         t0 = time.perf_counter()
-        frame = sample.payload.to_bytes()
-        if not frame:
+        payload = sample.payload.to_bytes()
+        if not payload:
             return
         try:
-            msg = decode(frame)
+            if payload[:2] == BUNDLE_MAGIC:
+                frames: list[Any] = unbundle(payload)
+                msgs = [decode(f) for f in frames]
+            else:
+                frames, msgs = [payload], [decode(payload)]
             self.decode_s += time.perf_counter() - t0  # (a float add: atomic enough)
         except MessageError as exc:
             with self.cond:
                 self.errors.append(f"{sample.key_expr}: {exc}")
                 self.cond.notify_all()
             return
-        self.put(msg, now)
+        for msg, frame in zip(msgs, frames, strict=True):
+            if msg.kind in self.relay:
+                self._relayed.append(bytes(frame))
+            self.put(msg, now)
+
+    def take_relayed(self) -> list[bytes]:
+        """The frames of the :attr:`relay` kinds received since the last call, as received."""
+        with self.cond:
+            out, self._relayed = self._relayed, []
+        return out
 
     def put(self, msg: Message, now_ns: int | None = None) -> None:
         """Store a decoded message (what :meth:`callback` does)."""

@@ -24,11 +24,13 @@ from mobman.deployment.network import Inbox, LinkFaults, Sender
 from mobman.deployment.transport import open_session
 from mobman.experiments.scenario import Scenario
 
-__all__ = ["PLANT", "FORMATION", "Node", "robot_node_name", "robot_groups"]
+__all__ = ["PLANT", "FORMATION", "ROBOTS", "Node", "robot_node_name", "robot_groups"]
 
 #: the plant node's and the formation node's names
 PLANT = "plant"
 FORMATION = "formation"
+#: the key segment of the frames sent to every robot node
+ROBOTS = "robots"
 #: environment variable: the launcher's pid, which a launched node exits without
 PARENT_ENV = "MOBMAN_NODE_PARENT"
 
@@ -72,7 +74,8 @@ class Node:
                                     retry_s=cfg.deployment.startup_timeout_s
                                     if mode == "client" else 0.0)
         self.inbox = Inbox(self._seen)
-        self._wanted: list[tuple[str, str | None]] = []
+        #: the frames this node reads: ``<prefix>/*/<audience>`` (:meth:`listen`)
+        self.audience: str | None = None
         self._senders: list[Sender] = []
         self.liveness: Liveness | None = None
         self.plant_watch: Watch | None = None
@@ -87,21 +90,16 @@ class Node:
         if msg.kind == "control" and msg.fields.get("command") == "end":
             self.ended = True
 
-    def subscribe(self, kind: str, node: str | None = None) -> None:
-        """Receive the messages of ``<prefix>/<kind>[/<node>]`` (``node="*"``: all nodes) once
-        :meth:`listen` is called.
-        """
-        self._wanted.append((kind, node))
-
-    def listen(self) -> None:
-        """Start receiving what :meth:`subscribe` asked for, on the node's loop
+    def listen(self, audience: str | None) -> None:
+        """Start receiving, on the node's loop
         (:meth:`mobman.deployment.network.Inbox.listen`): one subscriber, on
-        ``<prefix>/*`` when every key has one segment after the prefix, else ``<prefix>/**``
-        (a node's own frames never come back to it).
+        ``<prefix>/*/<audience>`` (the frames sent to this node: ``formation``, ``robots``),
+        or on ``<prefix>/**`` (``None``: every frame of the team, the plant node's). A node's
+        own frames never come back to it.
         """
-        wide = any(node is not None for _, node in self._wanted)
-        self.inbox.listen(self.session, f"{self.prefix}/{'**' if wide else '*'}",
-                          key(self.prefix, "control"))
+        wide = audience is None
+        self.inbox.listen(self.session, f"{self.prefix}/{'**' if wide else '*/' + audience}",
+                          key(self.prefix, "control", self.name if wide else audience))
 
     def sender(self, kind: str, node: str | None = None, faults: bool = True) -> Sender:
         """A :class:`mobman.deployment.network.Sender` on ``<prefix>/<kind>[/<node>]``, with
@@ -137,8 +135,7 @@ class Node:
         plant node.
         """
         self.warm_up()
-        self.subscribe("control")
-        self.listen()
+        self.listen(self.audience)
         self.liveness = Liveness(self.session, self.prefix, self.name,
                                  self.config.heartbeat_s, self._senders)
         if watch_plant:  # silence counts once the first state came (the plant starts first)

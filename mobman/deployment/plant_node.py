@@ -43,7 +43,14 @@ from mobman.control.safety_filter import FilterState
 from mobman.control.team import RobotDiagnostics, TeamCommand, TeamController
 from mobman.deployment.liveness import Watch
 from mobman.deployment.messages import Message
-from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_node_name
+from mobman.deployment.node import (
+    FORMATION,
+    PLANT,
+    ROBOTS,
+    Node,
+    robot_groups,
+    robot_node_name,
+)
 from mobman.deployment.transport import DeploymentError
 from mobman.experiments.scenario import Scenario
 from mobman.world.simulation import Simulation
@@ -67,12 +74,11 @@ class PlantLink(Node):
         self.robot_nodes = [robot_node_name(j) for j in range(len(self.groups))]
         self.nodes = [FORMATION, *self.robot_nodes]
         self.watch = Watch(self.session, self.prefix, self.nodes, dep.lost_after_s, self.inbox)
-        for kind in ("command", "report", "heartbeat"):
-            self.subscribe(kind, "*")
-        self.subscribe("reference")
-        self.listen()
-        self.out = self.sender("state")
-        self.control = self.sender("control", faults=False)
+        self.inbox.relay = frozenset(("reference",))  # to the robot nodes, in the bundles
+        self.listen(None)  # every frame of the team: references, commands, reports, beats
+        self.out = self.sender("state", FORMATION)
+        self.to_robots = self.sender("state", ROBOTS, faults=False)
+        self.controls = [self.sender("control", to, faults=False) for to in (FORMATION, ROBOTS)]
         self.liveness_up = False
 
     def _seen(self, msg: Message) -> None:
@@ -109,7 +115,8 @@ class PlantLink(Node):
         """Tell every node to end; their reports (node -> fields), waited for up to
         ``REPORT_TIMEOUT_S`` for the nodes still alive.
         """
-        self.control.send(Message("control", 0, 0.0, PLANT, {"command": "end"}))
+        for control in self.controls:
+            control.send(Message("control", 0, 0.0, PLANT, {"command": "end"}))
         inbox, w = self.inbox, self.watch
 
         def done() -> bool:
@@ -209,8 +216,13 @@ class RemoteTeam:
             self.max_lag_s = max(self.max_lag_s, lag)
             limit = self._wall0 + t + local.control_dt - time.perf_counter()
         t0 = time.perf_counter()
-        link.out.send(msg)
-        self._wait(k, limit)
+        end = t0 + limit
+        frame = link.out.send(msg)  # to the formation node
+        self._wait(k, end, commands=False)
+        frames = ([] if frame is None else [frame]) + link.inbox.take_relayed()
+        if frames:  # to the robot nodes: the state and the references, one bundle
+            link.to_robots.send_frames(frames)
+        self._wait(k, end, commands=True)
         self.wait_s.append(time.perf_counter() - t0)
         if k == 0:  # the nodes have loaded their kernels: silence counts from now on
             link.watch.lost_after_s = link.config.lost_after_s
@@ -234,9 +246,11 @@ class RemoteTeam:
                            ref["r_d_dot"].copy(), ref["r_tilde"].copy(), list(self._diag),
                            gov, env, self._filter_state)
 
-    def _wait(self, k: int, limit_s: float) -> None:
+    def _wait(self, k: int, end: float, commands: bool) -> None:
+        """Wait until ``end`` [``time.perf_counter()`` s] for the reference of step k and,
+        with ``commands``, every robot node's command of step k (or a node lost).
+        """
         link, inbox, w = self.link, self.link.inbox, self.link.watch
-        end = time.perf_counter() + limit_s
         n_lost = len(w.lost)
 
         def ready() -> bool:
@@ -244,8 +258,8 @@ class RemoteTeam:
                 return True
             if FORMATION not in w.lost and inbox.newest_seq("reference", FORMATION) < k:
                 return False
-            return all(inbox.newest_seq("command", node) >= k for node in link.robot_nodes
-                       if node not in w.lost)
+            return not commands or all(inbox.newest_seq("command", node) >= k
+                                       for node in link.robot_nodes if node not in w.lost)
 
         while True:
             left = end - time.perf_counter()

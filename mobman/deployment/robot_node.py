@@ -49,7 +49,14 @@ from mobman.control.team import (
 )
 from mobman.control.tip_over import TipOverEnvelope
 from mobman.deployment.messages import Message
-from mobman.deployment.node import FORMATION, PLANT, Node, robot_groups, robot_node_name
+from mobman.deployment.node import (
+    FORMATION,
+    PLANT,
+    ROBOTS,
+    Node,
+    robot_groups,
+    robot_node_name,
+)
 from mobman.experiments.build import build_team
 from mobman.experiments.scenario import Scenario
 
@@ -291,8 +298,7 @@ class RobotNode(Node):
         self._v_keys = [f"v{i}" for i in range(n)]
         #: (the state frame, what :meth:`_observe` took from it) of the step under way
         self._observed: tuple[Message, tuple] | None = None
-        self.subscribe("state")
-        self.subscribe("reference")
+        self.audience = ROBOTS  # the plant's bundles (state, references) and control frames
         self.out = self.sender("command", self.name)
 
     def warm_up(self) -> None:
@@ -319,7 +325,7 @@ class RobotNode(Node):
         self._stop_relayed = False
         if cfg.clock == "wall":
             return self._run_wall()
-        inbox, layers = self.inbox, self.layers
+        inbox = self.inbox
         k_done = -1
         while True:
             why, k, t = self.next_state(k_done)
@@ -328,12 +334,6 @@ class RobotNode(Node):
             new = inbox.take("state", PLANT, self.now(t), k)
             if new is None or new.seq < k:
                 inbox.note_late("state", PLANT)
-            self._relay_stop(new, t)
-            if self._state is not None:  # while the formation node computes the references
-                self._observe(self._state)
-            if not layers.envelope.tripped and (new is not None or self._state is not None):
-                inbox.wait(lambda k=k: inbox.newest_seq("reference", FORMATION) >= k
-                           or self.should_end() is not None, cfg.deadline_s)
             self.out.send(self._command(k, t, new, k))
             k_done = k
 
