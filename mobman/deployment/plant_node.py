@@ -1,11 +1,14 @@
 """The plant node: the simulated robots (the reduced Pinocchio plant or MuJoCo) standing in for
 the robots' drivers, the clock of the lock-step, the recorder and the fail-safe.
 
-Every control step k it publishes one ``state`` frame (every robot's measured q, v, the
-lasers' scans, the clearances the robot nodes reported in step k-1, and a team stop to relay,
-if any), then waits for the ``command`` of step k of every robot node and the formation node's
-``reference`` up to ``deployment.deadline_s`` of wall time (the nodes load their compiled
-kernels before they declare themselves ready, so the first step is no slower). A command that
+Every control step k it publishes one ``state`` frame to the formation node (every robot's
+measured q, v, the lasers' scans, the clearances the robot nodes reported in step k-1, and a
+team stop to relay, if any), waits for the formation node's ``reference`` of step k up to
+``deployment.deadline_s`` of wall time, publishes its bundle to the robot nodes (the same
+state frame and the reference frames that came since the last bundle, relayed unchanged: a
+robot node gets one frame per step), then waits for the ``command`` of step k of every robot
+node until the same deadline (the nodes load their compiled kernels before they declare
+themselves ready, so the first step is no slower). A command that
 is not there in time, or not yet deliverable after the link's latency, is counted late and the
 robot's last command is held; then the plant integrates one control period. The run is
 recorded and summarized exactly as a single-process run (:class:`DeployedSimulation` is a

@@ -18,11 +18,12 @@ in the ``state`` frame (their commands are not known here). The two sides' share
 the pair's barrier, so the team keeps every barrier as the team-level filter does, more
 cautiously (a robot brakes for its share even when its team-mate would have braked for it).
 
-The loop, in lock-step with the plant's clock: a ``state`` frame (step k) arrives; the node
-takes the newest measurement deliverable at ``t_k``, waits up to ``deployment.deadline_s`` for
-the formation node's ``reference`` of step k and, if it is not there (late, lost, or not yet
-deliverable after the link's latency), holds the last reference it used (counted: ``late``);
-it publishes its ``command`` of step k.
+The loop, in lock-step with the plant's clock: the plant node's bundle of step k arrives (its
+``state`` frame and the formation node's ``reference`` frames that came by then, relayed
+unchanged: one frame, one wake-up per step); the node takes the newest measurement and the
+newest reference deliverable at ``t_k`` and, if there is no reference of step k (late, lost,
+or not yet deliverable after the link's latency), holds the last reference it used (counted:
+``late``); it publishes its ``command`` of step k.
 """
 
 from __future__ import annotations
@@ -397,10 +398,9 @@ class RobotNode(Node):
             self._stop_relayed = True
 
     def _observe(self, state: Message) -> tuple[list, list, dict, np.ndarray]:
-        """What the hosted robots' layers take from a ``state`` frame before their references
-        are needed: every robot's q and v, the hosted robots' scans and their clearances
-        (:meth:`RobotLayers.observe`: the lasers, the nearest team-mates), once per frame (in
-        lock-step computed while the formation node computes the step's references).
+        """What the hosted robots' layers take from a ``state`` frame: every robot's q and v,
+        the hosted robots' scans and their clearances (:meth:`RobotLayers.observe`: the
+        lasers, the nearest team-mates), once per frame.
         """
         seen = self._observed
         if seen is not None and seen[0] is state:
