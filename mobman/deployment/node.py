@@ -101,14 +101,17 @@ class Node:
         self.inbox.listen(self.session, f"{self.prefix}/{'**' if wide else '*/' + audience}",
                           key(self.prefix, "control", self.name if wide else audience))
 
-    def sender(self, kind: str, node: str | None = None, faults: bool = True) -> Sender:
-        """A :class:`mobman.deployment.network.Sender` on ``<prefix>/<kind>[/<node>]``, with
-        ``[network]``'s faults, its loss drawn from a generator seeded by the scenario's seed
-        and the key.
+    def sender(self, kind: str, node: str | None = None, faults: bool = True,
+               to: str | None = None) -> Sender:
+        """A :class:`mobman.deployment.network.Sender` on ``<prefix>/<kind>[/<node>]`` (the
+        sending node, as in ``command/robot-J``), or on ``<prefix>/<kind>/<to>`` (a frame
+        sent to a node), with ``[network]``'s faults, its loss drawn from a generator seeded
+        by the scenario's seed and the link's name ``<prefix>/<kind>[/<node>]``.
         """
-        k = key(self.prefix, kind, node)
-        s = Sender(self.session, k, self.faults if faults else None,
-                   seed=(self.seed * 1_000_003 + zlib.crc32(k.encode())) % 2**63,
+        link = key(self.prefix, kind, node)
+        s = Sender(self.session, link if to is None else key(self.prefix, kind, to),
+                   self.faults if faults else None,
+                   seed=(self.seed * 1_000_003 + zlib.crc32(link.encode())) % 2**63,
                    wall=self.wall)
         self._senders.append(s)
         return s

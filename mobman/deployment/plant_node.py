@@ -7,10 +7,10 @@ team stop to relay, if any), waits for the formation node's ``reference`` of ste
 ``deployment.deadline_s`` of wall time, publishes its bundle to the robot nodes (the same
 state frame and the reference frames that came since the last bundle, relayed unchanged: a
 robot node gets one frame per step), then waits for the ``command`` of step k of every robot
-node until the same deadline (the nodes load their compiled kernels before they declare
-themselves ready, so the first step is no slower). A command that
-is not there in time, or not yet deliverable after the link's latency, is counted late and the
-robot's last command is held; then the plant integrates one control period. The run is
+node up to ``deployment.deadline_s`` from the bundle's publication (the nodes load their
+compiled kernels before they declare themselves ready, so the first step is no slower). A
+command that is not there in time, or not yet deliverable after the link's latency, is counted
+late and the robot's last command is held; then the plant integrates one control period. The run is
 recorded and summarized exactly as a single-process run (:class:`DeployedSimulation` is a
 :class:`mobman.world.simulation.Simulation` whose team is :class:`RemoteTeam`).
 
@@ -79,9 +79,10 @@ class PlantLink(Node):
         self.watch = Watch(self.session, self.prefix, self.nodes, dep.lost_after_s, self.inbox)
         self.inbox.relay = frozenset(("reference",))  # to the robot nodes, in the bundles
         self.listen(None)  # every frame of the team: references, commands, reports, beats
-        self.out = self.sender("state", FORMATION)
-        self.to_robots = self.sender("state", ROBOTS, faults=False)
-        self.controls = [self.sender("control", to, faults=False) for to in (FORMATION, ROBOTS)]
+        self.out = self.sender("state", to=FORMATION)
+        self.to_robots = self.sender("state", faults=False, to=ROBOTS)
+        self.controls = [self.sender("control", faults=False, to=to)
+                         for to in (FORMATION, ROBOTS)]
         self.liveness_up = False
 
     def _seen(self, msg: Message) -> None:
@@ -225,6 +226,8 @@ class RemoteTeam:
         frames = ([] if frame is None else [frame]) + link.inbox.take_relayed()
         if frames:  # to the robot nodes: the state and the references, one bundle
             link.to_robots.send_frames(frames)
+        if not self.wall:  # the robot nodes' deadline starts with their frame
+            end = time.perf_counter() + self.deadline_s
         self._wait(k, end, commands=True)
         self.wait_s.append(time.perf_counter() - t0)
         if k == 0:  # the nodes have loaded their kernels: silence counts from now on
