@@ -85,8 +85,8 @@ def rtf(args: argparse.Namespace) -> None:
     print("| robots | robots per process | processes | real-time factor | round median "
           "[ms] | round p99 [ms] | CPU per round [ms] | plant [ms] | formation [ms] | "
           "robot node [ms] | robot node's step [ms] | CPU bound on 2 idle cores | "
-          "held commands | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "thread switches per round | held commands | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n, per_list in ((10, args.per_process), (30, args.per_process_30)):
         if n not in args.robots:
             continue
@@ -116,7 +116,9 @@ def rtf(args: argparse.Namespace) -> None:
                   f"{net['round_ms']['median']:.1f} | {net['round_ms']['p99']:.1f} | "
                   f"{total:.1f} | {cost['nodes']['plant']['cpu']:.2f} | "
                   f"{cost['nodes']['formation']['cpu']:.2f} | {rcpu:.2f} | {rstep:.2f} | "
-                  f"{2 * period_ms / total:.2f} | {sum(net['held_commands'].values())} | "
+                  f"{2 * period_ms / total:.2f} | "
+                  f"{cost['total'].get('switches', float('nan')):.0f} | "
+                  f"{sum(net['held_commands'].values())} | "
                   f"{load0:.1f}-{load1:.1f} |", flush=True)
     print(f"load average after: {os.getloadavg()}")
 

@@ -83,6 +83,7 @@ class Node:
         self._parent = int(parent) if parent and parent.isdigit() else None
         self.ended = False
         self._cpu0: float | None = None  # process CPU time at the first step [s]
+        self._switches0 = 0  # the process's thread switches at the first step
 
     def _seen(self, msg: Message) -> None:
         if self.plant_watch is not None:
@@ -174,7 +175,7 @@ class Node:
                 if self.plant_watch is not None:
                     self.plant_watch.check_silence()
         if self._cpu0 is None:
-            self._cpu0 = time.process_time()
+            self.start_costs()
         with inbox.cond:
             st = inbox.stats.get(("state", PLANT))
             if self.plant_watch is not None and st is not None and st.last_seq >= 1:
@@ -194,14 +195,22 @@ class Node:
                     for (kind, sender), st in self.inbox.stats.items()
                     if kind in ("state", "reference", "command")}
 
+    def start_costs(self) -> None:
+        """Count :meth:`cost` from now (the first step)."""
+        self._cpu0 = time.process_time()
+        self._switches0 = thread_switches()
+
     def cost(self) -> dict[str, float]:
         """Where this node's time went since its first step [s]: ``cpu`` (the process's CPU
-        time, every thread), ``decode``, ``encode``, ``put`` (wall time in each).
+        time, every thread), ``decode``, ``encode``, ``put`` (wall time in each);
+        ``switches``: the times one of its threads gave up the processor to wait (a count;
+        where ``/proc`` says).
         """
         cpu = 0.0 if self._cpu0 is None else time.process_time() - self._cpu0
         return {"cpu": cpu, "decode": self.inbox.decode_s,
                 "encode": sum(s.encode_s for s in self._senders),
-                "put": sum(s.put_s for s in self._senders)}
+                "put": sum(s.put_s for s in self._senders),
+                "switches": 0 if self._cpu0 is None else thread_switches() - self._switches0}
 
     def senders_summary(self) -> dict[str, Any]:
         """Per key this node sent on: ``{sent, dropped}`` (the loss model's drops)."""
@@ -221,6 +230,27 @@ class Node:
             self.session.close()
         except Exception:  # noqa: BLE001
             pass
+
+
+def thread_switches() -> int:
+    """Voluntary context switches of every thread of this process so far (Linux ``/proc``;
+    0 where there is none): one per wake-up, the measure of a node's waiting that the
+    machine's load changes least.
+    """
+    n = 0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return 0
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/status", encoding="ascii") as fh:
+                for line in fh:
+                    if line.startswith("voluntary_ctxt_switches"):
+                        n += int(line.split()[1])
+        except (OSError, ValueError):
+            continue
+    return n
 
 
 def wall_deadline(seconds: float) -> float:

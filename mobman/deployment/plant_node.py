@@ -232,7 +232,7 @@ class RemoteTeam:
         self.wait_s.append(time.perf_counter() - t0)
         if k == 0:  # the nodes have loaded their kernels: silence counts from now on
             link.watch.lost_after_s = link.config.lost_after_s
-            link._cpu0 = time.process_time()
+            link.start_costs()
         self._collect(t, k)
         self._note_losses(t)
         self._ramp_lost(dt)
@@ -513,14 +513,15 @@ class DeployedSimulation(Simulation):
 def _costs(reports: dict[str, dict[str, Any]], link: PlantLink, rounds: int) -> dict[str, Any]:
     """Per node and in total, milliseconds per lock-step round: ``cpu`` (the process's CPU
     time, every thread; the plant node's includes the simulated robots and the recorder),
-    ``decode``, ``encode``, ``put`` (wall time in each), ``step`` (a robot node's layers).
+    ``decode``, ``encode``, ``put`` (wall time in each), ``step`` (a robot node's layers);
+    ``switches``: thread switches per round (a count, :func:`.node.thread_switches`).
     """
     per: dict[str, dict[str, float]] = {}
     for name, rep in [(PLANT, {"cost_s": link.cost()}), *reports.items()]:
         c = dict(rep.get("cost_s") or {})
         if "layer_time_s" in rep:
             c["step"] = float(sum(rep["layer_time_s"].values()))
-        per[name] = {k: 1e3 * v / rounds for k, v in c.items()}
+        per[name] = {k: (1.0 if k == "switches" else 1e3) * v / rounds for k, v in c.items()}
     total = {k: sum(p.get(k, 0.0) for p in per.values())
-             for k in ("cpu", "decode", "encode", "put", "step")}
+             for k in ("cpu", "decode", "encode", "put", "step", "switches")}
     return {"nodes": per, "total": total}
