@@ -538,6 +538,12 @@ def test_ten_robot_deployment_two_robots_per_process(tmp_path, later):
     b = np.load(tmp_path / "ten" / "timeseries.npz")
     for k in a.files:  # h_desired: the later robots' references as their nodes computed them
         assert np.array_equal(a[k], b[k]), k
+    # one frame in and one out per step: a robot node's threads wake about six times a step
+    # (its loop, Zenoh's receiving, sending and application threads; measured 6-7; with a
+    # frame per link and a Python thread per subscriber: 14-19)
+    cost = net["cost_ms_per_round"]["nodes"]
+    switches = [c["switches"] for n, c in cost.items() if n.startswith("robot-")]
+    assert len(switches) == 5 and max(switches) < 12, switches
 
 
 SQUEEZED = ["shape.p=[1.75, 0.5]", "shape.q=[1.2, 0.5]", "shape.times=[0.0, 2.0]",
