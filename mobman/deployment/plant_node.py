@@ -219,6 +219,8 @@ class RemoteTeam:
                 self._wall0 += lag
             self.max_lag_s = max(self.max_lag_s, lag)
             limit = self._wall0 + t + local.control_dt - time.perf_counter()
+            if k == 0:  # the nodes' first answers: up to the deadline (the clock goes on after)
+                limit = self.deadline_s
         t0 = time.perf_counter()
         end = t0 + limit
         frame = link.out.send(msg)  # to the formation node
