@@ -85,6 +85,43 @@ def test_an_omni_platform_slides_along_a_wall_instead_of_into_it():
     assert out[0][0] == pytest.approx(v0[0], abs=1e-7)
 
 
+def test_a_velocity_moving_away_from_its_command_is_allowed_for():
+    """A unicycle 0.1 m from a cylinder, facing it. Its measured speed lags toward the command
+    sent: only the lag term counts. Its measured speed moves away from the command sent (a
+    wheel without grip, a push): the barrier is taken smaller by that departure over the rate,
+    and the departure fades with ``response_s``."""
+    paper = mobman.load_robot("paper")
+    r = paper.footprint_radius
+    circles = np.array([[r + 0.1 + 0.2, 0.0, 0.2]])
+    f = SafetyFilter([paper, paper], margin=0.05, rate=1.0, response_s=0.3, circles=circles)
+    q = [_q(paper, 0, 0, 0), _q(paper, 0, -5, 0)]
+    rest = np.zeros(paper.nv)
+
+    def cmd(u):
+        v = np.zeros(paper.nv)
+        v[0] = u
+        return v
+
+    def speed(u):  # the filtered forward speed of robot 1 commanded at full speed
+        out, _ = f.filter(q, [cmd(1.0), rest], [cmd(u), rest], dt=0.01)
+        return float(out[0][0])
+
+    f.filter(q, [cmd(0.0), rest], [cmd(0.05), rest], dt=0.01)  # sent 0, measured 0.05
+    h = 0.1 - 0.05 - 0.3 * 0.04
+    assert speed(0.04) == pytest.approx(h, abs=1e-7)  # lagging toward 0: no departure
+    f.reset()
+    f.filter(q, [cmd(0.0), rest], [cmd(0.0), rest], dt=0.01)  # sent 0, measured 0
+    e = 0.02
+    h = 0.1 - 0.05 - 0.3 * e
+    assert speed(e) == pytest.approx(h - e, abs=1e-7)  # moving away from 0: less by e / rate
+    sent = h - e
+    # the next step the speed lags toward what was sent: the departure fades
+    u = 0.022
+    assert e < u < sent
+    h = 0.1 - 0.05 - 0.3 * u
+    assert speed(u) == pytest.approx(h - e * math.exp(-0.01 / 0.3), abs=1e-7)
+
+
 # ---------------------------------------------------------------------- adversarial loops
 class _Adversary:
     """Stands in for a robot's kinematic layer: commands at the velocity limits, in segments of
@@ -378,8 +415,9 @@ def test_with_obstacles_seen_only_by_the_lasers_the_team_keeps_off_them():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known defect: in this random team of six (two car-like "
-                   "platforms) on MuJoCo a unicycle's footprint ends 0.026 m inside the "
-                   "cylinder's and touches it (0.3 mm) under adversarial commands")
 def test_adversarial_commands_six_robots_with_two_carlike_on_mujoco_keep_off_the_cylinder():
+    """ur5-unicycle facing the cylinder while its yaw rate is reversed at full effort: the
+    reversal rocks it onto a caster and one wheel, the wheel in the air spins, and the platform
+    surges forward (up to 0.2 m/s) while commanded backward; the filter allows for the measured
+    departure from the command."""
     _adversarial_run(11, 6, "mujoco", 20.0)

@@ -145,6 +145,12 @@ class SafetyFilter:
         # per robot: its translational commands and the entry its yaw rate comes from
         self._zc = np.zeros((n, 3))
         self._zm = np.zeros((n, 3))
+        # per robot: the translational command it was sent and the velocity measured at the
+        # previous step (NaN: none yet), and the part of the measured velocity that moves away
+        # from that command (what no servo lag explains) this step
+        self._z_sent = np.full((n, 2), np.nan)
+        self._zm_prev = np.full((n, 2), np.nan)
+        self._excess = np.zeros((n, 2))
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
         self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
                       np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
@@ -156,12 +162,16 @@ class SafetyFilter:
         self.fallbacks = 0  #: steps the QP failed and the involved platforms were stopped
         self.max_change = 0.0  #: largest change of a command, relative to its limit
         self.min_barrier = math.inf  #: smallest barrier value seen [m]
+        self._z_sent[:] = np.nan
+        self._zm_prev[:] = np.nan
+        self._excess[:] = 0.0
 
     # ------------------------------------------------------------------ the step
     def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray | None],
                v: Sequence[np.ndarray] | None = None,
                own: Sequence[int] | None = None,
-               braking: np.ndarray | None = None) -> tuple[list[np.ndarray], FilterState]:
+               braking: np.ndarray | None = None,
+               dt: float | None = None) -> tuple[list[np.ndarray], FilterState]:
         """The commands with every platform's translation made safe.
 
         Args:
@@ -184,6 +194,9 @@ class SafetyFilter:
                 bounds, :class:`mobman.control.tip_over.TipOverEnvelope`), or None: the servo
                 lag alone. A barrier is then taken smaller by the braking distance
                 ``c^2 / (2 a)`` of each platform's worst closing speed ``c`` too.
+            dt: the time since the previous call [s], or None: a departure of a measured
+                velocity from its command (module doc) counts for this step only, else it is
+                remembered, fading with the time constant ``response_s``.
 
         Returns:
             ``(commands, state)``: the same list entries (the same arrays) for the robots it
@@ -215,16 +228,20 @@ class SafetyFilter:
                 zm[i, 0] = vi[0]
                 zm[i, 1] = vi[1] if omni[i] else 0.0
                 zm[i, 2] = vi[cols[i]]
+        decay = 0.0 if dt is None or self.response_s == 0.0 else \
+            math.exp(-float(dt) / self.response_s)
+        _excess(zm, self._zm_prev, self._z_sent, self._excess, decay)
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
             xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr, mask, self._speed,
-            self._no_braking if braking is None else braking)
+            self._no_braking if braking is None else braking, self._excess)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
+            _sent(zc, zm, self._z_sent, self._zm_prev, mask)
             return list(v_c), FilterState(False, count, hmin, 0.0)
         rows = []
         for r in range(count):
@@ -236,6 +253,9 @@ class SafetyFilter:
         involved = {i for _, terms in rows for i, _ in terms}
         z_c = {i: zc[i, : len(self.cols[i])].copy() for i in involved}
         z = self._solve(rows, z_c)
+        for i, zi in z.items():  # what is sent, for the next step's excess
+            zc[i, : len(zi)] = zi
+        _sent(zc, zm, self._z_sent, self._zm_prev, mask)
         out = list(v_c)
         change = 0.0
         changed = []
@@ -307,6 +327,34 @@ def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: flo
 
 
 @jit
+def _excess(zm: np.ndarray, zm_prev: np.ndarray, z_sent: np.ndarray, held: np.ndarray,
+            decay: float) -> None:
+    """Per robot and translational command, the measured velocity's departure from the command
+    (module doc): where the distance of the measured velocity ``zm`` from the command sent at
+    the previous step grew since the previous measurement ``zm_prev``, that distance (signed),
+    else what ``held`` held, times ``decay``; the larger of the two, in ``held``.
+    """
+    for i in range(zm.shape[0]):
+        for c in range(2):
+            e = zm[i, c] - z_sent[i, c]
+            grew = abs(e) > abs(zm_prev[i, c] - z_sent[i, c])  # False while NaN
+            kept = held[i, c] * decay
+            held[i, c] = e if grew and abs(e) >= abs(kept) else kept
+
+
+@jit
+def _sent(zc: np.ndarray, zm: np.ndarray, z_sent: np.ndarray, zm_prev: np.ndarray,
+          own: np.ndarray) -> None:
+    """Keeps this step's commands ``zc`` (of the robots in ``own``; NaN for the others) and
+    measured velocities ``zm`` for the next step's :func:`_excess`.
+    """
+    for i in range(zc.shape[0]):
+        for c in range(2):
+            z_sent[i, c] = zc[i, c] if own[i] else np.nan
+            zm_prev[i, c] = zm[i, c]
+
+
+@jit
 def _braking_distance(closing: float, u: float, braking: np.ndarray) -> float:
     """``closing^2 / (2 a)`` [m], ``a`` the deceleration ``braking`` allows moving forward
     (``u >= 0``) or backward; 0 when it is unbounded or the platform is not closing in.
@@ -338,7 +386,7 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 @jit
 def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
                   reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed,
-                  braking):
+                  braking, excess):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
     or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
     values ``hr`` less the way the worst closing speed (the measured velocities turned by as
@@ -380,9 +428,13 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             h -= _braking_distance(close_i, zm[i, 0], braking[i])
             h -= _braking_distance(close_j, zm[j, 0], braking[j])
             hmin = min(hmin, h)
+            # the closing the measured excess of each side adds [m/s]
+            push_i = min(0.0, ai[count, 0] * excess[i, 0] + ai[count, 1] * excess[i, 1])
+            push_j = min(0.0, aj[count, 0] * excess[j, 0] + aj[count, 1] * excess[j, 1])
             if both:
                 cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                        + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
+                h += (push_i + push_j) / rate
                 ri[count], rj[count], hr[count] = i, j, h
             else:  # the own robot's share; its row in the first slot
                 k = i if own[i] else j
@@ -394,7 +446,7 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
                 if k == j:
                     ai[count, 0], ai[count, 1] = aj[count, 0], aj[count, 1]
                 aj[count, 0] = aj[count, 1] = 0.0
-                h = share * h
+                h = share * h + (push_i if k == i else push_j) / rate
                 cmd = ai[count, 0] * zc[k, 0] + ai[count, 1] * zc[k, 1]
                 ri[count], rj[count], hr[count] = k, -1, h
             violated = violated or cmd < -rate * h
@@ -434,9 +486,10 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1], turn[i])
             h = gap - response * max(0.0, closing)
             h -= _braking_distance(closing, zm[i, 0], braking[i])
+            hmin = min(hmin, h)
+            h += min(0.0, ai[count, 0] * excess[i, 0] + ai[count, 1] * excess[i, 1]) / rate
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h
-            hmin = min(hmin, h)
             count += 1
     return count, violated, hmin

@@ -619,7 +619,8 @@ class TeamController:
         if self.safety_filter is not None:
             t0 = clock()
             self.tip_over.update(qs)
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking,
+                                                  dt=dt)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
@@ -689,7 +690,8 @@ class TeamController:
         filt = None
         if self.safety_filter is not None:  # the stop's commands pass the filter too
             self.tip_over.update(qs)
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
+            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking,
+                                                  dt=dt)
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         v_refs, diags = [], []
         for i, rc in enumerate(self.robots):

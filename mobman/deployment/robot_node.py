@@ -158,7 +158,8 @@ class RobotLayers:
             t0 = clock()
             self.tip_over.update(qs)
             v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own,
-                                                            braking=self.tip_over.braking)
+                                                            braking=self.tip_over.braking,
+                                                            dt=dt)
             self.layer_time_s["safety_filter"] += clock() - t0
             held = self.filter_state.robots
         v_c_all = self.tip_over.apply(qs, vs, v_c_all, dt)
@@ -206,7 +207,8 @@ class RobotLayers:
                 v_c_all[i] = v_c
             self.tip_over.update(qs)
             v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own,
-                                                            braking=self.tip_over.braking)
+                                                            braking=self.tip_over.braking,
+                                                            dt=dt)
             held = self.filter_state.robots
         else:
             v_c_all = [None] * self.team.n
