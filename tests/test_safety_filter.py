@@ -183,20 +183,47 @@ class _AnyArrangement:
         return self._last
 
 
-def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float = 60.0):
+def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float = 60.0,
+                 gap: float = 0.1, spread: float = 0.9, between: int = 0):
+    """A random team of n bundled robots around a cylinder at the origin, at least ``gap`` [m]
+    apart (footprints) and from the cylinder, in a square of half side ``spread sqrt(n)`` [m];
+    ``between`` more obstacles (cylinders and boxes) where two neighbours leave room for one
+    between them."""
     rng = np.random.default_rng(seed)
     bundled = sorted(BUNDLED)
     names = [bundled[k] for k in rng.integers(len(bundled), size=n)]
     models = [mobman.load_robot(nm) for nm in names]
     cyl = 0.25
     spots: list[tuple[float, float, float]] = []
-    while len(spots) < n:  # platforms around a cylinder, none overlapping, 0.1-0.6 m apart
+    while len(spots) < n:  # platforms around a cylinder, none overlapping
         rad = models[len(spots)].footprint_radius
-        x, y = rng.uniform(-0.9, 0.9, 2) * math.sqrt(n)
-        ok = math.hypot(x, y) > cyl + rad + 0.1 and all(
-            math.hypot(x - a, y - b) > rad + rb + 0.1 for a, b, rb in spots)
+        x, y = rng.uniform(-spread, spread, 2) * math.sqrt(n)
+        ok = math.hypot(x, y) > cyl + rad + gap and all(
+            math.hypot(x - a, y - b) > rad + rb + gap for a, b, rb in spots)
         if ok:
             spots.append((x, y, rad))
+    obstacles = [{"kind": "cylinder", "center": [0.0, 0.0], "radius": cyl, "height": 0.15}]
+    extra = np.random.default_rng(seed + 7)
+    placed = [(0.0, 0.0, cyl)]
+    for a, b in sorted(((i, j) for i in range(n) for j in range(i + 1, n)),
+                       key=lambda ij: math.dist(spots[ij[0]][:2], spots[ij[1]][:2])):
+        if len(placed) > between:
+            break
+        (xa, ya, ra), (xb, yb, rb) = spots[a], spots[b]
+        room = (math.dist((xa, ya), (xb, yb)) - ra - rb) / 2 - 0.05
+        mx, my = (xa + xb) / 2, (ya + yb) / 2
+        if room < 0.08 or any(math.dist((mx, my), s[:2]) < s[2] + room + 0.05 for s in placed) \
+                or any(math.dist((mx, my), s[:2]) < s[2] + room + 0.04 for s in spots):
+            continue
+        size = min(room, 0.3)
+        if extra.integers(2):
+            obstacles.append({"kind": "cylinder", "center": [mx, my], "radius": size,
+                              "height": 0.15})
+        else:  # a square box, turned, inside the same disc
+            obstacles.append({"kind": "box", "center": [mx, my],
+                              "size": [size * 1.4, size * 1.4, 0.15],
+                              "yaw": float(extra.uniform(-math.pi, math.pi))})
+        placed.append((mx, my, size))
     yaw = rng.uniform(-math.pi, math.pi, n)
     x0 = np.concatenate([m.kinematics(_q(m, sx, sy, th)).h
                          for m, (sx, sy, _), th in zip(models, spots, yaw, strict=True)])
@@ -220,8 +247,7 @@ def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float =
         "plant": {"engine": engine},
         # lower than the arms (outside this filter: an arm reaching over a footprint would hit
         # a taller one and shove its platform), as tall as the platforms' bodies
-        "environment": {"obstacles": [{"kind": "cylinder", "center": [0.0, 0.0],
-                                       "radius": cyl, "height": 0.15}]},
+        "environment": {"obstacles": obstacles},
         "avoidance": {"enabled": False},
         "safety": {"governor": False},
         # the adversarial commands drive the arms past their limits, which the envelope
@@ -305,12 +331,13 @@ def _tip_overs(plant) -> dict[int, float]:
     return tipped
 
 
-def _adversarial_run(seed: int, n: int, engine: str, duration: float) -> None:
-    """A random team of n driven by the adversary for ``duration`` s: no footprint overlaps a
-    team-mate's or the cylinder's; on MuJoCo no platform touches another or the cylinder."""
+def _adversarial_run(seed: int, n: int, engine: str, duration: float, **team) -> None:
+    """A random team of n (``team``: :func:`_random_team`'s options) driven by the adversary
+    for ``duration`` s: no footprint overlaps a team-mate's or an obstacle's; on MuJoCo no
+    platform touches another or an obstacle."""
     sim = None
     while sim is None:  # a start with a flat prism is drawn again
-        sim = _random_team(seed, n, engine=engine, duration=duration)
+        sim = _random_team(seed, n, engine=engine, duration=duration, **team)
         seed += 1000
     mujoco = engine == "mujoco"
     found = _platform_contacts(sim.plant) if mujoco else {"platform": {}, "arm": {}}

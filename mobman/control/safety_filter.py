@@ -25,11 +25,18 @@ once. The worst closing speed counts the turning the filter leaves alone: each p
 measured velocity, turned toward the other footprint by up to its yaw rate times
 ``response_s``; the yaw rate is the larger of the measured and the commanded one (a unicycle's
 or an omni platform's; for a car-like one, the larger speed times ``tan(max_steer) /
-wheelbase``). Zero
-translation satisfies every barrier with ``h >= 0``, so the problem is always feasible before an
-overlap. Only the translational platform commands change
-(the yaw rate and the arm are untouched; arms are outside this filter); the end-effector task
-gives way and the formation error grows, measured as usual.
+wheelbase``).
+
+A velocity can also leave its command altogether (a wheel that lost its grip or its load, a
+push). A lagging servo only moves the velocity toward the command, so where the measured
+velocity's distance from the command sent at the previous step grows, that departure is kept
+(the largest, fading with the time constant ``response_s``), and every barrier of the robot is
+taken smaller by its closing part over ``rate``.
+
+Zero translation satisfies every barrier with ``h >= 0``, so the problem is always feasible
+before an overlap. Only the translational platform commands change (the yaw rate and the arm
+are untouched; arms are outside this filter); the end-effector task gives way and the
+formation error grows, measured as usual.
 
 What it knows: the team-mates' footprints from the measured configurations (no laser needed) and
 the obstacles of the map it is given (a real deployment's map: the laser's 180 degree view does
