@@ -122,6 +122,29 @@ def test_a_velocity_moving_away_from_its_command_is_allowed_for():
     assert speed(u) == pytest.approx(h - e * math.exp(-0.01 / 0.3), abs=1e-7)
 
 
+def test_a_platform_that_cannot_speed_up_is_not_asked_to_make_room():
+    """An omni platform closes in from behind on a car-like one commanded away at full speed.
+    Counting on that speed, the filter lets the omni platform close in; with the car-like
+    platform's speed range this step (its tip-over envelope lets it speed up by a_hi dt only)
+    the omni platform gives way: the least change with the car-like speed at its bound."""
+    car = mobman.load_robot("kinova-carlike")
+    panda = mobman.load_robot("panda-omni")
+    f = SafetyFilter([car, panda], margin=0.05, rate=1.0, response_s=0.0)
+    gap = 0.25
+    q = [_q(car, 0, 0, 0), _q(panda, -(car.footprint_radius + panda.footprint_radius + gap), 0,
+                               0)]
+    v_car, v_panda = np.zeros(car.nv), np.zeros(panda.nv)
+    v_car[0], v_panda[0] = 1.0, 0.8
+    rest = [np.zeros(car.nv), np.zeros(panda.nv)]
+    out, state = f.filter(q, [v_car, v_panda], rest)
+    assert not state.active and out[1] is v_panda  # 1.0 - 0.8 >= -rate h
+    speed = np.array([[-0.02, 0.02], [-math.inf, math.inf]])
+    out, state = f.filter(q, [v_car, v_panda], rest, speed=speed)
+    h = gap - 0.05
+    assert state.active and out[1][0] == pytest.approx(0.02 + h, abs=1e-7)
+    assert out[0][0] == pytest.approx(0.02, abs=1e-7)  # the highest it can be given
+
+
 # ---------------------------------------------------------------------- adversarial loops
 class _Adversary:
     """Stands in for a robot's kinematic layer: commands at the velocity limits, in segments of

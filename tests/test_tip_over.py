@@ -91,6 +91,36 @@ def test_commands_within_the_bounds_pass_unchanged_and_a_speed_step_is_ramped():
     assert out[1][1] == 0.0
 
 
+def test_the_speed_range_is_what_apply_lets_through():
+    """After ``update`` with the velocities, every command's bounded speed lies in
+    ``speed_range``, and commands far beyond either end reach its ends (random steering
+    angles, measured and previous speeds)."""
+    kin, paper = mobman.load_robot("kinova-carlike"), mobman.load_robot("paper")
+    env = TipOverEnvelope([paper, kin])
+    rng = np.random.default_rng(3)
+    dt = 0.01
+    assert np.all(np.isinf(env.speed_range[0]))
+    for _ in range(40):
+        q = _q(kin)
+        q[3] = rng.uniform(-1.0, 1.0) * kin.platform.max_steer
+        v = np.zeros(kin.nv)
+        v[0] = rng.uniform(-1.0, 1.0)
+        qs, vs = [_q(paper), q], [np.zeros(paper.nv), v]
+        bounded = []
+        for u_c in (-1e3, rng.uniform(-2.0, 2.0), 1e3):
+            env.update(qs, vs, dt)
+            lo, hi = env.speed_range[1]
+            prev = env._prev[1]
+            cmd = np.zeros(kin.nv)
+            cmd[0] = u_c
+            bounded.append(env.apply(qs, vs, [np.zeros(paper.nv), cmd], dt)[1][0])
+            env._prev[1] = prev  # the same step again
+            assert lo - 1e-12 <= bounded[-1] <= hi + 1e-12
+        assert bounded[0] == pytest.approx(lo, abs=1e-12)
+        assert bounded[2] == pytest.approx(hi, abs=1e-12)
+        env.reset()
+
+
 # ---------------------------------------------------------------------- closed loop, MuJoCo
 class _Script:
     """Stands in for the kinematic layer: the platform's (u, steering rate) from ``f(t)``."""

@@ -178,7 +178,8 @@ class SafetyFilter:
                v: Sequence[np.ndarray] | None = None,
                own: Sequence[int] | None = None,
                braking: np.ndarray | None = None,
-               dt: float | None = None) -> tuple[list[np.ndarray], FilterState]:
+               dt: float | None = None,
+               speed: np.ndarray | None = None) -> tuple[list[np.ndarray], FilterState]:
         """The commands with every platform's translation made safe.
 
         Args:
@@ -204,6 +205,12 @@ class SafetyFilter:
             dt: the time since the previous call [s], or None: a departure of a measured
                 velocity from its command (module doc) counts for this step only, else it is
                 remembered, fading with the time constant ``response_s``.
+            speed: (n, 2) per robot the lowest and highest forward speed [m/s] its command can
+                be given this step (a car-like platform's tip-over bounds on the speed and its
+                change, :attr:`mobman.control.tip_over.TipOverEnvelope.speed_range`), or
+                None: its velocity limits. The barriers are checked with the commands
+                bounded so, and the filter's own commands stay within it: a platform that
+                cannot speed up this step is not asked to make room by speeding up.
 
         Returns:
             ``(commands, state)``: the same list entries (the same arrays) for the robots it
@@ -222,7 +229,8 @@ class SafetyFilter:
             qi, ci = q[i], v_c[i]
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
             if mask[i]:
-                zc[i, 0] = ci[0]
+                zc[i, 0] = ci[0] if speed is None else min(max(ci[0], speed[i, 0]),
+                                                           speed[i, 1])
                 zc[i, 1] = ci[1] if omni[i] else 0.0
                 zc[i, 2] = ci[cols[i]]
             else:  # a team-mate's command is not known here: only its measurement
@@ -259,7 +267,7 @@ class SafetyFilter:
             rows.append((float(hr[r]), terms))
         involved = {i for _, terms in rows for i, _ in terms}
         z_c = {i: zc[i, : len(self.cols[i])].copy() for i in involved}
-        z = self._solve(rows, z_c)
+        z = self._solve(rows, z_c, speed)
         for i, zi in z.items():  # what is sent, for the next step's excess
             zc[i, : len(zi)] = zi
         _sent(zc, zm, self._z_sent, self._zm_prev, mask)
@@ -278,8 +286,11 @@ class SafetyFilter:
         self.max_change = max(self.max_change, change)
         return out, FilterState(True, count, hmin, change, tuple(changed))
 
-    def _solve(self, rows: list, z_c: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
-        """The QP of the module doc over the robots in ``z_c``."""
+    def _solve(self, rows: list, z_c: dict[int, np.ndarray],
+               speed: np.ndarray | None = None) -> dict[int, np.ndarray]:
+        """The QP of the module doc over the robots in ``z_c``, each forward speed within
+        ``speed`` (:meth:`filter`) too.
+        """
         import daqp
 
         robots = sorted(z_c)
@@ -298,23 +309,29 @@ class SafetyFilter:
                 A[r, offset[i] : offset[i] + len(a)] += a
             bl[r] = -self.rate * h
         lim = np.concatenate([self.limits[i] for i in robots])
+        low = -lim
+        if speed is not None:
+            for i in robots:
+                k0 = offset[i]
+                low[k0] = max(low[k0], min(speed[i, 0], lim[k0]))
+                lim[k0] = min(lim[k0], max(speed[i, 1], low[k0]))
         big = 1e30
         # the barriers as hard constraints; infeasible only once a barrier is violated (h < 0):
         # then each gets a slack of large weight, the least violation
         x, _, flag, _ = daqp.solve(np.diag(2.0 * w), -2.0 * w * zc, A,
                                    np.concatenate([lim, np.full(m, big)]),
-                                   np.concatenate([-lim, bl]), np.zeros(nz + m, dtype=np.int32))
+                                   np.concatenate([low, bl]), np.zeros(nz + m, dtype=np.int32))
         if flag < 1:
             H = np.diag(np.concatenate([2.0 * w, np.full(m, 2.0 * SLACK_WEIGHT * w.max())]))
             f = np.concatenate([-2.0 * w * zc, np.zeros(m)])
             x, _, flag, _ = daqp.solve(H, f, np.hstack([A, np.eye(m)]),
                                        np.concatenate([lim, np.full(2 * m, big)]),
-                                       np.concatenate([-lim, np.zeros(m), bl]),
+                                       np.concatenate([low, np.zeros(m), bl]),
                                        np.zeros(nz + 2 * m, dtype=np.int32))
         if flag < 1 or not np.all(np.isfinite(x)):
             self.fallbacks += 1  # stop every involved platform's translation: always safe
             x = np.zeros(nz)
-        x = np.clip(x[:nz], -lim, lim)
+        x = np.clip(x[:nz], low, lim)
         return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
 
 

@@ -618,9 +618,9 @@ class TeamController:
         filt = None
         if self.safety_filter is not None:
             t0 = clock()
-            self.tip_over.update(qs)
+            self.tip_over.update(qs, vs, dt)
             v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking,
-                                                  dt=dt)
+                                                  dt=dt, speed=self.tip_over.speed_range)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
@@ -689,9 +689,9 @@ class TeamController:
         v_cs = envelope.stop_commands(dt, qs, vs)
         filt = None
         if self.safety_filter is not None:  # the stop's commands pass the filter too
-            self.tip_over.update(qs)
+            self.tip_over.update(qs, vs, dt)
             v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking,
-                                                  dt=dt)
+                                                  dt=dt, speed=self.tip_over.speed_range)
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         v_refs, diags = [], []
         for i, rc in enumerate(self.robots):

@@ -86,6 +86,10 @@ class TipOverEnvelope:
         #: and moving backward (inf: unbounded), as of the last :meth:`update`; the safety
         #: filter allows for the braking distances
         self.braking = np.full((len(self.models), 2), math.inf)
+        #: per robot, the forward speeds [m/s] ``(lowest, highest)`` a command can be given
+        #: this step (what :meth:`apply` lets through: the centripetal bound and the speed's
+        #: change), as of the last :meth:`update` with the velocities; +-inf: unbounded
+        self.speed_range = np.tile(np.array([-math.inf, math.inf]), (len(self.models), 1))
         self._lim: dict[int, tuple[float, float, float, float, float]] = {}
         self._fresh = False
         self.reset()
@@ -109,14 +113,24 @@ class TipOverEnvelope:
         return _bounds(com, normals, offsets, self._edge[i], self.safety_factor, L, max_steer,
                        u_max, steer_max)
 
-    def update(self, q: Sequence[np.ndarray]) -> None:
+    def update(self, q: Sequence[np.ndarray], v: Sequence[np.ndarray] | None = None,
+               dt: float | None = None) -> None:
         """Every car-like robot's bounds in its measured configuration ``q`` (for the next
-        :meth:`apply`), and :attr:`braking`.
+        :meth:`apply`), and :attr:`braking`; with the measured velocities ``v`` and the control
+        step ``dt`` [s], :attr:`speed_range` too.
         """
         for i in self.robots:
             lim = self.limits(i, q[i])
             self._lim[i] = lim
             self.braking[i, 0], self.braking[i, 1] = -lim[1], lim[2]
+            if v is not None and dt is not None:
+                prev = self._prev[i]
+                if math.isnan(prev):
+                    prev = float(v[i][0])
+                L, max_steer = self._const[i][2], self._const[i][3]
+                lo, hi = _speed_range(float(q[i][3]), prev, lim[0], lim[1], lim[2], L,
+                                      max_steer, float(dt))
+                self.speed_range[i, 0], self.speed_range[i, 1] = lo, hi
         self._fresh = True
 
     def apply(self, q: Sequence[np.ndarray], v: Sequence[np.ndarray],
@@ -194,6 +208,19 @@ def _bounds(com: np.ndarray, normals: np.ndarray, offsets: np.ndarray, bounds: n
     per_rate = abs(x_c) * u_max / (L * math.cos(max_steer) ** 2)  # [m/s^2 per rad/s]
     rate = steer_max if per_rate * steer_max <= 0.5 * a_turn else 0.5 * a_turn / per_rate
     return a_turn - per_rate * rate, lo, hi, x_c, rate
+
+
+@jit
+def _speed_range(phi: float, prev: float, a_cent: float, a_lo: float, a_hi: float, L: float,
+                 max_steer: float, dt: float) -> tuple[float, float]:
+    """The lowest and highest forward speed :func:`_bound_command` lets through [m/s] (its
+    speed bounds are monotone in the commanded speed: the bounds of a command at -inf and
+    at +inf).
+    """
+    t = math.tan(min(abs(phi), max_steer))
+    top = math.sqrt(a_cent * L / t) if t > 0.0 else math.inf
+    lo, hi = prev + a_lo * dt, prev + a_hi * dt
+    return min(max(-top, lo), hi), min(max(top, lo), hi)
 
 
 @jit

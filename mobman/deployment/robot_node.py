@@ -156,10 +156,10 @@ class RobotLayers:
         held: tuple[int, ...] = ()
         if self.filter is not None:
             t0 = clock()
-            self.tip_over.update(qs)
+            self.tip_over.update(qs, vs, dt)
             v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own,
                                                             braking=self.tip_over.braking,
-                                                            dt=dt)
+                                                            dt=dt, speed=self.tip_over.speed_range)
             self.layer_time_s["safety_filter"] += clock() - t0
             held = self.filter_state.robots
         v_c_all = self.tip_over.apply(qs, vs, v_c_all, dt)
@@ -205,10 +205,10 @@ class RobotLayers:
             v_c_all = self._v_c_all
             for i, v_c in zip(self.hosted, v_cs, strict=True):
                 v_c_all[i] = v_c
-            self.tip_over.update(qs)
+            self.tip_over.update(qs, vs, dt)
             v_c_all, self.filter_state = self.filter.filter(qs, v_c_all, vs, own=self._own,
                                                             braking=self.tip_over.braking,
-                                                            dt=dt)
+                                                            dt=dt, speed=self.tip_over.speed_range)
             held = self.filter_state.robots
         else:
             v_c_all = [None] * self.team.n
