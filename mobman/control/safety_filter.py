@@ -16,6 +16,7 @@ So ``dh/dt`` is linear in the commands (the distance rows of a QP), and the filt
 
     min  sum_i |z_i - z_i^c|^2 / limit_i^2    s.t.   dh/dt >= -rate h  (every barrier near)
                                                     |z_i| <= velocity limit
+                                                    u_i in the speed range it can be given
 
 (``z^c``: what the kinematic layer commands; a slack of large weight keeps it solvable when a
 barrier is already violated). The velocities follow the commands with a lag: each barrier is
@@ -164,7 +165,7 @@ class SafetyFilter:
         self.reset()
 
     def reset(self) -> None:
-        """Counters back to zero."""
+        """Counters back to zero; the velocities' departures from their commands forgotten."""
         self.active_steps = 0  #: steps in which a command was changed
         self.fallbacks = 0  #: steps the QP failed and the involved platforms were stopped
         self.max_change = 0.0  #: largest change of a command, relative to its limit

@@ -24,6 +24,9 @@ and velocity:
 5. a steering angle that would raise the centripetal acceleration at the larger of the
    measured and commanded speeds beyond ``a_cent`` within the step is not turned further.
 
+The range of forward speeds steps 3 and 4 let through this step is
+:attr:`TipOverEnvelope.speed_range`: the safety filter counts on no more.
+
 Unicycle and omnidirectional platforms pass unchanged. A command within every bound passes
 unchanged, bit for bit (the same array).
 """
