@@ -154,11 +154,12 @@ class SafetyFilter:
         self._zc = np.zeros((n, 3))
         self._zm = np.zeros((n, 3))
         # per robot: the translational command it was sent and the velocity measured at the
-        # previous step (NaN: none yet), and the part of the measured velocity that moves away
-        # from that command (what no servo lag explains) this step
+        # previous step (NaN: none yet), and the largest departures of the measured velocity
+        # from its command (what no servo lag explains), fading: (ahead, ahead lateral,
+        # behind, behind lateral), the first two >= 0, the last two <= 0
         self._z_sent = np.full((n, 2), np.nan)
         self._zm_prev = np.full((n, 2), np.nan)
-        self._excess = np.zeros((n, 2))
+        self._excess = np.zeros((n, 4))
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
         self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
                       np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
@@ -354,17 +355,30 @@ def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: flo
 @jit
 def _excess(zm: np.ndarray, zm_prev: np.ndarray, z_sent: np.ndarray, held: np.ndarray,
             decay: float) -> None:
-    """Per robot and translational command, the measured velocity's departure from the command
-    (module doc): where the distance of the measured velocity ``zm`` from the command sent at
-    the previous step grew since the previous measurement ``zm_prev``, that distance (signed),
-    else what ``held`` held, times ``decay``; the larger of the two, in ``held``.
+    """Per robot and translational command, the measured velocity's departures from the
+    command (module doc), ahead of it and behind it apart: where the distance of the measured
+    velocity ``zm`` from the command sent at the previous step grew since the previous
+    measurement ``zm_prev``, that distance (signed), else 0; ``held[:, c]`` (ahead) and
+    ``held[:, 2 + c]`` (behind) keep the larger of it and what they held times ``decay``.
     """
     for i in range(zm.shape[0]):
         for c in range(2):
             e = zm[i, c] - z_sent[i, c]
-            grew = abs(e) > abs(zm_prev[i, c] - z_sent[i, c])  # False while NaN
-            kept = held[i, c] * decay
-            held[i, c] = e if grew and abs(e) >= abs(kept) else kept
+            if not abs(e) > abs(zm_prev[i, c] - z_sent[i, c]):  # not grown (or NaN)
+                e = 0.0
+            held[i, c] = max(held[i, c] * decay, e)
+            held[i, 2 + c] = min(held[i, 2 + c] * decay, e)
+
+
+@jit
+def _push(a: np.ndarray, held: np.ndarray, i: int) -> float:
+    """The fastest robot ``i``'s departures ``held`` (:func:`_excess`) close a barrier whose
+    row on its commands is ``a`` [m/s] (<= 0).
+    """
+    push = 0.0
+    for c in range(2):
+        push += min(0.0, a[c] * held[i, c], a[c] * held[i, 2 + c])
+    return push
 
 
 @jit
@@ -454,8 +468,8 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             h -= _braking_distance(close_j, zm[j, 0], braking[j])
             hmin = min(hmin, h)
             # the closing the measured excess of each side adds [m/s]
-            push_i = min(0.0, ai[count, 0] * excess[i, 0] + ai[count, 1] * excess[i, 1])
-            push_j = min(0.0, aj[count, 0] * excess[j, 0] + aj[count, 1] * excess[j, 1])
+            push_i = _push(ai[count], excess, i)
+            push_j = _push(aj[count], excess, j)
             if both:
                 cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                        + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
@@ -512,7 +526,7 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             h = gap - response * max(0.0, closing)
             h -= _braking_distance(closing, zm[i, 0], braking[i])
             hmin = min(hmin, h)
-            h += min(0.0, ai[count, 0] * excess[i, 0] + ai[count, 1] * excess[i, 1]) / rate
+            h += _push(ai[count], excess, i) / rate
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h
