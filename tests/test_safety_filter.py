@@ -471,3 +471,18 @@ def test_adversarial_commands_six_robots_with_two_carlike_on_mujoco_keep_off_the
     surges forward (up to 0.2 m/s) while commanded backward; the filter allows for the measured
     departure from the command."""
     _adversarial_run(11, 6, "mujoco", 20.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed, n, engine, duration, team", [
+    (32, 5, "pinocchio", 60.0, {}),
+    (34, 7, "pinocchio", 30.0, {}),
+    (41, 5, "mujoco", 20.0, {"gap": 0.02, "spread": 0.6}),
+    (52, 8, "pinocchio", 30.0, {"between": 3, "spread": 1.2}),
+])
+def test_adversarial_commands_in_other_random_teams_bring_no_footprints_into_contact(
+        seed, n, engine, duration, team):
+    """Teams the tests above do not draw: with car-like platforms an omni one closes in on
+    from behind (seeds 32 and 34), packed 0.02 m apart at the start (41), with obstacles
+    between team-mates (52)."""
+    _adversarial_run(seed, n, engine, duration, **team)
