@@ -153,13 +153,12 @@ class SafetyFilter:
         # per robot: its translational commands and the entry its yaw rate comes from
         self._zc = np.zeros((n, 3))
         self._zm = np.zeros((n, 3))
-        # per robot: the translational command it was sent and the velocity measured at the
-        # previous step (NaN: none yet), and the largest departures of the measured velocity
-        # from its command (what no servo lag explains), fading: (ahead, ahead lateral,
-        # behind, behind lateral), the first two >= 0, the last two <= 0
-        self._z_sent = np.full((n, 2), np.nan)
-        self._zm_prev = np.full((n, 2), np.nan)
-        self._excess = np.zeros((n, 4))
+        # per robot, what the next step needs of this one (:func:`_remember`): the
+        # translational command sent (2, NaN: none yet), the velocity measured (2), and the
+        # largest departures of the measured velocity from its command (what no servo lag
+        # explains), fading: ahead (2, >= 0) and behind (2, <= 0)
+        self._memory = np.zeros((n, 8))
+        self._no_speed = np.tile(np.array([-math.inf, math.inf]), (n, 1))
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
         self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
                       np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
@@ -171,9 +170,8 @@ class SafetyFilter:
         self.fallbacks = 0  #: steps the QP failed and the involved platforms were stopped
         self.max_change = 0.0  #: largest change of a command, relative to its limit
         self.min_barrier = math.inf  #: smallest barrier value seen [m]
-        self._z_sent[:] = np.nan
-        self._zm_prev[:] = np.nan
-        self._excess[:] = 0.0
+        self._memory[:] = 0.0
+        self._memory[:, :4] = np.nan
 
     # ------------------------------------------------------------------ the step
     def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray | None],
@@ -231,8 +229,7 @@ class SafetyFilter:
             qi, ci = q[i], v_c[i]
             xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
             if mask[i]:
-                zc[i, 0] = ci[0] if speed is None else min(max(ci[0], speed[i, 0]),
-                                                           speed[i, 1])
+                zc[i, 0] = ci[0]
                 zc[i, 1] = ci[1] if omni[i] else 0.0
                 zc[i, 2] = ci[cols[i]]
             else:  # a team-mate's command is not known here: only its measurement
@@ -247,18 +244,17 @@ class SafetyFilter:
                 zm[i, 2] = vi[cols[i]]
         decay = 0.0 if dt is None or self.response_s == 0.0 else \
             math.exp(-float(dt) / self.response_s)
-        _excess(zm, self._zm_prev, self._z_sent, self._excess, decay)
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
             xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr, mask, self._speed,
-            self._no_braking if braking is None else braking, self._excess)
+            self._no_braking if braking is None else braking, self._memory,
+            self._no_speed if speed is None else speed, decay)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
-            _sent(zc, zm, self._z_sent, self._zm_prev, mask)
             return list(v_c), FilterState(False, count, hmin, 0.0)
         rows = []
         for r in range(count):
@@ -270,9 +266,8 @@ class SafetyFilter:
         involved = {i for _, terms in rows for i, _ in terms}
         z_c = {i: zc[i, : len(self.cols[i])].copy() for i in involved}
         z = self._solve(rows, z_c, speed)
-        for i, zi in z.items():  # what is sent, for the next step's excess
-            zc[i, : len(zi)] = zi
-        _sent(zc, zm, self._z_sent, self._zm_prev, mask)
+        for i, zi in z.items():  # what is sent, for the next step's departures
+            self._memory[i, : len(zi)] = zi
         out = list(v_c)
         change = 0.0
         changed = []
@@ -353,44 +348,43 @@ def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: flo
 
 
 @jit
-def _excess(zm: np.ndarray, zm_prev: np.ndarray, z_sent: np.ndarray, held: np.ndarray,
-            decay: float) -> None:
+def _departures(zm: np.ndarray, memory: np.ndarray, decay: float) -> None:
     """Per robot and translational command, the measured velocity's departures from the
     command (module doc), ahead of it and behind it apart: where the distance of the measured
     velocity ``zm`` from the command sent at the previous step grew since the previous
-    measurement ``zm_prev``, that distance (signed), else 0; ``held[:, c]`` (ahead) and
-    ``held[:, 2 + c]`` (behind) keep the larger of it and what they held times ``decay``.
+    measurement (``memory[:, :4]``, :func:`_remember`), that distance (signed), else 0;
+    ``memory[:, 4 + c]`` (ahead) and ``memory[:, 6 + c]`` (behind) keep the larger of it and
+    what they held times ``decay``.
     """
     for i in range(zm.shape[0]):
         for c in range(2):
-            e = zm[i, c] - z_sent[i, c]
-            if not abs(e) > abs(zm_prev[i, c] - z_sent[i, c]):  # not grown (or NaN)
+            e = zm[i, c] - memory[i, c]
+            if not abs(e) > abs(memory[i, 2 + c] - memory[i, c]):  # not grown (or NaN)
                 e = 0.0
-            held[i, c] = max(held[i, c] * decay, e)
-            held[i, 2 + c] = min(held[i, 2 + c] * decay, e)
+            memory[i, 4 + c] = max(memory[i, 4 + c] * decay, e)
+            memory[i, 6 + c] = min(memory[i, 6 + c] * decay, e)
 
 
 @jit
-def _push(a: np.ndarray, held: np.ndarray, i: int) -> float:
-    """The fastest robot ``i``'s departures ``held`` (:func:`_excess`) close a barrier whose
-    row on its commands is ``a`` [m/s] (<= 0).
+def _push(a: np.ndarray, memory: np.ndarray, i: int) -> float:
+    """The fastest robot ``i``'s departures (:func:`_departures`) close a barrier whose row on
+    its commands is ``a`` [m/s] (<= 0).
     """
     push = 0.0
     for c in range(2):
-        push += min(0.0, a[c] * held[i, c], a[c] * held[i, 2 + c])
+        push += min(0.0, a[c] * memory[i, 4 + c], a[c] * memory[i, 6 + c])
     return push
 
 
 @jit
-def _sent(zc: np.ndarray, zm: np.ndarray, z_sent: np.ndarray, zm_prev: np.ndarray,
-          own: np.ndarray) -> None:
+def _remember(zc: np.ndarray, zm: np.ndarray, memory: np.ndarray, own: np.ndarray) -> None:
     """Keeps this step's commands ``zc`` (of the robots in ``own``; NaN for the others) and
-    measured velocities ``zm`` for the next step's :func:`_excess`.
+    measured velocities ``zm`` for the next step's :func:`_departures`.
     """
     for i in range(zc.shape[0]):
         for c in range(2):
-            z_sent[i, c] = zc[i, c] if own[i] else np.nan
-            zm_prev[i, c] = zm[i, c]
+            memory[i, c] = zc[i, c] if own[i] else np.nan
+            memory[i, 2 + c] = zm[i, c]
 
 
 @jit
@@ -425,7 +419,7 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 @jit
 def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
                   reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed,
-                  braking, excess):
+                  braking, memory, speed_range, decay):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
     or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
     values ``hr`` less the way the worst closing speed (the measured velocities turned by as
@@ -434,9 +428,16 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
     the own robot's share of it, by the closing speeds plus ``SHARE_FLOOR`` of the ``speed``
     limits, the turn from the measured yaw rates only, which both sides know, so that the two
     shares add up to the pair's barrier), and less the braking distances ``c^2 / (2 a)`` at the
-    ``braking`` decelerations (inf: none); returns ``(count, violated, min h)``.
+    ``braking`` decelerations (inf: none), and less the closing part of the measured
+    departures from the commands over ``rate`` (:func:`_departures` with ``memory`` and
+    ``decay``, then :func:`_remember`); the commands ``zc`` first bounded to the forward
+    ``speed_range``; returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
+    for i in range(n):
+        if own[i]:
+            zc[i, 0] = min(max(zc[i, 0], speed_range[i, 0]), speed_range[i, 1])
+    _departures(zm, memory, decay)
     turn = np.empty(n)  # from the measured and commanded yaw rates
     turn_m = np.empty(n)  # from the measured ones: what both sides of a shared pair know
     for i in range(n):
@@ -467,9 +468,9 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             h -= _braking_distance(close_i, zm[i, 0], braking[i])
             h -= _braking_distance(close_j, zm[j, 0], braking[j])
             hmin = min(hmin, h)
-            # the closing the measured excess of each side adds [m/s]
-            push_i = _push(ai[count], excess, i)
-            push_j = _push(aj[count], excess, j)
+            # the closing the measured departures of each side add [m/s]
+            push_i = _push(ai[count], memory, i)
+            push_j = _push(aj[count], memory, j)
             if both:
                 cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                        + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
@@ -526,9 +527,10 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             h = gap - response * max(0.0, closing)
             h -= _braking_distance(closing, zm[i, 0], braking[i])
             hmin = min(hmin, h)
-            h += _push(ai[count], excess, i) / rate
+            h += _push(ai[count], memory, i) / rate
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h
             count += 1
+    _remember(zc, zm, memory, own)
     return count, violated, hmin
