@@ -1,7 +1,8 @@
 """The safety filter (control barrier functions on the platforms' commands) as a guarantee.
 
 - its quadratic program against closed forms: two unicycles head on, an omni platform sliding
-  into a wall, the filter exactly inactive when clearances are large;
+  into a wall, the filter exactly inactive when clearances are large, a measured velocity
+  moving away from its command, a car-like platform that cannot speed up this step;
 - adversarial closed loops: random teams of 3-10 heterogeneous bundled robots whose kinematic
   layer is replaced by commands at the velocity limits (half the time aimed at a cylinder in
   the middle of the team, where the others are), 60 s on the reduced plant and on MuJoCo
