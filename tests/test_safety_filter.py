@@ -1,7 +1,8 @@
 """The safety filter (control barrier functions on the platforms' commands) as a guarantee.
 
 - its quadratic program against closed forms: two unicycles head on, an omni platform sliding
-  into a wall, the filter exactly inactive when clearances are large;
+  into a wall, the filter exactly inactive when clearances are large, a measured velocity
+  moving away from its command, a car-like platform that cannot speed up this step;
 - adversarial closed loops: random teams of 3-10 heterogeneous bundled robots whose kinematic
   layer is replaced by commands at the velocity limits (half the time aimed at a cylinder in
   the middle of the team, where the others are), 60 s on the reduced plant and on MuJoCo
@@ -85,6 +86,66 @@ def test_an_omni_platform_slides_along_a_wall_instead_of_into_it():
     assert out[0][0] == pytest.approx(v0[0], abs=1e-7)
 
 
+def test_a_velocity_moving_away_from_its_command_is_allowed_for():
+    """A unicycle 0.1 m from a cylinder, facing it. Its measured speed lags toward the command
+    sent: only the lag term counts. Its measured speed moves away from the command sent (a
+    wheel without grip, a push): the barrier is taken smaller by that departure over the rate,
+    and the departure fades with ``response_s``."""
+    paper = mobman.load_robot("paper")
+    r = paper.footprint_radius
+    circles = np.array([[r + 0.1 + 0.2, 0.0, 0.2]])
+    f = SafetyFilter([paper, paper], margin=0.05, rate=1.0, response_s=0.3, circles=circles)
+    q = [_q(paper, 0, 0, 0), _q(paper, 0, -5, 0)]
+    rest = np.zeros(paper.nv)
+
+    def cmd(u):
+        v = np.zeros(paper.nv)
+        v[0] = u
+        return v
+
+    def speed(u):  # the filtered forward speed of robot 1 commanded at full speed
+        out, _ = f.filter(q, [cmd(1.0), rest], [cmd(u), rest], dt=0.01)
+        return float(out[0][0])
+
+    f.filter(q, [cmd(0.0), rest], [cmd(0.05), rest], dt=0.01)  # sent 0, measured 0.05
+    h = 0.1 - 0.05 - 0.3 * 0.04
+    assert speed(0.04) == pytest.approx(h, abs=1e-7)  # lagging toward 0: no departure
+    f.reset()
+    f.filter(q, [cmd(0.0), rest], [cmd(0.0), rest], dt=0.01)  # sent 0, measured 0
+    e = 0.02
+    h = 0.1 - 0.05 - 0.3 * e
+    assert speed(e) == pytest.approx(h - e, abs=1e-7)  # moving away from 0: less by e / rate
+    sent = h - e
+    # the next step the speed lags toward what was sent: the departure fades
+    u = 0.022
+    assert e < u < sent
+    h = 0.1 - 0.05 - 0.3 * u
+    assert speed(u) == pytest.approx(h - e * math.exp(-0.01 / 0.3), abs=1e-7)
+
+
+def test_a_platform_that_cannot_speed_up_is_not_asked_to_make_room():
+    """An omni platform closes in from behind on a car-like one commanded away at full speed.
+    Counting on that speed, the filter lets the omni platform close in; with the car-like
+    platform's speed range this step (its tip-over envelope lets it speed up by a_hi dt only)
+    the omni platform gives way: the least change with the car-like speed at its bound."""
+    car = mobman.load_robot("kinova-carlike")
+    panda = mobman.load_robot("panda-omni")
+    f = SafetyFilter([car, panda], margin=0.05, rate=1.0, response_s=0.0)
+    gap = 0.25
+    q = [_q(car, 0, 0, 0), _q(panda, -(car.footprint_radius + panda.footprint_radius + gap), 0,
+                               0)]
+    v_car, v_panda = np.zeros(car.nv), np.zeros(panda.nv)
+    v_car[0], v_panda[0] = 1.0, 0.8
+    rest = [np.zeros(car.nv), np.zeros(panda.nv)]
+    out, state = f.filter(q, [v_car, v_panda], rest)
+    assert not state.active and out[1] is v_panda  # 1.0 - 0.8 >= -rate h
+    speed = np.array([[-0.02, 0.02], [-math.inf, math.inf]])
+    out, state = f.filter(q, [v_car, v_panda], rest, speed=speed)
+    h = gap - 0.05
+    assert state.active and out[1][0] == pytest.approx(0.02 + h, abs=1e-7)
+    assert out[0][0] == pytest.approx(0.02, abs=1e-7)  # the highest it can be given
+
+
 # ---------------------------------------------------------------------- adversarial loops
 class _Adversary:
     """Stands in for a robot's kinematic layer: commands at the velocity limits, in segments of
@@ -146,20 +207,47 @@ class _AnyArrangement:
         return self._last
 
 
-def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float = 60.0):
+def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float = 60.0,
+                 gap: float = 0.1, spread: float = 0.9, between: int = 0):
+    """A random team of n bundled robots around a cylinder at the origin, at least ``gap`` [m]
+    apart (footprints) and from the cylinder, in a square of half side ``spread sqrt(n)`` [m];
+    ``between`` more obstacles (cylinders and boxes) where two neighbours leave room for one
+    between them."""
     rng = np.random.default_rng(seed)
     bundled = sorted(BUNDLED)
     names = [bundled[k] for k in rng.integers(len(bundled), size=n)]
     models = [mobman.load_robot(nm) for nm in names]
     cyl = 0.25
     spots: list[tuple[float, float, float]] = []
-    while len(spots) < n:  # platforms around a cylinder, none overlapping, 0.1-0.6 m apart
+    while len(spots) < n:  # platforms around a cylinder, none overlapping
         rad = models[len(spots)].footprint_radius
-        x, y = rng.uniform(-0.9, 0.9, 2) * math.sqrt(n)
-        ok = math.hypot(x, y) > cyl + rad + 0.1 and all(
-            math.hypot(x - a, y - b) > rad + rb + 0.1 for a, b, rb in spots)
+        x, y = rng.uniform(-spread, spread, 2) * math.sqrt(n)
+        ok = math.hypot(x, y) > cyl + rad + gap and all(
+            math.hypot(x - a, y - b) > rad + rb + gap for a, b, rb in spots)
         if ok:
             spots.append((x, y, rad))
+    obstacles = [{"kind": "cylinder", "center": [0.0, 0.0], "radius": cyl, "height": 0.15}]
+    extra = np.random.default_rng(seed + 7)
+    placed = [(0.0, 0.0, cyl)]
+    for a, b in sorted(((i, j) for i in range(n) for j in range(i + 1, n)),
+                       key=lambda ij: math.dist(spots[ij[0]][:2], spots[ij[1]][:2])):
+        if len(placed) > between:
+            break
+        (xa, ya, ra), (xb, yb, rb) = spots[a], spots[b]
+        room = (math.dist((xa, ya), (xb, yb)) - ra - rb) / 2 - 0.05
+        mx, my = (xa + xb) / 2, (ya + yb) / 2
+        if room < 0.08 or any(math.dist((mx, my), s[:2]) < s[2] + room + 0.05 for s in placed) \
+                or any(math.dist((mx, my), s[:2]) < s[2] + room + 0.04 for s in spots):
+            continue
+        size = min(room, 0.3)
+        if extra.integers(2):
+            obstacles.append({"kind": "cylinder", "center": [mx, my], "radius": size,
+                              "height": 0.15})
+        else:  # a square box, turned, inside the same disc
+            obstacles.append({"kind": "box", "center": [mx, my],
+                              "size": [size * 1.4, size * 1.4, 0.15],
+                              "yaw": float(extra.uniform(-math.pi, math.pi))})
+        placed.append((mx, my, size))
     yaw = rng.uniform(-math.pi, math.pi, n)
     x0 = np.concatenate([m.kinematics(_q(m, sx, sy, th)).h
                          for m, (sx, sy, _), th in zip(models, spots, yaw, strict=True)])
@@ -183,8 +271,7 @@ def _random_team(seed: int, n: int, engine: str = "pinocchio", duration: float =
         "plant": {"engine": engine},
         # lower than the arms (outside this filter: an arm reaching over a footprint would hit
         # a taller one and shove its platform), as tall as the platforms' bodies
-        "environment": {"obstacles": [{"kind": "cylinder", "center": [0.0, 0.0],
-                                       "radius": cyl, "height": 0.15}]},
+        "environment": {"obstacles": obstacles},
         "avoidance": {"enabled": False},
         "safety": {"governor": False},
         # the adversarial commands drive the arms past their limits, which the envelope
@@ -268,12 +355,13 @@ def _tip_overs(plant) -> dict[int, float]:
     return tipped
 
 
-def _adversarial_run(seed: int, n: int, engine: str, duration: float) -> None:
-    """A random team of n driven by the adversary for ``duration`` s: no footprint overlaps a
-    team-mate's or the cylinder's; on MuJoCo no platform touches another or the cylinder."""
+def _adversarial_run(seed: int, n: int, engine: str, duration: float, **team) -> None:
+    """A random team of n (``team``: :func:`_random_team`'s options) driven by the adversary
+    for ``duration`` s: no footprint overlaps a team-mate's or an obstacle's; on MuJoCo no
+    platform touches another or an obstacle."""
     sim = None
     while sim is None:  # a start with a flat prism is drawn again
-        sim = _random_team(seed, n, engine=engine, duration=duration)
+        sim = _random_team(seed, n, engine=engine, duration=duration, **team)
         seed += 1000
     mujoco = engine == "mujoco"
     found = _platform_contacts(sim.plant) if mujoco else {"platform": {}, "arm": {}}
@@ -378,8 +466,24 @@ def test_with_obstacles_seen_only_by_the_lasers_the_team_keeps_off_them():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known defect: in this random team of six (two car-like "
-                   "platforms) on MuJoCo a unicycle's footprint ends 0.026 m inside the "
-                   "cylinder's and touches it (0.3 mm) under adversarial commands")
 def test_adversarial_commands_six_robots_with_two_carlike_on_mujoco_keep_off_the_cylinder():
+    """ur5-unicycle facing the cylinder while its yaw rate is reversed at full effort: the
+    reversal rocks it onto a caster and one wheel, the wheel in the air spins, and the platform
+    surges forward (up to 0.2 m/s) while commanded backward; the filter allows for the measured
+    departure from the command."""
     _adversarial_run(11, 6, "mujoco", 20.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed, n, engine, duration, team", [
+    (32, 5, "pinocchio", 60.0, {}),
+    (34, 7, "pinocchio", 30.0, {}),
+    (41, 5, "mujoco", 20.0, {"gap": 0.02, "spread": 0.6}),
+    (52, 8, "pinocchio", 30.0, {"between": 3, "spread": 1.2}),
+])
+def test_adversarial_commands_in_other_random_teams_bring_no_footprints_into_contact(
+        seed, n, engine, duration, team):
+    """Teams the tests above do not draw: with car-like platforms an omni one closes in on
+    from behind (seeds 32 and 34), packed 0.02 m apart at the start (41), with obstacles
+    between team-mates (52)."""
+    _adversarial_run(seed, n, engine, duration, **team)

@@ -16,6 +16,7 @@ So ``dh/dt`` is linear in the commands (the distance rows of a QP), and the filt
 
     min  sum_i |z_i - z_i^c|^2 / limit_i^2    s.t.   dh/dt >= -rate h  (every barrier near)
                                                     |z_i| <= velocity limit
+                                                    u_i in the speed range it can be given
 
 (``z^c``: what the kinematic layer commands; a slack of large weight keeps it solvable when a
 barrier is already violated). The velocities follow the commands with a lag: each barrier is
@@ -25,11 +26,18 @@ once. The worst closing speed counts the turning the filter leaves alone: each p
 measured velocity, turned toward the other footprint by up to its yaw rate times
 ``response_s``; the yaw rate is the larger of the measured and the commanded one (a unicycle's
 or an omni platform's; for a car-like one, the larger speed times ``tan(max_steer) /
-wheelbase``). Zero
-translation satisfies every barrier with ``h >= 0``, so the problem is always feasible before an
-overlap. Only the translational platform commands change
-(the yaw rate and the arm are untouched; arms are outside this filter); the end-effector task
-gives way and the formation error grows, measured as usual.
+wheelbase``).
+
+A velocity can also leave its command altogether (a wheel that lost its grip or its load, a
+push). A lagging servo only moves the velocity toward the command, so where the measured
+velocity's distance from the command sent at the previous step grows, that departure is kept
+(the largest, fading with the time constant ``response_s``), and every barrier of the robot is
+taken smaller by its closing part over ``rate``.
+
+Zero translation satisfies every barrier with ``h >= 0``, so the problem is always feasible
+before an overlap. Only the translational platform commands change (the yaw rate and the arm
+are untouched; arms are outside this filter); the end-effector task gives way and the
+formation error grows, measured as usual.
 
 What it knows: the team-mates' footprints from the measured configurations (no laser needed) and
 the obstacles of the map it is given (a real deployment's map: the laser's 180 degree view does
@@ -145,23 +153,33 @@ class SafetyFilter:
         # per robot: its translational commands and the entry its yaw rate comes from
         self._zc = np.zeros((n, 3))
         self._zm = np.zeros((n, 3))
+        # per robot, what the next step needs of this one (:func:`_remember`): the
+        # translational command sent (2, NaN: none yet), the velocity measured (2), and the
+        # largest departures of the measured velocity from its command (what no servo lag
+        # explains), fading: ahead (2, >= 0) and behind (2, <= 0)
+        self._memory = np.zeros((n, 8))
+        self._no_speed = np.tile(np.array([-math.inf, math.inf]), (n, 1))
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
         self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
                       np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
         self.reset()
 
     def reset(self) -> None:
-        """Counters back to zero."""
+        """Counters back to zero; the velocities' departures from their commands forgotten."""
         self.active_steps = 0  #: steps in which a command was changed
         self.fallbacks = 0  #: steps the QP failed and the involved platforms were stopped
         self.max_change = 0.0  #: largest change of a command, relative to its limit
         self.min_barrier = math.inf  #: smallest barrier value seen [m]
+        self._memory[:] = 0.0
+        self._memory[:, :4] = np.nan
 
     # ------------------------------------------------------------------ the step
     def filter(self, q: Sequence[np.ndarray], v_c: Sequence[np.ndarray | None],
                v: Sequence[np.ndarray] | None = None,
                own: Sequence[int] | None = None,
-               braking: np.ndarray | None = None) -> tuple[list[np.ndarray], FilterState]:
+               braking: np.ndarray | None = None,
+               dt: float | None = None,
+               speed: np.ndarray | None = None) -> tuple[list[np.ndarray], FilterState]:
         """The commands with every platform's translation made safe.
 
         Args:
@@ -184,6 +202,15 @@ class SafetyFilter:
                 bounds, :class:`mobman.control.tip_over.TipOverEnvelope`), or None: the servo
                 lag alone. A barrier is then taken smaller by the braking distance
                 ``c^2 / (2 a)`` of each platform's worst closing speed ``c`` too.
+            dt: the time since the previous call [s], or None: a departure of a measured
+                velocity from its command (module doc) counts for this step only, else it is
+                remembered, fading with the time constant ``response_s``.
+            speed: (n, 2) per robot the lowest and highest forward speed [m/s] its command can
+                be given this step (a car-like platform's tip-over bounds on the speed and its
+                change, :attr:`mobman.control.tip_over.TipOverEnvelope.speed_range`), or
+                None: its velocity limits. The barriers are checked with the commands
+                bounded so, and the filter's own commands stay within it: a platform that
+                cannot speed up this step is not asked to make room by speeding up.
 
         Returns:
             ``(commands, state)``: the same list entries (the same arrays) for the robots it
@@ -215,13 +242,16 @@ class SafetyFilter:
                 zm[i, 0] = vi[0]
                 zm[i, 1] = vi[1] if omni[i] else 0.0
                 zm[i, 2] = vi[cols[i]]
+        decay = 0.0 if dt is None or self.response_s == 0.0 else \
+            math.exp(-float(dt) / self.response_s)
         ri, rj, ai, aj, hr = self._rows
         count, violated, hmin = _barrier_rows(
             xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
             self.response_s,
             self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
             ri, rj, ai, aj, hr, mask, self._speed,
-            self._no_braking if braking is None else braking)
+            self._no_braking if braking is None else braking, self._memory,
+            self._no_speed if speed is None else speed, decay)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
@@ -235,7 +265,9 @@ class SafetyFilter:
             rows.append((float(hr[r]), terms))
         involved = {i for _, terms in rows for i, _ in terms}
         z_c = {i: zc[i, : len(self.cols[i])].copy() for i in involved}
-        z = self._solve(rows, z_c)
+        z = self._solve(rows, z_c, speed)
+        for i, zi in z.items():  # what is sent, for the next step's departures
+            self._memory[i, : len(zi)] = zi
         out = list(v_c)
         change = 0.0
         changed = []
@@ -251,8 +283,11 @@ class SafetyFilter:
         self.max_change = max(self.max_change, change)
         return out, FilterState(True, count, hmin, change, tuple(changed))
 
-    def _solve(self, rows: list, z_c: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
-        """The QP of the module doc over the robots in ``z_c``."""
+    def _solve(self, rows: list, z_c: dict[int, np.ndarray],
+               speed: np.ndarray | None = None) -> dict[int, np.ndarray]:
+        """The QP of the module doc over the robots in ``z_c``, each forward speed within
+        ``speed`` (:meth:`filter`) too.
+        """
         import daqp
 
         robots = sorted(z_c)
@@ -271,23 +306,29 @@ class SafetyFilter:
                 A[r, offset[i] : offset[i] + len(a)] += a
             bl[r] = -self.rate * h
         lim = np.concatenate([self.limits[i] for i in robots])
+        low = -lim
+        if speed is not None:
+            for i in robots:
+                k0 = offset[i]
+                low[k0] = max(low[k0], min(speed[i, 0], lim[k0]))
+                lim[k0] = min(lim[k0], max(speed[i, 1], low[k0]))
         big = 1e30
         # the barriers as hard constraints; infeasible only once a barrier is violated (h < 0):
         # then each gets a slack of large weight, the least violation
         x, _, flag, _ = daqp.solve(np.diag(2.0 * w), -2.0 * w * zc, A,
                                    np.concatenate([lim, np.full(m, big)]),
-                                   np.concatenate([-lim, bl]), np.zeros(nz + m, dtype=np.int32))
+                                   np.concatenate([low, bl]), np.zeros(nz + m, dtype=np.int32))
         if flag < 1:
             H = np.diag(np.concatenate([2.0 * w, np.full(m, 2.0 * SLACK_WEIGHT * w.max())]))
             f = np.concatenate([-2.0 * w * zc, np.zeros(m)])
             x, _, flag, _ = daqp.solve(H, f, np.hstack([A, np.eye(m)]),
                                        np.concatenate([lim, np.full(2 * m, big)]),
-                                       np.concatenate([-lim, np.zeros(m), bl]),
+                                       np.concatenate([low, np.zeros(m), bl]),
                                        np.zeros(nz + 2 * m, dtype=np.int32))
         if flag < 1 or not np.all(np.isfinite(x)):
             self.fallbacks += 1  # stop every involved platform's translation: always safe
             x = np.zeros(nz)
-        x = np.clip(x[:nz], -lim, lim)
+        x = np.clip(x[:nz], low, lim)
         return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
 
 
@@ -304,6 +345,46 @@ def _worst_closing(n0: float, n1: float, c: float, s: float, omni: bool, z0: flo
         return 0.0
     cos_phi = min(max(-(n0 * vx + n1 * vy) / speed, -1.0), 1.0)
     return speed * math.cos(max(math.acos(cos_phi) - turn, 0.0))
+
+
+@jit
+def _departures(zm: np.ndarray, memory: np.ndarray, decay: float) -> None:
+    """Per robot and translational command, the measured velocity's departures from the
+    command (module doc), ahead of it and behind it apart: where the distance of the measured
+    velocity ``zm`` from the command sent at the previous step grew since the previous
+    measurement (``memory[:, :4]``, :func:`_remember`), that distance (signed), else 0;
+    ``memory[:, 4 + c]`` (ahead) and ``memory[:, 6 + c]`` (behind) keep the larger of it and
+    what they held times ``decay``.
+    """
+    for i in range(zm.shape[0]):
+        for c in range(2):
+            e = zm[i, c] - memory[i, c]
+            if not abs(e) > abs(memory[i, 2 + c] - memory[i, c]):  # not grown (or NaN)
+                e = 0.0
+            memory[i, 4 + c] = max(memory[i, 4 + c] * decay, e)
+            memory[i, 6 + c] = min(memory[i, 6 + c] * decay, e)
+
+
+@jit
+def _push(a: np.ndarray, memory: np.ndarray, i: int) -> float:
+    """The fastest robot ``i``'s departures (:func:`_departures`) close a barrier whose row on
+    its commands is ``a`` [m/s] (<= 0).
+    """
+    push = 0.0
+    for c in range(2):
+        push += min(0.0, a[c] * memory[i, 4 + c], a[c] * memory[i, 6 + c])
+    return push
+
+
+@jit
+def _remember(zc: np.ndarray, zm: np.ndarray, memory: np.ndarray, own: np.ndarray) -> None:
+    """Keeps this step's commands ``zc`` (of the robots in ``own``; NaN for the others) and
+    measured velocities ``zm`` for the next step's :func:`_departures`.
+    """
+    for i in range(zc.shape[0]):
+        for c in range(2):
+            memory[i, c] = zc[i, c] if own[i] else np.nan
+            memory[i, 2 + c] = zm[i, c]
 
 
 @jit
@@ -338,7 +419,7 @@ def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.
 @jit
 def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
                   reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed,
-                  braking):
+                  braking, memory, speed_range, decay):
     """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
     or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
     values ``hr`` less the way the worst closing speed (the measured velocities turned by as
@@ -347,9 +428,16 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
     the own robot's share of it, by the closing speeds plus ``SHARE_FLOOR`` of the ``speed``
     limits, the turn from the measured yaw rates only, which both sides know, so that the two
     shares add up to the pair's barrier), and less the braking distances ``c^2 / (2 a)`` at the
-    ``braking`` decelerations (inf: none); returns ``(count, violated, min h)``.
+    ``braking`` decelerations (inf: none), and less the closing part of the measured
+    departures from the commands over ``rate`` (:func:`_departures` with ``memory`` and
+    ``decay``, then :func:`_remember`); the commands ``zc`` first bounded to the forward
+    ``speed_range``; returns ``(count, violated, min h)``.
     """
     n = xy.shape[0]
+    for i in range(n):
+        if own[i]:
+            zc[i, 0] = min(max(zc[i, 0], speed_range[i, 0]), speed_range[i, 1])
+    _departures(zm, memory, decay)
     turn = np.empty(n)  # from the measured and commanded yaw rates
     turn_m = np.empty(n)  # from the measured ones: what both sides of a shared pair know
     for i in range(n):
@@ -380,9 +468,13 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             h -= _braking_distance(close_i, zm[i, 0], braking[i])
             h -= _braking_distance(close_j, zm[j, 0], braking[j])
             hmin = min(hmin, h)
+            # the closing the measured departures of each side add [m/s]
+            push_i = _push(ai[count], memory, i)
+            push_j = _push(aj[count], memory, j)
             if both:
                 cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
                        + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
+                h += (push_i + push_j) / rate
                 ri[count], rj[count], hr[count] = i, j, h
             else:  # the own robot's share; its row in the first slot
                 k = i if own[i] else j
@@ -394,7 +486,7 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
                 if k == j:
                     ai[count, 0], ai[count, 1] = aj[count, 0], aj[count, 1]
                 aj[count, 0] = aj[count, 1] = 0.0
-                h = share * h
+                h = share * h + (push_i if k == i else push_j) / rate
                 cmd = ai[count, 0] * zc[k, 0] + ai[count, 1] * zc[k, 1]
                 ri[count], rj[count], hr[count] = k, -1, h
             violated = violated or cmd < -rate * h
@@ -434,9 +526,11 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
             closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1], turn[i])
             h = gap - response * max(0.0, closing)
             h -= _braking_distance(closing, zm[i, 0], braking[i])
+            hmin = min(hmin, h)
+            h += _push(ai[count], memory, i) / rate
             cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
             ri[count], rj[count], hr[count] = i, -1, h
             violated = violated or cmd < -rate * h
-            hmin = min(hmin, h)
             count += 1
+    _remember(zc, zm, memory, own)
     return count, violated, hmin
