@@ -208,3 +208,45 @@ def test_import_mobman_loads_no_layer_until_used() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_safety_filter_on_the_team_rows_is_the_list_form_bitwise(seed) -> None:
+    """The team step's form of the safety filter (the team's padded rows of q, v and v_c)
+    gives the list form's commands and state, bit for bit, active or not."""
+    from mobman.control.safety_filter import SafetyFilter
+
+    rng = np.random.default_rng(seed)
+    names = ["paper", "panda-omni", "kinova-carlike", "paper"]
+    models = [load_robot(nm) for nm in names]
+    circles = np.array([[0.0, 0.0, 0.3]])
+    boxes = np.array([[1.5, -1.0, 0.3, 0.6, 0.4]])
+    f_list = SafetyFilter(models, circles=circles, boxes=boxes)
+    f_team = SafetyFilter(models, circles=circles, boxes=boxes)
+    n = len(models)
+    nq_max, nv_max = max(m.nq for m in models), max(m.nv for m in models)
+    active = 0
+    for k in range(40):
+        spread = 1.5 if k % 2 else 8.0  # crowded (mostly active) or spread out
+        qs, vs, vcs = [], [], []
+        for m in models:
+            q = m.neutral()
+            q[:3] = (rng.uniform(-spread, spread), rng.uniform(-spread, spread),
+                     rng.uniform(-np.pi, np.pi))
+            qs.append(q)
+            vs.append(rng.uniform(-1, 1, m.nv) * m.velocity_limit)
+            vcs.append(rng.uniform(-1, 1, m.nv) * m.velocity_limit)
+        Q, V, VC = np.zeros((n, nq_max)), np.zeros((n, nv_max)), np.zeros((n, nv_max))
+        for i in range(n):
+            Q[i, : len(qs[i])], V[i, : len(vs[i])], VC[i, : len(vcs[i])] = qs[i], vs[i], vcs[i]
+        braking = np.where(rng.random((n, 2)) < 0.5, np.inf, rng.uniform(0.5, 3.0, (n, 2)))
+        want, st_want = f_list.filter(qs, vcs, vs, braking=braking)
+        got, st_got = f_team.filter_team(Q, V, VC, vcs, braking)
+        assert st_got == st_want
+        active += st_want.active
+        for a, b, c in zip(got, want, vcs, strict=True):
+            assert a.tobytes() == b.tobytes()
+            assert (a is c) == (b is c)
+    assert 0 < active < 40  # both kinds of step were compared
+    assert (f_team.active_steps, f_team.min_barrier) == (f_list.active_steps,
+                                                          f_list.min_barrier)

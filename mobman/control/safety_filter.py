@@ -52,6 +52,9 @@ from mobman.errors import ControlError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
 
+#: a named tuple from a tuple of its fields, without the constructor's Python frame
+_named = tuple.__new__
+
 __all__ = ["FilterState", "SafetyFilter"]
 
 #: the clearance kept between footprints by default [m]
@@ -140,14 +143,21 @@ class SafetyFilter:
         self._boxes = np.ascontiguousarray(np.column_stack(
             [box[:, :2], np.cos(box[:, 2]), np.sin(box[:, 2]), box[:, 3:5] / 2]))
         n = self.n
-        self._xy = np.empty((n, 2))
-        self._yaw = np.empty(n)
-        # per robot: its translational commands and the entry its yaw rate comes from
-        self._zc = np.zeros((n, 3))
-        self._zm = np.zeros((n, 3))
+        #: per robot, what the kernel reads of it: footprint radius [m], omni (1) or not (0),
+        #: yaw rate per unit of its yaw entry, fastest speed [m/s], the entry of v its yaw rate
+        #: comes from, then the kernel's scratch (:func:`_barrier_rows`)
+        self._robot = np.column_stack([self.radii, self.omni.astype(float), self._yaw_scale,
+                                       speed, np.array(self._yaw_col, dtype=float),
+                                       np.zeros((n, 6))])
+        # the list form's inputs in the team form: (x, y, yaw), the commands and velocities
+        # (up to the entries the filter reads: the translation and the yaw rate's)
+        self._q3 = np.zeros((n, 3))
+        self._vc3 = np.zeros((n, 3))
+        self._v3 = np.zeros((n, 3))
+        self._v0 = np.zeros((n, 3))  # at rest: no lag to allow for
         rows = n * (n - 1) // 2 + n * (len(circ) + len(box))
-        self._rows = (np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64),
-                      np.zeros((rows, 2)), np.zeros((rows, 2)), np.empty(rows))
+        #: per barrier row: robot i, robot j (-1: none), i's and j's coefficients, h
+        self._rows = np.zeros((rows, 7))
         self.reset()
 
     def reset(self) -> None:
@@ -190,42 +200,60 @@ class SafetyFilter:
             leaves alone, new arrays for those it changes; :class:`FilterState`.
 
         """
-        xy, yaw, zc, zm = self._xy, self._yaw, self._zc, self._zm
-        omni = self.omni
-        cols = self._yaw_col
+        n = self.n
         if own is None:
             mask = self._everyone
         else:
-            mask = np.zeros(self.n, dtype=bool)
+            mask = np.zeros(n, dtype=bool)
             mask[list(own)] = True
-        for i in range(self.n):
+        q3, vc3 = self._q3, self._vc3
+        cols = self._yaw_col
+        for i in range(n):
             qi, ci = q[i], v_c[i]
-            xy[i, 0], xy[i, 1], yaw[i] = qi[0], qi[1], qi[2]
-            if mask[i]:
-                zc[i, 0] = ci[0]
-                zc[i, 1] = ci[1] if omni[i] else 0.0
-                zc[i, 2] = ci[cols[i]]
-            else:  # a team-mate's command is not known here: only its measurement
-                zc[i, 0] = zc[i, 1] = zc[i, 2] = 0.0
+            q3[i, 0], q3[i, 1], q3[i, 2] = qi[0], qi[1], qi[2]
+            if mask[i]:  # the entries the kernel reads: the translation and the yaw rate's
+                vc3[i, 0], vc3[i, 1], vc3[i, cols[i]] = ci[0], ci[1], ci[cols[i]]
         if v is None:
-            zm[:] = 0.0
+            v3 = self._v0
         else:
-            for i in range(self.n):
+            v3 = self._v3
+            for i in range(n):
                 vi = v[i]
-                zm[i, 0] = vi[0]
-                zm[i, 1] = vi[1] if omni[i] else 0.0
-                zm[i, 2] = vi[cols[i]]
-        ri, rj, ai, aj, hr = self._rows
+                v3[i, 0], v3[i, 1], v3[i, cols[i]] = vi[0], vi[1], vi[cols[i]]
+        return self._filtered(q3, v3, vc3, v_c, mask, braking)
+
+    def filter_team(self, Q: np.ndarray, V: np.ndarray, VC: np.ndarray, v_c: list[np.ndarray],
+                    braking: np.ndarray | None = None) -> tuple[list[np.ndarray], FilterState]:
+        """:meth:`filter` of every robot (the team-level filter) on the team's rows: ``Q``
+        (n, >= 3) the measured configurations, ``V`` the measured velocities and ``VC`` the
+        kinematic commands, (n, >= 3) or (n, nv) float64, row i robot i's (entries beyond a
+        robot's own are not read), and ``v_c`` the same commands as per-robot arrays (what it
+        returns for the robots it leaves alone).
+        """
+        return self._filtered(Q, V, VC, v_c, self._everyone, braking)
+
+    def _filtered(self, Q: np.ndarray, V: np.ndarray, VC: np.ndarray, v_c: Sequence,
+                  mask: np.ndarray, braking: np.ndarray | None) -> tuple[list, FilterState]:
+        """The filter on team-shaped inputs (:meth:`filter_team`), robots outside ``mask``
+        seen by their measurement only.
+        """
+        R = self._rows
         count, violated, hmin = _barrier_rows(
-            xy, yaw, self.radii, omni, self._yaw_scale, zc, zm, self.margin, self.rate,
-            self.response_s,
-            self._reach_pair, self._reach_obstacle, self._circles, self._boxes,
-            ri, rj, ai, aj, hr, mask, self._speed,
+            Q, V, VC, self._robot, self.margin, self.rate, self.response_s, self._reach_pair,
+            self._reach_obstacle, self._circles, self._boxes, R, mask,
             self._no_braking if braking is None else braking)
         if count:
             self.min_barrier = min(self.min_barrier, hmin)
         if not violated:
-            return list(v_c), FilterState(False, count, hmin, 0.0)
+            return list(v_c), _named(FilterState, (False, count, hmin, 0.0, ()))
+        omni = self.omni
+        zc = np.zeros((self.n, 2))  # the translational commands the kernel read
+        for i in range(self.n):
+            if mask[i]:
+                zc[i, 0] = VC[i, 0]
+                zc[i, 1] = VC[i, 1] if omni[i] else 0.0
+        ri, rj = R[:count, 0].astype(np.int64), R[:count, 1].astype(np.int64)
+        ai, aj, hr = R[:, 2:4], R[:, 4:6], R[:, 6]
         rows = []
         for r in range(count):
             i, j = int(ri[r]), int(rj[r])
@@ -329,82 +357,97 @@ def _rows(values: np.ndarray | None, width: int, name: str) -> np.ndarray:
 
 
 @jit
-def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool, out: np.ndarray) -> None:
+def _platform_row(n0: float, n1: float, c: float, s: float, omni: bool) -> tuple[float, float]:
     """``n^T J``: the rate of a distance along the unit vector n per translational command."""
-    out[0] = n0 * c + n1 * s
-    out[1] = (-n0 * s + n1 * c) if omni else 0.0
+    return n0 * c + n1 * s, ((-n0 * s + n1 * c) if omni else 0.0)
 
 
 @jit
-def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, response,
-                  reach_pair, reach_obstacle, circles, boxes, ri, rj, ai, aj, hr, own, speed,
-                  braking):
-    """Every barrier near enough to matter: robot rows ``(ri, rj)`` (``rj = -1``: an obstacle,
-    or a team-mate outside ``own``), their coefficients ``ai, aj`` on the commands, their
-    values ``hr`` less the way the worst closing speed (the measured velocities turned by as
-    much as the larger of the measured and commanded yaw rates, ``yaw_scale * |z[:, 2]|``,
+def _barrier_rows(Q, V, VC, robot, margin, rate, response, reach_pair, reach_obstacle,
+                  circles, boxes, R, own, braking):
+    """Every barrier near enough to matter, into the rows of ``R``: robot i, robot j (-1: an
+    obstacle, or a team-mate outside ``own``), their coefficients on the commands (2 each),
+    the value ``h`` less the way the worst closing speed (the measured velocities turned by as
+    much as the larger of the measured and commanded yaw rates, ``yaw_scale * |yaw entry|``,
     turns them in ``response`` s) covers in ``response`` s (for a team-mate outside ``own``:
-    the own robot's share of it, by the closing speeds plus ``SHARE_FLOOR`` of the ``speed``
+    the own robot's share of it, by the closing speeds plus ``SHARE_FLOOR`` of the speed
     limits, the turn from the measured yaw rates only, which both sides know, so that the two
     shares add up to the pair's barrier), and less the braking distances ``c^2 / (2 a)`` at the
     ``braking`` decelerations (inf: none); returns ``(count, violated, min h)``.
+
+    ``Q`` row i: robot i's (x, y, yaw, ...); ``V``, ``VC``: its measured velocities and
+    commands (a robot outside ``own``: its command is not read, taken zero); ``robot`` row i:
+    radius, omni, yaw scale, speed limit, the yaw entry's index, then scratch (the turns
+    from the measured and commanded and from the measured yaw rates, the translational
+    commands and measured velocities).
     """
-    n = xy.shape[0]
-    turn = np.empty(n)  # from the measured and commanded yaw rates
-    turn_m = np.empty(n)  # from the measured ones: what both sides of a shared pair know
+    n = Q.shape[0]
     for i in range(n):
-        turn[i] = min(response * yaw_scale[i] * max(abs(zm[i, 2]), abs(zc[i, 2])), math.pi)
-        turn_m[i] = min(response * yaw_scale[i] * abs(zm[i, 2]), math.pi)
+        omni_i = robot[i, 1] != 0.0
+        c = int(robot[i, 4])
+        if own[i]:
+            z0, z1, z2 = VC[i, 0], VC[i, 1] if omni_i else 0.0, VC[i, c]
+        else:
+            z0, z1, z2 = 0.0, 0.0, 0.0
+        m0, m1, m2 = V[i, 0], V[i, 1] if omni_i else 0.0, V[i, c]
+        robot[i, 5] = min(response * robot[i, 2] * max(abs(m2), abs(z2)), math.pi)
+        robot[i, 6] = min(response * robot[i, 2] * abs(m2), math.pi)
+        robot[i, 7], robot[i, 8], robot[i, 9], robot[i, 10] = z0, z1, m0, m1
     count = 0
     violated = False
     hmin = np.inf
     for i in range(n):
-        ci, si = math.cos(yaw[i]), math.sin(yaw[i])
+        ci, si = math.cos(Q[i, 2]), math.sin(Q[i, 2])
+        omni_i = robot[i, 1] != 0.0
         for j in range(i + 1, n):
             if not (own[i] or own[j]):
                 continue
-            dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+            omni_j = robot[j, 1] != 0.0
+            dx, dy = Q[i, 0] - Q[j, 0], Q[i, 1] - Q[j, 1]
             dist = math.hypot(dx, dy)
-            gap = dist - radii[i] - radii[j] - margin
+            gap = dist - robot[i, 0] - robot[j, 0] - margin
             if gap >= reach_pair or dist <= 0.0:
                 continue
             n0, n1 = dx / dist, dy / dist
-            _platform_row(n0, n1, ci, si, omni[i], ai[count])
-            _platform_row(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j], aj[count])
+            cj, sj = math.cos(Q[j, 2]), math.sin(Q[j, 2])
+            ai0, ai1 = _platform_row(n0, n1, ci, si, omni_i)
+            aj0, aj1 = _platform_row(-n0, -n1, cj, sj, omni_j)
             both = own[i] and own[j]
-            close_i = _worst_closing(n0, n1, ci, si, omni[i], zm[i, 0], zm[i, 1],
-                                     turn[i] if both else turn_m[i])
-            close_j = _worst_closing(-n0, -n1, math.cos(yaw[j]), math.sin(yaw[j]), omni[j],
-                                     zm[j, 0], zm[j, 1], turn[j] if both else turn_m[j])
+            close_i = _worst_closing(n0, n1, ci, si, omni_i, robot[i, 9], robot[i, 10],
+                                     robot[i, 5] if both else robot[i, 6])
+            close_j = _worst_closing(-n0, -n1, cj, sj, omni_j, robot[j, 9], robot[j, 10],
+                                     robot[j, 5] if both else robot[j, 6])
             h = gap - response * max(0.0, close_i + close_j)
-            h -= _braking_distance(close_i, zm[i, 0], braking[i])
-            h -= _braking_distance(close_j, zm[j, 0], braking[j])
+            h -= _braking_distance(close_i, V[i, 0], braking[i])
+            h -= _braking_distance(close_j, V[j, 0], braking[j])
             hmin = min(hmin, h)
             if both:
-                cmd = (ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
-                       + aj[count, 0] * zc[j, 0] + aj[count, 1] * zc[j, 1])
-                ri[count], rj[count], hr[count] = i, j, h
+                cmd = (ai0 * robot[i, 7] + ai1 * robot[i, 8]
+                       + aj0 * robot[j, 7] + aj1 * robot[j, 8])
+                k = i
+                rj = j
             else:  # the own robot's share; its row in the first slot
                 k = i if own[i] else j
                 wi = max(0.0, close_i)
                 wj = max(0.0, close_j)
-                wi += SHARE_FLOOR * speed[i]
-                wj += SHARE_FLOOR * speed[j]
+                wi += SHARE_FLOOR * robot[i, 3]
+                wj += SHARE_FLOOR * robot[j, 3]
                 share = (wi if k == i else wj) / (wi + wj)
                 if k == j:
-                    ai[count, 0], ai[count, 1] = aj[count, 0], aj[count, 1]
-                aj[count, 0] = aj[count, 1] = 0.0
+                    ai0, ai1 = aj0, aj1
+                aj0, aj1 = 0.0, 0.0
                 h = share * h
-                cmd = ai[count, 0] * zc[k, 0] + ai[count, 1] * zc[k, 1]
-                ri[count], rj[count], hr[count] = k, -1, h
+                cmd = ai0 * robot[k, 7] + ai1 * robot[k, 8]
+                rj = -1
+            _row(R, count, k, rj, ai0, ai1, aj0, aj1, h)
             violated = violated or cmd < -rate * h
             count += 1
         if not own[i]:
             continue
-        r = radii[i] + margin
+        r = robot[i, 0] + margin
         for k in range(circles.shape[0] + boxes.shape[0]):
             if k < circles.shape[0]:
-                dx, dy = xy[i, 0] - circles[k, 0], xy[i, 1] - circles[k, 1]
+                dx, dy = Q[i, 0] - circles[k, 0], Q[i, 1] - circles[k, 1]
                 dist = math.hypot(dx, dy)
                 gap = dist - circles[k, 2] - r
                 if gap >= reach_obstacle or dist <= 0.0:
@@ -412,7 +455,7 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
                 g0, g1 = dx / dist, dy / dist
             else:
                 b = k - circles.shape[0]
-                dx, dy = xy[i, 0] - boxes[b, 0], xy[i, 1] - boxes[b, 1]
+                dx, dy = Q[i, 0] - boxes[b, 0], Q[i, 1] - boxes[b, 1]
                 co, so = boxes[b, 2], boxes[b, 3]
                 lx, ly = co * dx + so * dy, -so * dx + co * dy
                 ex, ey = abs(lx) - boxes[b, 4], abs(ly) - boxes[b, 5]
@@ -429,14 +472,21 @@ def _barrier_rows(xy, yaw, radii, omni, yaw_scale, zc, zm, margin, rate, respons
                 if gap >= reach_obstacle:
                     continue
                 g0, g1 = co * lgx - so * lgy, so * lgx + co * lgy
-            _platform_row(g0, g1, ci, si, omni[i], ai[count])
-            aj[count, 0] = aj[count, 1] = 0.0
-            closing = _worst_closing(g0, g1, ci, si, omni[i], zm[i, 0], zm[i, 1], turn[i])
+            ai0, ai1 = _platform_row(g0, g1, ci, si, omni_i)
+            closing = _worst_closing(g0, g1, ci, si, omni_i, robot[i, 9], robot[i, 10],
+                                     robot[i, 5])
             h = gap - response * max(0.0, closing)
-            h -= _braking_distance(closing, zm[i, 0], braking[i])
-            cmd = ai[count, 0] * zc[i, 0] + ai[count, 1] * zc[i, 1]
-            ri[count], rj[count], hr[count] = i, -1, h
+            h -= _braking_distance(closing, V[i, 0], braking[i])
+            cmd = ai0 * robot[i, 7] + ai1 * robot[i, 8]
+            _row(R, count, i, -1, ai0, ai1, 0.0, 0.0, h)
             violated = violated or cmd < -rate * h
             hmin = min(hmin, h)
             count += 1
     return count, violated, hmin
+
+
+@jit
+def _row(R, r, i, j, ai0, ai1, aj0, aj1, h) -> None:
+    """Barrier row r: robots i, j (-1: none), i's and j's coefficients, the value h."""
+    R[r, 0], R[r, 1] = i, j
+    R[r, 2], R[r, 3], R[r, 4], R[r, 5], R[r, 6] = ai0, ai1, aj0, aj1, h

@@ -614,19 +614,32 @@ class TeamController:
         v_cs = [kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
                 for i, rc in enumerate(robots)]  # the kinematic layer of every robot
         t_kin = clock() - t0
+        # the commands into the team's rows (the safety filter and the envelope read them),
+        # when every layer gave a float64 (nv,) array (else the compensation checks them)
+        vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
+        nd, comp_shapes = np.ndarray, self._nv_shapes
+        in_rows, v_kin = True, v_cs
+        for i, v_c in enumerate(v_cs):
+            if type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]:
+                vc_rows[i][:] = v_c
+            else:
+                in_rows = False
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
         if self.safety_filter is not None:
             t0 = clock()
             self.tip_over.update(qs)
-            v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=self.tip_over.braking)
+            braking = self.tip_over.braking
+            if in_rows:
+                v_cs, filt = self.safety_filter.filter_team(envelope.Q, envelope.V,
+                                                            envelope.VC, v_cs, braking)
+            else:
+                v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=braking)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
-        vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
         v_refs, diags = [], []
-        nd, comp_shapes = np.ndarray, self._nv_shapes
         t0 = clock()
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             v_c = v_cs[i]
@@ -645,7 +658,8 @@ class TeamController:
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
             v_refs.append(v_ref)
-            vc_rows[i][:] = v_c
+            if v_c is not v_kin[i] or not in_rows:  # changed by a filter, or not in a row yet
+                vc_rows[i][:] = v_c
             at_bound[i] = comp.at_bound
             nonfinite[i] = comp.nonfinite_steps != nf0  # a non-finite v_c: the envelope's check
             av, fb = rc.avoidance, rc.kinematic.fallbacks
