@@ -250,3 +250,22 @@ def test_safety_filter_on_the_team_rows_is_the_list_form_bitwise(seed) -> None:
     assert 0 < active < 40  # both kinds of step were compared
     assert (f_team.active_steps, f_team.min_barrier) == (f_list.active_steps,
                                                           f_list.min_barrier)
+
+
+@pytest.mark.parametrize("kind", ["paper", "line"])
+def test_plan_sample_is_the_trajectory_and_shape_samples_bitwise(kind) -> None:
+    """The plan's sample of a built-in trajectory and a constant shape, written straight into
+    its arrays, is the concatenation of the two samples; a patched trajectory is called."""
+    from mobman.control.planning import PAPER_SHAPE, ConstantShape, FormationPlan, make_trajectory
+
+    traj = make_trajectory(kind) if kind == "paper" else make_trajectory(
+        kind, start=[0.3, -1.0], velocity=[0.2, 0.05])
+    plan = FormationPlan(traj, ConstantShape.from_names(3, **PAPER_SHAPE))
+    for t in np.linspace(0.0, 40.0, 17):
+        got = plan.sample(float(t))
+        c, s = traj.sample(float(t)), plan.shape.sample(float(t))
+        assert got.r_d.tobytes() == np.concatenate((c.pose, s.values)).tobytes()
+        assert got.r_d_dot.tobytes() == np.concatenate((c.velocity, s.rates)).tobytes()
+    traj.sample = lambda t: type(traj).sample(traj, t + 1.0)  # a patched trajectory is called
+    assert plan.sample(2.0).r_d.tobytes() == type(traj).sample(traj, 3.0).pose.tobytes() + \
+        plan.shape.sample(3.0).values.tobytes()

@@ -140,9 +140,27 @@ class FormationPlan:
 
     def sample(self, t: float) -> PlanSample:
         """r_d and r_d_dot at time t [s], shape (3n,)."""
-        c = self.centroid.sample(t)
-        s = self.shape.sample(t)
+        c, shape = self.centroid, self.shape
+        if type(c) in _POSE_RATE and type(shape) is ConstantShape and \
+                "sample" not in c.__dict__ and "sample" not in shape.__dict__:
+            # a built-in line or paper trajectory and a constant shape (neither patched): the
+            # same numbers written straight into the two rows of one block
+            x, y, psi, vx, vy, wpsi = c._pose_rate(t)
+            r_d, r_d_dot = np.empty((2, 3 * self.n_robots))
+            r_d[0], r_d[1], r_d[2] = x, y, psi
+            r_d_dot[0], r_d_dot[1], r_d_dot[2] = vx, vy, wpsi
+            r_d[3:] = shape._values
+            r_d_dot[3:] = shape._rates
+            return _named(PlanSample, (r_d, r_d_dot))
+        c = c.sample(t)
+        s = shape.sample(t)
         return PlanSample(np.concatenate((c.pose, s.values)), np.concatenate((c.velocity, s.rates)))
+
+
+#: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays
+_POSE_RATE = (PaperTrajectory, LineTrajectory)
+#: a named tuple from a tuple of its fields, without the constructor's Python frame
+_named = tuple.__new__
 
 
 def paper_plan() -> FormationPlan:

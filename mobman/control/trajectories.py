@@ -151,13 +151,16 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
 
     def sample(self, t: float) -> CentroidSample:
         """Pose and velocity at time t [s]."""
+        return _centroid(*self._pose_rate(t))
+
+    def _pose_rate(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """:meth:`sample`'s ``(x, y, psi, x_dot, y_dot, psi_dot)`` as numbers."""
         w, A = self.y_angular_frequency, self.y_amplitude
         c, s = math.cos(w * t), math.sin(w * t)
         vy = -A * w * s
         psi, wpsi = self._psi(self.x_speed, vy, 0.0, -A * w * w * c)
-        return _centroid(
-            self.x_offset + self.x_speed * t, self.y_offset + A * c, psi, self.x_speed, vy, wpsi
-        )
+        return (self.x_offset + self.x_speed * t, self.y_offset + A * c, psi, self.x_speed, vy,
+                wpsi)
 
 
 class LineTrajectory(CentroidTrajectory, _HeadingPsi):
@@ -191,9 +194,13 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
 
     def sample(self, t: float) -> CentroidSample:
         """Pose and velocity at time t [s]."""
+        return _centroid(*self._pose_rate(t))
+
+    def _pose_rate(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """:meth:`sample`'s ``(x, y, psi, x_dot, y_dot, psi_dot)`` as numbers."""
         vx, vy = self.velocity.tolist()
         psi, wpsi = self._psi(vx, vy, 0.0, 0.0)
-        return _centroid(self.start[0] + vx * t, self.start[1] + vy * t, psi, vx, vy, wpsi)
+        return self.start[0] + vx * t, self.start[1] + vy * t, psi, vx, vy, wpsi
 
 
 class CircleTrajectory(CentroidTrajectory, _HeadingPsi):

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.checks import F64
 from mobman.control.formation.kinematics import (
     end_effector_positions_impl,
     end_effector_velocities_impl,
@@ -30,6 +31,8 @@ from mobman.jit import jit
 __all__ = ["FormationCommand", "FormationController", "later_prism_references"]
 
 _JACOBIAN_POINTS = ("actual", "desired")
+#: a named tuple from a tuple of its fields, without the constructor's Python frame
+_named = tuple.__new__
 
 #: statuses of :func:`compute_impl`
 _OK, _BAD_RATE, _BAD_ACTUAL, _MIRRORED, _BAD_DESIRED = 0, 1, 2, 3, 4
@@ -126,24 +129,27 @@ class FormationController:
 
         """
         F = self.formation
-        r_d = F._vector(r_d, "r_d")
-        r_d_dot = F._vector(r_d_dot, "r_d_dot")
-        P = np.asarray(x, dtype=float)
-        if P.shape not in ((F.n_vars,), (F.n_robots, 3)):
-            F._positions(x)  # raises, naming the shape
-        P = np.ascontiguousarray(P).reshape(F.n_robots, 3)
         nv = F.n_vars
-        r, e, r_dot_ref, x_d, x_d_dot = (np.empty(nv) for _ in range(5))
+        nd, shape = np.ndarray, (nv,)
+        if not (type(r_d) is nd and r_d.dtype is F64 and r_d.shape == shape):
+            r_d = F._vector(r_d, "r_d")
+        if not (type(r_d_dot) is nd and r_d_dot.dtype is F64 and r_d_dot.shape == shape):
+            r_d_dot = F._vector(r_d_dot, "r_d_dot")
+        if type(x) is nd and x.dtype is F64 and x.shape == shape and x.flags.c_contiguous:
+            P = x.reshape(F.n_robots, 3)
+        else:
+            P = np.asarray(x, dtype=float)
+            if P.shape not in ((F.n_vars,), (F.n_robots, 3)):
+                F._positions(x)  # raises, naming the shape
+            P = np.ascontiguousarray(P).reshape(F.n_robots, 3)
+        out = np.empty((5, nv))  # r, r_tilde, r_dot_ref, x_d, x_d_dot
         signs = np.empty(F.n_robots - 2, dtype=np.int64)
-        code = compute_impl(
-            P, r_d, r_d_dot, self.k1, self.k2, F.angle_mask,
-            F._hand_arr, self.jacobian_at == "actual", self.check_handedness, F._length_arr,
-            F._beta_arr, F.min_length, F.angle_margin, r, signs, e, r_dot_ref,
-            x_d.reshape(F.n_robots, 3), x_d_dot,
-        )
+        code = compute_impl(P, r_d, r_d_dot, self.k1, self.k2, F._kernel_ints,
+                            self.jacobian_at == "actual", self.check_handedness, F.min_length,
+                            F.angle_margin, signs, out)
         if code != _OK:
             self._raise(code, r_d, P, signs)
-        return FormationCommand(r, e, r_dot_ref, x_d, x_d_dot)
+        return _named(FormationCommand, tuple(out))
 
     def _raise(self, code: int, r_d: np.ndarray, P: np.ndarray, signs: np.ndarray) -> None:
         """Raise the error that :func:`compute_impl` reported, with its message."""
@@ -163,14 +169,22 @@ class FormationController:
 
 
 @jit
-def compute_impl(P, r_d, r_d_dot, k1, k2, angle_mask, hand, jac_actual, check_hand,
-                 length_idx, beta_idx, lmin, margin, r, signs, e, r_dot_ref, pts_d,
-                 x_d_dot) -> int:
-    """Kernel of :meth:`FormationController.compute` (eq. 7) into the outputs: ``r = f(x)``,
-    ``r~ = r_d - r`` (angles wrapped), ``r_dot_ref = r_d_dot + K1 tanh(K2 r~)``,
-    ``x_d = f^-1(r_d)``, ``x_d_dot = J_F^-1 r_dot_ref``.
+def compute_impl(P, r_d, r_d_dot, k1, k2, ints, jac_actual, check_hand, lmin, margin, signs,
+                 out) -> int:
+    """Kernel of :meth:`FormationController.compute` (eq. 7) into the rows of ``out`` (5, 3n):
+    ``r = f(x)``, ``r~ = r_d - r`` (angles wrapped), ``r_dot_ref = r_d_dot + K1 tanh(K2 r~)``,
+    ``x_d = f^-1(r_d)``, ``x_d_dot = J_F^-1 r_dot_ref``; ``ints``: the formation's angle mask,
+    handedness, lengths' and betas' indices (``Formation._kernel_ints``).
     Returns a status (``_OK`` or the first failed check, in the order of the Python API).
     """
+    nv = r_d.shape[0]
+    n = P.shape[0]
+    angle_mask = ints[:nv]
+    hand = ints[nv : nv + n - 2]
+    length_idx = ints[nv + n - 2 : nv + 2 * n - 3]
+    beta_idx = ints[nv + 2 * n - 3 :]
+    r, e, r_dot_ref, x_d_dot = out[0], out[1], out[2], out[4]
+    pts_d = out[3].reshape(n, 3)
     for i in range(r_d_dot.shape[0]):
         if not math.isfinite(r_d_dot[i]):
             return _BAD_RATE

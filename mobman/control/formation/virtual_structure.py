@@ -88,6 +88,10 @@ class Formation:
         self._length_arr = np.array(self._length_idx, dtype=np.int64)
         self._beta_arr = np.array(self._beta_idx, dtype=np.int64)
         self._hand_arr = np.array(signs, dtype=np.int64)
+        #: the formation controller's kernel reads these four as one array: the angle mask
+        #: (3n), the handedness (n - 2), the lengths' (n - 1) and the betas' (n - 2) indices
+        self._kernel_ints = np.concatenate([self.angle_mask.astype(np.int64), self._hand_arr,
+                                            self._length_arr, self._beta_arr])
 
     def __repr__(self) -> str:
         return f"Formation(n_robots={self.n_robots}, handedness={self.handedness})"
