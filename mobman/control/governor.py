@@ -65,6 +65,10 @@ class GovernorState(NamedTuple):
     blocked: bool
 
 
+#: a named tuple from a tuple of its fields, without the constructor's Python frame
+_named = tuple.__new__
+
+
 class SafetyGovernor:
     """Time scaling of the desired trajectory from the platforms' clearances (module doc).
 
@@ -122,5 +126,5 @@ class SafetyGovernor:
             self.slowed_time_s += dt
         self.stopped_s = self.stopped_s + dt if sigma < STALLED_SIGMA else 0.0
         self.sigma = sigma
-        return GovernorState(sigma, self.tau, c, k if c < math.inf else -1, self.stopped_s,
-                             self.stopped_s > self.blocked_timeout)
+        return _named(GovernorState, (sigma, self.tau, c, k if c < math.inf else -1,
+                                      self.stopped_s, self.stopped_s > self.blocked_timeout))

@@ -137,6 +137,7 @@ class FormationPlan:
         self.centroid = centroid
         self.shape = shape
         self.n_robots = shape.n_robots
+        self._rows: tuple | None = None  # (shape entries, r_d's and r_d_dot's rows with them)
 
     def sample(self, t: float) -> PlanSample:
         """r_d and r_d_dot at time t [s], shape (3n,)."""
@@ -146,11 +147,13 @@ class FormationPlan:
             # a built-in line or paper trajectory and a constant shape (neither patched): the
             # same numbers written straight into the two rows of one block
             x, y, psi, vx, vy, wpsi = c._pose_rate(t)
-            r_d, r_d_dot = np.empty((2, 3 * self.n_robots))
+            rows = getattr(self, "_rows", None)
+            if rows is None or rows[0] is not shape._values:  # the shape's entries, once
+                rows = self._rows = (shape._values, np.concatenate((np.zeros(3), shape._values)),
+                                     np.concatenate((np.zeros(3), shape._rates)))
+            r_d, r_d_dot = rows[1].copy(), rows[2].copy()
             r_d[0], r_d[1], r_d[2] = x, y, psi
             r_d_dot[0], r_d_dot[1], r_d_dot[2] = vx, vy, wpsi
-            r_d[3:] = shape._values
-            r_d_dot[3:] = shape._rates
             return _named(PlanSample, (r_d, r_d_dot))
         c = c.sample(t)
         s = shape.sample(t)

@@ -289,6 +289,12 @@ class TeamController:
             [m.n_params for m in models], [m.name for m in models],
             formation.formation.angle_mask, [(m.nq_p, m.nv_p) for m in models],
         )
+        # with every robot of one size, the team's rows are one block each: flat views
+        env = self.envelope
+        same = len(set(self._dims)) == 1
+        self._flat_q = env.Q.reshape(-1) if same else None
+        self._flat_v = env.V.reshape(-1) if same else None
+        self._flat_vc = env.VC.reshape(-1) if same else None
         #: the car-like platforms' tip-over bounds on every command
         #: (:class:`mobman.control.tip_over.TipOverEnvelope`)
         self.tip_over = TipOverEnvelope(models)
@@ -586,10 +592,15 @@ class TeamController:
         qs = self._state(q, "q", 0)
         vs = self._state(v, "v", 1)
         envelope = self.envelope
-        q_rows, v_rows = envelope.q_rows, envelope.v_rows
-        for i in range(self.n):  # the team's state in one (n, nq_max) and one (n, nv_max) array
-            q_rows[i][:] = qs[i]
-            v_rows[i][:] = vs[i]
+        # the team's state in one (n, nq_max) and one (n, nv_max) array
+        if self._flat_q is not None:  # every robot's row is full: one copy each
+            np.concatenate(qs, out=self._flat_q)
+            np.concatenate(vs, out=self._flat_v)
+        else:
+            q_rows, v_rows = envelope.q_rows, envelope.v_rows
+            for i in range(self.n):
+                q_rows[i][:] = qs[i]
+                v_rows[i][:] = vs[i]
         bad = _first_not_finite(envelope.Q, envelope.V, self._nq, self._nv)
         if bad >= 0:
             self._not_finite(qs, vs, bad)
@@ -620,10 +631,15 @@ class TeamController:
         nd, comp_shapes = np.ndarray, self._nv_shapes
         in_rows, v_kin = True, v_cs
         for i, v_c in enumerate(v_cs):
-            if type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]:
-                vc_rows[i][:] = v_c
-            else:
+            if not (type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]):
                 in_rows = False
+                break
+        if in_rows:
+            if self._flat_q is not None:
+                np.concatenate(v_cs, out=self._flat_vc)
+            else:
+                for i, v_c in enumerate(v_cs):
+                    vc_rows[i][:] = v_c
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
         if self.safety_filter is not None:

@@ -149,7 +149,7 @@ class FormationController:
                             F.angle_margin, signs, out)
         if code != _OK:
             self._raise(code, r_d, P, signs)
-        return _named(FormationCommand, tuple(out))
+        return _named(FormationCommand, (out[0], out[1], out[2], out[3], out[4]))
 
     def _raise(self, code: int, r_d: np.ndarray, P: np.ndarray, signs: np.ndarray) -> None:
         """Raise the error that :func:`compute_impl` reported, with its message."""
