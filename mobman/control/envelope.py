@@ -151,20 +151,30 @@ class EnvelopeSupervisor:
         nvs = [len(x) for x in self._limits]
         nqs = [len(x) for x in self._lower]
         nv_max, nq_max = max(nvs, default=0), max(nqs, default=0)
-        self._nv = np.array(nvs, dtype=np.int64)
-        self._nq = np.array(nqs, dtype=np.int64)
+        # the kernel's integers: every robot's nq and nv, then (quantity code, robot, entry)
+        # of a failed check
+        self._ints = np.zeros(2 * n + 3, dtype=np.int64)
+        self._ints[:n], self._ints[n : 2 * n] = nqs, nvs
+        self._trip_at = self._ints[2 * n :]
         self._L = np.full((n, nv_max), np.inf)
-        self._LO = np.full((n, nq_max), -np.inf)
-        self._UP = np.full((n, nq_max), np.inf)
+        self._LU = np.empty((2, n, nq_max))  # the position limits, lower and upper
+        self._LU[0], self._LU[1] = -np.inf, np.inf
         for i in range(n):
             self._L[i, : nvs[i]] = self._limits[i]
-            self._LO[i, : nqs[i]] = self._lower[i]
-            self._UP[i, : nqs[i]] = self._upper[i]
+            self._LU[0, i, : nqs[i]] = self._lower[i]
+            self._LU[1, i, : nqs[i]] = self._upper[i]
         self._timers = np.zeros((2, n, nv_max))  # time beyond the ratio [s], velocity / error
         self._over_v = [self._timers[0, i, : nvs[i]] for i in range(n)]
         self._over_e = [self._timers[1, i, : nvs[i]] for i in range(n)]
-        self._at_bound_t = np.zeros(n)
-        self._n_params_arr = np.array(n_params, dtype=float)
+        # per robot: the time with estimates at a bound [s], the number of estimates
+        self._AB = np.zeros((2, n))
+        self._AB[1] = n_params
+        self._at_bound_t = self._AB[0]
+        # the formation error at the first step and its allowed growth, per entry of r
+        self._EB = np.zeros((2, len(self._bound)))
+        self._EB[1] = self._bound
+        self._thresholds = np.zeros(7)  # the settings the kernel reads (_check_filled)
+        self._thresholds_of: EnvelopeSettings | None = None
         #: the step's inputs as the checks read them: q (n, nq_max), v and v_c (n, nv_max),
         #: estimates at a bound and non-finite flags (n,); :meth:`check` fills them, a caller
         #: that fills them itself calls :meth:`check_filled`
@@ -177,7 +187,6 @@ class EnvelopeSupervisor:
         self.q_rows = [self.Q[i, : nqs[i]] for i in range(n)]
         self.v_rows = [self.V[i, : nvs[i]] for i in range(n)]
         self.vc_rows = [self.VC[i, : nvs[i]] for i in range(n)]
-        self._trip_at = np.zeros(3, dtype=np.int64)  # quantity code, robot, entry
         self._e0: np.ndarray | None = None
         self.state = _OK
         self._stop_cmd: list[np.ndarray] | None = None
@@ -248,15 +257,17 @@ class EnvelopeSupervisor:
             return
         s = self.settings
         if self._e0 is None:
-            self._e0 = np.abs(r_tilde)
+            self._EB[0] = np.abs(r_tilde)
+            self._e0 = self._EB[0]
+        if self._thresholds_of is not s:
+            self._thresholds[:] = (s.velocity_ratio, s.hold_s, s.velocity_error_ratio,
+                                   s.velocity_error_hold_s, s.joint_limit_margin,
+                                   s.at_bound_fraction, s.at_bound_s)
+            self._thresholds_of = s
         out = self._trip_at
-        code = _check_team(
-            n, self.Q, self.V, self.VC, self._nq, self._nv, self._L, self._LO, self._UP,
-            self._timers, self.at_bound, self.nonfinite, self._at_bound_t, self._n_params_arr,
-            s.velocity_ratio, s.hold_s, s.velocity_error_ratio, s.velocity_error_hold_s,
-            s.joint_limit_margin, s.at_bound_fraction, s.at_bound_s, dt, r_tilde, self._e0,
-            self._bound, out,
-        )
+        code = _check_team(n, self.Q, self.V, self.VC, self._L, self._LU, self._timers,
+                           self.at_bound, self.nonfinite, self._AB, self._thresholds, dt, r_tilde,
+                           self._EB, self._ints)
         if code != _PASS:
             self._report(t, code, int(out[1]), int(out[2]), r_tilde)
 
@@ -349,14 +360,25 @@ _PASS, _NONFINITE, _VELOCITY, _VELOCITY_ERROR, _JOINT_LIMIT, _AT_BOUND, _FORMATI
 
 
 @jit
-def _check_team(n, Q, V, VC, nq, nv, L, LO, UP, timers, at_bound, nonfinite, at_bound_t,
-                n_params, v_ratio, hold, e_ratio, e_hold, margin, ab_fraction, ab_s, dt,
-                r_tilde, e0, bound, out) -> int:
+def _check_team(n, Q, V, VC, L, LU, timers, at_bound, nonfinite, AB, thresholds, dt, r_tilde,
+                EB, ints) -> int:
     """Every check of a step, robot by robot in order (module doc; a kinematic command with a
     non-finite entry counts as a non-finite servo reference), then the formation error;
     stops at the first failure (later robots' timers do not advance), whose code it
-    returns with ``out = (code, robot, entry)``.
+    returns with ``(code, robot, entry)`` in the last three entries of ``ints`` (the robots'
+    nq, then nv, first); ``LU``: the lower and upper position limits, ``AB``: the times with
+    estimates at a bound and the numbers of estimates, ``EB``: the first step's formation
+    error and its allowed growth, ``thresholds``: the settings (``velocity_ratio``,
+    ``hold_s``, ``velocity_error_ratio``, ``velocity_error_hold_s``, ``joint_limit_margin``,
+    ``at_bound_fraction``, ``at_bound_s``).
     """
+    m_all = ints.shape[0] - 3
+    nq, nv, out = ints[: m_all // 2], ints[m_all // 2 : m_all], ints[m_all:]
+    LO, UP = LU[0], LU[1]
+    at_bound_t, n_params = AB[0], AB[1]
+    e0, bound = EB[0], EB[1]
+    v_ratio, hold, e_ratio, e_hold = thresholds[0], thresholds[1], thresholds[2], thresholds[3]
+    margin, ab_fraction, ab_s = thresholds[4], thresholds[5], thresholds[6]
     for i in range(n):
         a, b = nv[i], nq[i]
         out[1] = i
