@@ -266,8 +266,7 @@ class TeamController:
         self._kss: list[Any] = [None] * self.n
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
-        self._nq = np.array([d[0] for d in self._dims], dtype=np.int64)
-        self._nv = np.array([d[1] for d in self._dims], dtype=np.int64)
+        self._sizes = np.array(self._dims, dtype=np.int64).T.copy()  # (2, n): nq, nv
         self._nv_shapes = [(d[1],) for d in self._dims]
         self._no_scans = (None,) * self.n
         n = self.n
@@ -601,7 +600,7 @@ class TeamController:
             for i in range(self.n):
                 q_rows[i][:] = qs[i]
                 v_rows[i][:] = vs[i]
-        bad = _first_not_finite(envelope.Q, envelope.V, self._nq, self._nv)
+        bad = _check_rows(envelope.Q, envelope.V, self._sizes, self._xy, self._yaw)
         if bad >= 0:
             self._not_finite(qs, vs, bad)
         readings = self._scans(scans)
@@ -655,14 +654,16 @@ class TeamController:
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
-        v_refs, diags = [], []
+        v_refs, diags, bounds, fresh = [], [], [], []
+        clear = clearance.tolist()
         t0 = clock()
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             v_c = v_cs[i]
             comp = rc.compensation
             gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
-            if type(comp) is DynamicCompensation and dt == comp.dt and type(v_c) is nd \
-                    and v_c.dtype is F64 and v_c.shape == comp_shapes[i] \
+            if type(comp) is DynamicCompensation and dt == comp.dt and (
+                    (in_rows and v_c is v_kin[i]) or (type(v_c) is nd and v_c.dtype is F64
+                                                      and v_c.shape == comp_shapes[i])) \
                     and "compute" not in comp.__dict__:  # the built-in layer, not patched
                 v_ref = comp._step(qs[i], vs[i], v_c, dt, comp._alpha, np.empty(v_c.shape[0]))
             else:  # a command the safety filter rebuilt, another period or another layer
@@ -676,22 +677,24 @@ class TeamController:
             v_refs.append(v_ref)
             if v_c is not v_kin[i] or not in_rows:  # changed by a filter, or not in a row yet
                 vc_rows[i][:] = v_c
-            at_bound[i] = comp.at_bound
-            nonfinite[i] = comp.nonfinite_steps != nf0  # a non-finite v_c: the envelope's check
+            bounds.append(comp.at_bound)
+            fresh.append(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
             av, fb = rc.avoidance, rc.kinematic.fallbacks
             diags.append(_named(RobotDiagnostics, (
                 fb != fallbacks[i], fb, comp.guarded_steps != gs0, comp.guarded_steps, ratio,
-                None if av is None else av.nearest, float(clearance[i]),
+                None if av is None else av.nearest, clear[i],
                 comp.saturated_steps != ss0, comp.saturated_steps,
             )))
         t_comp = clock() - t0
+        at_bound[: self.n] = bounds
+        nonfinite[: self.n] = fresh
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
         envelope.check_filled(t, dt, self.n, cmd.r_tilde)
-        return TeamCommand(t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
-                           plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov, envelope.state,
-                           filt)
+        return _named(TeamCommand, (t, dt, v_refs, v_cs, x.copy(), cmd.x_d, cmd.x_d_dot, cmd.r,
+                                    plan.r_d, plan.r_d_dot, cmd.r_tilde, diags, gov,
+                                    envelope.state, filt))
 
     def request_stop(self, reason: str) -> None:
         """Bring the team to a controlled stop from the next :meth:`step` on (the envelope
@@ -839,7 +842,7 @@ class TeamController:
         if not self._avoiding:
             return clearance
         xy, yaw = self._xy, self._yaw
-        _platform_poses(self.envelope.Q, xy, yaw)  # the step filled Q with qs
+        # the step's check of its inputs wrote the platform poses into xy, yaw
         index, gap, angle = self._mate_index, self._mate_gap, self._mate_angle
         nearest_teammates(xy, yaw, self._radii, index, gap, angle)
         robots = self.robots
@@ -982,24 +985,21 @@ def _layout(model: MobileManipulator, name: str) -> str:
 
 
 @jit
-def _first_not_finite(Q: np.ndarray, V: np.ndarray, nq: np.ndarray, nv: np.ndarray) -> int:
-    """The first robot i whose row of Q (its nq[i] entries) or V (nv[i]) holds a non-finite
-    entry, or -1.
+def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, xy: np.ndarray,
+                yaw: np.ndarray) -> int:
+    """The first robot i whose row of Q (its ``sizes[0, i]`` entries) or V (``sizes[1, i]``)
+    holds a non-finite entry, or -1; every platform's x, y and yaw (the first entries of its
+    row of Q) into xy and yaw.
     """
-    for i in range(Q.shape[0]):
-        for j in range(nq[i]):
-            if not math.isfinite(Q[i, j]):
-                return i
-        for j in range(nv[i]):
-            if not math.isfinite(V[i, j]):
-                return i
-    return -1
-
-
-@jit
-def _platform_poses(Q: np.ndarray, xy: np.ndarray, yaw: np.ndarray) -> None:
-    """The platforms' x, y and yaw (the first entries of every row of Q) into xy and yaw."""
     for i in range(Q.shape[0]):
         xy[i, 0] = Q[i, 0]
         xy[i, 1] = Q[i, 1]
         yaw[i] = Q[i, 2]
+    for i in range(Q.shape[0]):
+        for j in range(sizes[0, i]):
+            if not math.isfinite(Q[i, j]):
+                return i
+        for j in range(sizes[1, i]):
+            if not math.isfinite(V[i, j]):
+                return i
+    return -1
