@@ -266,8 +266,9 @@ class _Group:
         self.TTd = np.zeros((k, 2, nq, nv))  # T, T_dot
         self.TTd[:, 0, nq_p:, nv_p:] = np.eye(nq - nq_p)
         self.UDV = np.zeros((k, 3, nv))  # servo reference, disturbance, velocity
-        self.Q = np.zeros((k, nq))
-        self.QDA = np.zeros((2, k, nq))  # Pinocchio's joint velocity T v and acceleration T_dot v
+        # Pinocchio's joint velocity T v and acceleration T_dot v, and the configurations
+        self.QDA = np.zeros((3, k, nq))
+        self.Q = self.QDA[2]
         # the team model's configuration, joint velocity and acceleration (views)
         self.q_all = self.Q.reshape(k * nq)
         self.qd_all = self.QDA[0].reshape(k * nq)
@@ -287,8 +288,12 @@ class _Group:
         if same_models and all(map(is_, servos, self._servos)):
             return
         self._robots, self._servos = robots, servos
-        self.servo = np.array([(sv.H, sv.D, sv.P) for sv in servos])
-        self.plat = np.array([(r.platform.wheelbase, r.platform.max_steer) for r in robots])
+        # per robot: the servo's H, D, P (one entry per input), then the platform's wheelbase
+        # [m] and largest steering angle [rad] (the kernel's platform row)
+        self.servo = np.zeros((len(robots), 4, self.nv))
+        self.servo[:, :3] = [(sv.H, sv.D, sv.P) for sv in servos]
+        self.servo[:, 3, :2] = [(r.platform.wheelbase, r.platform.max_steer) for r in robots]
+        self.plat = self.servo[:, 3]
         if same_models:
             return
         # Pinocchio writes crba's M and rnea's tau into the team's Data: views made once
@@ -324,7 +329,7 @@ class _Group:
                     dj = disturbance(i, t)
                     UDV[j, 1] = 0.0 if dj is None else dj
             info = _tick(self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, dt,
-                         self.plat, self.nq_p, self.nv_p, Q, self.work)
+                         self.nq_p, self.nv_p, self.work)
             if info != -1:
                 j = info if info >= 0 else -2 - info
                 if info >= 0:
@@ -399,15 +404,17 @@ def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:
 
 
 @jit
-def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, plat, nq_p, nv_p, Q,
-          work) -> int:
+def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, nq_p, nv_p, work) -> int:
     """One plant tick of every robot (module docstring), from the team's crba and rnea
-    (robot j's M_q and tau are block j).
+    (robot j's M_q and tau are block j); ``QDA``: the joint velocities, accelerations and
+    configurations, ``servo``: per robot H, D, P and the platform's row (wheelbase, largest
+    steering angle).
 
     Returns -1; the index j of a robot whose ``Mbar + D + dt P`` is not positive definite;
     or ``-2 - j`` when robot j's new velocity is not finite.
     """
     nq, nv = TTd.shape[2], TTd.shape[3]
+    Q, plat = QDA[2], servo[:, 3]
     S = work[:, :nv]  # Mbar + D (then + dt P, then its Cholesky factor)
     MT = work[:, nv + 1 :]  # (M_q T)^T, row a = column a of M_q T
     for j in range(Q.shape[0]):
