@@ -268,6 +268,7 @@ class TeamController:
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
         self._sizes = np.array(self._dims, dtype=np.int64).T.copy()  # (2, n): nq, nv
         self._nv_shapes = [(d[1],) for d in self._dims]
+        self._shapes = ([(d[0],) for d in self._dims], self._nv_shapes)  # of q and v
         self._no_scans = (None,) * self.n
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
@@ -502,7 +503,13 @@ class TeamController:
             raise ControlError(f"{name} must have one array per robot: {self.n} robots, got "
                                f"{len(values)}")
         out = values if kind is list else list(values)
-        dims, nd = self._dims, np.ndarray
+        nd = np.ndarray
+        for a, shape in zip(out, self._shapes[which], strict=True):  # the common case
+            if not (type(a) is nd and a.dtype is F64 and a.shape == shape):
+                break
+        else:
+            return out
+        dims = self._dims
         for i, a in enumerate(out):
             n = dims[i][which]
             if not (type(a) is nd and a.dtype is F64 and a.shape == (n,)):
