@@ -208,3 +208,64 @@ def test_import_mobman_loads_no_layer_until_used() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_safety_filter_on_the_team_rows_is_the_list_form_bitwise(seed) -> None:
+    """The team step's form of the safety filter (the team's padded rows of q, v and v_c)
+    gives the list form's commands and state, bit for bit, active or not."""
+    from mobman.control.safety_filter import SafetyFilter
+
+    rng = np.random.default_rng(seed)
+    names = ["paper", "panda-omni", "kinova-carlike", "paper"]
+    models = [load_robot(nm) for nm in names]
+    circles = np.array([[0.0, 0.0, 0.3]])
+    boxes = np.array([[1.5, -1.0, 0.3, 0.6, 0.4]])
+    f_list = SafetyFilter(models, circles=circles, boxes=boxes)
+    f_team = SafetyFilter(models, circles=circles, boxes=boxes)
+    n = len(models)
+    nq_max, nv_max = max(m.nq for m in models), max(m.nv for m in models)
+    active = 0
+    for k in range(40):
+        spread = 1.5 if k % 2 else 8.0  # crowded (mostly active) or spread out
+        qs, vs, vcs = [], [], []
+        for m in models:
+            q = m.neutral()
+            q[:3] = (rng.uniform(-spread, spread), rng.uniform(-spread, spread),
+                     rng.uniform(-np.pi, np.pi))
+            qs.append(q)
+            vs.append(rng.uniform(-1, 1, m.nv) * m.velocity_limit)
+            vcs.append(rng.uniform(-1, 1, m.nv) * m.velocity_limit)
+        Q, V, VC = np.zeros((n, nq_max)), np.zeros((n, nv_max)), np.zeros((n, nv_max))
+        for i in range(n):
+            Q[i, : len(qs[i])], V[i, : len(vs[i])], VC[i, : len(vcs[i])] = qs[i], vs[i], vcs[i]
+        braking = np.where(rng.random((n, 2)) < 0.5, np.inf, rng.uniform(0.5, 3.0, (n, 2)))
+        want, st_want = f_list.filter(qs, vcs, vs, braking=braking)
+        got, st_got = f_team.filter_team(Q, V, VC, vcs, braking)
+        assert st_got == st_want
+        active += st_want.active
+        for a, b, c in zip(got, want, vcs, strict=True):
+            assert a.tobytes() == b.tobytes()
+            assert (a is c) == (b is c)
+    assert 0 < active < 40  # both kinds of step were compared
+    assert (f_team.active_steps, f_team.min_barrier) == (f_list.active_steps,
+                                                          f_list.min_barrier)
+
+
+@pytest.mark.parametrize("kind", ["paper", "line"])
+def test_plan_sample_is_the_trajectory_and_shape_samples_bitwise(kind) -> None:
+    """The plan's sample of a built-in trajectory and a constant shape, written straight into
+    its arrays, is the concatenation of the two samples; a patched trajectory is called."""
+    from mobman.control.planning import PAPER_SHAPE, ConstantShape, FormationPlan, make_trajectory
+
+    traj = make_trajectory(kind) if kind == "paper" else make_trajectory(
+        kind, start=[0.3, -1.0], velocity=[0.2, 0.05])
+    plan = FormationPlan(traj, ConstantShape.from_names(3, **PAPER_SHAPE))
+    for t in np.linspace(0.0, 40.0, 17):
+        got = plan.sample(float(t))
+        c, s = traj.sample(float(t)), plan.shape.sample(float(t))
+        assert got.r_d.tobytes() == np.concatenate((c.pose, s.values)).tobytes()
+        assert got.r_d_dot.tobytes() == np.concatenate((c.velocity, s.rates)).tobytes()
+    traj.sample = lambda t: type(traj).sample(traj, t + 1.0)  # a patched trajectory is called
+    assert plan.sample(2.0).r_d.tobytes() == type(traj).sample(traj, 3.0).pose.tobytes() + \
+        plan.shape.sample(3.0).values.tobytes()

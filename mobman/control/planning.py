@@ -137,12 +137,33 @@ class FormationPlan:
         self.centroid = centroid
         self.shape = shape
         self.n_robots = shape.n_robots
+        self._rows: tuple | None = None  # (shape entries, r_d's and r_d_dot's rows with them)
 
     def sample(self, t: float) -> PlanSample:
         """r_d and r_d_dot at time t [s], shape (3n,)."""
-        c = self.centroid.sample(t)
-        s = self.shape.sample(t)
+        c, shape = self.centroid, self.shape
+        if type(c) in _POSE_RATE and type(shape) is ConstantShape and \
+                "sample" not in c.__dict__ and "sample" not in shape.__dict__:
+            # a built-in line or paper trajectory and a constant shape (neither patched): the
+            # same numbers written straight into the two rows of one block
+            x, y, psi, vx, vy, wpsi = c._pose_rate(t)
+            rows = getattr(self, "_rows", None)
+            if rows is None or rows[0] is not shape._values:  # the shape's entries, once
+                rows = self._rows = (shape._values, np.concatenate((np.zeros(3), shape._values)),
+                                     np.concatenate((np.zeros(3), shape._rates)))
+            r_d, r_d_dot = rows[1].copy(), rows[2].copy()
+            r_d[0], r_d[1], r_d[2] = x, y, psi
+            r_d_dot[0], r_d_dot[1], r_d_dot[2] = vx, vy, wpsi
+            return _named(PlanSample, (r_d, r_d_dot))
+        c = c.sample(t)
+        s = shape.sample(t)
         return PlanSample(np.concatenate((c.pose, s.values)), np.concatenate((c.velocity, s.rates)))
+
+
+#: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays
+_POSE_RATE = (PaperTrajectory, LineTrajectory)
+#: a named tuple from a tuple of its fields, without the constructor's Python frame
+_named = tuple.__new__
 
 
 def paper_plan() -> FormationPlan:
