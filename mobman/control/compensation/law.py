@@ -258,9 +258,14 @@ class DynamicCompensation:
                            gains.size_margin)
         self.parameter_set: ParameterSet = ps
         self._project = gains.projection == "box"
-        # packed rows (views below), so that a kernel call passes few arrays:
+        # every array of the step's two kernels lives in one float64 buffer and one int64
+        # layout (their views below are the attributes), so that a kernel call passes few
+        # arrays (a compiled call's cost grows with its array arguments)
+        nq, n_par = robot.nq, robot.n_params
+        self._ws_buffer, self._layout = _step_buffers(nq, nv, n_par)
+        view = self._view
         # chi_hat, chi_hat0, diag(gamma^-1), lower, upper, scale
-        self._chi = np.zeros((6, robot.n_params))
+        self._chi = view(_CHI, (6, n_par))
         self._chi[1] = chi_hat0
         self._chi[0] = chi_hat0
         self.chi_hat0 = self._chi[1]
@@ -275,29 +280,29 @@ class DynamicCompensation:
         self.gamma_inv = self._chi[2]
         self._leak = gains.leakage  # gamma^-1 Gamma = leakage * I
         # K_v, L_v, H, dead zone (views: properties)
-        self._gains_v = np.array([K_v, L_v, robot.servo.H, dead_zone])
+        self._gains_v = view(_GAINS, (4, nv))
+        self._gains_v[:] = (K_v, L_v, robot.servo.H, dead_zone)
         self._H = self._gains_v[2]
         # previous v_c, filtered v_c_dot, v~, sigma, envelope centre; the noise estimate's
         # previous two v~, the estimate s, the dead zone d in use, the floor (module doc); eq.
         # 25's weight per input (the kernel's scratch row)
-        self._vstate = np.zeros((11, nv))
+        self._vstate = view(_VSTATE, (11, nv))
         self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate[:5]
         self._noise = self._vstate[5:10]
-        self._n_seen = 0  # velocity errors seen by the noise estimate (up to 2)
-        self._have_prev = False  # no previous command yet: v_c_dot = 0 on the first step
         self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
         self.saturated_steps = 0  #: steps whose v_ref was clipped to the command envelope
         self.at_bound = 0  #: estimates at a bound of the box after the last step
         self.at_bound_steps = 0  #: steps after which some estimate was at a bound
         # max drift so far, estimates at a bound this step, envelope ratio this step / max
-        self._stats = np.zeros(4)
+        self._stats = view(_STATS, (4,))
         self.nonfinite_steps = 0  #: steps whose raw v_ref was not finite (held at the centre)
         if saturate not in SATURATE:
             raise ScenarioError("saturate", f"must be one of {', '.join(SATURATE)}, got "
                                 f"{saturate!r}")
         self.saturate = saturate
         # the velocity limits, and the half-widths of the envelope (inf: not clipped)
-        self._limits = np.full((2, nv), np.inf)
+        self._limits = view(_LIMITS, (2, nv))
+        self._limits[:] = np.inf
         self._vlimit, self._limit = self._limits
         self._vlimit[:] = np.asarray(robot.velocity_limit, dtype=float)
         clipped = {"platform": robot.nv_p, "all": nv, "none": 0}[saturate]
@@ -305,16 +310,51 @@ class DynamicCompensation:
         self._noise[4] = NOISE_FLOOR * np.where(np.isfinite(self._vlimit), self._vlimit, 1.0)
         self._noise[3] = dead_zone
         # the fixed dead zone, the noise-sized one's factor, the estimate's filter constant
-        self._noise_gains = np.array([gains.noise_dead_zone,
-                                      min(1.0, self.dt / NOISE_TIME_S)])
+        self._noise_gains = view(_NOISE_GAINS, (2,))
+        self._noise_gains[:] = (gains.noise_dead_zone, min(1.0, self.dt / NOISE_TIME_S))
         self._gravity = clipped > robot.nv_p  # arm inputs clipped: the centre needs G
-        self._Phi = np.zeros((nv, robot.n_params))  # regressor buffer, refilled every step
-        self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
+        self._Phi = view(_PHI, (nv, n_par))  # regressor buffer, refilled every step
+        ws = self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
+        # the workspace's T, T_dot and the regressor calls' inputs as views of the buffer
+        TTd, U = view(_TTD, (2, nq, nv)), view(_U, (3, nq))
+        TTd[:], U[:] = ws.TTd, ws.U
+        ws.TTd, ws.U = TTd, U
+        ws.T, ws.Td = TTd
+        self._U_rows = tuple(U)  # the rows as views, made once
         self._data_g = robot.model.createData()  # for the gravity regressor of the centre
         self._zeros_q = np.zeros(robot.nq)
+        self._scalars = view(_SCALARS, (3,))
+        self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
+        lay = self._layout
+        lay[_CODE], lay[_NQ_P], lay[_NV_P] = ws.code, ws.nq_p, ws.nv_p
+        lay[_GRAVITY], lay[_PROJECT] = self._gravity, self._project
+        lay[_COLS:] = ws.cols
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
+
+    def _view(self, block: int, shape: tuple[int, ...]) -> np.ndarray:
+        """The view of the step buffer that holds ``block`` (one of the ``_CHI``... ids)."""
+        o = int(self._layout[_OFFSETS + block])
+        return self._ws_buffer[o : o + math.prod(shape)].reshape(shape)
+
+    @property
+    def _have_prev(self) -> bool:
+        """Whether a previous command is known (else v_c_dot = 0 in the next step)."""
+        return bool(self._layout[_HAVE_PREV])
+
+    @_have_prev.setter
+    def _have_prev(self, value: bool) -> None:
+        self._layout[_HAVE_PREV] = bool(value)
+
+    @property
+    def _n_seen(self) -> int:
+        """Velocity errors seen by the noise estimate (up to 2)."""
+        return int(self._layout[_N_SEEN])
+
+    @_n_seen.setter
+    def _n_seen(self, value: int) -> None:
+        self._layout[_N_SEEN] = value
 
     @property
     def mode(self) -> str:
@@ -486,24 +526,24 @@ class DynamicCompensation:
                 self.saturated_steps += 1
             _envelope_ratio(v_ref, self._center, self._vlimit, self._stats)
             return v_ref
-        gravity = self._gravity
-        # the gravity-holding references c of the envelope: the regressor at rest
-        Yg = pin.computeJointTorqueRegressor(ws.model, self._data_g, q, self._zeros_q,
-                                             self._zeros_q) if gravity else _NO_REGRESSOR
-        # RegressorWorkspace.fill's three steps, its two kernels fused with eq. 20 and 25's
-        _error_terms_and_regressor_inputs(
-            v, v_c, self._vstate, self._have_prev, alpha, dt, self._gains_v,
-            ws.code, q, ws.wheelbase, ws.TTd, ws.U, self._n_seen, self._noise_gains,
-        )
-        self._have_prev = True
-        if self._n_seen < 2:
-            self._n_seen += 1
-        Y1, Y2 = ws.torque_regressors(q)
-        status = _servo_reference_and_adaptation(
-            ws.TTd, Y1, Y2, Yg, gravity, ws.cols, ws.nq_p, ws.nv_p, v_c, self._vstate,
-            self._gains_v, self._Phi, self._chi, self._leak, self._leak_to_zero(),
-            mode == "adaptive", self._project, dt, self._step_gain, self._limits, v_ref,
-            self._stats,
+        adaptive = mode == "adaptive"
+        leak_to = self.gains.leak_to  # read at every step, like every gain
+        if leak_to != "zero" and leak_to != "initial":
+            self._leak_to_zero()  # the error
+        buf, lay = self._ws_buffer, self._layout
+        zeros, model = self._zeros_q, ws.model
+        # the error terms of eq. 20 and 25 and the regressor calls' inputs (U) in one kernel
+        _begin_step(q, v, v_c, buf, lay, dt, alpha)
+        U0, U1, U2 = self._U_rows
+        # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
+        # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
+        # references c, Y(q, 0, 0)
+        status = _finish_step(
+            pin.computeJointTorqueRegressor(model, ws._data, q, U0, U1),
+            pin.computeJointTorqueRegressor(ws._model_nog, ws._data_nog, q, U2, zeros),
+            pin.computeJointTorqueRegressor(model, self._data_g, q, zeros, zeros)
+            if self._gravity else _NO_REGRESSOR,
+            v_c, v_ref, buf, lay, dt, adaptive + 2 * (leak_to == "zero"),
         )
         if status:
             if status & GUARDED:
@@ -733,3 +773,75 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, nq_p, nv_p, 
                      dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10])
     _envelope_ratio(v_ref, vstate[4], limit[0], stats)
     return status
+
+
+# ---------------------------------------------------------------------------- the packed step
+# the step buffer's layout (int64): sizes, the platform's code, the step counters, flags, the
+# offsets of the float64 buffer's blocks, then the regressor columns chi's inertial part holds
+_NQ, _NV, _NPAR, _CODE, _NQ_P, _NV_P, _HAVE_PREV, _N_SEEN, _GRAVITY, _PROJECT = range(10)
+_OFFSETS = 10
+# the blocks of the float64 buffer, in order: chi (6, n_params), the velocity state (11, nv),
+# the gains (4, nv), the limits (2, nv), the statistics (4,), the noise gains (2,), Phi
+# (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), and the
+# scalars leak, step_gain, wheelbase (3,)
+_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS = range(10)
+_COLS = _OFFSETS + 10
+
+
+def _step_buffers(nq: int, nv: int, n_par: int) -> tuple[np.ndarray, np.ndarray]:
+    """The zeroed float64 buffer and the int64 layout of :class:`DynamicCompensation`'s step."""
+    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3)
+    lay = np.zeros(_COLS + n_par - 2 * nv, dtype=np.int64)
+    lay[_NQ], lay[_NV], lay[_NPAR] = nq, nv, n_par
+    lay[_OFFSETS : _OFFSETS + len(sizes)] = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    return np.zeros(int(sum(sizes))), lay
+
+
+@jit
+def _block(buf, lay, block, size):
+    """The 1-D view of the step buffer's ``block`` (its first ``size`` entries)."""
+    o = lay[_OFFSETS + block]
+    return buf[o : o + size]
+
+
+@jit
+def _begin_step(q, v, v_c, buf, lay, dt, alpha) -> None:
+    """The first half of a compensation step on the packed buffers:
+    :func:`_error_terms_and_regressor_inputs`; then a previous command is known and one more
+    velocity error seen.
+    """
+    nq, nv = lay[_NQ], lay[_NV]
+    vstate = _block(buf, lay, _VSTATE, 11 * nv).reshape((11, nv))
+    gains_v = _block(buf, lay, _GAINS, 4 * nv).reshape((4, nv))
+    TTd = _block(buf, lay, _TTD, 2 * nq * nv).reshape((2, nq, nv))
+    U = _block(buf, lay, _U, 3 * nq).reshape((3, nq))
+    noise_gains = _block(buf, lay, _NOISE_GAINS, 2)
+    n_seen = lay[_N_SEEN]
+    _error_terms_and_regressor_inputs(
+        v, v_c, vstate, lay[_HAVE_PREV] != 0, alpha, dt, gains_v, lay[_CODE], q,
+        _block(buf, lay, _SCALARS, 3)[2], TTd, U, n_seen, noise_gains,
+    )
+    lay[_HAVE_PREV] = 1
+    if n_seen < 2:
+        lay[_N_SEEN] = n_seen + 1
+
+
+@jit
+def _finish_step(Y1, Y2, Yg, v_c, v_ref, buf, lay, dt, flags) -> int:
+    """The second half of a compensation step on the packed buffers, from Pinocchio's
+    regressors: :func:`_servo_reference_and_adaptation` (``flags``: 1 adaptive, 2 leak to
+    zero); returns its status bits.
+    """
+    nq, nv, n_par = lay[_NQ], lay[_NV], lay[_NPAR]
+    scalars = _block(buf, lay, _SCALARS, 3)
+    return _servo_reference_and_adaptation(
+        _block(buf, lay, _TTD, 2 * nq * nv).reshape((2, nq, nv)), Y1, Y2, Yg,
+        lay[_GRAVITY] != 0, lay[_COLS:], lay[_NQ_P], lay[_NV_P], v_c,
+        _block(buf, lay, _VSTATE, 11 * nv).reshape((11, nv)),
+        _block(buf, lay, _GAINS, 4 * nv).reshape((4, nv)),
+        _block(buf, lay, _PHI, nv * n_par).reshape((nv, n_par)),
+        _block(buf, lay, _CHI, 6 * n_par).reshape((6, n_par)), scalars[0], (flags & 2) != 0,
+        (flags & 1) != 0, lay[_PROJECT] != 0, dt, scalars[1],
+        _block(buf, lay, _LIMITS, 2 * nv).reshape((2, nv)), v_ref,
+        _block(buf, lay, _STATS, 4),
+    )
