@@ -157,6 +157,28 @@ def test_summarize_statistics() -> None:
         summarize([])
 
 
+def test_time_pair_interleaves_the_samples(monkeypatch) -> None:
+    """The two calls' samples alternate (a b, b a, ...) and each pair's ratio is b over a, on
+    a clock that advances by a fixed amount per call of each.
+    """
+    from mobman.experiments import bench_timers
+
+    now, order = [0.0], []
+
+    def fn(name, cost):
+        def call():
+            order.append(name)
+            now[0] += cost
+        return call
+
+    monkeypatch.setattr(bench_timers, "_clock", lambda: now[0])
+    a, b, ratio = bench_timers.time_pair_us(fn("a", 2e-6), fn("b", 1e-6), 2, 4, warmup=0)
+    assert "".join(order) == "aabb" "bbaa" "aabb" "bbaa"
+    assert a["median"] == pytest.approx(2.0) and b["median"] == pytest.approx(1.0)
+    assert a["n"] == b["n"] == ratio["n"] == 4
+    assert ratio["median"] == pytest.approx(0.5) and ratio["max"] == pytest.approx(0.5)
+
+
 @pytest.mark.parametrize("n", [3, 4, 7])
 def test_formation_scenario_starts_on_the_desired_strip(n) -> None:
     from mobman.experiments.runner import build_simulation

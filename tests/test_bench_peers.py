@@ -47,6 +47,10 @@ def test_pink_peer_result():
         assert math.isfinite(res[key]) and res[key] > 0
     assert res["ratio"] == pytest.approx(
         res["pink_solve_ik_us"]["median"] / res["mobman_qp_step_us"]["median"])
+    # mobman over pink: the median of the ratios of the interleaved samples
+    pairs = res["mobman_over_peer_pairs"]
+    assert pairs["n"] == 2 and res["mobman_over_peer"] == pairs["median"]
+    assert pairs["min"] <= res["mobman_over_peer"] <= pairs["max"]
     json.dumps(res, allow_nan=False)
 
 

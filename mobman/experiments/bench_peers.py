@@ -18,9 +18,12 @@ over
   same robot (:func:`mobman.world.mujoco_scene.build_scene`): the platform is a free joint
   there (6 base velocities) and the wheels are joints of their own (nv = 14).
 
-Both are timed by :func:`mobman.experiments.bench.time_us` on a fixed state, back to back in one
-call; each peer is timed with OSQP (pink's, mobman's persistent one) and with DAQP (the
-solver mobman's fastest QP step uses).
+Both are timed on a fixed state with their samples interleaved
+(:func:`mobman.experiments.bench_timers.time_pair_us`: a sample of the peer, one of mobman,
+one of mobman, one of the peer, ...), so that both see the same state of a shared machine, and
+mobman over the peer is the median of the ratios of the samples taken back to back; each peer
+is timed with OSQP (pink's, mobman's persistent one) and with DAQP (the solver mobman's fastest
+QP step uses).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.experiments.bench_timers import time_pair_us
 
 #: The robot both libraries control.
 ROBOT = "ur5-unicycle"
@@ -157,7 +161,8 @@ def pink_peer(number: int, repeats: int) -> dict | None:
     pink's holonomic differential IK over the planar base joints (``pink.solve_ik``, OSQP
     through qpsolvers) against mobman's non-holonomic QP (eq. 13's task with limits, persistent
     OSQP), on ``ur5-unicycle`` reaching a point ~5 cm from the end-effector: the same task, not
-    identical problems. Both are timed by :func:`mobman.experiments.bench.time_us` on a fixed state.
+    identical problems. Both are timed on a fixed state, their samples interleaved
+    (:func:`mobman.experiments.bench_timers.time_pair_us`).
 
     Args:
         number: calls per timing sample.
@@ -166,7 +171,9 @@ def pink_peer(number: int, repeats: int) -> dict | None:
     Returns:
         ``robot``, ``task``, ``pink_version``, ``solver``, ``pink_solve_ik_us`` (pink's
         defaults), ``mobman_qp_step_us`` (kinematics pass + QP), ``ratio`` (pink median over
-        mobman median), ``pink_solve_ik_tight_us`` / ``ratio_tight`` (:data:`PINK_TIGHT`),
+        mobman median), ``mobman_over_peer`` (the median of the interleaved samples' ratios
+        mobman / pink; their statistics in ``mobman_over_peer_pairs``),
+        ``pink_solve_ik_tight_us`` / ``ratio_tight`` (:data:`PINK_TIGHT`),
         ``pink_configuration_update_us`` (pink's kinematics pass, not in its step), settings
         and ``notes``; None when pink is not installed.
 
@@ -185,11 +192,10 @@ def pink_peer(number: int, repeats: int) -> dict | None:
     p = _problem()
     conf, tasks, limits, dt, q = p.configuration, p.tasks, p.limits, p.dt, p.q
     with _quiet():
-        pink_us = time_us(
+        pink_us, mobman_us, osqp_ratio = time_pair_us(
             lambda: pink.solve_ik(conf, tasks, dt, solver="osqp", limits=limits),
-            number, repeats,
+            lambda: mobman_velocity(p), number, repeats,
         )
-        mobman_us = time_us(lambda: mobman_velocity(p), number, repeats)
         tight_us = time_us(
             lambda: pink.solve_ik(conf, tasks, dt, solver="osqp", limits=limits, **PINK_TIGHT),
             number, repeats,
@@ -209,14 +215,15 @@ def pink_peer(number: int, repeats: int) -> dict | None:
         "pink_solve_ik_us": pink_us,
         "mobman_qp_step_us": mobman_us,
         "ratio": pink_us["median"] / mobman_us["median"],
-        "mobman_over_peer": mobman_us["median"] / pink_us["median"],
+        "mobman_over_peer": osqp_ratio["median"],
+        "mobman_over_peer_pairs": osqp_ratio,
         "pink_solve_ik_tight_us": tight_us,
         "ratio_tight": tight_us["median"] / mobman_us["median"],
         "pink_configuration_update_us": update_us,
         **({} if daqp is None else {"pink_solve_ik_daqp_us": daqp[0],
                                     "mobman_qp_daqp_step_us": daqp[1],
-                                    "mobman_over_peer_daqp": daqp[1]["median"]
-                                    / daqp[0]["median"]}),
+                                    "mobman_over_peer_daqp": daqp[2]["median"],
+                                    "mobman_over_peer_daqp_pairs": daqp[2]}),
         "pink_settings": {"default": {"damping": 1e-12}, "tight": dict(PINK_TIGHT)},
         "notes": [
             "pink: FrameTask(position_cost=1, orientation_cost=0, gain=K dt) on the "
@@ -233,12 +240,12 @@ def pink_peer(number: int, repeats: int) -> dict | None:
     }
 
 
-def _daqp_pair(peer: Any, number: int, repeats: int) -> tuple[dict, dict] | None:
-    """The peer's step with DAQP and mobman's QP step on DAQP, timed back to back (None when
-    DAQP is not installed for one of the two).
+def _daqp_pair(peer: Any, number: int, repeats: int) -> tuple[dict, dict, dict] | None:
+    """The peer's step with DAQP and mobman's QP step on DAQP, their samples interleaved
+    (:func:`mobman.experiments.bench_timers.time_pair_us`), and the statistics of the pairs'
+    ratios mobman / peer (None when DAQP is not installed for one of the two).
     """
     from mobman.control.kinematic.qp import available_qp_solvers
-    from mobman.experiments.bench import time_us
 
     if "daqp" not in available_qp_solvers():
         return None
@@ -247,7 +254,7 @@ def _daqp_pair(peer: Any, number: int, repeats: int) -> tuple[dict, dict] | None
     except Exception:  # noqa: BLE001 - the peer's qpsolvers without DAQP: no DAQP pair
         return None
     p = _problem("daqp")
-    return time_us(peer, number, repeats), time_us(lambda: mobman_velocity(p), number, repeats)
+    return time_pair_us(peer, lambda: mobman_velocity(p), number, repeats)
 
 
 def mink_peer(number: int, repeats: int) -> dict | None:
@@ -263,7 +270,8 @@ def mink_peer(number: int, repeats: int) -> dict | None:
         ``robot``, ``task``, ``mink_version``, ``mink_solve_ik_us`` / ``mobman_qp_step_us``
         (OSQP), ``mink_solve_ik_daqp_us`` / ``mobman_qp_daqp_step_us`` (DAQP), ``ratio``
         (mink over mobman, OSQP), ``mobman_over_peer`` and ``mobman_over_peer_daqp``
-        (mobman over mink), ``nv`` and ``notes``; None when mink (or MuJoCo) is not
+        (mobman over mink: the median of the interleaved samples' ratios, their statistics in
+        ``..._pairs``), ``nv`` and ``notes``; None when mink (or MuJoCo) is not
         installed.
 
     Raises:
@@ -277,7 +285,6 @@ def mink_peer(number: int, repeats: int) -> dict | None:
         return None
     if number < 1 or repeats < 1:
         raise ValueError("number and repeats must be >= 1")
-    from mobman.experiments.bench import time_us
     from mobman.world.mujoco_scene import build_scene
 
     p = _problem()
@@ -303,8 +310,8 @@ def mink_peer(number: int, repeats: int) -> dict | None:
         return mink.solve_ik(configuration, tasks, DT, solver, limits=limits)
 
     with _quiet():
-        mink_us = time_us(lambda: solve("osqp"), number, repeats)
-        mobman_us = time_us(lambda: mobman_velocity(p), number, repeats)
+        mink_us, mobman_us, osqp_ratio = time_pair_us(
+            lambda: solve("osqp"), lambda: mobman_velocity(p), number, repeats)
         daqp = _daqp_pair(lambda: solve("daqp"), number, repeats)
     out = {
         "robot": ROBOT,
@@ -317,7 +324,8 @@ def mink_peer(number: int, repeats: int) -> dict | None:
         "mink_solve_ik_us": mink_us,
         "mobman_qp_step_us": mobman_us,
         "ratio": mink_us["median"] / mobman_us["median"],
-        "mobman_over_peer": mobman_us["median"] / mink_us["median"],
+        "mobman_over_peer": osqp_ratio["median"],
+        "mobman_over_peer_pairs": osqp_ratio,
         "notes": [
             "mink: FrameTask(position_cost=1, orientation_cost=0, gain=K dt) on the MJCF's "
             "end-effector site, ConfigurationLimit + the arm's VelocityLimit; the base is a "
@@ -328,7 +336,8 @@ def mink_peer(number: int, repeats: int) -> dict | None:
     }
     if daqp is not None:
         out.update({"mink_solve_ik_daqp_us": daqp[0], "mobman_qp_daqp_step_us": daqp[1],
-                    "mobman_over_peer_daqp": daqp[1]["median"] / daqp[0]["median"]})
+                    "mobman_over_peer_daqp": daqp[2]["median"],
+                    "mobman_over_peer_daqp_pairs": daqp[2]})
     return out
 
 

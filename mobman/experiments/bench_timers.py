@@ -10,7 +10,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["CLOCKS", "clock_name", "map_timing", "set_clock", "summarize", "time_us"]
+__all__ = ["CLOCKS", "clock_name", "map_timing", "set_clock", "summarize", "time_pair_us",
+           "time_us"]
 
 #: Clock of :func:`time_us`: wall time by default; ``--clock cpu`` (process time) is steadier
 #: on a machine shared with other jobs.
@@ -62,3 +63,26 @@ def time_us(fn: Callable[[], Any], number: int, repeats: int, warmup: int = 1) -
             fn()
         samples.append((perf() - t0) / number * 1e6)
     return summarize(samples)
+
+
+def time_pair_us(fn_a: Callable[[], Any], fn_b: Callable[[], Any], number: int, repeats: int,
+                 warmup: int = 1) -> tuple[dict, dict, dict]:
+    """Time two calls with their samples interleaved [us per call], so that both see the same
+    state of a shared machine: ``repeats`` pairs of samples of ``number`` calls each, in the
+    order a b, b a, a b, ... after warm-up. Returns the timings of a and of b and the
+    statistics of the pairs' ratios ``b / a`` (each pair's two samples taken back to back).
+    """
+    perf = _clock
+    for _ in range(warmup):
+        for _ in range(number):
+            fn_a()
+        for _ in range(number):
+            fn_b()
+    sa, sb = [], []
+    for k in range(repeats):
+        for fn, out in ((fn_a, sa), (fn_b, sb)) if k % 2 == 0 else ((fn_b, sb), (fn_a, sa)):
+            t0 = perf()
+            for _ in range(number):
+                fn()
+            out.append((perf() - t0) / number * 1e6)
+    return summarize(sa), summarize(sb), summarize([b / a for a, b in zip(sa, sb, strict=True)])
