@@ -77,6 +77,33 @@ def test_kinematics_pass_is_consistent(name, seed):
     np.testing.assert_allclose(ks.h, r.data.oMf[r.ee_frame_id].translation, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["paper", "ur5-unicycle"])
+def test_kinematics_states_are_independent_of_later_passes(name):
+    """Each kinematics pass returns its own h and J (the frame translation it reads is
+    Pinocchio's, refreshed by every pass), a payload copy reads its own Data, and a
+    non-finite or wrong q raises naming the argument.
+    """
+    r = robot(name)
+    q1, _ = random_state(r, 1)
+    q2, _ = random_state(r, 2)
+    k1 = r.kinematics(q1)
+    h1, J1 = k1.h.copy(), k1.J.copy()
+    k2 = r.kinematics(list(q2))  # any sequence of numbers
+    np.testing.assert_array_equal(k1.h, h1)
+    np.testing.assert_array_equal(k1.J, J1)
+    np.testing.assert_allclose(k2.h, r.ee_position(q2), atol=1e-12)
+    heavy = r.with_payload(2.0)
+    np.testing.assert_allclose(heavy.kinematics(q1).h, h1, atol=1e-12)
+    np.testing.assert_allclose(r.kinematics(q2).h, k2.h, atol=0)
+    bad = q1.copy()
+    bad[-1] = np.nan
+    with pytest.raises(mobman.RobotSpecError, match=r"kinematics: q must be .* finite"):
+        r.kinematics(bad)
+    np.testing.assert_allclose(r.kinematics(q1).h, h1, atol=0)
+    with pytest.raises(mobman.RobotSpecError, match="kinematics: q"):
+        r.kinematics(q1[:-1])
+
+
 @pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=4, deadline=None)
 @given(seed=seeds)

@@ -22,6 +22,7 @@ thread-safe; give every thread (every simulated robot) its own model.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from typing import Any
 
@@ -61,7 +62,6 @@ from mobman.robots.dynamics import (
 from mobman.robots.kinematics import (
     KinematicState,
     manipulability_gradient,
-    mobility_jacobian,
     mobility_jacobian_and_position,
 )
 from mobman.robots.platforms import (
@@ -84,6 +84,37 @@ __all__ = [
     "regressor_inputs",
     "regressor_reduce",
 ]
+
+
+#: a KinematicState from the tuple of its fields, without the constructor's Python frame
+_kinematic_state = functools.partial(tuple.__new__, KinematicState)
+
+
+def _live_translation(model: pin.Model, data: pin.Data, frame_id: int) -> np.ndarray | None:
+    """The translation of ``data.oMf[frame_id]`` as an array that stays a view of Data (what
+    the Python binding gives when it shares memory), or None when it is a copy or the frame
+    does not move between the two probe configurations (then every call reads it anew).
+    """
+    view = data.oMf[frame_id].translation
+    q = pin.neutral(model)
+    pin.framesForwardKinematics(model, data, q)
+    first = data.oMf[frame_id].translation.copy()
+    pin.framesForwardKinematics(model, data, q + 0.1)
+    fresh = data.oMf[frame_id].translation.copy()
+    if np.array_equal(first, fresh) or not np.array_equal(view, fresh):
+        return None
+    return view
+
+
+@jit
+def _checked_mobility_jacobian(code, q, L, Jq, T, J, p, h) -> float:
+    """:func:`mobman.robots.kinematics.mobility_jacobian_and_position` for a q that may not be
+    finite: -1 (nothing written) when an entry of q is not finite.
+    """
+    for x in q:
+        if not math.isfinite(x):
+            return -1.0
+    return mobility_jacobian_and_position(code, q, L, Jq, T, J, p, h)
 
 
 @jit
@@ -168,6 +199,8 @@ class MobileManipulator:
         # hot-path helpers (kinematics, regressor, plant)
         self._crba_full = crba_returns_full_matrix(model, self.data)
         self._oMf = self.data.oMf  # Data's frame placements (a reference, not a copy)
+        # the end-effector's translation in Data, a view made once (None: the binding copies)
+        self._ee_translation = _live_translation(model, self.data, self.ee_frame_id)
         self._platform_code = self.platform.code
         self._wheelbase = self.platform.wheelbase
         self._regressor = RegressorWorkspace(self)  # what regressor() fills
@@ -277,16 +310,23 @@ class MobileManipulator:
     # ------------------------------------------------------------------ kinematics (eq. 1)
     def kinematics(self, q: np.ndarray) -> KinematicState:
         """End-effector position, mobility Jacobian (eq. 1) and manipulability (eq. 15)."""
-        q = self._vector(q, self.nq, "kinematics", "q")
+        nq = self.nq
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (nq,)):
+            q = self._vector(q, nq, "kinematics", "q")
         Jq = pin.computeFrameJacobian(
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         )
-        # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product);
-        # ``translation`` is a view into Data, hence the copy
-        h = self._oMf[self.ee_frame_id].translation.copy()
+        # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product)
+        p = self._ee_translation
+        if p is None:
+            p = self._oMf[self.ee_frame_id].translation
+        h = np.empty(3)
         J = np.empty((3, self.nv))
-        w = mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T, J)
-        return KinematicState(h, J, w)
+        w = _checked_mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T,
+                                       J, p, h)
+        if w < 0.0:  # q not finite: the check's message
+            self._vector(q, nq, "kinematics", "q")
+        return _kinematic_state((h, J, w))
 
     def _kinematics_into(self, q: np.ndarray, h: np.ndarray, J: np.ndarray) -> KinematicState:
         """:meth:`kinematics` into the caller's buffers, without argument checks.
@@ -299,9 +339,12 @@ class MobileManipulator:
         Jq = pin.computeFrameJacobian(
             self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
         )
+        p = self._ee_translation
+        if p is None:
+            p = self._oMf[self.ee_frame_id].translation
         w = mobility_jacobian_and_position(self._platform_code, q, self._wheelbase, Jq, self._T,
-                                           J, self._oMf[self.ee_frame_id].translation, h)
-        return KinematicState(h, J, w)
+                                           J, p, h)
+        return _kinematic_state((h, J, w))
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position h(q) in the world frame [m]."""
