@@ -20,7 +20,7 @@ from mobman.control.kinematic.base import (
     primary_velocity_impl,
     secondary_velocity_impl,
 )
-from mobman.control.kinematic.secondary import joint_pull_into
+from mobman.control.kinematic.secondary import platform_and_joint_pull
 from mobman.jit import jit
 from mobman.robots.model import KinematicState
 
@@ -58,7 +58,14 @@ class PseudoInverseController(KinematicController):
     uses_constraints = False  # its avoidance acts through Lambda (eq. 18)
 
     def _gains_changed(self) -> None:
-        self._Winv = 1.0 / self.gains.W
+        g = self.gains
+        self._Winv = 1.0 / g.W
+        # the kernels' gains in one array: K and L_K (first 3 entries), D, L_D, W^-1, then
+        # w_threshold and damping
+        nv = len(self._Winv)
+        G = self._G = np.zeros((6, max(nv, 3)))
+        G[0, :3], G[1, :3], G[2, :nv], G[3, :nv], G[4, :nv] = g.K, g.L_K, g.D, g.L_D, self._Winv
+        G[5, :2] = g.w_threshold, g.damping
 
     def pseudo_inverse(self, ks: KinematicState) -> np.ndarray:
         """``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1``, (nv, 3)."""
@@ -80,14 +87,10 @@ class PseudoInverseController(KinematicController):
         ``J# (p - J s) = W^-1 J^T y`` with ``(J W^-1 J^T + lambda^2 I) y = p - J s``, the 3x3
         symmetric system solved in closed form (no inverse, no ``np.linalg`` call).
         """
-        g = self.gains
         nv = len(self._Winv)
         J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "eq. 13")
         v_c = np.empty(nv)
-        _eq13(
-            J, h, ks.w, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
-            g.damping, v_c,
-        )
+        _eq13_packed(J, h, ks.w, h_d, h_d_dot, Lam, self._G, v_c)
         return v_c
 
     def _compute_with_pull(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
@@ -99,26 +102,30 @@ class PseudoInverseController(KinematicController):
         :meth:`SecondaryObjectives.compute` and :meth:`compute` give, without their checks
         (the team step's path: ``ks`` from its kinematics pass, the task from eq. 7).
         """
-        g = self.gains
         v_c = np.empty(len(self._Winv))
         _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w,
-                       h_d, h_d_dot, g.K, g.L_K, g.D, g.L_D, self._Winv, g.w_threshold,
-                       g.damping, v_c)
+                       h_d, h_d_dot, self._G, v_c)
         return v_c
 
 
 @jit
-def _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, J, h, w, h_d, h_d_dot, K,
-                   L_K, D, L_D, Winv, w_threshold, damping, v_c) -> None:
+def _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, J, h, w, h_d, h_d_dot, G,
+                   v_c) -> None:
     """Lambda (eq. 18: the platform entries ``platform``, zero when it is empty, then the
-    arm's joint pull) into Lam, then :func:`_eq13` into v_c.
+    arm's joint pull) into Lam, then :func:`_eq13_packed` into v_c.
     """
-    nv_p = Lam.shape[0] - k_v.shape[0]
-    for a in range(nv_p):
-        Lam[a] = platform[a] if platform.shape[0] else 0.0
-    nq_p = q.shape[0] - k_v.shape[0]  # the platform's coordinates come first
-    joint_pull_into(k_v, theta_d, q, nq_p, nv_p, task_scale, Lam)
-    _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping, v_c)
+    platform_and_joint_pull(k_v, theta_d, q, task_scale, platform, Lam)
+    _eq13_packed(J, h, w, h_d, h_d_dot, Lam, G, v_c)
+
+
+@jit
+def _eq13_packed(J, h, w, h_d, h_d_dot, Lam, G, v_c) -> None:
+    """:func:`_eq13` with its gains packed in the rows of G: K and L_K (first 3 entries), D,
+    L_D, W^-1 (nv entries), then w_threshold and damping.
+    """
+    nv = J.shape[1]
+    _eq13(J, h, w, h_d, h_d_dot, Lam, G[0, :3], G[1, :3], G[2, :nv], G[3, :nv], G[4, :nv],
+          G[5, 0], G[5, 1], v_c)
 
 
 @jit

@@ -116,6 +116,19 @@ class SecondaryObjectives:
         """
         r = self.robot
         L = self._Lambda
+        nd = np.ndarray
+        if (self.objective == "joints" and type(q) is nd and q.dtype is F64
+                and q.shape == (r.nq,) and (platform is None or (
+                    type(platform) is nd and platform.dtype is F64
+                    and platform.shape == (r.nv_p,)))
+                and not (r.platform.kind == "carlike" and self.k_steer > 0)):
+            k_v, theta_d = self.k_v, self.theta_d
+            if (type(k_v) is nd and k_v.dtype is F64 and type(theta_d) is nd
+                    and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)):
+                # the platform entries and the joint pull in one kernel
+                platform_and_joint_pull(k_v, theta_d, q, float(task_scale),
+                                        _NO_PLATFORM if platform is None else platform, L)
+                return L
         if platform is None:
             L[: r.nv_p] = 0.0
         else:
@@ -193,3 +206,19 @@ def joint_pull_into(k_v, theta_d, q, nq_p, nv_p, task_scale, L) -> None:
         if task_scale != 1.0:
             x *= task_scale
         L[nv_p + a] = x
+
+
+#: the platform entries of Lambda when none are given (zero)
+_NO_PLATFORM = np.zeros(0)
+
+
+@jit
+def platform_and_joint_pull(k_v, theta_d, q, task_scale, platform, L) -> None:
+    """Lambda (eq. 18) into L: the platform entries ``platform`` (zero when it is empty), then
+    the arm's joint pull :func:`joint_pull_into`; the platform's coordinates and inputs are
+    those q and L hold before the arm's.
+    """
+    nv_p = L.shape[0] - k_v.shape[0]
+    for a in range(nv_p):
+        L[a] = platform[a] if platform.shape[0] else 0.0
+    joint_pull_into(k_v, theta_d, q, q.shape[0] - k_v.shape[0], nv_p, task_scale, L)
