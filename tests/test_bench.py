@@ -223,3 +223,31 @@ def test_callgrind_counts_of_both_team_sizes_give_their_ratios(quick_json) -> No
     assert vals["callgrind_team_step_over_floor_n30"] == 3.6
     text = format_report(res)
     assert "callgrind (n = 3, 30 steps)" in text and "callgrind (n = 30, 3 steps)" in text
+
+
+def test_robot_step_calls_run_the_layers_one_by_one() -> None:
+    """The bench's per-robot step gives the v_ref of the robot's layers called by hand, and
+    its reset restores the compensation's estimates.
+    """
+    import numpy as np
+
+    from mobman.control.kinematic.base import KinematicTask
+    from mobman.experiments.bench_layers import TARGET_OFFSET, robot_step_calls
+    from mobman.experiments.bench_runs import experiment1
+    from mobman.experiments.build import build_team
+
+    team = build_team(experiment1(0.1))
+    rc = team.robots[0]
+    q, v = rc.model.home.copy(), np.full(rc.model.nv, 0.05)
+    calls = robot_step_calls(rc, q, v, 0.01)
+    assert "pinv" in calls
+    chi0 = rc.compensation.chi_hat.copy()
+    got = calls["pinv"]()
+    calls["pinv"].reset()
+    np.testing.assert_array_equal(rc.compensation.chi_hat, chi0)
+    ks = rc.model.kinematics(q)
+    task = KinematicTask(ks.h + np.asarray(TARGET_OFFSET), np.zeros(3),
+                         rc.secondary.compute(q, None))
+    want = rc.compensation.compute(q, v, rc.kinematic.compute(ks, q, v, task, 0.01))
+    np.testing.assert_array_equal(got, want)
+    rc.compensation.reset()

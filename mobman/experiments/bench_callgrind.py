@@ -7,7 +7,10 @@ the interpreter's caches). One child process, started under ``valgrind --tool=ca
 builds experiment 1's controller, warms it up on the recorded states of a closed-loop run
 (:func:`mobman.experiments.bench_layers.recorded_team`, recorded by the parent and replayed
 from a reset), then runs N team steps and N floor calls (``computeFrameJacobian`` + two
-``computeJointTorqueRegressor`` on the first robot, from Python as the timed floor is).
+``computeJointTorqueRegressor`` on the first robot, from Python as the timed floor is), then N
+calls of the first robot's layers one by one on its first recorded state (kinematics pass,
+eq. 18, its kinematic layer, eq. 20/25: the bench's per-robot step without the formation
+share), and the same with the QP on DAQP when installed.
 Callgrind's counters are zeroed before each part (at the ``nanosleep`` of the C library's
 ``usleep(0)``) and dumped after it (at the ``setitimer`` of ``ualarm(0, 0)``: functions the
 interpreter does not call otherwise, and named even in a C library without symbols), so
@@ -79,6 +82,18 @@ for _ in range(steps):
     pin.computeJointTorqueRegressor(m, d, q, qd, qd)
     pin.computeJointTorqueRegressor(m, d, q, qd, qd)
 libc.ualarm(0, 0)
+# the first robot's layers called one by one on its first recorded state, as the bench's
+# per-robot step: with its own kinematic layer, then with the QP on DAQP when installed
+from mobman.experiments.bench_layers import robot_step_calls
+for name, call in robot_step_calls(team.robots[0], qs[0][0], vs[0][0], 0.01).items():
+    for _ in range(10):
+        call()
+    call.reset()
+    print("robot step:", name, flush=True)
+    libc.usleep(0)
+    for _ in range(steps):
+        call()
+    libc.ualarm(0, 0)
 """
 
 
@@ -106,7 +121,11 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
     Returns:
         ``{"available": False, "reason": ...}`` without Valgrind; otherwise ``available``,
         ``steps``, ``n``, ``team_step_instructions_per_robot``, ``floor_instructions``,
-        ``ratio`` (the first over the second) and ``valgrind`` (its version).
+        ``ratio`` (the first over the second), ``robot_step_instructions`` (per call of the
+        first robot's layers one by one, the bench's per-robot step without the formation
+        share, keyed by kinematic layer: the team's own, ``"qp-daqp"`` when DAQP is
+        installed; :func:`mobman.experiments.bench_layers.robot_step_calls`),
+        ``robot_step_ratio`` (those over the floor) and ``valgrind`` (its version).
 
     Raises:
         ValueError: ``steps`` below 1.
@@ -158,9 +177,15 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
             tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
             raise RuntimeError(f"callgrind child failed (exit {proc.returncode}): {tail}")
         team, floor = _total(dumps[0]), _total(dumps[1])
+        names = [line.split(":", 1)[1].strip() for line in proc.stdout.splitlines()
+                 if line.startswith("robot step:")]
+        robot = {name: _total(dump) / steps for name, dump in zip(names, dumps[2:],
+                                                                  strict=False)}
     per_robot = team / (steps * n)
     per_floor = floor / steps
     return {"available": True, "steps": steps, "n": n,
             "team_step_instructions_per_robot": per_robot,
             "floor_instructions": per_floor, "ratio": per_robot / per_floor,
+            "robot_step_instructions": robot,
+            "robot_step_ratio": {k: val / per_floor for k, val in robot.items()},
             "valgrind": version}

@@ -5,7 +5,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -13,8 +13,8 @@ import numpy as np
 from mobman.experiments.bench_runs import experiment1, formation_scenario, run_closed_loop
 from mobman.experiments.bench_timers import map_timing, time_us
 
-__all__ = ["QP_SOLVERS", "layer_timings", "plant_batch_timings", "recorded_team", "replay",
-           "team_step_timings"]
+__all__ = ["QP_SOLVERS", "TARGET_OFFSET", "layer_timings", "plant_batch_timings",
+           "recorded_team", "replay", "robot_step", "robot_step_calls", "team_step_timings"]
 
 #: Persistent QP backends tried in order (those installed are timed).
 QP_SOLVERS = ("osqp", "proxqp", "daqp")
@@ -84,19 +84,10 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
 
     step: dict[str, Any] = {}
     share = layers["formation_per_robot"]["median"]
-    for name, ctrl in kin.items():
-
-        def robot_step(c=ctrl) -> Any:
-            k = model.kinematics(q)
-            lam = rs.secondary.compute(q, None)
-            t = KinematicTask(task.h_d, task.h_d_dot, lam)
-            vc = c.compute(k, q, v, t, dt)
-            return comp.compute(q, v, vc)
-
+    for name, robot_step in robot_step_calls(rs, q, v, dt, task, kin).items():
         st = time_us(robot_step, number, repeats)
         step[name] = map_timing(st, lambda val: val + share)
-        comp.reset()
-        ctrl.reset()
+        robot_step.reset()
 
     plant = RobotPlant(plants[0].robot, q, v)
     v_ref = comp.compute(q, v, v_c)
@@ -133,6 +124,62 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
         "robot": {"name": model.spec.name, "nq": model.nq, "nv": model.nv,
                   "n_params": model.n_params, "n_robots": n},
     }
+
+
+def robot_step(rc: Any, kinematic: Any, q: np.ndarray, v: np.ndarray, dt: float,
+               task: Any) -> Callable[[], np.ndarray]:
+    """One robot's layers below formation control called one by one, as a user calls them:
+    the kinematics pass, eq. 18 (``SecondaryObjectives.compute``), the kinematic layer's
+    ``compute`` (eq. 13 or the QP) and the compensation's ``compute`` (eq. 20, 25), on a fixed
+    state and task (its Lambda unused). The call returns v_ref; its ``reset()`` resets the
+    compensation and the kinematic layer (estimates, warm starts).
+    """
+    from mobman.control.kinematic.base import KinematicTask
+
+    model, secondary, comp = rc.model, rc.secondary, rc.compensation
+    h_d, h_d_dot = task.h_d, task.h_d_dot
+
+    def step() -> np.ndarray:
+        ks = model.kinematics(q)
+        lam = secondary.compute(q, None)
+        v_c = kinematic.compute(ks, q, v, KinematicTask(h_d, h_d_dot, lam), dt)
+        return comp.compute(q, v, v_c)
+
+    def reset() -> None:
+        comp.reset()
+        kinematic.reset()
+
+    step.reset = reset  # type: ignore[attr-defined]
+    return step
+
+
+#: the end-effector target of :func:`robot_step_calls` without a task, from h [m]
+TARGET_OFFSET = (0.02, -0.01, 0.01)
+
+
+def robot_step_calls(
+    rc: Any, q: np.ndarray, v: np.ndarray, dt: float, task: Any = None,
+    kinematic: dict[str, Any] | None = None,
+) -> dict[str, Callable[[], np.ndarray]]:
+    """The per-robot step of ``mobman bench`` (:func:`robot_step`) of the robot controller
+    ``rc`` (:class:`mobman.control.team.RobotController`) at ``(q, v)``, keyed by kinematic
+    layer: ``kinematic`` (name -> controller), or by default the robot's own (by its name)
+    and the QP on DAQP (``"qp-daqp"``, with the robot's gains) when DAQP is installed.
+    ``task``: a :class:`mobman.control.kinematic.base.KinematicTask` (its Lambda unused);
+    None: the end-effector held :data:`TARGET_OFFSET` away, at rest.
+    """
+    from mobman.control.kinematic import make_kinematic_controller
+    from mobman.control.kinematic.base import KinematicTask
+
+    if task is None:
+        h = rc.model.kinematics(q).h
+        task = KinematicTask(h + np.asarray(TARGET_OFFSET), np.zeros(3), np.zeros(rc.model.nv))
+    if kinematic is None:
+        kinematic = {rc.kinematic.name: rc.kinematic}
+        if "daqp" in _qp_solvers() and rc.kinematic.name != "qp":
+            kinematic["qp-daqp"] = make_kinematic_controller("qp", rc.model,
+                                                             rc.kinematic.gains, solver="daqp")
+    return {name: robot_step(rc, ctrl, q, v, dt, task) for name, ctrl in kinematic.items()}
 
 
 def recorded_team(n: int = 3, steps: int = 500) -> tuple[Any, list, list, list]:
