@@ -33,7 +33,7 @@ inter-quartile range and min/max):
   tenth of a control-step floor: the control runs every tenth tick);
 - ``callgrind`` (with ``--callgrind N``): instructions of N team steps per robot against N
   floor calls, counted by Valgrind (:mod:`mobman.experiments.bench_callgrind`), for
-  experiment 1's three robots; ``callgrind_n30`` the same for 30 robots over ``ceil(N / 10)``
+  experiment 1's three robots, and of N per-robot steps (without the formation share); ``callgrind_n30`` the same for 30 robots over ``ceil(N / 10)``
   team steps (as many robot steps);
 - ``ratios``: the figures the performance targets are stated in, each against the floor
   measured in the same run, with ``targets`` and ``met`` (:data:`TARGETS`);
@@ -256,6 +256,10 @@ def ratios(res: dict[str, Any]) -> dict[str, Any]:
         cg = res.get(key)
         if cg and cg.get("available"):
             out[name] = cg["ratio"]
+    cg = res.get("callgrind")
+    if cg and cg.get("available"):  # the per-robot steps, no formation share
+        for layer, val in cg.get("robot_step_ratio", {}).items():
+            out[f"callgrind_step_{layer.replace('-', '_')}_over_floor"] = val
     targets = {k: list(v) for k, v in TARGETS.items() if k in out}
     met = {k: (out[k] <= b if op == "<=" else out[k] >= b)
            for k, (op, b) in TARGETS.items() if k in out}
@@ -352,6 +356,9 @@ def format_report(res: dict[str, Any]) -> str:
                 f"callgrind (n = {cg['n']}, {cg['steps']} steps): team step {per_robot:.0f} "
                 f"instructions per robot, floor {cg['floor_instructions']:.0f}: "
                 f"{cg['ratio']:.2f}x")
+            for layer, val in cg.get("robot_step_instructions", {}).items():
+                lines.append(f"  per-robot step, {layer}: {val:.0f} instructions "
+                             f"({cg['robot_step_ratio'][layer]:.2f}x the floor)")
         else:
             lines.append(f"callgrind skipped: {cg['reason']}")
             break
