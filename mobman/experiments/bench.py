@@ -33,7 +33,8 @@ inter-quartile range and min/max):
   tenth of a control-step floor: the control runs every tenth tick);
 - ``callgrind`` (with ``--callgrind N``): instructions of N team steps per robot against N
   floor calls, counted by Valgrind (:mod:`mobman.experiments.bench_callgrind`), for
-  experiment 1's three robots, and of N per-robot steps (without the formation share); ``callgrind_n30`` the same for 30 robots over ``ceil(N / 10)``
+  experiment 1's three robots, and of N per-robot steps (without the formation share);
+  ``callgrind_n30`` the same for 30 robots over ``ceil(N / 10)``
   team steps (as many robot steps);
 - ``ratios``: the figures the performance targets are stated in, each against the floor
   measured in the same run, with ``targets`` and ``met`` (:data:`TARGETS`);
