@@ -323,6 +323,7 @@ class DynamicCompensation:
         self._U_rows = tuple(U)  # the rows as views, made once
         self._data_g = robot.model.createData()  # for the gravity regressor of the centre
         self._zeros_q = np.zeros(robot.nq)
+        self._shapes = ((nq,), (nv,))  # of q and of v, v_c
         self._scalars = view(_SCALARS, (3,))
         self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
         lay = self._layout
@@ -501,14 +502,15 @@ class DynamicCompensation:
                 raise ControlError(f"compensation of {r.name}: dt must be > 0, got {dt!r}")
             tau = self.gains.vc_dot_filter
             alpha = dt / (tau + dt) if tau > 0 else 1.0
-        nd, nv = np.ndarray, r.nv
-        if not (type(q) is nd and q.dtype is F64 and q.shape == (r.nq,)
-                and type(v) is nd and v.dtype is F64 and v.shape == (nv,)
-                and type(v_c) is nd and v_c.dtype is F64 and v_c.shape == (nv,)):
+        nd = np.ndarray
+        shape_q, shape_v = self._shapes
+        if not (type(q) is nd and q.dtype is F64 and q.shape == shape_q
+                and type(v) is nd and v.dtype is F64 and v.shape == shape_v
+                and type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape_v):
             q = kernel_vector(q, r.nq, "compensation: q")
-            v = kernel_vector(v, nv, "compensation: v")
-            v_c = kernel_vector(v_c, nv, "compensation: v_c")
-        return self._step(q, v, v_c, dt, alpha, np.empty(nv))
+            v = kernel_vector(v, r.nv, "compensation: v")
+            v_c = kernel_vector(v_c, r.nv, "compensation: v_c")
+        return self._step(q, v, v_c, dt, alpha, np.empty(shape_v))
 
     def _step(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float, alpha: float,
               v_ref: np.ndarray) -> np.ndarray:
