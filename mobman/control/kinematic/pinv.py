@@ -67,6 +67,14 @@ class PseudoInverseController(KinematicController):
         G[0, :3], G[1, :3], G[2, :nv], G[3, :nv], G[4, :nv] = g.K, g.L_K, g.D, g.L_D, self._Winv
         G[5, :2] = g.w_threshold, g.damping
 
+    @property
+    def packed_gains(self) -> np.ndarray:
+        """The gains as eq. 13's kernels take them, (6, max(nv, 3)): K and L_K in the first 3
+        entries of rows 0 and 1, D, L_D and W^-1 in rows 2-4, w_threshold and damping in row 5
+        (rebuilt when :attr:`gains` is assigned).
+        """
+        return self._G
+
     def pseudo_inverse(self, ks: KinematicState) -> np.ndarray:
         """``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1``, (nv, 3)."""
         g = self.gains

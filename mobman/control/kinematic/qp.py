@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 import qpsolvers
 
-from mobman.checks import kernel_vector
+from mobman.checks import F64, kernel_vector
 from mobman.control.kinematic.backends import (
     PERSISTENT_BACKENDS,
     DAQPBackend,
@@ -73,7 +73,12 @@ from mobman.control.kinematic.base import (
     kernel_task,
 )
 from mobman.control.kinematic.pinv import PseudoInverseController
-from mobman.control.kinematic.qp_problem import QPData, fill_task_and_box, position_limits
+from mobman.control.kinematic.qp_problem import (
+    QPData,
+    fill_task_and_box,
+    position_limits,
+    take_solution,
+)
 from mobman.errors import ScenarioError, SolverError
 from mobman.robots.model import KinematicState, MobileManipulator
 
@@ -200,6 +205,7 @@ class QPController(KinematicController):
         self._Wc2[:] = 2.0 * self._c * gains.W
         self._r = np.empty(3)
         self._s2 = np.empty(nv)
+        self._shapes = ((robot.nq,), (nv,))  # of q and of v
 
         self._pinv = PseudoInverseController(robot, gains)
         self._data = QPData(nv, 3 if task == "equality" else 0, self.max_dampers)
@@ -281,8 +287,12 @@ class QPController(KinematicController):
         g = self.gains
         nv = self.nv
         J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "QP")
-        q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
-        v = kernel_vector(v, nv, "QP: v", SolverError)
+        nd = np.ndarray
+        shape_q, shape_v = self._shapes
+        if not (type(q) is nd and q.dtype is F64 and q.shape == shape_q):
+            q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
+        if not (type(v) is nd and v.dtype is F64 and v.shape == shape_v):
+            v = kernel_vector(v, nv, "QP: v", SolverError)
         equality = self.task == "equality"
         if equality:
             lam2 = damping_lambda2(ks.w, g.w_threshold, g.damping)
@@ -292,7 +302,7 @@ class QPController(KinematicController):
         else:
             d.P_changed = True
         feasible = fill_task_and_box(
-            J, h, h_d, h_d_dot, Lam, g.K, g.L_K, g.D, g.L_D, self._vec,
+            J, h, h_d, h_d_dot, Lam, self._pinv.packed_gains, self._vec,
             equality, 2.0 * self.task_weight, self._lim, self._lim_b, q, v, dt,
             self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.box, self._pos,
             self._r, self._s2,
@@ -338,8 +348,8 @@ class QPController(KinematicController):
                 status += " (soft task)"
         if x is None:
             return self._fallback(ks, q, v, task, dt, f"fallback: {status}")
-        out = x[:nv].copy()
-        viol, gap = d.violation_and_gap(out)
+        out = np.empty(nv)
+        viol, gap = take_solution(x, out, d.lb, d.ub, d.G, d.h, d.m_active)
         if not math.isfinite(viol):
             return self._fallback(ks, q, v, task, dt, "fallback: non-finite solution")
         if viol > VIOLATION_TOLERANCE:

@@ -142,10 +142,13 @@ def position_limits(robot: MobileManipulator, margin: float) -> tuple[np.ndarray
 
 
 @jit
-def fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, tw2, lim, lim_b,
+def fill_task_and_box(J, h, h_d, h_d_dot, Lam, gains, vec, equality, tw2, lim, lim_b,
                       q, v, dt, has_accel, P, qv, Aeq, beq, box, pos, r, s2) -> bool:
     """Kernel: this step's task (eq. 13) and box into the QP data (no checks).
 
+    ``gains``: eq. 13's gains packed as the pseudo-inverse's
+    (:meth:`mobman.control.kinematic.pinv.PseudoInverseController.packed_gains`: K and L_K in
+    the first 3 entries of rows 0 and 1, D and L_D in rows 2 and 3);
     ``vec`` = [2 c W, velocity limits, acceleration limits]; ``lim`` = the (q, v) indices of
     the position-limited coordinates, ``lim_b`` their bounds (:func:`position_limits`);
     ``box`` = [lb, ub] and ``pos`` = this step's position bounds on v (outputs); ``r``, ``s2``
@@ -160,8 +163,8 @@ def fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, tw
     lim_q, lim_v, lim_lo, lim_hi = lim[0], lim[1], lim_b[0], lim_b[1]
     pos_lb, pos_ub = pos[0], pos[1]
     nv = J.shape[1]
-    primary_velocity_impl(h, h_d, h_d_dot, K, L_K, r)
-    secondary_velocity_impl(Lam, D, L_D, s2)
+    primary_velocity_impl(h, h_d, h_d_dot, gains[0, :3], gains[1, :3], r)
+    secondary_velocity_impl(Lam, gains[2, :nv], gains[3, :nv], s2)
     if equality:
         for a in range(nv):
             qv[a] = -(Wc2[a] * s2[a])
@@ -208,6 +211,16 @@ def fill_task_and_box(J, h, h_d, h_d_dot, Lam, K, L_K, D, L_D, vec, equality, tw
         if not lb[a] <= ub[a]:
             return False
     return True
+
+
+@jit
+def take_solution(x, out, lb, ub, G, h, m) -> tuple[float, float]:
+    """The solver's v (the first nv entries of x) into ``out`` (nv,), then
+    :func:`violation_and_gap_impl` at it.
+    """
+    for a in range(out.shape[0]):
+        out[a] = x[a]
+    return violation_and_gap_impl(out, lb, ub, G, h, m)
 
 
 @jit
