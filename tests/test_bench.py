@@ -251,3 +251,27 @@ def test_robot_step_calls_run_the_layers_one_by_one() -> None:
     want = rc.compensation.compute(q, v, rc.kinematic.compute(ks, q, v, task, 0.01))
     np.testing.assert_array_equal(got, want)
     rc.compensation.reset()
+
+
+def test_robot_layer_calls_are_the_layers_alone() -> None:
+    """Each layer of the per-robot step alone: the kinematics pass at q, Lambda of eq. 18,
+    the robot's eq. 13 and the compensation on that command.
+    """
+    import numpy as np
+
+    from mobman.experiments.bench_layers import robot_layer_calls
+    from mobman.experiments.bench_runs import experiment1
+    from mobman.experiments.build import build_team
+
+    team = build_team(experiment1(0.1))
+    rc = team.robots[0]
+    q, v = rc.model.home.copy(), np.full(rc.model.nv, 0.05)
+    calls = robot_layer_calls(rc, q, v, 0.01)
+    assert list(calls) == ["kinematics", "secondary", "kinematic", "compensation"]
+    np.testing.assert_array_equal(calls["kinematics"]().h, rc.model.kinematics(q).h)
+    np.testing.assert_array_equal(calls["secondary"](), rc.secondary.compute(q, None))
+    v_c = calls["kinematic"]()
+    assert v_c.shape == (rc.model.nv,) and np.all(np.isfinite(v_c))
+    v_ref = calls["compensation"]()
+    assert v_ref.shape == (rc.model.nv,) and np.all(np.isfinite(v_ref))
+    rc.compensation.reset()

@@ -10,7 +10,7 @@ from a reset), then runs N team steps and N floor calls (``computeFrameJacobian`
 ``computeJointTorqueRegressor`` on the first robot, from Python as the timed floor is), then N
 calls of the first robot's layers one by one on its first recorded state (kinematics pass,
 eq. 18, its kinematic layer, eq. 20/25: the bench's per-robot step without the formation
-share), and the same with the QP on DAQP when installed.
+share), the same with the QP on DAQP when installed, and N calls of each of those layers alone.
 Callgrind's counters are zeroed before each part (at the ``nanosleep`` of the C library's
 ``usleep(0)``) and dumped after it (at the ``setitimer`` of ``ualarm(0, 0)``: functions the
 interpreter does not call otherwise, and named even in a C library without symbols), so
@@ -84,12 +84,22 @@ for _ in range(steps):
 libc.ualarm(0, 0)
 # the first robot's layers called one by one on its first recorded state, as the bench's
 # per-robot step: with its own kinematic layer, then with the QP on DAQP when installed
-from mobman.experiments.bench_layers import robot_step_calls
-for name, call in robot_step_calls(team.robots[0], qs[0][0], vs[0][0], 0.01).items():
+from mobman.experiments.bench_layers import robot_layer_calls, robot_step_calls
+rc = team.robots[0]
+for name, call in robot_step_calls(rc, qs[0][0], vs[0][0], 0.01).items():
     for _ in range(10):
         call()
     call.reset()
     print("robot step:", name, flush=True)
+    libc.usleep(0)
+    for _ in range(steps):
+        call()
+    libc.ualarm(0, 0)
+# and each of those layers alone
+for name, call in robot_layer_calls(rc, qs[0][0], vs[0][0], 0.01).items():
+    for _ in range(10):
+        call()
+    print("layer:", name, flush=True)
     libc.usleep(0)
     for _ in range(steps):
         call()
@@ -125,7 +135,10 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
         first robot's layers one by one, the bench's per-robot step without the formation
         share, keyed by kinematic layer: the team's own, ``"qp-daqp"`` when DAQP is
         installed; :func:`mobman.experiments.bench_layers.robot_step_calls`),
-        ``robot_step_ratio`` (those over the floor) and ``valgrind`` (its version).
+        ``robot_step_ratio`` (those over the floor), ``layer_instructions`` (per call of
+        each of those layers alone, the robot's own kinematic layer as ``"kinematic"``;
+        :func:`mobman.experiments.bench_layers.robot_layer_calls`) and ``valgrind`` (its
+        version).
 
     Raises:
         ValueError: ``steps`` below 1.
@@ -177,10 +190,12 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
             tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
             raise RuntimeError(f"callgrind child failed (exit {proc.returncode}): {tail}")
         team, floor = _total(dumps[0]), _total(dumps[1])
-        names = [line.split(":", 1)[1].strip() for line in proc.stdout.splitlines()
-                 if line.startswith("robot step:")]
-        robot = {name: _total(dump) / steps for name, dump in zip(names, dumps[2:],
-                                                                  strict=False)}
+        parts = [line.split(":", 1) for line in proc.stdout.splitlines()
+                 if line.startswith(("robot step:", "layer:"))]
+        counts = [(kind, name.strip(), _total(dump) / steps)
+                  for (kind, name), dump in zip(parts, dumps[2:], strict=False)]
+        robot = {name: val for kind, name, val in counts if kind == "robot step"}
+        layers = {name: val for kind, name, val in counts if kind == "layer"}
     per_robot = team / (steps * n)
     per_floor = floor / steps
     return {"available": True, "steps": steps, "n": n,
@@ -188,4 +203,5 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
             "floor_instructions": per_floor, "ratio": per_robot / per_floor,
             "robot_step_instructions": robot,
             "robot_step_ratio": {k: val / per_floor for k, val in robot.items()},
+            "layer_instructions": layers,
             "valgrind": version}

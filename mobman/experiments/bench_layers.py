@@ -14,7 +14,8 @@ from mobman.experiments.bench_runs import experiment1, formation_scenario, run_c
 from mobman.experiments.bench_timers import map_timing, time_us
 
 __all__ = ["QP_SOLVERS", "TARGET_OFFSET", "layer_timings", "plant_batch_timings",
-           "recorded_team", "replay", "robot_step", "robot_step_calls", "team_step_timings"]
+           "recorded_team", "replay", "robot_layer_calls", "robot_step",
+           "robot_step_calls", "team_step_timings"]
 
 #: Persistent QP backends tried in order (those installed are timed).
 QP_SOLVERS = ("osqp", "proxqp", "daqp")
@@ -180,6 +181,29 @@ def robot_step_calls(
             kinematic["qp-daqp"] = make_kinematic_controller("qp", rc.model,
                                                              rc.kinematic.gains, solver="daqp")
     return {name: robot_step(rc, ctrl, q, v, dt, task) for name, ctrl in kinematic.items()}
+
+
+def robot_layer_calls(rc: Any, q: np.ndarray, v: np.ndarray,
+                      dt: float) -> dict[str, Callable[[], Any]]:
+    """Each layer of :func:`robot_step` alone for the robot controller ``rc`` at ``(q, v)``,
+    with the task of :func:`robot_step_calls` (the end-effector held :data:`TARGET_OFFSET`
+    away): ``"kinematics"``, ``"secondary"`` (eq. 18), ``"kinematic"`` (the robot's eq. 13 or
+    QP) and ``"compensation"`` (eq. 20, 25, on that layer's command; it adapts from call to
+    call as in a run).
+    """
+    from mobman.control.kinematic.base import KinematicTask
+
+    model, secondary, kin, comp = rc.model, rc.secondary, rc.kinematic, rc.compensation
+    ks = model.kinematics(q)
+    lam = secondary.compute(q, None).copy()
+    task = KinematicTask(ks.h + np.asarray(TARGET_OFFSET), np.zeros(3), lam)
+    v_c = kin.compute(ks, q, v, task, dt)
+    return {
+        "kinematics": lambda: model.kinematics(q),
+        "secondary": lambda: secondary.compute(q, None),
+        "kinematic": lambda: kin.compute(ks, q, v, task, dt),
+        "compensation": lambda: comp.compute(q, v, v_c),
+    }
 
 
 def recorded_team(n: int = 3, steps: int = 500) -> tuple[Any, list, list, list]:
