@@ -157,6 +157,28 @@ def test_summarize_statistics() -> None:
         summarize([])
 
 
+def test_time_pair_interleaves_the_samples(monkeypatch) -> None:
+    """The two calls' samples alternate (a b, b a, ...) and each pair's ratio is b over a, on
+    a clock that advances by a fixed amount per call of each.
+    """
+    from mobman.experiments import bench_timers
+
+    now, order = [0.0], []
+
+    def fn(name, cost):
+        def call():
+            order.append(name)
+            now[0] += cost
+        return call
+
+    monkeypatch.setattr(bench_timers, "_clock", lambda: now[0])
+    a, b, ratio = bench_timers.time_pair_us(fn("a", 2e-6), fn("b", 1e-6), 2, 4, warmup=0)
+    assert "".join(order) == "aabb" "bbaa" "aabb" "bbaa"
+    assert a["median"] == pytest.approx(2.0) and b["median"] == pytest.approx(1.0)
+    assert a["n"] == b["n"] == ratio["n"] == 4
+    assert ratio["median"] == pytest.approx(0.5) and ratio["max"] == pytest.approx(0.5)
+
+
 @pytest.mark.parametrize("n", [3, 4, 7])
 def test_formation_scenario_starts_on_the_desired_strip(n) -> None:
     from mobman.experiments.runner import build_simulation
@@ -201,3 +223,55 @@ def test_callgrind_counts_of_both_team_sizes_give_their_ratios(quick_json) -> No
     assert vals["callgrind_team_step_over_floor_n30"] == 3.6
     text = format_report(res)
     assert "callgrind (n = 3, 30 steps)" in text and "callgrind (n = 30, 3 steps)" in text
+
+
+def test_robot_step_calls_run_the_layers_one_by_one() -> None:
+    """The bench's per-robot step gives the v_ref of the robot's layers called by hand, and
+    its reset restores the compensation's estimates.
+    """
+    import numpy as np
+
+    from mobman.control.kinematic.base import KinematicTask
+    from mobman.experiments.bench_layers import TARGET_OFFSET, robot_step_calls
+    from mobman.experiments.bench_runs import experiment1
+    from mobman.experiments.build import build_team
+
+    team = build_team(experiment1(0.1))
+    rc = team.robots[0]
+    q, v = rc.model.home.copy(), np.full(rc.model.nv, 0.05)
+    calls = robot_step_calls(rc, q, v, 0.01)
+    assert "pinv" in calls
+    chi0 = rc.compensation.chi_hat.copy()
+    got = calls["pinv"]()
+    calls["pinv"].reset()
+    np.testing.assert_array_equal(rc.compensation.chi_hat, chi0)
+    ks = rc.model.kinematics(q)
+    task = KinematicTask(ks.h + np.asarray(TARGET_OFFSET), np.zeros(3),
+                         rc.secondary.compute(q, None))
+    want = rc.compensation.compute(q, v, rc.kinematic.compute(ks, q, v, task, 0.01))
+    np.testing.assert_array_equal(got, want)
+    rc.compensation.reset()
+
+
+def test_robot_layer_calls_are_the_layers_alone() -> None:
+    """Each layer of the per-robot step alone: the kinematics pass at q, Lambda of eq. 18,
+    the robot's eq. 13 and the compensation on that command.
+    """
+    import numpy as np
+
+    from mobman.experiments.bench_layers import robot_layer_calls
+    from mobman.experiments.bench_runs import experiment1
+    from mobman.experiments.build import build_team
+
+    team = build_team(experiment1(0.1))
+    rc = team.robots[0]
+    q, v = rc.model.home.copy(), np.full(rc.model.nv, 0.05)
+    calls = robot_layer_calls(rc, q, v, 0.01)
+    assert list(calls) == ["kinematics", "secondary", "kinematic", "compensation"]
+    np.testing.assert_array_equal(calls["kinematics"]().h, rc.model.kinematics(q).h)
+    np.testing.assert_array_equal(calls["secondary"](), rc.secondary.compute(q, None))
+    v_c = calls["kinematic"]()
+    assert v_c.shape == (rc.model.nv,) and np.all(np.isfinite(v_c))
+    v_ref = calls["compensation"]()
+    assert v_ref.shape == (rc.model.nv,) and np.all(np.isfinite(v_ref))
+    rc.compensation.reset()
