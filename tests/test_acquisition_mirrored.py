@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import mobman
-from mobman.control.acquisition import unfold_spacing, unfold_waypoints
+from mobman.control.acquisition import turn_legs, unfold_spacing, unfold_waypoints
 from mobman.control.formation import Formation, strip_handedness
 from mobman.control.planning import shape_names
 from mobman.experiments.build import build_simulation
@@ -92,8 +92,9 @@ def _check_acquired_and_tracked(sim, res, s, mirrored: bool):
     assert gaps.min() > 0.0
     acq = team.acquisition
     assert s["acquisition_time_s"] > 0.0 and not acq.active
-    if mirrored:
-        assert len(acq.waypoints) == 3
+    if mirrored:  # start, grown, turned over; then the car-like robots' turns
+        carlike = [m.platform.kind == "carlike" for m in models]
+        assert len(acq.waypoints) == 3 or (len(acq.waypoints) > 3 and any(carlike))
     # within the limits: every servo reference inside its envelope, and no measured velocity
     # far beyond its limit (the servo overshoots a reference at the limit a little)
     sa = s["safety"]
@@ -188,6 +189,7 @@ def _partly_mirrored(names, mirrored, **kw):
           f"{kw.get('engine', 'pinocchio')}: acquired in {s['acquisition_time_s']:.1f} s, "
           f"smallest gap {gap:.3f} m, error after the transient "
           f"{s['task']['max_error_after_transient']}")
+    return sim, s
 
 
 @pytest.mark.parametrize("n", [4, 6])
@@ -241,6 +243,48 @@ def test_partly_mirrored_waypoints_move_robots_across_without_meeting(n):
 ])
 def test_partly_mirrored_teams_are_acquired_then_track(names, mirrored, method, engine):
     _partly_mirrored(names, mirrored, duration=110.0, method=method, engine=engine)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["pinv", "qp"])
+def test_a_carlike_robot_that_moves_across_turns_toward_its_vertex(method):
+    """Only the car-like robot on the wrong side of its anchors' line: it moves across along
+    its heading, then turns on its arc (waypoints after the move across) until it faces its
+    end-effector's point at the plan's start, and the team is acquired without contact."""
+    names = ["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"]
+    sim, s = _partly_mirrored(names, (3,), duration=150.0, method=method)
+    w = sim.team.acquisition.waypoints
+    assert len(w) > 3
+    moving = [k for k in range(len(names)) if np.any(w[3][k] != w[2][k])]
+    assert moving == [3]  # the others wait while it turns
+
+
+def test_a_carlike_robot_turns_toward_its_target_on_its_radius():
+    """The turn's waypoints lie on one circle of the given radius, tangent to the move across
+    at its end, and its last tangent points at the target; the other robots stay."""
+    hand = strip_handedness(6)
+    moved = np.array([[1.6 * k, 0.0 if k % 2 else 1.44, 0.8] for k in range(6)])
+    grown = moved.copy()
+    grown[3, 1] += 1.0  # robot 3 moved across toward -y, to (4.8, 0)
+    target = moved[:, :2].copy()
+    target[3] = (7.0, -2.0)
+    radii = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    legs = turn_legs(grown, moved, target, radii, np.full((6, 6), 0.5), hand)
+    assert len(legs) >= 2
+    pts = np.array([w[3, :2] for w in legs])
+    c = np.array([5.8, 0.0])  # left of the way down (-y) at (4.8, 0), radius 1
+    np.testing.assert_allclose(np.linalg.norm(pts - c, axis=1), 1.0, atol=1e-12)
+    for w in legs:
+        np.testing.assert_array_equal(np.delete(w, 3, axis=0), np.delete(moved, 3, axis=0))
+        assert Formation(6).handedness_of(w.ravel()) == hand
+    p = pts[-1]
+    tangent = np.array([-(p - c)[1], (p - c)[0]])  # counter-clockwise
+    to_target = target[3] - p
+    assert abs(tangent[0] * to_target[1] - tangent[1] * to_target[0]) < 1e-9
+    assert tangent @ to_target > 0.0
+    # too close to a team-mate: no turn
+    assert turn_legs(grown, moved, target, radii, np.full((6, 6), 3.0), hand) == []
+
 
 
 @pytest.mark.slow

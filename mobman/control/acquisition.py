@@ -56,7 +56,8 @@ from mobman.control.formation.kinematics import structure_variables, wrap_angle
 from mobman.control.planning import PlanSample
 from mobman.errors import FormationError
 
-__all__ = ["FormationAcquisition", "rearranged_normals", "unfold_spacing", "unfold_waypoints"]
+__all__ = ["FormationAcquisition", "rearranged_normals", "turn_legs", "unfold_spacing",
+           "unfold_waypoints"]
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
@@ -150,6 +151,73 @@ def unfold_waypoints(points: np.ndarray, spacing: np.ndarray, toward: np.ndarray
     return grown, min(options, key=lambda o: o[0])[1]
 
 
+def turn_legs(grown: np.ndarray, moved: np.ndarray, targets: np.ndarray,
+              radii_m: np.ndarray, spacing: np.ndarray,
+              hand: tuple[int, ...]) -> list[np.ndarray]:
+    """Waypoints after the move across that turn each car-like robot toward its target.
+
+    A car-like platform moves its end-effector across along its heading, and then faces
+    along that move, often across the way the move in structure variables takes its
+    end-effector next (sideways to its heading, which it cannot follow). Robot ``k`` with a
+    turning radius ``radii_m[k] > 0`` [m] that moved across (its ``moved`` point differs
+    from its ``grown`` one) drives on, alone, along an arc of that radius that leaves the
+    move across's line tangentially and ends where its tangent points at ``targets[k]`` (its
+    end-effector's point at the plan's start, (n, 2 or 3) [m]), in chords of at most
+    22.5 degrees. The arc is taken only when every chord point keeps the robot's spacing to
+    every other end-effector and every prism's handedness stays ``hand``.
+
+    Returns:
+        the extra waypoints, each (n, 3) like ``moved`` (empty when no robot turns).
+
+    """
+    legs: list[np.ndarray] = []
+    last = np.array(moved, dtype=float)
+    n = last.shape[0]
+    for k in range(n):
+        R = float(radii_m[k])
+        step = last[k, :2] - grown[k, :2]
+        if R <= 0.0 or float(np.linalg.norm(step)) <= 1e-9:
+            continue
+        v = step / np.linalg.norm(step)
+        m, t = last[k, :2], np.asarray(targets[k], dtype=float)[:2]
+        side = 1.0 if v[0] * (t - m)[1] - v[1] * (t - m)[0] >= 0.0 else -1.0
+        c = m + side * R * np.array([-v[1], v[0]])
+        D = float(np.linalg.norm(t - c))
+        if D <= R * (1.0 + 1e-6):
+            continue
+        base = math.atan2(t[1] - c[1], t[0] - c[0])
+        half = math.acos(R / D)
+        end = None
+        for phi in (base + half, base - half):
+            p = c + R * np.array([math.cos(phi), math.sin(phi)])
+            vel = side * np.array([-(p - c)[1], (p - c)[0]])
+            if vel @ (t - p) > 0.0:
+                end = phi
+        if end is None:
+            continue
+        phi0 = math.atan2(m[1] - c[1], m[0] - c[0])
+        sweep = (end - phi0) % (2.0 * math.pi) if side > 0 else -((phi0 - end) % (2.0 * math.pi))
+        chords = max(1, math.ceil(abs(sweep) / (math.pi / 8.0)))
+        pts = []
+        ok = True
+        for i in range(1, chords + 1):
+            phi = phi0 + sweep * i / chords
+            w = last.copy()
+            w[k, :2] = c + R * np.array([math.cos(phi), math.sin(phi)])
+            gaps = np.linalg.norm(w[:, :2] - w[k, :2], axis=1)
+            _, signs = structure_variables(np.ascontiguousarray(
+                np.column_stack([w[:, :2], np.zeros(n)])))
+            if (any(gaps[j] < spacing[k, j] for j in range(n) if j != k)
+                    or tuple(int(x) for x in signs) != tuple(hand)):
+                ok = False
+                break
+            pts.append(w)
+        if ok:
+            legs.extend(pts)
+            last = pts[-1]
+    return legs
+
+
 def rearranged_normals(along: np.ndarray, normal: np.ndarray, hand: tuple[int, ...],
                        offset_m: float) -> np.ndarray:
     """New coordinates normal to the hinge for points whose coordinates ``along`` it are kept,
@@ -223,11 +291,15 @@ class FormationAcquisition:
         self._r_d_prev: np.ndarray | None = None
 
     def begin_unfold(self, t: float, points: np.ndarray, spacing: np.ndarray,
-                     toward: np.ndarray, hand: tuple[int, ...] | None = None) -> None:
+                     toward: np.ndarray, hand: tuple[int, ...] | None = None,
+                     targets: np.ndarray | None = None,
+                     turning_radii_m: np.ndarray | None = None) -> None:
         """At the first step, for a start in the mirror arrangement: turn the team over first
         (module doc); ``points`` (n, 3) the end-effectors [m], ``spacing`` and ``toward`` as
         in :func:`unfold_waypoints`; ``hand``: the formation's handedness (None: the mirror
-        of the start's, every prism turned over).
+        of the start's, every prism turned over); ``targets`` (n, 3) the end-effectors'
+        points at the plan's start [m] and ``turning_radii_m`` (n,) the radii the car-like
+        robots turn on after moving across (0: not car-like; :func:`turn_legs`).
         """
         P = np.array(points, dtype=float).reshape(-1, 3)
         grown, turned = unfold_waypoints(P, spacing, toward, hand)
@@ -235,6 +307,8 @@ class FormationAcquisition:
         self.unfolded = False
         self._t0 = self._t_last = float(t)
         self._legs = [P, grown, turned]
+        if targets is not None and turning_radii_m is not None and hand is not None:
+            self._legs += turn_legs(grown, turned, targets, turning_radii_m, spacing, hand)
         self._leg_T = [PEAK_RATE * float(np.max(np.linalg.norm(b[:, :2] - a[:, :2], axis=1)))
                        / self.speed_m_s for a, b in zip(self._legs[:-1], self._legs[1:],
                                                         strict=True)]

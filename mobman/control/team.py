@@ -825,8 +825,11 @@ class TeamController:
             margin = (DEFAULT_MARGIN_M if self.safety_filter is None
                       else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
+            targets = formation.inverse(r_d0).reshape(self.n, 3)
+            radii = np.array([2.0 * m.platform.wheelbase / math.tan(m.platform.max_steer)
+                              if m.platform.kind == "carlike" else 0.0 for m in self.models])
             acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2],
-                             tuple(formation.handedness))
+                             tuple(formation.handedness), targets, radii)
             return
         acq.begin(t, r, r_d0, formation.angle_mask)
 
