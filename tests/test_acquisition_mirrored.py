@@ -246,13 +246,18 @@ def test_partly_mirrored_teams_are_acquired_then_track(names, mirrored, method, 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["pinv", "qp"])
-def test_a_carlike_robot_that_moves_across_turns_toward_its_vertex(method):
-    """Only the car-like robot on the wrong side of its anchors' line: it moves across along
-    its heading, then turns on its arc (waypoints after the move across) until it faces its
+@pytest.mark.parametrize("mirrored, method, engine", [
+    ((3,), "pinv", "pinocchio"),
+    ((3,), "qp", "pinocchio"),
+    ((3,), "pinv", "mujoco"),
+    ((3, 5), "qp", "pinocchio"),
+])
+def test_a_carlike_robot_that_moves_across_turns_toward_its_vertex(mirrored, method, engine):
+    """The car-like robot on the wrong side of its anchors' line: it moves across along its
+    heading, then turns on its arc (waypoints after the move across) until it faces its
     end-effector's point at the plan's start, and the team is acquired without contact."""
     names = ["tiago", "paper", "panda-omni", "kinova-carlike", "paper", "z1-omni"]
-    sim, s = _partly_mirrored(names, (3,), duration=150.0, method=method)
+    sim, s = _partly_mirrored(names, mirrored, duration=150.0, method=method, engine=engine)
     w = sim.team.acquisition.waypoints
     assert len(w) > 3
     moving = [k for k in range(len(names)) if np.any(w[3][k] != w[2][k])]

@@ -35,7 +35,9 @@ A start with only some prisms mirrored (a chain of four or more robots) grows in
 (along the direction ``u`` of the shortest move) and then, instead of turning over, moves each
 robot that is on the wrong side of the line through its two anchor robots across it, normal to
 ``u`` (:func:`rearranged_normals`): the paths are parallel as in the turn-over, and each pair
-keeps its spacing along ``u``.
+keeps its spacing along ``u``. A car-like robot that moved across then faces along that move,
+and cannot go sideways to it: alone, it drives on along an arc of twice its smallest turning
+radius until it faces its end-effector's point at the plan's start (:func:`turn_legs`).
 
 Each end-effector follows its straight segments with the minimum-jerk profile above, at most
 ``speed_m_s`` fast, and the velocity reference ``x_d_dot + K1 tanh(K2 (x_d - x))`` (eq. 7 with
