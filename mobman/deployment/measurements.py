@@ -75,12 +75,19 @@ def rtf(args: argparse.Namespace) -> None:
     """Real-time factor against robots per process: the ten-robot example, and a generated
     chain of prisms for larger teams (``mobman.experiments.bench_runs.formation_scenario``);
     the CPU time per round of every node, and the real-time factor it allows at most on two
-    idle cores (two cores give 2 x 10 ms of CPU per 10 ms control period).
+    idle cores (two cores give 2 x 10 ms of CPU per 10 ms control period). A short untimed
+    deployment runs first, so that no row pays for the kernels' first compilation.
     """
     from mobman.experiments.bench_runs import formation_scenario
     from mobman.experiments.run_folder import scenario_toml
     from mobman.experiments.scenario_schema import SCHEMA
 
+    # One short deployment first, not timed: the first run of a checkout compiles the
+    # compiled kernels in its nodes (they then load from Numba's cache), which would be
+    # charged to the first row.
+    run(ROOT / "examples" / "ten_robots.toml", Path(args.out) / "warm-up",
+        ["duration=0.2", "deployment.robots_per_process=10",
+         "deployment.startup_timeout_s=1200"])
     print(f"load average before: {os.getloadavg()}")
     print("| robots | robots per process | processes | real-time factor | round median "
           "[ms] | round p99 [ms] | CPU per round [ms] | plant [ms] | formation [ms] | "
