@@ -307,3 +307,18 @@ def test_turned_and_moved_teams_are_acquired_then_tracked(names, turn, shift, me
     print(f"{len(names)} robots turned by {turn} deg, moved by {shift} ({method}): acquired "
           f"in {s['acquisition_time_s']:.1f} s, smallest gap {gap:.3f} m, error after the "
           f"transient {s['task']['max_error_after_transient']}")
+
+
+def test_the_smallest_turning_radius_is_the_bicycle_models():
+    """A car-like platform turns its rear axle on wheelbase / tan(max_steer) at full lock (the
+    radius its turn after moving across is built on); the others turn in place."""
+    from mobman.robots.platforms import Platform
+
+    car = Platform("carlike", wheelbase=0.4, max_steer=0.5)
+    assert car.min_turning_radius_m == pytest.approx(0.4 / math.tan(0.5), rel=1e-15)
+    # the path the integrator drives at full lock: the rear axle's distance from the centre
+    q = car.integrate(np.array([0.0, 0.0, 0.0, 0.5]), np.array([0.2, 0.0]), 1.0)
+    centre = np.array([0.0, car.min_turning_radius_m])
+    assert np.linalg.norm(q[:2] - centre) == pytest.approx(car.min_turning_radius_m, rel=1e-6)
+    assert Platform("unicycle").min_turning_radius_m == 0.0
+    assert Platform("omni").min_turning_radius_m == 0.0

@@ -826,8 +826,7 @@ class TeamController:
                       else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
             targets = formation.inverse(r_d0).reshape(self.n, 3)
-            radii = np.array([2.0 * m.platform.wheelbase / math.tan(m.platform.max_steer)
-                              if m.platform.kind == "carlike" else 0.0 for m in self.models])
+            radii = np.array([2.0 * m.platform.min_turning_radius_m for m in self.models])
             acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2],
                              tuple(formation.handedness), targets, radii)
             return

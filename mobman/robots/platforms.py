@@ -82,6 +82,15 @@ class Platform:
         }[self.kind]
 
     @property
+    def min_turning_radius_m(self) -> float:
+        """The smallest radius the rear axle turns on [m]: ``wheelbase / tan(max_steer)`` for a
+        car-like platform, 0 for the others (they turn in place).
+        """
+        if self.kind != "carlike":
+            return 0.0
+        return self.wheelbase / math.tan(self.max_steer)
+
+    @property
     def code(self) -> int:
         """The kind as the kernels' integer code (:data:`KIND_CODE`)."""
         return KIND_CODE[self.kind]
