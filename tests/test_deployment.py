@@ -448,6 +448,21 @@ def test_late_and_lost_messages_are_counted_and_the_last_one_held(tmp_path):
     assert s["completed"] and np.isfinite(list(s["formation_error"]["rms"].values())).all()
 
 
+def test_a_plant_waiting_out_lost_frames_is_heard_by_every_node(tmp_path):
+    """Lost state frames leave the formation node without a frame for two deadlines in a row
+    (the plant waits out the references, then the commands): longer than the silence after
+    which a node counts the plant as lost. The plant's heartbeats reach every node, so no node
+    is lost and the run completes."""
+    out = tmp_path / "silent"
+    rc, log = _mobman_run(out, EXP1, "duration=0.5", "network.loss=0.3",
+                          "deployment.deadline_s=0.2", "deployment.lost_after_s=0.3")
+    s = _summary(out)
+    net = s["network"]
+    assert net["senders"]["testsilent/state/formation"]["dropped"] > 5  # the case is real
+    assert rc == 0 and net["lost_nodes"] == [], (log, net["lost_nodes"])
+    assert s["completed"]
+
+
 def test_killed_robot_node_stops_the_team_within_the_documented_time(tmp_path):
     import signal
     import time

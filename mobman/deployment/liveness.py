@@ -38,15 +38,21 @@ class Liveness:
     Args:
         senders: the node's other senders: no heartbeat while one of them sent within the
             period.
+        audiences: the readers the heartbeat is addressed to (``<prefix>/heartbeat/<a>``, the
+            plant node's: the formation and robot nodes read only the frames sent to them),
+            or none: on ``<prefix>/heartbeat/<node>``, which the plant node reads.
 
     """
 
     def __init__(self, session: Any, prefix: str, node: str, period_s: float,
-                 senders: Sequence[Sender] = ()) -> None:
+                 senders: Sequence[Sender] = (), audiences: Sequence[str] = ()) -> None:
         self.node = node
         self._senders = senders
         self._token = session.liveliness().declare_token(key(prefix, "alive", node))
-        self._hb = Sender(session, key(prefix, "heartbeat", node))
+        # on <prefix>/heartbeat/<node>, or on <prefix>/heartbeat/<audience> for each of
+        # ``audiences``: where nodes that read only the frames sent to them hear it
+        self._hbs = [Sender(session, key(prefix, "heartbeat", to))
+                     for to in (audiences or (node,))]
         self._stop = threading.Event()
         self._period = float(period_s)
         self._thread = threading.Thread(target=self._beat, name=f"{node}-heartbeat",
@@ -64,8 +70,9 @@ class Liveness:
                 continue
             wait = period
             try:
-                self._hb.send(Message("heartbeat", seq, 0.0, self.node,
-                                      {"node": self.node, "period_s": self._period}))
+                for hb in self._hbs:
+                    hb.send(Message("heartbeat", seq, 0.0, self.node,
+                                    {"node": self.node, "period_s": self._period}))
             except Exception:  # noqa: BLE001 - the session is closing
                 return
             seq += 1
@@ -74,7 +81,7 @@ class Liveness:
         """Stop the heartbeat and withdraw the token."""
         self._stop.set()
         self._thread.join(timeout=2.0)
-        for undeclare in (self._hb.undeclare, self._token.undeclare):
+        for undeclare in (*(hb.undeclare for hb in self._hbs), self._token.undeclare):
             try:
                 undeclare()
             except Exception:  # noqa: BLE001 - the session may be closed already

@@ -98,7 +98,7 @@ class PlantLink(Node):
         from mobman.deployment.liveness import Liveness
 
         self.liveness = Liveness(self.session, self.prefix, PLANT, self.config.heartbeat_s,
-                                 self._senders)
+                                 self._senders, audiences=(FORMATION, ROBOTS))
         self.watch.lost_after_s = timeout_s  # until the first step is done (kernels load)
         end = time.perf_counter() + timeout_s
         w = self.watch
