@@ -176,3 +176,21 @@ def test_bad_teammate_gap_is_refused():
     for bad in (-0.1, math.nan, "0.1", True):
         with pytest.raises(ScenarioError, match="teammate_gap"):
             PlatformAvoidance(model, None, teammate_gap=bad)
+
+
+def test_a_held_team_names_what_holds_it_not_a_step_when_the_way_cleared():
+    """Robot 1 at the stop distance holds the team; one step in which its clearance is large
+    (the filter let go for a moment) and robot 0 is nearest does not make robot 0 the cause
+    while sigma is still below STALLED_SIGMA; robot 1's hold by the filter is kept with it."""
+    g = SafetyGovernor(slow_distance=0.08, stop_distance=0.03, resume_rate=0.5)
+    for k in range(10):
+        s = g.update(0.01 * k, 0.01, np.array([0.5, 0.03, 0.9]), held=(1,))
+        assert s.robot == 1 and s.clearance == 0.03 and s.filter_held
+    s = g.update(0.1, 0.01, np.array([0.5, 0.9, 0.9]))  # the way clears for one step
+    assert 0.0 < s.sigma < STALLED_SIGMA
+    assert (s.robot, s.clearance, s.filter_held) == (1, 0.03, True)
+    s = g.update(0.11, 0.01, np.array([0.02, 0.9, 0.9]))  # robot 0 now asks for a stop
+    assert (s.robot, s.clearance, s.filter_held) == (0, 0.02, False)
+    while s.sigma < STALLED_SIGMA:  # resumed: this step's nearest again
+        s = g.update(g.tau + 0.01, 0.01, np.array([0.5, 0.7, 0.9]))
+    assert (s.robot, s.clearance, s.filter_held) == (0, 0.5, False)

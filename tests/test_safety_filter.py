@@ -487,3 +487,40 @@ def test_adversarial_commands_in_other_random_teams_bring_no_footprints_into_con
     from behind (seeds 32 and 34), packed 0.02 m apart at the start (41), with obstacles
     between team-mates (52)."""
     _adversarial_run(seed, n, engine, duration, **team)
+
+
+def test_a_robot_the_solver_leaves_within_round_off_is_not_held_back():
+    """Two unicycles head on and a third within reach of both, drifting away: the QP over the
+    three returns the third's command within the solver's round-off; it passes bit for bit
+    and is not among the robots held back (the safety governor waits only for those)."""
+    paper = mobman.load_robot("paper")
+    f = SafetyFilter([paper] * 3, margin=0.05, rate=1.0)
+    d = 2 * paper.footprint_radius + 0.3
+    q = [_q(paper, 0, 0, 0), _q(paper, d, 0, math.pi), _q(paper, 0.5 * d, 1.2, math.pi / 2)]
+    u = float(paper.velocity_limit[0])
+    v = [np.r_[u, 0.0, np.zeros(paper.n_arm)], np.r_[u, 0.0, np.zeros(paper.n_arm)],
+         np.r_[0.3, 0.1, np.zeros(paper.n_arm)]]
+    out, state = f.filter(q, v)
+    assert state.active and state.robots == (0, 1)
+    assert out[2] is v[2]
+
+
+def test_a_change_below_the_held_share_changes_the_command_but_holds_no_robot():
+    """A command the barrier trims by less than HELD_SHARE of the limit is trimmed (the
+    guarantee), and the robot is not held back (no stop of the trajectory for it)."""
+    from mobman.control.safety_filter import HELD_SHARE
+
+    paper = mobman.load_robot("paper")
+    f = SafetyFilter([paper] * 2, margin=0.05, rate=1.0, response_s=0.0)
+    gap = 0.3
+    d = 2 * paper.footprint_radius + gap
+    q = [_q(paper, 0, 0, 0), _q(paper, d, 0, math.pi)]
+    h = gap - 0.05
+    lim = float(paper.velocity_limit[0])
+    over = 0.5 * HELD_SHARE * lim  # u_1 + u_2 = rate h + over: each trimmed by over / 2
+    v = [np.r_[h / 2 + over / 2, 0.0, np.zeros(paper.n_arm)],
+         np.r_[h / 2 + over / 2, 0.0, np.zeros(paper.n_arm)]]
+    out, state = f.filter(q, v)
+    assert state.active and state.robots == ()
+    assert out[0][0] + out[1][0] == pytest.approx(h, abs=1e-9)
+    assert state.change == pytest.approx(over / 2 / lim, rel=1e-6)

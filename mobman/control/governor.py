@@ -49,11 +49,15 @@ class GovernorState(NamedTuple):
         sigma: the trajectory's speed factor in [0, 1] (1: the planned speed, 0: stopped).
         tau: the planning time reached [s] (the time the desired trajectory is sampled at).
         clearance: the smallest platform clearance of the team this step [m] (inf: nothing
-            seen).
+            seen); while the team is held below ``STALLED_SIGMA``, the clearance that holds
+            it: the one of the last step that asked for less than ``STALLED_SIGMA`` (a step in
+            which the way cleared for a moment does not make it the cause).
         robot: the index of the robot with that clearance (-1: none).
         stopped_s: how long the team has been held below ``STALLED_SIGMA`` without a break
             [s].
         blocked: True once ``stopped_s`` exceeds the blocked timeout.
+        filter_held: that robot's clearance was the one the safety filter held it at (it held
+            the robot back in the previous step; :meth:`SafetyGovernor.update` ``held``).
 
     """
 
@@ -63,6 +67,7 @@ class GovernorState(NamedTuple):
     robot: int
     stopped_s: float
     blocked: bool
+    filter_held: bool = False
 
 
 #: a named tuple from a tuple of its fields, without the constructor's Python frame
@@ -100,14 +105,19 @@ class SafetyGovernor:
         self.stopped_s = 0.0
         self.slowed_time_s = 0.0  #: total time with 0 < sigma < 1 [s]
         self.stopped_time_s = 0.0  #: total time with sigma = 0 [s]
+        #: while held below ``STALLED_SIGMA``: (robot, clearance [m], held by the filter) of
+        #: the last step whose clearance asked for less than that
+        self._hold: tuple[int, float, bool] | None = None
 
-    def update(self, t: float, dt: float, clearances: np.ndarray) -> GovernorState:
+    def update(self, t: float, dt: float, clearances: np.ndarray,
+               held: tuple[int, ...] = ()) -> GovernorState:
         """One control step: the new sigma and planning time from the team's clearances.
 
         Args:
             t: the step's time [s] (the first call starts ``tau`` there).
             dt: the time since the previous step [s].
             clearances: (n,) each robot's smallest clearance this step [m] (inf: none).
+            held: the robots whose clearance is the one the safety filter held them at.
 
         """
         k = int(clearances.argmin())
@@ -126,5 +136,14 @@ class SafetyGovernor:
             self.slowed_time_s += dt
         self.stopped_s = self.stopped_s + dt if sigma < STALLED_SIGMA else 0.0
         self.sigma = sigma
-        return _named(GovernorState, (sigma, self.tau, c, k if c < math.inf else -1,
-                                      self.stopped_s, self.stopped_s > self.blocked_timeout))
+        robot = k if c < math.inf else -1
+        if sigma >= STALLED_SIGMA:
+            self._hold = None
+        elif target < STALLED_SIGMA or self._hold is None:
+            self._hold = (robot, c, robot in held)
+        if self._hold is not None:  # what holds the team, not this step's nearest
+            robot, c, by_filter = self._hold
+        else:
+            by_filter = robot in held
+        return _named(GovernorState, (sigma, self.tau, c, robot, self.stopped_s,
+                                      self.stopped_s > self.blocked_timeout, by_filter))

@@ -74,6 +74,13 @@ SHARE_FLOOR = 0.1
 #: relative weight of the barrier slack against the commands' change (large: a barrier gives way
 #: only when it cannot hold)
 SLACK_WEIGHT = 1e6
+#: a change of a command below this share of its velocity limit is the QP solver's round-off,
+#: not a change (the command passes as it was)
+ROUNDOFF = 1e-9
+#: a robot whose command the filter changes by more than this share of a velocity limit is
+#: held back, and the safety governor waits for it; a smaller change is left to the kinematic
+#: law (eq. 13 with K = 1 /s answers it with about 1 cm of formation error at a 1 m/s limit)
+HELD_SHARE = 0.01
 
 
 @resolved_fields
@@ -85,7 +92,8 @@ class FilterState(NamedTuple):
         barriers: the barriers near enough to be checked this step.
         min_barrier: the smallest barrier value ``h`` this step [m] (inf: none near).
         change: the largest change of a command, relative to its velocity limit.
-        robots: the indices of the robots whose commands it changed.
+        robots: the indices of the robots it held back: their commands changed by more
+            than ``HELD_SHARE`` of a velocity limit (the safety governor waits for them).
 
     """
 
@@ -295,18 +303,24 @@ class SafetyFilter:
             self._memory[i, : len(zi)] = zi
         out = list(v_c)
         change = 0.0
-        changed = []
+        held = []
         for i, zi in sorted(z.items()):
-            if np.array_equal(zi, z_c[i]):
-                continue
             vi = np.array(v_c[i], dtype=float)
-            vi[list(self.cols[i])] = zi
-            change = max(change, float(np.max(np.abs(zi - z_c[i]) / self.limits[i])))
+            cols = list(self.cols[i])
+            if np.array_equal(zi, vi[cols]):
+                continue
+            vi[cols] = zi
             out[i] = vi
-            changed.append(i)
+            # the filter's own change, beyond bounding the command to its speed range
+            share = float(np.max(np.abs(zi - z_c[i]) / self.limits[i]))
+            change = max(change, share)
+            if share > HELD_SHARE:
+                held.append(i)
+        if all(a is b for a, b in zip(out, v_c, strict=True)):  # held within round-off
+            return out, _named(FilterState, (False, count, hmin, 0.0, ()))
         self.active_steps += 1
         self.max_change = max(self.max_change, change)
-        return out, FilterState(True, count, hmin, change, tuple(changed))
+        return out, FilterState(True, count, hmin, change, tuple(held))
 
     def _solve(self, rows: list, z_c: dict[int, np.ndarray],
                speed: np.ndarray | None = None) -> dict[int, np.ndarray]:
@@ -354,6 +368,10 @@ class SafetyFilter:
             self.fallbacks += 1  # stop every involved platform's translation: always safe
             x = np.zeros(nz)
         x = np.clip(x[:nz], low, lim)
+        # a command the solver returns within its round-off is the command itself: the robot
+        # was not held back (the governor waits for the robots the filter holds)
+        scale = np.concatenate([self.limits[i] for i in robots])
+        x = np.where(np.abs(x - zc) <= ROUNDOFF * scale, zc, x)
         return {i: x[offset[i] : offset[i] + len(self.cols[i])] for i in robots}
 
 

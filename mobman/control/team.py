@@ -781,7 +781,8 @@ class TeamController:
             if not unfolding:
                 plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
         else:
-            gov = self.governor.update(t, dt, self._held_by_filter(clearance))
+            gov = self.governor.update(t, dt, self._held_by_filter(clearance),
+                                       self._filter_held)
             if acquiring:
                 if not unfolding:
                     plan = acq.sample(gov.sigma, advance)

@@ -71,7 +71,8 @@ class FormationLayers:
             "t_trip": st.t_trip}
         if gov is not None:
             fields.update(tau=gov.tau, clearance=gov.clearance, clearance_robot=gov.robot,
-                          stopped_s=gov.stopped_s, blocked=gov.blocked)
+                          stopped_s=gov.stopped_s, blocked=gov.blocked,
+                          filter_held=gov.filter_held)
         x_d, x_d_dot = cmd.x_d, cmd.x_d_dot
         if self.first_prism_only:  # the later prisms' references come from their robots
             x_d, x_d_dot = x_d[:9], x_d_dot[:9]

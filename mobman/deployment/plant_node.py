@@ -245,7 +245,7 @@ class RemoteTeam:
         if local.governor is not None and "tau" in rf:
             gov = GovernorState(float(rf["sigma"]), float(rf["tau"]), float(rf["clearance"]),
                                 int(rf["clearance_robot"]), float(rf["stopped_s"]),
-                                bool(rf["blocked"]))
+                                bool(rf["blocked"]), bool(rf.get("filter_held", False)))
         self._t_prev = t
         self.k += 1
         return TeamCommand(t, dt, [a.copy() for a in self._v_ref],

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -228,7 +228,10 @@ class Simulation:
         return res
 
     def _blocked_reason(self, cmd: TeamCommand, q: list[np.ndarray]) -> str:
-        """Which robot the safety governor stopped, by what, for how long."""
+        """Which robot the safety governor stopped, by what, for how long: the robot and the
+        clearance that held the team (:class:`mobman.control.governor.GovernorState`), the
+        safety filter's hold named as such.
+        """
         g = cmd.governor
         team = self.team
         robot, clearance = g.robot, g.clearance
@@ -239,27 +242,27 @@ class Simulation:
         label = team.labels[robot]
         av = team.robots[robot].avoidance
         source = None if av is None else av.clearance_source
-        if av is None:  # held by the safety filter: the nearest footprint or obstacle
-            mine = [(gaps[0, c], pair[1] if pair[0] == robot else pair[0])
-                    for c, pair in enumerate(pairs) if robot in pair]
+        # what is nearest to the robot's footprint now: (gap [m], team-mate index or "obstacle m")
+        mine = [(gaps[0, c], pair[1] if pair[0] == robot else pair[0])
+                for c, pair in enumerate(pairs) if robot in pair]
+        by = "safety.stop_distance"
+        if av is None or g.filter_held:  # held by the safety filter: the nearest footprint
             clearance, near = min(mine, key=lambda m: m[0])
-            what = (f"environment.obstacles.{int(near.split()[1])}" if isinstance(near, str)
-                    else f"team-mate {team.labels[near]}") + " (held by the safety filter)"
+            what = _named_near(near, team.labels)
+            margin = team.safety_filter.margin if team.safety_filter is not None else 0.0
+            by = f"held by the safety filter, safety.filter_margin = {margin:g} m"
         elif isinstance(source, tuple):
             what = f"team-mate {team.labels[source[1]]}"
-        else:
+        else:  # a laser return: the obstacle or team-mate nearest to the footprint
             what = "a laser return"
-            mine = [(gaps[0, c], pair[1]) for c, pair in enumerate(pairs)
-                    if pair[0] == robot and isinstance(pair[1], str)]
             if mine:
-                obstacle = int(min(mine)[1].split()[1])  # pairs name it "obstacle m"
-                what = f"environment.obstacles.{obstacle}"
+                what += f" (nearest: {_named_near(min(mine, key=lambda m: m[0])[1], team.labels)})"
         stopped = team.governor.stopped_time_s
         return (f"blocked: the safety governor held the team below "
                 f"{100 * STALLED_SIGMA:.0f} % of its planned speed for {g.stopped_s:.1f} s "
                 f"without a break (safety.blocked_timeout, governor.stalled_s; stopped "
                 f"outright for {stopped:.2f} s in all, governor.stopped_s), {label} "
-                f"{clearance:.3f} m from {what} (safety.stop_distance) at t = {cmd.t:.3f} s")
+                f"{clearance:.3f} m from {what} ({by}) at t = {cmd.t:.3f} s")
 
     def _attach_payload_if_due(self, t: float) -> None:
         p = self.payload
@@ -324,3 +327,12 @@ class Simulation:
         if callable(self_contacts):  # ... and its robots' own bodies against each other
             res.info["self_contacts"] = self_contacts()
         res.info["unresponsive"] = _unresponsive_robots(res, team.models, self.control_dt)
+
+
+def _named_near(near: int | str, labels: Sequence[str]) -> str:
+    """A footprint's neighbour in words: ``environment.obstacles.<m>`` for ``"obstacle m"``
+    (:func:`mobman.world.safety.footprint_gaps`), else the team-mate's label.
+    """
+    if isinstance(near, str):
+        return f"environment.obstacles.{int(near.split()[1])}"
+    return f"team-mate {labels[near]}"
