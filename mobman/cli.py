@@ -113,6 +113,9 @@ def _report_safety(safety: dict) -> bool:
             f"{' / '.join(map(str, c['between']))} from t = {c['t_start']:.2f} to "
             f"{c['t_end']:.2f} s ({1000 * c['max_penetration_m']:.0f} mm deep)"
             for c in collisions[:3]) + " (summary.json safety.collisions)")
+        if "filter" in safety and safety["filter"] is None:
+            print("  the safety filter was off (safety.filter = false): nothing kept the "
+                  "footprints apart whatever the layers above asked")
     for key, what in (("v_ref_envelope_ratio_max", "commanded"), ("velocity_limit_ratio_max",
                                                                   "measured")):
         over = {k: v for k, v in (safety.get(key) or {}).items() if v is not None and v > 1.0}
