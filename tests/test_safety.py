@@ -42,6 +42,7 @@ def test_a_collision_is_reported_and_fails_the_run(tmp_path, capsys):
     assert s["safety"]["min_clearance_m"]["robots"] == pytest.approx(
         -max(c["max_penetration_m"] for c in col))
     assert "COLLISION" in out and "R1 / R2" in out
+    assert "the safety filter was off (safety.filter = false)" in out  # said with the collision
 
 
 def test_allow_collisions_keeps_exit_code_zero(tmp_path):
@@ -123,3 +124,37 @@ def test_a_robot_starting_inside_an_obstacle_is_refused(tmp_path, capsys) -> Non
     assert code == 2
     assert "[robots.2.initial]" in err and "environment.obstacles.0" in err, err
     assert "starts inside" in err
+
+
+#: experiment 2 with a 1.5 m box on R1's path, and with two 0.5 m boxes leaving the team a
+#: 0.9 m gap: the end-effectors (0.35 m high) would be driven through them
+TALL_BOX = ["environment.obstacles=[{kind='box', center=[4.5, 0.0], size=[0.4, 0.4, 1.5], "
+            "yaw=0.4}]", "duration=50"]
+GAP_BOXES = ["environment.obstacles=[{kind='box', center=[5.0, 1.45], size=[1.0, 2.0, 0.5]}, "
+             "{kind='box', center=[5.0, -1.45], size=[1.0, 2.0, 0.5]}]", "duration=60"]
+
+
+@pytest.mark.parametrize("sets, robot, t", [
+    pytest.param(TALL_BOX, "R1", "16.60", marks=pytest.mark.slow), (GAP_BOXES, "R2", "26.00")])
+def test_a_plan_through_an_obstacle_taller_than_the_end_effectors_is_refused(
+        tmp_path, capsys, sets, robot, t) -> None:
+    """The safety filter keeps the footprints off obstacles, not the arms: a desired
+    end-effector path through an obstacle is refused before the run (on MuJoCo such runs
+    pushed arms into the boxes, on the reduced plant they passed unseen)."""
+    argv = ["run", str(EXAMPLES / "paper_experiment2.toml"), "--out", str(tmp_path / "x"),
+            "--quiet"]
+    code = cli.main([*argv, *[a for s in sets for a in ("--set", s)]])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "[environment.obstacles.0]" in err and f"({robot})" in err and f"t = {t} s" in err
+    assert "below its top" in err
+
+
+def test_an_obstacle_below_the_end_effectors_is_accepted() -> None:
+    """The same boxes 0.15 m high (below the 0.35 m end-effectors): the arms pass over."""
+    from mobman.experiments.build import build_simulation
+    from mobman.experiments.scenario import load_scenario
+
+    sets = [GAP_BOXES[0].replace("0.5]", "0.15]"), GAP_BOXES[1]]
+    assert "0.15]" in sets[0]
+    build_simulation(load_scenario(EXAMPLES / "paper_experiment2.toml", sets))

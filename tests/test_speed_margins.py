@@ -87,3 +87,31 @@ def test_the_circle_numbers_are_the_end_effector_speeds():
             plan.sample(t).r_d, plan.sample(t).r_d_dot).reshape(3, 3)[:, :2].T)))
             for t in np.linspace(0.0, 60.0, 1201))
         assert top == pytest.approx(share, abs=1e-3)
+
+
+def _line(v: float, duration: float) -> list[str]:
+    """Experiment 1's robots on a straight line at v [m/s] from the paper's start."""
+    return ['trajectory.kind="line"', "trajectory.start=[3.56, 6.0]",
+            f"trajectory.velocity=[{v}, 0.0]", "trajectory.heading_sign=1.0",
+            f"duration={duration}"]
+
+
+@pytest.mark.parametrize("v, duration, warned", [(0.85, 20.0, True), (0.85, 40.0, False)])
+def test_a_start_error_closed_slower_than_the_transient_is_warned_about(v, duration, warned):
+    """Experiment 1 starts 0.896 m from its formation; on a line at 0.85 m/s its servos have
+    0.102 m/s left to close that: about 8.7 s, longer than a 20 s run's 5 s transient (that
+    run ends 0.052 m off, exit 6), shorter than a 40 s run's 10 s (0.0004 m, exit 0)."""
+    sim = build_simulation(load_scenario(EXP1, _line(v, duration)))
+    mine = [w for w in sim.feasibility_warnings if w.startswith("analysis.transient_s")]
+    assert bool(mine) == warned, mine
+    if warned:
+        assert "0.896 m from its desired formation" in mine[0]
+        assert f"desired {v:.3f} m/s" in mine[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("duration, code", [(20.0, 6), (40.0, 0)])
+def test_the_warned_start_error_is_the_one_the_run_fails_by(tmp_path, duration, code):
+    """The two 0.85 m/s runs above: the warned one exits incomplete, the other does its task."""
+    argv = ["run", EXP1, "--out", str(tmp_path / "x"), "--quiet", "--no-plots", "--no-replay"]
+    assert cli.main([*argv, *[a for s in _line(0.85, duration) for a in ("--set", s)]]) == code

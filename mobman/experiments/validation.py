@@ -260,6 +260,7 @@ def check_scenario_feasibility(
             if sp[i] > worst_ee[i][0]:
                 worst_ee[i] = (float(sp[i]), t)
     check_floor_clearance(z_lo, cfg.analysis.position_tolerance, source)
+    check_end_effectors_clear_obstacles(scenario, robots, plan, formation, grid)
     # heights
     for i, robot in enumerate(robots):
         rng_z = reachable_height_range(robot)
@@ -572,6 +573,55 @@ def check_floor_clearance(z_min: np.ndarray, tolerance_m: float, source: str) ->
                 f"(z = {FLOOR_Z_M:g} m); the end-effector would touch or enter it", source)
 
 
+# ---------------------------------------------------------------------------- obstacles
+def check_end_effectors_clear_obstacles(
+    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+    formation: Formation, grid: np.ndarray,
+) -> None:
+    """Refuse a plan that takes an end-effector through an obstacle: its desired position
+    (eq. 5's inverse of ``r_d(t)``) inside the obstacle's footprint, below its top. The safety
+    filter keeps only the platforms' footprints off the obstacles (the arms are outside it),
+    and no layer may move the end-effector away from its desired path on its own: such a run
+    would drive an arm into the obstacle.
+
+    Args:
+        scenario: the validated scenario (``environment.obstacles`` is read).
+        robots: the robot models, in formation order R1..Rn.
+        plan: the planning layer (desired r_d(t)).
+        formation: the formation (prism): its inverse gives the end-effector positions.
+        grid: the sample times [s] (:func:`time_grid`).
+
+    Raises:
+        ScenarioError: field ``environment.obstacles.<m>``, with the robot, the time, the
+            desired position and the obstacle.
+
+    """
+    from mobman.world.safety import _obstacle_gaps
+
+    cfg = scenario.config
+    obstacles = cfg.environment.obstacle_models()
+    if not obstacles:
+        return
+    n = len(robots)
+    xyz = np.array([formation.inverse(plan.sample(t).r_d).reshape(n, 3) for t in grid.tolist()])
+    described = thaw(cfg.environment.obstacles)
+    for m, ob in enumerate(obstacles):
+        inside = (_obstacle_gaps(xyz[..., :2], np.zeros(n), ob) < 0.0) & (xyz[..., 2] < ob.height)
+        if not inside.any():
+            continue
+        k, i = (int(a[0]) for a in np.nonzero(inside))
+        x, y, z = xyz[k, i].tolist()
+        raise ScenarioError(
+            f"environment.obstacles.{m}",
+            f"the desired end-effector path of {_robot_label(robots[i], i)} goes through "
+            f"this {described[m].get('kind', 'obstacle')} ({ob.height:g} m tall at "
+            f"{list(ob.center)}): at t = {grid[k]:.2f} s it is at ({x:.3f}, {y:.3f}, {z:.3f}) m, "
+            "inside the obstacle's footprint and below its top; the safety filter keeps only "
+            "the platforms off obstacles, so the arm would be driven into it (move the "
+            "obstacle or the trajectory, or make the obstacle lower than the end-effector)",
+            scenario.source)
+
+
 # ---------------------------------------------------------------------------- speed margins
 #: share of the reachable platform speed within which a task is warned about: the kinematic
 #: law needs headroom above the desired motion to correct its errors
@@ -639,6 +689,14 @@ def check_speed_margins(
             if need > worst[i][0]:
                 worst[i] = (need, t, float(sp[i]), w)
     warnings = []
+    transient = float(cfg.analysis.transient_s)
+    early = np.zeros(n)  # each end-effector's fastest desired speed within the transient
+    for t in grid.tolist():
+        if t > transient:
+            break
+        s = plan.sample(t)
+        sp = np.hypot(*formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)[:, :2].T)
+        np.maximum(early, sp, out=early)
     for i, robot in enumerate(robots):
         top = steady_platform_speed(robot, cfg.dynamics.saturate)
         limit = _max_planar_speed(robot)
@@ -659,4 +717,43 @@ def check_speed_margins(
                 f"formation's rotation {w:.3f} rad/s times its arm's reach {reach[i]:.3f} m), "
                 f"{100 * need / top:.1f} % of {held}: less than {100 * SPEED_HEADROOM:.0f} % "
                 "left to correct errors")
+    # the start error, closed at what the slowest servo has left above the desired speed
+    e0 = _start_error(scenario, robots, plan, formation, q0s)
+    left = [steady_platform_speed(r, cfg.dynamics.saturate) - float(v)
+            for r, v in zip(robots, early, strict=True)]
+    i = int(np.argmin(left))
+    if e0 > 0.0 and left[i] > 0.0 and e0 / left[i] > transient:
+        warnings.append(
+            f"analysis.transient_s: the team starts {e0:.3f} m from its desired formation "
+            f"(its largest position or length error); {_robot_label(robots[i], i)}'s servo "
+            f"has {left[i]:.3f} m/s left above the desired {float(early[i]):.3f} m/s of its "
+            f"end-effector, so closing that may take {e0 / left[i]:.1f} s, longer than the "
+            f"{transient:g} s transient: the error after the transient may exceed "
+            "task.tolerance_m")
     return warnings
+
+
+def _start_error(scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+                 formation: Formation, q0s: list[np.ndarray]) -> float:
+    """The largest position or length error [m] of the structure variables (the task's
+    measure) when tracking starts: at the start, or ``settle_position_m`` when the formation
+    acquisition moves the team into its formation first (its thresholds, or a mirrored prism);
+    0 for a flat start (refused elsewhere).
+    """
+    acq = scenario.config.acquisition
+    x0 = np.concatenate([r.ee_position(q) for r, q in zip(robots, q0s, strict=True)])
+    r_d0 = plan.sample(0.0).r_d
+    try:
+        r = formation.forward(x0)
+    except FormationError:
+        return 0.0
+    mask = np.asarray(formation.angle_mask, dtype=bool)
+    delta = r_d0 - r
+    delta[mask] = np.angle(np.exp(1j * delta[mask]))
+    pos = float(np.max(np.abs(delta[~mask]), initial=0.0))
+    if acq.enabled:
+        mirrored = tuple(formation.handedness_of(x0)) != tuple(formation.handedness)
+        if (mirrored or pos > acq.position_threshold_m
+                or np.max(np.abs(delta[mask]), initial=0.0) > acq.angle_threshold_rad):
+            return float(acq.settle_position_m)
+    return pos
