@@ -139,8 +139,8 @@ GAP_BOXES = ["environment.obstacles=[{kind='box', center=[5.0, 1.45], size=[1.0,
 def test_a_plan_through_an_obstacle_taller_than_the_end_effectors_is_refused(
         tmp_path, capsys, sets, robot, t) -> None:
     """The safety filter keeps the footprints off obstacles, not the arms: a desired
-    end-effector path through an obstacle is refused before the run (on MuJoCo such runs
-    pushed arms into the boxes, on the reduced plant they passed unseen)."""
+    end-effector path through an obstacle is refused before the run (on MuJoCo such a run
+    pushes an arm into the box, on the reduced plant nothing would see it)."""
     argv = ["run", str(EXAMPLES / "paper_experiment2.toml"), "--out", str(tmp_path / "x"),
             "--quiet"]
     code = cli.main([*argv, *[a for s in sets for a in ("--set", s)]])

@@ -99,9 +99,9 @@ def _cli(tmp_path, scenario, sets, *flags):
 def test_a_team_held_by_the_filter_is_said_to_be_held_by_it(tmp_path, capsys):
     """Experiment 2 with a 2 cm cylinder on R2's path, too thin for its laser's beams: the
     filter holds R2 off it, the team waits and is blocked. The message names R2 and the
-    cylinder, not the nearest robot of the last step (R1, 0.6 m from R2, was named before:
-    the solver's round-off counted as a hold, and a step in which the way cleared for a
-    moment named whatever was nearest then)."""
+    cylinder: not R1 (0.6 m from every team-mate, whose command the filter's solver returns
+    within round-off), nor whatever is nearest in a step in which the way clears for a
+    moment."""
     sets = ["environment.obstacles=[{kind='cylinder', center=[4.0, 0.6], radius=0.02, "
             "height=0.1}]", "duration=40"]
     code, s = _cli(tmp_path, EXP2, sets)
@@ -114,8 +114,8 @@ def test_a_team_held_by_the_filter_is_said_to_be_held_by_it(tmp_path, capsys):
 @pytest.mark.slow
 def test_a_filter_touch_below_the_held_share_does_not_stop_the_trajectory(tmp_path):
     """The paper's curve twice as fast: the filter trims one command by 1.4e-5 of its limit at
-    the start. That stopped the trajectory for a step and cost 1 s of it in the resume (96.7 %,
-    exit 6); now the run does its task."""
+    the start. Counted as a hold, that would stop the trajectory for a step and cost 1 s of it
+    in the resume (96.7 %, exit 6); the run does its task."""
     sets = ["trajectory.x_speed=0.4", "trajectory.y_angular_frequency=0.2", "duration=30"]
     code, s = _cli(tmp_path, EXP1, sets)
     assert code == 0 and s["task"]["trajectory_fraction"] == 1.0
