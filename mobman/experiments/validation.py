@@ -722,7 +722,11 @@ def check_speed_margins(
     left = [steady_platform_speed(r, cfg.dynamics.saturate) - float(v)
             for r, v in zip(robots, early, strict=True)]
     i = int(np.argmin(left))
-    if e0 > 0.0 and left[i] > 0.0 and e0 / left[i] > transient:
+    top = steady_platform_speed(robots[i], cfg.dynamics.saturate)
+    # warned when the desired speed takes the headroom the correction needs: at rest the
+    # servo would close it within the transient (a transient too short for any speed is the
+    # task outcome's to report)
+    if e0 > 0.0 and left[i] > 0.0 and e0 / left[i] > transient >= e0 / top:
         warnings.append(
             f"analysis.transient_s: the team starts {e0:.3f} m from its desired formation "
             f"(its largest position or length error); {_robot_label(robots[i], i)}'s servo "
