@@ -245,9 +245,13 @@ def check_scenario_feasibility(
     speed_limits = [_max_planar_speed(r) for r in robots]
     worst_centroid = (0.0, 0.0)
     worst_ee = [(0.0, 0.0)] * n
+    xyz: list[np.ndarray] = []  # the desired end-effector positions, when there are obstacles
+    keep = bool(cfg.environment.obstacles)
     for t in grid.tolist():
         s = plan.sample(t)
         _check_shape(formation, t, s.r_d, source)
+        if keep:
+            xyz.append(formation.inverse(s.r_d).reshape(n, 3))
         z = s.r_d[z_idx]
         np.minimum(z_lo, z, out=z_lo)
         np.maximum(z_hi, z, out=z_hi)
@@ -260,7 +264,8 @@ def check_scenario_feasibility(
             if sp[i] > worst_ee[i][0]:
                 worst_ee[i] = (float(sp[i]), t)
     check_floor_clearance(z_lo, cfg.analysis.position_tolerance, source)
-    check_end_effectors_clear_obstacles(scenario, robots, plan, formation, grid)
+    if xyz:
+        check_end_effectors_clear_obstacles(scenario, robots, grid, np.array(xyz))
     # heights
     for i, robot in enumerate(robots):
         rng_z = reachable_height_range(robot)
@@ -575,8 +580,7 @@ def check_floor_clearance(z_min: np.ndarray, tolerance_m: float, source: str) ->
 
 # ---------------------------------------------------------------------------- obstacles
 def check_end_effectors_clear_obstacles(
-    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
-    formation: Formation, grid: np.ndarray,
+    scenario: Scenario, robots: list[MobileManipulator], grid: np.ndarray, xyz: np.ndarray,
 ) -> None:
     """Refuse a plan that takes an end-effector through an obstacle: its desired position
     (eq. 5's inverse of ``r_d(t)``) inside the obstacle's footprint, below its top. The safety
@@ -587,9 +591,9 @@ def check_end_effectors_clear_obstacles(
     Args:
         scenario: the validated scenario (``environment.obstacles`` is read).
         robots: the robot models, in formation order R1..Rn.
-        plan: the planning layer (desired r_d(t)).
-        formation: the formation (prism): its inverse gives the end-effector positions.
         grid: the sample times [s] (:func:`time_grid`).
+        xyz: (len(grid), n, 3) the desired end-effector positions at those times [m] (the
+            formation's inverse of the plan's ``r_d``).
 
     Raises:
         ScenarioError: field ``environment.obstacles.<m>``, with the robot, the time, the
@@ -603,7 +607,6 @@ def check_end_effectors_clear_obstacles(
     if not obstacles:
         return
     n = len(robots)
-    xyz = np.array([formation.inverse(plan.sample(t).r_d).reshape(n, 3) for t in grid.tolist()])
     described = thaw(cfg.environment.obstacles)
     for m, ob in enumerate(obstacles):
         inside = (_obstacle_gaps(xyz[..., :2], np.zeros(n), ob) < 0.0) & (xyz[..., 2] < ob.height)
@@ -677,10 +680,14 @@ def check_speed_margins(
     reach = [arm_reach(r, q) for r, q in zip(robots, q0s, strict=True)]
     fastest = [(0.0, 0.0)] * n  # (end-effector speed, t)
     worst = [(0.0, 0.0, 0.0, 0.0)] * n  # (need, t, ee speed, psi rate)
+    transient = float(cfg.analysis.transient_s)
+    early = np.zeros(n)  # each end-effector's fastest desired speed within the transient
     for t in grid.tolist():
         s = plan.sample(t)
         x_dot = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)
         sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
+        if t <= transient:
+            np.maximum(early, sp, out=early)
         w = abs(float(s.r_d_dot[2]))
         for i in range(n):
             if sp[i] > fastest[i][0]:
@@ -689,14 +696,6 @@ def check_speed_margins(
             if need > worst[i][0]:
                 worst[i] = (need, t, float(sp[i]), w)
     warnings = []
-    transient = float(cfg.analysis.transient_s)
-    early = np.zeros(n)  # each end-effector's fastest desired speed within the transient
-    for t in grid.tolist():
-        if t > transient:
-            break
-        s = plan.sample(t)
-        sp = np.hypot(*formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)[:, :2].T)
-        np.maximum(early, sp, out=early)
     for i, robot in enumerate(robots):
         top = steady_platform_speed(robot, cfg.dynamics.saturate)
         limit = _max_planar_speed(robot)
