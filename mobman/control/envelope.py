@@ -151,29 +151,38 @@ class EnvelopeSupervisor:
         nvs = [len(x) for x in self._limits]
         nqs = [len(x) for x in self._lower]
         nv_max, nq_max = max(nvs, default=0), max(nqs, default=0)
-        # the kernel's integers: every robot's nq and nv, then (quantity code, robot, entry)
-        # of a failed check
-        self._ints = np.zeros(2 * n + 3, dtype=np.int64)
-        self._ints[:n], self._ints[n : 2 * n] = nqs, nvs
-        self._trip_at = self._ints[2 * n :]
-        self._L = np.full((n, nv_max), np.inf)
-        self._LU = np.empty((2, n, nq_max))  # the position limits, lower and upper
+        m = len(self._bound)
+        # the kernel's integers: the sizes (robots, largest nv and nq, entries of r), the
+        # (quantity code, robot, entry) of a failed check, then every robot's nq, nv, number
+        # of estimates at a bound and non-finite flag
+        self._ints = np.zeros(8 + 4 * n, dtype=np.int64)
+        self._ints[:4] = n, nv_max, nq_max, m
+        self._trip_at = self._ints[4:7]
+        self._ints[8 : 8 + n], self._ints[8 + n : 8 + 2 * n] = nqs, nvs
+        # the kernel's numbers, views of one block (_check_team reads them in this order):
+        # the velocity limits, the timers, the position limits, the estimates' times and
+        # counts, the settings, the formation error's start and growth
+        shapes = ((n, nv_max), (2, n, nv_max), (2, n, nq_max), (2, n), (7,), (2, m))
+        self._F = np.zeros(sum(math.prod(sh) for sh in shapes))
+        views, at = [], 0
+        for sh in shapes:
+            views.append(self._F[at : at + math.prod(sh)].reshape(sh))
+            at += math.prod(sh)
+        self._L, self._timers, self._LU, self._AB, self._thresholds, self._EB = views
+        self._L[:] = np.inf
         self._LU[0], self._LU[1] = -np.inf, np.inf
         for i in range(n):
             self._L[i, : nvs[i]] = self._limits[i]
             self._LU[0, i, : nqs[i]] = self._lower[i]
             self._LU[1, i, : nqs[i]] = self._upper[i]
-        self._timers = np.zeros((2, n, nv_max))  # time beyond the ratio [s], velocity / error
+        # time beyond the ratio [s], velocity / error
         self._over_v = [self._timers[0, i, : nvs[i]] for i in range(n)]
         self._over_e = [self._timers[1, i, : nvs[i]] for i in range(n)]
         # per robot: the time with estimates at a bound [s], the number of estimates
-        self._AB = np.zeros((2, n))
         self._AB[1] = n_params
         self._at_bound_t = self._AB[0]
         # the formation error at the first step and its allowed growth, per entry of r
-        self._EB = np.zeros((2, len(self._bound)))
         self._EB[1] = self._bound
-        self._thresholds = np.zeros(7)  # the settings the kernel reads (_check_filled)
         self._thresholds_of: EnvelopeSettings | None = None
         #: the step's inputs as the checks read them: q (n, nq_max), v and v_c (n, nv_max),
         #: estimates at a bound and non-finite flags (n,); :meth:`check` fills them, a caller
@@ -181,8 +190,8 @@ class EnvelopeSupervisor:
         self.Q = np.zeros((n, nq_max))
         self.V = np.zeros((n, nv_max))
         self.VC = np.zeros((n, nv_max))
-        self.at_bound = np.zeros(n, dtype=np.int64)
-        self.nonfinite = np.zeros(n, dtype=np.bool_)
+        self.at_bound = self._ints[8 + 2 * n : 8 + 3 * n]
+        self.nonfinite = self._ints[8 + 3 * n :]  # 1: non-finite
         #: row i of Q, V, VC as robot i's (nq,) and (nv,) views
         self.q_rows = [self.Q[i, : nqs[i]] for i in range(n)]
         self.v_rows = [self.V[i, : nvs[i]] for i in range(n)]
@@ -265,9 +274,7 @@ class EnvelopeSupervisor:
                                    s.at_bound_fraction, s.at_bound_s)
             self._thresholds_of = s
         out = self._trip_at
-        code = _check_team(n, self.Q, self.V, self.VC, self._L, self._LU, self._timers,
-                           self.at_bound, self.nonfinite, self._AB, self._thresholds, dt, r_tilde,
-                           self._EB, self._ints)
+        code = _check_team(n, self.Q, self.V, self.VC, self._F, dt, r_tilde, self._ints)
         if code != _PASS:
             self._report(t, code, int(out[1]), int(out[2]), r_tilde)
 
@@ -360,20 +367,35 @@ _PASS, _NONFINITE, _VELOCITY, _VELOCITY_ERROR, _JOINT_LIMIT, _AT_BOUND, _FORMATI
 
 
 @jit
-def _check_team(n, Q, V, VC, L, LU, timers, at_bound, nonfinite, AB, thresholds, dt, r_tilde,
-                EB, ints) -> int:
+def _check_team(n, Q, V, VC, F, dt, r_tilde, ints) -> int:
     """Every check of a step, robot by robot in order (module doc; a kinematic command with a
     non-finite entry counts as a non-finite servo reference), then the formation error;
     stops at the first failure (later robots' timers do not advance), whose code it
-    returns with ``(code, robot, entry)`` in the last three entries of ``ints`` (the robots'
-    nq, then nv, first); ``LU``: the lower and upper position limits, ``AB``: the times with
-    estimates at a bound and the numbers of estimates, ``EB``: the first step's formation
-    error and its allowed growth, ``thresholds``: the settings (``velocity_ratio``,
-    ``hold_s``, ``velocity_error_ratio``, ``velocity_error_hold_s``, ``joint_limit_margin``,
-    ``at_bound_fraction``, ``at_bound_s``).
+    returns with ``(code, robot, entry)`` in ``ints[4:7]``. ``ints``: the supervisor's
+    robots, largest nv and nq and the entries of r, the failure, then every robot's nq, nv,
+    estimates at a bound and non-finite flag; ``F``: the velocity limits, the timers, the
+    lower and upper position limits, the times with estimates at a bound and the numbers of
+    estimates, the settings (``velocity_ratio``, ``hold_s``, ``velocity_error_ratio``,
+    ``velocity_error_hold_s``, ``joint_limit_margin``, ``at_bound_fraction``,
+    ``at_bound_s``), the first step's formation error and its allowed growth, one after the
+    other (:class:`EnvelopeSupervisor`).
     """
-    m_all = ints.shape[0] - 3
-    nq, nv, out = ints[: m_all // 2], ints[m_all // 2 : m_all], ints[m_all:]
+    m_r, nvm, nqm, m = ints[0], ints[1], ints[2], ints[3]
+    out = ints[4:7]
+    nq, nv = ints[8 : 8 + m_r], ints[8 + m_r : 8 + 2 * m_r]
+    at_bound, nonfinite = ints[8 + 2 * m_r : 8 + 3 * m_r], ints[8 + 3 * m_r : 8 + 4 * m_r]
+    at = 0
+    L = F[at : at + m_r * nvm].reshape((m_r, nvm))
+    at += m_r * nvm
+    timers = F[at : at + 2 * m_r * nvm].reshape((2, m_r, nvm))
+    at += 2 * m_r * nvm
+    LU = F[at : at + 2 * m_r * nqm].reshape((2, m_r, nqm))
+    at += 2 * m_r * nqm
+    AB = F[at : at + 2 * m_r].reshape((2, m_r))
+    at += 2 * m_r
+    thresholds = F[at : at + 7]
+    at += 7
+    EB = F[at : at + 2 * m].reshape((2, m))
     LO, UP = LU[0], LU[1]
     at_bound_t, n_params = AB[0], AB[1]
     e0, bound = EB[0], EB[1]
@@ -383,7 +405,7 @@ def _check_team(n, Q, V, VC, L, LU, timers, at_bound, nonfinite, AB, thresholds,
         a, b = nv[i], nq[i]
         out[1] = i
         out[2] = -1
-        bad = nonfinite[i]
+        bad = nonfinite[i] != 0
         for j in range(a):
             if not math.isfinite(VC[i, j]):
                 bad = True

@@ -39,7 +39,7 @@ from mobman.checks import F64, as_float64
 from mobman.control.acquisition import FormationAcquisition, unfold_spacing
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
-from mobman.control.avoidance.teammates import nearest_teammates
+from mobman.control.avoidance.teammates import nearest_teammates_impl
 from mobman.control.compensation import DynamicCompensation
 from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
@@ -272,12 +272,12 @@ class TeamController:
         self._no_scans = (None,) * self.n
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
+        self._avoids = bool(self._avoiding)
         self._radii = np.array([rc.model.footprint_radius for rc in robots], dtype=float)
-        self._xy = np.empty((n, 2))
-        self._yaw = np.empty(n)
-        self._mate_index = np.empty(n, dtype=np.int64)
-        self._mate_gap = np.empty(n)
-        self._mate_angle = np.empty(n)
+        # the platform poses (x, y, yaw) the input check writes, and every robot's nearest
+        # team-mate (index, gap [m], bearing [rad]) the same kernel finds when one avoids
+        self._poses = np.empty((n, 3))
+        self._mates = np.empty((3, n))
         self._clearance = np.full(n, math.inf)
         models = [rc.model for rc in robots]
         #: the envelope supervisor (:class:`mobman.control.envelope.EnvelopeSupervisor`)
@@ -600,14 +600,15 @@ class TeamController:
         envelope = self.envelope
         # the team's state in one (n, nq_max) and one (n, nv_max) array
         if self._flat_q is not None:  # every robot's row is full: one copy each
-            np.concatenate(qs, out=self._flat_q)
-            np.concatenate(vs, out=self._flat_v)
+            _concat(qs, out=self._flat_q)
+            _concat(vs, out=self._flat_v)
         else:
             q_rows, v_rows = envelope.q_rows, envelope.v_rows
             for i in range(self.n):
                 q_rows[i][:] = qs[i]
                 v_rows[i][:] = vs[i]
-        bad = _check_rows(envelope.Q, envelope.V, self._sizes, self._xy, self._yaw)
+        bad = _check_rows(envelope.Q, envelope.V, self._sizes, self._poses, self._radii,
+                          self._mates, self._avoids)
         if bad >= 0:
             self._not_finite(qs, vs, bad)
         readings = self._scans(scans)
@@ -642,7 +643,7 @@ class TeamController:
                 break
         if in_rows:
             if self._flat_q is not None:
-                np.concatenate(v_cs, out=self._flat_vc)
+                _concat(v_cs, out=self._flat_vc)
             else:
                 for i, v_c in enumerate(v_cs):
                     vc_rows[i][:] = v_c
@@ -665,34 +666,36 @@ class TeamController:
         v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
         v_refs, diags, bounds, fresh = [], [], [], []
         clear = clearance.tolist()
+        append_ref, append_diag = v_refs.append, diags.append
+        append_bound, append_fresh = bounds.append, fresh.append
         t0 = clock()
         for i, rc in enumerate(robots):  # the dynamic compensation of every robot
             v_c = v_cs[i]
             comp = rc.compensation
             gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
-            if type(comp) is DynamicCompensation and dt == comp.dt and (
-                    (in_rows and v_c is v_kin[i]) or (type(v_c) is nd and v_c.dtype is F64
-                                                      and v_c.shape == comp_shapes[i])) \
+            built_in = type(comp) is DynamicCompensation
+            kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
+            if built_in and dt == comp.dt and (kept or (
+                    type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i])) \
                     and "compute" not in comp.__dict__:  # the built-in layer, not patched
-                v_ref = comp._step(qs[i], vs[i], v_c, dt, comp._alpha, np.empty(v_c.shape[0]))
+                v_ref = comp._step(qs[i], vs[i], v_c, dt, comp._alpha, np.empty(comp_shapes[i]))
             else:  # a command the safety filter rebuilt, another period or another layer
                 v_ref = comp.compute(qs[i], vs[i], v_c, dt)
-            ratio = float(comp._stats[2]) if type(comp) is DynamicCompensation \
-                else comp.envelope_ratio
+            ratio = float(comp._stats[2]) if built_in else comp.envelope_ratio
             if not math.isfinite(ratio):
                 raise SimulationError(
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
-            v_refs.append(v_ref)
-            if v_c is not v_kin[i] or not in_rows:  # changed by a filter, or not in a row yet
+            append_ref(v_ref)
+            if not kept:  # changed by a filter, or not in a row yet
                 vc_rows[i][:] = v_c
-            bounds.append(comp.at_bound)
-            fresh.append(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
-            av, fb = rc.avoidance, rc.kinematic.fallbacks
-            diags.append(_named(RobotDiagnostics, (
-                fb != fallbacks[i], fb, comp.guarded_steps != gs0, comp.guarded_steps, ratio,
-                None if av is None else av.nearest, clear[i],
-                comp.saturated_steps != ss0, comp.saturated_steps,
+            append_bound(comp.at_bound)
+            append_fresh(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
+            av, fb, gs, ss = rc.avoidance, rc.kinematic.fallbacks, comp.guarded_steps, \
+                comp.saturated_steps
+            append_diag(_named(RobotDiagnostics, (
+                fb != fallbacks[i], fb, gs != gs0, gs, ratio,
+                None if av is None else av.nearest, clear[i], ss != ss0, ss,
             )))
         t_comp = clock() - t0
         at_bound[: self.n] = bounds
@@ -853,14 +856,12 @@ class TeamController:
         clearance = self._clearance
         if not self._avoiding:
             return clearance
-        xy, yaw = self._xy, self._yaw
-        # the step's check of its inputs wrote the platform poses into xy, yaw
-        index, gap, angle = self._mate_index, self._mate_gap, self._mate_angle
-        nearest_teammates(xy, yaw, self._radii, index, gap, angle)
+        # the step's check of its inputs found every robot's nearest team-mate
+        index, gap, angle = self._mates.tolist()
         robots = self.robots
         for i in self._avoiding:  # (index, gap, angle) as a Teammate, without its constructor
-            mate = (int(index[i]), float(gap[i]), float(angle[i]))
-            clearance[i] = robots[i].avoidance.observe(readings[i], mate)
+            clearance[i] = robots[i].avoidance.observe(readings[i],
+                                                       (int(index[i]), gap[i], angle[i]))
         return clearance
 
 
@@ -892,6 +893,9 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
 
 #: a named tuple from a tuple of its fields, without the constructor's Python frame
 _named = tuple.__new__
+
+#: NumPy's concatenate without its array-function dispatch (a Python call of its own)
+_concat = getattr(np.concatenate, "_implementation", np.concatenate)
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)
@@ -997,16 +1001,19 @@ def _layout(model: MobileManipulator, name: str) -> str:
 
 
 @jit
-def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, xy: np.ndarray,
-                yaw: np.ndarray) -> int:
+def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, poses: np.ndarray,
+                radii: np.ndarray, mates: np.ndarray, avoids: bool) -> int:
     """The first robot i whose row of Q (its ``sizes[0, i]`` entries) or V (``sizes[1, i]``)
     holds a non-finite entry, or -1; every platform's x, y and yaw (the first entries of its
-    row of Q) into xy and yaw.
+    row of Q) into the rows of ``poses`` (n, 3); with ``avoids`` and every row finite, every
+    robot's nearest team-mate (:func:`mobman.control.avoidance.teammates.nearest_teammates`
+    with the footprint ``radii``) into ``mates`` (3, n): its index, the gap [m], its bearing
+    [rad].
     """
     for i in range(Q.shape[0]):
-        xy[i, 0] = Q[i, 0]
-        xy[i, 1] = Q[i, 1]
-        yaw[i] = Q[i, 2]
+        poses[i, 0] = Q[i, 0]
+        poses[i, 1] = Q[i, 1]
+        poses[i, 2] = Q[i, 2]
     for i in range(Q.shape[0]):
         for j in range(sizes[0, i]):
             if not math.isfinite(Q[i, j]):
@@ -1014,4 +1021,6 @@ def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, xy: np.ndarray,
         for j in range(sizes[1, i]):
             if not math.isfinite(V[i, j]):
                 return i
+    if avoids:
+        nearest_teammates_impl(poses[:, :2], poses[:, 2], radii, mates[0], mates[1], mates[2])
     return -1
