@@ -56,7 +56,12 @@ def nearest_teammates(
 
 @jit
 def nearest_teammates_impl(xy, yaw, radii, index, gap, angle) -> None:
-    """Kernel of :func:`nearest_teammates` (Numba; O(n^2), n the team size)."""
+    """Kernel of :func:`nearest_teammates` (Numba; O(n^2), n the team size).
+
+    A team-mate whose larger coordinate distance already leaves a gap no smaller than the
+    best one so far is passed over without its distance: ``hypot(dx, dy) >= max(|dx|, |dy|)``
+    holds in floating point too, so the result is the same as with every distance computed.
+    """
     n = xy.shape[0]
     for i in range(n):
         best = math.inf
@@ -64,7 +69,10 @@ def nearest_teammates_impl(xy, yaw, radii, index, gap, angle) -> None:
         for j in range(n):
             if j == i:
                 continue
-            g = math.hypot(xy[j, 0] - xy[i, 0], xy[j, 1] - xy[i, 1]) - radii[i] - radii[j]
+            dx, dy = xy[j, 0] - xy[i, 0], xy[j, 1] - xy[i, 1]
+            if max(abs(dx), abs(dy)) - radii[i] - radii[j] >= best:
+                continue
+            g = math.hypot(dx, dy) - radii[i] - radii[j]
             if g < best:
                 best = g
                 best_j = j
