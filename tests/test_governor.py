@@ -105,6 +105,36 @@ def test_nearest_teammates_equals_a_brute_force_search(n, seed):
         assert -math.pi < angle[i] <= math.pi
 
 
+
+@pytest.mark.parametrize("layout", ["random", "grid", "clustered"])
+def test_nearest_teammates_skips_only_team_mates_that_cannot_be_nearer(layout):
+    """The kernel passes over team-mates by their larger coordinate distance: its index and
+    gap are bit for bit those of computing every distance in order (ties: the first)."""
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 10, 100):
+        if layout == "grid":  # equal radii on a grid: many exact ties
+            k = math.ceil(math.sqrt(n))
+            xy = np.array([(0.7 * (m % k), 0.7 * (m // k)) for m in range(n)], dtype=float)
+            radii = np.full(n, 0.25)
+        elif layout == "clustered":  # overlapping discs of very different sizes
+            xy = rng.normal(0.0, 0.05, (n, 2))
+            radii = rng.uniform(0.01, 1.0, n)
+        else:
+            xy = rng.uniform(-20, 20, (n, 2))
+            radii = rng.uniform(0.1, 0.5, n)
+        yaw = rng.uniform(-4, 4, n)
+        index, gap, angle = np.empty(n, dtype=np.int64), np.empty(n), np.empty(n)
+        nearest_teammates(xy, yaw, radii, index, gap, angle)
+        for i in range(n):
+            best, best_j = math.inf, -1
+            for j in range(n):
+                if j != i:
+                    g = (math.hypot(xy[j, 0] - xy[i, 0], xy[j, 1] - xy[i, 1]) - radii[i]
+                         - radii[j])
+                    if g < best:
+                        best, best_j = g, j
+            assert (index[i], gap[i]) == (best_j, best)
+
 def _paper_avoidance(gap=0.15):
     model = mobman.load_robot("paper")
     rep = ObstacleAvoidance(1.0, 6.0, 0.8, (0.1, 0.7, 1.0), 0.01)

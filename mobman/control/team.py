@@ -264,6 +264,10 @@ class TeamController:
         self._h = [self._x[3 * i : 3 * i + 3] for i in range(self.n)]
         self._J = [np.empty((3, rc.model.nv)) for rc in robots]
         self._kss: list[Any] = [None] * self.n
+        # eq. 7's references for the kinematic layers: x_d and x_d_dot (3n,), robot i's rows
+        refs = np.empty((2, self.n, 3))
+        self._x_d, self._x_d_dot = refs[0].reshape(-1), refs[1].reshape(-1)
+        self._x_d_rows, self._x_d_dot_rows = list(refs[0]), list(refs[1])
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
         self._sizes = np.array(self._dims, dtype=np.int64).T.copy()  # (2, n): nq, nv
@@ -619,8 +623,10 @@ class TeamController:
         clearance = self._observe(qs, readings)
         plan, gov, cmd = self.formation_reference(t, dt, x, clearance, None, qs)
         sigma = 1.0 if gov is None else gov.sigma
-        x_d = cmd.x_d.reshape(self.n, 3)
-        x_d_dot = cmd.x_d_dot.reshape(self.n, 3)
+        # every robot's end-effector reference as a row of the team's block (views made once)
+        self._x_d[:] = cmd.x_d
+        self._x_d_dot[:] = cmd.x_d_dot
+        x_d, x_d_dot = self._x_d_rows, self._x_d_dot_rows
         # from here on the layers' states advance: a failure below consumes this t
         self._t_prev = t
         self.steps += 1
