@@ -508,7 +508,8 @@ class TeamController:
                                f"{len(values)}")
         out = values if kind is list else list(values)
         nd = np.ndarray
-        for a, shape in zip(out, self._shapes[which], strict=True):  # the common case
+        # the common case; both have n entries (checked), so no strict zip
+        for a, shape in zip(out, self._shapes[which], strict=False):
             if not (type(a) is nd and a.dtype is F64 and a.shape == shape):
                 break
         else:
@@ -634,19 +635,23 @@ class TeamController:
             return self._stopping(t, dt, qs, vs, clearance, x, cmd, plan, gov)
         clock = time.perf_counter
         t0 = clock()
-        fallbacks = [rc.kinematic.fallbacks for rc in robots]
-        v_cs = [kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
-                for i, rc in enumerate(robots)]  # the kinematic layer of every robot
-        t_kin = clock() - t0
-        # the commands into the team's rows (the safety filter and the envelope read them),
-        # when every layer gave a float64 (nv,) array (else the compensation checks them)
-        vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
+        # one pass: every robot's kinematic layer, and whether every command is a float64
+        # (nv,) array, which then goes into the team's rows (the safety filter and the
+        # envelope read them; else the compensation checks them)
+        fallbacks, v_cs = [], []
+        append_fb, append_vc = fallbacks.append, v_cs.append
         nd, comp_shapes = np.ndarray, self._nv_shapes
-        in_rows, v_kin = True, v_cs
-        for i, v_c in enumerate(v_cs):
-            if not (type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]):
+        in_rows = True
+        for i, rc in enumerate(robots):
+            append_fb(rc.kinematic.fallbacks)
+            v_c = kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
+            append_vc(v_c)
+            if in_rows and not (type(v_c) is nd and v_c.dtype is F64
+                                and v_c.shape == comp_shapes[i]):
                 in_rows = False
-                break
+        t_kin = clock() - t0
+        vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
+        v_kin = v_cs
         if in_rows:
             if self._flat_q is not None:
                 _concat(v_cs, out=self._flat_vc)
