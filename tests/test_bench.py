@@ -275,3 +275,30 @@ def test_robot_layer_calls_are_the_layers_alone() -> None:
     v_ref = calls["compensation"]()
     assert v_ref.shape == (rc.model.nv,) and np.all(np.isfinite(v_ref))
     rc.compensation.reset()
+
+
+def test_team_part_calls_run_each_part_of_a_step_on_its_buffers() -> None:
+    """The parts the callgrind child counts alone: every part of TEAM_PARTS, on the state of
+    the step just run, writing the team's own rows (what the step reads after them)."""
+    import numpy as np
+
+    from mobman.experiments.bench_layers import TEAM_PARTS, recorded_team, team_part_calls
+
+    team, ts, qs, vs = recorded_team(3, 5)
+    team.reset()
+    for k in range(4):
+        cmd = team.step(ts[k], qs[k], vs[k])
+    calls = team_part_calls(team, ts[3], qs[3], vs[3])
+    assert tuple(calls) == TEAM_PARTS
+    for call in calls.values():
+        call()
+    env = team.envelope
+    env.Q[:] = 0.0
+    calls["inputs"]()
+    np.testing.assert_array_equal(env.Q, np.stack(qs[3]))
+    v_c = calls["kinematic"]()
+    assert [a.shape for a in v_c] == [(rc.model.nv,) for rc in team.robots]
+    plan = calls["planning"]()
+    np.testing.assert_array_equal(calls["formation"]().x_d,
+                                  team.formation.compute(plan.r_d, plan.r_d_dot, cmd.x).x_d)
+    assert all(np.all(np.isfinite(a)) for a in calls["compensation"]())

@@ -10,7 +10,9 @@ from a reset), then runs N team steps and N floor calls (``computeFrameJacobian`
 ``computeJointTorqueRegressor`` on the first robot, from Python as the timed floor is), then N
 calls of the first robot's layers one by one on its first recorded state (kinematics pass,
 eq. 18, its kinematic layer, eq. 20/25: the bench's per-robot step without the formation
-share), the same with the QP on DAQP when installed, and N calls of each of those layers alone.
+share), the same with the QP on DAQP when installed, N calls of each of those layers alone,
+and N calls of each part of a team step alone
+(:func:`mobman.experiments.bench_layers.team_part_calls`).
 Callgrind's counters are zeroed before each part (at the ``nanosleep`` of the C library's
 ``usleep(0)``) and dumped after it (at the ``setitimer`` of ``ualarm(0, 0)``: functions the
 interpreter does not call otherwise, and named even in a C library without symbols), so
@@ -104,6 +106,17 @@ for name, call in robot_layer_calls(rc, qs[0][0], vs[0][0], 0.01).items():
     for _ in range(steps):
         call()
     libc.ualarm(0, 0)
+# each part of a team step alone, at the last counted step's state
+from mobman.experiments.bench_layers import team_part_calls
+k = state[0] - 1
+for name, call in team_part_calls(team, ts[k], qs[k], vs[k]).items():
+    for _ in range(10):
+        call()
+    print("team part:", name, flush=True)
+    libc.usleep(0)
+    for _ in range(steps):
+        call()
+    libc.ualarm(0, 0)
 """
 
 
@@ -137,7 +150,10 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
         installed; :func:`mobman.experiments.bench_layers.robot_step_calls`),
         ``robot_step_ratio`` (those over the floor), ``layer_instructions`` (per call of
         each of those layers alone, the robot's own kinematic layer as ``"kinematic"``;
-        :func:`mobman.experiments.bench_layers.robot_layer_calls`) and ``valgrind`` (its
+        :func:`mobman.experiments.bench_layers.robot_layer_calls`),
+        ``team_part_instructions`` (per call of each part of a team step alone, the whole
+        team's, keyed as :data:`mobman.experiments.bench_layers.TEAM_PARTS`;
+        :func:`mobman.experiments.bench_layers.team_part_calls`) and ``valgrind`` (its
         version).
 
     Raises:
@@ -191,11 +207,12 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
             raise RuntimeError(f"callgrind child failed (exit {proc.returncode}): {tail}")
         team, floor = _total(dumps[0]), _total(dumps[1])
         parts = [line.split(":", 1) for line in proc.stdout.splitlines()
-                 if line.startswith(("robot step:", "layer:"))]
+                 if line.startswith(("robot step:", "layer:", "team part:"))]
         counts = [(kind, name.strip(), _total(dump) / steps)
                   for (kind, name), dump in zip(parts, dumps[2:], strict=False)]
         robot = {name: val for kind, name, val in counts if kind == "robot step"}
         layers = {name: val for kind, name, val in counts if kind == "layer"}
+        team_parts = {name: val for kind, name, val in counts if kind == "team part"}
     per_robot = team / (steps * n)
     per_floor = floor / steps
     return {"available": True, "steps": steps, "n": n,
@@ -204,4 +221,5 @@ def callgrind_counts(steps: int, n: int = 3, warmup: int = 50, timeout_s: float 
             "robot_step_instructions": robot,
             "robot_step_ratio": {k: val / per_floor for k, val in robot.items()},
             "layer_instructions": layers,
+            "team_part_instructions": team_parts,
             "valgrind": version}

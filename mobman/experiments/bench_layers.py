@@ -13,9 +13,9 @@ import numpy as np
 from mobman.experiments.bench_runs import experiment1, formation_scenario, run_closed_loop
 from mobman.experiments.bench_timers import map_timing, time_us
 
-__all__ = ["QP_SOLVERS", "TARGET_OFFSET", "layer_timings", "plant_batch_timings",
-           "recorded_team", "replay", "robot_layer_calls", "robot_step",
-           "robot_step_calls", "team_step_timings"]
+__all__ = ["QP_SOLVERS", "TARGET_OFFSET", "TEAM_PARTS", "layer_timings",
+           "plant_batch_timings", "recorded_team", "replay", "robot_layer_calls", "robot_step",
+           "robot_step_calls", "team_part_calls", "team_step_timings"]
 
 #: Persistent QP backends tried in order (those installed are timed).
 QP_SOLVERS = ("osqp", "proxqp", "daqp")
@@ -205,6 +205,97 @@ def robot_layer_calls(rc: Any, q: np.ndarray, v: np.ndarray,
         "compensation": lambda: comp.compute(q, v, v_c),
     }
 
+
+#: the parts of :meth:`mobman.TeamController.step` that :func:`team_part_calls` calls alone
+TEAM_PARTS = ("inputs", "kinematics", "observe", "planning", "governor", "formation",
+              "above_robots", "kinematic", "safety_filter", "compensation", "envelope")
+
+
+def team_part_calls(team: Any, t: float, q: list, v: list) -> dict[str, Callable[[], Any]]:
+    """Each part of one :meth:`mobman.TeamController.step` of ``team`` alone, at the measured
+    ``q``, ``v`` (per robot) of a step at ``t`` [s] that the team has just run, on the same
+    buffers and in the same order as the step (:data:`TEAM_PARTS`): ``inputs`` (the checks
+    of q and v, their copy into the team's rows, the finiteness check and the nearest
+    team-mates, one kernel), ``kinematics`` (every robot's kinematics pass), ``observe`` (the
+    team-mate and laser readings of the robots with avoidance: their clearances),
+    ``planning`` (``plan.sample``), ``governor`` (``governor.update``), ``formation`` (eq.
+    7), ``above_robots`` (the acquisition, the governor, planning and eq. 7 together, as
+    the step calls them), ``kinematic`` (every robot's avoidance, eq. 18 and eq. 13 or QP),
+    ``safety_filter`` (the tip-over bounds and the filter's team pass), ``compensation``
+    (every robot's eq. 20/25) and ``envelope`` (the supervisor's checks). What a step runs
+    besides these (the diagnostics, the command, the loops between them) is the step less
+    their sum. The calls advance the layers' states as a step does.
+    """
+    from mobman.control import team as tm
+    from mobman.control.compensation import DynamicCompensation
+
+    robots, n, dt = team.robots, team.n, team.control_dt
+    env = team.envelope
+    x = team._x
+    clearance = team._observe(q, team._no_scans)
+    plan, gov, cmd = team.formation_reference(t, dt, x, clearance, None, q)
+    sigma = 1.0 if gov is None else gov.sigma
+    x_d, x_d_dot = team._x_d_rows, team._x_d_dot_rows
+    kss = team._kss
+    v_c = [tm.kinematic_command(rc, kss[i], q[i], v[i], x_d[i], x_d_dot[i], sigma, dt)
+           for i, rc in enumerate(robots)]
+
+    def inputs() -> None:
+        qs, vs = team._state(q, "q", 0), team._state(v, "v", 1)
+        if team._flat_q is not None:
+            tm._concat(qs, out=team._flat_q)
+            tm._concat(vs, out=team._flat_v)
+        else:
+            for i in range(n):
+                env.q_rows[i][:] = qs[i]
+                env.v_rows[i][:] = vs[i]
+        tm._check_rows(env.Q, env.V, team._sizes, team._poses, team._radii, team._mates,
+                       team._avoids)
+
+    def kinematics() -> None:
+        for i, rc in enumerate(robots):
+            kss[i] = rc.model._kinematics_into(q[i], team._h[i], team._J[i])
+
+    def kinematic() -> list:
+        return [tm.kinematic_command(rc, kss[i], q[i], v[i], x_d[i], x_d_dot[i], sigma, dt)
+                for i, rc in enumerate(robots)]
+
+    def safety_filter() -> Any:
+        tip = team.tip_over
+        if team.safety_filter is None:
+            return tip.apply(q, v, v_c, dt)
+        tip.update(q, v, dt)
+        out, _ = team.safety_filter.filter_team(env.Q, env.V, env.VC, v_c, tip.braking, dt=dt,
+                                                speed=tip.speed_range)
+        return tip.apply(q, v, out, dt)
+
+    def compensation() -> list:  # the built-in layer on the step's checked vectors, as there
+        out = []
+        for i, rc in enumerate(robots):
+            comp = rc.compensation
+            if type(comp) is DynamicCompensation and dt == comp.dt \
+                    and "compute" not in comp.__dict__:
+                out.append(comp._step(q[i], v[i], v_c[i], dt, comp._alpha,
+                                      np.empty(v_c[i].shape[0])))
+            else:
+                out.append(comp.compute(q[i], v[i], v_c[i], dt))
+        return out
+
+    calls: dict[str, Callable[[], Any]] = {
+        "inputs": inputs,
+        "kinematics": kinematics,
+        "observe": lambda: team._observe(q, team._no_scans),
+        "planning": lambda: team.plan.sample(t),
+        "governor": (lambda: None) if team.governor is None else
+                    (lambda: team.governor.update(t, dt, clearance)),
+        "formation": lambda: team.formation.compute(plan.r_d, plan.r_d_dot, x),
+        "above_robots": lambda: team.formation_reference(t, dt, x, clearance, None, q),
+        "kinematic": kinematic,
+        "safety_filter": safety_filter,
+        "compensation": compensation,
+        "envelope": lambda: env.check_filled(t, dt, n, cmd.r_tilde),
+    }
+    return calls
 
 def recorded_team(n: int = 3, steps: int = 500) -> tuple[Any, list, list, list]:
     """A team controller and the measured states of ``steps`` control periods of a closed-loop
