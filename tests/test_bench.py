@@ -282,20 +282,23 @@ def test_team_part_calls_run_each_part_of_a_step_on_its_buffers() -> None:
     the step just run, writing the team's own rows (what the step reads after them)."""
     import numpy as np
 
-    from mobman.experiments.bench_layers import TEAM_PARTS, recorded_team, team_part_calls
+    from mobman.experiments.bench_layers import TEAM_PARTS, team_part_calls
+    from mobman.experiments.bench_runs import experiment1
+    from mobman.experiments.build import build_team
 
-    team, ts, qs, vs = recorded_team(3, 5)
-    team.reset()
+    team = build_team(experiment1(0.1))
+    q = team.initial_configurations()
+    v = [np.full(rc.model.nv, 0.01) for rc in team.robots]
     for k in range(4):
-        cmd = team.step(ts[k], qs[k], vs[k])
-    calls = team_part_calls(team, ts[3], qs[3], vs[3])
+        cmd = team.step(0.01 * k, q, v)
+    calls = team_part_calls(team, 0.03, q, v)
     assert tuple(calls) == TEAM_PARTS
     for call in calls.values():
         call()
     env = team.envelope
     env.Q[:] = 0.0
     calls["inputs"]()
-    np.testing.assert_array_equal(env.Q, np.stack(qs[3]))
+    np.testing.assert_array_equal(env.Q, np.stack(q))
     v_c = calls["kinematic"]()
     assert [a.shape for a in v_c] == [(rc.model.nv,) for rc in team.robots]
     plan = calls["planning"]()
