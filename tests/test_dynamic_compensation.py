@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import mobman
 from mobman.control.compensation import CompensationGains, DynamicCompensation
+from mobman.robots.dynamics import gravity_regressor
 from mobman.world.plant import RobotPlant
 
 R = mobman.load_robot("paper")
@@ -64,6 +66,54 @@ def test_v_ref_is_clipped_to_the_envelope_round_the_gravity_reference_and_counte
                                   -R.velocity_limit[: R.nv_p], R.velocity_limit[: R.nv_p]))
     with pytest.raises(mobman.ScenarioError, match="saturate"):
         DynamicCompensation(R, mode, R.parameters(), CompensationGains(), 0.01, saturate=True)
+
+
+def _random_configuration(robot, rng):
+    q = robot.neutral()
+    lo = np.where(robot.position_limited, robot.lower, -np.pi)
+    hi = np.where(robot.position_limited, robot.upper, np.pi)
+    q[:] = rng.uniform(lo, hi)
+    q[:2] = rng.uniform(-5.0, 5.0, 2)  # the platform anywhere, heading anywhere
+    return q
+
+
+@pytest.mark.parametrize("name", ["paper", "tiago", "ur5-unicycle", "panda-omni",
+                                  "kinova-carlike", "z1-omni"])
+def test_envelope_center_is_the_gravity_reference_of_every_bundled_robot(name):
+    """c = H^-1 Gbar(q) (eq. 3's G) at random configurations, from the arm's own gravity
+    regressor (the arm alone, which every bundled platform allows), against Pinocchio's
+    gravity through the robot's dynamics."""
+    robot = mobman.load_robot(name)
+    gr = gravity_regressor(robot)
+    assert gr.model is not robot.model and gr.model.nq == robot.nq - robot.nq_p
+    comp = DynamicCompensation(robot, "fixed", robot.parameters(), CompensationGains(), 0.01)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q = _random_configuration(robot, rng)
+        comp.compute(q, np.zeros(robot.nv), np.zeros(robot.nv))
+        G = robot.dynamics(q, np.zeros(robot.nv)).G
+        np.testing.assert_allclose(comp.envelope_center[robot.nv_p:], G[robot.nv_p:],
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(comp.envelope_center[: robot.nv_p], 0.0)
+
+
+def test_envelope_center_with_gravity_off_the_yaw_axis_uses_the_whole_model():
+    """Gravity tilted off the platform's yaw axis: the arm alone no longer gives the arm's
+    gravity (the platform's heading changes it), which the check when built finds; the
+    centre comes from the whole model's gravity regressor and is still eq. 3's G."""
+    robot = mobman.load_robot("ur5-unicycle")
+    robot.model.gravity = pin.Motion(np.array([2.0, -1.0, -9.5]), np.zeros(3))
+    gr = gravity_regressor(robot)
+    assert gr.model is robot.model and gr.row0 == robot.nq_p
+    comp = DynamicCompensation(robot, "fixed", robot.parameters(), CompensationGains(), 0.01)
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        q = _random_configuration(robot, rng)
+        comp.compute(q, np.zeros(robot.nv), np.zeros(robot.nv))
+        G = robot.dynamics(q, np.zeros(robot.nv)).G
+        assert np.max(np.abs(G[robot.nv_p:])) > 0.01
+        np.testing.assert_allclose(comp.envelope_center[robot.nv_p:], G[robot.nv_p:],
+                                   rtol=1e-9, atol=1e-12)
 
 
 def test_no_windup_a_clipped_input_does_not_adapt():

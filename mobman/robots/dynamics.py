@@ -28,9 +28,11 @@ if TYPE_CHECKING:
 __all__ = [
     "INERTIAL_NAMES",
     "Dynamics",
+    "GravityRegressor",
     "RegressorWorkspace",
     "RigidBodyDynamics",
     "crba_returns_full_matrix",
+    "gravity_regressor",
     "mobility_dynamics",
     "parameter_joints",
     "parameter_vector",
@@ -201,6 +203,85 @@ class RegressorWorkspace:
         Y1, Y2 = self.torque_regressors(q)
         regressor_reduce(T, Y1, Y2, self.cols, self.nq_p, self.nv_p, v_c, sigma, H, out)
         return out
+
+
+class GravityRegressor(NamedTuple):
+    """The gravity regressor at rest, ``Y(q, 0, 0)``, of a robot's arm rows, from a model of
+    the arm alone (:func:`gravity_regressor`).
+
+    Attributes:
+        model: the model whose ``computeJointTorqueRegressor(model, data, q[q0:], 0, 0)`` gives
+            the arm rows; data: its data; zeros: its zero velocity and acceleration.
+        q0: the first coordinate of the robot's q the model's q starts at.
+        row0: the model's regressor row of the robot's first arm joint.
+        cols: for every inertial parameter of chi, the model's regressor column that holds it
+            (-1: a body the model does not have, whose column is zero in the arm rows).
+
+    """
+
+    model: pin.Model
+    data: pin.Data
+    zeros: np.ndarray
+    q0: int
+    row0: int
+    cols: np.ndarray
+
+
+#: configurations :func:`gravity_regressor` compares the two models at
+GRAVITY_CHECK_SAMPLES = 8
+
+
+def gravity_regressor(robot: MobileManipulator) -> GravityRegressor:
+    """The cheapest model whose joint torque regressor at rest gives the arm rows of the
+    robot's gravity regressor ``Y(q, 0, 0)`` (the columns chi's inertial part holds).
+
+    The platform's joints translate in the horizontal plane and turn about the vertical
+    (steering included), which leaves the gravity each arm body feels, and therefore the
+    arm's rows, unchanged: the arm alone (the platform's joints locked at zero,
+    ``pinocchio.buildReducedModel``) gives them at a fraction of the whole robot's cost.
+    That is checked when built, at :data:`GRAVITY_CHECK_SAMPLES` configurations within the
+    joint limits against the whole model (to round-off); where it does not hold (a model
+    whose gravity is not along the yaw axis, a platform joint above an arm body that tilts),
+    the whole model is used.
+    """
+    model = robot.model
+    nq_p, n_q = robot.nq_p, robot.nq
+    cols = np.concatenate([np.arange(10 * (j - 1), 10 * j) for j in parameter_joints(model)])
+    whole = GravityRegressor(model, model.createData(), np.zeros(model.nq), 0, nq_p, cols)
+    locked = [j for j in range(1, model.njoints) if model.idx_qs[j] < nq_p]
+    if not locked or n_q != model.nq:
+        return whole
+    try:
+        arm = pin.buildReducedModel(model, locked, pin.neutral(model))
+    except (RuntimeError, ValueError):  # pragma: no cover - a model Pinocchio cannot reduce
+        return whole
+    if not (model.nv == model.nq and arm.nq == arm.nv == n_q - nq_p):
+        return whole  # a joint of several coordinates: its rows would not follow q's
+    # chi's inertial parameters by body: the arm model's joint of the same name, if any
+    arm_cols = np.full(cols.shape[0], -1, dtype=np.int64)
+    for k, j in enumerate(parameter_joints(model)):
+        name = model.names[j]
+        if arm.existJointName(name):
+            ja = arm.getJointId(name)
+            arm_cols[10 * k : 10 * k + 10] = np.arange(10 * (ja - 1), 10 * ja)
+    reduced = GravityRegressor(arm, arm.createData(), np.zeros(arm.nq), nq_p, 0, arm_cols)
+    rng = np.random.default_rng(2024)
+    lower = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -np.pi)
+    upper = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, np.pi)
+    lower, upper = np.maximum(lower, -10.0), np.minimum(upper, 10.0)
+    data = model.createData()
+    zeros = np.zeros(model.nq)
+    for _ in range(GRAVITY_CHECK_SAMPLES):
+        q = rng.uniform(lower, upper)
+        Y = pin.computeJointTorqueRegressor(model, data, q, zeros, zeros)[nq_p:, cols]
+        Ya = pin.computeJointTorqueRegressor(arm, reduced.data, q[nq_p:], reduced.zeros,
+                                             reduced.zeros)
+        if Ya.shape[0] != Y.shape[0]:
+            return whole
+        Yr = np.where(arm_cols >= 0, Ya[:, np.maximum(arm_cols, 0)], 0.0)
+        if not np.allclose(Yr, Y, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(Y).max()))):
+            return whole
+    return reduced
 
 
 # ---------------------------------------------------------------------------- kernels

@@ -71,7 +71,12 @@ from mobman.checks import F64, kernel_vector, positive_array
 from mobman.control.compensation.parameter_set import PROJECTIONS, ParameterSet, parameter_box
 from mobman.errors import ControlError, ScenarioError, did_you_mean
 from mobman.jit import jit
-from mobman.robots.dynamics import RegressorWorkspace, regressor_inputs, regressor_reduce
+from mobman.robots.dynamics import (
+    RegressorWorkspace,
+    gravity_regressor,
+    regressor_inputs,
+    regressor_reduce,
+)
 from mobman.robots.model import MobileManipulator
 
 MODES = ("off", "fixed", "adaptive")
@@ -321,15 +326,24 @@ class DynamicCompensation:
         ws.TTd, ws.U = TTd, U
         ws.T, ws.Td = TTd
         self._U_rows = tuple(U)  # the rows as views, made once
-        self._data_g = robot.model.createData()  # for the gravity regressor of the centre
+        # the gravity regressor at rest of the centre's arm rows (the arm alone where that is
+        # exact: mobman.robots.dynamics.gravity_regressor), its q a view of the buffer that
+        # the step's first kernel fills
         self._zeros_q = np.zeros(robot.nq)
+        gr = self._gravity_regressor = gravity_regressor(robot) if self._gravity else None
+        if gr is not None:
+            self._q_g = view(_QG, (gr.model.nq,))
         self._shapes = ((nq,), (nv,))  # of q and of v, v_c
         self._scalars = view(_SCALARS, (3,))
         self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
         lay = self._layout
         lay[_CODE], lay[_NQ_P], lay[_NV_P] = ws.code, ws.nq_p, ws.nv_p
         lay[_GRAVITY], lay[_PROJECT] = self._gravity, self._project
-        lay[_COLS:] = ws.cols
+        ni = ws.cols.shape[0]
+        lay[_COLS : _COLS + ni] = ws.cols
+        if gr is not None:
+            lay[_G_ROW0], lay[_G_Q0], lay[_NQ_G] = gr.row0, gr.q0, gr.model.nq
+            lay[_COLS + ni :] = gr.cols
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
@@ -539,12 +553,13 @@ class DynamicCompensation:
         U0, U1, U2 = self._U_rows
         # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
         # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
-        # references c, Y(q, 0, 0)
+        # references c, the arm rows of Y(q, 0, 0)
+        gr = self._gravity_regressor
         status = _finish_step(
             pin.computeJointTorqueRegressor(model, ws._data, q, U0, U1),
             pin.computeJointTorqueRegressor(ws._model_nog, ws._data_nog, q, U2, zeros),
-            pin.computeJointTorqueRegressor(model, self._data_g, q, zeros, zeros)
-            if self._gravity else _NO_REGRESSOR,
+            pin.computeJointTorqueRegressor(gr.model, gr.data, self._q_g, gr.zeros, gr.zeros)
+            if gr is not None else _NO_REGRESSOR,
             v_c, v_ref, buf, lay, dt, adaptive + 2 * (leak_to == "zero"),
         )
         if status:
@@ -611,24 +626,29 @@ def _envelope_ratio(v_ref, center, vlimit, stats) -> None:
 
 
 @jit
-def _envelope_center(Yg, cols, nq_p, nv_p, chi, H, center) -> None:
-    """``c = H^-1 Gbar(q)`` from the gravity regressor ``Yg = Y(q, 0, 0)`` and the estimates
-    clipped into the box (rows 0, 3, 4 of chi); zero for the platform's inputs.
+def _envelope_center(Yg, cols, row0, nv_p, chi, H, center) -> None:
+    """``c = H^-1 Gbar(q)`` from the gravity regressor at rest ``Yg`` (its rows from ``row0``
+    on those of the arm's joints, ``cols`` its column of each of chi's inertial parameters,
+    -1 for one whose column is zero in those rows) and the estimates clipped into the box
+    (rows 0, 3, 4 of chi); zero for the platform's inputs.
     """
     nv = center.shape[0]
     for a in range(nv_p):
         center[a] = 0.0
     ni = cols.shape[0]
-    for i in range(nq_p, Yg.shape[0]):
+    for i in range(row0, Yg.shape[0]):
         acc = 0.0
         for p in range(ni):
+            col = cols[p]
+            if col < 0:
+                continue
             x = chi[0, p]
             if x < chi[3, p]:
                 x = chi[3, p]
             elif x > chi[4, p]:
                 x = chi[4, p]
-            acc += Yg[i, cols[p]] * x
-        a = i - nq_p + nv_p
+            acc += Yg[i, col] * x
+        a = i - row0 + nv_p
         if a < nv:
             center[a] = acc / H[a]
 
@@ -760,16 +780,16 @@ def _noise_dead_zone(v_tilde, noise, n_seen, dead_zone, factor, rate) -> None:
 
 
 @jit
-def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, nq_p, nv_p, v_c, vstate,
-                                    gains_v, Phi, chi, leak, leak_to_zero, adaptive, project, dt,
-                                    step_gain, limit, v_ref, stats) -> int:
-    """The envelope's centre from the gravity regressor Yg (when ``gravity``; else the centre
-    is left as it is), Phi from the Pinocchio regressors (eq. 21-22), then ``_update``
-    (eq. 20, 25).
+def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row0, nq_p, nv_p,
+                                    v_c, vstate, gains_v, Phi, chi, leak, leak_to_zero, adaptive,
+                                    project, dt, step_gain, limit, v_ref, stats) -> int:
+    """The envelope's centre from the gravity regressor Yg (when ``gravity``; its columns
+    ``gcols``, its first arm row ``g_row0``: :func:`_envelope_center`; else the centre is left
+    as it is), Phi from the Pinocchio regressors (eq. 21-22), then ``_update`` (eq. 20, 25).
     """
     H = gains_v[2]
     if gravity:
-        _envelope_center(Yg, cols, nq_p, nv_p, chi, H, vstate[4])
+        _envelope_center(Yg, gcols, g_row0, nv_p, chi, H, vstate[4])
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
     status = _update(Phi, chi, H, v_c, vstate[2], vstate[8], leak, leak_to_zero, adaptive, project,
                      dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10])
@@ -779,21 +799,24 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, nq_p, nv_p, 
 
 # ---------------------------------------------------------------------------- the packed step
 # the step buffer's layout (int64): sizes, the platform's code, the step counters, flags, the
-# offsets of the float64 buffer's blocks, then the regressor columns chi's inertial part holds
-_NQ, _NV, _NPAR, _CODE, _NQ_P, _NV_P, _HAVE_PREV, _N_SEEN, _GRAVITY, _PROJECT = range(10)
-_OFFSETS = 10
+# gravity regressor's first arm row, first coordinate of q and size of its q, the offsets of
+# the float64 buffer's blocks, then the regressor columns chi's inertial part holds and the
+# gravity regressor's
+(_NQ, _NV, _NPAR, _CODE, _NQ_P, _NV_P, _HAVE_PREV, _N_SEEN, _GRAVITY, _PROJECT, _G_ROW0, _G_Q0,
+ _NQ_G) = range(13)
+_OFFSETS = 13
 # the blocks of the float64 buffer, in order: chi (6, n_params), the velocity state (11, nv),
 # the gains (4, nv), the limits (2, nv), the statistics (4,), the noise gains (2,), Phi
-# (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), and the
-# scalars leak, step_gain, wheelbase (3,)
-_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS = range(10)
-_COLS = _OFFSETS + 10
+# (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), the
+# scalars leak, step_gain, wheelbase (3,), and the gravity regressor's q (at most nq)
+_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS, _QG = range(11)
+_COLS = _OFFSETS + 11
 
 
 def _step_buffers(nq: int, nv: int, n_par: int) -> tuple[np.ndarray, np.ndarray]:
     """The zeroed float64 buffer and the int64 layout of :class:`DynamicCompensation`'s step."""
-    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3)
-    lay = np.zeros(_COLS + n_par - 2 * nv, dtype=np.int64)
+    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3, nq)
+    lay = np.zeros(_COLS + 2 * (n_par - 2 * nv), dtype=np.int64)
     lay[_NQ], lay[_NV], lay[_NPAR] = nq, nv, n_par
     lay[_OFFSETS : _OFFSETS + len(sizes)] = np.concatenate(([0], np.cumsum(sizes)[:-1]))
     return np.zeros(int(sum(sizes))), lay
@@ -809,10 +832,14 @@ def _block(buf, lay, block, size):
 @jit
 def _begin_step(q, v, v_c, buf, lay, dt, alpha) -> None:
     """The first half of a compensation step on the packed buffers:
-    :func:`_error_terms_and_regressor_inputs`; then a previous command is known and one more
-    velocity error seen.
+    :func:`_error_terms_and_regressor_inputs` and the gravity regressor's q; then a previous
+    command is known and one more velocity error seen.
     """
     nq, nv = lay[_NQ], lay[_NV]
+    if lay[_GRAVITY]:
+        q0, qg = lay[_G_Q0], _block(buf, lay, _QG, lay[_NQ_G])
+        for i in range(qg.shape[0]):
+            qg[i] = q[q0 + i]
     vstate = _block(buf, lay, _VSTATE, 11 * nv).reshape((11, nv))
     gains_v = _block(buf, lay, _GAINS, 4 * nv).reshape((4, nv))
     TTd = _block(buf, lay, _TTD, 2 * nq * nv).reshape((2, nq, nv))
@@ -835,10 +862,12 @@ def _finish_step(Y1, Y2, Yg, v_c, v_ref, buf, lay, dt, flags) -> int:
     zero); returns its status bits.
     """
     nq, nv, n_par = lay[_NQ], lay[_NV], lay[_NPAR]
+    ni = n_par - 2 * nv
     scalars = _block(buf, lay, _SCALARS, 3)
     return _servo_reference_and_adaptation(
         _block(buf, lay, _TTD, 2 * nq * nv).reshape((2, nq, nv)), Y1, Y2, Yg,
-        lay[_GRAVITY] != 0, lay[_COLS:], lay[_NQ_P], lay[_NV_P], v_c,
+        lay[_GRAVITY] != 0, lay[_COLS : _COLS + ni], lay[_COLS + ni : _COLS + 2 * ni],
+        lay[_G_ROW0], lay[_NQ_P], lay[_NV_P], v_c,
         _block(buf, lay, _VSTATE, 11 * nv).reshape((11, nv)),
         _block(buf, lay, _GAINS, 4 * nv).reshape((4, nv)),
         _block(buf, lay, _PHI, nv * n_par).reshape((nv, n_par)),
