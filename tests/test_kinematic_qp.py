@@ -362,3 +362,41 @@ def test_closed_loop_reaches_target_within_limits(solver):
     e = np.array(errors)
     assert np.all(e[50::50] < e[:-50:50][: len(e[50::50])])  # decreasing, sampled every 0.5 s
     assert ctrl.fallbacks == 0
+
+
+@pytest.mark.skipif("daqp" not in INSTALLED, reason="DAQP is not installed")
+@pytest.mark.parametrize("name", ["ur5-unicycle", "kinova-carlike", "panda-omni"])
+def test_daqp_c_interface_gives_the_python_interfaces_commands(name):
+    """DAQP called through its C interface (where the release's layouts are known) and
+    through ``daqp.Model`` on the same sequence of steps, warm starts included: the same
+    commands and statuses, with acceleration limits, dampers that come and go, damping near
+    singularities (a changing cost) and a task beyond reach."""
+    from mobman.control.kinematic.backends.daqp_c import direct_interface
+
+    if direct_interface() is None:
+        pytest.skip("this DAQP release is used through daqp.Model only")
+    r = robot(name)
+    g = KinematicGains.create(r.nv, K=1.0, w_threshold=0.2)
+    direct = QPController(r, g, solver="daqp", acceleration_limit=2.0)
+    model = QPController(r, g, solver="daqp", acceleration_limit=2.0)
+    assert direct._backend._direct is not None
+    model._backend._direct = None  # the daqp.Model path
+    rng = np.random.default_rng(11)
+    v = np.zeros(r.nv)
+    statuses = set()
+    for k in range(120):
+        q = random_inside(r, rng, margin=0.05)
+        ks = r.kinematics(q)
+        task = small_task(r, ks, rng)
+        if k % 10 == 3:  # out of reach: the slack works
+            task = KinematicTask(ks.h + np.array([5.0, 0.0, 0.0]), task.h_d_dot, task.Lambda)
+        cons = tuple(PlatformConstraint(float(rng.uniform(0.05, 0.8)),
+                                        rng.standard_normal(r.nv)) for _ in range(k % 4))
+        out_d = direct.compute(ks, q, v, task, DT, cons)
+        out_m = model.compute(ks, q, v, task, DT, cons)
+        np.testing.assert_array_equal(out_d, out_m)
+        statuses.add(direct.last_status)
+        assert direct.last_status == model.last_status
+        v = out_d
+    assert direct.fallbacks == model.fallbacks
+    assert "solved" in statuses, statuses

@@ -69,13 +69,14 @@ from mobman.control.kinematic.base import (
     KinematicGains,
     KinematicTask,
     PlatformConstraint,
-    damping_lambda2,
     kernel_task,
 )
 from mobman.control.kinematic.pinv import PseudoInverseController
 from mobman.control.kinematic.qp_problem import (
+    FEASIBLE,
+    P_CHANGED,
     QPData,
-    fill_task_and_box,
+    fill_step,
     position_limits,
     take_solution,
 )
@@ -186,29 +187,37 @@ class QPController(KinematicController):
             )
         self.d_safe, self.d_influence = d_s, d_i
         self._damper_scale = self.damper_gain / (d_i - d_s)
-        self._vec = np.zeros((3, nv))  # 2 c W, velocity limits, acceleration limits
-        self.acceleration_limit = acceleration_limit
         margin = nonneg(position_limit_margin, "position_limit_margin")
         if int(max_dampers) != max_dampers or max_dampers < 0:
             raise ScenarioError("max_dampers", f"must be >= 0, got {max_dampers!r}")
         self.max_dampers = int(max_dampers)
 
-        # position-limited coordinates driven 1:1 by one input (arm joints, car-like steering),
-        # packed (views below), so that the kernel call passes few arrays
-        self._lim, self._lim_b = position_limits(robot, margin)  # [q, v] indices, bounds
+        # position-limited coordinates driven 1:1 by one input (arm joints, car-like steering)
+        lim, lim_b = position_limits(robot, margin)  # [q, v] indices, bounds
+        # the QP's data and the step's inputs in one buffer (views below), so that the
+        # step's kernel call passes few arrays
+        d = self._data = QPData(nv, 3 if task == "equality" else 0, self.max_dampers, lim)
+        self._lim = lim
+        self._lim_b = d.lim_b
+        self._lim_b[:] = lim_b
         self._lim_v = self._lim[1]
-        self._pos = np.empty(self._lim_b.shape)  # this step's position bounds on v
+        self._pos = d.pos  # this step's position bounds on v
         self._pos_lb, self._pos_ub = self._pos
-        # views of the packed rows: 2 c W (the secondary block of P), velocity limits
+        # views of the packed rows: 2 c W (the secondary block of P), velocity limits,
+        # acceleration limits
+        self._vec = d.vec
+        self.acceleration_limit = acceleration_limit
         self._vec[1] = robot.velocity_limit
         self._Wc2, self._vmax, _ = self._vec
         self._Wc2[:] = 2.0 * self._c * gains.W
-        self._r = np.empty(3)
-        self._s2 = np.empty(nv)
+        self._r = d.r
+        self._s2 = d.s2
         self._shapes = ((robot.nq,), (nv,))  # of q and of v
+        self._scalars = d.scalars  # rho cap, rho in use, c
+        self._scalars[2] = self._c
 
         self._pinv = PseudoInverseController(robot, gains)
-        self._data = QPData(nv, 3 if task == "equality" else 0, self.max_dampers)
+        d.gains[:] = self._pinv.packed_gains
         self._rho = -1.0
         self._rho_cap = self.slack_weight
         self._rho_soft = SOFT_SLACK_RATIO * self._c
@@ -220,6 +229,24 @@ class QPController(KinematicController):
         self.last_violation = 0.0
 
     # ------------------------------------------------------------------ set-up
+    @property
+    def _rho(self) -> float:
+        """The slack weight in P (-1: none yet)."""
+        return float(self._scalars[1])
+
+    @_rho.setter
+    def _rho(self, value: float) -> None:
+        self._scalars[1] = value
+
+    @property
+    def _rho_cap(self) -> float:
+        """The largest slack weight of this step (the full one, or the soft retry's)."""
+        return float(self._scalars[0])
+
+    @_rho_cap.setter
+    def _rho_cap(self, value: float) -> None:
+        self._scalars[0] = value
+
     @property
     def acceleration_limit(self) -> np.ndarray | None:
         """``a_max`` [units/s^2], (nv,), or None; assigning validates (used from the next step)."""
@@ -253,6 +280,7 @@ class QPController(KinematicController):
         if hasattr(self, "_data"):  # gains replaced after construction
             self._Wc2[:] = 2.0 * self._c * g.W
             self._pinv.gains = g
+            self._data.gains[:] = self._pinv.packed_gains
             self._init_P()
             self._rho = -1.0
 
@@ -284,7 +312,6 @@ class QPController(KinematicController):
         if not dt > 0:
             raise SolverError(f"control period dt must be > 0 s, got {dt!r}")
         d = self._data
-        g = self.gains
         nv = self.nv
         J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "QP")
         nd = np.ndarray
@@ -293,22 +320,15 @@ class QPController(KinematicController):
             q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
         if not (type(v) is nd and v.dtype is F64 and v.shape == shape_v):
             v = kernel_vector(v, nv, "QP: v", SolverError)
-        equality = self.task == "equality"
-        if equality:
-            lam2 = damping_lambda2(ks.w, g.w_threshold, g.damping)
-            rho = self._rho_cap if lam2 <= 0 else min(self._rho_cap, self._c / lam2)
-            if rho != self._rho:
-                self._set_rho(rho)
-        else:
+        # the slack weight (eq. 12's damping at w), the task and the box in one kernel
+        status = fill_step(J, h, h_d, h_d_dot, Lam, q, v, ks.w, dt, self.task == "equality",
+                           self._accel_limit is not None, 2.0 * self.task_weight, d.buffer,
+                           d.layout)
+        if status & P_CHANGED:
             d.P_changed = True
-        feasible = fill_task_and_box(
-            J, h, h_d, h_d_dot, Lam, self._pinv.packed_gains, self._vec,
-            equality, 2.0 * self.task_weight, self._lim, self._lim_b, q, v, dt,
-            self.acceleration_limit is not None, d.P, d.q, d.Aeq, d.beq, d.box, self._pos,
-            self._r, self._s2,
-        )
-        d.set_dampers(constraints, self.d_safe, self.d_influence, self._damper_scale)
-        return feasible
+        if constraints or d.m_active:
+            d.set_dampers(constraints, self.d_safe, self.d_influence, self._damper_scale)
+        return (status & FEASIBLE) != 0
 
     def build_qp(
         self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
@@ -349,7 +369,7 @@ class QPController(KinematicController):
         if x is None:
             return self._fallback(ks, q, v, task, dt, f"fallback: {status}")
         out = np.empty(nv)
-        viol, gap = take_solution(x, out, d.lb, d.ub, d.G, d.h, d.m_active)
+        viol, gap = take_solution(x, out, d.buffer, d.layout, d.m_active)
         if not math.isfinite(viol):
             return self._fallback(ks, q, v, task, dt, "fallback: non-finite solution")
         if viol > VIOLATION_TOLERANCE:

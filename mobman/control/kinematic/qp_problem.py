@@ -18,12 +18,25 @@ import qpsolvers
 
 from mobman.control.kinematic.base import (
     PlatformConstraint,
+    damping_lambda2,
     primary_velocity_impl,
     secondary_velocity_impl,
 )
 from mobman.errors import SolverError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
+
+# the blocks of QPData.buffer, in order: P, q, Aeq, beq, the box [lb, ub], the damper rows G
+# and h, then the step's inputs and by-products: [2 c W, velocity limits, acceleration
+# limits], the position bounds on v, the two vectors of eq. 13 (r, s2), eq. 13's gains (as
+# the pseudo-inverse packs them), the position-limited coordinates' bounds, and the scalars
+# [rho cap, rho in use, c]
+(_P, _QV, _AEQ, _BEQ, _BOX, _G, _H, _VEC, _POS, _R, _S2, _GAINS, _LIM_B, _SCALARS) = range(14)
+# QPData.layout (int64): nv, n_eq, max dampers, the position-limited coordinates k, the gains'
+# row length, the blocks' offsets, then the position-limited coordinates' (q, v) indices
+_NV, _NEQ, _MD, _K, _NG = range(5)
+_OFFSETS = 5
+_LIM = _OFFSETS + 14
 
 
 class QPData:
@@ -33,22 +46,37 @@ class QPData:
     ``Aeq x = beq`` (n_eq = 3 for the equality variant, 0 otherwise); box ``lb <= v <= ub``;
     damper rows ``G v <= h`` of which the first ``m_active`` are live (the others are zero rows
     with ``h = inf``).
+
+    Every array is a view of one float64 ``buffer`` whose blocks ``layout`` (int64) gives, with
+    the step's inputs the controller fills it from (``lim``: the (q, v) indices of the
+    ``k = lim.shape[1]`` position-limited coordinates; :func:`fill_step`): a compiled call
+    passes two arrays for all of it.
     """
 
-    def __init__(self, nv: int, n_eq: int, max_dampers: int) -> None:
+    def __init__(self, nv: int, n_eq: int, max_dampers: int,
+                 lim: np.ndarray | None = None) -> None:
         self.nv = nv
         self.n_eq = n_eq
-        self.n = nv + n_eq
+        n = self.n = nv + n_eq
         self.md = max_dampers
-        self.P = np.zeros((self.n, self.n))
-        self.q = np.zeros(self.n)
-        self.Aeq = np.zeros((n_eq, self.n))
+        lim = np.zeros((2, 0), dtype=np.int64) if lim is None else lim
+        k, ng = lim.shape[1], max(nv, 3)
+        shapes = ((n, n), (n,), (n_eq, n), (n_eq,), (2, nv), (max_dampers, nv),
+                  (max_dampers,), (3, nv), (2, k), (3,), (nv,), (6, ng), (2, k), (3,))
+        sizes = [math.prod(sh) for sh in shapes]
+        self.layout = np.zeros(_LIM + 2 * k, dtype=np.int64)
+        self.layout[:_OFFSETS] = (nv, n_eq, max_dampers, k, ng)
+        self.layout[_OFFSETS:_LIM] = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+        self.layout[_LIM:] = lim.reshape(-1)
+        self.buffer = np.zeros(sum(sizes))
+        offsets = self.layout[_OFFSETS:_LIM]
+        views = [self.buffer[o : o + size].reshape(sh)
+                 for o, size, sh in zip(offsets, sizes, shapes, strict=True)]
+        (self.P, self.q, self.Aeq, self.beq, self.box, self.G, self.h, self.vec, self.pos,
+         self.r, self.s2, self.gains, self.lim_b, self.scalars) = views
         self.Aeq[:, nv:] = np.eye(n_eq)
-        self.beq = np.zeros(n_eq)
-        self.box = np.zeros((2, nv))  # lb, ub (views below)
         self.lb, self.ub = self.box
-        self.G = np.zeros((max_dampers, nv))
-        self.h = np.full(max_dampers, np.inf)
+        self.h[:] = np.inf
         self.m_active = 0
         self.P_changed = True
 
@@ -141,6 +169,51 @@ def position_limits(robot: MobileManipulator, margin: float) -> tuple[np.ndarray
     return indices, np.array([lo + m_eff, hi - m_eff]).reshape(2, len(pairs))
 
 
+#: status bits of :func:`fill_step`
+FEASIBLE = 1
+P_CHANGED = 2
+
+
+@jit
+def fill_step(J, h, h_d, h_d_dot, Lam, q, v, w, dt, equality, has_accel, tw2, buf,
+              lay) -> int:
+    """Kernel: this step's QP into the buffer of a :class:`QPData` (``buf``, ``lay``): the
+    slack weight of the equality variant, ``rho = min(rho_cap, c / lambda^2)`` (rho_cap where
+    eq. 12 does not damp, lambda^2 from the manipulability ``w``), in P's slack block when it
+    changed, then :func:`fill_task_and_box` (the cost variant rewrites P every step).
+
+    Returns the status bits ``FEASIBLE`` (the box bounds are compatible) and ``P_CHANGED``.
+    """
+    nv, n_eq, k, ng = lay[_NV], lay[_NEQ], lay[_K], lay[_NG]
+    n = nv + n_eq
+    o = lay[_OFFSETS:_LIM]
+    P = buf[o[_P] : o[_P] + n * n].reshape((n, n))
+    gains = buf[o[_GAINS] : o[_GAINS] + 6 * ng].reshape((6, ng))
+    scalars = buf[o[_SCALARS] : o[_SCALARS] + 3]
+    status = 0
+    if equality:
+        lam2 = damping_lambda2(w, gains[5, 0], gains[5, 1])
+        rho = scalars[0] if lam2 <= 0 else min(scalars[0], scalars[2] / lam2)
+        if rho != scalars[1]:
+            scalars[1] = rho
+            for i in range(n_eq):
+                P[nv + i, nv + i] = 2.0 * rho
+            status |= P_CHANGED
+    else:
+        status |= P_CHANGED
+    lim = lay[_LIM : _LIM + 2 * k].reshape((2, k))
+    if fill_task_and_box(
+        J, h, h_d, h_d_dot, Lam, gains, buf[o[_VEC] : o[_VEC] + 3 * nv].reshape((3, nv)),
+        equality, tw2, lim, buf[o[_LIM_B] : o[_LIM_B] + 2 * k].reshape((2, k)), q, v, dt,
+        has_accel, P, buf[o[_QV] : o[_QV] + n], buf[o[_AEQ] : o[_AEQ] + n_eq * n].reshape(
+            (n_eq, n)), buf[o[_BEQ] : o[_BEQ] + n_eq], buf[o[_BOX] : o[_BOX] + 2 * nv].reshape(
+            (2, nv)), buf[o[_POS] : o[_POS] + 2 * k].reshape((2, k)), buf[o[_R] : o[_R] + 3],
+        buf[o[_S2] : o[_S2] + nv],
+    ):
+        status |= FEASIBLE
+    return status
+
+
 @jit
 def fill_task_and_box(J, h, h_d, h_d_dot, Lam, gains, vec, equality, tw2, lim, lim_b,
                       q, v, dt, has_accel, P, qv, Aeq, beq, box, pos, r, s2) -> bool:
@@ -214,13 +287,19 @@ def fill_task_and_box(J, h, h_d, h_d_dot, Lam, gains, vec, equality, tw2, lim, l
 
 
 @jit
-def take_solution(x, out, lb, ub, G, h, m) -> tuple[float, float]:
+def take_solution(x, out, buf, lay, m) -> tuple[float, float]:
     """The solver's v (the first nv entries of x) into ``out`` (nv,), then
-    :func:`violation_and_gap_impl` at it.
+    :func:`violation_and_gap_impl` at it against the box and the first m damper rows of a
+    :class:`QPData` (``buf``, ``lay``).
     """
+    nv, md = lay[_NV], lay[_MD]
+    o = lay[_OFFSETS:_LIM]
     for a in range(out.shape[0]):
         out[a] = x[a]
-    return violation_and_gap_impl(out, lb, ub, G, h, m)
+    return violation_and_gap_impl(out, buf[o[_BOX] : o[_BOX] + nv],
+                                  buf[o[_BOX] + nv : o[_BOX] + 2 * nv],
+                                  buf[o[_G] : o[_G] + md * nv].reshape((md, nv)),
+                                  buf[o[_H] : o[_H] + md], m)
 
 
 @jit

@@ -7,15 +7,30 @@ from typing import Any
 import numpy as np
 
 from mobman.control.kinematic.backends.base import QPBackend
-from mobman.control.kinematic.qp_problem import QPData
+from mobman.control.kinematic.backends.daqp_c import (
+    UPDATE_D,
+    UPDATE_M,
+    UPDATE_RINV,
+    UPDATE_V,
+    DirectQP,
+    direct_interface,
+)
+from mobman.control.kinematic.qp_problem import _AEQ, _BEQ, _BOX, _G, _H, _LIM, _OFFSETS, QPData
 from mobman.errors import SolverError
 from mobman.jit import jit
 
+#: the update of every step (A, f, the bounds), and with the cost's factor
+_UPDATE = UPDATE_M | UPDATE_V | UPDATE_D
+_UPDATE_RINV = _UPDATE | UPDATE_RINV
+
 
 class DAQPBackend(QPBackend):
-    """Persistent ``daqp.Model`` (dual active set): simple bounds on v, then the rows.
+    """Persistent DAQP workspace (dual active set): simple bounds on v, then the rows.
 
-    The model keeps its working set between solves (warm start).
+    The workspace keeps its working set between solves (warm start). It is DAQP's C
+    workspace, called directly (:mod:`mobman.control.kinematic.backends.daqp_c`), for the
+    releases whose layouts that module knows, else a ``daqp.Model``; the solution returned
+    is valid until the next solve.
     """
 
     name = "daqp"
@@ -27,10 +42,12 @@ class DAQPBackend(QPBackend):
 
         super().__init__(data, options)
         nv, ne, md, n = data.nv, data.n_eq, data.md, data.n
-        self._A = np.zeros((ne + md, n))
+        m = nv + ne + md
+        # DAQP's bounds and rows in one buffer (views), packed by one kernel call
+        self._buf = np.zeros(2 * m + (ne + md) * n)
+        self._bu, self._bl = self._buf[: 2 * m].reshape(2, m)
+        self._A = self._buf[2 * m :].reshape(ne + md, n)
         self._A[:ne] = data.Aeq
-        self._bu = np.zeros(nv + ne + md)
-        self._bl = np.zeros(nv + ne + md)
         self._bl[nv + ne :] = -self.INF
         self._bu[nv + ne :] = self.INF
         self._sense = np.zeros(nv + ne + md, dtype=np.int32)
@@ -48,14 +65,27 @@ class DAQPBackend(QPBackend):
         if unknown:
             raise SolverError(f"daqp: unknown settings {sorted(unknown)}")
         self._model.settings = settings
+        # the same QP in DAQP's C workspace, called directly where the release's layouts are
+        # known (mobman.control.kinematic.backends.daqp_c); else through daqp.Model
+        self._direct = None
+        lib = direct_interface()
+        if lib is not None:
+            self._direct = DirectQP(lib, H, np.zeros(n), self._A, self._bu, self._bl,
+                                    self._sense, self._model.settings)
+            self._direct.point_cost_at(data.P, data.q)
 
     def solve(self) -> tuple[np.ndarray | None, str]:
         """Copy the data into the solver, solve warm-started; return (x or None, status)."""
         d = self.data
-        bu, bl = self._bu, self._bl
-        _pack_daqp(d.lb, d.ub, d.beq, d.h, d.Aeq, d.G, self.INF, bu, bl, self._A)
+        _pack_daqp(d.buffer, d.layout, self.INF, self._buf)
+        direct = self._direct
+        if direct is not None:  # the cost refactorised only when it changed
+            flag = direct.solve(_UPDATE_RINV if d.P_changed else _UPDATE)
+            if flag < 1:
+                return None, f"daqp: exit flag {flag}"
+            return direct.x, "solved"
         H = d.P if d.P_changed else None  # refactorised only when the cost changed
-        self._model.update(H=H, f=d.q, A=self._A, bupper=bu, blower=bl)
+        self._model.update(H=H, f=d.q, A=self._A, bupper=self._bu, blower=self._bl)
         x, _, flag, _ = self._model.solve()
         if flag < 1:
             return None, f"daqp: exit flag {flag}"
@@ -63,9 +93,19 @@ class DAQPBackend(QPBackend):
 
 
 @jit
-def _pack_daqp(lb, ub, beq, h, Aeq, G, inf, bu, bl, A) -> None:
-    """DAQP's simple bounds on v, then the equality and damper rows of A."""
-    nv, ne, md = lb.shape[0], beq.shape[0], h.shape[0]
+def _pack_daqp(dbuf, dlay, inf, buf) -> None:
+    """DAQP's simple bounds on v, then the equality and damper rows of A, from the buffer of
+    a :class:`QPData` (``dbuf``, ``dlay``) into DAQP's (``buf``: bupper, blower, A).
+    """
+    nv, ne, md = dlay[0], dlay[1], dlay[2]
+    n, m = nv + ne, nv + ne + md
+    o = dlay[_OFFSETS:_LIM]
+    lb, ub = dbuf[o[_BOX] : o[_BOX] + nv], dbuf[o[_BOX] + nv : o[_BOX] + 2 * nv]
+    beq, h = dbuf[o[_BEQ] : o[_BEQ] + ne], dbuf[o[_H] : o[_H] + md]
+    Aeq = dbuf[o[_AEQ] : o[_AEQ] + ne * n].reshape((ne, n))
+    G = dbuf[o[_G] : o[_G] + md * nv].reshape((md, nv))
+    bu, bl = buf[:m], buf[m : 2 * m]
+    A = buf[2 * m :].reshape((ne + md, n))
     for j in range(nv):
         bu[j] = ub[j]
         bl[j] = lb[j]
