@@ -331,8 +331,14 @@ class DynamicCompensation:
         # the step's first kernel fills
         self._zeros_q = np.zeros(robot.nq)
         gr = self._gravity_regressor = gravity_regressor(robot) if self._gravity else None
+        U0, U1, U2 = self._U_rows
+        self._regressor_args = (
+            (ws.model, ws._data, U0, U1), (ws._model_nog, ws._data_nog, U2, self._zeros_q), (),
+        )
         if gr is not None:
             self._q_g = view(_QG, (gr.model.nq,))
+            self._regressor_args = (*self._regressor_args[:2],
+                                    (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
         self._shapes = ((nq,), (nv,))  # of q and of v, v_c
         self._scalars = view(_SCALARS, (3,))
         self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
@@ -531,7 +537,6 @@ class DynamicCompensation:
         """:meth:`compute` on checked float64 vectors, into ``v_ref`` (nv,), returned; ``alpha``
         is the v_c_dot filter's coefficient for ``dt``.
         """
-        ws = self._regressor
         mode = self._mode
         if mode == "off":  # no model: the plain velocity limits
             self._center[:] = 0.0
@@ -547,29 +552,26 @@ class DynamicCompensation:
         if leak_to != "zero" and leak_to != "initial":
             self._leak_to_zero()  # the error
         buf, lay = self._ws_buffer, self._layout
-        zeros, model = self._zeros_q, ws.model
         # the error terms of eq. 20 and 25 and the regressor calls' inputs (U) in one kernel
         _begin_step(q, v, v_c, buf, lay, dt, alpha)
-        U0, U1, U2 = self._U_rows
         # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
         # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
-        # references c, the arm rows of Y(q, 0, 0)
-        gr = self._gravity_regressor
+        # references c, the arm rows of Y(q, 0, 0) (the calls' other arguments made once)
+        first, second, gravity = self._regressor_args
         status = _finish_step(
-            pin.computeJointTorqueRegressor(model, ws._data, q, U0, U1),
-            pin.computeJointTorqueRegressor(ws._model_nog, ws._data_nog, q, U2, zeros),
-            pin.computeJointTorqueRegressor(gr.model, gr.data, self._q_g, gr.zeros, gr.zeros)
-            if gr is not None else _NO_REGRESSOR,
-            v_c, v_ref, buf, lay, dt, adaptive + 2 * (leak_to == "zero"),
+            _REGRESSOR(first[0], first[1], q, first[2], first[3]),
+            _REGRESSOR(second[0], second[1], q, second[2], second[3]),
+            _REGRESSOR(*gravity) if gravity else _NO_REGRESSOR,
+            v_ref, buf, lay, dt, adaptive + 2 * (leak_to == "zero"),
         )
-        if status:
+        if status & _STATUS_BITS:
             if status & GUARDED:
                 self.guarded_steps += 1
             if status & SATURATED:
                 self.saturated_steps += 1
             if status & NONFINITE:
                 self.nonfinite_steps += 1
-        at_bound = self.at_bound = int(self._stats[1])
+        at_bound = self.at_bound = status >> _AT_BOUND_SHIFT
         if at_bound:
             self.at_bound_steps += 1
         return v_ref
@@ -660,6 +662,11 @@ _NO_REGRESSOR = np.zeros((1, 1))
 GUARDED = 1
 SATURATED = 2
 NONFINITE = 4
+_STATUS_BITS = GUARDED | SATURATED | NONFINITE
+#: ``_finish_step`` returns the estimates at a bound in its status's bits from this one on
+_AT_BOUND_SHIFT = 4
+#: Pinocchio's joint torque regressor (looked up once)
+_REGRESSOR = pin.computeJointTorqueRegressor
 
 
 @jit
@@ -856,23 +863,25 @@ def _begin_step(q, v, v_c, buf, lay, dt, alpha) -> None:
 
 
 @jit
-def _finish_step(Y1, Y2, Yg, v_c, v_ref, buf, lay, dt, flags) -> int:
+def _finish_step(Y1, Y2, Yg, v_ref, buf, lay, dt, flags) -> int:
     """The second half of a compensation step on the packed buffers, from Pinocchio's
-    regressors: :func:`_servo_reference_and_adaptation` (``flags``: 1 adaptive, 2 leak to
-    zero); returns its status bits.
+    regressors: :func:`_servo_reference_and_adaptation` on the step's command (the one
+    :func:`_begin_step` remembered; ``flags``: 1 adaptive, 2 leak to zero); returns its status
+    bits, with the number of estimates at a bound from bit ``_AT_BOUND_SHIFT`` on.
     """
     nq, nv, n_par = lay[_NQ], lay[_NV], lay[_NPAR]
     ni = n_par - 2 * nv
     scalars = _block(buf, lay, _SCALARS, 3)
-    return _servo_reference_and_adaptation(
+    vstate = _block(buf, lay, _VSTATE, 11 * nv).reshape((11, nv))
+    stats = _block(buf, lay, _STATS, 4)
+    status = _servo_reference_and_adaptation(
         _block(buf, lay, _TTD, 2 * nq * nv).reshape((2, nq, nv)), Y1, Y2, Yg,
         lay[_GRAVITY] != 0, lay[_COLS : _COLS + ni], lay[_COLS + ni : _COLS + 2 * ni],
-        lay[_G_ROW0], lay[_NQ_P], lay[_NV_P], v_c,
-        _block(buf, lay, _VSTATE, 11 * nv).reshape((11, nv)),
+        lay[_G_ROW0], lay[_NQ_P], lay[_NV_P], vstate[0], vstate,
         _block(buf, lay, _GAINS, 4 * nv).reshape((4, nv)),
         _block(buf, lay, _PHI, nv * n_par).reshape((nv, n_par)),
         _block(buf, lay, _CHI, 6 * n_par).reshape((6, n_par)), scalars[0], (flags & 2) != 0,
         (flags & 1) != 0, lay[_PROJECT] != 0, dt, scalars[1],
-        _block(buf, lay, _LIMITS, 2 * nv).reshape((2, nv)), v_ref,
-        _block(buf, lay, _STATS, 4),
+        _block(buf, lay, _LIMITS, 2 * nv).reshape((2, nv)), v_ref, stats,
     )
+    return status | (int(stats[1]) << _AT_BOUND_SHIFT)

@@ -109,7 +109,9 @@ def direct_interface() -> Any | None:
     return _LIB[0]
 
 
-def _free(lib: Any, work: Any) -> None:
+def _free(lib: Any, work_buf: np.ndarray) -> None:
+    """Free what DAQP allocated in the workspace (its settings, factors, working set)."""
+    work = ctypes.c_void_p(work_buf.ctypes.data)
     lib.free_daqp_workspace(work)
     lib.free_daqp_ldp(work)
 
@@ -158,8 +160,8 @@ class DirectQP:
         )
         setup_time = ctypes.c_double(0.0)
         flag = lib.setup_daqp_main(ctypes.byref(qp), work, ctypes.byref(setup_time), 0)
-        # freed with this object (the settings with the workspace)
-        weakref.finalize(self, _free, lib, work)
+        # freed with this object (the settings with the workspace; the buffer outlives it)
+        weakref.finalize(self, _free, lib, self._work_buf)
         if flag < 0:
             raise RuntimeError(f"daqp: setup failed with exit flag {flag}")
         self.x = np.zeros(n)
