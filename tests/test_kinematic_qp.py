@@ -365,20 +365,24 @@ def test_closed_loop_reaches_target_within_limits(solver):
 
 
 @pytest.mark.skipif("daqp" not in INSTALLED, reason="DAQP is not installed")
-@pytest.mark.parametrize("name", ["ur5-unicycle", "kinova-carlike", "panda-omni"])
-def test_daqp_c_interface_gives_the_python_interfaces_commands(name):
+@pytest.mark.parametrize("name, task, max_dampers", [
+    ("ur5-unicycle", "equality", 4), ("kinova-carlike", "equality", 4),
+    ("panda-omni", "equality", 4), ("ur5-unicycle", "cost", 0), ("panda-omni", "cost", 2),
+])
+def test_daqp_c_interface_gives_the_python_interfaces_commands(name, task, max_dampers):
     """DAQP called through its C interface (where the release's layouts are known) and
     through ``daqp.Model`` on the same sequence of steps, warm starts included: the same
     commands and statuses, with acceleration limits, dampers that come and go, damping near
-    singularities (a changing cost) and a task beyond reach."""
+    singularities (a changing cost) and a task beyond reach; in the cost variant without
+    dampers (no constraint rows) both solve it."""
     from mobman.control.kinematic.backends.daqp_c import direct_interface
 
     if direct_interface() is None:
         pytest.skip("this DAQP release is used through daqp.Model only")
     r = robot(name)
     g = KinematicGains.create(r.nv, K=1.0, w_threshold=0.2)
-    direct = QPController(r, g, solver="daqp", acceleration_limit=2.0)
-    model = QPController(r, g, solver="daqp", acceleration_limit=2.0)
+    kw = dict(solver="daqp", acceleration_limit=2.0, task=task, max_dampers=max_dampers)
+    direct, model = QPController(r, g, **kw), QPController(r, g, **kw)
     assert direct._backend._direct is not None
     model._backend._direct = None  # the daqp.Model path
     rng = np.random.default_rng(11)

@@ -85,7 +85,10 @@ class DAQPBackend(QPBackend):
                 return None, f"daqp: exit flag {flag}"
             return direct.x, "solved"
         H = d.P if d.P_changed else None  # refactorised only when the cost changed
-        self._model.update(H=H, f=d.q, A=self._A, bupper=self._bu, blower=self._bl)
+        # A without rows (the cost variant without dampers) is not passed: daqp.Model indexes
+        # its first entry
+        self._model.update(H=H, f=d.q, A=self._A if self._A.shape[0] else None,
+                           bupper=self._bu, blower=self._bl)
         x, _, flag, _ = self._model.solve()
         if flag < 1:
             return None, f"daqp: exit flag {flag}"
