@@ -1,14 +1,16 @@
 """The kinematic layer two ways: the paper's pseudo-inverse law (eq. 13) against its QP variant
-(joint and velocity limits as constraints), where it matters: ``joint_limits.toml`` carries
-the object low, with shoulders limited to +-0.9 rad.
+(joint and velocity limits as constraints), where joint limits matter: ``joint_limits.toml``
+carries the object low, with shoulders limited to +-0.9 rad.
 
     python examples/pinv_vs_qp.py [--duration 30] [--quick]
 
 Prints, per method, the RMS formation error, the largest error after the transient, the
 largest joint-limit violation and the time the kinematic layer took per step, then the stop
-reason of a run that stopped early. Eq. 13 drives the shoulders past their limits, until the
-envelope supervisor stops the team (a joint 0.1 rad past its limit, ``[envelope]
-joint_limit_margin``); the QP keeps the joints inside and completes.
+reason of a run that stopped early. Both keep the shoulders inside their limits: the QP with
+its position-limit rows, eq. 13 by saturation in the null space (a joint whose command would
+take it past its limit is fixed at a bound and the task re-solved with the other inputs,
+:mod:`mobman.control.kinematic.joint_limits`); the arm being redundant with its platform, both
+reach the same heights with the elbow instead.
 """
 
 import argparse

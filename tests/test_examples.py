@@ -59,8 +59,10 @@ def test_pinv_vs_qp_where_joint_limits_matter() -> None:
     rows = {m.group(1): [float(x) for x in m.group(2).split("|")]
             for m in re.finditer(r"^\| (pinv|qp) \| (.*) \|$", out, re.M)}
     assert set(rows) == {"pinv", "qp"}, out
-    assert rows["pinv"][2] > 0.05  # eq. 13 goes past the shoulder limits (measured 0.10 rad)
-    assert rows["qp"][2] < 1e-3  # the QP does not
+    # both keep the shoulders inside their limits (eq. 13 by saturation in the null space;
+    # measured 0 rad for both, the plain eq. 13 went 0.10 rad past them)
+    assert rows["pinv"][2] < 1e-3 and rows["qp"][2] < 1e-3
+    assert rows["pinv"][1] < 0.06  # and tracks as the QP does (measured 0.045 m for both)
 
 
 def test_adaptation_brings_the_velocity_error_down_after_the_payload() -> None:

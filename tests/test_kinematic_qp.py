@@ -180,11 +180,11 @@ def test_joint_near_limit_driven_toward_it(solver):
     q = r.neutral()
     q[r.nq_p + 1] = r.upper[r.nq_p + 1] - 1e-3
     ks = r.kinematics(q)
-    pinv = PseudoInverseController(r, g)
+    pinv = PseudoInverseController(r, g, keep_joint_limits=False)
     zero = np.zeros(r.nv)
     J = ks.J
     task = KinematicTask(ks.h + 0.3 * J[:, k] / np.linalg.norm(J[:, k]), zero[:3], zero)
-    assert pinv.compute(ks, q, zero, task, DT)[k] > 1e-3 / DT  # eq. 13 would overshoot
+    assert pinv.compute(ks, q, zero, task, DT)[k] > 1e-3 / DT  # plain eq. 13 would overshoot
     ctrl = QPController(r, g, solver=solver)
     v = ctrl.compute(ks, q, zero, task, DT)
     assert ctrl.fallbacks == 0 and ctrl.last_status.startswith("solved")

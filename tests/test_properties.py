@@ -135,7 +135,7 @@ def test_pinv_tracks_primary_velocity_when_undamped(name, seed):
     ks = r.kinematics(q)
     gains = KinematicGains.create(r.nv, W=rng.uniform(0.5, 2.0, r.nv))
     assume(ks.w >= gains.w_threshold)
-    ctrl = PseudoInverseController(r, gains)
+    ctrl = PseudoInverseController(r, gains, keep_joint_limits=False)
     task = _task(rng, ks, r.nv)
     v_c = ctrl.compute(ks, q, np.zeros(r.nv), task, 0.01)
     primary = ctrl.primary_velocity(ks, task)

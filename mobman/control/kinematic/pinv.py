@@ -5,14 +5,21 @@ with ``J# = W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1`` (eq. 12). ``lambda^2`` is ze
 singular configurations and grows as the manipulability w (eq. 15) falls below
 ``w_threshold``: ``lambda^2 = damping (1 - (w / w_threshold)^2)`` (reading note §3,
 guarded inverse; :func:`mobman.control.kinematic.base.damping_lambda2`).
+
+Every position-limited joint stays inside its limits by construction: a command that would take
+one past a velocity bound derived from its limit is re-solved with that joint fixed at the bound
+(saturation in the null space, :mod:`mobman.control.kinematic.joint_limits`); a command within
+every bound is eq. 13's, bitwise.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from mobman.checks import F64, kernel_vector, real_positive
 from mobman.control.kinematic.base import (
     KinematicController,
+    KinematicGains,
     KinematicTask,
     PlatformConstraint,
     damping_lambda2,
@@ -20,9 +27,15 @@ from mobman.control.kinematic.base import (
     primary_velocity_impl,
     secondary_velocity_impl,
 )
+from mobman.control.kinematic.joint_limits import (
+    DEFAULT_TIME_S,
+    limited_coordinates,
+    within_position_limits,
+)
 from mobman.control.kinematic.secondary import platform_and_joint_pull
+from mobman.errors import SolverError
 from mobman.jit import jit
-from mobman.robots.model import KinematicState
+from mobman.robots.model import KinematicState, MobileManipulator
 
 
 def inv3_sym(A: np.ndarray) -> np.ndarray:
@@ -52,10 +65,25 @@ def adjugate3_sym(A: np.ndarray, adj: np.ndarray) -> float:
 
 
 class PseudoInverseController(KinematicController):
-    """Eq. 13 with a weighted, damped pseudo-inverse; the null-space term carries Lambda."""
+    """Eq. 13 with a weighted, damped pseudo-inverse; the null-space term carries Lambda.
+
+    ``joint_limit_time_s``: the time constant tau [s] of the joints' velocity bounds
+    ``(lower - q) / tau <= v <= (upper - q) / tau`` kept by saturation in the null space
+    (:mod:`mobman.control.kinematic.joint_limits`; at least the control period is used);
+    ``keep_joint_limits=False``: the plain eq. 13, which does not look at the limits.
+    """
 
     name = "pinv"
     uses_constraints = False  # its avoidance acts through Lambda (eq. 18)
+
+    def __init__(self, robot: MobileManipulator, gains: KinematicGains,
+                 joint_limit_time_s: float = DEFAULT_TIME_S,
+                 keep_joint_limits: bool = True) -> None:
+        super().__init__(robot, gains)
+        self.joint_limit_time_s = real_positive("joint_limit_time_s", joint_limit_time_s)
+        self._lim, self._lim_b = limited_coordinates(robot)
+        if not keep_joint_limits:  # no coordinate to keep
+            self._lim, self._lim_b = self._lim[:, :0].copy(), self._lim_b[:, :0].copy()
 
     def _gains_changed(self) -> None:
         g = self.gains
@@ -99,6 +127,12 @@ class PseudoInverseController(KinematicController):
         J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "eq. 13")
         v_c = np.empty(nv)
         _eq13_packed(J, h, ks.w, h_d, h_d_dot, Lam, self._G, v_c)
+        robot = self.robot
+        if nv == robot.nv:  # the limits of the robot's joints (gains for its inputs)
+            if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (robot.nq,)):
+                q = kernel_vector(q, robot.nq, "eq. 13: q", SolverError)
+            within_position_limits(J, h, ks.w, h_d, h_d_dot, Lam, self._G, q, self._lim,
+                                   self._lim_b, max(self.joint_limit_time_s, dt), v_c)
         return v_c
 
     def _compute_with_pull(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
@@ -112,18 +146,22 @@ class PseudoInverseController(KinematicController):
         """
         v_c = np.empty(len(self._Winv))
         _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w,
-                       h_d, h_d_dot, self._G, v_c)
+                       h_d, h_d_dot, self._G, self._lim, self._lim_b, self.joint_limit_time_s,
+                       v_c)
         return v_c
 
 
 @jit
 def _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, J, h, w, h_d, h_d_dot, G,
-                   v_c) -> None:
+                   lim, lim_b, tau, v_c) -> None:
     """Lambda (eq. 18: the platform entries ``platform``, zero when it is empty, then the
-    arm's joint pull) into Lam, then :func:`_eq13_packed` into v_c.
+    arm's joint pull) into Lam, then :func:`_eq13_packed` into v_c, kept within the joints'
+    position limits (``lim``, ``lim_b``, ``tau``:
+    :func:`mobman.control.kinematic.joint_limits.within_position_limits`).
     """
     platform_and_joint_pull(k_v, theta_d, q, task_scale, platform, Lam)
     _eq13_packed(J, h, w, h_d, h_d_dot, Lam, G, v_c)
+    within_position_limits(J, h, w, h_d, h_d_dot, Lam, G, q, lim, lim_b, tau, v_c)
 
 
 @jit
