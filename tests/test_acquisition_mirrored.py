@@ -251,6 +251,7 @@ def test_partly_mirrored_teams_are_acquired_then_track(names, mirrored, method, 
     ((3,), "qp", "pinocchio"),
     ((3,), "pinv", "mujoco"),
     ((3, 5), "qp", "pinocchio"),
+    ((3, 5), "pinv", "pinocchio"),  # TIAGo's arm_1_joint kept inside its limits while growing
 ])
 def test_a_carlike_robot_that_moves_across_turns_toward_its_vertex(mirrored, method, engine):
     """The car-like robot on the wrong side of its anchors' line: it moves across along its

@@ -227,10 +227,10 @@ def test_an_arm_pulled_to_its_limit_stays_inside_and_the_platform_makes_up_the_t
 
     worst, err, q = _closed_loop(r, ctrl, q0.copy(), h_d_of, lambda q: np.zeros(r.nv))
     if not keep:
-        assert worst > 0.1  # the premise: the plain law leaves the limits
+        assert worst > 0.1  # the premise: the plain law leaves the limits (measured 0.23 rad)
     else:
         assert worst <= 1e-9, worst
-        assert err < 0.02, err
+        assert err < 0.005, err  # measured 0.2 mm, as the plain law
         assert np.linalg.norm(q[:2] - q0[:2]) > 1.0  # the platform moved across
 
 
