@@ -17,7 +17,7 @@ from conftest import EXAMPLES
 
 import mobman
 from mobman import cli
-from mobman.control.acquisition import PEAK_RATE, FormationAcquisition
+from mobman.control.acquisition import FormationAcquisition, move_duration_s
 
 EXP2 = str(EXAMPLES / "paper_experiment2.toml")
 
@@ -40,8 +40,9 @@ def test_a_start_turned_by_150_degrees_is_acquired_then_tracked(tmp_path, capsys
                      "--set", "duration=40", *_turned_start(math.radians(150))])
     s = json.loads((out / "summary.json").read_text())
     assert code == 0, capsys.readouterr()
-    # the move: 150 degrees at 0.3 rad/s with the profile's peak rate, then settled
-    assert 2.618 * PEAK_RATE / 0.3 <= s["acquisition_time_s"] < 2.618 * PEAK_RATE / 0.3 + 3.0
+    # the move: 150 degrees at most at 0.3 rad/s (ramps of RAMP_S, a cruise), then settled
+    move = move_duration_s(2.618 / 0.3)
+    assert move <= s["acquisition_time_s"] < move + 3.0
     assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.2
     task = s["task"]
     assert task["completed"] and task["max_error_after_transient"]["position_m"] < 0.05
@@ -79,13 +80,19 @@ def test_in_a_user_loop_the_move_starts_where_the_team_is():
     assert math.copysign(1.0, psi_rate) == math.copysign(1.0, turn)
 
 
-def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start():
+@pytest.mark.parametrize("scale", [1.0, 0.1])
+def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start(scale):
+    """A long move (10 s at full speed: ramps and a cruise) and a short one (1 s:
+    minimum-jerk): the rates are the profile's derivative, none beyond its bound."""
     names = ["x", "y", "psi", "p", "q", "beta"]
     angles = np.array([n in ("psi", "beta") for n in names])
-    acq = FormationAcquisition(speed_m_s=0.2, rate_rad_s=0.25)
+    acq = FormationAcquisition(speed_m_s=0.2, rate_rad_s=0.25, position_threshold_m=0.1)
     r0 = np.array([0.0, 0.0, 3.0, 1.0, 1.2, 1.0])
     r1 = np.array([2.0, -1.0, -3.0, 1.5, 1.2, 1.1])  # psi: 0.28 rad the short way round
+    r1[[0, 1, 3, 5]] = r0[[0, 1, 3, 5]] + scale * (r1[[0, 1, 3, 5]] - r0[[0, 1, 3, 5]])
+    r1[2] = 3.0 + scale * 0.2832 - 2 * math.pi if scale == 1.0 else 3.0 + scale * 0.2832
     assert acq.begin(0.0, r0, r1, angles)
+    assert acq.move_s == pytest.approx(move_duration_s(10.0 * scale), rel=1e-12)
     dt = 0.001
     rs, rates = [acq.sample(1.0, 0.0).r_d], []
     while acq._s < acq.move_s:
@@ -98,6 +105,7 @@ def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start():
     fd = np.diff(np.unwrap(rs, axis=0), axis=0) / dt
     np.testing.assert_allclose(fd, rates, atol=2e-4)  # the rates are the profile's derivative
     assert np.max(np.abs(rates[:, ~angles])) <= 0.2 * (1 + 1e-6)
+    assert np.max(np.abs(rates[:, 0])) == pytest.approx(0.2, rel=1e-3)  # at its bound
     assert np.max(np.abs(rates[:, angles])) <= 0.25 * (1 + 1e-6)
     assert np.max(np.abs(np.unwrap(rs[:, 2]) - 3.0)) < 0.3  # the short way round
     acq.update(acq.move_s, dt, np.zeros(6))

@@ -69,7 +69,8 @@ class PseudoInverseController(KinematicController):
 
     ``joint_limit_time_s``: the time constant tau [s] of the joints' velocity bounds
     ``(lower - q) / tau <= v <= (upper - q) / tau`` kept by saturation in the null space
-    (:mod:`mobman.control.kinematic.joint_limits`; at least the control period is used);
+    (:mod:`mobman.control.kinematic.joint_limits`; :meth:`compute` uses at least its ``dt``,
+    the team step's fused path tau as given, 50 times the default control period);
     ``keep_joint_limits=False``: the plain eq. 13, which does not look at the limits.
     """
 
@@ -126,13 +127,15 @@ class PseudoInverseController(KinematicController):
         nv = len(self._Winv)
         J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "eq. 13")
         v_c = np.empty(nv)
-        _eq13_packed(J, h, ks.w, h_d, h_d_dot, Lam, self._G, v_c)
         robot = self.robot
+        tau = self.joint_limit_time_s
         if nv == robot.nv:  # the limits of the robot's joints (gains for its inputs)
             if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (robot.nq,)):
                 q = kernel_vector(q, robot.nq, "eq. 13: q", SolverError)
-            within_position_limits(J, h, ks.w, h_d, h_d_dot, Lam, self._G, q, self._lim,
-                                   self._lim_b, max(self.joint_limit_time_s, dt), v_c)
+            _eq13_within_limits(J, h, ks.w, h_d, h_d_dot, Lam, self._G, q, self._lim,
+                                self._lim_b, tau if tau >= dt else dt, v_c)
+        else:
+            _eq13_packed(J, h, ks.w, h_d, h_d_dot, Lam, self._G, v_c)
         return v_c
 
     def _compute_with_pull(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
@@ -160,6 +163,15 @@ def _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, J, h, w, h_d, h_d
     :func:`mobman.control.kinematic.joint_limits.within_position_limits`).
     """
     platform_and_joint_pull(k_v, theta_d, q, task_scale, platform, Lam)
+    _eq13_packed(J, h, w, h_d, h_d_dot, Lam, G, v_c)
+    within_position_limits(J, h, w, h_d, h_d_dot, Lam, G, q, lim, lim_b, tau, v_c)
+
+
+@jit
+def _eq13_within_limits(J, h, w, h_d, h_d_dot, Lam, G, q, lim, lim_b, tau, v_c) -> None:
+    """:func:`_eq13_packed` into v_c, kept within the joints' position limits
+    (:func:`mobman.control.kinematic.joint_limits.within_position_limits`).
+    """
     _eq13_packed(J, h, w, h_d, h_d_dot, Lam, G, v_c)
     within_position_limits(J, h, w, h_d, h_d_dot, Lam, G, q, lim, lim_b, tau, v_c)
 
