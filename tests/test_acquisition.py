@@ -40,8 +40,13 @@ def test_a_start_turned_by_150_degrees_is_acquired_then_tracked(tmp_path, capsys
                      "--set", "duration=40", *_turned_start(math.radians(150))])
     s = json.loads((out / "summary.json").read_text())
     assert code == 0, capsys.readouterr()
-    # the move: 150 degrees at most at 0.3 rad/s (ramps of RAMP_S, a cruise), then settled
-    move = move_duration_s(2.618 / 0.3)
+    # the move: 150 degrees at most at 0.3 rad/s and no end-effector faster than 0.3 m/s
+    # (ramps of RAMP_S, a cruise), then settled
+    team = mobman.TeamController.from_scenario(EXP2)
+    qs = _turned_configurations(team, math.radians(150))
+    team.step(0.0, qs, [np.zeros(m.nv) for m in team.models])
+    move = team.acquisition.move_s
+    assert move >= move_duration_s(2.618 / 0.3)
     assert move <= s["acquisition_time_s"] < move + 3.0
     assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.2
     task = s["task"]
@@ -58,16 +63,21 @@ def test_experiment1_s_start_is_left_to_the_formation_controller():
     np.testing.assert_array_equal(cmd.r_d, team.plan.sample(0.0).r_d)
 
 
-def test_in_a_user_loop_the_move_starts_where_the_team_is():
-    """TeamController.step on its own (no simulation): the first desired formation is the
-    actual one, turned toward the plan's start along psi's shorter way round."""
-    team = mobman.TeamController.from_scenario(EXP2)
+def _turned_configurations(team, a: float) -> list[np.ndarray]:
+    """The team's start turned by ``a`` [rad] about the desired centroid (1, 0)."""
     qs = team.initial_configurations()
-    a = math.radians(150)
     c, s = math.cos(a), math.sin(a)
     for q in qs:
         dx, dy = q[0] - 1.0, q[1]
         q[0], q[1], q[2] = 1.0 + c * dx - s * dy, s * dx + c * dy, q[2] + a
+    return qs
+
+
+def test_in_a_user_loop_the_move_starts_where_the_team_is():
+    """TeamController.step on its own (no simulation): the first desired formation is the
+    actual one, turned toward the plan's start along psi's shorter way round."""
+    team = mobman.TeamController.from_scenario(EXP2)
+    qs = _turned_configurations(team, math.radians(150))
     vs = [np.zeros(m.nv) for m in team.models]
     first = team.step(0.0, qs, vs)
     assert team.acquisition.active
@@ -120,3 +130,25 @@ def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start(scale):
 def test_bad_acquisition_settings_are_refused_naming_the_field(tmp_path, capsys, item, field):
     code = cli.main(["run", EXP2, "--out", str(tmp_path / "x"), "--quiet", "--set", item])
     assert code == 2 and field in capsys.readouterr().err
+
+
+def test_a_turn_of_the_formation_is_as_slow_as_its_farthest_end_effector():
+    """Turning the prism by psi moves each end-effector on a circle about the formation's
+    reference point: the fastest covers its lever arm times the angle, which sets the move's
+    duration when it is longer than the angle at rate_rad_s."""
+    from mobman.control.acquisition import end_effector_path_m
+    from mobman.control.formation import Formation
+
+    F = Formation(4, (1, -1))
+    r0 = np.array([1.0, 2.0, 0.3, 1.8, 1.2, 1.3, 0.5, 0.5, 0.5, 1.6, 1.1, 0.6])
+    delta = np.zeros(12)
+    delta[2] = 2.0
+    x0 = F.inverse(r0).reshape(-1, 3)
+    x1 = F.inverse(r0 + 1e-6 * delta).reshape(-1, 3)
+    lever = np.linalg.norm(x1[:, :2] - x0[:, :2], axis=1) / 1e-6  # |dx_i/dp| (a rigid turn)
+    path = end_effector_path_m(F.inverse, r0, delta, F.angle_mask)
+    assert path == pytest.approx(lever.max(), rel=1e-4)
+    acq = FormationAcquisition(speed_m_s=0.3, rate_rad_s=0.3)
+    assert acq.begin(0.0, r0, r0 + delta, F.angle_mask, F.inverse)
+    assert acq.move_s == pytest.approx(move_duration_s(max(2.0, lever.max()) / 0.3), rel=1e-4)
+    assert lever.max() > 2.0  # the end-effectors, not the angle, set it here

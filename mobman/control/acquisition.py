@@ -53,6 +53,7 @@ start's shape; once it has reached its points (``settle_position_m``, at most
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -62,8 +63,8 @@ from mobman.control.formation.kinematics import structure_variables, wrap_angle
 from mobman.control.planning import PlanSample
 from mobman.errors import FormationError
 
-__all__ = ["FormationAcquisition", "rearranged_normals", "turn_legs", "unfold_spacing",
-           "unfold_waypoints"]
+__all__ = ["FormationAcquisition", "end_effector_path_m", "move_duration_s",
+           "rearranged_normals", "turn_legs", "unfold_spacing", "unfold_waypoints"]
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
@@ -104,6 +105,30 @@ def _profile(s: float, T: float) -> tuple[float, float]:
         x = s / f
         return top * f * x * x * x * (1.0 - 0.5 * x), top * x * x * (3.0 - 2.0 * x)
     return top * (0.5 * f + s - f), top
+
+
+#: samples of the move in structure variables over which the end-effectors' speeds are found
+PATH_SAMPLES = 100
+
+
+def end_effector_path_m(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
+                        delta: np.ndarray, angles: np.ndarray) -> float:
+    """The largest ``|d x_i / d p|`` [m] of any end-effector i (horizontal) along the move
+    ``r(p) = r0 + p delta`` in structure variables, p in [0, 1] (``inverse``: r -> x (3n,),
+    angles wrapped), over :data:`PATH_SAMPLES` chords: the distance an end-effector would
+    cover at its fastest rate all along. Turning a long chain of prisms moves its far vertices
+    by the angle times their lever arm, not by the angle.
+    """
+    prev = None
+    fastest = 0.0
+    for k in range(PATH_SAMPLES + 1):
+        r = r0 + (k / PATH_SAMPLES) * delta
+        r[angles] = wrap_angle(r[angles])
+        x = np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2]
+        if prev is not None:
+            fastest = max(fastest, float(np.max(np.linalg.norm(x - prev, axis=1))))
+        prev = x
+    return fastest * PATH_SAMPLES
 
 
 def unfold_spacing(radii: np.ndarray, reach: np.ndarray, margin: float) -> np.ndarray:
@@ -414,9 +439,14 @@ class FormationAcquisition:
         cmd = FormationCommand(r, r_tilde, r_d_dot, pts.ravel(), x_d_dot)
         return PlanSample(r_d, r_d_dot), cmd
 
-    def begin(self, t: float, r: np.ndarray, r_d0: np.ndarray, angles: np.ndarray) -> bool:
+    def begin(self, t: float, r: np.ndarray, r_d0: np.ndarray, angles: np.ndarray,
+              inverse: Callable[[np.ndarray], np.ndarray] | None = None) -> bool:
         """At the first step: acquire when the start ``r`` is beyond the thresholds from the
         plan's ``r_d0`` (``angles``: the angle entries' mask); returns ``active``.
+
+        ``inverse``: the formation's ``r -> x`` (eq. 5's f^-1, the end-effectors (3n,) [m]);
+        given, the move also lasts long enough that no end-effector moves faster than
+        ``speed_m_s`` (:func:`end_effector_path_m`).
         """
         self.started = True
         after_unfold = self.unfolded
@@ -436,7 +466,11 @@ class FormationAcquisition:
         self._r0 = np.array(r, dtype=float)
         self._delta = delta
         self._angles = np.asarray(angles, dtype=bool)
-        self._T = max(move_duration_s(max(pos / self.speed_m_s, ang / self.rate_rad_s)), 1e-9)
+        full = max(pos / self.speed_m_s, ang / self.rate_rad_s)
+        if inverse is not None:
+            full = max(full, end_effector_path_m(inverse, self._r0, delta, self._angles)
+                       / self.speed_m_s)
+        self._T = max(move_duration_s(full), 1e-9)
         self._s = 0.0
         self._held = 0.0
         return True

@@ -1,0 +1,83 @@
+"""Formation acquisition from starts written to break it: random heterogeneous teams of 3-8
+bundled robots (unicycles, omni platforms, car-like ones) on a strip of prisms, starting with
+every prism or a random subset mirrored, turned and moved, or 5-10 m away, with either
+kinematic law, on the reduced plant and on MuJoCo. Each is acquired without contact, within the
+limits (velocities, joint positions), keeps its vertices, and then tracks its trajectory.
+
+The cases were drawn at random (team, start, law, plant) and are written out here; each prints
+its docs/safety.md table row (``python -m pytest -m slow -s tests/test_acquisition_hostile.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mobman.experiments.build import build_simulation
+from mobman.experiments.runner import summarize
+from tests.test_acquisition_mirrored import _check_acquired_and_tracked, _scenario
+
+CAR, PANDA, PAPER, TIAGO, UR5, Z1 = ("kinova-carlike", "panda-omni", "paper", "tiago",
+                                     "ur5-unicycle", "z1-omni")
+
+#: (robots, start keywords of _scenario, kinematic law, plant)
+CASES = [
+    ([Z1, CAR, TIAGO, CAR, PANDA, PAPER, CAR],
+     {"turn_deg": 131.6, "shift": (1.16, 1.64)}, "qp", "mujoco"),
+    ([Z1, UR5, PAPER, CAR], {"turn_deg": 152.2, "shift": (2.19, -7.65)}, "qp", "pinocchio"),
+    ([CAR, TIAGO, TIAGO, PANDA, UR5], {"mirrored": (4,)}, "pinv", "pinocchio"),
+    ([PANDA, CAR, PANDA, UR5, PANDA, TIAGO], {"turn_deg": -75.9, "shift": (-7.39, -5.63)},
+     "qp", "pinocchio"),
+    ([Z1, PAPER, UR5, PANDA, PANDA, PANDA, CAR], {"turn_deg": 150.5, "shift": (0.94, -0.35)},
+     "pinv", "pinocchio"),
+    ([TIAGO, Z1, Z1, UR5], {"mirror": True}, "pinv", "pinocchio"),
+    ([Z1, PAPER, CAR, PANDA, CAR, UR5],
+     {"mirrored": (4, 5), "turn_deg": -64.2, "shift": (-2.67, 0.82)}, "pinv", "pinocchio"),
+    ([TIAGO, Z1, PAPER], {"turn_deg": -152.4, "shift": (8.66, -0.48)}, "qp", "pinocchio"),
+    ([TIAGO, PANDA, Z1, PAPER, UR5, PANDA], {"mirrored": (4, 5)}, "qp", "pinocchio"),
+    ([CAR, UR5, PANDA, UR5, TIAGO], {"mirrored": (4,)}, "qp", "pinocchio"),
+    # the move in structure variables after the unfolding turned these grown teams by
+    # 1.5-2.9 rad: at rate_rad_s their far end-effectors had to run at 1.5-1.9 m/s
+    ([PAPER, CAR, PANDA, PAPER, PAPER],
+     {"mirrored": (4,), "turn_deg": -165.1, "shift": (-2.92, 0.49), "spacing": 1.63}, "qp",
+     "pinocchio"),
+    ([UR5, Z1, UR5, PANDA, Z1, TIAGO, TIAGO, UR5],
+     {"mirror": True, "turn_deg": 74.0, "shift": (1.25, 2.13), "spacing": 1.29}, "qp",
+     "pinocchio"),
+]
+
+
+def _start(kw) -> str:
+    parts = []
+    if kw.get("mirror"):
+        parts.append("mirrored")
+    if "mirrored" in kw:
+        parts.append("robot" + ("s " if len(kw["mirrored"]) > 1 else " ")
+                     + " and ".join(str(k + 1) for k in kw["mirrored"]) + " mirrored")
+    if "turn_deg" in kw:
+        parts.append(f"turned {kw['turn_deg']:.0f} degrees, moved "
+                     f"({kw['shift'][0]:.2f}, {kw['shift'][1]:.2f}) m")
+    if "spacing" in kw:
+        parts.append(f"prisms {kw['spacing']:.2f} m apart")
+    return ", ".join(parts)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("names, start, method, engine", CASES)
+def test_random_hostile_starts_are_acquired_then_tracked(names, start, method, engine):
+    sc = _scenario(names, duration=240.0, method=method, engine=engine, **start)
+    sim = build_simulation(sc)
+    res = sim.run()
+    s = summarize(sc, sim, res)
+    mirrored = bool(start.get("mirror") or start.get("mirrored"))
+    gap = _check_acquired_and_tracked(sim, res, s, mirrored=mirrored)
+    for m, q in zip(sim.team.models, res.q, strict=True):  # inside the limits, up to the
+        lim = m.position_limited                           # servos' lag
+        over = np.maximum(q - m.upper, 0.0) + np.maximum(m.lower - q, 0.0)
+        assert float(np.max(over[:, lim], initial=0.0)) < 0.02, m.name
+    err = s["task"]["max_error_after_transient"]
+    law = {"pinv": "pseudo-inverse", "qp": "QP"}[method]
+    plant = {"pinocchio": "reduced", "mujoco": "MuJoCo"}[engine]
+    print(f"\n| {', '.join(names)} | {_start(start)} | {law} | {plant} | "
+          f"{s['acquisition_time_s']:.1f} | {gap:.3f} | {err['position_m']:.4f} m, "
+          f"{err['angle_rad']:.4f} rad |")
