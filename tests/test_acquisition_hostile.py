@@ -44,6 +44,9 @@ CASES = [
     ([UR5, Z1, UR5, PANDA, Z1, TIAGO, TIAGO, UR5],
      {"mirror": True, "turn_deg": 74.0, "shift": (1.25, 2.13), "spacing": 1.29}, "qp",
      "pinocchio"),
+    ([TIAGO, Z1, Z1, TIAGO, PAPER, CAR, TIAGO, CAR],
+     {"mirror": True, "turn_deg": -177.6, "shift": (0.56, -5.15), "spacing": 1.21}, "pinv",
+     "pinocchio"),
 ]
 
 
@@ -62,8 +65,17 @@ def _start(kw) -> str:
     return ", ".join(parts)
 
 
+def _id(i: int, case) -> str:
+    names, start, method, engine = case
+    kind = ("mirrored" if start.get("mirror") else
+            "partly-mirrored" if "mirrored" in start else
+            "far" if abs(complex(*start["shift"])) >= 5.0 else "turned")
+    return f"h{i + 1:02d}-{len(names)}-{kind}-{method}-{engine}"
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("names, start, method, engine", CASES)
+@pytest.mark.parametrize("names, start, method, engine", CASES,
+                         ids=[_id(i, c) for i, c in enumerate(CASES)])
 def test_random_hostile_starts_are_acquired_then_tracked(names, start, method, engine):
     sc = _scenario(names, duration=240.0, method=method, engine=engine, **start)
     sim = build_simulation(sc)

@@ -15,7 +15,9 @@ shorter; the cruise spends less time below the top rate).
 Each robot keeps its label's vertex: the prism turns, moves and changes its shape as one body
 (``psi`` along its shorter way round), so no two vertices cross and the handedness is kept. The
 profile lasts long enough that no entry changes faster than ``speed_m_s`` or ``rate_rad_s``
-(the minimum-jerk's peak rate is 15/8 of its mean). Then ``r_d(0)`` is held until every error is
+(the minimum-jerk's peak rate is 15/8 of its mean), and no end-effector moves faster than
+``speed_m_s`` (:func:`end_effector_path_m`: turning a long chain moves its far vertices by the
+angle times their lever arm). Then ``r_d(0)`` is held until every error is
 within ``settle_position_m`` and ``settle_angle_rad`` (or ``settle_timeout_s`` has passed), and
 the planned trajectory starts from its time 0 (``tracking_from_s``).
 
