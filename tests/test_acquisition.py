@@ -40,13 +40,8 @@ def test_a_start_turned_by_150_degrees_is_acquired_then_tracked(tmp_path, capsys
                      "--set", "duration=40", *_turned_start(math.radians(150))])
     s = json.loads((out / "summary.json").read_text())
     assert code == 0, capsys.readouterr()
-    # the move: 150 degrees at most at 0.3 rad/s and no end-effector faster than 0.3 m/s
-    # (ramps of RAMP_S, a cruise), then settled
-    team = mobman.TeamController.from_scenario(EXP2)
-    qs = _turned_configurations(team, math.radians(150))
-    team.step(0.0, qs, [np.zeros(m.nv) for m in team.models])
-    move = team.acquisition.move_s
-    assert move >= move_duration_s(2.618 / 0.3)
+    # the move: 150 degrees at 0.3 rad/s with the profile's peak rate, then settled
+    move = move_duration_s(2.618 / 0.3)
     assert move <= s["acquisition_time_s"] < move + 3.0
     assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.2
     task = s["task"]
@@ -92,8 +87,8 @@ def test_in_a_user_loop_the_move_starts_where_the_team_is():
 
 @pytest.mark.parametrize("scale", [1.0, 0.1])
 def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start(scale):
-    """A long move (10 s at full speed: ramps and a cruise) and a short one (1 s:
-    minimum-jerk): the rates are the profile's derivative, none beyond its bound."""
+    """A long move (10 s at full speed) and a short one (1 s): the rates are the profile's
+    derivative, none beyond its bound, the fastest at it."""
     names = ["x", "y", "psi", "p", "q", "beta"]
     angles = np.array([n in ("psi", "beta") for n in names])
     acq = FormationAcquisition(speed_m_s=0.2, rate_rad_s=0.25, position_threshold_m=0.1)

@@ -112,7 +112,7 @@ def _check_acquired_and_tracked(sim, res, s, mirrored: bool):
 
 
 def test_a_mirrored_team_of_three_turns_over_then_tracks():
-    sc = _scenario(["paper", "panda-omni", "tiago"], mirror=True, duration=48.0, transient=8.0)
+    sc = _scenario(["paper", "panda-omni", "tiago"], mirror=True, duration=58.0, transient=8.0)
     sim, res, s = _run(sc)
     gap = _check_acquired_and_tracked(sim, res, s, mirrored=True)
     print(f"3 robots mirrored: acquired in {s['acquisition_time_s']:.1f} s, smallest gap "

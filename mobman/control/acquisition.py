@@ -4,20 +4,17 @@ into it, then tracking of the planned trajectory starts.
 At the first control step the actual structure variables ``r`` (eq. 4) are compared with the
 plan's ``r_d(0)``. When an error exceeds ``position_threshold_m`` (positions and lengths) or
 ``angle_threshold_rad`` (psi, beta...), the desired formation is moved from ``r`` to ``r_d(0)``
-in structure-variable space along a smooth profile:
+in structure-variable space along a minimum-jerk profile:
 
-    r_d(s) = r + p(s) (r_d(0) - r),   s in [0, 1]
-
-with p the minimum-jerk ``10 s^3 - 15 s^4 + 6 s^5`` for a short move, and for a long one a
-cruise at the top rate between two ramps of ``RAMP_S`` (:func:`move_duration_s`, whichever is
-shorter; the cruise spends less time below the top rate).
+    r_d(s) = r + p(s) (r_d(0) - r),   p(s) = 10 s^3 - 15 s^4 + 6 s^5,   s in [0, 1]
 
 Each robot keeps its label's vertex: the prism turns, moves and changes its shape as one body
 (``psi`` along its shorter way round), so no two vertices cross and the handedness is kept. The
 profile lasts long enough that no entry changes faster than ``speed_m_s`` or ``rate_rad_s``
-(the minimum-jerk's peak rate is 15/8 of its mean), and no end-effector moves faster than
-``speed_m_s`` (:func:`end_effector_path_m`: turning a long chain moves its far vertices by the
-angle times their lever arm). Then ``r_d(0)`` is held until every error is
+(the profile's peak rate is 15/8 of its mean); given the formation's ``f^-1``
+(:meth:`FormationAcquisition.begin`'s ``inverse``), also so that no end-effector moves faster
+than ``speed_m_s`` (:func:`end_effector_path_m`: turning a long chain moves its far vertices
+by the angle times their lever arm). Then ``r_d(0)`` is held until every error is
 within ``settle_position_m`` and ``settle_angle_rad`` (or ``settle_timeout_s`` has passed), and
 the planned trajectory starts from its time 0 (``tracking_from_s``).
 
@@ -45,7 +42,7 @@ keeps its spacing along ``u``. A car-like robot that moved across then faces alo
 and cannot go sideways to it: alone, it drives on along an arc of twice its smallest turning
 radius until it faces its end-effector's point at the plan's start (:func:`turn_legs`).
 
-Each end-effector follows its straight segments with the profile above, at most
+Each end-effector follows its straight segments with the minimum-jerk profile above, at most
 ``speed_m_s`` fast, and the velocity reference ``x_d_dot + K1 tanh(K2 (x_d - x))`` (eq. 7 with
 the identity in place of ``J_F``). The turned-over team has the right handedness and the
 start's shape; once it has reached its points (``settle_position_m``, at most
@@ -70,43 +67,20 @@ __all__ = ["FormationAcquisition", "end_effector_path_m", "move_duration_s",
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
-#: the time [s] a long move takes to reach its top rate, and to stop from it
-RAMP_S = 4.0
 #: directions ``u`` tried for the hinge line (over half a turn)
 HINGE_DIRECTIONS = 360
 
 
-#: the duration [s] beyond which the cruise profile is the shorter
-_CRUISE_FROM_S = RAMP_S * PEAK_RATE / (PEAK_RATE - 1.0)
-
-
 def move_duration_s(full_speed_s: float) -> float:
     """The duration [s] of a move that would take ``full_speed_s`` [s] at its top rate all
-    along: the minimum-jerk profile's ``PEAK_RATE full_speed_s``, or, when shorter, the
-    cruise profile's ``full_speed_s + RAMP_S`` (:func:`_profile`).
+    along: the minimum-jerk profile's peak rate is ``PEAK_RATE`` times its mean.
     """
-    return min(PEAK_RATE * full_speed_s, full_speed_s + RAMP_S)
+    return PEAK_RATE * full_speed_s
 
 
-def _profile(s: float, T: float) -> tuple[float, float]:
-    """The move's profile p(s) and dp/ds on s in [0, 1], for a move of duration T [s]
-    (:func:`move_duration_s`): minimum-jerk (``10 s^3 - 15 s^4 + 6 s^5``) when T is at most
-    ``RAMP_S PEAK_RATE / (PEAK_RATE - 1)`` (where the two durations meet); otherwise a cruise
-    at the top rate between two ramps of ``RAMP_S`` whose rate follows ``3 x^2 - 2 x^3``
-    (continuous acceleration, at most 1.5 top rate / RAMP_S). With either, the fastest entry
-    changes at the move's rate bound at most.
-    """
-    if T <= _CRUISE_FROM_S:
-        return s * s * s * (10.0 + s * (-15.0 + 6.0 * s)), 30.0 * s * s * (1.0 - s) ** 2
-    f = RAMP_S / T  # the ramps' share of the move, <= 1/2
-    top = 1.0 / (1.0 - f)  # dp/ds at the top rate
-    if s > 0.5:
-        p, dp = _profile(1.0 - s, T)
-        return 1.0 - p, dp
-    if s < f:
-        x = s / f
-        return top * f * x * x * x * (1.0 - 0.5 * x), top * x * x * (3.0 - 2.0 * x)
-    return top * (0.5 * f + s - f), top
+def _min_jerk(s: float) -> tuple[float, float]:
+    """The minimum-jerk profile p(s) and dp/ds on s in [0, 1]."""
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s)), 30.0 * s * s * (1.0 - s) ** 2
 
 
 #: samples of the move in structure variables over which the end-effectors' speeds are found
@@ -372,9 +346,9 @@ class FormationAcquisition:
         self._legs = [P, grown, turned]
         if targets is not None and turning_radii_m is not None and hand is not None:
             self._legs += turn_legs(grown, turned, targets, turning_radii_m, spacing, hand)
-        self._leg_T = [move_duration_s(float(np.max(np.linalg.norm(b[:, :2] - a[:, :2],
-                                                                   axis=1))) / self.speed_m_s)
-                       for a, b in zip(self._legs[:-1], self._legs[1:], strict=True)]
+        self._leg_T = [PEAK_RATE * float(np.max(np.linalg.norm(b[:, :2] - a[:, :2], axis=1)))
+                       / self.speed_m_s for a, b in zip(self._legs[:-1], self._legs[1:],
+                                                        strict=True)]
         self._leg = 0
         self._s = 0.0
         self._held = 0.0
@@ -411,7 +385,7 @@ class FormationAcquisition:
             self._leg += 1
         if self._leg < len(Ts):
             a, b, T = legs[self._leg], legs[self._leg + 1], Ts[self._leg]
-            p, dp = _profile(self._s / T, T)
+            p, dp = _min_jerk(self._s / T)
             pts = a + p * (b - a)
             vel = (dp * sigma / T) * (b - a)
         else:
@@ -485,8 +459,9 @@ class FormationAcquisition:
     def sample(self, sigma: float = 1.0, dt: float = 0.0) -> PlanSample:
         """The desired formation now, after advancing the profile's clock by ``sigma * dt``."""
         self._s = min(self._s + sigma * dt, self._T)
-        p, dp = _profile(self._s / self._T, self._T)
-        dp *= sigma / self._T
+        s = self._s / self._T
+        p = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+        dp = 30.0 * s * s * (1.0 - s) ** 2 / self._T * sigma
         r_d = self._r0 + p * self._delta
         r_d[self._angles] = wrap_angle(r_d[self._angles])
         return PlanSample(r_d, dp * self._delta)

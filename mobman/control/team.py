@@ -830,7 +830,7 @@ class TeamController:
             acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2],
                              tuple(formation.handedness), targets, radii)
             return
-        acq.begin(t, r, r_d0, formation.angle_mask, formation.inverse)
+        acq.begin(t, r, r_d0, formation.angle_mask)
 
     def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
         """The clearances the governor sees: those of the robots the safety filter held back in
