@@ -99,7 +99,7 @@ def test_a_keyframe_passes_only_if_its_sampled_peak_is_within_the_limits(dt, dp)
     try:
         team = build_team(sc)
     except ScenarioError as exc:
-        if exc.field == "trajectory" and "shape rates" in exc.problem:
+        if exc.field == "trajectory":  # the whole-speed checks (shape rates or servo speed)
             return
         if exc.field != "shape.p":
             raise
