@@ -43,7 +43,8 @@ def main() -> None:
             after = s["formation_error"]["max_after_transient"]
             lengths = [k for k in rms if k not in ("psi",) and not k.startswith("beta")]
             rms_pos = (sum(rms[k] ** 2 for k in lengths) / len(lengths)) ** 0.5
-            worst = max(after[k] for k in lengths)
+            # a run that stopped before the end of its transient has no error after it
+            worst = max((after[k] for k in lengths if k in after), default=float("nan"))
             violation = s["joint_limit_violation_max"]
             if isinstance(violation, dict):
                 violation = max(violation.values(), default=0.0)
