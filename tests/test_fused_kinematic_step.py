@@ -41,7 +41,7 @@ def test_fused_pull_and_eq13_equal_the_layers_one_by_one(team, sigma, with_platf
             fused = kin._compute_with_pull(
                 ks, q, sec.k_v, sec.theta_d,
                 np.zeros(0) if platform is None else platform, sigma, sec._Lambda, x_d,
-                x_d_dot).copy()
+                x_d_dot, team.control_dt).copy()
             lam = sec.compute(q, platform, x_d_dot[:2], sigma, ks.h).copy()
             plain = kin.compute(ks, q, v, KinematicTask(x_d, x_d_dot, lam), team.control_dt)
             np.testing.assert_array_equal(fused, plain)

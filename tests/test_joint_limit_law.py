@@ -26,6 +26,7 @@ from mobman.control.kinematic.joint_limits import DEFAULT_TIME_S, limited_coordi
 from mobman.control.kinematic.pinv import PseudoInverseController
 from mobman.control.kinematic.secondary import SecondaryObjectives
 from mobman.robots.catalog import BUNDLED, load_robot
+from tests.test_properties import random_configuration
 
 SETTINGS = settings(max_examples=40, deadline=None)
 SEEDS = st.integers(0, 2**32 - 1)
@@ -41,13 +42,7 @@ def robot(name: str):
 def _configuration(r, rng, where: str) -> np.ndarray:
     """A random q whose limited joints are inside (``"inside"``), within 0.05 of a limit,
     exactly at one or up to 0.05 beyond (``"near"``)."""
-    q = r.neutral()
-    q[0], q[1] = rng.uniform(-5.0, 5.0, 2)
-    q[2] = rng.uniform(-math.pi, math.pi)
-    lo, hi = r.lower.copy(), r.upper.copy()
-    free = ~r.position_limited
-    lo[free], hi[free] = -math.pi, math.pi
-    q[3:] = rng.uniform(lo[3:], hi[3:])
+    q = random_configuration(r, rng)
     if where == "near":
         lim, _ = limited_coordinates(r)
         for iq in lim[0]:
@@ -179,7 +174,7 @@ def test_the_team_step_s_fused_kernel_keeps_the_limits_too(name):
         lam = sec.compute(q, None, h_d_dot[:2], 1.0, ks.h)
         plain = ctrl.compute(ks, q, np.zeros(r.nv), KinematicTask(h_d, h_d_dot, lam), DT)
         fused = ctrl._compute_with_pull(ks, q, sec.k_v, sec.theta_d, np.zeros(0), 1.0,
-                                        np.empty(r.nv), h_d, h_d_dot)
+                                        np.empty(r.nv), h_d, h_d_dot, DT)
         np.testing.assert_allclose(fused, plain, rtol=1e-12, atol=1e-12)
         _, lo, hi = _bounds(r, q, DEFAULT_TIME_S)
         free_plain = PseudoInverseController(r, ctrl.gains, keep_joint_limits=False).compute(
@@ -260,3 +255,29 @@ def test_a_null_space_pull_beyond_a_limit_stops_at_it(name, j):
     assert worst <= 1e-9
     assert q[iq] == pytest.approx(upper, abs=1e-3)  # at its limit
     assert err <= runs[False][1] + 1e-3 and err < 5e-3  # measured 0.1-2.6 mm, as the plain law
+
+
+def test_a_time_constant_below_the_control_period_is_the_period_on_both_paths():
+    """tau shorter than the control period would let one step carry a joint past its limit;
+    the layer alone and the team step's fused kernel both use the period instead."""
+    r = robot("tiago")
+    rng = np.random.default_rng(3)
+    sec = SecondaryObjectives(r, r.neutral()[r.nq_p:], k_v=2.0, k_steer=0.0)
+    short = PseudoInverseController(r, KinematicGains.create(r.nv), joint_limit_time_s=DT / 10)
+    period = PseudoInverseController(r, KinematicGains.create(r.nv), joint_limit_time_s=DT)
+    fixed = 0
+    for _ in range(30):
+        q = _configuration(r, rng, "near")
+        ks = r.kinematics(q)
+        h_d, h_d_dot = ks.h + rng.normal(scale=0.5, size=3), rng.normal(scale=0.5, size=3)
+        lam = sec.compute(q, None, h_d_dot[:2], 1.0, ks.h).copy()
+        task = KinematicTask(h_d, h_d_dot, lam)
+        want = period.compute(ks, q, np.zeros(r.nv), task, DT)
+        np.testing.assert_array_equal(short.compute(ks, q, np.zeros(r.nv), task, DT), want)
+        fused = short._compute_with_pull(ks, q, sec.k_v, sec.theta_d, np.zeros(0), 1.0,
+                                         np.empty(r.nv), h_d, h_d_dot, DT)
+        np.testing.assert_allclose(fused, want, rtol=1e-12, atol=1e-12)
+        lim, lo, hi = _bounds(r, q, DT)
+        w = want[lim[1]]
+        fixed += int(np.any((w <= lo + 1e-12) | (w >= hi - 1e-12)))
+    assert fixed > 0  # the bounds were met, not only far away

@@ -898,7 +898,7 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
             and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
         return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d,
                                       _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
-                                      sec._Lambda, x_d, x_d_dot)
+                                      sec._Lambda, x_d, x_d_dot, dt)
     Lambda = sec.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
     return kin.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
 

@@ -141,15 +141,16 @@ class PseudoInverseController(KinematicController):
     def _compute_with_pull(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
                            theta_d: np.ndarray, platform: np.ndarray,
                            task_scale: float, Lam: np.ndarray, h_d: np.ndarray,
-                           h_d_dot: np.ndarray) -> np.ndarray:
+                           h_d_dot: np.ndarray, dt: float) -> np.ndarray:
         """Eq. 18's joint pull (:func:`mobman.control.kinematic.secondary.joint_pull_into`,
         into ``Lam``, its platform entries from ``platform``) and eq. 13 in one kernel: what
         :meth:`SecondaryObjectives.compute` and :meth:`compute` give, without their checks
         (the team step's path: ``ks`` from its kinematics pass, the task from eq. 7).
         """
         v_c = np.empty(len(self._Winv))
+        tau = self.joint_limit_time_s
         _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w,
-                       h_d, h_d_dot, self._G, self._lim, self._lim_b, self.joint_limit_time_s,
+                       h_d, h_d_dot, self._G, self._lim, self._lim_b, tau if tau >= dt else dt,
                        v_c)
         return v_c
 

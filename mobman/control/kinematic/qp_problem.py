@@ -22,6 +22,7 @@ from mobman.control.kinematic.base import (
     primary_velocity_impl,
     secondary_velocity_impl,
 )
+from mobman.control.kinematic.joint_limits import limited_coordinates
 from mobman.errors import SolverError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -158,15 +159,10 @@ def position_limits(robot: MobileManipulator, margin: float) -> tuple[np.ndarray
         ``[lower + margin, upper - margin]`` (the margin at most half the range).
 
     """
-    pairs = [(robot.nq_p + k, robot.nv_p + k) for k in range(robot.n_arm)]
-    if robot.platform.kind == "carlike":
-        pairs.append((3, 1))
-    pairs = [(iq, iv) for iq, iv in pairs if robot.position_limited[iq]]
-    indices = np.array([[p[0] for p in pairs], [p[1] for p in pairs]],
-                       dtype=np.int64).reshape(2, len(pairs))
-    lo, hi = robot.lower[indices[0]], robot.upper[indices[0]]
+    indices, bounds = limited_coordinates(robot)
+    lo, hi = bounds[0], bounds[1]
     m_eff = np.minimum(margin, 0.5 * (hi - lo))
-    return indices, np.array([lo + m_eff, hi - m_eff]).reshape(2, len(pairs))
+    return indices, np.array([lo + m_eff, hi - m_eff]).reshape(2, indices.shape[1])
 
 
 #: status bits of :func:`fill_step`
