@@ -387,7 +387,10 @@ def test_experiment1_deployed_by_hand_matches_the_single_process_run_bit_for_bit
     from mobman.deployment.transport import free_port
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    common = ["--set", "duration=1.0", "--set", 'deployment.key_prefix="testhand"']
+    # a deadline no step misses on a loaded machine (nodes compiling their kernels while other
+    # tests run): a late message holds the last one by design, and this test compares layers
+    common = ["--set", "duration=1.0", "--set", 'deployment.key_prefix="testhand"',
+              "--set", "deployment.deadline_s=30.0"]
     node = [sys.executable, "-m", "mobman", "node"]
     plant = subprocess.Popen([*node, "plant", str(EXP1), "--out", str(tmp_path / "zen"),
                               "--listen", endpoint, "--quiet", "--allow-incomplete", *common],
