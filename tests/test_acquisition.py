@@ -18,6 +18,7 @@ from conftest import EXAMPLES
 import mobman
 from mobman import cli
 from mobman.control.acquisition import FormationAcquisition, move_duration_s
+from mobman.control.formation import Formation, strip_handedness
 
 EXP2 = str(EXAMPLES / "paper_experiment2.toml")
 
@@ -147,3 +148,115 @@ def test_a_turn_of_the_formation_is_as_slow_as_its_farthest_end_effector():
     assert acq.begin(0.0, r0, r0 + delta, F.angle_mask, F.inverse)
     assert acq.move_s == pytest.approx(move_duration_s(max(2.0, lever.max()) / 0.3), rel=1e-4)
     assert lever.max() > 2.0  # the end-effectors, not the angle, set it here
+
+
+def _sampled_needs(acq, F, reach):
+    """Each robot's largest platform need along the move [m/s], by finite differences of the
+    sampled profile (2000 steps): its end-effector's speed plus the formation's turn rate
+    times its reach; and the largest turn rate [rad/s]."""
+    dt = acq.move_s / 2000
+    rs = [acq.sample(1.0, 0.0).r_d]
+    while acq._s < acq.move_s:
+        rs.append(acq.sample(1.0, dt).r_d)
+    rs = np.array(rs)
+    xs = np.array([F.inverse(r).reshape(-1, 3)[:, :2] for r in rs])
+    ee = np.linalg.norm(np.diff(xs, axis=0), axis=2) / dt
+    turn = np.abs(np.diff(np.unwrap(rs[:, 2]))) / dt
+    return np.max(ee + reach[None, :] * turn[:, None], axis=0), float(turn.max())
+
+
+def _long_chain_turn():
+    """A chain of six robots (prisms 1.6 m apart) turned by 2.5 rad: its far vertices move
+    about 4 m each per radian."""
+    F = Formation(6, strip_handedness(6))
+    P = np.array([[1.6 * k, 0.0 if k % 2 else 1.44, 0.6] for k in range(6)])
+    r0 = F.forward(P)
+    delta = np.zeros_like(r0)
+    delta[2] = 2.5
+    delta[:2] = (1.0, -0.5)
+    return F, r0, delta
+
+
+def test_the_move_keeps_every_platform_within_its_share_of_what_its_servo_holds():
+    """Heterogeneous robots, each with its own steady servo speed: the move lasts long enough
+    that no platform needs more than the share of its own, and the robot that sets the
+    duration needs exactly that (a slow robot near the pivot can be it)."""
+    F, r0, delta = _long_chain_turn()
+    reach = np.array([0.4, 0.6, 0.3, 0.5, 0.45, 0.35])
+    angles = F.angle_mask
+    for tops in (np.full(6, 0.95), np.array([0.95, 0.9, 0.15, 0.95, 0.9, 0.95])):
+        acq = FormationAcquisition(servo_speed_share=0.8)
+        assert acq.begin(0.0, r0, r0 + delta, angles, F.inverse, tops, None, reach)
+        need, _ = _sampled_needs(acq, F, reach)
+        ratio = need / (0.8 * tops)
+        assert ratio.max() <= 1.0 + 2e-3 and ratio.max() == pytest.approx(1.0, abs=5e-3)
+        # longer than the entries' bounds alone, which would ask beyond the servos
+        plain = FormationAcquisition(servo_speed_share=None)
+        plain.begin(0.0, r0, r0 + delta, angles, F.inverse, tops, None, reach)
+        assert plain.move_s == pytest.approx(move_duration_s(2.5 / 0.3), rel=1e-12)
+        assert acq.move_s > plain.move_s
+    # the slow robot sets the second move's duration
+    assert int(np.argmax(ratio)) == 2
+
+
+def test_the_formation_turns_no_faster_than_the_share_of_the_slowest_platform_s_turn():
+    F, r0, delta = _long_chain_turn()
+    rates = np.array([2.0, 2.0, 0.05, 2.0, 2.0, 2.0])  # one platform turns at 0.05 rad/s
+    acq = FormationAcquisition(servo_speed_share=0.9)
+    acq.begin(0.0, r0, r0 + delta, F.angle_mask, F.inverse, np.full(6, 10.0), rates)
+    assert acq.move_s == pytest.approx(move_duration_s(2.5 / (0.9 * 0.05)), rel=1e-12)
+    _, turn = _sampled_needs(acq, F, np.zeros(6))
+    assert turn == pytest.approx(0.9 * 0.05, rel=2e-3)
+
+
+def test_what_the_servos_hold_in_turning_follows_eq_3_at_steady_state():
+    """H / (H + b) of the yaw input's limit (unicycle, omni); a car-like platform turns
+    through its speed, at most that speed over its smallest turning radius."""
+    from mobman.control.compensation.steady import steady_platform_rate, steady_platform_speed
+
+    for name, k in (("paper", 1), ("panda-omni", 2)):
+        m = mobman.load_robot(name)
+        lim, s = m.velocity_limit, m.servo
+        assert steady_platform_rate(m, "all") == pytest.approx(lim[k] * s.H[k] / s.P[k],
+                                                               rel=1e-12)
+        assert steady_platform_rate(m, "none") == lim[k]
+    car = mobman.load_robot("kinova-carlike")
+    assert steady_platform_rate(car, "platform") == pytest.approx(
+        steady_platform_speed(car, "platform") / car.platform.min_turning_radius_m, rel=1e-12)
+
+
+def test_team_controller_plans_its_move_within_what_each_servo_holds():
+    """On by default in TeamController, with the scenario's share: experiment 2's team turned
+    by 150 degrees, with a share small enough to bind, gets a move that no platform would
+    follow beyond that share of what its own servo holds, longer than rate_rad_s alone."""
+    from mobman.control.acquisition import SERVO_SPEED_SHARE, platform_speed_needs
+    from mobman.control.compensation.steady import steady_platform_speed
+    from mobman.experiments.scenario import load_scenario
+
+    assert load_scenario(EXP2).config.acquisition.servo_speed_share == SERVO_SPEED_SHARE == 0.9
+    team = mobman.TeamController.from_scenario(
+        load_scenario(EXP2, ["acquisition.servo_speed_share=0.2"]))
+    qs = _turned_configurations(team, math.radians(150))
+    team.step(0.0, qs, [np.zeros(m.nv) for m in team.models])
+    acq = team.acquisition
+    assert acq.active and not acq.unfolding
+    F = team.formation.formation
+    x = np.concatenate([m.ee_position(q) for m, q in zip(team.models, qs, strict=True)])
+    r0 = F.forward(x)
+    delta = team.plan.sample(0.0).r_d - r0
+    delta[F.angle_mask] = np.angle(np.exp(1j * delta[F.angle_mask]))
+    reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
+                      for i, q in enumerate(qs)])
+    tops = np.array([steady_platform_speed(m, "all") for m in team.models])
+    need = platform_speed_needs(F.inverse, r0, delta, F.angle_mask, reach)
+    assert acq.move_s == pytest.approx(float(np.max(need / (0.2 * tops))), rel=1e-12)
+    assert acq.move_s > move_duration_s(abs(delta[2]) / 0.3)
+
+
+def test_a_servo_speed_share_outside_0_to_1_is_refused(tmp_path, capsys):
+    for bad in (0.0, 1.5, math.nan):
+        with pytest.raises(mobman.MobmanError, match="servo_speed_share"):
+            FormationAcquisition(servo_speed_share=bad)
+    code = cli.main(["run", EXP2, "--out", str(tmp_path / "x"), "--quiet", "--set",
+                     'acquisition.servo_speed_share="all"'])
+    assert code == 2 and "acquisition.servo_speed_share" in capsys.readouterr().err

@@ -36,18 +36,15 @@ CASES = [
     ([TIAGO, Z1, PAPER], {"turn_deg": -152.4, "shift": (8.66, -0.48)}, "qp", "pinocchio"),
     ([TIAGO, PANDA, Z1, PAPER, UR5, PANDA], {"mirrored": (4, 5)}, "qp", "pinocchio"),
     ([CAR, UR5, PANDA, UR5, TIAGO], {"mirrored": (4,)}, "qp", "pinocchio"),
-    # not acquired: the move in structure variables after the unfolding turns these grown
-    # chains by 1.5-2.9 rad at rate_rad_s, and their far end-effectors have to run at
-    # 1.5-1.9 m/s, beyond the platforms' 1 m/s (FormationAcquisition.begin(inverse=...)
-    # bounds them; not on in TeamController)
-    pytest.param([PAPER, CAR, PANDA, PAPER, PAPER],
-                 {"mirrored": (4,), "turn_deg": -165.1, "shift": (-2.92, 0.49),
-                  "spacing": 1.63}, "qp", "pinocchio",
-                 marks=pytest.mark.xfail(strict=True, reason="end-effectors too fast")),
-    pytest.param([UR5, Z1, UR5, PANDA, Z1, TIAGO, TIAGO, UR5],
-                 {"mirror": True, "turn_deg": 74.0, "shift": (1.25, 2.13), "spacing": 1.29},
-                 "qp", "pinocchio",
-                 marks=pytest.mark.xfail(strict=True, reason="end-effectors too fast")),
+    # the move in structure variables after the unfolding turns these grown chains by
+    # 1.5-2.9 rad: at rate_rad_s alone their far end-effectors would run at 1.5-1.9 m/s, beyond
+    # what the platforms' servos hold; the move lasts long enough to stay within their share
+    ([PAPER, CAR, PANDA, PAPER, PAPER],
+     {"mirrored": (4,), "turn_deg": -165.1, "shift": (-2.92, 0.49), "spacing": 1.63},
+     "qp", "pinocchio"),
+    ([UR5, Z1, UR5, PANDA, Z1, TIAGO, TIAGO, UR5],
+     {"mirror": True, "turn_deg": 74.0, "shift": (1.25, 2.13), "spacing": 1.29},
+     "qp", "pinocchio"),
 ]
 
 

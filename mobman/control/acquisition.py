@@ -11,12 +11,14 @@ in structure-variable space along a minimum-jerk profile:
 Each robot keeps its label's vertex: the prism turns, moves and changes its shape as one body
 (``psi`` along its shorter way round), so no two vertices cross and the handedness is kept. The
 profile lasts long enough that no entry changes faster than ``speed_m_s`` or ``rate_rad_s``
-(the profile's peak rate is 15/8 of its mean); given the formation's ``f^-1``
-(:meth:`FormationAcquisition.begin`'s ``inverse``), also so that no end-effector moves faster
-than ``speed_m_s`` (:func:`end_effector_path_m`: turning a long chain moves its far vertices
-by the angle times their lever arm). Then ``r_d(0)`` is held until every error is
-within ``settle_position_m`` and ``settle_angle_rad`` (or ``settle_timeout_s`` has passed), and
-the planned trajectory starts from its time 0 (``tracking_from_s``).
+(the profile's peak rate is 15/8 of its mean), and that no robot's platform needs more than
+``servo_speed_share`` of the speed its own servo holds
+(:mod:`mobman.control.compensation.steady`): its end-effector's speed along the move plus the
+formation's turn times its arm's reach (:func:`platform_speed_needs`; turning a long chain
+moves its far vertices by the angle times their lever arm), nor turns faster than that share of
+its turning rate. Then ``r_d(0)`` is held until every error is within ``settle_position_m``
+and ``settle_angle_rad`` (or ``settle_timeout_s`` has passed), and the planned trajectory
+starts from its time 0 (``tracking_from_s``).
 
 The profile's clock runs at the safety governor's speed factor when there is one (the move
 slows and waits like the trajectory). A start within the thresholds is left to the formation
@@ -43,10 +45,11 @@ and cannot go sideways to it: alone, it drives on along an arc of twice its smal
 radius until it faces its end-effector's point at the plan's start (:func:`turn_legs`).
 
 Each end-effector follows its straight segments with the minimum-jerk profile above, at most
-``speed_m_s`` fast, and the velocity reference ``x_d_dot + K1 tanh(K2 (x_d - x))`` (eq. 7 with
-the identity in place of ``J_F``). The turned-over team has the right handedness and the
-start's shape; once it has reached its points (``settle_position_m``, at most
-``settle_timeout_s``), the move in structure-variable space above brings it to ``r_d(0)``.
+``speed_m_s`` fast (and ``servo_speed_share`` of its robot's servo speed), and the velocity
+reference ``x_d_dot + K1 tanh(K2 (x_d - x))`` (eq. 7 with the identity in place of ``J_F``).
+The turned-over team has the right handedness and the start's shape; once it has reached its
+points (``settle_position_m``, at most ``settle_timeout_s``), the move in structure-variable
+space above brings it to ``r_d(0)``.
 """
 
 from __future__ import annotations
@@ -57,18 +60,24 @@ from collections.abc import Callable
 import numpy as np
 
 from mobman.checks import real_positive
+from mobman.control.compensation.steady import SPEED_HEADROOM
 from mobman.control.formation.controller import FormationCommand
 from mobman.control.formation.kinematics import structure_variables, wrap_angle
 from mobman.control.planning import PlanSample
-from mobman.errors import FormationError
+from mobman.errors import FormationError, ScenarioError
 
-__all__ = ["FormationAcquisition", "end_effector_path_m", "move_duration_s",
-           "rearranged_normals", "turn_legs", "unfold_spacing", "unfold_waypoints"]
+__all__ = ["SERVO_SPEED_SHARE", "FormationAcquisition", "end_effector_path_m",
+           "move_duration_s", "platform_speed_needs", "rearranged_normals", "turn_legs",
+           "unfold_spacing", "unfold_waypoints"]
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
 #: directions ``u`` tried for the hinge line (over half a turn)
 HINGE_DIRECTIONS = 360
+#: share of each robot's steady servo speed (and turning rate) the move may need: the same
+#: headroom the checks before a run leave a planned motion, for the kinematic law (and eq. 7's
+#: correction, the safety filter's and avoidance's changes) to correct errors with
+SERVO_SPEED_SHARE = 1.0 - SPEED_HEADROOM
 
 
 def move_duration_s(full_speed_s: float) -> float:
@@ -105,6 +114,34 @@ def end_effector_path_m(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndar
             fastest = max(fastest, float(np.max(np.linalg.norm(x - prev, axis=1))))
         prev = x
     return fastest * PATH_SAMPLES
+
+
+def platform_speed_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
+                         delta: np.ndarray, angles: np.ndarray,
+                         reach_m: np.ndarray) -> np.ndarray:
+    """The platform speed [m] each robot needs at most along the minimum-jerk move
+    ``r(p(s)) = r0 + p(s) delta`` in structure variables, per unit of ``1 / T`` (the move's
+    duration [s]): ``max_s |d x_i / d s| + reach_i |d psi / d s|``, robot i's end-effector
+    speed (horizontal) plus the formation's turn carrying its platform around the
+    end-effector at its arm's horizontal reach ``reach_m`` (n,) [m] (the upper bound the
+    checks before a run use), over :data:`PATH_SAMPLES` chords of the profile's time
+    (``inverse``: r -> x (3n,), ``angles``: the angle entries' mask, ``delta`` wrapped).
+    Turning a long chain moves its far vertices by the angle times their lever arm.
+    """
+    reach = np.asarray(reach_m, dtype=float)
+    prev_x = prev_p = None
+    need = np.zeros_like(reach)
+    for k in range(PATH_SAMPLES + 1):
+        p, _ = _min_jerk(k / PATH_SAMPLES)
+        r = r0 + p * delta
+        r[angles] = wrap_angle(r[angles])
+        x = np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2]
+        if prev_x is not None:
+            turn = abs(float(delta[2])) * (p - prev_p)
+            np.maximum(need, (np.linalg.norm(x - prev_x, axis=1) + reach * turn)
+                       * PATH_SAMPLES, out=need)
+        prev_x, prev_p = x, p
+    return need
 
 
 def unfold_spacing(radii: np.ndarray, reach: np.ndarray, margin: float) -> np.ndarray:
@@ -289,13 +326,19 @@ class FormationAcquisition:
         settle_position_m: position error [m] ...
         settle_angle_rad: ... and angle error [rad] within which tracking starts.
         settle_timeout_s: tracking starts at the latest this long after the move [s].
+        servo_speed_share: the share of each robot's steady servo speed and turning rate
+            (:mod:`mobman.control.compensation.steady`) the moves may need, in (0, 1]; None:
+            only ``speed_m_s`` and ``rate_rad_s`` bound them. Used when :meth:`begin` and
+            :meth:`begin_unfold` are given the robots' speeds (:class:`TeamController
+            <mobman.control.team.TeamController>` gives them).
 
     """
 
     def __init__(self, position_threshold_m: float = 1.0, angle_threshold_rad: float = 1.0,
                  speed_m_s: float = 0.3, rate_rad_s: float = 0.3,
                  settle_position_m: float = 0.05, settle_angle_rad: float = 0.05,
-                 settle_timeout_s: float = 20.0) -> None:
+                 settle_timeout_s: float = 20.0,
+                 servo_speed_share: float | None = SERVO_SPEED_SHARE) -> None:
         self.position_threshold_m = real_positive("position_threshold_m", position_threshold_m)
         self.angle_threshold_rad = real_positive("angle_threshold_rad", angle_threshold_rad)
         self.speed_m_s = real_positive("speed_m_s", speed_m_s)
@@ -303,6 +346,12 @@ class FormationAcquisition:
         self.settle_position_m = real_positive("settle_position_m", settle_position_m)
         self.settle_angle_rad = real_positive("settle_angle_rad", settle_angle_rad)
         self.settle_timeout_s = real_positive("settle_timeout_s", settle_timeout_s)
+        if servo_speed_share is not None:
+            servo_speed_share = real_positive("servo_speed_share", servo_speed_share)
+            if servo_speed_share > 1.0:
+                raise ScenarioError("servo_speed_share", "must be at most 1 (the whole of "
+                                    f"what the servos hold), got {servo_speed_share!r}")
+        self.servo_speed_share = servo_speed_share
         self.reset()
 
     def reset(self) -> None:
@@ -330,13 +379,17 @@ class FormationAcquisition:
     def begin_unfold(self, t: float, points: np.ndarray, spacing: np.ndarray,
                      toward: np.ndarray, hand: tuple[int, ...] | None = None,
                      targets: np.ndarray | None = None,
-                     turning_radii_m: np.ndarray | None = None) -> None:
+                     turning_radii_m: np.ndarray | None = None,
+                     servo_speeds_m_s: np.ndarray | None = None) -> None:
         """At the first step, for a start in the mirror arrangement: turn the team over first
         (module doc); ``points`` (n, 3) the end-effectors [m], ``spacing`` and ``toward`` as
         in :func:`unfold_waypoints`; ``hand``: the formation's handedness (None: the mirror
         of the start's, every prism turned over); ``targets`` (n, 3) the end-effectors'
         points at the plan's start [m] and ``turning_radii_m`` (n,) the radii the car-like
-        robots turn on after moving across (0: not car-like; :func:`turn_legs`).
+        robots turn on after moving across (0: not car-like; :func:`turn_legs`);
+        ``servo_speeds_m_s`` (n,) the platform speeds the robots' servos hold [m/s]: each
+        leg also lasts long enough that no end-effector needs more than ``servo_speed_share``
+        of its robot's.
         """
         P = np.array(points, dtype=float).reshape(-1, 3)
         grown, turned = unfold_waypoints(P, spacing, toward, hand)
@@ -346,9 +399,15 @@ class FormationAcquisition:
         self._legs = [P, grown, turned]
         if targets is not None and turning_radii_m is not None and hand is not None:
             self._legs += turn_legs(grown, turned, targets, turning_radii_m, spacing, hand)
-        self._leg_T = [PEAK_RATE * float(np.max(np.linalg.norm(b[:, :2] - a[:, :2], axis=1)))
-                       / self.speed_m_s for a, b in zip(self._legs[:-1], self._legs[1:],
-                                                        strict=True)]
+        share = self.servo_speed_share
+        self._leg_T = []
+        for a, b in zip(self._legs[:-1], self._legs[1:], strict=True):
+            path = np.linalg.norm(b[:, :2] - a[:, :2], axis=1)  # each end-effector's [m]
+            T = PEAK_RATE * float(np.max(path)) / self.speed_m_s
+            if servo_speeds_m_s is not None and share is not None:  # its own servo's share
+                top = share * np.asarray(servo_speeds_m_s, dtype=float).reshape(path.shape)
+                T = max(T, PEAK_RATE * float(np.max(path / top)))
+            self._leg_T.append(T)
         self._leg = 0
         self._s = 0.0
         self._held = 0.0
@@ -416,12 +475,20 @@ class FormationAcquisition:
         return PlanSample(r_d, r_d_dot), cmd
 
     def begin(self, t: float, r: np.ndarray, r_d0: np.ndarray, angles: np.ndarray,
-              inverse: Callable[[np.ndarray], np.ndarray] | None = None) -> bool:
+              inverse: Callable[[np.ndarray], np.ndarray] | None = None,
+              servo_speeds_m_s: np.ndarray | None = None,
+              servo_rates_rad_s: np.ndarray | None = None,
+              reach_m: np.ndarray | None = None) -> bool:
         """At the first step: acquire when the start ``r`` is beyond the thresholds from the
         plan's ``r_d0`` (``angles``: the angle entries' mask); returns ``active``.
 
-        ``inverse``: the formation's ``r -> x`` (eq. 5's f^-1, the end-effectors (3n,) [m]);
-        given, the move also lasts long enough that no end-effector moves faster than
+        ``inverse``: the formation's ``r -> x`` (eq. 5's f^-1, the end-effectors (3n,) [m]).
+        Given with the robots' ``servo_speeds_m_s`` (n,) [m/s], the platform speeds their
+        servos hold, the move also lasts long enough that no robot's platform needs more than
+        ``servo_speed_share`` of its own (:func:`platform_speed_needs`, with the arms'
+        horizontal reach ``reach_m`` (n,) [m], 0 if not given), and with
+        ``servo_rates_rad_s`` (n,) [rad/s], that the formation does not turn faster than that
+        share of any platform's turning rate. Given alone, no end-effector moves faster than
         ``speed_m_s`` (:func:`end_effector_path_m`).
         """
         self.started = True
@@ -443,13 +510,35 @@ class FormationAcquisition:
         self._delta = delta
         self._angles = np.asarray(angles, dtype=bool)
         full = max(pos / self.speed_m_s, ang / self.rate_rad_s)
-        if inverse is not None:
-            full = max(full, end_effector_path_m(inverse, self._r0, delta, self._angles)
-                       / self.speed_m_s)
-        self._T = max(move_duration_s(full), 1e-9)
+        T = move_duration_s(full)
+        if servo_speeds_m_s is not None:  # the robots' own servos (none: the entries' bounds)
+            if inverse is not None and self.servo_speed_share is not None:
+                T = max(T, self._servo_bound_s(inverse, delta, servo_speeds_m_s,
+                                               servo_rates_rad_s, reach_m))
+        elif inverse is not None:
+            T = max(T, move_duration_s(end_effector_path_m(inverse, self._r0, delta,
+                                                            self._angles) / self.speed_m_s))
+        self._T = max(T, 1e-9)
         self._s = 0.0
         self._held = 0.0
         return True
+
+    def _servo_bound_s(self, inverse: Callable[[np.ndarray], np.ndarray], delta: np.ndarray,
+                       speeds: np.ndarray, rates: np.ndarray | None,
+                       reach_m: np.ndarray | None) -> float:
+        """The shortest duration [s] of the move ``delta`` from ``self._r0`` within
+        ``servo_speed_share`` of every robot's servo speed (and turning rate) (:meth:`begin`).
+        """
+        share = self.servo_speed_share
+        n = self._r0.shape[0] // 3
+        top = share * np.asarray(speeds, dtype=float).reshape(n)
+        reach = np.zeros(n) if reach_m is None else np.asarray(reach_m, dtype=float)
+        need = platform_speed_needs(inverse, self._r0, delta, self._angles, reach)
+        T = float(np.max(need / top))
+        if rates is not None:
+            turn = share * float(np.min(np.asarray(rates, dtype=float)))
+            T = max(T, move_duration_s(abs(float(delta[2])) / turn))
+        return T
 
     @property
     def move_s(self) -> float:

@@ -41,6 +41,7 @@ from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
 from mobman.control.avoidance.teammates import nearest_teammates_impl
 from mobman.control.compensation import DynamicCompensation
+from mobman.control.compensation.steady import steady_platform_rate, steady_platform_speed
 from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
 from mobman.control.governor import GovernorState, SafetyGovernor
@@ -184,7 +185,11 @@ class TeamController:
         acquisition: the move into the formation from a far start before tracking
             (:class:`mobman.control.acquisition.FormationAcquisition`; a start in the mirror
             arrangement is turned over first; the trajectory then starts late by its
-            ``acquisition_time_s``), or None.
+            ``acquisition_time_s``), or None. Its moves last long enough that no robot's
+            platform needs more than its ``servo_speed_share`` of the speed and turning rate
+            its servo holds (:mod:`mobman.control.compensation.steady`, from each robot's
+            model and its compensation's ``saturate``; ``servo_speed_share=None``: only its
+            ``speed_m_s`` and ``rate_rad_s`` bound them).
 
     Every robot with avoidance also avoids its nearest team-mate, whose footprint the
     controller knows from the measured configurations (no laser needed).
@@ -278,6 +283,7 @@ class TeamController:
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
         self._avoids = bool(self._avoiding)
         self._radii = np.array([rc.model.footprint_radius for rc in robots], dtype=float)
+        self._acq_reach = np.zeros(n)  # the arms' reach at the first step (the acquisition)
         # the platform poses (x, y, yaw) the input check writes, and every robot's nearest
         # team-mate (index, gap [m], bearing [rad]) the same kernel finds when one avoids
         self._poses = np.empty((n, 3))
@@ -826,6 +832,14 @@ class TeamController:
         """
         formation = self.formation.formation
         acq = self.acquisition
+        if qs is not None:  # the arms' horizontal reach at the start [m]
+            self._acq_reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
+                                        for i, q in enumerate(qs)])
+        reach = self._acq_reach
+        # what each robot's servo holds under its command envelope: the moves keep within
+        # acq.servo_speed_share of it
+        speeds = np.array([steady_platform_speed(rc.model, rc.compensation.saturate)
+                           for rc in self.robots])
         try:
             r = formation.forward(x)
         except FormationError:  # a flat start: the formation controller reports it
@@ -835,17 +849,17 @@ class TeamController:
         hand = formation.handedness_of(x)
         if qs is not None and any(a != b for a, b in zip(hand, formation.handedness,
                                                          strict=True)):
-            reach = np.array([math.hypot(x[3 * i] - q[0], x[3 * i + 1] - q[1])
-                              for i, q in enumerate(qs)])
             margin = (DEFAULT_MARGIN_M if self.safety_filter is None
                       else self.safety_filter.margin)
             spacing = unfold_spacing(self._radii, reach, margin + acq.settle_position_m)
             targets = formation.inverse(r_d0).reshape(self.n, 3)
             radii = np.array([2.0 * m.platform.min_turning_radius_m for m in self.models])
             acq.begin_unfold(t, x.reshape(self.n, 3), spacing, r_d0[:2],
-                             tuple(formation.handedness), targets, radii)
+                             tuple(formation.handedness), targets, radii, speeds)
             return
-        acq.begin(t, r, r_d0, formation.angle_mask)
+        rates = np.array([steady_platform_rate(rc.model, rc.compensation.saturate)
+                          for rc in self.robots])
+        acq.begin(t, r, r_d0, formation.angle_mask, formation.inverse, speeds, rates, reach)
 
     def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
         """The clearances the governor sees: those of the robots the safety filter held back in

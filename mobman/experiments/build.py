@@ -175,7 +175,8 @@ def _build_layers(sc: Scenario) -> _Parts:
         with _fields({}, "acquisition"):
             acquisition = FormationAcquisition(
                 ac.position_threshold_m, ac.angle_threshold_rad, ac.speed_m_s, ac.rate_rad_s,
-                ac.settle_position_m, ac.settle_angle_rad, ac.settle_timeout_s)
+                ac.settle_position_m, ac.settle_angle_rad, ac.settle_timeout_s,
+                ac.servo_speed_share)
     team = TeamController(plan, fc, robots, control_dt, governor, envelope=envelope,
                           safety_filter=safety_filter, acquisition=acquisition)
     return _Parts(team, true_models, lasers, environment, speed_warnings)

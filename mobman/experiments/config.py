@@ -372,6 +372,7 @@ class AcquisitionConfig:
     settle_position_m: float  #: [m]
     settle_angle_rad: float  #: [rad]
     settle_timeout_s: float  #: [s]
+    servo_speed_share: float  #: share of each platform's steady servo speed, in (0, 1]
 
 
 @dataclass(frozen=True)

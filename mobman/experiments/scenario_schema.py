@@ -138,6 +138,7 @@ rate_rad_s = 0.3           # [rad/s] fastest change of an angle during the move
 settle_position_m = 0.05   # [m] error within which tracking starts ...
 settle_angle_rad = 0.05    # [rad] ...
 settle_timeout_s = 20.0    # [s] tracking starts at the latest this long after the move
+servo_speed_share = 0.9    # share of each platform's steady servo speed the move may need
 
 [laser]
 fov = 3.14159              # [rad]
@@ -268,7 +269,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
                "filter_rate": NUM, "filter_response_s": NUM},
     "acquisition": {"enabled": bool, "position_threshold_m": NUM, "angle_threshold_rad": NUM,
                     "speed_m_s": NUM, "rate_rad_s": NUM, "settle_position_m": NUM,
-                    "settle_angle_rad": NUM, "settle_timeout_s": NUM},
+                    "settle_angle_rad": NUM, "settle_timeout_s": NUM,
+                    "servo_speed_share": NUM},
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
@@ -322,7 +324,9 @@ DEFAULTS: dict[str, Any] = {
     # above experiment 1's start (0.90 m, 0.72 rad from the formation), which eq. 7 corrects
     "acquisition": {"enabled": True, "position_threshold_m": 1.0, "angle_threshold_rad": 1.0,
                     "speed_m_s": 0.3, "rate_rad_s": 0.3, "settle_position_m": 0.05,
-                    "settle_angle_rad": 0.05, "settle_timeout_s": 20.0},
+                    "settle_angle_rad": 0.05, "settle_timeout_s": 20.0,
+                    # 1 - SPEED_HEADROOM: the headroom the checks before a run leave a task
+                    "servo_speed_share": 0.9},
     "laser": {"fov": math.pi, "n_beams": 91, "max_range": 4.0, "noise_std": 0.0,
               "mount_xy": [0.0, 0.0]},
     "analysis": {"position_tolerance": 0.02, "angle_tolerance": 0.02},

@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.control.compensation.steady import SPEED_HEADROOM, steady_platform_speed
 from mobman.control.formation import Formation
 from mobman.control.planning import FormationPlan
 from mobman.errors import FormationError, ScenarioError
@@ -626,27 +627,9 @@ def check_end_effectors_clear_obstacles(
 
 
 # ---------------------------------------------------------------------------- speed margins
-#: share of the reachable platform speed within which a task is warned about: the kinematic
-#: law needs headroom above the desired motion to correct its errors
-SPEED_HEADROOM = 0.10
-
-
-def steady_platform_speed(robot: MobileManipulator, saturate: str) -> float:
-    """The platform speed in the plane [m/s] the velocity servo holds with its reference at the
-    velocity limit: eq. 3 at steady state on a straight line gives ``v = (H / P) v_ref``
-    (``P = H + b``, b the viscous friction), so a reference clipped to the limit
-    (``[dynamics] saturate`` = platform or all) tops out at ``H / (H + b)`` of it; unclipped
-    (``none``), the limit itself.
-    """
-    lim = np.asarray(robot.velocity_limit, dtype=float)
-    servo = robot.servo
-    ratio = np.ones(2) if saturate == "none" else np.minimum(
-        np.asarray(servo.H[:2], dtype=float) / np.asarray(servo.P[:2], dtype=float), 1.0)
-    if robot.platform.kind == "omni":
-        return float(math.hypot(lim[0] * ratio[0], lim[1] * ratio[1]))
-    return float(lim[0] * ratio[0])
-
-
+# what the servos hold (steady_platform_speed) and the headroom left above a planned motion
+# (SPEED_HEADROOM) come from mobman.control.compensation.steady, which the formation
+# acquisition plans with too
 def arm_reach(robot: MobileManipulator, q0: np.ndarray) -> float:
     """The horizontal distance from the platform origin to the end-effector in ``q0`` [m]."""
     h = robot.ee_position(q0)
