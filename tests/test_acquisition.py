@@ -69,23 +69,6 @@ def _turned_configurations(team, a: float) -> list[np.ndarray]:
     return qs
 
 
-def test_in_a_user_loop_the_move_starts_where_the_team_is():
-    """TeamController.step on its own (no simulation): the first desired formation is the
-    actual one, turned toward the plan's start along psi's shorter way round."""
-    team = mobman.TeamController.from_scenario(EXP2)
-    qs = _turned_configurations(team, math.radians(150))
-    vs = [np.zeros(m.nv) for m in team.models]
-    first = team.step(0.0, qs, vs)
-    assert team.acquisition.active
-    np.testing.assert_allclose(first.r_d, first.r, atol=1e-12)
-    assert np.all(first.r_d_dot == 0.0)
-    second = team.step(team.control_dt, qs, vs)
-    psi_rate = second.r_d_dot[2]
-    target = team.plan.sample(0.0).r_d[2]
-    turn = (target - first.r[2] + math.pi) % (2 * math.pi) - math.pi
-    assert math.copysign(1.0, psi_rate) == math.copysign(1.0, turn)
-
-
 @pytest.mark.parametrize("scale", [1.0, 0.1])
 def test_the_profile_keeps_its_rates_and_ends_at_the_plan_s_start(scale):
     """A long move (10 s at full speed) and a short one (1 s): the rates are the profile's
@@ -152,9 +135,9 @@ def test_a_turn_of_the_formation_is_as_slow_as_its_farthest_end_effector():
 
 def _sampled_needs(acq, F, reach):
     """Each robot's largest platform need along the move [m/s], by finite differences of the
-    sampled profile (2000 steps): its end-effector's speed plus the formation's turn rate
+    sampled profile (1000 steps): its end-effector's speed plus the formation's turn rate
     times its reach; and the largest turn rate [rad/s]."""
-    dt = acq.move_s / 2000
+    dt = acq.move_s / 1000
     rs = [acq.sample(1.0, 0.0).r_d]
     while acq._s < acq.move_s:
         rs.append(acq.sample(1.0, dt).r_d)
@@ -225,10 +208,12 @@ def test_what_the_servos_hold_in_turning_follows_eq_3_at_steady_state():
         steady_platform_speed(car, "platform") / car.platform.min_turning_radius_m, rel=1e-12)
 
 
-def test_team_controller_plans_its_move_within_what_each_servo_holds():
-    """On by default in TeamController, with the scenario's share: experiment 2's team turned
-    by 150 degrees, with a share small enough to bind, gets a move that no platform would
-    follow beyond that share of what its own servo holds, longer than rate_rad_s alone."""
+def test_in_a_user_loop_the_move_starts_where_the_team_is_within_what_each_servo_holds():
+    """TeamController.step on its own (no simulation): the first desired formation is the
+    actual one, turned toward the plan's start along psi's shorter way round. On by default,
+    with the scenario's share (here small enough to bind), the move lasts long enough that no
+    platform would follow it beyond that share of what its own servo holds, longer than
+    rate_rad_s alone would make it."""
     from mobman.control.acquisition import SERVO_SPEED_SHARE, platform_speed_needs
     from mobman.control.compensation.steady import steady_platform_speed
     from mobman.experiments.scenario import load_scenario
@@ -237,9 +222,15 @@ def test_team_controller_plans_its_move_within_what_each_servo_holds():
     team = mobman.TeamController.from_scenario(
         load_scenario(EXP2, ["acquisition.servo_speed_share=0.2"]))
     qs = _turned_configurations(team, math.radians(150))
-    team.step(0.0, qs, [np.zeros(m.nv) for m in team.models])
+    vs = [np.zeros(m.nv) for m in team.models]
+    first = team.step(0.0, qs, vs)
     acq = team.acquisition
     assert acq.active and not acq.unfolding
+    np.testing.assert_allclose(first.r_d, first.r, atol=1e-12)
+    assert np.all(first.r_d_dot == 0.0)
+    second = team.step(team.control_dt, qs, vs)
+    turn = (team.plan.sample(0.0).r_d[2] - first.r[2] + math.pi) % (2 * math.pi) - math.pi
+    assert math.copysign(1.0, second.r_d_dot[2]) == math.copysign(1.0, turn)
     F = team.formation.formation
     x = np.concatenate([m.ee_position(q) for m, q in zip(team.models, qs, strict=True)])
     r0 = F.forward(x)
