@@ -1,10 +1,13 @@
 """Formation acquisition from starts written to break it: random heterogeneous teams of 3-8
 bundled robots (unicycles, omni platforms, car-like ones) on a strip of prisms, starting with
 every prism or a random subset mirrored, turned and moved, or 5-10 m away, with either
-kinematic law, on the reduced plant and on MuJoCo. Each is acquired without contact, within the
-limits (velocities, joint positions), keeps its vertices, and then tracks its trajectory.
+kinematic law, on the reduced plant and on MuJoCo; and three teams written for the bound of
+the moves by what each platform's servo holds (ten robots, mostly car-like robots, robots with
+slow platforms). Each is acquired without contact, within the limits (velocities, joint
+positions), keeps its vertices, and then tracks its trajectory.
 
-The cases were drawn at random (team, start, law, plant) and are written out here; each prints
+The first twelve cases were drawn at random (team, start, law, plant) and are written out
+here; each prints
 its docs/safety.md table row (``python -m pytest -m slow -s tests/test_acquisition_hostile.py``).
 """
 
@@ -19,6 +22,8 @@ from tests.test_acquisition_mirrored import _check_acquired_and_tracked, _scenar
 
 CAR, PANDA, PAPER, TIAGO, UR5, Z1 = ("kinova-carlike", "panda-omni", "paper", "tiago",
                                      "ur5-unicycle", "z1-omni")
+#: the paper's robot with a slow platform: 0.3 m/s (its servo holds 0.286 m/s), 1 rad/s
+SLOW = {"robot": "paper", "name": "paper-slow", "platform_velocity_limits": [0.3, 1.0]}
 
 #: (robots, start keywords of _scenario, kinematic law, plant)
 CASES = [
@@ -45,7 +50,20 @@ CASES = [
     ([UR5, Z1, UR5, PANDA, Z1, TIAGO, TIAGO, UR5],
      {"mirror": True, "turn_deg": 74.0, "shift": (1.25, 2.13), "spacing": 1.29},
      "qp", "pinocchio"),
+    # written for the servo bound: ten robots of every kind on MuJoCo, turned and moved; a
+    # team of mostly car-like robots turned by 180 degrees; robots with slow platforms (their
+    # servos hold less than speed_m_s) in a team partly mirrored, far and turned at once
+    ([PAPER, Z1, CAR, TIAGO, PANDA, UR5, PAPER, Z1, CAR, TIAGO],
+     {"turn_deg": 135.0, "shift": (2.0, -1.0)}, "qp", "mujoco"),
+    ([CAR, CAR, PAPER, CAR, CAR], {"turn_deg": 180.0, "shift": (0.0, 0.0)}, "pinv",
+     "pinocchio"),
+    ([SLOW, TIAGO, PANDA, SLOW, Z1, SLOW],
+     {"mirrored": (5,), "turn_deg": 160.0, "shift": (-6.0, 2.5)}, "qp", "pinocchio"),
 ]
+
+
+def _name(model) -> str:
+    return model if isinstance(model, str) else model["name"]
 
 
 def _start(kw) -> str:
@@ -88,6 +106,6 @@ def test_random_hostile_starts_are_acquired_then_tracked(names, start, method, e
     err = s["task"]["max_error_after_transient"]
     law = {"pinv": "pseudo-inverse", "qp": "QP"}[method]
     plant = {"pinocchio": "reduced", "mujoco": "MuJoCo"}[engine]
-    print(f"\n| {', '.join(names)} | {_start(start)} | {law} | {plant} | "
+    print(f"\n| {', '.join(_name(nm) for nm in names)} | {_start(start)} | {law} | {plant} | "
           f"{s['acquisition_time_s']:.1f} | {gap:.3f} | {err['position_m']:.4f} m, "
           f"{err['angle_rad']:.4f} rad |")
