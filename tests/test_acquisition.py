@@ -214,8 +214,12 @@ def test_in_a_user_loop_the_move_starts_where_the_team_is_within_what_each_servo
     with the scenario's share (here small enough to bind), the move lasts long enough that no
     platform would follow it beyond that share of what its own servo holds, longer than
     rate_rad_s alone would make it."""
-    from mobman.control.acquisition import SERVO_SPEED_SHARE, platform_speed_needs
-    from mobman.control.compensation.steady import steady_platform_speed
+    from mobman.control.acquisition import (
+        SERVO_SPEED_SHARE,
+        platform_speed_needs,
+        platform_turn_needs,
+    )
+    from mobman.control.compensation.steady import steady_platform_rate, steady_platform_speed
     from mobman.experiments.scenario import load_scenario
 
     assert load_scenario(EXP2).config.acquisition.servo_speed_share == SERVO_SPEED_SHARE == 0.9
@@ -240,7 +244,13 @@ def test_in_a_user_loop_the_move_starts_where_the_team_is_within_what_each_servo
                       for i, q in enumerate(qs)])
     tops = np.array([steady_platform_speed(m, "all") for m in team.models])
     need = platform_speed_needs(F.inverse, r0, delta, F.angle_mask, reach)
-    assert acq.move_s == pytest.approx(float(np.max(need / (0.2 * tops))), rel=1e-12)
+    # the unicycles' turns toward and along their end-effectors' paths, from their headings
+    turn = platform_turn_needs(F.inverse, r0, delta, F.angle_mask, [q[2] for q in qs])
+    rates = np.array([steady_platform_rate(m, "all") for m in team.models])
+    assert all(m.platform.kind == "unicycle" for m in team.models)
+    assert acq.move_s == pytest.approx(max(
+        float(np.max(need / (0.2 * tops))), move_duration_s(abs(delta[2]) / (0.2 * rates.min())),
+        move_duration_s(float(np.max(turn / (0.2 * rates))))), rel=1e-12)
     assert acq.move_s > move_duration_s(abs(delta[2]) / 0.3)
 
 
@@ -251,3 +261,36 @@ def test_a_servo_speed_share_outside_0_to_1_is_refused(tmp_path, capsys):
     code = cli.main(["run", EXP2, "--out", str(tmp_path / "x"), "--quiet", "--set",
                      'acquisition.servo_speed_share="all"'])
     assert code == 2 and "acquisition.servo_speed_share" in capsys.readouterr().err
+
+
+def test_a_platform_that_cannot_move_sideways_turns_toward_its_path_and_along_it():
+    """The heading turns to the end-effector's path (or backward along it) and follows its
+    turns: nothing for a straight path along the heading or against it, a quarter turn across
+    it; a rigid turn of the formation by psi turns every path by psi. A platform that turns
+    slowly makes the move last until that turn takes no more than the share of its rate."""
+    from mobman.control.acquisition import platform_turn_needs
+
+    F, r0, _ = _long_chain_turn()
+    angles = F.angle_mask
+    shift = np.zeros_like(r0)
+    shift[:2] = (3.0, 0.0)  # every end-effector straight along +x
+    for heading, want in ((0.0, 0.0), (math.pi, 0.0), (math.pi / 2, math.pi / 2),
+                          (-0.3, 0.3)):
+        turn = platform_turn_needs(F.inverse, r0, shift, angles, np.full(6, heading))
+        np.testing.assert_allclose(turn, want, atol=1e-9)
+    spin = np.zeros_like(r0)
+    spin[2] = 1.2
+    x0 = F.inverse(r0).reshape(-1, 3)[:, :2]
+    c = F.inverse(r0 + 1e-6 * spin).reshape(-1, 3)[:, :2] - x0  # each path's first direction
+    along = np.arctan2(c[:, 1], c[:, 0])
+    turn = platform_turn_needs(F.inverse, r0, spin, angles, along)
+    np.testing.assert_allclose(turn, 1.2, rtol=2e-2)
+    rates = np.full(6, 2.0)
+    rates[4] = 0.1  # one unicycle turns slowly
+    sideways = np.array([True] * 5 + [False])  # the last one is omni: its heading is free
+    acq = FormationAcquisition(servo_speed_share=0.9, rate_rad_s=10.0, speed_m_s=10.0)
+    acq.begin(0.0, r0, r0 + spin, angles, F.inverse, np.full(6, 100.0), rates, None,
+              along + math.pi / 2, sideways)  # every heading across its path at first
+    turn = platform_turn_needs(F.inverse, r0, spin, angles, along + math.pi / 2)
+    assert acq.move_s == pytest.approx(move_duration_s(turn[4] / 0.09), rel=1e-12)
+    assert turn[4] > 1.2 + 1.5  # the quarter turn toward the path, then the path's turn

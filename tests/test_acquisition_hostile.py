@@ -1,14 +1,14 @@
 """Formation acquisition from starts written to break it: random heterogeneous teams of 3-8
 bundled robots (unicycles, omni platforms, car-like ones) on a strip of prisms, starting with
 every prism or a random subset mirrored, turned and moved, or 5-10 m away, with either
-kinematic law, on the reduced plant and on MuJoCo; and three teams written for the bound of
+kinematic law, on the reduced plant and on MuJoCo; and four teams written for the bound of
 the moves by what each platform's servo holds (ten robots, mostly car-like robots, robots with
-slow platforms). Each is acquired without contact, within the limits (velocities, joint
-positions), keeps its vertices, and then tracks its trajectory.
+slow platforms or with platforms that turn slowly). Each is acquired without contact, within
+the limits (velocities, joint positions), keeps its vertices, and then tracks its trajectory.
 
 The first twelve cases were drawn at random (team, start, law, plant) and are written out
-here; each prints
-its docs/safety.md table row (``python -m pytest -m slow -s tests/test_acquisition_hostile.py``).
+here; each prints its docs/safety.md table row
+(``python -m pytest -m slow -s tests/test_acquisition_hostile.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ CAR, PANDA, PAPER, TIAGO, UR5, Z1 = ("kinova-carlike", "panda-omni", "paper", "t
                                      "ur5-unicycle", "z1-omni")
 #: the paper's robot with a slow platform: 0.3 m/s (its servo holds 0.286 m/s), 1 rad/s
 SLOW = {"robot": "paper", "name": "paper-slow", "platform_velocity_limits": [0.3, 1.0]}
+#: the paper's robot with a platform that turns slowly: 1 m/s, 0.25 rad/s (0.238 rad/s held)
+STIFF = {"robot": "paper", "name": "paper-slow-turn", "platform_velocity_limits": [1.0, 0.25]}
 
 #: (robots, start keywords of _scenario, kinematic law, plant)
 CASES = [
@@ -59,6 +61,8 @@ CASES = [
      "pinocchio"),
     ([SLOW, TIAGO, PANDA, SLOW, Z1, SLOW],
      {"mirrored": (5,), "turn_deg": 160.0, "shift": (-6.0, 2.5)}, "qp", "pinocchio"),
+    ([STIFF, PANDA, TIAGO, STIFF], {"turn_deg": -150.0, "shift": (1.0, 1.0)}, "pinv",
+     "pinocchio"),
 ]
 
 

@@ -67,8 +67,8 @@ from mobman.control.planning import PlanSample
 from mobman.errors import FormationError, ScenarioError
 
 __all__ = ["SERVO_SPEED_SHARE", "FormationAcquisition", "end_effector_path_m",
-           "move_duration_s", "platform_speed_needs", "rearranged_normals", "turn_legs",
-           "unfold_spacing", "unfold_waypoints"]
+           "move_duration_s", "platform_speed_needs", "platform_turn_needs",
+           "rearranged_normals", "turn_legs", "unfold_spacing", "unfold_waypoints"]
 
 #: the minimum-jerk profile's peak rate over its mean rate
 PEAK_RATE = 15.0 / 8.0
@@ -141,6 +141,36 @@ def platform_speed_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.nda
             np.maximum(need, (np.linalg.norm(x - prev_x, axis=1) + reach * turn)
                        * PATH_SAMPLES, out=need)
         prev_x, prev_p = x, p
+    return need
+
+
+def platform_turn_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
+                        delta: np.ndarray, angles: np.ndarray,
+                        headings_rad: np.ndarray) -> np.ndarray:
+    """The turn [rad] a platform that cannot move sideways (unicycle, car-like) needs along the
+    move ``r0 + p delta`` in structure variables: to carry its end-effector, its heading
+    (``headings_rad`` (n,) now) turns to the direction of the end-effector's path (either way
+    along it: it may drive backward) and then follows the path's turns, over
+    :data:`PATH_SAMPLES` chords. Spread over the move like an angle entry, the turn ``Theta``
+    asks at most ``PEAK_RATE Theta / T`` of the platform; a sharp bend of the path, where the
+    end-effector moves slowly, is the arm's to take.
+    """
+    headings = np.asarray(headings_rad, dtype=float)
+    xs = []
+    for k in range(PATH_SAMPLES + 1):
+        r = r0 + (k / PATH_SAMPLES) * delta
+        r[angles] = wrap_angle(r[angles])
+        xs.append(np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2])
+    chords = np.diff(np.array(xs), axis=0)  # (PATH_SAMPLES, n, 2)
+    need = np.zeros(headings.shape[0])
+    for i in range(need.shape[0]):
+        c = chords[:, i]
+        c = c[np.linalg.norm(c, axis=1) > 1e-12]
+        if c.shape[0] == 0:
+            continue
+        phi = np.arctan2(c[:, 1], c[:, 0])
+        turns = np.abs(wrap_angle(np.concatenate([[phi[0] - headings[i]], np.diff(phi)])))
+        need[i] = float(np.sum(np.minimum(turns, math.pi - turns)))  # backward: pi - turn
     return need
 
 
@@ -478,7 +508,9 @@ class FormationAcquisition:
               inverse: Callable[[np.ndarray], np.ndarray] | None = None,
               servo_speeds_m_s: np.ndarray | None = None,
               servo_rates_rad_s: np.ndarray | None = None,
-              reach_m: np.ndarray | None = None) -> bool:
+              reach_m: np.ndarray | None = None,
+              headings_rad: np.ndarray | None = None,
+              nonholonomic: np.ndarray | None = None) -> bool:
         """At the first step: acquire when the start ``r`` is beyond the thresholds from the
         plan's ``r_d0`` (``angles``: the angle entries' mask); returns ``active``.
 
@@ -488,7 +520,10 @@ class FormationAcquisition:
         ``servo_speed_share`` of its own (:func:`platform_speed_needs`, with the arms'
         horizontal reach ``reach_m`` (n,) [m], 0 if not given), and with
         ``servo_rates_rad_s`` (n,) [rad/s], that the formation does not turn faster than that
-        share of any platform's turning rate. Given alone, no end-effector moves faster than
+        share of any platform's turning rate; with the platforms' ``headings_rad`` (n,) [rad]
+        too, that no platform flagged in ``nonholonomic`` (n,) (it cannot move sideways) needs
+        to turn faster than that share of its own to point along its end-effector's path and
+        follow it (:func:`platform_turn_needs`). Given alone, no end-effector moves faster than
         ``speed_m_s`` (:func:`end_effector_path_m`).
         """
         self.started = True
@@ -514,7 +549,8 @@ class FormationAcquisition:
         if servo_speeds_m_s is not None:  # the robots' own servos (none: the entries' bounds)
             if inverse is not None and self.servo_speed_share is not None:
                 T = max(T, self._servo_bound_s(inverse, delta, servo_speeds_m_s,
-                                               servo_rates_rad_s, reach_m))
+                                               servo_rates_rad_s, reach_m, headings_rad,
+                                               nonholonomic))
         elif inverse is not None:
             T = max(T, move_duration_s(end_effector_path_m(inverse, self._r0, delta,
                                                             self._angles) / self.speed_m_s))
@@ -525,7 +561,8 @@ class FormationAcquisition:
 
     def _servo_bound_s(self, inverse: Callable[[np.ndarray], np.ndarray], delta: np.ndarray,
                        speeds: np.ndarray, rates: np.ndarray | None,
-                       reach_m: np.ndarray | None) -> float:
+                       reach_m: np.ndarray | None, headings: np.ndarray | None = None,
+                       nonholonomic: np.ndarray | None = None) -> float:
         """The shortest duration [s] of the move ``delta`` from ``self._r0`` within
         ``servo_speed_share`` of every robot's servo speed (and turning rate) (:meth:`begin`).
         """
@@ -536,8 +573,14 @@ class FormationAcquisition:
         need = platform_speed_needs(inverse, self._r0, delta, self._angles, reach)
         T = float(np.max(need / top))
         if rates is not None:
-            turn = share * float(np.min(np.asarray(rates, dtype=float)))
-            T = max(T, move_duration_s(abs(float(delta[2])) / turn))
+            rates = share * np.asarray(rates, dtype=float).reshape(n)
+            T = max(T, move_duration_s(abs(float(delta[2])) / float(np.min(rates))))
+            if headings is not None and nonholonomic is not None:
+                mask = np.asarray(nonholonomic, dtype=bool).reshape(n)
+                if mask.any():
+                    turn = platform_turn_needs(inverse, self._r0, delta, self._angles,
+                                               headings)
+                    T = max(T, move_duration_s(float(np.max(turn[mask] / rates[mask]))))
         return T
 
     @property

@@ -791,7 +791,7 @@ class TeamController:
         acquiring, advance = False, dt
         if acq is not None:
             if not acq.started:
-                self._begin_acquisition(t, x, qs)
+                self._begin_acquisition(t, x, qs, qs)
                 advance = 0.0
             acquiring = acq.active
         lag = 0.0 if acq is None else acq.acquisition_time_s  # the trajectory starts after it
@@ -817,7 +817,7 @@ class TeamController:
                                            float(fc.k2[0]), fc.formation.handedness,
                                            fc.formation.angle_mask)
             if acq.unfolded:  # turned over: the move in structure variables from here
-                self._begin_acquisition(t, x)
+                self._begin_acquisition(t, x, None, qs)
         else:
             cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
             if acquiring:
@@ -825,10 +825,12 @@ class TeamController:
         return plan, gov, cmd
 
     def _begin_acquisition(self, t: float, x: np.ndarray,
-                           qs: list[np.ndarray] | None = None) -> None:
+                           qs: list[np.ndarray] | None = None,
+                           now: list[np.ndarray] | None = None) -> None:
         """At the first step (``qs`` given): move into the formation first if the start is far
         from it, turning a start in the mirror arrangement over first; after the turn: the
-        move in structure variables.
+        move in structure variables. ``now``: the measured configurations (the platforms'
+        headings), or None.
         """
         formation = self.formation.formation
         acq = self.acquisition
@@ -859,7 +861,10 @@ class TeamController:
             return
         rates = np.array([steady_platform_rate(rc.model, rc.compensation.saturate)
                           for rc in self.robots])
-        acq.begin(t, r, r_d0, formation.angle_mask, formation.inverse, speeds, rates, reach)
+        headings = None if now is None else np.array([float(q[2]) for q in now])
+        sideways = np.array([m.platform.kind != "omni" for m in self.models])
+        acq.begin(t, r, r_d0, formation.angle_mask, formation.inverse, speeds, rates, reach,
+                  headings, sideways)
 
     def _held_by_filter(self, clearance: np.ndarray) -> np.ndarray:
         """The clearances the governor sees: those of the robots the safety filter held back in
