@@ -3,7 +3,9 @@
 - :mod:`.law`: :class:`DynamicCompensation`, eq. 20 and the projected update eq. 25, and the
   command envelope on ``v_ref``;
 - :mod:`.parameter_set`: the box of physically consistent parameters the estimates are kept
-  in, and the parameters' physical scales (the adaptation gain).
+  in, and the parameters' physical scales (the adaptation gain);
+- :mod:`.steady`: the platform speed and turning rate the velocity servos hold at steady state
+  under the command envelope.
 """
 
 from mobman.control.compensation.law import (
