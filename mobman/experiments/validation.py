@@ -733,6 +733,7 @@ def check_speed_margins(
             f"end-effector, so closing that may take {e0 / left[i]:.1f} s, longer than the "
             f"{transient:g} s transient: the error after the transient may exceed "
             "task.tolerance_m")
+    warnings.extend(check_platform_motion(scenario, robots, plan, formation))
     return warnings
 
 
@@ -760,3 +761,338 @@ def _start_error(scenario: Scenario, robots: list[MobileManipulator], plan: Form
                 or np.max(np.abs(delta[mask]), initial=0.0) > acq.angle_threshold_rad):
             return float(acq.settle_position_m)
     return pos
+
+
+# ---------------------------------------------------------------------------- steady platforms
+class SteadyPlatforms(NamedTuple):
+    """Where each platform must be, and how it must move, to carry its end-effector along the
+    desired path with its arm held at the desired configuration (eq. 18's ``theta_d``).
+
+    Attributes:
+        t: the sample times [s], shape (N,).
+        xy: the platform origins [m], shape (N, n, 2).
+        heading: the platform headings [rad], shape (N, n) (unwrapped).
+        speed: the platform speed in the plane [m/s], shape (N, n) (forward speed, signed,
+            for a unicycle or car-like platform).
+        omega: the heading's rate between the samples [rad/s], shape (N, n).
+        steer: a car-like platform's steering angle when it turns with the formation
+            (``atan(wheelbase rate / u)``) [rad] (0 for the others), shape (N, n).
+        rate: the formation's rotation rate ``w = -psi_dot`` (counter-clockwise) [rad/s],
+            shape (N,).
+
+    """
+
+    t: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    omega: np.ndarray
+    steer: np.ndarray
+    rate: np.ndarray
+
+
+def end_effector_offset(robot: MobileManipulator, q: np.ndarray) -> tuple[float, float]:
+    """The end-effector's horizontal position in the platform frame ``(e_x, e_y)`` [m] with the
+    arm at ``q``'s arm joints (the platform at the origin, facing +x, steering straight).
+    """
+    qq = np.asarray(q, dtype=float).copy()
+    qq[: robot.nq_p] = 0.0
+    h = robot.ee_position(qq)
+    return float(h[0]), float(h[1])
+
+
+def steady_platforms(
+    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+    formation: Formation, grid: np.ndarray,
+) -> SteadyPlatforms:
+    """The platform motion that carries every end-effector along its desired path with the
+    arm held at its desired configuration (``arm_desired``, eq. 18's ``theta_d``).
+
+    With the arm held, the end-effector is the platform point ``e = (e_x, e_y)`` of its frame,
+    and its velocity is ``x_dot = p_dot + w J R(theta) e`` (``J`` the quarter turn, ``w`` the
+    platform's heading rate). A unicycle or car-like platform moves only along its heading
+    (``p_dot = u h``), so ``x_dot = (u - w e_y) h + w e_x J h``. When the platform turns with
+    the formation (``w = -psi_dot``: psi is measured from +y toward +x) the heading is the one
+    whose lateral component of the end-effector's desired velocity is ``w e_x``; of its two
+    solutions, the one nearer the previous sample's (the platform keeps its sense of motion;
+    at first its start heading). It exists only where ``|x_dot| >= |w e_x|``: nearer the
+    formation's instantaneous centre of rotation than ``e_x``, the heading is the nearest one
+    (the arm must move). An omnidirectional platform turns with the formation from its initial
+    heading. At rest the heading is kept.
+    The heading rate is the heading's change between the samples (the formation's rotation
+    plus the turn the unicycle needs as its end-effector's velocity changes direction), and
+    a car-like platform's steering angle is ``atan(wheelbase w / u)`` (its rear axle turns
+    on the radius ``|u / w|``).
+    """
+    cfg = scenario.config
+    n = len(robots)
+    m = grid.size
+    xy = np.zeros((m, n, 2))
+    heading = np.zeros((m, n))
+    speed = np.zeros((m, n))
+    rate = np.zeros(m)
+    q0s = [cfg.robots[i].initial_configuration(r) for i, r in enumerate(robots)]
+    offs = []
+    for i, (r, q) in enumerate(zip(robots, q0s, strict=True)):
+        qd = q.copy()
+        if cfg.robots[i].arm_desired is not None:
+            qd[r.nq_p:] = cfg.robots[i].arm_desired
+        offs.append(end_effector_offset(r, qd))
+    e = np.array(offs)  # (n, 2)
+    kinds = [r.platform.kind for r in robots]
+    prev = np.array([float(q[2]) for q in q0s])
+    psi0 = float(plan.sample(float(grid[0])).r_d[2])
+    for k, t in enumerate(grid.tolist()):
+        s = plan.sample(t)
+        x = formation.inverse(s.r_d).reshape(n, 3)[:, :2]
+        v = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)[:, :2]
+        w = -float(s.r_d_dot[2])
+        rate[k] = w
+        for i in range(n):
+            ex, ey = e[i]
+            vn = float(math.hypot(v[i, 0], v[i, 1]))
+            if kinds[i] == "omni":
+                th = float(q0s[i][2]) - (float(s.r_d[2]) - psi0)
+            elif vn < 1e-9:
+                th = prev[i]
+            else:
+                gamma = math.atan2(v[i, 1], v[i, 0])
+                sin_a = w * ex / vn
+                a = math.asin(min(1.0, max(-1.0, sin_a)))
+                # of the two headings, the one nearer the last (the platform keeps its sense)
+                th1 = prev[i] + math.remainder(gamma - a - prev[i], 2.0 * math.pi)
+                th2 = prev[i] + math.remainder(gamma - math.pi + a - prev[i], 2.0 * math.pi)
+                th = th1 if abs(th1 - prev[i]) <= abs(th2 - prev[i]) else th2
+            prev[i] = th
+            heading[k, i] = th
+            c, sn = math.cos(th), math.sin(th)
+            xy[k, i] = (x[i, 0] - (c * ex - sn * ey), x[i, 1] - (sn * ex + c * ey))
+            if kinds[i] == "omni":
+                # p_dot = x_dot - w J R e
+                rx, ry = c * ex - sn * ey, sn * ex + c * ey
+                speed[k, i] = math.hypot(v[i, 0] + w * ry, v[i, 1] - w * rx)
+            else:
+                speed[k, i] = v[i, 0] * c + v[i, 1] * sn + w * ey
+    omega = np.gradient(heading, grid, axis=0) if m > 1 else np.zeros((m, n))
+    steer = np.zeros((m, n))
+    for i, r in enumerate(robots):
+        if kinds[i] == "carlike":
+            L = r.platform.wheelbase
+            steer[:, i] = np.arctan2(L * rate * np.where(speed[:, i] < 0.0, -1.0, 1.0),
+                                     np.abs(speed[:, i]))
+    return SteadyPlatforms(grid, xy, heading, speed, omega, steer, rate)
+
+
+def _min_max_ratio(c: np.ndarray, d: np.ndarray, lim: np.ndarray) -> float:
+    """``min over l of max_a |c_a + l d_a| / lim_a`` (convex, piecewise linear in l): the
+    minimum is at a crossing of two of the lines or at a zero of one.
+    """
+    a, b = c / lim, d / lim
+    cand = [0.0]
+    nz = np.abs(b) > 1e-12
+    cand.extend((-a[nz] / b[nz]).tolist())
+    m = a.size
+    for i in range(m):
+        for j in range(i + 1, m):
+            for s in (1.0, -1.0):
+                den = b[i] - s * b[j]
+                if abs(den) > 1e-12:
+                    cand.append(float((s * a[j] - a[i]) / den))
+    lam = np.asarray(cand)
+    return float(np.min(np.max(np.abs(a[None, :] + lam[:, None] * b[None, :]), axis=1)))
+
+
+def arm_pull_ratio(robot: MobileManipulator, q: np.ndarray, v_star: np.ndarray,
+                   W: np.ndarray, L_D: np.ndarray) -> float:
+    """The share of eq. 18's saturated pull ``L_D`` the arm needs to stay at ``q``'s arm
+    joints while the platform moves at ``v_star`` (arm entries 0).
+
+    Eq. 13 (and the QP, its equality variant) commands ``v = J# x_dot + (I - J# J) s2`` with
+    ``s2 = L_D tanh(D Lambda / L_D)`` (eq. 18's pull, zero on the platform inputs). The motion
+    ``v_star`` carries the end-effector at ``x_dot = J v_star``, and it is the command only
+    if ``s2 - v_star`` lies in the range of ``W^-1 J^T`` (the kernel of ``I - J# J``): ``s2 =
+    v_star + W^-1 J^T y`` with zero platform entries. Returns the smallest ``max_a |s2_a| /
+    L_D_a`` over those ``y``: above 1, no pull within its saturation holds the arm, and it
+    drifts away from its desired configuration.
+    """
+    ks = robot.kinematics(q)
+    J = np.asarray(ks.J, dtype=float)
+    B = (J / W[None, :]).T  # W^-1 J^T, (nv, 3)
+    npf = robot.nv_p
+    Bp, Ba = B[:npf], B[npf:]
+    if Ba.shape[0] == 0:
+        return 0.0
+    # platform rows: Bp y = -v_star_p
+    y0, *_ = np.linalg.lstsq(Bp, -v_star[:npf], rcond=None)
+    if np.linalg.norm(Bp @ y0 + v_star[:npf]) > 1e-6 * max(1.0, float(np.abs(v_star).max())):
+        return math.inf
+    _, sv, vt = np.linalg.svd(Bp)
+    rank = int(np.sum(sv > 1e-9 * max(sv.max(initial=0.0), 1e-300)))
+    null = vt[rank:]
+    c = Ba @ y0 + v_star[npf:]
+    lim = np.asarray(L_D[npf:], dtype=float)
+    if null.shape[0] == 0:
+        return float(np.max(np.abs(c) / lim))
+    if null.shape[0] == 1:
+        return _min_max_ratio(c, Ba @ null[0], lim)
+    # a larger family: the least-squares member (an upper estimate of the smallest ratio)
+    D = (Ba @ null.T) / lim[:, None]
+    z, *_ = np.linalg.lstsq(D, -c / lim, rcond=None)
+    return float(np.max(np.abs(c / lim + D @ z)))
+
+
+#: share of a car-like platform's steering limit, and of a platform's turn rate, within which
+#: a task is warned about
+STEER_HEADROOM = 0.10
+#: share of eq. 18's saturated pull within which a task is warned about: the pull needed at
+#: the desired arm configuration grows as the arm drifts from it (measured: at 89 % of it a
+#: spinning formation's arms drift away)
+PULL_HEADROOM = 0.25
+#: sample times of the pull check, besides each robot's fastest turn and speed
+PULL_SAMPLES = 48
+#: the most sample times :func:`check_platform_motion` takes of :func:`time_grid`'s
+MOTION_SAMPLES = 801
+
+
+def _steady_velocity(robot: MobileManipulator, st: SteadyPlatforms, k: int, i: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Robot i's platform pose ``(x, y, theta, steering)`` and mobility ``v*`` at sample k
+    (a unicycle or car-like platform turning with the formation).
+    """
+    v = np.zeros(robot.nv)
+    w = float(st.rate[k])
+    kind = robot.platform.kind
+    pose = np.zeros(4)
+    pose[0], pose[1], pose[2] = st.xy[k, i, 0], st.xy[k, i, 1], st.heading[k, i]
+    if kind == "unicycle":
+        v[0], v[1] = st.speed[k, i], w
+    elif kind == "carlike":
+        pose[3] = st.steer[k, i]
+        v[0] = st.speed[k, i]
+    return pose, v
+
+
+def check_platform_motion(
+    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+    formation: Formation,
+) -> list[str]:
+    """Refuse a trajectory whose platforms cannot move as their end-effectors need with the
+    arms at their desired configurations; return warnings for one within a margin of it.
+
+    Along the trajectory (:func:`time_grid`, at most ``MOTION_SAMPLES`` of its times),
+    :func:`steady_platforms` gives each platform's
+    motion with its arm held at ``arm_desired``. Refused (field ``trajectory``, exit code 2):
+
+    - a car-like platform whose rear axle must turn tighter than its minimum turning radius
+      ``wheelbase / tan(max_steer)`` (its steering angle beyond the limit); warned within
+      ``STEER_HEADROOM`` of the limit;
+    - a platform that must turn with the formation faster than its servo holds (the turn-rate
+      limit times ``H / (H + b)``); warned within ``STEER_HEADROOM``;
+    - an arm that eq. 18's pull cannot hold at its desired configuration
+      (:func:`arm_pull_ratio` above 1: the kinematic law gives the arm's joints a share of the
+      platform's motion, and the pull, saturated at ``kinematic.L_D``, cannot take it back);
+      warned above ``1 - PULL_HEADROOM``. Only with ``kinematic.secondary = "joints"``, on a
+      unicycle or car-like platform (an omnidirectional platform's turn is the law's choice).
+
+    Warned: two platforms whose footprints the steady motion brings within
+    ``safety.slow_distance`` of each other (the governor slows the trajectory there).
+
+    Raises:
+        ScenarioError: field ``trajectory``, with the time, the need and the limit.
+
+    """
+    from mobman.control.kinematic.base import KinematicGains
+
+    source = scenario.source
+    cfg = scenario.config
+    n = len(robots)
+    grid = time_grid(cfg.duration, plan)
+    if grid.size > MOTION_SAMPLES:
+        grid = grid[np.linspace(0, grid.size - 1, MOTION_SAMPLES).astype(int)]
+    st = steady_platforms(scenario, robots, plan, formation, grid)
+    warnings: list[str] = []
+    w_abs = np.abs(st.rate)
+    kw = int(np.argmax(w_abs))
+    for i, robot in enumerate(robots):
+        who = _robot_label(robot, i)
+        kind = robot.platform.kind
+        if kind == "carlike":
+            pf = robot.platform
+            k = int(np.argmax(np.abs(st.steer[:, i])))
+            need = abs(float(st.steer[k, i]))
+            radius = abs(float(st.speed[k, i])) / max(float(w_abs[k]), 1e-300)
+            text = (f"{who}'s car-like platform must turn its rear axle on a {radius:.3f} m "
+                    f"radius at t = {st.t[k]:.2f} s (steering {need:.3f} rad) to carry its "
+                    f"end-effector with the arm at its desired configuration; its minimum "
+                    f"turning radius is {pf.min_turning_radius_m:.3f} m (wheelbase "
+                    f"{pf.wheelbase:g} m / tan(max_steer {pf.max_steer:g} rad))")
+            if need > pf.max_steer * (1 + SPEED_TOLERANCE):
+                raise ScenarioError(
+                    "trajectory", f"{text}: the path of the platform is tighter than it can "
+                    "turn (widen the trajectory's turns, or slow the formation's rotation "
+                    "against its speed)", source)
+            if need > (1.0 - STEER_HEADROOM) * pf.max_steer:
+                warnings.append(f"trajectory: {text}, {100 * need / pf.max_steer:.1f} % of its "
+                                f"steering limit: less than {100 * STEER_HEADROOM:.0f} % left")
+        else:
+            j = 1 if kind == "unicycle" else 2
+            ratio = 1.0 if cfg.dynamics.saturate == "none" else min(
+                float(robot.servo.H[j]) / float(robot.servo.P[j]), 1.0)
+            top = float(robot.velocity_limit[j]) * ratio
+            need = float(w_abs[kw])
+            text = (f"the formation turns at {need:.3f} rad/s at t = {st.t[kw]:.2f} s, and "
+                    f"{who}'s platform turns with it; its servo holds {top:.3f} rad/s "
+                    f"({100 * ratio:.1f} % of its {float(robot.velocity_limit[j]):.3f} rad/s "
+                    "limit)")
+            if need > top * (1 + SPEED_TOLERANCE):
+                raise ScenarioError("trajectory", f"{text}: slow the formation's rotation",
+                                    source)
+            if need > (1.0 - STEER_HEADROOM) * top:
+                warnings.append(f"trajectory: {text}: less than {100 * STEER_HEADROOM:.0f} % "
+                                "left")
+    # eq. 18's pull against the arm's share of the steady motion
+    for i, robot in enumerate(robots):
+        kd = cfg.kinematic_for(i)
+        if kd.secondary != "joints" or robot.n_arm == 0 or robot.platform.kind == "omni":
+            continue  # an omnidirectional platform's turn is the kinematic law's own choice
+        gains = KinematicGains.create(robot.nv, K=kd.K, L_K=kd.L_K, D=kd.D, L_D=kd.L_D,
+                                      W=kd.W)
+        q = cfg.robots[i].initial_configuration(robot)
+        if cfg.robots[i].arm_desired is not None:
+            q[robot.nq_p:] = cfg.robots[i].arm_desired
+        picks = np.linspace(0, grid.size - 1, min(grid.size, PULL_SAMPLES)).astype(int)
+        picks = np.union1d(picks, [kw, int(np.argmax(np.abs(st.speed[:, i])))])
+        best = (0.0, 0.0)
+        for k in picks.tolist():
+            pose, v = _steady_velocity(robot, st, k, i)
+            q[: robot.nq_p] = pose[: robot.nq_p]
+            rho = arm_pull_ratio(robot, q, v, gains.W, gains.L_D)
+            if rho > best[0]:
+                best = (rho, float(grid[k]))
+        rho, t = best
+        text = (f"{_robot_label(robot, i)}'s arm needs {100 * rho:.1f} % of eq. 18's saturated "
+                f"pull (kinematic.L_D) at t = {t:.2f} s to stay at its desired configuration "
+                "while its platform carries the end-effector (the kinematic law gives the "
+                "arm's joints a share of that motion, and the pull takes it back)")
+        if rho > 1.0 + SPEED_TOLERANCE:
+            raise ScenarioError(
+                "trajectory", f"{text}: no pull within L_D holds it, and the arm drifts away "
+                "(slow the formation's rotation or its speed, or raise kinematic.L_D)", source)
+        if rho > 1.0 - PULL_HEADROOM:
+            warnings.append(f"trajectory: {text}: less than {100 * PULL_HEADROOM:.0f} % left; "
+                            "the arm may drift from it")
+    # footprints of the steady motion
+    radii = np.array([r.footprint_radius for r in robots])
+    slow = float(cfg.safety.slow_distance)
+    for j in range(1, n):
+        for i in range(j):
+            gap = np.linalg.norm(st.xy[:, i] - st.xy[:, j], axis=-1) - radii[i] - radii[j]
+            k = int(np.argmin(gap))
+            if gap[k] < slow:
+                warnings.append(
+                    f"trajectory: with the arms at their desired configurations the "
+                    f"footprints of {_robot_label(robots[i], i)} and "
+                    f"{_robot_label(robots[j], j)} come {gap[k]:.3f} m apart at t = "
+                    f"{st.t[k]:.2f} s, closer than safety.slow_distance = {slow:g} m: the "
+                    "governor and the safety filter will hold the team there")
+    return warnings
