@@ -779,6 +779,9 @@ class SteadyPlatforms(NamedTuple):
             (``atan(wheelbase rate / u)``) [rad] (0 for the others), shape (N, n).
         rate: the formation's rotation rate ``w = -psi_dot`` (counter-clockwise) [rad/s],
             shape (N,).
+        ee_velocity: the end-effectors' desired planar velocities (eq. 5) [m/s], (N, n, 2).
+        offset: each end-effector's position ``(e_x, e_y)`` in its platform frame with the
+            arm at its desired configuration [m], (n, 2).
 
     """
 
@@ -789,6 +792,8 @@ class SteadyPlatforms(NamedTuple):
     omega: np.ndarray
     steer: np.ndarray
     rate: np.ndarray
+    ee_velocity: np.ndarray
+    offset: np.ndarray
 
 
 def end_effector_offset(robot: MobileManipulator, q: np.ndarray) -> tuple[float, float]:
@@ -831,6 +836,7 @@ def steady_platforms(
     heading = np.zeros((m, n))
     speed = np.zeros((m, n))
     rate = np.zeros(m)
+    ee_v = np.zeros((m, n, 2))
     q0s = [cfg.robots[i].initial_configuration(r) for i, r in enumerate(robots)]
     offs = []
     for i, (r, q) in enumerate(zip(robots, q0s, strict=True)):
@@ -848,6 +854,7 @@ def steady_platforms(
         v = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)[:, :2]
         w = -float(s.r_d_dot[2])
         rate[k] = w
+        ee_v[k] = v
         for i in range(n):
             ex, ey = e[i]
             vn = float(math.hypot(v[i, 0], v[i, 1]))
@@ -880,7 +887,7 @@ def steady_platforms(
             L = r.platform.wheelbase
             steer[:, i] = np.arctan2(L * rate * np.where(speed[:, i] < 0.0, -1.0, 1.0),
                                      np.abs(speed[:, i]))
-    return SteadyPlatforms(grid, xy, heading, speed, omega, steer, rate)
+    return SteadyPlatforms(grid, xy, heading, speed, omega, steer, rate, ee_v, e)
 
 
 def _min_max_ratio(c: np.ndarray, d: np.ndarray, lim: np.ndarray) -> float:
@@ -903,7 +910,7 @@ def _min_max_ratio(c: np.ndarray, d: np.ndarray, lim: np.ndarray) -> float:
 
 
 def arm_pull_ratio(robot: MobileManipulator, q: np.ndarray, v_star: np.ndarray,
-                   W: np.ndarray, L_D: np.ndarray) -> float:
+                   W: np.ndarray, L_D: np.ndarray, free: np.ndarray | None = None) -> float:
     """The share of eq. 18's saturated pull ``L_D`` the arm needs to stay at ``q``'s arm
     joints while the platform moves at ``v_star`` (arm entries 0).
 
@@ -914,15 +921,29 @@ def arm_pull_ratio(robot: MobileManipulator, q: np.ndarray, v_star: np.ndarray,
     v_star + W^-1 J^T y`` with zero platform entries. Returns the smallest ``max_a |s2_a| /
     L_D_a`` over those ``y``: above 1, no pull within its saturation holds the arm, and it
     drifts away from its desired configuration.
+
+    Args:
+        robot: the robot.
+        q: its configuration (the arm at its desired joints).
+        v_star: its mobility (nv), arm entries zero.
+        W: eq. 13's input weights (nv).
+        L_D: eq. 18's saturation (nv).
+        free: a platform motion (nv, arm entries zero) of which ``v_star`` may take any
+            amount with the end-effector's velocity unchanged (an omnidirectional
+            platform's turn with its own translation, which the law chooses), or None.
+
     """
     ks = robot.kinematics(q)
     J = np.asarray(ks.J, dtype=float)
     B = (J / W[None, :]).T  # W^-1 J^T, (nv, 3)
     npf = robot.nv_p
-    Bp, Ba = B[:npf], B[npf:]
+    Ba = B[npf:]
     if Ba.shape[0] == 0:
         return 0.0
-    # platform rows: Bp y = -v_star_p
+    Bp = B[:npf]
+    if free is not None:  # unknowns (y, amount of free): Bp y + free_p amount = -v_star_p
+        Bp = np.hstack((Bp, np.asarray(free, dtype=float)[:npf, None]))
+        Ba = np.hstack((Ba, np.asarray(free, dtype=float)[npf:, None]))
     y0, *_ = np.linalg.lstsq(Bp, -v_star[:npf], rcond=None)
     if np.linalg.norm(Bp @ y0 + v_star[:npf]) > 1e-6 * max(1.0, float(np.abs(v_star).max())):
         return math.inf
@@ -935,10 +956,20 @@ def arm_pull_ratio(robot: MobileManipulator, q: np.ndarray, v_star: np.ndarray,
         return float(np.max(np.abs(c) / lim))
     if null.shape[0] == 1:
         return _min_max_ratio(c, Ba @ null[0], lim)
-    # a larger family: the least-squares member (an upper estimate of the smallest ratio)
-    D = (Ba @ null.T) / lim[:, None]
-    z, *_ = np.linalg.lstsq(D, -c / lim, rcond=None)
-    return float(np.max(np.abs(c / lim + D @ z)))
+    # a larger family (a car-like platform's steering rate does not move the end-effector):
+    # minimise t with |c + D z| <= t lim, a linear program
+    from scipy.optimize import linprog
+
+    D = Ba @ null.T
+    k = D.shape[1]
+    cost = np.zeros(k + 1)
+    cost[-1] = 1.0
+    A = np.vstack((np.hstack((D, -lim[:, None])), np.hstack((-D, -lim[:, None]))))
+    res = linprog(cost, A_ub=A, b_ub=np.concatenate((-c, c)),
+                  bounds=[(None, None)] * k + [(0.0, None)], method="highs")
+    if res.status != 0:
+        return math.inf
+    return float(res.fun)
 
 
 #: share of a car-like platform's steering limit, and of a platform's turn rate, within which
@@ -949,15 +980,15 @@ STEER_HEADROOM = 0.10
 #: spinning formation's arms drift away)
 PULL_HEADROOM = 0.25
 #: sample times of the pull check, besides each robot's fastest turn and speed
-PULL_SAMPLES = 48
+PULL_SAMPLES = 12
 #: the most sample times :func:`check_platform_motion` takes of :func:`time_grid`'s
-MOTION_SAMPLES = 801
+MOTION_SAMPLES = 401
 
 
 def _steady_velocity(robot: MobileManipulator, st: SteadyPlatforms, k: int, i: int
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Robot i's platform pose ``(x, y, theta, steering)`` and mobility ``v*`` at sample k
-    (a unicycle or car-like platform turning with the formation).
+    """Robot i's platform pose ``(x, y, theta, steering)`` and mobility ``v*`` at sample k,
+    the platform turning with the formation.
     """
     v = np.zeros(robot.nv)
     w = float(st.rate[k])
@@ -969,6 +1000,11 @@ def _steady_velocity(robot: MobileManipulator, st: SteadyPlatforms, k: int, i: i
     elif kind == "carlike":
         pose[3] = st.steer[k, i]
         v[0] = st.speed[k, i]
+    else:  # the platform origin's velocity in its frame, p_dot = x_dot - w J R e, and w
+        c, s = math.cos(st.heading[k, i]), math.sin(st.heading[k, i])
+        vx, vy = st.ee_velocity[k, i]
+        ex, ey = st.offset[i]
+        v[0], v[1], v[2] = c * vx + s * vy + w * ey, -s * vx + c * vy - w * ex, w
     return pose, v
 
 
@@ -991,8 +1027,9 @@ def check_platform_motion(
     - an arm that eq. 18's pull cannot hold at its desired configuration
       (:func:`arm_pull_ratio` above 1: the kinematic law gives the arm's joints a share of the
       platform's motion, and the pull, saturated at ``kinematic.L_D``, cannot take it back);
-      warned above ``1 - PULL_HEADROOM``. Only with ``kinematic.secondary = "joints"``, on a
-      unicycle or car-like platform (an omnidirectional platform's turn is the law's choice).
+      warned above ``1 - PULL_HEADROOM``. Only with ``kinematic.secondary = "joints"``; an
+      omnidirectional platform's turn is left to the law (any turn, with the translation that
+      keeps the end-effector's velocity).
 
     Warned: two platforms whose footprints the steady motion brings within
     ``safety.slow_distance`` of each other (the governor slows the trajectory there).
@@ -1053,8 +1090,12 @@ def check_platform_motion(
     # eq. 18's pull against the arm's share of the steady motion
     for i, robot in enumerate(robots):
         kd = cfg.kinematic_for(i)
-        if kd.secondary != "joints" or robot.n_arm == 0 or robot.platform.kind == "omni":
-            continue  # an omnidirectional platform's turn is the kinematic law's own choice
+        if kd.secondary != "joints" or robot.n_arm == 0:
+            continue
+        free = None
+        if robot.platform.kind == "omni":  # its turn is the law's choice, with its translation
+            free = np.zeros(robot.nv)
+            free[0], free[1], free[2] = st.offset[i][1], -st.offset[i][0], 1.0
         gains = KinematicGains.create(robot.nv, K=kd.K, L_K=kd.L_K, D=kd.D, L_D=kd.L_D,
                                       W=kd.W)
         q = cfg.robots[i].initial_configuration(robot)
@@ -1066,7 +1107,7 @@ def check_platform_motion(
         for k in picks.tolist():
             pose, v = _steady_velocity(robot, st, k, i)
             q[: robot.nq_p] = pose[: robot.nq_p]
-            rho = arm_pull_ratio(robot, q, v, gains.W, gains.L_D)
+            rho = arm_pull_ratio(robot, q, v, gains.W, gains.L_D, free)
             if rho > best[0]:
                 best = (rho, float(grid[k]))
         rho, t = best
