@@ -136,6 +136,19 @@ def test_a_larger_pull_accepts_the_fast_spin():
             if "saturated pull" in x] == []
 
 
+@pytest.mark.parametrize("w, outcome", [(0.3, "refused"), (0.27, "warned"), (0.2, "accepted")])
+def test_a_platform_that_cannot_turn_with_the_formation_is_refused(w, outcome):
+    """R1's platform limited to 0.3 rad/s: its servo holds 95.2 % of it, 0.286 rad/s."""
+    sets = [*_spin(w), 'robots.0.model={robot="paper", platform_velocity_limits=[1.0, 0.3]}']
+    if outcome == "refused":
+        msg = _refusal(EXP1, sets)
+        assert "the formation turns at 0.300 rad/s" in msg and "R1" in msg
+        assert "its servo holds 0.286 rad/s (95.2 % of its 0.300 rad/s limit)" in msg
+        return
+    mine = [x for x in _warnings(EXP1, sets) if "turns with it" in x]
+    assert len(mine) == (1 if outcome == "warned" else 0), mine
+
+
 @pytest.mark.parametrize("radius, turn, steer", [
     (1.0, "0.339 m radius", "0.976 rad"), (1.25, "0.480 m radius", "0.806 rad"),
     (1.5, "0.674 m radius", "0.638 rad"),
@@ -264,8 +277,15 @@ def _steady_start(path: str, sets: list[str]) -> list[str]:
 
 
 def _run(tmp_path, path: str, sets: list[str]) -> int:
+    """Run; print the exit code and the smallest footprint gap (the table in docs/safety.md)."""
+    import json
+
     argv = ["run", path, "--out", str(tmp_path / "x"), "--quiet", "--no-plots", "--no-replay"]
-    return cli.main([*argv, *[a for s in sets for a in ("--set", s)]])
+    code = cli.main([*argv, *[a for s in sets for a in ("--set", s)]])
+    summary = json.loads((tmp_path / "x" / "summary.json").read_text())
+    gap = summary["safety"]["min_clearance_m"]["robots"]
+    print(f"\n{sets[:5]}: exit {code}, smallest footprint gap {gap:.3f} m")
+    return code
 
 
 @pytest.mark.slow
@@ -285,14 +305,28 @@ def test_the_neighbouring_tasks_run_to_their_end(tmp_path, cars, case):
     assert _run(tmp_path, path, [*sets, *_steady_start(path, sets)]) == 0
 
 
+#: run with the check off, from the steady start: the exit code of each (docs/safety.md)
+_CHECK_OFF = {
+    "spin-0.5": (EXP1, _spin(0.5), 3),         # refused: the arms drift, blocked
+    "spin-0.4": (EXP1, _spin(0.4), 6),         # warned (89.1 %): the arms drift, crawls
+    "spin-0.35": (EXP1, _spin(0.35), 0),       # warned (78.0 %)
+    "cars-1.0": (None, _car_circle(1.0), 3),   # refused: blocked
+    "cars-1.1": (None, _car_circle(1.1), 0),   # refused: the arm takes up the rest
+    "cars-1.25": (None, _car_circle(1.25), 6),  # refused: crawls
+    "cars-1.5": (None, _car_circle(1.5), 0),   # refused: the arm takes up the rest
+    "cars-eight": (None, ['trajectory={kind="lemniscate", center=[0.0, 0.0], size=4.0, '
+                          'period=120.0}', "duration=120"], 3),  # refused: blocked
+}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("case, codes", [("spin-0.5", (3, 6)), ("cars-1.0", (3, 6)),
-                                         ("cars-1.25", (3, 6))])
-def test_the_refused_tasks_fail_when_run_anyway(tmp_path, cars, monkeypatch, case, codes):
-    """With the check switched off and from the steady start: the arms drift (spin) or the
-    inner car cannot follow its path; the filter holds the platforms apart and the team is
-    blocked or crawls."""
-    path, sets = {"spin-0.5": (EXP1, _spin(0.5)), "cars-1.0": (cars, _car_circle(1.0)),
-                  "cars-1.25": (cars, _car_circle(1.25))}[case]
+@pytest.mark.parametrize("case", list(_CHECK_OFF))
+def test_what_the_refused_and_warned_tasks_do_when_run_anyway(tmp_path, cars, monkeypatch,
+                                                              case):
+    """With the check switched off and from the steady start. Beyond the pull, the arms drift
+    and the filter holds the platforms apart: blocked or crawling. Beyond the turning radius
+    the outcome depends on whether the arm takes up the rest: 2 of the 4 circles fail."""
+    path, sets, code = _CHECK_OFF[case]
+    path = path or cars
     monkeypatch.setattr(validation, "check_platform_motion", lambda *a: [])
-    assert _run(tmp_path, path, [*sets, *_steady_start(path, sets)]) in codes
+    assert _run(tmp_path, path, [*sets, *_steady_start(path, sets)]) == code

@@ -625,6 +625,68 @@ def check_end_effectors_clear_obstacles(
             scenario.source)
 
 
+# ---------------------------------------------------------------------------- plan samples
+class PlanSamples(NamedTuple):
+    """The plan and the desired end-effector motion at sample times.
+
+    Attributes:
+        t: the times [s], shape (N,).
+        r: the desired structure variables, shape (N, 3n).
+        r_dot: their rates, shape (N, 3n).
+        x: the desired end-effector positions (eq. 5's inverse) [m], shape (N, n, 3).
+        x_dot: their velocities (eq. 5) [m/s], shape (N, n, 3).
+
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    x: np.ndarray
+    x_dot: np.ndarray
+
+
+def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) -> PlanSamples:
+    """:class:`PlanSamples` at the times ``grid``: every ``r_d`` checked at once (finite, a
+    non-degenerate formation: :meth:`Formation.validate` names the first that is not), then
+    eq. 5's kernels per sample.
+
+    Raises:
+        FormationError: a degenerate desired formation.
+
+    """
+    from mobman.control.formation.kinematics import (
+        end_effector_positions_impl,
+        end_effector_velocities_impl,
+    )
+
+    m = grid.size
+    nv = formation.n_vars
+    n = formation.n_robots
+    r = np.empty((m, nv))
+    r_dot = np.empty((m, nv))
+    for k, t in enumerate(grid.tolist()):
+        s = plan.sample(t)
+        r[k] = s.r_d
+        r_dot[k] = s.r_d_dot
+    lengths = r[:, list(formation._length_idx)]
+    betas = r[:, list(formation._beta_idx)]
+    margin = formation.angle_margin
+    bad = ~(np.isfinite(r).all(axis=1) & np.isfinite(r_dot).all(axis=1)
+            & (lengths > formation.min_length).all(axis=1)
+            & ((betas > margin) & (betas < math.pi - margin)).all(axis=1))
+    if bad.any():
+        k = int(np.argmax(bad))
+        formation.validate(r[k])
+        raise FormationError(f"r_dot = {r_dot[k].tolist()} is not finite at t = {grid[k]:g} s")
+    signs = np.asarray(formation.handedness, dtype=np.int64)
+    x = np.empty((m, n, 3))
+    x_dot = np.empty((m, nv))
+    for k in range(m):
+        end_effector_positions_impl(r[k], signs, x[k])
+        end_effector_velocities_impl(r[k], r_dot[k], x[k], signs, x_dot[k])
+    return PlanSamples(grid, r, r_dot, x, x_dot.reshape(m, n, 3))
+
+
 # ---------------------------------------------------------------------------- speed margins
 #: share of the reachable platform speed within which a task is warned about: the kinematic
 #: law needs headroom above the desired motion to correct its errors
@@ -682,13 +744,14 @@ def check_speed_margins(
     worst = [(0.0, 0.0, 0.0, 0.0)] * n  # (need, t, ee speed, psi rate)
     transient = float(cfg.analysis.transient_s)
     early = np.zeros(n)  # each end-effector's fastest desired speed within the transient
-    for t in grid.tolist():
-        s = plan.sample(t)
-        x_dot = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)
-        sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
+    samples = plan_samples(plan, formation, grid)
+    speeds = np.hypot(samples.x_dot[..., 0], samples.x_dot[..., 1])
+    rates = np.abs(samples.r_dot[:, 2])
+    for k, t in enumerate(grid.tolist()):
+        sp = speeds[k]
         if t <= transient:
             np.maximum(early, sp, out=early)
-        w = abs(float(s.r_d_dot[2]))
+        w = float(rates[k])
         for i in range(n):
             if sp[i] > fastest[i][0]:
                 fastest[i] = (float(sp[i]), t)
@@ -733,7 +796,7 @@ def check_speed_margins(
             f"end-effector, so closing that may take {e0 / left[i]:.1f} s, longer than the "
             f"{transient:g} s transient: the error after the transient may exceed "
             "task.tolerance_m")
-    warnings.extend(check_platform_motion(scenario, robots, plan, formation))
+    warnings.extend(check_platform_motion(scenario, robots, plan, formation, samples))
     return warnings
 
 
@@ -808,7 +871,7 @@ def end_effector_offset(robot: MobileManipulator, q: np.ndarray) -> tuple[float,
 
 def steady_platforms(
     scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
-    formation: Formation, grid: np.ndarray,
+    formation: Formation, grid: np.ndarray, samples: PlanSamples | None = None,
 ) -> SteadyPlatforms:
     """The platform motion that carries every end-effector along its desired path with the
     arm held at its desired configuration (``arm_desired``, eq. 18's ``theta_d``).
@@ -846,40 +909,40 @@ def steady_platforms(
         offs.append(end_effector_offset(r, qd))
     e = np.array(offs)  # (n, 2)
     kinds = [r.platform.kind for r in robots]
-    prev = np.array([float(q[2]) for q in q0s])
-    psi0 = float(plan.sample(float(grid[0])).r_d[2])
-    for k, t in enumerate(grid.tolist()):
-        s = plan.sample(t)
-        x = formation.inverse(s.r_d).reshape(n, 3)[:, :2]
-        v = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)[:, :2]
-        w = -float(s.r_d_dot[2])
-        rate[k] = w
-        ee_v[k] = v
-        for i in range(n):
-            ex, ey = e[i]
-            vn = float(math.hypot(v[i, 0], v[i, 1]))
-            if kinds[i] == "omni":
-                th = float(q0s[i][2]) - (float(s.r_d[2]) - psi0)
-            elif vn < 1e-9:
-                th = prev[i]
-            else:
-                gamma = math.atan2(v[i, 1], v[i, 0])
-                sin_a = w * ex / vn
-                a = math.asin(min(1.0, max(-1.0, sin_a)))
-                # of the two headings, the one nearer the last (the platform keeps its sense)
-                th1 = prev[i] + math.remainder(gamma - a - prev[i], 2.0 * math.pi)
-                th2 = prev[i] + math.remainder(gamma - math.pi + a - prev[i], 2.0 * math.pi)
-                th = th1 if abs(th1 - prev[i]) <= abs(th2 - prev[i]) else th2
-            prev[i] = th
-            heading[k, i] = th
-            c, sn = math.cos(th), math.sin(th)
-            xy[k, i] = (x[i, 0] - (c * ex - sn * ey), x[i, 1] - (sn * ex + c * ey))
-            if kinds[i] == "omni":
-                # p_dot = x_dot - w J R e
-                rx, ry = c * ex - sn * ey, sn * ex + c * ey
-                speed[k, i] = math.hypot(v[i, 0] + w * ry, v[i, 1] - w * rx)
-            else:
-                speed[k, i] = v[i, 0] * c + v[i, 1] * sn + w * ey
+    if samples is None or samples.t.shape != grid.shape or np.any(samples.t != grid):
+        samples = plan_samples(plan, formation, grid)
+    rate[:] = -samples.r_dot[:, 2]
+    ee_v[:] = samples.x_dot[:, :, :2]
+    two_pi = 2.0 * math.pi
+    for i in range(n):
+        ex, ey = e[i]
+        vx, vy = ee_v[:, i, 0], ee_v[:, i, 1]
+        vn = np.hypot(vx, vy)
+        if kinds[i] == "omni":
+            heading[:, i] = float(q0s[i][2]) - (samples.r[:, 2] - samples.r[0, 2])
+        else:
+            gamma = np.arctan2(vy, vx)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a = np.arcsin(np.clip(rate * ex / np.where(vn > 0.0, vn, 1.0), -1.0, 1.0))
+            # of the two headings, the one nearer the last (the platform keeps its sense)
+            c1, c2 = (gamma - a).tolist(), (gamma - math.pi + a).tolist()
+            moving = (vn >= 1e-9).tolist()
+            th = float(q0s[i][2])
+            out = heading[:, i]
+            for k in range(m):
+                if moving[k]:
+                    t1 = th + math.remainder(c1[k] - th, two_pi)
+                    t2 = th + math.remainder(c2[k] - th, two_pi)
+                    th = t1 if abs(t1 - th) <= abs(t2 - th) else t2
+                out[k] = th
+        c, sn = np.cos(heading[:, i]), np.sin(heading[:, i])
+        rx, ry = c * ex - sn * ey, sn * ex + c * ey  # R(theta) e
+        xy[:, i, 0] = samples.x[:, i, 0] - rx
+        xy[:, i, 1] = samples.x[:, i, 1] - ry
+        if kinds[i] == "omni":  # p_dot = x_dot - w J R e
+            speed[:, i] = np.hypot(vx + rate * ry, vy - rate * rx)
+        else:
+            speed[:, i] = vx * c + vy * sn + rate * ey
     omega = np.gradient(heading, grid, axis=0) if m > 1 else np.zeros((m, n))
     steer = np.zeros((m, n))
     for i, r in enumerate(robots):
@@ -952,24 +1015,43 @@ def arm_pull_ratio(robot: MobileManipulator, q: np.ndarray, v_star: np.ndarray,
     null = vt[rank:]
     c = Ba @ y0 + v_star[npf:]
     lim = np.asarray(L_D[npf:], dtype=float)
-    if null.shape[0] == 0:
-        return float(np.max(np.abs(c) / lim))
-    if null.shape[0] == 1:
-        return _min_max_ratio(c, Ba @ null[0], lim)
-    # a larger family (a car-like platform's steering rate does not move the end-effector):
-    # minimise t with |c + D z| <= t lim, a linear program
+    return _min_max_affine(c / lim, (Ba @ null.T) / lim[:, None])
+
+
+def _min_max_affine(a: np.ndarray, D: np.ndarray) -> float:
+    """``min over z of max_a |a_a + (D z)_a|``: the family reduced to the span of ``D``'s rows,
+    then exact in up to two dimensions (the optimum is at a vertex: three of the planes
+    ``t = +-(a_a + D_a z)`` meet), a linear program beyond.
+    """
+    if D.shape[1]:
+        _, sv, vt = np.linalg.svd(D, full_matrices=False)
+        keep = sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)
+        D = D @ vt[keep].T
+    k = D.shape[1]
+    if k == 0:
+        return float(np.max(np.abs(a)))
+    if k == 1:
+        return _min_max_ratio(a, D[:, 0], np.ones_like(a))
+    if k == 2:
+        # planes t - s (a + D z) >= 0 for s = +-1: rows (s D, -1) (z, t) = -s a at a vertex
+        rows = np.vstack((np.hstack((D, -np.ones((a.size, 1)))),
+                          np.hstack((-D, -np.ones((a.size, 1))))))
+        rhs = np.concatenate((-a, a))
+        idx = np.array([(i, j, m) for i in range(rows.shape[0]) for j in range(i + 1, rows.shape[0])
+                        for m in range(j + 1, rows.shape[0])])
+        M = rows[idx]  # (K, 3, 3)
+        ok = np.abs(np.linalg.det(M)) > 1e-12
+        sol = np.linalg.solve(M[ok], rhs[idx[ok]][..., None])[..., 0]  # (K, 3): z, t
+        val = np.max(np.abs(a[None, :] + sol[:, :2] @ D.T), axis=1)
+        return float(np.min(val)) if val.size else float(np.max(np.abs(a)))
     from scipy.optimize import linprog
 
-    D = Ba @ null.T
-    k = D.shape[1]
     cost = np.zeros(k + 1)
     cost[-1] = 1.0
-    A = np.vstack((np.hstack((D, -lim[:, None])), np.hstack((-D, -lim[:, None]))))
-    res = linprog(cost, A_ub=A, b_ub=np.concatenate((-c, c)),
+    A = np.vstack((np.hstack((D, -np.ones((a.size, 1)))), np.hstack((-D, -np.ones((a.size, 1))))))
+    res = linprog(cost, A_ub=A, b_ub=np.concatenate((-a, a)),
                   bounds=[(None, None)] * k + [(0.0, None)], method="highs")
-    if res.status != 0:
-        return math.inf
-    return float(res.fun)
+    return float(res.fun) if res.status == 0 else math.inf
 
 
 #: share of a car-like platform's steering limit, and of a platform's turn rate, within which
@@ -1010,13 +1092,13 @@ def _steady_velocity(robot: MobileManipulator, st: SteadyPlatforms, k: int, i: i
 
 def check_platform_motion(
     scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
-    formation: Formation,
+    formation: Formation, samples: PlanSamples | None = None,
 ) -> list[str]:
     """Refuse a trajectory whose platforms cannot move as their end-effectors need with the
     arms at their desired configurations; return warnings for one within a margin of it.
 
-    Along the trajectory (:func:`time_grid`, at most ``MOTION_SAMPLES`` of its times),
-    :func:`steady_platforms` gives each platform's
+    Along the trajectory (``samples``, by default :func:`plan_samples` on :func:`time_grid`;
+    at most ``MOTION_SAMPLES`` of their times), :func:`steady_platforms` gives each platform's
     motion with its arm held at ``arm_desired``. Refused (field ``trajectory``, exit code 2):
 
     - a car-like platform whose rear axle must turn tighter than its minimum turning radius
@@ -1043,10 +1125,13 @@ def check_platform_motion(
     source = scenario.source
     cfg = scenario.config
     n = len(robots)
-    grid = time_grid(cfg.duration, plan)
-    if grid.size > MOTION_SAMPLES:
-        grid = grid[np.linspace(0, grid.size - 1, MOTION_SAMPLES).astype(int)]
-    st = steady_platforms(scenario, robots, plan, formation, grid)
+    if samples is None:
+        samples = plan_samples(plan, formation, time_grid(cfg.duration, plan))
+    if samples.t.size > MOTION_SAMPLES:
+        pick = np.linspace(0, samples.t.size - 1, MOTION_SAMPLES).astype(int)
+        samples = PlanSamples(*(a[pick] for a in samples))
+    grid = samples.t
+    st = steady_platforms(scenario, robots, plan, formation, grid, samples)
     warnings: list[str] = []
     w_abs = np.abs(st.rate)
     kw = int(np.argmax(w_abs))
