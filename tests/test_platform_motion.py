@@ -97,10 +97,20 @@ def _warnings(path: str, sets: list[str]) -> list[str]:
     return build_simulation(load_scenario(path, sets)).feasibility_warnings
 
 
-def test_the_hostile_spin_is_refused_before_the_run_with_the_numbers(tmp_path, capsys):
-    """The spin as first reported (from experiment 1's start): exit 2, nothing written."""
-    sets = ['trajectory.kind="circle"', "trajectory.center=[3.0, 5.5]",
-            "trajectory.radius=0.05", "trajectory.angular_speed=0.5", "duration=30"]
+#: the spin as first reported, from experiment 1's start (accepted, then blocked: exit 3)
+HOSTILE_SPIN = ['trajectory.kind="circle"', "trajectory.center=[3.0, 5.5]",
+                "trajectory.radius=0.05", "trajectory.angular_speed=0.5", "duration=30"]
+
+
+def test_the_hostile_spin_is_refused_with_the_numbers():
+    msg = _refusal(EXP1, HOSTILE_SPIN)
+    assert "111.4 % of eq. 18's saturated pull (kinematic.L_D)" in msg and "R1" in msg
+
+
+@pytest.mark.slow
+def test_the_hostile_spin_is_refused_before_the_run(tmp_path, capsys):
+    """From the command line: exit 2, nothing written."""
+    sets = HOSTILE_SPIN
     argv = ["run", EXP1, "--out", str(tmp_path / "x"), "--quiet"]
     code = cli.main([*argv, *[a for s in sets for a in ("--set", s)]])
     err = capsys.readouterr().err
@@ -110,8 +120,8 @@ def test_the_hostile_spin_is_refused_before_the_run_with_the_numbers(tmp_path, c
 
 
 @pytest.mark.parametrize("w, share, outcome", [
-    (0.5, "111.4 %", "refused"), (0.4, "89.1 %", "warned"), (0.35, "78.0 %", "warned"),
-    (0.3, None, "accepted"),
+    (0.5, "111.4 %", "refused"), pytest.param(0.4, "89.1 %", "warned", marks=pytest.mark.slow),
+    (0.35, "78.0 %", "warned"), (0.3, None, "accepted"),
 ])
 def test_a_spinning_formation_needs_a_share_of_the_pull_that_grows_with_its_rate(w, share,
                                                                                outcome):
@@ -123,6 +133,7 @@ def test_a_spinning_formation_needs_a_share_of_the_pull_that_grows_with_its_rate
     assert all(share in x and "less than 25 % left" in x for x in mine)
 
 
+@pytest.mark.slow
 def test_the_same_spin_clockwise_needs_little_of_the_pull():
     """Turning the other way the kinematic law's share of the turn and the pull agree: 6.4 %,
     accepted without a warning (and it runs to exit 0, the slow test below)."""
@@ -131,12 +142,15 @@ def test_the_same_spin_clockwise_needs_little_of_the_pull():
     assert _warnings(EXP1, sets) == []
 
 
+@pytest.mark.slow
 def test_a_larger_pull_accepts_the_fast_spin():
     assert [x for x in _warnings(EXP1, [*_spin(0.5), "kinematic.L_D=1.0"])
             if "saturated pull" in x] == []
 
 
-@pytest.mark.parametrize("w, outcome", [(0.3, "refused"), (0.27, "warned"), (0.2, "accepted")])
+@pytest.mark.parametrize("w, outcome", [
+    (0.3, "refused"), pytest.param(0.27, "warned", marks=pytest.mark.slow),
+    pytest.param(0.2, "accepted", marks=pytest.mark.slow)])
 def test_a_platform_that_cannot_turn_with_the_formation_is_refused(w, outcome):
     """R1's platform limited to 0.3 rad/s: its servo holds 95.2 % of it, 0.286 rad/s."""
     sets = [*_spin(w), 'robots.0.model={robot="paper", platform_velocity_limits=[1.0, 0.3]}']
@@ -150,8 +164,9 @@ def test_a_platform_that_cannot_turn_with_the_formation_is_refused(w, outcome):
 
 
 @pytest.mark.parametrize("radius, turn, steer", [
-    (1.0, "0.339 m radius", "0.976 rad"), (1.25, "0.480 m radius", "0.806 rad"),
-    (1.5, "0.674 m radius", "0.638 rad"),
+    (1.0, "0.339 m radius", "0.976 rad"),
+    pytest.param(1.25, "0.480 m radius", "0.806 rad", marks=pytest.mark.slow),
+    pytest.param(1.5, "0.674 m radius", "0.638 rad", marks=pytest.mark.slow),
 ])
 def test_a_carlike_team_on_a_tight_circle_is_refused_with_the_numbers(cars, radius, turn, steer):
     msg = _refusal(cars, _car_circle(radius))
@@ -159,11 +174,12 @@ def test_a_carlike_team_on_a_tight_circle_is_refused_with_the_numbers(cars, radi
     assert "minimum turning radius is 0.731 m (wheelbase 0.5 m / tan(max_steer 0.6 rad))" in msg
 
 
-@pytest.mark.parametrize("radius", [1.75, 2.0])
+@pytest.mark.parametrize("radius", [pytest.param(1.75, marks=pytest.mark.slow), 2.0])
 def test_a_carlike_team_on_a_wider_circle_is_accepted(cars, radius):
     assert _warnings(cars, _car_circle(radius)) == []
 
 
+@pytest.mark.slow
 def test_a_carlike_team_on_a_figure_eight_too_tight_for_it_is_refused(cars):
     msg = _refusal(cars, ['trajectory={kind="lemniscate", center=[0.0, 0.0], size=4.0, '
                           'period=120.0}', "duration=120"])
@@ -178,9 +194,11 @@ def test_footprints_the_steady_motion_brings_together_are_warned_about():
     assert mine and all("closer than safety.slow_distance = 0.08 m" in x for x in mine)
 
 
-@pytest.mark.parametrize("name", ["paper_experiment1", "paper_experiment2", "ten_robots",
-                                  "joint_limits", "tiago_box_mujoco"])
+@pytest.mark.parametrize("name", ["joint_limits", *(
+    pytest.param(x, marks=pytest.mark.slow)
+    for x in ("paper_experiment1", "paper_experiment2", "ten_robots", "tiago_box_mujoco"))])
 def test_the_examples_raise_nothing_about_their_platforms(name):
+    """(Experiments 1 and 2 and ten_robots raise no warning at all: tests/test_speed_margins.py.)"""
     assert _warnings(str(EXAMPLES / f"{name}.toml"), []) == []
 
 
@@ -191,7 +209,8 @@ def _parts(path: str, sets: list[str]):
     return sc, team.models, team.plan, team.formation.formation
 
 
-@pytest.mark.parametrize("case", ["spin", "cars", "ten"])
+@pytest.mark.parametrize("case", [pytest.param("spin", marks=pytest.mark.slow), "cars",
+                                  pytest.param("ten", marks=pytest.mark.slow)])
 def test_the_steady_motion_carries_the_end_effectors_along_their_paths(case, cars):
     """The end-effector is the platform point e: ``p + R(theta) e`` is its desired position,
     and a unicycle or car-like platform moves along its heading (finite differences)."""
