@@ -243,29 +243,24 @@ def check_scenario_feasibility(
     z_lo = np.full(n, np.inf)
     z_hi = np.full(n, -np.inf)
     speed_limits = [_max_planar_speed(r) for r in robots]
-    worst_centroid = (0.0, 0.0)
-    worst_ee = [(0.0, 0.0)] * n
-    xyz: list[np.ndarray] = []  # the desired end-effector positions, when there are obstacles
-    keep = bool(cfg.environment.obstacles)
-    for t in grid.tolist():
-        s = plan.sample(t)
-        _check_shape(formation, t, s.r_d, source)
-        if keep:
-            xyz.append(formation.inverse(s.r_d).reshape(n, 3))
-        z = s.r_d[z_idx]
-        np.minimum(z_lo, z, out=z_lo)
-        np.maximum(z_hi, z, out=z_hi)
-        vc = math.hypot(s.r_d_dot[0], s.r_d_dot[1])
-        if vc > worst_centroid[0]:
-            worst_centroid = (vc, t)
-        x_dot = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)
-        sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
-        for i in range(n):
-            if sp[i] > worst_ee[i][0]:
-                worst_ee[i] = (float(sp[i]), t)
+    r_all, r_dot_all = _plan_rows(plan, grid, formation.n_vars)
+    bad = _invalid_rows(formation, r_all)
+    if bad.any():  # the first degenerate formation, named by its field
+        k = int(np.argmax(bad))
+        _check_shape(formation, float(grid[k]), r_all[k], source)
+    x_all, x_dot_all = _eq5(formation, r_all, r_dot_all)
+    np.minimum(z_lo, r_all[:, z_idx].min(axis=0), out=z_lo)
+    np.maximum(z_hi, r_all[:, z_idx].max(axis=0), out=z_hi)
+    vc = np.hypot(r_dot_all[:, 0], r_dot_all[:, 1])
+    kc = int(np.argmax(vc))
+    worst_centroid = (float(vc[kc]), float(grid[kc]) if vc[kc] > 0.0 else 0.0)
+    sp = np.hypot(x_dot_all[..., 0], x_dot_all[..., 1])
+    ke = np.argmax(sp, axis=0)
+    worst_ee = [(float(sp[k, i]), float(grid[k]) if sp[k, i] > 0.0 else 0.0)
+                for i, k in enumerate(ke.tolist())]
     check_floor_clearance(z_lo, cfg.analysis.position_tolerance, source)
-    if xyz:
-        check_end_effectors_clear_obstacles(scenario, robots, grid, np.array(xyz))
+    if cfg.environment.obstacles:
+        check_end_effectors_clear_obstacles(scenario, robots, grid, x_all)
     # heights
     for i, robot in enumerate(robots):
         rng_z = reachable_height_range(robot)
@@ -645,46 +640,69 @@ class PlanSamples(NamedTuple):
     x_dot: np.ndarray
 
 
-def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) -> PlanSamples:
-    """:class:`PlanSamples` at the times ``grid``: every ``r_d`` checked at once (finite, a
-    non-degenerate formation: :meth:`Formation.validate` names the first that is not), then
-    eq. 5's kernels per sample.
+def _plan_rows(plan: FormationPlan, grid: np.ndarray, n_vars: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The plan's ``r_d`` and ``r_d_dot`` at the times ``grid``, (N, 3n) each."""
+    r = np.empty((grid.size, n_vars))
+    r_dot = np.empty((grid.size, n_vars))
+    for k, t in enumerate(grid.tolist()):
+        s = plan.sample(t)
+        r[k] = s.r_d
+        r_dot[k] = s.r_d_dot
+    return r, r_dot
 
-    Raises:
-        FormationError: a degenerate desired formation.
 
+def _invalid_rows(formation: Formation, r: np.ndarray) -> np.ndarray:
+    """Which rows of ``r`` :meth:`Formation.validate` rejects (not finite, a side length not
+    above ``min_length``, an angle outside ``(angle_margin, pi - angle_margin)``).
+    """
+    lengths = r[:, list(formation._length_idx)]
+    betas = r[:, list(formation._beta_idx)]
+    margin = formation.angle_margin
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(r).all(axis=1) & (lengths > formation.min_length).all(axis=1)
+              & ((betas > margin) & (betas < math.pi - margin)).all(axis=1))
+    return ~ok
+
+
+def _eq5(formation: Formation, r: np.ndarray, r_dot: np.ndarray
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 5's positions and velocities of the end-effectors for valid rows ``r``, ``r_dot``:
+    (N, n, 3) each (:meth:`Formation.inverse_velocity` names a non-finite rate).
     """
     from mobman.control.formation.kinematics import (
         end_effector_positions_impl,
         end_effector_velocities_impl,
     )
 
-    m = grid.size
-    nv = formation.n_vars
-    n = formation.n_robots
-    r = np.empty((m, nv))
-    r_dot = np.empty((m, nv))
-    for k, t in enumerate(grid.tolist()):
-        s = plan.sample(t)
-        r[k] = s.r_d
-        r_dot[k] = s.r_d_dot
-    lengths = r[:, list(formation._length_idx)]
-    betas = r[:, list(formation._beta_idx)]
-    margin = formation.angle_margin
-    bad = ~(np.isfinite(r).all(axis=1) & np.isfinite(r_dot).all(axis=1)
-            & (lengths > formation.min_length).all(axis=1)
-            & ((betas > margin) & (betas < math.pi - margin)).all(axis=1))
+    bad = ~np.isfinite(r_dot).all(axis=1)
     if bad.any():
-        k = int(np.argmax(bad))
-        formation.validate(r[k])
-        raise FormationError(f"r_dot = {r_dot[k].tolist()} is not finite at t = {grid[k]:g} s")
+        formation.inverse_velocity(r[int(np.argmax(bad))], r_dot[int(np.argmax(bad))])
+    m, n = r.shape[0], formation.n_robots
     signs = np.asarray(formation.handedness, dtype=np.int64)
     x = np.empty((m, n, 3))
-    x_dot = np.empty((m, nv))
+    x_dot = np.empty((m, 3 * n))
     for k in range(m):
         end_effector_positions_impl(r[k], signs, x[k])
         end_effector_velocities_impl(r[k], r_dot[k], x[k], signs, x_dot[k])
-    return PlanSamples(grid, r, r_dot, x, x_dot.reshape(m, n, 3))
+    return x, x_dot.reshape(m, n, 3)
+
+
+def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) -> PlanSamples:
+    """:class:`PlanSamples` at the times ``grid``: every ``r_d`` checked at once (finite, a
+    non-degenerate formation: :meth:`Formation.validate` names the first that is not), then
+    eq. 5's kernels per sample.
+
+    Raises:
+        FormationError: a degenerate desired formation, or a rate that is not finite.
+
+    """
+    r, r_dot = _plan_rows(plan, grid, formation.n_vars)
+    bad = _invalid_rows(formation, r)
+    if bad.any():
+        formation.validate(r[int(np.argmax(bad))])
+    x, x_dot = _eq5(formation, r, r_dot)
+    return PlanSamples(grid, r, r_dot, x, x_dot)
 
 
 # ---------------------------------------------------------------------------- speed margins
