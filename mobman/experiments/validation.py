@@ -244,29 +244,24 @@ def check_scenario_feasibility(
     z_lo = np.full(n, np.inf)
     z_hi = np.full(n, -np.inf)
     speed_limits = [_max_planar_speed(r) for r in robots]
-    worst_centroid = (0.0, 0.0)
-    worst_ee = [(0.0, 0.0)] * n
-    xyz: list[np.ndarray] = []  # the desired end-effector positions, when there are obstacles
-    keep = bool(cfg.environment.obstacles)
-    for t in grid.tolist():
-        s = plan.sample(t)
-        _check_shape(formation, t, s.r_d, source)
-        if keep:
-            xyz.append(formation.inverse(s.r_d).reshape(n, 3))
-        z = s.r_d[z_idx]
-        np.minimum(z_lo, z, out=z_lo)
-        np.maximum(z_hi, z, out=z_hi)
-        vc = math.hypot(s.r_d_dot[0], s.r_d_dot[1])
-        if vc > worst_centroid[0]:
-            worst_centroid = (vc, t)
-        x_dot = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)
-        sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
-        for i in range(n):
-            if sp[i] > worst_ee[i][0]:
-                worst_ee[i] = (float(sp[i]), t)
+    r_all, r_dot_all = _plan_rows(plan, grid, formation.n_vars)
+    bad = _invalid_rows(formation, r_all)
+    if bad.any():  # the first degenerate formation, named by its field
+        k = int(np.argmax(bad))
+        _check_shape(formation, float(grid[k]), r_all[k], source)
+    x_all, x_dot_all = _eq5(formation, r_all, r_dot_all)
+    np.minimum(z_lo, r_all[:, z_idx].min(axis=0), out=z_lo)
+    np.maximum(z_hi, r_all[:, z_idx].max(axis=0), out=z_hi)
+    vc = np.hypot(r_dot_all[:, 0], r_dot_all[:, 1])
+    kc = int(np.argmax(vc))
+    worst_centroid = (float(vc[kc]), float(grid[kc]) if vc[kc] > 0.0 else 0.0)
+    sp = np.hypot(x_dot_all[..., 0], x_dot_all[..., 1])
+    ke = np.argmax(sp, axis=0)
+    worst_ee = [(float(sp[k, i]), float(grid[k]) if sp[k, i] > 0.0 else 0.0)
+                for i, k in enumerate(ke.tolist())]
     check_floor_clearance(z_lo, cfg.analysis.position_tolerance, source)
-    if xyz:
-        check_end_effectors_clear_obstacles(scenario, robots, grid, np.array(xyz))
+    if cfg.environment.obstacles:
+        check_end_effectors_clear_obstacles(scenario, robots, grid, x_all)
     # heights
     for i, robot in enumerate(robots):
         rng_z = reachable_height_range(robot)
@@ -626,6 +621,91 @@ def check_end_effectors_clear_obstacles(
             scenario.source)
 
 
+# ---------------------------------------------------------------------------- plan samples
+class PlanSamples(NamedTuple):
+    """The plan and the desired end-effector motion at sample times.
+
+    Attributes:
+        t: the times [s], shape (N,).
+        r: the desired structure variables, shape (N, 3n).
+        r_dot: their rates, shape (N, 3n).
+        x: the desired end-effector positions (eq. 5's inverse) [m], shape (N, n, 3).
+        x_dot: their velocities (eq. 5) [m/s], shape (N, n, 3).
+
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    r_dot: np.ndarray
+    x: np.ndarray
+    x_dot: np.ndarray
+
+
+def _plan_rows(plan: FormationPlan, grid: np.ndarray, n_vars: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The plan's ``r_d`` and ``r_d_dot`` at the times ``grid``, (N, 3n) each."""
+    r = np.empty((grid.size, n_vars))
+    r_dot = np.empty((grid.size, n_vars))
+    for k, t in enumerate(grid.tolist()):
+        s = plan.sample(t)
+        r[k] = s.r_d
+        r_dot[k] = s.r_d_dot
+    return r, r_dot
+
+
+def _invalid_rows(formation: Formation, r: np.ndarray) -> np.ndarray:
+    """Which rows of ``r`` :meth:`Formation.validate` rejects (not finite, a side length not
+    above ``min_length``, an angle outside ``(angle_margin, pi - angle_margin)``).
+    """
+    lengths = r[:, list(formation._length_idx)]
+    betas = r[:, list(formation._beta_idx)]
+    margin = formation.angle_margin
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(r).all(axis=1) & (lengths > formation.min_length).all(axis=1)
+              & ((betas > margin) & (betas < math.pi - margin)).all(axis=1))
+    return ~ok
+
+
+def _eq5(formation: Formation, r: np.ndarray, r_dot: np.ndarray
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 5's positions and velocities of the end-effectors for valid rows ``r``, ``r_dot``:
+    (N, n, 3) each (:meth:`Formation.inverse_velocity` names a non-finite rate).
+    """
+    from mobman.control.formation.kinematics import (
+        end_effector_positions_impl,
+        end_effector_velocities_impl,
+    )
+
+    bad = ~np.isfinite(r_dot).all(axis=1)
+    if bad.any():
+        formation.inverse_velocity(r[int(np.argmax(bad))], r_dot[int(np.argmax(bad))])
+    m, n = r.shape[0], formation.n_robots
+    signs = np.asarray(formation.handedness, dtype=np.int64)
+    x = np.empty((m, n, 3))
+    x_dot = np.empty((m, 3 * n))
+    for k in range(m):
+        end_effector_positions_impl(r[k], signs, x[k])
+        end_effector_velocities_impl(r[k], r_dot[k], x[k], signs, x_dot[k])
+    return x, x_dot.reshape(m, n, 3)
+
+
+def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) -> PlanSamples:
+    """:class:`PlanSamples` at the times ``grid``: every ``r_d`` checked at once (finite, a
+    non-degenerate formation: :meth:`Formation.validate` names the first that is not), then
+    eq. 5's kernels per sample.
+
+    Raises:
+        FormationError: a degenerate desired formation, or a rate that is not finite.
+
+    """
+    r, r_dot = _plan_rows(plan, grid, formation.n_vars)
+    bad = _invalid_rows(formation, r)
+    if bad.any():
+        formation.validate(r[int(np.argmax(bad))])
+    x, x_dot = _eq5(formation, r, r_dot)
+    return PlanSamples(grid, r, r_dot, x, x_dot)
+
+
 # ---------------------------------------------------------------------------- speed margins
 # what the servos hold (steady_platform_speed) and the headroom left above a planned motion
 # (SPEED_HEADROOM) come from mobman.control.compensation.steady, which the formation
@@ -665,13 +745,14 @@ def check_speed_margins(
     worst = [(0.0, 0.0, 0.0, 0.0)] * n  # (need, t, ee speed, psi rate)
     transient = float(cfg.analysis.transient_s)
     early = np.zeros(n)  # each end-effector's fastest desired speed within the transient
-    for t in grid.tolist():
-        s = plan.sample(t)
-        x_dot = formation.inverse_velocity(s.r_d, s.r_d_dot).reshape(n, 3)
-        sp = np.hypot(x_dot[:, 0], x_dot[:, 1])
+    samples = plan_samples(plan, formation, grid)
+    speeds = np.hypot(samples.x_dot[..., 0], samples.x_dot[..., 1])
+    rates = np.abs(samples.r_dot[:, 2])
+    for k, t in enumerate(grid.tolist()):
+        sp = speeds[k]
         if t <= transient:
             np.maximum(early, sp, out=early)
-        w = abs(float(s.r_d_dot[2]))
+        w = float(rates[k])
         for i in range(n):
             if sp[i] > fastest[i][0]:
                 fastest[i] = (float(sp[i]), t)
@@ -716,6 +797,7 @@ def check_speed_margins(
             f"end-effector, so closing that may take {e0 / left[i]:.1f} s, longer than the "
             f"{transient:g} s transient: the error after the transient may exceed "
             "task.tolerance_m")
+    warnings.extend(check_platform_motion(scenario, robots, plan, formation, samples))
     return warnings
 
 
@@ -743,3 +825,401 @@ def _start_error(scenario: Scenario, robots: list[MobileManipulator], plan: Form
                 or np.max(np.abs(delta[mask]), initial=0.0) > acq.angle_threshold_rad):
             return float(acq.settle_position_m)
     return pos
+
+
+# ---------------------------------------------------------------------------- steady platforms
+class SteadyPlatforms(NamedTuple):
+    """Where each platform must be, and how it must move, to carry its end-effector along the
+    desired path with its arm held at the desired configuration (eq. 18's ``theta_d``).
+
+    Attributes:
+        t: the sample times [s], shape (N,).
+        xy: the platform origins [m], shape (N, n, 2).
+        heading: the platform headings [rad], shape (N, n) (unwrapped).
+        speed: the platform speed in the plane [m/s], shape (N, n) (forward speed, signed,
+            for a unicycle or car-like platform).
+        omega: the heading's rate between the samples [rad/s], shape (N, n).
+        steer: a car-like platform's steering angle when it turns with the formation
+            (``atan(wheelbase rate / u)``) [rad] (0 for the others), shape (N, n).
+        rate: the formation's rotation rate ``w = -psi_dot`` (counter-clockwise) [rad/s],
+            shape (N,).
+        ee_velocity: the end-effectors' desired planar velocities (eq. 5) [m/s], (N, n, 2).
+        offset: each end-effector's position ``(e_x, e_y)`` in its platform frame with the
+            arm at its desired configuration [m], (n, 2).
+
+    """
+
+    t: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    omega: np.ndarray
+    steer: np.ndarray
+    rate: np.ndarray
+    ee_velocity: np.ndarray
+    offset: np.ndarray
+
+
+def end_effector_offset(robot: MobileManipulator, q: np.ndarray) -> tuple[float, float]:
+    """The end-effector's horizontal position in the platform frame ``(e_x, e_y)`` [m] with the
+    arm at ``q``'s arm joints (the platform at the origin, facing +x, steering straight).
+    """
+    qq = np.asarray(q, dtype=float).copy()
+    qq[: robot.nq_p] = 0.0
+    h = robot.ee_position(qq)
+    return float(h[0]), float(h[1])
+
+
+def steady_platforms(
+    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+    formation: Formation, grid: np.ndarray, samples: PlanSamples | None = None,
+) -> SteadyPlatforms:
+    """The platform motion that carries every end-effector along its desired path with the
+    arm held at its desired configuration (``arm_desired``, eq. 18's ``theta_d``).
+
+    With the arm held, the end-effector is the platform point ``e = (e_x, e_y)`` of its frame,
+    and its velocity is ``x_dot = p_dot + w J R(theta) e`` (``J`` the quarter turn, ``w`` the
+    platform's heading rate). A unicycle or car-like platform moves only along its heading
+    (``p_dot = u h``), so ``x_dot = (u - w e_y) h + w e_x J h``. When the platform turns with
+    the formation (``w = -psi_dot``: psi is measured from +y toward +x) the heading is the one
+    whose lateral component of the end-effector's desired velocity is ``w e_x``; of its two
+    solutions, the one nearer the previous sample's (the platform keeps its sense of motion;
+    at first its start heading). It exists only where ``|x_dot| >= |w e_x|``: nearer the
+    formation's instantaneous centre of rotation than ``e_x``, the heading is the nearest one
+    (the arm must move). An omnidirectional platform turns with the formation from its initial
+    heading. At rest the heading is kept.
+    The heading rate is the heading's change between the samples (the formation's rotation
+    plus the turn the unicycle needs as its end-effector's velocity changes direction), and
+    a car-like platform's steering angle is ``atan(wheelbase w / u)`` (its rear axle turns
+    on the radius ``|u / w|``).
+    """
+    cfg = scenario.config
+    n = len(robots)
+    m = grid.size
+    xy = np.zeros((m, n, 2))
+    heading = np.zeros((m, n))
+    speed = np.zeros((m, n))
+    rate = np.zeros(m)
+    ee_v = np.zeros((m, n, 2))
+    q0s = [cfg.robots[i].initial_configuration(r) for i, r in enumerate(robots)]
+    offs = []
+    for i, (r, q) in enumerate(zip(robots, q0s, strict=True)):
+        qd = q.copy()
+        if cfg.robots[i].arm_desired is not None:
+            qd[r.nq_p:] = cfg.robots[i].arm_desired
+        offs.append(end_effector_offset(r, qd))
+    e = np.array(offs)  # (n, 2)
+    kinds = [r.platform.kind for r in robots]
+    if samples is None or samples.t.shape != grid.shape or np.any(samples.t != grid):
+        samples = plan_samples(plan, formation, grid)
+    rate[:] = -samples.r_dot[:, 2]
+    ee_v[:] = samples.x_dot[:, :, :2]
+    two_pi = 2.0 * math.pi
+    for i in range(n):
+        ex, ey = e[i]
+        vx, vy = ee_v[:, i, 0], ee_v[:, i, 1]
+        vn = np.hypot(vx, vy)
+        if kinds[i] == "omni":
+            heading[:, i] = float(q0s[i][2]) - (samples.r[:, 2] - samples.r[0, 2])
+        else:
+            gamma = np.arctan2(vy, vx)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a = np.arcsin(np.clip(rate * ex / np.where(vn > 0.0, vn, 1.0), -1.0, 1.0))
+            # of the two headings, the one nearer the last (the platform keeps its sense)
+            c1, c2 = (gamma - a).tolist(), (gamma - math.pi + a).tolist()
+            moving = (vn >= 1e-9).tolist()
+            th = float(q0s[i][2])
+            out = heading[:, i]
+            for k in range(m):
+                if moving[k]:
+                    t1 = th + math.remainder(c1[k] - th, two_pi)
+                    t2 = th + math.remainder(c2[k] - th, two_pi)
+                    th = t1 if abs(t1 - th) <= abs(t2 - th) else t2
+                out[k] = th
+        c, sn = np.cos(heading[:, i]), np.sin(heading[:, i])
+        rx, ry = c * ex - sn * ey, sn * ex + c * ey  # R(theta) e
+        xy[:, i, 0] = samples.x[:, i, 0] - rx
+        xy[:, i, 1] = samples.x[:, i, 1] - ry
+        if kinds[i] == "omni":  # p_dot = x_dot - w J R e
+            speed[:, i] = np.hypot(vx + rate * ry, vy - rate * rx)
+        else:
+            speed[:, i] = vx * c + vy * sn + rate * ey
+    omega = np.gradient(heading, grid, axis=0) if m > 1 else np.zeros((m, n))
+    steer = np.zeros((m, n))
+    for i, r in enumerate(robots):
+        if kinds[i] == "carlike":
+            L = r.platform.wheelbase
+            steer[:, i] = np.arctan2(L * rate * np.where(speed[:, i] < 0.0, -1.0, 1.0),
+                                     np.abs(speed[:, i]))
+    return SteadyPlatforms(grid, xy, heading, speed, omega, steer, rate, ee_v, e)
+
+
+def _min_max_ratio(c: np.ndarray, d: np.ndarray, lim: np.ndarray) -> float:
+    """``min over l of max_a |c_a + l d_a| / lim_a`` (convex, piecewise linear in l): the
+    minimum is at a crossing of two of the lines or at a zero of one.
+    """
+    a, b = c / lim, d / lim
+    cand = [0.0]
+    nz = np.abs(b) > 1e-12
+    cand.extend((-a[nz] / b[nz]).tolist())
+    m = a.size
+    for i in range(m):
+        for j in range(i + 1, m):
+            for s in (1.0, -1.0):
+                den = b[i] - s * b[j]
+                if abs(den) > 1e-12:
+                    cand.append(float((s * a[j] - a[i]) / den))
+    lam = np.asarray(cand)
+    return float(np.min(np.max(np.abs(a[None, :] + lam[:, None] * b[None, :]), axis=1)))
+
+
+def arm_pull_ratio(robot: MobileManipulator, q: np.ndarray, v_star: np.ndarray,
+                   W: np.ndarray, L_D: np.ndarray, free: np.ndarray | None = None) -> float:
+    """The share of eq. 18's saturated pull ``L_D`` the arm needs to stay at ``q``'s arm
+    joints while the platform moves at ``v_star`` (arm entries 0).
+
+    Eq. 13 (and the QP, its equality variant) commands ``v = J# x_dot + (I - J# J) s2`` with
+    ``s2 = L_D tanh(D Lambda / L_D)`` (eq. 18's pull, zero on the platform inputs). The motion
+    ``v_star`` carries the end-effector at ``x_dot = J v_star``, and it is the command only
+    if ``s2 - v_star`` lies in the range of ``W^-1 J^T`` (the kernel of ``I - J# J``): ``s2 =
+    v_star + W^-1 J^T y`` with zero platform entries. Returns the smallest ``max_a |s2_a| /
+    L_D_a`` over those ``y``: above 1, no pull within its saturation holds the arm, and it
+    drifts away from its desired configuration.
+
+    Args:
+        robot: the robot.
+        q: its configuration (the arm at its desired joints).
+        v_star: its mobility (nv), arm entries zero.
+        W: eq. 13's input weights (nv).
+        L_D: eq. 18's saturation (nv).
+        free: a platform motion (nv, arm entries zero) of which ``v_star`` may take any
+            amount with the end-effector's velocity unchanged (an omnidirectional
+            platform's turn with its own translation, which the law chooses), or None.
+
+    """
+    ks = robot.kinematics(q)
+    J = np.asarray(ks.J, dtype=float)
+    B = (J / W[None, :]).T  # W^-1 J^T, (nv, 3)
+    npf = robot.nv_p
+    Ba = B[npf:]
+    if Ba.shape[0] == 0:
+        return 0.0
+    Bp = B[:npf]
+    if free is not None:  # unknowns (y, amount of free): Bp y + free_p amount = -v_star_p
+        Bp = np.hstack((Bp, np.asarray(free, dtype=float)[:npf, None]))
+        Ba = np.hstack((Ba, np.asarray(free, dtype=float)[npf:, None]))
+    y0, *_ = np.linalg.lstsq(Bp, -v_star[:npf], rcond=None)
+    if np.linalg.norm(Bp @ y0 + v_star[:npf]) > 1e-6 * max(1.0, float(np.abs(v_star).max())):
+        return math.inf
+    _, sv, vt = np.linalg.svd(Bp)
+    rank = int(np.sum(sv > 1e-9 * max(sv.max(initial=0.0), 1e-300)))
+    null = vt[rank:]
+    c = Ba @ y0 + v_star[npf:]
+    lim = np.asarray(L_D[npf:], dtype=float)
+    return _min_max_affine(c / lim, (Ba @ null.T) / lim[:, None])
+
+
+def _min_max_affine(a: np.ndarray, D: np.ndarray) -> float:
+    """``min over z of max_a |a_a + (D z)_a|``: the family reduced to the span of ``D``'s rows,
+    then exact in up to two dimensions (the optimum is at a vertex: three of the planes
+    ``t = +-(a_a + D_a z)`` meet), a linear program beyond.
+    """
+    if D.shape[1]:
+        _, sv, vt = np.linalg.svd(D, full_matrices=False)
+        keep = sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)
+        D = D @ vt[keep].T
+    k = D.shape[1]
+    if k == 0:
+        return float(np.max(np.abs(a)))
+    if k == 1:
+        return _min_max_ratio(a, D[:, 0], np.ones_like(a))
+    if k == 2:
+        # planes t - s (a + D z) >= 0 for s = +-1: rows (s D, -1) (z, t) = -s a at a vertex
+        rows = np.vstack((np.hstack((D, -np.ones((a.size, 1)))),
+                          np.hstack((-D, -np.ones((a.size, 1))))))
+        rhs = np.concatenate((-a, a))
+        idx = np.array([(i, j, m) for i in range(rows.shape[0]) for j in range(i + 1, rows.shape[0])
+                        for m in range(j + 1, rows.shape[0])])
+        M = rows[idx]  # (K, 3, 3)
+        ok = np.abs(np.linalg.det(M)) > 1e-12
+        sol = np.linalg.solve(M[ok], rhs[idx[ok]][..., None])[..., 0]  # (K, 3): z, t
+        val = np.max(np.abs(a[None, :] + sol[:, :2] @ D.T), axis=1)
+        return float(np.min(val)) if val.size else float(np.max(np.abs(a)))
+    from scipy.optimize import linprog
+
+    cost = np.zeros(k + 1)
+    cost[-1] = 1.0
+    A = np.vstack((np.hstack((D, -np.ones((a.size, 1)))), np.hstack((-D, -np.ones((a.size, 1))))))
+    res = linprog(cost, A_ub=A, b_ub=np.concatenate((-a, a)),
+                  bounds=[(None, None)] * k + [(0.0, None)], method="highs")
+    return float(res.fun) if res.status == 0 else math.inf
+
+
+#: share of a car-like platform's steering limit, and of a platform's turn rate, within which
+#: a task is warned about
+STEER_HEADROOM = 0.10
+#: share of eq. 18's saturated pull within which a task is warned about: the pull needed at
+#: the desired arm configuration grows as the arm drifts from it (measured: at 89 % of it a
+#: spinning formation's arms drift away)
+PULL_HEADROOM = 0.25
+#: sample times of the pull check, besides each robot's fastest turn and speed
+PULL_SAMPLES = 12
+#: the most sample times :func:`check_platform_motion` takes of :func:`time_grid`'s
+MOTION_SAMPLES = 401
+
+
+def _steady_velocity(robot: MobileManipulator, st: SteadyPlatforms, k: int, i: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Robot i's platform pose ``(x, y, theta, steering)`` and mobility ``v*`` at sample k,
+    the platform turning with the formation.
+    """
+    v = np.zeros(robot.nv)
+    w = float(st.rate[k])
+    kind = robot.platform.kind
+    pose = np.zeros(4)
+    pose[0], pose[1], pose[2] = st.xy[k, i, 0], st.xy[k, i, 1], st.heading[k, i]
+    if kind == "unicycle":
+        v[0], v[1] = st.speed[k, i], w
+    elif kind == "carlike":
+        pose[3] = st.steer[k, i]
+        v[0] = st.speed[k, i]
+    else:  # the platform origin's velocity in its frame, p_dot = x_dot - w J R e, and w
+        c, s = math.cos(st.heading[k, i]), math.sin(st.heading[k, i])
+        vx, vy = st.ee_velocity[k, i]
+        ex, ey = st.offset[i]
+        v[0], v[1], v[2] = c * vx + s * vy + w * ey, -s * vx + c * vy - w * ex, w
+    return pose, v
+
+
+def check_platform_motion(
+    scenario: Scenario, robots: list[MobileManipulator], plan: FormationPlan,
+    formation: Formation, samples: PlanSamples | None = None,
+) -> list[str]:
+    """Refuse a trajectory whose platforms cannot move as their end-effectors need with the
+    arms at their desired configurations; return warnings for one within a margin of it.
+
+    Along the trajectory (``samples``, by default :func:`plan_samples` on :func:`time_grid`;
+    at most ``MOTION_SAMPLES`` of their times), :func:`steady_platforms` gives each platform's
+    motion with its arm held at ``arm_desired``. Refused (field ``trajectory``, exit code 2):
+
+    - a car-like platform whose rear axle must turn tighter than its minimum turning radius
+      ``wheelbase / tan(max_steer)`` (its steering angle beyond the limit); warned within
+      ``STEER_HEADROOM`` of the limit;
+    - a platform that must turn with the formation faster than its servo holds (the turn-rate
+      limit times ``H / (H + b)``); warned within ``STEER_HEADROOM``;
+    - an arm that eq. 18's pull cannot hold at its desired configuration
+      (:func:`arm_pull_ratio` above 1: the kinematic law gives the arm's joints a share of the
+      platform's motion, and the pull, saturated at ``kinematic.L_D``, cannot take it back);
+      warned above ``1 - PULL_HEADROOM``. Only with ``kinematic.secondary = "joints"``; an
+      omnidirectional platform's turn is left to the law (any turn, with the translation that
+      keeps the end-effector's velocity).
+
+    Warned: two platforms whose footprints the steady motion brings within
+    ``safety.slow_distance`` of each other (the governor slows the trajectory there).
+
+    Raises:
+        ScenarioError: field ``trajectory``, with the time, the need and the limit.
+
+    """
+    from mobman.control.kinematic.base import KinematicGains
+
+    source = scenario.source
+    cfg = scenario.config
+    n = len(robots)
+    if samples is None:
+        samples = plan_samples(plan, formation, time_grid(cfg.duration, plan))
+    if samples.t.size > MOTION_SAMPLES:
+        pick = np.linspace(0, samples.t.size - 1, MOTION_SAMPLES).astype(int)
+        samples = PlanSamples(*(a[pick] for a in samples))
+    grid = samples.t
+    st = steady_platforms(scenario, robots, plan, formation, grid, samples)
+    warnings: list[str] = []
+    w_abs = np.abs(st.rate)
+    kw = int(np.argmax(w_abs))
+    for i, robot in enumerate(robots):
+        who = _robot_label(robot, i)
+        kind = robot.platform.kind
+        if kind == "carlike":
+            pf = robot.platform
+            k = int(np.argmax(np.abs(st.steer[:, i])))
+            need = abs(float(st.steer[k, i]))
+            radius = abs(float(st.speed[k, i])) / max(float(w_abs[k]), 1e-300)
+            text = (f"{who}'s car-like platform must turn its rear axle on a {radius:.3f} m "
+                    f"radius at t = {st.t[k]:.2f} s (steering {need:.3f} rad) to carry its "
+                    f"end-effector with the arm at its desired configuration; its minimum "
+                    f"turning radius is {pf.min_turning_radius_m:.3f} m (wheelbase "
+                    f"{pf.wheelbase:g} m / tan(max_steer {pf.max_steer:g} rad))")
+            if need > pf.max_steer * (1 + SPEED_TOLERANCE):
+                raise ScenarioError(
+                    "trajectory", f"{text}: the path of the platform is tighter than it can "
+                    "turn (widen the trajectory's turns, or slow the formation's rotation "
+                    "against its speed)", source)
+            if need > (1.0 - STEER_HEADROOM) * pf.max_steer:
+                warnings.append(f"trajectory: {text}, {100 * need / pf.max_steer:.1f} % of its "
+                                f"steering limit: less than {100 * STEER_HEADROOM:.0f} % left")
+        else:
+            j = 1 if kind == "unicycle" else 2
+            ratio = 1.0 if cfg.dynamics.saturate == "none" else min(
+                float(robot.servo.H[j]) / float(robot.servo.P[j]), 1.0)
+            top = float(robot.velocity_limit[j]) * ratio
+            need = float(w_abs[kw])
+            text = (f"the formation turns at {need:.3f} rad/s at t = {st.t[kw]:.2f} s, and "
+                    f"{who}'s platform turns with it; its servo holds {top:.3f} rad/s "
+                    f"({100 * ratio:.1f} % of its {float(robot.velocity_limit[j]):.3f} rad/s "
+                    "limit)")
+            if need > top * (1 + SPEED_TOLERANCE):
+                raise ScenarioError("trajectory", f"{text}: slow the formation's rotation",
+                                    source)
+            if need > (1.0 - STEER_HEADROOM) * top:
+                warnings.append(f"trajectory: {text}: less than {100 * STEER_HEADROOM:.0f} % "
+                                "left")
+    # eq. 18's pull against the arm's share of the steady motion
+    for i, robot in enumerate(robots):
+        kd = cfg.kinematic_for(i)
+        if kd.secondary != "joints" or robot.n_arm == 0:
+            continue
+        free = None
+        if robot.platform.kind == "omni":  # its turn is the law's choice, with its translation
+            free = np.zeros(robot.nv)
+            free[0], free[1], free[2] = st.offset[i][1], -st.offset[i][0], 1.0
+        gains = KinematicGains.create(robot.nv, K=kd.K, L_K=kd.L_K, D=kd.D, L_D=kd.L_D,
+                                      W=kd.W)
+        q = cfg.robots[i].initial_configuration(robot)
+        if cfg.robots[i].arm_desired is not None:
+            q[robot.nq_p:] = cfg.robots[i].arm_desired
+        picks = np.linspace(0, grid.size - 1, min(grid.size, PULL_SAMPLES)).astype(int)
+        picks = np.union1d(picks, [kw, int(np.argmax(np.abs(st.speed[:, i])))])
+        best = (0.0, 0.0)
+        for k in picks.tolist():
+            pose, v = _steady_velocity(robot, st, k, i)
+            q[: robot.nq_p] = pose[: robot.nq_p]
+            rho = arm_pull_ratio(robot, q, v, gains.W, gains.L_D, free)
+            if rho > best[0]:
+                best = (rho, float(grid[k]))
+        rho, t = best
+        text = (f"{_robot_label(robot, i)}'s arm needs {100 * rho:.1f} % of eq. 18's saturated "
+                f"pull (kinematic.L_D) at t = {t:.2f} s to stay at its desired configuration "
+                "while its platform carries the end-effector (the kinematic law gives the "
+                "arm's joints a share of that motion, and the pull takes it back)")
+        if rho > 1.0 + SPEED_TOLERANCE:
+            raise ScenarioError(
+                "trajectory", f"{text}: no pull within L_D holds it, and the arm drifts away "
+                "(slow the formation's rotation or its speed, or raise kinematic.L_D)", source)
+        if rho > 1.0 - PULL_HEADROOM:
+            warnings.append(f"trajectory: {text}: less than {100 * PULL_HEADROOM:.0f} % left; "
+                            "the arm may drift from it")
+    # footprints of the steady motion
+    radii = np.array([r.footprint_radius for r in robots])
+    slow = float(cfg.safety.slow_distance)
+    for j in range(1, n):
+        for i in range(j):
+            gap = np.linalg.norm(st.xy[:, i] - st.xy[:, j], axis=-1) - radii[i] - radii[j]
+            k = int(np.argmin(gap))
+            if gap[k] < slow:
+                warnings.append(
+                    f"trajectory: with the arms at their desired configurations the "
+                    f"footprints of {_robot_label(robots[i], i)} and "
+                    f"{_robot_label(robots[j], j)} come {gap[k]:.3f} m apart at t = "
+                    f"{st.t[k]:.2f} s, closer than safety.slow_distance = {slow:g} m: the "
+                    "governor and the safety filter will hold the team there")
+    return warnings
