@@ -24,7 +24,7 @@ model = "panda-omni"
 label = "A"
 initial = { x = 1.1, y = 0.5, yaw = 0.3 }
 [[robots]]
-model = "kinova-carlike"
+model = "z1-omni"   # a car-like platform cannot turn as tightly as this figure eight asks
 label = "B"
 initial = { x = -0.3, y = 1.0, yaw = 0.0 }
 [[robots]]
