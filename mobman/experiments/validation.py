@@ -22,6 +22,12 @@ names the field, what would otherwise fail or silently misbehave minutes into a 
   formation controller of eq. 7 would stop at the first step); such a start (every prism
   mirrored, or only some) is accepted when formation acquisition is on, which turns the
   mirrored prisms over first.
+
+:func:`check_speed_margins` and :func:`check_platform_motion` (run after it) compare the task
+with what the robots reach: the speed their servos hold, and each platform's motion with its
+arm held at its desired configuration (a car-like platform's turning radius, the turn rate,
+the share of eq. 18's saturated pull the arm needs, the footprints); they refuse beyond it and
+return warnings within a margin.
 """
 
 from __future__ import annotations
