@@ -39,7 +39,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
-from mobman.control.compensation.steady import SPEED_HEADROOM, steady_platform_speed
+from mobman.control.compensation.steady import (
+    SPEED_HEADROOM,
+    steady_platform_rate,
+    steady_platform_speed,
+)
 from mobman.control.formation import Formation
 from mobman.control.planning import FormationPlan
 from mobman.errors import FormationError, ScenarioError
@@ -1165,9 +1169,8 @@ def check_platform_motion(
                                 f"steering limit: less than {100 * STEER_HEADROOM:.0f} % left")
         else:
             j = 1 if kind == "unicycle" else 2
-            ratio = 1.0 if cfg.dynamics.saturate == "none" else min(
-                float(robot.servo.H[j]) / float(robot.servo.P[j]), 1.0)
-            top = float(robot.velocity_limit[j]) * ratio
+            top = steady_platform_rate(robot, cfg.dynamics.saturate)
+            ratio = top / float(robot.velocity_limit[j])
             need = float(w_abs[kw])
             text = (f"the formation turns at {need:.3f} rad/s at t = {st.t[kw]:.2f} s, and "
                     f"{who}'s platform turns with it; its servo holds {top:.3f} rad/s "
