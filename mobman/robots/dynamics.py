@@ -316,19 +316,18 @@ def regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H,
     """
     nq, nv = T.shape
     ni = cols.shape[0]
-    for p in range(ni):
+    for p in range(ni):  # column by column: Pinocchio's regressors are column-major
         col = cols[p]
         for a in range(nv_p):
             acc = 0.0
             for i in range(nq_p):
                 acc += T[i, a] * (Y1[i, col] - Y2[i, col])
-            Phi[a, p] = acc
+            Phi[a, p] = acc / H[a]
         for i in range(nq_p, nq):
-            Phi[i - nq_p + nv_p, p] = Y1[i, col] - Y2[i, col]
+            a = i - nq_p + nv_p
+            Phi[a, p] = (Y1[i, col] - Y2[i, col]) / H[a]
     for a in range(nv):
         h = H[a]
-        for p in range(ni):
-            Phi[a, p] /= h
         for p in range(ni, Phi.shape[1]):
             Phi[a, p] = 0.0
         Phi[a, ni + a] = sigma[a] / h

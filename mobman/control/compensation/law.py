@@ -551,9 +551,9 @@ class DynamicCompensation:
         leak_to = self.gains.leak_to  # read at every step, like every gain
         if leak_to != "zero" and leak_to != "initial":
             self._leak_to_zero()  # the error
-        buf, lay = self._ws_buffer, self._layout
+        buf = self._ws_buffer
         # the error terms of eq. 20 and 25 and the regressor calls' inputs (U) in one kernel
-        _begin_step(q, v, v_c, buf, lay, dt, alpha)
+        _begin_step(q, v, v_c, buf, dt, alpha)
         # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
         # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
         # references c, the arm rows of Y(q, 0, 0) (the calls' other arguments made once)
@@ -562,7 +562,7 @@ class DynamicCompensation:
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
             _REGRESSOR(*gravity) if gravity else _NO_REGRESSOR,
-            v_ref, buf, lay, dt, adaptive + 2 * (leak_to == "zero"),
+            v_ref, buf, dt, adaptive + 2 * (leak_to == "zero"),
         )
         if status & _STATUS_BITS:
             if status & GUARDED:
@@ -688,11 +688,16 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
     lower, upper, scale = chi[3], chi[4], chi[5]
     status = 0
     finite = True
+    gain = 0.0  # the guard's gain, summed in the same pass over Phi (used when adaptive)
     for i in range(nv):
         acc = 0.0
+        acc2 = 0.0
         for j in range(n_par):
-            acc += Phi[i, j] * chi_hat[j]
+            x = Phi[i, j]
+            acc += x * chi_hat[j]
+            acc2 += x * x * gamma_inv[j]
         v_ref[i] = acc
+        gain += H[i] * acc2
         if not math.isfinite(acc):
             finite = False
     if not finite:
@@ -701,12 +706,6 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
         status |= SATURATED
     if not adaptive:
         return status
-    gain = 0.0
-    for i in range(nv):
-        acc = 0.0
-        for j in range(n_par):
-            acc += Phi[i, j] * Phi[i, j] * gamma_inv[j]
-        gain += H[i] * acc
     gain *= dt
     scale_step = step_gain / gain if gain > step_gain else 1.0
     if not math.isfinite(gain):
@@ -805,13 +804,14 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row
 
 
 # ---------------------------------------------------------------------------- the packed step
-# the step buffer's layout (int64): sizes, the platform's code, the step counters, flags, the
+# the step buffer's layout (int64, the buffer's first entries viewed as int64, so that a kernel
+# takes the buffer alone): its own length, sizes, the platform's code, the step counters, flags, the
 # gravity regressor's first arm row, first coordinate of q and size of its q, the offsets of
 # the float64 buffer's blocks, then the regressor columns chi's inertial part holds and the
 # gravity regressor's
-(_NQ, _NV, _NPAR, _CODE, _NQ_P, _NV_P, _HAVE_PREV, _N_SEEN, _GRAVITY, _PROJECT, _G_ROW0, _G_Q0,
- _NQ_G) = range(13)
-_OFFSETS = 13
+(_NLAY, _NQ, _NV, _NPAR, _CODE, _NQ_P, _NV_P, _HAVE_PREV, _N_SEEN, _GRAVITY, _PROJECT, _G_ROW0,
+ _G_Q0, _NQ_G) = range(14)
+_OFFSETS = 14
 # the blocks of the float64 buffer, in order: chi (6, n_params), the velocity state (11, nv),
 # the gains (4, nv), the limits (2, nv), the statistics (4,), the noise gains (2,), Phi
 # (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), the
@@ -821,12 +821,22 @@ _COLS = _OFFSETS + 11
 
 
 def _step_buffers(nq: int, nv: int, n_par: int) -> tuple[np.ndarray, np.ndarray]:
-    """The zeroed float64 buffer and the int64 layout of :class:`DynamicCompensation`'s step."""
+    """The zeroed float64 buffer of :class:`DynamicCompensation`'s step and its int64 layout
+    (a view of the buffer's first entries: :func:`_layout_of`).
+    """
     sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3, nq)
-    lay = np.zeros(_COLS + 2 * (n_par - 2 * nv), dtype=np.int64)
-    lay[_NQ], lay[_NV], lay[_NPAR] = nq, nv, n_par
-    lay[_OFFSETS : _OFFSETS + len(sizes)] = np.concatenate(([0], np.cumsum(sizes)[:-1]))
-    return np.zeros(int(sum(sizes))), lay
+    n_lay = _COLS + 2 * (n_par - 2 * nv)
+    buf = np.zeros(n_lay + int(sum(sizes)))
+    lay = buf[:n_lay].view(np.int64)
+    lay[_NLAY], lay[_NQ], lay[_NV], lay[_NPAR] = n_lay, nq, nv, n_par
+    lay[_OFFSETS : _OFFSETS + len(sizes)] = n_lay + np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    return buf, lay
+
+
+@jit
+def _layout_of(buf):
+    """The int64 layout at the head of the step buffer (its first entry: its length)."""
+    return buf[: buf[:1].view(np.int64)[0]].view(np.int64)
 
 
 @jit
@@ -837,11 +847,12 @@ def _block(buf, lay, block, size):
 
 
 @jit
-def _begin_step(q, v, v_c, buf, lay, dt, alpha) -> None:
+def _begin_step(q, v, v_c, buf, dt, alpha) -> None:
     """The first half of a compensation step on the packed buffers:
     :func:`_error_terms_and_regressor_inputs` and the gravity regressor's q; then a previous
     command is known and one more velocity error seen.
     """
+    lay = _layout_of(buf)
     nq, nv = lay[_NQ], lay[_NV]
     if lay[_GRAVITY]:
         q0, qg = lay[_G_Q0], _block(buf, lay, _QG, lay[_NQ_G])
@@ -863,12 +874,13 @@ def _begin_step(q, v, v_c, buf, lay, dt, alpha) -> None:
 
 
 @jit
-def _finish_step(Y1, Y2, Yg, v_ref, buf, lay, dt, flags) -> int:
+def _finish_step(Y1, Y2, Yg, v_ref, buf, dt, flags) -> int:
     """The second half of a compensation step on the packed buffers, from Pinocchio's
     regressors: :func:`_servo_reference_and_adaptation` on the step's command (the one
     :func:`_begin_step` remembered; ``flags``: 1 adaptive, 2 leak to zero); returns its status
     bits, with the number of estimates at a bound from bit ``_AT_BOUND_SHIFT`` on.
     """
+    lay = _layout_of(buf)
     nq, nv, n_par = lay[_NQ], lay[_NV], lay[_NPAR]
     ni = n_par - 2 * nv
     scalars = _block(buf, lay, _SCALARS, 3)
