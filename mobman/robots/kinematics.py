@@ -102,16 +102,20 @@ def mobility_jacobian(code, q, L, Jq, T, J) -> float:
             for i in range(nq):
                 acc += Jq[r, i] * T[i, a]
             J[r, a] = acc
-    A = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for a in range(nv):
-                acc += J[r, a] * J[c, a]
-            A[r, c] = acc
-    det = (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
-           - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
-           + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+    # A = J J^T, symmetric: its upper triangle (a product is the same both ways round), no
+    # temporary array
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for a in range(nv):
+        j0, j1, j2 = J[0, a], J[1, a], J[2, a]
+        a00 += j0 * j0
+        a01 += j0 * j1
+        a02 += j0 * j2
+        a11 += j1 * j1
+        a12 += j1 * j2
+        a22 += j2 * j2
+    det = (a00 * (a11 * a22 - a12 * a12)
+           - a01 * (a01 * a22 - a12 * a02)
+           + a02 * (a01 * a12 - a11 * a02))
     return math.sqrt(det) if det > 0.0 else 0.0
 
 
