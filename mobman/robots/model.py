@@ -88,6 +88,11 @@ __all__ = [
 
 #: a KinematicState from the tuple of its fields, without the constructor's Python frame
 _kinematic_state = functools.partial(tuple.__new__, KinematicState)
+#: the calls of a kinematics pass, looked up once (module globals are found faster than a
+#: module's attributes)
+_FRAME_JACOBIAN = pin.computeFrameJacobian
+_LWA = pin.LOCAL_WORLD_ALIGNED
+_empty = np.empty
 
 
 def _live_translation(model: pin.Model, data: pin.Data, frame_id: int) -> np.ndarray | None:
@@ -201,6 +206,7 @@ class MobileManipulator:
         self._oMf = self.data.oMf  # Data's frame placements (a reference, not a copy)
         # the end-effector's translation in Data, a view made once (None: the binding copies)
         self._ee_translation = _live_translation(model, self.data, self.ee_frame_id)
+        self._q_shape, self._J_shape = (self.nq,), (3, self.nv)  # made once
         self._platform_code = self.platform.code
         self._wheelbase = self.platform.wheelbase
         self._regressor = RegressorWorkspace(self)  # what regressor() fills
@@ -310,22 +316,19 @@ class MobileManipulator:
     # ------------------------------------------------------------------ kinematics (eq. 1)
     def kinematics(self, q: np.ndarray) -> KinematicState:
         """End-effector position, mobility Jacobian (eq. 1) and manipulability (eq. 15)."""
-        nq = self.nq
-        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (nq,)):
-            q = self._vector(q, nq, "kinematics", "q")
-        Jq = pin.computeFrameJacobian(
-            self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
-        )
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == self._q_shape):
+            q = self._vector(q, self.nq, "kinematics", "q")
+        Jq = _FRAME_JACOBIAN(self.model, self.data, q, self.ee_frame_id, _LWA)
         # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product)
         p = self._ee_translation
         if p is None:
             p = self._oMf[self.ee_frame_id].translation
-        h = np.empty(3)
-        J = np.empty((3, self.nv))
+        h = _empty(3)
+        J = _empty(self._J_shape)
         w = _checked_mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T,
                                        J, p, h)
         if w < 0.0:  # q not finite: the check's message
-            self._vector(q, nq, "kinematics", "q")
+            self._vector(q, self.nq, "kinematics", "q")
         return _kinematic_state((h, J, w))
 
     def _kinematics_into(self, q: np.ndarray, h: np.ndarray, J: np.ndarray) -> KinematicState:
@@ -336,9 +339,7 @@ class MobileManipulator:
         and ``J`` a C-contiguous float64 (3, nv) array, overwritten; the state returned holds
         them (valid until the next call with the same buffers).
         """
-        Jq = pin.computeFrameJacobian(
-            self.model, self.data, q, self.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
-        )
+        Jq = _FRAME_JACOBIAN(self.model, self.data, q, self.ee_frame_id, _LWA)
         p = self._ee_translation
         if p is None:
             p = self._oMf[self.ee_frame_id].translation

@@ -14,6 +14,8 @@ every bound is eq. 13's, bitwise.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mobman.checks import F64, kernel_vector, real_positive
@@ -24,7 +26,6 @@ from mobman.control.kinematic.base import (
     PlatformConstraint,
     damping_lambda2,
     kernel_task,
-    primary_velocity_impl,
     secondary_velocity_impl,
 )
 from mobman.control.kinematic.joint_limits import (
@@ -36,6 +37,9 @@ from mobman.control.kinematic.secondary import platform_and_joint_pull
 from mobman.errors import SolverError
 from mobman.jit import jit
 from mobman.robots.model import KinematicState, MobileManipulator
+
+_SHAPE3 = (3,)
+_empty = np.empty
 
 
 def inv3_sym(A: np.ndarray) -> np.ndarray:
@@ -95,6 +99,10 @@ class PseudoInverseController(KinematicController):
         G = self._G = np.zeros((6, max(nv, 3)))
         G[0, :3], G[1, :3], G[2, :nv], G[3, :nv], G[4, :nv] = g.K, g.L_K, g.D, g.L_D, self._Winv
         G[5, :2] = g.w_threshold, g.damping
+        # the shapes compute checks: J, the input vectors, q (None: gains for other inputs
+        # than the robot's, no joint limits)
+        robot = self.robot
+        self._shapes = ((3, nv), (nv,), (robot.nq,) if nv == robot.nv else None)
 
     @property
     def packed_gains(self) -> np.ndarray:
@@ -124,14 +132,21 @@ class PseudoInverseController(KinematicController):
         ``J# (p - J s) = W^-1 J^T y`` with ``(J W^-1 J^T + lambda^2 I) y = p - J s``, the 3x3
         symmetric system solved in closed form (no inverse, no ``np.linalg`` call).
         """
-        nv = len(self._Winv)
-        J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "eq. 13")
-        v_c = np.empty(nv)
-        robot = self.robot
-        tau = self.joint_limit_time_s
-        if nv == robot.nv:  # the limits of the robot's joints (gains for its inputs)
-            if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (robot.nq,)):
-                q = kernel_vector(q, robot.nq, "eq. 13: q", SolverError)
+        J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
+        nd = np.ndarray
+        shape_J, shape_v, shape_q = self._shapes
+        # kernel_task's checks, written out (the call's own cost is a sizeable share here)
+        if not (type(J) is nd and J.dtype is F64 and J.shape == shape_J
+                and type(h) is nd and h.dtype is F64 and h.shape == _SHAPE3
+                and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == _SHAPE3
+                and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == _SHAPE3
+                and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == shape_v):
+            J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, shape_v[0], "eq. 13")
+        v_c = _empty(shape_v)
+        if shape_q is not None:  # the limits of the robot's joints (gains for its inputs)
+            if not (type(q) is nd and q.dtype is F64 and q.shape == shape_q):
+                q = kernel_vector(q, shape_q[0], "eq. 13: q", SolverError)
+            tau = self.joint_limit_time_s
             _eq13_within_limits(J, h, ks.w, h_d, h_d_dot, Lam, self._G, q, self._lim,
                                 self._lim_b, tau if tau >= dt else dt, v_c)
         else:
@@ -195,26 +210,53 @@ def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping
     """
     nv = J.shape[1]
     secondary_velocity_impl(Lam, D, L_D, v_c)  # the secondary term s, in v_c
-    r = np.empty(3)
-    primary_velocity_impl(h, h_d, h_d_dot, K, L_K, r)
-    A = np.empty((3, 3))
-    for i in range(3):
-        for k in range(i, 3):
-            acc = 0.0
-            for a in range(nv):
-                acc += J[i, a] * Winv[a] * J[k, a]
-            A[i, k] = acc
-        js = 0.0
-        for a in range(nv):
-            js += J[i, a] * v_c[a]
-        r[i] -= js
+    # r = p - J s and the upper triangle of A = J W^-1 J^T in scalars (no temporary arrays)
+    r0 = _primary_entry(h, h_d, h_d_dot, K, L_K, 0) - _dot_row(J, 0, v_c)
+    r1 = _primary_entry(h, h_d, h_d_dot, K, L_K, 1) - _dot_row(J, 1, v_c)
+    r2 = _primary_entry(h, h_d, h_d_dot, K, L_K, 2) - _dot_row(J, 2, v_c)
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for a in range(nv):
+        j0, j1, j2, wa = J[0, a], J[1, a], J[2, a], Winv[a]
+        a00 += j0 * wa * j0
+        a01 += j0 * wa * j1
+        a02 += j0 * wa * j2
+        a11 += j1 * wa * j1
+        a12 += j1 * wa * j2
+        a22 += j2 * wa * j2
     lam2 = damping_lambda2(w, w_threshold, damping)  # 0 away from singularities
-    for i in range(3):
-        A[i, i] += lam2
-    adj = np.empty((3, 3))
-    det = adjugate3_sym(A, adj)
-    y0 = (adj[0, 0] * r[0] + adj[0, 1] * r[1] + adj[0, 2] * r[2]) / det
-    y1 = (adj[1, 0] * r[0] + adj[1, 1] * r[1] + adj[1, 2] * r[2]) / det
-    y2 = (adj[2, 0] * r[0] + adj[2, 1] * r[1] + adj[2, 2] * r[2]) / det
+    y0, y1, y2 = _solve_sym3(a00 + lam2, a01, a02, a11 + lam2, a12, a22 + lam2, r0, r1, r2)
     for k in range(nv):  # (I - J# J) s + J# p = s + J# (p - J s)
         v_c[k] += Winv[k] * (J[0, k] * y0 + J[1, k] * y1 + J[2, k] * y2)
+
+
+@jit
+def _primary_entry(h, h_d, h_d_dot, K, L_K, i) -> float:
+    """Entry i of ``p = h_d_dot + L_K tanh(L_K^-1 K (h_d - h))`` (as
+    :func:`mobman.control.kinematic.base.primary_velocity_impl` computes it).
+    """
+    return h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
+
+
+@jit
+def _dot_row(J, i, x) -> float:
+    """``J[i] . x``, summed in order."""
+    acc = 0.0
+    for a in range(x.shape[0]):
+        acc += J[i, a] * x[a]
+    return acc
+
+
+@jit
+def _solve_sym3(a, b, c, d, e, f, r0, r1, r2):
+    """``y = A^-1 r`` for the symmetric 3x3 ``A = [[a, b, c], [b, d, e], [c, e, f]]`` by its
+    adjugate (as :func:`adjugate3_sym`), in scalars.
+    """
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    return ((c00 * r0 + c01 * r1 + c02 * r2) / det, (c01 * r0 + c11 * r1 + c12 * r2) / det,
+            (c02 * r0 + c12 * r1 + c22 * r2) / det)

@@ -89,6 +89,8 @@ class SecondaryObjectives:
         self.k_lateral = float(k_lateral)
         self._Lambda = np.zeros(robot.nv)
         self._pull_checked: tuple = (None, None)  # k_v, theta_d last found kernel-ready
+        self._q_shape = (robot.nq,)
+        self._carlike = robot.platform.kind == "carlike"
         self._lateral0 = 0.0  # the end-effector's lateral offset at theta_d [m]
         if robot.platform.kind == "carlike":
             q0 = robot.neutral()
@@ -114,8 +116,16 @@ class SecondaryObjectives:
             ee_position: the measured end-effector position [m], for the car-like lateral
                 correction (None: none).
         """
-        r = self.robot
         L = self._Lambda
+        k_v, theta_d = self.k_v, self.theta_d
+        checked = self._pull_checked
+        if (platform is None and k_v is checked[0] and theta_d is checked[1]
+                and self.objective == "joints" and type(q) is np.ndarray and q.dtype is F64
+                and q.shape == self._q_shape and not (self._carlike and self.k_steer > 0)):
+            # the gains' arrays as found kernel-ready before: the joint pull in one kernel
+            platform_and_joint_pull(k_v, theta_d, q, float(task_scale), _NO_PLATFORM, L)
+            return L
+        r = self.robot
         nd = np.ndarray
         if (self.objective == "joints" and type(q) is nd and q.dtype is F64
                 and q.shape == (r.nq,) and (platform is None or (
@@ -125,6 +135,7 @@ class SecondaryObjectives:
             k_v, theta_d = self.k_v, self.theta_d
             if (type(k_v) is nd and k_v.dtype is F64 and type(theta_d) is nd
                     and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)):
+                self._pull_checked = (k_v, theta_d)
                 # the platform entries and the joint pull in one kernel
                 platform_and_joint_pull(k_v, theta_d, q, float(task_scale),
                                         _NO_PLATFORM if platform is None else platform, L)
