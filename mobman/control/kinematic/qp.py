@@ -83,6 +83,9 @@ from mobman.control.kinematic.qp_problem import (
 from mobman.errors import ScenarioError, SolverError
 from mobman.robots.model import KinematicState, MobileManipulator
 
+_SHAPE3 = (3,)
+_empty = np.empty
+
 #: Largest constraint violation accepted at a returned solution.
 VIOLATION_TOLERANCE = 1e-6
 #: Slack weight (relative to c) of the retry when a solve at the full slack weight fails.
@@ -213,6 +216,7 @@ class QPController(KinematicController):
         self._r = d.r
         self._s2 = d.s2
         self._shapes = ((robot.nq,), (nv,))  # of q and of v
+        self._shape_J = (3, nv)
         self._scalars = d.scalars  # rho cap, rho in use, c
         self._scalars[2] = self._c
 
@@ -312,14 +316,20 @@ class QPController(KinematicController):
         if not dt > 0:
             raise SolverError(f"control period dt must be > 0 s, got {dt!r}")
         d = self._data
-        nv = self.nv
-        J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, nv, "QP")
+        J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
         nd = np.ndarray
         shape_q, shape_v = self._shapes
+        # kernel_task's checks, written out (the call's own cost is a sizeable share here)
+        if not (type(J) is nd and J.dtype is F64 and J.shape == self._shape_J
+                and type(h) is nd and h.dtype is F64 and h.shape == _SHAPE3
+                and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == _SHAPE3
+                and type(h_d_dot) is nd and h_d_dot.dtype is F64 and h_d_dot.shape == _SHAPE3
+                and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == shape_v):
+            J, h, h_d, h_d_dot, Lam = kernel_task(ks, task, self.nv, "QP")
         if not (type(q) is nd and q.dtype is F64 and q.shape == shape_q):
             q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
         if not (type(v) is nd and v.dtype is F64 and v.shape == shape_v):
-            v = kernel_vector(v, nv, "QP: v", SolverError)
+            v = kernel_vector(v, self.nv, "QP: v", SolverError)
         # the slack weight (eq. 12's damping at w), the task and the box in one kernel
         status = fill_step(J, h, h_d, h_d_dot, Lam, q, v, ks.w, dt, self.task == "equality",
                            self._accel_limit is not None, 2.0 * self.task_weight, d.buffer,
@@ -368,7 +378,7 @@ class QPController(KinematicController):
                 status += " (soft task)"
         if x is None:
             return self._fallback(ks, q, v, task, dt, f"fallback: {status}")
-        out = np.empty(nv)
+        out = _empty(nv)
         viol, gap = take_solution(x, out, d.buffer, d.layout, d.m_active)
         if not math.isfinite(viol):
             return self._fallback(ks, q, v, task, dt, "fallback: non-finite solution")
