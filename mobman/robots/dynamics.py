@@ -316,16 +316,20 @@ def regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H,
     """
     nq, nv = T.shape
     ni = cols.shape[0]
-    for p in range(ni):  # column by column: Pinocchio's regressors are column-major
-        col = cols[p]
-        for a in range(nv_p):
+    for a in range(nv_p):  # Phi row by row (its rows are contiguous)
+        h = H[a]
+        for p in range(ni):
+            col = cols[p]
             acc = 0.0
             for i in range(nq_p):
                 acc += T[i, a] * (Y1[i, col] - Y2[i, col])
-            Phi[a, p] = acc / H[a]
-        for i in range(nq_p, nq):
-            a = i - nq_p + nv_p
-            Phi[a, p] = (Y1[i, col] - Y2[i, col]) / H[a]
+            Phi[a, p] = acc / h
+    for i in range(nq_p, nq):
+        a = i - nq_p + nv_p
+        h = H[a]
+        for p in range(ni):
+            col = cols[p]
+            Phi[a, p] = (Y1[i, col] - Y2[i, col]) / h
     for a in range(nv):
         h = H[a]
         for p in range(ni, Phi.shape[1]):

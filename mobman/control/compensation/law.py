@@ -530,7 +530,7 @@ class DynamicCompensation:
             q = kernel_vector(q, r.nq, "compensation: q")
             v = kernel_vector(v, r.nv, "compensation: v")
             v_c = kernel_vector(v_c, r.nv, "compensation: v_c")
-        return self._step(q, v, v_c, dt, alpha, np.empty(shape_v))
+        return self._step(q, v, v_c, dt, alpha, _empty(shape_v))
 
     def _step(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float, alpha: float,
               v_ref: np.ndarray) -> np.ndarray:
@@ -561,7 +561,8 @@ class DynamicCompensation:
         status = _finish_step(
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
-            _REGRESSOR(*gravity) if gravity else _NO_REGRESSOR,
+            _REGRESSOR(gravity[0], gravity[1], gravity[2], gravity[3], gravity[4]) if gravity
+            else _NO_REGRESSOR,
             v_ref, buf, dt, adaptive + 2 * (leak_to == "zero"),
         )
         if status & _STATUS_BITS:
@@ -665,8 +666,9 @@ NONFINITE = 4
 _STATUS_BITS = GUARDED | SATURATED | NONFINITE
 #: ``_finish_step`` returns the estimates at a bound in its status's bits from this one on
 _AT_BOUND_SHIFT = 4
-#: Pinocchio's joint torque regressor (looked up once)
+#: Pinocchio's joint torque regressor and NumPy's empty (looked up once)
 _REGRESSOR = pin.computeJointTorqueRegressor
+_empty = np.empty
 
 
 @jit
