@@ -50,13 +50,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from mobman.experiments.runner import run_scenario
     from mobman.experiments.scenario import load_scenario
 
-    sc = load_scenario(args.scenario, args.set or ())
+    overrides = list(args.set or ())
+    if getattr(args, "allow_infeasible", False):  # after the file's and --set's own value
+        overrides.append('task.infeasible="warn"')
+    sc = load_scenario(args.scenario, overrides)
     live_options = {"speed": args.speed, "open_browser": args.open, "host": args.host,
                     "allow_remote": args.allow_remote}
     summary = run_scenario(
         sc, args.out, live=args.viz, replay=not args.no_replay, plots=not args.no_plots,
         progress=not args.quiet, live_options=live_options, force=args.force,
-        overrides=args.set or (), command=getattr(args, "command_line", None),
+        overrides=overrides, command=getattr(args, "command_line", None),
     )
     fe = summary["formation_error"]["max_after_transient"]
     print(f"{summary['scenario']}: {summary['n_robots']} robots, "
@@ -147,7 +150,8 @@ def _cmd_node(args: argparse.Namespace) -> int:
         for name, value in (("viz", False), ("no_replay", False), ("no_plots", False),
                             ("speed", 1.0), ("open", False), ("host", "127.0.0.1"),
                             ("allow_remote", False), ("quiet", False), ("force", False),
-                            ("allow_collisions", False), ("allow_incomplete", False)):
+                            ("allow_collisions", False), ("allow_incomplete", False),
+                            ("allow_infeasible", False)):
             setattr(args, name, getattr(args, name, value))
         return _cmd_run(args)
     from mobman.deployment.launcher import run_node
@@ -218,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--allow-incomplete", action="store_true",
                    help="exit with 0 even when the run did not do its task: trajectory "
                         "unfinished or error beyond [task] tolerance (default: exit code 6)")
+    s.add_argument("--allow-infeasible", action="store_true",
+                   help="run a task the checks before the run find beyond what the robots "
+                        "can do (speeds, turns, the arms' pull), with a warning (default: "
+                        "refused, exit code 2; task.infeasible)")
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("node", help="run one node of a deployed team (docs/deployment.md)")

@@ -107,6 +107,17 @@ def test_the_hostile_spin_is_refused_with_the_numbers():
     assert "111.4 % of eq. 18's saturated pull (kinematic.L_D)" in msg and "R1" in msg
 
 
+def test_a_user_may_run_the_refused_task_anyway_with_a_warning():
+    """``task.infeasible = "warn"`` (``mobman run --allow-infeasible``): the refusal becomes a
+    warning with the same numbers; the task outcome then says what the team did."""
+    warned = _warnings(EXP1, [*HOSTILE_SPIN, 'task.infeasible="warn"'])
+    assert any("111.4 % of eq. 18's saturated pull" in w and "run anyway" in w
+               for w in warned), warned
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(EXP1, [*HOSTILE_SPIN, 'task.infeasible="maybe"'])
+    assert info.value.field == "task.infeasible" and "refuse, warn" in str(info.value)
+
+
 @pytest.mark.slow
 def test_the_hostile_spin_is_refused_before_the_run(tmp_path, capsys):
     """From the command line: exit 2, nothing written."""
@@ -204,8 +215,9 @@ def test_the_examples_raise_nothing_about_their_platforms(name):
 
 # ---------------------------------------------------------------------------- numerics
 def _parts(path: str, sets: list[str]):
+    """The scenario, models, plan and formation of a task (built even if it is refused)."""
     sc = load_scenario(path, sets)
-    team = build_simulation(sc).team
+    team = build_simulation(load_scenario(path, [*sets, 'task.infeasible="warn"'])).team
     return sc, team.models, team.plan, team.formation.formation
 
 
@@ -295,11 +307,12 @@ def _steady_start(path: str, sets: list[str]) -> list[str]:
             for i, ((x, y), th) in enumerate(zip(st.xy[0], st.heading[0], strict=True))]
 
 
-def _run(tmp_path, path: str, sets: list[str]) -> int:
+def _run(tmp_path, path: str, sets: list[str], *flags: str) -> int:
     """Run; print the exit code and the smallest footprint gap (the table in docs/safety.md)."""
     import json
 
-    argv = ["run", path, "--out", str(tmp_path / "x"), "--quiet", "--no-plots", "--no-replay"]
+    argv = ["run", path, "--out", str(tmp_path / "x"), "--quiet", "--no-plots", "--no-replay",
+            *flags]
     code = cli.main([*argv, *[a for s in sets for a in ("--set", s)]])
     summary = json.loads((tmp_path / "x" / "summary.json").read_text())
     gap = summary["safety"]["min_clearance_m"]["robots"]
@@ -324,7 +337,8 @@ def test_the_neighbouring_tasks_run_to_their_end(tmp_path, cars, case):
     assert _run(tmp_path, path, [*sets, *_steady_start(path, sets)]) == 0
 
 
-#: run with the check off, from the steady start: the exit code of each (docs/safety.md)
+#: run anyway (``--allow-infeasible``), from the steady start: the exit code of each
+#: (docs/safety.md)
 _CHECK_OFF = {
     "spin-0.5": (EXP1, _spin(0.5), 3),         # refused: the arms drift, blocked
     "spin-0.4": (EXP1, _spin(0.4), 6),         # warned (89.1 %): the arms drift, crawls
@@ -340,12 +354,10 @@ _CHECK_OFF = {
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(_CHECK_OFF))
-def test_what_the_refused_and_warned_tasks_do_when_run_anyway(tmp_path, cars, monkeypatch,
-                                                              case):
-    """With the check switched off and from the steady start. Beyond the pull, the arms drift
+def test_what_the_refused_and_warned_tasks_do_when_run_anyway(tmp_path, cars, case):
+    """With ``--allow-infeasible`` and from the steady start. Beyond the pull, the arms drift
     and the filter holds the platforms apart: blocked or crawling. Beyond the turning radius
     the outcome depends on whether the arm takes up the rest: 2 of the 4 circles fail."""
     path, sets, code = _CHECK_OFF[case]
     path = path or cars
-    monkeypatch.setattr(validation, "check_platform_motion", lambda *a: [])
-    assert _run(tmp_path, path, [*sets, *_steady_start(path, sets)]) == code
+    assert _run(tmp_path, path, [*sets, *_steady_start(path, sets)], "--allow-infeasible") == code

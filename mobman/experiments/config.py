@@ -358,6 +358,7 @@ class TaskConfig:
     tolerance_m: float  #: [m] largest position error after the transient
     tolerance_rad: float  #: [rad] largest angle error after the transient
     min_trajectory_fraction: float  #: share of the planned trajectory to reach, in (0, 1]
+    infeasible: str = "refuse"  #: a task beyond reach found before the run: refuse | warn
 
 
 @dataclass(frozen=True)

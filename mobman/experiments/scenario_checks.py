@@ -18,6 +18,7 @@ from mobman.experiments.scenario_schema import (
     DEFAULTS,
     DEPLOYMENT_CLOCKS,
     DEPLOYMENT_MODES,
+    INFEASIBLE,
     INFINITE_OK,
     KEY_PREFIX_PATTERN,
     LATER_PRISMS,
@@ -243,6 +244,10 @@ def validate(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
     if not 0.0 < tk["min_trajectory_fraction"] <= 1.0:
         raise ScenarioError("task.min_trajectory_fraction", f"must be in (0, 1], got "
                             f"{tk['min_trajectory_fraction']!r}", source)
+    if tk["infeasible"] not in INFEASIBLE:
+        raise ScenarioError("task.infeasible", f"unknown value {tk['infeasible']!r}"
+                            f"{did_you_mean(str(tk['infeasible']), INFEASIBLE)}; valid: "
+                            f"{', '.join(INFEASIBLE)}", source)
     fl = d["faults"]
     fl.setdefault("breakdown_after_s", an["transient_s"])
     _positive(fl, "breakdown_after_s", "faults.breakdown_after_s", source, allow_zero=True)

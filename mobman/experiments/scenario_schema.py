@@ -191,6 +191,8 @@ angle_tolerance = 0.02     # [rad]
 tolerance_m = 0.05         # [m] largest formation error after the transient, positions
 tolerance_rad = 0.05       # [rad] ... angles (psi, beta...)
 min_trajectory_fraction = 0.99   # share of the planned trajectory the run must reach
+infeasible = "refuse"      # a task beyond what the robots can do, found before the run:
+                           # refuse (exit 2) | warn (run anyway; mobman run --allow-infeasible)
 ```
 """
 
@@ -199,7 +201,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["DEFAULTS", "DEPLOYMENT_CLOCKS", "DEPLOYMENT_MODES", "INFINITE_OK",
+__all__ = ["DEFAULTS", "DEPLOYMENT_CLOCKS", "DEPLOYMENT_MODES", "INFEASIBLE", "INFINITE_OK",
            "KEY_PREFIX_PATTERN", "LATER_PRISMS", "MAX_OBSTACLES", "MAX_ROBOTS",
            "MAX_SHAPE_TIMES", "MAX_WAYPOINTS", "NUM", "PAYLOAD_MODELS", "PLANT_ENGINES",
            "QP_OPTIONS", "SCHEMA"]
@@ -208,6 +210,9 @@ __all__ = ["DEFAULTS", "DEPLOYMENT_CLOCKS", "DEPLOYMENT_MODES", "INFINITE_OK",
 NUM = (int, float)
 #: the simulated robots' engines (``[plant] engine``)
 PLANT_ENGINES = ("pinocchio", "mujoco")
+#: what the checks before a run do with a task beyond what the robots can do (``[task]
+#: infeasible``)
+INFEASIBLE = ("refuse", "warn")
 #: where the layers run (``[deployment] mode``)
 DEPLOYMENT_MODES = ("process", "zenoh")
 #: the deployed nodes' clock (``[deployment] clock``)
@@ -274,7 +279,8 @@ SCHEMA: dict[str, dict[str, Any]] = {
     "laser": {"fov": NUM, "n_beams": int, "max_range": NUM, "noise_std": NUM,
               "mount_xy": list},
     "analysis": {"transient_s": NUM, "position_tolerance": NUM, "angle_tolerance": NUM},
-    "task": {"tolerance_m": NUM, "tolerance_rad": NUM, "min_trajectory_fraction": NUM},
+    "task": {"tolerance_m": NUM, "tolerance_rad": NUM, "min_trajectory_fraction": NUM,
+             "infeasible": str},
     "deployment": {"mode": str, "robots_per_process": int, "clock": str, "later_prisms": str,
                    "launch": bool, "key_prefix": str,
                    "deadline_s": NUM, "startup_timeout_s": NUM, "lost_after_s": NUM,
@@ -333,7 +339,8 @@ DEFAULTS: dict[str, Any] = {
     # above the largest errors after the transient of experiments 1 (0.012 m, 0.011 rad),
     # 2 (0.011 m, 0.006 rad) and ten_robots (0.030 m, 0.006 rad); a governor that slowed the
     # team briefly may cost up to 1 % of the trajectory
-    "task": {"tolerance_m": 0.05, "tolerance_rad": 0.05, "min_trajectory_fraction": 0.99},
+    "task": {"tolerance_m": 0.05, "tolerance_rad": 0.05, "min_trajectory_fraction": 0.99,
+             "infeasible": "refuse"},
     "deployment": {"mode": "process", "robots_per_process": 1, "clock": "simulated",
                    "later_prisms": "formation", "launch": True,
                    "key_prefix": "mobman",

@@ -720,6 +720,17 @@ def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) ->
 # what the servos hold (steady_platform_speed) and the headroom left above a planned motion
 # (SPEED_HEADROOM) come from mobman.control.compensation.steady, which the formation
 # acquisition plans with too
+def _beyond_reach(scenario: Scenario, warnings: list[str], message: str) -> None:
+    """A task beyond what the robots can do: refused (field ``trajectory``, exit code 2), or
+    with ``task.infeasible = "warn"`` (``mobman run --allow-infeasible``) a warning, and the
+    run goes ahead (the task outcome then says what the team did).
+    """
+    if scenario.config.task.infeasible == "warn":
+        warnings.append(f"trajectory: {message} (run anyway: task.infeasible = \"warn\")")
+        return
+    raise ScenarioError("trajectory", message, scenario.source)
+
+
 def arm_reach(robot: MobileManipulator, q0: np.ndarray) -> float:
     """The horizontal distance from the platform origin to the end-effector in ``q0`` [m]."""
     h = robot.ee_position(q0)
@@ -745,7 +756,6 @@ def check_speed_margins(
         ScenarioError: field ``trajectory``, with the numbers.
 
     """
-    source = scenario.source
     cfg = scenario.config
     n = len(robots)
     grid = time_grid(cfg.duration, plan)
@@ -778,10 +788,11 @@ def check_speed_margins(
                 f"{cfg.dynamics.saturate!r})")
         ee, t = fastest[i]
         if ee > top * (1 + SPEED_TOLERANCE):
-            raise ScenarioError(
-                "trajectory", f"the desired end-effector speed of {_robot_label(robot, i)} "
-                f"reaches {ee:.3f} m/s at t = {t:.2f} s ({100 * ee / limit:.1f} % of its "
-                f"limit), more than {held}", source)
+            _beyond_reach(
+                scenario, warnings, f"the desired end-effector speed of "
+                f"{_robot_label(robot, i)} reaches {ee:.3f} m/s at t = {t:.2f} s "
+                f"({100 * ee / limit:.1f} % of its limit), more than {held}")
+            continue
         need, t, ee, w = worst[i]
         if need > (1.0 - SPEED_HEADROOM) * top:
             warnings.append(
@@ -1133,7 +1144,6 @@ def check_platform_motion(
     """
     from mobman.control.kinematic.base import KinematicGains
 
-    source = scenario.source
     cfg = scenario.config
     n = len(robots)
     if samples is None:
@@ -1160,11 +1170,11 @@ def check_platform_motion(
                     f"turning radius is {pf.min_turning_radius_m:.3f} m (wheelbase "
                     f"{pf.wheelbase:g} m / tan(max_steer {pf.max_steer:g} rad))")
             if need > pf.max_steer * (1 + SPEED_TOLERANCE):
-                raise ScenarioError(
-                    "trajectory", f"{text}: the path of the platform is tighter than it can "
-                    "turn (widen the trajectory's turns, or slow the formation's rotation "
-                    "against its speed)", source)
-            if need > (1.0 - STEER_HEADROOM) * pf.max_steer:
+                _beyond_reach(
+                    scenario, warnings, f"{text}: the path of the platform is tighter than it "
+                    "can turn (widen the trajectory's turns, or slow the formation's rotation "
+                    "against its speed)")
+            elif need > (1.0 - STEER_HEADROOM) * pf.max_steer:
                 warnings.append(f"trajectory: {text}, {100 * need / pf.max_steer:.1f} % of its "
                                 f"steering limit: less than {100 * STEER_HEADROOM:.0f} % left")
         else:
@@ -1177,9 +1187,8 @@ def check_platform_motion(
                     f"({100 * ratio:.1f} % of its {float(robot.velocity_limit[j]):.3f} rad/s "
                     "limit)")
             if need > top * (1 + SPEED_TOLERANCE):
-                raise ScenarioError("trajectory", f"{text}: slow the formation's rotation",
-                                    source)
-            if need > (1.0 - STEER_HEADROOM) * top:
+                _beyond_reach(scenario, warnings, f"{text}: slow the formation's rotation")
+            elif need > (1.0 - STEER_HEADROOM) * top:
                 warnings.append(f"trajectory: {text}: less than {100 * STEER_HEADROOM:.0f} % "
                                 "left")
     # eq. 18's pull against the arm's share of the steady motion
@@ -1211,10 +1220,10 @@ def check_platform_motion(
                 "while its platform carries the end-effector (the kinematic law gives the "
                 "arm's joints a share of that motion, and the pull takes it back)")
         if rho > 1.0 + SPEED_TOLERANCE:
-            raise ScenarioError(
-                "trajectory", f"{text}: no pull within L_D holds it, and the arm drifts away "
-                "(slow the formation's rotation or its speed, or raise kinematic.L_D)", source)
-        if rho > 1.0 - PULL_HEADROOM:
+            _beyond_reach(
+                scenario, warnings, f"{text}: no pull within L_D holds it, and the arm drifts "
+                "away (slow the formation's rotation or its speed, or raise kinematic.L_D)")
+        elif rho > 1.0 - PULL_HEADROOM:
             warnings.append(f"trajectory: {text}: less than {100 * PULL_HEADROOM:.0f} % left; "
                             "the arm may drift from it")
     # footprints of the steady motion
