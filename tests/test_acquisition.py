@@ -38,7 +38,7 @@ def _turned_start(angle: float) -> list[str]:
 def test_a_start_turned_by_150_degrees_is_acquired_then_tracked(tmp_path, capsys):
     out = tmp_path / "run"
     code = cli.main(["run", EXP2, "--out", str(out), "--quiet", "--no-plots", "--no-replay",
-                     "--set", "duration=40", *_turned_start(math.radians(150))])
+                     "--set", "duration=38", *_turned_start(math.radians(150))])
     s = json.loads((out / "summary.json").read_text())
     assert code == 0, capsys.readouterr()
     # the move: 150 degrees at 0.3 rad/s with the profile's peak rate, then settled
@@ -47,7 +47,7 @@ def test_a_start_turned_by_150_degrees_is_acquired_then_tracked(tmp_path, capsys
     assert s["safety"]["collisions"] == [] and s["safety"]["min_clearance_m"]["robots"] > 0.2
     task = s["task"]
     assert task["completed"] and task["max_error_after_transient"]["position_m"] < 0.05
-    assert task["trajectory_time_s"] == pytest.approx(40.0 - s["acquisition_time_s"], abs=0.02)
+    assert task["trajectory_time_s"] == pytest.approx(38.0 - s["acquisition_time_s"], abs=0.02)
 
 
 def test_experiment1_s_start_is_left_to_the_formation_controller():
