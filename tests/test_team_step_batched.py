@@ -252,14 +252,23 @@ def test_safety_filter_on_the_team_rows_is_the_list_form_bitwise(seed) -> None:
                                                           f_list.min_barrier)
 
 
-@pytest.mark.parametrize("kind", ["paper", "line"])
-def test_plan_sample_is_the_trajectory_and_shape_samples_bitwise(kind) -> None:
+_TRAJECTORIES = {
+    "paper": {},
+    "paper-slow": {"x_speed": 0.0, "y_amplitude": 1e-12, "heading_sign": -1.0},
+    "line": {"start": [0.3, -1.0], "velocity": [0.2, 0.05]},
+    "line-backward": {"start": [0.3, -1.0], "velocity": [-0.2, 0.0], "psi_offset": 0.3},
+    "line-psi": {"start": [0.3, -1.0], "velocity": [0.0, 0.0], "psi": 0.7},
+}
+
+
+@pytest.mark.parametrize("case", sorted(_TRAJECTORIES))
+def test_plan_sample_is_the_trajectory_and_shape_samples_bitwise(case) -> None:
     """The plan's sample of a built-in trajectory and a constant shape, written straight into
     its arrays, is the concatenation of the two samples; a patched trajectory is called."""
     from mobman.control.planning import PAPER_SHAPE, ConstantShape, FormationPlan, make_trajectory
 
-    traj = make_trajectory(kind) if kind == "paper" else make_trajectory(
-        kind, start=[0.3, -1.0], velocity=[0.2, 0.05])
+    kind = case.split("-")[0]
+    traj = make_trajectory(kind, **_TRAJECTORIES[case])
     plan = FormationPlan(traj, ConstantShape.from_names(3, **PAPER_SHAPE))
     for t in np.linspace(0.0, 40.0, 17):
         got = plan.sample(float(t))
@@ -269,3 +278,44 @@ def test_plan_sample_is_the_trajectory_and_shape_samples_bitwise(kind) -> None:
     traj.sample = lambda t: type(traj).sample(traj, t + 1.0)  # a patched trajectory is called
     assert plan.sample(2.0).r_d.tobytes() == type(traj).sample(traj, 3.0).pose.tobytes() + \
         plan.shape.sample(3.0).values.tobytes()
+
+
+@pytest.mark.parametrize("case", ["paper", "line-psi"])
+@pytest.mark.parametrize("scale", [1.0, 0.37, 0.0])
+def test_planning_and_eq7_in_one_kernel_are_the_layers_one_by_one(case, scale) -> None:
+    """The team's planning and eq. 7 in one kernel give the plan's sample (its rates times the
+    governor's sigma) and the formation controller's command, bit for bit; its errors are the
+    controller's; a patched layer is called instead."""
+    from mobman.control.planning import make_trajectory
+    from mobman.errors import FormationError
+    from mobman.experiments.bench_runs import experiment1
+    from mobman.experiments.build import build_team
+
+    team = build_team(experiment1(1.0))
+    team.plan.centroid = make_trajectory(case.split("-")[0], **_TRAJECTORIES[case])
+    rng = np.random.default_rng(5)
+    r0 = team.plan.sample(0.0).r_d
+    base = team.formation.formation.inverse(r0)
+    for t in np.linspace(0.0, 30.0, 7):
+        team._x[:] = base + rng.uniform(-0.05, 0.05, base.shape)
+        plan, cmd = team._planned_formation(float(t), scale, team._x)
+        want = team.plan.sample(float(t))
+        want.r_d_dot[:] *= scale
+        ref = team.formation.compute(want.r_d, want.r_d_dot, team._x)
+        assert plan.r_d.tobytes() == want.r_d.tobytes()
+        assert plan.r_d_dot.tobytes() == want.r_d_dot.tobytes()
+        for a, b in zip(cmd, ref, strict=True):
+            assert a.tobytes() == b.tobytes()
+    team._x[:] = 0.0  # coincident end-effectors: eq. 7's own error
+    with pytest.raises(FormationError) as got:
+        team._planned_formation(1.0, scale, team._x)
+    with pytest.raises(FormationError) as want:
+        team.formation.compute(team.plan.sample(1.0).r_d, team.plan.sample(1.0).r_d_dot,
+                               team._x)
+    assert str(got.value) == str(want.value)
+    calls = []
+    team.formation.compute = lambda *a: calls.append(a) or type(team.formation).compute(
+        team.formation, *a)
+    team._x[:] = base
+    team._planned_formation(1.0, scale, team._x)
+    assert len(calls) == 1

@@ -35,6 +35,7 @@ from mobman.control.trajectories import (
     LineTrajectory,
     PaperTrajectory,
     WaypointSpline,
+    pose_rate_impl,
 )
 from mobman.errors import ScenarioError, did_you_mean
 
@@ -141,23 +142,34 @@ class FormationPlan:
 
     def sample(self, t: float) -> PlanSample:
         """r_d and r_d_dot at time t [s], shape (3n,)."""
-        c, shape = self.centroid, self.shape
-        if type(c) in _POSE_RATE and type(shape) is ConstantShape and \
-                "sample" not in c.__dict__ and "sample" not in shape.__dict__:
+        terms = self._kernel_terms()
+        if terms is not None:
             # a built-in line or paper trajectory and a constant shape (neither patched): the
             # same numbers written straight into the two rows of one block
-            x, y, psi, vx, vy, wpsi = c._pose_rate(t)
-            rows = getattr(self, "_rows", None)
-            if rows is None or rows[0] is not shape._values:  # the shape's entries, once
-                rows = self._rows = (shape._values, np.concatenate((np.zeros(3), shape._values)),
-                                     np.concatenate((np.zeros(3), shape._rates)))
-            r_d, r_d_dot = rows[1].copy(), rows[2].copy()
-            r_d[0], r_d[1], r_d[2] = x, y, psi
-            r_d_dot[0], r_d_dot[1], r_d_dot[2] = vx, vy, wpsi
+            rows, numbers = terms
+            r_d, r_d_dot = rows[0].copy(), rows[1].copy()
+            pose_rate_impl(numbers, float(t), r_d, r_d_dot)
             return _named(PlanSample, (r_d, r_d_dot))
-        c = c.sample(t)
-        s = shape.sample(t)
+        c = self.centroid.sample(t)
+        s = self.shape.sample(t)
         return PlanSample(np.concatenate((c.pose, s.values)), np.concatenate((c.velocity, s.rates)))
+
+    def _kernel_terms(self) -> tuple[np.ndarray, tuple[float, ...]] | None:
+        """For a built-in line or paper trajectory and a constant shape (neither's ``sample``
+        patched): the (2, 3n) rows of r_d and r_d_dot with the shape's entries (the centroid's
+        zero) and the trajectory's numbers for
+        :func:`mobman.control.trajectories.pose_rate_impl`; None otherwise.
+        """
+        c, shape = self.centroid, self.shape
+        if not (type(c) in _POSE_RATE and type(shape) is ConstantShape
+                and "sample" not in c.__dict__ and "sample" not in shape.__dict__):
+            return None
+        rows = getattr(self, "_rows", None)
+        if rows is None or rows[0] is not shape._values or rows[1] is not shape._rates:
+            block = np.zeros((2, 3 + shape._values.shape[0]))  # the shape's entries, once
+            block[0, 3:], block[1, 3:] = shape._values, shape._rates
+            rows = self._rows = (shape._values, shape._rates, block)
+        return rows[2], c._terms()
 
 
 #: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays

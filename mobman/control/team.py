@@ -43,13 +43,15 @@ from mobman.control.avoidance.teammates import nearest_teammates_impl
 from mobman.control.compensation import DynamicCompensation
 from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
+from mobman.control.formation.controller import FormationCommand, compute_impl
 from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.pinv import PseudoInverseController
 from mobman.control.kinematic.secondary import SecondaryObjectives
-from mobman.control.planning import FormationPlan
+from mobman.control.planning import FormationPlan, PlanSample
 from mobman.control.safety_filter import DEFAULT_MARGIN_M, FilterState, SafetyFilter
 from mobman.control.tip_over import TipOverEnvelope
+from mobman.control.trajectories import pose_rate_impl
 from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -260,6 +262,8 @@ class TeamController:
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
+        self._P = self._x.reshape(self.n, 3)  # x as eq. 7's kernel reads it
+        self._signs = np.empty(self.n - 2, dtype=np.int64)  # eq. 7's handedness scratch
         # the kinematics pass's buffers: h of robot i is a view of x, J one (3, nv) per robot
         self._h = [self._x[3 * i : 3 * i + 3] for i in range(self.n)]
         self._J = [np.empty((3, rc.model.nv)) for rc in robots]
@@ -792,18 +796,20 @@ class TeamController:
         unfolding = acquiring and acq.unfolding
         gov = plan = None
         if self.governor is None:
+            if not acquiring:
+                plan, cmd = self._planned_formation(t - lag, 1.0, x)
+                return plan, gov, cmd
             if not unfolding:
-                plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
+                plan = acq.sample(1.0, advance)
         else:
             gov = self.governor.update(t, dt, self._held_by_filter(clearance),
                                        self._filter_held)
-            if acquiring:
-                if not unfolding:
-                    plan = acq.sample(gov.sigma, advance)
-            else:
-                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
-                if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
-                    plan.r_d_dot[:] *= gov.sigma
+            if not acquiring:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
+                plan, cmd = self._planned_formation(max(gov.tau - lag, 0.0) if lag else gov.tau,
+                                                    gov.sigma, x)
+                return plan, gov, cmd
+            if not unfolding:
+                plan = acq.sample(gov.sigma, advance)
         sigma = 1.0 if gov is None else gov.sigma
         if unfolding:  # turning a mirrored start over, in end-effector space
             fc = self.formation
@@ -817,6 +823,36 @@ class TeamController:
             if acquiring:
                 acq.update(t, dt, cmd.r_tilde)
         return plan, gov, cmd
+
+    def _planned_formation(self, t: float, scale: float, x: np.ndarray) -> tuple[Any, Any]:
+        """Planning at time ``t`` [s], its rates times ``scale`` (the governor's sigma), and
+        eq. 7 at the end-effector positions ``x``: ``(plan sample, formation command)``. For
+        a built-in plan whose trajectory is a line or the paper's with a constant shape, and
+        the built-in formation controller (neither patched), one kernel writes both into one
+        block; otherwise the layers are called one by one (the same numbers).
+        """
+        plan, fc = self.plan, self.formation
+        terms = None
+        if type(plan) is FormationPlan and "sample" not in plan.__dict__ and \
+                type(fc) is FormationController and "compute" not in fc.__dict__ and \
+                x is self._x:
+            terms = plan._kernel_terms()
+        if terms is None:
+            sample = plan.sample(t)
+            if scale != 1.0:
+                sample.r_d_dot[:] *= scale
+            return sample, fc.compute(sample.r_d, sample.r_d_dot, x)
+        F = fc.formation
+        out = np.empty((7, F.n_vars))  # r_d, r_d_dot, then eq. 7's five rows
+        P, signs = self._P, self._signs
+        code = _plan_and_formation(terms[0], terms[1], float(t), float(scale), P, fc.k1,
+                                   fc.k2, F._kernel_ints, fc.jacobian_at == "actual",
+                                   fc.check_handedness, F.min_length, F.angle_margin, signs,
+                                   out)
+        if code != 0:
+            fc._raise(code, out[0], P, signs)
+        return (_named(PlanSample, (out[0], out[1])),
+                _named(FormationCommand, (out[2], out[3], out[4], out[5], out[6])))
 
     def _begin_acquisition(self, t: float, x: np.ndarray,
                            qs: list[np.ndarray] | None = None) -> None:
@@ -1036,3 +1072,23 @@ def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, poses: np.ndarr
     if avoids:
         nearest_teammates_impl(poses[:, :2], poses[:, 2], radii, mates[0], mates[1], mates[2])
     return -1
+
+
+@jit
+def _plan_and_formation(rows, terms, t, scale, P, k1, k2, ints, jac_actual, check_hand, lmin,
+                        margin, signs, out) -> int:
+    """:meth:`mobman.control.planning.FormationPlan.sample` at ``t`` [s] (the shape's ``rows``
+    and the trajectory's ``terms``, :meth:`~mobman.control.planning.FormationPlan._kernel_terms`)
+    into ``out[0]`` (r_d) and ``out[1]`` (r_d_dot, times ``scale``), then eq. 7
+    (:func:`mobman.control.formation.controller.compute_impl`) into ``out[2:]``; returns eq.
+    7's status.
+    """
+    r_d, r_d_dot = out[0], out[1]
+    r_d[:] = rows[0]
+    r_d_dot[:] = rows[1]
+    pose_rate_impl(terms, t, r_d, r_d_dot)
+    if scale != 1.0:
+        for i in range(r_d_dot.shape[0]):
+            r_d_dot[i] *= scale
+    return compute_impl(P, r_d, r_d_dot, k1, k2, ints, jac_actual, check_hand, lmin, margin,
+                        signs, out[2:])

@@ -24,6 +24,7 @@ import numpy as np
 from mobman._annotations import resolved_fields
 from mobman.checks import finite, finite_array, positive
 from mobman.errors import ScenarioError
+from mobman.jit import jit
 
 __all__ = [
     "CentroidSample",
@@ -108,6 +109,47 @@ class _HeadingPsi:
             gamma_dot = 0.0
         return self.psi_offset + self.heading_sign * gamma, self.heading_sign * gamma_dot
 
+    def _psi_terms(self) -> tuple[float, float, float, float, float, float]:
+        """:meth:`_psi`'s settings as numbers for :func:`pose_rate_impl`: psi given (1.0) or
+        not (0.0), psi [rad], psi_offset [rad], heading_sign, min_speed [m/s], rest_heading
+        [rad].
+        """
+        psi = self.psi
+        return (0.0 if psi is None else 1.0, 0.0 if psi is None else psi, self.psi_offset,
+                self.heading_sign, self.min_speed, self.rest_heading)
+
+
+@jit
+def pose_rate_impl(terms, t, pose, rate) -> None:
+    """:meth:`PaperTrajectory._pose_rate` (``terms[0]`` 0) or :meth:`LineTrajectory._pose_rate`
+    (1) at time ``t`` [s] from their ``_terms()``, in the same order of operations: ``(x, y,
+    psi)`` into ``pose[:3]``, their rates into ``rate[:3]``.
+    """
+    x0, vx, y0 = terms[1], terms[2], terms[3]
+    if terms[0] == 0.0:  # the paper's: y = y0 + A cos(w t)
+        A, w = terms[4], terms[5]
+        c, s = math.cos(w * t), math.sin(w * t)
+        vy = -A * w * s
+        ax, ay = 0.0, -A * w * w * c
+        y = y0 + A * c
+    else:  # a line
+        vy = terms[4]
+        ax, ay = 0.0, 0.0
+        y = y0 + vy * t
+    if terms[6] != 0.0:  # psi given
+        psi, wpsi = terms[7], 0.0
+    else:  # _HeadingPsi._psi
+        v2 = vx * vx + vy * vy
+        if v2 >= terms[10] * terms[10]:
+            gamma = math.atan2(vy, vx)
+            gamma_dot = (vx * ay - vy * ax) / v2
+        else:
+            gamma = math.atan2(ay, ax) if ax * ax + ay * ay > 0.0 else terms[11]
+            gamma_dot = 0.0
+        psi, wpsi = terms[8] + terms[9] * gamma, terms[9] * gamma_dot
+    pose[0], pose[1], pose[2] = x0 + vx * t, y, psi
+    rate[0], rate[1], rate[2] = vx, vy, wpsi
+
 
 def _centroid(x: float, y: float, psi: float, vx: float, vy: float, wpsi: float) -> CentroidSample:
     return CentroidSample(np.array([x, y, psi]), np.array([vx, vy, wpsi]))
@@ -162,6 +204,11 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
         return (self.x_offset + self.x_speed * t, self.y_offset + A * c, psi, self.x_speed, vy,
                 wpsi)
 
+    def _terms(self) -> tuple[float, ...]:
+        """:meth:`_pose_rate`'s numbers for :func:`pose_rate_impl` (kind 0)."""
+        return (0.0, self.x_offset, self.x_speed, self.y_offset, self.y_amplitude,
+                self.y_angular_frequency) + self._psi_terms()
+
 
 class LineTrajectory(CentroidTrajectory, _HeadingPsi):
     """Straight line at constant velocity: ``(x, y) = start + velocity t``.
@@ -201,6 +248,12 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
         vx, vy = self.velocity.tolist()
         psi, wpsi = self._psi(vx, vy, 0.0, 0.0)
         return self.start[0] + vx * t, self.start[1] + vy * t, psi, vx, vy, wpsi
+
+    def _terms(self) -> tuple[float, ...]:
+        """:meth:`_pose_rate`'s numbers for :func:`pose_rate_impl` (kind 1)."""
+        x0, y0 = self.start.tolist()
+        vx, vy = self.velocity.tolist()
+        return (1.0, x0, vx, y0, vy, 0.0) + self._psi_terms()
 
 
 class CircleTrajectory(CentroidTrajectory, _HeadingPsi):
