@@ -277,6 +277,7 @@ class TeamController:
         self._sizes = np.array(self._dims, dtype=np.int64).T.copy()  # (2, n): nq, nv
         self._nv_shapes = [(d[1],) for d in self._dims]
         self._shapes = ([(d[0],) for d in self._dims], self._nv_shapes)  # of q and v
+        self._qv_shapes = list(zip(*self._shapes, strict=True))  # per robot: q's and v's
         self._no_scans = (None,) * self.n
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
@@ -532,6 +533,22 @@ class TeamController:
                     a = out[i] = self._convert(a, n, name, i)
         return out
 
+    def _states(self, q: Any, v: Any) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """:meth:`_state` of ``q`` and ``v``: the common case (two lists of float64 arrays of
+        the robots' sizes) in one pass, else each checked (and converted) on its own.
+        """
+        n = self.n
+        if type(q) is list and type(v) is list and len(q) == n and len(v) == n:
+            nd = np.ndarray
+            # both have n entries (checked), so no strict zip
+            for a, b, (sq, sv) in zip(q, v, self._qv_shapes, strict=False):
+                if not (type(a) is nd and type(b) is nd and a.dtype is F64 and b.dtype is F64
+                        and a.shape == sq and b.shape == sv):
+                    break
+            else:
+                return q, v
+        return self._state(q, "q", 0), self._state(v, "v", 1)
+
     def _not_finite(self, qs: list[np.ndarray], vs: list[np.ndarray], i: int) -> None:
         for name, a in (("q", qs[i]), ("v", vs[i])):
             bad = np.flatnonzero(~np.isfinite(a))
@@ -604,8 +621,7 @@ class TeamController:
         """
         dt = self._time_step(t)
         t = float(t)
-        qs = self._state(q, "q", 0)
-        vs = self._state(v, "v", 1)
+        qs, vs = self._states(q, v)
         envelope = self.envelope
         # the team's state in one (n, nq_max) and one (n, nv_max) array
         if self._flat_q is not None:  # every robot's row is full: one copy each

@@ -241,7 +241,7 @@ def team_part_calls(team: Any, t: float, q: list, v: list) -> dict[str, Callable
            for i, rc in enumerate(robots)]
 
     def inputs() -> None:
-        qs, vs = team._state(q, "q", 0), team._state(v, "v", 1)
+        qs, vs = team._states(q, v)
         if team._flat_q is not None:
             tm._concat(qs, out=team._flat_q)
             tm._concat(vs, out=team._flat_v)
