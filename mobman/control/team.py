@@ -269,8 +269,7 @@ class TeamController:
         self._J = [np.empty((3, rc.model.nv)) for rc in robots]
         self._kss: list[Any] = [None] * self.n
         # eq. 7's references for the kinematic layers: x_d and x_d_dot (3n,), robot i's rows
-        refs = np.empty((2, self.n, 3))
-        self._x_d, self._x_d_dot = refs[0].reshape(-1), refs[1].reshape(-1)
+        refs = self._refs = np.empty((2, self.n, 3))
         self._x_d_rows, self._x_d_dot_rows = list(refs[0]), list(refs[1])
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
@@ -644,9 +643,8 @@ class TeamController:
         clearance = self._observe(qs, readings)
         plan, gov, cmd = self.formation_reference(t, dt, x, clearance, None, qs)
         sigma = 1.0 if gov is None else gov.sigma
-        # every robot's end-effector reference as a row of the team's block (views made once)
-        self._x_d[:] = cmd.x_d
-        self._x_d_dot[:] = cmd.x_d_dot
+        # every robot's end-effector reference: a row of the team's block (views made once),
+        # which formation_reference filled
         x_d, x_d_dot = self._x_d_rows, self._x_d_dot_rows
         # from here on the layers' states advance: a failure below consumes this t
         self._t_prev = t
@@ -838,6 +836,8 @@ class TeamController:
             cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
             if acquiring:
                 acq.update(t, dt, cmd.r_tilde)
+        self._refs[0] = cmd.x_d.reshape(self.n, 3)
+        self._refs[1] = cmd.x_d_dot.reshape(self.n, 3)
         return plan, gov, cmd
 
     def _planned_formation(self, t: float, scale: float, x: np.ndarray) -> tuple[Any, Any]:
@@ -857,14 +857,17 @@ class TeamController:
             sample = plan.sample(t)
             if scale != 1.0:
                 sample.r_d_dot[:] *= scale
-            return sample, fc.compute(sample.r_d, sample.r_d_dot, x)
+            cmd = fc.compute(sample.r_d, sample.r_d_dot, x)
+            self._refs[0] = cmd.x_d.reshape(self.n, 3)
+            self._refs[1] = cmd.x_d_dot.reshape(self.n, 3)
+            return sample, cmd
         F = fc.formation
         out = np.empty((7, F.n_vars))  # r_d, r_d_dot, then eq. 7's five rows
         P, signs = self._P, self._signs
         code = _plan_and_formation(terms[0], terms[1], float(t), float(scale), P, fc.k1,
                                    fc.k2, F._kernel_ints, fc.jacobian_at == "actual",
                                    fc.check_handedness, F.min_length, F.angle_margin, signs,
-                                   out)
+                                   out, self._refs)
         if code != 0:
             fc._raise(code, out[0], P, signs)
         return (_named(PlanSample, (out[0], out[1])),
@@ -1092,12 +1095,12 @@ def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, poses: np.ndarr
 
 @jit
 def _plan_and_formation(rows, terms, t, scale, P, k1, k2, ints, jac_actual, check_hand, lmin,
-                        margin, signs, out) -> int:
+                        margin, signs, out, refs) -> int:
     """:meth:`mobman.control.planning.FormationPlan.sample` at ``t`` [s] (the shape's ``rows``
     and the trajectory's ``terms``, :meth:`~mobman.control.planning.FormationPlan._kernel_terms`)
     into ``out[0]`` (r_d) and ``out[1]`` (r_d_dot, times ``scale``), then eq. 7
     (:func:`mobman.control.formation.controller.compute_impl`) into ``out[2:]``; returns eq.
-    7's status.
+    7's status; with it ``_OK``, x_d and x_d_dot into the rows of ``refs`` (2, n, 3) too.
     """
     r_d, r_d_dot = out[0], out[1]
     r_d[:] = rows[0]
@@ -1106,5 +1109,12 @@ def _plan_and_formation(rows, terms, t, scale, P, k1, k2, ints, jac_actual, chec
     if scale != 1.0:
         for i in range(r_d_dot.shape[0]):
             r_d_dot[i] *= scale
-    return compute_impl(P, r_d, r_d_dot, k1, k2, ints, jac_actual, check_hand, lmin, margin,
+    code = compute_impl(P, r_d, r_d_dot, k1, k2, ints, jac_actual, check_hand, lmin, margin,
                         signs, out[2:])
+    if code == 0:
+        n = refs.shape[1]
+        for i in range(n):
+            for c in range(3):
+                refs[0, i, c] = out[5, 3 * i + c]
+                refs[1, i, c] = out[6, 3 * i + c]
+    return code
