@@ -275,6 +275,17 @@ def test_plan_sample_is_the_trajectory_and_shape_samples_bitwise(case) -> None:
         c, s = traj.sample(float(t)), plan.shape.sample(float(t))
         assert got.r_d.tobytes() == np.concatenate((c.pose, s.values)).tobytes()
         assert got.r_d_dot.tobytes() == np.concatenate((c.velocity, s.rates)).tobytes()
+    if kind == "line":  # a trajectory changed after it was built: the plan follows it
+        traj.start[0] += 0.25
+        traj.velocity = [0.1, -0.3]
+        traj.psi = None
+    else:
+        traj.x_speed, traj.psi = 0.15, 0.4
+    for t in (0.0, 7.5):
+        got = plan.sample(t)
+        c = traj.sample(t)
+        assert got.r_d[:3].tobytes() == c.pose.tobytes()
+        assert got.r_d_dot[:3].tobytes() == c.velocity.tobytes()
     traj.sample = lambda t: type(traj).sample(traj, t + 1.0)  # a patched trajectory is called
     assert plan.sample(2.0).r_d.tobytes() == type(traj).sample(traj, 3.0).pose.tobytes() + \
         plan.shape.sample(3.0).values.tobytes()

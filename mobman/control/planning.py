@@ -35,6 +35,7 @@ from mobman.control.trajectories import (
     LineTrajectory,
     PaperTrajectory,
     WaypointSpline,
+    _numbers_of,
     pose_rate_impl,
 )
 from mobman.errors import ScenarioError, did_you_mean
@@ -154,11 +155,11 @@ class FormationPlan:
         s = self.shape.sample(t)
         return PlanSample(np.concatenate((c.pose, s.values)), np.concatenate((c.velocity, s.rates)))
 
-    def _kernel_terms(self) -> tuple[np.ndarray, tuple[float, ...]] | None:
+    def _kernel_terms(self) -> tuple[np.ndarray, np.ndarray] | None:
         """For a built-in line or paper trajectory and a constant shape (neither's ``sample``
         patched): the (2, 3n) rows of r_d and r_d_dot with the shape's entries (the centroid's
-        zero) and the trajectory's numbers for
-        :func:`mobman.control.trajectories.pose_rate_impl`; None otherwise.
+        zero) and the trajectory's numbers
+        (:func:`mobman.control.trajectories.pose_rate_impl`); None otherwise.
         """
         c, shape = self.centroid, self.shape
         if not (type(c) in _POSE_RATE and type(shape) is ConstantShape
@@ -169,7 +170,7 @@ class FormationPlan:
             block = np.zeros((2, 3 + shape._values.shape[0]))  # the shape's entries, once
             block[0, 3:], block[1, 3:] = shape._values, shape._rates
             rows = self._rows = (shape._values, shape._rates, block)
-        return rows[2], c._terms()
+        return rows[2], _numbers_of(c)
 
 
 #: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays

@@ -79,8 +79,77 @@ class CentroidTrajectory(abc.ABC):
         """Pose [m, m, rad] and velocity [m/s, m/s, rad/s] at time t [s]."""
 
 
+def _numbers_of(obj: Any) -> np.ndarray:
+    """A trajectory's numbers as :func:`pose_rate_impl` reads them (made on first use): the
+    kind (0 the paper's, 1 a line), x0 [m], y0 [m], x_dot [m/s], then the paper's amplitude [m]
+    and angular frequency [rad/s] or a line's y_dot [m/s], then psi's settings: psi given
+    (1.0) or not (0.0), psi [rad], psi_offset [rad], heading_sign, min_speed [m/s],
+    rest_heading [rad].
+    """
+    a = obj.__dict__.get("_numbers")
+    if a is None:
+        a = obj.__dict__["_numbers"] = np.zeros(12)
+    return a
+
+
+class _Number:
+    """A trajectory's number kept in its numbers (:func:`_numbers_of`) at ``index``: reads a
+    float, takes a number.
+    """
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        if obj is None:
+            return self
+        return float(_numbers_of(obj)[self.index])
+
+    def __set__(self, obj: Any, value: float) -> None:
+        _numbers_of(obj)[self.index] = value
+
+
+class _Pair:
+    """Two consecutive numbers of a trajectory (:func:`_numbers_of`) from ``index`` as a (2,)
+    array (a view: written in place, it changes the trajectory).
+    """
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        if obj is None:
+            return self
+        return _numbers_of(obj)[self.index : self.index + 2]
+
+    def __set__(self, obj: Any, value: np.ndarray) -> None:
+        _numbers_of(obj)[self.index : self.index + 2] = value
+
+
+class _Psi:
+    """psi [rad] or None (from the heading), kept in a trajectory's numbers as a flag and a
+    value.
+    """
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        if obj is None:
+            return self
+        a = _numbers_of(obj)
+        return None if a[6] == 0.0 else float(a[7])
+
+    def __set__(self, obj: Any, value: float | None) -> None:
+        a = _numbers_of(obj)
+        a[6], a[7] = (0.0, 0.0) if value is None else (1.0, value)
+
+
 class _HeadingPsi:
     """Orientation psi either constant or from the heading of the velocity (module doc)."""
+
+    psi = _Psi()
+    psi_offset = _Number(8)
+    heading_sign = _Number(9)
+    min_speed = _Number(10)
+    rest_heading = _Number(11)
 
     def _init_psi(
         self,
@@ -109,23 +178,14 @@ class _HeadingPsi:
             gamma_dot = 0.0
         return self.psi_offset + self.heading_sign * gamma, self.heading_sign * gamma_dot
 
-    def _psi_terms(self) -> tuple[float, float, float, float, float, float]:
-        """:meth:`_psi`'s settings as numbers for :func:`pose_rate_impl`: psi given (1.0) or
-        not (0.0), psi [rad], psi_offset [rad], heading_sign, min_speed [m/s], rest_heading
-        [rad].
-        """
-        psi = self.psi
-        return (0.0 if psi is None else 1.0, 0.0 if psi is None else psi, self.psi_offset,
-                self.heading_sign, self.min_speed, self.rest_heading)
-
 
 @jit
 def pose_rate_impl(terms, t, pose, rate) -> None:
     """:meth:`PaperTrajectory._pose_rate` (``terms[0]`` 0) or :meth:`LineTrajectory._pose_rate`
-    (1) at time ``t`` [s] from their ``_terms()``, in the same order of operations: ``(x, y,
-    psi)`` into ``pose[:3]``, their rates into ``rate[:3]``.
+    (1) at time ``t`` [s] from their numbers (:func:`_numbers_of`), in the same order of
+    operations: ``(x, y, psi)`` into ``pose[:3]``, their rates into ``rate[:3]``.
     """
-    x0, vx, y0 = terms[1], terms[2], terms[3]
+    x0, y0, vx = terms[1], terms[2], terms[3]
     if terms[0] == 0.0:  # the paper's: y = y0 + A cos(w t)
         A, w = terms[4], terms[5]
         c, s = math.cos(w * t), math.sin(w * t)
@@ -173,6 +233,12 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
 
     """
 
+    x_offset = _Number(1)
+    y_offset = _Number(2)
+    x_speed = _Number(3)
+    y_amplitude = _Number(4)
+    y_angular_frequency = _Number(5)
+
     def __init__(
         self,
         x_offset: float = 3.56,
@@ -184,6 +250,7 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
         heading_sign: float = 1.0,
         min_speed: float = 1e-9,
     ) -> None:
+        _numbers_of(self)[0] = 0.0  # the paper's kind
         self.x_offset = finite("trajectory.x_offset", x_offset)
         self.x_speed = finite("trajectory.x_speed", x_speed)
         self.y_offset = finite("trajectory.y_offset", y_offset)
@@ -204,11 +271,6 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
         return (self.x_offset + self.x_speed * t, self.y_offset + A * c, psi, self.x_speed, vy,
                 wpsi)
 
-    def _terms(self) -> tuple[float, ...]:
-        """:meth:`_pose_rate`'s numbers for :func:`pose_rate_impl` (kind 0)."""
-        return (0.0, self.x_offset, self.x_speed, self.y_offset, self.y_amplitude,
-                self.y_angular_frequency) + self._psi_terms()
-
 
 class LineTrajectory(CentroidTrajectory, _HeadingPsi):
     """Straight line at constant velocity: ``(x, y) = start + velocity t``.
@@ -223,6 +285,9 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
 
     """
 
+    start = _Pair(1)  # and y_dot after x_dot: velocity
+    velocity = _Pair(3)
+
     def __init__(
         self,
         start: Sequence[float],
@@ -231,6 +296,7 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
         psi_offset: float = math.pi / 2,
         heading_sign: float = -1.0,
     ) -> None:
+        _numbers_of(self)[0] = 1.0  # a line
         self.start = finite_array("trajectory.start", start, (2,))
         self.velocity = finite_array("trajectory.velocity", velocity, (2,))
         self._init_psi(psi, psi_offset, heading_sign, 1e-9, 0.0)
@@ -248,12 +314,6 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
         vx, vy = self.velocity.tolist()
         psi, wpsi = self._psi(vx, vy, 0.0, 0.0)
         return self.start[0] + vx * t, self.start[1] + vy * t, psi, vx, vy, wpsi
-
-    def _terms(self) -> tuple[float, ...]:
-        """:meth:`_pose_rate`'s numbers for :func:`pose_rate_impl` (kind 1)."""
-        x0, y0 = self.start.tolist()
-        vx, vy = self.velocity.tolist()
-        return (1.0, x0, vx, y0, vy, 0.0) + self._psi_terms()
 
 
 class CircleTrajectory(CentroidTrajectory, _HeadingPsi):
