@@ -330,3 +330,12 @@ def test_planning_and_eq7_in_one_kernel_are_the_layers_one_by_one(case, scale) -
     team._x[:] = base
     team._planned_formation(1.0, scale, team._x)
     assert len(calls) == 1
+    del team.formation.compute  # a method patched on the class is called too
+    cls = type(team.plan)
+    own = cls.sample
+    try:
+        cls.sample = lambda self, t: calls.append(t) or own(self, t)
+        team._planned_formation(2.0, scale, team._x)
+    finally:
+        cls.sample = own
+    assert calls[-1] == 2.0

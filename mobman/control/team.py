@@ -851,7 +851,8 @@ class TeamController:
         terms = None
         if type(plan) is FormationPlan and "sample" not in plan.__dict__ and \
                 type(fc) is FormationController and "compute" not in fc.__dict__ and \
-                x is self._x:
+                x is self._x and FormationPlan.sample is _PLAN_SAMPLE and \
+                FormationController.compute is _EQ7_COMPUTE:  # neither patched
             terms = plan._kernel_terms()
         if terms is None:
             sample = plan.sample(t)
@@ -963,6 +964,9 @@ _named = tuple.__new__
 
 #: NumPy's concatenate without its array-function dispatch (a Python call of its own)
 _concat = getattr(np.concatenate, "_implementation", np.concatenate)
+
+#: the layers' own methods, which the fused kernel of planning and eq. 7 stands for
+_PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)
