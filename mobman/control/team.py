@@ -44,13 +44,15 @@ from mobman.control.compensation import DynamicCompensation
 from mobman.control.compensation.steady import steady_platform_rate, steady_platform_speed
 from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
+from mobman.control.formation.controller import FormationCommand, compute_impl
 from mobman.control.governor import GovernorState, SafetyGovernor
 from mobman.control.kinematic.base import KinematicController, KinematicTask
 from mobman.control.kinematic.pinv import PseudoInverseController
 from mobman.control.kinematic.secondary import SecondaryObjectives
-from mobman.control.planning import FormationPlan
+from mobman.control.planning import FormationPlan, PlanSample
 from mobman.control.safety_filter import DEFAULT_MARGIN_M, FilterState, SafetyFilter
 from mobman.control.tip_over import TipOverEnvelope
+from mobman.control.trajectories import pose_rate_impl
 from mobman.errors import ControlError, FormationError, SimulationError
 from mobman.jit import jit
 from mobman.robots.model import MobileManipulator
@@ -265,19 +267,21 @@ class TeamController:
         self.n = len(robots)
         self.control_dt = float(control_dt)
         self._x = np.empty(3 * self.n)
+        self._P = self._x.reshape(self.n, 3)  # x as eq. 7's kernel reads it
+        self._signs = np.empty(self.n - 2, dtype=np.int64)  # eq. 7's handedness scratch
         # the kinematics pass's buffers: h of robot i is a view of x, J one (3, nv) per robot
         self._h = [self._x[3 * i : 3 * i + 3] for i in range(self.n)]
         self._J = [np.empty((3, rc.model.nv)) for rc in robots]
         self._kss: list[Any] = [None] * self.n
         # eq. 7's references for the kinematic layers: x_d and x_d_dot (3n,), robot i's rows
-        refs = np.empty((2, self.n, 3))
-        self._x_d, self._x_d_dot = refs[0].reshape(-1), refs[1].reshape(-1)
+        refs = self._refs = np.empty((2, self.n, 3))
         self._x_d_rows, self._x_d_dot_rows = list(refs[0]), list(refs[1])
         self._limits = [rc.model.velocity_limit for rc in robots]
         self._dims = [(rc.model.nq, rc.model.nv) for rc in robots]
         self._sizes = np.array(self._dims, dtype=np.int64).T.copy()  # (2, n): nq, nv
         self._nv_shapes = [(d[1],) for d in self._dims]
         self._shapes = ([(d[0],) for d in self._dims], self._nv_shapes)  # of q and v
+        self._qv_shapes = list(zip(*self._shapes, strict=True))  # per robot: q's and v's
         self._no_scans = (None,) * self.n
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
@@ -534,6 +538,22 @@ class TeamController:
                     a = out[i] = self._convert(a, n, name, i)
         return out
 
+    def _states(self, q: Any, v: Any) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """:meth:`_state` of ``q`` and ``v``: the common case (two lists of float64 arrays of
+        the robots' sizes) in one pass, else each checked (and converted) on its own.
+        """
+        n = self.n
+        if type(q) is list and type(v) is list and len(q) == n and len(v) == n:
+            nd = np.ndarray
+            # both have n entries (checked), so no strict zip
+            for a, b, (sq, sv) in zip(q, v, self._qv_shapes, strict=False):
+                if not (type(a) is nd and type(b) is nd and a.dtype is F64 and b.dtype is F64
+                        and a.shape == sq and b.shape == sv):
+                    break
+            else:
+                return q, v
+        return self._state(q, "q", 0), self._state(v, "v", 1)
+
     def _not_finite(self, qs: list[np.ndarray], vs: list[np.ndarray], i: int) -> None:
         for name, a in (("q", qs[i]), ("v", vs[i])):
             bad = np.flatnonzero(~np.isfinite(a))
@@ -606,8 +626,7 @@ class TeamController:
         """
         dt = self._time_step(t)
         t = float(t)
-        qs = self._state(q, "q", 0)
-        vs = self._state(v, "v", 1)
+        qs, vs = self._states(q, v)
         envelope = self.envelope
         # the team's state in one (n, nq_max) and one (n, nv_max) array
         if self._flat_q is not None:  # every robot's row is full: one copy each
@@ -630,9 +649,8 @@ class TeamController:
         clearance = self._observe(qs, readings)
         plan, gov, cmd = self.formation_reference(t, dt, x, clearance, None, qs)
         sigma = 1.0 if gov is None else gov.sigma
-        # every robot's end-effector reference as a row of the team's block (views made once)
-        self._x_d[:] = cmd.x_d
-        self._x_d_dot[:] = cmd.x_d_dot
+        # every robot's end-effector reference: a row of the team's block (views made once),
+        # which formation_reference filled
         x_d, x_d_dot = self._x_d_rows, self._x_d_dot_rows
         # from here on the layers' states advance: a failure below consumes this t
         self._t_prev = t
@@ -798,18 +816,20 @@ class TeamController:
         unfolding = acquiring and acq.unfolding
         gov = plan = None
         if self.governor is None:
+            if not acquiring:
+                plan, cmd = self._planned_formation(t - lag, 1.0, x)
+                return plan, gov, cmd
             if not unfolding:
-                plan = acq.sample(1.0, advance) if acquiring else self.plan.sample(t - lag)
+                plan = acq.sample(1.0, advance)
         else:
             gov = self.governor.update(t, dt, self._held_by_filter(clearance),
                                        self._filter_held)
-            if acquiring:
-                if not unfolding:
-                    plan = acq.sample(gov.sigma, advance)
-            else:
-                plan = self.plan.sample(max(gov.tau - lag, 0.0) if lag else gov.tau)
-                if gov.sigma != 1.0:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
-                    plan.r_d_dot[:] *= gov.sigma
+            if not acquiring:  # d/dt r_d(tau(t)) = r_d'(tau) sigma
+                plan, cmd = self._planned_formation(max(gov.tau - lag, 0.0) if lag else gov.tau,
+                                                    gov.sigma, x)
+                return plan, gov, cmd
+            if not unfolding:
+                plan = acq.sample(gov.sigma, advance)
         sigma = 1.0 if gov is None else gov.sigma
         if unfolding:  # turning a mirrored start over, in end-effector space
             fc = self.formation
@@ -822,7 +842,43 @@ class TeamController:
             cmd = self.formation.compute(plan.r_d, plan.r_d_dot, x)
             if acquiring:
                 acq.update(t, dt, cmd.r_tilde)
+        self._refs[0] = cmd.x_d.reshape(self.n, 3)
+        self._refs[1] = cmd.x_d_dot.reshape(self.n, 3)
         return plan, gov, cmd
+
+    def _planned_formation(self, t: float, scale: float, x: np.ndarray) -> tuple[Any, Any]:
+        """Planning at time ``t`` [s], its rates times ``scale`` (the governor's sigma), and
+        eq. 7 at the end-effector positions ``x``: ``(plan sample, formation command)``. For
+        a built-in plan whose trajectory is a line or the paper's with a constant shape, and
+        the built-in formation controller (neither patched), one kernel writes both into one
+        block; otherwise the layers are called one by one (the same numbers).
+        """
+        plan, fc = self.plan, self.formation
+        terms = None
+        if type(plan) is FormationPlan and "sample" not in plan.__dict__ and \
+                type(fc) is FormationController and "compute" not in fc.__dict__ and \
+                x is self._x and FormationPlan.sample is _PLAN_SAMPLE and \
+                FormationController.compute is _EQ7_COMPUTE:  # neither patched
+            terms = plan._kernel_terms()
+        if terms is None:
+            sample = plan.sample(t)
+            if scale != 1.0:
+                sample.r_d_dot[:] *= scale
+            cmd = fc.compute(sample.r_d, sample.r_d_dot, x)
+            self._refs[0] = cmd.x_d.reshape(self.n, 3)
+            self._refs[1] = cmd.x_d_dot.reshape(self.n, 3)
+            return sample, cmd
+        F = fc.formation
+        out = np.empty((7, F.n_vars))  # r_d, r_d_dot, then eq. 7's five rows
+        P, signs = self._P, self._signs
+        code = _plan_and_formation(terms[0], terms[1], float(t), float(scale), P, fc.k1,
+                                   fc.k2, F._kernel_ints, fc.jacobian_at == "actual",
+                                   fc.check_handedness, F.min_length, F.angle_margin, signs,
+                                   out, self._refs)
+        if code != 0:
+            fc._raise(code, out[0], P, signs)
+        return (_named(PlanSample, (out[0], out[1])),
+                _named(FormationCommand, (out[2], out[3], out[4], out[5], out[6])))
 
     def _begin_acquisition(self, t: float, x: np.ndarray,
                            qs: list[np.ndarray] | None = None,
@@ -927,6 +983,9 @@ _named = tuple.__new__
 
 #: NumPy's concatenate without its array-function dispatch (a Python call of its own)
 _concat = getattr(np.concatenate, "_implementation", np.concatenate)
+
+#: the layers' own methods, which the fused kernel of planning and eq. 7 stands for
+_PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)
@@ -1055,3 +1114,30 @@ def _check_rows(Q: np.ndarray, V: np.ndarray, sizes: np.ndarray, poses: np.ndarr
     if avoids:
         nearest_teammates_impl(poses[:, :2], poses[:, 2], radii, mates[0], mates[1], mates[2])
     return -1
+
+
+@jit
+def _plan_and_formation(rows, terms, t, scale, P, k1, k2, ints, jac_actual, check_hand, lmin,
+                        margin, signs, out, refs) -> int:
+    """:meth:`mobman.control.planning.FormationPlan.sample` at ``t`` [s] (the shape's ``rows``
+    and the trajectory's ``terms``, :meth:`~mobman.control.planning.FormationPlan._kernel_terms`)
+    into ``out[0]`` (r_d) and ``out[1]`` (r_d_dot, times ``scale``), then eq. 7
+    (:func:`mobman.control.formation.controller.compute_impl`) into ``out[2:]``; returns eq.
+    7's status; with it ``_OK``, x_d and x_d_dot into the rows of ``refs`` (2, n, 3) too.
+    """
+    r_d, r_d_dot = out[0], out[1]
+    r_d[:] = rows[0]
+    r_d_dot[:] = rows[1]
+    pose_rate_impl(terms, t, r_d, r_d_dot)
+    if scale != 1.0:
+        for i in range(r_d_dot.shape[0]):
+            r_d_dot[i] *= scale
+    code = compute_impl(P, r_d, r_d_dot, k1, k2, ints, jac_actual, check_hand, lmin, margin,
+                        signs, out[2:])
+    if code == 0:
+        n = refs.shape[1]
+        for i in range(n):
+            for c in range(3):
+                refs[0, i, c] = out[5, 3 * i + c]
+                refs[1, i, c] = out[6, 3 * i + c]
+    return code

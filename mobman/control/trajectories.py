@@ -24,6 +24,7 @@ import numpy as np
 from mobman._annotations import resolved_fields
 from mobman.checks import finite, finite_array, positive
 from mobman.errors import ScenarioError
+from mobman.jit import jit
 
 __all__ = [
     "CentroidSample",
@@ -78,8 +79,77 @@ class CentroidTrajectory(abc.ABC):
         """Pose [m, m, rad] and velocity [m/s, m/s, rad/s] at time t [s]."""
 
 
+def _numbers_of(obj: Any) -> np.ndarray:
+    """A trajectory's numbers as :func:`pose_rate_impl` reads them (made on first use): the
+    kind (0 the paper's, 1 a line), x0 [m], y0 [m], x_dot [m/s], then the paper's amplitude [m]
+    and angular frequency [rad/s] or a line's y_dot [m/s], then psi's settings: psi given
+    (1.0) or not (0.0), psi [rad], psi_offset [rad], heading_sign, min_speed [m/s],
+    rest_heading [rad].
+    """
+    a = obj.__dict__.get("_numbers")
+    if a is None:
+        a = obj.__dict__["_numbers"] = np.zeros(12)
+    return a
+
+
+class _Number:
+    """A trajectory's number kept in its numbers (:func:`_numbers_of`) at ``index``: reads a
+    float, takes a number.
+    """
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        if obj is None:
+            return self
+        return float(_numbers_of(obj)[self.index])
+
+    def __set__(self, obj: Any, value: float) -> None:
+        _numbers_of(obj)[self.index] = value
+
+
+class _Pair:
+    """Two consecutive numbers of a trajectory (:func:`_numbers_of`) from ``index`` as a (2,)
+    array (a view: written in place, it changes the trajectory).
+    """
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        if obj is None:
+            return self
+        return _numbers_of(obj)[self.index : self.index + 2]
+
+    def __set__(self, obj: Any, value: np.ndarray) -> None:
+        _numbers_of(obj)[self.index : self.index + 2] = value
+
+
+class _Psi:
+    """psi [rad] or None (from the heading), kept in a trajectory's numbers as a flag and a
+    value.
+    """
+
+    def __get__(self, obj: Any, owner: Any = None) -> Any:
+        if obj is None:
+            return self
+        a = _numbers_of(obj)
+        return None if a[6] == 0.0 else float(a[7])
+
+    def __set__(self, obj: Any, value: float | None) -> None:
+        a = _numbers_of(obj)
+        a[6], a[7] = (0.0, 0.0) if value is None else (1.0, value)
+
+
 class _HeadingPsi:
     """Orientation psi either constant or from the heading of the velocity (module doc)."""
+
+    psi = _Psi()
+    psi_offset = _Number(8)
+    heading_sign = _Number(9)
+    min_speed = _Number(10)
+    rest_heading = _Number(11)
 
     def _init_psi(
         self,
@@ -109,6 +179,38 @@ class _HeadingPsi:
         return self.psi_offset + self.heading_sign * gamma, self.heading_sign * gamma_dot
 
 
+@jit
+def pose_rate_impl(terms, t, pose, rate) -> None:
+    """:meth:`PaperTrajectory._pose_rate` (``terms[0]`` 0) or :meth:`LineTrajectory._pose_rate`
+    (1) at time ``t`` [s] from their numbers (:func:`_numbers_of`), in the same order of
+    operations: ``(x, y, psi)`` into ``pose[:3]``, their rates into ``rate[:3]``.
+    """
+    x0, y0, vx = terms[1], terms[2], terms[3]
+    if terms[0] == 0.0:  # the paper's: y = y0 + A cos(w t)
+        A, w = terms[4], terms[5]
+        c, s = math.cos(w * t), math.sin(w * t)
+        vy = -A * w * s
+        ax, ay = 0.0, -A * w * w * c
+        y = y0 + A * c
+    else:  # a line
+        vy = terms[4]
+        ax, ay = 0.0, 0.0
+        y = y0 + vy * t
+    if terms[6] != 0.0:  # psi given
+        psi, wpsi = terms[7], 0.0
+    else:  # _HeadingPsi._psi
+        v2 = vx * vx + vy * vy
+        if v2 >= terms[10] * terms[10]:
+            gamma = math.atan2(vy, vx)
+            gamma_dot = (vx * ay - vy * ax) / v2
+        else:
+            gamma = math.atan2(ay, ax) if ax * ax + ay * ay > 0.0 else terms[11]
+            gamma_dot = 0.0
+        psi, wpsi = terms[8] + terms[9] * gamma, terms[9] * gamma_dot
+    pose[0], pose[1], pose[2] = x0 + vx * t, y, psi
+    rate[0], rate[1], rate[2] = vx, vy, wpsi
+
+
 def _centroid(x: float, y: float, psi: float, vx: float, vy: float, wpsi: float) -> CentroidSample:
     return CentroidSample(np.array([x, y, psi]), np.array([vx, vy, wpsi]))
 
@@ -131,6 +233,12 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
 
     """
 
+    x_offset = _Number(1)
+    y_offset = _Number(2)
+    x_speed = _Number(3)
+    y_amplitude = _Number(4)
+    y_angular_frequency = _Number(5)
+
     def __init__(
         self,
         x_offset: float = 3.56,
@@ -142,6 +250,7 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
         heading_sign: float = 1.0,
         min_speed: float = 1e-9,
     ) -> None:
+        _numbers_of(self)[0] = 0.0  # the paper's kind
         self.x_offset = finite("trajectory.x_offset", x_offset)
         self.x_speed = finite("trajectory.x_speed", x_speed)
         self.y_offset = finite("trajectory.y_offset", y_offset)
@@ -176,6 +285,9 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
 
     """
 
+    start = _Pair(1)  # and y_dot after x_dot: velocity
+    velocity = _Pair(3)
+
     def __init__(
         self,
         start: Sequence[float],
@@ -184,6 +296,7 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
         psi_offset: float = math.pi / 2,
         heading_sign: float = -1.0,
     ) -> None:
+        _numbers_of(self)[0] = 1.0  # a line
         self.start = finite_array("trajectory.start", start, (2,))
         self.velocity = finite_array("trajectory.velocity", velocity, (2,))
         self._init_psi(psi, psi_offset, heading_sign, 1e-9, 0.0)
