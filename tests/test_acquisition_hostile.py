@@ -113,3 +113,30 @@ def test_random_hostile_starts_are_acquired_then_tracked(names, start, method, e
     print(f"\n| {', '.join(_name(nm) for nm in names)} | {_start(start)} | {law} | {plant} | "
           f"{s['acquisition_time_s']:.1f} | {gap:.3f} | {err['position_m']:.4f} m, "
           f"{err['angle_rad']:.4f} rad |")
+
+
+#: ten_robots' platforms, every one moved by (1.0, 3.5) m and turned to 1.2 rad
+TEN_TURNED = [(0.49, -0.06), (-0.86, 0.57), (-1.24, -0.70), (-2.34, 0.86), (-2.67, -0.53),
+              (-4.05, 0.92), (-4.85, -0.91), (-5.76, 0.72), (-6.97, -0.90), (-7.69, 0.78)]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the platforms keep the headings they arrived with: "
+                   "they crowd, and the governor crawls")
+def test_ten_robots_moved_and_turned_do_their_task_after_the_acquisition():
+    """ten_robots from a start 3.6 m away with every platform turned to 1.2 rad: acquired in
+    24.7 s without contact and tracked within 2 cm, but the unicycle and car-like platforms
+    reach their vertices with their start's headings, not those the line needs; their
+    footprints come within 0.054 m and the governor slows the trajectory for 28.7 s (79 % of
+    it reached, exit 6; ten_robots from its own start: 0.395 m, never slowed)."""
+    from mobman.experiments.scenario import load_scenario
+
+    sets = [f"robots.{i}.initial={{x={x + 1.0:.2f}, y={y + 3.5:.2f}, yaw=1.2}}"
+            for i, (x, y) in enumerate(TEN_TURNED)] + ["duration=150"]
+    sc = load_scenario("examples/ten_robots.toml", sets)
+    sim = build_simulation(sc)
+    res = sim.run()
+    s = summarize(sc, sim, res)
+    assert s["acquisition_time_s"] > 0.0 and not s["safety"]["collisions"]
+    assert s["task"]["max_error_after_transient"]["position_m"] < 0.05
+    assert s["task"]["completed"], s["task"]["reason"]
