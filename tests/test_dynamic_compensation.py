@@ -86,15 +86,20 @@ def test_envelope_center_is_the_gravity_reference_of_every_bundled_robot(name):
     robot = mobman.load_robot(name)
     gr = gravity_regressor(robot)
     assert gr.model is not robot.model and gr.model.nq == robot.nq - robot.nq_p
+    for center, G in _centers_and_gravity(robot, 7, 5):
+        np.testing.assert_allclose(center[robot.nv_p:], G[robot.nv_p:], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(center[: robot.nv_p], 0.0)
+
+
+def _centers_and_gravity(robot, seed: int, count: int):
+    """The envelope centre of a fixed-mode compensation and eq. 3's G (Pinocchio, through the
+    robot's dynamics) at ``count`` random configurations."""
     comp = DynamicCompensation(robot, "fixed", robot.parameters(), CompensationGains(), 0.01)
-    rng = np.random.default_rng(7)
-    for _ in range(5):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
         q = _random_configuration(robot, rng)
         comp.compute(q, np.zeros(robot.nv), np.zeros(robot.nv))
-        G = robot.dynamics(q, np.zeros(robot.nv)).G
-        np.testing.assert_allclose(comp.envelope_center[robot.nv_p:], G[robot.nv_p:],
-                                   rtol=1e-9, atol=1e-12)
-        np.testing.assert_array_equal(comp.envelope_center[: robot.nv_p], 0.0)
+        yield comp.envelope_center.copy(), robot.dynamics(q, np.zeros(robot.nv)).G
 
 
 def test_envelope_center_with_gravity_off_the_yaw_axis_uses_the_whole_model():
@@ -105,15 +110,9 @@ def test_envelope_center_with_gravity_off_the_yaw_axis_uses_the_whole_model():
     robot.model.gravity = pin.Motion(np.array([2.0, -1.0, -9.5]), np.zeros(3))
     gr = gravity_regressor(robot)
     assert gr.model is robot.model and gr.row0 == robot.nq_p
-    comp = DynamicCompensation(robot, "fixed", robot.parameters(), CompensationGains(), 0.01)
-    rng = np.random.default_rng(8)
-    for _ in range(3):
-        q = _random_configuration(robot, rng)
-        comp.compute(q, np.zeros(robot.nv), np.zeros(robot.nv))
-        G = robot.dynamics(q, np.zeros(robot.nv)).G
+    for center, G in _centers_and_gravity(robot, 8, 3):
         assert np.max(np.abs(G[robot.nv_p:])) > 0.01
-        np.testing.assert_allclose(comp.envelope_center[robot.nv_p:], G[robot.nv_p:],
-                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(center[robot.nv_p:], G[robot.nv_p:], rtol=1e-9, atol=1e-12)
 
 
 def test_no_windup_a_clipped_input_does_not_adapt():

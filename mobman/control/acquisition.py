@@ -96,6 +96,25 @@ def _min_jerk(s: float) -> tuple[float, float]:
 PATH_SAMPLES = 100
 
 
+def _path_points(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
+                 delta: np.ndarray, angles: np.ndarray, ps: list[float]) -> np.ndarray:
+    """The end-effectors' horizontal positions (len(ps), n, 2) [m] at the points
+    ``r0 + p delta`` of the move in structure variables, one per ``p`` of ``ps`` (angles
+    wrapped; ``inverse``: r -> x (3n,)).
+    """
+    out = []
+    for p in ps:
+        r = r0 + p * delta
+        r[angles] = wrap_angle(r[angles])
+        out.append(np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2])
+    return np.array(out)
+
+
+def _uniform() -> list[float]:
+    """``k / PATH_SAMPLES`` for k = 0 ... PATH_SAMPLES."""
+    return [k / PATH_SAMPLES for k in range(PATH_SAMPLES + 1)]
+
+
 def end_effector_path_m(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
                         delta: np.ndarray, angles: np.ndarray) -> float:
     """The largest ``|d x_i / d p|`` [m] of any end-effector i (horizontal) along the move
@@ -104,16 +123,8 @@ def end_effector_path_m(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndar
     cover at its fastest rate all along. Turning a long chain of prisms moves its far vertices
     by the angle times their lever arm, not by the angle.
     """
-    prev = None
-    fastest = 0.0
-    for k in range(PATH_SAMPLES + 1):
-        r = r0 + (k / PATH_SAMPLES) * delta
-        r[angles] = wrap_angle(r[angles])
-        x = np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2]
-        if prev is not None:
-            fastest = max(fastest, float(np.max(np.linalg.norm(x - prev, axis=1))))
-        prev = x
-    return fastest * PATH_SAMPLES
+    x = _path_points(inverse, r0, delta, angles, _uniform())
+    return float(np.max(np.linalg.norm(np.diff(x, axis=0), axis=2))) * PATH_SAMPLES
 
 
 def platform_speed_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
@@ -129,19 +140,11 @@ def platform_speed_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.nda
     Turning a long chain moves its far vertices by the angle times their lever arm.
     """
     reach = np.asarray(reach_m, dtype=float)
-    prev_x = prev_p = None
-    need = np.zeros_like(reach)
-    for k in range(PATH_SAMPLES + 1):
-        p, _ = _min_jerk(k / PATH_SAMPLES)
-        r = r0 + p * delta
-        r[angles] = wrap_angle(r[angles])
-        x = np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2]
-        if prev_x is not None:
-            turn = abs(float(delta[2])) * (p - prev_p)
-            np.maximum(need, (np.linalg.norm(x - prev_x, axis=1) + reach * turn)
-                       * PATH_SAMPLES, out=need)
-        prev_x, prev_p = x, p
-    return need
+    ps = [_min_jerk(s)[0] for s in _uniform()]
+    x = _path_points(inverse, r0, delta, angles, ps)
+    turn = abs(float(delta[2])) * np.diff(ps)  # the formation's turn over each chord [rad]
+    chords = np.linalg.norm(np.diff(x, axis=0), axis=2) + reach[None, :] * turn[:, None]
+    return np.max(chords * PATH_SAMPLES, axis=0, initial=0.0)
 
 
 def platform_turn_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndarray,
@@ -156,12 +159,7 @@ def platform_turn_needs(inverse: Callable[[np.ndarray], np.ndarray], r0: np.ndar
     end-effector moves slowly, is the arm's to take.
     """
     headings = np.asarray(headings_rad, dtype=float)
-    xs = []
-    for k in range(PATH_SAMPLES + 1):
-        r = r0 + (k / PATH_SAMPLES) * delta
-        r[angles] = wrap_angle(r[angles])
-        xs.append(np.asarray(inverse(r), dtype=float).reshape(-1, 3)[:, :2])
-    chords = np.diff(np.array(xs), axis=0)  # (PATH_SAMPLES, n, 2)
+    chords = np.diff(_path_points(inverse, r0, delta, angles, _uniform()), axis=0)
     need = np.zeros(headings.shape[0])
     for i in range(need.shape[0]):
         c = chords[:, i]

@@ -181,9 +181,10 @@ class _HeadingPsi:
 
 @jit
 def pose_rate_impl(terms, t, pose, rate) -> None:
-    """:meth:`PaperTrajectory._pose_rate` (``terms[0]`` 0) or :meth:`LineTrajectory._pose_rate`
-    (1) at time ``t`` [s] from their numbers (:func:`_numbers_of`), in the same order of
-    operations: ``(x, y, psi)`` into ``pose[:3]``, their rates into ``rate[:3]``.
+    """The pose and rates of a :class:`PaperTrajectory` (``terms[0]`` 0) or a
+    :class:`LineTrajectory` (1) at time ``t`` [s] from their numbers (:func:`_numbers_of`):
+    ``(x, y, psi)`` into ``pose[:3]``, their rates into ``rate[:3]`` (psi as
+    :meth:`_HeadingPsi._psi`).
     """
     x0, y0, vx = terms[1], terms[2], terms[3]
     if terms[0] == 0.0:  # the paper's: y = y0 + A cos(w t)
@@ -209,6 +210,13 @@ def pose_rate_impl(terms, t, pose, rate) -> None:
         psi, wpsi = terms[8] + terms[9] * gamma, terms[9] * gamma_dot
     pose[0], pose[1], pose[2] = x0 + vx * t, y, psi
     rate[0], rate[1], rate[2] = vx, vy, wpsi
+
+
+def _pose_rate_sample(traj: Any, t: float) -> CentroidSample:
+    """The sample at time ``t`` [s] of a trajectory :func:`pose_rate_impl` computes."""
+    pose, rate = np.empty(3), np.empty(3)
+    pose_rate_impl(_numbers_of(traj), float(t), pose, rate)
+    return CentroidSample(pose, rate)
 
 
 def _centroid(x: float, y: float, psi: float, vx: float, vy: float, wpsi: float) -> CentroidSample:
@@ -259,17 +267,8 @@ class PaperTrajectory(CentroidTrajectory, _HeadingPsi):
         self._init_psi(None, psi_offset, heading_sign, min_speed, 0.0)
 
     def sample(self, t: float) -> CentroidSample:
-        """Pose and velocity at time t [s]."""
-        return _centroid(*self._pose_rate(t))
-
-    def _pose_rate(self, t: float) -> tuple[float, float, float, float, float, float]:
-        """:meth:`sample`'s ``(x, y, psi, x_dot, y_dot, psi_dot)`` as numbers."""
-        w, A = self.y_angular_frequency, self.y_amplitude
-        c, s = math.cos(w * t), math.sin(w * t)
-        vy = -A * w * s
-        psi, wpsi = self._psi(self.x_speed, vy, 0.0, -A * w * w * c)
-        return (self.x_offset + self.x_speed * t, self.y_offset + A * c, psi, self.x_speed, vy,
-                wpsi)
+        """Pose and velocity at time t [s] (:func:`pose_rate_impl`)."""
+        return _pose_rate_sample(self, t)
 
 
 class LineTrajectory(CentroidTrajectory, _HeadingPsi):
@@ -306,14 +305,8 @@ class LineTrajectory(CentroidTrajectory, _HeadingPsi):
             )
 
     def sample(self, t: float) -> CentroidSample:
-        """Pose and velocity at time t [s]."""
-        return _centroid(*self._pose_rate(t))
-
-    def _pose_rate(self, t: float) -> tuple[float, float, float, float, float, float]:
-        """:meth:`sample`'s ``(x, y, psi, x_dot, y_dot, psi_dot)`` as numbers."""
-        vx, vy = self.velocity.tolist()
-        psi, wpsi = self._psi(vx, vy, 0.0, 0.0)
-        return self.start[0] + vx * t, self.start[1] + vy * t, psi, vx, vy, wpsi
+        """Pose and velocity at time t [s] (:func:`pose_rate_impl`)."""
+        return _pose_rate_sample(self, t)
 
 
 class CircleTrajectory(CentroidTrajectory, _HeadingPsi):

@@ -255,9 +255,8 @@ def check_scenario_feasibility(
     z_hi = np.full(n, -np.inf)
     speed_limits = [_max_planar_speed(r) for r in robots]
     r_all, r_dot_all = _plan_rows(plan, grid, formation.n_vars)
-    bad = _invalid_rows(formation, r_all)
-    if bad.any():  # the first degenerate formation, named by its field
-        k = int(np.argmax(bad))
+    k = _first_invalid_row(formation, r_all)
+    if k >= 0:  # the first degenerate formation, named by its field
         _check_shape(formation, float(grid[k]), r_all[k], source)
     x_all, x_dot_all = _eq5(formation, r_all, r_dot_all)
     np.minimum(z_lo, r_all[:, z_idx].min(axis=0), out=z_lo)
@@ -663,17 +662,18 @@ def _plan_rows(plan: FormationPlan, grid: np.ndarray, n_vars: int
     return r, r_dot
 
 
-def _invalid_rows(formation: Formation, r: np.ndarray) -> np.ndarray:
-    """Which rows of ``r`` :meth:`Formation.validate` rejects (not finite, a side length not
-    above ``min_length``, an angle outside ``(angle_margin, pi - angle_margin)``).
+def _first_invalid_row(formation: Formation, r: np.ndarray) -> int:
+    """The first row of ``r`` :meth:`Formation.validate` rejects (its compiled check,
+    :func:`~mobman.control.formation.kinematics.shape_violation`), or -1.
     """
-    lengths = r[:, list(formation._length_idx)]
-    betas = r[:, list(formation._beta_idx)]
-    margin = formation.angle_margin
-    with np.errstate(invalid="ignore"):
-        ok = (np.isfinite(r).all(axis=1) & (lengths > formation.min_length).all(axis=1)
-              & ((betas > margin) & (betas < math.pi - margin)).all(axis=1))
-    return ~ok
+    from mobman.control.formation.kinematics import shape_violation
+
+    args = (formation._length_arr, formation._beta_arr, formation.min_length,
+            formation.angle_margin)
+    for k in range(r.shape[0]):
+        if shape_violation(r[k], *args) >= 0:
+            return k
+    return -1
 
 
 def _eq5(formation: Formation, r: np.ndarray, r_dot: np.ndarray
@@ -700,7 +700,7 @@ def _eq5(formation: Formation, r: np.ndarray, r_dot: np.ndarray
 
 
 def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) -> PlanSamples:
-    """:class:`PlanSamples` at the times ``grid``: every ``r_d`` checked at once (finite, a
+    """:class:`PlanSamples` at the times ``grid``: every ``r_d`` checked (finite, a
     non-degenerate formation: :meth:`Formation.validate` names the first that is not), then
     eq. 5's kernels per sample.
 
@@ -709,9 +709,9 @@ def plan_samples(plan: FormationPlan, formation: Formation, grid: np.ndarray) ->
 
     """
     r, r_dot = _plan_rows(plan, grid, formation.n_vars)
-    bad = _invalid_rows(formation, r)
-    if bad.any():
-        formation.validate(r[int(np.argmax(bad))])
+    k = _first_invalid_row(formation, r)
+    if k >= 0:
+        formation.validate(r[k])
     x, x_dot = _eq5(formation, r, r_dot)
     return PlanSamples(grid, r, r_dot, x, x_dot)
 
@@ -975,11 +975,10 @@ def steady_platforms(
     return SteadyPlatforms(grid, xy, heading, speed, omega, steer, rate, ee_v, e)
 
 
-def _min_max_ratio(c: np.ndarray, d: np.ndarray, lim: np.ndarray) -> float:
-    """``min over l of max_a |c_a + l d_a| / lim_a`` (convex, piecewise linear in l): the
-    minimum is at a crossing of two of the lines or at a zero of one.
+def _min_max_line(a: np.ndarray, b: np.ndarray) -> float:
+    """``min over l of max_i |a_i + l b_i|`` (convex, piecewise linear in l): the minimum is
+    at a crossing of two of the lines or at a zero of one.
     """
-    a, b = c / lim, d / lim
     cand = [0.0]
     nz = np.abs(b) > 1e-12
     cand.extend((-a[nz] / b[nz]).tolist())
@@ -1053,7 +1052,7 @@ def _min_max_affine(a: np.ndarray, D: np.ndarray) -> float:
     if k == 0:
         return float(np.max(np.abs(a)))
     if k == 1:
-        return _min_max_ratio(a, D[:, 0], np.ones_like(a))
+        return _min_max_line(a, D[:, 0])
     if k == 2:
         # planes t - s (a + D z) >= 0 for s = +-1: rows (s D, -1) (z, t) = -s a at a vertex
         rows = np.vstack((np.hstack((D, -np.ones((a.size, 1)))),
