@@ -265,7 +265,13 @@ def _output(out: np.ndarray | None, n: int) -> np.ndarray:
 def primary_velocity_impl(h, h_d, h_d_dot, K, L_K, out) -> None:
     """Kernel of :func:`primary_velocity` (no checks)."""
     for i in range(3):
-        out[i] = h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
+        out[i] = primary_entry_impl(h, h_d, h_d_dot, K, L_K, i)
+
+
+@jit
+def primary_entry_impl(h, h_d, h_d_dot, K, L_K, i) -> float:
+    """Entry i of eq. 13's primary term ``h_d_dot + L_K tanh(L_K^-1 K (h_d - h))``."""
+    return h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
 
 
 @jit

@@ -14,8 +14,6 @@ every bound is eq. 13's, bitwise.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from mobman.checks import F64, kernel_vector, real_positive
@@ -26,6 +24,7 @@ from mobman.control.kinematic.base import (
     PlatformConstraint,
     damping_lambda2,
     kernel_task,
+    primary_entry_impl,
     secondary_velocity_impl,
 )
 from mobman.control.kinematic.joint_limits import (
@@ -54,18 +53,26 @@ def adjugate3_sym(A: np.ndarray, adj: np.ndarray) -> float:
     """Adjugate of the symmetric 3x3 matrix A (its upper triangle read) into adj; returns
     det(A), so that ``A^-1 = adj / det``.
     """
-    a, b, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 1], A[1, 2], A[2, 2]
-    c00 = d * f - e * e
-    c01 = c * e - b * f
-    c02 = b * e - c * d
+    c00, c01, c02, c11, c12, c22, det = _adjugate_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1],
+                                                       A[1, 2], A[2, 2])
     adj[0, 0] = c00
     adj[0, 1] = adj[1, 0] = c01
     adj[0, 2] = adj[2, 0] = c02
-    adj[1, 1] = a * f - c * c
-    adj[1, 2] = adj[2, 1] = b * c - a * e
-    adj[2, 2] = a * d - b * b
-    return a * c00 + b * c01 + c * c02
+    adj[1, 1] = c11
+    adj[1, 2] = adj[2, 1] = c12
+    adj[2, 2] = c22
+    return det
+
+
+@jit
+def _adjugate_sym3(a, b, c, d, e, f):
+    """The adjugate's upper triangle ``(c00, c01, c02, c11, c12, c22)`` and the determinant of
+    the symmetric 3x3 ``[[a, b, c], [b, d, e], [c, e, f]]``, in scalars.
+    """
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    return c00, c01, c02, a * f - c * c, b * c - a * e, a * d - b * b, a * c00 + b * c01 + c * c02
 
 
 class PseudoInverseController(KinematicController):
@@ -211,9 +218,9 @@ def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping
     nv = J.shape[1]
     secondary_velocity_impl(Lam, D, L_D, v_c)  # the secondary term s, in v_c
     # r = p - J s and the upper triangle of A = J W^-1 J^T in scalars (no temporary arrays)
-    r0 = _primary_entry(h, h_d, h_d_dot, K, L_K, 0) - _dot_row(J, 0, v_c)
-    r1 = _primary_entry(h, h_d, h_d_dot, K, L_K, 1) - _dot_row(J, 1, v_c)
-    r2 = _primary_entry(h, h_d, h_d_dot, K, L_K, 2) - _dot_row(J, 2, v_c)
+    r0 = primary_entry_impl(h, h_d, h_d_dot, K, L_K, 0) - _dot_row(J, 0, v_c)
+    r1 = primary_entry_impl(h, h_d, h_d_dot, K, L_K, 1) - _dot_row(J, 1, v_c)
+    r2 = primary_entry_impl(h, h_d, h_d_dot, K, L_K, 2) - _dot_row(J, 2, v_c)
     a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     for a in range(nv):
         j0, j1, j2, wa = J[0, a], J[1, a], J[2, a], Winv[a]
@@ -230,14 +237,6 @@ def _eq13(J, h, w, h_d, h_d_dot, Lam, K, L_K, D, L_D, Winv, w_threshold, damping
 
 
 @jit
-def _primary_entry(h, h_d, h_d_dot, K, L_K, i) -> float:
-    """Entry i of ``p = h_d_dot + L_K tanh(L_K^-1 K (h_d - h))`` (as
-    :func:`mobman.control.kinematic.base.primary_velocity_impl` computes it).
-    """
-    return h_d_dot[i] + L_K[i] * math.tanh(K[i] * (h_d[i] - h[i]) / L_K[i])
-
-
-@jit
 def _dot_row(J, i, x) -> float:
     """``J[i] . x``, summed in order."""
     acc = 0.0
@@ -249,14 +248,8 @@ def _dot_row(J, i, x) -> float:
 @jit
 def _solve_sym3(a, b, c, d, e, f, r0, r1, r2):
     """``y = A^-1 r`` for the symmetric 3x3 ``A = [[a, b, c], [b, d, e], [c, e, f]]`` by its
-    adjugate (as :func:`adjugate3_sym`), in scalars.
+    adjugate (:func:`_adjugate_sym3`), in scalars.
     """
-    c00 = d * f - e * e
-    c01 = c * e - b * f
-    c02 = b * e - c * d
-    c11 = a * f - c * c
-    c12 = b * c - a * e
-    c22 = a * d - b * b
-    det = a * c00 + b * c01 + c * c02
+    c00, c01, c02, c11, c12, c22, det = _adjugate_sym3(a, b, c, d, e, f)
     return ((c00 * r0 + c01 * r1 + c02 * r2) / det, (c01 * r0 + c11 * r1 + c12 * r2) / det,
             (c02 * r0 + c12 * r1 + c22 * r2) / det)
