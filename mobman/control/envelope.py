@@ -192,6 +192,8 @@ class EnvelopeSupervisor:
         self.VC = np.zeros((n, nv_max))
         self.at_bound = self._ints[8 + 2 * n : 8 + 3 * n]
         self.nonfinite = self._ints[8 + 3 * n :]  # 1: non-finite
+        #: :attr:`at_bound` and then :attr:`nonfinite`, one block (2n,)
+        self.flags = self._ints[8 + 2 * n :]
         #: row i of Q, V, VC as robot i's (nq,) and (nv,) views
         self.q_rows = [self.Q[i, : nqs[i]] for i in range(n)]
         self.v_rows = [self.V[i, : nvs[i]] for i in range(n)]

@@ -666,75 +666,81 @@ class TeamController:
         append_fb, append_vc = fallbacks.append, v_cs.append
         nd, comp_shapes = np.ndarray, self._nv_shapes
         in_rows = True
-        for i, rc in enumerate(robots):
+        for rc, ks, q_i, v_i, h_d, h_d_dot, shape in zip(robots, kss, qs, vs, x_d, x_d_dot,
+                                                         comp_shapes, strict=False):
             append_fb(rc.kinematic.fallbacks)
-            v_c = kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
+            v_c = kinematic_command(rc, ks, q_i, v_i, h_d, h_d_dot, sigma, dt)
             append_vc(v_c)
-            if in_rows and not (type(v_c) is nd and v_c.dtype is F64
-                                and v_c.shape == comp_shapes[i]):
+            if in_rows and not (type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape):
                 in_rows = False
         t_kin = clock() - t0
-        vc_rows, at_bound, nonfinite = envelope.vc_rows, envelope.at_bound, envelope.nonfinite
         v_kin = v_cs
         if in_rows:
             if self._flat_q is not None:
                 _concat(v_cs, out=self._flat_vc)
             else:
-                for i, v_c in enumerate(v_cs):
-                    vc_rows[i][:] = v_c
+                for row, v_c in zip(envelope.vc_rows, v_cs, strict=False):
+                    row[:] = v_c
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
+        tip = self.tip_over
         if self.safety_filter is not None:
             t0 = clock()
-            self.tip_over.update(qs, vs, dt)
-            braking, speed = self.tip_over.braking, self.tip_over.speed_range
+            tip.update(qs, vs, dt)
             if in_rows:
                 v_cs, filt = self.safety_filter.filter_team(envelope.Q, envelope.V,
-                                                            envelope.VC, v_cs, braking,
-                                                            dt=dt, speed=speed)
+                                                            envelope.VC, v_cs, tip.braking,
+                                                            dt=dt, speed=tip.speed_range)
             else:
-                v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=braking, dt=dt,
-                                                      speed=speed)
+                v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=tip.braking,
+                                                      dt=dt, speed=tip.speed_range)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
-        v_cs = self.tip_over.apply(qs, vs, v_cs, dt)
+        v_cs = tip.apply(qs, vs, v_cs, dt)
         v_refs, diags, bounds, fresh = [], [], [], []
-        clear = clearance.tolist()
         append_ref, append_diag = v_refs.append, diags.append
         append_bound, append_fresh = bounds.append, fresh.append
+        av_nearest = PlatformAvoidance.nearest is _AV_NEAREST  # the property not patched
         t0 = clock()
-        for i, rc in enumerate(robots):  # the dynamic compensation of every robot
-            v_c = v_cs[i]
+        # the dynamic compensation of every robot, and its diagnostics
+        for i, (rc, v_c, q_i, v_i, shape, fb0, clear) in enumerate(zip(
+                robots, v_cs, qs, vs, comp_shapes, fallbacks, clearance.tolist(), strict=False)):
             comp = rc.compensation
             gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
             built_in = type(comp) is DynamicCompensation
             kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
             if built_in and dt == comp.dt and (kept or (
-                    type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i])) \
+                    type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape)) \
                     and "compute" not in comp.__dict__:  # the built-in layer, not patched
-                v_ref = comp._step(qs[i], vs[i], v_c, dt, comp._alpha, np.empty(comp_shapes[i]))
+                v_ref = comp._step(q_i, v_i, v_c, dt, comp._alpha, np.empty(shape))
+                ratio = float(comp._stats[2])
             else:  # a command the safety filter rebuilt, another period or another layer
-                v_ref = comp.compute(qs[i], vs[i], v_c, dt)
-            ratio = float(comp._stats[2]) if built_in else comp.envelope_ratio
+                v_ref = comp.compute(q_i, v_i, v_c, dt)
+                ratio = float(comp._stats[2]) if built_in else comp.envelope_ratio
             if not math.isfinite(ratio):
                 raise SimulationError(
                     f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
                 )
             append_ref(v_ref)
             if not kept:  # changed by a filter, or not in a row yet
-                vc_rows[i][:] = v_c
+                envelope.vc_rows[i][:] = v_c
             append_bound(comp.at_bound)
             append_fresh(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
-            av, fb, gs, ss = rc.avoidance, rc.kinematic.fallbacks, comp.guarded_steps, \
-                comp.saturated_steps
-            append_diag(_named(RobotDiagnostics, (
-                fb != fallbacks[i], fb, gs != gs0, gs, ratio,
-                None if av is None else av.nearest, clear[i], ss != ss0, ss,
-            )))
+            av = rc.avoidance
+            if av is None:
+                near = None
+            elif av_nearest and type(av) is PlatformAvoidance:
+                near = av._last
+                if near is not None:
+                    near = (near[0], near[1])
+            else:
+                near = av.nearest
+            fb, gs, ss = rc.kinematic.fallbacks, comp.guarded_steps, comp.saturated_steps
+            append_diag(_named(RobotDiagnostics, (fb != fb0, fb, gs != gs0, gs, ratio, near,
+                                                  clear, ss != ss0, ss)))
         t_comp = clock() - t0
-        at_bound[: self.n] = bounds
-        nonfinite[: self.n] = fresh
+        envelope.flags[:] = bounds + fresh  # the estimates at a bound, the non-finite flags
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
@@ -986,6 +992,9 @@ _concat = getattr(np.concatenate, "_implementation", np.concatenate)
 
 #: the layers' own methods, which the fused kernel of planning and eq. 7 stands for
 _PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
+
+#: the avoidance's reading of its nearest laser return, which the step reads directly
+_AV_NEAREST = PlatformAvoidance.nearest
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)
