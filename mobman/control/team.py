@@ -684,14 +684,9 @@ class TeamController:
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
         tip = self.tip_over
-        # without car-like platforms the tip-over bounds leave every command alone
-        tipping = bool(tip.robots) or type(tip) is not TipOverEnvelope or \
-            "update" in tip.__dict__ or "apply" in tip.__dict__ or \
-            TipOverEnvelope.update is not _TIP_UPDATE or TipOverEnvelope.apply is not _TIP_APPLY
         if self.safety_filter is not None:
             t0 = clock()
-            if tipping:
-                tip.update(qs, vs, dt)
+            tip.update(qs, vs, dt)
             if in_rows:
                 v_cs, filt = self.safety_filter.filter_team(envelope.Q, envelope.V,
                                                             envelope.VC, v_cs, tip.braking,
@@ -702,8 +697,7 @@ class TeamController:
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
-        if tipping:
-            v_cs = tip.apply(qs, vs, v_cs, dt)
+        v_cs = tip.apply(qs, vs, v_cs, dt)
         v_refs, diags, bounds, fresh = [], [], [], []
         append_ref, append_diag = v_refs.append, diags.append
         append_bound, append_fresh = bounds.append, fresh.append
@@ -958,26 +952,9 @@ class TeamController:
         # the step's check of its inputs found every robot's nearest team-mate
         index, gap, angle = self._mates.tolist()
         robots = self.robots
-        held = PlatformAvoidance.observe is _AV_OBSERVE  # the built-in observe, not patched
-        for i in self._avoiding:
-            av = robots[i].avoidance
-            reading = readings[i]
-            if reading is None and held and type(av) is PlatformAvoidance \
-                    and "observe" not in av.__dict__:
-                # observe(None, team-mate) without its call: the last scan held, the team-mate
-                # (index, gap, angle) taken, the clearance the smaller of the two
-                g = gap[i]
-                av._mate = (g, angle[i])
-                last = av._last
-                c, source = math.inf, None
-                if last is not None and last[0] < last[2]:
-                    c, source = last[0] - av._radius, "laser"
-                if g < c:
-                    c, source = g, ("teammate", int(index[i]))
-                av.clearance_source = source
-                clearance[i] = c
-            else:  # (index, gap, angle) as a Teammate, without its constructor
-                clearance[i] = av.observe(reading, (int(index[i]), gap[i], angle[i]))
+        for i in self._avoiding:  # (index, gap, angle) as a Teammate, without its constructor
+            clearance[i] = robots[i].avoidance.observe(readings[i],
+                                                       (int(index[i]), gap[i], angle[i]))
         return clearance
 
 
@@ -991,14 +968,12 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     reference ``x_d`` (3,) [m], ``x_d_dot`` (3,) [m/s]; returns the command v_c (nv,).
     """
     av, kin, sec = rc.avoidance, rc.kinematic, rc.secondary
-    if av is None or (type(av) is PlatformAvoidance and "update" not in av.__dict__
-                      and PlatformAvoidance.update is _AV_UPDATE
-                      and av._idle(kin.uses_constraints)):
-        lam_p, cons = None, ()  # nothing to avoid, or update() would give (None, ())
-    else:  # what avoidance.observe gave it
+    if av is not None:  # what avoidance.observe gave it
         lam_p, cons = av.update(None, q, v, dt, constraints=kin.uses_constraints)
         if lam_p is not None and sigma == 0.0:
             lam_p[1:] = 0.0  # stopped: braking only, no turning in place
+    else:
+        lam_p, cons = None, ()
     if (type(kin) is PseudoInverseController and type(sec) is SecondaryObjectives
             and "compute" not in kin.__dict__ and "compute" not in sec.__dict__
             and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
@@ -1018,12 +993,8 @@ _concat = getattr(np.concatenate, "_implementation", np.concatenate)
 #: the layers' own methods, which the fused kernel of planning and eq. 7 stands for
 _PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
 
-#: the avoidance's methods the step stands for when they are not patched: the reading of its
-#: nearest laser return, its readings without a new scan, its update while it pushes nothing
-_AV_NEAREST, _AV_OBSERVE = PlatformAvoidance.nearest, PlatformAvoidance.observe
-_AV_UPDATE = PlatformAvoidance.update
-#: the tip-over bounds' methods, which the step skips without car-like platforms
-_TIP_UPDATE, _TIP_APPLY = TipOverEnvelope.update, TipOverEnvelope.apply
+#: the avoidance's reading of its nearest laser return, which the step reads directly
+_AV_NEAREST = PlatformAvoidance.nearest
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)

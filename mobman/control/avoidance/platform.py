@@ -437,22 +437,6 @@ class PlatformAvoidance:
         )
         return lam, cons
 
-    def _idle(self, constraints: bool) -> bool:
-        """Whether :meth:`update` without new readings (``scan`` and ``teammate`` None) would
-        return ``(None, ())`` and change nothing: no laser return yet and no team-mate, or,
-        without ``constraints``, no filter or a team-mate at least ``teammate_gap`` away with
-        the filter at rest.
-        """
-        if self._last is not None:
-            return False
-        mate = self._mate
-        if mate is None:
-            return True
-        if constraints:
-            return False
-        rep = self.repulsion
-        return rep is None or (not mate[0] < self.teammate_gap and rep.filter.at_rest)
-
     def _laser_sees(self, angle: float) -> bool:
         """Whether the last scan's beams span the bearing ``angle`` [rad]."""
         span = self._span
