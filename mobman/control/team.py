@@ -30,6 +30,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MethodType
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -666,12 +667,12 @@ class TeamController:
         append_fb, append_vc = fallbacks.append, v_cs.append
         nd, comp_shapes = np.ndarray, self._nv_shapes
         in_rows = True
-        for rc, ks, q_i, v_i, h_d, h_d_dot, shape in zip(robots, kss, qs, vs, x_d, x_d_dot,
-                                                         comp_shapes, strict=False):
+        for i, rc in enumerate(robots):
             append_fb(rc.kinematic.fallbacks)
-            v_c = kinematic_command(rc, ks, q_i, v_i, h_d, h_d_dot, sigma, dt)
+            v_c = kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
             append_vc(v_c)
-            if in_rows and not (type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape):
+            if in_rows and not (type(v_c) is nd and v_c.dtype is F64
+                                and v_c.shape == comp_shapes[i]):
                 in_rows = False
         t_kin = clock() - t0
         v_kin = v_cs
@@ -704,15 +705,17 @@ class TeamController:
         av_nearest = PlatformAvoidance.nearest is _AV_NEAREST  # the property not patched
         t0 = clock()
         # the dynamic compensation of every robot, and its diagnostics
-        for i, (rc, v_c, q_i, v_i, shape, fb0, clear) in enumerate(zip(
-                robots, v_cs, qs, vs, comp_shapes, fallbacks, clearance.tolist(), strict=False)):
+        clear = clearance.tolist()
+        for i, rc in enumerate(robots):
+            v_c, q_i, v_i, shape = v_cs[i], qs[i], vs[i], comp_shapes[i]
             comp = rc.compensation
             gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
             built_in = type(comp) is DynamicCompensation
             kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
             if built_in and dt == comp.dt and (kept or (
                     type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape)) \
-                    and "compute" not in comp.__dict__:  # the built-in layer, not patched
+                    and type(m := comp.compute) is MethodType and m.__func__ is _DC_COMPUTE \
+                    and m.__self__ is comp:  # the built-in layer, not patched (_own)
                 v_ref = comp._step(q_i, v_i, v_c, dt, comp._alpha, np.empty(shape))
                 ratio = float(comp._stats[2])
             else:  # a command the safety filter rebuilt, another period or another layer
@@ -737,8 +740,8 @@ class TeamController:
             else:
                 near = av.nearest
             fb, gs, ss = rc.kinematic.fallbacks, comp.guarded_steps, comp.saturated_steps
-            append_diag(_named(RobotDiagnostics, (fb != fb0, fb, gs != gs0, gs, ratio, near,
-                                                  clear, ss != ss0, ss)))
+            append_diag(_named(RobotDiagnostics, (fb != fallbacks[i], fb, gs != gs0, gs, ratio,
+                                                  near, clear[i], ss != ss0, ss)))
         t_comp = clock() - t0
         envelope.flags[:] = bounds + fresh  # the estimates at a bound, the non-finite flags
         lt = self.layer_time_s
@@ -861,10 +864,9 @@ class TeamController:
         """
         plan, fc = self.plan, self.formation
         terms = None
-        if type(plan) is FormationPlan and "sample" not in plan.__dict__ and \
-                type(fc) is FormationController and "compute" not in fc.__dict__ and \
-                x is self._x and FormationPlan.sample is _PLAN_SAMPLE and \
-                FormationController.compute is _EQ7_COMPUTE:  # neither patched
+        if type(plan) is FormationPlan and type(fc) is FormationController and x is self._x \
+                and _own(plan, plan.sample, _PLAN_SAMPLE) \
+                and _own(fc, fc.compute, _EQ7_COMPUTE):  # neither patched
             terms = plan._kernel_terms()
         if terms is None:
             sample = plan.sample(t)
@@ -975,7 +977,9 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     else:
         lam_p, cons = None, ()
     if (type(kin) is PseudoInverseController and type(sec) is SecondaryObjectives
-            and "compute" not in kin.__dict__ and "compute" not in sec.__dict__
+            and type(m := kin.compute) is MethodType and m.__func__ is _PINV_COMPUTE
+            and m.__self__ is kin and type(m := sec.compute) is MethodType
+            and m.__func__ is _SEC_COMPUTE and m.__self__ is sec  # not patched (_own)
             and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
         return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d,
                                       _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
@@ -990,8 +994,20 @@ _named = tuple.__new__
 #: NumPy's concatenate without its array-function dispatch (a Python call of its own)
 _concat = getattr(np.concatenate, "_implementation", np.concatenate)
 
-#: the layers' own methods, which the fused kernel of planning and eq. 7 stands for
+#: the layers' own methods, which the step's fused paths stand for: planning and eq. 7 (one
+#: kernel), eq. 18 and eq. 13 (one kernel), the compensation's step without its checks
 _PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
+_PINV_COMPUTE, _SEC_COMPUTE = PseudoInverseController.compute, SecondaryObjectives.compute
+_DC_COMPUTE = DynamicCompensation.compute
+
+
+def _own(layer: Any, method: Any, func: Any) -> bool:
+    """Whether ``method`` (what ``layer.name`` gives) is ``func`` bound to ``layer``: the
+    layer's method neither replaced on the instance nor on its class. (Reading the
+    instance's ``__dict__`` instead would turn every later attribute access of the layer
+    into the interpreter's slow lookup.)
+    """
+    return type(method) is MethodType and method.__func__ is func and method.__self__ is layer
 
 #: the avoidance's reading of its nearest laser return, which the step reads directly
 _AV_NEAREST = PlatformAvoidance.nearest
