@@ -339,3 +339,63 @@ def test_planning_and_eq7_in_one_kernel_are_the_layers_one_by_one(case, scale) -
     finally:
         cls.sample = own
     assert calls[-1] == 2.0
+
+
+def _replayed(team, ts, qs, vs, steps: int) -> list:
+    team.reset()
+    return [team.step(ts[k], qs[k], vs[k]) for k in range(steps)]
+
+
+@pytest.mark.parametrize("where", ["instance", "class"])
+def test_patched_layers_are_called_and_give_the_fused_paths_numbers(where, monkeypatch):
+    """Every layer the step fuses (planning and eq. 7, eq. 18 and eq. 13, the compensation's
+    step) is called as a layer once its method is replaced, on the instance or on its class;
+    a replacement that passes through gives the fused paths' numbers bit for bit.
+    """
+    from mobman.control.compensation import DynamicCompensation
+    from mobman.control.formation import FormationController
+    from mobman.control.kinematic.pinv import PseudoInverseController
+    from mobman.control.planning import FormationPlan
+    from mobman.experiments.bench_layers import recorded_team
+
+    team, ts, qs, vs = recorded_team(3, 40)
+    steps = 30
+    fused = _replayed(team, ts, qs, vs, steps)
+    calls: dict[str, int] = {}
+
+    def through(name, method):
+        def wrapper(*args, **kwargs):
+            calls[name] = calls.get(name, 0) + 1
+            return method(*args, **kwargs)
+        return wrapper
+
+    layers = [("plan", team.plan, FormationPlan, "sample"),
+              ("eq7", team.formation, FormationController, "compute")]
+    for i, rc in enumerate(team.robots):
+        layers += [(f"eq13-{i}", rc.kinematic, PseudoInverseController, "compute"),
+                   (f"eq18-{i}", rc.secondary, SecondaryObjectives, "compute"),
+                   (f"eq20-{i}", rc.compensation, DynamicCompensation, "compute")]
+    if where == "instance":
+        for name, obj, _, attr in layers:
+            monkeypatch.setattr(obj, attr, through(name, getattr(obj, attr)))
+    else:
+        for name, _, cls, attr in {(n.split("-")[0], None, c, a): 0
+                                   for n, _, c, a in layers}:
+            original = getattr(cls, attr)
+            monkeypatch.setattr(cls, attr, lambda self, *a, _f=original, _n=name, **k: (
+                calls.__setitem__(_n, calls.get(_n, 0) + 1), _f(self, *a, **k))[1])
+    layered = _replayed(team, ts, qs, vs, steps)
+    monkeypatch.undo()
+    expect = {name: steps for name, *_ in layers} if where == "instance" else \
+        {"plan": steps, "eq7": steps, "eq13": 3 * steps, "eq18": 3 * steps, "eq20": 3 * steps}
+    # every step calls each layer (planning once more: the acquisition's start samples it)
+    assert calls.keys() == expect.keys()
+    assert all(calls[k] == v for k, v in expect.items() if k != "plan")
+    assert calls["plan"] >= steps
+    for a, b in zip(fused, layered, strict=True):
+        for field in ("x", "x_d", "x_d_dot", "r", "r_d", "r_d_dot", "r_tilde"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), field
+        for u, w in zip(a.v_ref + a.v_c, b.v_ref + b.v_c, strict=True):
+            assert np.array_equal(u, w)
+        assert a.robots == b.robots and a.governor == b.governor
+        assert a.envelope == b.envelope and a.safety_filter == b.safety_filter
