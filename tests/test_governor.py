@@ -224,3 +224,18 @@ def test_a_held_team_names_what_holds_it_not_a_step_when_the_way_cleared():
     while s.sigma < STALLED_SIGMA:  # resumed: this step's nearest again
         s = g.update(g.tau + 0.01, 0.01, np.array([0.5, 0.7, 0.9]))
     assert (s.robot, s.clearance, s.filter_held) == (0, 0.5, False)
+
+
+def test_the_nearest_robot_is_numpy_argmin_first_smallest():
+    """The governor's nearest robot and clearance are NumPy's ``argmin`` (its first smallest,
+    a NaN first of all) on ties, infinities, signed zeros and NaN.
+    """
+    rng = np.random.default_rng(5)
+    pool = [0.0, -0.0, 0.3, 0.3, 1.5, math.inf, -math.inf, math.nan]
+    for _ in range(400):
+        c = rng.choice(pool, size=int(rng.integers(3, 7)))
+        state = SafetyGovernor(slow_distance=1.0, stop_distance=0.2).update(0.0, 0.01, c)
+        k = int(np.argmin(c))
+        want = float(c[k])
+        assert (state.clearance == want or (math.isnan(want) and math.isnan(state.clearance)))
+        assert state.robot == (k if want < math.inf else -1)
