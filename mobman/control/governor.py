@@ -120,14 +120,8 @@ class SafetyGovernor:
             held: the robots whose clearance is the one the safety filter held them at.
 
         """
-        cl = clearances.tolist()
-        total = sum(cl)
-        if total == total:  # no NaN (nor inf and -inf): the first smallest, as argmin's
-            c = min(cl)
-            k = cl.index(c)
-        else:
-            k = int(clearances.argmin())
-            c = float(clearances[k])
+        k = int(clearances.argmin())
+        c = float(clearances[k])
         if self.tau is not None:
             # the previous step's speed over the elapsed interval: tau = t - time lost, exactly
             # t while the team has never been slowed
