@@ -287,7 +287,6 @@ class TeamController:
         n = self.n
         self._avoiding = [i for i, rc in enumerate(robots) if rc.avoidance is not None]
         self._avoids = bool(self._avoiding)
-        self._all_avoid = len(self._avoiding) == self.n
         self._radii = np.array([rc.model.footprint_radius for rc in robots], dtype=float)
         self._acq_reach = np.zeros(n)  # the arms' reach at the first step (the acquisition)
         # the platform poses (x, y, yaw) the input check writes, and every robot's nearest
@@ -955,14 +954,9 @@ class TeamController:
         # the step's check of its inputs found every robot's nearest team-mate
         index, gap, angle = self._mates.tolist()
         robots = self.robots
-        # (index, gap, angle) as a Teammate, without its constructor
-        got = [robots[i].avoidance.observe(readings[i], (int(index[i]), gap[i], angle[i]))
-               for i in self._avoiding]
-        if self._all_avoid:  # one write for the team
-            clearance[:] = got
-        else:
-            for i, c in zip(self._avoiding, got, strict=True):
-                clearance[i] = c
+        for i in self._avoiding:  # (index, gap, angle) as a Teammate, without its constructor
+            clearance[i] = robots[i].avoidance.observe(readings[i],
+                                                       (int(index[i]), gap[i], angle[i]))
         return clearance
 
 
