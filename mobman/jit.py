@@ -14,7 +14,9 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import numba
-from numba.core import event
+from llvmlite import ir
+from numba.core import event, types
+from numba.extending import intrinsic
 
 F = TypeVar("F", bound=Callable)
 
@@ -45,3 +47,49 @@ def initialize() -> None:
     first timed control step; :class:`mobman.world.simulation.Simulation` calls it when built.
     """
     _noop(0.0)
+
+
+# ---------------------------------------------------------------------------- C calls
+# A kernel calls a C function by its address (an int64 argument, e.g. from ``ctypes``), so that
+# the call needs no Python and the kernel stays cacheable (no address is compiled in).
+@intrinsic
+def call_c_int(typingctx, address, a, b, c):  # noqa: ARG001 - Numba's intrinsic signature
+    """``int f(int a, void *b, void *c)`` at ``address`` (all four int64): its result."""
+    sig = types.int32(address, a, b, c)
+
+    def codegen(context, builder, signature, args):
+        i8p = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.IntType(32), [ir.IntType(32), i8p, i8p])
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        return builder.call(fn, [builder.trunc(args[1], ir.IntType(32)),
+                                 builder.inttoptr(args[2], i8p),
+                                 builder.inttoptr(args[3], i8p)])
+
+    return sig, codegen
+
+
+@intrinsic
+def call_c_void(typingctx, address, a, b):  # noqa: ARG001 - Numba's intrinsic signature
+    """``void f(void *a, void *b)`` at ``address`` (all three int64)."""
+    sig = types.none(address, a, b)
+
+    def codegen(context, builder, signature, args):
+        i8p = ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i8p])
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(fn, [builder.inttoptr(args[1], i8p), builder.inttoptr(args[2], i8p)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def load_int32(typingctx, address):  # noqa: ARG001 - Numba's intrinsic signature
+    """The C ``int`` stored at ``address`` (int64)."""
+    sig = types.int32(address)
+
+    def codegen(context, builder, signature, args):
+        ptr = builder.inttoptr(args[0], ir.IntType(32).as_pointer())
+        return builder.load(ptr)
+
+    return sig, codegen

@@ -384,7 +384,12 @@ def test_daqp_c_interface_gives_the_python_interfaces_commands(name, task, max_d
     kw = dict(solver="daqp", acceleration_limit=2.0, task=task, max_dampers=max_dampers)
     direct, model = QPController(r, g, **kw), QPController(r, g, **kw)
     assert direct._backend._direct is not None
+    assert direct._backend.fused is not None  # the whole step in one kernel call
     model._backend._direct = None  # the daqp.Model path
+    # the C interface called call by call (a solve set on the object: the step is not fused)
+    percall = QPController(r, g, **kw)
+    percall._backend.solve = percall._backend.solve
+    assert percall._backend.fused is None and model._backend.fused is None
     rng = np.random.default_rng(11)
     v = np.zeros(r.nv)
     statuses = set()
@@ -398,9 +403,12 @@ def test_daqp_c_interface_gives_the_python_interfaces_commands(name, task, max_d
                                         rng.standard_normal(r.nv)) for _ in range(k % 4))
         out_d = direct.compute(ks, q, v, task, DT, cons)
         out_m = model.compute(ks, q, v, task, DT, cons)
+        out_p = percall.compute(ks, q, v, task, DT, cons)
         np.testing.assert_array_equal(out_d, out_m)
+        np.testing.assert_array_equal(out_d, out_p)
         statuses.add(direct.last_status)
-        assert direct.last_status == model.last_status
+        assert direct.last_status == model.last_status == percall.last_status
+        assert direct.last_violation == percall.last_violation
         v = out_d
-    assert direct.fallbacks == model.fallbacks
+    assert direct.fallbacks == model.fallbacks == percall.fallbacks
     assert "solved" in statuses, statuses

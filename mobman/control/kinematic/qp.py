@@ -63,6 +63,13 @@ from mobman.control.kinematic.backends import (
     available_qp_solvers,
     make_qp_backend,
 )
+from mobman.control.kinematic.backends.daqp import (
+    FUSED_ACCEL,
+    FUSED_DAMPERS_SHIFT,
+    FUSED_EQUALITY,
+    FUSED_P_CHANGED,
+    fill_and_solve,
+)
 from mobman.control.kinematic.backends.proxqp import BIG
 from mobman.control.kinematic.base import (
     KinematicController,
@@ -261,6 +268,7 @@ class QPController(KinematicController):
         nv = self.robot.nv
         if value is None:
             self._accel_limit = None
+            self._fused_flags = FUSED_EQUALITY if self.task == "equality" else 0
             return
         try:
             a = np.broadcast_to(np.asarray(value, dtype=float), (nv,)).copy()
@@ -275,6 +283,8 @@ class QPController(KinematicController):
             )
         self._vec[2] = a
         self._accel_limit = self._vec[2]  # a view: edits in place are used too
+        # the fused step's flags (the variant is fixed when built)
+        self._fused_flags = FUSED_ACCEL | (FUSED_EQUALITY if self.task == "equality" else 0)
 
     def _gains_changed(self) -> None:
         g = self.gains
@@ -313,9 +323,25 @@ class QPController(KinematicController):
             False when the box bounds contradict each other (the QP is infeasible).
 
         """
+        J, h, h_d, h_d_dot, Lam, q, v = self._checked(ks, q, v, task, dt)
+        d = self._data
+        # the slack weight (eq. 12's damping at w), the task and the box in one kernel
+        status = fill_step(J, h, h_d, h_d_dot, Lam, q, v, ks.w, dt, self.task == "equality",
+                           self._accel_limit is not None, 2.0 * self.task_weight, d.buffer,
+                           d.layout)
+        if status & P_CHANGED:
+            d.P_changed = True
+        if constraints or d.m_active:
+            d.set_dampers(constraints, self.d_safe, self.d_influence, self._damper_scale)
+        return (status & FEASIBLE) != 0
+
+    def _checked(self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
+                 dt: float) -> tuple[np.ndarray, ...]:
+        """``(J, h, h_d, h_d_dot, Lambda, q, v)`` of a step as the kernels take them (a no-op
+        for correct arrays), after the control period's check.
+        """
         if not dt > 0:
             raise SolverError(f"control period dt must be > 0 s, got {dt!r}")
-        d = self._data
         J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
         nd = np.ndarray
         shape_q, shape_v = self._shapes
@@ -330,15 +356,7 @@ class QPController(KinematicController):
             q = kernel_vector(q, self.robot.nq, "QP: q", SolverError)
         if not (type(v) is nd and v.dtype is F64 and v.shape == shape_v):
             v = kernel_vector(v, self.nv, "QP: v", SolverError)
-        # the slack weight (eq. 12's damping at w), the task and the box in one kernel
-        status = fill_step(J, h, h_d, h_d_dot, Lam, q, v, ks.w, dt, self.task == "equality",
-                           self._accel_limit is not None, 2.0 * self.task_weight, d.buffer,
-                           d.layout)
-        if status & P_CHANGED:
-            d.P_changed = True
-        if constraints or d.m_active:
-            d.set_dampers(constraints, self.d_safe, self.d_influence, self._damper_scale)
-        return (status & FEASIBLE) != 0
+        return J, h, h_d, h_d_dot, Lam, q, v
 
     def build_qp(
         self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
@@ -364,9 +382,31 @@ class QPController(KinematicController):
         """
         d = self._data
         nv = self.nv
-        if not self._fill(ks, q, v, task, dt, constraints):
-            return self._fallback(ks, q, v, task, dt, "fallback: contradictory bounds")
-        x, status = self._solve()
+        backend = self._backend
+        fused = backend.fused if type(backend) is DAQPBackend else None
+        if fused is not None:  # the step in one kernel call on DAQP's C workspace
+            J, h, h_d, h_d_dot, Lam, q, v = self._checked(ks, q, v, task, dt)
+            if constraints or d.m_active:
+                d.set_dampers(constraints, self.d_safe, self.d_influence, self._damper_scale)
+            out = _empty(nv)
+            flags = self._fused_flags | (d.m_active << FUSED_DAMPERS_SHIFT)
+            if d.P_changed:
+                flags |= FUSED_P_CHANGED
+            status, flag, viol, gap = fill_and_solve(
+                J, h, h_d, h_d_dot, Lam, q, v, ks.w, dt, flags, 2.0 * self.task_weight,
+                d.buffer, d.layout, *fused, out)
+            if not status & FEASIBLE:
+                if status & P_CHANGED:
+                    d.P_changed = True
+                return self._fallback(ks, q, v, task, dt, "fallback: contradictory bounds")
+            d.P_changed = False
+            if flag >= 1:
+                return self._accept(ks, q, v, task, dt, out, viol, gap, "solved")
+            x, status = None, f"daqp: exit flag {flag}"
+        else:
+            if not self._fill(ks, q, v, task, dt, constraints):
+                return self._fallback(ks, q, v, task, dt, "fallback: contradictory bounds")
+            x, status = self._solve()
         if x is None and self.task == "equality" and self._rho > self._rho_soft:
             # A huge slack weight with an infeasible task makes huge multipliers, which some
             # backends cannot converge on: retry with a softer task, and keep it while the
@@ -380,6 +420,14 @@ class QPController(KinematicController):
             return self._fallback(ks, q, v, task, dt, f"fallback: {status}")
         out = _empty(nv)
         viol, gap = take_solution(x, out, d.buffer, d.layout, d.m_active)
+        return self._accept(ks, q, v, task, dt, out, viol, gap, status)
+
+    def _accept(self, ks: KinematicState, q: np.ndarray, v: np.ndarray, task: KinematicTask,
+                dt: float, out: np.ndarray, viol: float, gap: float, status: str) -> np.ndarray:
+        """The solver's command ``out`` (its violation ``viol`` and gap ``gap``) returned,
+        clipped into the box, or the fallback (module doc).
+        """
+        d = self._data
         if not math.isfinite(viol):
             return self._fallback(ks, q, v, task, dt, "fallback: non-finite solution")
         if viol > VIOLATION_TOLERANCE:

@@ -15,13 +15,32 @@ from mobman.control.kinematic.backends.daqp_c import (
     DirectQP,
     direct_interface,
 )
-from mobman.control.kinematic.qp_problem import _AEQ, _BEQ, _BOX, _G, _H, _LIM, _OFFSETS, QPData
+from mobman.control.kinematic.qp_problem import (
+    _AEQ,
+    _BEQ,
+    _BOX,
+    _G,
+    _H,
+    _LIM,
+    _OFFSETS,
+    FEASIBLE,
+    P_CHANGED,
+    QPData,
+    fill_step,
+    take_solution,
+)
 from mobman.errors import SolverError
-from mobman.jit import jit
+from mobman.jit import call_c_int, call_c_void, jit, load_int32
 
 #: the update of every step (A, f, the bounds), and with the cost's factor
 _UPDATE = UPDATE_M | UPDATE_V | UPDATE_D
 _UPDATE_RINV = _UPDATE | UPDATE_RINV
+#: DAQP's stand-in for an infinite bound
+INF = 1e30
+#: the flags of :func:`fill_and_solve`: the equality variant, acceleration limits, the cost
+#: changed since the last solve; the live damper rows from bit ``FUSED_DAMPERS_SHIFT`` on
+FUSED_EQUALITY, FUSED_ACCEL, FUSED_P_CHANGED = 1, 2, 4
+FUSED_DAMPERS_SHIFT = 3
 
 
 class DAQPBackend(QPBackend):
@@ -35,7 +54,7 @@ class DAQPBackend(QPBackend):
 
     name = "daqp"
     DEFAULTS = dict(primal_tol=1e-9)
-    INF = 1e30
+    INF = INF
 
     def __init__(self, data: QPData, options: dict[str, Any]) -> None:
         import daqp
@@ -73,6 +92,18 @@ class DAQPBackend(QPBackend):
             self._direct = DirectQP(lib, H, np.zeros(n), self._A, self._bu, self._bl,
                                     self._sense, self._model.settings)
             self._direct.point_cost_at(data.P, data.q)
+            self._addresses = self._direct.addresses()
+
+    @property
+    def fused(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The arguments :func:`fill_and_solve` takes after the QP's data (DAQP's buffer, the
+        C addresses, the solution), or None where the step cannot be fused: the release is
+        used through ``daqp.Model``, or :meth:`solve` was replaced on this object.
+        """
+        direct = self._direct
+        if direct is None or "solve" in self.__dict__:
+            return None
+        return self._buf, self._addresses, direct.x
 
     def solve(self) -> tuple[np.ndarray | None, str]:
         """Copy the data into the solver, solve warm-started; return (x or None, status)."""
@@ -121,3 +152,30 @@ def _pack_daqp(dbuf, dlay, inf, buf) -> None:
         bu[nv + ne + k] = min(h[k], inf)
         for j in range(nv):
             A[ne + k, j] = G[k, j]
+
+
+@jit
+def fill_and_solve(J, h, h_d, h_d_dot, Lam, q, v, w, dt, flags, tw2, dbuf, dlay, buf, c, x,
+                   out):
+    """One QP step of :class:`mobman.control.kinematic.qp.QPController` on DAQP's C workspace in
+    one call: :func:`mobman.control.kinematic.qp_problem.fill_step` (``flags``: the
+    ``FUSED_*`` bits), then, when the box is feasible, :func:`_pack_daqp`, DAQP's update (the
+    cost refactorised when it changed) and solve (``c``: :meth:`DirectQP.addresses`), and
+    for a solved QP the solution ``x`` into ``out`` with its violation and gap
+    (:func:`mobman.control.kinematic.qp_problem.take_solution`).
+
+    Returns ``(fill_step's status, DAQP's exit flag (0: not solved), violation, gap)``.
+    """
+    status = fill_step(J, h, h_d, h_d_dot, Lam, q, v, w, dt, (flags & FUSED_EQUALITY) != 0,
+                       (flags & FUSED_ACCEL) != 0, tw2, dbuf, dlay)
+    if not status & FEASIBLE:
+        return status, 0, 0.0, 0.0
+    _pack_daqp(dbuf, dlay, INF, buf)
+    changed = (flags & FUSED_P_CHANGED) != 0 or (status & P_CHANGED) != 0
+    call_c_int(c[0], _UPDATE_RINV if changed else _UPDATE, c[2], c[3])
+    call_c_void(c[1], c[4], c[2])
+    flag = int(load_int32(c[5]))
+    if flag < 1:
+        return status, flag, 0.0, 0.0
+    viol, gap = take_solution(x, out, dbuf, dlay, flags >> FUSED_DAMPERS_SHIFT)
+    return status, flag, viol, gap

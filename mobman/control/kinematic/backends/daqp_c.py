@@ -183,6 +183,18 @@ class DirectQP:
         self._solve(*self._solve_args)
         return self._res.exitflag
 
+    def addresses(self) -> np.ndarray:
+        """What a compiled kernel needs to update and solve this QP itself
+        (:func:`mobman.control.kinematic.backends.daqp.fill_and_solve`), int64: the addresses of
+        ``daqp_update_ldp`` and ``daqp_solve``, of the workspace, the problem and the result,
+        and of the result's exit flag (valid while this object lives).
+        """
+        res = ctypes.addressof(self._res)
+        return np.array([ctypes.cast(self._update, ctypes.c_void_p).value,
+                         ctypes.cast(self._solve, ctypes.c_void_p).value,
+                         self._work_buf.ctypes.data, ctypes.addressof(self._qp), res,
+                         res + _Result.exitflag.offset], dtype=np.int64)
+
     def point_cost_at(self, H: np.ndarray, f: np.ndarray) -> None:
         """Read the cost from ``H`` and ``f`` from the next update on (C-contiguous float64,
         of the setup's shapes; kept alive by this object).
