@@ -313,8 +313,53 @@ def regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H,
     """``Phi = H^-1 [T^T (Y1 - Y2)[:, cols], diag(sigma), diag(v_c)]`` (eq. 20).
 
     T is block diagonal, ``[[T_p, 0], [0, I]]``: the arm rows of ``T^T Y`` are rows of Y.
+    Where ``cols`` is one run of columns (every bundled robot's), Phi's rows are summed over
+    contiguous rows of Y (the same sums, in the same order, as column by column).
     """
     nq, nv = T.shape
+    ni = cols.shape[0]
+    c0 = cols[0] if ni else 0
+    run = c0 >= 0
+    for p in range(ni):
+        if cols[p] != c0 + p:
+            run = False
+            break
+    if run:
+        for a in range(nv_p):
+            h = H[a]
+            row = Phi[a]
+            for p in range(ni):
+                row[p] = 0.0
+            for i in range(nq_p):
+                t = T[i, a]
+                y1, y2 = Y1[i, c0 : c0 + ni], Y2[i, c0 : c0 + ni]
+                for p in range(ni):
+                    row[p] += t * (y1[p] - y2[p])
+            for p in range(ni):
+                row[p] /= h
+        for i in range(nq_p, nq):
+            a = i - nq_p + nv_p
+            h = H[a]
+            row = Phi[a]
+            y1, y2 = Y1[i, c0 : c0 + ni], Y2[i, c0 : c0 + ni]
+            for p in range(ni):
+                row[p] = (y1[p] - y2[p]) / h
+    else:
+        _reduce_by_column(T, Y1, Y2, cols, nq_p, nv_p, H, Phi)
+    for a in range(nv):
+        h = H[a]
+        for p in range(ni, Phi.shape[1]):
+            Phi[a, p] = 0.0
+        Phi[a, ni + a] = sigma[a] / h
+        Phi[a, ni + nv + a] = v_c[a] / h
+
+
+@jit
+def _reduce_by_column(T, Y1, Y2, cols, nq_p, nv_p, H, Phi) -> None:
+    """The inertial columns of :func:`regressor_reduce`'s Phi for any ``cols``, one column
+    at a time.
+    """
+    nq = T.shape[0]
     ni = cols.shape[0]
     for a in range(nv_p):  # Phi row by row (its rows are contiguous)
         h = H[a]
@@ -330,9 +375,3 @@ def regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H,
         for p in range(ni):
             col = cols[p]
             Phi[a, p] = (Y1[i, col] - Y2[i, col]) / h
-    for a in range(nv):
-        h = H[a]
-        for p in range(ni, Phi.shape[1]):
-            Phi[a, p] = 0.0
-        Phi[a, ni + a] = sigma[a] / h
-        Phi[a, ni + nv + a] = v_c[a] / h

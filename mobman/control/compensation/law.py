@@ -673,7 +673,7 @@ _empty = np.empty
 
 @jit
 def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, project, dt,
-            step_gain, center, limit, v_ref, stats, w) -> int:
+            step_gain, center, limit, v_ref, stats, w, acc) -> int:
     """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, clipped to the envelope
     ``[center - limit, center + limit]``, then one Euler step of eq. 25 on chi_hat without the
     clipped inputs' terms (no windup) nor those within the dead zone, projected onto the box
@@ -691,16 +691,34 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
     status = 0
     finite = True
     gain = 0.0  # the guard's gain, summed in the same pass over Phi (used when adaptive)
-    for i in range(nv):
-        acc = 0.0
-        acc2 = 0.0
+    # two rows at a time (four independent sums: each still summed over j in order)
+    i = 0
+    while i + 1 < nv:
+        r0, r1 = Phi[i], Phi[i + 1]
+        acc0 = acc20 = acc1 = acc21 = 0.0
         for j in range(n_par):
-            x = Phi[i, j]
-            acc += x * chi_hat[j]
-            acc2 += x * x * gamma_inv[j]
-        v_ref[i] = acc
-        gain += H[i] * acc2
-        if not math.isfinite(acc):
+            x, y, c, g = r0[j], r1[j], chi_hat[j], gamma_inv[j]
+            acc0 += x * c
+            acc20 += x * x * g
+            acc1 += y * c
+            acc21 += y * y * g
+        v_ref[i] = acc0
+        gain += H[i] * acc20
+        v_ref[i + 1] = acc1
+        gain += H[i + 1] * acc21
+        if not (math.isfinite(acc0) and math.isfinite(acc1)):
+            finite = False
+        i += 2
+    if i < nv:
+        r0 = Phi[i]
+        acc0 = acc20 = 0.0
+        for j in range(n_par):
+            x = r0[j]
+            acc0 += x * chi_hat[j]
+            acc20 += x * x * gamma_inv[j]
+        v_ref[i] = acc0
+        gain += H[i] * acc20
+        if not math.isfinite(acc0):
             finite = False
     if not finite:
         status |= NONFINITE
@@ -727,12 +745,18 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
                 w[i] = H[i] * (e - dz)
             elif e < -dz:
                 w[i] = H[i] * (e + dz)
+    # sum_i w_i Phi_ij for every j, row by row (the same sums in the same order as column by
+    # column, over contiguous rows), into the scratch row acc (n_par entries)
     for j in range(n_par):
-        acc = 0.0
-        for i in range(nv):
-            if w[i] != 0.0:
-                acc += w[i] * Phi[i, j]
-        chi_dot = gamma_inv[j] * acc * scale_step
+        acc[j] = 0.0
+    for i in range(nv):
+        wi = w[i]
+        if wi != 0.0:
+            row = Phi[i]
+            for j in range(n_par):
+                acc[j] += wi * row[j]
+    for j in range(n_par):
+        chi_dot = gamma_inv[j] * acc[j] * scale_step
         chi_dot -= leak * (chi_hat[j] if leak_to_zero else chi_hat[j] - chi_hat0[j])
         x = chi_hat[j] + chi_dot * dt
         if project:
@@ -790,7 +814,7 @@ def _noise_dead_zone(v_tilde, noise, n_seen, dead_zone, factor, rate) -> None:
 @jit
 def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row0, nq_p, nv_p,
                                     v_c, vstate, gains_v, Phi, chi, leak, leak_to_zero, adaptive,
-                                    project, dt, step_gain, limit, v_ref, stats) -> int:
+                                    project, dt, step_gain, limit, v_ref, stats, acc) -> int:
     """The envelope's centre from the gravity regressor Yg (when ``gravity``; its columns
     ``gcols``, its first arm row ``g_row0``: :func:`_envelope_center`; else the centre is left
     as it is), Phi from the Pinocchio regressors (eq. 21-22), then ``_update`` (eq. 20, 25).
@@ -800,7 +824,7 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row
         _envelope_center(Yg, gcols, g_row0, nv_p, chi, H, vstate[4])
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
     status = _update(Phi, chi, H, v_c, vstate[2], vstate[8], leak, leak_to_zero, adaptive, project,
-                     dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10])
+                     dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10], acc)
     _envelope_ratio(v_ref, vstate[4], limit[0], stats)
     return status
 
@@ -817,16 +841,19 @@ _OFFSETS = 14
 # the blocks of the float64 buffer, in order: chi (6, n_params), the velocity state (11, nv),
 # the gains (4, nv), the limits (2, nv), the statistics (4,), the noise gains (2,), Phi
 # (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), the
-# scalars leak, step_gain, wheelbase (3,), and the gravity regressor's q (at most nq)
-_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS, _QG = range(11)
-_COLS = _OFFSETS + 11
+# scalars leak, step_gain, wheelbase (3,), the gravity regressor's q (at most nq), and the
+# adaptation's scratch row (n_params,)
+(_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS, _QG,
+ _ACC) = range(12)
+_COLS = _OFFSETS + 12
 
 
 def _step_buffers(nq: int, nv: int, n_par: int) -> tuple[np.ndarray, np.ndarray]:
     """The zeroed float64 buffer of :class:`DynamicCompensation`'s step and its int64 layout
     (a view of the buffer's first entries: :func:`_layout_of`).
     """
-    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3, nq)
+    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3, nq,
+             n_par)
     n_lay = _COLS + 2 * (n_par - 2 * nv)
     buf = np.zeros(n_lay + int(sum(sizes)))
     lay = buf[:n_lay].view(np.int64)
@@ -897,5 +924,6 @@ def _finish_step(Y1, Y2, Yg, v_ref, buf, dt, flags) -> int:
         _block(buf, lay, _CHI, 6 * n_par).reshape((6, n_par)), scalars[0], (flags & 2) != 0,
         (flags & 1) != 0, lay[_PROJECT] != 0, dt, scalars[1],
         _block(buf, lay, _LIMITS, 2 * nv).reshape((2, nv)), v_ref, stats,
+        _block(buf, lay, _ACC, n_par),
     )
     return status | (int(stats[1]) << _AT_BOUND_SHIFT)
