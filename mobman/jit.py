@@ -93,3 +93,20 @@ def load_int32(typingctx, address):  # noqa: ARG001 - Numba's intrinsic signatur
         return builder.load(ptr)
 
     return sig, codegen
+
+
+def compiled_entry(kernel: Callable, *args: object) -> Callable:
+    """The compiled entry point of ``kernel`` for the Numba types of ``args`` (compiled, or
+    loaded from the cache, now if need be).
+
+    Calling it skips Numba's type dispatch and argument checks (about a third of a small
+    kernel's call): only for a caller whose arguments always have exactly those types, e.g.
+    buffers made once, arrays a library call returns for a fixed model, floats made with
+    ``float``. Any other argument is undefined behaviour.
+    """
+    sig = tuple(numba.typeof(a) for a in args)
+    found = kernel.overloads.get(sig)
+    if found is None:
+        kernel.compile(sig)
+        found = kernel.overloads[sig]
+    return found.entry_point

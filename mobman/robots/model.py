@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from mobman.checks import F64, as_float64
 from mobman.errors import FrameNotFoundError, RobotSpecError
-from mobman.jit import jit
+from mobman.jit import compiled_entry, jit
 from mobman.robots.assembly import (
     PLATFORM_JOINTS,
     UNBOUNDED,
@@ -209,6 +209,17 @@ class MobileManipulator:
         self._q_shape, self._J_shape = (self.nq,), (3, self.nv)  # made once
         self._platform_code = self.platform.code
         self._wheelbase = self.platform.wheelbase
+        # the kinematics kernels' entry points for the types of a pass's arguments (Pinocchio's
+        # Jacobian as it returns it, Data's translation view, buffers made here and fresh
+        # arrays; q C-contiguous): no type dispatch (None: Data's translation is a copy)
+        self._kinematics_entry = self._kinematics_into_entry = None
+        if self._ee_translation is not None:
+            q0 = pin.neutral(model)
+            Jq = _FRAME_JACOBIAN(model, self.data, q0, self.ee_frame_id, _LWA)
+            args = (self._platform_code, q0, self._wheelbase, Jq, self._T,
+                    _empty(self._J_shape), self._ee_translation, _empty(3))
+            self._kinematics_entry = compiled_entry(_checked_mobility_jacobian, *args)
+            self._kinematics_into_entry = compiled_entry(mobility_jacobian_and_position, *args)
         self._regressor = RegressorWorkspace(self)  # what regressor() fills
         self.home = home_configuration(model, self.spec, self.lower, self.upper,
                                        self.arm_joint_names)
@@ -321,12 +332,14 @@ class MobileManipulator:
         Jq = _FRAME_JACOBIAN(self.model, self.data, q, self.ee_frame_id, _LWA)
         # computeFrameJacobian places the frame: oMf = oMi * placement (one SE3 product)
         p = self._ee_translation
-        if p is None:
-            p = self._oMf[self.ee_frame_id].translation
+        kernel = self._kinematics_entry
+        if p is None or not q.flags.c_contiguous:
+            kernel = _checked_mobility_jacobian
+            if p is None:
+                p = self._oMf[self.ee_frame_id].translation
         h = _empty(3)
         J = _empty(self._J_shape)
-        w = _checked_mobility_jacobian(self._platform_code, q, self._wheelbase, Jq, self._T,
-                                       J, p, h)
+        w = kernel(self._platform_code, q, self._wheelbase, Jq, self._T, J, p, h)
         if w < 0.0:  # q not finite: the check's message
             self._vector(q, self.nq, "kinematics", "q")
         return _kinematic_state((h, J, w))
@@ -335,16 +348,18 @@ class MobileManipulator:
         """:meth:`kinematics` into the caller's buffers, without argument checks.
 
         The control step's path (:meth:`mobman.control.team.TeamController.step` checks its
-        inputs once for the team): ``q`` a finite float64 (nq,) array, ``h`` a float64 (3,)
-        and ``J`` a C-contiguous float64 (3, nv) array, overwritten; the state returned holds
-        them (valid until the next call with the same buffers).
+        inputs once for the team): ``q`` a finite float64 (nq,) array, ``h`` a C-contiguous
+        float64 (3,) and ``J`` a C-contiguous float64 (3, nv) array, overwritten; the state
+        returned holds them (valid until the next call with the same buffers).
         """
         Jq = _FRAME_JACOBIAN(self.model, self.data, q, self.ee_frame_id, _LWA)
         p = self._ee_translation
-        if p is None:
-            p = self._oMf[self.ee_frame_id].translation
-        w = mobility_jacobian_and_position(self._platform_code, q, self._wheelbase, Jq, self._T,
-                                           J, p, h)
+        kernel = self._kinematics_into_entry
+        if p is None or not q.flags.c_contiguous:
+            kernel = mobility_jacobian_and_position
+            if p is None:
+                p = self._oMf[self.ee_frame_id].translation
+        w = kernel(self._platform_code, q, self._wheelbase, Jq, self._T, J, p, h)
         return _kinematic_state((h, J, w))
 
     def ee_position(self, q: np.ndarray) -> np.ndarray:

@@ -61,6 +61,7 @@ a last resort that healthy runs of the bundled robots do not need).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -70,7 +71,7 @@ import pinocchio as pin
 from mobman.checks import F64, kernel_vector, positive_array
 from mobman.control.compensation.parameter_set import PROJECTIONS, ParameterSet, parameter_box
 from mobman.errors import ControlError, ScenarioError, did_you_mean
-from mobman.jit import jit
+from mobman.jit import compiled_entry, jit
 from mobman.robots.dynamics import (
     RegressorWorkspace,
     gravity_regressor,
@@ -339,6 +340,9 @@ class DynamicCompensation:
             self._q_g = view(_QG, (gr.model.nq,))
             self._regressor_args = (*self._regressor_args[:2],
                                     (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
+        # the gravity regressor's call, its arguments bound (None: the centre needs none)
+        self._gravity_call = (functools.partial(_REGRESSOR, *self._regressor_args[2])
+                              if gr is not None else None)
         self._shapes = ((nq,), (nv,))  # of q and of v, v_c
         self._scalars = view(_SCALARS, (3,))
         self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
@@ -353,6 +357,15 @@ class DynamicCompensation:
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
+        # the second kernel's entry point for the types of its arguments in a step (the
+        # regressors' as Pinocchio returns them, probed at the home configuration)
+        first, second, _ = self._regressor_args
+        gravity = self._gravity_call
+        home = robot.home
+        self._finish = compiled_entry(
+            _finish_step, _REGRESSOR(first[0], first[1], home, first[2], first[3]),
+            _REGRESSOR(second[0], second[1], home, second[2], second[3]),
+            gravity() if gravity else _NO_REGRESSOR, _empty(nv), self._ws_buffer, self.dt, 3)
 
     def _view(self, block: int, shape: tuple[int, ...]) -> np.ndarray:
         """The view of the step buffer that holds ``block`` (one of the ``_CHI``... ids)."""
@@ -557,12 +570,14 @@ class DynamicCompensation:
         # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
         # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
         # references c, the arm rows of Y(q, 0, 0) (the calls' other arguments made once)
-        first, second, gravity = self._regressor_args
-        status = _finish_step(
+        first, second, _ = self._regressor_args
+        gravity = self._gravity_call
+        # the second kernel through its compiled entry point (no type dispatch): Pinocchio's
+        # arrays have the types probed when built, v_ref is the caller's np.empty, dt a float
+        status = (self._finish if type(dt) is float else _finish_step)(
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
-            _REGRESSOR(gravity[0], gravity[1], gravity[2], gravity[3], gravity[4]) if gravity
-            else _NO_REGRESSOR,
+            gravity() if gravity else _NO_REGRESSOR,
             v_ref, buf, dt, adaptive + 2 * (leak_to == "zero"),
         )
         if status & _STATUS_BITS:
