@@ -31,7 +31,7 @@ import numpy as np
 
 from mobman.checks import F64
 from mobman.errors import ScenarioError
-from mobman.jit import jit
+from mobman.jit import compiled_entry, jit
 from mobman.robots.model import MobileManipulator
 
 OBJECTIVES = ("joints", "gradient")
@@ -88,7 +88,8 @@ class SecondaryObjectives:
         self.k_heading = float(k_heading)
         self.k_lateral = float(k_lateral)
         self._Lambda = np.zeros(robot.nv)
-        self._pull_checked: tuple = (None, None)  # k_v, theta_d last found kernel-ready
+        # k_v, theta_d last found kernel-ready, and the joint pull's entry point for them
+        self._pull_checked: tuple = (None, None, None)
         self._q_shape = (robot.nq,)
         self._carlike = robot.platform.kind == "carlike"
         self._lateral0 = 0.0  # the end-effector's lateral offset at theta_d [m]
@@ -123,7 +124,11 @@ class SecondaryObjectives:
                 and self.objective == "joints" and type(q) is np.ndarray and q.dtype is F64
                 and q.shape == self._q_shape and not (self._carlike and self.k_steer > 0)):
             # the gains' arrays as found kernel-ready before: the joint pull in one kernel
-            platform_and_joint_pull(k_v, theta_d, q, float(task_scale), _NO_PLATFORM, L)
+            # (through its entry point for their types and a C-contiguous q)
+            entry = checked[2]
+            if entry is None or not q.flags.c_contiguous:
+                entry = platform_and_joint_pull
+            entry(k_v, theta_d, q, float(task_scale), _NO_PLATFORM, L)
             return L
         r = self.robot
         nd = np.ndarray
@@ -135,7 +140,7 @@ class SecondaryObjectives:
             k_v, theta_d = self.k_v, self.theta_d
             if (type(k_v) is nd and k_v.dtype is F64 and type(theta_d) is nd
                     and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)):
-                self._pull_checked = (k_v, theta_d)
+                self._remember_pull(k_v, theta_d)
                 # the platform entries and the joint pull in one kernel
                 platform_and_joint_pull(k_v, theta_d, q, float(task_scale),
                                         _NO_PLATFORM if platform is None else platform, L)
@@ -177,8 +182,19 @@ class SecondaryObjectives:
         if not (type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
                 and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)):
             return False
-        self._pull_checked = (k_v, theta_d)  # the gains' arrays as the kernel takes them
+        self._remember_pull(k_v, theta_d)  # the gains' arrays as the kernel takes them
         return self._joint_pull_only(q)
+
+    def _remember_pull(self, k_v: np.ndarray, theta_d: np.ndarray) -> None:
+        """Remember ``k_v`` and ``theta_d`` as found kernel-ready (float64 (n_arm,) arrays),
+        with the joint pull's compiled entry point for their types when both are
+        C-contiguous (None: the kernel's type dispatch).
+        """
+        entry = None
+        if k_v.flags.c_contiguous and theta_d.flags.c_contiguous:
+            entry = compiled_entry(platform_and_joint_pull, k_v, theta_d,
+                                   np.zeros(self._q_shape), 1.0, _NO_PLATFORM, self._Lambda)
+        self._pull_checked = (k_v, theta_d, entry)
 
     def _steer_target(self, q: np.ndarray, ee_velocity: np.ndarray | None,
                       ee_position: np.ndarray | None = None) -> float:
