@@ -782,7 +782,9 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
                 x = upper[j]
                 at_bound += 1
         chi_hat[j] = x
-        d = abs(x - chi_hat0[j]) / scale[j]
+        acc[j] = abs(x - chi_hat0[j]) / scale[j]  # the relative drift, then its maximum
+    for j in range(n_par):
+        d = acc[j]
         if d > drift:
             drift = d
     stats[0] = drift
