@@ -16,10 +16,15 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+import mobman
+from mobman.control.compensation import CompensationGains, DynamicCompensation
 from mobman.control.formation import Formation, FormationController, wrap_angle
 from mobman.control.formation.kinematics import wrap_angle_impl as _wrap
 from mobman.control.kinematic.qp_problem import QPData
 from mobman.control.kinematic.qp_problem import violation_and_gap_impl as _violation_and_gap
+from mobman.control.kinematic.secondary import SecondaryObjectives
+from mobman.jit import compiled_entry, jit
+from mobman.robots.dynamics import _reduce_by_column, regressor_reduce
 from mobman.world.environment import BoxObstacle, CylinderObstacle, Environment
 
 
@@ -244,3 +249,120 @@ def test_violation_of_non_finite_v_is_inf(bad) -> None:
     G, h = np.ones((2, 3)), np.array([5.0, np.inf])
     viol, gap = _violation_and_gap(v, lb, ub, G, h, 1)
     assert viol == math.inf and gap == -math.inf
+
+
+# ---------------------------------------------------------------------------- entry points
+# The layers' compiled entry points (no type dispatch) give what Numba's dispatch gives: the
+# same bits for arguments of the probed types, and the dispatched kernel for any other layout
+# or type (a strided view, a NumPy scalar time step, the regressor reduction of any columns).
+
+def _strided(a: np.ndarray) -> np.ndarray:
+    """The same numbers as a strided (not C-contiguous) view."""
+    out = np.empty(2 * a.shape[0])[::2]
+    out[:] = a
+    assert not out.flags.c_contiguous
+    return out
+
+
+def _configuration(robot, rng):
+    lo = np.where(robot.position_limited, robot.lower, -3.0)
+    hi = np.where(robot.position_limited, robot.upper, 3.0)
+    return rng.uniform(lo, hi)
+
+
+@jit
+def _axpy(a, x, y) -> float:
+    for i in range(x.shape[0]):
+        y[i] += a * x[i]
+    return y[0]
+
+
+def test_compiled_entry_is_the_kernel_for_the_probed_types():
+    x, y = np.arange(3.0), np.ones(3)
+    entry = compiled_entry(_axpy, 2.0, x, y)
+    assert entry(2.0, x, y) == 1.0 and np.array_equal(y, [1.0, 3.0, 5.0])
+    assert compiled_entry(_axpy, 2.0, x, y) is entry  # compiled once, found again
+
+
+def test_kinematics_through_the_entry_point_and_the_dispatch_agree():
+    """The kinematics pass through its entry point and through the dispatched kernel (a
+    strided q or h): the same bits."""
+    robot = mobman.load_robot("paper")
+    assert robot._kinematics_entry is not None
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = _configuration(robot, rng)
+        fast = robot.kinematics(q)
+        slow = robot.kinematics(_strided(q))  # not C-contiguous: the dispatched kernel
+        assert np.array_equal(fast.h, slow.h) and np.array_equal(fast.J, slow.J)
+        assert fast.w == slow.w
+        h, J = np.empty(3), np.empty((3, robot.nv))
+        into = robot._kinematics_into(q, h, J)
+        h2 = _strided(np.zeros(3))
+        into2 = robot._kinematics_into(_strided(q), h2, np.empty((3, robot.nv)))
+        for ks in (into, into2):
+            assert np.array_equal(ks.h, fast.h) and np.array_equal(ks.J, fast.J)
+            assert ks.w == fast.w
+
+
+def test_joint_pull_through_the_entry_point_and_the_dispatch_agree():
+    """Eq. 18's joint pull through its entry point and through the dispatched kernel
+    (strided gains or q): the same bits."""
+    robot = mobman.load_robot("tiago")
+    rng = np.random.default_rng(5)
+    theta_d = rng.uniform(-0.5, 0.5, robot.n_arm)
+    fast = SecondaryObjectives(robot, theta_d, k_v=1.5)
+    slow = SecondaryObjectives(robot, _strided(theta_d), k_v=1.5)
+    for k in range(4):
+        q = _configuration(robot, rng)
+        a = fast.compute(q, task_scale=0.5 + 0.1 * k).copy()
+        b = slow.compute(_strided(q), task_scale=0.5 + 0.1 * k).copy()
+        c = fast.compute(_strided(q), task_scale=0.5 + 0.1 * k).copy()
+        assert np.array_equal(a, b) and np.array_equal(a, c)
+    assert fast._pull_checked[2] is not None  # the entry point was used
+    assert slow._pull_checked[2] is None  # strided gains: the dispatched kernel
+
+
+@pytest.mark.parametrize("name", ("paper", "tiago"))
+def test_compensation_step_through_the_entry_point_and_the_dispatch_agree(name):
+    """A NumPy float time step takes the dispatched second kernel, a float the entry point:
+    the same commands, estimates and counters step after step."""
+    robot = mobman.load_robot(name)
+    rng = np.random.default_rng(6)
+    chi0 = robot.perturbed_parameters(0.3, rng)
+    fast, slow = (DynamicCompensation(robot, "adaptive", chi0, CompensationGains(), 0.01)
+                  for _ in range(2))
+    lim = np.minimum(robot.velocity_limit, 2.0)
+    for _ in range(30):
+        q = _configuration(robot, rng)
+        v = 0.5 * rng.uniform(-lim, lim)
+        v_c = v + rng.normal(0.0, 0.1, robot.nv)
+        a = fast.compute(q, v, v_c, 0.011)
+        b = slow.compute(q, v, v_c, np.float64(0.011))
+        assert np.array_equal(a, b)
+        assert np.array_equal(fast.chi_hat, slow.chi_hat)
+        assert np.array_equal(fast.envelope_center, slow.envelope_center)
+    assert (fast.saturated_steps, fast.guarded_steps, fast.at_bound_steps) == \
+        (slow.saturated_steps, slow.guarded_steps, slow.at_bound_steps)
+
+
+def test_regressor_reduction_of_one_run_of_columns_is_the_column_by_column_one():
+    """The row-by-row reduction (chi's columns one run, every bundled robot's) gives the bits
+    of the column-by-column one, signed zeros, NaN and infinities included."""
+    rng = np.random.default_rng(7)
+    for nq, nv, nq_p, nv_p, cols in ((6, 5, 3, 2, np.arange(20, 60)),
+                                     (9, 8, 3, 2, np.arange(20, 90)),
+                                     (5, 5, 0, 0, np.arange(0, 30))):
+        T = rng.standard_normal((nq, nv))
+        T[0, 0] = -0.0
+        Y1, Y2 = rng.standard_normal((2, nq, cols[-1] + 1))
+        Y1[0, cols[0]], Y2[0, cols[0]] = -0.0, 0.0
+        Y1[min(1, nq - 1), cols[3]], Y2[min(2, nq - 1), cols[4]] = np.nan, np.inf
+        v_c, sigma = rng.standard_normal((2, nv))
+        H = rng.uniform(0.5, 2.0, nv)
+        ni = cols.shape[0]
+        fast, slow = np.full((2, nv, ni + 2 * nv), 7.0)
+        regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, fast)
+        regressor_reduce(T, Y1, Y2, cols, nq_p, nv_p, v_c, sigma, H, slow)
+        _reduce_by_column(T, Y1, Y2, cols, nq_p, nv_p, H, slow)  # the inertial columns again
+        assert np.array_equal(fast.view(np.int64), slow.view(np.int64))

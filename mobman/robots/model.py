@@ -348,14 +348,14 @@ class MobileManipulator:
         """:meth:`kinematics` into the caller's buffers, without argument checks.
 
         The control step's path (:meth:`mobman.control.team.TeamController.step` checks its
-        inputs once for the team): ``q`` a finite float64 (nq,) array, ``h`` a C-contiguous
-        float64 (3,) and ``J`` a C-contiguous float64 (3, nv) array, overwritten; the state
-        returned holds them (valid until the next call with the same buffers).
+        inputs once for the team): ``q`` a finite float64 (nq,) array, ``h`` a float64 (3,)
+        and ``J`` a C-contiguous float64 (3, nv) array, overwritten; the state returned holds
+        them (valid until the next call with the same buffers).
         """
         Jq = _FRAME_JACOBIAN(self.model, self.data, q, self.ee_frame_id, _LWA)
         p = self._ee_translation
         kernel = self._kinematics_into_entry
-        if p is None or not q.flags.c_contiguous:
+        if p is None or not (q.flags.c_contiguous and h.flags.c_contiguous):
             kernel = mobility_jacobian_and_position
             if p is None:
                 p = self._oMf[self.ee_frame_id].translation
