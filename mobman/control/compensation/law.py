@@ -547,8 +547,8 @@ class DynamicCompensation:
 
     def _step(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float, alpha: float,
               v_ref: np.ndarray) -> np.ndarray:
-        """:meth:`compute` on checked float64 vectors, into ``v_ref`` (nv,), returned; ``alpha``
-        is the v_c_dot filter's coefficient for ``dt``.
+        """:meth:`compute` on checked float64 vectors, into the float64 ``v_ref`` (nv,),
+        returned; ``alpha`` is the v_c_dot filter's coefficient for ``dt``.
         """
         mode = self._mode
         if mode == "off":  # no model: the plain velocity limits
@@ -573,8 +573,10 @@ class DynamicCompensation:
         first, second, _ = self._regressor_args
         gravity = self._gravity_call
         # the second kernel through its compiled entry point (no type dispatch): Pinocchio's
-        # arrays have the types probed when built, v_ref is the caller's np.empty, dt a float
-        status = (self._finish if type(dt) is float else _finish_step)(
+        # arrays have the types probed when built; for a float dt and a C-contiguous v_ref
+        finish = self._finish if type(dt) is float and v_ref.flags.c_contiguous else \
+            _finish_step
+        status = finish(
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
             gravity() if gravity else _NO_REGRESSOR,
