@@ -61,6 +61,7 @@ a last resort that healthy runs of the bundled robots do not need).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -70,7 +71,7 @@ import pinocchio as pin
 from mobman.checks import F64, kernel_vector, positive_array
 from mobman.control.compensation.parameter_set import PROJECTIONS, ParameterSet, parameter_box
 from mobman.errors import ControlError, ScenarioError, did_you_mean
-from mobman.jit import jit
+from mobman.jit import compiled_entry, jit
 from mobman.robots.dynamics import (
     RegressorWorkspace,
     gravity_regressor,
@@ -339,6 +340,9 @@ class DynamicCompensation:
             self._q_g = view(_QG, (gr.model.nq,))
             self._regressor_args = (*self._regressor_args[:2],
                                     (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
+        # the gravity regressor's call, its arguments bound (None: the centre needs none)
+        self._gravity_call = (functools.partial(_REGRESSOR, *self._regressor_args[2])
+                              if gr is not None else None)
         self._shapes = ((nq,), (nv,))  # of q and of v, v_c
         self._scalars = view(_SCALARS, (3,))
         self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
@@ -353,6 +357,15 @@ class DynamicCompensation:
         self._alpha = (
             self.dt / (gains.vc_dot_filter + self.dt) if gains.vc_dot_filter > 0 else 1.0
         )
+        # the second kernel's entry point for the types of its arguments in a step (the
+        # regressors' as Pinocchio returns them, probed at the home configuration)
+        first, second, _ = self._regressor_args
+        gravity = self._gravity_call
+        home = robot.home
+        self._finish = compiled_entry(
+            _finish_step, _REGRESSOR(first[0], first[1], home, first[2], first[3]),
+            _REGRESSOR(second[0], second[1], home, second[2], second[3]),
+            gravity() if gravity else _NO_REGRESSOR, _empty(nv), self._ws_buffer, self.dt, 3)
 
     def _view(self, block: int, shape: tuple[int, ...]) -> np.ndarray:
         """The view of the step buffer that holds ``block`` (one of the ``_CHI``... ids)."""
@@ -534,8 +547,8 @@ class DynamicCompensation:
 
     def _step(self, q: np.ndarray, v: np.ndarray, v_c: np.ndarray, dt: float, alpha: float,
               v_ref: np.ndarray) -> np.ndarray:
-        """:meth:`compute` on checked float64 vectors, into ``v_ref`` (nv,), returned; ``alpha``
-        is the v_c_dot filter's coefficient for ``dt``.
+        """:meth:`compute` on checked float64 vectors, into the float64 ``v_ref`` (nv,),
+        returned; ``alpha`` is the v_c_dot filter's coefficient for ``dt``.
         """
         mode = self._mode
         if mode == "off":  # no model: the plain velocity limits
@@ -557,12 +570,16 @@ class DynamicCompensation:
         # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
         # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
         # references c, the arm rows of Y(q, 0, 0) (the calls' other arguments made once)
-        first, second, gravity = self._regressor_args
-        status = _finish_step(
+        first, second, _ = self._regressor_args
+        gravity = self._gravity_call
+        # the second kernel through its compiled entry point (no type dispatch): Pinocchio's
+        # arrays have the types probed when built; for a float dt and a C-contiguous v_ref
+        finish = self._finish if type(dt) is float and v_ref.flags.c_contiguous else \
+            _finish_step
+        status = finish(
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
-            _REGRESSOR(gravity[0], gravity[1], gravity[2], gravity[3], gravity[4]) if gravity
-            else _NO_REGRESSOR,
+            gravity() if gravity else _NO_REGRESSOR,
             v_ref, buf, dt, adaptive + 2 * (leak_to == "zero"),
         )
         if status & _STATUS_BITS:
@@ -673,7 +690,7 @@ _empty = np.empty
 
 @jit
 def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, project, dt,
-            step_gain, center, limit, v_ref, stats, w) -> int:
+            step_gain, center, limit, v_ref, stats, w, acc) -> int:
     """``v_ref = Phi chi_hat`` (eq. 20) into v_ref, clipped to the envelope
     ``[center - limit, center + limit]``, then one Euler step of eq. 25 on chi_hat without the
     clipped inputs' terms (no windup) nor those within the dead zone, projected onto the box
@@ -691,16 +708,34 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
     status = 0
     finite = True
     gain = 0.0  # the guard's gain, summed in the same pass over Phi (used when adaptive)
-    for i in range(nv):
-        acc = 0.0
-        acc2 = 0.0
+    # two rows at a time (four independent sums: each still summed over j in order)
+    i = 0
+    while i + 1 < nv:
+        r0, r1 = Phi[i], Phi[i + 1]
+        acc0 = acc20 = acc1 = acc21 = 0.0
         for j in range(n_par):
-            x = Phi[i, j]
-            acc += x * chi_hat[j]
-            acc2 += x * x * gamma_inv[j]
-        v_ref[i] = acc
-        gain += H[i] * acc2
-        if not math.isfinite(acc):
+            x, y, c, g = r0[j], r1[j], chi_hat[j], gamma_inv[j]
+            acc0 += x * c
+            acc20 += x * x * g
+            acc1 += y * c
+            acc21 += y * y * g
+        v_ref[i] = acc0
+        gain += H[i] * acc20
+        v_ref[i + 1] = acc1
+        gain += H[i + 1] * acc21
+        if not (math.isfinite(acc0) and math.isfinite(acc1)):
+            finite = False
+        i += 2
+    if i < nv:
+        r0 = Phi[i]
+        acc0 = acc20 = 0.0
+        for j in range(n_par):
+            x = r0[j]
+            acc0 += x * chi_hat[j]
+            acc20 += x * x * gamma_inv[j]
+        v_ref[i] = acc0
+        gain += H[i] * acc20
+        if not math.isfinite(acc0):
             finite = False
     if not finite:
         status |= NONFINITE
@@ -727,12 +762,18 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
                 w[i] = H[i] * (e - dz)
             elif e < -dz:
                 w[i] = H[i] * (e + dz)
+    # sum_i w_i Phi_ij for every j, row by row (the same sums in the same order as column by
+    # column, over contiguous rows), into the scratch row acc (n_par entries)
     for j in range(n_par):
-        acc = 0.0
-        for i in range(nv):
-            if w[i] != 0.0:
-                acc += w[i] * Phi[i, j]
-        chi_dot = gamma_inv[j] * acc * scale_step
+        acc[j] = 0.0
+    for i in range(nv):
+        wi = w[i]
+        if wi != 0.0:
+            row = Phi[i]
+            for j in range(n_par):
+                acc[j] += wi * row[j]
+    for j in range(n_par):
+        chi_dot = gamma_inv[j] * acc[j] * scale_step
         chi_dot -= leak * (chi_hat[j] if leak_to_zero else chi_hat[j] - chi_hat0[j])
         x = chi_hat[j] + chi_dot * dt
         if project:
@@ -743,7 +784,9 @@ def _update(Phi, chi, H, v_c, v_tilde, dead_zone, leak, leak_to_zero, adaptive, 
                 x = upper[j]
                 at_bound += 1
         chi_hat[j] = x
-        d = abs(x - chi_hat0[j]) / scale[j]
+        acc[j] = abs(x - chi_hat0[j]) / scale[j]  # the relative drift, then its maximum
+    for j in range(n_par):
+        d = acc[j]
         if d > drift:
             drift = d
     stats[0] = drift
@@ -790,7 +833,7 @@ def _noise_dead_zone(v_tilde, noise, n_seen, dead_zone, factor, rate) -> None:
 @jit
 def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row0, nq_p, nv_p,
                                     v_c, vstate, gains_v, Phi, chi, leak, leak_to_zero, adaptive,
-                                    project, dt, step_gain, limit, v_ref, stats) -> int:
+                                    project, dt, step_gain, limit, v_ref, stats, acc) -> int:
     """The envelope's centre from the gravity regressor Yg (when ``gravity``; its columns
     ``gcols``, its first arm row ``g_row0``: :func:`_envelope_center`; else the centre is left
     as it is), Phi from the Pinocchio regressors (eq. 21-22), then ``_update`` (eq. 20, 25).
@@ -800,7 +843,7 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row
         _envelope_center(Yg, gcols, g_row0, nv_p, chi, H, vstate[4])
     regressor_reduce(TTd[0], Y1, Y2, cols, nq_p, nv_p, v_c, vstate[3], H, Phi)
     status = _update(Phi, chi, H, v_c, vstate[2], vstate[8], leak, leak_to_zero, adaptive, project,
-                     dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10])
+                     dt, step_gain, vstate[4], limit[1], v_ref, stats, vstate[10], acc)
     _envelope_ratio(v_ref, vstate[4], limit[0], stats)
     return status
 
@@ -817,16 +860,19 @@ _OFFSETS = 14
 # the blocks of the float64 buffer, in order: chi (6, n_params), the velocity state (11, nv),
 # the gains (4, nv), the limits (2, nv), the statistics (4,), the noise gains (2,), Phi
 # (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), the
-# scalars leak, step_gain, wheelbase (3,), and the gravity regressor's q (at most nq)
-_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS, _QG = range(11)
-_COLS = _OFFSETS + 11
+# scalars leak, step_gain, wheelbase (3,), the gravity regressor's q (at most nq), and the
+# adaptation's scratch row (n_params,)
+(_CHI, _VSTATE, _GAINS, _LIMITS, _STATS, _NOISE_GAINS, _PHI, _TTD, _U, _SCALARS, _QG,
+ _ACC) = range(12)
+_COLS = _OFFSETS + 12
 
 
 def _step_buffers(nq: int, nv: int, n_par: int) -> tuple[np.ndarray, np.ndarray]:
     """The zeroed float64 buffer of :class:`DynamicCompensation`'s step and its int64 layout
     (a view of the buffer's first entries: :func:`_layout_of`).
     """
-    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3, nq)
+    sizes = (6 * n_par, 11 * nv, 4 * nv, 2 * nv, 4, 2, nv * n_par, 2 * nq * nv, 3 * nq, 3, nq,
+             n_par)
     n_lay = _COLS + 2 * (n_par - 2 * nv)
     buf = np.zeros(n_lay + int(sum(sizes)))
     lay = buf[:n_lay].view(np.int64)
@@ -897,5 +943,6 @@ def _finish_step(Y1, Y2, Yg, v_ref, buf, dt, flags) -> int:
         _block(buf, lay, _CHI, 6 * n_par).reshape((6, n_par)), scalars[0], (flags & 2) != 0,
         (flags & 1) != 0, lay[_PROJECT] != 0, dt, scalars[1],
         _block(buf, lay, _LIMITS, 2 * nv).reshape((2, nv)), v_ref, stats,
+        _block(buf, lay, _ACC, n_par),
     )
     return status | (int(stats[1]) << _AT_BOUND_SHIFT)
