@@ -151,17 +151,30 @@ def test_plant_batch_many_chunks_matches_one_by_one(robots) -> None:
         for a, b in zip(single, batched, strict=True):
             np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
             np.testing.assert_allclose(b.v, a.v, rtol=0, atol=1e-12)
-        if k == 0:  # the plants own their state: an external change is picked up
-            for a, b in zip(single[:4], batched[:4], strict=True):
+        if k == 0:  # the plants own their state: an external change is picked up, a new
+            for a, b in zip(single[:4], batched[:4], strict=True):  # array ...
                 a.q = a.q.copy()
                 a.q[0] += 0.1
                 b.q = a.q.copy()
+        if k == 1:  # ... or a write into the arrays the last step handed out
+            for a, b in zip(single[4:], batched[4:], strict=True):
+                a.q[1] -= 0.05
+                a.v[0] += 0.02
+                b.q[1] -= 0.05
+                b.v[0] += 0.02
     arrays = [p.q for p in batched] + [p.v for p in batched]
-    for a in arrays:
-        assert a.flags.owndata and a.base is None
+    stacked = [a for g in batch._groups for a in (g.QDA, g.UDV)]
+    for a in arrays:  # the plants' arrays are not the batch's working arrays
+        assert not any(np.shares_memory(a, s) for s in stacked)
     for i, a in enumerate(arrays):
         for b in arrays[i + 1 :]:
             assert not np.shares_memory(a, b)
+    held = [p.q.copy() for p in batched], [p.v.copy() for p in batched]
+    arrays_before = [p.q for p in batched], [p.v for p in batched]
+    batch.step(v_refs, dt, sub, 3 * period, dist)  # what a caller held is left as it was
+    for before, copies in zip(arrays_before, held, strict=True):
+        for a, c in zip(before, copies, strict=True):
+            np.testing.assert_array_equal(a, c)
     q_before = [p.q.copy() for p in batched[1:]]
     batched[0].q[:] = 123.0  # writing one plant's state leaves the others alone
     for p, q in zip(batched[1:], q_before, strict=True):

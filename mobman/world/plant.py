@@ -230,10 +230,7 @@ class PlantBatch:
         for i, p in enumerate(self.plants):
             r = p.robot
             groups.setdefault((r.platform.code, r.nq, r.nv, r.nq_p, r.nv_p), []).append(i)
-        self._groups = [
-            _Group(self.plants, idx[c : c + TEAM_SIZE], *key)
-            for key, idx in groups.items() for c in range(0, len(idx), TEAM_SIZE)
-        ]
+        self._groups = [_Group(self.plants, idx, *key) for key, idx in groups.items()]
 
     def step(
         self, v_refs: list[np.ndarray], dt: float, substeps: int = 1, t0: float = 0.0,
@@ -255,17 +252,24 @@ class PlantBatch:
 
 
 class _Group:
-    """Plants of one platform kind and size, stepped as stacked arrays on one team model."""
+    """Plants of one platform kind and size, stepped as stacked arrays: ``crba`` on team models
+    of at most :data:`TEAM_SIZE` robots (chunks), ``rnea`` on one team model of the whole group,
+    one kernel call per tick for all of them.
+    """
 
     def __init__(self, plants, idx, code, nq, nv, nq_p, nv_p) -> None:
         self.plants = plants
         self.idx = idx
         self.code, self.nq, self.nv, self.nq_p, self.nv_p = code, nq, nv, nq_p, nv_p
         k = len(idx)
+        #: the plants are robots idx[0], idx[0] + 1, ...: the servo references are one slice
+        self._run = idx == list(range(idx[0], idx[0] + k))
+        self._lens = [nv] * k  # what every servo reference's length must be
         # few arrays, so that a kernel call passes few arguments
         self.TTd = np.zeros((k, 2, nq, nv))  # T, T_dot
         self.TTd[:, 0, nq_p:, nv_p:] = np.eye(nq - nq_p)
         self.UDV = np.zeros((k, 3, nv))  # servo reference, disturbance, velocity
+        self._refs = np.zeros(k * nv)  # the servo references, gathered
         # Pinocchio's joint velocity T v and acceleration T_dot v, and the configurations
         self.QDA = np.zeros((3, k, nq))
         self.Q = self.QDA[2]
@@ -275,12 +279,15 @@ class _Group:
         self.a_all = self.QDA[1].reshape(k * nq)
         self.work = np.zeros((nv, nv + 1 + nq))  # kernel scratch: [Mbar + D + dt P | rhs | .]
         self.members = [plants[i] for i in idx]
+        # the state handed to the plants by the last step: (configurations, velocities) blocks
+        # and their rows (the plants' q and v); None: the plants' own arrays
+        self._out: tuple | None = None
         self._robots: list = []
         self._servos: list = []
-        self._params([p.robot for p in self.members])  # the team model, built once here
+        self._params([p.robot for p in self.members])  # the team models, built once here
 
     def _params(self, robots: list) -> None:
-        """The servo and platform parameters of ``robots`` and their team model, rebuilt only
+        """The servo and platform parameters of ``robots`` and their team models, rebuilt only
         when a robot's model (a payload attached) or its servo object changed.
         """
         servos = [r.servo for r in robots]  # set_servo swaps the servo object
@@ -296,20 +303,53 @@ class _Group:
         self.plat = self.servo[:, 3]
         if same_models:
             return
-        # Pinocchio writes crba's M and rnea's tau into the team's Data: views made once
-        self.team = team_model([r.model for r in robots])
-        self.team_data = self.team.createData()
-        self.M = self.team_data.M
+        # Pinocchio writes crba's M and rnea's tau into the team models' Data: views made once
+        models, nq = [r.model for r in robots], self.nq
+        chunks = []
+        for c in range(0, len(models), TEAM_SIZE):
+            team = team_model(models[c : c + TEAM_SIZE])
+            chunks.append((team, team.createData(), self.q_all[c * nq : (c + TEAM_SIZE) * nq]))
+        #: crba's arguments per chunk, and the chunks' mass matrices (robot j in chunk
+        #: j // TEAM_SIZE)
+        self.crba_args = chunks
+        self.M = tuple(data.M for _, data, _ in chunks)
+        if len(chunks) == 1:
+            self.team, self.team_data = chunks[0][0], chunks[0][1]
+        else:  # rnea's cost per robot does not grow with the team: one model for all
+            self.team = team_model(models)
+            self.team_data = self.team.createData()
         self.tau = self.team_data.tau
+
+    def _gather(self, v_refs) -> None:
+        """The plants' state and servo references into the stacked arrays."""
+        plants, Q, UDV = self.members, self.Q, self.UDV
+        out = self._out
+        if (out is not None and all(map(is_, [p.q for p in plants], out[2]))
+                and all(map(is_, [p.v for p in plants], out[3]))):
+            Q[:] = out[0]  # the arrays the last step handed out (written to in place or not)
+            UDV[:, 2] = out[1]
+        else:
+            for j, p in enumerate(plants):
+                Q[j] = p.q
+                UDV[j, 2] = p.v
+        if self._run:
+            refs = v_refs[self.idx[0] : self.idx[0] + len(plants)]
+            if list(map(len, refs)) == self._lens:
+                try:  # one copy of every reference of the group (each of the right length)
+                    np.concatenate(refs, out=self._refs)
+                except (ValueError, TypeError):
+                    pass  # not one vector each: entry by entry below
+                else:
+                    UDV[:, 0] = self._refs.reshape(len(plants), self.nv)
+                    return
+        for j in range(len(plants)):
+            UDV[j, 0] = v_refs[self.idx[j]]
 
     def step(self, v_refs, dt: float, substeps: int, t0: float, disturbance) -> None:
         plants = self.members
         self._params([p.robot for p in plants])
         Q, UDV = self.Q, self.UDV
-        for j, p in enumerate(plants):
-            Q[j] = p.q
-            UDV[j, 0] = v_refs[self.idx[j]]
-            UDV[j, 2] = p.v
+        self._gather(v_refs)
         bad = _first_non_finite(Q, UDV)
         if bad >= 0:
             raise SimulationError(
@@ -317,12 +357,13 @@ class _Group:
             )
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
         team, data, q, qd, a = self.team, self.team_data, self.q_all, self.qd_all, self.a_all
-        rnea, crba = pin.rnea, pin.crba
+        rnea, crba, chunks = pin.rnea, pin.crba, self.crba_args
         if disturbance is None:
             UDV[:, 1] = 0.0
         t = t0
         for _ in range(substeps):
-            crba(team, data, q)
+            for args in chunks:
+                crba(*args)
             rnea(team, data, q, qd, a)
             if disturbance is not None:
                 for j, i in enumerate(self.idx):
@@ -340,9 +381,14 @@ class _Group:
                         if disturbance is not None else "")
                 raise SimulationError(f"plant step of {plants[j].robot.name}: {why}")
             t += dt
-        for j, p in enumerate(plants):
-            p.q = Q[j].copy()
-            p.v = UDV[j, 2].copy()
+        # fresh arrays for the plants (one block each for q and v; a row per plant): what a
+        # caller holds from before this step is left as it was
+        q_out, v_out = Q.copy(), UDV[:, 2].copy()
+        q_rows, v_rows = list(q_out), list(v_out)
+        for p, qj, vj in zip(plants, q_rows, v_rows, strict=True):
+            p.q = qj
+            p.v = vj
+        self._out = (q_out, v_out, q_rows, v_rows)
 
 
 def team_model(models: list[pin.Model]) -> pin.Model:
@@ -406,21 +452,23 @@ def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:
 @jit
 def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, nq_p, nv_p, work) -> int:
     """One plant tick of every robot (module docstring), from the team's crba and rnea
-    (robot j's M_q and tau are block j); ``QDA``: the joint velocities, accelerations and
-    configurations, ``servo``: per robot H, D, P and the platform's row (wheelbase, largest
-    steering angle).
+    (``M_all``: the chunks' mass matrices, robot j's M_q is block j % chunk of chunk
+    j // chunk; robot j's tau is block j of ``tau_all``); ``QDA``: the joint velocities,
+    accelerations and configurations, ``servo``: per robot H, D, P and the platform's row
+    (wheelbase, largest steering angle).
 
     Returns -1; the index j of a robot whose ``Mbar + D + dt P`` is not positive definite;
     or ``-2 - j`` when robot j's new velocity is not finite.
     """
     nq, nv = TTd.shape[2], TTd.shape[3]
     Q, plat = QDA[2], servo[:, 3]
+    chunk = M_all[0].shape[0] // nq  # robots per chunk (the last one may hold fewer)
     S = work[:, :nv]  # Mbar + D (then + dt P, then its Cholesky factor)
     MT = work[:, nv + 1 :]  # (M_q T)^T, row a = column a of M_q T
     for j in range(Q.shape[0]):
-        o = j * nq
-        M = M_all[o : o + nq, o : o + nq]
-        tau = tau_all[o : o + nq]
+        o = (j % chunk) * nq
+        M = M_all[j // chunk][o : o + nq, o : o + nq]
+        tau = tau_all[j * nq : (j + 1) * nq]
         T = TTd[j, 0]
         H, D, P = servo[j, 0], servo[j, 1], servo[j, 2]
         U, Dist, V = UDV[j, 0], UDV[j, 1], UDV[j, 2]
