@@ -278,3 +278,24 @@ def test_robot_plant_non_finite_v0_raises(robots) -> None:
         RobotPlant(r, r.neutral(), v0)
     with pytest.raises(SimulationError, match="v0"):
         RobotPlant(r, r.neutral(), np.zeros(r.nv + 1))
+
+
+def test_plant_batch_takes_references_as_numpy_assigns_them(robots) -> None:
+    """Servo references as lists, scalars or (1, nv) rows step the robots as the same values
+    given as (nv,) arrays do; a wrong length is refused."""
+    r = robots["paper"]
+    rng = np.random.default_rng(9)
+    states = [(_random_q(r, rng), rng.uniform(-0.3, 0.3, r.nv)) for _ in range(3)]
+    given = [list(rng.uniform(-0.5, 0.5, r.nv)), 0.2, rng.uniform(-0.5, 0.5, (1, r.nv))]
+    as_arrays = [np.full(r.nv, u) if np.ndim(u) == 0 else np.asarray(u, dtype=float).reshape(r.nv)
+                 for u in given]
+    odd = PlantBatch([RobotPlant(r, q, v) for q, v in states])
+    plain = PlantBatch([RobotPlant(r, q, v) for q, v in states])
+    for _ in range(2):
+        odd.step(given, 1e-3, 3)
+        plain.step(as_arrays, 1e-3, 3)
+    for a, b in zip(odd.plants, plain.plants, strict=True):
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_array_equal(a.v, b.v)
+    with pytest.raises(ValueError):
+        odd.step([np.zeros(r.nv), np.zeros(r.nv + 1), np.zeros(r.nv)], 1e-3, 1)

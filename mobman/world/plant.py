@@ -334,14 +334,15 @@ class _Group:
                 UDV[j, 2] = p.v
         if self._run:
             refs = v_refs[self.idx[0] : self.idx[0] + len(plants)]
-            if list(map(len, refs)) == self._lens:
-                try:  # one copy of every reference of the group (each of the right length)
-                    np.concatenate(refs, out=self._refs)
-                except (ValueError, TypeError):
-                    pass  # not one vector each: entry by entry below
-                else:
-                    UDV[:, 0] = self._refs.reshape(len(plants), self.nv)
-                    return
+            try:  # one copy of every reference of the group (each of the right length)
+                if list(map(len, refs)) != self._lens:
+                    raise ValueError
+                np.concatenate(refs, out=self._refs)
+            except (ValueError, TypeError):
+                pass  # not one vector each: entry by entry below
+            else:
+                UDV[:, 0] = self._refs.reshape(len(plants), self.nv)
+                return
         for j in range(len(plants)):
             UDV[j, 0] = v_refs[self.idx[j]]
 

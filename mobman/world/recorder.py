@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import operator
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -163,25 +164,25 @@ class Recorder:
         self.faults = faults
         new = np.full if spill is None else spill.new
         nan = np.nan
+        series = {name: _TeamSeries(new, N, [size(m) for m in models]) for name, size in (
+            ("q", lambda m: m.nq), ("v", lambda m: m.nv), ("v_c", lambda m: m.nv),
+            ("v_ref", lambda m: m.nv), ("chi_hat", lambda m: m.n_params))}
         self.res = Results(
             t=new(N, nan), r=new((N, F.n_vars), nan),
             r_desired=new((N, F.n_vars), nan), r_tilde=new((N, F.n_vars), nan),
             h=new((N, n, 3), nan), h_desired=new((N, n, 3), nan),
-            q=[new((N, m.nq), nan) for m in models],
-            v=[new((N, m.nv), nan) for m in models],
-            v_c=[new((N, m.nv), nan) for m in models],
-            v_ref=[new((N, m.nv), nan) for m in models],
-            chi_hat=[new((N, m.n_params), nan) for m in models],
+            q=series["q"].arrays, v=series["v"].arrays, v_c=series["v_c"].arrays,
+            v_ref=series["v_ref"].arrays, chi_hat=series["chi_hat"].arrays,
             min_clearance=new(N, nan),
             internal_force=new(N, nan),
             variable_names=list(F.variable_names),
             robot_names=[m.name for m in models],
         )
+        #: the per-robot series, each written a row of the whole team at a time
+        self._series = (series["q"], series["v"], series["v_c"], series["v_ref"],
+                        series["chi_hat"])
+        self._comps = [rc.compensation for rc in team.robots]  # their estimates chi_hat
         self._h = self.res.h.reshape(N, 3 * n)  # views: one row per sample
-        res = self.res
-        #: per robot, the arrays its rows go to and its compensation layer (the estimates)
-        self._rows = list(zip(res.q, res.v, res.v_c, res.v_ref, res.chi_hat,
-                              [rc.compensation for rc in team.robots], strict=True))
         self._hd = self.res.h_desired.reshape(N, 3 * n)
         self._angles = np.asarray(F.angle_mask, dtype=bool)
         self._limits = np.where(self._angles, faults.breakdown_angle_rad,
@@ -205,13 +206,12 @@ class Recorder:
         self._hd[k] = cmd.x_d
         res.min_clearance[k] = truth.min_clearance_m
         res.internal_force[k] = truth.internal_force_n
-        for (q, v, v_c, v_ref, chi, comp), qi, vi, v_ci, v_refi in zip(
-                self._rows, truth.q, truth.v, cmd.v_c, cmd.v_ref, strict=True):
-            q[k] = qi
-            v[k] = vi
-            v_c[k] = v_ci
-            v_ref[k] = v_refi
-            chi[k] = comp.chi_hat
+        q, v, v_c, v_ref, chi = self._series
+        q.write(k, truth.q)
+        v.write(k, truth.v)
+        v_c.write(k, cmd.v_c)
+        v_ref.write(k, cmd.v_ref)
+        chi.write(k, list(map(_chi_hat, self._comps)))
         if self.rays is not None and scans is not None:
             self._record_rays(k, truth.q, scans)
 
@@ -274,6 +274,56 @@ class Recorder:
             mx, my = scan.mount_xy
             _beam_segments(qs[i], mx, my, scan.angles, scan.ranges, sel, scan.max_range,
                            LASER_HEIGHT_M, self.rays[i][k])
+
+
+_chi_hat = operator.attrgetter("chi_hat")
+
+
+class _TeamSeries:
+    """One per-robot series of the recording (``q``, ``v``, ...): robot i's (N, size_i) array
+    is a row of a block holding every robot of its size, ``(robots, N, size)``, so that a
+    sample of the whole team is written with one gather and one copy per block instead of
+    one assignment per robot.
+
+    Args:
+        new: makes an array ``new(shape, fill)`` (``numpy.full`` or :meth:`DiskArrays.new`).
+        n_samples: rows per robot.
+        sizes: per robot, the entries of a row.
+
+    """
+
+    def __init__(self, new: Callable, n_samples: int, sizes: Sequence[int]) -> None:
+        self.sizes = list(sizes)
+        by_size: dict[int, list[int]] = {}
+        for i, s in enumerate(self.sizes):
+            by_size.setdefault(s, []).append(i)
+        self.arrays: list[np.ndarray] = [np.empty(0)] * len(self.sizes)
+        #: per size: the robots (None: all, in order), the block, a gathered row
+        self._blocks = []
+        for s, idx in by_size.items():
+            block = new((len(idx), n_samples, s), np.nan)
+            for j, i in enumerate(idx):
+                self.arrays[i] = block[j]  # C-contiguous (N, s), as a separate array is
+            whole = len(idx) == len(self.sizes)
+            self._blocks.append((None if whole else idx, block, np.empty(len(idx) * s)))
+
+    def write(self, k: int, values: Sequence) -> None:
+        """Row k of every robot: ``values[i]`` (an array of ``sizes[i]`` entries) for robot i."""
+        try:
+            fits = list(map(len, values)) == self.sizes
+        except TypeError:  # a scalar among them
+            fits = False
+        if fits:
+            try:
+                for idx, block, row in self._blocks:
+                    np.concatenate(values if idx is None else [values[i] for i in idx],
+                                   out=row)
+                    block[:, k] = row.reshape(block.shape[0], block.shape[2])
+                return
+            except (ValueError, TypeError):
+                pass  # not one vector each: robot by robot, as numpy assigns a row
+        for a, value in zip(self.arrays, values, strict=True):
+            a[k] = value
 
 
 def unresponsive_robots(res: Results, models: Sequence, control_dt: float) -> list[str]:
