@@ -217,3 +217,33 @@ def test_only_avoided_skips_tall_obstacles():
     xy = np.zeros((1, 2))
     assert env.clearances(xy, 0.3)[0] == pytest.approx(0.5)
     assert env.clearances(xy, 0.3, only_avoided=True)[0] == pytest.approx(3.2)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    obstacles=st.lists(st.one_of(cylinders, boxes), max_size=4),
+    xy=st.lists(st.tuples(st.sampled_from([-3.0, 0.0, 0.5, 2.0]) | finite,
+                          st.sampled_from([0.0, 1.2]) | finite), min_size=1, max_size=40),
+    radii=st.lists(st.floats(0.05, 2.0), min_size=40, max_size=40),
+    scale=st.sampled_from([1e-3, 1.0, 1e3]),
+)
+def test_nearest_clearance_is_the_smallest_clearance_bit_for_bit(obstacles, xy, radii,
+                                                                 scale) -> None:
+    """The swept smallest clearance equals the smallest of every disc's clearance exactly
+    (shared x coordinates, touching and overlapping discs, tiny and huge layouts)."""
+    env = Environment(tuple(obstacles))
+    P = np.ascontiguousarray(np.array(xy, dtype=float) * scale)
+    r = np.array(radii[: len(P)]) * scale
+    assert env.nearest_clearance(P, r) == float(env.clearances(P, r).min())
+
+
+def test_nearest_clearance_of_a_non_finite_position_is_the_clearances_one() -> None:
+    """A NaN or infinite position: what the smallest of every clearance is (NaN for NaN)."""
+    env = Environment((CylinderObstacle((3.0, 2.0), 0.5, 2.0),))
+    r = np.full(3, 0.2)
+    for bad in [(np.nan, 1.0), (np.inf, 0.0), (1.0, -np.inf)]:
+        P = np.array([[0.0, 0.0], bad, [2.0, 0.0]])
+        got, ref = env.nearest_clearance(P, r), float(env.clearances(P, r).min())
+        assert got == ref or (math.isnan(got) and math.isnan(ref))
+    P = np.array([[0.0, 0.0], [np.nan, 1.0], [2.0, 0.0]])
+    assert math.isnan(env.nearest_clearance(P, r))

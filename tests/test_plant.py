@@ -299,3 +299,14 @@ def test_plant_batch_takes_references_as_numpy_assigns_them(robots) -> None:
         np.testing.assert_array_equal(a.v, b.v)
     with pytest.raises(ValueError):
         odd.step([np.zeros(r.nv), np.zeros(r.nv + 1), np.zeros(r.nv)], 1e-3, 1)
+
+
+def test_plant_batch_team_models_hold_at_most_team_size_robots(robots) -> None:
+    """A large team is stepped on team models of at most TEAM_SIZE robots (a team model's
+    Data grows faster than its size: one model of 100 robots takes gigabytes)."""
+    r = robots["paper"]
+    batch = PlantBatch([RobotPlant(r, r.neutral()) for _ in range(3 * TEAM_SIZE + 2)])
+    (group,) = batch._groups
+    models = [args[0] for args in group.crba_args + group.rnea_args]
+    assert max(m.nq for m in models) <= TEAM_SIZE * r.nq
+    assert sum(m.nq for m in models) == 2 * len(batch.plants) * r.nq

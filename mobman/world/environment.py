@@ -279,6 +279,41 @@ def _clearances(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> None:
             out[j] = min(out[j], gap)
 
 
+@jit
+def _nearest_clearance(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> float:
+    """The smallest of :func:`_clearances`' values, the same bits, without every pair: the
+    platforms swept in order of x, a pair farther apart in x than the best gap so far plus
+    the two radii (with a relative slack far above the rounding) is not computed, nor any
+    farther one. NaN when a position or radius is not finite (``_clearances`` then decides).
+    """
+    n = points.shape[0]
+    r_max = 0.0
+    for i in range(n):
+        if not (math.isfinite(points[i, 0]) and math.isfinite(points[i, 1])
+                and math.isfinite(radii[i])):
+            return np.nan
+        r_max = max(r_max, radii[i])
+    _signed_distances(points, cc, cr, bc, bh, bcos, bsin, out)
+    best = np.inf
+    for i in range(n):
+        best = min(best, out[i] - radii[i])
+    order = np.argsort(points[:, 0])
+    for a in range(n):
+        i = order[a]
+        xi, ri = points[i, 0], radii[i]
+        for b in range(a + 1, n):
+            j = order[b]
+            dx = points[j, 0] - xi  # >= 0, and growing with b
+            if dx - ri - r_max > best + 1e-9 * (abs(best) + dx + ri + r_max):
+                break  # this pair and every later one is farther apart than the best gap
+            lo, hi = (i, j) if i < j else (j, i)  # the order _clearances subtracts in
+            d = math.hypot(points[lo, 0] - points[hi, 0], points[lo, 1] - points[hi, 1])
+            gap = d - radii[lo] - radii[hi]
+            if gap < best:
+                best = gap
+    return best
+
+
 @dataclass(frozen=True)
 class Environment:
     """Static obstacles around a team of mobile manipulators.
@@ -387,9 +422,14 @@ class Environment:
                 and radii.shape == (n,)):
             values = self.clearances(platform_xy, radii)  # converts and checks
             return float(values.min()) if values.size else math.inf
+        if n == 0:
+            return math.inf
         out = np.empty(n)
-        _clearances(platform_xy, radii, *self._all_arrays, out)
-        return float(out.min()) if out.size else math.inf
+        best = _nearest_clearance(platform_xy, radii, *self._all_arrays, out)
+        if best == best:
+            return best
+        _clearances(platform_xy, radii, *self._all_arrays, out)  # a non-finite input
+        return float(out.min())
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form, inverse of :meth:`from_dict`."""

@@ -125,7 +125,7 @@ class PinocchioPlant:
 
     def _platforms_xy(self) -> np.ndarray:
         if self._xy is None:
-            self._xy = np.array([p.q[:2] for p in self.plants])
+            self._xy = self.batch.positions_xy()
         return self._xy
 
     def _disturbance(self, i: int, t: float) -> np.ndarray | None:

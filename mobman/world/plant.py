@@ -250,11 +250,20 @@ class PlantBatch:
         for g in self._groups:
             g.step(v_refs, dt, substeps, t0, disturbance)
 
+    def positions_xy(self) -> np.ndarray:
+        """The platforms' positions (x, y) of the plants' current state, (n, 2) [m] (a fresh
+        array, in the order of ``plants``).
+        """
+        xy = np.empty((len(self.plants), 2))
+        for g in self._groups:
+            g.positions_xy(xy)
+        return xy
+
 
 class _Group:
-    """Plants of one platform kind and size, stepped as stacked arrays: ``crba`` on team models
-    of at most :data:`TEAM_SIZE` robots (chunks), ``rnea`` on one team model of the whole group,
-    one kernel call per tick for all of them.
+    """Plants of one platform kind and size, stepped as stacked arrays: ``crba`` and ``rnea``
+    on team models of at most :data:`TEAM_SIZE` robots (chunks: crba's cost per robot and a
+    team model's Data grow with its size), one kernel call per tick for all of them.
     """
 
     def __init__(self, plants, idx, code, nq, nv, nq_p, nv_p) -> None:
@@ -309,16 +318,17 @@ class _Group:
         for c in range(0, len(models), TEAM_SIZE):
             team = team_model(models[c : c + TEAM_SIZE])
             chunks.append((team, team.createData(), self.q_all[c * nq : (c + TEAM_SIZE) * nq]))
-        #: crba's arguments per chunk, and the chunks' mass matrices (robot j in chunk
-        #: j // TEAM_SIZE)
+        #: crba's arguments per chunk, rnea's (its joint velocities and accelerations
+        #: after the configurations), the chunks' mass matrices and torques (robot j is in
+        #: chunk j // TEAM_SIZE)
         self.crba_args = chunks
+        self.rnea_args = [
+            (team, data, q, self.qd_all[c * nq : c * nq + q.size],
+             self.a_all[c * nq : c * nq + q.size])
+            for c, (team, data, q) in zip(range(0, len(models), TEAM_SIZE), chunks, strict=True)
+        ]
         self.M = tuple(data.M for _, data, _ in chunks)
-        if len(chunks) == 1:
-            self.team, self.team_data = chunks[0][0], chunks[0][1]
-        else:  # rnea's cost per robot does not grow with the team: one model for all
-            self.team = team_model(models)
-            self.team_data = self.team.createData()
-        self.tau = self.team_data.tau
+        self.tau = tuple(data.tau for _, data, _ in chunks)
 
     def _gather(self, v_refs) -> None:
         """The plants' state and servo references into the stacked arrays."""
@@ -346,6 +356,18 @@ class _Group:
         for j in range(len(plants)):
             UDV[j, 0] = v_refs[self.idx[j]]
 
+    def positions_xy(self, xy: np.ndarray) -> None:
+        """The group's rows of ``xy`` (n, 2): the plants' platform positions [m]."""
+        plants, out = self.members, self._out
+        if out is not None and all(map(is_, [p.q for p in plants], out[2])):
+            if self._run:
+                xy[self.idx[0] : self.idx[0] + len(plants)] = out[0][:, :2]
+            else:
+                xy[self.idx] = out[0][:, :2]
+        else:
+            for i, p in zip(self.idx, plants, strict=True):
+                xy[i] = p.q[:2]
+
     def step(self, v_refs, dt: float, substeps: int, t0: float, disturbance) -> None:
         plants = self.members
         self._params([p.robot for p in plants])
@@ -357,15 +379,15 @@ class _Group:
                 f"plant step of {plants[bad].robot.name}: non-finite state or servo reference"
             )
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
-        team, data, q, qd, a = self.team, self.team_data, self.q_all, self.qd_all, self.a_all
-        rnea, crba, chunks = pin.rnea, pin.crba, self.crba_args
+        rnea, crba, crba_args, rnea_args = pin.rnea, pin.crba, self.crba_args, self.rnea_args
         if disturbance is None:
             UDV[:, 1] = 0.0
         t = t0
         for _ in range(substeps):
-            for args in chunks:
+            for args in crba_args:
                 crba(*args)
-            rnea(team, data, q, qd, a)
+            for args in rnea_args:
+                rnea(*args)
             if disturbance is not None:
                 for j, i in enumerate(self.idx):
                     dj = disturbance(i, t)
@@ -453,8 +475,8 @@ def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:
 @jit
 def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, nq_p, nv_p, work) -> int:
     """One plant tick of every robot (module docstring), from the team's crba and rnea
-    (``M_all``: the chunks' mass matrices, robot j's M_q is block j % chunk of chunk
-    j // chunk; robot j's tau is block j of ``tau_all``); ``QDA``: the joint velocities,
+    (``M_all``, ``tau_all``: the chunks' mass matrices and torques, robot j's M_q and tau
+    are block j % chunk of chunk j // chunk); ``QDA``: the joint velocities,
     accelerations and configurations, ``servo``: per robot H, D, P and the platform's row
     (wheelbase, largest steering angle).
 
@@ -469,7 +491,7 @@ def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, nq_p, nv_p, work) -> i
     for j in range(Q.shape[0]):
         o = (j % chunk) * nq
         M = M_all[j // chunk][o : o + nq, o : o + nq]
-        tau = tau_all[j * nq : (j + 1) * nq]
+        tau = tau_all[j // chunk][o : o + nq]
         T = TTd[j, 0]
         H, D, P = servo[j, 0], servo[j, 1], servo[j, 2]
         U, Dist, V = UDV[j, 0], UDV[j, 1], UDV[j, 2]
