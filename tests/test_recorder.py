@@ -56,3 +56,23 @@ def test_values_that_are_not_one_vector_each_are_assigned_as_numpy_does() -> Non
         series.write(1, [np.zeros(3), np.zeros(4), np.zeros(3)])
     with pytest.raises(ValueError):  # one value per robot
         series.write(2, [np.zeros(3), np.zeros(3)])
+
+
+def test_rows_of_one_block_are_recorded_as_the_list_holds_them() -> None:
+    """TeamRows (a plant's state as the rows of one block) record as the same arrays given
+    one by one; a list whose entries were replaced after it was made records what it holds."""
+    from mobman.world.plant import TeamRows
+
+    rng = np.random.default_rng(4)
+    n, s, N = 5, 6, 3
+    series = _TeamSeries(np.full, N, [s] * n)
+    block = rng.standard_normal((n, s))
+    series.write(0, TeamRows(block, list(block)))
+    tampered = TeamRows(block, list(block))
+    tampered[2] = np.full(s, 7.0)
+    series.write(1, tampered)
+    series.write(2, TeamRows(np.zeros((n + 1, s)), list(block)))  # not its rows' block
+    for i, a in enumerate(series.arrays):
+        np.testing.assert_array_equal(a[0], block[i])
+        np.testing.assert_array_equal(a[1], np.full(s, 7.0) if i == 2 else block[i])
+        np.testing.assert_array_equal(a[2], block[i])

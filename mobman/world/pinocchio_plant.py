@@ -91,7 +91,7 @@ class PinocchioPlant:
         clearance = math.nan
         if self.environment is not None:
             clearance = self.environment.nearest_clearance(self._platforms_xy(), self._radii)
-        return GroundTruth([p.q for p in self.plants], [p.v for p in self.plants], clearance)
+        return GroundTruth(*self.batch.state(), clearance)
 
     def step(self, v_refs: Sequence[np.ndarray], t: float, duration: float) -> None:
         """``duration / plant_dt`` ticks from time ``t`` under the held ``v_refs``.

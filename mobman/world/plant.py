@@ -66,6 +66,24 @@ class GroundTruth(NamedTuple):
     internal_force_n: float = math.nan
 
 
+class TeamRows(list):
+    """Per robot arrays (a list) that are, in order, the rows of one ``block`` (n, size): a
+    consumer may copy the block at once instead of robot by robot, after checking that the
+    list still holds ``rows`` (the rows it was made with).
+    """
+
+    __slots__ = ("block", "rows")
+
+    def __init__(self, block: np.ndarray, rows: Sequence[np.ndarray]) -> None:
+        super().__init__(rows)
+        self.block = block
+        self.rows = tuple(rows)
+
+    def intact(self) -> bool:
+        """True if the list still holds exactly ``rows``, so that ``block`` is its copy."""
+        return len(self) == len(self.rows) and all(map(is_, self, self.rows))
+
+
 @runtime_checkable
 class Plant(Protocol):
     """The robots as a simulation loop (or a user's script) drives them.
@@ -249,6 +267,20 @@ class PlantBatch:
         """
         for g in self._groups:
             g.step(v_refs, dt, substeps, t0, disturbance)
+
+    def state(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per plant (q, v): the plants' arrays, as :class:`TeamRows` of the last step's blocks
+        when one group holds every plant in order and the plants still hold those rows.
+        """
+        plants = self.plants
+        qs, vs = [p.q for p in plants], [p.v for p in plants]
+        if len(self._groups) == 1:
+            g = self._groups[0]
+            out = g._out
+            if (g._run and out is not None and all(map(is_, qs, out[2]))
+                    and all(map(is_, vs, out[3]))):
+                return TeamRows(out[0], qs), TeamRows(out[1], vs)
+        return qs, vs
 
     def positions_xy(self) -> np.ndarray:
         """The platforms' positions (x, y) of the plants' current state, (n, 2) [m] (a fresh

@@ -18,7 +18,7 @@ import numpy as np
 from mobman.control.team import TeamCommand, TeamController
 from mobman.jit import jit
 from mobman.world.faults import Faults
-from mobman.world.plant import GroundTruth
+from mobman.world.plant import GroundTruth, TeamRows
 
 __all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "DiskArrays", "Recorder",
            "Results", "memory_budget_bytes", "recording_bytes"]
@@ -306,9 +306,15 @@ class _TeamSeries:
                 self.arrays[i] = block[j]  # C-contiguous (N, s), as a separate array is
             whole = len(idx) == len(self.sizes)
             self._blocks.append((None if whole else idx, block, np.empty(len(idx) * s)))
+        #: the block of every robot, when they all have one size
+        self._whole = self._blocks[0][1] if len(self._blocks) == 1 else None
 
     def write(self, k: int, values: Sequence) -> None:
         """Row k of every robot: ``values[i]`` (an array of ``sizes[i]`` entries) for robot i."""
+        if type(values) is TeamRows and self._whole is not None:
+            if values.block.shape == self._whole.shape[::2] and values.intact():
+                self._whole[:, k] = values.block  # the rows of one block: one copy
+                return
         try:
             fits = list(map(len, values)) == self.sizes
         except TypeError:  # a scalar among them
