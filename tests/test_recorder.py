@@ -23,7 +23,8 @@ def _reference(sizes, rows):
 
 @pytest.mark.parametrize("sizes", [[6, 6, 6], [5] * 17, [6, 9, 6, 10, 9, 6], [50]])
 @pytest.mark.parametrize("on_disk", [False, True])
-def test_team_rows_equal_robot_by_robot_rows(tmp_path, sizes, on_disk) -> None:
+@pytest.mark.parametrize("gather", [False, True])
+def test_team_rows_equal_robot_by_robot_rows(tmp_path, sizes, on_disk, gather) -> None:
     rng = np.random.default_rng(len(sizes))
     N = 7
     rows = [[rng.standard_normal(s) for s in sizes] for _ in range(N - 2)]
@@ -31,6 +32,7 @@ def test_team_rows_equal_robot_by_robot_rows(tmp_path, sizes, on_disk) -> None:
     rows[2] = [list(r) for r in rows[2]]  # plain lists
     spill = DiskArrays(tmp_path) if on_disk else None
     series = _TeamSeries(np.full if spill is None else spill.new, N, sizes)
+    series._gather = gather  # either path, whatever the team's size
     for k, values in enumerate(rows):
         series.write(k, values)
     ref = _reference(sizes, rows)

@@ -297,6 +297,14 @@ def _nearest_clearance(points, radii, cc, cr, bc, bh, bcos, bsin, out) -> float:
     best = np.inf
     for i in range(n):
         best = min(best, out[i] - radii[i])
+    if n <= 16:  # every pair: fewer instructions than sorting
+        for i in range(n):
+            for j in range(i + 1, n):
+                d = math.hypot(points[i, 0] - points[j, 0], points[i, 1] - points[j, 1])
+                gap = d - radii[i] - radii[j]
+                if gap < best:
+                    best = gap
+        return best
     order = np.argsort(points[:, 0])
     for a in range(n):
         i = order[a]

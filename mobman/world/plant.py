@@ -361,6 +361,7 @@ class _Group:
         ]
         self.M = tuple(data.M for _, data, _ in chunks)
         self.tau = tuple(data.tau for _, data, _ in chunks)
+        self._tick_fn = None  # the tick kernel compiled for these arrays (the first tick)
 
     def _gather(self, v_refs) -> None:
         """The plants' state and servo references into the stacked arrays."""
@@ -412,20 +413,34 @@ class _Group:
             )
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
         rnea, crba, crba_args, rnea_args = pin.rnea, pin.crba, self.crba_args, self.rnea_args
+        one = len(crba_args) == 1
+        if one:  # a single chunk: its calls without the loops over chunks
+            (model, data, q), (_, _, _, qd, a) = crba_args[0], rnea_args[0]
         if disturbance is None:
             UDV[:, 1] = 0.0
+        args = (self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, float(dt),
+                self.nq_p, self.nv_p, self.work)
+        tick = self._tick_fn
+        if tick is None:
+            tick = _tick
         t = t0
         for _ in range(substeps):
-            for args in crba_args:
-                crba(*args)
-            for args in rnea_args:
-                rnea(*args)
+            if one:
+                crba(model, data, q)
+                rnea(model, data, q, qd, a)
+            else:
+                for c in crba_args:
+                    crba(*c)
+                for c in rnea_args:
+                    rnea(*c)
             if disturbance is not None:
                 for j, i in enumerate(self.idx):
                     dj = disturbance(i, t)
                     UDV[j, 1] = 0.0 if dj is None else dj
-            info = _tick(self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, dt,
-                         self.nq_p, self.nv_p, self.work)
+            info = tick(*args)
+            if tick is _tick:  # compiled now for exactly these argument types (all made here,
+                # the same types at every tick): later ticks call it without Numba's dispatch
+                tick = self._tick_fn = _entry_point(_tick, args)
             if info != -1:
                 j = info if info >= 0 else -2 - info
                 if info >= 0:
@@ -478,6 +493,19 @@ def team_model(models: list[pin.Model]) -> pin.Model:
             if jt.idx_q != j * nq + m.joints[i].idx_q or jt.idx_v != j * nq + m.joints[i].idx_v:
                 raise SimulationError("team_model: unexpected joint order in the team model")
     return team
+
+
+def _entry_point(kernel, args: tuple):  # noqa: ANN202 - a compiled function
+    """The compiled ``kernel`` for the types of ``args`` (called once through the dispatcher
+    before), which skips the dispatcher's typing: only for arguments whose types never change.
+    The kernel itself when it has no such overload (Numba disabled).
+    """
+    overloads = getattr(kernel, "overloads", None)
+    if overloads is None:
+        return kernel
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    compiled = overloads.get(sig)
+    return kernel if compiled is None else compiled.entry_point
 
 
 # ---------------------------------------------------------------------------- kernels

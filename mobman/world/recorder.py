@@ -278,6 +278,10 @@ class Recorder:
 
 _chi_hat = operator.attrgetter("chi_hat")
 
+#: robots from which a sample of a team is gathered into one copy per block: for fewer, numpy's
+#: row assignment robot by robot executes fewer instructions (callgrind)
+GATHER_FROM = 10
+
 
 class _TeamSeries:
     """One per-robot series of the recording (``q``, ``v``, ...): robot i's (N, size_i) array
@@ -308,6 +312,7 @@ class _TeamSeries:
             self._blocks.append((None if whole else idx, block, np.empty(len(idx) * s)))
         #: the block of every robot, when they all have one size
         self._whole = self._blocks[0][1] if len(self._blocks) == 1 else None
+        self._gather = len(self.sizes) >= GATHER_FROM
 
     def write(self, k: int, values: Sequence) -> None:
         """Row k of every robot: ``values[i]`` (an array of ``sizes[i]`` entries) for robot i."""
@@ -316,7 +321,7 @@ class _TeamSeries:
                 self._whole[:, k] = values.block  # the rows of one block: one copy
                 return
         try:
-            fits = list(map(len, values)) == self.sizes
+            fits = self._gather and list(map(len, values)) == self.sizes
         except TypeError:  # a scalar among them
             fits = False
         if fits:
