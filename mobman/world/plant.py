@@ -228,14 +228,15 @@ TEAM_SIZE = 8
 class PlantBatch:
     """Several :class:`RobotPlant` stepped together, with the same result as one by one.
 
-    Robots of the same platform kind and dimensions form groups (of at most
-    :data:`TEAM_SIZE`) with stacked state arrays and one Pinocchio model holding all of them
-    (:func:`team_model`: their trees side by side under the world), so that a tick of a group
-    costs one ``crba``, one ``rnea`` (whose outputs the kernel reads in place) and one compiled
-    kernel call. The plants keep
-    owning their state: :meth:`step` reads ``plant.q``, ``plant.v`` and ``plant.robot`` (a model
-    swapped by :meth:`RobotPlant.set_model` is picked up) and writes fresh ``q``, ``v`` arrays
-    back at the end.
+    Robots of the same platform kind and dimensions form a group with stacked state arrays,
+    in chunks of at most :data:`TEAM_SIZE` robots, each chunk one Pinocchio model holding all
+    of them (:func:`team_model`: their trees side by side under the world), so that a tick of
+    a group costs one ``crba`` and one ``rnea`` per chunk (whose outputs the kernel reads in
+    place) and one compiled kernel call. The plants keep owning their state: :meth:`step`
+    reads ``plant.q``, ``plant.v`` and ``plant.robot`` (a model swapped by
+    :meth:`RobotPlant.set_model` is picked up, and so is a write into the arrays) and hands
+    fresh ``q``, ``v`` arrays back at the end: the rows of one new block per group, so that
+    what a caller held from before is left as it was.
 
     Args:
         plants: the plants, in any order.
