@@ -66,6 +66,11 @@ class GroundTruth(NamedTuple):
     internal_force_n: float = math.nan
 
 
+#: robots from which a team's per-robot arrays are gathered into (or handed over as) one block:
+#: for fewer, numpy's assignment robot by robot executes fewer instructions (callgrind)
+GATHER_FROM = 10
+
+
 class TeamRows(list):
     """Per robot arrays (a list) that are, in order, the rows of one ``block`` (n, size): a
     consumer may copy the block at once instead of robot by robot, after checking that the
@@ -271,11 +276,12 @@ class PlantBatch:
 
     def state(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Per plant (q, v): the plants' arrays, as :class:`TeamRows` of the last step's blocks
-        when one group holds every plant in order and the plants still hold those rows.
+        when one group holds every plant in order (at least :data:`GATHER_FROM`) and the
+        plants still hold those rows.
         """
         plants = self.plants
         qs, vs = [p.q for p in plants], [p.v for p in plants]
-        if len(self._groups) == 1:
+        if len(self._groups) == 1 and len(plants) >= GATHER_FROM:
             g = self._groups[0]
             out = g._out
             if (g._run and out is not None and all(map(is_, qs, out[2]))

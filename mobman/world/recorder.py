@@ -18,7 +18,7 @@ import numpy as np
 from mobman.control.team import TeamCommand, TeamController
 from mobman.jit import jit
 from mobman.world.faults import Faults
-from mobman.world.plant import GroundTruth, TeamRows
+from mobman.world.plant import GATHER_FROM, GroundTruth, TeamRows
 
 __all__ = ["LASER_HEIGHT_M", "RAYS_RECORDED", "BreakdownError", "DiskArrays", "Recorder",
            "Results", "memory_budget_bytes", "recording_bytes"]
@@ -182,6 +182,11 @@ class Recorder:
         self._series = (series["q"], series["v"], series["v_c"], series["v_ref"],
                         series["chi_hat"])
         self._comps = [rc.compensation for rc in team.robots]  # their estimates chi_hat
+        #: below GATHER_FROM robots, per robot: the arrays its rows go to and its compensation
+        #: layer (fewer instructions than a call per series)
+        self._rows = None if n >= GATHER_FROM else list(zip(
+            self.res.q, self.res.v, self.res.v_c, self.res.v_ref, self.res.chi_hat, self._comps,
+            strict=True))
         self._h = self.res.h.reshape(N, 3 * n)  # views: one row per sample
         self._hd = self.res.h_desired.reshape(N, 3 * n)
         self._angles = np.asarray(F.angle_mask, dtype=bool)
@@ -206,6 +211,17 @@ class Recorder:
         self._hd[k] = cmd.x_d
         res.min_clearance[k] = truth.min_clearance_m
         res.internal_force[k] = truth.internal_force_n
+        if self._rows is not None:  # a small team: robot by robot
+            for (q, v, v_c, v_ref, chi, comp), qi, vi, v_ci, v_refi in zip(
+                    self._rows, truth.q, truth.v, cmd.v_c, cmd.v_ref, strict=True):
+                q[k] = qi
+                v[k] = vi
+                v_c[k] = v_ci
+                v_ref[k] = v_refi
+                chi[k] = comp.chi_hat
+            if self.rays is not None and scans is not None:
+                self._record_rays(k, truth.q, scans)
+            return
         q, v, v_c, v_ref, chi = self._series
         q.write(k, truth.q)
         v.write(k, truth.v)
@@ -277,10 +293,6 @@ class Recorder:
 
 
 _chi_hat = operator.attrgetter("chi_hat")
-
-#: robots from which a sample of a team is gathered into one copy per block: for fewer, numpy's
-#: row assignment robot by robot executes fewer instructions (callgrind)
-GATHER_FROM = 10
 
 
 class _TeamSeries:
