@@ -374,7 +374,8 @@ class _Group:
         """The plants' state and servo references into the stacked arrays."""
         plants, Q, UDV = self.members, self.Q, self.UDV
         out = self._out
-        if (out is not None and all(map(is_, [p.q for p in plants], out[2]))
+        if (out is not None and len(plants) >= GATHER_FROM
+                and all(map(is_, [p.q for p in plants], out[2]))
                 and all(map(is_, [p.v for p in plants], out[3]))):
             Q[:] = out[0]  # the arrays the last step handed out (written to in place or not)
             UDV[:, 2] = out[1]
@@ -382,7 +383,7 @@ class _Group:
             for j, p in enumerate(plants):
                 Q[j] = p.q
                 UDV[j, 2] = p.v
-        if self._run:
+        if self._run and len(plants) >= GATHER_FROM:
             refs = v_refs[self.idx[0] : self.idx[0] + len(plants)]
             try:  # one copy of every reference of the group (each of the right length)
                 if list(map(len, refs)) != self._lens:
@@ -460,6 +461,11 @@ class _Group:
             t += dt
         # fresh arrays for the plants (one block each for q and v; a row per plant): what a
         # caller holds from before this step is left as it was
+        if len(plants) < GATHER_FROM:  # a few robots: an array each costs fewer instructions
+            for j, p in enumerate(plants):
+                p.q = Q[j].copy()
+                p.v = UDV[j, 2].copy()
+            return
         q_out, v_out = Q.copy(), UDV[:, 2].copy()
         q_rows, v_rows = list(q_out), list(v_out)
         for p, qj, vj in zip(plants, q_rows, v_rows, strict=True):
