@@ -151,17 +151,30 @@ def test_plant_batch_many_chunks_matches_one_by_one(robots) -> None:
         for a, b in zip(single, batched, strict=True):
             np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-12)
             np.testing.assert_allclose(b.v, a.v, rtol=0, atol=1e-12)
-        if k == 0:  # the plants own their state: an external change is picked up
-            for a, b in zip(single[:4], batched[:4], strict=True):
+        if k == 0:  # the plants own their state: an external change is picked up, a new
+            for a, b in zip(single[:4], batched[:4], strict=True):  # array ...
                 a.q = a.q.copy()
                 a.q[0] += 0.1
                 b.q = a.q.copy()
+        if k == 1:  # ... or a write into the arrays the last step handed out
+            for a, b in zip(single[4:], batched[4:], strict=True):
+                a.q[1] -= 0.05
+                a.v[0] += 0.02
+                b.q[1] -= 0.05
+                b.v[0] += 0.02
     arrays = [p.q for p in batched] + [p.v for p in batched]
-    for a in arrays:
-        assert a.flags.owndata and a.base is None
+    stacked = [a for g in batch._groups for a in (g.QDA, g.UDV)]
+    for a in arrays:  # the plants' arrays are not the batch's working arrays
+        assert not any(np.shares_memory(a, s) for s in stacked)
     for i, a in enumerate(arrays):
         for b in arrays[i + 1 :]:
             assert not np.shares_memory(a, b)
+    held = [p.q.copy() for p in batched], [p.v.copy() for p in batched]
+    arrays_before = [p.q for p in batched], [p.v for p in batched]
+    batch.step(v_refs, dt, sub, 3 * period, dist)  # what a caller held is left as it was
+    for before, copies in zip(arrays_before, held, strict=True):
+        for a, c in zip(before, copies, strict=True):
+            np.testing.assert_array_equal(a, c)
     q_before = [p.q.copy() for p in batched[1:]]
     batched[0].q[:] = 123.0  # writing one plant's state leaves the others alone
     for p, q in zip(batched[1:], q_before, strict=True):
@@ -265,3 +278,35 @@ def test_robot_plant_non_finite_v0_raises(robots) -> None:
         RobotPlant(r, r.neutral(), v0)
     with pytest.raises(SimulationError, match="v0"):
         RobotPlant(r, r.neutral(), np.zeros(r.nv + 1))
+
+
+def test_plant_batch_takes_references_as_numpy_assigns_them(robots) -> None:
+    """Servo references as lists, scalars or (1, nv) rows step the robots as the same values
+    given as (nv,) arrays do; a wrong length is refused."""
+    r = robots["paper"]
+    rng = np.random.default_rng(9)
+    states = [(_random_q(r, rng), rng.uniform(-0.3, 0.3, r.nv)) for _ in range(3)]
+    given = [list(rng.uniform(-0.5, 0.5, r.nv)), 0.2, rng.uniform(-0.5, 0.5, (1, r.nv))]
+    as_arrays = [np.full(r.nv, u) if np.ndim(u) == 0 else np.asarray(u, dtype=float).reshape(r.nv)
+                 for u in given]
+    odd = PlantBatch([RobotPlant(r, q, v) for q, v in states])
+    plain = PlantBatch([RobotPlant(r, q, v) for q, v in states])
+    for _ in range(2):
+        odd.step(given, 1e-3, 3)
+        plain.step(as_arrays, 1e-3, 3)
+    for a, b in zip(odd.plants, plain.plants, strict=True):
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_array_equal(a.v, b.v)
+    with pytest.raises(ValueError):
+        odd.step([np.zeros(r.nv), np.zeros(r.nv + 1), np.zeros(r.nv)], 1e-3, 1)
+
+
+def test_plant_batch_team_models_hold_at_most_team_size_robots(robots) -> None:
+    """A large team is stepped on team models of at most TEAM_SIZE robots (a team model's
+    Data grows faster than its size: one model of 100 robots takes gigabytes)."""
+    r = robots["paper"]
+    batch = PlantBatch([RobotPlant(r, r.neutral()) for _ in range(3 * TEAM_SIZE + 2)])
+    (group,) = batch._groups
+    models = [args[0] for args in group.crba_args + group.rnea_args]
+    assert max(m.nq for m in models) <= TEAM_SIZE * r.nq
+    assert sum(m.nq for m in models) == 2 * len(batch.plants) * r.nq

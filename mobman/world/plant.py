@@ -66,6 +66,29 @@ class GroundTruth(NamedTuple):
     internal_force_n: float = math.nan
 
 
+#: robots from which a team's per-robot arrays are gathered into (or handed over as) one block:
+#: for fewer, numpy's assignment robot by robot executes fewer instructions (callgrind)
+GATHER_FROM = 10
+
+
+class TeamRows(list):
+    """Per robot arrays (a list) that are, in order, the rows of one ``block`` (n, size): a
+    consumer may copy the block at once instead of robot by robot, after checking that the
+    list still holds ``rows`` (the rows it was made with).
+    """
+
+    __slots__ = ("block", "rows")
+
+    def __init__(self, block: np.ndarray, rows: Sequence[np.ndarray]) -> None:
+        super().__init__(rows)
+        self.block = block
+        self.rows = tuple(rows)
+
+    def intact(self) -> bool:
+        """True if the list still holds exactly ``rows``, so that ``block`` is its copy."""
+        return len(self) == len(self.rows) and all(map(is_, self, self.rows))
+
+
 @runtime_checkable
 class Plant(Protocol):
     """The robots as a simulation loop (or a user's script) drives them.
@@ -210,14 +233,15 @@ TEAM_SIZE = 8
 class PlantBatch:
     """Several :class:`RobotPlant` stepped together, with the same result as one by one.
 
-    Robots of the same platform kind and dimensions form groups (of at most
-    :data:`TEAM_SIZE`) with stacked state arrays and one Pinocchio model holding all of them
-    (:func:`team_model`: their trees side by side under the world), so that a tick of a group
-    costs one ``crba``, one ``rnea`` (whose outputs the kernel reads in place) and one compiled
-    kernel call. The plants keep
-    owning their state: :meth:`step` reads ``plant.q``, ``plant.v`` and ``plant.robot`` (a model
-    swapped by :meth:`RobotPlant.set_model` is picked up) and writes fresh ``q``, ``v`` arrays
-    back at the end.
+    Robots of the same platform kind and dimensions form a group with stacked state arrays,
+    in chunks of at most :data:`TEAM_SIZE` robots, each chunk one Pinocchio model holding all
+    of them (:func:`team_model`: their trees side by side under the world), so that a tick of
+    a group costs one ``crba`` and one ``rnea`` per chunk (whose outputs the kernel reads in
+    place) and one compiled kernel call. The plants keep owning their state: :meth:`step`
+    reads ``plant.q``, ``plant.v`` and ``plant.robot`` (a model swapped by
+    :meth:`RobotPlant.set_model` is picked up, and so is a write into the arrays) and hands
+    fresh ``q``, ``v`` arrays back at the end: the rows of one new block per group, so that
+    what a caller held from before is left as it was.
 
     Args:
         plants: the plants, in any order.
@@ -230,10 +254,7 @@ class PlantBatch:
         for i, p in enumerate(self.plants):
             r = p.robot
             groups.setdefault((r.platform.code, r.nq, r.nv, r.nq_p, r.nv_p), []).append(i)
-        self._groups = [
-            _Group(self.plants, idx[c : c + TEAM_SIZE], *key)
-            for key, idx in groups.items() for c in range(0, len(idx), TEAM_SIZE)
-        ]
+        self._groups = [_Group(self.plants, idx, *key) for key, idx in groups.items()]
 
     def step(
         self, v_refs: list[np.ndarray], dt: float, substeps: int = 1, t0: float = 0.0,
@@ -253,19 +274,50 @@ class PlantBatch:
         for g in self._groups:
             g.step(v_refs, dt, substeps, t0, disturbance)
 
+    def state(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per plant (q, v): the plants' arrays, as :class:`TeamRows` of the last step's blocks
+        when one group holds every plant in order (at least :data:`GATHER_FROM`) and the
+        plants still hold those rows.
+        """
+        plants = self.plants
+        qs, vs = [p.q for p in plants], [p.v for p in plants]
+        if len(self._groups) == 1 and len(plants) >= GATHER_FROM:
+            g = self._groups[0]
+            out = g._out
+            if (g._run and out is not None and all(map(is_, qs, out[2]))
+                    and all(map(is_, vs, out[3]))):
+                return TeamRows(out[0], qs), TeamRows(out[1], vs)
+        return qs, vs
+
+    def positions_xy(self) -> np.ndarray:
+        """The platforms' positions (x, y) of the plants' current state, (n, 2) [m] (a fresh
+        array, in the order of ``plants``).
+        """
+        xy = np.empty((len(self.plants), 2))
+        for g in self._groups:
+            g.positions_xy(xy)
+        return xy
+
 
 class _Group:
-    """Plants of one platform kind and size, stepped as stacked arrays on one team model."""
+    """Plants of one platform kind and size, stepped as stacked arrays: ``crba`` and ``rnea``
+    on team models of at most :data:`TEAM_SIZE` robots (chunks: crba's cost per robot and a
+    team model's Data grow with its size), one kernel call per tick for all of them.
+    """
 
     def __init__(self, plants, idx, code, nq, nv, nq_p, nv_p) -> None:
         self.plants = plants
         self.idx = idx
         self.code, self.nq, self.nv, self.nq_p, self.nv_p = code, nq, nv, nq_p, nv_p
         k = len(idx)
+        #: the plants are robots idx[0], idx[0] + 1, ...: the servo references are one slice
+        self._run = idx == list(range(idx[0], idx[0] + k))
+        self._lens = [nv] * k  # what every servo reference's length must be
         # few arrays, so that a kernel call passes few arguments
         self.TTd = np.zeros((k, 2, nq, nv))  # T, T_dot
         self.TTd[:, 0, nq_p:, nv_p:] = np.eye(nq - nq_p)
         self.UDV = np.zeros((k, 3, nv))  # servo reference, disturbance, velocity
+        self._refs = np.zeros(k * nv)  # the servo references, gathered
         # Pinocchio's joint velocity T v and acceleration T_dot v, and the configurations
         self.QDA = np.zeros((3, k, nq))
         self.Q = self.QDA[2]
@@ -275,12 +327,15 @@ class _Group:
         self.a_all = self.QDA[1].reshape(k * nq)
         self.work = np.zeros((nv, nv + 1 + nq))  # kernel scratch: [Mbar + D + dt P | rhs | .]
         self.members = [plants[i] for i in idx]
+        # the state handed to the plants by the last step: (configurations, velocities) blocks
+        # and their rows (the plants' q and v); None: the plants' own arrays
+        self._out: tuple | None = None
         self._robots: list = []
         self._servos: list = []
-        self._params([p.robot for p in self.members])  # the team model, built once here
+        self._params([p.robot for p in self.members])  # the team models, built once here
 
     def _params(self, robots: list) -> None:
-        """The servo and platform parameters of ``robots`` and their team model, rebuilt only
+        """The servo and platform parameters of ``robots`` and their team models, rebuilt only
         when a robot's model (a payload attached) or its servo object changed.
         """
         servos = [r.servo for r in robots]  # set_servo swaps the servo object
@@ -296,40 +351,104 @@ class _Group:
         self.plat = self.servo[:, 3]
         if same_models:
             return
-        # Pinocchio writes crba's M and rnea's tau into the team's Data: views made once
-        self.team = team_model([r.model for r in robots])
-        self.team_data = self.team.createData()
-        self.M = self.team_data.M
-        self.tau = self.team_data.tau
+        # Pinocchio writes crba's M and rnea's tau into the team models' Data: views made once
+        models, nq = [r.model for r in robots], self.nq
+        chunks = []
+        for c in range(0, len(models), TEAM_SIZE):
+            team = team_model(models[c : c + TEAM_SIZE])
+            chunks.append((team, team.createData(), self.q_all[c * nq : (c + TEAM_SIZE) * nq]))
+        #: crba's arguments per chunk, rnea's (its joint velocities and accelerations
+        #: after the configurations), the chunks' mass matrices and torques (robot j is in
+        #: chunk j // TEAM_SIZE)
+        self.crba_args = chunks
+        self.rnea_args = [
+            (team, data, q, self.qd_all[c * nq : c * nq + q.size],
+             self.a_all[c * nq : c * nq + q.size])
+            for c, (team, data, q) in zip(range(0, len(models), TEAM_SIZE), chunks, strict=True)
+        ]
+        self.M = tuple(data.M for _, data, _ in chunks)
+        self.tau = tuple(data.tau for _, data, _ in chunks)
+        self._tick_fn = None  # the tick kernel compiled for these arrays (the first tick)
+
+    def _gather(self, v_refs) -> None:
+        """The plants' state and servo references into the stacked arrays."""
+        plants, Q, UDV = self.members, self.Q, self.UDV
+        out = self._out
+        if (out is not None and len(plants) >= GATHER_FROM
+                and all(map(is_, [p.q for p in plants], out[2]))
+                and all(map(is_, [p.v for p in plants], out[3]))):
+            Q[:] = out[0]  # the arrays the last step handed out (written to in place or not)
+            UDV[:, 2] = out[1]
+        else:
+            for j, p in enumerate(plants):
+                Q[j] = p.q
+                UDV[j, 2] = p.v
+        if self._run and len(plants) >= GATHER_FROM:
+            refs = v_refs[self.idx[0] : self.idx[0] + len(plants)]
+            try:  # one copy of every reference of the group (each of the right length)
+                if list(map(len, refs)) != self._lens:
+                    raise ValueError
+                np.concatenate(refs, out=self._refs)
+            except (ValueError, TypeError):
+                pass  # not one vector each: entry by entry below
+            else:
+                UDV[:, 0] = self._refs.reshape(len(plants), self.nv)
+                return
+        for j in range(len(plants)):
+            UDV[j, 0] = v_refs[self.idx[j]]
+
+    def positions_xy(self, xy: np.ndarray) -> None:
+        """The group's rows of ``xy`` (n, 2): the plants' platform positions [m]."""
+        plants, out = self.members, self._out
+        if out is not None and all(map(is_, [p.q for p in plants], out[2])):
+            if self._run:
+                xy[self.idx[0] : self.idx[0] + len(plants)] = out[0][:, :2]
+            else:
+                xy[self.idx] = out[0][:, :2]
+        else:
+            for i, p in zip(self.idx, plants, strict=True):
+                xy[i] = p.q[:2]
 
     def step(self, v_refs, dt: float, substeps: int, t0: float, disturbance) -> None:
         plants = self.members
         self._params([p.robot for p in plants])
         Q, UDV = self.Q, self.UDV
-        for j, p in enumerate(plants):
-            Q[j] = p.q
-            UDV[j, 0] = v_refs[self.idx[j]]
-            UDV[j, 2] = p.v
+        self._gather(v_refs)
         bad = _first_non_finite(Q, UDV)
         if bad >= 0:
             raise SimulationError(
                 f"plant step of {plants[bad].robot.name}: non-finite state or servo reference"
             )
         _velocities(self.code, Q, UDV, self.plat, self.TTd, self.QDA, self.nq_p, self.nv_p)
-        team, data, q, qd, a = self.team, self.team_data, self.q_all, self.qd_all, self.a_all
-        rnea, crba = pin.rnea, pin.crba
+        rnea, crba, crba_args, rnea_args = pin.rnea, pin.crba, self.crba_args, self.rnea_args
+        one = len(crba_args) == 1
+        if one:  # a single chunk: its calls without the loops over chunks
+            (model, data, q), (_, _, _, qd, a) = crba_args[0], rnea_args[0]
         if disturbance is None:
             UDV[:, 1] = 0.0
+        args = (self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, float(dt),
+                self.nq_p, self.nv_p, self.work)
+        tick = self._tick_fn
+        if tick is None:
+            tick = _tick
         t = t0
         for _ in range(substeps):
-            crba(team, data, q)
-            rnea(team, data, q, qd, a)
+            if one:
+                crba(model, data, q)
+                rnea(model, data, q, qd, a)
+            else:
+                for c in crba_args:
+                    crba(*c)
+                for c in rnea_args:
+                    rnea(*c)
             if disturbance is not None:
                 for j, i in enumerate(self.idx):
                     dj = disturbance(i, t)
                     UDV[j, 1] = 0.0 if dj is None else dj
-            info = _tick(self.code, self.M, self.tau, self.TTd, self.QDA, self.servo, UDV, dt,
-                         self.nq_p, self.nv_p, self.work)
+            info = tick(*args)
+            if tick is _tick:  # compiled now for exactly these argument types (all made here,
+                # the same types at every tick): later ticks call it without Numba's dispatch
+                tick = self._tick_fn = _entry_point(_tick, args)
             if info != -1:
                 j = info if info >= 0 else -2 - info
                 if info >= 0:
@@ -340,9 +459,19 @@ class _Group:
                         if disturbance is not None else "")
                 raise SimulationError(f"plant step of {plants[j].robot.name}: {why}")
             t += dt
-        for j, p in enumerate(plants):
-            p.q = Q[j].copy()
-            p.v = UDV[j, 2].copy()
+        # fresh arrays for the plants (one block each for q and v; a row per plant): what a
+        # caller holds from before this step is left as it was
+        if len(plants) < GATHER_FROM:  # a few robots: an array each costs fewer instructions
+            for j, p in enumerate(plants):
+                p.q = Q[j].copy()
+                p.v = UDV[j, 2].copy()
+            return
+        q_out, v_out = Q.copy(), UDV[:, 2].copy()
+        q_rows, v_rows = list(q_out), list(v_out)
+        for p, qj, vj in zip(plants, q_rows, v_rows, strict=True):
+            p.q = qj
+            p.v = vj
+        self._out = (q_out, v_out, q_rows, v_rows)
 
 
 def team_model(models: list[pin.Model]) -> pin.Model:
@@ -379,6 +508,19 @@ def team_model(models: list[pin.Model]) -> pin.Model:
     return team
 
 
+def _entry_point(kernel, args: tuple):  # noqa: ANN202 - a compiled function
+    """The compiled ``kernel`` for the types of ``args`` (called once through the dispatcher
+    before), which skips the dispatcher's typing: only for arguments whose types never change.
+    The kernel itself when it has no such overload (Numba disabled).
+    """
+    overloads = getattr(kernel, "overloads", None)
+    if overloads is None:
+        return kernel
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    compiled = overloads.get(sig)
+    return kernel if compiled is None else compiled.entry_point
+
+
 # ---------------------------------------------------------------------------- kernels
 # T = [[T_p, 0], [0, I]] (the arm block is the identity): products with T below read the arm
 # entries directly, which is exact (the skipped terms are products with exact zeros).
@@ -406,21 +548,23 @@ def _velocities(code, Q, UDV, plat, TTd, QDA, nq_p, nv_p) -> None:
 @jit
 def _tick(code, M_all, tau_all, TTd, QDA, servo, UDV, dt, nq_p, nv_p, work) -> int:
     """One plant tick of every robot (module docstring), from the team's crba and rnea
-    (robot j's M_q and tau are block j); ``QDA``: the joint velocities, accelerations and
-    configurations, ``servo``: per robot H, D, P and the platform's row (wheelbase, largest
-    steering angle).
+    (``M_all``, ``tau_all``: the chunks' mass matrices and torques, robot j's M_q and tau
+    are block j % chunk of chunk j // chunk); ``QDA``: the joint velocities,
+    accelerations and configurations, ``servo``: per robot H, D, P and the platform's row
+    (wheelbase, largest steering angle).
 
     Returns -1; the index j of a robot whose ``Mbar + D + dt P`` is not positive definite;
     or ``-2 - j`` when robot j's new velocity is not finite.
     """
     nq, nv = TTd.shape[2], TTd.shape[3]
     Q, plat = QDA[2], servo[:, 3]
+    chunk = M_all[0].shape[0] // nq  # robots per chunk (the last one may hold fewer)
     S = work[:, :nv]  # Mbar + D (then + dt P, then its Cholesky factor)
     MT = work[:, nv + 1 :]  # (M_q T)^T, row a = column a of M_q T
     for j in range(Q.shape[0]):
-        o = j * nq
-        M = M_all[o : o + nq, o : o + nq]
-        tau = tau_all[o : o + nq]
+        o = (j % chunk) * nq
+        M = M_all[j // chunk][o : o + nq, o : o + nq]
+        tau = tau_all[j // chunk][o : o + nq]
         T = TTd[j, 0]
         H, D, P = servo[j, 0], servo[j, 1], servo[j, 2]
         U, Dist, V = UDV[j, 0], UDV[j, 1], UDV[j, 2]
