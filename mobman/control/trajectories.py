@@ -86,10 +86,12 @@ def _numbers_of(obj: Any) -> np.ndarray:
     (1.0) or not (0.0), psi [rad], psi_offset [rad], heading_sign, min_speed [m/s],
     rest_heading [rad].
     """
-    a = obj.__dict__.get("_numbers")
-    if a is None:
-        a = obj.__dict__["_numbers"] = np.zeros(12)
-    return a
+    try:
+        return obj._numbers
+    except AttributeError:  # the first use (an attribute read: the instance's dict untouched)
+        a = np.zeros(12)
+        object.__setattr__(obj, "_numbers", a)
+        return a
 
 
 class _Number:

@@ -274,7 +274,7 @@ def team_part_calls(team: Any, t: float, q: list, v: list) -> dict[str, Callable
         for i, rc in enumerate(robots):
             comp = rc.compensation
             if type(comp) is DynamicCompensation and dt == comp.dt \
-                    and "compute" not in comp.__dict__:
+                    and tm._own(comp, comp.compute, tm._DC_COMPUTE):
                 out.append(comp._step(q[i], v[i], v_c[i], dt, comp._alpha,
                                       np.empty(v_c[i].shape[0])))
             else:
