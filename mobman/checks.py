@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from types import MethodType
 from typing import Any
 
 import numpy as np
@@ -138,3 +139,12 @@ def kernel_vector(value: Any, n: int, name: str, error: type[MobmanError] = Mobm
     if a.shape != (n,):
         raise error(f"{name} must have shape ({n},), got {a.shape}")
     return a
+
+
+def own_method(obj: Any, method: Any, func: Any) -> bool:
+    """Whether ``method`` (what ``obj.name`` gives) is ``func`` bound to ``obj``: the method
+    neither replaced on the instance nor on its class. The fused fast paths test their layers
+    with it; reading the instance's ``__dict__`` instead would turn every later attribute
+    read of the object into the interpreter's slow lookup.
+    """
+    return type(method) is MethodType and method.__func__ is func and method.__self__ is obj

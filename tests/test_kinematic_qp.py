@@ -386,9 +386,11 @@ def test_daqp_c_interface_gives_the_python_interfaces_commands(name, task, max_d
     assert direct._backend._direct is not None
     assert direct._backend.fused is not None  # the whole step in one kernel call
     model._backend._direct = None  # the daqp.Model path
-    # the C interface called call by call (a solve set on the object: the step is not fused)
+    # the C interface called call by call (a solve replaced on the object by a pass-through:
+    # the step is not fused)
     percall = QPController(r, g, **kw)
-    percall._backend.solve = percall._backend.solve
+    solve = percall._backend.solve
+    percall._backend.solve = lambda: solve()
     assert percall._backend.fused is None and model._backend.fused is None
     rng = np.random.default_rng(11)
     v = np.zeros(r.nv)

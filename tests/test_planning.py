@@ -258,3 +258,33 @@ def test_plan_drives_formation_inverse():
         r_d, _ = plan.sample(t)
         r = F.forward(F.inverse(r_d))
         np.testing.assert_allclose(wrap_angle(r - r_d), 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("where", ["instance", "class"])
+def test_a_patched_trajectory_or_shape_sample_is_not_fused(where, monkeypatch):
+    """The plan's compiled sample stands only for the built-in ``sample`` methods: one
+    replaced on the trajectory or the shape (on the object or on its class) turns it off, and
+    the plan then samples through the replaced method (here a pass-through: the same numbers).
+    """
+    plan = paper_plan()
+    assert plan._kernel_terms() is not None
+    ref = [np.concatenate(plan.sample(t)) for t in (0.0, 3.3, 17.0)]
+    for obj, cls in ((plan.centroid, PaperTrajectory), (plan.shape, ConstantShape)):
+        calls = []
+        original = cls.sample
+
+        def passthrough(self, t, original=original, calls=calls):
+            calls.append(t)
+            return original(self, t)
+
+        if where == "class":
+            monkeypatch.setattr(cls, "sample", passthrough)
+        else:
+            monkeypatch.setattr(obj, "sample", passthrough.__get__(obj), raising=False)
+        assert plan._kernel_terms() is None
+        got = [np.concatenate(plan.sample(t)) for t in (0.0, 3.3, 17.0)]
+        assert calls == [0.0, 3.3, 17.0]
+        for a, b in zip(got, ref, strict=True):
+            np.testing.assert_array_equal(a, b)
+        monkeypatch.undo()
+    assert plan._kernel_terms() is not None

@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.checks import own_method
 from mobman.control.shapes import (
     PAPER_SHAPE,
     ConstantShape,
@@ -163,7 +164,8 @@ class FormationPlan:
         """
         c, shape = self.centroid, self.shape
         if not (type(c) in _POSE_RATE and type(shape) is ConstantShape
-                and "sample" not in c.__dict__ and "sample" not in shape.__dict__):
+                and own_method(c, c.sample, _POSE_RATE[type(c)])
+                and own_method(shape, shape.sample, _CONSTANT_SAMPLE)):
             return None
         rows = getattr(self, "_rows", None)
         if rows is None or rows[0] is not shape._values or rows[1] is not shape._rates:
@@ -173,8 +175,10 @@ class FormationPlan:
         return rows[2], _numbers_of(c)
 
 
-#: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays
-_POSE_RATE = (PaperTrajectory, LineTrajectory)
+#: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays,
+#: with their own ``sample`` (which a patched one replaces)
+_POSE_RATE = {PaperTrajectory: PaperTrajectory.sample, LineTrajectory: LineTrajectory.sample}
+_CONSTANT_SAMPLE = ConstantShape.sample
 #: a named tuple from a tuple of its fields, without the constructor's Python frame
 _named = tuple.__new__
 

@@ -30,13 +30,12 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from types import MethodType
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from mobman._annotations import resolved_fields
-from mobman.checks import F64, as_float64
+from mobman.checks import F64, as_float64, own_method
 from mobman.control.acquisition import FormationAcquisition, unfold_spacing
 from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
@@ -702,7 +701,6 @@ class TeamController:
         v_refs, diags, bounds, fresh = [], [], [], []
         append_ref, append_diag = v_refs.append, diags.append
         append_bound, append_fresh = bounds.append, fresh.append
-        av_nearest = PlatformAvoidance.nearest is _AV_NEAREST  # the property not patched
         t0 = clock()
         # the dynamic compensation of every robot, and its diagnostics
         clear = clearance.tolist()
@@ -714,8 +712,7 @@ class TeamController:
             kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
             if built_in and dt == comp.dt and (kept or (
                     type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape)) \
-                    and type(m := comp.compute) is MethodType and m.__func__ is _DC_COMPUTE \
-                    and m.__self__ is comp:  # the built-in layer, not patched (_own)
+                    and own_method(comp, comp.compute, _DC_COMPUTE):  # the built-in layer
                 v_ref = comp._step(q_i, v_i, v_c, dt, comp._alpha, np.empty(shape))
                 ratio = float(comp._stats[2])
             else:  # a command the safety filter rebuilt, another period or another layer
@@ -731,14 +728,7 @@ class TeamController:
             append_bound(comp.at_bound)
             append_fresh(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
             av = rc.avoidance
-            if av is None:
-                near = None
-            elif av_nearest and type(av) is PlatformAvoidance:
-                near = av._last
-                if near is not None:
-                    near = (near[0], near[1])
-            else:
-                near = av.nearest
+            near = None if av is None else av.nearest
             fb, gs, ss = rc.kinematic.fallbacks, comp.guarded_steps, comp.saturated_steps
             append_diag(_named(RobotDiagnostics, (fb != fallbacks[i], fb, gs != gs0, gs, ratio,
                                                   near, clear[i], ss != ss0, ss)))
@@ -865,8 +855,8 @@ class TeamController:
         plan, fc = self.plan, self.formation
         terms = None
         if type(plan) is FormationPlan and type(fc) is FormationController and x is self._x \
-                and _own(plan, plan.sample, _PLAN_SAMPLE) \
-                and _own(fc, fc.compute, _EQ7_COMPUTE):  # neither patched
+                and own_method(plan, plan.sample, _PLAN_SAMPLE) \
+                and own_method(fc, fc.compute, _EQ7_COMPUTE):  # neither patched
             terms = plan._kernel_terms()
         if terms is None:
             sample = plan.sample(t)
@@ -977,9 +967,8 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     else:
         lam_p, cons = None, ()
     if (type(kin) is PseudoInverseController and type(sec) is SecondaryObjectives
-            and type(m := kin.compute) is MethodType and m.__func__ is _PINV_COMPUTE
-            and m.__self__ is kin and type(m := sec.compute) is MethodType
-            and m.__func__ is _SEC_COMPUTE and m.__self__ is sec  # not patched (_own)
+            and own_method(kin, kin.compute, _PINV_COMPUTE)
+            and own_method(sec, sec.compute, _SEC_COMPUTE)
             and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
         return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d,
                                       _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
@@ -1000,17 +989,6 @@ _PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
 _PINV_COMPUTE, _SEC_COMPUTE = PseudoInverseController.compute, SecondaryObjectives.compute
 _DC_COMPUTE = DynamicCompensation.compute
 
-
-def _own(layer: Any, method: Any, func: Any) -> bool:
-    """Whether ``method`` (what ``layer.name`` gives) is ``func`` bound to ``layer``: the
-    layer's method neither replaced on the instance nor on its class. (Reading the
-    instance's ``__dict__`` instead would turn every later attribute access of the layer
-    into the interpreter's slow lookup.)
-    """
-    return type(method) is MethodType and method.__func__ is func and method.__self__ is layer
-
-#: the avoidance's reading of its nearest laser return, which the step reads directly
-_AV_NEAREST = PlatformAvoidance.nearest
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)

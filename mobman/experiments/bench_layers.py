@@ -226,6 +226,7 @@ def team_part_calls(team: Any, t: float, q: list, v: list) -> dict[str, Callable
     besides these (the diagnostics, the command, the loops between them) is the step less
     their sum. The calls advance the layers' states as a step does.
     """
+    from mobman.checks import own_method
     from mobman.control import team as tm
     from mobman.control.compensation import DynamicCompensation
 
@@ -274,7 +275,7 @@ def team_part_calls(team: Any, t: float, q: list, v: list) -> dict[str, Callable
         for i, rc in enumerate(robots):
             comp = rc.compensation
             if type(comp) is DynamicCompensation and dt == comp.dt \
-                    and tm._own(comp, comp.compute, tm._DC_COMPUTE):
+                    and own_method(comp, comp.compute, tm._DC_COMPUTE):
                 out.append(comp._step(q[i], v[i], v_c[i], dt, comp._alpha,
                                       np.empty(v_c[i].shape[0])))
             else:

@@ -385,19 +385,7 @@ class QPController(KinematicController):
         backend = self._backend
         fused = backend.fused if type(backend) is DAQPBackend else None
         if fused is not None:  # the step in one kernel call on DAQP's C workspace
-            J, h, h_d, h_d_dot, Lam = ks.J, ks.h, task.h_d, task.h_d_dot, task.Lambda
-            nd = np.ndarray
-            shape_q, shape_v = self._shapes
-            # _checked's tests written out (its call is a sizeable share of this step)
-            if not (dt > 0 and type(J) is nd and J.dtype is F64 and J.shape == self._shape_J
-                    and type(h) is nd and h.dtype is F64 and h.shape == _SHAPE3
-                    and type(h_d) is nd and h_d.dtype is F64 and h_d.shape == _SHAPE3
-                    and type(h_d_dot) is nd and h_d_dot.dtype is F64
-                    and h_d_dot.shape == _SHAPE3
-                    and type(Lam) is nd and Lam.dtype is F64 and Lam.shape == shape_v
-                    and type(q) is nd and q.dtype is F64 and q.shape == shape_q
-                    and type(v) is nd and v.dtype is F64 and v.shape == shape_v):
-                J, h, h_d, h_d_dot, Lam, q, v = self._checked(ks, q, v, task, dt)
+            J, h, h_d, h_d_dot, Lam, q, v = self._checked(ks, q, v, task, dt)
             if constraints or d.m_active:
                 d.set_dampers(constraints, self.d_safe, self.d_influence, self._damper_scale)
             out = _empty(nv)
@@ -413,13 +401,6 @@ class QPController(KinematicController):
                 return self._fallback(ks, q, v, task, dt, "fallback: contradictory bounds")
             d.P_changed = False
             if flag >= 1:
-                if viol <= VIOLATION_TOLERANCE:  # _accept's common case, written out
-                    scalars = self._scalars
-                    if gap > 1e-9 and scalars[0] < self.slack_weight:
-                        scalars[0] = self.slack_weight  # no constraint active: the exact task
-                    self.last_status = "solved"
-                    self.last_violation = viol
-                    return out
                 return self._accept(ks, q, v, task, dt, out, viol, gap, "solved")
             x, status = None, f"daqp: exit flag {flag}"
         else:

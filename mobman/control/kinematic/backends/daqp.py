@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from mobman.checks import own_method
 from mobman.control.kinematic.backends.base import QPBackend
 from mobman.control.kinematic.backends.daqp_c import (
     UPDATE_D,
@@ -101,7 +102,7 @@ class DAQPBackend(QPBackend):
         used through ``daqp.Model``, or :meth:`solve` was replaced on this object.
         """
         direct = self._direct
-        if direct is None or "solve" in self.__dict__:
+        if direct is None or not own_method(self, self.solve, _SOLVE):
             return None
         return self._buf, self._addresses, direct.x
 
@@ -124,6 +125,10 @@ class DAQPBackend(QPBackend):
         if flag < 1:
             return None, f"daqp: exit flag {flag}"
         return x, "solved"
+
+
+#: the backend's own solve (a replaced one takes the call-by-call path)
+_SOLVE = DAQPBackend.solve
 
 
 @jit
