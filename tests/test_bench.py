@@ -305,3 +305,22 @@ def test_team_part_calls_run_each_part_of_a_step_on_its_buffers() -> None:
     np.testing.assert_array_equal(calls["formation"]().x_d,
                                   team.formation.compute(plan.r_d, plan.r_d_dot, cmd.x).x_d)
     assert all(np.all(np.isfinite(a)) for a in calls["compensation"]())
+
+
+def test_quick_json_has_what_bounds_the_ratios(quick_json) -> None:
+    """The step's own Pinocchio calls and the team step's parts, with their ratios."""
+    res = json.loads(quick_json[1])
+    fl = res["floor_us"]["control_step"]
+    own = res["step_pinocchio_us"]
+    assert own["total"] == pytest.approx(sum(v["median"] for k, v in own.items()
+                                             if k != "total"))
+    assert own["computeFrameJacobian"]["median"] > 0 and own["total"] > 0
+    parts = res["team_parts_n3"]
+    vals = res["ratios"]["values"]
+    assert vals["step_pinocchio_over_floor"] == pytest.approx(own["total"] / fl)
+    assert vals["team_parts_alone_over_floor_n3"] == pytest.approx(
+        parts["parts_alone_sum_us"] / 3 / fl)
+    assert vals["team_parts_sequence_over_floor_n3"] == pytest.approx(
+        parts["parts_in_sequence_us"]["median"] / 3 / fl)
+    text = format_report(res)
+    assert "what bounds the ratios" in text and "parts in sequence" in text

@@ -68,6 +68,7 @@ from mobman.experiments.bench_layers import (
     QP_SOLVERS,
     layer_timings,
     plant_batch_timings,
+    team_parts_timings,
     team_step_timings,
 )
 from mobman.experiments.bench_mujoco import mujoco_timings
@@ -85,7 +86,7 @@ __all__ = ["CLOCKS", "OUT_NAME", "QP_SOLVERS", "SCALING_N", "TARGETS", "TEAM_N",
            "bench_command", "examples_dir", "experiment1", "format_report",
            "formation_scenario", "layer_timings", "machine_info", "mujoco_timings",
            "plant_batch_timings", "rtf_experiment1", "run_benchmark", "scaling", "summarize",
-           "team_step_timings", "time_us"]
+           "team_parts_timings", "team_step_timings", "time_us"]
 
 #: Robot counts of the scaling run (full mode; ``--quick`` uses the first two).
 SCALING_N = (3, 10, 30, 100)
@@ -176,6 +177,8 @@ def _run(quick: bool, repeats: int, number: int | None, scaling_n: Sequence[int]
                                                           max(1, number // 10), repeats, n)
                                 for n in team_n}
     result["team_step_us"] = result["team_step_n_us"]["3"]
+    say("team step parts ...")
+    result["team_parts_n3"] = team_parts_timings(number, repeats, 3, 100 if quick else 300)
     say("peers ...")
     from mobman.experiments.bench_peers import mink_peer, pink_peer
 
@@ -238,6 +241,16 @@ def ratios(res: dict[str, Any]) -> dict[str, Any]:
         out["step_pinv_over_floor"] = step["pinv"]["median"] / fl
     if "qp-daqp" in step:
         out["step_qp_daqp_over_floor"] = step["qp-daqp"]["median"] / fl
+    own = res.get("step_pinocchio_us")
+    if own is not None:  # the Pinocchio calls of a team step per robot
+        out["step_pinocchio_over_floor"] = own["total"] / fl
+    parts = res.get("team_parts_n3")
+    if parts is not None:  # a team step's parts alone, in sequence, and the step
+        n_p = parts["n"]
+        out["team_parts_alone_over_floor_n3"] = parts["parts_alone_sum_us"] / n_p / fl
+        out["team_parts_sequence_over_floor_n3"] = \
+            parts["parts_in_sequence_us"]["median"] / n_p / fl
+        out["team_parts_step_over_floor_n3"] = parts["step_us"]["median"] / n_p / fl
     n1 = res["robot"].get("n_robots", 3)
     rtf = res["rtf_experiment1"]["median"]
     loop_us = 1e3 / (rtf * n1)  # wall us per robot per simulated ms
@@ -261,6 +274,15 @@ def ratios(res: dict[str, Any]) -> dict[str, Any]:
     if cg and cg.get("available"):  # the per-robot steps, no formation share
         for layer, val in cg.get("robot_step_ratio", {}).items():
             out[f"callgrind_step_{layer.replace('-', '_')}_over_floor"] = val
+    for key, suffix in (("callgrind", ""), ("callgrind_n30", "_n30")):
+        cg = res.get(key)
+        if cg and cg.get("available") and "floors" in cg:  # Pinocchio's part of the ratio
+            share = cg["floors"]["team_step_per_robot"]
+            out[f"callgrind_team_step_pinocchio_floors{suffix}"] = \
+                share["pinocchio"] + share["pinocchio_bindings"]
+            if "step_pinocchio_over_floor" in cg:
+                out[f"callgrind_step_pinocchio_over_floor{suffix}"] = \
+                    cg["step_pinocchio_over_floor"]
     targets = {k: list(v) for k, v in TARGETS.items() if k in out}
     met = {k: (out[k] <= b if op == "<=" else out[k] >= b)
            for k, (op, b) in TARGETS.items() if k in out}
@@ -363,6 +385,7 @@ def format_report(res: dict[str, Any]) -> str:
         else:
             lines.append(f"callgrind skipped: {cg['reason']}")
             break
+    lines += _bounds_report(res)
     rat = res.get("ratios")
     if rat is not None:
         lines += ["", f"{'ratio':40s} {'value':>9s}  target  met"]
@@ -375,6 +398,60 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(f"QP backend {solver} skipped: {err}")
     lines.append(f"(benchmark took {res['bench_wall_s']:.1f} s)")
     return "\n".join(lines)
+
+
+#: the groups of :data:`mobman.experiments.bench_callgrind.GROUPS` as the report names them
+_GROUP_NAMES = {"pinocchio": "Pinocchio", "pinocchio_bindings": "its bindings",
+                "python": "Python", "numba_kernels": "Numba kernels",
+                "numba_runtime": "Numba runtime", "numpy": "NumPy", "libc": "libc/libm",
+                "other": "other", "unattributed": "unattributed"}
+
+
+def _bounds_report(res: dict[str, Any]) -> list[str]:
+    """The report's lines on what bounds the ratios (wall: the step's own Pinocchio calls,
+    the team step's parts alone and in sequence; callgrind: where the instructions run).
+    """
+    fl = res["floor_us"]["control_step"]
+    lines = ["", "what bounds the ratios (floor: the control-step floor of this run):"]
+    own = res.get("step_pinocchio_us")
+    if own is not None:
+        calls = ", ".join(f"{k} {v['median']:.2f}" for k, v in own.items() if k != "total")
+        lines.append(f"  the team step's own Pinocchio calls per robot: {own['total']:.2f} us "
+                     f"= {own['total'] / fl:.2f} floors ({calls})")
+    parts = res.get("team_parts_n3")
+    if parts is not None:
+        n = parts["n"]
+        alone, seq = parts["parts_alone_sum_us"], parts["parts_in_sequence_us"]["median"]
+        step = parts["step_us"]["median"]
+        lines.append(
+            f"  team step, n = {n} [us per step]: {step:.1f} ({step / n / fl:.2f} floors per "
+            f"robot); its parts in sequence {seq:.1f} ({seq / n / fl:.2f}); the same parts "
+            f"each alone {alone:.1f} ({alone / n / fl:.2f}): sequence / alone "
+            f"{parts['sequence_over_alone']:.2f}x, step / sequence "
+            f"{parts['step_over_sequence']:.2f}x")
+        lines.append("    alone: " + ", ".join(f"{k} {v['median']:.1f}"
+                                               for k, v in parts["parts_alone_us"].items()))
+    for key in ("callgrind", "callgrind_n30"):
+        cg = res.get(key)
+        if not (cg and cg.get("available") and "breakdown" in cg):
+            continue
+        bd, floors = cg["breakdown"], cg["floors"]
+        fl_i = bd["floor"]["total"]
+        lines.append(f"  callgrind, n = {cg['n']}: where the instructions run, per robot "
+                     f"(in floors of {fl_i:.0f} instructions):")
+        rows = [("team step", "team_step_per_robot")] + [
+            (f"per-robot step, {k[len('robot_step_'):]}", k) for k in floors
+            if k.startswith("robot_step_")] + [("the step's Pinocchio calls",
+                                                 "step_pinocchio_calls"), ("floor", "floor")]
+        for label, k in rows:
+            if k not in bd:
+                continue
+            groups = {g: c for g, c in bd[k]["groups"].items() if c}
+            lines.append(f"    {label}: {bd[k]['total']:.0f} = " + ", ".join(
+                f"{_GROUP_NAMES.get(g, g)} {c:.0f} ({c / fl_i:.2f})" for g, c in groups.items()))
+        lines.append("    Pinocchio's library: team step "
+                     f"{cg['pinocchio_over_floor_pinocchio']:.2f}x the floor's")
+    return lines
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:

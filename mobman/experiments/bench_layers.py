@@ -13,9 +13,10 @@ import numpy as np
 from mobman.experiments.bench_runs import experiment1, formation_scenario, run_closed_loop
 from mobman.experiments.bench_timers import map_timing, time_us
 
-__all__ = ["QP_SOLVERS", "TARGET_OFFSET", "TEAM_PARTS", "layer_timings",
+__all__ = ["QP_SOLVERS", "SEQUENCE_PARTS", "TARGET_OFFSET", "TEAM_PARTS", "layer_timings",
            "plant_batch_timings", "recorded_team", "replay", "robot_layer_calls", "robot_step",
-           "robot_step_calls", "team_part_calls", "team_step_timings"]
+           "robot_step_calls", "step_pinocchio_call", "step_pinocchio_calls",
+           "team_part_calls", "team_parts_timings", "team_step_timings"]
 
 #: Persistent QP backends tried in order (those installed are timed).
 QP_SOLVERS = ("osqp", "proxqp", "daqp")
@@ -116,12 +117,16 @@ def layer_timings(number: int, repeats: int) -> dict[str, Any]:
     med = {k: val["median"] for k, val in floor.items()}
     floor["control_step"] = med["computeFrameJacobian"] + 2 * med["computeJointTorqueRegressor"]
     floor["plant_tick"] = med["crba"] + med["rnea"]
+    # the Pinocchio calls a team step makes for this robot, each timed alone as the floor's
+    own: dict[str, Any] = {name: time_us(call, number, repeats)
+                           for name, call in step_pinocchio_calls(rs, q).items()}
+    own["total"] = sum(st["median"] for st in own.values())
     ratio = {name: st["median"] / floor["control_step"] for name, st in step.items()}
     ratio["plant_tick"] = plant_tick["median"] / floor["plant_tick"]
     return {
         "layers_us": layers, "step_us": step, "plant_tick_us": plant_tick,
         "plant_tick_reference_us": plant_reference, "floor_us": floor,
-        "floor_ratio": ratio, "qp_errors": qp_errors,
+        "floor_ratio": ratio, "qp_errors": qp_errors, "step_pinocchio_us": own,
         "robot": {"name": model.spec.name, "nq": model.nq, "nv": model.nv,
                   "n_params": model.n_params, "n_robots": n},
     }
@@ -152,6 +157,56 @@ def robot_step(rc: Any, kinematic: Any, q: np.ndarray, v: np.ndarray, dt: float,
 
     step.reset = reset  # type: ignore[attr-defined]
     return step
+
+
+def step_pinocchio_calls(rc: Any, q: np.ndarray, tip_over: Any = None,
+                         index: int = 0) -> dict[str, Callable[[], Any]]:
+    """The Pinocchio calls one :meth:`mobman.TeamController.step` makes for the robot
+    controller ``rc`` at ``q``, each as a no-argument call on the layers' own models, data and
+    argument buffers (as they hold after the layers' last step): the kinematics pass's
+    ``computeFrameJacobian`` (eq. 1), the compensation's ``computeJointTorqueRegressor`` with
+    the step's two argument pairs of eq. 20 (``"computeJointTorqueRegressor"`` and, on the
+    model without gravity, ``"computeJointTorqueRegressor_no_gravity"``) and, when its
+    envelope holds gravity, the gravity regressor at rest (``"gravity_regressor"``: of the arm
+    alone where that is exact, :func:`mobman.robots.dynamics.gravity_regressor`); with the
+    team's ``tip_over`` envelope (:class:`mobman.control.tip_over.TipOverEnvelope`) and the
+    robot's ``index`` in the team, the ``centerOfMass`` its bounds need when the robot is
+    car-like. A compensation other than the built-in one adds only the Jacobian.
+    """
+    import pinocchio as pin
+
+    model = rc.model
+    m, d, frame, lwa = model.model, model.data, model.ee_frame_id, pin.LOCAL_WORLD_ALIGNED
+    calls: dict[str, Callable[[], Any]] = {
+        "computeFrameJacobian": lambda: pin.computeFrameJacobian(m, d, q, frame, lwa),
+    }
+    args = getattr(rc.compensation, "_regressor_args", None)
+    if args is not None:
+        (m1, d1, a1, b1), (m2, d2, a2, b2), gravity = args
+        calls["computeJointTorqueRegressor"] = \
+            lambda: pin.computeJointTorqueRegressor(m1, d1, q, a1, b1)
+        calls["computeJointTorqueRegressor_no_gravity"] = \
+            lambda: pin.computeJointTorqueRegressor(m2, d2, q, a2, b2)
+        if gravity and rc.compensation._gravity_call is not None:
+            mg, dg, qg, zg, zg2 = gravity
+            calls["gravity_regressor"] = \
+                lambda: pin.computeJointTorqueRegressor(mg, dg, qg, zg, zg2)
+    if tip_over is not None and index in tip_over.robots:  # on the envelope's own buffers
+        mc, dc, qc = tip_over.models[index].model, tip_over._data[index], tip_over._qbuf[index]
+        calls["centerOfMass"] = lambda: pin.centerOfMass(mc, dc, qc)
+    return calls
+
+
+def step_pinocchio_call(rc: Any, q: np.ndarray, tip_over: Any = None,
+                        index: int = 0) -> Callable[[], None]:
+    """One no-argument call that makes every call of :func:`step_pinocchio_calls` in turn."""
+    fs = tuple(step_pinocchio_calls(rc, q, tip_over, index).values())
+
+    def call() -> None:
+        for f in fs:
+            f()
+
+    return call
 
 
 #: the end-effector target of :func:`robot_step_calls` without a task, from h [m]
@@ -346,6 +401,48 @@ def team_step_timings(number: int, repeats: int, n: int = 3) -> dict[str, Any]:
     team, ts, qs, vs = recorded_team(n, max(100, min(number, 1000)))
     st = time_us(replay(team, ts, qs, vs), number, repeats)
     return map_timing(st, lambda val: val / team.n)
+
+
+#: the parts of :data:`TEAM_PARTS` that a step runs one after the other (planning, the
+#: governor and eq. 7 are inside ``above_robots``)
+SEQUENCE_PARTS = tuple(p for p in TEAM_PARTS if p not in ("planning", "governor", "formation"))
+
+
+def team_parts_timings(number: int, repeats: int, n: int = 3,
+                       steps: int = 300) -> dict[str, Any]:
+    """A team step against its parts, per team step of n robots [us]: what running many
+    different pieces of code one after the other costs on top of each piece alone.
+
+    ``step_us``: a whole :meth:`mobman.TeamController.step`, replayed from a closed-loop run
+    of ``steps`` control periods (:func:`recorded_team`); then, at the state of its
+    ``steps * 2 // 3``-th step, ``parts_alone_us``: each part of :data:`SEQUENCE_PARTS`
+    (:func:`team_part_calls`) timed alone (``number`` calls in a row, as the floor is),
+    ``parts_alone_sum_us`` their medians' sum, and ``parts_in_sequence_us``: the same parts
+    called one after the other, as a step calls them, ``number`` times. The sequence pays
+    what the parts alone do not: the instruction cache, the branch predictor and the data
+    caches refilled by each part's code in turn. ``sequence_over_alone`` and
+    ``step_over_sequence`` are the ratios of the medians.
+    """
+    team, ts, qs, vs = recorded_team(n, steps)
+    step = time_us(replay(team, ts, qs, vs), number, repeats)
+    team.reset()
+    k = steps * 2 // 3
+    for j in range(k):
+        team.step(ts[j], qs[j], vs[j])
+    calls = team_part_calls(team, ts[k - 1], qs[k - 1], vs[k - 1])
+    fs = tuple(calls[name] for name in SEQUENCE_PARTS)
+
+    def sequence() -> None:
+        for f in fs:
+            f()
+
+    alone = {name: time_us(calls[name], number, repeats) for name in SEQUENCE_PARTS}
+    total = sum(st["median"] for st in alone.values())
+    seq = time_us(sequence, number, repeats)
+    return {"n": team.n, "step_us": step, "parts_alone_us": alone,
+            "parts_alone_sum_us": total, "parts_in_sequence_us": seq,
+            "sequence_over_alone": seq["median"] / total,
+            "step_over_sequence": step["median"] / seq["median"]}
 
 
 def plant_batch_timings(ns: Sequence[int], ticks: int, repeats: int) -> dict[str, Any]:
