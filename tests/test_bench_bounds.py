@@ -16,25 +16,25 @@ PY = "/opt/python/lib/libpython3.11.so.1.0"
 
 #: a small callgrind dump written by hand: name compression, relative positions, a call
 #: whose cob= is omitted (it stays in the caller's object), calls into the C library from
-#: Pinocchio and from Python, a C library function that only the C library calls, and code
-#: without an object (Numba's kernels)
+#: Pinocchio (through its linkage stub, which callgrind puts in no object) and from Python,
+#: a C library function that only the C library calls, and code without an object (Numba's
+#: kernels)
 DUMP = f"""# callgrind format
 version: 1
 creator: callgrind-3.19.0
 positions: line
 events: Ir
-summary: 910
+summary: 914
 
 ob=(1) {PINO}
 fl=(1) ???
 fn=(1) pinocchio::computeJointTorqueRegressor
 10 300
 +2 100
-cob=(2) {LIBC}
-cfi=(2) ???
-cfn=(2) memset
+cob=(4) ???
+cfn=(8) 0x0000000000012340 [PLT]
 calls=2 0
-* 80
+* 84
 cfn=(3) pinocchio::helper
 calls=1 0
 * 50
@@ -42,6 +42,15 @@ calls=1 0
 
 fn=(3)
 5 50
+
+ob=(4)
+fn=(8)
+0 4
+cob=(2) {LIBC}
+cfi=(2) ???
+cfn=(2) memset
+calls=2 0
+* 80
 
 ob=(2)
 fl=(2)
@@ -68,12 +77,12 @@ cfn=(2)
 calls=1 0
 * 20
 
-ob=(4) ???
+ob=(4)
 fl=(1)
 fn=(7) 0x0000000004a2b100
 0 90
 
-totals: 910
+totals: 914
 """
 
 
@@ -81,9 +90,10 @@ def test_the_parser_takes_a_hand_written_dump_apart(tmp_path) -> None:
     path = tmp_path / "callgrind.out.1"
     path.write_text(DUMP)
     own, libc, total = bc.object_instructions(path)
-    assert total == 910
+    assert total == 914
     # self costs: the lines after calls= are the calls' inclusive costs, not counted here
-    assert own == {PINO: 300 + 100 + 20 + 50, LIBC: 80 + 30 + 40, PY: 200, "???": 90}
+    # the linkage stub's 4 are Pinocchio's
+    assert own == {PINO: 300 + 100 + 20 + 50 + 4, LIBC: 80 + 30 + 40, PY: 200, "???": 90}
     assert sum(own.values()) == total
     # memset's 80: 80 of 100 from Pinocchio, 20 from Python; malloc's 30 and _int_malloc's
     # 40 (called by malloc only) all from Python
@@ -91,7 +101,7 @@ def test_the_parser_takes_a_hand_written_dump_apart(tmp_path) -> None:
     assert sum(libc.values()) == own[LIBC]
     groups = bc.group_instructions(own)
     assert list(groups) == list(bc.GROUPS)
-    assert groups["pinocchio"] == 470 and groups["libc"] == 150 and groups["python"] == 200
+    assert groups["pinocchio"] == 474 and groups["libc"] == 150 and groups["python"] == 200
     assert groups["numba_kernels"] == 90 and groups["numpy"] == 0
     assert sum(groups.values()) == total
 
@@ -130,16 +140,16 @@ def test_the_bounds_add_up_to_the_ratio(tmp_path) -> None:
     library over the floor's is the ratio of their pinocchio groups."""
     step, floor = tmp_path / "callgrind.out.1", tmp_path / "callgrind.out.2"
     step.write_text(DUMP)
-    floor.write_text(DUMP.replace("summary: 910", "summary: 920"))
+    floor.write_text(DUMP.replace("summary: 914", "summary: 924"))
     where = {"team_step_per_robot": bc._breakdown(step, 2), "floor": bc._breakdown(floor, 4)}
     assert where["floor"]["groups"]["unattributed"] == 10 / 4
     assert where["team_step_per_robot"]["groups"]["unattributed"] == 0
     out = bc._bounds(where, bc._breakdown(step, 1))
     fl = where["floor"]["total"]
     floors = out["floors"]["team_step_per_robot"]
-    assert math.isclose(sum(floors.values()), 910 / 2 / fl)
-    assert math.isclose(out["pinocchio_over_floor_pinocchio"], (470 / 2) / (470 / 4))
-    assert math.isclose(out["step_pinocchio_over_floor"], 910 / fl)
+    assert math.isclose(sum(floors.values()), 914 / 2 / fl)
+    assert math.isclose(out["pinocchio_over_floor_pinocchio"], (474 / 2) / (474 / 4))
+    assert math.isclose(out["step_pinocchio_over_floor"], 914 / fl)
     bd = where["team_step_per_robot"]
     assert math.isclose(sum(bd["libc_by_caller"].values()), bd["groups"]["libc"])
 
@@ -257,12 +267,12 @@ def test_the_report_shows_what_bounds_the_ratios(tmp_path) -> None:
     text = "\n".join(_bounds_report(res))
     assert "6.00 us = 1.50 floors" in text
     assert "parts in sequence 24.0 (2.00)" in text and "each alone 12.0 (1.00)" in text
-    assert "team step: 455 = Pinocchio 235 (1.03)" in text
+    assert "team step: 457 = Pinocchio 237 (1.04)" in text
     assert "per-robot step, pinv" in text and "the step's Pinocchio calls: 228" in text
     vals = ratios(res)["values"]
     assert vals["step_pinocchio_over_floor"] == 1.5
     assert vals["team_parts_sequence_over_floor_n3"] == 2.0
     assert vals["team_parts_alone_over_floor_n3"] == 1.0
     assert vals["team_parts_step_over_floor_n3"] == 3.0
-    assert math.isclose(vals["callgrind_team_step_pinocchio_floors"], 235 / 227.5)
+    assert math.isclose(vals["callgrind_team_step_pinocchio_floors"], 237 / 228.5)
     assert vals["callgrind_step_pinocchio_over_floor"] == 1.0

@@ -154,6 +154,11 @@ GROUPS: dict[str, str] = {
 }
 
 
+#: how callgrind names a call's stub in a library's procedure linkage table (its object is
+#: ``???``); its instructions are the caller's
+_PLT = "[PLT]"
+
+
 def object_instructions(path: str | os.PathLike) -> tuple[dict[str, int], dict[str, int], int]:
     """The instructions of one callgrind dump by object (self cost: each instruction counted
     once, in the object whose code executed it), the C library's share of them by the object
@@ -161,7 +166,9 @@ def object_instructions(path: str | os.PathLike) -> tuple[dict[str, int], dict[s
 
     The self costs add up to the total when Valgrind ran with ``--skip-plt=no`` (otherwise
     the cost of the calls through a library's procedure linkage table is charged to the
-    calling line and is not zeroed with the other counters). The C library's (libc, libm)
+    calling line and is not zeroed with the other counters). The stubs of the procedure
+    linkage tables (``[PLT]``, which callgrind puts in no object) count as their callers'
+    code. The C library's (libc, libm)
     instructions are shared out over the objects that call it: each of its functions' self
     cost in proportion to the inclusive cost of the calls from each caller (a caller inside
     the C library passes its own shares on), so that they add up to the C library's self
@@ -194,7 +201,7 @@ def object_instructions(path: str | os.PathLike) -> tuple[dict[str, int], dict[s
                 cost = int(parts[npos]) if len(parts) > npos else 0
                 if in_call:
                     in_call = False
-                    if libc_re.search(cob):
+                    if libc_re.search(cob) or cfn.endswith(_PLT):
                         into = calls.setdefault((cob, cfn), {})
                         into[(ob, fn)] = into.get((ob, fn), 0) + cost
                     cob = ob  # the next call's cob= is omitted when it is the caller's
@@ -226,18 +233,38 @@ def object_instructions(path: str | os.PathLike) -> tuple[dict[str, int], dict[s
     by_object: dict[str, int] = {}
     libc_by_caller: dict[str, float] = {}
     memo: dict[tuple[str, str], dict[str, float]] = {}
+    plt: dict[str, float] = {}
     for (o, f), cost in own.items():
+        if f.endswith(_PLT):  # a linkage stub: its caller's code
+            for caller, share in _callers((o, f), calls, libc_re, memo, set()).items():
+                plt[caller] = plt.get(caller, 0.0) + cost * share
+            continue
         by_object[o] = by_object.get(o, 0) + cost
         if libc_re.search(o):
             for caller, share in _callers((o, f), calls, libc_re, memo, set()).items():
                 libc_by_caller[caller] = libc_by_caller.get(caller, 0.0) + cost * share
-    return by_object, {o: round(c) for o, c in libc_by_caller.items()}, total
+    _add_rounded(by_object, plt)
+    return by_object, _add_rounded({}, libc_by_caller), total
+
+
+def _add_rounded(into: dict[str, int], shares: dict[str, float]) -> dict[str, int]:
+    """``into`` plus the shares rounded to whole instructions, their sum kept (the largest
+    share takes the rounding's remainder).
+    """
+    if shares:
+        whole = {o: round(c) for o, c in shares.items()}
+        top = max(shares, key=shares.__getitem__)
+        whole[top] += round(sum(shares.values())) - sum(whole.values())
+        for o, c in whole.items():
+            into[o] = into.get(o, 0) + c
+    return into
 
 
 def _callers(f: tuple[str, str], calls: dict, libc_re: re.Pattern, memo: dict,
              seen: set) -> dict[str, float]:
-    """The C library function ``f``'s shares by calling object outside the C library (its
-    own object where no such caller is found): fractions adding up to 1.
+    """The C library function's or linkage stub's ``f`` shares by calling object outside the
+    C library and the stubs (its own object where no such caller is found): fractions adding
+    up to 1.
     """
     if f in memo:
         return memo[f]
@@ -248,7 +275,7 @@ def _callers(f: tuple[str, str], calls: dict, libc_re: re.Pattern, memo: dict,
     out: dict[str, float] = {}
     for caller, cost in into.items():
         sub = (_callers(caller, calls, libc_re, memo, seen | {f})
-               if libc_re.search(caller[0]) else {caller[0]: 1.0})
+               if libc_re.search(caller[0]) or caller[1].endswith(_PLT) else {caller[0]: 1.0})
         for o, x in sub.items():
             out[o] = out.get(o, 0.0) + cost / weight * x
     memo[f] = out
