@@ -263,6 +263,7 @@ def test_the_report_shows_what_bounds_the_ratios(tmp_path) -> None:
                              "parts_in_sequence_us": dict(timing, median=24.0),
                              "sequence_over_alone": 2.0, "step_over_sequence": 1.5},
            "callgrind": cg, "step_us": {}, "robot": {"n_robots": 3},
+           "team_step_n_us": {"3": dict(timing, median=50.0)},
            "rtf_experiment1": {"median": 10.0}, "loop_floor_us": 1.0}
     text = "\n".join(_bounds_report(res))
     assert "6.00 us = 1.50 floors" in text
@@ -276,3 +277,7 @@ def test_the_report_shows_what_bounds_the_ratios(tmp_path) -> None:
     assert vals["team_parts_step_over_floor_n3"] == 3.0
     assert math.isclose(vals["callgrind_team_step_pinocchio_floors"], 237 / 228.5)
     assert vals["callgrind_step_pinocchio_over_floor"] == 1.0
+    assert vals["instructions_per_ns_floor"] == 250.0 / 4e3
+    assert vals["instructions_per_ns_team_step_n3"] == 500.0 / 50e3
+    res["ratios"] = ratios(res)
+    assert "floor 0.06, team step n3 0.01" in "\n".join(_bounds_report(res))

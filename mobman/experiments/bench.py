@@ -31,11 +31,20 @@ inter-quartile range and min/max):
   ``scaling_per_robot_us``: wall time per robot per simulated millisecond [us];
 - ``loop_floor_us``: the floor of one robot's simulated millisecond (a plant tick floor plus a
   tenth of a control-step floor: the control runs every tenth tick);
+- ``step_pinocchio_us``: the Pinocchio calls a team step makes for one robot
+  (:func:`mobman.experiments.bench_layers.step_pinocchio_calls`: the kinematics pass's
+  Jacobian, the compensation's two regressors and its gravity regressor), each timed alone
+  as the floor's are, and their ``total``;
+- ``team_parts_n3``: a team step of experiment 1 against its parts each timed alone and the
+  same parts called one after the other (:func:`team_parts_timings`, per team step);
 - ``callgrind`` (with ``--callgrind N``): instructions of N team steps per robot against N
   floor calls, counted by Valgrind (:mod:`mobman.experiments.bench_callgrind`), for
   experiment 1's three robots, and of N per-robot steps (without the formation share);
   ``callgrind_n30`` the same for 30 robots over ``ceil(N / 10)``
-  team steps (as many robot steps);
+  team steps (as many robot steps); both also take the counts apart by where the
+  instructions execute (``breakdown``, ``floors``: Pinocchio, its bindings, Python, Numba's
+  kernels and runtime, NumPy, the C library) and count the step's own Pinocchio calls
+  (``step_pinocchio_instructions``);
 - ``ratios``: the figures the performance targets are stated in, each against the floor
   measured in the same run, with ``targets`` and ``met`` (:data:`TARGETS`);
 - ``thread_pools``: the native thread pools (BLAS, OpenMP) as pinned to one thread by
@@ -230,7 +239,15 @@ def ratios(res: dict[str, Any]) -> dict[str, Any]:
     per-robot steps over the control-step floor; experiment 1's loop per robot per simulated
     ms over ``loop_floor_us``; the real-time factor of 100 robots (from ``scaling``); the
     MuJoCo plant's tick over the bare ``mj_step``; mobman's QP step over each peer's (DAQP
-    for both when installed, else OSQP).
+    for both when installed, else OSQP). Without targets, what bounds them: the step's own
+    Pinocchio calls over the floor (``step_pinocchio_over_floor``), a team step's parts
+    alone, in sequence and the step at n = 3 per robot over the floor
+    (``team_parts_*_over_floor_n3``) and, with callgrind, the team step's instructions in
+    Pinocchio and its bindings in floors (``callgrind_team_step_pinocchio_floors``) and the
+    step's own Pinocchio calls over the floor (``callgrind_step_pinocchio_over_floor``), for
+    n = 3 and with ``_n30`` for n = 30; the instructions the machine ran per nanosecond in
+    the floor and in the team step (``instructions_per_ns_*``: callgrind's count over the
+    wall time of the same code in this run).
     """
     fl = res["floor_us"]["control_step"]
     out: dict[str, float] = {}
@@ -283,6 +300,13 @@ def ratios(res: dict[str, Any]) -> dict[str, Any]:
             if "step_pinocchio_over_floor" in cg:
                 out[f"callgrind_step_pinocchio_over_floor{suffix}"] = \
                     cg["step_pinocchio_over_floor"]
+        if cg and cg.get("available"):  # how fast the machine runs each: instructions per ns
+            if key == "callgrind":
+                out["instructions_per_ns_floor"] = cg["floor_instructions"] / (fl * 1e3)
+            st = res.get("team_step_n_us", {}).get(str(cg["n"]))
+            if st is not None:
+                out[f"instructions_per_ns_team_step_n{cg['n']}"] = \
+                    cg["team_step_instructions_per_robot"] / (st["median"] * 1e3)
     targets = {k: list(v) for k, v in TARGETS.items() if k in out}
     met = {k: (out[k] <= b if op == "<=" else out[k] >= b)
            for k, (op, b) in TARGETS.items() if k in out}
@@ -451,6 +475,12 @@ def _bounds_report(res: dict[str, Any]) -> list[str]:
                 f"{_GROUP_NAMES.get(g, g)} {c:.0f} ({c / fl_i:.2f})" for g, c in groups.items()))
         lines.append("    Pinocchio's library: team step "
                      f"{cg['pinocchio_over_floor_pinocchio']:.2f}x the floor's")
+    vals = res.get("ratios", {}).get("values", {})
+    speed = [(k[len("instructions_per_ns_"):], v) for k, v in vals.items()
+             if k.startswith("instructions_per_ns_")]
+    if speed:
+        lines.append("  instructions per ns (callgrind's count over this run's wall time): "
+                     + ", ".join(f"{k.replace('_', ' ')} {v:.2f}" for k, v in speed))
     return lines
 
 
