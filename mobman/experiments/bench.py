@@ -412,12 +412,13 @@ def format_report(res: dict[str, Any]) -> str:
     lines += _bounds_report(res)
     rat = res.get("ratios")
     if rat is not None:
-        lines += ["", f"{'ratio':40s} {'value':>9s}  target  met"]
+        w = max([38, *map(len, rat["values"])])
+        lines += ["", f"{'ratio':{w + 2}s} {'value':>9s}  target  met"]
         for k, v in rat["values"].items():
             tgt = rat["targets"].get(k)
             t = f"{tgt[0]} {tgt[1]:g}" if tgt else ""
             met = {True: "yes", False: "no"}.get(rat["met"].get(k), "")
-            lines.append(f"  {k:38s} {v:9.2f}  {t:6s}  {met}")
+            lines.append(f"  {k:{w}s} {v:9.2f}  {t:6s}  {met}")
     for solver, err in res.get("qp_errors", {}).items():
         lines.append(f"QP backend {solver} skipped: {err}")
     lines.append(f"(benchmark took {res['bench_wall_s']:.1f} s)")
