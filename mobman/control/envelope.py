@@ -39,7 +39,7 @@ import numpy as np
 
 from mobman._annotations import resolved_fields
 from mobman.errors import ScenarioError
-from mobman.jit import jit
+from mobman.jit import compiled_entry, jit
 
 __all__ = ["EnvelopeSettings", "EnvelopeState", "EnvelopeSupervisor"]
 
@@ -203,6 +203,12 @@ class EnvelopeSupervisor:
         self._stop_cmd: list[np.ndarray] | None = None
         self._rest_t = 0.0
         self.acted_steps = np.zeros(n, dtype=np.int64)  #: steps each robot was under the stop
+        # the checks' compiled entry point for these buffers, an int n, a float dt and any
+        # float64 (m,) r_tilde (strided or not): no type dispatch (check_filled tests that
+        # its arguments are these)
+        self._buffers = (self.Q, self.V, self.VC, self._F, self._ints)
+        self._check_entry = compiled_entry(_check_team, n, self.Q, self.V, self.VC, self._F,
+                                           1.0, np.zeros(4)[::2], self._ints)
 
     # ------------------------------------------------------------------ state
     @property
@@ -264,9 +270,9 @@ class EnvelopeSupervisor:
         :attr:`VC`, :attr:`at_bound` and :attr:`nonfinite` as the caller filled them, and
         the formation error ``r_tilde`` (float64).
         """
-        if self.tripped or not self.settings.enabled:
-            return
         s = self.settings
+        if self.state.status != "ok" or not s.enabled:  # tripped, or disabled
+            return
         if self._e0 is None:
             self._EB[0] = np.abs(r_tilde)
             self._e0 = self._EB[0]
@@ -275,9 +281,15 @@ class EnvelopeSupervisor:
                                    s.velocity_error_hold_s, s.joint_limit_margin,
                                    s.at_bound_fraction, s.at_bound_s)
             self._thresholds_of = s
-        out = self._trip_at
-        code = _check_team(n, self.Q, self.V, self.VC, self._F, dt, r_tilde, self._ints)
+        Q, V, VC, F, ints = self._buffers
+        if type(r_tilde) is _NDARRAY and r_tilde.dtype is _F64 and r_tilde.ndim == 1 \
+                and type(n) is int and type(dt) is float and self.Q is Q and self.V is V \
+                and self.VC is VC:  # the entry point's types
+            code = self._check_entry(n, Q, V, VC, F, dt, r_tilde, ints)
+        else:
+            code = _check_team(n, self.Q, self.V, self.VC, F, dt, r_tilde, ints)
         if code != _PASS:
+            out = self._trip_at
             self._report(t, code, int(out[1]), int(out[2]), r_tilde)
 
     def _report(self, t: float, code: int, i: int, j: int, r_tilde: np.ndarray) -> None:
@@ -363,6 +375,8 @@ class EnvelopeSupervisor:
             self.state = self.state._replace(status="stopped",
                                              reason=f"{self.state.reason} ({how})")
 
+
+_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
 
 #: the codes of :func:`_check_team`: all checks passed, or the first that failed
 _PASS, _NONFINITE, _VELOCITY, _VELOCITY_ERROR, _JOINT_LIMIT, _AT_BOUND, _FORMATION = range(7)

@@ -1,0 +1,89 @@
+"""The team-level layers called alone, on arguments of every form a caller may hand them: the
+envelope supervisor's checks (whose compiled entry point takes the step's own buffers, any
+other form going through the kernel's type dispatch), the safety governor, the safety
+filter's smallest barrier and the avoidance's clearance give the same results either way.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from mobman.control.avoidance.platform import PlatformAvoidance
+from mobman.control.envelope import EnvelopeSettings, EnvelopeSupervisor
+from mobman.control.formation import Formation
+from mobman.control.governor import SafetyGovernor
+from mobman.robots.catalog import load_robot
+
+R = load_robot("paper")
+
+
+def _supervisor():
+    n = 3
+    lower = np.where(R.position_limited, R.lower, -np.inf)
+    upper = np.where(R.position_limited, R.upper, np.inf)
+    return EnvelopeSupervisor(
+        EnvelopeSettings(), [R.velocity_limit] * n, [lower] * n, [upper] * n,
+        [["u", "omega"] + R.arm_joint_names] * n, [["x", "y", "yaw"] + R.arm_joint_names] * n,
+        [R.n_params] * n, ["A", "B", "C"], Formation(3, 1).angle_mask, [(R.nq_p, R.nv_p)] * n)
+
+
+def _r_tilde(form: str, values: np.ndarray):
+    if form == "strided":  # every other entry of a longer array
+        a = np.zeros(2 * values.size)
+        a[::2] = values
+        return a[::2]
+    return values.copy()
+
+
+@pytest.mark.parametrize("form", ["contiguous", "strided"])
+@pytest.mark.parametrize("dt_type", [float, np.float64])
+def test_the_envelope_checks_trip_alike_for_every_form_of_their_inputs(form, dt_type):
+    """The formation error and a velocity beyond its limit trip at the same step with the
+    same state whether r_tilde is contiguous or strided and dt a float or
+    a NumPy scalar (the compiled entry point or the kernel's dispatch).
+    """
+    states = []
+    for check_form in ("contiguous", form):
+        sup = _supervisor()
+        q = [R.neutral() for _ in range(3)]
+        v = [np.zeros(R.nv) for _ in range(3)]
+        e = np.zeros(9)
+        steps = 0
+        while sup.state.status == "ok" and steps < 1000:
+            steps += 1
+            e[3] = 0.002 * steps  # p grows beyond its start
+            v[2][3] = 0.004 * steps * R.velocity_limit[3]
+            r_tilde = _r_tilde(check_form, e)
+            sup.check(0.01 * steps, dt_type(0.01), q, v, v, [0] * 3, [False] * 3, r_tilde)
+        states.append((steps, sup.state))
+    assert states[0][1].status == "stopping"
+    assert states[0] == states[1]
+
+
+def test_the_governor_takes_the_first_smallest_clearance_and_nan_first():
+    """The nearest robot is the first of equal clearances; a NaN clearance is the smallest
+    (as NumPy's argmin) and counts as nothing seen; sigma rises at most at resume_rate.
+    """
+    g = SafetyGovernor(slow_distance=0.08, stop_distance=0.03)
+    s = g.update(0.0, 0.01, np.array([0.5, 0.055, 0.055]))
+    assert s.robot == 1 and s.clearance == 0.055
+    assert s.sigma == pytest.approx((0.055 - 0.03) / 0.05, rel=1e-15)
+    s = g.update(0.01, 0.01, np.array([0.5, math.nan, 0.01]))
+    assert s.robot == -1 and math.isnan(s.clearance)
+    assert s.sigma == pytest.approx(0.5 + 0.5 * 0.01, rel=1e-15)
+    s = g.update(0.02, 0.01, np.full(3, math.inf))
+    assert s.robot == -1 and s.sigma == pytest.approx(0.5 + 2 * 0.5 * 0.01, rel=1e-15)
+    assert s.tau == pytest.approx(0.02 - 0.5 * 0.01 - 0.495 * 0.01, rel=1e-12)
+
+
+def test_the_avoidance_clearance_is_the_nearer_of_laser_and_team_mate():
+    av = PlatformAvoidance(R)
+    assert av.observe(None, None) == math.inf and av.clearance_source is None
+    assert av.observe(None, (2, 0.4, 0.1)) == 0.4
+    assert av.clearance_source == ("teammate", 2)
+    assert av._mate == (0.4, 0.1)
+    assert av.observe(None, (np.int64(1), np.float64(0.2), np.float64(-0.3))) == 0.2
+    assert av.clearance_source == ("teammate", 1)
+    assert all(type(x) is float for x in av._mate)
+    assert av.observe(None, None) == math.inf and av._mate is None
