@@ -274,18 +274,18 @@ class SafetyFilter:
         """The filter on team-shaped inputs (:meth:`filter_team`), robots outside ``mask``
         seen by their measurement only.
         """
-        R = self._rows
-        decay = 0.0 if dt is None or self.response_s == 0.0 else \
-            math.exp(-float(dt) / self.response_s)
+        response = self.response_s
+        decay = 0.0 if dt is None or response == 0.0 else math.exp(-float(dt) / response)
         count, violated, hmin = _barrier_rows(
-            Q, V, VC, self._robot, self.margin, self.rate, self.response_s, self._reach_pair,
-            self._reach_obstacle, self._circles, self._boxes, R, mask,
+            Q, V, VC, self._robot, self.margin, self.rate, response, self._reach_pair,
+            self._reach_obstacle, self._circles, self._boxes, self._rows, mask,
             self._no_braking if braking is None else braking, self._memory,
             self._no_speed if speed is None else speed, decay)
-        if count:
-            self.min_barrier = min(self.min_barrier, hmin)
+        if count and hmin < self.min_barrier:  # min(min_barrier, hmin), without the call
+            self.min_barrier = hmin
         if not violated:
             return list(v_c), _named(FilterState, (False, count, hmin, 0.0, ()))
+        R = self._rows
         zc = self._robot[:, 7:9]  # the translational commands the kernel read (bounded)
         ri, rj = R[:count, 0].astype(np.int64), R[:count, 1].astype(np.int64)
         ai, aj, hr = R[:, 2:4], R[:, 4:6], R[:, 6]
