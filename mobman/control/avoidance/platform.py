@@ -372,14 +372,17 @@ class PlatformAvoidance:
                 a = scan.angles  # the beams' bearings (one laser: computed once)
                 self._span = (float(a.min()), float(a.max()))
                 self._span_of = a
-        self._mate = None if teammate is None else (float(teammate[1]), float(teammate[2]))
         clearance, source = math.inf, None
-        if self._last is not None:
-            d, _, max_range = self._last
-            if d < max_range:
-                clearance, source = d - self._radius, "laser"
-        if self._mate is not None and self._mate[0] < clearance:
-            clearance, source = self._mate[0], ("teammate", int(teammate[0]))
+        last = self._last
+        if last is not None and last[0] < last[2]:  # a return within range
+            clearance, source = last[0] - self._radius, "laser"
+        if teammate is None:
+            self._mate = None
+        else:
+            gap = float(teammate[1])
+            self._mate = (gap, float(teammate[2]))
+            if gap < clearance:
+                clearance, source = gap, ("teammate", int(teammate[0]))
         self.clearance_source = source
         return clearance
 
