@@ -163,16 +163,23 @@ class FormationPlan:
         (:func:`mobman.control.trajectories.pose_rate_impl`); None otherwise.
         """
         c, shape = self.centroid, self.shape
-        if not (type(c) in _POSE_RATE and type(shape) is ConstantShape
-                and own_method(c, c.sample, _POSE_RATE[type(c)])
-                and own_method(shape, shape.sample, _CONSTANT_SAMPLE)):
+        own = _POSE_RATE.get(type(c))
+        if own is None or type(shape) is not ConstantShape \
+                or not own_method(c, c.sample, own) \
+                or not own_method(shape, shape.sample, _CONSTANT_SAMPLE):
             return None
-        rows = getattr(self, "_rows", None)
+        try:
+            rows = self._rows
+        except AttributeError:  # a subclass that did not run this class's __init__
+            rows = None
         if rows is None or rows[0] is not shape._values or rows[1] is not shape._rates:
             block = np.zeros((2, 3 + shape._values.shape[0]))  # the shape's entries, once
             block[0, 3:], block[1, 3:] = shape._values, shape._rates
             rows = self._rows = (shape._values, shape._rates, block)
-        return rows[2], _numbers_of(c)
+        try:
+            return rows[2], c._numbers
+        except AttributeError:  # the trajectory's first use of its numbers
+            return rows[2], _numbers_of(c)
 
 
 #: the trajectories whose numbers :meth:`FormationPlan.sample` takes without their arrays,
