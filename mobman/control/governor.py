@@ -122,28 +122,33 @@ class SafetyGovernor:
         """
         k = int(clearances.argmin())
         c = float(clearances[k])
+        prev = self.sigma
         if self.tau is not None:
             # the previous step's speed over the elapsed interval: tau = t - time lost, exactly
             # t while the team has never been slowed
-            self.lost_s += (1.0 - self.sigma) * dt
-        self.tau = float(t) - self.lost_s
-        span = self.slow_distance - self.stop_distance
-        target = min(max((c - self.stop_distance) / span, 0.0), 1.0) if c < math.inf else 1.0
-        sigma = target if target <= self.sigma else min(target, self.sigma + self.resume_rate * dt)
+            self.lost_s += (1.0 - prev) * dt
+        tau = self.tau = float(t) - self.lost_s
+        stop = self.stop_distance
+        seen = c < math.inf
+        target = min(max((c - stop) / (self.slow_distance - stop), 0.0), 1.0) if seen else 1.0
+        sigma = target if target <= prev else min(target, prev + self.resume_rate * dt)
         if sigma <= 0.0:
             self.stopped_time_s += dt
         elif sigma < 1.0:
             self.slowed_time_s += dt
-        self.stopped_s = self.stopped_s + dt if sigma < STALLED_SIGMA else 0.0
+        stalled = sigma < STALLED_SIGMA
+        stopped = self.stopped_s = self.stopped_s + dt if stalled else 0.0
         self.sigma = sigma
-        robot = k if c < math.inf else -1
-        if sigma >= STALLED_SIGMA:
-            self._hold = None
+        robot = k if seen else -1
+        if not stalled:
+            hold = self._hold = None
         elif target < STALLED_SIGMA or self._hold is None:
-            self._hold = (robot, c, robot in held)
-        if self._hold is not None:  # what holds the team, not this step's nearest
-            robot, c, by_filter = self._hold
+            hold = self._hold = (robot, c, robot in held)
+        else:
+            hold = self._hold
+        if hold is not None:  # what holds the team, not this step's nearest
+            robot, c, by_filter = hold
         else:
             by_filter = robot in held
-        return _named(GovernorState, (sigma, self.tau, c, robot, self.stopped_s,
-                                      self.stopped_s > self.blocked_timeout, by_filter))
+        return _named(GovernorState, (sigma, tau, c, robot, stopped,
+                                      stopped > self.blocked_timeout, by_filter))
