@@ -70,6 +70,9 @@ class GovernorState(NamedTuple):
     filter_held: bool = False
 
 
+#: the team sizes up to which :meth:`SafetyGovernor.update` finds the smallest clearance among
+#: Python floats (fewer instructions than NumPy's argmin on a few entries)
+_FEW = 8
 #: a named tuple from a tuple of its fields, without the constructor's Python frame
 _named = tuple.__new__
 
@@ -120,8 +123,18 @@ class SafetyGovernor:
             held: the robots whose clearance is the one the safety filter held them at.
 
         """
-        k = int(clearances.argmin())
-        c = float(clearances[k])
+        if clearances.shape[0] <= _FEW:  # a few robots: the smallest among Python floats
+            values = clearances.tolist()
+            c = min(values)
+            k = values.index(c)  # the first smallest, as argmin
+            if math.isnan(sum(values)):  # a NaN (argmin's smallest) or inf - inf: argmin
+                k = int(clearances.argmin())
+                c = values[k]
+            if type(c) is not float:  # an array of another dtype
+                c = float(c)
+        else:
+            k = int(clearances.argmin())
+            c = float(clearances[k])
         prev = self.sigma
         if self.tau is not None:
             # the previous step's speed over the elapsed interval: tau = t - time lost, exactly
@@ -130,8 +143,17 @@ class SafetyGovernor:
         tau = self.tau = float(t) - self.lost_s
         stop = self.stop_distance
         seen = c < math.inf
-        target = min(max((c - stop) / (self.slow_distance - stop), 0.0), 1.0) if seen else 1.0
-        sigma = target if target <= prev else min(target, prev + self.resume_rate * dt)
+        if seen:  # clip((c - stop) / span, 0, 1) as min(max(., 0), 1), without the calls
+            target = (c - stop) / (self.slow_distance - stop)
+            target = 0.0 if 0.0 > target else target
+            target = 1.0 if 1.0 < target else target
+        else:
+            target = 1.0
+        if target <= prev:
+            sigma = target
+        else:  # min(target, rise) without the call
+            rise = prev + self.resume_rate * dt
+            sigma = rise if rise < target else target
         if sigma <= 0.0:
             self.stopped_time_s += dt
         elif sigma < 1.0:
