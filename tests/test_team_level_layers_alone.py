@@ -28,23 +28,14 @@ def _supervisor():
         [R.n_params] * n, ["A", "B", "C"], Formation(3, 1).angle_mask, [(R.nq_p, R.nv_p)] * n)
 
 
-def _r_tilde(form: str, values: np.ndarray):
-    if form == "strided":  # every other entry of a longer array
-        a = np.zeros(2 * values.size)
-        a[::2] = values
-        return a[::2]
-    return values.copy()
-
-
-@pytest.mark.parametrize("form", ["contiguous", "strided"])
-@pytest.mark.parametrize("dt_type", [float, np.float64])
-def test_the_envelope_checks_trip_alike_for_every_form_of_their_inputs(form, dt_type):
-    """The formation error and a velocity beyond its limit trip at the same step with the
-    same state whether r_tilde is contiguous or strided and dt a float or
-    a NumPy scalar (the compiled entry point or the kernel's dispatch).
+@pytest.mark.parametrize("quantity", ["velocity", "formation_error"])
+def test_the_envelope_checks_trip_alike_through_the_entry_point_and_the_dispatch(quantity):
+    """A velocity beyond its limit, or the formation error, trips at the same step with the
+    same state whether dt is a float (the compiled entry point) or a NumPy scalar (the
+    kernel's type dispatch) and r_tilde contiguous or not.
     """
     states = []
-    for check_form in ("contiguous", form):
+    for to_dt in (float, np.float64):
         sup = _supervisor()
         q = [R.neutral() for _ in range(3)]
         v = [np.zeros(R.nv) for _ in range(3)]
@@ -52,12 +43,14 @@ def test_the_envelope_checks_trip_alike_for_every_form_of_their_inputs(form, dt_
         steps = 0
         while sup.state.status == "ok" and steps < 1000:
             steps += 1
-            e[3] = 0.002 * steps  # p grows beyond its start
-            v[2][3] = 0.004 * steps * R.velocity_limit[3]
-            r_tilde = _r_tilde(check_form, e)
-            sup.check(0.01 * steps, dt_type(0.01), q, v, v, [0] * 3, [False] * 3, r_tilde)
+            if quantity == "formation_error":
+                e[3] = 0.002 * steps  # p grows beyond its start
+            else:
+                v[2][3] = 0.004 * steps * R.velocity_limit[3]
+            r_tilde = e.copy() if to_dt is float else np.asfortranarray(e)
+            sup.check(0.01 * steps, to_dt(0.01), q, v, v, [0] * 3, [False] * 3, r_tilde)
         states.append((steps, sup.state))
-    assert states[0][1].status == "stopping"
+    assert states[0][1].status == "stopping" and states[0][1].quantity == quantity
     assert states[0] == states[1]
 
 

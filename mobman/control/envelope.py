@@ -203,12 +203,12 @@ class EnvelopeSupervisor:
         self._stop_cmd: list[np.ndarray] | None = None
         self._rest_t = 0.0
         self.acted_steps = np.zeros(n, dtype=np.int64)  #: steps each robot was under the stop
-        # the checks' compiled entry point for these buffers, an int n, a float dt and any
-        # float64 (m,) r_tilde (strided or not): no type dispatch (check_filled tests that
-        # its arguments are these)
+        # the checks' compiled entry point for these buffers, an int n, a float dt and a
+        # C-contiguous float64 (m,) r_tilde: no type dispatch (check_filled tests that its
+        # arguments are these; any other goes through the dispatcher)
         self._buffers = (self.Q, self.V, self.VC, self._F, self._ints)
         self._check_entry = compiled_entry(_check_team, n, self.Q, self.V, self.VC, self._F,
-                                           1.0, np.zeros(4)[::2], self._ints)
+                                           1.0, np.zeros(m), self._ints)
 
     # ------------------------------------------------------------------ state
     @property
@@ -283,8 +283,8 @@ class EnvelopeSupervisor:
             self._thresholds_of = s
         Q, V, VC, F, ints = self._buffers
         if type(r_tilde) is _NDARRAY and r_tilde.dtype is _F64 and r_tilde.ndim == 1 \
-                and type(n) is int and type(dt) is float and self.Q is Q and self.V is V \
-                and self.VC is VC:  # the entry point's types
+                and r_tilde.flags.c_contiguous and type(n) is int and type(dt) is float \
+                and self.Q is Q and self.V is V and self.VC is VC:  # the entry point's types
             code = self._check_entry(n, Q, V, VC, F, dt, r_tilde, ints)
         else:
             code = _check_team(n, self.Q, self.V, self.VC, F, dt, r_tilde, ints)
