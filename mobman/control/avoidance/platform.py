@@ -378,11 +378,15 @@ class PlatformAvoidance:
             clearance, source = last[0] - self._radius, "laser"
         if teammate is None:
             self._mate = None
-        else:
-            gap = float(teammate[1])
-            self._mate = (gap, float(teammate[2]))
+        else:  # (gap, angle) as floats; float() and int() are called only on other types
+            gap, angle = teammate[1], teammate[2]
+            if type(gap) is not float:
+                gap = float(gap)
+            self._mate = (gap, angle if type(angle) is float else float(angle))
             if gap < clearance:
-                clearance, source = gap, ("teammate", int(teammate[0]))
+                index = teammate[0]
+                clearance, source = gap, ("teammate", index if type(index) is int
+                                          else int(index))
         self.clearance_source = source
         return clearance
 
