@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
+from mobman.checks import F64
 from mobman.errors import ScenarioError
 from mobman.jit import compiled_entry, jit
 
@@ -282,7 +283,7 @@ class EnvelopeSupervisor:
                                    s.at_bound_fraction, s.at_bound_s)
             self._thresholds_of = s
         Q, V, VC, F, ints = self._buffers
-        if type(r_tilde) is _NDARRAY and r_tilde.dtype is _F64 and r_tilde.ndim == 1 \
+        if type(r_tilde) is np.ndarray and r_tilde.dtype is F64 and r_tilde.ndim == 1 \
                 and r_tilde.flags.c_contiguous and type(n) is int and type(dt) is float \
                 and self.Q is Q and self.V is V and self.VC is VC:  # the entry point's types
             code = self._check_entry(n, Q, V, VC, F, dt, r_tilde, ints)
@@ -375,8 +376,6 @@ class EnvelopeSupervisor:
             self.state = self.state._replace(status="stopped",
                                              reason=f"{self.state.reason} ({how})")
 
-
-_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
 
 #: the codes of :func:`_check_team`: all checks passed, or the first that failed
 _PASS, _NONFINITE, _VELOCITY, _VELOCITY_ERROR, _JOINT_LIMIT, _AT_BOUND, _FORMATION = range(7)
