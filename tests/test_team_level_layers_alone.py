@@ -1,7 +1,6 @@
-"""The team-level layers called alone, on arguments of every form a caller may hand them: the
-envelope supervisor's checks (whose compiled entry point takes the step's own buffers, any
-other form going through the kernel's type dispatch), the safety governor, the safety
-filter's smallest barrier and the avoidance's clearance give the same results either way.
+"""The team-level layers called alone: the safety governor (bit for bit against its reference
+update, whichever way it finds the smallest clearance) and the avoidance's clearance from its
+readings, of every numeric type a caller may hand them.
 """
 
 import math
@@ -10,48 +9,10 @@ import numpy as np
 import pytest
 
 from mobman.control.avoidance.platform import PlatformAvoidance
-from mobman.control.envelope import EnvelopeSettings, EnvelopeSupervisor
-from mobman.control.formation import Formation
 from mobman.control.governor import SafetyGovernor
 from mobman.robots.catalog import load_robot
 
 R = load_robot("paper")
-
-
-def _supervisor():
-    n = 3
-    lower = np.where(R.position_limited, R.lower, -np.inf)
-    upper = np.where(R.position_limited, R.upper, np.inf)
-    return EnvelopeSupervisor(
-        EnvelopeSettings(), [R.velocity_limit] * n, [lower] * n, [upper] * n,
-        [["u", "omega"] + R.arm_joint_names] * n, [["x", "y", "yaw"] + R.arm_joint_names] * n,
-        [R.n_params] * n, ["A", "B", "C"], Formation(3, 1).angle_mask, [(R.nq_p, R.nv_p)] * n)
-
-
-@pytest.mark.parametrize("quantity", ["velocity", "formation_error"])
-def test_the_envelope_checks_trip_alike_through_the_entry_point_and_the_dispatch(quantity):
-    """A velocity beyond its limit, or the formation error, trips at the same step with the
-    same state whether dt is a float (the compiled entry point) or a NumPy scalar (the
-    kernel's type dispatch) and r_tilde contiguous or not.
-    """
-    states = []
-    for to_dt in (float, np.float64):
-        sup = _supervisor()
-        q = [R.neutral() for _ in range(3)]
-        v = [np.zeros(R.nv) for _ in range(3)]
-        e = np.zeros(9)
-        steps = 0
-        while sup.state.status == "ok" and steps < 1000:
-            steps += 1
-            if quantity == "formation_error":
-                e[3] = 0.002 * steps  # p grows beyond its start
-            else:
-                v[2][3] = 0.004 * steps * R.velocity_limit[3]
-            r_tilde = e.copy() if to_dt is float else np.asfortranarray(e)
-            sup.check(0.01 * steps, to_dt(0.01), q, v, v, [0] * 3, [False] * 3, r_tilde)
-        states.append((steps, sup.state))
-    assert states[0][1].status == "stopping" and states[0][1].quantity == quantity
-    assert states[0] == states[1]
 
 
 def test_the_governor_takes_the_first_smallest_clearance_and_nan_first():

@@ -38,9 +38,8 @@ from typing import NamedTuple
 import numpy as np
 
 from mobman._annotations import resolved_fields
-from mobman.checks import F64
 from mobman.errors import ScenarioError
-from mobman.jit import compiled_entry, jit
+from mobman.jit import jit
 
 __all__ = ["EnvelopeSettings", "EnvelopeState", "EnvelopeSupervisor"]
 
@@ -204,12 +203,6 @@ class EnvelopeSupervisor:
         self._stop_cmd: list[np.ndarray] | None = None
         self._rest_t = 0.0
         self.acted_steps = np.zeros(n, dtype=np.int64)  #: steps each robot was under the stop
-        # the checks' compiled entry point for these buffers, an int n, a float dt and a
-        # C-contiguous float64 (m,) r_tilde: no type dispatch (check_filled tests that its
-        # arguments are these; any other goes through the dispatcher)
-        self._buffers = (self.Q, self.V, self.VC, self._F, self._ints)
-        self._check_entry = compiled_entry(_check_team, n, self.Q, self.V, self.VC, self._F,
-                                           1.0, np.zeros(m), self._ints)
 
     # ------------------------------------------------------------------ state
     @property
@@ -282,13 +275,7 @@ class EnvelopeSupervisor:
                                    s.velocity_error_hold_s, s.joint_limit_margin,
                                    s.at_bound_fraction, s.at_bound_s)
             self._thresholds_of = s
-        Q, V, VC, F, ints = self._buffers
-        if type(r_tilde) is np.ndarray and r_tilde.dtype is F64 and r_tilde.ndim == 1 \
-                and r_tilde.flags.c_contiguous and type(n) is int and type(dt) is float \
-                and self.Q is Q and self.V is V and self.VC is VC:  # the entry point's types
-            code = self._check_entry(n, Q, V, VC, F, dt, r_tilde, ints)
-        else:
-            code = _check_team(n, self.Q, self.V, self.VC, F, dt, r_tilde, ints)
+        code = _check_team(n, self.Q, self.V, self.VC, self._F, dt, r_tilde, self._ints)
         if code != _PASS:
             out = self._trip_at
             self._report(t, code, int(out[1]), int(out[2]), r_tilde)
