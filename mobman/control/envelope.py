@@ -264,9 +264,9 @@ class EnvelopeSupervisor:
         :attr:`VC`, :attr:`at_bound` and :attr:`nonfinite` as the caller filled them, and
         the formation error ``r_tilde`` (float64).
         """
-        if self.tripped or not self.settings.enabled:
-            return
         s = self.settings
+        if self.state.status != "ok" or not s.enabled:  # tripped, or disabled
+            return
         if self._e0 is None:
             self._EB[0] = np.abs(r_tilde)
             self._e0 = self._EB[0]
@@ -275,9 +275,9 @@ class EnvelopeSupervisor:
                                    s.velocity_error_hold_s, s.joint_limit_margin,
                                    s.at_bound_fraction, s.at_bound_s)
             self._thresholds_of = s
-        out = self._trip_at
         code = _check_team(n, self.Q, self.V, self.VC, self._F, dt, r_tilde, self._ints)
         if code != _PASS:
+            out = self._trip_at
             self._report(t, code, int(out[1]), int(out[2]), r_tilde)
 
     def _report(self, t: float, code: int, i: int, j: int, r_tilde: np.ndarray) -> None:
