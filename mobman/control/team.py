@@ -41,6 +41,18 @@ from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
 from mobman.control.avoidance.teammates import nearest_teammates_impl
 from mobman.control.compensation import DynamicCompensation
+from mobman.control.compensation.law import (
+    _AT_BOUND,
+    _GUARDED_STEPS,
+    _OFFSETS,
+    _SATURATED_STEPS,
+    _STATS,
+    GUARDED,
+    NONFINITE,
+    RATIO_NONFINITE,
+    SATURATED,
+    begin_steps,
+)
 from mobman.control.compensation.steady import steady_platform_rate, steady_platform_speed
 from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
@@ -319,6 +331,41 @@ class TeamController:
         if safety_filter is not None:
             self.layer_time_s["safety_filter"] = 0.0
         self.steps = 0  #: steps since the controller was built or reset
+        self._adopt_compensations()
+
+    def _adopt_compensations(self) -> None:
+        """Every robot's built-in compensation keeps its step buffer in a span of one team
+        block (:meth:`mobman.control.compensation.DynamicCompensation._adopt`: its numbers
+        unchanged, the layer still usable alone), so that the step runs their first kernels in
+        one call (:func:`mobman.control.compensation.law.begin_steps`) and reads their
+        counters and envelope ratios in one pass; a layer of another class is left as it is
+        (called on its own). The step calls this again when a robot's compensation was
+        replaced.
+        """
+        n = self.n
+        comps = [rc.compensation for rc in self.robots]
+        adopted = [type(c) is DynamicCompensation for c in comps]
+        sizes = [c._ws_buffer.shape[0] if a else 0 for c, a in zip(comps, adopted, strict=True)]
+        ends = np.cumsum(sizes, dtype=np.int64)
+        spans = np.empty((n, 2), dtype=np.int64)
+        spans[:, 1] = ends
+        spans[:, 0] = ends - np.asarray(sizes, dtype=np.int64)
+        block = np.zeros(max(int(ends[-1]), 1))
+        alphas = np.ones(n)
+        counters = np.zeros((n, 3), dtype=np.int64)  # guarded, saturated steps, at a bound
+        ratio = np.zeros(n, dtype=np.int64)  # where each robot's envelope ratio is
+        for i, comp in enumerate(comps):
+            if adopted[i]:
+                start = int(spans[i, 0])
+                comp._adopt(block[start : int(spans[i, 1])])
+                alphas[i] = comp._alpha
+                counters[i] = start + np.array([_GUARDED_STEPS, _SATURATED_STEPS, _AT_BOUND])
+                ratio[i] = start + int(comp._layout[_OFFSETS + _STATS]) + 2
+        self._comps, self._comp_adopted = comps, adopted
+        self._comp_block, self._comp_ints = block, block.view(np.int64)
+        self._comp_spans, self._comp_alphas = spans, alphas
+        self._comp_counters, self._comp_ratio = counters.reshape(-1), ratio
+        self._comp_active = np.zeros(n, dtype=np.bool_)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -698,42 +745,85 @@ class TeamController:
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
         v_cs = tip.apply(qs, vs, v_cs, dt)
-        v_refs, diags, bounds, fresh = [], [], [], []
-        append_ref, append_diag = v_refs.append, diags.append
-        append_bound, append_fresh = bounds.append, fresh.append
         t0 = clock()
-        # the dynamic compensation of every robot, and its diagnostics
-        clear = clearance.tolist()
+        # the dynamic compensation of every robot: which robots take the built-in layer's step
+        # on the team's rows (their first kernels in one call), the others called one by one
+        comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
+        vc_rows = envelope.vc_rows
+        ok, late = [], []  # per robot: the team's path; robots whose row is written after
+        append_ok = ok.append
         for i, rc in enumerate(robots):
-            v_c, q_i, v_i, shape = v_cs[i], qs[i], vs[i], comp_shapes[i]
             comp = rc.compensation
-            gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
-            built_in = type(comp) is DynamicCompensation
+            if comp is not comps[i] or (adopted[i] and comp._ws_buffer.base is not block):
+                self._adopt_compensations()  # a replaced layer (or a copied team)
+                comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
+            v_c = v_cs[i]
             kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
-            if built_in and dt == comp.dt and (kept or (
-                    type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape)) \
-                    and own_method(comp, comp.compute, _DC_COMPUTE):  # the built-in layer
-                v_ref = comp._step(q_i, v_i, v_c, dt, comp._alpha, np.empty(shape))
-                ratio = float(comp._stats[2])
+            if kept or (type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]):
+                if not kept:  # changed by a filter, or not in a row yet
+                    vc_rows[i][:] = v_c
+                append_ok(adopted[i] and dt == comp.dt and comp._mode != "off"
+                          and comp.gains.leak_to in _LEAK_TO
+                          and own_method(comp, comp.compute, _DC_COMPUTE))
+            else:
+                append_ok(False)
+                late.append(i)
+        if True in ok:
+            active = self._comp_active
+            active[:] = ok
+            begin_steps(envelope.Q, envelope.V, envelope.VC, block, self._comp_spans, active,
+                        dt, self._comp_alphas)
+        v_refs, statuses, own = [], [], None
+        append_ref, append_status = v_refs.append, statuses.append
+        for i, rc in enumerate(robots):
+            if ok[i]:  # the built-in layer (not patched), its first kernel run above
+                v_ref = _empty(comp_shapes[i])
+                status = rc.compensation._finish_begun(qs[i], dt, v_ref)
+                if status & RATIO_NONFINITE:
+                    raise SimulationError(
+                        f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
+                    )
             else:  # a command the safety filter rebuilt, another period or another layer
-                v_ref = comp.compute(q_i, v_i, v_c, dt)
-                ratio = float(comp._stats[2]) if built_in else comp.envelope_ratio
-            if not math.isfinite(ratio):
-                raise SimulationError(
-                    f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
-                )
+                comp = rc.compensation
+                gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
+                v_ref = comp.compute(qs[i], vs[i], v_cs[i], dt)
+                ratio = float(comp._stats[2]) if adopted[i] else comp.envelope_ratio
+                if not math.isfinite(ratio):
+                    raise SimulationError(
+                        f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
+                    )
+                status = (GUARDED * (comp.guarded_steps != gs0)
+                          | SATURATED * (comp.saturated_steps != ss0)
+                          | NONFINITE * (comp.nonfinite_steps != nf0))
+                if not adopted[i]:  # its counters and ratio, which the team's block lacks
+                    if own is None:
+                        own = {}
+                    own[i] = (comp.guarded_steps, comp.saturated_steps, comp.at_bound, ratio)
             append_ref(v_ref)
-            if not kept:  # changed by a filter, or not in a row yet
-                envelope.vc_rows[i][:] = v_c
-            append_bound(comp.at_bound)
-            append_fresh(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
+            append_status(status)
+        for i in late:
+            vc_rows[i][:] = v_cs[i]
+        # the diagnostics: every robot's counters and envelope ratio read in one pass
+        counts = self._comp_ints[self._comp_counters].tolist()
+        ratios = block[self._comp_ratio].tolist()
+        if own is not None:
+            for i, (gs, ss, ab, ratio) in own.items():
+                counts[3 * i : 3 * i + 3] = gs, ss, ab
+                ratios[i] = ratio
+        clear = clearance.tolist()
+        diags = []
+        append_diag = diags.append
+        for i, rc in enumerate(robots):
+            status, k = statuses[i], 3 * i
             av = rc.avoidance
-            near = None if av is None else av.nearest
-            fb, gs, ss = rc.kinematic.fallbacks, comp.guarded_steps, comp.saturated_steps
-            append_diag(_named(RobotDiagnostics, (fb != fallbacks[i], fb, gs != gs0, gs, ratio,
-                                                  near, clear[i], ss != ss0, ss)))
+            fb = rc.kinematic.fallbacks
+            append_diag(_named(RobotDiagnostics, (
+                fb != fallbacks[i], fb, (status & GUARDED) != 0, counts[k], ratios[i],
+                None if av is None else av.nearest, clear[i], (status & SATURATED) != 0,
+                counts[k + 1])))
         t_comp = clock() - t0
-        envelope.flags[:] = bounds + fresh  # the estimates at a bound, the non-finite flags
+        # the estimates at a bound, the non-finite flags (a non-finite v_c: the envelope's check)
+        envelope.flags[:] = counts[2::3] + [(st & NONFINITE) != 0 for st in statuses]
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
@@ -989,6 +1079,12 @@ _PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
 _PINV_COMPUTE, _SEC_COMPUTE = PseudoInverseController.compute, SecondaryObjectives.compute
 _DC_COMPUTE = DynamicCompensation.compute
 
+
+#: the compensation's valid ``gains.leak_to`` (another raises in the layer's own step)
+_LEAK_TO = ("zero", "initial")
+
+#: NumPy's empty (looked up once)
+_empty = np.empty
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)

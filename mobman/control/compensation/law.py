@@ -295,13 +295,10 @@ class DynamicCompensation:
         self._vstate = view(_VSTATE, (11, nv))
         self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate[:5]
         self._noise = self._vstate[5:10]
-        self.guarded_steps = 0  #: adaptation steps scaled down by the discrete-time guard
-        self.saturated_steps = 0  #: steps whose v_ref was clipped to the command envelope
-        self.at_bound = 0  #: estimates at a bound of the box after the last step
-        self.at_bound_steps = 0  #: steps after which some estimate was at a bound
+        # the step counters (guarded_steps, saturated_steps, nonfinite_steps, at_bound,
+        # at_bound_steps: properties) are entries of the layout, which the kernels update
         # max drift so far, estimates at a bound this step, envelope ratio this step / max
         self._stats = view(_STATS, (4,))
-        self.nonfinite_steps = 0  #: steps whose raw v_ref was not finite (held at the centre)
         if saturate not in SATURATE:
             raise ScenarioError("saturate", f"must be one of {', '.join(SATURATE)}, got "
                                 f"{saturate!r}")
@@ -367,6 +364,47 @@ class DynamicCompensation:
             _REGRESSOR(second[0], second[1], home, second[2], second[3]),
             gravity() if gravity else _NO_REGRESSOR, _empty(nv), self._ws_buffer, self.dt, 3)
 
+    def _adopt(self, buf: np.ndarray) -> None:
+        """Move the step buffer into ``buf`` (a C-contiguous float64 array of the buffer's
+        length, e.g. a span of a team's block: :func:`begin_steps`): its contents copied, every
+        view of the layer (estimates, gains, states, the regressor calls' inputs) made again on
+        it. The layer's numbers are unchanged; it keeps working alone.
+        """
+        old = self._ws_buffer
+        if buf.shape != old.shape or buf.dtype != old.dtype or not buf.flags.c_contiguous:
+            raise ControlError(f"compensation of {self.robot.name}: a step buffer must be a "
+                               f"C-contiguous float64 array of {old.shape[0]} entries")
+        buf[:] = old
+        self._ws_buffer = buf
+        self._layout = lay = buf[: int(old[:1].view(np.int64)[0])].view(np.int64)
+        view = self._view
+        nq, nv, n_par = int(lay[_NQ]), int(lay[_NV]), int(lay[_NPAR])
+        self._chi = view(_CHI, (6, n_par))
+        self.chi_hat0, self.gamma_inv = self._chi[1], self._chi[2]
+        self._gains_v = view(_GAINS, (4, nv))
+        self._H = self._gains_v[2]
+        self._vstate = view(_VSTATE, (11, nv))
+        self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate[:5]
+        self._noise = self._vstate[5:10]
+        self._stats = view(_STATS, (4,))
+        self._limits = view(_LIMITS, (2, nv))
+        self._vlimit, self._limit = self._limits
+        self._noise_gains = view(_NOISE_GAINS, (2,))
+        self._Phi = view(_PHI, (nv, n_par))
+        ws = self._regressor
+        ws.TTd, ws.U = view(_TTD, (2, nq, nv)), view(_U, (3, nq))
+        ws.T, ws.Td = ws.TTd
+        self._U_rows = U0, U1, U2 = tuple(ws.U)
+        first, second, third = self._regressor_args
+        self._regressor_args = ((*first[:2], U0, U1), (*second[:2], U2, second[3]), third)
+        gr = self._gravity_regressor
+        if gr is not None:
+            self._q_g = view(_QG, (gr.model.nq,))
+            self._regressor_args = (*self._regressor_args[:2],
+                                    (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
+            self._gravity_call = functools.partial(_REGRESSOR, *self._regressor_args[2])
+        self._scalars = view(_SCALARS, (3,))
+
     def _view(self, block: int, shape: tuple[int, ...]) -> np.ndarray:
         """The view of the step buffer that holds ``block`` (one of the ``_CHI``... ids)."""
         o = int(self._layout[_OFFSETS + block])
@@ -389,6 +427,51 @@ class DynamicCompensation:
     @_n_seen.setter
     def _n_seen(self, value: int) -> None:
         self._layout[_N_SEEN] = value
+
+    @property
+    def guarded_steps(self) -> int:
+        """Adaptation steps scaled down by the discrete-time guard (settable)."""
+        return int(self._layout[_GUARDED_STEPS])
+
+    @guarded_steps.setter
+    def guarded_steps(self, value: int) -> None:
+        self._layout[_GUARDED_STEPS] = value
+
+    @property
+    def saturated_steps(self) -> int:
+        """Steps whose v_ref was clipped to the command envelope (settable)."""
+        return int(self._layout[_SATURATED_STEPS])
+
+    @saturated_steps.setter
+    def saturated_steps(self, value: int) -> None:
+        self._layout[_SATURATED_STEPS] = value
+
+    @property
+    def nonfinite_steps(self) -> int:
+        """Steps whose raw v_ref was not finite (held at the centre; settable)."""
+        return int(self._layout[_NONFINITE_STEPS])
+
+    @nonfinite_steps.setter
+    def nonfinite_steps(self, value: int) -> None:
+        self._layout[_NONFINITE_STEPS] = value
+
+    @property
+    def at_bound(self) -> int:
+        """Estimates at a bound of the box after the last step (settable)."""
+        return int(self._layout[_AT_BOUND])
+
+    @at_bound.setter
+    def at_bound(self, value: int) -> None:
+        self._layout[_AT_BOUND] = value
+
+    @property
+    def at_bound_steps(self) -> int:
+        """Steps after which some estimate was at a bound (settable)."""
+        return int(self._layout[_AT_BOUND_STEPS])
+
+    @at_bound_steps.setter
+    def at_bound_steps(self, value: int) -> None:
+        self._layout[_AT_BOUND_STEPS] = value
 
     @property
     def mode(self) -> str:
@@ -576,23 +659,31 @@ class DynamicCompensation:
         # arrays have the types probed when built; for a float dt and a C-contiguous v_ref
         finish = self._finish if type(dt) is float and v_ref.flags.c_contiguous else \
             _finish_step
-        status = finish(
+        finish(
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
             gravity() if gravity else _NO_REGRESSOR,
             v_ref, buf, dt, adaptive + 2 * (leak_to == "zero"),
         )
-        if status & _STATUS_BITS:
-            if status & GUARDED:
-                self.guarded_steps += 1
-            if status & SATURATED:
-                self.saturated_steps += 1
-            if status & NONFINITE:
-                self.nonfinite_steps += 1
-        at_bound = self.at_bound = status >> _AT_BOUND_SHIFT
-        if at_bound:
-            self.at_bound_steps += 1
         return v_ref
+
+    def _finish_begun(self, q: np.ndarray, dt: float, v_ref: np.ndarray) -> int:
+        """The rest of :meth:`_step` for a step whose first kernel ran already (the team's
+        :func:`begin_steps` on this layer's buffer, with ``q``, the step's v and v_c, ``dt``
+        and :attr:`_alpha`): Pinocchio's regressors and the second kernel, into the float64
+        C-contiguous ``v_ref`` (nv,); returns the second kernel's status bits (``GUARDED``,
+        ``SATURATED``, ``NONFINITE``, ``RATIO_NONFINITE``). For a mode other than ``"off"``
+        and a valid ``gains.leak_to`` (the caller checked both) and a float ``dt``.
+        """
+        first, second, _ = self._regressor_args
+        gravity = self._gravity_call
+        return self._finish(
+            _REGRESSOR(first[0], first[1], q, first[2], first[3]),
+            _REGRESSOR(second[0], second[1], q, second[2], second[3]),
+            gravity() if gravity else _NO_REGRESSOR,
+            v_ref, self._ws_buffer, dt,
+            (self._mode == "adaptive") + 2 * (self.gains.leak_to == "zero"),
+        )
 
 
 # ---------------------------------------------------------------------------- kernels
@@ -680,7 +771,8 @@ _NO_REGRESSOR = np.zeros((1, 1))
 GUARDED = 1
 SATURATED = 2
 NONFINITE = 4
-_STATUS_BITS = GUARDED | SATURATED | NONFINITE
+#: ``_finish_step``'s status bit for a non-finite envelope ratio
+RATIO_NONFINITE = 8
 #: ``_finish_step`` returns the estimates at a bound in its status's bits from this one on
 _AT_BOUND_SHIFT = 4
 #: Pinocchio's joint torque regressor and NumPy's empty (looked up once)
@@ -851,12 +943,15 @@ def _servo_reference_and_adaptation(TTd, Y1, Y2, Yg, gravity, cols, gcols, g_row
 # ---------------------------------------------------------------------------- the packed step
 # the step buffer's layout (int64, the buffer's first entries viewed as int64, so that a kernel
 # takes the buffer alone): its own length, sizes, the platform's code, the step counters, flags, the
-# gravity regressor's first arm row, first coordinate of q and size of its q, the offsets of
+# gravity regressor's first arm row, first coordinate of q and size of its q, the layer's
+# counters (guarded, saturated and non-finite steps, estimates at a bound, steps with an
+# estimate at a bound), the offsets of
 # the float64 buffer's blocks, then the regressor columns chi's inertial part holds and the
 # gravity regressor's
 (_NLAY, _NQ, _NV, _NPAR, _CODE, _NQ_P, _NV_P, _HAVE_PREV, _N_SEEN, _GRAVITY, _PROJECT, _G_ROW0,
- _G_Q0, _NQ_G) = range(14)
-_OFFSETS = 14
+ _G_Q0, _NQ_G, _GUARDED_STEPS, _SATURATED_STEPS, _NONFINITE_STEPS, _AT_BOUND,
+ _AT_BOUND_STEPS) = range(19)
+_OFFSETS = 19
 # the blocks of the float64 buffer, in order: chi (6, n_params), the velocity state (11, nv),
 # the gains (4, nv), the limits (2, nv), the statistics (4,), the noise gains (2,), Phi
 # (nv, n_params), T and T_dot (2, nq, nv), the regressor calls' inputs U (3, nq), the
@@ -922,11 +1017,27 @@ def _begin_step(q, v, v_c, buf, dt, alpha) -> None:
 
 
 @jit
+def begin_steps(Q, V, VC, block, spans, active, dt, alphas) -> None:
+    """:func:`_begin_step` of every robot i with ``active[i]``, whose compensation's step
+    buffer is ``block[spans[i, 0] : spans[i, 1]]`` (:meth:`DynamicCompensation._adopt`), on
+    the first entries of its rows of the team's Q, V and VC (q, v, v_c), with the period
+    ``dt`` [s] and its v_c_dot filter's coefficient ``alphas[i]``.
+    """
+    for i in range(Q.shape[0]):
+        if active[i]:
+            buf = block[spans[i, 0] : spans[i, 1]]
+            lay = _layout_of(buf)
+            nq, nv = lay[_NQ], lay[_NV]
+            _begin_step(Q[i, :nq], V[i, :nv], VC[i, :nv], buf, dt, alphas[i])
+
+
+@jit
 def _finish_step(Y1, Y2, Yg, v_ref, buf, dt, flags) -> int:
     """The second half of a compensation step on the packed buffers, from Pinocchio's
     regressors: :func:`_servo_reference_and_adaptation` on the step's command (the one
-    :func:`_begin_step` remembered; ``flags``: 1 adaptive, 2 leak to zero); returns its status
-    bits, with the number of estimates at a bound from bit ``_AT_BOUND_SHIFT`` on.
+    :func:`_begin_step` remembered; ``flags``: 1 adaptive, 2 leak to zero), then the layer's
+    counters in the layout; returns its status bits (with ``RATIO_NONFINITE`` for a non-finite
+    envelope ratio), with the number of estimates at a bound from bit ``_AT_BOUND_SHIFT`` on.
     """
     lay = _layout_of(buf)
     nq, nv, n_par = lay[_NQ], lay[_NV], lay[_NPAR]
@@ -945,4 +1056,16 @@ def _finish_step(Y1, Y2, Yg, v_ref, buf, dt, flags) -> int:
         _block(buf, lay, _LIMITS, 2 * nv).reshape((2, nv)), v_ref, stats,
         _block(buf, lay, _ACC, n_par),
     )
-    return status | (int(stats[1]) << _AT_BOUND_SHIFT)
+    if status & GUARDED:
+        lay[_GUARDED_STEPS] += 1
+    if status & SATURATED:
+        lay[_SATURATED_STEPS] += 1
+    if status & NONFINITE:
+        lay[_NONFINITE_STEPS] += 1
+    at_bound = int(stats[1])
+    lay[_AT_BOUND] = at_bound
+    if at_bound:
+        lay[_AT_BOUND_STEPS] += 1
+    if not math.isfinite(stats[2]):
+        status |= RATIO_NONFINITE
+    return status | (at_bound << _AT_BOUND_SHIFT)
