@@ -147,3 +147,24 @@ def test_a_replaced_compensation_is_taken_into_the_block(mixed) -> None:
         _same_commands(reference, again)
     rc.compensation = old
     _same_commands(reference, _run(team, ts, qs, vs))
+
+
+@pytest.mark.parametrize("name", ["paper", "panda-omni", "kinova-carlike"])
+def test_the_kinematics_pass_on_a_row_is_kinematics_bitwise(name) -> None:
+    """The team's kinematics pass on a row of its q block (and h a view of its x) gives the
+    robot's own kinematics bit for bit.
+    """
+    from mobman.robots.catalog import load_robot
+
+    robot = load_robot(name)
+    rng = np.random.default_rng(5)
+    Q, x = np.zeros((2, robot.nq + 2)), np.zeros(6)
+    h, J = x[3:], np.empty((3, robot.nv))
+    for _ in range(5):
+        q = robot.neutral() + rng.uniform(-0.3, 0.3, robot.nq)
+        Q[1, : robot.nq] = q
+        ref = robot.kinematics(q)
+        got = robot._kinematics_pass(Q[1, : robot.nq], h, J)
+        assert got.h is h and got.J is J
+        assert h.tobytes() == ref.h.tobytes() and J.tobytes() == ref.J.tobytes()
+        assert got.w == ref.w

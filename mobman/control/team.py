@@ -691,8 +691,11 @@ class TeamController:
         readings = self._scans(scans)
         robots, x = self.robots, self._x
         kss, hs, Js = self._kss, self._h, self._J
-        for i, rc in enumerate(robots):  # the kinematics pass: h into x, J into its buffer
-            kss[i] = rc.model._kinematics_into(qs[i], hs[i], Js[i])
+        # the kinematics pass: h into x, J into its buffer, on the team's rows of q (the same
+        # numbers as the caller's arrays, C-contiguous whatever their layout)
+        q_rows = envelope.q_rows
+        for i, rc in enumerate(robots):
+            kss[i] = rc.model._kinematics_pass(q_rows[i], hs[i], Js[i])
         clearance = self._observe(qs, readings)
         plan, gov, cmd = self.formation_reference(t, dt, x, clearance, None, qs)
         sigma = 1.0 if gov is None else gov.sigma
@@ -715,7 +718,8 @@ class TeamController:
         in_rows = True
         for i, rc in enumerate(robots):
             append_fb(rc.kinematic.fallbacks)
-            v_c = kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
+            v_c = _kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt,
+                                     q_rows[i])
             append_vc(v_c)
             if in_rows and not (type(v_c) is nd and v_c.dtype is F64
                                 and v_c.shape == comp_shapes[i]):
@@ -1049,6 +1053,16 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     objectives (eq. 18) and eq. 13 or the QP at its kinematics ``ks``, toward the end-effector
     reference ``x_d`` (3,) [m], ``x_d_dot`` (3,) [m/s]; returns the command v_c (nv,).
     """
+    return _kinematic_command(rc, ks, q, v, x_d, x_d_dot, sigma, dt, None)
+
+
+def _kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray,
+                       x_d: np.ndarray, x_d_dot: np.ndarray, sigma: float, dt: float,
+                       q_row: np.ndarray | None) -> np.ndarray:
+    """:func:`kinematic_command`; with ``q_row`` (q as a row of the team's block) from
+    :meth:`TeamController.step`, whose ``ks``, ``x_d`` and ``x_d_dot`` are rows of its blocks
+    too: the fused kernel through its compiled entry point.
+    """
     av, kin, sec = rc.avoidance, rc.kinematic, rc.secondary
     if av is not None:  # what avoidance.observe gave it
         lam_p, cons = av.update(None, q, v, dt, constraints=kin.uses_constraints)
@@ -1060,8 +1074,15 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
             and own_method(kin, kin.compute, _PINV_COMPUTE)
             and own_method(sec, sec.compute, _SEC_COMPUTE)
             and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
-        return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d,
-                                      _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
+        if lam_p is None:
+            lam_p = _NO_PLATFORM
+        if q_row is not None and sec._pull_checked[2] is not None and type(sigma) is float \
+                and (lam_p is _NO_PLATFORM or (type(lam_p) is np.ndarray and lam_p.dtype is F64
+                                               and lam_p.ndim == 1
+                                               and lam_p.flags.c_contiguous)):
+            return kin._compute_with_pull_rows(ks, q_row, sec.k_v, sec.theta_d, lam_p, sigma,
+                                               sec._Lambda, x_d, x_d_dot, dt)
+        return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d, lam_p, float(sigma),
                                       sec._Lambda, x_d, x_d_dot, dt)
     Lambda = sec.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
     return kin.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)

@@ -362,6 +362,18 @@ class MobileManipulator:
         w = kernel(self._platform_code, q, self._wheelbase, Jq, self._T, J, p, h)
         return _kinematic_state((h, J, w))
 
+    def _kinematics_pass(self, q: np.ndarray, h: np.ndarray, J: np.ndarray) -> KinematicState:
+        """:meth:`_kinematics_into` for a C-contiguous ``q`` and ``h`` (the caller's
+        guarantee, e.g. rows of a team's block): the kernel's compiled entry point without
+        looking at their layouts.
+        """
+        kernel = self._kinematics_into_entry
+        if kernel is None:  # Data's translation is a copy: read at every call
+            return self._kinematics_into(q, h, J)
+        Jq = _FRAME_JACOBIAN(self.model, self.data, q, self.ee_frame_id, _LWA)
+        return _kinematic_state((h, J, kernel(self._platform_code, q, self._wheelbase, Jq,
+                                              self._T, J, self._ee_translation, h)))
+
     def ee_position(self, q: np.ndarray) -> np.ndarray:
         """End-effector position h(q) in the world frame [m]."""
         q = self._vector(q, self.nq, "ee_position", "q")

@@ -34,7 +34,7 @@ from mobman.control.kinematic.joint_limits import (
 )
 from mobman.control.kinematic.secondary import platform_and_joint_pull
 from mobman.errors import SolverError
-from mobman.jit import jit
+from mobman.jit import compiled_entry, jit
 from mobman.robots.model import KinematicState, MobileManipulator
 
 _SHAPE3 = (3,)
@@ -94,6 +94,8 @@ class PseudoInverseController(KinematicController):
         super().__init__(robot, gains)
         self.joint_limit_time_s = real_positive("joint_limit_time_s", joint_limit_time_s)
         self._lim, self._lim_b = limited_coordinates(robot)
+        # the fused kernel's entry point and the gain arrays it was made for (None: not yet)
+        self._pull_entry: tuple | None = None
         if not keep_joint_limits:  # no coordinate to keep
             self._lim, self._lim_b = self._lim[:, :0].copy(), self._lim_b[:, :0].copy()
 
@@ -174,6 +176,30 @@ class PseudoInverseController(KinematicController):
         _pull_and_eq13(k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w,
                        h_d, h_d_dot, self._G, self._lim, self._lim_b, tau if tau >= dt else dt,
                        v_c)
+        return v_c
+
+    def _compute_with_pull_rows(self, ks: KinematicState, q: np.ndarray, k_v: np.ndarray,
+                                theta_d: np.ndarray, platform: np.ndarray,
+                                task_scale: float, Lam: np.ndarray, h_d: np.ndarray,
+                                h_d_dot: np.ndarray, dt: float) -> np.ndarray:
+        """:meth:`_compute_with_pull` through the kernel's compiled entry point (no type
+        dispatch), for arguments of the types a team step guarantees: ``q``, ``h_d``,
+        ``h_d_dot``, ``platform`` and ``ks``'s J and h C-contiguous float64 arrays (rows of
+        the team's blocks), ``ks.w`` and ``task_scale`` floats, ``k_v`` and ``theta_d`` the
+        C-contiguous float64 gains the joint pull found kernel-ready, ``Lam`` the secondary
+        objectives' own buffer.
+        """
+        G = self._G
+        entry = self._pull_entry
+        if entry is None or entry[0] is not k_v or entry[1] is not theta_d or entry[2] is not G:
+            v_c = np.empty(len(self._Winv))
+            entry = self._pull_entry = (k_v, theta_d, G, compiled_entry(
+                _pull_and_eq13, k_v, theta_d, q, 1.0, platform, Lam, ks.J, ks.h, 1.0, h_d,
+                h_d_dot, G, self._lim, self._lim_b, 1.0, v_c))
+        v_c = np.empty(len(self._Winv))
+        tau = self.joint_limit_time_s
+        entry[3](k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w, h_d, h_d_dot,
+                 G, self._lim, self._lim_b, float(tau if tau >= dt else dt), v_c)
         return v_c
 
 
