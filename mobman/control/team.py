@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import operator
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -712,10 +713,14 @@ class TeamController:
         # one pass: every robot's kinematic layer, and whether every command is a float64
         # (nv,) array, which then goes into the team's rows (the safety filter and the
         # envelope read them; else the compensation checks them)
-        fallbacks, v_cs = [], []
-        append_fb, append_vc = fallbacks.append, v_cs.append
+        fallbacks, v_cs, ok = [], [], []
+        append_fb, append_vc, append_ok = fallbacks.append, v_cs.append, ok.append
         nd, comp_shapes = np.ndarray, self._nv_shapes
         in_rows = True
+        # and which robots' compensations take the team's path (their first kernels in one
+        # call, below): the built-in layer (not patched) in its span of the team's block, on
+        # the nominal period, in a mode with a model and with a valid leak_to
+        comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
         for i, rc in enumerate(robots):
             append_fb(rc.kinematic.fallbacks)
             v_c = _kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt,
@@ -724,6 +729,13 @@ class TeamController:
             if in_rows and not (type(v_c) is nd and v_c.dtype is F64
                                 and v_c.shape == comp_shapes[i]):
                 in_rows = False
+            comp = rc.compensation
+            if comp is not comps[i] or (adopted[i] and comp._ws_buffer.base is not block):
+                self._adopt_compensations()  # a replaced layer (or a copied team)
+                comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
+            append_ok(adopted[i] and dt == comp.dt and comp._mode != "off"
+                      and comp.gains.leak_to in _LEAK_TO
+                      and own_method(comp, comp.compute, _DC_COMPUTE))
         t_kin = clock() - t0
         v_kin = v_cs
         if in_rows:
@@ -750,28 +762,21 @@ class TeamController:
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
         v_cs = tip.apply(qs, vs, v_cs, dt)
         t0 = clock()
-        # the dynamic compensation of every robot: which robots take the built-in layer's step
-        # on the team's rows (their first kernels in one call), the others called one by one
-        comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
+        # the dynamic compensation of every robot: the commands in the team's rows (those
+        # kept from the kinematic layer are there already), the team's path for the robots
+        # found above whose command is a float64 (nv,) array; the others called one by one
         vc_rows = envelope.vc_rows
-        ok, late = [], []  # per robot: the team's path; robots whose row is written after
-        append_ok = ok.append
-        for i, rc in enumerate(robots):
-            comp = rc.compensation
-            if comp is not comps[i] or (adopted[i] and comp._ws_buffer.base is not block):
-                self._adopt_compensations()  # a replaced layer (or a copied team)
-                comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
-            v_c = v_cs[i]
-            kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
-            if kept or (type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]):
-                if not kept:  # changed by a filter, or not in a row yet
-                    vc_rows[i][:] = v_c
-                append_ok(adopted[i] and dt == comp.dt and comp._mode != "off"
-                          and comp.gains.leak_to in _LEAK_TO
-                          and own_method(comp, comp.compute, _DC_COMPUTE))
-            else:
-                append_ok(False)
-                late.append(i)
+        late = []  # robots whose row is written after their compensation
+        kept = list(map(_is, v_cs, v_kin)) if in_rows else None
+        if kept is None or False in kept:
+            for i, v_c in enumerate(v_cs):
+                if kept is not None and kept[i]:
+                    continue
+                if type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]:
+                    vc_rows[i][:] = v_c  # changed by a filter, or not in a row yet
+                else:
+                    ok[i] = False
+                    late.append(i)
         if True in ok:
             active = self._comp_active
             active[:] = ok
@@ -782,7 +787,7 @@ class TeamController:
         for i, rc in enumerate(robots):
             if ok[i]:  # the built-in layer (not patched), its first kernel run above
                 v_ref = _empty(comp_shapes[i])
-                status = rc.compensation._finish_begun(qs[i], dt, v_ref)
+                status = comps[i]._finish_begun(qs[i], dt, v_ref)
                 if status & RATIO_NONFINITE:
                     raise SimulationError(
                         f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
@@ -1106,6 +1111,9 @@ _LEAK_TO = ("zero", "initial")
 
 #: NumPy's empty (looked up once)
 _empty = np.empty
+
+#: ``a is b`` as a function (the identity of two lists' entries in one map)
+_is = operator.is_
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)
