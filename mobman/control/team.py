@@ -1078,7 +1078,8 @@ def _kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarra
     if (type(kin) is PseudoInverseController and type(sec) is SecondaryObjectives
             and own_method(kin, kin.compute, _PINV_COMPUTE)
             and own_method(sec, sec.compute, _SEC_COMPUTE)
-            and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
+            and (sec._pull_ready() if q_row is not None else sec._joint_pull_only(q))):
+        # the built-in layers (not patched): one kernel (the team step checked q)
         if lam_p is None:
             lam_p = _NO_PLATFORM
         if q_row is not None and sec._pull_checked[2] is not None and type(sigma) is float \

@@ -196,7 +196,7 @@ class PseudoInverseController(KinematicController):
             entry = self._pull_entry = (k_v, theta_d, G, compiled_entry(
                 _pull_and_eq13, k_v, theta_d, q, 1.0, platform, Lam, ks.J, ks.h, 1.0, h_d,
                 h_d_dot, G, self._lim, self._lim_b, 1.0, v_c))
-        v_c = np.empty(len(self._Winv))
+        v_c = _empty(self._shapes[1])
         tau = self.joint_limit_time_s
         entry[3](k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w, h_d, h_d_dot,
                  G, self._lim, self._lim_b, float(tau if tau >= dt else dt), v_c)

@@ -172,18 +172,21 @@ class SecondaryObjectives:
         step then fuses the pull into eq. 13's kernel
         (:meth:`mobman.control.kinematic.pinv.PseudoInverseController._compute_with_pull`).
         """
-        r = self.robot
-        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == (r.nq,)):
+        if not (type(q) is np.ndarray and q.dtype is F64 and q.shape == self._q_shape):
             return False
+        return self._pull_ready()
+
+    def _pull_ready(self) -> bool:
+        """:meth:`_joint_pull_only` for a q the caller checked (a float64 (nq,) array)."""
         k_v, theta_d = self.k_v, self.theta_d
-        if k_v is self._pull_checked[0] and theta_d is self._pull_checked[1]:
-            return self.objective == "joints" and not (r.platform.kind == "carlike"
-                                                       and self.k_steer > 0)
+        checked = self._pull_checked
+        if k_v is checked[0] and theta_d is checked[1]:
+            return self.objective == "joints" and not (self._carlike and self.k_steer > 0)
         if not (type(k_v) is np.ndarray and k_v.dtype is F64 and type(theta_d) is np.ndarray
-                and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (r.n_arm,)):
+                and theta_d.dtype is F64 and k_v.shape == theta_d.shape == (self.robot.n_arm,)):
             return False
         self._remember_pull(k_v, theta_d)  # the gains' arrays as the kernel takes them
-        return self._joint_pull_only(q)
+        return self._pull_ready()
 
     def _remember_pull(self, k_v: np.ndarray, theta_d: np.ndarray) -> None:
         """Remember ``k_v`` and ``theta_d`` as found kernel-ready (float64 (n_arm,) arrays),
