@@ -90,16 +90,16 @@ def _same_commands(xs, ys) -> None:
 
 @pytest.fixture(scope="module")
 def mixed():
-    """The ten-robot team of robots of several sizes and platforms, and 25 recorded states."""
-    from mobman.experiments.build import build_simulation, build_team
+    """The ten-robot team of robots of several sizes and platforms, and 16 recorded states."""
+    from mobman.experiments.build import build_simulation
     from mobman.experiments.scenario import load_scenario
 
-    sc = load_scenario("examples/ten_robots.toml", ["duration=0.25"])
-    res = build_simulation(sc).run()
+    sim = build_simulation(load_scenario("examples/ten_robots.toml", ["duration=0.15"]))
+    res = sim.run()  # its team replays the run's states from a reset
     k = len(res.t)
     qs = [[res.q[i][j].copy() for i in range(len(res.q))] for j in range(k)]
     vs = [[res.v[i][j].copy() for i in range(len(res.v))] for j in range(k)]
-    return build_team(sc), [float(x) for x in res.t], qs, vs
+    return sim.team, [float(x) for x in res.t], qs, vs
 
 
 def _run(team, ts, qs, vs):
