@@ -75,6 +75,10 @@ def _adjugate_sym3(a, b, c, d, e, f):
     return c00, c01, c02, a * f - c * c, b * c - a * e, a * d - b * b, a * c00 + b * c01 + c * c02
 
 
+#: the fused kernel's compiled entry points for the team step's argument types, by the
+#: writability of the gains and of the platform entries
+_PULL_ENTRIES: dict = {}
+
 class PseudoInverseController(KinematicController):
     """Eq. 13 with a weighted, damped pseudo-inverse; the null-space term carries Lambda.
 
@@ -192,10 +196,15 @@ class PseudoInverseController(KinematicController):
         G = self._G
         entry = self._pull_entry
         if entry is None or entry[0] is not k_v or entry[1] is not theta_d or entry[2] is not G:
-            v_c = np.empty(len(self._Winv))
-            entry = self._pull_entry = (k_v, theta_d, G, compiled_entry(
-                _pull_and_eq13, k_v, theta_d, q, 1.0, platform, Lam, ks.J, ks.h, 1.0, h_d,
-                h_d_dot, G, self._lim, self._lim_b, 1.0, v_c))
+            # the arguments' types are fixed but for the writability of the arrays the caller
+            # owns: one entry point per process for each (typing 16 arguments takes ~0.1 ms)
+            key = (k_v.flags.writeable, theta_d.flags.writeable, platform.flags.writeable)
+            found = _PULL_ENTRIES.get(key)
+            if found is None:
+                found = _PULL_ENTRIES[key] = compiled_entry(
+                    _pull_and_eq13, k_v, theta_d, q, 1.0, platform, Lam, ks.J, ks.h, 1.0, h_d,
+                    h_d_dot, G, self._lim, self._lim_b, 1.0, _empty(self._shapes[1]))
+            entry = self._pull_entry = (k_v, theta_d, G, found)
         v_c = _empty(self._shapes[1])
         tau = self.joint_limit_time_s
         entry[3](k_v, theta_d, q, task_scale, platform, Lam, ks.J, ks.h, ks.w, h_d, h_d_dot,
