@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import operator
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -41,6 +42,18 @@ from mobman.control.avoidance import PlatformAvoidance
 from mobman.control.avoidance.scan import as_scan
 from mobman.control.avoidance.teammates import nearest_teammates_impl
 from mobman.control.compensation import DynamicCompensation
+from mobman.control.compensation.law import (
+    _AT_BOUND,
+    _GUARDED_STEPS,
+    _OFFSETS,
+    _SATURATED_STEPS,
+    _STATS,
+    GUARDED,
+    NONFINITE,
+    RATIO_NONFINITE,
+    SATURATED,
+    begin_steps,
+)
 from mobman.control.compensation.steady import steady_platform_rate, steady_platform_speed
 from mobman.control.envelope import EnvelopeSettings, EnvelopeState, EnvelopeSupervisor
 from mobman.control.formation import FormationController
@@ -319,6 +332,41 @@ class TeamController:
         if safety_filter is not None:
             self.layer_time_s["safety_filter"] = 0.0
         self.steps = 0  #: steps since the controller was built or reset
+        self._adopt_compensations()
+
+    def _adopt_compensations(self) -> None:
+        """Every robot's built-in compensation keeps its step buffer in a span of one team
+        block (:meth:`mobman.control.compensation.DynamicCompensation._adopt`: its numbers
+        unchanged, the layer still usable alone), so that the step runs their first kernels in
+        one call (:func:`mobman.control.compensation.law.begin_steps`) and reads their
+        counters and envelope ratios in one pass; a layer of another class is left as it is
+        (called on its own). The step calls this again when a robot's compensation was
+        replaced.
+        """
+        n = self.n
+        comps = [rc.compensation for rc in self.robots]
+        adopted = [type(c) is DynamicCompensation for c in comps]
+        sizes = [c._ws_buffer.shape[0] if a else 0 for c, a in zip(comps, adopted, strict=True)]
+        ends = np.cumsum(sizes, dtype=np.int64)
+        spans = np.empty((n, 2), dtype=np.int64)
+        spans[:, 1] = ends
+        spans[:, 0] = ends - np.asarray(sizes, dtype=np.int64)
+        block = np.zeros(max(int(ends[-1]), 1))
+        alphas = np.ones(n)
+        counters = np.zeros((n, 3), dtype=np.int64)  # guarded, saturated steps, at a bound
+        ratio = np.zeros(n, dtype=np.int64)  # where each robot's envelope ratio is
+        for i, comp in enumerate(comps):
+            if adopted[i]:
+                start = int(spans[i, 0])
+                comp._adopt(block[start : int(spans[i, 1])])
+                alphas[i] = comp._alpha
+                counters[i] = start + np.array([_GUARDED_STEPS, _SATURATED_STEPS, _AT_BOUND])
+                ratio[i] = start + int(comp._layout[_OFFSETS + _STATS]) + 2
+        self._comps, self._comp_adopted = comps, adopted
+        self._comp_block, self._comp_ints = block, block.view(np.int64)
+        self._comp_spans, self._comp_alphas = spans, alphas
+        self._comp_counters, self._comp_ratio = counters.reshape(-1), ratio
+        self._comp_active = np.zeros(n, dtype=np.bool_)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -644,8 +692,11 @@ class TeamController:
         readings = self._scans(scans)
         robots, x = self.robots, self._x
         kss, hs, Js = self._kss, self._h, self._J
-        for i, rc in enumerate(robots):  # the kinematics pass: h into x, J into its buffer
-            kss[i] = rc.model._kinematics_into(qs[i], hs[i], Js[i])
+        # the kinematics pass: h into x, J into its buffer, on the team's rows of q (the same
+        # numbers as the caller's arrays, C-contiguous whatever their layout)
+        q_rows = envelope.q_rows
+        for i, rc in enumerate(robots):
+            kss[i] = rc.model._kinematics_pass(q_rows[i], hs[i], Js[i])
         clearance = self._observe(qs, readings)
         plan, gov, cmd = self.formation_reference(t, dt, x, clearance, None, qs)
         sigma = 1.0 if gov is None else gov.sigma
@@ -662,17 +713,29 @@ class TeamController:
         # one pass: every robot's kinematic layer, and whether every command is a float64
         # (nv,) array, which then goes into the team's rows (the safety filter and the
         # envelope read them; else the compensation checks them)
-        fallbacks, v_cs = [], []
-        append_fb, append_vc = fallbacks.append, v_cs.append
+        fallbacks, v_cs, ok = [], [], []
+        append_fb, append_vc, append_ok = fallbacks.append, v_cs.append, ok.append
         nd, comp_shapes = np.ndarray, self._nv_shapes
         in_rows = True
+        # and which robots' compensations take the team's path (their first kernels in one
+        # call, below): the built-in layer (not patched) in its span of the team's block, on
+        # the nominal period, in a mode with a model and with a valid leak_to
+        comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
         for i, rc in enumerate(robots):
             append_fb(rc.kinematic.fallbacks)
-            v_c = kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt)
+            v_c = _kinematic_command(rc, kss[i], qs[i], vs[i], x_d[i], x_d_dot[i], sigma, dt,
+                                     q_rows[i])
             append_vc(v_c)
             if in_rows and not (type(v_c) is nd and v_c.dtype is F64
                                 and v_c.shape == comp_shapes[i]):
                 in_rows = False
+            comp = rc.compensation
+            if comp is not comps[i] or (adopted[i] and comp._ws_buffer.base is not block):
+                self._adopt_compensations()  # a replaced layer (or a copied team)
+                comps, adopted, block = self._comps, self._comp_adopted, self._comp_block
+            append_ok(adopted[i] and dt == comp.dt and comp._mode != "off"
+                      and comp.gains.leak_to in _LEAK_TO
+                      and own_method(comp, comp.compute, _DC_COMPUTE))
         t_kin = clock() - t0
         v_kin = v_cs
         if in_rows:
@@ -698,42 +761,78 @@ class TeamController:
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
         v_cs = tip.apply(qs, vs, v_cs, dt)
-        v_refs, diags, bounds, fresh = [], [], [], []
-        append_ref, append_diag = v_refs.append, diags.append
-        append_bound, append_fresh = bounds.append, fresh.append
         t0 = clock()
-        # the dynamic compensation of every robot, and its diagnostics
-        clear = clearance.tolist()
+        # the dynamic compensation of every robot: the commands in the team's rows (those
+        # kept from the kinematic layer are there already), the team's path for the robots
+        # found above whose command is a float64 (nv,) array; the others called one by one
+        vc_rows = envelope.vc_rows
+        late = []  # robots whose row is written after their compensation
+        kept = list(map(_is, v_cs, v_kin)) if in_rows else None
+        if kept is None or False in kept:
+            for i, v_c in enumerate(v_cs):
+                if kept is not None and kept[i]:
+                    continue
+                if type(v_c) is nd and v_c.dtype is F64 and v_c.shape == comp_shapes[i]:
+                    vc_rows[i][:] = v_c  # changed by a filter, or not in a row yet
+                else:
+                    ok[i] = False
+                    late.append(i)
+        if True in ok:
+            active = self._comp_active
+            active[:] = ok
+            begin_steps(envelope.Q, envelope.V, envelope.VC, block, self._comp_spans, active,
+                        dt, self._comp_alphas)
+        v_refs, statuses, own = [], [], None
+        append_ref, append_status = v_refs.append, statuses.append
         for i, rc in enumerate(robots):
-            v_c, q_i, v_i, shape = v_cs[i], qs[i], vs[i], comp_shapes[i]
-            comp = rc.compensation
-            gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
-            built_in = type(comp) is DynamicCompensation
-            kept = in_rows and v_c is v_kin[i]  # the kinematic layer's command, in its row
-            if built_in and dt == comp.dt and (kept or (
-                    type(v_c) is nd and v_c.dtype is F64 and v_c.shape == shape)) \
-                    and own_method(comp, comp.compute, _DC_COMPUTE):  # the built-in layer
-                v_ref = comp._step(q_i, v_i, v_c, dt, comp._alpha, np.empty(shape))
-                ratio = float(comp._stats[2])
+            if ok[i]:  # the built-in layer (not patched), its first kernel run above
+                v_ref = _empty(comp_shapes[i])
+                status = comps[i]._finish_begun(qs[i], dt, v_ref)
+                if status & RATIO_NONFINITE:
+                    raise SimulationError(
+                        f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
+                    )
             else:  # a command the safety filter rebuilt, another period or another layer
-                v_ref = comp.compute(q_i, v_i, v_c, dt)
-                ratio = float(comp._stats[2]) if built_in else comp.envelope_ratio
-            if not math.isfinite(ratio):
-                raise SimulationError(
-                    f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
-                )
+                comp = rc.compensation
+                gs0, ss0, nf0 = comp.guarded_steps, comp.saturated_steps, comp.nonfinite_steps
+                v_ref = comp.compute(qs[i], vs[i], v_cs[i], dt)
+                ratio = float(comp._stats[2]) if adopted[i] else comp.envelope_ratio
+                if not math.isfinite(ratio):
+                    raise SimulationError(
+                        f"non-finite servo reference v_ref of {rc.model.name} at t = {t:.3f} s"
+                    )
+                status = (GUARDED * (comp.guarded_steps != gs0)
+                          | SATURATED * (comp.saturated_steps != ss0)
+                          | NONFINITE * (comp.nonfinite_steps != nf0))
+                if not adopted[i]:  # its counters and ratio, which the team's block lacks
+                    if own is None:
+                        own = {}
+                    own[i] = (comp.guarded_steps, comp.saturated_steps, comp.at_bound, ratio)
             append_ref(v_ref)
-            if not kept:  # changed by a filter, or not in a row yet
-                envelope.vc_rows[i][:] = v_c
-            append_bound(comp.at_bound)
-            append_fresh(comp.nonfinite_steps != nf0)  # a non-finite v_c: the envelope's check
+            append_status(status)
+        for i in late:
+            vc_rows[i][:] = v_cs[i]
+        # the diagnostics: every robot's counters and envelope ratio read in one pass
+        counts = self._comp_ints[self._comp_counters].tolist()
+        ratios = block[self._comp_ratio].tolist()
+        if own is not None:
+            for i, (gs, ss, ab, ratio) in own.items():
+                counts[3 * i : 3 * i + 3] = gs, ss, ab
+                ratios[i] = ratio
+        clear = clearance.tolist()
+        diags = []
+        append_diag = diags.append
+        for i, rc in enumerate(robots):
+            status, k = statuses[i], 3 * i
             av = rc.avoidance
-            near = None if av is None else av.nearest
-            fb, gs, ss = rc.kinematic.fallbacks, comp.guarded_steps, comp.saturated_steps
-            append_diag(_named(RobotDiagnostics, (fb != fallbacks[i], fb, gs != gs0, gs, ratio,
-                                                  near, clear[i], ss != ss0, ss)))
+            fb = rc.kinematic.fallbacks
+            append_diag(_named(RobotDiagnostics, (
+                fb != fallbacks[i], fb, (status & GUARDED) != 0, counts[k], ratios[i],
+                None if av is None else av.nearest, clear[i], (status & SATURATED) != 0,
+                counts[k + 1])))
         t_comp = clock() - t0
-        envelope.flags[:] = bounds + fresh  # the estimates at a bound, the non-finite flags
+        # the estimates at a bound, the non-finite flags (a non-finite v_c: the envelope's check)
+        envelope.flags[:] = counts[2::3] + [(st & NONFINITE) != 0 for st in statuses]
         lt = self.layer_time_s
         lt["kinematic"] += t_kin
         lt["dynamic_compensation"] += t_comp
@@ -959,6 +1058,16 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     objectives (eq. 18) and eq. 13 or the QP at its kinematics ``ks``, toward the end-effector
     reference ``x_d`` (3,) [m], ``x_d_dot`` (3,) [m/s]; returns the command v_c (nv,).
     """
+    return _kinematic_command(rc, ks, q, v, x_d, x_d_dot, sigma, dt, None)
+
+
+def _kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray,
+                       x_d: np.ndarray, x_d_dot: np.ndarray, sigma: float, dt: float,
+                       q_row: np.ndarray | None) -> np.ndarray:
+    """:func:`kinematic_command`; with ``q_row`` (q as a row of the team's block) from
+    :meth:`TeamController.step`, whose ``ks``, ``x_d`` and ``x_d_dot`` are rows of its blocks
+    too: the fused kernel through its compiled entry point.
+    """
     av, kin, sec = rc.avoidance, rc.kinematic, rc.secondary
     if av is not None:  # what avoidance.observe gave it
         lam_p, cons = av.update(None, q, v, dt, constraints=kin.uses_constraints)
@@ -969,9 +1078,17 @@ def kinematic_command(rc: RobotController, ks: Any, q: np.ndarray, v: np.ndarray
     if (type(kin) is PseudoInverseController and type(sec) is SecondaryObjectives
             and own_method(kin, kin.compute, _PINV_COMPUTE)
             and own_method(sec, sec.compute, _SEC_COMPUTE)
-            and sec._joint_pull_only(q)):  # the built-in layers (not patched): one kernel
-        return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d,
-                                      _NO_PLATFORM if lam_p is None else lam_p, float(sigma),
+            and (sec._pull_ready() if q_row is not None else sec._joint_pull_only(q))):
+        # the built-in layers (not patched): one kernel (the team step checked q)
+        if lam_p is None:
+            lam_p = _NO_PLATFORM
+        if q_row is not None and sec._pull_checked[2] is not None and type(sigma) is float \
+                and (lam_p is _NO_PLATFORM or (type(lam_p) is np.ndarray and lam_p.dtype is F64
+                                               and lam_p.ndim == 1
+                                               and lam_p.flags.c_contiguous)):
+            return kin._compute_with_pull_rows(ks, q_row, sec.k_v, sec.theta_d, lam_p, sigma,
+                                               sec._Lambda, x_d, x_d_dot, dt)
+        return kin._compute_with_pull(ks, q, sec.k_v, sec.theta_d, lam_p, float(sigma),
                                       sec._Lambda, x_d, x_d_dot, dt)
     Lambda = sec.compute(q, lam_p, x_d_dot[:2], sigma, ks.h)
     return kin.compute(ks, q, v, KinematicTask(x_d, x_d_dot, Lambda), dt, cons)
@@ -989,6 +1106,15 @@ _PLAN_SAMPLE, _EQ7_COMPUTE = FormationPlan.sample, FormationController.compute
 _PINV_COMPUTE, _SEC_COMPUTE = PseudoInverseController.compute, SecondaryObjectives.compute
 _DC_COMPUTE = DynamicCompensation.compute
 
+
+#: the compensation's valid ``gains.leak_to`` (another raises in the layer's own step)
+_LEAK_TO = ("zero", "initial")
+
+#: NumPy's empty (looked up once)
+_empty = np.empty
+
+#: ``a is b`` as a function (the identity of two lists' entries in one map)
+_is = operator.is_
 
 #: the platform entries of Lambda when avoidance gives none (zero)
 _NO_PLATFORM = np.zeros(0)
