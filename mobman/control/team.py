@@ -668,8 +668,10 @@ class TeamController:
         trips, the commands are those of its controlled stop (``envelope.status`` says so),
         and :meth:`request_stop` starts the same stop from the caller's side.
 
-        Once the inputs are checked the step's time is taken: if a layer then raises, the
-        robots before it have advanced, and the next call needs a later ``t``.
+        Once the inputs are checked the step's time is taken: if a layer then raises, some
+        robots' layers may have advanced (the compensation's first half runs for the whole
+        team before its second half runs robot by robot), and the next call needs a later
+        ``t``; :meth:`reset` starts again from a clean state.
 
         """
         dt = self._time_step(t)
@@ -747,20 +749,23 @@ class TeamController:
         # ---- the safety filter: every platform's command, the whole team at once
         filt = None
         tip = self.tip_over
+        carlike = tip.robots  # the tip-over bounds change nothing without car-like robots
         if self.safety_filter is not None:
             t0 = clock()
-            tip.update(qs, vs, dt)
+            if carlike:
+                tip.update(qs, vs, dt)
             if in_rows:
                 v_cs, filt = self.safety_filter.filter_team(envelope.Q, envelope.V,
                                                             envelope.VC, v_cs, tip.braking,
-                                                            dt=dt, speed=tip.speed_range)
+                                                            dt, tip.speed_range)
             else:
                 v_cs, filt = self.safety_filter.filter(qs, v_cs, vs, braking=tip.braking,
                                                       dt=dt, speed=tip.speed_range)
             self.layer_time_s["safety_filter"] += clock() - t0
             self._filter_held = filt.robots
         # ---- end of the safety filter; the car-like platforms' tip-over bounds on the result
-        v_cs = tip.apply(qs, vs, v_cs, dt)
+        if carlike:
+            v_cs = tip.apply(qs, vs, v_cs, dt)
         t0 = clock()
         # the dynamic compensation of every robot: the commands in the team's rows (those
         # kept from the kinematic layer are there already), the team's path for the robots
