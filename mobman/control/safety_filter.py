@@ -266,19 +266,7 @@ class SafetyFilter:
         robot's own are not read), and ``v_c`` the same commands as per-robot arrays (what it
         returns for the robots it leaves alone).
         """
-        # _filtered with every robot its own, written out (one Python call less per step)
-        response = self.response_s
-        decay = 0.0 if dt is None or response == 0.0 else math.exp(-float(dt) / response)
-        count, violated, hmin = _barrier_rows(
-            Q, V, VC, self._robot, self.margin, self.rate, response, self._reach_pair,
-            self._reach_obstacle, self._circles, self._boxes, self._rows, self._everyone,
-            self._no_braking if braking is None else braking, self._memory,
-            self._no_speed if speed is None else speed, decay)
-        if count and hmin < self.min_barrier:  # min(min_barrier, hmin), without the call
-            self.min_barrier = hmin
-        if not violated:
-            return list(v_c), _named(FilterState, (False, count, hmin, 0.0, ()))
-        return self._resolved(v_c, count, hmin, speed)
+        return self._filtered(Q, V, VC, v_c, self._everyone, braking, dt, speed)
 
     def _filtered(self, Q: np.ndarray, V: np.ndarray, VC: np.ndarray, v_c: Sequence,
                   mask: np.ndarray, braking: np.ndarray | None, dt: float | None,

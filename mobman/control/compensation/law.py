@@ -269,12 +269,10 @@ class DynamicCompensation:
         # arrays (a compiled call's cost grows with its array arguments)
         nq, n_par = robot.nq, robot.n_params
         self._ws_buffer, self._layout = _step_buffers(nq, nv, n_par)
-        view = self._view
+        self._bind_views()
         # chi_hat, chi_hat0, diag(gamma^-1), lower, upper, scale
-        self._chi = view(_CHI, (6, n_par))
         self._chi[1] = chi_hat0
         self._chi[0] = chi_hat0
-        self.chi_hat0 = self._chi[1]
         scale = ps.scale
         if gains.floor > 0:
             scale = np.maximum(scale, gains.floor * scale.max())
@@ -283,65 +281,34 @@ class DynamicCompensation:
         self._chi[2] = sampled_rates(robot, gains.adaptation_rate * scale**2, self.dt,
                                      L_v, self._step_gain)
         self._chi[3], self._chi[4], self._chi[5] = ps.lower, ps.upper, scale
-        self.gamma_inv = self._chi[2]
         self._leak = gains.leakage  # gamma^-1 Gamma = leakage * I
         # K_v, L_v, H, dead zone (views: properties)
-        self._gains_v = view(_GAINS, (4, nv))
         self._gains_v[:] = (K_v, L_v, robot.servo.H, dead_zone)
-        self._H = self._gains_v[2]
-        # previous v_c, filtered v_c_dot, v~, sigma, envelope centre; the noise estimate's
-        # previous two v~, the estimate s, the dead zone d in use, the floor (module doc); eq.
-        # 25's weight per input (the kernel's scratch row)
-        self._vstate = view(_VSTATE, (11, nv))
-        self._vc_prev, self._vc_dot, self._v_tilde, self._sigma, self._center = self._vstate[:5]
-        self._noise = self._vstate[5:10]
-        # the step counters (guarded_steps, saturated_steps, nonfinite_steps, at_bound,
-        # at_bound_steps: properties) are entries of the layout, which the kernels update
-        # max drift so far, estimates at a bound this step, envelope ratio this step / max
-        self._stats = view(_STATS, (4,))
         if saturate not in SATURATE:
             raise ScenarioError("saturate", f"must be one of {', '.join(SATURATE)}, got "
                                 f"{saturate!r}")
         self.saturate = saturate
         # the velocity limits, and the half-widths of the envelope (inf: not clipped)
-        self._limits = view(_LIMITS, (2, nv))
         self._limits[:] = np.inf
-        self._vlimit, self._limit = self._limits
         self._vlimit[:] = np.asarray(robot.velocity_limit, dtype=float)
         clipped = {"platform": robot.nv_p, "all": nv, "none": 0}[saturate]
         self._limit[:clipped] = self._vlimit[:clipped]
         self._noise[4] = NOISE_FLOOR * np.where(np.isfinite(self._vlimit), self._vlimit, 1.0)
         self._noise[3] = dead_zone
         # the fixed dead zone, the noise-sized one's factor, the estimate's filter constant
-        self._noise_gains = view(_NOISE_GAINS, (2,))
         self._noise_gains[:] = (gains.noise_dead_zone, min(1.0, self.dt / NOISE_TIME_S))
         self._gravity = clipped > robot.nv_p  # arm inputs clipped: the centre needs G
-        self._Phi = view(_PHI, (nv, n_par))  # regressor buffer, refilled every step
         ws = self._regressor = RegressorWorkspace(robot)  # T, T_dot, the Pinocchio calls' inputs
-        # the workspace's T, T_dot and the regressor calls' inputs as views of the buffer
-        TTd, U = view(_TTD, (2, nq, nv)), view(_U, (3, nq))
-        TTd[:], U[:] = ws.TTd, ws.U
-        ws.TTd, ws.U = TTd, U
-        ws.T, ws.Td = TTd
-        self._U_rows = tuple(U)  # the rows as views, made once
+        # the workspace's T, T_dot and the regressor calls' inputs, copied into the buffer
+        # (its views of them are made below)
+        self._view(_TTD, (2, nq, nv))[:], self._view(_U, (3, nq))[:] = ws.TTd, ws.U
         # the gravity regressor at rest of the centre's arm rows (the arm alone where that is
         # exact: mobman.robots.dynamics.gravity_regressor), its q a view of the buffer that
         # the step's first kernel fills
         self._zeros_q = np.zeros(robot.nq)
         gr = self._gravity_regressor = gravity_regressor(robot) if self._gravity else None
-        U0, U1, U2 = self._U_rows
-        self._regressor_args = (
-            (ws.model, ws._data, U0, U1), (ws._model_nog, ws._data_nog, U2, self._zeros_q), (),
-        )
-        if gr is not None:
-            self._q_g = view(_QG, (gr.model.nq,))
-            self._regressor_args = (*self._regressor_args[:2],
-                                    (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
-        # the gravity regressor's call, its arguments bound (None: the centre needs none)
-        self._gravity_call = (functools.partial(_REGRESSOR, *self._regressor_args[2])
-                              if gr is not None else None)
+        self._bind_regressor_views()
         self._shapes = ((nq,), (nv,))  # of q and of v, v_c
-        self._scalars = view(_SCALARS, (3,))
         self._scalars[:] = (self._leak, self._step_gain, ws.wheelbase)
         lay = self._layout
         lay[_CODE], lay[_NQ_P], lay[_NV_P] = ws.code, ws.nq_p, ws.nv_p
@@ -376,9 +343,22 @@ class DynamicCompensation:
                                f"C-contiguous float64 array of {old.shape[0]} entries")
         buf[:] = old
         self._ws_buffer = buf
-        self._layout = lay = buf[: int(old[:1].view(np.int64)[0])].view(np.int64)
-        view = self._view
-        nq, nv, n_par = int(lay[_NQ]), int(lay[_NV]), int(lay[_NPAR])
+        self._layout = buf[: int(old[:1].view(np.int64)[0])].view(np.int64)
+        self._bind_views()
+        self._bind_regressor_views()
+
+    def _bind_views(self) -> None:
+        """The layer's views of its step buffer: the estimates and their box (chi_hat,
+        chi_hat0, diag(gamma^-1), lower, upper, scale), the gains (K_v, L_v, H, dead zone), the
+        velocity state (previous v_c, filtered v_c_dot, v~, sigma, envelope centre; the noise
+        estimate's previous two v~, its estimate s, the dead zone d in use, the floor; eq. 25's
+        weight per input), the statistics (max drift so far, estimates at a bound this step,
+        envelope ratio this step / max), the velocity limits and the envelope's half-widths
+        (inf: not clipped), the noise gains, the regressor Phi and the kernels' scalars. The
+        step counters (guarded_steps, ...: properties) are entries of the layout.
+        """
+        lay, view = self._layout, self._view
+        nv, n_par = int(lay[_NV]), int(lay[_NPAR])
         self._chi = view(_CHI, (6, n_par))
         self.chi_hat0, self.gamma_inv = self._chi[1], self._chi[2]
         self._gains_v = view(_GAINS, (4, nv))
@@ -390,20 +370,28 @@ class DynamicCompensation:
         self._limits = view(_LIMITS, (2, nv))
         self._vlimit, self._limit = self._limits
         self._noise_gains = view(_NOISE_GAINS, (2,))
-        self._Phi = view(_PHI, (nv, n_par))
-        ws = self._regressor
+        self._Phi = view(_PHI, (nv, n_par))  # refilled every step
+        self._scalars = view(_SCALARS, (3,))
+
+    def _bind_regressor_views(self) -> None:
+        """The regressor workspace's T, T_dot and the Pinocchio calls' inputs U as views of
+        the step buffer, the calls' arguments bound to them (made once), and the gravity
+        regressor's call with its q a view of the buffer (None: the centre needs none).
+        """
+        lay, view, ws = self._layout, self._view, self._regressor
+        nq, nv = int(lay[_NQ]), int(lay[_NV])
         ws.TTd, ws.U = view(_TTD, (2, nq, nv)), view(_U, (3, nq))
         ws.T, ws.Td = ws.TTd
         self._U_rows = U0, U1, U2 = tuple(ws.U)
-        first, second, third = self._regressor_args
-        self._regressor_args = ((*first[:2], U0, U1), (*second[:2], U2, second[3]), third)
+        args: tuple = ((ws.model, ws._data, U0, U1),
+                       (ws._model_nog, ws._data_nog, U2, self._zeros_q), ())
+        self._gravity_call = None
         gr = self._gravity_regressor
         if gr is not None:
             self._q_g = view(_QG, (gr.model.nq,))
-            self._regressor_args = (*self._regressor_args[:2],
-                                    (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
-            self._gravity_call = functools.partial(_REGRESSOR, *self._regressor_args[2])
-        self._scalars = view(_SCALARS, (3,))
+            args = (*args[:2], (gr.model, gr.data, self._q_g, gr.zeros, gr.zeros))
+            self._gravity_call = functools.partial(_REGRESSOR, *args[2])
+        self._regressor_args = args
 
     def _view(self, block: int, shape: tuple[int, ...]) -> np.ndarray:
         """The view of the step buffer that holds ``block`` (one of the ``_CHI``... ids)."""
@@ -643,48 +631,38 @@ class DynamicCompensation:
                 self.saturated_steps += 1
             _envelope_ratio(v_ref, self._center, self._vlimit, self._stats)
             return v_ref
-        adaptive = mode == "adaptive"
         leak_to = self.gains.leak_to  # read at every step, like every gain
         if leak_to != "zero" and leak_to != "initial":
             self._leak_to_zero()  # the error
-        buf = self._ws_buffer
         # the error terms of eq. 20 and 25 and the regressor calls' inputs (U) in one kernel
-        _begin_step(q, v, v_c, buf, dt, alpha)
-        # Pinocchio's regressors: Y(q, U0, U1), Y(q, U2, 0) without gravity
-        # (RegressorWorkspace.torque_regressors) and, for the envelope's gravity-holding
-        # references c, the arm rows of Y(q, 0, 0) (the calls' other arguments made once)
-        first, second, _ = self._regressor_args
-        gravity = self._gravity_call
-        # the second kernel through its compiled entry point (no type dispatch): Pinocchio's
-        # arrays have the types probed when built; for a float dt and a C-contiguous v_ref
-        finish = self._finish if type(dt) is float and v_ref.flags.c_contiguous else \
-            _finish_step
-        finish(
-            _REGRESSOR(first[0], first[1], q, first[2], first[3]),
-            _REGRESSOR(second[0], second[1], q, second[2], second[3]),
-            gravity() if gravity else _NO_REGRESSOR,
-            v_ref, buf, dt, adaptive + 2 * (leak_to == "zero"),
-        )
+        _begin_step(q, v, v_c, self._ws_buffer, dt, alpha)
+        # the second kernel through its compiled entry point (no type dispatch) for a float dt
+        # and a C-contiguous v_ref, else through Numba's dispatch
+        self._finish_begun(q, dt, v_ref, type(dt) is float and v_ref.flags.c_contiguous)
         return v_ref
 
-    def _finish_begun(self, q: np.ndarray, dt: float, v_ref: np.ndarray) -> int:
-        """The rest of :meth:`_step` for a step whose first kernel ran already (the team's
-        :func:`begin_steps` on this layer's buffer, with ``q``, the step's v and v_c, ``dt``
-        and :attr:`_alpha`): Pinocchio's regressors and the second kernel, into the float64
-        C-contiguous ``v_ref`` (nv,); returns the second kernel's status bits (``GUARDED``,
-        ``SATURATED``, ``NONFINITE``, ``RATIO_NONFINITE``). For a mode other than ``"off"``
-        and a valid ``gains.leak_to`` (the caller checked both) and a float ``dt``.
+    def _finish_begun(self, q: np.ndarray, dt: float, v_ref: np.ndarray,
+                      entry: bool = True) -> int:
+        """The rest of :meth:`_step` for a step whose first kernel ran already (:meth:`_step`'s
+        own, or the team's :func:`begin_steps` on this layer's buffer, with ``q``, the step's v
+        and v_c, ``dt`` and :attr:`_alpha`): Pinocchio's regressors Y(q, U0, U1), Y(q, U2, 0)
+        without gravity (RegressorWorkspace.torque_regressors) and, for the envelope's
+        gravity-holding references c, the arm rows of Y(q, 0, 0) (the calls' other arguments
+        made once), then the second kernel into the float64 ``v_ref`` (nv,); returns its status
+        bits (``GUARDED``, ``SATURATED``, ``NONFINITE``, ``RATIO_NONFINITE``). For a mode other
+        than ``"off"`` and a valid ``gains.leak_to`` (the caller checked both). ``entry``: the
+        kernel's compiled entry point, whose argument types Pinocchio's arrays, a float ``dt``
+        and a C-contiguous ``v_ref`` guarantee; else Numba's dispatch.
         """
         first, second, _ = self._regressor_args
         gravity = self._gravity_call
-        return self._finish(
+        return (self._finish if entry else _finish_step)(
             _REGRESSOR(first[0], first[1], q, first[2], first[3]),
             _REGRESSOR(second[0], second[1], q, second[2], second[3]),
             gravity() if gravity else _NO_REGRESSOR,
             v_ref, self._ws_buffer, dt,
             (self._mode == "adaptive") + 2 * (self.gains.leak_to == "zero"),
         )
-
 
 # ---------------------------------------------------------------------------- kernels
 @jit
