@@ -168,3 +168,29 @@ def test_the_kinematics_pass_on_a_row_is_kinematics_bitwise(name) -> None:
         assert got.h is h and got.J is J
         assert h.tobytes() == ref.h.tobytes() and J.tobytes() == ref.J.tobytes()
         assert got.w == ref.w
+
+
+def test_two_teams_stepped_in_turn_share_no_state(mixed) -> None:
+    """Two teams of the same scenario, stepped alternately on the same states, give the bits
+    of one team stepped alone: each team's block is its own. A step's commands are fresh
+    arrays that the next step leaves as they were.
+    """
+    from mobman.experiments.build import build_team
+    from mobman.experiments.scenario import load_scenario
+
+    team, ts, qs, vs = mixed
+    reference = _run(team, ts, qs, vs)
+    other = build_team(load_scenario("examples/ten_robots.toml", ["duration=0.15"]))
+    assert other._comp_block is not team._comp_block
+    team.reset()
+    other.reset()
+    mine, theirs, kept = [], [], []
+    for k in range(len(ts)):
+        mine.append(team.step(ts[k], qs[k], vs[k]))
+        theirs.append(other.step(ts[k], qs[k], vs[k]))
+        kept.append([v.copy() for v in mine[-1].v_ref])
+    _same_commands(reference, mine)
+    _same_commands(reference, theirs)
+    for cmd, copies in zip(mine, kept, strict=True):
+        assert all(np.array_equal(v, c) for v, c in zip(cmd.v_ref, copies, strict=True))
+        assert len({id(v) for v in cmd.v_ref}) == team.n
